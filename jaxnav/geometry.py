@@ -141,14 +141,14 @@ def point_segment_distance(p: Array, a: Array, b: Array) -> Array:
 def segment_segment_distance(a0: Array, a1: Array, b0: Array, b1: Array) -> Array:
     """Euclidean distance between closed segments ``a0``-``a1`` and ``b0``-``b1``.
 
-    Zero if they intersect. Exact and division-free apart from the point-segment projections, so
-    parallel, collinear and zero-length segments need no special case: two disjoint segments
-    in the plane are always closest at an endpoint of one of them.
+    Zero if they intersect. Two disjoint segments in the plane are closest at an endpoint of one
+    of them, so the distance is the smallest of four point-segment distances unless the segments
+    properly cross; parallel, collinear and zero-length segments need no special case.
     """
     da, db = a1 - a0, b1 - b0
-    side = lambda o: jnp.sign(o)  # noqa: E731  (signs avoid underflow of products)
-    proper_crossing = (side(_cross(da, b0 - a0)) * side(_cross(da, b1 - a0)) < 0) & (
-        side(_cross(db, a0 - b0)) * side(_cross(db, a1 - b0)) < 0
+    # Products of orientation signs, not of the orientations themselves, which could underflow.
+    proper_crossing = (jnp.sign(_cross(da, b0 - a0)) * jnp.sign(_cross(da, b1 - a0)) < 0) & (
+        jnp.sign(_cross(db, a0 - b0)) * jnp.sign(_cross(db, a1 - b0)) < 0
     )
     endpoint = jnp.minimum(
         jnp.minimum(point_segment_distance(a0, b0, b1), point_segment_distance(a1, b0, b1)),
@@ -222,10 +222,11 @@ def segment_distance(clutter: Clutter, start: Array, end: Array) -> Array:
 def sweep_time_of_contact(clutter: Clutter, start: Array, end: Array, radius: Array) -> Array:
     """First fraction ``t`` in [0, 1] at which a disc moving linearly ``start -> end`` touches clutter.
 
-    0 if the disc already touches clutter at ``start`` (``disc_clearance <= 0``), ``+inf`` if it never
-    does. Exact: the moving centre is tested against each primitive grown by ``radius`` (circle:
-    larger circle; segment: capsule = two end discs + a rectangle; box: rounded box = two
-    slab-expanded rectangles + four corner discs), taking the earliest entry into any convex piece.
+    ``radius >= 0``. 0 if the disc already touches clutter at ``start`` (``disc_clearance <= 0``),
+    ``+inf`` if it never does. Exact: the moving centre is tested against each primitive grown by
+    ``radius`` (circle: larger circle; segment: capsule = two end discs + a rectangle; box: rounded
+    box = two slab-expanded rectangles + four corner discs), taking the earliest entry into any of
+    these convex pieces. Differentiable almost everywhere, with finite gradients.
     """
     c = _sanitize(clutter)
     motion = end - start
@@ -233,10 +234,12 @@ def sweep_time_of_contact(clutter: Clutter, start: Array, end: Array, radius: Ar
     grown = lambda n: jnp.broadcast_to(radius, (n,))  # noqa: E731
     n_seg, n_box = c.max_segments, c.max_boxes
 
+    # Disc pieces: grown circles, capsule end discs, rounded-box corner discs.
     disc_center = jnp.concatenate([c.circle_center, c.segment_start, c.segment_end, box_polygons(c).reshape(-1, 2)])
     disc_radius = jnp.concatenate([c.circle_radius + radius, grown(2 * n_seg + 4 * n_box)])
     disc_mask = jnp.concatenate([c.circle_mask, c.segment_mask, c.segment_mask, jnp.repeat(c.box_mask, 4)])
 
+    # Rectangle pieces: capsule bodies, then the x- and y-expanded slabs of each rounded box.
     along = c.segment_end - c.segment_start
     length = _norm(along)
     has_length = (length > 0)[:, None]

@@ -12,9 +12,10 @@ centre-to-centre Euclidean distance transform shifted by half a cell:
 * free cell: ``(distance to the nearest occupied cell centre) - resolution / 2`` (>= resolution / 2);
 * occupied cell: ``-((distance to the nearest free cell centre) - resolution / 2)`` (<= -resolution / 2).
 
-The shift puts the zero level set on cell boundaries, so bilinear interpolation is continuous
-across them (no jump from ``+resolution`` to ``-resolution``). A grid without any occupied cell
-has ``+FAR_DISTANCE`` everywhere; a fully occupied one ``-FAR_DISTANCE``.
+The shift puts the zero level set on cell boundaries: between a free and an occupied neighbour
+the interpolated field goes from ``+resolution / 2`` to ``-resolution / 2`` with unit slope instead
+of from ``+resolution`` to ``-resolution``. A grid without any occupied cell has ``+FAR_DISTANCE``
+everywhere; a fully occupied one ``-FAR_DISTANCE``.
 """
 
 from __future__ import annotations
@@ -29,9 +30,9 @@ from jaxnav.geometry import FAR_DISTANCE, Clutter, signed_distance
 from jaxnav.types import Array
 
 _NONE = 2**30  # squared cell distance meaning "no target cell"; keeps int32 sums below 2**31
-_MAX_SIDE = 2**15  # so that side**2 + _NONE fits int32
+_MAX_SIDE = 2**15  # so that (side - 1)**2 + _NONE fits int32
 _CHUNK_ELEMENTS = 2**22  # peak elements of one min-plus chunk (16 MiB of int32)
-_HALF_CELL_MARGIN = 0.5 * (1 + 1e-3)
+_HALF_CELL_MARGIN = 0.5 * (1 + 1e-3)  # rasterisation threshold, in cells
 
 
 @struct.dataclass
@@ -129,6 +130,11 @@ def rasterize_clutter(clutter: Clutter, shape: tuple[int, int], resolution, orig
     The threshold has a 0.1 % margin so that a primitive lying exactly on a cell boundary (e.g. a
     grid-aligned wall) marks the cells on both sides instead of, through rounding, neither.
     ``shape`` must be static (a Python tuple).
+
+    The grid built from the result is conservative: its interpolated distance is the analytic
+    :func:`jaxnav.geometry.signed_distance` minus about one cell (half from this dilation, half from
+    the field's half-cell shift) and exceeds it by at most about half a cell; features less than
+    about two cells apart merge.
     """
     centers = cell_centers(shape, resolution, origin)
     distance = jax.vmap(jax.vmap(signed_distance, (None, 0)), (None, 0))(clutter, centers)

@@ -520,12 +520,22 @@ def orca_velocity(
     return solve_orca_lines(points, dirs, valid, edges.size, max_speed, pref_velocity)
 
 
+def nearest_neighbors(query, positions, candidate, neighbor_dist, max_neighbors: int):
+    """RVO2's neighbour set: candidates with centre distance below ``neighbor_dist``, nearest first.
+
+    Returns ``(indices (K,), valid (K,))`` with ``K = min(max_neighbors, N)`` (static).
+    """
+    dist_sq = _abs_sq(positions - query)
+    candidate = candidate & (dist_sq < neighbor_dist**2)
+    k = max(0, min(int(max_neighbors), positions.shape[0]))
+    order = jnp.argsort(jnp.where(candidate, dist_sq, jnp.inf), stable=True)[:k]
+    return order, candidate[order]
+
+
 def select_neighbors(positions, mask, self_index, neighbor_dist, max_neighbors: int):
     """Indices ``(K,)`` of agent ``self_index``'s nearest valid neighbours within range, and validity."""
-    dist_sq = _abs_sq(positions - positions[self_index])
-    candidate = mask & (jnp.arange(positions.shape[0]) != self_index) & (dist_sq < neighbor_dist**2)
-    order = jnp.argsort(jnp.where(candidate, dist_sq, jnp.inf), stable=True)[:max_neighbors]
-    return order, candidate[order]
+    candidate = mask & (jnp.arange(positions.shape[0]) != self_index)
+    return nearest_neighbors(positions[self_index], positions, candidate, neighbor_dist, max_neighbors)
 
 
 def crowd_velocities(

@@ -49,7 +49,7 @@ def reference_signed_field(occupied, resolution):
 @pytest.mark.parametrize("shape", [(1, 1), (1, 9), (7, 1), (6, 11), (23, 17)])
 @pytest.mark.parametrize("density", [0.02, 0.3, 0.8, 1.0])
 def test_distance_transform_matches_scipy(shape, density):
-    occupied = random_grid(hash((shape, density)) % 2**32, shape, density)
+    occupied = random_grid(100 * shape[0] + shape[1] + int(1000 * density), shape, density)
     occupied.flat[len(occupied.flat) // 2] = True  # at least one occupied cell
     got = np.asarray(edt(occupied, 0.25))
     np.testing.assert_allclose(got, scipy_edt(occupied, 0.25), rtol=1e-6, atol=1e-6)
@@ -87,6 +87,12 @@ def test_signed_field_convention_single_cell():
     inside = np.ones((5, 5), bool)
     inside[0, 0] = False
     assert float(signed_field(inside, 0.1)[4, 4]) == pytest.approx(-(0.1 * math.sqrt(32) - 0.05))
+
+
+def test_distance_transform_large_grid_matches_scipy():
+    occupied = random_grid(7, (256, 256), 0.001)  # sparse: long distances, several default chunks
+    occupied[5, 250] = True
+    np.testing.assert_allclose(edt(occupied, 0.05), scipy_edt(occupied, 0.05), rtol=1e-6, atol=1e-6)
 
 
 def test_chunked_min_plus_matches_unchunked(monkeypatch):
@@ -195,7 +201,7 @@ def test_grid_distance_single_row_and_column_grids():
     row = occ.make_occupancy_grid(np.array([[0, 0, 1, 0]]), 1.0)
     np.testing.assert_allclose(grid_distances(row, jnp.array([[2.5, 0.5], [0.5, 7.0], [3.0, -3.0]])), [-0.5, 1.5, 0.0])
     col = occ.make_occupancy_grid(np.array([[1], [0], [0]]), 1.0)
-    np.testing.assert_allclose(grid_distances(col, jnp.array([[0.5, 0.5], [9.0, 2.0], [0.5, 1.5]])), [-0.5, 1.0, 0.0])
+    np.testing.assert_allclose(grid_distances(col, jnp.array([[0.5, 0.5], [9.0, 2.0], [0.5, 1.0]])), [-0.5, 1.0, 0.0])
 
 
 def test_grid_queries_vmap_over_grid_batches():

@@ -1,0 +1,140 @@
+"""Composable environment wrappers: auto-reset with a fresh scenario, and episode statistics.
+
+Wrappers keep the gymnax signature ``step(key, state, action, params) -> (obs, state, reward,
+terminated, truncated, info)`` so they stack in any order and vmap like the bare env.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+class Wrapper:
+    """Forwards everything it does not override to the wrapped env."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, key, params):
+        return self.env.reset(key, params)
+
+    def step(self, key, state, action, params):
+        return self.env.step(key, state, action, params)
+
+
+class AutoReset(Wrapper):
+    """On ``terminated | truncated`` draw a *fresh* scenario from the step key (not a replay).
+
+    ``info["final_observation"]`` keeps the observation the episode ended in (for bootstrapping
+    truncated episodes) and ``info["done"]`` flags the reset.
+    """
+
+    def step(self, key, state, action, params):
+        key_step, key_reset = jax.random.split(key)
+        obs, next_state, reward, terminated, truncated, info = self.env.step(key_step, state, action, params)
+        done = terminated | truncated
+        reset_obs, reset_state = self.env.reset(key_reset, params)
+        pick = lambda fresh, old: jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, old)  # noqa: E731
+        info = dict(info, final_observation=obs, done=done)
+        return pick(reset_obs, obs), pick(reset_state, next_state), reward, terminated, truncated, info
+
+
+@struct.dataclass
+class EpisodeStatsState:
+    env_state: object
+    episode_return: jnp.ndarray
+    discounted_return: jnp.ndarray
+    episode_length: jnp.ndarray
+    discount: jnp.ndarray
+
+
+class EpisodeStats(Wrapper):
+    """Accumulates the return, CrowdNav's discounted return and the length of the running episode.
+
+    On the step that ends an episode, ``info`` carries ``episode_return``, ``episode_discounted_return``
+    and ``episode_length`` of that episode (valid where ``terminated | truncated``). The discount per
+    step is ``gamma ** (time_step * v_pref)`` as in CrowdNav's explorer. Put it *inside* AutoReset.
+    """
+
+    def __init__(self, env, gamma: float = 0.9):
+        super().__init__(env)
+        self.gamma = gamma
+
+    def reset(self, key, params):
+        obs, state = self.env.reset(key, params)
+        zero = jnp.float32(0.0)
+        return obs, EpisodeStatsState(state, zero, zero, jnp.int32(0), jnp.float32(1.0))
+
+    def step(self, key, state, action, params):
+        obs, env_state, reward, terminated, truncated, info = self.env.step(key, state.env_state, action, params)
+        episode_return = state.episode_return + reward
+        discounted = state.discounted_return + state.discount * reward
+        length = state.episode_length + 1
+        done = terminated | truncated
+        step_discount = jnp.power(self.gamma, params.time_step * params.robot_v_pref)
+        info = dict(
+            info,
+            episode_return=episode_return,
+            episode_discounted_return=discounted,
+            episode_length=length,
+        )
+        next_state = EpisodeStatsState(
+            env_state=env_state,
+            episode_return=jnp.where(done, 0.0, episode_return),
+            discounted_return=jnp.where(done, 0.0, discounted),
+            episode_length=jnp.where(done, 0, length),
+            discount=jnp.where(done, 1.0, state.discount * step_discount),
+        )
+        return obs, next_state, reward, terminated, truncated, info
+
+
+class VmapAutoReset:
+    """A batch of auto-resetting envs that only resets the envs that finished.
+
+    Same results as ``vmap(AutoReset(env).step)`` (each finished env gets ``env.reset`` of its own
+    reset key), but instead of evaluating ``reset`` for every env on every step it gathers the
+    finished envs and resets them ``chunk`` at a time in a ``while_loop``: on a typical step only
+    a few percent of the batch finishes, so resets cost a few percent of a full-batch reset.
+    """
+
+    def __init__(self, env, chunk: int = 64):
+        self.env = env
+        self.chunk = int(chunk)
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, keys, params):
+        return jax.vmap(self.env.reset, in_axes=(0, None))(keys, params)
+
+    def step(self, keys, state, action, params):
+        batch = keys.shape[0]
+        split = jax.vmap(jax.random.split)(keys)
+        step_keys, reset_keys = split[:, 0], split[:, 1]
+        obs, next_state, reward, terminated, truncated, info = jax.vmap(self.env.step, in_axes=(0, 0, 0, None))(
+            step_keys, state, action, params
+        )
+        done = terminated | truncated
+        chunk = min(self.chunk, batch)
+        finished = jnp.nonzero(done, size=batch + chunk, fill_value=batch)[0]
+        num_chunks = (jnp.sum(done) + chunk - 1) // chunk
+
+        def body(carry):
+            c, obs, next_state = carry
+            ids = jax.lax.dynamic_slice(finished, (c * chunk,), (chunk,))
+            fresh_obs, fresh_state = jax.vmap(self.env.reset, in_axes=(0, None))(
+                reset_keys[jnp.minimum(ids, batch - 1)], params
+            )
+            put = lambda a, f: a.at[ids].set(f, mode="drop")  # noqa: E731 ids == batch are dropped
+            return c + 1, jax.tree.map(put, obs, fresh_obs), jax.tree.map(put, next_state, fresh_state)
+
+        _, new_obs, new_state = jax.lax.while_loop(
+            lambda carry: carry[0] < num_chunks, body, (jnp.int32(0), obs, next_state)
+        )
+        info = dict(info, final_observation=obs, done=done)
+        return new_obs, new_state, reward, terminated, truncated, info

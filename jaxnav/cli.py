@@ -1,0 +1,142 @@
+"""The ``jaxnav`` command line.
+
+Subcommands import their heavy modules lazily, so ``jaxnav --help`` is instant. The CLI is the one
+place in ``jaxnav/`` allowed to reach into ``envs``/``eval`` (it is glue, not core).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _write_json(path: str | None, payload: dict) -> None:
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(payload, indent=2))
+        print(f"wrote {path}")
+
+
+def _summary_table(title: str, summary: dict):
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key, value in summary.items():
+        table.add_row(key, f"{value:.4f}" if isinstance(value, float) else str(value))
+    return table
+
+
+def cmd_eval(args) -> int:
+    from rich.console import Console
+
+    import configs
+    from eval.crowdnav_eval import evaluate_policy
+
+    config = configs.load(args.config, args.overrides)
+    result = evaluate_policy(config, args.policy, episodes=args.episodes, seed=args.seed)
+    Console().print(
+        _summary_table(
+            f"{args.policy} robot, {result['summary']['episodes']} test episodes (seed {result['seed']})",
+            result["summary"],
+        )
+    )
+    _write_json(args.out, result)
+    return 0
+
+
+def cmd_bench_env(args) -> int:
+    from rich.console import Console
+    from rich.progress import Progress
+    from rich.table import Table
+
+    from eval.throughput import bench_env
+    from jaxnav.provenance import provenance
+
+    batch_sizes = args.batch_sizes
+    if any(b <= 0 for b in batch_sizes) or args.steps <= 0 or args.repeats <= 0:
+        raise ValueError("batch sizes, --steps and --repeats must be positive")
+    with Progress() as progress:
+        task = progress.add_task("env steps/s", total=len(batch_sizes))
+        rows = bench_env(
+            batch_sizes, num_steps=args.steps, repeats=args.repeats, num_humans=args.humans,
+            progress=lambda row: progress.advance(task),
+        )
+    table = Table(title=f"CrowdNav env throughput ({args.humans} ORCA humans, random actions, auto-reset)")
+    for column in ("batch", "steps/s", "compile s", "best run s", "episodes ended"):
+        table.add_column(column, justify="right")
+    for row in rows:
+        table.add_row(
+            str(row["batch"]), f"{row['steps_per_second']:,.0f}", f"{row['compile_s']:.1f}",
+            f"{row['run_s']:.3f}", str(row["episodes_finished"]),
+        )
+    Console().print(table)
+    best = max(rows, key=lambda r: r["steps_per_second"])
+    print(f"best: {best['steps_per_second']:,.0f} steps/s at batch {best['batch']}")
+    _write_json(args.out, {"benchmark": "env", "humans": args.humans, "rows": rows, "provenance": provenance()})
+    return 0
+
+
+def cmd_quickstart(args) -> int:
+    """The embedded default job: reproduce CrowdNav's ORCA row, then a short throughput check."""
+    out = Path(args.out)
+    print("1/2  ORCA robot on CrowdNav circle crossing (500 test episodes) ...")
+    cmd_eval(argparse.Namespace(config="crowdnav_circle_crossing", overrides=[], policy="orca", episodes=None,
+                                seed=None, out=str(out / "orca_robot.json")))
+    print("2/2  environment throughput ...")
+    cmd_bench_env(argparse.Namespace(batch_sizes=[1, 64, 1024], steps=50, repeats=2, humans=5,
+                                     out=str(out / "bench_env.json")))
+    print("Training, evaluation of learned policies and export arrive with the SARL and export issues;"
+          " see README.md.")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="jaxnav",
+        description="Train, evaluate and export the navigation policy of a construction-site companion rover "
+        "(JAX-vectorised CrowdNav-exact simulator, ORCA checked against RVO2).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    quick = sub.add_parser("quickstart", help="run the embedded default job (minutes on a laptop CPU)")
+    quick.add_argument("--out", default="runs/quickstart", help="folder for the JSON results")
+    quick.set_defaults(func=cmd_quickstart)
+
+    ev = sub.add_parser("eval", help="evaluate a scripted robot policy on CrowdNav test episodes")
+    ev.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. env.params.num_humans=3")
+    ev.add_argument("--config", default="crowdnav_circle_crossing", help="preset name or YAML path")
+    ev.add_argument("--policy", default="orca", choices=("orca", "linear", "random"))
+    ev.add_argument("--episodes", type=int, default=None, help="test episodes (default: the config's)")
+    ev.add_argument("--seed", type=int, default=None, help="test seed (default: the config's)")
+    ev.add_argument("--out", default=None, help="write the result (with provenance) as JSON here")
+    ev.set_defaults(func=cmd_eval)
+
+    bench = sub.add_parser("bench", help="throughput benchmarks")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    env = bench_sub.add_parser("env", help="environment steps/s against batch size")
+    env.add_argument("--batch-sizes", type=int, nargs="+",
+                     default=[1, 16, 256, 1024, 4096, 16384], help="batch sizes to time")
+    env.add_argument("--steps", type=int, default=100, help="steps per timed rollout")
+    env.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
+    env.add_argument("--humans", type=int, default=5, help="ORCA humans per env")
+    env.add_argument("--out", default=None, help="write rows and provenance as JSON here")
+    env.set_defaults(func=cmd_bench_env)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as error:
+        print(f"jaxnav: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
