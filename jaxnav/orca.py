@@ -21,6 +21,7 @@ use the edges as given (see ``tests/test_orca_rvo2.py`` for how this is measured
 
 from __future__ import annotations
 
+import os
 from typing import Sequence
 
 import jax
@@ -31,7 +32,15 @@ from flax import struct
 from jaxnav.types import AgentSet
 
 RVO_EPSILON = 1e-5
-_BIG = 1e30
+
+
+def _unroll_loops() -> bool:
+    """Unroll the LP loops on accelerators (fewer kernel launches); keep them rolled on CPU, where
+    unrolling measured ~3x slower. ``JAXNAV_ORCA_UNROLL=0|1`` forces the choice (read at trace time)."""
+    forced = os.environ.get("JAXNAV_ORCA_UNROLL")
+    if forced is not None:
+        return forced == "1"
+    return jax.default_backend() != "cpu"
 
 
 @struct.dataclass
@@ -386,7 +395,7 @@ def _linear_program2(points, dirs, valid, radius, opt_velocity, direction_opt: b
         fail_slot = jnp.where(violated & ~feasible, i, fail_slot)
         return result, fail_slot
 
-    return jax.lax.fori_loop(0, num_slots, body, (result, jnp.int32(num_slots)))
+    return jax.lax.fori_loop(0, num_slots, body, (result, jnp.int32(num_slots)), unroll=_unroll_loops())
 
 
 def _linear_program3(points, dirs, valid, num_obstacle_slots: int, begin_slot, radius, result):
@@ -415,7 +424,7 @@ def _linear_program3(points, dirs, valid, num_obstacle_slots: int, begin_slot, r
         distance = jnp.where(check, _det(dirs[i], points[i] - result), distance)
         return result, distance
 
-    result, _ = jax.lax.fori_loop(0, num_slots, body, (result, jnp.float32(0.0)))
+    result, _ = jax.lax.fori_loop(0, num_slots, body, (result, jnp.float32(0.0)), unroll=_unroll_loops())
     return result
 
 
@@ -435,7 +444,7 @@ def _accept_uncovered(points, dirs, produces, rel1, rel2, radius, inv_t):
         covered = jnp.any(accepted & (jnp.arange(num_edges) < k) & cut1 & cut2)
         return accepted.at[k].set(produces[k] & ~covered)
 
-    return jax.lax.fori_loop(0, num_edges, body, jnp.zeros_like(produces))
+    return jax.lax.fori_loop(0, num_edges, body, jnp.zeros_like(produces), unroll=_unroll_loops())
 
 
 def orca_lines(

@@ -1,0 +1,40 @@
+"""The command line: help, a small eval with overrides and JSON provenance, bench env, bad input."""
+
+import json
+
+import pytest
+
+from jaxnav.cli import build_parser, main
+
+
+def test_help_lists_subcommands(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--help"])
+    out = capsys.readouterr().out
+    for name in ("quickstart", "eval", "bench"):
+        assert name in out
+
+
+def test_eval_with_overrides_writes_provenance(tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--episodes", "8", "env.params.num_humans=2", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["summary"]["episodes"] == 8
+    assert result["config"]["env"]["params"]["num_humans"] == 2
+    assert {"commit", "device", "jax", "date"} <= set(result["provenance"])
+    assert result["phase"] == "test"
+
+
+def test_bench_env_runs(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "env", "--batch-sizes", "2", "--steps", "3", "--repeats", "1", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert rows[0]["batch"] == 2 and rows[0]["steps_per_second"] > 0
+
+
+def test_bad_input_gives_clear_errors(capsys):
+    assert main(["eval", "env.params.human_radius=-1", "--episodes", "2"]) == 2
+    assert "human_radius" in capsys.readouterr().err
+    assert main(["eval", "--config", "no_such_preset"]) == 2
+    assert "presets" in capsys.readouterr().err
+    assert main(["eval", "env.params.num_humans"]) == 2
