@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import kinematics, orca
+from jaxnav import geometry, kinematics, orca
 from jaxnav.types import AgentSet, ObservableAgents, RobotState
 
 SCENARIOS = ("circle_crossing", "square_crossing")
@@ -323,7 +323,8 @@ class CrowdNavEnv:
         robot_velocity = (robot_next.position - robot.position) / params.time_step
         relative_start = humans.position - robot.position
         relative_end = relative_start + (humans.velocity - robot_velocity) * params.time_step
-        gap = _origin_to_segment_distance(relative_start, relative_end) - humans.radius - robot.radius
+        # CrowdNav's point_to_segment_dist(start, end, origin), u clamped to [0, 1]
+        gap = geometry.point_segment_distance(jnp.zeros(2), relative_start, relative_end) - humans.radius - robot.radius
         gap = jnp.where(humans.mask, gap, jnp.inf)
         collision = jnp.any(gap < 0.0)
         dmin = jnp.min(gap, initial=jnp.inf)
@@ -383,12 +384,3 @@ def max_steps(params: CrowdNavParams) -> int:
     limit = float(np.asarray(params.time_limit))
     return int(np.ceil(np.float32(limit - 1.0) / np.float32(dt) - 1e-6)) + 1
 
-
-def _origin_to_segment_distance(start, end):
-    """CrowdNav's ``point_to_segment_dist(start, end, origin)`` with u clamped to [0, 1]."""
-    delta = end - start
-    length_sq = jnp.sum(delta**2, axis=-1)
-    u = jnp.where(length_sq > 0, -jnp.sum(start * delta, axis=-1) / jnp.where(length_sq > 0, length_sq, 1.0), 0.0)
-    u = jnp.clip(u, 0.0, 1.0)
-    closest = start + u[..., None] * delta
-    return jnp.linalg.norm(closest, axis=-1)
