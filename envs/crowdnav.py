@@ -306,12 +306,7 @@ class CrowdNavEnv:
 
     def robot_next(self, robot: RobotState, action, params: CrowdNavParams) -> RobotState:
         """Apply an action: ``(vx, vy)`` holonomic, ``(v, rotation)`` CrowdNav unicycle, ``(v, omega)`` arc."""
-        action = jnp.asarray(action, jnp.float32)
-        if self.kinematics_model == "holonomic":
-            return kinematics.holonomic_step(robot, action, params.time_step)
-        if self.kinematics_model == "rotate_then_move":
-            return kinematics.rotate_then_move_step(robot, action[0], action[1], params.time_step)
-        return kinematics.unicycle_step(robot, action, params.robot_limits, params.time_step)
+        return kinematics.apply_action(self.kinematics_model, robot, action, params.robot_limits, params.time_step)
 
     def outcome(self, state: CrowdNavState, robot_next: RobotState, params: CrowdNavParams):
         """CrowdNav's reward and termination for moving the robot to ``robot_next``.

@@ -213,3 +213,47 @@ def arc_poses(position, heading, v, omega, times) -> tuple[Array, Array]:
     position = jnp.asarray(position, jnp.float32)
     dxy, dheading = arc_displacement(heading, v, omega, times)
     return position + dxy, wrap_angle(heading + dheading)
+
+
+# --------------------------------------------------------------------------------------------
+# One entry point per robot model, shared by the environments and the planner
+# --------------------------------------------------------------------------------------------
+
+MODELS = ("holonomic", "rotate_then_move", "unicycle")
+
+
+def apply_action(model: str, robot: RobotState, action: Array, limits: UnicycleLimits, dt) -> RobotState:
+    """Advance ``robot`` by one step of ``action`` under the named (static) motion model.
+
+    ``holonomic``: ``action = (vx, vy)``; ``rotate_then_move``: CrowdNav ``(v, rotation)``;
+    ``unicycle``: ``(v, omega)`` clipped to the dynamic window, exact arc.
+    """
+    action = jnp.asarray(action, jnp.float32)
+    if model == "holonomic":
+        return holonomic_step(robot, action, dt)
+    if model == "rotate_then_move":
+        return rotate_then_move_step(robot, action[..., 0], action[..., 1], dt)
+    if model == "unicycle":
+        return unicycle_step(robot, action, limits, dt)
+    raise ValueError(f"unknown motion model {model!r}; choose one of {MODELS}")
+
+
+def action_positions(model: str, robot: RobotState, action: Array, limits: UnicycleLimits, dt, times: Array) -> Array:
+    """Positions ``(T, 2)`` reached after holding ``action`` for each of ``times`` (DWA's rollout).
+
+    ``dt`` is the control step: a unicycle command is clipped to the dynamic window of ``dt`` (as
+    :func:`unicycle_step` does) and that twist is held for every time.
+    """
+    action = jnp.asarray(action, jnp.float32)
+    times = jnp.asarray(times, jnp.float32)
+    if model == "holonomic":
+        return robot.position + times[:, None] * action
+    if model == "rotate_then_move":
+        heading = robot.heading + action[1]
+        direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+        return robot.position + (times * action[0])[:, None] * direction
+    if model == "unicycle":
+        v, omega = clip_to_window(robot.speed, robot.omega, action[0], action[1], limits, dt)
+        positions, _ = arc_poses(robot.position, robot.heading, v, omega, times)
+        return positions
+    raise ValueError(f"unknown motion model {model!r}; choose one of {MODELS}")

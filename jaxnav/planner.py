@@ -1,0 +1,427 @@
+"""The hierarchical planner: candidate actions, a DWA admissibility mask, and value-network lookahead.
+
+One implementation serves training, evaluation and (through ``export/``) the rover:
+
+1. **Candidates** (static count ``K``). CrowdNav's 81 holonomic actions (stop, then 16 headings x 5
+   exponentially spaced speeds); CrowdNav's 81 rotate-then-move actions; or, for a differential drive,
+   a ``(v, omega)`` lattice spanning the dynamic window. Candidate 0 is always the maximum-brake action
+   (stop for the CrowdNav sets, the window's point closest to standstill for the lattice), which is also
+   the fallback when nothing is admissible.
+2. **DWA admissibility** (Fox et al. 1997): inside the kinematic limits; no clutter contact while the
+   action is executed; stoppable before clutter along the held arc (``|v| <= sqrt(2 d_free a_brake)``);
+   no contact with workers propagated at constant velocity over ``worker_horizon`` seconds. A check that
+   is already violated at the current pose only rejects candidates that make it worse, so a robot that
+   starts too close can still back out.
+3. **Lookahead**: ``score(a) = R(s, a) + gamma^(dt * v_pref) * V(s'_a)``, where ``s'_a`` comes from the
+   ``privileged`` lookahead (the environment's true next human states and exact reward; CrowdNav's
+   ``query_env=true``) or the ``constant_velocity`` one (humans at ``p + v dt``, CrowdNav's
+   ``query_env=false`` reward), and the masked argmax takes the first maximum (CrowdNav's strict ``>``).
+
+A DWA-only policy with the classic heading / clearance / velocity critics (the paper's non-RL
+baseline) reuses the same candidates and mask.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxnav import geometry, kinematics
+from jaxnav.types import ObservableAgents, RobotState
+
+CANDIDATE_SETS = ("crowdnav", "lattice")
+LOOKAHEADS = ("privileged", "constant_velocity")
+
+
+@struct.dataclass
+class PlannerParams:
+    """Traced planner parameters (sweepable, vmappable)."""
+
+    gamma: jnp.ndarray = 0.9  # discount per second of travel at v_pref (CrowdNav: gamma^(dt * v_pref))
+    clutter_margin: jnp.ndarray = 0.0  # m kept free around the robot disc from clutter
+    worker_margin: jnp.ndarray = 0.0  # m kept free from workers propagated at constant velocity
+    worker_horizon: jnp.ndarray = 0.0  # s of constant-velocity worker propagation; 0 disables the check
+    brake_horizon: jnp.ndarray = 2.0  # s of the held arc searched for the free distance d_free
+    # DWA-only critics (weights of the per-set normalised heading, clearance and velocity scores)
+    heading_weight: jnp.ndarray = 1.0
+    clearance_weight: jnp.ndarray = 0.2
+    velocity_weight: jnp.ndarray = 0.2
+    clearance_cap: jnp.ndarray = 2.0  # m; clearance beyond this scores the same
+
+
+class Lookahead(NamedTuple):
+    """The predicted outcome of every candidate (leading axis ``K``)."""
+
+    reward: jnp.ndarray  # (K,)
+    robot: RobotState  # (K,) next robot states
+    humans: ObservableAgents  # (K, N) next observable human states
+
+
+class Decision(NamedTuple):
+    action: jnp.ndarray  # (2,) the chosen command
+    index: jnp.ndarray  # () its candidate index
+    scores: jnp.ndarray  # (K,) lookahead (or DWA critic) score of every candidate
+    admissible: jnp.ndarray  # (K,) DWA mask
+    fallback: jnp.ndarray  # () True when no candidate was admissible and the brake was taken
+    explored: jnp.ndarray  # () True when epsilon-greedy picked at random
+
+
+def crowdnav_speeds(v_pref, speed_samples: int = 5):
+    """CrowdNav's exponentially spaced speeds ``(e^((i+1)/n) - 1) / (e - 1) * v_pref``."""
+    i = jnp.arange(speed_samples, dtype=jnp.float32)
+    return (jnp.exp((i + 1) / speed_samples) - 1.0) / (jnp.e - 1.0) * v_pref
+
+
+def crowdnav_holonomic_actions(v_pref, speed_samples: int = 5, rotation_samples: int = 16):
+    """CrowdNav's holonomic action set ``(1 + rotations * speeds, 2)``: stop, then index ``1 + 5k + i``."""
+    speeds = crowdnav_speeds(v_pref, speed_samples)
+    rotations = jnp.arange(rotation_samples, dtype=jnp.float32) * (2 * np.pi / rotation_samples)
+    vx = (jnp.cos(rotations)[:, None] * speeds[None, :]).reshape(-1)
+    vy = (jnp.sin(rotations)[:, None] * speeds[None, :]).reshape(-1)
+    return jnp.concatenate([jnp.zeros((1, 2)), jnp.stack([vx, vy], axis=-1)])
+
+
+def crowdnav_rotation_actions(v_pref, speed_samples: int = 5, rotation_samples: int = 16):
+    """CrowdNav's unicycle set: ``ActionRot(0, 0)`` then ``(v, r)`` for r in [-pi/4, pi/4] (endpoints included)."""
+    speeds = crowdnav_speeds(v_pref, speed_samples)
+    rotations = jnp.linspace(-np.pi / 4, np.pi / 4, rotation_samples)
+    v = jnp.broadcast_to(speeds[None, :], (rotation_samples, speed_samples)).reshape(-1)
+    r = jnp.broadcast_to(rotations[:, None], (rotation_samples, speed_samples)).reshape(-1)
+    return jnp.concatenate([jnp.zeros((1, 2)), jnp.stack([v, r], axis=-1)])
+
+
+def window_lattice(robot: RobotState, limits: kinematics.UnicycleLimits, dt, num_speeds: int, num_omegas: int):
+    """A ``(v, omega)`` lattice over the dynamic window, preceded by the maximum-brake command.
+
+    Returns ``(1 + num_speeds * num_omegas, 2)``; row 0 is the window's point closest to standstill
+    (full deceleration and turn-rate reduction), rows ``1 + j * num_omegas + k`` the grid.
+    """
+    v_lo, v_hi, w_lo, w_hi = kinematics.dynamic_window(robot.speed, robot.omega, limits, dt)
+    brake = jnp.stack([jnp.clip(0.0, v_lo, v_hi), jnp.clip(0.0, w_lo, w_hi)])
+    speeds = jnp.linspace(v_lo, v_hi, num_speeds)
+    omegas = jnp.linspace(w_lo, w_hi, num_omegas)
+    grid = jnp.stack(
+        [jnp.repeat(speeds, num_omegas), jnp.tile(omegas, num_speeds)], axis=-1
+    )
+    return jnp.concatenate([brake[None], grid])
+
+
+def masked_argmax(scores, mask):
+    """Index of the first maximum of ``scores`` among ``mask`` (0, the brake, if the mask is empty)."""
+    masked = jnp.where(mask, scores, -jnp.inf)
+    return jnp.where(jnp.any(mask), jnp.argmax(masked), 0).astype(jnp.int32)
+
+
+def discount(params: PlannerParams, env_params) -> jnp.ndarray:
+    """CrowdNav's per-step discount ``gamma^(dt * v_pref)``."""
+    return jnp.power(params.gamma, env_params.time_step * env_params.robot_v_pref)
+
+
+class Planner:
+    """Static planner structure: motion model, candidate set, lookahead mode, value network, sampling.
+
+    Args:
+      kinematics: the robot's motion model (``holonomic``, ``rotate_then_move``, ``unicycle``).
+      candidates: ``crowdnav`` (the 81-action sets; holonomic or rotate-then-move) or ``lattice``
+        (``(v, omega)`` grid over the dynamic window; unicycle only).
+      lookahead: ``privileged`` or ``constant_velocity``.
+      network: a value network (a Flax module from :mod:`jaxnav.value_networks`) or ``None`` for DWA only.
+    """
+
+    def __init__(
+        self,
+        kinematics: str = "holonomic",
+        candidates: str = "crowdnav",
+        lookahead: str = "privileged",
+        network: Any = None,
+        speed_samples: int = 5,
+        rotation_samples: int = 16,
+        lattice_speeds: int = 5,
+        lattice_omegas: int = 11,
+        step_samples: int = 4,
+        horizon_samples: int = 16,
+    ):
+        if kinematics not in kinematics_models():
+            raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {kinematics_models()}")
+        if candidates not in CANDIDATE_SETS:
+            raise ValueError(f"unknown candidate set {candidates!r}; choose one of {CANDIDATE_SETS}")
+        if lookahead not in LOOKAHEADS:
+            raise ValueError(f"unknown lookahead {lookahead!r}; choose one of {LOOKAHEADS}")
+        if candidates == "lattice" and kinematics != "unicycle":
+            raise ValueError("the (v, omega) lattice needs kinematics='unicycle'")
+        if candidates == "crowdnav" and kinematics == "unicycle":
+            raise ValueError("CrowdNav's action sets are holonomic or rotate_then_move; use candidates='lattice'")
+        for name, value in (("speed_samples", speed_samples), ("rotation_samples", rotation_samples),
+                            ("lattice_speeds", lattice_speeds), ("lattice_omegas", lattice_omegas),
+                            ("step_samples", step_samples), ("horizon_samples", horizon_samples)):
+            if int(value) < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        self.kinematics = kinematics
+        self.candidate_set = candidates
+        self.lookahead_mode = lookahead
+        self.network = network
+        self.speed_samples = int(speed_samples)
+        self.rotation_samples = int(rotation_samples)
+        self.lattice_speeds = int(lattice_speeds)
+        self.lattice_omegas = int(lattice_omegas)
+        self.step_samples = int(step_samples)
+        self.horizon_samples = int(horizon_samples)
+
+    @property
+    def num_candidates(self) -> int:
+        if self.candidate_set == "crowdnav":
+            return 1 + self.speed_samples * self.rotation_samples
+        return 1 + self.lattice_speeds * self.lattice_omegas
+
+    @property
+    def feature_kinematics(self) -> str:
+        return "holonomic" if self.kinematics == "holonomic" else "unicycle"
+
+    # ------------------------------------------------------------------ candidates and DWA
+
+    def candidates(self, robot: RobotState, env_params) -> jnp.ndarray:
+        """The ``(K, 2)`` candidate commands for this state; row 0 is the maximum brake."""
+        if self.candidate_set == "lattice":
+            return window_lattice(
+                robot, env_params.robot_limits, env_params.time_step, self.lattice_speeds, self.lattice_omegas
+            )
+        if self.kinematics == "holonomic":
+            return crowdnav_holonomic_actions(robot.v_pref, self.speed_samples, self.rotation_samples)
+        return crowdnav_rotation_actions(robot.v_pref, self.speed_samples, self.rotation_samples)
+
+    def _speeds(self, candidates, robot: RobotState, env_params):
+        """Linear speed of each candidate as executed (after window clipping for the unicycle)."""
+        if self.kinematics == "holonomic":
+            return jnp.linalg.norm(candidates, axis=-1)
+        if self.kinematics == "rotate_then_move":
+            return jnp.abs(candidates[:, 0])
+        v, _ = kinematics.clip_to_window(
+            robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], env_params.robot_limits, env_params.time_step
+        )
+        return jnp.abs(v)
+
+    def _positions(self, robot, candidates, env_params, times):
+        """Robot positions ``(K, T, 2)`` when holding each candidate for each of ``times``."""
+        return jax.vmap(
+            lambda a: kinematics.action_positions(
+                self.kinematics, robot, a, env_params.robot_limits, env_params.time_step, times
+            )
+        )(candidates)
+
+    def kinematically_feasible(self, robot: RobotState, candidates, env_params) -> jnp.ndarray:
+        """Velocity limits: ``|v| <= v_pref`` (CrowdNav sets) or inside the dynamic window (lattice)."""
+        tol = 1e-5
+        if self.kinematics == "unicycle":
+            v_lo, v_hi, w_lo, w_hi = kinematics.dynamic_window(
+                robot.speed, robot.omega, env_params.robot_limits, env_params.time_step
+            )
+            v, w = candidates[:, 0], candidates[:, 1]
+            return (v >= v_lo - tol) & (v <= v_hi + tol) & (w >= w_lo - tol) & (w <= w_hi + tol)
+        return self._speeds(candidates, robot, env_params) <= robot.v_pref + tol
+
+    def admissible(
+        self,
+        params: PlannerParams,
+        env_params,
+        robot: RobotState,
+        humans: ObservableAgents,
+        clutter: geometry.Clutter,
+        candidates,
+    ) -> jnp.ndarray:
+        """DWA mask ``(K,)``: kinematic limits, clutter contact, braking distance, constant-velocity workers."""
+        dt = env_params.time_step
+        fraction = lambda n: jnp.arange(1, n + 1, dtype=jnp.float32) / n  # noqa: E731
+        clearance = jax.vmap(jax.vmap(lambda p: geometry.disc_clearance(clutter, p, robot.radius)))
+        clearance_now = geometry.disc_clearance(clutter, robot.position, robot.radius)
+
+        # 1. no clutter contact while executing the step
+        step_clear = clearance(self._positions(robot, candidates, env_params, dt * fraction(self.step_samples)))
+        step_floor = jnp.minimum(params.clutter_margin, clearance_now)
+        contact_free = jnp.all(step_clear >= step_floor, axis=-1)
+
+        # 2. braking distance along the held arc
+        horizon_times = params.brake_horizon * fraction(self.horizon_samples)
+        arc_clear = clearance(self._positions(robot, candidates, env_params, horizon_times))
+        blocked = arc_clear < params.clutter_margin
+        first_block = jnp.min(jnp.where(blocked, horizon_times[None, :], jnp.inf), axis=-1)
+        speed = self._speeds(candidates, robot, env_params)
+        free_distance = speed * first_block
+        stoppable = speed <= jnp.sqrt(2.0 * jnp.maximum(free_distance, 0.0) * env_params.robot_limits.max_brake) + 1e-6
+        # a candidate that already starts blocked is judged by the contact test alone
+        stoppable = stoppable | (clearance_now < params.clutter_margin)
+
+        # 3. workers at constant velocity over the worker horizon
+        worker_times = params.worker_horizon * fraction(self.horizon_samples)
+        robot_future = self._positions(robot, candidates, env_params, worker_times)  # (K, T, 2)
+        worker_future = humans.position[None, :, :] + worker_times[:, None, None] * humans.velocity[None, :, :]
+        gaps = (
+            jnp.linalg.norm(robot_future[:, :, None, :] - worker_future[None, :, :, :], axis=-1)
+            - robot.radius
+            - humans.radius[None, None, :]
+        )  # (K, T, N)
+        gap_now = jnp.linalg.norm(robot.position - humans.position, axis=-1) - robot.radius - humans.radius
+        worker_floor = jnp.minimum(params.worker_margin, gap_now)
+        worker_ok = jnp.all((gaps >= worker_floor[None, None, :]) | ~humans.mask[None, None, :], axis=(1, 2))
+
+        return self.kinematically_feasible(robot, candidates, env_params) & contact_free & stoppable & worker_ok
+
+    # ------------------------------------------------------------------ lookahead
+
+    def privileged_lookahead(self, env, state, candidates, env_params) -> Lookahead:
+        """The environment's own one-step lookahead for every candidate (CrowdNav ``query_env=true``)."""
+        reward, _, robot_next, humans_next = jax.vmap(lambda a: env.lookahead(state, a, env_params))(candidates)
+        return Lookahead(reward=reward, robot=robot_next, humans=humans_next)
+
+    def constant_velocity_lookahead(self, robot, humans: ObservableAgents, candidates, env_params) -> Lookahead:
+        """Humans at ``p + v dt``; CrowdNav's ``compute_reward`` at the next positions (centre distances)."""
+        dt = env_params.time_step
+        robot_next = jax.vmap(
+            lambda a: kinematics.apply_action(self.kinematics, robot, a, env_params.robot_limits, dt)
+        )(candidates)
+        humans_next = humans.replace(position=humans.position + humans.velocity * dt)
+        gap = (
+            jnp.linalg.norm(robot_next.position[:, None, :] - humans_next.position[None], axis=-1)
+            - robot.radius
+            - humans_next.radius[None]
+        )
+        gap = jnp.where(humans.mask[None], gap, jnp.inf)
+        dmin = jnp.min(gap, axis=-1, initial=jnp.inf)
+        collision = dmin < 0
+        reaching_goal = jnp.linalg.norm(robot_next.position - robot.goal, axis=-1) < robot.radius
+        discomfort = (dmin - env_params.discomfort_dist) * env_params.discomfort_penalty_factor * dt
+        reward = jnp.where(
+            collision,
+            env_params.collision_penalty,
+            jnp.where(reaching_goal, env_params.success_reward, jnp.where(dmin < env_params.discomfort_dist, discomfort, 0.0)),
+        )
+        k = candidates.shape[0]
+        humans_k = jax.tree.map(lambda a: jnp.broadcast_to(a, (k,) + a.shape), humans_next)
+        return Lookahead(reward=reward.astype(jnp.float32), robot=robot_next, humans=humans_k)
+
+    def values(self, net_params, robot: RobotState, humans: ObservableAgents):
+        """``V`` of a single state (unbatched robot, ``(N,)`` humans)."""
+        from jaxnav import value_networks
+
+        state, mask = value_networks.network_input(self.network, robot, humans, self.feature_kinematics)
+        return self.network.apply(net_params, state, mask)
+
+    def scores(self, net_params, params: PlannerParams, env_params, look: Lookahead):
+        """``R(s, a) + gamma^(dt v_pref) V(s'_a)`` for every candidate."""
+        next_values = jax.vmap(lambda r, h: self.values(net_params, r, h))(look.robot, look.humans)
+        return look.reward + discount(params, env_params) * next_values
+
+    # ------------------------------------------------------------------ decisions
+
+    def decide(
+        self,
+        net_params,
+        params: PlannerParams,
+        env_params,
+        robot: RobotState,
+        humans: ObservableAgents,
+        clutter: geometry.Clutter,
+        look_fn,
+        key=None,
+        epsilon=0.0,
+    ) -> Decision:
+        """Choose a command: masked argmax of the lookahead scores, epsilon-greedy if ``key`` is given.
+
+        ``look_fn(candidates) -> Lookahead`` supplies the lookahead (privileged or constant velocity).
+        Within its radius of the goal the robot brakes (CrowdNav returns a zero action there).
+        """
+        candidates = self.candidates(robot, env_params)
+        mask = self.admissible(params, env_params, robot, humans, clutter, candidates)
+        scores = self.scores(net_params, params, env_params, look_fn(candidates))
+        index = masked_argmax(scores, mask)
+        explored = jnp.bool_(False)
+        if key is not None:
+            key_explore, key_pick = jax.random.split(key)
+            explored = jax.random.uniform(key_explore) < epsilon
+            # uniform over admissible candidates (CrowdNav: over all 81, identical without clutter/DWA)
+            logits = jnp.where(mask, 0.0, -jnp.inf)
+            random_index = jnp.where(jnp.any(mask), jax.random.categorical(key_pick, logits), 0)
+            index = jnp.where(explored, random_index, index).astype(jnp.int32)
+        at_goal = jnp.linalg.norm(robot.position - robot.goal) < robot.radius
+        index = jnp.where(at_goal, 0, index)
+        return Decision(
+            action=candidates[index],
+            index=index,
+            scores=scores,
+            admissible=mask,
+            fallback=~jnp.any(mask),
+            explored=explored & ~at_goal,
+        )
+
+    def act(self, net_params, params: PlannerParams, env, state, env_params, clutter=None, key=None, epsilon=0.0):
+        """:meth:`decide` on an environment state with this planner's lookahead mode."""
+        obs = env.observe(state)
+        clutter = geometry.empty_clutter() if clutter is None else clutter
+        if self.lookahead_mode == "privileged":
+            look_fn = lambda c: self.privileged_lookahead(env, state, c, env_params)  # noqa: E731
+        else:
+            look_fn = lambda c: self.constant_velocity_lookahead(obs.robot, obs.humans, c, env_params)  # noqa: E731
+        return self.decide(net_params, params, env_params, obs.robot, obs.humans, clutter, look_fn, key, epsilon)
+
+    # ------------------------------------------------------------------ DWA-only baseline
+
+    def dwa_decide(
+        self, params: PlannerParams, env_params, robot: RobotState, humans: ObservableAgents, clutter
+    ) -> Decision:
+        """Classic DWA: maximise normalised heading + clearance + velocity critics over admissible candidates."""
+        candidates = self.candidates(robot, env_params)
+        mask = self.admissible(params, env_params, robot, humans, clutter, candidates)
+        dt = env_params.time_step
+        times = jnp.maximum(params.brake_horizon, dt) * jnp.arange(1, self.horizon_samples + 1) / self.horizon_samples
+        positions = self._positions(robot, candidates, env_params, times)  # (K, T, 2)
+        end = positions[:, -1]
+        motion = end - robot.position
+        moving = jnp.linalg.norm(motion, axis=-1) > 1e-6
+        end_heading = jnp.where(moving, jnp.arctan2(motion[:, 1], motion[:, 0]), robot.heading)
+        to_goal = robot.goal - end
+        goal_angle = jnp.arctan2(to_goal[:, 1], to_goal[:, 0])
+        heading = 1.0 - jnp.abs(kinematics.wrap_angle(goal_angle - end_heading)) / jnp.pi
+
+        clutter_gap = jax.vmap(jax.vmap(lambda p: geometry.disc_clearance(clutter, p, robot.radius)))(positions)
+        worker_future = humans.position[None] + times[:, None, None] * humans.velocity[None]
+        worker_gap = (
+            jnp.linalg.norm(positions[:, :, None, :] - worker_future[None], axis=-1) - robot.radius - humans.radius
+        )
+        worker_gap = jnp.where(humans.mask, worker_gap, jnp.inf)
+        gap = jnp.minimum(jnp.min(clutter_gap, axis=-1), jnp.min(worker_gap, axis=(1, 2)))
+        clearance = jnp.clip(gap, 0.0, params.clearance_cap)
+        velocity = self._speeds(candidates, robot, env_params)
+
+        def normalise(x):
+            lo = jnp.min(jnp.where(mask, x, jnp.inf))
+            hi = jnp.max(jnp.where(mask, x, -jnp.inf))
+            span = hi - lo
+            return jnp.where(span > 1e-9, (x - lo) / jnp.where(span > 1e-9, span, 1.0), 0.0)
+
+        scores = (
+            params.heading_weight * normalise(heading)
+            + params.clearance_weight * normalise(clearance)
+            + params.velocity_weight * normalise(velocity)
+        )
+        # a goal reachable within this step wins outright
+        next_position = self._positions(robot, candidates, env_params, jnp.reshape(dt, (1,)))[:, 0]
+        reaches = jnp.linalg.norm(next_position - robot.goal, axis=-1) < robot.radius
+        scores = scores + jnp.where(reaches, 10.0, 0.0)
+        index = masked_argmax(scores, mask)
+        at_goal = jnp.linalg.norm(robot.position - robot.goal) < robot.radius
+        index = jnp.where(at_goal, 0, index)
+        return Decision(
+            action=candidates[index],
+            index=index,
+            scores=scores,
+            admissible=mask,
+            fallback=~jnp.any(mask),
+            explored=jnp.bool_(False),
+        )
+
+
+def kinematics_models() -> tuple[str, ...]:
+    return kinematics.MODELS

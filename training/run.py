@@ -1,0 +1,155 @@
+"""The training driver: IL then RL with validation, metrics log, checkpoints, curves and a final test.
+
+A run directory holds ``config.yaml`` (the merged config), ``metrics.jsonl`` (one JSON object per IL
+summary, RL iteration and validation), ``checkpoints/`` (orbax; the whole :class:`TrainState`,
+replay memory included, so a resumed run continues bit-for-bit), ``curves.png`` and ``results.json``
+(test metrics with config, seed, commit and device).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from jaxnav.provenance import provenance
+from training import checkpoint
+from training.trainer import Trainer
+
+
+class MetricsLog:
+    """Append-only JSONL metrics; on resume, entries past the restored point are dropped."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def truncate_after(self, episodes: int) -> None:
+        if not self.path.exists():
+            return
+        kept = []
+        for line in self.path.read_text().splitlines():
+            if not line.strip():
+                continue
+            entry = json.loads(line)
+            if entry.get("phase") == "il" or entry.get("episodes", 0) <= episodes and entry.get("phase") != "test":
+                kept.append(line)
+        self.path.write_text("".join(line + "\n" for line in kept))
+
+    def write(self, entry: dict) -> None:
+        with self.path.open("a") as handle:
+            handle.write(json.dumps(entry) + "\n")
+
+    def read(self) -> list[dict]:
+        if not self.path.exists():
+            return []
+        return [json.loads(line) for line in self.path.read_text().splitlines() if line.strip()]
+
+
+def _progress(enabled: bool):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        disable=not enabled,
+    )
+
+
+def train(config: DictConfig | dict, out_dir: str | Path, resume: bool = False, progress: bool = True,
+          stop_after_iterations: int | None = None) -> dict:
+    """Train (or resume) into ``out_dir``; returns the results dict (also written to ``results.json``).
+
+    ``stop_after_iterations`` stops early after that many RL iterations of this call, having
+    checkpointed, to simulate an interrupted run (used by the tests).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    config_path = out / "config.yaml"
+    if resume:
+        if not config_path.exists():
+            raise ValueError(f"cannot resume: {config_path} does not exist")
+        saved = OmegaConf.load(config_path)
+        trainer = Trainer(saved)
+    else:
+        trainer = Trainer(config)
+        if checkpoint.latest_step(out) is not None:
+            raise ValueError(f"{out} already holds checkpoints; pass resume=True (--resume) or choose a new directory")
+        OmegaConf.save(trainer.config, config_path)
+    cfg = trainer.config
+    log = MetricsLog(out / "metrics.jsonl")
+    started = time.perf_counter()
+    rl_iterations = math.ceil(cfg.rl.episodes / cfg.rl.parallel_envs) if cfg.rl.episodes else 0
+    val_every = max(1, cfg.eval.val_interval // cfg.rl.parallel_envs)
+
+    with _progress(progress) as bar:
+        ts = None
+        if resume and checkpoint.latest_step(out) is not None:
+            template = trainer.init_train_state(trainer.init_net_params(jax.random.key(0)), trainer.empty_memory())
+            ts, meta = checkpoint.restore(out, template)
+            log.truncate_after(int(ts.episodes))
+            elapsed_before = float(meta.get("wall_seconds", 0.0))
+        else:
+            log.path.unlink(missing_ok=True)
+            elapsed_before = 0.0
+            net_params, memory, il_stats = trainer.imitation(progress=bar)
+            il_entry = {"phase": "il", **il_stats, "wall_seconds": time.perf_counter() - started}
+            if cfg.imitation.episodes and cfg.eval.val_episodes:
+                il_entry.update({f"val_{k}": v for k, v in trainer.evaluate(net_params, "val", cfg.eval.val_episodes).items()})
+            log.write(il_entry)
+            ts = trainer.init_train_state(net_params, memory)
+            checkpoint.save(out, 0, ts, {"wall_seconds": time.perf_counter() - started})
+
+        done_iterations = int(ts.iteration)
+        task = bar.add_task("deep V-learning", total=rl_iterations, completed=done_iterations)
+        this_call = 0
+        while int(ts.iteration) < rl_iterations:
+            ts, metrics = trainer._rl_iteration(ts)
+            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            iteration = int(ts.iteration)
+            wall = elapsed_before + time.perf_counter() - started
+            entry = {"phase": "rl", "iteration": iteration, "episodes": int(ts.episodes), **metrics, "wall_seconds": wall}
+            if iteration % val_every == 0 or iteration == rl_iterations:
+                val = trainer.evaluate(ts.net_params, "val", cfg.eval.val_episodes) if cfg.eval.val_episodes else {}
+                entry.update({f"val_{k}": v for k, v in val.items()})
+            log.write(entry)
+            bar.update(
+                task,
+                completed=iteration,
+                description=f"deep V-learning (success {metrics['train_success']:.2f}, eps {metrics['epsilon']:.2f})",
+            )
+            this_call += 1
+            if iteration % cfg.checkpoint_interval == 0 or iteration == rl_iterations:
+                checkpoint.save(out, iteration, ts, {"wall_seconds": wall})
+            if stop_after_iterations is not None and this_call >= stop_after_iterations:
+                checkpoint.save(out, iteration, ts, {"wall_seconds": wall})
+                return {"stopped_at_iteration": iteration}
+
+        train_seconds = elapsed_before + time.perf_counter() - started
+        test = trainer.evaluate(ts.net_params, "test", cfg.eval.test_episodes) if cfg.eval.test_episodes else {}
+
+    results = {
+        "config_name": cfg.name,
+        "seed": cfg.seed,
+        "train_seconds": train_seconds,
+        "rl_episodes": int(ts.episodes),
+        "test": test,
+        "config": OmegaConf.to_container(cfg, resolve=True),
+        "provenance": provenance(),
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    log.write({"phase": "test", "episodes": int(ts.episodes), **test})
+    try:
+        from training.plots import plot_curves
+
+        plot_curves(log.read(), out / "curves.png", title=f"{cfg.name} (seed {cfg.seed})")
+    except Exception as error:  # a plotting failure must not lose a finished run
+        results["plot_error"] = repr(error)
+    return results

@@ -1,0 +1,308 @@
+"""Imitation learning from ORCA, then deep V-learning, for the lookahead value network (CrowdNav's SARL recipe).
+
+The recipe is CrowdNav's ``train.py`` (see ``../shared/reference/crowdnav.md`` section 4), with episodes
+played ``parallel_envs`` at a time instead of one by one:
+
+* **IL**: ORCA demonstrations (safety space 0.15) on train seeds; every transition of an episode that
+  ends in success or collision is stored with its discounted return; ``epochs`` shuffled passes of
+  minibatch regression.
+* **RL**: each iteration plays ``parallel_envs`` epsilon-greedy episodes (epsilon decays linearly per
+  episode index), stores their transitions with TD targets ``r + gamma_bar V_target(s')`` frozen at
+  insertion (``r`` on the last step), then takes ``updates_per_iteration`` minibatch steps. The target
+  network is refreshed every ``target_update_interval`` episodes. Timeout episodes are never stored.
+
+A whole RL iteration (collection, targets, insertion, updates) is one jitted function of the
+:class:`TrainState`, and its randomness is ``fold_in(seed, iteration)``: a run is a function of its
+config and seed, and resuming from a checkpoint gives the same parameters as never stopping.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from omegaconf import DictConfig, OmegaConf
+
+from envs.crowdnav import CrowdNavEnv, max_steps
+from envs.policies import orca_robot_action
+from eval.episodes import crowdnav_summary
+from jaxnav import geometry, value_networks
+from jaxnav.planner import Planner, PlannerParams, discount
+from jaxnav.provenance import provenance
+from jaxnav.seeding import episode_keys, phase_stream
+from training import replay, rollout
+from training.config import structured
+
+
+@struct.dataclass
+class TrainState:
+    net_params: Any
+    target_params: Any
+    opt_state: Any
+    memory: replay.ReplayMemory
+    episodes: jnp.ndarray  # () int32, RL episodes played
+    iteration: jnp.ndarray  # () int32, RL iterations done
+
+
+def make_optimizer(name: str, learning_rate: float, momentum: float):
+    if name == "sgd":
+        return optax.sgd(learning_rate, momentum=momentum if momentum > 0 else None)
+    if name == "adam":
+        return optax.adam(learning_rate)
+    raise ValueError(f"unknown optimizer {name!r}")
+
+
+def make_planner_params(values: dict) -> PlannerParams:
+    names = set(PlannerParams.__dataclass_fields__)
+    unknown = set(values) - names
+    if unknown:
+        raise ValueError(f"unknown planner parameter(s) {sorted(unknown)}; known: {sorted(names)}")
+    return PlannerParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+
+def build_planner(config: DictConfig, env: CrowdNavEnv):
+    options = OmegaConf.to_container(config.planner.network_options, resolve=True)
+    if "dtype" in options:
+        options["dtype"] = jnp.dtype(options["dtype"])
+    network = value_networks.make_value_network(config.planner.network, **options)
+    kin = env.kinematics_model
+    planner = Planner(
+        kinematics=kin,
+        candidates=config.planner.candidates,
+        lookahead=config.planner.lookahead,
+        network=network,
+        lattice_speeds=config.planner.lattice_speeds,
+        lattice_omegas=config.planner.lattice_omegas,
+    )
+    params = make_planner_params(OmegaConf.to_container(config.planner.params, resolve=True))
+    return planner, params
+
+
+class Trainer:
+    """Everything static about one training setup, and its jitted programs."""
+
+    def __init__(self, config: DictConfig | dict):
+        self.config = structured(config)
+        cfg = self.config
+        self.env = CrowdNavEnv(
+            max_humans=cfg.env.max_humans, scenario=cfg.env.scenario, kinematics_model=cfg.env.kinematics
+        )
+        self.env_params = self.env.make_params(**OmegaConf.to_container(cfg.env.params, resolve=True))
+        self.planner, self.plan_params = build_planner(cfg, self.env)
+        self.network = self.planner.network
+        self.gamma_bar = discount(self.plan_params, self.env_params)
+        self.num_steps = max_steps(self.env_params)
+        self.clutter = geometry.empty_clutter()
+        self.rl_optimizer = make_optimizer(cfg.rl.optimizer, cfg.rl.learning_rate, cfg.rl.momentum)
+        self.il_optimizer = make_optimizer(cfg.imitation.optimizer, cfg.imitation.learning_rate, cfg.imitation.momentum)
+        self.target_every = max(1, cfg.rl.target_update_interval // cfg.rl.parallel_envs)
+        self._collect_greedy = jax.jit(self._greedy_trajectories)
+        self._collect_demos = jax.jit(self._demo_trajectories)
+        self._insert = jax.jit(self._insert_returns)
+        self._rl_iteration = jax.jit(self.rl_iteration)
+
+    # ------------------------------------------------------------------ pieces
+
+    def featurize(self, state):
+        return value_networks.network_input(
+            self.network, state.robot, state.humans.observable(), self.planner.feature_kinematics
+        )
+
+    def init_net_params(self, key):
+        return value_networks.init_params(self.network, key, self.env.max_humans)
+
+    def decide(self, net_params, state, key=None, epsilon=0.0):
+        return self.planner.act(
+            net_params, self.plan_params, self.env, state, self.env_params, self.clutter, key=key, epsilon=epsilon
+        )
+
+    def loss(self, net_params, state, mask, value):
+        predicted = self.network.apply(net_params, state, mask)
+        return jnp.mean((predicted - value) ** 2)
+
+    def _greedy_trajectories(self, net_params, keys):
+        def policy(key, state, _):
+            return self.decide(net_params, state).action, jnp.bool_(False)
+
+        return rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps)
+
+    def _demo_trajectories(self, keys):
+        safety = self.config.imitation.safety_space
+
+        def policy(key, state, _):
+            return orca_robot_action(self.env.observe(state), self.env_params, safety_space=safety), jnp.bool_(False)
+
+        return rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps)
+
+    def _insert_returns(self, memory, trajectory, valid_episodes):
+        returns = rollout.discounted_returns(trajectory.reward, trajectory.active, self.gamma_bar)
+        valid = trajectory.active & rollout.stored_episodes(trajectory)[None] & valid_episodes[None]
+        return self._insert_flat(memory, trajectory, returns, valid)
+
+    @staticmethod
+    def _insert_flat(memory, trajectory, values, valid):
+        flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
+        return replay.insert(memory, flat(trajectory.state), flat(trajectory.mask), flat(values), flat(valid))
+
+    def epsilon(self, episode):
+        rl = self.config.rl
+        slope = (rl.epsilon_end - rl.epsilon_start) / rl.epsilon_decay
+        return jnp.where(episode < rl.epsilon_decay, rl.epsilon_start + slope * episode, rl.epsilon_end)
+
+    def empty_memory(self):
+        probe = jax.eval_shape(self.featurize, self.env.reset(jax.random.key(0), self.env_params)[1])
+        num_humans, num_features = probe[0].shape
+        return replay.init_memory(self.config.rl.capacity, num_humans, num_features)
+
+    # ------------------------------------------------------------------ imitation learning
+
+    def imitation(self, progress=None):
+        """Collect ORCA demonstrations and fit the value network to their returns. Returns (params, memory, stats)."""
+        cfg = self.config.imitation
+        seed = self.config.seed
+        memory = self.empty_memory()
+        outcomes = []
+        chunk = cfg.parallel_envs
+        for start in range(0, cfg.episodes, chunk):
+            count = min(chunk, cfg.episodes - start)
+            keys = episode_keys(seed, "train", chunk, start=start)  # fixed shape; extra episodes ignored
+            valid = jnp.arange(chunk) < count
+            trajectory = self._collect_demos(keys)
+            memory = self._insert(memory, trajectory, valid)
+            outcomes.append(np.asarray(rollout.episode_end(trajectory)[1])[:count])
+        outcomes = np.concatenate(outcomes) if outcomes else np.zeros(0, int)
+        net_params = self.init_net_params(jax.random.fold_in(jax.random.key(seed), 7))
+        size = int(memory.size)
+        stats = {
+            "demonstrations": int(cfg.episodes),
+            "demo_success": float(np.mean(outcomes == 3)) if len(outcomes) else 0.0,
+            "demo_collision": float(np.mean(outcomes == 2)) if len(outcomes) else 0.0,
+            "stored_transitions": size,
+        }
+        num_batches = size // cfg.batch_size
+        if num_batches == 0 or cfg.epochs == 0:
+            stats["il_loss"] = float("nan")
+            return net_params, memory, stats
+        epoch = jax.jit(lambda p, o, k: self._fit_epoch(p, o, memory, k, num_batches))
+        opt_state = self.il_optimizer.init(net_params)
+        key = jax.random.fold_in(jax.random.key(seed), 11)
+        task = progress.add_task("imitation epochs", total=cfg.epochs) if progress else None
+        for index in range(cfg.epochs):
+            net_params, opt_state, loss = epoch(net_params, opt_state, jax.random.fold_in(key, index))
+            if progress:
+                progress.update(task, advance=1, description=f"imitation epochs (loss {float(loss):.4f})")
+        stats["il_loss"] = float(loss)
+        return net_params, memory, stats
+
+    def _fit_epoch(self, net_params, opt_state, memory, key, num_batches: int):
+        batches = replay.epoch_batches(memory, key, self.config.imitation.batch_size, num_batches)
+
+        def update(carry, index):
+            params, opt = carry
+            loss, grads = jax.value_and_grad(self.loss)(params, memory.state[index], memory.mask[index], memory.value[index])
+            updates, opt = self.il_optimizer.update(grads, opt, params)
+            return (optax.apply_updates(params, updates), opt), loss
+
+        (net_params, opt_state), losses = jax.lax.scan(update, (net_params, opt_state), batches)
+        return net_params, opt_state, jnp.mean(losses)
+
+    # ------------------------------------------------------------------ deep V-learning
+
+    def init_train_state(self, net_params, memory) -> TrainState:
+        return TrainState(
+            net_params=net_params,
+            target_params=net_params,
+            opt_state=self.rl_optimizer.init(net_params),
+            memory=memory,
+            episodes=jnp.int32(0),
+            iteration=jnp.int32(0),
+        )
+
+    def rl_iteration(self, ts: TrainState):
+        """One jitted iteration: play ``parallel_envs`` episodes, store TD targets, take the updates."""
+        cfg = self.config.rl
+        count = cfg.parallel_envs
+        key = jax.random.fold_in(jax.random.fold_in(jax.random.key(self.config.seed), 13), ts.iteration)
+        key_update = key
+        episode_index = ts.episodes + jnp.arange(count, dtype=jnp.int32)
+        # RL continues the train seed stream after the imitation episodes
+        keys = _train_keys(self.config.seed, episode_index + self.config.imitation.episodes)
+        epsilon = self.epsilon(episode_index)
+
+        def policy(step_key, state, eps):
+            decision = self.decide(ts.net_params, state, key=step_key, epsilon=eps)
+            return decision.action, decision.explored
+
+        trajectory = rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps, epsilon)
+        next_states = jnp.concatenate([trajectory.state[1:], trajectory.state[-1:]])
+        next_masks = jnp.concatenate([trajectory.mask[1:], trajectory.mask[-1:]])
+        next_value = self.network.apply(ts.target_params, next_states, next_masks)
+        targets = rollout.td_targets(trajectory.reward, trajectory.active, next_value, self.gamma_bar)
+        valid = trajectory.active & rollout.stored_episodes(trajectory)[None]
+        memory = self._insert_flat(ts.memory, trajectory, targets, valid)
+
+        def update(carry, update_key):
+            params, opt = carry
+            state, mask, value = replay.sample(memory, update_key, cfg.batch_size)
+            loss, grads = jax.value_and_grad(self.loss)(params, state, mask, value)
+            updates, opt = self.rl_optimizer.update(grads, opt, params)
+            return (optax.apply_updates(params, updates), opt), loss
+
+        (net_params, opt_state), losses = jax.lax.scan(
+            update, (ts.net_params, ts.opt_state), jax.random.split(key_update, cfg.updates_per_iteration)
+        )
+        refresh = (ts.iteration % self.target_every) == 0
+        target_params = jax.tree.map(lambda new, old: jnp.where(refresh, new, old), net_params, ts.target_params)
+        last, outcome = rollout.episode_end(trajectory)
+        end_time = jnp.take_along_axis(trajectory.time, last[None], axis=0)[0]
+        success = outcome == 3
+        metrics = {
+            "loss": jnp.mean(losses) if cfg.updates_per_iteration else jnp.float32(jnp.nan),
+            "epsilon": jnp.mean(epsilon),
+            "train_success": jnp.mean(success),
+            "train_collision": jnp.mean(outcome == 2),
+            "train_timeout": jnp.mean(outcome == 4),
+            "train_nav_time": jnp.sum(jnp.where(success, end_time, 0.0)) / jnp.maximum(jnp.sum(success), 1),
+            "memory_size": memory.size,
+            "explored_fraction": jnp.sum(trajectory.explored) / jnp.maximum(jnp.sum(trajectory.active), 1),
+        }
+        new_state = TrainState(
+            net_params=net_params,
+            target_params=target_params,
+            opt_state=opt_state,
+            memory=memory,
+            episodes=ts.episodes + count,
+            iteration=ts.iteration + 1,
+        )
+        return new_state, metrics
+
+    # ------------------------------------------------------------------ evaluation
+
+    def evaluate(self, net_params, phase: str = "test", episodes: int | None = None, seed: int | None = None,
+                 chunk: int = 500) -> dict:
+        """Greedy episodes on ``phase`` seeds (never the train stream); CrowdNav explorer statistics."""
+        episodes = self.config.eval.test_episodes if episodes is None else int(episodes)
+        seed = self.config.seed if seed is None else int(seed)
+        if phase == "train":
+            raise ValueError("evaluation runs on val or test seeds, never on train seeds")
+        logs = []
+        for start in range(0, episodes, chunk):
+            count = min(chunk, episodes - start)
+            trajectory = self._collect_greedy(net_params, episode_keys(seed, phase, count, start=start))
+            logs.append(rollout.episode_log(trajectory, self.gamma_bar))
+        log = jax.tree.map(lambda *parts: np.concatenate([np.asarray(p) for p in parts]), *logs)
+        return crowdnav_summary(log, self.env_params)
+
+
+def _train_keys(seed: int, index):
+    """Keys of train-phase episodes ``index`` (same stream as :func:`jaxnav.seeding.episode_keys`)."""
+    stream = phase_stream(seed, "train")
+    return jax.vmap(lambda i: jax.random.fold_in(stream, i.astype(jnp.uint32)))(index)
