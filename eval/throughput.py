@@ -70,3 +70,76 @@ def bench_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_humans: i
         if progress is not None:
             progress(rows[-1])
     return rows
+
+
+def make_decision_loop(env, params, planner, plan_params, net_params, batch: int, inner: int, clutter=None):
+    """``inner`` chained batched decisions (each nudges the robots by its action, so none is hoisted)."""
+    from jaxnav import geometry
+
+    clutter = geometry.empty_clutter() if clutter is None else clutter
+
+    def run(key):
+        _, states = jax.vmap(env.reset, (0, None))(jax.random.split(key, batch), params)
+
+        def body(states, _):
+            decide = lambda s: planner.act(net_params, plan_params, env, s, params, clutter)  # noqa: E731
+            decision = jax.vmap(decide)(states)
+            robot = states.robot.replace(position=states.robot.position + 1e-3 * decision.action)
+            return states.replace(robot=robot), jnp.sum(decision.index)
+
+        _, picks = jax.lax.scan(body, states, None, length=inner)
+        return jnp.sum(picks)
+
+    return jax.jit(run)
+
+
+POLICY_VARIANTS = {
+    # name: (env kinematics, planner candidates, lookahead)
+    "holonomic81_privileged": ("holonomic", "crowdnav", "privileged"),
+    "holonomic81_constvel": ("holonomic", "crowdnav", "constant_velocity"),
+    "husky_lattice_constvel": ("unicycle", "lattice", "constant_velocity"),
+}
+
+
+def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: str = "float32", inner: int = 20,
+                 repeats: int = 3, num_humans: int = 5, progress=None):
+    """Full decisions/s (candidates, DWA mask, SARL lookahead, masked argmax) against batch size."""
+    from jaxnav import value_networks
+    from jaxnav.planner import Planner, PlannerParams
+
+    if variant not in POLICY_VARIANTS:
+        raise ValueError(f"unknown policy variant {variant!r}; choose one of {sorted(POLICY_VARIANTS)}")
+    if dtype not in ("float32", "bfloat16"):
+        raise ValueError(f"dtype must be float32 or bfloat16, got {dtype!r}")
+    kin, candidates, lookahead = POLICY_VARIANTS[variant]
+    env = CrowdNavEnv(max_humans=num_humans, kinematics_model=kin)
+    params = env.make_params(num_humans=num_humans)
+    network = value_networks.make_value_network("sarl", dtype=jnp.dtype(dtype))
+    planner = Planner(kinematics=kin, candidates=candidates, lookahead=lookahead, network=network)
+    net_params = value_networks.init_params(network, jax.random.key(0), num_humans)
+    plan_params = PlannerParams(worker_horizon=1.0) if kin == "unicycle" else PlannerParams()
+    rows = []
+    for batch in batch_sizes:
+        run = make_decision_loop(env, params, planner, plan_params, net_params, int(batch), inner)
+        start = time.perf_counter()
+        jax.block_until_ready(run(jax.random.key(0)))
+        compile_s = time.perf_counter() - start
+        best = float("inf")
+        for r in range(repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(run(jax.random.key(r + 1)))
+            best = min(best, time.perf_counter() - start)
+        rows.append(
+            {
+                "variant": variant,
+                "dtype": dtype,
+                "candidates": planner.num_candidates,
+                "batch": int(batch),
+                "decisions_per_second": batch * inner / best,
+                "ms_per_batch": 1e3 * best / inner,
+                "compile_s": compile_s,
+            }
+        )
+        if progress is not None:
+            progress(rows[-1])
+    return rows

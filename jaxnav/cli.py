@@ -33,10 +33,25 @@ def _summary_table(title: str, summary: dict):
 def cmd_eval(args) -> int:
     from rich.console import Console
 
+    if args.target and Path(args.target).is_dir():
+        from eval.policy_eval import evaluate_run
+
+        result = evaluate_run(args.target, args.overrides, episodes=args.episodes, seed=args.seed)
+        Console().print(
+            _summary_table(
+                f"{args.target} (checkpoint {result['checkpoint_step']}, {result['lookahead']} lookahead), "
+                f"{result['summary']['episodes']} test episodes",
+                result["summary"],
+            )
+        )
+        _write_json(args.out, result)
+        return 0
+
     import configs
     from eval.crowdnav_eval import evaluate_policy
 
-    config = configs.load(args.config, args.overrides)
+    overrides = ([args.target] if args.target else []) + list(args.overrides)
+    config = configs.load(args.config, overrides)
     result = evaluate_policy(config, args.policy, episodes=args.episodes, seed=args.seed)
     Console().print(
         _summary_table(
@@ -80,6 +95,50 @@ def cmd_bench_env(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from rich.console import Console
+
+    import configs
+    from training.run import train
+
+    out = args.out or str(Path("runs") / Path(args.config).stem)
+    if args.resume:
+        result = train(None, out, resume=True, progress=not args.quiet)
+    else:
+        result = train(configs.load(args.config, args.overrides), out, progress=not args.quiet)
+    if result.get("test"):
+        Console().print(_summary_table(f"{result['config_name']}: test episodes after training", result["test"]))
+    print(f"trained in {result['train_seconds']:.0f} s; run directory {out} (config.yaml, metrics.jsonl, "
+          "checkpoints/, curves.png, results.json)")
+    return 0
+
+
+def cmd_bench_policy(args) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from eval.throughput import bench_policy
+    from jaxnav.provenance import provenance
+
+    if any(b <= 0 for b in args.batch_sizes) or args.inner <= 0 or args.repeats <= 0:
+        raise ValueError("batch sizes, --inner and --repeats must be positive")
+    rows = []
+    for variant in args.variants:
+        for dtype in args.dtypes:
+            rows += bench_policy(args.batch_sizes, variant, dtype, inner=args.inner, repeats=args.repeats,
+                                 progress=lambda row: print(f"  {row['variant']} {row['dtype']} batch {row['batch']}:"
+                                                            f" {row['decisions_per_second']:,.0f} decisions/s", flush=True))
+    table = Table(title="SARL planner decisions/s (candidates + DWA mask + lookahead + argmax)")
+    for column in ("variant", "dtype", "K", "batch", "decisions/s", "ms / batch", "compile s"):
+        table.add_column(column, justify="right")
+    for row in rows:
+        table.add_row(row["variant"], row["dtype"], str(row["candidates"]), str(row["batch"]),
+                      f"{row['decisions_per_second']:,.0f}", f"{row['ms_per_batch']:.3f}", f"{row['compile_s']:.1f}")
+    Console().print(table)
+    _write_json(args.out, {"benchmark": "policy", "rows": rows, "provenance": provenance()})
+    return 0
+
+
 def cmd_quickstart(args) -> int:
     """The embedded default job: reproduce CrowdNav's ORCA row, then a short throughput check."""
     out = Path(args.out)
@@ -106,7 +165,22 @@ def build_parser() -> argparse.ArgumentParser:
     quick.add_argument("--out", default="runs/quickstart", help="folder for the JSON results")
     quick.set_defaults(func=cmd_quickstart)
 
-    ev = sub.add_parser("eval", help="evaluate a scripted robot policy on CrowdNav test episodes")
+    tr = sub.add_parser("train", help="train a value network (IL from ORCA, then deep V-learning)")
+    tr.add_argument("config", nargs="?", default="sarl_crowdnav", help="preset name or YAML path (default sarl_crowdnav)")
+    tr.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. rl.episodes=2000 seed=1")
+    tr.add_argument("--out", default=None, help="run directory (default runs/<config>)")
+    tr.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
+    tr.add_argument("--quiet", action="store_true", help="no progress bars")
+    tr.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser(
+        "eval",
+        help="evaluate a trained run (RUN_DIR) or a scripted robot policy on CrowdNav test episodes",
+        description="jaxnav eval RUN_DIR [overrides]  evaluates a run's latest checkpoint (overrides apply to its "
+        "config, e.g. planner.lookahead=constant_velocity); jaxnav eval [overrides] --policy orca evaluates a "
+        "scripted robot.",
+    )
+    ev.add_argument("target", nargs="?", default=None, help="a run directory from `jaxnav train`, or an override")
     ev.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. env.params.num_humans=3")
     ev.add_argument("--config", default="crowdnav_circle_crossing", help="preset name or YAML path")
     ev.add_argument("--policy", default="orca", choices=("orca", "linear", "random"))
@@ -125,6 +199,15 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--humans", type=int, default=5, help="ORCA humans per env")
     env.add_argument("--out", default=None, help="write rows and provenance as JSON here")
     env.set_defaults(func=cmd_bench_env)
+    pol = bench_sub.add_parser("policy", help="planner decisions/s against batch size")
+    pol.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes to time")
+    pol.add_argument("--variants", nargs="+", default=["holonomic81_privileged", "husky_lattice_constvel"],
+                     choices=("holonomic81_privileged", "holonomic81_constvel", "husky_lattice_constvel"))
+    pol.add_argument("--dtypes", nargs="+", default=["float32"], choices=("float32", "bfloat16"))
+    pol.add_argument("--inner", type=int, default=10, help="chained decisions per timed call")
+    pol.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
+    pol.add_argument("--out", default=None, help="write rows and provenance as JSON here")
+    pol.set_defaults(func=cmd_bench_policy)
     return parser
 
 

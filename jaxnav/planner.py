@@ -46,7 +46,7 @@ class PlannerParams:
     worker_margin: jnp.ndarray = 0.0  # m kept free from workers propagated at constant velocity
     worker_horizon: jnp.ndarray = 0.0  # s of constant-velocity worker propagation; 0 disables the check
     brake_horizon: jnp.ndarray = 2.0  # s of the held arc searched for the free distance d_free
-    # DWA-only critics (weights of the per-set normalised heading, clearance and velocity scores)
+    # DWA-only critics (weights of the heading, clearance and velocity scores, each in [0, 1])
     heading_weight: jnp.ndarray = 1.0
     clearance_weight: jnp.ndarray = 0.2
     velocity_weight: jnp.ndarray = 0.2
@@ -140,8 +140,8 @@ class Planner:
         network: Any = None,
         speed_samples: int = 5,
         rotation_samples: int = 16,
-        lattice_speeds: int = 5,
-        lattice_omegas: int = 11,
+        lattice_speeds: int = 8,
+        lattice_omegas: int = 10,
         step_samples: int = 4,
         horizon_samples: int = 16,
     ):
@@ -249,7 +249,7 @@ class Planner:
         blocked = arc_clear < params.clutter_margin
         first_block = jnp.min(jnp.where(blocked, horizon_times[None, :], jnp.inf), axis=-1)
         speed = self._speeds(candidates, robot, env_params)
-        free_distance = speed * first_block
+        free_distance = jnp.where(jnp.isfinite(first_block), speed * first_block, jnp.inf)  # 0 * inf is nan
         stoppable = speed <= jnp.sqrt(2.0 * jnp.maximum(free_distance, 0.0) * env_params.robot_limits.max_brake) + 1e-6
         # a candidate that already starts blocked is judged by the contact test alone
         stoppable = stoppable | (clearance_now < params.clutter_margin)
@@ -371,7 +371,12 @@ class Planner:
     def dwa_decide(
         self, params: PlannerParams, env_params, robot: RobotState, humans: ObservableAgents, clutter
     ) -> Decision:
-        """Classic DWA: maximise normalised heading + clearance + velocity critics over admissible candidates."""
+        """Classic DWA: maximise heading + clearance + velocity critics (each scaled to [0, 1]) over admissible candidates.
+
+        heading: alignment of the predicted heading with the goal direction at the end of the held arc;
+        clearance: free arc length before clutter or a constant-velocity worker, capped at ``clearance_cap``;
+        velocity: speed over the maximum speed.
+        """
         candidates = self.candidates(robot, env_params)
         mask = self.admissible(params, env_params, robot, humans, clutter, candidates)
         dt = env_params.time_step
@@ -385,27 +390,23 @@ class Planner:
         goal_angle = jnp.arctan2(to_goal[:, 1], to_goal[:, 0])
         heading = 1.0 - jnp.abs(kinematics.wrap_angle(goal_angle - end_heading)) / jnp.pi
 
+        # clearance: distance along the held arc to the first clutter contact or worker conflict, capped
         clutter_gap = jax.vmap(jax.vmap(lambda p: geometry.disc_clearance(clutter, p, robot.radius)))(positions)
         worker_future = humans.position[None] + times[:, None, None] * humans.velocity[None]
         worker_gap = (
             jnp.linalg.norm(positions[:, :, None, :] - worker_future[None], axis=-1) - robot.radius - humans.radius
         )
-        worker_gap = jnp.where(humans.mask, worker_gap, jnp.inf)
-        gap = jnp.minimum(jnp.min(clutter_gap, axis=-1), jnp.min(worker_gap, axis=(1, 2)))
-        clearance = jnp.clip(gap, 0.0, params.clearance_cap)
-        velocity = self._speeds(candidates, robot, env_params)
+        worker_gap = jnp.min(jnp.where(humans.mask, worker_gap, jnp.inf), axis=-1)
+        blocked = (clutter_gap < params.clutter_margin) | (worker_gap < params.worker_margin)
+        first_block = jnp.min(jnp.where(blocked, times[None, :], jnp.inf), axis=-1)
+        speed = self._speeds(candidates, robot, env_params)
+        free_distance = jnp.where(jnp.isfinite(first_block), speed * first_block, params.clearance_cap)
+        clearance = jnp.clip(free_distance, 0.0, params.clearance_cap) / params.clearance_cap
+        max_speed = env_params.robot_limits.max_speed if self.kinematics == "unicycle" else robot.v_pref
+        velocity = speed / max_speed
 
-        def normalise(x):
-            lo = jnp.min(jnp.where(mask, x, jnp.inf))
-            hi = jnp.max(jnp.where(mask, x, -jnp.inf))
-            span = hi - lo
-            return jnp.where(span > 1e-9, (x - lo) / jnp.where(span > 1e-9, span, 1.0), 0.0)
-
-        scores = (
-            params.heading_weight * normalise(heading)
-            + params.clearance_weight * normalise(clearance)
-            + params.velocity_weight * normalise(velocity)
-        )
+        # fixed scales (each critic in [0, 1]): per-set normalisation would amplify negligible differences
+        scores = params.heading_weight * heading + params.clearance_weight * clearance + params.velocity_weight * velocity
         # a goal reachable within this step wins outright
         next_position = self._positions(robot, candidates, env_params, jnp.reshape(dt, (1,)))[:, 0]
         reaches = jnp.linalg.norm(next_position - robot.goal, axis=-1) < robot.radius

@@ -28,8 +28,8 @@ class PlannerSection:
     network_options: dict[str, Any] = field(default_factory=dict)
     candidates: str = "crowdnav"
     lookahead: str = "privileged"
-    lattice_speeds: int = 5
-    lattice_omegas: int = 11
+    lattice_speeds: int = 8
+    lattice_omegas: int = 10
     params: dict[str, Any] = field(default_factory=dict)
 
 

@@ -63,12 +63,13 @@ def _progress(enabled: bool):
     )
 
 
-def train(config: DictConfig | dict, out_dir: str | Path, resume: bool = False, progress: bool = True,
-          stop_after_iterations: int | None = None) -> dict:
+def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = False, progress: bool = True,
+          stop_after_iterations: int | None = None, trainer: Trainer | None = None) -> dict:
     """Train (or resume) into ``out_dir``; returns the results dict (also written to ``results.json``).
 
     ``stop_after_iterations`` stops early after that many RL iterations of this call, having
-    checkpointed, to simulate an interrupted run (used by the tests).
+    checkpointed, to simulate an interrupted run (used by the tests). ``trainer`` reuses an existing
+    :class:`Trainer` (and its compiled programs); its config must be the run's.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -77,9 +78,12 @@ def train(config: DictConfig | dict, out_dir: str | Path, resume: bool = False, 
         if not config_path.exists():
             raise ValueError(f"cannot resume: {config_path} does not exist")
         saved = OmegaConf.load(config_path)
-        trainer = Trainer(saved)
+        if trainer is None:
+            trainer = Trainer(saved)
+        elif OmegaConf.to_container(trainer.config) != OmegaConf.to_container(saved):
+            raise ValueError(f"the given trainer's config differs from {config_path}")
     else:
-        trainer = Trainer(config)
+        trainer = trainer if trainer is not None else Trainer(config)
         if checkpoint.latest_step(out) is not None:
             raise ValueError(f"{out} already holds checkpoints; pass resume=True (--resume) or choose a new directory")
         OmegaConf.save(trainer.config, config_path)

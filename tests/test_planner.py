@@ -1,0 +1,174 @@
+"""Planner: candidate sets, DWA admissibility, lookahead scoring, masked argmax, DWA-only baseline."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.crowdnav import CrowdNavEnv
+from jaxnav import geometry, kinematics, value_networks
+from jaxnav.planner import (
+    Planner,
+    PlannerParams,
+    crowdnav_holonomic_actions,
+    crowdnav_rotation_actions,
+    masked_argmax,
+    window_lattice,
+)
+from jaxnav.types import make_agent_set, make_robot
+
+CROWDNAV_SPEEDS = [0.1289, 0.2862, 0.4785, 0.7132, 1.0]
+
+
+@pytest.fixture(scope="module")
+def holonomic():
+    env = CrowdNavEnv(max_humans=5)
+    params = env.make_params()
+    network = value_networks.make_value_network("sarl")
+    net_params = value_networks.init_params(network, jax.random.key(3), 5)
+    return env, params, Planner(network=network), net_params
+
+
+@pytest.fixture(scope="module")
+def husky():
+    env = CrowdNavEnv(max_humans=5, kinematics_model="unicycle")
+    params = env.make_params()
+    network = value_networks.make_value_network("sarl")
+    net_params = value_networks.init_params(network, jax.random.key(4), 5)
+    planner = Planner(kinematics="unicycle", candidates="lattice", lookahead="constant_velocity", network=network)
+    return env, params, planner, net_params
+
+
+def test_crowdnav_holonomic_action_set():
+    actions = np.asarray(crowdnav_holonomic_actions(1.0))
+    assert actions.shape == (81, 2)
+    np.testing.assert_array_equal(actions[0], [0.0, 0.0])
+    for k in range(16):
+        for i in range(5):
+            a = actions[1 + 5 * k + i]
+            np.testing.assert_allclose(np.linalg.norm(a), CROWDNAV_SPEEDS[i], atol=1e-4)
+            np.testing.assert_allclose(np.arctan2(a[1], a[0]) % (2 * np.pi), (k * np.pi / 8) % (2 * np.pi), atol=1e-5)
+    rotations = np.asarray(crowdnav_rotation_actions(1.0))
+    assert rotations.shape == (81, 2)
+    np.testing.assert_allclose(rotations[1:6, 1], -np.pi / 4, atol=1e-6)
+    np.testing.assert_allclose(rotations[-1, 1], np.pi / 4, atol=1e-6)
+
+
+def test_lattice_spans_the_window_and_starts_with_the_brake():
+    limits = kinematics.husky_limits()
+    robot = make_robot((0, 0), (5, 0), speed=1.0, omega=0.5, velocity=(1.0, 0.0))
+    lattice = np.asarray(window_lattice(robot, limits, 0.25, 4, 5))
+    assert lattice.shape == (21, 2)
+    np.testing.assert_allclose(lattice[0], [0.75, 0.25], atol=1e-6)  # full brake in 0.25 s at 1 m/s^2, 1 rad/s^2
+    assert lattice[1:, 0].min() == pytest.approx(0.75) and lattice[1:, 0].max() == pytest.approx(1.0)
+    assert lattice[1:, 1].min() == pytest.approx(0.25) and lattice[1:, 1].max() == pytest.approx(0.75)
+
+
+def test_masked_argmax_takes_the_first_maximum_and_falls_back_to_the_brake():
+    scores = jnp.array([1.0, 3.0, 3.0, 2.0])
+    assert int(masked_argmax(scores, jnp.array([True, True, True, True]))) == 1
+    assert int(masked_argmax(scores, jnp.array([True, False, True, True]))) == 2
+    assert int(masked_argmax(scores, jnp.zeros(4, bool))) == 0
+
+
+def test_wall_ahead_blocks_contact_and_enforces_braking_distance(husky):
+    env, params, planner, _ = husky
+    wall = geometry.make_clutter(boxes=[(1.5, 0.0, 0.1, 2.0, 0.0)])  # face at x = 1.4
+    robot = make_robot((0, 0), (5, 0), speed=1.0, velocity=(1.0, 0.0), radius=0.3)
+    humans = make_agent_set(np.zeros((0, 2)), size=5).observable()
+    candidates = planner.candidates(robot, params)
+    mask = np.asarray(planner.admissible(PlannerParams(), params, robot, humans, wall, candidates))
+    speeds = np.asarray(candidates[:, 0])
+    omegas = np.asarray(candidates[:, 1])
+    # free distance straight ahead is 1.4 - 0.3 = 1.1 m: v <= sqrt(2 * 1.1 * 1) holds for all v <= 1
+    assert mask[np.isclose(omegas, 0.0) & (speeds <= 1.0)].all()
+    closer = make_robot((0.8, 0), (5, 0), speed=1.0, velocity=(1.0, 0.0), radius=0.3)
+    candidates = planner.candidates(closer, params)
+    mask = np.asarray(planner.admissible(PlannerParams(), params, closer, humans, wall, candidates))
+    straight = np.isclose(np.asarray(candidates[:, 1]), 0.0)
+    # 0.3 m left: only v <= sqrt(0.6) ~ 0.77 may drive straight on; faster straight candidates are out
+    v = np.asarray(candidates[:, 0])
+    assert not mask[straight & (v > 0.78)].any()
+    assert mask[straight & (v < 0.77)].all()
+
+
+def test_constant_velocity_workers_reject_candidates_that_run_into_them(holonomic):
+    env, params, planner, _ = holonomic
+    robot = make_robot((0, 0), (0, 4), radius=0.3)
+    worker = make_agent_set([(0.0, 1.2)], velocity=[(0.0, -1.0)], size=5).observable()
+    candidates = planner.candidates(robot, params)
+    free = planner.admissible(PlannerParams(), params, robot, worker, geometry.empty_clutter(), candidates)
+    assert bool(jnp.all(free))  # worker check off by default (CrowdNav)
+    guarded = planner.admissible(PlannerParams(worker_horizon=1.0), params, robot, worker, geometry.empty_clutter(),
+                                 candidates)
+    guarded = np.asarray(guarded)
+    up = np.asarray(candidates[:, 1]) > 0.9  # fast, nearly straight at the oncoming worker
+    assert not guarded[up].any()
+    assert not guarded[0]  # standing still, the worker walks into the robot within the horizon
+    sideways = np.abs(np.asarray(candidates[:, 0])) > 0.9  # fast escapes to the left or right
+    assert guarded[sideways].any()
+
+
+def test_privileged_lookahead_score_equals_hand_computation(holonomic):
+    env, params, planner, net_params = holonomic
+    _, state = env.reset(jax.random.key(0), params)
+    candidates = planner.candidates(state.robot, params)
+    look = planner.privileged_lookahead(env, state, candidates, params)
+    scores = np.asarray(planner.scores(net_params, PlannerParams(), params, look))
+    gamma_bar = 0.9 ** (0.25 * 1.0)
+    for index in (0, 7, 44, 80):
+        reward, _, robot_next, humans_next = env.lookahead(state, candidates[index], params)
+        x, mask = value_networks.network_input(planner.network, robot_next, humans_next, "holonomic")
+        value = planner.network.apply(net_params, x, mask)
+        np.testing.assert_allclose(scores[index], float(reward) + gamma_bar * float(value), rtol=1e-5, atol=1e-6)
+
+
+def test_constant_velocity_reward_is_crowdnavs_compute_reward(holonomic):
+    env, params, planner, _ = holonomic
+    robot = make_robot((0, 0), (0, 0.5), radius=0.3)
+    humans = make_agent_set([(0.0, -0.65), (3.0, 3.0)], velocity=[(0.0, 0.0), (0.0, 0.0)], size=5).observable()
+    actions = jnp.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 0.0]])
+    look = planner.constant_velocity_lookahead(robot, humans, actions, params)
+    reward = np.asarray(look.reward)
+    # stop: gap 0.05 < 0.2 -> (0.05 - 0.2) * 0.5 * 0.25; up: reaches goal (0, 0.25) within 0.3; down: collision
+    np.testing.assert_allclose(reward[0], (0.05 - 0.2) * 0.5 * 0.25, atol=1e-6)
+    assert reward[1] == pytest.approx(1.0)
+    assert reward[2] == pytest.approx(-0.25)
+
+
+def test_planner_never_picks_an_inadmissible_candidate(husky):
+    env, params, planner, net_params = husky
+    clutter = geometry.make_clutter(
+        boxes=[(0.0, 0.0, 0.4, 0.4, 0.3), (1.5, -2.0, 0.3, 1.0, 0.0)], circles=[(-1.0, 1.0, 0.3)]
+    )
+    plan_params = PlannerParams(worker_horizon=1.0, worker_margin=0.05)
+
+    def decide(key):
+        _, state = env.reset(key, params)
+        robot = state.robot.replace(speed=jax.random.uniform(key, (), maxval=1.0))
+        state = state.replace(robot=robot)
+        return planner.act(net_params, plan_params, env, state, params, clutter, key=key, epsilon=0.3)
+
+    decisions = jax.jit(jax.vmap(decide))(jax.random.split(jax.random.key(5), 64))
+    picked = np.take_along_axis(np.asarray(decisions.admissible), np.asarray(decisions.index)[:, None], 1)[:, 0]
+    assert np.all(picked | np.asarray(decisions.fallback))
+    assert np.asarray(decisions.fallback).mean() < 0.5
+
+
+def test_dwa_only_policy_swerves_a_husky_past_a_box(husky):
+    env, params, planner, _ = husky
+    box = geometry.make_clutter(boxes=[(0.9, 0.0, 0.5, 0.5, 0.0)])  # juts 0.1 m into the straight path
+    humans = make_agent_set(np.zeros((0, 2)), size=5).observable()
+    robot = make_robot((0.2, -4.0), (0.0, 4.0), heading=np.pi / 2, radius=0.3)
+
+    def step(robot, _):
+        decision = planner.dwa_decide(PlannerParams(), params, robot, humans, box)
+        nxt = kinematics.apply_action("unicycle", robot, decision.action, params.robot_limits, params.time_step)
+        return nxt, (nxt.position, geometry.disc_clearance(box, nxt.position, nxt.radius))
+
+    final, (path, clearance) = jax.jit(lambda r: jax.lax.scan(step, r, None, length=80))(robot)
+    distance = np.linalg.norm(np.asarray(path) - np.array([0.0, 4.0]), axis=1)
+    assert distance.min() < 0.3, f"closest approach to the goal {distance.min():.2f} m"
+    assert np.asarray(clearance).min() > 0.0
