@@ -130,10 +130,10 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
                 description=f"deep V-learning (success {metrics['train_success']:.2f}, eps {metrics['epsilon']:.2f})",
             )
             this_call += 1
-            if iteration % cfg.checkpoint_interval == 0 or iteration == rl_iterations:
+            stopping = stop_after_iterations is not None and this_call >= stop_after_iterations
+            if iteration % cfg.checkpoint_interval == 0 or iteration == rl_iterations or stopping:
                 checkpoint.save(out, iteration, ts, {"wall_seconds": wall})
-            if stop_after_iterations is not None and this_call >= stop_after_iterations:
-                checkpoint.save(out, iteration, ts, {"wall_seconds": wall})
+            if stopping:
                 return {"stopped_at_iteration": iteration}
 
         train_seconds = elapsed_before + time.perf_counter() - started

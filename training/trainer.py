@@ -108,6 +108,7 @@ class Trainer:
         self._collect_demos = jax.jit(self._demo_trajectories)
         self._insert = jax.jit(self._insert_returns)
         self._rl_iteration = jax.jit(self.rl_iteration)
+        self._epoch_programs = {}  # one compiled IL epoch per number of minibatches
 
     # ------------------------------------------------------------------ pieces
 
@@ -191,12 +192,15 @@ class Trainer:
         if num_batches == 0 or cfg.epochs == 0:
             stats["il_loss"] = float("nan")
             return net_params, memory, stats
-        epoch = jax.jit(lambda p, o, k: self._fit_epoch(p, o, memory, k, num_batches))
+        epoch = self._epoch_programs.get(num_batches)
+        if epoch is None:
+            epoch = jax.jit(lambda p, o, m, k: self._fit_epoch(p, o, m, k, num_batches))
+            self._epoch_programs[num_batches] = epoch
         opt_state = self.il_optimizer.init(net_params)
         key = jax.random.fold_in(jax.random.key(seed), 11)
         task = progress.add_task("imitation epochs", total=cfg.epochs) if progress else None
         for index in range(cfg.epochs):
-            net_params, opt_state, loss = epoch(net_params, opt_state, jax.random.fold_in(key, index))
+            net_params, opt_state, loss = epoch(net_params, opt_state, memory, jax.random.fold_in(key, index))
             if progress:
                 progress.update(task, advance=1, description=f"imitation epochs (loss {float(loss):.4f})")
         stats["il_loss"] = float(loss)
