@@ -153,6 +153,64 @@ def cmd_quickstart(args) -> int:
     return 0
 
 
+def cmd_map_import(args) -> int:
+    """Import a ROS map or a point cloud, write it as a ROS map_server YAML + PGM pair."""
+    from jaxnav import maps
+
+    src = Path(args.src)
+    options = {"resolution": args.resolution, "floor_z": args.floor_z, "min_height": args.min_height,
+               "max_height": args.max_height, "min_points": args.min_points}
+    options = {k: v for k, v in options.items() if v is not None}
+    is_ros = src.suffix.lower() in maps.ROS_MAP_SUFFIXES
+    grid = maps.import_map(src, **({} if is_ros else options))
+    if is_ros and options:
+        print(f"note: {sorted(options)} apply to point clouds only; ignored for a ROS map")
+    name = args.name or src.stem
+    yaml_path, image_path = maps.write_ros_map(grid, Path(args.out) / f"{name}.yaml")
+    rows, cols = grid.shape
+    print(f"{src}: {cols} x {rows} cells at {grid.resolution:g} m, origin ({grid.origin[0]:g}, {grid.origin[1]:g}); "
+          f"occupied {grid.occupied.mean():.1%}, unknown {grid.unknown.mean():.1%}")
+    if "floor_z" in grid.info:
+        info = grid.info
+        print(f"floor z {info['floor_z']:.3f} m ({'estimated' if info['floor_z_estimated'] else 'given'}); "
+              f"cells: {info['obstacle_cells']} obstacle, {info['missing_floor_cells']} missing floor, "
+              f"{info['below_floor_cells']} below floor")
+    print(f"wrote {yaml_path} and {image_path}")
+    if args.preview:
+        from envs.render import render_grid_map
+
+        render_grid_map(grid, Path(args.out) / f"{name}.png", title=str(src.name))
+        print(f"wrote {Path(args.out) / f'{name}.png'}")
+    return 0
+
+
+def cmd_render_layout(args) -> int:
+    """Render one generated site layout, or a gallery of them, to a PNG."""
+    import jax
+    import numpy as np
+
+    from envs import render
+    from envs import site_layout as sl
+
+    if args.gallery is not None and args.gallery < 1:
+        raise ValueError(f"--gallery must be >= 1, got {args.gallery}")
+    config = sl.config_from_overrides([o.split(".", 1)[1] for o in args.overrides if o.startswith("config.")])
+    params = sl.params_from_overrides([o for o in args.overrides if not o.startswith("config.")])
+    count = args.gallery or 1
+    layouts = sl.generate_layouts(jax.random.PRNGKey(args.seed), count, params, config, feasible=not args.raw)
+    feasible = np.asarray(layouts.feasible)
+    placed = np.asarray(layouts.objects.mask).sum(-1)
+    if args.gallery:
+        titles = [f"#{i}: {n} objects{'' if ok else ' (INFEASIBLE)'}"
+                  for i, (n, ok) in enumerate(zip(placed, feasible))]
+        render.render_gallery(layouts, args.out, ncols=args.ncols, titles=titles)
+    else:
+        title = f"seed {args.seed}: {placed[0]} objects, {'feasible' if feasible[0] else 'INFEASIBLE'}"
+        render.render_layout(sl.unbatch(layouts, 0), args.out, title=title)
+    print(f"wrote {args.out} ({count} layout{'s' * (count > 1)}, {int(feasible.sum())} feasible)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxnav",
@@ -208,7 +266,39 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
     pol.add_argument("--out", default=None, help="write rows and provenance as JSON here")
     pol.set_defaults(func=cmd_bench_policy)
+    _add_site_commands(sub)
     return parser
+
+
+def _add_site_commands(sub) -> None:
+    """``jaxnav map import`` and ``jaxnav render layout``."""
+    map_parser = sub.add_parser("map", help="real site maps")
+    map_sub = map_parser.add_subparsers(dest="map", required=True)
+    imp = map_sub.add_parser("import", help="ROS map (YAML + PGM/PNG) or point cloud (PCD/PLY) -> ROS YAML + PGM")
+    imp.add_argument("src", help="a ROS map .yaml, or a point cloud .pcd / .ply / .npy / .xyz")
+    imp.add_argument("--out", required=True, help="folder for NAME.yaml + NAME.pgm")
+    imp.add_argument("--name", default=None, help="output name (default: the source's stem)")
+    imp.add_argument("--resolution", type=float, default=None, help="point clouds: cell size in m (default 0.05)")
+    imp.add_argument("--floor-z", type=float, default=None, help="point clouds: floor height (default: estimated)")
+    imp.add_argument("--min-height", type=float, default=None, help="point clouds: lowest obstacle above the floor "
+                     "(default 0.08 m)")
+    imp.add_argument("--max-height", type=float, default=None, help="point clouds: robot height; higher points are "
+                     "overhead and dropped (default 1.2 m)")
+    imp.add_argument("--min-points", type=int, default=None, help="point clouds: returns needed to occupy a cell")
+    imp.add_argument("--preview", action="store_true", help="also write NAME.png")
+    imp.set_defaults(func=cmd_map_import)
+
+    render_parser = sub.add_parser("render", help="top-down pictures")
+    render_sub = render_parser.add_subparsers(dest="render", required=True)
+    lay = render_sub.add_parser("layout", help="render generated construction-site layouts to a PNG")
+    lay.add_argument("overrides", nargs="*", help="layout params, e.g. num_tall=30 passage_width=1.2 "
+                     "area_size=[30,20]; config.NAME=VALUE for static config, e.g. config.grid_resolution=0.25")
+    lay.add_argument("--seed", type=int, default=0, help="layout seed")
+    lay.add_argument("--out", required=True, help="PNG file to write")
+    lay.add_argument("--gallery", type=int, default=None, metavar="N", help="render N layouts into one PNG")
+    lay.add_argument("--ncols", type=int, default=None, help="gallery columns (default: up to 4)")
+    lay.add_argument("--raw", action="store_true", help="skip the redraw / repair step (may show infeasible layouts)")
+    lay.set_defaults(func=cmd_render_layout)
 
 
 def main(argv: list[str] | None = None) -> int:

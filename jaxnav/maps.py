@@ -1,0 +1,681 @@
+"""Real site maps as grids: ROS map_server import / export, point-cloud projection, reachability.
+
+Every importer returns a host-side :class:`GridMap` (numpy) in the :mod:`jaxnav.occupancy`
+convention: ``occupied[row, col]``, row 0 at the *lowest* y, ``origin`` the world position of the
+lower-left corner of cell ``(0, 0)``. :meth:`GridMap.to_occupancy_grid` gives the same
+:class:`~jaxnav.occupancy.OccupancyGrid` that :func:`envs.site_layout.layout_occupancy` gives for a
+generated layout, so consumers (collision checks, DWA, the feasibility check) do not care where the
+map came from.
+
+**Unknown space is an obstacle.** A :class:`GridMap` keeps ``unknown`` apart from ``occupied`` (so a
+ROS map round-trips in trinary form), but :attr:`GridMap.blocked` and every conversion to an
+``OccupancyGrid`` or reachability check treat unknown cells as occupied: the rover must never plan
+through space nobody has seen.
+
+ROS map_server (YAML + PGM/PNG/...), the semantics of ``map_server``'s ``image_loader``:
+
+* ``image`` (path relative to the YAML file), ``resolution`` (m/cell), ``origin`` ``[x, y, yaw]``
+  (pose of the lower-left pixel) are required; ``negate`` (0), ``occupied_thresh`` (0.65),
+  ``free_thresh`` (0.196) and ``mode`` (``trinary``) default to map_saver's values.
+* Per pixel: ``p = mean of the colour channels`` (alpha excluded), ``p = 255 - p`` if ``negate``,
+  ``occ = (255 - p) / 255``; ``occ > occupied_thresh`` is occupied, ``occ < free_thresh`` free,
+  anything between is unknown (``trinary``) or an intermediate cost (``scale``), which we also keep
+  as unknown, i.e. not free. In ``scale`` mode a transparent pixel (alpha < 255) is unknown. In
+  ``raw`` mode the pixel is the occupancy value itself: 0..100 compared with the thresholds x 100,
+  above 100 (e.g. 255 = -1) unknown.
+* Image row 0 is the *top* of the map (largest y): rows are flipped on import and export.
+* A non-zero ``yaw`` (many ROS tools ignore it) is honoured by nearest-cell resampling onto an
+  axis-aligned grid covering the rotated map; cells outside the original map are unknown.
+* Export (:func:`write_ros_map`) writes map_saver's trinary PGM: occupied 0, free 254, unknown 205.
+
+Point clouds (PCD via ``pypcd4``, PLY via ``plyfile``; ``pip install jaxnav[maps]``) are projected
+with a height band (:func:`project_point_cloud`): the floor height is estimated as the lowest dense
+horizontal layer of points (or given), floor and overhead points (above the robot's height) are
+dropped, points from ``min_height`` (0.08 m: the paper's lowest hand tools) to ``max_height`` mark
+obstacles, points clearly below the floor (a drop-off seen into) mark obstacles, and every cell of
+the scanned region without a floor return (a hole, a slab edge, or space nobody scanned) is an
+obstacle too.
+
+Reachability (JAX, jittable, vmappable): :func:`traversable` inflates occupied cells by a robot
+radius with the exact distance transform, :func:`flood_fill` grows a 4-connected reachable set on a
+boolean grid inside a ``lax.while_loop``, :func:`reachable_points` combines them for a start and a
+set of goals. :mod:`envs.site_layout` uses them for its feasibility check.
+
+Every malformed or inconsistent input raises ``ValueError`` naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from importlib import resources
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from jaxnav.occupancy import OccupancyGrid, distance_transform, make_occupancy_grid
+from jaxnav.types import Array
+
+ROS_OCCUPIED, ROS_FREE, ROS_UNKNOWN = 0, 254, 205  # map_saver's trinary pixel values
+DEFAULT_OCCUPIED_THRESH, DEFAULT_FREE_THRESH = 0.65, 0.196
+POINT_CLOUD_SUFFIXES = (".pcd", ".ply", ".npy", ".xyz")
+ROS_MAP_SUFFIXES = (".yaml", ".yml")
+
+
+# ---------------------------------------------------------------------------------------------
+# The host-side map.
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GridMap:
+    """A host-side (numpy) grid map in the :mod:`jaxnav.occupancy` convention (row 0 = lowest y).
+
+    ``occupied`` and ``unknown`` are disjoint boolean ``(H, W)`` masks; ``info`` carries importer
+    diagnostics (floor height, cell counts, the source's metadata).
+    """
+
+    occupied: np.ndarray
+    unknown: np.ndarray
+    resolution: float
+    origin: tuple[float, float]
+    source: str = ""
+    info: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        occupied = np.asarray(self.occupied, bool)
+        unknown = np.asarray(self.unknown, bool)
+        where = self.source or "grid map"
+        if occupied.ndim != 2 or min(occupied.shape) == 0:
+            raise ValueError(f"{where}: occupancy must be a non-empty 2-D grid, got shape {occupied.shape}")
+        if unknown.shape != occupied.shape:
+            raise ValueError(f"{where}: unknown mask shape {unknown.shape} != occupancy shape {occupied.shape}")
+        resolution = float(self.resolution)
+        if not (math.isfinite(resolution) and resolution > 0):
+            raise ValueError(f"{where}: resolution must be a positive finite number, got {self.resolution}")
+        origin = tuple(float(v) for v in np.asarray(self.origin, float).reshape(-1))
+        if len(origin) != 2 or not all(map(math.isfinite, origin)):
+            raise ValueError(f"{where}: origin must be a finite (x, y) pair, got {self.origin}")
+        object.__setattr__(self, "occupied", occupied)
+        object.__setattr__(self, "unknown", unknown & ~occupied)
+        object.__setattr__(self, "resolution", resolution)
+        object.__setattr__(self, "origin", origin)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.occupied.shape
+
+    @property
+    def blocked(self) -> np.ndarray:
+        """Cells the robot must not enter: occupied or unknown."""
+        return self.occupied | self.unknown
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of the map in world metres."""
+        rows, cols = self.shape
+        x0, y0 = self.origin
+        return x0, x0 + cols * self.resolution, y0, y0 + rows * self.resolution
+
+    def world_to_cell(self, xy) -> tuple[np.ndarray, np.ndarray]:
+        """``(row, col)`` integer indices of the cells containing world points ``xy`` (..., 2)."""
+        xy = np.asarray(xy, float)
+        col = np.floor((xy[..., 0] - self.origin[0]) / self.resolution).astype(int)
+        row = np.floor((xy[..., 1] - self.origin[1]) / self.resolution).astype(int)
+        return row, col
+
+    def to_occupancy_grid(self) -> OccupancyGrid:
+        """The :class:`~jaxnav.occupancy.OccupancyGrid` (with distance field); unknown = occupied."""
+        return make_occupancy_grid(self.blocked, self.resolution, self.origin)
+
+    @classmethod
+    def from_occupancy_grid(cls, grid: OccupancyGrid, source: str = "") -> "GridMap":
+        occupied = np.asarray(jax.device_get(grid.occupied), bool)
+        return cls(occupied, np.zeros_like(occupied), float(grid.resolution), tuple(np.asarray(grid.origin)), source)
+
+
+def _as_grid_map(grid) -> GridMap:
+    if isinstance(grid, GridMap):
+        return grid
+    if isinstance(grid, OccupancyGrid):
+        if np.ndim(grid.occupied) != 2:
+            raise ValueError(f"expected one (unbatched) OccupancyGrid, got occupancy shape {np.shape(grid.occupied)}")
+        return GridMap.from_occupancy_grid(grid)
+    raise TypeError(f"expected a GridMap or an OccupancyGrid, got {type(grid).__name__}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Images: PGM (P5 / P2) read and written here; other formats through Pillow.
+
+_PGM_TOKEN = re.compile(rb"(#[^\n\r]*[\n\r]?)|(\S+)")
+
+
+def read_pgm(path) -> tuple[np.ndarray, int]:
+    """Read a binary (P5) or ASCII (P2) PGM. Returns ``(pixels (H, W) as stored, maxval)``."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read the image: {error.strerror or error}") from None
+    magic = data[:2]
+    if magic not in (b"P5", b"P2"):
+        raise ValueError(f"{path}: not a PGM image (magic {magic!r}, expected P5 or P2)")
+    header, position = [], 2
+    while len(header) < 3:
+        match = _PGM_TOKEN.search(data, position)
+        if match is None:
+            raise ValueError(f"{path}: truncated PGM header (need width, height and maxval)")
+        position = match.end()
+        if match.group(2) is not None:
+            header.append(match.group(2))
+    try:
+        width, height, maxval = (int(token) for token in header)
+    except ValueError:
+        tokens = [t.decode(errors="replace") for t in header]
+        raise ValueError(f"{path}: PGM header is not three integers: {tokens}") from None
+    if width <= 0 or height <= 0:
+        raise ValueError(f"{path}: PGM size must be positive, got {width} x {height}")
+    if not 0 < maxval < 65536:
+        raise ValueError(f"{path}: PGM maxval must be in 1..65535, got {maxval}")
+    count = width * height
+    if magic == b"P5":
+        raster = data[position + 1 :]  # exactly one whitespace byte after maxval
+        itemsize = 1 if maxval < 256 else 2
+        if len(raster) < count * itemsize:
+            raise ValueError(
+                f"{path}: size mismatch: header says {width} x {height} ({count * itemsize} bytes of pixels) "
+                f"but the file holds {len(raster)}"
+            )
+        pixels = np.frombuffer(raster[: count * itemsize], np.uint8 if itemsize == 1 else ">u2")
+    else:
+        try:
+            values = [int(token) for token in re.sub(rb"#[^\n\r]*", b" ", data[position:]).split()]
+        except ValueError:
+            raise ValueError(f"{path}: P2 raster holds a non-integer value") from None
+        if len(values) != count:
+            raise ValueError(
+                f"{path}: size mismatch: header says {width} x {height} = {count} pixels, found {len(values)}")
+        pixels = np.asarray(values, np.int64)
+    if pixels.max(initial=0) > maxval:
+        raise ValueError(f"{path}: pixel values exceed maxval {maxval}")
+    return pixels.reshape(height, width).astype(np.uint16 if maxval > 255 else np.uint8), maxval
+
+
+def write_pgm(path, pixels) -> Path:
+    """Write an 8-bit binary PGM (P5); ``pixels`` is ``(H, W)`` with row 0 the top of the image."""
+    pixels = np.asarray(pixels)
+    if pixels.ndim != 2 or pixels.dtype != np.uint8:
+        raise ValueError(f"{path}: write_pgm needs a 2-D uint8 array, got {pixels.dtype} {pixels.shape}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    height, width = pixels.shape
+    header = b"P5\n# jaxnav occupancy map\n%d %d\n255\n" % (width, height)
+    path.write_bytes(header + np.ascontiguousarray(pixels).tobytes())
+    return path
+
+
+def _read_image(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(grey (H, W) float on 0..255, alpha (H, W) on 0..255 or None)``; row 0 = top of the image."""
+    if not path.is_file():
+        raise ValueError(f"{path}: image file missing")
+    if path.suffix.lower() in (".pgm", ".pnm") or path.read_bytes()[:2] in (b"P5", b"P2"):
+        pixels, maxval = read_pgm(path)
+        return pixels.astype(np.float64) * (255.0 / maxval), None
+    try:
+        from PIL import Image
+
+        with Image.open(path) as image:
+            image.load()
+            bands = image.getbands()
+            if image.mode.startswith("I"):  # 16- / 32-bit greyscale: rescale 16-bit ranges to 0..255
+                array = np.asarray(image, np.float64)
+                wide = image.mode.startswith("I;16") or array.max(initial=0) > 255
+                return array * (255.0 / 65535.0) if wide else array, None
+            if image.mode not in ("L", "LA", "RGB", "RGBA"):
+                image = image.convert("RGBA" if "A" in bands else "RGB")
+            array = np.asarray(image, np.float64)
+    except ImportError:
+        raise ValueError(f"{path}: reading non-PGM images needs Pillow (pip install pillow)") from None
+    except (OSError, SyntaxError) as error:
+        raise ValueError(f"{path}: cannot read the image: {error}") from None
+    if array.ndim == 2:
+        return array, None
+    has_alpha = array.shape[-1] in (2, 4)
+    colour = array[..., :-1] if has_alpha else array
+    return colour.mean(axis=-1), (array[..., -1] if has_alpha else None)
+
+
+# ---------------------------------------------------------------------------------------------
+# ROS map_server.
+
+
+def _yaml_number(yaml_path: Path, key: str, value, lo=None, hi=None, positive=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{yaml_path}: {key!r} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{yaml_path}: {key!r} must be finite, got {value}")
+    if positive and value <= 0:
+        raise ValueError(f"{yaml_path}: bad {key!r}: must be positive, got {value}")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ValueError(f"{yaml_path}: bad {key!r}: must be in [{lo}, {hi}], got {value}")
+    return value
+
+
+def read_ros_map(yaml_path) -> GridMap:
+    """Load a ROS map_server map (YAML + image) as a :class:`GridMap` (semantics in the module doc)."""
+    import yaml
+
+    yaml_path = Path(yaml_path)
+    try:
+        text = yaml_path.read_text()
+    except OSError as error:
+        raise ValueError(f"{yaml_path}: cannot read the map YAML: {error.strerror or error}") from None
+    try:
+        meta = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ValueError(f"{yaml_path}: not valid YAML: {error}") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{yaml_path}: a map YAML must be a mapping with keys image, resolution, origin")
+    missing = [key for key in ("image", "resolution", "origin") if key not in meta]
+    if missing:
+        raise ValueError(f"{yaml_path}: missing required keys {missing}")
+    resolution = _yaml_number(yaml_path, "resolution", meta["resolution"], positive=True)
+    origin = meta["origin"]
+    if not isinstance(origin, (list, tuple)) or len(origin) not in (2, 3):
+        raise ValueError(f"{yaml_path}: 'origin' must be a list [x, y, yaw], got {origin!r}")
+    origin = [_yaml_number(yaml_path, f"origin[{i}]", v) for i, v in enumerate(origin)] + [0.0] * (3 - len(origin))
+    negate = meta.get("negate", 0)
+    if negate not in (0, 1, True, False):
+        raise ValueError(f"{yaml_path}: 'negate' must be 0 or 1, got {negate!r}")
+    occupied_thresh = meta.get("occupied_thresh", DEFAULT_OCCUPIED_THRESH)
+    occupied_thresh = _yaml_number(yaml_path, "occupied_thresh", occupied_thresh, 0, 1)
+    free_thresh = _yaml_number(yaml_path, "free_thresh", meta.get("free_thresh", DEFAULT_FREE_THRESH), 0, 1)
+    if free_thresh >= occupied_thresh:
+        raise ValueError(f"{yaml_path}: free_thresh ({free_thresh}) must be below occupied_thresh ({occupied_thresh})")
+    mode = str(meta.get("mode", "trinary")).lower()
+    if mode not in ("trinary", "scale", "raw"):
+        raise ValueError(f"{yaml_path}: 'mode' must be trinary, scale or raw, got {meta.get('mode')!r}")
+    if not isinstance(meta["image"], str) or not meta["image"].strip():
+        raise ValueError(f"{yaml_path}: 'image' must be a file name, got {meta['image']!r}")
+    image_path = Path(meta["image"])
+    if not image_path.is_absolute():
+        image_path = yaml_path.parent / image_path
+    if not image_path.is_file():
+        raise ValueError(f"{yaml_path}: image file missing: {image_path}")
+
+    grey, alpha = _read_image(image_path)
+    if negate:
+        grey = 255.0 - grey
+    if mode == "raw":
+        value = np.rint(grey)
+        unknown = value > 100
+        occupied = ~unknown & (value > occupied_thresh * 100)
+        free = ~unknown & (value < free_thresh * 100)
+    else:
+        occ = (255.0 - grey) / 255.0
+        occupied = occ > occupied_thresh
+        free = occ < free_thresh
+        if mode == "scale" and alpha is not None:
+            transparent = alpha < 255
+            occupied &= ~transparent
+            free &= ~transparent
+    unknown = ~(occupied | free)
+    # Image row 0 is the top of the map; our row 0 is the lowest y.
+    occupied, unknown = np.flipud(occupied), np.flipud(unknown)
+    info = {"yaml": str(yaml_path), "image": str(image_path), "mode": mode, "negate": int(bool(negate)),
+            "occupied_thresh": occupied_thresh, "free_thresh": free_thresh, "yaw": origin[2]}
+    grid = GridMap(occupied, unknown, resolution, (origin[0], origin[1]), str(yaml_path), info)
+    if abs(origin[2]) > 1e-9:
+        grid = _resample_rotated(grid, origin[2])
+    return grid
+
+
+def _resample_rotated(grid: GridMap, yaw: float) -> GridMap:
+    """Nearest-cell resampling of a map rotated by ``yaw`` about its origin onto an axis-aligned grid."""
+    rows, cols = grid.shape
+    res, (x0, y0) = grid.resolution, grid.origin
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = np.array([[0, 0], [cols, 0], [0, rows], [cols, rows]], float) * res
+    corners = np.stack([x0 + c * local[:, 0] - s * local[:, 1], y0 + s * local[:, 0] + c * local[:, 1]], -1)
+    lo = corners.min(axis=0)
+    out_cols, out_rows = (np.ceil((corners.max(axis=0) - lo) / res - 1e-9).astype(int)).tolist()
+    xs = lo[0] + (np.arange(out_cols) + 0.5) * res
+    ys = lo[1] + (np.arange(out_rows) + 0.5) * res
+    wx, wy = np.meshgrid(xs - x0, ys - y0, indexing="xy")
+    src_col = np.floor((c * wx + s * wy) / res).astype(int)
+    src_row = np.floor((-s * wx + c * wy) / res).astype(int)
+    inside = (src_col >= 0) & (src_col < cols) & (src_row >= 0) & (src_row < rows)
+    r, k = np.clip(src_row, 0, rows - 1), np.clip(src_col, 0, cols - 1)
+    occupied = inside & grid.occupied[r, k]
+    unknown = ~inside | grid.unknown[r, k]
+    info = {**grid.info, "resampled_from_yaw": yaw}
+    return GridMap(occupied, unknown, res, (float(lo[0]), float(lo[1])), grid.source, info)
+
+
+def write_ros_map(grid, yaml_path, image: str | None = None) -> tuple[Path, Path]:
+    """Write a :class:`GridMap` or :class:`OccupancyGrid` as a map_server YAML + trinary PGM pair.
+
+    ``image`` is the PGM file name next to the YAML (default: the YAML's stem + ``.pgm``). Returns
+    ``(yaml_path, image_path)``. Reading the pair back with :func:`read_ros_map` gives the same
+    occupied / unknown cells, resolution and origin.
+    """
+    grid = _as_grid_map(grid)
+    yaml_path = Path(yaml_path)
+    if yaml_path.suffix.lower() not in ROS_MAP_SUFFIXES:
+        raise ValueError(f"{yaml_path}: a ROS map file name must end in .yaml")
+    image_name = image or yaml_path.with_suffix(".pgm").name
+    pixels = np.full(grid.shape, ROS_FREE, np.uint8)
+    pixels[grid.unknown] = ROS_UNKNOWN
+    pixels[grid.occupied] = ROS_OCCUPIED
+    image_path = write_pgm(yaml_path.parent / image_name, np.flipud(pixels))
+    lines = [
+        f"image: {image_name}",
+        "mode: trinary",
+        f"resolution: {grid.resolution!r}",
+        f"origin: [{grid.origin[0]!r}, {grid.origin[1]!r}, 0.0]",
+        "negate: 0",
+        f"occupied_thresh: {DEFAULT_OCCUPIED_THRESH}",
+        f"free_thresh: {DEFAULT_FREE_THRESH}",
+    ]
+    yaml_path.write_text("\n".join(lines) + "\n")
+    return yaml_path, image_path
+
+
+# ---------------------------------------------------------------------------------------------
+# Point clouds.
+
+
+def read_point_cloud(path) -> np.ndarray:
+    """Read ``(N, 3)`` float64 x, y, z from a PCD (pypcd4), PLY (plyfile), ``.npy`` or ``.xyz`` file.
+
+    Raises ``ValueError`` naming the file for a missing file, an unreadable one, missing x / y / z
+    fields, an empty cloud or non-finite coordinates.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in POINT_CLOUD_SUFFIXES:
+        raise ValueError(f"{path}: unknown point-cloud format {suffix!r} (expected one of {POINT_CLOUD_SUFFIXES})")
+    if not path.is_file():
+        raise ValueError(f"{path}: point-cloud file missing")
+    try:
+        if suffix == ".pcd":
+            points = _read_pcd(path)
+        elif suffix == ".ply":
+            points = _read_ply(path)
+        elif suffix == ".npy":
+            points = np.load(path, allow_pickle=False)
+        else:
+            points = np.loadtxt(path, ndmin=2)[:, :3]
+    except ValueError as error:
+        if str(error).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: cannot read the point cloud: {error}") from None
+    except (OSError, KeyError, IndexError, EOFError, TypeError) as error:
+        raise ValueError(f"{path}: cannot read the point cloud: {error!r}") from None
+    return check_points(points, str(path))
+
+
+def _read_pcd(path: Path) -> np.ndarray:
+    try:
+        from pypcd4 import PointCloud
+    except ImportError:
+        raise ValueError(f"{path}: reading PCD needs pypcd4 (pip install 'jaxnav[maps]')") from None
+    try:
+        cloud = PointCloud.from_path(path)
+    except Exception as error:  # pypcd4 raises assorted types on malformed headers / data
+        raise ValueError(f"{path}: malformed PCD: {error!r}") from None
+    missing = [f for f in ("x", "y", "z") if f not in cloud.fields]
+    if missing:
+        raise ValueError(f"{path}: PCD lacks fields {missing} (has {list(cloud.fields)})")
+    return np.asarray(cloud.numpy(("x", "y", "z")), np.float64)
+
+
+def _read_ply(path: Path) -> np.ndarray:
+    try:
+        from plyfile import PlyData
+    except ImportError:
+        raise ValueError(f"{path}: reading PLY needs plyfile (pip install 'jaxnav[maps]')") from None
+    try:
+        ply = PlyData.read(str(path))
+    except Exception as error:  # plyfile raises PlyParseError and others on malformed files
+        raise ValueError(f"{path}: malformed PLY: {error!r}") from None
+    if "vertex" not in [element.name for element in ply.elements]:
+        raise ValueError(f"{path}: PLY has no 'vertex' element")
+    vertex = ply["vertex"]
+    names = vertex.data.dtype.names or ()
+    missing = [f for f in ("x", "y", "z") if f not in names]
+    if missing:
+        raise ValueError(f"{path}: PLY vertices lack properties {missing} (have {list(names)})")
+    return np.stack([np.asarray(vertex[f], np.float64) for f in ("x", "y", "z")], axis=-1)
+
+
+def check_points(points, source: str = "point cloud") -> np.ndarray:
+    """Validate an ``(N, 3)`` cloud: non-empty, finite. Returns it as float64."""
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[-1] != 3:
+        raise ValueError(f"{source}: points must have shape (N, 3), got {points.shape}")
+    if len(points) == 0:
+        raise ValueError(f"{source}: empty point cloud")
+    bad = ~np.all(np.isfinite(points), axis=1)
+    if bad.any():
+        raise ValueError(f"{source}: {int(bad.sum())} of {len(points)} points have NaN or inf coordinates")
+    return points
+
+
+def estimate_floor_z(z, bin_width: float = 0.02, dense_fraction: float = 0.2) -> float:
+    """The floor height: the lowest *dense* horizontal layer of points.
+
+    z is histogrammed in ``bin_width`` bins; the floor is the lowest bin holding at least
+    ``dense_fraction`` of the fullest bin's count (so walls, columns, sparse outliers below the
+    slab or a denser ceiling do not move it), refined as the median z within one bin of it.
+    """
+    z = np.asarray(z, np.float64).ravel()
+    lo, hi = float(z.min()), float(z.max())
+    if hi - lo < bin_width:
+        return float(np.median(z))
+    counts, edges = np.histogram(z, bins=int(math.ceil((hi - lo) / bin_width)), range=(lo, hi))
+    first = int(np.flatnonzero(counts >= dense_fraction * counts.max())[0])
+    centre = 0.5 * (edges[first] + edges[first + 1])
+    near = z[np.abs(z - centre) <= bin_width]
+    return float(np.median(near)) if near.size else centre
+
+
+def project_point_cloud(
+    points,
+    *,
+    resolution: float = 0.05,
+    floor_z: float | None = None,
+    min_height: float = 0.08,
+    max_height: float = 1.2,
+    floor_tolerance: float = 0.04,
+    drop_tolerance: float = 0.06,
+    min_points: int = 1,
+    floor_support_cells: int = 1,
+    bounds: tuple[float, float, float, float] | None = None,
+    source: str = "point cloud",
+) -> GridMap:
+    """Project a gravity-aligned point cloud to a 2-D :class:`GridMap` with a height band.
+
+    Heights are ``h = z - floor_z`` (``floor_z`` estimated by :func:`estimate_floor_z` if None).
+
+    * ``|h| <= floor_tolerance``: floor returns; they mark the cell as supported floor.
+    * ``min_height <= h <= max_height``: obstacle returns (low obstacles from 8 cm up to the
+      robot's height plus margin); a cell with ``>= min_points`` of them is occupied.
+    * ``h > max_height``: overhead (beams, ducts the robot fits under), dropped.
+    * ``floor_tolerance < h < min_height``: below the lowest obstacle of interest, dropped.
+    * ``h < -drop_tolerance``: returns from below the slab (seen through an opening): occupied.
+    * A cell of the scanned region with no floor return within ``floor_support_cells`` cells
+      (a hole, a drop-off or an unscanned patch; dilation tolerates sparse floor sampling) is
+      occupied: missing floor is an obstacle.
+
+    The scanned region is the xy bounding box of the cloud, or ``bounds = (x_min, x_max, y_min,
+    y_max)``; points outside ``bounds`` are ignored. ``info`` reports the floor height and how many
+    cells each rule marked.
+    """
+    points = check_points(points, source)
+    if not (math.isfinite(resolution) and resolution > 0):
+        raise ValueError(f"{source}: resolution must be positive, got {resolution}")
+    if not 0 <= min_height < max_height:
+        raise ValueError(f"{source}: need 0 <= min_height < max_height, got {min_height}, {max_height}")
+    if floor_tolerance >= min_height:
+        raise ValueError(f"{source}: floor_tolerance ({floor_tolerance}) must be below min_height ({min_height})")
+    floor = estimate_floor_z(points[:, 2]) if floor_z is None else float(floor_z)
+    if not math.isfinite(floor):
+        raise ValueError(f"{source}: floor_z must be finite, got {floor_z}")
+    if bounds is None:
+        x_min, y_min = points[:, :2].min(axis=0)
+        x_max, y_max = points[:, :2].max(axis=0)
+    else:
+        x_min, x_max, y_min, y_max = (float(b) for b in bounds)
+        if not (x_max > x_min and y_max > y_min):
+            raise ValueError(f"{source}: bounds must be (x_min, x_max, y_min, y_max) with max > min, got {bounds}")
+    origin = (math.floor(x_min / resolution) * resolution, math.floor(y_min / resolution) * resolution)
+    cols = int(math.floor((x_max - origin[0]) / resolution)) + 1
+    rows = int(math.floor((y_max - origin[1]) / resolution)) + 1
+    if rows * cols > 2**26:
+        raise ValueError(f"{source}: a {rows} x {cols} grid at {resolution} m is too large; use a coarser resolution")
+    col = np.floor((points[:, 0] - origin[0]) / resolution).astype(np.int64)
+    row = np.floor((points[:, 1] - origin[1]) / resolution).astype(np.int64)
+    keep = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+    if not keep.any():
+        raise ValueError(f"{source}: no points inside the bounds {bounds}")
+    flat = (row * cols + col)[keep]
+    h = points[keep, 2] - floor
+
+    def cell_counts(selected):
+        return np.bincount(flat[selected], minlength=rows * cols).reshape(rows, cols)
+
+    obstacle = cell_counts((h >= min_height) & (h <= max_height)) >= max(int(min_points), 1)
+    below = cell_counts(h < -drop_tolerance) > 0
+    supported = cell_counts(np.abs(h) <= floor_tolerance) > 0
+    if floor_support_cells > 0:
+        from scipy import ndimage
+
+        supported = ndimage.binary_dilation(supported, iterations=int(floor_support_cells))
+    missing_floor = ~supported
+    occupied = obstacle | below | missing_floor
+    info = {
+        "floor_z": floor,
+        "floor_z_estimated": floor_z is None,
+        "points": int(len(points)),
+        "obstacle_cells": int(obstacle.sum()),
+        "below_floor_cells": int((below & ~obstacle).sum()),
+        "missing_floor_cells": int((missing_floor & ~obstacle & ~below).sum()),
+        "height_band": [min_height, max_height],
+    }
+    return GridMap(occupied, np.zeros_like(occupied), resolution, origin, source, info)
+
+
+def import_map(path, **projection) -> GridMap:
+    """Import a ROS map (``.yaml``) or a point cloud (``.pcd``, ``.ply``, ``.npy``, ``.xyz``).
+
+    ``projection`` keyword arguments go to :func:`project_point_cloud` (ignored for ROS maps).
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in ROS_MAP_SUFFIXES:
+        return read_ros_map(path)
+    if suffix in POINT_CLOUD_SUFFIXES:
+        return project_point_cloud(read_point_cloud(path), source=str(path), **projection)
+    raise ValueError(
+        f"{path}: unknown map format {suffix!r}: expected a ROS map .yaml or a point cloud {POINT_CLOUD_SUFFIXES}")
+
+
+def example_map_path() -> Path:
+    """The shipped example site map (``configs/maps/site_example.yaml``)."""
+    return Path(str(resources.files("configs") / "maps" / "site_example.yaml"))
+
+
+# ---------------------------------------------------------------------------------------------
+# Reachability on grids (JAX).
+
+
+def traversable(occupied: Array, resolution, robot_radius) -> Array:
+    """Cells ``(H, W)`` where a disc of ``robot_radius`` centred on the cell centre is clear.
+
+    Clear means the occupancy grid's own field says so (:mod:`jaxnav.occupancy`): the distance to
+    the nearest occupied cell centre, minus half a cell, exceeds the radius, i.e.
+    ``grid_disc_clearance(grid, centre, robot_radius) > 0`` at the centre. One exact distance
+    transform.
+    """
+    resolution = jnp.asarray(resolution, jnp.float32)
+    return distance_transform(occupied, resolution) - 0.5 * resolution > robot_radius
+
+
+def _spread(reach: Array, free: Array, axis: int) -> Array:
+    """Spread ``reach`` along every maximal run of ``free`` cells on ``axis`` (both directions)."""
+    n = free.shape[axis]
+    index = lax.broadcasted_iota(jnp.int32, free.shape, axis)
+    source = reach & free
+    last_block = lax.cummax(jnp.where(free, -1, index), axis=axis)
+    last_source = lax.cummax(jnp.where(source, index, -1), axis=axis)
+    next_block = lax.cummin(jnp.where(free, n, index), axis=axis, reverse=True)
+    next_source = lax.cummin(jnp.where(source, index, n), axis=axis, reverse=True)
+    return free & ((last_source > last_block) | (next_source < next_block))
+
+
+def flood_fill(free: Array, seeds: Array, max_iters: int | None = None) -> Array:
+    """The 4-connected component(s) of ``free`` containing ``seeds`` (both boolean ``(H, W)``).
+
+    ``lax.while_loop`` until nothing changes. Each iteration is the fixed point of the
+    4-neighbour dilation masked by free space along rows, then along columns (computed in one
+    pass with cumulative max / min, so a straight corridor costs one iteration instead of its
+    length): the result is exactly the set that repeated masked 4-neighbour dilation converges to,
+    in as many iterations as the paths have turns. ``max_iters`` (default ``H * W``) only bounds the
+    loop for safety. Jittable and vmappable.
+    """
+    free = jnp.asarray(free, bool)
+    reach = jnp.asarray(seeds, bool) & free
+    limit = free.size if max_iters is None else int(max_iters)
+
+    def body(state):
+        reach, _, i = state
+        new = _spread(_spread(reach, free, 1), free, 0)
+        return new, jnp.any(new != reach), i + 1
+
+    reach, _, _ = lax.while_loop(lambda s: s[1] & (s[2] < limit), body, (reach, jnp.any(reach), 0))
+    return reach
+
+
+def point_cell(point: Array, origin: Array, resolution, shape: tuple[int, int]) -> tuple[Array, Array, Array]:
+    """``(row, col, inside)`` of the cell containing world ``point``; indices clipped into the grid."""
+    rel = (jnp.asarray(point, jnp.float32) - jnp.asarray(origin, jnp.float32)) / jnp.asarray(resolution, jnp.float32)
+    col = jnp.floor(rel[..., 0]).astype(jnp.int32)
+    row = jnp.floor(rel[..., 1]).astype(jnp.int32)
+    inside = (row >= 0) & (row < shape[0]) & (col >= 0) & (col < shape[1])
+    return jnp.clip(row, 0, shape[0] - 1), jnp.clip(col, 0, shape[1] - 1), inside
+
+
+def reachable_points(occupied: Array, resolution, origin, start: Array, goals: Array,
+                     robot_radius) -> tuple[Array, Array]:
+    """Whether a disc robot of ``robot_radius`` can drive from ``start`` (2,) to each of ``goals``.
+
+    Returns ``(start_ok (), goal_reachable (G,))``: ``start_ok`` says the start cell is inside the
+    grid and traversable; a goal is reachable when its cell is in the start's 4-connected
+    traversable component. Jittable and vmappable (``occupied``'s shape is static).
+    """
+    occupied = jnp.asarray(occupied, bool)
+    free = traversable(occupied, resolution, robot_radius)
+    row, col, inside = point_cell(start, origin, resolution, occupied.shape)
+    start_ok = inside & free[row, col]
+    seeds = jnp.zeros_like(free).at[row, col].set(start_ok)
+    reach = flood_fill(free, seeds)
+    g_row, g_col, g_inside = point_cell(goals, origin, resolution, occupied.shape)
+    return start_ok, g_inside & reach[g_row, g_col]
+
+
+def grid_map_reachable(grid, start, goals, robot_radius: float = 0.6) -> tuple[bool, np.ndarray]:
+    """Host convenience: :func:`reachable_points` on a :class:`GridMap` / OccupancyGrid (unknown blocks)."""
+    grid = _as_grid_map(grid)
+    start_ok, reach = _reachable_points_jit(
+        grid.blocked, np.float32(grid.resolution), np.asarray(grid.origin, np.float32),
+        np.asarray(start, np.float32), np.asarray(goals, np.float32).reshape(-1, 2), np.float32(robot_radius),
+    )
+    return bool(start_ok), np.asarray(reach)
+
+
+_reachable_points_jit = jax.jit(reachable_points)
