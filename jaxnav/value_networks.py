@@ -88,6 +88,48 @@ class MLP(nn.Module):
         return x
 
 
+class SplitDense(nn.Module):
+    """:class:`TorchDense` of ``concat([a, b])`` computed as ``a @ W_a + b @ W_b`` (same parameters).
+
+    ``b`` may have broadcastable leading axes (SARL's global state: one row per set), so its product is
+    computed once per set instead of once per human and the concatenation is never materialised.
+    """
+
+    features: int
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, a: Array, b: Array) -> Array:
+        split = a.shape[-1]
+        fan_in = split + b.shape[-1]
+        bound = 1.0 / math.sqrt(fan_in)
+        kernel = self.param("kernel", torch_uniform(bound), (fan_in, self.features), self.param_dtype)
+        bias = self.param("bias", torch_uniform(bound), (self.features,), self.param_dtype)
+        kernel = kernel.astype(self.dtype)
+        return (
+            jnp.asarray(a, self.dtype) @ kernel[:split]
+            + jnp.asarray(b, self.dtype) @ kernel[split:]
+            + bias.astype(self.dtype)
+        )
+
+
+class PairMLP(nn.Module):
+    """:class:`MLP` whose input is ``concat([a, b])``, with the first layer a :class:`SplitDense`."""
+
+    dims: Sequence[int]
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, a: Array, b: Array) -> Array:
+        x = SplitDense(self.dims[0], self.dtype, self.param_dtype, name="dense_0")(a, b)
+        for i, width in enumerate(self.dims[1:], start=1):
+            x = nn.relu(x)
+            x = TorchDense(width, self.dtype, self.param_dtype, name=f"dense_{i}")(x)
+        return x
+
+
 class TorchLSTM(nn.Module):
     """Single-layer ``torch.nn.LSTM(batch_first=True)`` over a masked sequence; returns the final ``h``.
 
@@ -209,10 +251,9 @@ class SARL(nn.Module):
         if self.with_global_state:
             count = jnp.maximum(jnp.sum(valid, axis=-2, keepdims=True), 1.0)
             g = jnp.sum(e * valid, axis=-2, keepdims=True) / count
-            attention_input = jnp.concatenate([e, jnp.broadcast_to(g, e.shape)], axis=-1)
+            scores = PairMLP(self.attention_dims, name="attention", **kw)(e, g)[..., 0]
         else:
-            attention_input = e
-        scores = MLP(self.attention_dims, name="attention", **kw)(attention_input)[..., 0]
+            scores = MLP(self.attention_dims, name="attention", **kw)(e)[..., 0]
         weights = masked_softmax(scores, mask)  # float32 (..., N)
         crowd = jnp.sum(weights[..., None].astype(h.dtype) * h, axis=-2)
         joint = jnp.concatenate([self_state.astype(self.dtype), crowd], axis=-1)

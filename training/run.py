@@ -90,6 +90,7 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
     cfg = trainer.config
     log = MetricsLog(out / "metrics.jsonl")
     started = time.perf_counter()
+    run_provenance = provenance()  # taken at the start: the code that trained, not whatever is checked out later
     rl_iterations = math.ceil(cfg.rl.episodes / cfg.rl.parallel_envs) if cfg.rl.episodes else 0
     val_every = max(1, cfg.eval.val_interval // cfg.rl.parallel_envs)
 
@@ -146,7 +147,7 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
         "rl_episodes": int(ts.episodes),
         "test": test,
         "config": OmegaConf.to_container(cfg, resolve=True),
-        "provenance": provenance(),
+        "provenance": run_provenance,
     }
     (out / "results.json").write_text(json.dumps(results, indent=2))
     log.write({"phase": "test", "episodes": int(ts.episodes), **test})
