@@ -140,16 +140,24 @@ def cmd_bench_policy(args) -> int:
 
 
 def cmd_quickstart(args) -> int:
-    """The embedded default job: reproduce CrowdNav's ORCA row, then a short throughput check."""
+    """The embedded default job: a short SARL training, its evaluation, the ORCA baseline and a throughput check."""
     out = Path(args.out)
-    print("1/2  ORCA robot on CrowdNav circle crossing (500 test episodes) ...")
-    cmd_eval(argparse.Namespace(config="crowdnav_circle_crossing", overrides=[], policy="orca", episodes=None,
-                                seed=None, out=str(out / "orca_robot.json")))
-    print("2/2  environment throughput ...")
-    cmd_bench_env(argparse.Namespace(batch_sizes=[1, 64, 1024], steps=50, repeats=2, humans=5,
-                                     out=str(out / "bench_env.json")))
-    print("Training, evaluation of learned policies and export arrive with the SARL and export issues;"
-          " see README.md.")
+    if (out / "sarl").exists():
+        import shutil
+
+        print(f"replacing the previous quickstart run in {out / 'sarl'}")
+        shutil.rmtree(out / "sarl")
+    print("1/3  train SARL on CrowdNav circle crossing (preset sarl_quickstart: IL from ORCA, then deep V-learning) ...")
+    cmd_train(argparse.Namespace(config="sarl_quickstart", overrides=[], out=str(out / "sarl"), resume=False,
+                                 quiet=False))
+    print("2/3  ORCA robot on the same 500 test episodes, for comparison ...")
+    cmd_eval(argparse.Namespace(target=None, config="crowdnav_circle_crossing", overrides=[], policy="orca",
+                                episodes=None, seed=None, out=str(out / "orca_robot.json")))
+    print("3/3  planner decision throughput ...")
+    cmd_bench_policy(argparse.Namespace(batch_sizes=[1, 256], variants=["holonomic81_privileged"], dtypes=["float32"],
+                                        inner=5, repeats=2, out=str(out / "bench_policy.json")))
+    print(f"done: {out}/sarl holds the run (curves.png, metrics.jsonl, checkpoints/, results.json). "
+          "Export to the rover runtime arrives with the export issue; see README.md.")
     return 0
 
 
@@ -219,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    quick = sub.add_parser("quickstart", help="run the embedded default job (minutes on a laptop CPU)")
+    quick = sub.add_parser("quickstart", help="the embedded default job: short SARL train -> evaluate (minutes on a CPU)")
     quick.add_argument("--out", default="runs/quickstart", help="folder for the JSON results")
     quick.set_defaults(func=cmd_quickstart)
 
