@@ -38,3 +38,21 @@ def test_bad_input_gives_clear_errors(capsys):
     assert main(["eval", "--config", "no_such_preset"]) == 2
     assert "presets" in capsys.readouterr().err
     assert main(["eval", "env.params.num_humans"]) == 2
+
+
+def test_train_and_eval_reject_bad_input(tmp_path, capsys):
+    assert main(["train", "sarl_crowdnav", "rl.learning_rat=0.1", "--out", str(tmp_path / "run")]) == 2
+    assert "learning_rat" in capsys.readouterr().err
+    assert main(["train", "--resume", "--out", str(tmp_path / "missing")]) == 2
+    assert "cannot resume" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["eval", str(tmp_path / "empty")]) == 2
+    assert "not a training run" in capsys.readouterr().err
+
+
+def test_bench_policy_runs(tmp_path):
+    out = tmp_path / "policy.json"
+    assert main(["bench", "policy", "--batch-sizes", "2", "--inner", "1", "--repeats", "1",
+                 "--variants", "holonomic81_privileged", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert rows[0]["candidates"] == 81 and rows[0]["decisions_per_second"] > 0
