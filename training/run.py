@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from jaxnav.provenance import provenance

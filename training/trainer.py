@@ -18,10 +18,6 @@ config and seed, and resuming from a checkpoint gives the same parameters as nev
 
 from __future__ import annotations
 
-import json
-import math
-import time
-from pathlib import Path
 from typing import Any
 
 import jax
@@ -36,7 +32,6 @@ from envs.policies import orca_robot_action
 from eval.episodes import crowdnav_summary
 from jaxnav import geometry, value_networks
 from jaxnav.planner import Planner, PlannerParams, discount
-from jaxnav.provenance import provenance
 from jaxnav.seeding import episode_keys, phase_stream
 from training import replay, rollout
 from training.config import structured
@@ -234,8 +229,8 @@ class Trainer:
         """One jitted iteration: play ``parallel_envs`` episodes, store TD targets, take the updates."""
         cfg = self.config.rl
         count = cfg.parallel_envs
-        key = jax.random.fold_in(jax.random.fold_in(jax.random.key(self.config.seed), 13), ts.iteration)
-        key_update = key
+        # exploration draws come from each episode's own key; minibatch sampling from the iteration's
+        key_update = jax.random.fold_in(jax.random.fold_in(jax.random.key(self.config.seed), 13), ts.iteration)
         episode_index = ts.episodes + jnp.arange(count, dtype=jnp.int32)
         # RL continues the train seed stream after the imitation episodes
         keys = _train_keys(self.config.seed, episode_index + self.config.imitation.episodes)
