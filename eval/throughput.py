@@ -143,3 +143,90 @@ def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: st
         if progress is not None:
             progress(rows[-1])
     return rows
+
+
+# ------------------------------------------------------------------------------------------------
+# construction site (envs/site.py)
+
+
+def random_window_action(key, robot, params):
+    """A uniformly random ``(v, omega)`` inside the robot's dynamic window."""
+    from jaxnav import kinematics
+
+    v_lo, v_hi, w_lo, w_hi = kinematics.dynamic_window(robot.speed, robot.omega, params.robot_limits,
+                                                       params.time_step)
+    u = jax.random.uniform(key, (2,))
+    return jnp.stack([v_lo + u[0] * (v_hi - v_lo), w_lo + u[1] * (w_hi - w_lo)])
+
+
+def make_site_rollout(env, params, batch: int, num_steps: int):
+    """``num_steps`` steps of ``batch`` auto-resetting site envs (resets draw from ``params.layout_pool``)."""
+    batched = VmapAutoReset(env)
+
+    def rollout(key):
+        key_reset, key_run = jax.random.split(key)
+        obs, state = batched.reset(jax.random.split(key_reset, batch), params)
+
+        def step(carry, step_key):
+            obs, state = carry
+            action_key, env_key = jax.random.split(step_key)
+            actions = jax.vmap(random_window_action, in_axes=(0, 0, None))(
+                jax.random.split(action_key, batch), obs.robot, params
+            )
+            obs, state, reward, terminated, truncated, _ = batched.step(
+                jax.random.split(env_key, batch), state, actions, params
+            )
+            return (obs, state), (jnp.sum(terminated | truncated), jnp.sum(reward))
+
+        _, (episodes, rewards) = jax.lax.scan(step, (obs, state), jax.random.split(key_run, num_steps))
+        return jnp.sum(episodes), jnp.sum(rewards)
+
+    return jax.jit(rollout)
+
+
+def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_workers: int = 4, pool_size: int = 8,
+                   sensing: bool = True, num_clutter_entities: int = 8, layout_config=None, progress=None,
+                   seed: int = 0):
+    """Site env steps/s against batch size: ``num_workers`` ORCA workers among the default layout's 64
+    clutter slots, sensing on, random ``(v, omega)`` in the dynamic window, auto-reset from a pool of
+    ``pool_size`` pre-generated feasible layouts (generation time is reported apart, not timed)."""
+    from envs import site
+    from envs import site_layout as sl
+
+    config = sl.DEFAULT_CONFIG if layout_config is None else layout_config
+    env = site.SiteEnv(max_workers=num_workers, layout_config=config, num_clutter_entities=num_clutter_entities,
+                       sensing_on=sensing)
+    params = env.make_params(workers=dict(num_workers=num_workers))
+    start = time.perf_counter()
+    params = env.with_layout_pool(params, jax.random.key(seed), pool_size)
+    jax.block_until_ready(params.layout_pool)
+    pool_s = time.perf_counter() - start
+    rows = []
+    for batch in batch_sizes:
+        rollout = make_site_rollout(env, params, int(batch), num_steps)
+        start = time.perf_counter()
+        jax.block_until_ready(rollout(jax.random.key(seed)))
+        compile_s = time.perf_counter() - start
+        best = float("inf")
+        for r in range(repeats):
+            start = time.perf_counter()
+            episodes, _ = jax.block_until_ready(rollout(jax.random.key(seed + r + 1)))
+            best = min(best, time.perf_counter() - start)
+        rows.append(
+            {
+                "batch": int(batch),
+                "steps": int(num_steps),
+                "steps_per_second": batch * num_steps / best,
+                "compile_s": compile_s,
+                "run_s": best,
+                "episodes_finished": int(episodes),
+                "workers": int(num_workers),
+                "clutter_slots": int(config.num_objects),
+                "sensing": bool(sensing),
+                "layout_pool": int(pool_size),
+                "pool_generation_s": pool_s,
+            }
+        )
+        if progress is not None:
+            progress(rows[-1])
+    return rows

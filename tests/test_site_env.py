@@ -1,0 +1,295 @@
+"""Tests for envs.site: the construction-site env (send / summon / accompany, collisions, sensing, DWA).
+
+One small layout pool (20 x 15 m, coarse 0.25 m feasibility grid, 20 object slots), 3 workers,
+6 clutter entities. Every test reuses the module-scoped jitted ``reset_with_layout`` / ``step``
+(tasks, poses and parameters are traced), so each is compiled once.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import site
+from envs import site_layout as sl
+from envs import site_workers as sw
+from jaxnav import geometry
+from jaxnav.planner import Planner, PlannerParams
+
+CONFIG = sl.SiteLayoutConfig(grid_resolution=0.25, max_area=(20.0, 15.0), random_wall_side=False, max_zones=3,
+                             tall_slots=(2, 2, 2, 2, 2), low_slots=(2, 2, 2, 2, 2))
+ENV = site.SiteEnv(max_workers=3, layout_config=CONFIG, num_clutter_entities=6)
+LAYOUT_PARAMS = dict(area_size=[20.0, 15.0], num_zones=3, zone_spacing=4.0, bench_distance_min=8.0,
+                     bench_distance_max=10.0, num_tall=8, num_low=8)
+# FoV, occlusion and range as the default sensor, but no noise, dropout, latency or drift
+EXACT_SENSOR = dict(position_noise_std=0.0, position_noise_per_meter=0.0, velocity_noise_std=0.0, dropout_prob=0.0,
+                    latency_steps=0, pose_noise_std=0.0, heading_noise_std=0.0, pose_drift_std=0.0,
+                    heading_drift_std=0.0)
+
+
+def make_params(**overrides):
+    base = dict(layout=LAYOUT_PARAMS, workers=dict(num_workers=3, attention_prob=0.0), sensor=EXACT_SENSOR,
+                collision_penalty=-0.25, clutter_collision_penalty=-0.4)
+    base.update(overrides)
+    return ENV.make_params(**base)
+
+
+@pytest.fixture(scope="module")
+def pool():
+    return ENV.with_layout_pool(make_params(), jax.random.key(0), 2).layout_pool
+
+
+@pytest.fixture(scope="module")
+def layout(pool):
+    return sl.unbatch(pool, 0)
+
+
+@pytest.fixture(scope="module")
+def fns():
+    return dict(reset=jax.jit(ENV.reset_with_layout), step=jax.jit(ENV.step))
+
+
+def start(fns, layout, task, params=None, seed=1):
+    return fns["reset"](jax.random.key(seed), layout, make_params() if params is None else params, task)
+
+
+def _unit(v):
+    v = np.asarray(v, np.float32)
+    return v / np.linalg.norm(v)
+
+
+def test_reset_step_shapes_under_vmap_over_keys_and_params(pool):
+    params = make_params().replace(layout_pool=pool)
+    batch = 3
+    batched = params.replace(clutter_collision_penalty=jnp.array([-0.1, -0.2, -0.3], jnp.float32))
+    axes = jax.tree.map(lambda _: None, params).replace(clutter_collision_penalty=0)
+
+    def reset_step(key, p):
+        obs, state = ENV.reset(key, p)
+        obs2, state2, reward, terminated, truncated, info = ENV.step(key, state, jnp.array([0.5, 0.2]), p)
+        return obs, obs2, state2, reward, terminated, truncated, info
+
+    obs, obs2, state, reward, terminated, truncated, info = jax.jit(jax.vmap(reset_step, (0, axes)))(
+        jax.random.split(jax.random.key(3), batch), batched)
+    rows = ENV.max_workers + ENV.num_clutter_entities
+    for o in (obs, obs2):
+        assert o.humans.position.shape == (batch, rows, 2) and o.humans.mask.shape == (batch, rows)
+        assert o.workers.position.shape == (batch, ENV.max_workers, 2)
+        assert o.entities.position.shape == (batch, ENV.num_clutter_entities, 2)
+        assert o.robot.position.shape == (batch, 2)
+    assert reward.shape == terminated.shape == truncated.shape == (batch,)
+    assert info["outcome"].shape == info["dmin"].shape == info["clutter_clearance"].shape == (batch,)
+    assert state.workers.position.shape == (batch, ENV.max_workers, 2)
+    assert np.all(np.asarray(state.steps) == 1)
+    assert np.all(np.isfinite(np.asarray(obs2.humans.position)))
+
+
+def test_each_task_sets_the_right_goal(fns, layout):
+    lay = jax.tree.map(np.asarray, layout)
+    _, s = start(fns, layout, site.SEND)
+    assert int(s.task) == site.SEND
+    np.testing.assert_allclose(s.robot.goal, lay.bench_access, atol=1e-5)
+    assert np.min(np.linalg.norm(lay.zone_access[lay.zone_mask] - np.asarray(s.robot.position), axis=1)) < 1e-5
+
+    _, s = start(fns, layout, site.SUMMON)
+    assert int(s.task) == site.SUMMON
+    np.testing.assert_allclose(s.robot.position, lay.bench_access, atol=1e-5)
+    caller = int(s.target)
+    assert bool(s.workers.mask[caller])
+    np.testing.assert_allclose(s.robot.goal, lay.zone_access[int(s.workers.zone_index[caller])], atol=1e-5)
+
+    _, s = start(fns, layout, site.ACCOMPANY)
+    assert int(s.task) == site.ACCOMPANY and int(s.target) == 0
+    assert int(s.workers.behavior[0]) == sw.ZONE_WALK and bool(s.workers.mask[0])
+    gap = (np.linalg.norm(np.asarray(s.robot.position - s.workers.position[0])) - float(s.robot.radius)
+           - float(s.workers.radius[0]))
+    assert 0.7 - 1e-3 <= gap <= 1.5 + 1e-3
+    assert float(geometry.disc_clearance(layout.clutter, s.robot.position, s.robot.radius)) > 0.0
+    # the follow point: mid-band behind the (standing) target, on the robot's side
+    follow_gap = np.linalg.norm(np.asarray(s.robot.goal - s.workers.position[0])) - float(s.robot.radius) - 0.3
+    assert abs(follow_gap - 1.1) < 1e-4
+
+
+def _near_bench(state, layout, toward_bench: bool, offset=0.0):
+    """The robot at the bench access point (clear of objects), facing the bench or away from it, at full speed."""
+    lay = jax.tree.map(np.asarray, layout)
+    away = _unit(lay.bench_access - lay.bench_center)
+    direction = -away if toward_bench else away
+    position = lay.bench_access + offset * direction
+    robot = state.robot.replace(position=jnp.asarray(position), heading=jnp.float32(np.arctan2(direction[1], direction[0])),
+                                speed=jnp.float32(1.0), velocity=jnp.asarray(direction))
+    return state.replace(robot=robot), direction
+
+
+def _park_workers(state, positions):
+    """Workers at ``positions`` (N, 2), dwelling for a long time (they stand still)."""
+    n = state.workers.size
+    w = state.workers.replace(
+        position=jnp.asarray(positions, jnp.float32), goal=jnp.asarray(positions, jnp.float32),
+        velocity=jnp.zeros((n, 2)), phase=jnp.full((n,), sw.DWELL, jnp.int32), phase_time=jnp.zeros(n),
+        phase_duration=jnp.full((n,), 100.0), mask=jnp.ones(n, bool), v_pref=jnp.zeros(n),
+    )
+    return state.replace(workers=w)
+
+
+def _far_positions(layout, n):
+    lay = jax.tree.map(np.asarray, layout)
+    return np.array(lay.zone_centers[:n], np.float32)
+
+
+def test_worker_collision_detected_with_its_penalty(fns, layout):
+    params = make_params()
+    _, s = start(fns, layout, site.SUMMON, params)
+    s, direction = _near_bench(s, layout, toward_bench=False)
+    workers = _far_positions(layout, 3)
+    workers[1] = np.asarray(s.robot.position) + direction * (0.6 + 0.3 + 0.1)  # 0.1 m ahead; the step moves 0.25 m
+    s = _park_workers(s, workers)
+    _, s2, reward, terminated, truncated, info = fns["step"](jax.random.key(0), s, jnp.array([1.0, 0.0]), params)
+    assert int(info["outcome"]) == site.COLLISION
+    assert float(reward) == pytest.approx(-0.25)
+    assert bool(terminated) and not bool(truncated)
+    assert float(info["dmin"]) < 0
+
+
+def test_clutter_collision_detected_with_its_penalty(fns, layout):
+    params = make_params()
+    _, s = start(fns, layout, site.SUMMON, params)
+    s, _ = _near_bench(s, layout, toward_bench=True, offset=0.3)  # 0.1 m from the bench, driving at it
+    s = _park_workers(s, _far_positions(layout, 3))
+    assert float(geometry.disc_clearance(layout.clutter, s.robot.position, s.robot.radius)) == pytest.approx(0.1, abs=1e-3)
+    _, _, reward, terminated, truncated, info = fns["step"](jax.random.key(0), s, jnp.array([1.0, 0.0]), params)
+    assert int(info["outcome"]) == site.CLUTTER_COLLISION
+    assert float(reward) == pytest.approx(-0.4)
+    assert bool(terminated) and not bool(truncated)
+    # driving away from the bench from the same spot is no collision
+    s_away, _ = _near_bench(s, layout, toward_bench=False)
+    _, _, _, terminated, _, info = fns["step"](jax.random.key(0), s_away, jnp.array([1.0, 0.0]), params)
+    assert int(info["outcome"]) != site.CLUTTER_COLLISION and not bool(terminated)
+
+
+def test_low_clutter_policy_masks(layout):
+    state_like = type("S", (), {"layout": layout})()
+    _, _, low = sl.primitive_attributes(layout)
+    low = np.asarray(low)
+    assert low.any()
+    on = ENV.collision_clutter(state_like, make_params(low_clutter_collides=True))
+    off = ENV.collision_clutter(state_like, make_params(low_clutter_collides=False))
+    mask = lambda c: np.concatenate([np.asarray(c.segment_mask), np.asarray(c.box_mask), np.asarray(c.circle_mask)])  # noqa: E731
+    full = mask(layout.clutter)
+    np.testing.assert_array_equal(mask(on), full)
+    np.testing.assert_array_equal(mask(off), full & ~low)
+
+
+def test_fov_hides_workers_behind_the_robot_but_not_the_world(fns, layout):
+    params = make_params()
+    _, s = start(fns, layout, site.SUMMON, params)
+    lay = jax.tree.map(np.asarray, layout)
+    away = _unit(lay.bench_access - lay.bench_center)
+    side = np.array([-away[1], away[0]], np.float32)  # heading parallel to the bench's face
+    p = lay.bench_access + 0.5 * away
+    robot = s.robot.replace(position=jnp.asarray(p), heading=jnp.float32(np.arctan2(side[1], side[0])),
+                            speed=jnp.float32(0.0), velocity=jnp.zeros(2))
+    workers = _far_positions(layout, 3)
+    workers[0] = p - 2.0 * side  # straight behind
+    workers[1] = p + 2.0 * side  # straight ahead
+    s = _park_workers(s.replace(robot=robot), workers)
+    obs, s2, *_ = fns["step"](jax.random.key(0), s, jnp.array([0.0, 0.0]), params)
+    assert not bool(obs.workers.mask[0]) and not bool(obs.humans.mask[0])
+    np.testing.assert_array_equal(np.asarray(obs.workers.position[0]), 0.0)
+    assert bool(obs.workers.mask[1])
+    np.testing.assert_allclose(obs.workers.position[1], s2.workers.position[1], atol=1e-5)
+    # the world keeps every worker
+    assert bool(np.all(np.asarray(s2.workers.mask)))
+    np.testing.assert_allclose(s2.workers.position[0], workers[0], atol=1e-3)
+
+
+def test_clutter_entities_in_observation_and_masked_when_absent(fns, layout):
+    obs, s = start(fns, layout, site.SUMMON)  # at the bench access point: the bench is 0.4 m away
+    k = ENV.num_clutter_entities
+    entities = jax.tree.map(np.asarray, obs.entities)
+    assert entities.mask.any()
+    np.testing.assert_array_equal(np.asarray(obs.humans.mask[ENV.max_workers:]), entities.mask)
+    np.testing.assert_allclose(np.asarray(obs.humans.position[ENV.max_workers:]), entities.position)
+    # nearest entity: its gap to the robot centre is the robot centre's clearance to clutter
+    gap = np.linalg.norm(entities.position[0] - np.asarray(obs.robot.position)) - entities.radius[0]
+    assert gap == pytest.approx(float(geometry.signed_distance(layout.clutter, obs.robot.position)), abs=1e-4)
+    assert np.all(entities.velocity == 0)
+    # no clutter within range: every entity row masked (and zero)
+    obs, _ = start(fns, layout, site.SUMMON, make_params(clutter_range=0.0))
+    none = jax.tree.map(np.asarray, obs.entities)
+    assert none.mask.shape == (k,) and not none.mask.any()
+    assert np.all(none.position == 0) and np.all(none.radius == 0)
+
+
+def test_timeout_truncates(fns, layout):
+    params = make_params(time_limit=30.0)
+    _, s = start(fns, layout, site.SEND, params)
+    s = s.replace(time=jnp.float32(29.0))
+    _, _, reward, terminated, truncated, info = fns["step"](jax.random.key(0), s, jnp.array([0.0, 0.0]), params)
+    assert int(info["outcome"]) == site.TIMEOUT
+    assert bool(truncated) and not bool(terminated) and float(reward) == 0.0
+
+
+def test_accompany_logic_hand_built():
+    params = make_params(accompany_success_fraction=0.5)
+    update = jax.jit(site.accompany_update)
+
+    def run(gaps, walking, in_path=None):
+        walk, band, out = 0.0, 0.0, []
+        in_path = [False] * len(gaps) if in_path is None else in_path
+        for g, w, p in zip(gaps, walking, in_path):
+            r = update(jnp.float32(g), jnp.bool_(p), jnp.bool_(w), jnp.float32(walk), jnp.float32(band), params)
+            walk, band = float(r["walk_time"]), float(r["band_time"])
+            out.append(r)
+        return out
+
+    # standing, then 4 walking steps (3 in band), then the target stops: success on the first stopped step
+    out = run([1.0, 1.0, 1.2, 1.6, 1.0, 1.1, 1.1], [False, True, True, True, True, False, False])
+    assert [bool(r["success"]) for r in out] == [False] * 5 + [True, True]
+    assert not any(bool(r["failure"]) for r in out)
+    assert float(out[4]["walk_time"]) == pytest.approx(1.0) and float(out[4]["band_time"]) == pytest.approx(0.75)
+    assert float(out[3]["reward"]) < 0 < float(out[2]["reward"])
+    # mostly out of band while walking: failure when the walk ends
+    out = run([1.0, 2.0, 2.5, 3.0, 3.0], [False, True, True, True, False])
+    assert bool(out[-1]["failure"]) and not bool(out[-1]["success"])
+    assert not any(bool(r["failure"]) for r in out[:-1])
+    # lost: beyond accompany_lost_gap at once
+    out = run([1.0, 4.5], [True, True])
+    assert bool(out[1]["failure"]) and not bool(out[0]["failure"])
+    # in the target's path does not count as in band
+    out = run([1.0, 1.0], [True, True], in_path=[True, False])
+    assert not bool(out[0]["in_band"]) and bool(out[1]["in_band"])
+    assert site._in_path(jnp.array([1.5, 0.0]), jnp.zeros(2), jnp.array([1.0, 0.0]), 0.9, 2.0)
+    assert not site._in_path(jnp.array([-1.5, 0.0]), jnp.zeros(2), jnp.array([1.0, 0.0]), 0.9, 2.0)
+
+
+def test_accompany_standing_robot_fails(fns, layout):
+    """The target walks off after its start delay; a robot that stands still loses it."""
+    params = make_params()
+    _, s = start(fns, layout, site.ACCOMPANY, params)
+    codes = []
+    for t in range(40):
+        _, s, _, terminated, _, info = fns["step"](jax.random.key(t), s, jnp.array([0.0, 0.0]), params)
+        codes.append(int(info["outcome"]))
+        if bool(terminated):
+            break
+    assert codes[-1] == site.ACCOMPANY_FAILED, codes
+    assert site.REACH_GOAL not in codes
+
+
+def test_dwa_rollout_never_penetrates_clutter(fns, layout):
+    params = make_params()
+    planner = Planner(kinematics="unicycle", candidates="lattice")
+    decide = jax.jit(lambda robot, humans, clutter, p: planner.dwa_decide(PlannerParams(), p, robot, humans, clutter))
+    obs, s = start(fns, layout, site.SEND, params)
+    clearances = []
+    start_distance = float(jnp.linalg.norm(s.robot.position - s.robot.goal))
+    for t in range(40):
+        decision = decide(obs.robot, obs.workers, ENV.clutter(s), params)
+        obs, s, _, terminated, _, info = fns["step"](jax.random.key(t), s, decision.action, params)
+        clearances.append(float(info["clutter_clearance"]))
+        assert int(info["outcome"]) != site.CLUTTER_COLLISION
+        if bool(terminated):
+            break
+    assert min(clearances) > 0.0
+    assert float(jnp.linalg.norm(s.robot.position - s.robot.goal)) < start_distance - 2.0  # it made progress
