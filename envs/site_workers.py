@@ -117,6 +117,8 @@ class WorkerBehaviorParams:
     orca: orca.OrcaParams = orca.OrcaParams()
     social_force: social_force.SocialForceParams = social_force.SocialForceParams()
     crowd_model: str = struct.field(pytree_node=False, default="orca")
+    # ORCA keeps only this many nearest obstacle edges per worker (static; None = all, RVO2-exact)
+    max_obstacle_lines: int | None = struct.field(pytree_node=False, default=16)
 
 
 @struct.dataclass
@@ -511,7 +513,7 @@ def _orca_velocities(workers, pref, robot_position, robot_velocity, robot_radius
         candidate = candidate & (~is_robot | workers.attends_robot[i])
         order, valid = orca.nearest_neighbors(pos[i], pos, candidate, params.orca.neighbor_dist, n)
         v = orca.orca_velocity(pos[i], vel[i], rad[i], workers.v_pref[i], pref[i], pos[order], vel[order],
-                               rad[order], valid, edges, params.orca)
+                               rad[order], valid, edges, params.orca, params.max_obstacle_lines)
         return jnp.where(workers.mask[i], v, 0.0)
 
     return jax.vmap(one)(jnp.arange(n))

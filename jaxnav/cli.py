@@ -74,6 +74,8 @@ def cmd_bench_env(args) -> int:
     batch_sizes = args.batch_sizes
     if any(b <= 0 for b in batch_sizes) or args.steps <= 0 or args.repeats <= 0:
         raise ValueError("batch sizes, --steps and --repeats must be positive")
+    if getattr(args, "scenario", "crowdnav") == "site":
+        return _bench_site_env(args)
     with Progress() as progress:
         task = progress.add_task("env steps/s", total=len(batch_sizes))
         rows = bench_env(
@@ -92,6 +94,88 @@ def cmd_bench_env(args) -> int:
     best = max(rows, key=lambda r: r["steps_per_second"])
     print(f"best: {best['steps_per_second']:,.0f} steps/s at batch {best['batch']}")
     _write_json(args.out, {"benchmark": "env", "humans": args.humans, "rows": rows, "provenance": provenance()})
+    return 0
+
+
+def _bench_site_env(args) -> int:
+    """``jaxnav bench env --scenario site``: the construction-site env (envs/site.py)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from eval.throughput import bench_site_env
+    from jaxnav.provenance import provenance
+
+    workers = args.workers
+    if not 1 <= workers <= 4 or args.pool_size <= 0:
+        raise ValueError("--workers must be in [1, 4] and --pool-size positive")
+    print(f"generating {args.pool_size} feasible layouts, then timing ...", flush=True)
+    rows = bench_site_env(args.batch_sizes, num_steps=args.steps, repeats=args.repeats, num_workers=workers,
+                          pool_size=args.pool_size, sensing=not args.no_sensing,
+                          progress=lambda row: print(f"  batch {row['batch']}: {row['steps_per_second']:,.0f} "
+                                                     "steps/s", flush=True))
+    table = Table(title=f"Site env throughput ({workers} ORCA workers, {rows[0]['clutter_slots']} clutter slots, "
+                  f"sensing {'on' if not args.no_sensing else 'off'}, random (v, omega), auto-reset from a pool of "
+                  f"{args.pool_size} layouts)")
+    for column in ("batch", "steps/s", "compile s", "best run s", "episodes ended"):
+        table.add_column(column, justify="right")
+    for row in rows:
+        table.add_row(str(row["batch"]), f"{row['steps_per_second']:,.0f}", f"{row['compile_s']:.1f}",
+                      f"{row['run_s']:.3f}", str(row["episodes_finished"]))
+    Console().print(table)
+    best = max(rows, key=lambda r: r["steps_per_second"])
+    print(f"best: {best['steps_per_second']:,.0f} steps/s at batch {best['batch']} "
+          f"(layout pool generated in {rows[0]['pool_generation_s']:.1f} s, not timed)")
+    _write_json(args.out, {"benchmark": "env", "scenario": "site", "workers": workers, "rows": rows,
+                           "provenance": provenance()})
+    return 0
+
+
+def cmd_render_episode(args) -> int:
+    """Roll a short site episode with the DWA-only planner and save it as a GIF."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from envs import render
+    from envs import site
+    from envs import site_layout as sl
+    from jaxnav.planner import Planner, PlannerParams
+
+    if args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    env = site.SiteEnv(max_workers=args.workers)
+    params = env.make_params(workers=dict(num_workers=args.workers))
+    key_layout, key_reset = jax.random.split(jax.random.PRNGKey(args.seed))
+    layout = sl.unbatch(sl.generate_layouts(key_layout, 1, params.layout, env.layout_config), 0)
+    task = site.TASKS.index(args.task)
+    reset, step = jax.jit(env.reset_with_layout), jax.jit(env.step)
+    planner = Planner(kinematics="unicycle", candidates="lattice")
+    plan = PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
+    decide = jax.jit(lambda robot, humans, clutter: planner.dwa_decide(plan, params, robot, humans, clutter))
+    obs, state = reset(key_reset, layout, params, task)
+    robots, headings, workers, masks, outcome = [], [], [], [], 0
+    for t in range(args.steps):
+        robots.append(np.asarray(state.robot.position))
+        headings.append(float(state.robot.heading))
+        workers.append(np.asarray(state.workers.position))
+        masks.append(np.asarray(state.workers.mask))
+        action = decide(obs.robot, obs.humans, env.clutter(state)).action
+        obs, state, _, terminated, truncated, info = step(jax.random.PRNGKey(t), state, action, params)
+        outcome = int(info["outcome"])
+        if bool(terminated | truncated):
+            break
+    robots.append(np.asarray(state.robot.position))
+    headings.append(float(state.robot.heading))
+    workers.append(np.asarray(state.workers.position))
+    masks.append(np.asarray(state.workers.mask))
+    fov = float(np.asarray(jnp.max(params.sensor.camera_yaw + params.sensor.camera_half_fov)
+                           - jnp.min(params.sensor.camera_yaw - params.sensor.camera_half_fov)))
+    title = f"{args.task}, seed {args.seed}: {site.OUTCOME_NAMES[outcome]} after {len(robots) - 1} steps"
+    render.save_episode_gif(layout, np.stack(robots), args.out, worker_positions=np.stack(workers),
+                            robot_headings=np.array(headings), worker_mask=np.stack(masks),
+                            robot_radius=float(params.robot_radius), fov=(fov, float(params.sensor.camera_max_range[0])),
+                            stride=args.stride, title=title)
+    print(f"wrote {args.out} ({title})")
     return 0
 
 
@@ -264,6 +348,11 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
     env.add_argument("--humans", type=int, default=5, help="ORCA humans per env")
     env.add_argument("--out", default=None, help="write rows and provenance as JSON here")
+    env.add_argument("--scenario", default="crowdnav", choices=("crowdnav", "site"),
+                     help="crowdnav (default) or the construction site (envs/site.py)")
+    env.add_argument("--workers", type=int, default=4, help="site: ORCA workers per env (1-4)")
+    env.add_argument("--pool-size", type=int, default=8, help="site: pre-generated layouts to reset from")
+    env.add_argument("--no-sensing", action="store_true", help="site: observe the truth (no sensor model)")
     env.set_defaults(func=cmd_bench_env)
     pol = bench_sub.add_parser("policy", help="planner decisions/s against batch size")
     pol.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes to time")
@@ -275,6 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--out", default=None, help="write rows and provenance as JSON here")
     pol.set_defaults(func=cmd_bench_policy)
     _add_site_commands(sub)
+    _add_export_commands(sub, bench_sub)
     return parser
 
 
@@ -307,6 +397,90 @@ def _add_site_commands(sub) -> None:
     lay.add_argument("--ncols", type=int, default=None, help="gallery columns (default: up to 4)")
     lay.add_argument("--raw", action="store_true", help="skip the redraw / repair step (may show infeasible layouts)")
     lay.set_defaults(func=cmd_render_layout)
+    epi = render_sub.add_parser("episode", help="roll a short site episode (DWA-only planner) and save a GIF")
+    epi.add_argument("--out", required=True, help="GIF file to write")
+    epi.add_argument("--seed", type=int, default=0, help="layout and episode seed")
+    epi.add_argument("--task", default="send", choices=("send", "summon", "accompany"))
+    epi.add_argument("--steps", type=int, default=80, help="maximum steps (0.25 s each)")
+    epi.add_argument("--workers", type=int, default=3, choices=(1, 2, 3, 4))
+    epi.add_argument("--stride", type=int, default=1, help="every STRIDE-th step becomes a frame")
+    epi.set_defaults(func=cmd_render_episode)
+
+
+def cmd_export(args) -> int:
+    """Export a run's checkpoint to a versioned artifact (weights.safetensors + manifest.json)."""
+    from export.artifact import export_run
+
+    manifest = export_run(args.run_dir, args.out, step=args.step, onnx=args.onnx)
+    net, cand = manifest["network"], manifest["candidates"]
+    print(f"wrote {args.out}: {net['name']} ({net['param_count']:,} params), {cand['num_candidates']} "
+          f"{cand['set']} candidates ({cand['kinematics']}), lookahead constant_velocity (trained with "
+          f"{manifest['lookahead']['trained_with']}), checkpoint {manifest['training']['checkpoint_step']}, "
+          f"sha256 {manifest['weights']['sha256'][:12]}...")
+    return 0
+
+
+def cmd_bench_runtime(args) -> int:
+    """p50 / p99 per decision of the numpy runtime on one CPU core (a subprocess with 1 BLAS thread, pinned)."""
+    import os
+    import subprocess
+    import tempfile
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from jaxnav.provenance import provenance
+
+    if args.decisions <= 0 or args.workers < 0:
+        raise ValueError("--decisions must be positive and --workers >= 0")
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        targets = [(None, args.artifact)] if args.artifact else []
+        if not targets:
+            from export.artifact import random_artifact
+
+            targets = [(name, random_artifact(Path(tmp) / name, name, max_workers=max(5, args.workers)))
+                       for name in args.candidates]
+        for name, artifact in targets:
+            cmd = [sys.executable, "-m", "export.bench", str(artifact), "--decisions", str(args.decisions),
+                   "--workers", str(args.workers)] + (["--pin-core", str(cores[-1])] if cores else [])
+            proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise ValueError(f"runtime benchmark failed: {proc.stderr.strip()[-2000:]}")
+            rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+            print(f"  {name or artifact}: p50 {rows[-1]['p50_ms']:.3f} ms, p99 {rows[-1]['p99_ms']:.3f} ms", flush=True)
+    table = Table(title=f"numpy runtime, ms per decision on one core ({args.workers} workers, 6 obstacles, "
+              f"{args.decisions} decisions, validation included)")
+    for column in ("candidates", "K", "network", "p50", "p90", "p99", "max", "p99 <= 1 ms"):
+        table.add_column(column, justify="right")
+    for row in rows:
+        table.add_row(f"{row['candidate_set']} ({row['kinematics']})", str(row["candidates"]), row["network"],
+                      f"{row['p50_ms']:.3f}", f"{row['p90_ms']:.3f}", f"{row['p99_ms']:.3f}", f"{row['max_ms']:.3f}",
+                      "yes" if row["p99_ms"] <= 1.0 else "no")
+    Console().print(table)
+    _write_json(args.out, {"benchmark": "runtime", "rows": rows, "provenance": provenance()})
+    return 0
+
+
+def _add_export_commands(sub, bench_sub) -> None:
+    """``jaxnav export`` and ``jaxnav bench runtime``."""
+    exp = sub.add_parser("export", help="export a trained run to a rover artifact (safetensors + manifest.json)")
+    exp.add_argument("run_dir", help="a run directory from `jaxnav train`")
+    exp.add_argument("--out", required=True, help="artifact directory to write")
+    exp.add_argument("--step", type=int, default=None, help="checkpoint step (default: the latest)")
+    exp.add_argument("--onnx", action="store_true", help="also export the value net as ONNX (needs jax2onnx)")
+    exp.set_defaults(func=cmd_export)
+    rt = bench_sub.add_parser("runtime", help="numpy runtime latency per decision on one CPU core")
+    rt.add_argument("--candidates", nargs="+", default=["holonomic81", "husky_lattice"],
+                    choices=("holonomic81", "husky_lattice"), help="candidate sets (random-init SARL artifacts)")
+    rt.add_argument("--artifact", default=None, help="time this artifact instead")
+    rt.add_argument("--decisions", type=int, default=2000, help="timed decisions per candidate set")
+    rt.add_argument("--workers", type=int, default=5, help="workers per scene")
+    rt.add_argument("--out", default=None, help="write rows and provenance as JSON here")
+    rt.set_defaults(func=cmd_bench_runtime)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -458,10 +458,14 @@ def orca_lines(
     neighbor_valid,
     edges: ObstacleEdges,
     params: OrcaParams,
+    max_obstacle_lines: int | None = None,
 ):
     """All ORCA lines of one agent in slot order ``[obstacle edges (nearest first), neighbours]``.
 
-    Returns ``(points (L,2), directions (L,2), valid (L,))`` with ``L = E + K``.
+    Returns ``(points (L,2), directions (L,2), valid (L,))`` with ``L = E + K``, or ``L = M + K`` with
+    ``max_obstacle_lines = M`` (static): only the ``M`` nearest edges in range are kept. That is exact
+    (RVO2's result) whenever at most ``M`` edges are in range, and otherwise drops the farthest ones;
+    the linear programs cost grows with ``L^2`` to ``L^3``, so cluttered scenes need it.
     """
     inv_t_obst = 1.0 / params.time_horizon_obst
     if edges.size > 0:
@@ -474,6 +478,8 @@ def orca_lines(
         range_sq = (params.time_horizon_obst * max_speed + radius) ** 2
         selected = edges.mask & (left_of < 0.0) & (dist_sq < range_sq)
         order = jnp.argsort(jnp.where(selected, dist_sq, jnp.inf), stable=True)
+        if max_obstacle_lines is not None:
+            order = order[: int(max_obstacle_lines)]
         sorted_edges = jax.tree.map(lambda a: a[order], edges)
         selected = selected[order]
         o_points, o_dirs, o_produces = obstacle_lines(position, velocity, radius, sorted_edges, inv_t_obst)
@@ -516,17 +522,20 @@ def orca_velocity(
     neighbor_valid,
     edges: ObstacleEdges,
     params: OrcaParams,
+    max_obstacle_lines: int | None = None,
 ):
     """RVO2 ``computeNewVelocity`` for one agent.
 
     Neighbours ``(K, ...)`` must already be the selected ones, nearest first, with
-    ``neighbor_valid`` marking real entries. Obstacle edges are selected and ordered here.
+    ``neighbor_valid`` marking real entries. Obstacle edges are selected and ordered here; with
+    ``max_obstacle_lines`` only the nearest that many (see :func:`orca_lines`).
     """
     points, dirs, valid = orca_lines(
         position, velocity, radius, max_speed, neighbor_position, neighbor_velocity, neighbor_radius,
-        neighbor_valid, edges, params,
+        neighbor_valid, edges, params, max_obstacle_lines,
     )
-    return solve_orca_lines(points, dirs, valid, edges.size, max_speed, pref_velocity)
+    slots = edges.size if max_obstacle_lines is None else min(int(max_obstacle_lines), edges.size)
+    return solve_orca_lines(points, dirs, valid, slots, max_speed, pref_velocity)
 
 
 def nearest_neighbors(query, positions, candidate, neighbor_dist, max_neighbors: int):

@@ -34,6 +34,10 @@ from jaxnav import geometry, kinematics
 from jaxnav.types import ObservableAgents, RobotState
 
 CANDIDATE_SETS = ("crowdnav", "lattice")
+CONTACT_SLACK = 1e-5
+"""m of float32 slack on the "no worse than now" floors of :meth:`Planner.admissible`: the batched rollout
+and the unbatched current-pose query of the same point may round differently (a few ulp), which without
+slack could reject standing still while already inside a margin."""
 LOOKAHEADS = ("privileged", "constant_velocity")
 
 
@@ -241,7 +245,7 @@ class Planner:
         # 1. no clutter contact while executing the step
         step_clear = clearance(self._positions(robot, candidates, env_params, dt * fraction(self.step_samples)))
         step_floor = jnp.minimum(params.clutter_margin, clearance_now)
-        contact_free = jnp.all(step_clear >= step_floor, axis=-1)
+        contact_free = jnp.all(step_clear >= step_floor - CONTACT_SLACK, axis=-1)
 
         # 2. braking distance along the held arc
         horizon_times = params.brake_horizon * fraction(self.horizon_samples)
@@ -265,7 +269,7 @@ class Planner:
         )  # (K, T, N)
         gap_now = jnp.linalg.norm(robot.position - humans.position, axis=-1) - robot.radius - humans.radius
         worker_floor = jnp.minimum(params.worker_margin, gap_now)
-        worker_ok = jnp.all((gaps >= worker_floor[None, None, :]) | ~humans.mask[None, None, :], axis=(1, 2))
+        worker_ok = jnp.all((gaps >= worker_floor[None, None, :] - CONTACT_SLACK) | ~humans.mask[None, None, :], axis=(1, 2))
 
         return self.kinematically_feasible(robot, candidates, env_params) & contact_free & stoppable & worker_ok
 

@@ -77,3 +77,16 @@ def test_agent_stays_out_of_a_wall():
         position = position + 0.25 * v
         state = state.replace(position=jnp.asarray(position[None], jnp.float32), velocity=jnp.asarray(v[None]))
     assert position[0] <= 1.0 - 0.3 + 1e-3
+
+
+def test_nearest_obstacle_lines_cap_is_exact_when_enough_and_close_otherwise():
+    """``max_obstacle_lines``: RVO2-exact when every in-range edge fits; a small cap keeps the near walls."""
+    near = [[[0.8, -1.0], [1.6, -1.0], [1.6, 1.0], [0.8, 1.0]]]  # box just ahead (4 edges)
+    far = [[[x, 4.0], [x + 0.5, 4.0], [x + 0.5, 4.5], [x, 4.5]] for x in (-3.0, -1.0, 1.0, 3.0)]
+    edges = orca.make_obstacle_edges(near + far, max_edges=24)
+    args = (jnp.zeros(2), jnp.array([1.0, 0.0]), 0.3, 1.0, jnp.array([1.0, 0.0]),
+            jnp.zeros((1, 2)), jnp.zeros((1, 2)), jnp.ones(1), jnp.zeros(1, bool), edges, PARAMS)
+    full = orca.orca_velocity(*args)
+    np.testing.assert_array_equal(np.asarray(orca.orca_velocity(*args, max_obstacle_lines=20)), np.asarray(full))
+    capped = np.asarray(orca.orca_velocity(*args, max_obstacle_lines=4))
+    np.testing.assert_allclose(capped, np.asarray(full), atol=1e-5)  # the far boxes do not bind here

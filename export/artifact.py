@@ -1,0 +1,220 @@
+"""Exporter: a trained run (or any planner + parameters) -> a versioned artifact directory.
+
+An artifact is a directory with
+
+* ``weights.safetensors``: the value network's parameters, float32, named by their ``"/"``-joined
+  Flax paths (``mlp1/dense_0/kernel``, kernels ``(in, out)``; LSTM tensors in PyTorch layout);
+* ``manifest.json``: everything the numpy runtime (:mod:`export.runtime`) needs to rebuild the
+  planner's decision exactly: schema and schema version, network name and config, feature-transform
+  version, candidate-set definition, DWA sampling, kinematic limits, robot radius and ``v_pref``,
+  time step, planner parameters (margins, horizons, gamma), the lookahead model (always
+  ``constant_velocity`` on the rover; the trained one is recorded), the reward terms the
+  constant-velocity lookahead uses, input limits (max workers, staleness), training provenance and
+  the SHA-256 of the weights file.
+
+This module uses JAX / Flax (it reads checkpoints); the runtime does not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from export.errors import ArtifactError
+from export.runtime import FEATURE_VERSION, LIMIT_FIELDS, MANIFEST, PLANNER_FIELDS, REWARD_FIELDS, SCHEMA, SCHEMA_VERSION
+
+WEIGHTS_FILE = "weights.safetensors"
+_MODULE_FIELDS_SKIPPED = ("parent", "name", "dtype", "param_dtype")
+
+
+def _json_value(value):
+    if isinstance(value, (tuple, list)):
+        return [_json_value(v) for v in value]
+    if isinstance(value, (np.generic, np.ndarray)) or hasattr(value, "dtype"):
+        return np.asarray(value).item()
+    return value
+
+
+def network_config(network) -> dict:
+    """The module fields that rebuild ``network`` (dtypes excluded) plus its ``input_dim``."""
+    config = {f.name: _json_value(getattr(network, f.name)) for f in dataclasses.fields(network)
+              if f.name not in _MODULE_FIELDS_SKIPPED}
+    config["input_dim"] = int(network.input_dim)
+    return config
+
+
+def flatten_params(net_params) -> dict[str, np.ndarray]:
+    """Flax params ``{'params': {...}}`` -> ``{"mlp1/dense_0/kernel": float32 array}``."""
+    from flax import traverse_util
+
+    tree = net_params["params"] if "params" in net_params else net_params
+    flat = traverse_util.flatten_dict(dict(tree), sep="/")
+    return {k: np.ascontiguousarray(np.asarray(v, dtype=np.float32)) for k, v in flat.items()}
+
+
+def _scalar(x) -> float:
+    return float(np.asarray(x).item())
+
+
+def build_manifest(*, network_name: str, network, planner, plan_params, env_params, max_workers: int,
+                   weights_sha256: str, tensors: dict, trained_lookahead: str | None = None,
+                   training: dict | None = None) -> dict:
+    dtype = str(np.dtype(getattr(network, "dtype", np.float32)))
+    trained_lookahead = trained_lookahead or planner.lookahead_mode
+    look_note = ("the rover predicts workers at constant velocity; this run trained with the privileged lookahead "
+                 "(true simulator next states), so on the rover its values are used under constant_velocity"
+                 if trained_lookahead == "privileged" else "same lookahead as in training")
+    limits = env_params.robot_limits
+    manifest = {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "network": {
+            "name": network_name,
+            "class": type(network).__name__,
+            "config": network_config(network),
+            "param_count": int(sum(v.size for v in tensors.values())),
+            "trained_compute_dtype": dtype,
+            "runtime_dtype": "float32",
+        },
+        "features": {
+            "version": FEATURE_VERSION,
+            "name": "crowdnav_joint_state" + ("+occupancy_map" if getattr(network, "with_om", False) else ""),
+            "kinematics": planner.feature_kinematics,
+            "joint_state": ["dg", "v_pref", "theta", "radius", "vx", "vy", "px1", "py1", "vx1", "vy1", "radius1",
+                            "da", "radius_sum"],
+            "frame": "robot-centred, x axis towards the goal (CrowdNav rotate)",
+        },
+        "candidates": {
+            "set": planner.candidate_set,
+            "kinematics": planner.kinematics,
+            "num_candidates": planner.num_candidates,
+            "brake_index": 0,
+            "speed_samples": planner.speed_samples,
+            "rotation_samples": planner.rotation_samples,
+            "lattice_speeds": planner.lattice_speeds,
+            "lattice_omegas": planner.lattice_omegas,
+            "command": {"holonomic": "(vx, vy) world frame", "rotate_then_move": "(v, rotation)",
+                        "unicycle": "(v, omega)"}[planner.kinematics],
+        },
+        "dwa": {"step_samples": planner.step_samples, "horizon_samples": planner.horizon_samples},
+        "kinematic_limits": {f: _scalar(getattr(limits, f)) for f in LIMIT_FIELDS},
+        "robot": {"radius": _scalar(env_params.robot_radius), "v_pref": _scalar(env_params.robot_v_pref)},
+        "time_step": _scalar(env_params.time_step),
+        "gamma": _scalar(plan_params.gamma),
+        "planner_params": {f: _scalar(getattr(plan_params, f)) for f in PLANNER_FIELDS},
+        "lookahead": {"model": "constant_velocity", "trained_with": trained_lookahead, "note": look_note},
+        "reward": {f: _scalar(getattr(env_params, f)) for f in REWARD_FIELDS},
+        "limits": {"max_workers": int(max_workers), "max_robot_age": 0.3, "max_workers_age": 0.5},
+        "weights": {
+            "file": WEIGHTS_FILE,
+            "format": "safetensors",
+            "sha256": weights_sha256,
+            "tensors": {k: {"shape": list(v.shape), "dtype": "float32"} for k, v in sorted(tensors.items())},
+        },
+        "training": training or {},
+        "onnx": None,
+    }
+    if dtype != "float32":
+        manifest["network"]["note"] = f"trained with {dtype} compute; the runtime computes in float32"
+    return manifest
+
+
+def write_artifact(out_dir, *, network_name: str, planner, plan_params, env_params, net_params, max_workers: int,
+                   trained_lookahead: str | None = None, training: dict | None = None) -> Path:
+    """Write ``weights.safetensors`` + ``manifest.json`` into ``out_dir``; returns the directory."""
+    from safetensors.numpy import save_file
+
+    from jaxnav import value_networks
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    network = planner.network
+    if network is None:
+        raise ArtifactError("the planner has no value network to export")
+    name = value_networks._canonical(network_name)
+    tensors = flatten_params(net_params)
+    weights_path = out / WEIGHTS_FILE
+    save_file(tensors, str(weights_path), metadata={"schema": SCHEMA, "network": name})
+    digest = hashlib.sha256(weights_path.read_bytes()).hexdigest()
+    manifest = build_manifest(network_name=name, network=network, planner=planner, plan_params=plan_params,
+                              env_params=env_params, max_workers=max_workers, weights_sha256=digest,
+                              tensors=tensors, trained_lookahead=trained_lookahead, training=training)
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=2))
+    return out
+
+
+def training_provenance(run_dir: Path, trainer, step) -> dict:
+    from omegaconf import OmegaConf
+
+    info: dict[str, Any] = {"run_dir": str(Path(run_dir).resolve()), "checkpoint_step": int(step),
+                            "config": OmegaConf.to_container(trainer.config, resolve=True)}
+    results = Path(run_dir) / "results.json"
+    if results.is_file():
+        data = json.loads(results.read_text())
+        info.update({k: data[k] for k in ("config_name", "seed", "train_seconds", "rl_episodes", "test", "provenance")
+                     if k in data})
+    else:
+        info["note"] = "no results.json (unfinished run): provenance of the checkpoint only"
+    return info
+
+
+def export_run(run_dir, out_dir, step: int | None = None, onnx: bool = False) -> dict:
+    """Export a run directory's checkpoint (default: the latest) to ``out_dir``; returns the manifest."""
+    from eval.policy_eval import load_run
+
+    run_dir = Path(run_dir)
+    trainer, net_params, step = load_run(run_dir, step=step)
+    planner = trainer.planner
+    out = write_artifact(
+        out_dir, network_name=trainer.config.planner.network, planner=planner, plan_params=trainer.plan_params,
+        env_params=trainer.env_params, net_params=net_params, max_workers=trainer.env.max_humans,
+        trained_lookahead=planner.lookahead_mode, training=training_provenance(run_dir, trainer, step),
+    )
+    if onnx:
+        export_onnx(out)
+    return json.loads((out / MANIFEST).read_text())
+
+
+def export_onnx(out_dir) -> None:
+    """ONNX export through jax2onnx: not available in this environment (see the issue note)."""
+    try:
+        import jax2onnx  # noqa: F401
+    except ImportError:
+        raise ArtifactError(
+            "--onnx needs jax2onnx, which is not installed: `pip install jax2onnx` would also downgrade "
+            "orbax-checkpoint (via orbax-export), so it is not a dependency of jaxnav; the numpy runtime does "
+            "not need ONNX"
+        ) from None
+    raise ArtifactError("ONNX export through jax2onnx is not implemented yet")
+
+
+BENCH_SETS = {"holonomic81": ("holonomic", "crowdnav"), "husky_lattice": ("unicycle", "lattice")}
+
+
+def random_artifact(out_dir, candidate_set: str = "husky_lattice", network: str = "sarl", seed: int = 0,
+                    max_workers: int = 5) -> Path:
+    """An artifact of a randomly initialised network at CrowdNav's dims (for latency benchmarks and tests)."""
+    import jax
+
+    from envs.crowdnav import CrowdNavEnv
+    from jaxnav import value_networks
+    from jaxnav.planner import Planner, PlannerParams
+
+    if candidate_set not in BENCH_SETS:
+        raise ValueError(f"unknown candidate set {candidate_set!r}; choose one of {sorted(BENCH_SETS)}")
+    kin, cset = BENCH_SETS[candidate_set]
+    env = CrowdNavEnv(max_humans=max_workers, kinematics_model=kin)
+    net = value_networks.make_value_network(network)
+    planner = Planner(kinematics=kin, candidates=cset, lookahead="constant_velocity", network=net)
+    plan_params = PlannerParams(clutter_margin=0.1, worker_margin=0.05, worker_horizon=1.0)
+    params = value_networks.init_params(net, jax.random.key(seed), max_workers)
+    return write_artifact(out_dir, network_name=network, planner=planner, plan_params=plan_params,
+                          env_params=env.make_params(), net_params=params, max_workers=max_workers,
+                          training={"note": "randomly initialised network (benchmark artifact, not trained)"})

@@ -1,0 +1,91 @@
+"""Per-decision latency of the numpy runtime on one CPU core (``jaxnav bench runtime``).
+
+``python -m export.bench ARTIFACT --decisions N --workers 5 --out FILE.json`` times ``Runtime.plan``
+(input validation included) on a pool of random scenes with ``--workers`` workers and a few obstacles.
+The CLI runs it in a subprocess with ``OMP/MKL/OPENBLAS_NUM_THREADS=1`` and pins it to one core, so
+the numbers are single-core; this module imports numpy only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+
+def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str):
+    out = []
+    for _ in range(count):
+        heading = rng.uniform(-np.pi, np.pi)
+        speed = rng.uniform(0, 1)
+        robot = dict(position=rng.uniform(-2, 2, 2), goal=rng.uniform(-6, 6, 2), heading=heading, speed=speed,
+                     omega=rng.uniform(-0.5, 0.5) if kinematics == "unicycle" else 0.0,
+                     velocity=speed * np.array([np.cos(heading), np.sin(heading)]))
+        angles = rng.uniform(-np.pi, np.pi, workers)
+        people = dict(positions=robot["position"] + rng.uniform(0.8, 4, (workers, 1)) * np.stack([np.cos(angles), np.sin(angles)], 1),
+                      velocities=rng.uniform(-1, 1, (workers, 2)), radii=np.full(workers, 0.3))
+        obstacles = dict(segments=rng.uniform(-5, 5, (2, 4)),
+                         boxes=np.concatenate([rng.uniform(-5, 5, (2, 2)), rng.uniform(0.2, 1, (2, 2)), rng.uniform(-3, 3, (2, 1))], 1),
+                         circles=np.concatenate([rng.uniform(-5, 5, (2, 2)), rng.uniform(0.1, 0.5, (2, 1))], 1))
+        out.append((robot, people, obstacles))
+    return out
+
+
+def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, seed: int = 0) -> dict:
+    from export.runtime import load_artifact
+    from export.types import ObstaclesInput, RobotInput, WorkersInput
+
+    rt = load_artifact(artifact)
+    pool = scenes(np.random.default_rng(seed), 256, workers, rt.config.kinematics)
+    times = np.empty(decisions)
+    for i in range(warmup):
+        rt.plan(*pool[i % len(pool)])
+    for i in range(decisions):
+        robot, people, obstacles = pool[i % len(pool)]
+        start = time.perf_counter()
+        rt.plan(RobotInput(**robot), WorkersInput(**people), ObstaclesInput(**obstacles))
+        times[i] = time.perf_counter() - start
+    ms = times * 1e3
+    return {
+        "artifact": str(artifact),
+        "candidate_set": rt.config.candidate_set,
+        "kinematics": rt.config.kinematics,
+        "candidates": rt.num_candidates,
+        "network": rt.config.network,
+        "workers": workers,
+        "obstacles": "2 segments, 2 boxes, 2 circles",
+        "decisions": decisions,
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p90_ms": float(np.percentile(ms, 90)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()),
+        "mean_ms": float(ms.mean()),
+        "threads": {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
+        "cpu_affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+        "machine": platform.processor() or platform.machine(),
+        "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m export.bench")
+    parser.add_argument("artifact")
+    parser.add_argument("--decisions", type=int, default=2000)
+    parser.add_argument("--workers", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pin-core", type=int, default=None, help="run on this CPU core only")
+    args = parser.parse_args(argv)
+    if args.pin_core is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {args.pin_core})
+    print(json.dumps(bench(args.artifact, args.decisions, args.workers, seed=args.seed)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

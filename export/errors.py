@@ -1,0 +1,15 @@
+"""Typed errors of the export package and the onboard runtime (numpy only, no JAX)."""
+
+from __future__ import annotations
+
+
+class ExportError(Exception):
+    """Base class of every error raised by ``export``."""
+
+
+class InvalidInput(ExportError, ValueError):
+    """A planner input (robot state, workers, obstacles) is malformed: shape, NaN / inf, range, unknown key, stale."""
+
+
+class ArtifactError(ExportError, ValueError):
+    """An artifact cannot be used: missing files or keys, wrong schema, incompatible version, checksum mismatch."""

@@ -1,0 +1,160 @@
+"""Numpy forward passes of the value networks: a line-by-line mirror of ``jaxnav/value_networks.py``.
+
+Numpy only (no JAX, no Flax): the onboard runtime imports this module. Parameters are the flat
+``"/"``-joined names of the Flax parameter tree (``"mlp1/dense_0/kernel"``, kernels ``(in, out)``,
+LSTM tensors in PyTorch layout), as the exporter writes them to ``weights.safetensors``.
+
+Inputs differ from the JAX modules in one way only: the JAX networks take a padded set with a
+mask, the runtime has exactly the ``n`` real workers, so ``state`` is ``(K, n, F)`` with every row
+valid and the self state ``(K, 6)`` is passed explicitly (the JAX networks read features 0..5 of
+the first valid row, which every row built by ``joint_state`` carries). Padded rows never change a
+JAX value, so both give the same numbers; ``n = 0`` takes the same "no valid human" branch.
+Computation is float32, as in the JAX networks (``dtype=float32``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from export.errors import ArtifactError
+
+SELF_STATE_DIM = 6
+JOINT_STATE_DIM = 13
+F32 = np.float32
+
+
+def _relu(x):
+    return np.maximum(x, F32(0.0))
+
+
+def _dense(params: dict, prefix: str, x):
+    """``TorchDense``: ``x @ kernel + bias`` (leading axes flattened: one 2-D GEMM instead of a batch of small ones)."""
+    kernel = params[f"{prefix}/kernel"]
+    y = x.reshape(-1, x.shape[-1]) @ kernel + params[f"{prefix}/bias"]
+    return y.reshape(x.shape[:-1] + (kernel.shape[1],))
+
+
+def _mlp(params: dict, prefix: str, n_layers: int, x, last_relu: bool = False):
+    """``MLP``: ReLU after every layer but the last (unless ``last_relu``)."""
+    for i in range(n_layers):
+        x = _dense(params, f"{prefix}/dense_{i}", x)
+        if i != n_layers - 1 or last_relu:
+            x = _relu(x)
+    return x
+
+
+def _pair_mlp(params: dict, prefix: str, n_layers: int, a, b):
+    """``PairMLP``: first layer ``SplitDense`` (``a @ W[:split] + b @ W[split:] + bias``), then ``MLP``."""
+    kernel = params[f"{prefix}/dense_0/kernel"]
+    split = a.shape[-1]
+    width = kernel.shape[1]
+    a_part = (a.reshape(-1, split) @ kernel[:split]).reshape(a.shape[:-1] + (width,))
+    b_part = (b.reshape(-1, b.shape[-1]) @ kernel[split:]).reshape(b.shape[:-1] + (width,))
+    x = a_part + b_part + params[f"{prefix}/dense_0/bias"]
+    for i in range(1, n_layers):
+        x = _relu(x)
+        x = _dense(params, f"{prefix}/dense_{i}", x)
+    return x
+
+
+def _sigmoid(x):
+    with np.errstate(over="ignore"):
+        return F32(1.0) / (F32(1.0) + np.exp(-x))
+
+
+def masked_softmax_all_valid(scores):
+    """``masked_softmax`` with every entry valid (``(..., n)``, n >= 1): max-subtracted softmax."""
+    top = np.max(scores, axis=-1, keepdims=True)
+    top = np.where(np.isfinite(top), top, F32(0.0))
+    ex = np.exp(scores - top)
+    total = np.sum(ex, axis=-1, keepdims=True)
+    return ex / np.where(total > 0, total, F32(1.0))
+
+
+# --------------------------------------------------------------------------------------------
+# networks (``state (K, n, F)`` all valid, ``self_state (K, 6)``) -> values ``(K,)`` float32
+# --------------------------------------------------------------------------------------------
+
+
+def sarl(params: dict, config: dict, state, self_state):
+    """``SARL.__call__`` (and LM-SARL: the occupancy map is already part of ``state``)."""
+    n1, n2 = len(config["mlp1_dims"]), len(config["mlp2_dims"])
+    na, n3 = len(config["attention_dims"]), len(config["mlp3_dims"])
+    k, n = state.shape[0], state.shape[1]
+    e = _mlp(params, "mlp1", n1, state, last_relu=True)  # (K, n, D1)
+    h = _mlp(params, "mlp2", n2, e)  # (K, n, D2)
+    if n == 0:
+        crowd = np.zeros((k, config["mlp2_dims"][-1]), F32)  # no valid human: weights 0, c = 0
+    else:
+        if config.get("with_global_state", True):
+            count = np.maximum(F32(n), F32(1.0))
+            g = np.sum(e, axis=-2, keepdims=True) / count  # (K, 1, D1)
+            scores = _pair_mlp(params, "attention", na, e, g)[..., 0]
+        else:
+            scores = _mlp(params, "attention", na, e)[..., 0]
+        weights = masked_softmax_all_valid(scores)  # (K, n)
+        crowd = np.sum(weights[..., None] * h, axis=-2)
+    joint = np.concatenate([self_state, crowd], axis=-1)
+    return _mlp(params, "mlp3", n3, joint)[..., 0].astype(F32)
+
+
+def cadrl(params: dict, config: dict, state, self_state):
+    """``CADRL.__call__``: min over humans of the pair value; the null-human row when there is none."""
+    n_layers = len(config["mlp_dims"])
+    if state.shape[1] == 0:
+        null_row = np.concatenate([self_state, np.zeros(self_state.shape[:-1] + (JOINT_STATE_DIM - SELF_STATE_DIM,), F32)], -1)
+        return _mlp(params, "value_network", n_layers, null_row)[..., 0].astype(F32)
+    values = _mlp(params, "value_network", n_layers, state)[..., 0].astype(F32)
+    return np.min(values, axis=-1)
+
+
+def lstm_rl(params: dict, config: dict, state, self_state):
+    """``LSTMRL.__call__``: humans by decreasing ``da`` (feature 11, stable) through ``TorchLSTM``, then ``mlp``."""
+    hidden = int(config["global_state_dim"])
+    k, n = state.shape[0], state.shape[1]
+    h = np.zeros((k, hidden), F32)
+    if n:
+        order = np.argsort(-state[..., 11], axis=-1, kind="stable")
+        state = np.take_along_axis(state, order[..., None], axis=-2)
+        w_ih, w_hh = params["lstm/weight_ih"], params["lstm/weight_hh"]
+        projected = state @ w_ih.T + params["lstm/bias_ih"] + params["lstm/bias_hh"]  # (K, n, 4H)
+        c = np.zeros((k, hidden), F32)
+        w_hh_t = np.ascontiguousarray(w_hh.T)
+        for t in range(n):
+            gates = projected[:, t] + h @ w_hh_t
+            i, f, g, o = np.split(gates, 4, axis=-1)
+            c = _sigmoid(f) * c + _sigmoid(i) * np.tanh(g)
+            h = _sigmoid(o) * np.tanh(c)
+    joint = np.concatenate([self_state, h], axis=-1)
+    return _mlp(params, "mlp", len(config["mlp_dims"]), joint)[..., 0].astype(F32)
+
+
+FORWARD = {"sarl": sarl, "lm_sarl": sarl, "cadrl": cadrl, "lstm_rl": lstm_rl}
+
+
+def expected_shapes(name: str, config: dict) -> dict[str, tuple[int, ...]]:
+    """Every parameter's shape for a network config (the artifact loader checks the weights against it)."""
+    shapes: dict[str, tuple[int, ...]] = {}
+
+    def mlp(prefix, fan_in, dims):
+        for i, width in enumerate(dims):
+            shapes[f"{prefix}/dense_{i}/kernel"] = (fan_in, int(width))
+            shapes[f"{prefix}/dense_{i}/bias"] = (int(width),)
+            fan_in = int(width)
+        return fan_in
+
+    if name in ("sarl", "lm_sarl"):
+        d1 = mlp("mlp1", int(config["input_dim"]), config["mlp1_dims"])
+        d2 = mlp("mlp2", d1, config["mlp2_dims"])
+        mlp("attention", 2 * d1 if config.get("with_global_state", True) else d1, config["attention_dims"])
+        mlp("mlp3", SELF_STATE_DIM + d2, config["mlp3_dims"])
+    elif name == "cadrl":
+        mlp("value_network", JOINT_STATE_DIM, config["mlp_dims"])
+    elif name == "lstm_rl":
+        hidden = int(config["global_state_dim"])
+        shapes.update({"lstm/weight_ih": (4 * hidden, JOINT_STATE_DIM), "lstm/weight_hh": (4 * hidden, hidden),
+                       "lstm/bias_ih": (4 * hidden,), "lstm/bias_hh": (4 * hidden,)})
+        mlp("mlp", SELF_STATE_DIM + hidden, config["mlp_dims"])
+    else:
+        raise ArtifactError(f"unknown network {name!r}; this runtime knows {sorted(FORWARD)}")
+    return shapes

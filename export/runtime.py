@@ -1,0 +1,859 @@
+"""The onboard runtime: load an exported artifact and plan one velocity command per call, numpy only.
+
+This module must import and run without JAX (``tests/test_export_runtime.py`` proves it with an
+import blocker). It repeats the JAX planner's math step for step, in float32, with the same
+structure and names as the JAX modules so a reader can diff them:
+
+=============================  =============================================================
+section here                   mirrors
+=============================  =============================================================
+kinematics                     ``jaxnav/kinematics.py`` (dynamic window, arcs with sinc, steps)
+geometry                       ``jaxnav/geometry.py`` (signed distance, disc clearance)
+features                       ``jaxnav/features.py`` (``joint_state``, ``occupancy_map``)
+networks                       ``export/networks.py`` <- ``jaxnav/value_networks.py``
+planner (:class:`Runtime`)     ``jaxnav/planner.py``: ``candidates`` -> ``admissible`` ->
+                               ``constant_velocity_lookahead`` -> ``values`` / ``scores`` ->
+                               ``masked_argmax`` -> at-goal brake (``Planner.decide``)
+=============================  =============================================================
+
+Differences from the JAX planner are only about the input's representation and about safety:
+workers and obstacles come unpadded (exactly the ``n`` real ones, instead of padded sets with
+masks, which give the same numbers); the three DWA rollouts (step, braking horizon, worker horizon)
+share one call to the motion model (the same elementwise arithmetic); and the runtime adds guards
+the JAX planner does not need: typed input validation, staleness checks, and a brake whenever a
+score is not finite. The lookahead is always ``constant_velocity`` (the rover cannot query a
+simulator).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import struct as _struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from export import networks
+from export.errors import ArtifactError, InvalidInput
+from export.types import ObstaclesInput, RobotInput, WorkersInput, as_input
+
+SCHEMA = "jaxnav-policy-artifact"
+SCHEMA_VERSION = 1
+FEATURE_VERSION = 1  # CrowdNav's rotated 13-feature joint state (+ LM-SARL occupancy map), jaxnav/features.py
+MANIFEST = "manifest.json"
+KINEMATICS = ("holonomic", "rotate_then_move", "unicycle")
+CANDIDATE_SETS = ("crowdnav", "lattice")
+LIMIT_FIELDS = ("max_speed", "max_omega", "max_accel", "max_brake", "max_alpha", "min_speed")
+PLANNER_FIELDS = ("gamma", "clutter_margin", "worker_margin", "worker_horizon", "brake_horizon")
+REWARD_FIELDS = ("success_reward", "collision_penalty", "discomfort_dist", "discomfort_penalty_factor")
+REQUIRED_KEYS = ("schema", "schema_version", "network", "features", "candidates", "dwa", "kinematic_limits",
+                 "robot", "time_step", "planner_params", "lookahead", "reward", "limits", "weights")
+
+F32 = np.float32
+PI = F32(np.pi)
+TWO_PI = F32(2 * np.pi)
+FAR_DISTANCE = F32(1.0e6)  # jaxnav.geometry.FAR_DISTANCE
+CONTACT_SLACK = F32(1e-5)  # jaxnav.planner.CONTACT_SLACK
+
+# ============================================================================================
+# safetensors (a tiny reader: 8-byte little-endian header length, JSON header, raw buffers)
+# ============================================================================================
+
+_SAFETENSORS_DTYPES = {"F32": "<f4", "F64": "<f8", "F16": "<f2", "I64": "<i8", "I32": "<i4", "I16": "<i2",
+                       "I8": "i1", "U8": "u1", "BOOL": "?"}
+_MAX_HEADER = 100 * 1024 * 1024
+
+
+def read_safetensors(path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """``(tensors, metadata)`` of a safetensors file, validated (offsets, sizes, dtypes); read-only arrays."""
+    data = Path(path).read_bytes()
+    return parse_safetensors(data, str(path))
+
+
+def parse_safetensors(data: bytes, name: str = "<bytes>") -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    if len(data) < 8:
+        raise ArtifactError(f"{name}: not a safetensors file (shorter than its 8-byte header length)")
+    (header_len,) = _struct.unpack("<Q", data[:8])
+    if header_len > min(_MAX_HEADER, len(data) - 8):
+        raise ArtifactError(f"{name}: safetensors header length {header_len} exceeds the file")
+    try:
+        header = json.loads(data[8:8 + header_len].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ArtifactError(f"{name}: safetensors header is not JSON: {error}") from None
+    if not isinstance(header, dict):
+        raise ArtifactError(f"{name}: safetensors header must be a JSON object")
+    metadata = header.pop("__metadata__", {}) or {}
+    buffer = memoryview(data)[8 + header_len:]
+    tensors, spans = {}, []
+    for key, info in header.items():
+        try:
+            dtype, shape, (begin, end) = info["dtype"], [int(s) for s in info["shape"]], info["data_offsets"]
+        except (KeyError, TypeError, ValueError):
+            raise ArtifactError(f"{name}: tensor {key!r} has a malformed header entry {info!r}") from None
+        if dtype not in _SAFETENSORS_DTYPES:
+            raise ArtifactError(f"{name}: tensor {key!r} has unsupported dtype {dtype!r}")
+        np_dtype = np.dtype(_SAFETENSORS_DTYPES[dtype])
+        count = math.prod(shape)
+        if not (0 <= begin <= end <= len(buffer)) or end - begin != count * np_dtype.itemsize:
+            raise ArtifactError(f"{name}: tensor {key!r} offsets {begin, end} do not fit shape {shape} / buffer")
+        tensors[key] = np.frombuffer(buffer[begin:end], dtype=np_dtype).reshape(shape)
+        spans.append((begin, end))
+    spans.sort()
+    position = 0
+    for begin, end in spans:
+        if begin != position:
+            raise ArtifactError(f"{name}: tensor buffers overlap or leave holes (at byte {begin})")
+        position = end
+    if position != len(buffer):
+        raise ArtifactError(f"{name}: {len(buffer) - position} trailing bytes after the last tensor")
+    return tensors, {str(k): str(v) for k, v in metadata.items()}
+
+
+def sha256_file(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+# ============================================================================================
+# kinematics (jaxnav/kinematics.py)
+# ============================================================================================
+
+
+class Robot(NamedTuple):
+    """``jaxnav.types.RobotState`` as numpy float32 (fields may carry a leading candidate axis)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    omega: np.ndarray
+    goal: np.ndarray
+    radius: np.ndarray
+    v_pref: np.ndarray
+
+
+class Workers(NamedTuple):
+    """``jaxnav.types.ObservableAgents`` without padding: ``position (n, 2)``, ``velocity (n, 2)``, ``radius (n,)``."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    radius: np.ndarray
+
+
+def _clip(x, lo, hi):
+    """``jnp.clip``: ``minimum(maximum(x, lo), hi)``."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def _norm(xy):
+    """Euclidean norm over the last axis (``kinematics._norm`` / ``geometry._norm``: 0 at 0).
+
+    ``x0 * x0 + x1 * x1`` is exactly what a sum over an axis of length 2 computes, without the
+    slow small-axis reduction.
+    """
+    x, y = xy[..., 0], xy[..., 1]
+    return np.sqrt(x * x + y * y)
+
+
+def _dot(u, v):
+    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
+
+
+def wrap_angle(angle):
+    wrapped = PI - np.mod(PI - angle, TWO_PI)
+    return np.where(wrapped <= -PI, wrapped + TWO_PI, wrapped)
+
+
+def _sinc(x):
+    """``jnp.sinc`` (normalised): ``sin(pi x) / (pi x)``, 1 at 0."""
+    y = PI * x
+    safe = np.where(y == 0, F32(1.0), y)
+    return np.where(y == 0, F32(1.0), np.sin(safe) / safe)
+
+
+def _reachable_speeds(speed, limits: dict, dt):
+    magnitude = np.abs(speed)
+    away = magnitude + limits["max_accel"] * dt
+    brake_span = limits["max_brake"] * dt
+    towards = np.where(
+        magnitude >= brake_span,
+        magnitude - brake_span,
+        -limits["max_accel"] * (dt - magnitude / limits["max_brake"]),
+    )
+    forward = speed >= 0
+    return np.where(forward, towards, -away), np.where(forward, away, -towards)
+
+
+def dynamic_window(speed, omega, limits: dict, dt):
+    reach_v_lo, reach_v_hi = _reachable_speeds(speed, limits, dt)
+    turn = limits["max_alpha"] * dt
+    reach_w_lo, reach_w_hi = omega - turn, omega + turn
+    v_lo = _clip(limits["min_speed"], reach_v_lo, reach_v_hi)
+    v_hi = _clip(limits["max_speed"], reach_v_lo, reach_v_hi)
+    w_lo = _clip(-limits["max_omega"], reach_w_lo, reach_w_hi)
+    w_hi = _clip(limits["max_omega"], reach_w_lo, reach_w_hi)
+    return F32(v_lo), F32(v_hi), F32(w_lo), F32(w_hi)
+
+
+def clip_to_window(speed, omega, command_v, command_omega, limits: dict, dt):
+    v_lo, v_hi, w_lo, w_hi = dynamic_window(speed, omega, limits, dt)
+    return _clip(command_v, v_lo, v_hi), _clip(command_omega, w_lo, w_hi)
+
+
+def _chord(heading, v, omega, dt):
+    half_turn = F32(0.5) * omega * dt
+    mean_speed = v * _sinc(half_turn / PI)
+    mid_heading = heading + half_turn
+    return mean_speed[..., None] * np.stack([np.cos(mid_heading), np.sin(mid_heading)], axis=-1), 2 * half_turn
+
+
+def apply_action(model: str, robot: Robot, actions, limits: dict, dt) -> Robot:
+    """``kinematics.apply_action`` for every candidate ``actions (K, 2)``: next states with a leading ``K`` axis."""
+    k = actions.shape[0]
+    rep = lambda a: np.broadcast_to(a, (k,) + np.shape(a))  # noqa: E731
+    if model == "holonomic":
+        return Robot(position=robot.position + actions * dt, velocity=actions, heading=rep(robot.heading),
+                     speed=_norm(actions), omega=np.zeros(k, F32), goal=rep(robot.goal), radius=rep(robot.radius),
+                     v_pref=rep(robot.v_pref))
+    if model == "rotate_then_move":
+        v, rotation = actions[:, 0], actions[:, 1]
+        heading = np.mod(robot.heading + rotation, TWO_PI)
+        velocity = v[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+        return Robot(position=robot.position + velocity * dt, velocity=velocity, heading=heading, speed=v,
+                     omega=(rotation / dt).astype(F32), goal=rep(robot.goal), radius=rep(robot.radius),
+                     v_pref=rep(robot.v_pref))
+    v, omega = clip_to_window(robot.speed, robot.omega, actions[:, 0], actions[:, 1], limits, dt)
+    mean_velocity, dheading = _chord(robot.heading, v, omega, dt)
+    return Robot(position=robot.position + mean_velocity * dt, velocity=mean_velocity,
+                 heading=wrap_angle(robot.heading + dheading), speed=v, omega=omega, goal=rep(robot.goal),
+                 radius=rep(robot.radius), v_pref=rep(robot.v_pref))
+
+
+def action_positions(model: str, robot: Robot, actions, limits: dict, dt, times):
+    """``kinematics.action_positions`` for every candidate: positions ``(K, T, 2)``."""
+    if model == "holonomic":
+        return robot.position + times[None, :, None] * actions[:, None, :]
+    if model == "rotate_then_move":
+        heading = robot.heading + actions[:, 1]
+        direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)  # (K, 2)
+        return robot.position + (times[None, :] * actions[:, 0:1])[..., None] * direction[:, None, :]
+    v, omega = clip_to_window(robot.speed, robot.omega, actions[:, 0], actions[:, 1], limits, dt)
+    # arc_poses -> arc_displacement(heading, v, omega, times), broadcast to (K, T)
+    heading = np.broadcast_to(robot.heading, (len(actions), len(times)))
+    mean_velocity, _ = _chord(heading, v[:, None], omega[:, None], times[None, :])
+    return robot.position + mean_velocity * times[None, :, None]
+
+
+# ============================================================================================
+# geometry (jaxnav/geometry.py): unpadded clutter, so no masks
+# ============================================================================================
+
+
+def _point_segment_distance(px, py, ax, ay, bx, by):
+    """``geometry.point_segment_distance`` on split coordinates (points ``(M, 1)`` against segments ``(S,)``)."""
+    abx, aby = bx - ax, by - ay
+    length_sq = abx * abx + aby * aby
+    dx, dy = px - ax, py - ay
+    t = (dx * abx + dy * aby) / np.where(length_sq > 0, length_sq, F32(1.0))
+    t = _clip(t, F32(0.0), F32(1.0))
+    ex, ey = px - (ax + t * abx), py - (ay + t * aby)
+    return np.sqrt(ex * ex + ey * ey)
+
+
+def _point_box_signed_distance(px, py, cx, cy, hx, hy, cos, sin):
+    """``geometry.point_box_signed_distance`` on split coordinates, ``cos, sin`` of ``-angle`` precomputed."""
+    x, y = px - cx, py - cy
+    qx = np.abs(cos * x - sin * y) - hx
+    qy = np.abs(sin * x + cos * y) - hy
+    zero = F32(0.0)
+    ox, oy = np.maximum(qx, zero), np.maximum(qy, zero)
+    return np.sqrt(ox * ox + oy * oy) + np.minimum(np.maximum(qx, qy), zero)
+
+
+class Clutter(NamedTuple):
+    """Float32 copies of :class:`ObstaclesInput`, with the box rotations precomputed."""
+
+    seg_a: np.ndarray
+    seg_b: np.ndarray
+    box_center: np.ndarray
+    box_half: np.ndarray
+    box_cos: np.ndarray  # cos(-angle)
+    box_sin: np.ndarray  # sin(-angle)
+    circle_center: np.ndarray
+    circle_radius: np.ndarray
+
+    @classmethod
+    def from_input(cls, obstacles: ObstaclesInput) -> "Clutter":
+        s, b, c = obstacles.segments, obstacles.boxes, obstacles.circles
+        return cls(s[:, 0:2], s[:, 2:4], b[:, 0:2], b[:, 2:4], np.cos(-b[:, 4]), np.sin(-b[:, 4]), c[:, 0:2], c[:, 2])
+
+
+def signed_distance(clutter: Clutter, points):
+    """``geometry.signed_distance`` of every point ``(..., 2)``: ``FAR_DISTANCE`` when there is no clutter."""
+    shape = points.shape[:-1]
+    flat = points.reshape(-1, 2)
+    px, py = flat[:, 0:1].copy(), flat[:, 1:2].copy()  # (M, 1) contiguous
+    d = np.full((flat.shape[0],), FAR_DISTANCE, F32)
+    if len(clutter.seg_a):
+        a, b = clutter.seg_a, clutter.seg_b
+        d = np.minimum(d, _point_segment_distance(px, py, a[:, 0], a[:, 1], b[:, 0], b[:, 1]).min(axis=-1))
+    if len(clutter.box_center):
+        c, h = clutter.box_center, clutter.box_half
+        d = np.minimum(d, _point_box_signed_distance(px, py, c[:, 0], c[:, 1], h[:, 0], h[:, 1], clutter.box_cos,
+                                                     clutter.box_sin).min(axis=-1))
+    if len(clutter.circle_center):
+        c = clutter.circle_center
+        dx, dy = px - c[:, 0], py - c[:, 1]
+        d = np.minimum(d, (np.sqrt(dx * dx + dy * dy) - clutter.circle_radius).min(axis=-1))
+    return d.reshape(shape)
+
+
+def disc_clearance(clutter: Clutter, centers, radius):
+    return signed_distance(clutter, centers) - radius
+
+
+# ============================================================================================
+# features (jaxnav/features.py)
+# ============================================================================================
+
+
+def joint_state(robot: Robot, humans: Workers, kinematics: str):
+    """``features.joint_state`` for ``K`` robot states and ``n`` humans: ``(K, n, 13)``; also the self state ``(K, 6)``."""
+    px, py = robot.position[..., 0], robot.position[..., 1]
+    vx, vy = robot.velocity[..., 0], robot.velocity[..., 1]
+    gx, gy = robot.goal[..., 0], robot.goal[..., 1]
+    radius, v_pref, heading = robot.radius, robot.v_pref, robot.heading
+
+    dx, dy = gx - px, gy - py
+    rot = np.arctan2(dy, dx)
+    cos, sin = np.cos(rot), np.sin(rot)
+    dg = np.sqrt(dx * dx + dy * dy)
+    rvx = vx * cos + vy * sin
+    rvy = vy * cos - vx * sin
+    theta = heading - rot if kinematics == "unicycle" else np.zeros_like(rot)
+    self_state = np.stack(np.broadcast_arrays(dg, v_pref, theta, radius, rvx, rvy), axis=-1).astype(F32)
+
+    px1_w, py1_w = humans.position[:, 0], humans.position[:, 1]
+    vx1_w, vy1_w = humans.velocity[:, 0], humans.velocity[:, 1]
+    e = lambda a: a[..., None]  # noqa: E731
+    c, s = e(cos), e(sin)
+    rel_x, rel_y = px1_w - e(px), py1_w - e(py)
+    px1 = rel_x * c + rel_y * s
+    py1 = rel_y * c - rel_x * s
+    vx1 = vx1_w * c + vy1_w * s
+    vy1 = vy1_w * c - vx1_w * s
+    da = np.sqrt(rel_x * rel_x + rel_y * rel_y)
+    radius_sum = e(radius) + humans.radius
+
+    k, n = self_state.shape[0], humans.position.shape[0]
+    out = np.empty((k, n, 13), F32)
+    out[..., :6] = self_state[:, None, :]
+    for i, col in enumerate((px1, py1, vx1, vy1, np.broadcast_to(humans.radius, (k, n)), da, radius_sum), start=6):
+        out[..., i] = col
+    return out, self_state
+
+
+def occupancy_map(humans: Workers, cell_num: int, cell_size: float, channels: int):
+    """``features.occupancy_map`` of ``n`` (all valid) humans: ``(n, cell_num**2 * channels)``."""
+    pos, vel = humans.position, humans.velocity
+    n = pos.shape[0]
+    angle_i = np.arctan2(vel[:, 1], vel[:, 0])[:, None]
+    rel = pos[None, :, :] - pos[:, None, :]  # (i, j, 2): p_j - p_i
+    orientation = np.arctan2(rel[..., 1], rel[..., 0])
+    distance = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
+    rotation = orientation - angle_i
+    x, y = np.cos(rotation) * distance, np.sin(rotation) * distance
+    cell_size, half = F32(cell_size), F32(cell_num / 2)
+    ix = np.floor(x / cell_size + half)
+    iy = np.floor(y / cell_size + half)
+    in_grid = (ix >= 0) & (ix < cell_num) & (iy >= 0) & (iy < cell_num)
+    counted = in_grid & ~np.eye(n, dtype=bool)
+    cell = np.where(counted, cell_num * iy + ix, -1).astype(np.int32)
+    onehot = (cell[..., None] == np.arange(cell_num * cell_num)).astype(F32)  # (i, j, C)
+    count = np.sum(onehot, axis=-2)
+    occupied = (count > 0).astype(F32)
+    if channels == 1:
+        return occupied
+    angle_j = np.arctan2(vel[:, 1], vel[:, 0])[None, :]
+    speed_j = np.sqrt(vel[:, 0] ** 2 + vel[:, 1] ** 2)[None, :]
+    vrot = angle_j - angle_i
+    vx, vy = np.cos(vrot) * speed_j, np.sin(vrot) * speed_j
+    safe = np.maximum(count, F32(1.0))
+    mean_vx = np.einsum("ijk,ij->ik", onehot, vx) / safe
+    mean_vy = np.einsum("ijk,ij->ik", onehot, vy) / safe
+    chans = [mean_vx, mean_vy] if channels == 2 else [occupied, mean_vx, mean_vy]
+    out = np.stack(chans, axis=-1)
+    return out.reshape(n, cell_num * cell_num * channels).astype(F32)
+
+
+# ============================================================================================
+# planner (jaxnav/planner.py)
+# ============================================================================================
+
+
+def crowdnav_speeds(v_pref, speed_samples: int):
+    i = np.arange(speed_samples, dtype=F32)
+    return (np.exp((i + 1) / F32(speed_samples)) - F32(1.0)) / F32(np.e - 1.0) * v_pref
+
+
+def crowdnav_holonomic_actions(v_pref, speed_samples: int, rotation_samples: int):
+    speeds = crowdnav_speeds(v_pref, speed_samples)
+    rotations = np.arange(rotation_samples, dtype=F32) * F32(2 * np.pi / rotation_samples)
+    vx = (np.cos(rotations)[:, None] * speeds[None, :]).reshape(-1)
+    vy = (np.sin(rotations)[:, None] * speeds[None, :]).reshape(-1)
+    return np.concatenate([np.zeros((1, 2), F32), np.stack([vx, vy], axis=-1)])
+
+
+def _linspace(start, stop, num: int):
+    """``jnp.linspace`` (float32): ``start * (1 - s) + stop * s`` with ``s = i / (num - 1)``, exact endpoints."""
+    start, stop = F32(start), F32(stop)
+    if num == 1:
+        return np.array([start], F32)
+    step = np.arange(num - 1, dtype=F32) / F32(num - 1)
+    return np.concatenate([start * (F32(1.0) - step) + stop * step, np.array([stop], F32)])
+
+
+def crowdnav_rotation_actions(v_pref, speed_samples: int, rotation_samples: int):
+    speeds = crowdnav_speeds(v_pref, speed_samples)
+    rotations = _linspace(-np.pi / 4, np.pi / 4, rotation_samples)
+    v = np.broadcast_to(speeds[None, :], (rotation_samples, speed_samples)).reshape(-1)
+    r = np.broadcast_to(rotations[:, None], (rotation_samples, speed_samples)).reshape(-1)
+    return np.concatenate([np.zeros((1, 2), F32), np.stack([v, r], axis=-1)])
+
+
+def window_lattice(robot: Robot, limits: dict, dt, num_speeds: int, num_omegas: int):
+    v_lo, v_hi, w_lo, w_hi = dynamic_window(robot.speed, robot.omega, limits, dt)
+    brake = np.array([_clip(F32(0.0), v_lo, v_hi), _clip(F32(0.0), w_lo, w_hi)], F32)
+    speeds = _linspace(v_lo, v_hi, num_speeds)
+    omegas = _linspace(w_lo, w_hi, num_omegas)
+    grid = np.stack([np.repeat(speeds, num_omegas), np.tile(omegas, num_speeds)], axis=-1)
+    return np.concatenate([brake[None], grid])
+
+
+def masked_argmax(scores, mask) -> int:
+    """Index of the first maximum of ``scores`` among ``mask`` (0, the brake, if the mask is empty)."""
+    if not mask.any():
+        return 0
+    return int(np.argmax(np.where(mask, scores, -np.inf)))
+
+
+def _fraction(n: int):
+    return np.arange(1, n + 1, dtype=F32) / F32(n)
+
+
+class Lookahead(NamedTuple):
+    reward: np.ndarray  # (K,)
+    robot: Robot  # (K,) next robot states
+    humans: Workers  # next worker states (the same for every candidate)
+
+
+@dataclass
+class PlanResult:
+    """One decision.
+
+    ``command``: ``(v, omega)`` (unicycle), ``(vx, vy)`` world frame (holonomic) or ``(v, rotation)``
+    (rotate-then-move); ``index``: the chosen candidate (0 is the brake; -1 for an input safe stop);
+    ``value``: ``V(s')`` of the chosen candidate and ``score`` its ``R + gamma^(dt v_pref) V``;
+    ``scores`` / ``values`` / ``admissible`` / ``candidates`` per candidate; ``braking``: the brake
+    (or a safe stop) was commanded, ``reason`` says why (empty when driving).
+    """
+
+    command: np.ndarray
+    index: int
+    value: float
+    score: float
+    scores: np.ndarray
+    values: np.ndarray
+    admissible: np.ndarray
+    admissible_count: int
+    braking: bool
+    reason: str
+    candidates: np.ndarray = field(repr=False, default=None)
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """What the runtime needs from a manifest, as float32 scalars / ints (validated by :func:`load_artifact`)."""
+
+    network: str
+    network_config: dict
+    feature_kinematics: str
+    kinematics: str
+    candidate_set: str
+    speed_samples: int
+    rotation_samples: int
+    lattice_speeds: int
+    lattice_omegas: int
+    step_samples: int
+    horizon_samples: int
+    limits: dict
+    time_step: np.float32
+    robot_radius: np.float32
+    robot_v_pref: np.float32
+    planner: dict
+    reward: dict
+    max_workers: int
+    max_robot_age: float
+    max_workers_age: float
+
+
+class Runtime:
+    """A loaded artifact: :meth:`plan` turns (robot, workers, obstacles) into one command."""
+
+    def __init__(self, manifest: dict, params: dict[str, np.ndarray], config: RuntimeConfig, path: str = ""):
+        self.manifest = manifest
+        self.params = params
+        self.config = config
+        self.path = path
+        self._forward = networks.FORWARD[config.network]
+        c = config
+        self._discount = np.power(c.planner["gamma"], c.time_step * c.robot_v_pref).astype(F32)  # planner.discount
+        self._fixed_actions = None
+        if c.candidate_set == "crowdnav":
+            self.num_candidates = 1 + c.speed_samples * c.rotation_samples
+        else:
+            self.num_candidates = 1 + c.lattice_speeds * c.lattice_omegas
+        dt = c.time_step
+        self._step_times = dt * _fraction(c.step_samples)
+        self._horizon_times = c.planner["brake_horizon"] * _fraction(c.horizon_samples)
+        self._worker_times = c.planner["worker_horizon"] * _fraction(c.horizon_samples)
+        self._all_times = np.concatenate([self._step_times, self._horizon_times, self._worker_times])
+
+    # ------------------------------------------------------------------ candidates and DWA
+
+    def candidates(self, robot: Robot):
+        """``Planner.candidates``: ``(K, 2)``, row 0 the maximum brake."""
+        c = self.config
+        if c.candidate_set == "lattice":
+            return window_lattice(robot, c.limits, c.time_step, c.lattice_speeds, c.lattice_omegas)
+        if c.kinematics == "holonomic":
+            return crowdnav_holonomic_actions(robot.v_pref, c.speed_samples, c.rotation_samples)
+        return crowdnav_rotation_actions(robot.v_pref, c.speed_samples, c.rotation_samples)
+
+    def _speeds(self, candidates, robot: Robot):
+        c = self.config
+        if c.kinematics == "holonomic":
+            return _norm(candidates)
+        if c.kinematics == "rotate_then_move":
+            return np.abs(candidates[:, 0])
+        v, _ = clip_to_window(robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], c.limits, c.time_step)
+        return np.abs(v)
+
+    def _positions(self, robot: Robot, candidates, times):
+        c = self.config
+        return action_positions(c.kinematics, robot, candidates, c.limits, c.time_step, times)
+
+    def kinematically_feasible(self, robot: Robot, candidates):
+        tol = F32(1e-5)
+        c = self.config
+        if c.kinematics == "unicycle":
+            v_lo, v_hi, w_lo, w_hi = dynamic_window(robot.speed, robot.omega, c.limits, c.time_step)
+            v, w = candidates[:, 0], candidates[:, 1]
+            return (v >= v_lo - tol) & (v <= v_hi + tol) & (w >= w_lo - tol) & (w <= w_hi + tol)
+        return self._speeds(candidates, robot) <= robot.v_pref + tol
+
+    def admissible(self, robot: Robot, humans: Workers, clutter: Clutter, candidates):
+        """``Planner.admissible``: kinematic limits, clutter contact, braking distance, constant-velocity workers."""
+        p = self.config.planner
+        ns, nh = len(self._step_times), len(self._horizon_times)
+        # one rollout for the three checks (same arithmetic as three calls); split below
+        rollout = self._positions(robot, candidates, self._all_times)  # (K, ns + 2 nh, 2)
+        clear = disc_clearance(clutter, rollout[:, : ns + nh], robot.radius)
+        clearance_now = disc_clearance(clutter, robot.position[None], robot.radius)[0]
+
+        # 1. no clutter contact while executing the step
+        step_clear = clear[:, :ns]
+        step_floor = np.minimum(p["clutter_margin"], clearance_now)
+        contact_free = np.all(step_clear >= step_floor - CONTACT_SLACK, axis=-1)
+
+        # 2. braking distance along the held arc
+        horizon_times = self._horizon_times
+        arc_clear = clear[:, ns:]
+        blocked = arc_clear < p["clutter_margin"]
+        first_block = np.min(np.where(blocked, horizon_times[None, :], np.inf), axis=-1).astype(F32)
+        speed = self._speeds(candidates, robot)
+        with np.errstate(invalid="ignore"):
+            free_distance = np.where(np.isfinite(first_block), speed * first_block, np.inf).astype(F32)
+        stoppable = speed <= np.sqrt(F32(2.0) * np.maximum(free_distance, F32(0.0)) * self.config.limits["max_brake"]) \
+            + F32(1e-6)
+        stoppable = stoppable | (clearance_now < p["clutter_margin"])
+
+        # 3. workers at constant velocity over the worker horizon
+        worker_times = self._worker_times
+        robot_future = rollout[:, ns + nh:]  # (K, T, 2)
+        worker_future = humans.position[None, :, :] + worker_times[:, None, None] * humans.velocity[None, :, :]
+        dx = robot_future[:, :, None, 0] - worker_future[None, :, :, 0]
+        dy = robot_future[:, :, None, 1] - worker_future[None, :, :, 1]
+        gaps = np.sqrt(dx * dx + dy * dy) - robot.radius - humans.radius[None, None, :]  # (K, T, n)
+        gap_now = _norm(robot.position - humans.position) - robot.radius - humans.radius
+        worker_floor = np.minimum(p["worker_margin"], gap_now)
+        worker_ok = np.all(gaps >= worker_floor[None, None, :] - CONTACT_SLACK, axis=(1, 2))
+
+        return self.kinematically_feasible(robot, candidates) & contact_free & stoppable & worker_ok
+
+    # ------------------------------------------------------------------ lookahead
+
+    def constant_velocity_lookahead(self, robot: Robot, humans: Workers, candidates) -> Lookahead:
+        """``Planner.constant_velocity_lookahead``: humans at ``p + v dt``; CrowdNav's ``compute_reward``."""
+        c, r = self.config, self.config.reward
+        dt = c.time_step
+        robot_next = apply_action(c.kinematics, robot, candidates, c.limits, dt)
+        humans_next = humans._replace(position=humans.position + humans.velocity * dt)
+        gap = (
+            _norm(robot_next.position[:, None, :] - humans_next.position[None])
+            - robot.radius
+            - humans_next.radius[None]
+        )
+        dmin = np.min(gap, axis=-1, initial=np.inf)
+        collision = dmin < 0
+        reaching_goal = _norm(robot_next.position - robot.goal) < robot.radius
+        discomfort = (dmin - r["discomfort_dist"]) * r["discomfort_penalty_factor"] * dt
+        reward = np.where(
+            collision,
+            r["collision_penalty"],
+            np.where(reaching_goal, r["success_reward"], np.where(dmin < r["discomfort_dist"], discomfort, F32(0.0))),
+        )
+        return Lookahead(reward=reward.astype(F32), robot=robot_next, humans=humans_next)
+
+    def values(self, robot: Robot, humans: Workers):
+        """``V`` of every next state (``network_input`` then the network's forward)."""
+        c = self.config
+        state, self_state = joint_state(robot, humans, c.feature_kinematics)
+        if c.network_config.get("with_om", False):
+            om = occupancy_map(humans, int(c.network_config["cell_num"]), float(c.network_config["cell_size"]),
+                               int(c.network_config["om_channels"]))
+            om = np.broadcast_to(om, state.shape[:-1] + om.shape[-1:])
+            state = np.concatenate([state, om], axis=-1)
+        return self._forward(self.params, c.network_config, state, self_state)
+
+    def scores(self, look: Lookahead):
+        next_values = self.values(look.robot, look.humans)
+        return look.reward + self._discount * next_values, next_values
+
+    # ------------------------------------------------------------------ decisions
+
+    def decide(self, robot: Robot, humans: Workers, clutter: Clutter) -> PlanResult:
+        """``Planner.decide`` (greedy): masked argmax of the lookahead scores, brake at the goal."""
+        candidates = self.candidates(robot)
+        mask = self.admissible(robot, humans, clutter, candidates)
+        scores, values = self.scores(self.constant_velocity_lookahead(robot, humans, candidates))
+        index = masked_argmax(scores, mask)
+        at_goal = bool(_norm(robot.position - robot.goal) < robot.radius)
+        count = int(mask.sum())
+        reason = ""
+        if at_goal:
+            index, reason = 0, "at goal"
+        elif count == 0:
+            reason = "no admissible candidate: maximum brake (fallback)"
+        elif index == 0:
+            reason = "the brake is the best admissible candidate"
+        elif not np.isfinite(scores[index]):  # runtime-only guard (finite inputs give finite scores)
+            index, reason = 0, f"non-finite score {scores[index]} for candidate {index}: maximum brake"
+        return PlanResult(
+            command=candidates[index].copy(), index=index, value=float(values[index]), score=float(scores[index]),
+            scores=scores, values=values, admissible=mask, admissible_count=count, braking=index == 0,
+            reason=reason, candidates=candidates,
+        )
+
+    def plan(self, robot, workers=None, obstacles=None, *, now: float | None = None,
+             on_error: str = "raise") -> PlanResult:
+        """One decision from validated inputs (dataclasses from :mod:`export.types` or mappings).
+
+        ``now`` (seconds, same clock as the inputs' ``stamp``) enables the staleness checks
+        (``limits.max_robot_age`` / ``max_workers_age`` of the manifest). Malformed, stale or
+        too-many inputs raise :class:`InvalidInput`; with ``on_error="stop"`` they return a safe
+        stop instead (command ``(0, 0)``, ``index -1``, ``braking`` and the error as ``reason``):
+        the base controller then decelerates at its own limits.
+        """
+        if on_error not in ("raise", "stop"):
+            raise ValueError(f"on_error must be 'raise' or 'stop', got {on_error!r}")
+        try:
+            robot_in, workers_in, obstacles_in = self.validate(robot, workers, obstacles, now)
+        except InvalidInput as error:
+            if on_error == "raise":
+                raise
+            return self.safe_stop(f"invalid input: {error}")
+        return self.decide(*self.to_state(robot_in, workers_in, obstacles_in))
+
+    def validate(self, robot, workers=None, obstacles=None, now: float | None = None):
+        robot = as_input(RobotInput, robot, "robot")
+        workers = as_input(WorkersInput, workers, "workers")
+        obstacles = as_input(ObstaclesInput, obstacles, "obstacles")
+        c = self.config
+        if workers.count > c.max_workers:
+            raise InvalidInput(f"{workers.count} workers given but the artifact supports at most {c.max_workers}")
+        if now is not None:
+            now = float(now)
+            if not math.isfinite(now):
+                raise InvalidInput(f"now must be finite, got {now}")
+            for what, stamp, limit in (("robot", robot.stamp, c.max_robot_age),
+                                       ("workers", workers.stamp, c.max_workers_age)):
+                if stamp is None:
+                    continue
+                age = now - stamp
+                if age > limit:
+                    raise InvalidInput(f"stale {what} input: {age:.3f} s old (limit {limit:g} s)")
+                if age < -0.05:
+                    raise InvalidInput(f"{what} stamp is {-age:.3f} s in the future")
+        return robot, workers, obstacles
+
+    def to_state(self, robot: RobotInput, workers: WorkersInput, obstacles: ObstaclesInput):
+        c = self.config
+        state = Robot(
+            position=robot.position, velocity=robot.velocity, heading=robot.heading, speed=robot.speed,
+            omega=robot.omega, goal=robot.goal,
+            radius=c.robot_radius if robot.radius is None else robot.radius,
+            v_pref=c.robot_v_pref if robot.v_pref is None else robot.v_pref,
+        )
+        return state, Workers(workers.positions, workers.velocities, workers.radii), Clutter.from_input(obstacles)
+
+    def safe_stop(self, reason: str) -> PlanResult:
+        k = self.num_candidates
+        return PlanResult(
+            command=np.zeros(2, F32), index=-1, value=float("nan"), score=float("nan"),
+            scores=np.full(k, np.nan, F32), values=np.full(k, np.nan, F32), admissible=np.zeros(k, bool),
+            admissible_count=0, braking=True, reason=reason, candidates=None,
+        )
+
+
+# ============================================================================================
+# loading
+# ============================================================================================
+
+
+def _section(manifest: dict, key: str, fields) -> dict:
+    section = manifest.get(key)
+    if not isinstance(section, dict):
+        raise ArtifactError(f"manifest key {key!r} must be an object")
+    missing = [f for f in fields if f not in section]
+    if missing:
+        raise ArtifactError(f"manifest {key!r} lacks {missing}")
+    out = {}
+    for f in fields:
+        try:
+            value = float(section[f])
+        except (TypeError, ValueError):
+            raise ArtifactError(f"manifest {key}.{f} must be a number, got {section[f]!r}") from None
+        if not math.isfinite(value):
+            raise ArtifactError(f"manifest {key}.{f} must be finite, got {value}")
+        out[f] = F32(value)
+    return out
+
+
+def _int(section: dict, key: str, where: str) -> int:
+    try:
+        value = int(section[key])
+    except (KeyError, TypeError, ValueError):
+        raise ArtifactError(f"manifest {where}.{key} must be an integer") from None
+    if value < 1:
+        raise ArtifactError(f"manifest {where}.{key} must be >= 1, got {value}")
+    return value
+
+
+def load_artifact(directory, verify_checksum: bool = True) -> Runtime:
+    """Load and verify an artifact directory (``manifest.json`` + weights) into a :class:`Runtime`.
+
+    Raises :class:`ArtifactError` for a missing or unreadable manifest, another schema, an
+    incompatible schema or feature version, missing keys, unsupported settings, a weights file whose
+    SHA-256 differs from the manifest's (tampered or corrupted), or tensors of the wrong names,
+    shapes or dtypes.
+    """
+    directory = Path(directory)
+    path = directory / MANIFEST
+    if not path.is_file():
+        raise ArtifactError(f"{directory} is not an artifact: {path} is missing")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ArtifactError(f"{path} is not valid JSON: {error}") from None
+    if not isinstance(manifest, dict) or manifest.get("schema") != SCHEMA:
+        found = manifest.get("schema") if isinstance(manifest, dict) else type(manifest).__name__
+        raise ArtifactError(f"{path}: schema {found!r} is not {SCHEMA!r}")
+    version = manifest.get("schema_version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise ArtifactError(f"{path}: schema_version must be an integer, got {version!r}")
+    if version != SCHEMA_VERSION:
+        newer = "newer than" if version > SCHEMA_VERSION else "older than"
+        raise ArtifactError(f"{path}: schema_version {version} is {newer} this runtime's {SCHEMA_VERSION}; "
+                            "re-export the policy with a matching jaxnav or use a matching runtime")
+    missing = [k for k in REQUIRED_KEYS if k not in manifest]
+    if missing:
+        raise ArtifactError(f"{path}: missing required key(s) {missing}")
+
+    feats = manifest["features"]
+    if not isinstance(feats, dict) or feats.get("version") != FEATURE_VERSION:
+        raise ArtifactError(f"{path}: feature-transform version {feats.get('version') if isinstance(feats, dict) else feats!r}"
+                            f" is not supported (this runtime implements version {FEATURE_VERSION})")
+    net = manifest["network"]
+    name = net.get("name") if isinstance(net, dict) else None
+    if name not in networks.FORWARD:
+        raise ArtifactError(f"{path}: unknown network {name!r}; this runtime knows {sorted(networks.FORWARD)}")
+    net_config = net.get("config")
+    if not isinstance(net_config, dict):
+        raise ArtifactError(f"{path}: network.config must be an object")
+    cand = manifest["candidates"]
+    kin, cset = cand.get("kinematics"), cand.get("set")
+    if kin not in KINEMATICS or cset not in CANDIDATE_SETS:
+        raise ArtifactError(f"{path}: unsupported candidate set {cset!r} / kinematics {kin!r}")
+    if (cset == "lattice") != (kin == "unicycle"):
+        raise ArtifactError(f"{path}: candidate set {cset!r} does not fit kinematics {kin!r}")
+    look = manifest["lookahead"]
+    if not isinstance(look, dict) or look.get("model") != "constant_velocity":
+        raise ArtifactError(f"{path}: the runtime supports only the constant_velocity lookahead, got {look!r}")
+    fkin = feats.get("kinematics")
+    if fkin not in ("holonomic", "unicycle"):
+        raise ArtifactError(f"{path}: features.kinematics must be holonomic or unicycle, got {fkin!r}")
+
+    weights = manifest["weights"]
+    if not isinstance(weights, dict) or not isinstance(weights.get("file"), str) or not isinstance(weights.get("sha256"), str):
+        raise ArtifactError(f"{path}: weights must name a file and its sha256")
+    weights_path = directory / weights["file"]
+    if Path(weights["file"]).is_absolute() or ".." in Path(weights["file"]).parts or not weights_path.is_file():
+        raise ArtifactError(f"{path}: weights file {weights['file']!r} is missing or outside the artifact")
+    data = weights_path.read_bytes()
+    if verify_checksum:
+        digest = hashlib.sha256(data).hexdigest()
+        if digest != weights["sha256"].lower():
+            raise ArtifactError(f"{weights_path}: SHA-256 {digest} does not match the manifest's {weights['sha256']} "
+                                "(tampered or corrupted weights)")
+    tensors, _ = parse_safetensors(data, str(weights_path))
+    expected = networks.expected_shapes(name, net_config)
+    if set(tensors) != set(expected):
+        raise ArtifactError(f"{weights_path}: tensors {sorted(set(tensors) ^ set(expected))} do not match the "
+                            f"{name} config")
+    params = {}
+    for key, shape in expected.items():
+        tensor = tensors[key]
+        if tensor.shape != shape or tensor.dtype != np.float32:
+            raise ArtifactError(f"{weights_path}: {key} is {tensor.dtype}{tensor.shape}, expected float32{shape}")
+        if not np.all(np.isfinite(tensor)):
+            raise ArtifactError(f"{weights_path}: {key} holds NaN or inf")
+        params[key] = np.ascontiguousarray(tensor)
+
+    limits = _section(manifest, "kinematic_limits", LIMIT_FIELDS)
+    robot = _section(manifest, "robot", ("radius", "v_pref"))
+    planner = _section(manifest, "planner_params", PLANNER_FIELDS)
+    reward = _section(manifest, "reward", REWARD_FIELDS)
+    lim = manifest["limits"]
+    dwa = manifest["dwa"]
+    try:
+        time_step = F32(float(manifest["time_step"]))
+    except (TypeError, ValueError):
+        raise ArtifactError(f"{path}: time_step must be a number") from None
+    if not (time_step > 0 and np.isfinite(time_step)):
+        raise ArtifactError(f"{path}: time_step must be > 0, got {time_step}")
+    config = RuntimeConfig(
+        network=name, network_config=net_config, feature_kinematics=fkin, kinematics=kin, candidate_set=cset,
+        speed_samples=_int(cand, "speed_samples", "candidates"),
+        rotation_samples=_int(cand, "rotation_samples", "candidates"),
+        lattice_speeds=_int(cand, "lattice_speeds", "candidates"),
+        lattice_omegas=_int(cand, "lattice_omegas", "candidates"),
+        step_samples=_int(dwa, "step_samples", "dwa"), horizon_samples=_int(dwa, "horizon_samples", "dwa"),
+        limits=limits, time_step=time_step, robot_radius=robot["radius"], robot_v_pref=robot["v_pref"],
+        planner=planner, reward=reward, max_workers=_int(lim, "max_workers", "limits"),
+        max_robot_age=float(lim.get("max_robot_age", 0.3)), max_workers_age=float(lim.get("max_workers_age", 0.5)),
+    )
+    return Runtime(manifest, params, config, str(directory))

@@ -1,0 +1,207 @@
+"""Inputs of the onboard runtime: plain, validated dataclasses of numpy arrays (numpy only, no JAX).
+
+Every constructor checks shapes, finiteness and ranges and raises :class:`export.errors.InvalidInput`
+naming the offending field; ``from_mapping`` builds one from a dict and rejects unknown keys. Units
+are SI, positions and velocities in the planner's world frame (the frame of the goal and obstacles).
+
+* :class:`RobotInput`: pose, velocity, the unicycle twist, goal, optionally radius / ``v_pref``
+  (default: the artifact's) and a timestamp.
+* :class:`WorkersInput`: ``n`` tracked workers (positions, velocities, radii), optionally a timestamp.
+* :class:`ObstaclesInput`: local clutter as segments ``(S, 4)`` ``(x0, y0, x1, y1)``, oriented boxes
+  ``(B, 5)`` ``(cx, cy, half_x, half_y, angle)`` and circles ``(C, 3)`` ``(cx, cy, radius)``, the
+  primitives of ``jaxnav.geometry.Clutter``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from export.errors import InvalidInput
+
+F32 = np.float32
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+def _array(owner: str, name: str, value, shape: tuple) -> np.ndarray:
+    """``value`` as a float32 array of ``shape`` (``-1`` = any length), finite; else :class:`InvalidInput`."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise InvalidInput(f"{owner}.{name} must be numeric, got {value!r} ({error})") from None
+    if arr.ndim != len(shape) or any(s != -1 and s != a for s, a in zip(shape, arr.shape)):
+        want = "(" + ", ".join("n" if s == -1 else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise InvalidInput(f"{owner}.{name} must have shape {want}, got {arr.shape}")
+    with np.errstate(over="ignore"):
+        out = arr.astype(F32)
+    if not np.isfinite(out).all():  # NaN / inf, or beyond float32's range
+        what = "contains NaN or inf" if not np.isfinite(arr).all() else "overflows float32"
+        raise InvalidInput(f"{owner}.{name} {what}: {arr.tolist()}")
+    return out
+
+
+def _scalar(owner: str, name: str, value, positive: bool = False) -> F32:
+    if isinstance(value, (bool, np.bool_)):
+        raise InvalidInput(f"{owner}.{name} must be a number, got {value!r}")
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+            and abs(value) <= _F32_MAX:
+        arr = F32(value)
+    else:
+        arr = _array(owner, name, value, ())
+    if positive and not arr > 0:
+        raise InvalidInput(f"{owner}.{name} must be > 0, got {float(arr)}")
+    return F32(arr)
+
+
+def _optional_stamp(owner: str, value) -> float | None:
+    if value is None:
+        return None
+    try:
+        stamp = float(value)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{owner}.stamp must be a number of seconds, got {value!r}") from None
+    if not math.isfinite(stamp):
+        raise InvalidInput(f"{owner}.stamp must be finite, got {value!r}")
+    return stamp
+
+
+def _from_mapping(cls, data: Mapping[str, Any]):
+    if not isinstance(data, Mapping):
+        raise InvalidInput(f"{cls.__name__} must be built from a mapping, got {type(data).__name__}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise InvalidInput(f"unknown {cls.__name__} key(s) {unknown}; known: {sorted(names)}")
+    required = sorted(f.name for f in dataclasses.fields(cls)
+                      if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+    missing = sorted(set(required) - set(data))
+    if missing:
+        raise InvalidInput(f"{cls.__name__} is missing key(s) {missing}")
+    return cls(**data)
+
+
+@dataclass(frozen=True)
+class RobotInput:
+    """The robot's state. ``speed`` defaults to ``|velocity|``; ``radius`` / ``v_pref`` to the artifact's."""
+
+    position: Any
+    goal: Any
+    velocity: Any = (0.0, 0.0)
+    heading: Any = 0.0
+    speed: Any = None
+    omega: Any = 0.0
+    radius: Any = None
+    v_pref: Any = None
+    stamp: Any = None
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("position", _array("robot", "position", self.position, (2,)))
+        set_("goal", _array("robot", "goal", self.goal, (2,)))
+        set_("velocity", _array("robot", "velocity", self.velocity, (2,)))
+        set_("heading", _scalar("robot", "heading", self.heading))
+        speed = float(np.linalg.norm(self.velocity.astype(np.float64))) if self.speed is None else self.speed
+        set_("speed", _scalar("robot", "speed", speed))
+        set_("omega", _scalar("robot", "omega", self.omega))
+        if self.radius is not None:
+            set_("radius", _scalar("robot", "radius", self.radius, positive=True))
+        if self.v_pref is not None:
+            set_("v_pref", _scalar("robot", "v_pref", self.v_pref, positive=True))
+        set_("stamp", _optional_stamp("robot", self.stamp))
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> "RobotInput":
+        return _from_mapping(cls, data)
+
+
+@dataclass(frozen=True)
+class WorkersInput:
+    """``n`` tracked workers: ``positions (n, 2)``, ``velocities (n, 2)`` (default 0), ``radii (n,)`` (> 0)."""
+
+    positions: Any = ()
+    velocities: Any = None
+    radii: Any = None
+    stamp: Any = None
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        positions = np.zeros((0, 2)) if np.size(self.positions) == 0 else self.positions
+        set_("positions", _array("workers", "positions", positions, (-1, 2)))
+        n = len(self.positions)
+        velocities = np.zeros((n, 2)) if self.velocities is None or (n == 0 and np.size(self.velocities) == 0) \
+            else self.velocities
+        set_("velocities", _array("workers", "velocities", velocities, (n, 2)))
+        if self.radii is None:
+            raise InvalidInput("workers.radii is required (one radius per worker, metres)")
+        radii = np.zeros((0,)) if n == 0 and np.size(self.radii) == 0 else self.radii
+        radii = _array("workers", "radii", radii, (n,))
+        if np.any(radii <= 0):
+            raise InvalidInput(f"workers.radii must be > 0, got {radii.tolist()}")
+        set_("radii", radii)
+        set_("stamp", _optional_stamp("workers", self.stamp))
+
+    @property
+    def count(self) -> int:
+        return int(self.positions.shape[0])
+
+    @classmethod
+    def empty(cls) -> "WorkersInput":
+        return cls(positions=np.zeros((0, 2)), velocities=np.zeros((0, 2)), radii=np.zeros((0,)))
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> "WorkersInput":
+        return _from_mapping(cls, data)
+
+
+@dataclass(frozen=True)
+class ObstaclesInput:
+    """Local clutter: ``segments (S, 4)``, ``boxes (B, 5)``, ``circles (C, 3)`` (any may be empty)."""
+
+    segments: Any = None
+    boxes: Any = None
+    circles: Any = None
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        for name, width in (("segments", 4), ("boxes", 5), ("circles", 3)):
+            value = getattr(self, name)
+            if value is None or np.size(value) == 0:
+                value = np.zeros((0, width))
+            elif name == "segments" and np.ndim(value) == 3:
+                value = np.reshape(value, (-1, 4)) if np.shape(value)[1:] == (2, 2) else value
+            set_(name, _array("obstacles", name, value, (-1, width)))
+        seg = self.segments
+        degenerate = np.flatnonzero(np.all(seg[:, :2] == seg[:, 2:], axis=1))
+        if degenerate.size:
+            raise InvalidInput(f"obstacles.segments {degenerate.tolist()} have zero length")
+        if np.any(self.boxes[:, 2:4] <= 0):
+            raise InvalidInput(f"obstacles.boxes half-extents must be > 0, got {self.boxes[:, 2:4].tolist()}")
+        if np.any(self.circles[:, 2] <= 0):
+            raise InvalidInput(f"obstacles.circles radii must be > 0, got {self.circles[:, 2].tolist()}")
+
+    @property
+    def count(self) -> int:
+        return len(self.segments) + len(self.boxes) + len(self.circles)
+
+    @classmethod
+    def empty(cls) -> "ObstaclesInput":
+        return cls()
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> "ObstaclesInput":
+        return _from_mapping(cls, data)
+
+
+def as_input(cls, value, what: str):
+    """Accept an instance of ``cls``, a mapping (``from_mapping``) or ``None`` (empty, not for the robot)."""
+    if isinstance(value, cls):
+        return value
+    if value is None and cls is not RobotInput:
+        return cls.empty()
+    if isinstance(value, Mapping):
+        return cls.from_mapping(value)
+    raise InvalidInput(f"{what} must be a {cls.__name__} or a mapping, got {type(value).__name__}")

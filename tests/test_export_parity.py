@@ -1,0 +1,70 @@
+"""Parity: the numpy runtime picks the JAX planner's candidate and reproduces its scores (>= 10,000 states).
+
+JAX side: ``Planner.decide`` with the constant-velocity lookahead, one ``jit(vmap)`` per planner. Runtime
+side: ``Runtime.plan`` on the same states given as plain mappings (unpadded). States cover no workers and
+the maximum number, near-collisions (gaps in [-0.05, 0.15] m), clutter (segments, boxes, circles, some
+already touching the robot), at-goal states, and unicycle states outside the limits. Most states use
+small networks (the planner math is what is checked, and CPU time is short); CrowdNav's full SARL and
+the other networks are checked on fewer states.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+import pytest
+
+from export.runtime import load_artifact
+from tests.export_helpers import jax_decisions, make_artifact, random_states
+
+RTOL, ATOL = 1e-5, 1e-6
+SMALL = dict(mlp1_dims=(32, 24), mlp2_dims=(24, 16), attention_dims=(24, 1), mlp3_dims=(32, 24, 1))
+CASES = [  # (candidate set, network, options, states)
+    ("holonomic81", "sarl", SMALL, 4500),
+    ("husky_lattice", "sarl", SMALL, 4500),
+    ("holonomic81", "sarl", {}, 400),
+    ("husky_lattice", "sarl", {}, 400),
+    ("holonomic81", "lm_sarl", SMALL, 300),
+    ("husky_lattice", "cadrl", dict(mlp_dims=(32, 24, 1)), 300),
+    ("husky_lattice", "lstm_rl", dict(global_state_dim=16, mlp_dims=(32, 24, 1)), 300),
+]
+
+
+def compare(runtime, states, jax_out):
+    """Assert parity state by state; returns ``(argmax ties, mask differences, max relative score error)``."""
+    index_j, scores_j, mask_j = jax_out
+    ties = flips = 0
+    worst = 0.0
+    for i, state in enumerate(states):
+        result = runtime.plan(*state)
+        err = np.abs(result.scores - scores_j[i])
+        worst = max(worst, float(np.max(err / np.maximum(np.abs(scores_j[i]), ATOL / RTOL))))
+        assert np.all(err <= RTOL * np.abs(scores_j[i]) + ATOL), (i, state, float(err.max()))
+        same_mask = np.array_equal(result.admissible, mask_j[i])
+        flips += not same_mask
+        if result.index != index_j[i]:
+            a, b = result.scores[result.index], result.scores[index_j[i]]
+            tied = same_mask and abs(a - b) <= RTOL * max(abs(a), abs(b)) + ATOL
+            assert tied or not same_mask, (i, state, result.index, int(index_j[i]), a, b)
+            ties += tied
+    return ties, flips, worst
+
+
+@pytest.mark.parametrize("candidate_set,network,options,count", CASES,
+                         ids=[f"{c[0]}-{c[1]}-{'full' if not c[2] else 'small'}" for c in CASES])
+def test_runtime_matches_jax_planner(tmp_path, candidate_set, network, options, count):
+    planner, pp, ep, params, out = make_artifact(tmp_path / "artifact", candidate_set, network, seed=3, **options)
+    runtime = load_artifact(out)
+    rng = np.random.default_rng(zlib.crc32(f"{candidate_set}/{network}/{bool(options)}".encode()))
+    states = random_states(rng, count, planner.kinematics)
+    ties, flips, worst = compare(runtime, states, jax_decisions(planner, pp, ep, params, states))
+    print(f"\n{candidate_set} {network}: {count} states, {ties} argmax ties, {flips} DWA mask differences, "
+          f"max relative score error {worst:.2e}")
+    # a DWA comparison sitting within float32 rounding of its threshold may flip: allow 0.1 %
+    assert flips <= max(1, count // 1000)
+    assert ties <= max(2, count // 100)
+
+
+def test_parity_covers_ten_thousand_states():
+    assert sum(case[-1] for case in CASES) >= 10_000

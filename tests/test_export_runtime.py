@@ -1,0 +1,308 @@
+"""The numpy runtime: typed input errors and safe stops, refused artifacts, safety properties, no JAX needed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from export.errors import ArtifactError, InvalidInput
+from export.runtime import Runtime, dynamic_window, load_artifact
+from export.types import ObstaclesInput, RobotInput, WorkersInput
+from tests.export_helpers import MAX_WORKERS, make_artifact
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def artifacts(tmp_path_factory):
+    base = tmp_path_factory.mktemp("artifacts")
+    return {name: make_artifact(base / name, name, "sarl", seed=1)[-1] for name in ("holonomic81", "husky_lattice")}
+
+
+@pytest.fixture(scope="module")
+def runtimes(artifacts):
+    return {name: load_artifact(path) for name, path in artifacts.items()}
+
+
+ROBOT = dict(position=(0.0, 0.0), goal=(4.0, 1.0), velocity=(0.4, 0.0), heading=0.0, speed=0.4, omega=0.0)
+WORKERS = dict(positions=[[1.5, 0.2], [2.0, -1.0]], velocities=[[-0.3, 0.0], [0.0, 0.4]], radii=[0.3, 0.3])
+OBSTACLES = dict(segments=[[1.0, 1.0, 3.0, 1.2]], boxes=[[0.0, -1.5, 0.5, 0.3, 0.2]], circles=[[-1.0, 1.0, 0.3]])
+
+
+# ------------------------------------------------------------------ inputs
+
+
+def test_plans_from_dataclasses_and_mappings(runtimes):
+    rt = runtimes["husky_lattice"]
+    a = rt.plan(RobotInput(**ROBOT), WorkersInput(**WORKERS), ObstaclesInput(**OBSTACLES))
+    b = rt.plan(ROBOT, WORKERS, OBSTACLES)
+    assert a.index == b.index and np.array_equal(a.scores, b.scores)
+    assert a.command.shape == (2,) and a.admissible_count == int(a.admissible.sum()) > 0
+    assert rt.plan(ROBOT).scores.shape == (81,)  # no workers, no obstacles
+
+
+@pytest.mark.parametrize("robot,workers,obstacles,match", [
+    ({**ROBOT, "position": (np.nan, 0.0)}, WORKERS, None, "robot.position contains NaN"),
+    ({**ROBOT, "speed": np.inf}, WORKERS, None, "robot.speed contains NaN or inf"),
+    ({**ROBOT, "goal": (1.0, 2.0, 3.0)}, WORKERS, None, r"robot.goal must have shape \(2,\)"),
+    ({**ROBOT, "radius": -0.3}, WORKERS, None, "robot.radius must be > 0"),
+    ({**ROBOT, "heading": 1e39}, WORKERS, None, "overflows float32"),
+    ({**ROBOT, "wheels": 4}, WORKERS, None, r"unknown RobotInput key\(s\) \['wheels'\]"),
+    ({"goal": (1.0, 1.0)}, WORKERS, None, r"missing key\(s\) \['position'\]"),
+    (ROBOT, {**WORKERS, "radii": [0.3, -0.1]}, None, "workers.radii must be > 0"),
+    (ROBOT, {**WORKERS, "velocities": [[0.0, np.inf], [0.0, 0.0]]}, None, "workers.velocities contains NaN"),
+    (ROBOT, {**WORKERS, "positions": [[1.0, 2.0, 3.0]]}, None, r"workers.positions must have shape \(n, 2\)"),
+    (ROBOT, {**WORKERS, "radii": [0.3]}, None, r"workers.radii must have shape \(2,\)"),
+    (ROBOT, {"positions": np.zeros((MAX_WORKERS + 1, 2)), "radii": np.full(MAX_WORKERS + 1, 0.3)}, None,
+     f"{MAX_WORKERS + 1} workers given but the artifact supports at most {MAX_WORKERS}"),
+    (ROBOT, {**WORKERS, "ids": [1, 2]}, None, r"unknown WorkersInput key\(s\) \['ids'\]"),
+    (ROBOT, WORKERS, {"boxes": [[0, 0, -1.0, 1.0, 0.0]]}, "half-extents must be > 0"),
+    (ROBOT, WORKERS, {"segments": [[1, 1, 1, 1]]}, "zero length"),
+    (ROBOT, WORKERS, {"circles": [[0, 0]]}, r"obstacles.circles must have shape \(n, 3\)"),
+    (ROBOT, WORKERS, {"walls": []}, r"unknown ObstaclesInput key\(s\) \['walls'\]"),
+    ("not a robot", WORKERS, None, "robot must be a RobotInput or a mapping"),
+])
+def test_malformed_inputs_raise_typed_errors_or_stop_safely(runtimes, robot, workers, obstacles, match):
+    rt = runtimes["husky_lattice"]
+    with pytest.raises(InvalidInput, match=match):
+        rt.plan(robot, workers, obstacles)
+    stop = rt.plan(robot, workers, obstacles, on_error="stop")
+    assert stop.braking and stop.index == -1 and np.array_equal(stop.command, [0.0, 0.0])
+    assert stop.reason.startswith("invalid input") and match.split(" ")[0].replace("\\", "") in stop.reason
+
+
+def test_stale_and_future_stamps(runtimes):
+    rt = runtimes["holonomic81"]
+    robot, workers = {**ROBOT, "stamp": 10.0}, {**WORKERS, "stamp": 10.0}
+    assert rt.plan(robot, workers, now=10.2).reason != "invalid input"
+    with pytest.raises(InvalidInput, match="stale robot input"):
+        rt.plan(robot, workers, now=10.5)
+    with pytest.raises(InvalidInput, match="stale workers input"):
+        rt.plan({**ROBOT, "stamp": 10.6}, workers, now=10.6)
+    with pytest.raises(InvalidInput, match="in the future"):
+        rt.plan(robot, workers, now=9.0)
+    assert "stale robot" in rt.plan(robot, workers, now=11.0, on_error="stop").reason
+
+
+def test_brakes_at_the_goal_and_when_boxed_in(runtimes):
+    rt = runtimes["husky_lattice"]
+    at_goal = rt.plan({**ROBOT, "goal": (0.1, 0.0)})
+    assert at_goal.index == 0 and at_goal.braking and at_goal.reason == "at goal"
+    walls = dict(segments=[[0.5, -3.0, 0.5, 3.0]])  # 0.2 m ahead at 1 m/s: no candidate can stop in time
+    boxed = rt.plan({**ROBOT, "speed": 1.0, "velocity": (1.0, 0.0)}, None, walls)
+    assert boxed.braking and boxed.index == 0 and boxed.admissible_count == 0 and "fallback" in boxed.reason
+    assert np.allclose(boxed.command, [0.75, 0.0])  # the window's point closest to standstill
+
+
+# ------------------------------------------------------------------ artifacts
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    dst.mkdir()
+    for f in src.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+    return dst
+
+
+def _edit_manifest(path: Path, **changes):
+    manifest = json.loads((path / "manifest.json").read_text())
+    for key, value in changes.items():
+        section, _, field = key.partition("__")
+        if field:
+            manifest[section][field] = value
+        elif value is None:
+            del manifest[section]
+        else:
+            manifest[section] = value
+    (path / "manifest.json").write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize("changes,match", [
+    (dict(schema="something-else"), "schema 'something-else' is not"),
+    (dict(schema_version=2), "schema_version 2 is newer than this runtime's 1"),
+    (dict(schema_version="1"), "schema_version must be an integer"),
+    (dict(features__version=7), "feature-transform version 7 is not supported"),
+    (dict(reward=None), r"missing required key\(s\) \['reward'\]"),
+    (dict(network__name="transformer"), "unknown network 'transformer'"),
+    (dict(lookahead__model="privileged"), "only the constant_velocity lookahead"),
+    (dict(candidates__set="lattice"), "does not fit kinematics 'holonomic'"),
+    (dict(weights__sha256="0" * 64), "does not match the manifest's"),
+    (dict(weights__file="../elsewhere.safetensors"), "missing or outside the artifact"),
+    (dict(kinematic_limits__max_brake="fast"), "kinematic_limits.max_brake must be a number"),
+])
+def test_bad_artifacts_are_refused(artifacts, tmp_path, changes, match):
+    path = _copy(artifacts["holonomic81"], tmp_path / "copy")
+    _edit_manifest(path, **changes)
+    with pytest.raises(ArtifactError, match=match):
+        load_artifact(path)
+
+
+def test_tampered_or_mismatched_weights_are_refused(artifacts, tmp_path):
+    path = _copy(artifacts["holonomic81"], tmp_path / "tampered")
+    data = bytearray((path / "weights.safetensors").read_bytes())
+    data[-5] ^= 0x01
+    (path / "weights.safetensors").write_bytes(bytes(data))
+    with pytest.raises(ArtifactError, match="SHA-256 .* does not match .*tampered"):
+        load_artifact(path)
+    path = _copy(artifacts["holonomic81"], tmp_path / "dims")
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["network"]["config"]["mlp1_dims"] = [150, 99]
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ArtifactError, match=r"mlp1/dense_1/kernel is float32\(150, 100\), expected float32\(150, 99\)"):
+        load_artifact(path)
+    with pytest.raises(ArtifactError, match="is not an artifact"):
+        load_artifact(tmp_path / "nowhere")
+    (path / "manifest.json").write_text("{not json")
+    with pytest.raises(ArtifactError, match="not valid JSON"):
+        load_artifact(path)
+
+
+def test_truncated_safetensors_is_refused(artifacts, tmp_path):
+    from export.runtime import parse_safetensors
+
+    data = (artifacts["holonomic81"] / "weights.safetensors").read_bytes()
+    tensors, meta = parse_safetensors(data)
+    assert tensors["mlp1/dense_0/kernel"].shape == (13, 150) and meta["network"] == "sarl"
+    for bad, match in ((data[:4], "shorter"), (data[:-8], "offsets"), (data + b"\0" * 4, "trailing"),
+                       (b"\xff" * 8 + data[8:], "header length")):
+        with pytest.raises(ArtifactError, match=match):
+            parse_safetensors(bad)
+
+
+# ------------------------------------------------------------------ safety properties (hypothesis)
+
+coord = st.floats(-4.0, 4.0, allow_nan=False, width=32)
+
+
+@st.composite
+def scenes(draw, kinematics):
+    robot = dict(position=(draw(coord), draw(coord)), goal=(draw(coord), draw(coord)),
+                 heading=draw(st.floats(-np.pi, np.pi)))
+    if kinematics == "unicycle":
+        speed = draw(st.floats(0.0, 1.0))  # inside the Husky limits (min_speed 0, max_speed 1)
+        robot.update(speed=speed, omega=draw(st.floats(-1.0, 1.0)),
+                     velocity=(speed * np.cos(robot["heading"]), speed * np.sin(robot["heading"])))
+    else:
+        robot.update(velocity=(draw(st.floats(-0.7, 0.7)), draw(st.floats(-0.7, 0.7))))
+    n = draw(st.integers(0, MAX_WORKERS))
+    workers = dict(positions=[(draw(coord), draw(coord)) for _ in range(n)],
+                   velocities=[(draw(st.floats(-1, 1)), draw(st.floats(-1, 1))) for _ in range(n)],
+                   radii=[draw(st.floats(0.1, 0.5)) for _ in range(n)])
+    circles = [(draw(coord), draw(coord), draw(st.floats(0.1, 1.0))) for _ in range(draw(st.integers(0, 4)))]
+    boxes = [(draw(coord), draw(coord), draw(st.floats(0.1, 1.0)), draw(st.floats(0.1, 1.0)),
+              draw(st.floats(-3, 3))) for _ in range(draw(st.integers(0, 3)))]
+    return robot, workers, dict(circles=circles, boxes=boxes)
+
+
+def _step_points(rt: Runtime, robot, command):
+    """Independent float64 rollout of the executed step (``step_samples`` points) and the worker horizon."""
+    c = rt.config
+    p = np.asarray(robot["position"], float)
+    fractions = np.arange(1, c.step_samples + 1) / c.step_samples
+    if c.kinematics == "holonomic":
+        return p + np.outer(fractions * float(c.time_step), command)
+    v, w = float(command[0]), float(command[1])
+    out = []
+    for t in fractions * float(c.time_step):
+        h = robot["heading"] + w * t
+        if abs(w) < 1e-9:
+            out.append(p + v * t * np.array([np.cos(robot["heading"]), np.sin(robot["heading"])]))
+        else:
+            out.append(p + v / w * np.array([np.sin(h) - np.sin(robot["heading"]), np.cos(robot["heading"]) - np.cos(h)]))
+    return np.array(out)
+
+
+def _clearance64(obstacles, points, radius):
+    d = np.full(len(points), 1e6)
+    for cx, cy, r in obstacles["circles"]:
+        d = np.minimum(d, np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r)
+    for cx, cy, hx, hy, a in obstacles["boxes"]:
+        rel = points - (cx, cy)
+        local = np.stack([np.cos(a) * rel[:, 0] + np.sin(a) * rel[:, 1], -np.sin(a) * rel[:, 0] + np.cos(a) * rel[:, 1]], 1)
+        q = np.abs(local) - (hx, hy)
+        d = np.minimum(d, np.hypot(*np.maximum(q, 0).T) + np.minimum(q.max(1), 0))
+    return d - radius
+
+
+@pytest.mark.parametrize("name", ["holonomic81", "husky_lattice"])
+def test_commands_respect_limits_and_never_collide_while_the_brake_is_admissible(runtimes, name):
+    rt = runtimes[name]
+    c = rt.config
+    kin = "unicycle" if name == "husky_lattice" else "holonomic"
+
+    @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(scenes(kin))
+    def check(scene):
+        robot, workers, obstacles = scene
+        result = rt.plan(robot, workers, obstacles)
+        cmd = result.command.astype(float)
+        assert np.all(np.isfinite(cmd))
+        tol = 1e-5
+        if kin == "unicycle":
+            lim = c.limits
+            v_lo, v_hi, w_lo, w_hi = (float(x) for x in dynamic_window(np.float32(robot["speed"]),
+                                                                       np.float32(robot["omega"]), lim, c.time_step))
+            assert v_lo - tol <= cmd[0] <= v_hi + tol and w_lo - tol <= cmd[1] <= w_hi + tol
+            assert lim["min_speed"] - tol <= cmd[0] <= lim["max_speed"] + tol and abs(cmd[1]) <= lim["max_omega"] + tol
+        else:
+            assert np.hypot(*cmd) <= float(c.robot_v_pref) + tol
+        if result.admissible[0]:  # the brake is admissible: so is the choice, and its step is collision-free
+            assert result.admissible[result.index]
+            points = _step_points(rt, robot, cmd)
+            radius = float(c.robot_radius)
+            now = _clearance64(obstacles, np.asarray([robot["position"]], float), radius)[0]
+            floor = min(float(c.planner["clutter_margin"]), now)
+            assert np.all(_clearance64(obstacles, points, radius) >= floor - 1e-4)
+            if len(workers["radii"]):
+                wp, wv, wr = (np.asarray(workers[k], float) for k in ("positions", "velocities", "radii"))
+                gap_now = np.hypot(*(wp - robot["position"]).T) - radius - wr
+                t = float(c.time_step)
+                gap_next = np.hypot(*(wp + wv * t - points[-1]).T) - radius - wr
+                horizon = float(c.planner["worker_horizon"])
+                if horizon >= t:  # the constant-velocity worker check covers the step's end
+                    assert np.all(gap_next >= np.minimum(float(c.planner["worker_margin"]), gap_now) - 0.05)
+
+    check()
+
+
+# ------------------------------------------------------------------ no JAX
+
+
+def test_runtime_imports_and_plans_without_jax(artifacts):
+    script = textwrap.dedent(f"""
+        import importlib.abc, json, sys
+        BLOCKED = ("jax", "jaxlib", "flax", "optax", "orbax", "chex", "safetensors")
+
+        class Blocker(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in BLOCKED:
+                    raise ImportError(f"{{name}} is blocked in this test")
+                return None
+
+        sys.meta_path.insert(0, Blocker())
+        sys.path.insert(0, {str(ROOT)!r})
+        try:
+            import jax  # noqa: F401
+            raise SystemExit("the blocker failed")
+        except ImportError:
+            pass
+        from export.runtime import load_artifact
+        rt = load_artifact({str(artifacts["husky_lattice"])!r})
+        r = rt.plan(dict(position=(0, 0), goal=(3, 1), speed=0.5, omega=0.1, velocity=(0.5, 0)),
+                    dict(positions=[[1.5, 0.3]], velocities=[[-0.2, 0]], radii=[0.3]),
+                    dict(circles=[[1.0, -1.0, 0.4]]))
+        loaded = sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED)
+        print(json.dumps(dict(index=r.index, command=r.command.tolist(), admissible=r.admissible_count, loaded=loaded)))
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd="/")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["loaded"] == [] and out["admissible"] > 0 and len(out["command"]) == 2
