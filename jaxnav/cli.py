@@ -224,24 +224,35 @@ def cmd_bench_policy(args) -> int:
 
 
 def cmd_quickstart(args) -> int:
-    """The embedded default job: a short SARL training, its evaluation, the ORCA baseline and a throughput check."""
+    """The embedded default job: a short SARL training and evaluation, the ORCA baseline, export, a runtime decision."""
     out = Path(args.out)
     if (out / "sarl").exists():
         import shutil
 
         print(f"replacing the previous quickstart run in {out / 'sarl'}")
         shutil.rmtree(out / "sarl")
-    print("1/3  train SARL on CrowdNav circle crossing (preset sarl_quickstart: IL from ORCA, then deep V-learning) ...")
+    print("1/4  train SARL on CrowdNav circle crossing (preset sarl_quickstart: IL from ORCA, then deep V-learning) ...")
     cmd_train(argparse.Namespace(config="sarl_quickstart", overrides=[], out=str(out / "sarl"), resume=False,
                                  quiet=False))
-    print("2/3  ORCA robot on the same 500 test episodes, for comparison ...")
+    print("2/4  ORCA robot on the same 500 test episodes, for comparison ...")
     cmd_eval(argparse.Namespace(target=None, config="crowdnav_circle_crossing", overrides=[], policy="orca",
                                 episodes=None, seed=None, out=str(out / "orca_robot.json")))
-    print("3/3  planner decision throughput ...")
+    print("3/4  export to the rover artifact and plan one decision with the numpy runtime ...")
+    cmd_export(argparse.Namespace(run_dir=str(out / "sarl"), out=str(out / "artifact"), step=None, onnx=False))
+    from export.runtime import load_artifact
+
+    runtime = load_artifact(out / "artifact")
+    decision = runtime.plan(
+        {"position": [0.0, -4.0], "goal": [0.0, 4.0], "velocity": [0.0, 0.0]},
+        {"positions": [[0.5, -2.0], [-1.0, 0.0]], "velocities": [[0.0, 0.5], [0.5, 0.0]], "radii": [0.3, 0.3]},
+    )
+    print(f"     runtime command {decision.command.round(3).tolist()} (candidate {decision.index}, value "
+          f"{decision.value:.3f}, {decision.admissible_count} admissible)")
+    print("4/4  planner decision throughput ...")
     cmd_bench_policy(argparse.Namespace(batch_sizes=[1, 256], variants=["holonomic81_privileged"], dtypes=["float32"],
                                         inner=5, repeats=2, out=str(out / "bench_policy.json")))
-    print(f"done: {out}/sarl holds the run (curves.png, metrics.jsonl, checkpoints/, results.json). "
-          "Export to the rover runtime arrives with the export issue; see README.md.")
+    print(f"done: {out}/sarl holds the run (curves.png, metrics.jsonl, checkpoints/, results.json), "
+          f"{out}/artifact the exported policy (weights.safetensors, manifest.json).")
     return 0
 
 
@@ -311,7 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    quick = sub.add_parser("quickstart", help="the embedded default job: short SARL train -> evaluate (minutes on a CPU)")
+    quick = sub.add_parser("quickstart", help="the embedded default job: short SARL train -> evaluate -> export (minutes on a CPU)")
     quick.add_argument("--out", default="runs/quickstart", help="folder for the JSON results")
     quick.set_defaults(func=cmd_quickstart)
 
