@@ -349,16 +349,7 @@ class Planner:
             logits = jnp.where(mask, 0.0, -jnp.inf)
             random_index = jnp.where(jnp.any(mask), jax.random.categorical(key_pick, logits), 0)
             index = jnp.where(explored, random_index, index).astype(jnp.int32)
-        at_goal = jnp.linalg.norm(robot.position - robot.goal) < robot.radius
-        index = jnp.where(at_goal, 0, index)
-        return Decision(
-            action=candidates[index],
-            index=index,
-            scores=scores,
-            admissible=mask,
-            fallback=~jnp.any(mask),
-            explored=explored & ~at_goal,
-        )
+        return _decision(robot, candidates, index, scores, mask, explored)
 
     def act(self, net_params, params: PlannerParams, env, state, env_params, clutter=None, key=None, epsilon=0.0):
         """:meth:`decide` on an environment state with this planner's lookahead mode."""
@@ -416,16 +407,21 @@ class Planner:
         reaches = jnp.linalg.norm(next_position - robot.goal, axis=-1) < robot.radius
         scores = scores + jnp.where(reaches, 10.0, 0.0)
         index = masked_argmax(scores, mask)
-        at_goal = jnp.linalg.norm(robot.position - robot.goal) < robot.radius
-        index = jnp.where(at_goal, 0, index)
-        return Decision(
-            action=candidates[index],
-            index=index,
-            scores=scores,
-            admissible=mask,
-            fallback=~jnp.any(mask),
-            explored=jnp.bool_(False),
-        )
+        return _decision(robot, candidates, index, scores, mask, jnp.bool_(False))
+
+
+def _decision(robot: RobotState, candidates, index, scores, mask, explored) -> Decision:
+    """Package a pick; within its radius of the goal the robot brakes (CrowdNav returns a zero action)."""
+    at_goal = jnp.linalg.norm(robot.position - robot.goal) < robot.radius
+    index = jnp.where(at_goal, 0, index)
+    return Decision(
+        action=candidates[index],
+        index=index,
+        scores=scores,
+        admissible=mask,
+        fallback=~jnp.any(mask),
+        explored=explored & ~at_goal,
+    )
 
 
 def kinematics_models() -> tuple[str, ...]:

@@ -78,6 +78,7 @@ class TrainConfig:
     rl: ReinforcementSection = field(default_factory=ReinforcementSection)
     eval: EvalSection = field(default_factory=EvalSection)
     checkpoint_interval: int = 20  # RL iterations between checkpoints
+    devices: int = 1  # local devices the environments are sharded over (0 = all)
 
 
 def structured(config: DictConfig | dict) -> DictConfig:
@@ -110,5 +111,7 @@ def validate(config: DictConfig) -> None:
         value = OmegaConf.select(config, path)
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{path} must be in [0, 1], got {value}")
+    if config.devices < 0:
+        raise ValueError(f"devices must be >= 0 (0 = all local devices), got {config.devices}")
     if config.imitation.episodes == 0 and config.rl.episodes == 0:
         raise ValueError("nothing to train: imitation.episodes and rl.episodes are both 0")

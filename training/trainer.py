@@ -99,6 +99,7 @@ class Trainer:
         self.rl_optimizer = make_optimizer(cfg.rl.optimizer, cfg.rl.learning_rate, cfg.rl.momentum)
         self.il_optimizer = make_optimizer(cfg.imitation.optimizer, cfg.imitation.learning_rate, cfg.imitation.momentum)
         self.target_every = max(1, cfg.rl.target_update_interval // cfg.rl.parallel_envs)
+        self.mesh = _env_mesh(cfg)
         self._collect_greedy = jax.jit(self._greedy_trajectories)
         self._collect_demos = jax.jit(self._demo_trajectories)
         self._insert = jax.jit(self._insert_returns)
@@ -124,13 +125,26 @@ class Trainer:
         predicted = self.network.apply(net_params, state, mask)
         return jnp.mean((predicted - value) ** 2)
 
+    def shard_envs(self, keys):
+        """Spread a batch of per-episode keys over the mesh (a no-op on one device).
+
+        Episodes are independent, so XLA partitions the whole rollout along that axis; the replay
+        memory and the updates stay replicated, so results match a single device.
+        """
+        if self.mesh is None or keys.shape[0] % self.mesh.size:
+            return keys
+        sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("envs"))
+        return jax.lax.with_sharding_constraint(keys, sharding)
+
     def _greedy_trajectories(self, net_params, keys):
+        keys = self.shard_envs(keys)
         def policy(key, state, _):
             return self.decide(net_params, state).action, jnp.bool_(False)
 
         return rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps)
 
     def _demo_trajectories(self, keys):
+        keys = self.shard_envs(keys)
         safety = self.config.imitation.safety_space
 
         def policy(key, state, _):
@@ -233,7 +247,7 @@ class Trainer:
         key_update = jax.random.fold_in(jax.random.fold_in(jax.random.key(self.config.seed), 13), ts.iteration)
         episode_index = ts.episodes + jnp.arange(count, dtype=jnp.int32)
         # RL continues the train seed stream after the imitation episodes
-        keys = _train_keys(self.config.seed, episode_index + self.config.imitation.episodes)
+        keys = self.shard_envs(_train_keys(self.config.seed, episode_index + self.config.imitation.episodes))
         epsilon = self.epsilon(episode_index)
 
         def policy(step_key, state, eps):
@@ -299,6 +313,21 @@ class Trainer:
             logs.append(rollout.episode_log(trajectory, self.gamma_bar))
         log = jax.tree.map(lambda *parts: np.concatenate([np.asarray(p) for p in parts]), *logs)
         return crowdnav_summary(log, self.env_params)
+
+
+def _env_mesh(config):
+    """A 1-D device mesh named ``envs`` over ``config.devices`` local devices (None for one device)."""
+    available = jax.local_devices()
+    count = len(available) if config.devices == 0 else config.devices
+    if count > len(available):
+        raise ValueError(f"devices={config.devices} but only {len(available)} local device(s) are visible")
+    if count == 1:
+        return None
+    for path in ("rl.parallel_envs", "imitation.parallel_envs"):
+        value = OmegaConf.select(config, path)
+        if value % count:
+            raise ValueError(f"{path}={value} must be a multiple of the {count} devices")
+    return jax.sharding.Mesh(np.array(available[:count]), ("envs",))
 
 
 def _train_keys(seed: int, index):

@@ -1,0 +1,74 @@
+"""Training sharded over 8 simulated host devices matches one device (issue 7, item 1).
+
+Runs in a subprocess because the device count must be fixed before JAX starts. Episodes are
+independent, so the rollout is partitioned along the environment axis. It is not bit-identical:
+XLA's CPU backend vectorises an 8-episode shard differently from a 64-episode batch, so floats differ
+in the last bits and ORCA crowds amplify that chaotically (millimetres over an episode). Measured here:
+demonstration outcomes and stored transitions identical, parameters within 1e-3 after IL + 2 RL
+iterations, at most one of 8 RL episodes per iteration with another outcome. A wrong key layout or a
+lost shard would change every one of these.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+SCRIPT = textwrap.dedent(
+    """
+    import json, os
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=8"
+    import jax, numpy as np
+    from training.trainer import Trainer
+    assert len(jax.local_devices()) == 8
+    TINY = {"imitation": {"episodes": 64, "epochs": 2, "parallel_envs": 64, "batch_size": 100},
+            "rl": {"episodes": 16, "parallel_envs": 8, "updates_per_iteration": 3, "capacity": 8000},
+            "eval": {"val_episodes": 0, "test_episodes": 0}}
+    runs = {}
+    for devices in (1, 8):
+        trainer = Trainer({**TINY, "devices": devices})
+        params, memory, stats = trainer.imitation()
+        state = trainer.init_train_state(params, memory)
+        outcomes = []
+        for _ in range(2):
+            state, metrics = trainer._rl_iteration(state)
+            outcomes.append([float(metrics["train_success"]), float(metrics["train_collision"])])
+        val = trainer.evaluate(state.net_params, "val", 16, chunk=16)
+        runs[devices] = (state, stats, outcomes, val)
+    a, b = runs[1], runs[8]
+    diff = max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
+               for x, y in zip(jax.tree.leaves(a[0].net_params), jax.tree.leaves(b[0].net_params)))
+    print("RESULT " + json.dumps({
+        "param_diff": diff,
+        "stored": [a[1]["stored_transitions"], b[1]["stored_transitions"]],
+        "demo_success": [a[1]["demo_success"], b[1]["demo_success"]],
+        "outcomes": [a[2], b[2]],
+        "val": [a[3]["success_rate"], b[3]["success_rate"], a[3]["collision_rate"], b[3]["collision_rate"]],
+        "sharded": str(b[0].memory.state.sharding),
+    }))
+    """
+)
+
+
+@pytest.mark.slow
+def test_training_sharded_over_8_host_devices_matches_one_device():
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    done = subprocess.run([sys.executable, "-c", SCRIPT], cwd=root, env=env, capture_output=True, text=True,
+                          timeout=1200)
+    assert done.returncode == 0, done.stderr[-3000:]
+    line = next(l for l in done.stdout.splitlines() if l.startswith("RESULT "))
+    result = json.loads(line[len("RESULT "):])
+    assert result["stored"][0] == result["stored"][1]
+    assert result["demo_success"][0] == result["demo_success"][1]
+    for one, eight in zip(*result["outcomes"]):
+        assert abs(one[0] - eight[0]) <= 0.125 + 1e-6 and abs(one[1] - eight[1]) <= 0.125 + 1e-6, result
+    assert abs(result["val"][0] - result["val"][1]) <= 0.125, result
+    assert result["param_diff"] < 1e-3, result
+    assert "spec=P()" in result["sharded"], result  # the replay memory stays replicated
