@@ -17,7 +17,8 @@ from envs.policies import random_holonomic_action
 from envs.wrappers import VmapAutoReset
 
 
-def make_rollout(env, params, batch: int, num_steps: int):
+def make_rollout(env, params, batch: int, num_steps: int, action_fn=random_holonomic_action):
+    """``num_steps`` steps of ``batch`` auto-resetting envs under ``action_fn(key, obs, params)``, jitted."""
     batched = VmapAutoReset(env)
 
     def rollout(key):
@@ -27,9 +28,7 @@ def make_rollout(env, params, batch: int, num_steps: int):
         def step(carry, step_key):
             obs, state = carry
             action_key, env_key = jax.random.split(step_key)
-            actions = jax.vmap(random_holonomic_action, in_axes=(0, 0, None))(
-                jax.random.split(action_key, batch), obs, params
-            )
+            actions = jax.vmap(action_fn, in_axes=(0, 0, None))(jax.random.split(action_key, batch), obs, params)
             obs, state, reward, terminated, truncated, _ = batched.step(
                 jax.random.split(env_key, batch), state, actions, params
             )
@@ -161,27 +160,7 @@ def random_window_action(key, robot, params):
 
 def make_site_rollout(env, params, batch: int, num_steps: int):
     """``num_steps`` steps of ``batch`` auto-resetting site envs (resets draw from ``params.layout_pool``)."""
-    batched = VmapAutoReset(env)
-
-    def rollout(key):
-        key_reset, key_run = jax.random.split(key)
-        obs, state = batched.reset(jax.random.split(key_reset, batch), params)
-
-        def step(carry, step_key):
-            obs, state = carry
-            action_key, env_key = jax.random.split(step_key)
-            actions = jax.vmap(random_window_action, in_axes=(0, 0, None))(
-                jax.random.split(action_key, batch), obs.robot, params
-            )
-            obs, state, reward, terminated, truncated, _ = batched.step(
-                jax.random.split(env_key, batch), state, actions, params
-            )
-            return (obs, state), (jnp.sum(terminated | truncated), jnp.sum(reward))
-
-        _, (episodes, rewards) = jax.lax.scan(step, (obs, state), jax.random.split(key_run, num_steps))
-        return jnp.sum(episodes), jnp.sum(rewards)
-
-    return jax.jit(rollout)
+    return make_rollout(env, params, batch, num_steps, lambda key, obs, p: random_window_action(key, obs.robot, p))
 
 
 def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_workers: int = 4, pool_size: int = 8,

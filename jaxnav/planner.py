@@ -33,6 +33,7 @@ from flax import struct
 from jaxnav import geometry, kinematics
 from jaxnav.types import ObservableAgents, RobotState
 
+MOTION_MODELS = kinematics.MODELS  # module alias: Planner.__init__'s ``kinematics`` argument shadows the module
 CANDIDATE_SETS = ("crowdnav", "lattice")
 CONTACT_SLACK = 1e-5
 """m of float32 slack on the "no worse than now" floors of :meth:`Planner.admissible`: the batched rollout
@@ -149,8 +150,8 @@ class Planner:
         step_samples: int = 4,
         horizon_samples: int = 16,
     ):
-        if kinematics not in kinematics_models():
-            raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {kinematics_models()}")
+        if kinematics not in MOTION_MODELS:
+            raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {MOTION_MODELS}")
         if candidates not in CANDIDATE_SETS:
             raise ValueError(f"unknown candidate set {candidates!r}; choose one of {CANDIDATE_SETS}")
         if lookahead not in LOOKAHEADS:
@@ -260,13 +261,7 @@ class Planner:
 
         # 3. workers at constant velocity over the worker horizon
         worker_times = params.worker_horizon * fraction(self.horizon_samples)
-        robot_future = self._positions(robot, candidates, env_params, worker_times)  # (K, T, 2)
-        worker_future = humans.position[None, :, :] + worker_times[:, None, None] * humans.velocity[None, :, :]
-        gaps = (
-            jnp.linalg.norm(robot_future[:, :, None, :] - worker_future[None, :, :, :], axis=-1)
-            - robot.radius
-            - humans.radius[None, None, :]
-        )  # (K, T, N)
+        gaps = _worker_gaps(robot, humans, self._positions(robot, candidates, env_params, worker_times), worker_times)
         gap_now = jnp.linalg.norm(robot.position - humans.position, axis=-1) - robot.radius - humans.radius
         worker_floor = jnp.minimum(params.worker_margin, gap_now)
         worker_ok = jnp.all((gaps >= worker_floor[None, None, :] - CONTACT_SLACK) | ~humans.mask[None, None, :], axis=(1, 2))
@@ -387,11 +382,7 @@ class Planner:
 
         # clearance: distance along the held arc to the first clutter contact or worker conflict, capped
         clutter_gap = jax.vmap(jax.vmap(lambda p: geometry.disc_clearance(clutter, p, robot.radius)))(positions)
-        worker_future = humans.position[None] + times[:, None, None] * humans.velocity[None]
-        worker_gap = (
-            jnp.linalg.norm(positions[:, :, None, :] - worker_future[None], axis=-1) - robot.radius - humans.radius
-        )
-        worker_gap = jnp.min(jnp.where(humans.mask, worker_gap, jnp.inf), axis=-1)
+        worker_gap = jnp.min(jnp.where(humans.mask, _worker_gaps(robot, humans, positions, times), jnp.inf), axis=-1)
         blocked = (clutter_gap < params.clutter_margin) | (worker_gap < params.worker_margin)
         first_block = jnp.min(jnp.where(blocked, times[None, :], jnp.inf), axis=-1)
         speed = self._speeds(candidates, robot, env_params)
@@ -410,6 +401,14 @@ class Planner:
         return _decision(robot, candidates, index, scores, mask, jnp.bool_(False))
 
 
+def _worker_gaps(robot: RobotState, humans: ObservableAgents, robot_positions, times):
+    """Robot-worker gaps ``(K, T, N)`` with the robot at ``robot_positions (K, T, 2)`` and every worker
+    propagated at constant velocity to each of ``times (T,)`` (masked workers included)."""
+    worker_positions = humans.position[None, :, :] + times[:, None, None] * humans.velocity[None, :, :]
+    distance = jnp.linalg.norm(robot_positions[:, :, None, :] - worker_positions[None], axis=-1)
+    return distance - robot.radius - humans.radius
+
+
 def _decision(robot: RobotState, candidates, index, scores, mask, explored) -> Decision:
     """Package a pick; within its radius of the goal the robot brakes (CrowdNav returns a zero action)."""
     at_goal = jnp.linalg.norm(robot.position - robot.goal) < robot.radius
@@ -423,6 +422,3 @@ def _decision(robot: RobotState, candidates, index, scores, mask, explored) -> D
         explored=explored & ~at_goal,
     )
 
-
-def kinematics_models() -> tuple[str, ...]:
-    return kinematics.MODELS

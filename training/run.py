@@ -35,7 +35,8 @@ class MetricsLog:
             if not line.strip():
                 continue
             entry = json.loads(line)
-            if entry.get("phase") == "il" or entry.get("episodes", 0) <= episodes and entry.get("phase") != "test":
+            phase = entry.get("phase")
+            if phase == "il" or (phase != "test" and entry.get("episodes", 0) <= episodes):
                 kept.append(line)
         self.path.write_text("".join(line + "\n" for line in kept))
 
