@@ -97,3 +97,19 @@ def crowdnav_summary(log: EpisodeLog, params) -> dict:
         "mean_min_distance_in_danger": float(danger_dmin.mean()) if danger_dmin.size else float("nan"),
         "timeouts_by_time_limit": int(np.sum(outcome == TIMEOUT)),
     }
+
+
+def site_summary(log: EpisodeLog, params) -> dict:
+    """:func:`crowdnav_summary` with the site's terminal outcomes apart: ``collision_rate`` is worker
+    collisions, ``clutter_collision_rate`` and ``task_failure_rate`` (failed accompany) are separate,
+    and ``timeout_rate`` is what remains (timeouts and episodes still running at the horizon)."""
+    from envs.site import ACCOMPANY_FAILED, CLUTTER_COLLISION
+
+    summary = crowdnav_summary(log, params)
+    outcome = np.asarray(log.outcome)
+    clutter = float(np.mean(outcome == CLUTTER_COLLISION)) if len(outcome) else 0.0
+    failed = float(np.mean(outcome == ACCOMPANY_FAILED)) if len(outcome) else 0.0
+    summary["clutter_collision_rate"] = clutter
+    summary["task_failure_rate"] = failed
+    summary["timeout_rate"] = max(summary["timeout_rate"] - clutter - failed, 0.0)
+    return summary

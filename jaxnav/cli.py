@@ -33,6 +33,8 @@ def _summary_table(title: str, summary: dict):
 def cmd_eval(args) -> int:
     from rich.console import Console
 
+    if args.target in EVAL_MODES:
+        return EVAL_MODES[args.target](args)
     if args.target and Path(args.target).is_dir():
         from eval.policy_eval import evaluate_run
 
@@ -314,6 +316,165 @@ def cmd_render_layout(args) -> int:
     return 0
 
 
+def cmd_eval_lab(args) -> int:
+    """``jaxnav eval lab``: the paper's lab benchmark in simulation (eval/lab.py), tables and an optional report."""
+    from rich.console import Console
+
+    from eval import lab
+
+    if args.overrides:
+        raise ValueError(f"jaxnav eval lab takes no positional arguments, got {args.overrides}")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    cases = lab.LAB_CASES
+    if args.cases:
+        known = {c.name: c for c in lab.LAB_CASES}
+        unknown = [n for n in args.cases if n not in known]
+        if unknown:
+            raise ValueError(f"unknown lab case(s) {unknown}; known: {sorted(known)}")
+        cases = tuple(known[n] for n in args.cases)
+    env = lab.make_lab_env()
+    methods, notes = lab.load_methods(env, args.methods, {"vanilla": args.vanilla, "contextual": args.contextual},
+                                      lookahead=args.lookahead)
+    for note in notes:
+        print(f"note: {note}")
+    print(f"building {len(cases)} cases (one feasible layout each) ...", flush=True)
+    setup = lab.build_cases(env, cases, num_steps=args.steps)
+    results = lab.run_lab(methods, setup=setup, seeds=args.seeds, seed=args.seed or 0, chunk=args.chunk,
+                          progress=True, notes=notes, keep_logs=args.report is not None)
+    _print_lab_tables(Console(), results, ("I", "II"))
+    _finish_lab(args, results)
+    return 0
+
+
+def cmd_eval_crowdnav_table(args) -> int:
+    """``jaxnav eval crowdnav-table RUN_DIR...``: trained runs (and the ORCA robot) on CrowdNav test episodes,
+    scored with the lab's metrics code."""
+    from rich.console import Console
+
+    from eval import lab
+
+    if not args.overrides:
+        raise ValueError("jaxnav eval crowdnav-table needs at least one run directory")
+    runs = {Path(r).name or str(r): r for r in args.overrides}
+    env, params, methods, notes = lab.crowdnav_methods(runs, include_orca=not args.no_orca)
+    for note in notes:
+        print(f"note: {note}")
+    if not methods:
+        raise ValueError("no runs could be loaded: " + "; ".join(notes))
+    results = lab.run_crowdnav(env, params, methods, episodes=args.episodes or 500, seed=args.seed or 0,
+                               notes=notes, progress=True)
+    _print_lab_tables(Console(), results, ("crowdnav",))
+    _finish_lab(args, results)
+    return 0
+
+
+def _print_lab_tables(console, results, tables) -> None:
+    from rich.table import Table
+
+    from eval import lab
+
+    for name in tables:
+        columns = lab.TABLES[name]
+        table = Table(title=f"Table {name}" if name != "crowdnav" else "CrowdNav test metrics (95% CI)")
+        table.add_column("method")
+        for _, label in columns:
+            table.add_column(label, justify="right")
+        rows = lab.table_rows(results, name)
+        if any(r["paper"] for r in rows):
+            table.add_column("paper", justify="right")
+        for r in rows:
+            cells = [lab.format_value(r[key], 3 if key == "discomfort_frequency" else 2) for key, _ in columns]
+            if any(x["paper"] for x in rows):
+                cells.append(" / ".join(f"{r['paper'][k]:.2f}" for k, _ in columns if k in r["paper"]) or "-")
+            table.add_row(r["label"], *cells)
+        console.print(table)
+
+
+def _finish_lab(args, results) -> None:
+    from eval import report
+
+    if args.out:
+        _write_json(args.out, report.results_payload(results))
+    if args.report:
+        written = report.write_report(results, args.report)
+        print(f"wrote the report into {args.report} ({len(written)} artifacts: report.md, tables, charts"
+              f"{', trajectories, GIFs' if results.kind == 'lab' else ''})")
+
+
+EVAL_MODES = {"lab": cmd_eval_lab, "crowdnav-table": cmd_eval_crowdnav_table}
+
+
+def cmd_eval_mjx(args) -> int:
+    """``jaxnav eval mjx``: the DWA planner on the same site cases in the kinematic sim and in MJX (eval/mjx_eval.py)."""
+    import jax
+    from rich.console import Console
+    from rich.table import Table
+
+    from envs import site
+    from eval import mjx_eval
+    from jaxnav.planner import Planner, PlannerParams
+    from jaxnav.provenance import provenance
+
+    if args.overrides:
+        raise ValueError(f"jaxnav eval mjx takes no positional arguments, got {args.overrides}")
+    if args.task not in site.TASKS + ("any",):
+        raise ValueError(f"--task must be one of {site.TASKS + ('any',)}, got {args.task!r}")
+    env = site.SiteEnv(max_workers=args.workers)
+    params = env.make_params(workers=dict(num_workers=args.workers))
+    seed = args.seed or 0
+    key_pool, key_cases = jax.random.split(jax.random.PRNGKey(seed))
+    print(f"generating {args.pool_size} feasible layouts ...", flush=True)
+    params = env.with_layout_pool(params, key_pool, args.pool_size)
+    cases = mjx_eval.make_cases(params, key_cases, args.episodes or 64,
+                                -1 if args.task == "any" else site.TASKS.index(args.task))
+    policy = mjx_eval.dwa_policy(Planner(kinematics="unicycle", candidates="lattice"),
+                                 PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1))
+    steps = args.steps or int(round((float(params.time_limit) - 1.0) / float(params.time_step))) + 1
+    result = mjx_eval.compare(env, policy, params, cases, steps, payloads=args.payloads, frictions=args.frictions)
+    columns = ("success", "collision", "clutter_collision", "timeout", "v_error", "omega_error", "min_gap_mean",
+               "contact", "divergence_mean", "wall_seconds_incl_compile")
+    table = Table(title=f"DWA planner, kinematic vs MJX, {result['cases']} cases x {steps} steps (seed {seed})")
+    for name in ("backend", "payload kg", "friction") + columns:
+        table.add_column(name)
+    for row in result["rows"]:
+        table.add_row(row["backend"], str(row["payload_mass"]), str(row["floor_friction"]),
+                      *(f"{row[c]:.3f}" if c in row else "-" for c in columns))
+    Console().print(table)
+    _write_json(args.out, {**result, "task": args.task, "seed": seed, "policy": "dwa", "provenance": provenance()})
+    return 0
+
+
+EVAL_MODES["mjx"] = cmd_eval_mjx
+
+
+def _add_mjx_arguments(ev) -> None:
+    """Options of ``jaxnav eval mjx`` (also uses --episodes = cases, --steps, --seed, --out)."""
+    ev.add_argument("--payloads", type=float, nargs="+", default=[0.0, 35.0], help="mjx: payload masses, kg (0-35)")
+    ev.add_argument("--frictions", type=float, nargs="+", default=[0.4, 0.8], help="mjx: floor friction values")
+    ev.add_argument("--task", default="any", help="mjx: send, summon, accompany or any (default)")
+    ev.add_argument("--workers", type=int, default=3, help="mjx: workers per site (1-4)")
+    ev.add_argument("--pool-size", type=int, default=16, help="mjx: layouts the cases cycle over")
+
+
+def _add_lab_arguments(ev) -> None:
+    """Options of ``jaxnav eval lab`` and ``jaxnav eval crowdnav-table`` (eval/lab.py, eval/report.py)."""
+    ev.add_argument("--methods", nargs="+", default=["dwa", "vanilla", "contextual", "orca", "social_force"],
+                    help="lab: methods (dwa vanilla contextual orca social_force); a run method without its "
+                    "run directory is left out with a note")
+    ev.add_argument("--vanilla", default=None, help="lab: run directory of the generically trained SARL")
+    ev.add_argument("--contextual", default=None, help="lab: run directory of the contextually fine-tuned SARL")
+    ev.add_argument("--lookahead", default=None, choices=("privileged", "constant_velocity"),
+                    help="lab: SARL lookahead (default: each run's config)")
+    ev.add_argument("--seeds", type=int, default=100, help="lab: test seeds per case (default 100)")
+    ev.add_argument("--cases", nargs="+", default=None, help="lab: case names (default: all 20)")
+    ev.add_argument("--chunk", type=int, default=None, help="lab: episodes per batch (default: all at once)")
+    ev.add_argument("--steps", type=int, default=None, help="lab: horizon in steps (default: the time limit)")
+    ev.add_argument("--no-orca", action="store_true", help="crowdnav-table: leave the ORCA robot out")
+    ev.add_argument("--report", default=None, help="lab / crowdnav-table: write the report (tables, charts, "
+                    "trajectories, GIFs, results.json) into this folder")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxnav",
@@ -334,9 +495,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--quiet", action="store_true", help="no progress bars")
     tr.set_defaults(func=cmd_train)
 
+    _add_curriculum_commands(sub)
+
     ev = sub.add_parser(
         "eval",
-        help="evaluate a trained run (RUN_DIR) or a scripted robot policy on CrowdNav test episodes",
+        help="evaluate a trained run (RUN_DIR) or a scripted robot policy on CrowdNav test episodes; "
+        "`eval lab` runs the lab benchmark, `eval crowdnav-table RUN_DIR...` the CrowdNav table, "
+        "`eval mjx` the kinematic-vs-MJX sim-to-sim table",
         description="jaxnav eval RUN_DIR [overrides]  evaluates a run's latest checkpoint (overrides apply to its "
         "config, e.g. planner.lookahead=constant_velocity); jaxnav eval [overrides] --policy orca evaluates a "
         "scripted robot.",
@@ -348,6 +513,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=int, default=None, help="test episodes (default: the config's)")
     ev.add_argument("--seed", type=int, default=None, help="test seed (default: the config's)")
     ev.add_argument("--out", default=None, help="write the result (with provenance) as JSON here")
+    _add_lab_arguments(ev)
+    _add_mjx_arguments(ev)
     ev.set_defaults(func=cmd_eval)
 
     bench = sub.add_parser("bench", help="throughput benchmarks")
@@ -492,6 +659,68 @@ def _add_export_commands(sub, bench_sub) -> None:
     rt.add_argument("--workers", type=int, default=5, help="workers per scene")
     rt.add_argument("--out", default=None, help="write rows and provenance as JSON here")
     rt.set_defaults(func=cmd_bench_runtime)
+
+
+def cmd_curriculum(args) -> int:
+    """``jaxnav curriculum CONFIG``: train the stages of a curriculum in order."""
+    from rich.console import Console
+    from rich.table import Table
+
+    import configs
+    from training.curriculum import run_curriculum
+
+    out = args.out or str(Path("runs") / Path(args.config).stem)
+    config = None if args.resume else configs.load(args.config, args.overrides)
+    summary = run_curriculum(config, out, resume=args.resume, progress=not args.quiet)
+    table = Table(title=f"{summary['name']}: per-stage test episodes and policy shift")
+    for column in ("stage", "scenario", "success", "collision", "clutter coll.", "timeout", "time (s)",
+                   "KL to previous", "agreement"):
+        table.add_column(column, justify="right")
+    for stage in summary["stages"]:
+        test, shift = stage.get("test", {}), stage.get("shift", {})
+        cell = lambda d, k, f="{:.3f}": f.format(d[k]) if k in d else "-"  # noqa: E731
+        table.add_row(f"{stage['stage']} {stage['name']}", stage["scenario"], cell(test, "success_rate"),
+                      cell(test, "collision_rate"), cell(test, "clutter_collision_rate"), cell(test, "timeout_rate"),
+                      cell(test, "nav_time", "{:.2f}"), cell(shift, "shift_kl", "{:.4f}"), cell(shift, "agreement"))
+    Console().print(table)
+    print(f"curriculum done in {summary['wall_seconds']:.0f} s; stages under {out} (each a run directory), "
+          "summary in curriculum.json")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    """``jaxnav sweep CONFIG``: a batch of curriculum runs in one vmapped, sharded program per stage."""
+    import configs
+    from training.sweep import run_sweep
+
+    out = args.out or str(Path("runs") / Path(args.config).stem)
+    summary = run_sweep(configs.load(args.config, args.overrides), out, progress=not args.quiet,
+                        one_by_one=args.one_by_one)
+    print(f"{summary['runs']} runs on {summary['devices']} device(s) in {summary['wall_seconds']:.0f} s "
+          f"(stages: {', '.join(f'{s:.0f} s' for s in summary['stage_seconds'])}); best run {summary['best_run']} "
+          f"by {summary['select']}, saved as {out}/best; tables results.md/.csv/.json, plot sweep.png")
+    return 0
+
+
+def _add_curriculum_commands(sub) -> None:
+    cur = sub.add_parser("curriculum", help="train a contextual curriculum: generic pretraining, then site stages "
+                         "with the policy-shift (KL) penalty")
+    cur.add_argument("config", nargs="?", default="curriculum_quick",
+                     help="preset name or YAML path (default curriculum_quick; curriculum_site on a GPU)")
+    cur.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. base.kl.weight=0 seed=1")
+    cur.add_argument("--out", default=None, help="output directory (default runs/<config>)")
+    cur.add_argument("--resume", action="store_true", help="continue the curriculum in --out")
+    cur.add_argument("--quiet", action="store_true", help="no progress bars")
+    cur.set_defaults(func=cmd_curriculum)
+
+    sw = sub.add_parser("sweep", help="train a grid or random sample of curriculum hyperparameters x seeds as one "
+                        "batch (vmapped, sharded over the local devices)")
+    sw.add_argument("config", help="sweep preset name or YAML path (e.g. sweep_site)")
+    sw.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. seeds=[0,1] pretrained=runs/x/00_generic")
+    sw.add_argument("--out", default=None, help="output directory (default runs/<config>)")
+    sw.add_argument("--one-by-one", action="store_true", help="train the runs sequentially (the unbatched reference)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bars")
+    sw.set_defaults(func=cmd_sweep)
 
 
 def main(argv: list[str] | None = None) -> int:

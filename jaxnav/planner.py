@@ -73,6 +73,7 @@ class Decision(NamedTuple):
     admissible: jnp.ndarray  # (K,) DWA mask
     fallback: jnp.ndarray  # () True when no candidate was admissible and the brake was taken
     explored: jnp.ndarray  # () True when epsilon-greedy picked at random
+    reference_scores: Any = None  # (K,) the same lookahead scored by a reference model (curriculum KL), if asked
 
 
 def crowdnav_speeds(v_pref, speed_samples: int = 5):
@@ -326,15 +327,20 @@ class Planner:
         look_fn,
         key=None,
         epsilon=0.0,
+        reference_params=None,
     ) -> Decision:
         """Choose a command: masked argmax of the lookahead scores, epsilon-greedy if ``key`` is given.
 
         ``look_fn(candidates) -> Lookahead`` supplies the lookahead (privileged or constant velocity).
         Within its radius of the goal the robot brakes (CrowdNav returns a zero action there).
+        ``reference_params`` (optional) scores the same lookahead with a second model, returned as
+        ``reference_scores`` (the curriculum's policy-shift penalty compares the two).
         """
         candidates = self.candidates(robot, env_params)
         mask = self.admissible(params, env_params, robot, humans, clutter, candidates)
-        scores = self.scores(net_params, params, env_params, look_fn(candidates))
+        look = look_fn(candidates)
+        scores = self.scores(net_params, params, env_params, look)
+        reference = None if reference_params is None else self.scores(reference_params, params, env_params, look)
         index = masked_argmax(scores, mask)
         explored = jnp.bool_(False)
         if key is not None:
@@ -344,9 +350,10 @@ class Planner:
             logits = jnp.where(mask, 0.0, -jnp.inf)
             random_index = jnp.where(jnp.any(mask), jax.random.categorical(key_pick, logits), 0)
             index = jnp.where(explored, random_index, index).astype(jnp.int32)
-        return _decision(robot, candidates, index, scores, mask, explored)
+        return _decision(robot, candidates, index, scores, mask, explored)._replace(reference_scores=reference)
 
-    def act(self, net_params, params: PlannerParams, env, state, env_params, clutter=None, key=None, epsilon=0.0):
+    def act(self, net_params, params: PlannerParams, env, state, env_params, clutter=None, key=None, epsilon=0.0,
+            reference_params=None):
         """:meth:`decide` on an environment state with this planner's lookahead mode."""
         obs = env.observe(state)
         clutter = geometry.empty_clutter() if clutter is None else clutter
@@ -354,7 +361,8 @@ class Planner:
             look_fn = lambda c: self.privileged_lookahead(env, state, c, env_params)  # noqa: E731
         else:
             look_fn = lambda c: self.constant_velocity_lookahead(obs.robot, obs.humans, c, env_params)  # noqa: E731
-        return self.decide(net_params, params, env_params, obs.robot, obs.humans, clutter, look_fn, key, epsilon)
+        return self.decide(net_params, params, env_params, obs.robot, obs.humans, clutter, look_fn, key, epsilon,
+                           reference_params)
 
     # ------------------------------------------------------------------ DWA-only baseline
 

@@ -26,3 +26,10 @@ def episode_keys(seed: int, phase: str, count: int, start: int = 0):
         raise ValueError(f"count and start must be >= 0, got count={count}, start={start}")
     stream = phase_stream(seed, phase)
     return jax.vmap(lambda i: jax.random.fold_in(stream, i))(jnp.arange(start, start + count, dtype=jnp.uint32))
+
+
+def layout_pool_key(seed: int, phase: str):
+    """Key of ``phase``'s site layout pool: its own stream (``16 + phase id``), never an episode key."""
+    if phase not in PHASES:
+        raise ValueError(f"unknown phase {phase!r}; choose one of {sorted(PHASES)}")
+    return jax.random.fold_in(jax.random.key(int(seed)), 16 + PHASES[phase])

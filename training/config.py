@@ -12,14 +12,29 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 OPTIMIZERS = ("sgd", "adam")
+SCENARIOS = ("circle_crossing", "square_crossing", "site")
+DEMONSTRATORS = ("orca", "dwa")
+KL_MODES = ("shift", "softmax")
+
+
+@dataclass
+class SiteSection:
+    """Static structure of the construction site (``scenario: site``; see envs/site.py)."""
+
+    num_clutter_entities: int = 8
+    sensing: bool = True
+    occlusion: bool = True
+    tasks: list[str] = field(default_factory=lambda: ["send", "summon", "accompany"])
+    layout_pool: int = 16  # feasible layouts generated per phase (train / val / test pools are disjoint)
 
 
 @dataclass
 class EnvSection:
-    scenario: str = "circle_crossing"
-    max_humans: int = 5
-    kinematics: str = "holonomic"
+    scenario: str = "circle_crossing"  # CrowdNav crossing, or "site"
+    max_humans: int = 5  # padded humans (CrowdNav) or workers (site, 1-4)
+    kinematics: str = "holonomic"  # the site robot is always a unicycle
     params: dict[str, Any] = field(default_factory=dict)
+    site: SiteSection = field(default_factory=SiteSection)
 
 
 @dataclass
@@ -35,7 +50,8 @@ class PlannerSection:
 
 @dataclass
 class ImitationSection:
-    episodes: int = 3000  # ORCA demonstrations
+    episodes: int = 3000  # demonstrations
+    demonstrator: str = "orca"  # CrowdNav's ORCA robot (holonomic), or the DWA-only planner (any robot)
     safety_space: float = 0.15
     epochs: int = 50
     batch_size: int = 100
@@ -69,6 +85,17 @@ class EvalSection:
 
 
 @dataclass
+class KLSection:
+    """The policy-shift penalty ``r - weight * KL(P_reference || P)`` (training/shift.py); only active
+    when a reference model is given (curriculum stages after the first)."""
+
+    weight: float = 0.0  # the paper's lambda
+    mode: str = "shift"  # positive scores by shifting (Plackett-Luce), or "softmax"
+    floor: float = 0.05  # shift mode: weight of the worst admissible candidate (value units)
+    temperature: float = 0.1  # softmax mode
+
+
+@dataclass
 class TrainConfig:
     name: str = "sarl"
     seed: int = 0
@@ -77,6 +104,7 @@ class TrainConfig:
     imitation: ImitationSection = field(default_factory=ImitationSection)
     rl: ReinforcementSection = field(default_factory=ReinforcementSection)
     eval: EvalSection = field(default_factory=EvalSection)
+    kl: KLSection = field(default_factory=KLSection)
     checkpoint_interval: int = 20  # RL iterations between checkpoints
     devices: int = 1  # local devices the environments are sharded over (0 = all)
 
@@ -111,6 +139,19 @@ def validate(config: DictConfig) -> None:
         value = OmegaConf.select(config, path)
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{path} must be in [0, 1], got {value}")
+    choices = (("env.scenario", SCENARIOS), ("imitation.demonstrator", DEMONSTRATORS), ("kl.mode", KL_MODES))
+    for path, allowed in choices:
+        if OmegaConf.select(config, path) not in allowed:
+            raise ValueError(f"{path} must be one of {allowed}, got {OmegaConf.select(config, path)!r}")
+    if config.env.scenario == "site" and config.env.kinematics != "unicycle":
+        raise ValueError(f"the site robot is a unicycle (Husky); set env.kinematics=unicycle, got {config.env.kinematics!r}")
+    if config.env.scenario == "site" and config.env.site.layout_pool < 1:
+        raise ValueError(f"env.site.layout_pool must be >= 1, got {config.env.site.layout_pool}")
+    if config.kl.weight < 0 or config.kl.floor <= 0 or config.kl.temperature <= 0:
+        raise ValueError(f"kl.weight must be >= 0 and kl.floor, kl.temperature > 0, got {dict(config.kl)}")
+    if config.imitation.demonstrator == "orca" and config.env.kinematics != "holonomic" and config.imitation.episodes:
+        raise ValueError("the ORCA demonstrator drives a holonomic robot; use imitation.demonstrator=dwa for "
+                         f"env.kinematics={config.env.kinematics!r}")
     if config.devices < 0:
         raise ValueError(f"devices must be >= 0 (0 = all local devices), got {config.devices}")
     if config.imitation.episodes == 0 and config.rl.episodes == 0:

@@ -52,3 +52,35 @@ def plot_curves(entries: list[dict], path, title: str = "training") -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_sweep(results: list[dict], axes: list[str], path, select: str = "success_rate") -> Path:
+    """One column per swept axis: the selection metric (top) and each stage's policy shift (bottom)
+    against the axis value; dots are runs, the line joins the means over seeds and other axes."""
+    metric = select.lstrip("-")
+    columns = axes or ["seed"]
+    fig, grid = plt.subplots(2, len(columns), figsize=(4.2 * len(columns), 6.5), constrained_layout=True,
+                             squeeze=False)
+    stage_names = [r["name"] for r in results[0]["stages"] if "shift_kl" in r]
+    for column, axis in enumerate(columns):
+        x = np.array([run["seed"] if axis == "seed" else run["values"][axis] for run in results], float)
+        values = np.unique(x)
+        top, bottom = grid[0, column], grid[1, column]
+        y = np.array([float(run["test"].get(metric, np.nan)) for run in results])
+        top.plot(x, y, "o", alpha=0.5)
+        top.plot(values, [np.nanmean(y[x == v]) for v in values], "-", color="tab:blue")
+        top.set(xlabel=axis, ylabel=f"test {metric}", title=f"{metric} vs {axis}")
+        for name in stage_names:
+            kl = np.array([next(r["shift_kl"] for r in run["stages"] if r["name"] == name) for run in results])
+            line, = bottom.plot(values, [np.mean(kl[x == v]) for v in values], "-o", label=name)
+            bottom.plot(x, kl, ".", color=line.get_color(), alpha=0.4)
+        bottom.set(xlabel=axis, ylabel="KL(P_start || P_end)", title="policy shift per stage")
+        if stage_names:
+            bottom.legend(fontsize=8)
+        if len(values) > 2 and values.min() > 0 and values.max() / values.min() > 50:
+            top.set_xscale("log")
+            bottom.set_xscale("log")
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -14,7 +14,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from envs.crowdnav import COLLISION, REACH_GOAL
+from envs.crowdnav import COLLISION, REACH_GOAL, TIMEOUT
 from eval.episodes import EpisodeLog
 
 
@@ -30,13 +30,17 @@ class Trajectory(NamedTuple):
     time: jnp.ndarray  # (T, E) global time after the step
     robot_position: jnp.ndarray  # (T, E, 2) before the step
     explored: jnp.ndarray  # (T, E) epsilon-greedy took a random action
+    shift_kl: jnp.ndarray  # (T, E) KL(P_reference || P_policy) at the state (0 without a reference)
+    agreement: jnp.ndarray  # (T, E) the reference model's greedy pick equals the policy's
 
 
 def collect(env, env_params, policy: Callable, featurize: Callable, keys, num_steps: int, policy_args=None) -> Trajectory:
     """Play one episode per key.
 
-    ``policy(key, state, args) -> (action, explored)`` for one environment; ``args`` is that
-    environment's row of ``policy_args`` (e.g. its epsilon). ``featurize(state) -> (input, mask)``.
+    ``policy(key, state, args) -> (action, explored, (shift_kl, agreement))`` for one environment;
+    ``args`` is that environment's row of ``policy_args`` (e.g. its epsilon); the last pair is the
+    policy-shift record of :mod:`training.shift` (``(0, True)`` without a reference model).
+    ``featurize(state) -> (input, mask)``.
     """
     count = keys.shape[0]
     policy_args = jnp.zeros((count,)) if policy_args is None else policy_args
@@ -47,7 +51,7 @@ def collect(env, env_params, policy: Callable, featurize: Callable, keys, num_st
     def live(carry, t):
         state, done = carry
         step_keys = jax.vmap(lambda k: jax.random.fold_in(k, t))(run_keys)
-        action, explored = jax.vmap(policy)(step_keys, state, policy_args)
+        action, explored, (shift_kl, agreement) = jax.vmap(policy)(step_keys, state, policy_args)
         inputs, mask = jax.vmap(featurize)(state)
         _, next_state, reward, terminated, truncated, info = jax.vmap(env.step, (0, 0, 0, None))(
             step_keys, state, action, env_params
@@ -65,6 +69,8 @@ def collect(env, env_params, policy: Callable, featurize: Callable, keys, num_st
             time=info["time"],
             robot_position=state.robot.position,
             explored=explored & active,
+            shift_kl=jnp.where(active, shift_kl, 0.0),
+            agreement=agreement & active,
         )
         return (next_state, done | terminated | truncated), record
 
@@ -90,9 +96,11 @@ def episode_end(trajectory: Trajectory):
 
 
 def stored_episodes(trajectory: Trajectory):
-    """CrowdNav stores only episodes that end in success or collision (timeouts are discarded)."""
+    """Episodes whose transitions are stored: CrowdNav keeps those ending in success or collision and
+    discards timeouts; the site's other terminal outcomes (clutter collision, failed accompany) are
+    kept too. An episode still running at the horizon is discarded like a timeout."""
     _, outcome = episode_end(trajectory)
-    return (outcome == REACH_GOAL) | (outcome == COLLISION)
+    return (outcome == REACH_GOAL) | (outcome == COLLISION) | (outcome > TIMEOUT)  # site codes 5, 6 are terminal
 
 
 def discounted_returns(reward, active, gamma_bar):

@@ -64,12 +64,15 @@ def _progress(enabled: bool):
 
 
 def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = False, progress: bool = True,
-          stop_after_iterations: int | None = None, trainer: Trainer | None = None) -> dict:
+          stop_after_iterations: int | None = None, trainer: Trainer | None = None, init_net_params=None,
+          reference_params=None) -> dict:
     """Train (or resume) into ``out_dir``; returns the results dict (also written to ``results.json``).
 
     ``stop_after_iterations`` stops early after that many RL iterations of this call, having
     checkpointed, to simulate an interrupted run (used by the tests). ``trainer`` reuses an existing
-    :class:`Trainer` (and its compiled programs); its config must be the run's.
+    :class:`Trainer` (and its compiled programs); its config must be the run's. ``init_net_params``
+    starts from a given model instead of a fresh one (a curriculum stage); ``reference_params`` is
+    the frozen model of the policy-shift penalty (``kl`` section), also logged as ``shift_kl``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -104,7 +107,7 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
         else:
             log.path.unlink(missing_ok=True)
             elapsed_before = 0.0
-            net_params, memory, il_stats = trainer.imitation(progress=bar)
+            net_params, memory, il_stats = trainer.imitation(progress=bar, init_net_params=init_net_params)
             il_entry = {"phase": "il", **il_stats, "wall_seconds": time.perf_counter() - started}
             if cfg.imitation.episodes and cfg.eval.val_episodes:
                 il_entry.update({f"val_{k}": v for k, v in trainer.evaluate(net_params, "val", cfg.eval.val_episodes).items()})
@@ -116,7 +119,7 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
         task = bar.add_task("deep V-learning", total=rl_iterations, completed=done_iterations)
         this_call = 0
         while int(ts.iteration) < rl_iterations:
-            ts, metrics = trainer._rl_iteration(ts)
+            ts, metrics = trainer._rl_iteration(ts, reference_params)
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
             iteration = int(ts.iteration)
             wall = elapsed_before + time.perf_counter() - started

@@ -29,12 +29,26 @@ from omegaconf import DictConfig, OmegaConf
 
 from envs.crowdnav import CrowdNavEnv, max_steps
 from envs.policies import orca_robot_action
-from eval.episodes import crowdnav_summary
+from eval.episodes import crowdnav_summary, site_summary
 from jaxnav import geometry, value_networks
 from jaxnav.planner import Planner, PlannerParams, discount
-from jaxnav.seeding import episode_keys, phase_stream
-from training import replay, rollout
+from jaxnav.seeding import PHASES, episode_keys, layout_pool_key
+from training import replay, rollout, shift
 from training.config import structured
+
+
+@struct.dataclass
+class RunHyper:
+    """The traced hyperparameters of one run: a sweep vmaps a batch of them over one compiled program.
+
+    ``env_overrides`` maps dotted env-param paths (``collision_penalty``, ``sensor.position_noise_std``)
+    to values that replace the config's for this run (see :func:`apply_env_overrides`).
+    """
+
+    seed: jnp.ndarray  # () int32
+    learning_rate: jnp.ndarray  # () RL learning rate
+    kl_weight: jnp.ndarray  # () the policy-shift penalty lambda
+    env_overrides: dict = struct.field(default_factory=dict)
 
 
 @struct.dataclass
@@ -45,6 +59,23 @@ class TrainState:
     memory: replay.ReplayMemory
     episodes: jnp.ndarray  # () int32, RL episodes played
     iteration: jnp.ndarray  # () int32, RL iterations done
+
+
+def apply_env_overrides(env_params, overrides: dict):
+    """``env_params`` with the dotted-path leaves in ``overrides`` replaced (values may be traced)."""
+    for path, value in overrides.items():
+        env_params = _replace_path(env_params, path.split("."), value)
+    return env_params
+
+
+def _replace_path(node, parts, value):
+    name = parts[0]
+    if not hasattr(node, name):
+        raise ValueError(f"unknown env parameter {name!r} in override path")
+    if len(parts) == 1:
+        old = getattr(node, name)
+        return node.replace(**{name: jnp.broadcast_to(jnp.asarray(value, jnp.asarray(old).dtype), jnp.shape(old))})
+    return node.replace(**{name: _replace_path(getattr(node, name), parts[1:], value)})
 
 
 def make_optimizer(name: str, learning_rate: float, momentum: float):
@@ -63,7 +94,26 @@ def make_planner_params(values: dict) -> PlannerParams:
     return PlannerParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 
 
-def build_planner(config: DictConfig, env: CrowdNavEnv):
+def build_env(config: DictConfig, pool_phase: str | None = "train"):
+    """The env object and its params for ``config.env``; a site env gets a layout pool drawn from
+    ``pool_phase``'s own stream (train, val and test pools never share a layout)."""
+    cfg = config.env
+    params = OmegaConf.to_container(cfg.params, resolve=True)
+    if cfg.scenario != "site":
+        env = CrowdNavEnv(max_humans=cfg.max_humans, scenario=cfg.scenario, kinematics_model=cfg.kinematics)
+        return env, env.make_params(**params)
+    from envs.site import SiteEnv
+
+    site = cfg.site
+    env = SiteEnv(max_workers=cfg.max_humans, num_clutter_entities=site.num_clutter_entities, sensing_on=site.sensing,
+                  tasks=tuple(site.tasks), occlusion=site.occlusion)
+    env_params = env.make_params(**params)
+    if pool_phase is not None:
+        env_params = env.with_layout_pool(env_params, layout_pool_key(config.seed, pool_phase), site.layout_pool)
+    return env, env_params
+
+
+def build_planner(config: DictConfig, env):
     options = OmegaConf.to_container(config.planner.network_options, resolve=True)
     if "dtype" in options:
         options["dtype"] = jnp.dtype(options["dtype"])
@@ -82,21 +132,28 @@ def build_planner(config: DictConfig, env: CrowdNavEnv):
 
 
 class Trainer:
-    """Everything static about one training setup, and its jitted programs."""
+    """Everything static about one training setup, and its jitted programs.
+
+    Works on CrowdNav crossing and on the construction site (``env.scenario: site``). The traced
+    per-run values (seed, RL learning rate, KL weight, env-param overrides) enter the jitted programs
+    as a :class:`RunHyper`, so a sweep can vmap one program over a batch of runs; by default they
+    come from the config.
+    """
 
     def __init__(self, config: DictConfig | dict):
         self.config = structured(config)
         cfg = self.config
-        self.env = CrowdNavEnv(
-            max_humans=cfg.env.max_humans, scenario=cfg.env.scenario, kinematics_model=cfg.env.kinematics
-        )
-        self.env_params = self.env.make_params(**OmegaConf.to_container(cfg.env.params, resolve=True))
+        self.site = cfg.env.scenario == "site"
+        self.env, self.env_params = build_env(cfg, "train")
+        self._phase_params = {"train": self.env_params}
         self.planner, self.plan_params = build_planner(cfg, self.env)
         self.network = self.planner.network
         self.gamma_bar = discount(self.plan_params, self.env_params)
         self.num_steps = max_steps(self.env_params)
         self.clutter = geometry.empty_clutter()
-        self.rl_optimizer = make_optimizer(cfg.rl.optimizer, cfg.rl.learning_rate, cfg.rl.momentum)
+        # the learning rate multiplies the updates (so it can be traced): optax's sgd / adam scale by -lr
+        # last, so a unit-rate optimizer times lr is the same update, bit for bit
+        self.rl_optimizer = make_optimizer(cfg.rl.optimizer, 1.0, cfg.rl.momentum)
         self.il_optimizer = make_optimizer(cfg.imitation.optimizer, cfg.imitation.learning_rate, cfg.imitation.momentum)
         self.target_every = max(1, cfg.rl.target_update_interval // cfg.rl.parallel_envs)
         self.mesh = _env_mesh(cfg)
@@ -108,18 +165,43 @@ class Trainer:
 
     # ------------------------------------------------------------------ pieces
 
+    def default_hyper(self) -> RunHyper:
+        return RunHyper(seed=jnp.int32(self.config.seed), learning_rate=jnp.float32(self.config.rl.learning_rate),
+                        kl_weight=jnp.float32(self.config.kl.weight), env_overrides={})
+
+    def phase_params(self, phase: str):
+        """Env params of a phase; on the site each phase draws its layouts from its own pool."""
+        if phase not in PHASES:
+            raise ValueError(f"unknown phase {phase!r}; choose one of {sorted(PHASES)}")
+        if phase not in self._phase_params:
+            self._phase_params[phase] = build_env(self.config, phase)[1] if self.site else self.env_params
+        return self._phase_params[phase]
+
+    def run_params(self, hyper: RunHyper | None, phase: str = "train"):
+        base = self.phase_params(phase)
+        return base if hyper is None else apply_env_overrides(base, hyper.env_overrides)
+
     def featurize(self, state):
-        return value_networks.network_input(
-            self.network, state.robot, state.humans.observable(), self.planner.feature_kinematics
-        )
+        obs = self.env.observe(state)
+        return value_networks.network_input(self.network, obs.robot, obs.humans, self.planner.feature_kinematics)
 
     def init_net_params(self, key):
-        return value_networks.init_params(self.network, key, self.env.max_humans)
+        return value_networks.init_params(self.network, key, self.env.max_workers if self.site else self.env.max_humans)
 
-    def decide(self, net_params, state, key=None, epsilon=0.0):
-        return self.planner.act(
-            net_params, self.plan_params, self.env, state, self.env_params, self.clutter, key=key, epsilon=epsilon
-        )
+    def state_clutter(self, state):
+        """The clutter the planner's DWA mask sees: the site's map, none in CrowdNav."""
+        return self.env.clutter(state) if self.site else self.clutter
+
+    def decide(self, net_params, state, key=None, epsilon=0.0, env_params=None, reference_params=None):
+        env_params = self.env_params if env_params is None else env_params
+        return self.planner.act(net_params, self.plan_params, self.env, state, env_params, self.state_clutter(state),
+                                key=key, epsilon=epsilon, reference_params=reference_params)
+
+    def shift_of(self, decision, kl_config=None):
+        """``(KL(P_reference || P_policy), agreement)`` of a decision made with ``reference_params``."""
+        kl = self.config.kl if kl_config is None else kl_config
+        return shift.policy_shift(decision.reference_scores, decision.scores, decision.admissible, kl.mode, kl.floor,
+                                  kl.temperature)
 
     def loss(self, net_params, state, mask, value):
         predicted = self.network.apply(net_params, state, mask)
@@ -136,19 +218,28 @@ class Trainer:
         sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("envs"))
         return jax.lax.with_sharding_constraint(keys, sharding)
 
-    def _greedy_trajectories(self, net_params, keys):
+    def _greedy_trajectories(self, net_params, keys, env_params=None, reference_params=None):
         keys = self.shard_envs(keys)
-        def policy(key, state, _):
-            return self.decide(net_params, state).action, jnp.bool_(False)
+        env_params = self.env_params if env_params is None else env_params
 
-        return rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps)
+        def policy(key, state, _):
+            decision = self.decide(net_params, state, env_params=env_params, reference_params=reference_params)
+            return decision.action, jnp.bool_(False), _no_shift() if reference_params is None else self.shift_of(decision)
+
+        return rollout.collect(self.env, env_params, policy, self.featurize, keys, self.num_steps)
 
     def _demo_trajectories(self, keys):
         keys = self.shard_envs(keys)
-        safety = self.config.imitation.safety_space
+        cfg = self.config.imitation
 
         def policy(key, state, _):
-            return orca_robot_action(self.env.observe(state), self.env_params, safety_space=safety), jnp.bool_(False)
+            obs = self.env.observe(state)
+            if cfg.demonstrator == "orca":
+                action = orca_robot_action(obs, self.env_params, safety_space=cfg.safety_space)
+            else:
+                action = self.planner.dwa_decide(self.plan_params, self.env_params, obs.robot, obs.humans,
+                                                 self.state_clutter(state)).action
+            return action, jnp.bool_(False), _no_shift()
 
         return rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps)
 
@@ -174,8 +265,10 @@ class Trainer:
 
     # ------------------------------------------------------------------ imitation learning
 
-    def imitation(self, progress=None):
-        """Collect ORCA demonstrations and fit the value network to their returns. Returns (params, memory, stats)."""
+    def imitation(self, progress=None, init_net_params=None):
+        """Collect demonstrations and fit the value network to their returns. Returns (params, memory, stats).
+
+        ``init_net_params`` starts the fit (or, without demonstrations, the run) from a given model."""
         cfg = self.config.imitation
         seed = self.config.seed
         memory = self.empty_memory()
@@ -189,7 +282,8 @@ class Trainer:
             memory = self._insert(memory, trajectory, valid)
             outcomes.append(np.asarray(rollout.episode_end(trajectory)[1])[:count])
         outcomes = np.concatenate(outcomes) if outcomes else np.zeros(0, int)
-        net_params = self.init_net_params(jax.random.fold_in(jax.random.key(seed), 7))
+        net_params = (self.init_net_params(jax.random.fold_in(jax.random.key(seed), 7)) if init_net_params is None
+                      else init_net_params)
         size = int(memory.size)
         stats = {
             "demonstrations": int(cfg.episodes),
@@ -239,26 +333,36 @@ class Trainer:
             iteration=jnp.int32(0),
         )
 
-    def rl_iteration(self, ts: TrainState):
-        """One jitted iteration: play ``parallel_envs`` episodes, store TD targets, take the updates."""
+    def rl_iteration(self, ts: TrainState, reference_params=None, hyper: RunHyper | None = None):
+        """One jitted iteration: play ``parallel_envs`` episodes, store TD targets, take the updates.
+
+        With ``reference_params`` (a curriculum stage's frozen starting model) every visited state also
+        yields ``KL(P_reference || P)`` over the admissible candidates (:mod:`training.shift`), and the
+        learning reward is ``r - hyper.kl_weight * KL``.
+        """
         cfg = self.config.rl
+        hyper = self.default_hyper() if hyper is None else hyper
+        env_params = self.run_params(hyper)
+        gamma_bar = discount(self.plan_params, env_params)
         count = cfg.parallel_envs
         # exploration draws come from each episode's own key; minibatch sampling from the iteration's
-        key_update = jax.random.fold_in(jax.random.fold_in(jax.random.key(self.config.seed), 13), ts.iteration)
+        key_update = jax.random.fold_in(jax.random.fold_in(jax.random.key(hyper.seed), 13), ts.iteration)
         episode_index = ts.episodes + jnp.arange(count, dtype=jnp.int32)
         # RL continues the train seed stream after the imitation episodes
-        keys = self.shard_envs(_train_keys(self.config.seed, episode_index + self.config.imitation.episodes))
+        keys = self.shard_envs(_train_keys(hyper.seed, episode_index + self.config.imitation.episodes))
         epsilon = self.epsilon(episode_index)
 
         def policy(step_key, state, eps):
-            decision = self.decide(ts.net_params, state, key=step_key, epsilon=eps)
-            return decision.action, decision.explored
+            decision = self.decide(ts.net_params, state, key=step_key, epsilon=eps, env_params=env_params,
+                                   reference_params=reference_params)
+            return decision.action, decision.explored, _no_shift() if reference_params is None else self.shift_of(decision)
 
-        trajectory = rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps, epsilon)
+        trajectory = rollout.collect(self.env, env_params, policy, self.featurize, keys, self.num_steps, epsilon)
+        reward = trajectory.reward - hyper.kl_weight * trajectory.shift_kl
         next_states = jnp.concatenate([trajectory.state[1:], trajectory.state[-1:]])
         next_masks = jnp.concatenate([trajectory.mask[1:], trajectory.mask[-1:]])
         next_value = self.network.apply(ts.target_params, next_states, next_masks)
-        targets = rollout.td_targets(trajectory.reward, trajectory.active, next_value, self.gamma_bar)
+        targets = rollout.td_targets(reward, trajectory.active, next_value, gamma_bar)
         valid = trajectory.active & rollout.stored_episodes(trajectory)[None]
         memory = self._insert_flat(ts.memory, trajectory, targets, valid)
 
@@ -267,6 +371,7 @@ class Trainer:
             state, mask, value = replay.sample(memory, update_key, cfg.batch_size)
             loss, grads = jax.value_and_grad(self.loss)(params, state, mask, value)
             updates, opt = self.rl_optimizer.update(grads, opt, params)
+            updates = jax.tree.map(lambda u: hyper.learning_rate * u, updates)
             return (optax.apply_updates(params, updates), opt), loss
 
         (net_params, opt_state), losses = jax.lax.scan(
@@ -277,6 +382,7 @@ class Trainer:
         last, outcome = rollout.episode_end(trajectory)
         end_time = jnp.take_along_axis(trajectory.time, last[None], axis=0)[0]
         success = outcome == 3
+        steps = jnp.maximum(jnp.sum(trajectory.active), 1)
         metrics = {
             "loss": jnp.mean(losses) if cfg.updates_per_iteration else jnp.float32(jnp.nan),
             "epsilon": jnp.mean(epsilon),
@@ -285,8 +391,14 @@ class Trainer:
             "train_timeout": jnp.mean(outcome == 4),
             "train_nav_time": jnp.sum(jnp.where(success, end_time, 0.0)) / jnp.maximum(jnp.sum(success), 1),
             "memory_size": memory.size,
-            "explored_fraction": jnp.sum(trajectory.explored) / jnp.maximum(jnp.sum(trajectory.active), 1),
+            "explored_fraction": jnp.sum(trajectory.explored) / steps,
         }
+        if self.site:
+            metrics["train_clutter_collision"] = jnp.mean(outcome == 5)
+            metrics["train_task_failure"] = jnp.mean(outcome == 6)
+        if reference_params is not None:
+            metrics["shift_kl"] = jnp.sum(trajectory.shift_kl) / steps
+            metrics["agreement"] = jnp.sum(trajectory.agreement) / steps
         new_state = TrainState(
             net_params=net_params,
             target_params=target_params,
@@ -299,20 +411,44 @@ class Trainer:
 
     # ------------------------------------------------------------------ evaluation
 
-    def evaluate(self, net_params, phase: str = "test", episodes: int | None = None, seed: int | None = None,
-                 chunk: int = 500) -> dict:
-        """Greedy episodes on ``phase`` seeds (never the train stream); CrowdNav explorer statistics."""
-        episodes = self.config.eval.test_episodes if episodes is None else int(episodes)
-        seed = self.config.seed if seed is None else int(seed)
+    def _greedy_logs(self, net_params, phase, episodes, seed, chunk, hyper=None, reference_params=None):
         if phase == "train":
             raise ValueError("evaluation runs on val or test seeds, never on train seeds")
-        logs = []
+        env_params = self.run_params(hyper, phase)
+        logs, shifts = [], []
         for start in range(0, episodes, chunk):
             count = min(chunk, episodes - start)
-            trajectory = self._collect_greedy(net_params, episode_keys(seed, phase, count, start=start))
+            trajectory = self._collect_greedy(net_params, episode_keys(seed, phase, count, start=start), env_params,
+                                              reference_params)
             logs.append(rollout.episode_log(trajectory, self.gamma_bar))
+            shifts.append((trajectory.shift_kl, trajectory.agreement, trajectory.active))
         log = jax.tree.map(lambda *parts: np.concatenate([np.asarray(p) for p in parts]), *logs)
-        return crowdnav_summary(log, self.env_params)
+        return log, env_params, shifts
+
+    def evaluate(self, net_params, phase: str = "test", episodes: int | None = None, seed: int | None = None,
+                 chunk: int = 500, hyper: RunHyper | None = None) -> dict:
+        """Greedy episodes on ``phase`` seeds (never the train stream); CrowdNav explorer statistics
+        (plus the site's outcomes on the site)."""
+        episodes = self.config.eval.test_episodes if episodes is None else int(episodes)
+        seed = self.config.seed if seed is None else int(seed)
+        log, env_params, _ = self._greedy_logs(net_params, phase, episodes, seed, chunk, hyper)
+        return site_summary(log, env_params) if self.site else crowdnav_summary(log, env_params)
+
+    def policy_shift(self, net_params, reference_params, phase: str = "val", episodes: int | None = None,
+                     seed: int | None = None, chunk: int = 500, hyper: RunHyper | None = None) -> dict:
+        """How far ``net_params`` moved from ``reference_params``: the mean ``KL(P_reference || P)`` and
+        argmax agreement over the states visited by greedy ``net_params`` episodes on ``phase`` seeds."""
+        episodes = self.config.eval.val_episodes if episodes is None else int(episodes)
+        seed = self.config.seed if seed is None else int(seed)
+        _, _, shifts = self._greedy_logs(net_params, phase, episodes, seed, chunk, hyper, reference_params)
+        kl = sum(float(np.sum(np.asarray(k))) for k, _, _ in shifts)
+        agree = sum(float(np.sum(np.asarray(a))) for _, a, _ in shifts)
+        steps = max(sum(int(np.sum(np.asarray(act))) for _, _, act in shifts), 1)
+        return {"shift_kl": kl / steps, "agreement": agree / steps, "states": steps}
+
+
+def _no_shift():
+    return jnp.float32(0.0), jnp.bool_(True)
 
 
 def _env_mesh(config):
@@ -330,7 +466,8 @@ def _env_mesh(config):
     return jax.sharding.Mesh(np.array(available[:count]), ("envs",))
 
 
-def _train_keys(seed: int, index):
-    """Keys of train-phase episodes ``index`` (same stream as :func:`jaxnav.seeding.episode_keys`)."""
-    stream = phase_stream(seed, "train")
+def _train_keys(seed, index):
+    """Keys of train-phase episodes ``index`` (same stream as :func:`jaxnav.seeding.episode_keys`);
+    ``seed`` may be traced."""
+    stream = jax.random.fold_in(jax.random.key(seed), PHASES["train"])
     return jax.vmap(lambda i: jax.random.fold_in(stream, i.astype(jnp.uint32)))(index)

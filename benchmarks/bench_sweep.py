@@ -1,0 +1,95 @@
+"""Time one curriculum stage's RL iteration alone and vmapped over a batch of runs; prints a table, writes JSON.
+
+    python benchmarks/bench_sweep.py curriculum_site --stage carpentry --runs 1 8 64 [--iterations 3]
+        [--json benchmarks/results/bench_sweep.json]
+
+Each row: the jitted, ``vmap``-ed iteration of ``R`` runs (each with its own seed and KL weight), compile
+time, then the best of ``--iterations`` timed iterations; ``runs/s`` = R / iteration time, and the
+projected wall time of that stage (its ``rl.episodes``) for the batch. This is what a sweep spends per
+stage (:mod:`training.sweep`); evaluation and stage 0 come on top.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+import configs  # noqa: E402
+from jaxnav.provenance import provenance  # noqa: E402
+from training.curriculum import load_curriculum, stage_config  # noqa: E402
+from training.sweep import _stack  # noqa: E402
+from training.trainer import Trainer  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("config", help="curriculum preset or YAML")
+    parser.add_argument("--stage", default=None, help="stage name (default: the last)")
+    parser.add_argument("--runs", type=int, nargs="+", default=[1, 8, 64])
+    parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    curriculum = load_curriculum(configs.load(args.config))
+    names = [s.name for s in curriculum.stages]
+    index = len(names) - 1 if args.stage is None else names.index(args.stage)
+    config = stage_config(curriculum, index)
+    config.devices = 1
+    start = time.perf_counter()
+    trainer = Trainer(config)
+    setup = time.perf_counter() - start
+    params = trainer.init_net_params(jax.random.key(0))
+    memory = trainer.empty_memory()
+    iterations_per_stage = math.ceil(config.rl.episodes / config.rl.parallel_envs)
+
+    def iteration(ts, reference, hyper):
+        return trainer.rl_iteration(ts, reference, hyper)
+
+    program = jax.jit(jax.vmap(iteration))
+    rows = []
+    for count in args.runs:
+        base = trainer.default_hyper()
+        hyper = _stack([base.replace(seed=jnp.int32(r), kl_weight=jnp.float32(r % 4)) for r in range(count)])
+        reference = _stack([params] * count)
+        ts = jax.vmap(trainer.init_train_state, in_axes=(0, None))(reference, memory)
+        t0 = time.perf_counter()
+        ts, metrics = program(ts, reference, hyper)
+        jax.block_until_ready(ts.net_params)
+        compile_seconds = time.perf_counter() - t0
+        times = []
+        for _ in range(args.iterations):
+            t0 = time.perf_counter()
+            ts, metrics = program(ts, reference, hyper)
+            jax.block_until_ready(ts.net_params)
+            times.append(time.perf_counter() - t0)
+        best = min(times)
+        rows.append({"runs": count, "compile_s": compile_seconds, "iteration_s": best, "runs_per_s": count / best,
+                     "env_steps_per_s": count * config.rl.parallel_envs * trainer.num_steps / best,
+                     "stage_projection_s": best * iterations_per_stage,
+                     "train_success": float(jnp.mean(metrics["train_success"]))})
+    device = provenance()["device"]
+    print(f"\n{args.config} stage {index} ({names[index]}): {config.rl.parallel_envs} envs/run, horizon "
+          f"{trainer.num_steps} steps, {config.rl.updates_per_iteration} updates/iteration, "
+          f"{iterations_per_stage} iterations/stage; setup {setup:.1f} s; device {device}")
+    print("| runs | compile (s) | iteration (s) | runs x iterations / s | env steps / s (horizon) | stage (s) |")
+    print("|---:|---:|---:|---:|---:|---:|")
+    for row in rows:
+        print(f"| {row['runs']} | {row['compile_s']:.1f} | {row['iteration_s']:.3f} | {row['runs_per_s']:.2f} | "
+              f"{row['env_steps_per_s']:.3g} | {row['stage_projection_s']:.0f} |")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"benchmark": "sweep_stage", "config": args.config, "stage": names[index],
+                                               "rows": rows, "iterations_per_stage": iterations_per_stage,
+                                               "provenance": provenance()}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,168 @@
+"""Curriculum, policy-shift penalty and sweeps (issue 4): the KL term, the stage schedule, a tiny two-stage
+curriculum, and a 2 x 2 sweep that matches the same runs trained one by one."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+from training import shift
+from training.curriculum import load_curriculum, run_curriculum, schedule, stage_config
+
+TINY = {
+    "name": "tiny",
+    "seed": 3,
+    "shift_episodes": 2,
+    "base": {
+        "env": {"kinematics": "unicycle"},
+        "planner": {"candidates": "lattice", "lattice_speeds": 2, "lattice_omegas": 3,
+                    "params": {"clutter_margin": 0.05, "worker_horizon": 1.0, "worker_margin": 0.1}},
+        "imitation": {"demonstrator": "dwa", "episodes": 4, "parallel_envs": 4, "epochs": 1, "batch_size": 8},
+        "rl": {"episodes": 2, "parallel_envs": 2, "updates_per_iteration": 2, "batch_size": 4, "capacity": 600,
+               "learning_rate": 0.001},
+        "kl": {"weight": 1.0},
+        "eval": {"val_episodes": 2, "val_interval": 2, "test_episodes": 2},
+    },
+    "stages": [
+        {"name": "generic", "overrides": {"env": {"scenario": "circle_crossing", "max_humans": 2,
+                                                  "params": {"num_humans": 2, "robot_radius": 0.6}}}},
+        {"name": "site", "overrides": {
+            "env": {"scenario": "site", "max_humans": 1,
+                    "site": {"num_clutter_entities": 2, "layout_pool": 1, "tasks": ["send", "summon"]},
+                    "params": {"time_limit": 5.0, "collision_penalty": -0.5, "workers": {"num_workers": 1},
+                               "layout": {"area_size": [16.0, 12.0], "bench_distance_min": 5.0,
+                                          "bench_distance_max": 6.0, "num_tall": 4, "num_low": 4}}},
+            "rl": {"episodes": 4}}},
+    ],
+}
+
+
+# ---------------------------------------------------------------------- the KL term
+
+
+@pytest.mark.parametrize("mode", shift.MODES)
+def test_kl_is_zero_for_identical_models_and_positive_otherwise(mode):
+    scores = jnp.array([0.1, 0.5, -0.2, 0.3])
+    admissible = jnp.array([True, True, True, False])
+    kl, agree = shift.policy_shift(scores, scores, admissible, mode)
+    assert float(kl) == 0.0 and bool(agree)
+    other = scores.at[2].set(0.9)  # a different model: the third candidate becomes the best
+    kl, agree = shift.policy_shift(scores, other, admissible, mode)
+    assert float(kl) > 1e-3 and not bool(agree)
+    # the inadmissible candidate never matters
+    kl_masked, _ = shift.policy_shift(scores, scores.at[3].set(100.0), admissible, mode)
+    assert float(kl_masked) == 0.0
+
+
+def test_plackett_luce_shift_mode_matches_the_formula_and_ignores_a_value_offset():
+    scores = jnp.array([0.2, 0.6, 0.4])
+    mask = jnp.ones(3, bool)
+    p = shift.choice_distribution(scores, mask, "shift", floor=0.1)
+    weights = np.array([0.2, 0.6, 0.4]) - 0.2 + 0.1
+    np.testing.assert_allclose(np.asarray(p), weights / weights.sum(), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(shift.choice_distribution(scores - 3.0, mask, "shift", floor=0.1)),
+                               np.asarray(p), rtol=1e-5)
+    p_old, p_new = np.array([0.5, 0.25, 0.25]), np.array([0.25, 0.5, 0.25])
+    expected = 0.5 * np.log(2.0) + 0.25 * np.log(0.5)
+    assert float(shift.kl_divergence(jnp.asarray(p_old), jnp.asarray(p_new))) == pytest.approx(expected, rel=1e-5)
+
+
+def test_fewer_than_two_admissible_candidates_have_no_shift():
+    one = jnp.array([True, False, False])
+    kl, agree = shift.policy_shift(jnp.array([0.0, 1.0, 2.0]), jnp.array([5.0, -1.0, 0.0]), one)
+    assert float(kl) == 0.0 and bool(agree)
+    none = jnp.zeros(3, bool)
+    kl, agree = shift.policy_shift(jnp.array([0.0, 1.0, 2.0]), jnp.array([5.0, -1.0, 0.0]), none)
+    assert float(kl) == 0.0 and bool(agree)
+
+
+def test_bad_kl_mode_is_rejected():
+    with pytest.raises(ValueError, match="KL mode"):
+        shift.choice_distribution(jnp.zeros(3), jnp.ones(3, bool), "ratio")
+
+
+# ---------------------------------------------------------------------- the stage schedule
+
+
+def test_stage_schedule_applies_the_overrides_of_each_stage():
+    curriculum = load_curriculum(TINY)
+    generic, site = stage_config(curriculum, 0), stage_config(curriculum, 1)
+    assert generic.env.scenario == "circle_crossing" and generic.imitation.episodes == 4
+    assert site.env.scenario == "site" and site.imitation.episodes == 0  # later stages start from the model
+    assert site.env.params.collision_penalty == -0.5 and site.rl.episodes == 4
+    assert site.planner.lattice_omegas == 3 and site.seed == 3  # the base reaches every stage
+    plan = schedule(curriculum)
+    assert [(p["first_episode"], p["last_episode"]) for p in plan] == [(0, 2), (2, 6)]
+    assert [p["kl_weight"] for p in plan] == [0.0, 1.0]
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"stages": []}, "at least one stage"),
+    ({"stages": [{"name": "a"}, {"name": "a"}]}, "unique"),
+    ({"stages": [{"name": "a", "overrides": {"rl": {"episodes": -1}}}]}, "stage 0"),
+    ({"stages": [{"name": "a", "overrides": {"kl": {"mode": "ratio"}}}]}, "kl.mode"),
+    ({"pretrained": "/nonexistent/run"}, "not a training run"),
+])
+def test_bad_curriculum_configs_are_rejected(bad, message):
+    config = OmegaConf.merge(OmegaConf.create(TINY), OmegaConf.create(bad)) if "stages" not in bad else {**TINY, **bad}
+    with pytest.raises(ValueError, match=message):
+        load_curriculum(config)
+
+
+# ---------------------------------------------------------------------- a tiny curriculum and a sweep
+
+
+@pytest.fixture(scope="module")
+def curriculum_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("curriculum")
+    summary = run_curriculum(TINY, out, progress=False)
+    return out, summary
+
+
+@pytest.mark.slow
+def test_tiny_two_stage_curriculum_runs(curriculum_run):
+    out, summary = curriculum_run
+    assert [s["name"] for s in summary["stages"]] == ["generic", "site"]
+    site = summary["stages"][1]
+    assert 0.0 <= site["shift"]["agreement"] <= 1.0 and site["shift"]["shift_kl"] >= 0.0
+    assert site["test"]["episodes"] == 2 and "clutter_collision_rate" in site["test"]
+    assert json.loads((out / "curriculum.json").read_text())["stages"][1]["rl_episodes"] == 4
+    log = [json.loads(line) for line in (out / "01_site" / "metrics.jsonl").read_text().splitlines()]
+    assert any("shift_kl" in entry for entry in log if entry.get("phase") == "rl")
+    with pytest.raises(ValueError, match="already holds a curriculum"):
+        run_curriculum(TINY, out, progress=False)
+
+
+@pytest.mark.slow
+def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path):
+    from training.curriculum import final_params
+    from training.sweep import run_sweep
+    from training.trainer import Trainer
+
+    out, _ = curriculum_run
+    sweep = {"name": "tiny_sweep", "curriculum": {**TINY, "pretrained": None}, "pretrained": str(out / "00_generic"),
+             "seeds": [3], "axes": {"kl.weight": [0.0, 1.0], "rl.learning_rate": [0.001, 0.004]}, "test_episodes": 2}
+    batched = run_sweep(sweep, tmp_path / "batched", progress=False)
+    single = run_sweep(sweep, tmp_path / "single", progress=False, one_by_one=True)
+    assert batched["runs"] == 4 and len(batched["results"]) == 4
+    combos = [(r["values"]["kl.weight"], r["values"]["rl.learning_rate"]) for r in batched["results"]]
+    assert sorted(combos) == sorted([(k, lr) for k in (0.0, 1.0) for lr in (0.001, 0.004)])
+    flat = lambda tree: np.concatenate([np.ravel(a) for a in jax.tree.leaves(tree)])  # noqa: E731
+    np.testing.assert_allclose(flat(batched["net_params"]), flat(single["net_params"]), rtol=1e-4, atol=1e-6)
+    for a, b in zip(batched["results"], single["results"]):
+        assert a["test"]["success_rate"] == b["test"]["success_rate"]
+        assert a["stages"][0]["agreement"] == pytest.approx(b["stages"][0]["agreement"], abs=1e-6)
+    # the run with the curriculum's own values is the curriculum's stage 1
+    same = [i for i, c in enumerate(combos) if c == (1.0, 0.001)][0]
+    trainer = Trainer(stage_config(load_curriculum(TINY), 1))
+    stage1 = final_params(out / "01_site", trainer)
+    one = jax.tree.map(lambda a: a[same], batched["net_params"])
+    np.testing.assert_allclose(flat(one), flat(stage1), rtol=1e-4, atol=1e-6)
+    # the best run is an ordinary run directory
+    for name in ("results.json", "results.csv", "results.md", "sweep.png", "best/config.yaml"):
+        assert (tmp_path / "batched" / name).exists(), name

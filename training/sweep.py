@@ -1,0 +1,460 @@
+"""Curriculum sweeps: a grid or random sample of hyperparameters x seeds, trained as one batch.
+
+Every run of a sweep is the curriculum's fine-tuning stages (1, 2, ...) with its own values of the
+swept hyperparameters and its own seed. All runs start from the same stage-0 model: the
+``pretrained`` run, or stage 0 trained once with the curriculum's seed (it is generic pretraining;
+sweeping it is a plain ``jaxnav train`` job). Per stage, the runs are one batch: the stage's RL
+iteration (:meth:`training.trainer.Trainer.rl_iteration`) is ``vmap``-ed over a batch of
+:class:`~training.trainer.TrainState` and :class:`~training.trainer.RunHyper` and compiled once, and
+the batch is sharded along its run axis over the local devices with :mod:`jax.sharding`, so the same
+command uses 1 CPU, 1 GPU or 8 GPUs (runs are padded with copies to a multiple of the devices).
+
+**Axes** (``axes: {path: values}``), all traced, so they never recompile:
+
+* ``kl.weight``, ``rl.learning_rate``, ``rl.episodes`` (stage length) and ``env.params.<path>``
+  (e.g. ``env.params.collision_penalty``, ``env.params.sensor.position_noise_std``) apply to every
+  fine-tuning stage; prefix ``stages.<name>.`` to target one stage.
+* Stage lengths are traced through masking: a run whose stage is over keeps its state while the
+  longest run of the batch finishes the stage.
+* Structural values (network, candidate set, scenario, worker counts, sensing on/off, layout
+  generation, time step and limit) are static: sweep them as separate sweeps.
+
+``method: grid`` takes the product of the value lists; ``method: random`` draws ``samples``
+combinations, each axis from its list or from ``{low, high, log}``. Every combination runs for each
+of ``seeds``. Results: ``results.json`` / ``.csv`` / ``.md`` (one row per run), a plot per axis
+and the best run (by ``select``) saved as an ordinary run directory ``best/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from jaxnav.provenance import provenance
+from jaxnav.seeding import episode_keys
+from training import checkpoint
+from training.curriculum import load_curriculum, stage_config, stage_dir, final_params, check_compatible
+
+METHODS = ("grid", "random")
+STAGE_KEYS = ("kl.weight", "rl.learning_rate", "rl.episodes")
+STATIC_ENV = ("layout", "layout_pool", "time_step", "time_limit", "num_humans", "workers.num_workers",
+              "workers.crowd_model")
+
+
+@dataclass
+class SweepConfig:
+    name: str = "sweep"
+    curriculum: Any = None  # a preset name / YAML path, or the curriculum mapping itself
+    pretrained: Optional[str] = None  # stage-0 run; else stage 0 is trained once into out/00_<name>
+    seeds: list[int] = field(default_factory=lambda: [0])
+    method: str = "grid"
+    samples: int = 8  # random: combinations drawn
+    sample_seed: int = 0  # random: the draw's seed
+    axes: dict[str, Any] = field(default_factory=dict)
+    select: str = "success_rate"  # test metric that picks the best run (prefix "-" to minimise)
+    test_episodes: int = 100  # per run, on the final stage's test seeds
+    devices: int = 0  # local devices the runs are sharded over (0 = all)
+
+
+# ---------------------------------------------------------------------- config and combinations
+
+
+def load_sweep(config: DictConfig | dict) -> tuple[DictConfig, DictConfig]:
+    """``(sweep, curriculum)``: both merged into their schemas and checked."""
+    try:
+        sweep = OmegaConf.merge(OmegaConf.structured(SweepConfig), config)
+    except Exception as error:
+        raise ValueError(f"invalid sweep config: {error}") from None
+    if sweep.method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {sweep.method!r}")
+    if not sweep.seeds:
+        raise ValueError("seeds must list at least one seed")
+    if len(set(sweep.seeds)) != len(sweep.seeds):
+        raise ValueError(f"seeds must be distinct, got {list(sweep.seeds)}")
+    if sweep.samples < 1 or sweep.test_episodes < 1 or sweep.devices < 0:
+        raise ValueError("samples and test_episodes must be >= 1 and devices >= 0")
+    if sweep.curriculum is None:
+        raise ValueError("a sweep needs a curriculum (a preset name, a YAML path or an inline mapping)")
+    if isinstance(sweep.curriculum, str):
+        import configs
+
+        curriculum = configs.load(sweep.curriculum)
+    else:
+        curriculum = sweep.curriculum
+    curriculum = OmegaConf.merge(curriculum, {"pretrained": sweep.pretrained} if sweep.pretrained else {})
+    curriculum = load_curriculum(curriculum)
+    if len(curriculum.stages) < 2:
+        raise ValueError("a sweep fine-tunes stages 1..: the curriculum needs at least two stages")
+    for path, values in sweep.axes.items():
+        axis_targets(curriculum, path)
+        _axis_values(path, values, sweep.method)
+    return sweep, curriculum
+
+
+def axis_targets(curriculum: DictConfig, path: str) -> list[tuple[int, str]]:
+    """The ``(stage index, key)`` pairs a swept path sets; raises for paths that cannot be traced."""
+    names = [stage.name for stage in curriculum.stages]
+    stages = list(range(1, len(names)))
+    key = path
+    if path.startswith("stages."):
+        _, stage, key = (path.split(".", 2) + ["", ""])[:3]
+        index = names.index(stage) if stage in names else (int(stage) if stage.isdigit() else -1)
+        if not 1 <= index < len(names):
+            raise ValueError(f"sweep axis {path!r}: stage {stage!r} is not a fine-tuning stage of {names[1:]}")
+        stages = [index]
+    if key in STAGE_KEYS:
+        return [(index, key) for index in stages]
+    if key.startswith("env.params."):
+        env_path = key[len("env.params."):]
+        if any(env_path == s or env_path.startswith(s + ".") for s in STATIC_ENV):
+            raise ValueError(f"sweep axis {path!r} is structural (it changes shapes, the layout pool or the "
+                             "episode horizon); sweep it as separate sweeps")
+        for index in stages:
+            from training.trainer import build_env, apply_env_overrides
+
+            _, params = build_env(stage_config(curriculum, index), pool_phase=None)
+            apply_env_overrides(params, {env_path: 0.0})  # raises for an unknown path
+        return [(index, key) for index in stages]
+    raise ValueError(f"cannot sweep {path!r}: sweepable are {STAGE_KEYS} and env.params.<path>, optionally "
+                     "prefixed by stages.<name>.")
+
+
+def _axis_values(path: str, values, method: str):
+    if isinstance(values, (list, ListConfig)):
+        if not values:
+            raise ValueError(f"sweep axis {path!r} has no values")
+        return [float(v) for v in values]
+    if method == "random" and isinstance(values, (dict, DictConfig)) and {"low", "high"} <= set(values):
+        low, high = float(values["low"]), float(values["high"])
+        if not low < high or (values.get("log") and low <= 0):
+            raise ValueError(f"sweep axis {path!r}: need low < high (and low > 0 for log), got {dict(values)}")
+        return values
+    raise ValueError(f"sweep axis {path!r}: give a list of values{' or {low, high, log}' if method == 'random' else ''}")
+
+
+def combinations(sweep: DictConfig) -> list[dict[str, float]]:
+    """The hyperparameter combinations (without seeds), in a fixed order."""
+    axes = {path: _axis_values(path, values, sweep.method) for path, values in sweep.axes.items()}
+    if not axes:
+        return [{}]
+    if sweep.method == "grid":
+        return [dict(zip(axes, combo)) for combo in itertools.product(*axes.values())]
+    rng = np.random.default_rng(sweep.sample_seed)
+    drawn = []
+    for _ in range(sweep.samples):
+        combo = {}
+        for path, values in axes.items():
+            if isinstance(values, list):
+                combo[path] = float(values[rng.integers(len(values))])
+            elif values.get("log"):
+                combo[path] = float(np.exp(rng.uniform(np.log(values["low"]), np.log(values["high"]))))
+            else:
+                combo[path] = float(rng.uniform(values["low"], values["high"]))
+        drawn.append(combo)
+    return drawn
+
+
+def runs(sweep: DictConfig) -> list[dict]:
+    """Every run: ``{"index", "seed", "values"}`` (combinations x seeds)."""
+    return [{"index": i, "seed": int(seed), "values": combo}
+            for i, (combo, seed) in enumerate(itertools.product(combinations(sweep), sweep.seeds))]
+
+
+def run_curriculum_config(curriculum: DictConfig, run: dict) -> DictConfig:
+    """The curriculum config that trains ``run`` alone (``jaxnav curriculum`` reproduces a sweep run)."""
+    config = OmegaConf.create(OmegaConf.to_container(curriculum, resolve=True))
+    config.seed = run["seed"]
+    for path, value in run["values"].items():
+        for index, key in axis_targets(curriculum, path):
+            overrides = config.stages[index].overrides
+            value_cast = int(round(value)) if key == "rl.episodes" else value
+            OmegaConf.update(overrides, key, value_cast, force_add=True)
+    return config
+
+
+# ---------------------------------------------------------------------- batched stage training
+
+
+def _stage_hyper(trainer, config: DictConfig, run: dict, targets: dict[str, list[tuple[int, str]]], index: int):
+    from training.trainer import RunHyper
+
+    hyper = RunHyper(seed=jnp.int32(run["seed"]), learning_rate=jnp.float32(config.rl.learning_rate),
+                     kl_weight=jnp.float32(config.kl.weight), env_overrides={})
+    episodes = int(config.rl.episodes)
+    overrides = {}
+    for path, value in run["values"].items():
+        for stage, key in targets[path]:
+            if stage != index:
+                continue
+            if key == "kl.weight":
+                hyper = hyper.replace(kl_weight=jnp.float32(value))
+            elif key == "rl.learning_rate":
+                hyper = hyper.replace(learning_rate=jnp.float32(value))
+            elif key == "rl.episodes":
+                episodes = int(round(value))
+            else:
+                overrides[key[len("env.params."):]] = jnp.float32(value)
+    if episodes < 1:
+        raise ValueError(f"run {run['index']}: stage {index} needs rl.episodes >= 1, got {episodes}")
+    iterations = math.ceil(episodes / config.rl.parallel_envs)
+    return hyper.replace(env_overrides=overrides), iterations
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *trees)
+
+
+def _run_mesh(count: int, devices: int):
+    available = jax.local_devices()
+    n = len(available) if devices == 0 else devices
+    if n > len(available):
+        raise ValueError(f"devices={devices} but only {len(available)} local device(s) are visible")
+    return jax.sharding.Mesh(np.array(available[:n]), ("runs",)), n
+
+
+def _batched_programs(trainer):
+    """The stage's vmapped programs: one RL iteration, greedy test episodes, the policy shift."""
+
+    def iteration(ts, reference, hyper, active):
+        new, metrics = trainer.rl_iteration(ts, reference, hyper)
+        return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, ts), metrics
+
+    def greedy(net_params, hyper, keys, base_params, reference):
+        env_params = _overridden(base_params, hyper)
+        return trainer._greedy_trajectories(net_params, keys, env_params, reference)
+
+    return (jax.jit(jax.vmap(iteration)),
+            jax.jit(jax.vmap(greedy, in_axes=(0, 0, None, None, 0))),
+            jax.jit(jax.vmap(lambda p, h, k, b: trainer._greedy_trajectories(p, k, _overridden(b, h)),
+                             in_axes=(0, 0, None, None))))
+
+
+def _overridden(base_params, hyper):
+    from training.trainer import apply_env_overrides
+
+    return apply_env_overrides(base_params, hyper.env_overrides)
+
+
+def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_one: bool = False) -> dict:
+    """Train every run of the sweep into ``out_dir``; returns (and writes) the results.
+
+    ``one_by_one=True`` trains the runs sequentially with the unbatched program instead (same
+    math; the reference the batched sweep is tested against).
+    """
+    from rich.console import Console
+
+    from training.run import _progress, train
+    from training.trainer import Trainer
+
+    sweep, curriculum = load_sweep(config)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(sweep, out / "sweep.yaml")
+    started = time.perf_counter()
+    plan = runs(sweep)
+    targets = {path: axis_targets(curriculum, path) for path in sweep.axes}
+
+    # stage 0: shared by every run
+    if curriculum.pretrained is not None:
+        from eval.policy_eval import load_run
+
+        stage0, pretrained, _ = load_run(curriculum.pretrained)
+        previous_config = stage0.config
+    else:
+        config0 = stage_config(curriculum, 0)
+        directory = stage_dir(out, curriculum, 0)
+        stage0 = Trainer(config0)
+        if not (directory / "results.json").is_file():
+            train(config0, directory, resume=checkpoint.latest_step(directory) is not None, progress=progress,
+                  trainer=stage0)
+        pretrained, previous_config = final_params(directory, stage0), config0
+
+    count = len(plan)
+    mesh, num_devices = _run_mesh(count, sweep.devices)
+    padded = plan + [plan[-1]] * (-count % num_devices)  # copies fill the last devices; dropped from the results
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+    shard = (lambda tree: jax.device_put(tree, sharding)) if not one_by_one else (lambda tree: tree)
+    net_params = _stack([pretrained] * len(padded))
+    stage_records = [[] for _ in padded]
+    stage_seconds = []
+
+    with _progress(progress) as bar:
+        for index in range(1, len(curriculum.stages)):
+            config = stage_config(curriculum, index)
+            config.devices = 1  # the runs axis is what gets sharded
+            check_compatible(previous_config, config, f"curriculum stage {index}")
+            trainer = Trainer(config)
+            hypers, lengths = zip(*[_stage_hyper(trainer, config, run, targets, index) for run in padded])
+            reference = net_params
+            memory = trainer.empty_memory()
+            t0 = time.perf_counter()
+            name = curriculum.stages[index].name
+            task = bar.add_task(f"stage {index} ({name}), {count} runs", total=max(lengths))
+            if one_by_one:
+                final = []
+                for r in range(len(padded)):
+                    params_r = jax.tree.map(lambda a, r=r: a[r], reference)
+                    ts = trainer.init_train_state(params_r, memory)
+                    for _ in range(lengths[r]):
+                        ts, _ = trainer._rl_iteration(ts, params_r, hypers[r])
+                    final.append(ts.net_params)
+                    bar.update(task, completed=max(lengths) * (r + 1) / len(padded))
+                net_params = _stack(final)
+                last_metrics = None
+            else:
+                iteration, _, _ = _batched_programs(trainer)
+                ts = shard(jax.vmap(trainer.init_train_state, in_axes=(0, None))(reference, memory))
+                hyper = shard(_stack(list(hypers)))
+                lengths_arr = np.array(lengths)
+                reference = shard(reference)
+                last_metrics = None
+                for step in range(max(lengths)):
+                    active = shard(jnp.asarray(step < lengths_arr))
+                    ts, metrics = iteration(ts, reference, hyper, active)
+                    last_metrics = metrics
+                    bar.update(task, completed=step + 1)
+                net_params = ts.net_params
+            jax.block_until_ready(net_params)
+            stage_seconds.append(time.perf_counter() - t0)
+            if curriculum.shift_episodes:
+                shifts = _batched_shift(trainer, net_params, reference, hypers, curriculum.shift_episodes, shard,
+                                        sweep.test_episodes)
+            else:
+                shifts = [None] * len(padded)
+            for r in range(len(padded)):
+                record = {"stage": index, "name": name, "iterations": int(lengths[r])}
+                if shifts[r] is not None:
+                    record.update(shifts[r])
+                if last_metrics is not None:
+                    record["last_train_success"] = float(np.asarray(last_metrics["train_success"])[r])
+                stage_records[r].append(record)
+            previous_config = config
+        tests = _batched_test(trainer, net_params, hypers, sweep.test_episodes, shard)
+
+    results = []
+    for r, run in enumerate(plan):
+        results.append({**run, "stages": stage_records[r], "test": tests[r],
+                        "reproduce": OmegaConf.to_container(run_curriculum_config(curriculum, run))["stages"]})
+    best = _best(results, sweep.select)
+    _save_best(out / "best", trainer, config, net_params, best, plan, curriculum, memory)
+    summary = {
+        "name": sweep.name, "runs": count, "devices": num_devices, "batched": not one_by_one,
+        "stage_seconds": stage_seconds, "wall_seconds": time.perf_counter() - started,
+        "select": sweep.select, "best_run": best["index"], "results": results,
+        "sweep": OmegaConf.to_container(sweep, resolve=True), "provenance": provenance(),
+    }
+    (out / "results.json").write_text(json.dumps(summary, indent=2, default=float))
+    _write_tables(out, results, list(sweep.axes))
+    try:
+        from training.plots import plot_sweep
+
+        plot_sweep(results, list(sweep.axes), out / "sweep.png", select=sweep.select)
+    except Exception as error:  # a plotting failure must not lose a finished sweep
+        summary["plot_error"] = repr(error)
+    if progress:
+        Console().print(sweep_table(results, list(sweep.axes), sweep.select))
+    summary["net_params"] = jax.tree.map(lambda a: np.asarray(a[:count]), net_params)  # in memory only
+    return summary
+
+
+def _chunked_greedy(program, trainer, params, hypers, phase, episodes, shard, reference=None):
+    keys = episode_keys(trainer.config.seed, phase, episodes)
+    base = trainer.phase_params(phase)
+    hyper = shard(_stack(list(hypers)))
+    if reference is None:
+        return program(params, hyper, keys, base)
+    return program(params, hyper, keys, base, reference)
+
+
+def _batched_shift(trainer, params, reference, hypers, episodes, shard, _test_episodes):
+    _, greedy_ref, _ = _batched_programs(trainer)
+    trajectory = _chunked_greedy(greedy_ref, trainer, params, hypers, "val", episodes, shard, reference)
+    active = np.asarray(trajectory.active)  # (R, T, E)
+    kl, agree = np.asarray(trajectory.shift_kl), np.asarray(trajectory.agreement)
+    steps = np.maximum(active.sum(axis=(1, 2)), 1)
+    return [{"shift_kl": float(kl[r].sum() / steps[r]), "agreement": float(agree[r].sum() / steps[r]),
+             "shift_states": int(active[r].sum())} for r in range(active.shape[0])]
+
+
+def _batched_test(trainer, params, hypers, episodes, shard):
+    from eval.episodes import crowdnav_summary, site_summary
+    from training import rollout
+
+    _, _, greedy = _batched_programs(trainer)
+    trajectory = _chunked_greedy(greedy, trainer, params, hypers, "test", episodes, shard)
+    summaries = []
+    for r in range(len(hypers)):
+        one = jax.tree.map(lambda a, r=r: a[r], trajectory)
+        log = jax.tree.map(np.asarray, rollout.episode_log(one, trainer.gamma_bar))
+        env_params = _overridden(trainer.phase_params("test"), hypers[r])
+        summaries.append(site_summary(log, env_params) if trainer.site else crowdnav_summary(log, env_params))
+    return summaries
+
+
+def _best(results: list[dict], select: str) -> dict:
+    sign, metric = (-1.0, select[1:]) if select.startswith("-") else (1.0, select)
+    if metric not in results[0]["test"]:
+        raise ValueError(f"select={select!r}: test metrics are {sorted(results[0]['test'])}")
+    return max(results, key=lambda run: sign * float(run["test"][metric]))
+
+
+def _save_best(directory: Path, trainer, config: DictConfig, net_params, best: dict, plan, curriculum, memory):
+    """The best run's final model as a run directory (config.yaml + checkpoint) that ``jaxnav eval`` loads."""
+    directory.mkdir(parents=True, exist_ok=True)
+    run_config = run_curriculum_config(curriculum, best)
+    final = stage_config(run_config, len(run_config.stages) - 1)
+    OmegaConf.save(final, directory / "config.yaml")
+    params = jax.tree.map(lambda a: np.asarray(a[best["index"]]), net_params)
+    state = trainer.init_train_state(params, memory)
+    checkpoint.save(directory, 0, state, {"sweep_run": best["index"], "values": best["values"], "seed": best["seed"]})
+    (directory / "results.json").write_text(json.dumps({"config_name": final.name, "seed": best["seed"],
+                                                        "values": best["values"], "test": best["test"]}, indent=2))
+
+
+COLUMNS = ("success_rate", "collision_rate", "clutter_collision_rate", "timeout_rate", "nav_time", "danger_frequency")
+
+
+def _row(run: dict, axes: list[str]) -> dict:
+    row = {"run": run["index"], "seed": run["seed"], **{axis: run["values"].get(axis) for axis in axes}}
+    row.update({k: run["test"].get(k) for k in COLUMNS if k in run["test"]})
+    for record in run["stages"]:
+        if "shift_kl" in record:
+            row[f"shift_kl[{record['name']}]"] = record["shift_kl"]
+            row[f"agreement[{record['name']}]"] = record["agreement"]
+    return row
+
+
+def _write_tables(out: Path, results: list[dict], axes: list[str]) -> None:
+    rows = [_row(run, axes) for run in results]
+    fields = list(rows[0])
+    with (out / "results.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(fields) + " |", "|" + "---|" * len(fields)]
+    lines += ["| " + " | ".join(fmt(row[f]) for f in fields) + " |" for row in rows]
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+
+
+def sweep_table(results: list[dict], axes: list[str], select: str):
+    from rich.table import Table
+
+    rows = [_row(run, axes) for run in results]
+    table = Table(title=f"sweep: {len(rows)} runs (best by {select})")
+    for name in rows[0]:
+        table.add_column(name, justify="right")
+    for row in rows:
+        table.add_row(*[f"{v:.3g}" if isinstance(v, float) else str(v) for v in row.values()])
+    return table
