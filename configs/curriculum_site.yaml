@@ -32,7 +32,7 @@ stages:
     overrides:
       env: {scenario: circle_crossing, max_humans: 5, params: {num_humans: 5, robot_radius: 0.6}}
       imitation: {episodes: 1000, epochs: 30, parallel_envs: 500}
-      rl: {episodes: 3000}
+      rl: {episodes: 2000}
   - name: clutter  # a small site: clutter, walls, bench; two workers walking between zones; perfect sensing
     overrides:
       env:
@@ -43,7 +43,7 @@ stages:
           time_limit: 40.0
           layout: {area_size: [25.0, 20.0], bench_distance_min: 8.0, bench_distance_max: 10.0, num_tall: 12, num_low: 12}
           workers: {num_workers: 2, behavior_weights: [0.0, 0.0, 0.0, 0.0, 1.0]}
-      rl: {episodes: 2000}
+      rl: {episodes: 1000}
   - name: carpentry  # the carpentry behaviours: stop-and-go, pacing, tool retrieval, lifting, zone walks; accompany
     overrides:
       env:
@@ -54,7 +54,7 @@ stages:
           time_limit: 50.0
           layout: {area_size: [35.0, 25.0], bench_distance_min: 10.0, bench_distance_max: 14.0}
           workers: {num_workers: 3}
-      rl: {episodes: 2000}
+      rl: {episodes: 1000}
   - name: sensing  # two side cameras: limited field of view, noise, dropouts, latency, pose drift
     overrides:
       env:
@@ -65,7 +65,7 @@ stages:
           time_limit: 50.0
           layout: {area_size: [35.0, 25.0], bench_distance_min: 10.0, bench_distance_max: 14.0}
           workers: {num_workers: 3}
-      rl: {episodes: 2000}
+      rl: {episodes: 1000}
   - name: safety  # the full site, higher collision penalties, more noise
     overrides:
       env:
@@ -77,4 +77,4 @@ stages:
           clutter_collision_penalty: -0.5
           sensor: {position_noise_std: 0.1, velocity_noise_std: 0.2}
           workers: {num_workers: 3}
-      rl: {episodes: 2000}
+      rl: {episodes: 1000}
