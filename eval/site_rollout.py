@@ -1,0 +1,419 @@
+"""Batched, jitted rollouts that write the shared per-step log (:class:`eval.steplog.StepLog`).
+
+Every evaluated method is a pure ``policy(key, state, obs, params) -> (action (2,), brake_only ())``
+(``params`` = the environment params; the method's own parameters, such as network weights, are
+closed over by :meth:`Method.policy`, which is called *inside* the jitted program so they stay
+traced arguments: new weights never recompile). One :func:`site_rollout` call rolls a batch of
+SiteEnv episodes (``lax.scan`` over steps, ``vmap`` over episodes, each with its own layout,
+params and task); :func:`crowdnav_rollout` does the same on CrowdNav (workers = humans, no clutter).
+
+Methods (:data:`SITE_METHODS`):
+
+``dwa``
+    :meth:`jaxnav.planner.Planner.dwa_decide` on the Husky ``(v, omega)`` lattice: the paper's
+    non-RL baseline (heading / clearance / velocity critics over the DWA-admissible candidates).
+``sarl``
+    :meth:`Planner.act` with a value network: the same lattice and DWA mask, then the masked argmax
+    of ``R + gamma V(s')`` with the ``privileged`` or ``constant_velocity`` lookahead.
+``orca`` / ``social_force``
+    a holonomic preferred velocity towards the goal (RVO2-exact ORCA against the seen workers and
+    the layout's obstacle edges; or the Helbing-Molnar social force of the seen workers and every
+    obstacle edge on the robot), turned into a unicycle command by :func:`heading_controller`.
+
+Both planner methods see the same observation (estimated robot, seen workers + clutter entities in
+``obs.humans``) and the layout's clutter (the map). ``brake_only`` is the DWA signal "every forward
+path is unsafe": only candidate 0 (the brake) is admissible, or nothing is. Without a DWA layer it is
+``False``.
+
+What the log records (all *true* states): positions before the step, the robot's executed chord
+velocity / twist, the workers' velocity, radius, goal and preferred speed *during* the step (the
+environment's next worker state, whose radius is the one the collision check uses), the worker's
+facing direction (its walking direction, else the last one; at the start standing workers face the
+formwork wall they work at, CrowdNav humans their goal), the robot's clearance to the clutter after
+the step (``inf`` on CrowdNav), the step outcome and the DWA ``brake_only`` flag.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from eval.steplog import StepLog
+from jaxnav import kinematics, orca, social_force
+from jaxnav.planner import Planner, PlannerParams
+from jaxnav.types import AgentSet, RobotState
+
+SITE_METHODS = ("dwa", "sarl", "orca", "social_force")
+CROWDNAV_METHODS = ("sarl", "orca")
+Policy = Callable[[Any, Any, Any, Any], tuple[jnp.ndarray, jnp.ndarray]]
+
+DWA_DEFAULTS = dict(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
+"""DWA margins of the lab methods (as ``jaxnav render episode``): 5 cm from clutter, 10 cm from workers
+propagated at constant velocity for 1 s."""
+_MOVING = 1e-3  # m/s: slower than this a worker is standing (its heading is held)
+
+
+# ------------------------------------------------------------------------------------------------
+# method parameters
+
+
+def make_plan_params(**overrides) -> PlannerParams:
+    """:class:`PlannerParams` with the lab's DWA margins (:data:`DWA_DEFAULTS`) and ``overrides``."""
+    names = set(PlannerParams.__dataclass_fields__)
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise ValueError(f"unknown planner parameter(s) {unknown}; known: {sorted(names)}")
+    values = {**DWA_DEFAULTS, **overrides}
+    return PlannerParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+
+@struct.dataclass
+class HeadingControl:
+    """Holonomic velocity -> unicycle ``(v, omega)`` (:func:`heading_controller`)."""
+
+    turn_time: jnp.ndarray = 0.5  # s: omega = heading error / turn_time (clipped to max_omega)
+
+
+@struct.dataclass
+class CrowdRobotParams:
+    """Parameters of the ORCA and social-force robots."""
+
+    safety_space: jnp.ndarray = 0.05  # m added to the robot's radius (as the DWA's clutter margin)
+    orca: orca.OrcaParams = orca.OrcaParams()
+    social_force: social_force.SocialForceParams = social_force.SocialForceParams()
+    control: HeadingControl = HeadingControl()
+
+
+def heading_controller(robot: RobotState, velocity, limits: kinematics.UnicycleLimits, dt,
+                       control: HeadingControl) -> jnp.ndarray:
+    """A unicycle command ``(v, omega)`` tracking a holonomic ``velocity`` (2,), within the limits.
+
+    Turn towards the velocity's direction at ``omega = error / turn_time`` (a first-order heading
+    loop, capped at ``max_omega``); drive at the velocity's component along the current heading
+    (``|u| cos(error)``, zero beyond 90 degrees of error, so the robot turns in place first and
+    never reverses); then clip both to the dynamic window (acceleration limits). A zero velocity
+    brakes and holds the heading.
+    """
+    velocity = jnp.asarray(velocity, jnp.float32)
+    speed = jnp.linalg.norm(velocity)
+    desired = jnp.where(speed > 1e-6, jnp.arctan2(velocity[1], velocity[0]), robot.heading)
+    error = kinematics.wrap_angle(desired - robot.heading)
+    omega = jnp.clip(error / control.turn_time, -limits.max_omega, limits.max_omega)
+    v = jnp.clip(speed * jnp.maximum(jnp.cos(error), 0.0), jnp.maximum(limits.min_speed, 0.0), limits.max_speed)
+    v, omega = kinematics.clip_to_window(robot.speed, robot.omega, v, omega, limits, dt)
+    return jnp.stack([v, omega]).astype(jnp.float32)
+
+
+def brake_only(admissible) -> jnp.ndarray:
+    """The DWA admitted only the brake (candidate 0), or nothing."""
+    return ~jnp.any(admissible[1:])
+
+
+# ------------------------------------------------------------------------------------------------
+# methods
+
+
+class FeaturePlanner(Planner):
+    """A :class:`Planner` whose value network reads the features it was trained with.
+
+    A network trained on CrowdNav's holonomic robot saw ``theta = 0``; on the Husky lattice the
+    planner would feed ``theta = heading - goal bearing``. ``features`` picks which (``holonomic``
+    or ``unicycle``), so a generically trained (vanilla) network is evaluated in distribution.
+    """
+
+    def __init__(self, *args, features: str | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._features = features
+
+    @property
+    def feature_kinematics(self) -> str:
+        return self._features or super().feature_kinematics
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """An evaluated method: a name, a label for tables, its traced ``params`` and the policy maker.
+
+    ``make_policy(params) -> policy`` is called inside the jitted rollout; ``info`` records where
+    the method came from (run directory, checkpoint step, lookahead, features) for the reports.
+    """
+
+    name: str
+    label: str
+    make_policy: Callable[[Any], Policy]
+    params: Any
+    info: dict = dataclasses.field(default_factory=dict)
+
+    def policy(self, params=None) -> Policy:
+        return self.make_policy(self.params if params is None else params)
+
+
+def lattice_planner(network=None, lookahead: str = "constant_velocity", features: str | None = None,
+                    lattice_speeds: int = 8, lattice_omegas: int = 10) -> Planner:
+    """The Husky ``(v, omega)`` lattice planner (DWA only without ``network``)."""
+    return FeaturePlanner(kinematics="unicycle", candidates="lattice", lookahead=lookahead, network=network,
+                          lattice_speeds=lattice_speeds, lattice_omegas=lattice_omegas, features=features)
+
+
+def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner | None = None,
+               name: str = "dwa", label: str = "DWA") -> Method:
+    """The DWA-only baseline on the site (the paper's non-RL row)."""
+    planner = lattice_planner() if planner is None else planner
+
+    def make_policy(plan):
+        def policy(key, state, obs, params):
+            del key
+            decision = planner.dwa_decide(plan, params, obs.robot, obs.humans, env.clutter(state))
+            return decision.action, brake_only(decision.admissible)
+
+        return policy
+
+    return Method(name, label, make_policy, make_plan_params() if plan_params is None else plan_params,
+                  {"planner": "dwa", "candidates": planner.num_candidates})
+
+
+def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", features: str | None = None,
+                plan_params: PlannerParams | None = None, name: str = "sarl", label: str = "DWA+SARL",
+                info: dict | None = None, lattice_speeds: int = 8, lattice_omegas: int = 10) -> Method:
+    """DWA mask + value-network lookahead on the site (``env`` = SiteEnv) or on CrowdNav (``env`` =
+    CrowdNavEnv: CrowdNav's own candidates, no clutter). ``params`` = ``(plan_params, net_params)``."""
+    from envs.site import SiteEnv
+
+    if network is None:
+        raise ValueError(f"method {name!r} needs a value network")
+    on_site = isinstance(env, SiteEnv)
+    if on_site:
+        planner = lattice_planner(network, lookahead, features, lattice_speeds, lattice_omegas)
+    else:
+        planner = FeaturePlanner(kinematics=env.kinematics_model,
+                                 candidates="lattice" if env.kinematics_model == "unicycle" else "crowdnav",
+                                 lookahead=lookahead, network=network, features=features)
+    plan_params = (make_plan_params() if on_site else PlannerParams()) if plan_params is None else plan_params
+
+    def make_policy(method_params):
+        plan, weights = method_params
+
+        def policy(key, state, obs, params):
+            del key
+            clutter = env.clutter(state) if on_site else None
+            decision = planner.act(weights, plan, env, state, params, clutter)
+            return decision.action, brake_only(decision.admissible)
+
+        return policy
+
+    meta = {"planner": "sarl", "lookahead": lookahead, "features": planner.feature_kinematics,
+            "candidates": planner.num_candidates, **(info or {})}
+    return Method(name, label, make_policy, (plan_params, net_params), meta)
+
+
+def _orca_velocity(obs, state, params, robot_params: CrowdRobotParams, max_obstacle_lines: int):
+    robot, workers = obs.robot, obs.workers
+    radius = robot.radius + robot_params.safety_space
+    order, valid = orca.nearest_neighbors(robot.position, workers.position, workers.mask,
+                                          robot_params.orca.neighbor_dist, workers.position.shape[0])
+    pref = orca.goal_pref_velocity(robot.position, robot.goal, robot.v_pref)
+    return orca.orca_velocity(robot.position, robot.velocity, radius, params.robot_limits.max_speed, pref,
+                              workers.position[order], workers.velocity[order], workers.radius[order], valid,
+                              state.edges, robot_params.orca.replace(time_step=params.time_step), max_obstacle_lines)
+
+
+def _social_force_velocity(obs, state, params, robot_params: CrowdRobotParams):
+    robot, workers = obs.robot, obs.workers
+    agents = AgentSet(
+        position=jnp.concatenate([robot.position[None], workers.position]),
+        velocity=jnp.concatenate([robot.velocity[None], workers.velocity]),
+        radius=jnp.concatenate([(robot.radius + robot_params.safety_space)[None], workers.radius]),
+        goal=jnp.concatenate([robot.goal[None], workers.position + workers.velocity]),
+        v_pref=jnp.concatenate([robot.v_pref[None], jnp.linalg.norm(workers.velocity, axis=-1)]),
+        mask=jnp.concatenate([jnp.array([True]), workers.mask]),
+    )
+    edges = state.edges
+    velocity = social_force.social_force_velocities(agents, robot_params.social_force, params.time_step,
+                                                    (edges.point, edges.next_point, edges.mask))[0]
+    speed = jnp.linalg.norm(velocity)
+    cap = jnp.minimum(robot.v_pref, params.robot_limits.max_speed)
+    return velocity * jnp.minimum(1.0, cap / jnp.maximum(speed, 1e-9))
+
+
+def crowd_robot_method(kind: str, robot_params: CrowdRobotParams | None = None, max_obstacle_lines: int = 16,
+                       name: str | None = None, label: str | None = None) -> Method:
+    """The ORCA (``kind="orca"``) or social-force robot on the site, driven by :func:`heading_controller`.
+
+    ORCA keeps the ``max_obstacle_lines`` nearest obstacle edges (RVO2 ignores far ones anyway).
+    """
+    if kind not in ("orca", "social_force"):
+        raise ValueError(f"crowd robot kind must be 'orca' or 'social_force', got {kind!r}")
+
+    def make_policy(rp: CrowdRobotParams):
+        def policy(key, state, obs, params):
+            del key
+            if kind == "orca":
+                velocity = _orca_velocity(obs, state, params, rp, max_obstacle_lines)
+            else:
+                velocity = _social_force_velocity(obs, state, params, rp)
+            at_goal = jnp.linalg.norm(obs.robot.position - obs.robot.goal) < obs.robot.radius
+            velocity = jnp.where(at_goal, 0.0, velocity)
+            action = heading_controller(obs.robot, velocity, params.robot_limits, params.time_step, rp.control)
+            return action, jnp.bool_(False)
+
+        return policy
+
+    labels = {"orca": "ORCA robot", "social_force": "Social-force robot"}
+    return Method(name or kind, label or labels[kind], make_policy,
+                  CrowdRobotParams() if robot_params is None else robot_params, {"planner": kind})
+
+
+def crowdnav_orca_method(safety_space: float = 0.0) -> Method:
+    """CrowdNav's ORCA robot (holonomic; :func:`envs.policies.orca_robot_action`)."""
+    from envs import policies
+
+    def make_policy(space):
+        def policy(key, state, obs, params):
+            del key, state
+            return policies.orca_robot_action(obs, params, safety_space=space), jnp.bool_(False)
+
+        return policy
+
+    return Method("orca", "ORCA robot", make_policy, jnp.float32(safety_space), {"planner": "orca"})
+
+
+# ------------------------------------------------------------------------------------------------
+# rollouts
+
+
+class _Agents(NamedTuple):
+    position: jnp.ndarray  # (N, 2) before the step
+    velocity: jnp.ndarray  # (N, 2) during the step
+    radius: jnp.ndarray  # (N,)
+    goal: jnp.ndarray  # (N, 2)
+    v_pref: jnp.ndarray  # (N,)
+    mask: jnp.ndarray  # (N,)
+
+
+def _site_agents(state, next_state) -> _Agents:
+    w, n = state.workers, next_state.workers
+    return _Agents(w.position, n.velocity, n.radius, n.goal, n.v_pref, w.mask)
+
+
+def _crowdnav_agents(state, next_state) -> _Agents:
+    h, n = state.humans, next_state.humans
+    return _Agents(h.position, n.velocity, n.radius, n.goal, n.v_pref, h.mask)
+
+
+def _facing(direction, fallback):
+    """Heading of ``direction`` rows (N, 2), ``fallback`` (N,) where a row is (near) zero."""
+    moving = jnp.linalg.norm(direction, axis=-1) > 1e-6
+    return jnp.where(moving, jnp.arctan2(direction[:, 1], direction[:, 0]), fallback)
+
+
+def _site_initial_heading(state):
+    """Standing workers face the formwork wall (its nearest point); walking ones their goal."""
+    w, layout = state.workers, state.layout
+    a, b = layout.formwork_start, layout.formwork_end
+    ab = b - a
+    t = jnp.clip(jnp.sum((w.position - a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab), 1e-9), 0.0, 1.0)
+    wall = _facing(a + t[:, None] * ab - w.position, jnp.zeros(w.position.shape[0]))
+    return jnp.where(w.mask, _facing(w.goal - w.position, wall), 0.0)
+
+
+def _crowdnav_initial_heading(state):
+    h = state.humans
+    return jnp.where(h.mask, _facing(h.goal - h.position, jnp.zeros(h.position.shape[0])), 0.0)
+
+
+def _episode(env, policy, params, obs, state, key, num_steps, agents_fn, heading, task, clearance_fn):
+    """Roll one episode from ``(obs, state)``; returns the StepLog rows ``(T, ...)`` of it."""
+
+    def step(carry, step_key):
+        obs, state, done, heading = carry
+        action, only_brake = policy(step_key, state, obs, params)
+        next_obs, next_state, _, terminated, truncated, info = env.step(step_key, state, action, params)
+        active = ~done
+        agents = agents_fn(state, next_state)
+        step_heading = jnp.where(agents.mask & (jnp.linalg.norm(agents.velocity, axis=-1) > _MOVING),
+                                 jnp.arctan2(agents.velocity[:, 1], agents.velocity[:, 0]), heading)
+        robot, robot_next = state.robot, next_state.robot
+        row = dict(
+            active=active, time=state.time, outcome=info["outcome"].astype(jnp.int32),
+            robot_position=robot.position, next_robot_position=robot_next.position, robot_heading=robot.heading,
+            robot_velocity=robot_next.velocity, robot_speed=robot_next.speed, robot_omega=robot_next.omega,
+            goal=robot.goal, worker_position=agents.position, worker_velocity=agents.velocity,
+            worker_radius=agents.radius, worker_heading=step_heading, worker_goal=agents.goal,
+            worker_v_pref=agents.v_pref, worker_mask=agents.mask, brake_only=jnp.asarray(only_brake, bool),
+            clutter_clearance=clearance_fn(info).astype(jnp.float32),
+        )
+        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)  # noqa: E731
+        carry = (keep(next_obs, obs), keep(next_state, state), done | terminated | truncated,
+                 jnp.where(active, step_heading, heading))
+        return carry, row
+
+    init = (obs, state, jnp.bool_(False), heading)
+    _, rows = jax.lax.scan(step, init, jax.random.split(key, num_steps))
+    rows["dt"] = jnp.asarray(params.time_step, jnp.float32)
+    rows["task"] = jnp.asarray(task, jnp.int32)
+    rows["robot_radius"] = jnp.asarray(state.robot.radius, jnp.float32)
+    return rows
+
+
+def max_steps(time_limit, time_step) -> int:
+    """Steps until the timeout fires (``time >= time_limit - 1`` at a step's start), plus one."""
+    limit = float(np.max(np.asarray(time_limit)))
+    dt = float(np.min(np.asarray(time_step)))
+    return int(np.ceil(np.float32(limit - 1.0) / np.float32(dt) - 1e-6)) + 1
+
+
+def _as_steplog(rows: dict) -> StepLog:
+    return StepLog(**{name: rows[name] for name in StepLog._fields})
+
+
+def site_rollout(env, policy: Policy, params, layouts, tasks, keys, num_steps: int, index=None) -> StepLog:
+    """Roll ``len(keys)`` SiteEnv episodes (jit it; ``num_steps`` static).
+
+    ``layouts`` / ``params``: a batched pytree of ``C`` layouts / site params (leading axis) and
+    ``tasks`` ``(C,)`` task indices; episode ``e`` runs on case ``index[e]`` (default: ``e``). An
+    episode starts from ``reset_with_layout(key, layout, params, task)`` and ends on its first
+    terminal or timeout step; later steps are inactive (the state is frozen).
+    """
+    index = jnp.arange(keys.shape[0]) if index is None else jnp.asarray(index, jnp.int32)
+
+    def one(key, i):
+        pick = lambda tree: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+        p, layout, task = pick(params), pick(layouts), tasks[i]
+        key_reset, key_run = jax.random.split(key)
+        obs, state = env.reset_with_layout(key_reset, layout, p, task)
+        return _episode(env, policy, p, obs, state, key_run, num_steps, _site_agents,
+                        _site_initial_heading(state), state.task, lambda info: info["clutter_clearance"])
+
+    return _as_steplog(jax.vmap(one)(keys, index))
+
+
+def crowdnav_rollout(env, policy: Policy, params, keys, num_steps: int | None = None) -> StepLog:
+    """Roll ``len(keys)`` CrowdNav episodes into a StepLog (humans as workers, no clutter, task -1)."""
+    from envs.crowdnav import max_steps as crowdnav_steps
+
+    num_steps = crowdnav_steps(params) if num_steps is None else int(num_steps)
+
+    def one(key):
+        key_reset, key_run = jax.random.split(key)
+        obs, state = env.reset(key_reset, params)
+        return _episode(env, policy, params, obs, state, key_run, num_steps, _crowdnav_agents,
+                        _crowdnav_initial_heading(state), -1, lambda info: jnp.float32(jnp.inf))
+
+    return _as_steplog(jax.vmap(one)(keys))
+
+
+def concat_logs(logs) -> StepLog:
+    """Concatenate host StepLogs along the episode axis."""
+    return StepLog(*[np.concatenate([np.asarray(getattr(log, f)) for log in logs]) for f in StepLog._fields])
+
+
+def take_episodes(log: StepLog, index) -> StepLog:
+    """The episodes ``index`` of a StepLog (host arrays)."""
+    index = np.asarray(index)
+    return StepLog(*[np.asarray(getattr(log, f))[index] for f in StepLog._fields])
+

@@ -1,0 +1,241 @@
+"""Tests for eval.lab and eval.site_rollout: the 20 cases, test-stream seeds, StepLog consistency, methods.
+
+One tiny set-up (20 x 15 m, 0.25 m feasibility grid, 2 workers, 2 cases, 24-step horizon, 2 seeds)
+is built once per module; DWA and DWA+SARL (random weights) are each compiled once by the
+module-scoped ``results`` fixture and every StepLog test reads its logs.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+import configs
+
+from envs import site
+from envs import site_layout as sl
+from envs.crowdnav import CrowdNavEnv
+from eval import lab
+from eval import site_rollout as sr
+from eval.steplog import episode_length, final_outcome
+from jaxnav import kinematics, value_networks
+from jaxnav.seeding import episode_keys
+from jaxnav.types import make_robot
+
+CONFIG = sl.SiteLayoutConfig(grid_resolution=0.25, max_area=(20.0, 15.0), random_wall_side=False, max_zones=3,
+                             tall_slots=(2, 2, 2, 2, 2), low_slots=(2, 2, 2, 2, 2))
+ENV = lab.make_lab_env(max_workers=2, layout_config=CONFIG, num_clutter_entities=4, sensing_on=False)  # faster compile
+TINY_LAYOUT = dict(area_size=[20.0, 15.0], num_zones=3, zone_spacing=4.0, bench_distance_min=8.0,
+                   bench_distance_max=10.0, num_tall=6, num_low=6)
+TINY_CASES = (
+    lab.LabCase("tiny_send", 1, "send", "tiny send", 1, 2, {"stop_and_go": 1}, layout=TINY_LAYOUT),
+    lab.LabCase("tiny_accompany", 2, "accompany", "tiny accompany", 2, 2, {"pacing": 1}, layout=TINY_LAYOUT),
+)
+SEEDS, STEPS = 2, 24
+TERMINAL = {site.OUTCOME_NAMES.index(n) for n in ("collision", "success", "timeout", "clutter_collision",
+                                                  "accompany_failed")}
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return lab.build_cases(ENV, TINY_CASES, num_steps=STEPS)
+
+
+@pytest.fixture(scope="module")
+def results(setup):
+    net = value_networks.make_value_network("sarl")
+    params = value_networks.init_params(net, jax.random.key(0), 6)
+    methods = [sr.dwa_method(ENV), sr.sarl_method(ENV, net, params, "constant_velocity", name="vanilla",
+                                                  label="DWA+SARL (Vanilla)")]
+    return lab.run_lab(methods, setup=setup, seeds=SEEDS, keep_logs=True)
+
+
+# ------------------------------------------------------------------------------------------------ cases
+
+
+def test_twenty_distinct_valid_cases():
+    lab.validate_cases(lab.LAB_CASES)
+    assert len(lab.SCENARIO_1) == 10 and len(lab.SCENARIO_2) == 10
+    assert {c.task for c in lab.SCENARIO_1} == {"send", "summon"}
+    assert {c.task for c in lab.SCENARIO_2} == {"accompany"}
+    assert len({c.name for c in lab.LAB_CASES}) == 20 and len({c.layout_seed for c in lab.LAB_CASES}) == 20
+    env = lab.make_lab_env()
+    for case in lab.LAB_CASES:  # every spec makes valid params for the lab env (host-side validation)
+        params = lab.case_params(env, case)
+        assert int(params.workers.num_workers) == case.num_workers
+        np.testing.assert_allclose(np.asarray(params.workers.behavior_weights), case.behavior_weights())
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda cs: cs + (dataclasses.replace(cs[0], description="again"),), "duplicate lab case name"),
+    (lambda cs: cs + (dataclasses.replace(cs[0], name="copy"),), "same spec"),
+    (lambda cs: (dataclasses.replace(cs[0], task="accompany"),), "scenario 1 runs"),
+    (lambda cs: (dataclasses.replace(cs[0], behaviors={"juggling": 1}),), "unknown behaviour"),
+    (lambda cs: (dataclasses.replace(cs[0], num_workers=5),), "num_workers"),
+    (lambda cs: (), "no lab cases"),
+])
+def test_bad_cases_are_named(change, message):
+    with pytest.raises(ValueError, match=message):
+        lab.validate_cases(change(lab.SCENARIO_1))
+
+
+def test_lab_seeds_come_from_the_test_stream():
+    keys, index = lab.lab_keys(0, 3, 50)
+    data = np.asarray(jax.random.key_data(keys)).reshape(len(keys), -1)
+    assert len({row.tobytes() for row in data}) == 150  # distinct across cases and seeds
+    np.testing.assert_array_equal(np.asarray(index), np.repeat(np.arange(3), 50))
+    np.testing.assert_array_equal(data[50:52], np.asarray(jax.random.key_data(
+        episode_keys(0, "test", 2, start=lab.CASE_STRIDE))).reshape(2, -1))
+    train = np.asarray(jax.random.key_data(episode_keys(0, "train", 5000))).reshape(5000, -1)
+    layouts = np.asarray(jax.random.key_data(jnp.stack([lab.layout_key(c) for c in lab.LAB_CASES]))).reshape(20, -1)
+    train_set = {row.tobytes() for row in train}
+    assert not train_set & {row.tobytes() for row in data}
+    assert not train_set & {row.tobytes() for row in layouts}
+    with pytest.raises(ValueError, match="seeds per case"):
+        lab.lab_keys(0, 1, 0)
+
+
+# ------------------------------------------------------------------------------------------------ rollouts
+
+
+def _check_log(log, v_max, dt, horizon):
+    active = np.asarray(log.active)
+    steps = active.sum(1)
+    # active is a prefix
+    np.testing.assert_array_equal(active, np.arange(active.shape[1])[None] < steps[:, None])
+    assert np.all(steps >= 1)
+    pos, nxt = np.asarray(log.robot_position), np.asarray(log.next_robot_position)
+    moved = np.linalg.norm(nxt - pos, axis=-1)
+    assert np.all(moved[active] <= v_max * dt * (1 + 1e-3))  # ORCA's LP may exceed its speed by float error
+    for e in range(len(steps)):
+        n = steps[e]
+        np.testing.assert_allclose(pos[e, 1:n], nxt[e, :n - 1], atol=1e-6)  # steps chain
+        np.testing.assert_allclose(np.asarray(log.time)[e, :n], dt * np.arange(n), atol=1e-5)
+        codes = np.asarray(log.outcome)[e, :n]
+        assert not set(codes[:-1].tolist()) & TERMINAL  # no terminal outcome before the end
+        assert codes[-1] in TERMINAL or n == horizon  # ends on its outcome, or the horizon cut it
+    np.testing.assert_array_equal(np.asarray(episode_length(log)), steps)
+    assert np.asarray(final_outcome(log)).shape == steps.shape
+    # worker heading = walking direction where moving
+    vel = np.asarray(log.worker_velocity)
+    moving = (np.linalg.norm(vel, axis=-1) > 1e-2) & np.asarray(log.worker_mask) & active[..., None]
+    heading = np.asarray(log.worker_heading)
+    np.testing.assert_allclose(np.cos(heading[moving]), vel[moving][:, 0] / np.linalg.norm(vel[moving], axis=-1),
+                               atol=1e-4)
+
+
+def test_site_steplogs_are_consistent(results):
+    for name, log in results.logs.items():
+        assert log.active.shape == (len(TINY_CASES) * SEEDS, STEPS), name
+        assert log.worker_position.shape == (len(TINY_CASES) * SEEDS, STEPS, ENV.max_workers, 2)
+        _check_log(log, 1.0, 0.25, STEPS)
+        np.testing.assert_array_equal(np.asarray(log.task), np.repeat([site.SEND, site.ACCOMPANY], SEEDS))
+        assert log.brake_only.dtype == bool
+        assert np.all(np.isfinite(np.asarray(log.clutter_clearance)[np.asarray(log.active)]))
+        np.testing.assert_allclose(np.asarray(log.robot_radius), site.HUSKY_RADIUS, rtol=1e-6)
+
+
+def test_methods_play_the_same_episodes(results):
+    dwa, sarl = results.logs["dwa"], results.logs["vanilla"]
+    # same keys and layouts: identical starts, goals and workers at step 0
+    np.testing.assert_allclose(np.asarray(dwa.robot_position[:, 0]), np.asarray(sarl.robot_position[:, 0]))
+    np.testing.assert_allclose(np.asarray(dwa.worker_position[:, 0]), np.asarray(sarl.worker_position[:, 0]))
+
+
+def test_lab_summaries_and_tables(results):
+    assert results.method_names() == ["dwa", "vanilla"]
+    for name in ("dwa", "vanilla"):
+        assert set(results.metrics[name]) == {c.name for c in TINY_CASES}
+        assert results.metrics[name]["tiny_send"]["success"].shape == (SEEDS,)
+        for scope in ("all", "scenario1", "scenario2", "task:send", "task:accompany", "tiny_send"):
+            summary = results.summary[name][scope]
+            for key, _ in lab.TABLE_I + lab.TABLE_II:
+                assert set(summary[key]) == {"value", "low", "high", "n", "kind"}, (scope, key)
+        assert results.summary[name]["all"]["success"]["n"] == len(TINY_CASES) * SEEDS
+    rows = lab.table_rows(results, "II")
+    assert rows[0]["paper"] == {k: lab.PAPER["dwa"][k] for k, _ in lab.TABLE_II}
+    text = lab.markdown_table(results, "I")
+    assert "0.82 / 0.56" in text and "DWA+SARL (Vanilla)" in text
+    assert lab.csv_rows(results, "I")[0][:3] == ["method", "label", "comfortable_delivery_value"]
+    assert results.timing["dwa"]["episodes"] == len(TINY_CASES) * SEEDS and results.timing["dwa"]["compile_s"] > 0
+    with pytest.raises(ValueError, match="unknown table"):
+        lab.table_rows(results, "III")
+
+
+@pytest.mark.slow
+def test_orca_and_social_force_robots_roll(setup):
+    keys, index = lab.lab_keys(3, len(TINY_CASES), 1)
+    for kind in ("orca", "social_force"):
+        method = sr.crowd_robot_method(kind)
+        run = jax.jit(lambda p, m=method: sr.site_rollout(ENV, m.policy(p), setup.params, setup.layouts, setup.tasks,
+                                                          keys, 16, index))
+        log = jax.device_get(run(method.params))
+        _check_log(log, 1.0, 0.25, 16)
+        assert not np.asarray(log.brake_only).any()
+
+
+def test_heading_controller():
+    limits, dt, control = kinematics.husky_limits(), 0.25, sr.HeadingControl()
+    robot = make_robot(position=[0.0, 0.0], goal=[5.0, 0.0], heading=0.0)
+    moving = robot.replace(speed=jnp.float32(1.0))
+    v, w = np.asarray(sr.heading_controller(moving, jnp.array([1.0, 0.0]), limits, dt, control))
+    assert v == pytest.approx(1.0) and w == pytest.approx(0.0)
+    v, w = np.asarray(sr.heading_controller(robot, jnp.array([-1.0, 0.1]), limits, dt, control))  # behind: turn
+    assert v == pytest.approx(0.0) and 0 < w <= limits.max_alpha * dt + 1e-6
+    v, w = np.asarray(sr.heading_controller(moving, jnp.array([0.0, 0.0]), limits, dt, control))  # stop: brake
+    assert v == pytest.approx(1.0 - limits.max_brake * dt) and w == pytest.approx(0.0)
+
+
+def test_crowdnav_rollout_and_table():
+    env = CrowdNavEnv(max_humans=2)
+    params = env.make_params(num_humans=2, time_limit=6.0)
+    result = lab.run_crowdnav(env, params, [sr.crowdnav_orca_method()], episodes=3, keep_logs=True)
+    log = result.logs["orca"]
+    _check_log(log, 1.0, 0.25, log.active.shape[1])
+    assert np.all(np.asarray(log.task) == -1) and np.all(np.isinf(np.asarray(log.clutter_clearance)))
+    entry = result.summary["orca"]["all"]
+    assert {"success", "collision", "nav_time", "danger_frequency", "min_gap_in_danger"} <= set(entry)
+    assert lab.table_rows(result, "crowdnav")[0]["paper"] == {}
+
+
+# ------------------------------------------------------------------------------------------------ methods
+
+
+def test_bad_method_names_are_clear():
+    with pytest.raises(ValueError, match=r"unknown lab method\(s\) \['ppo'\]"):
+        lab.load_methods(ENV, ["dwa", "ppo"])
+    with pytest.raises(ValueError, match="no methods to run"):
+        lab.run_lab([], setup=None, seeds=1)
+    with pytest.raises(ValueError, match="crowd robot kind"):
+        sr.crowd_robot_method("rvo")
+    with pytest.raises(ValueError, match="unknown planner parameter"):
+        sr.make_plan_params(clutter_gap=0.1)
+
+
+def test_cli_names_bad_input(capsys):
+    from jaxnav.cli import main
+
+    assert main(["eval", "lab", "--methods", "dwa", "ppo"]) == 2
+    assert "unknown lab method(s) ['ppo']" in capsys.readouterr().err
+    assert main(["eval", "lab", "--cases", "s1_nowhere"]) == 2
+    assert "unknown lab case(s) ['s1_nowhere']" in capsys.readouterr().err
+    assert main(["eval", "crowdnav-table"]) == 2
+    assert "needs at least one run directory" in capsys.readouterr().err
+
+
+def test_missing_checkpoints_are_left_out_with_a_note(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    untrained = tmp_path / "untrained"
+    untrained.mkdir()
+    OmegaConf.save(configs.load("sarl_quickstart", ["rl.capacity=10"]), untrained / "config.yaml")
+    methods, notes = lab.load_methods(ENV, ["dwa", "vanilla", "contextual", "orca"],
+                                      {"contextual": str(empty)})
+    assert [m.name for m in methods] == ["dwa", "orca"]
+    assert any("vanilla: left out (no run directory given" in n for n in notes)
+    assert any("contextual: left out" in n and "config.yaml is missing" in n for n in notes)
+    _, notes = lab.load_methods(ENV, ["vanilla"], {"vanilla": str(untrained)})
+    assert len(notes) == 1 and "no checkpoint" in notes[0]
