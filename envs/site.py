@@ -408,6 +408,20 @@ class SiteEnv:
 
     # ------------------------------------------------------------------ helpers
 
+    def goal_is_moving(self, state: SiteState) -> jnp.ndarray:
+        """``True`` while ``robot.goal`` moves: the accompany follow point of a walking target (speed above
+        the 1 mm/s that :meth:`_follow_point` takes as walking). A planner must not brake "at the goal"
+        there (CrowdNav's at-goal brake would let the goal run away; :meth:`jaxnav.planner.Planner.act`
+        reads this); while the target stands the follow point is a fixed goal and the brake holds."""
+        speed = jnp.linalg.norm(state.workers.velocity[state.target])
+        return (state.task == ACCOMPANY) & (speed > 1e-3)
+
+    def goal_velocity(self, state: SiteState) -> jnp.ndarray:
+        """The velocity ``robot.goal`` moves with (2,): the walking accompany target's true velocity (the
+        follow point is computed from the true target, as every goal is the env's, and moves with it
+        while it walks straight), zero for a fixed goal. Planners can aim where the goal will be."""
+        return jnp.where(self.goal_is_moving(state), state.workers.velocity[state.target], 0.0)
+
     def clutter(self, state: SiteState) -> geometry.Clutter:
         """The layout's clutter (walls, workbench, tall and low objects), for the planner's DWA mask."""
         return state.layout.clutter

@@ -299,7 +299,7 @@ def load_methods(env, names=LAB_METHODS, runs: dict | None = None, plan_params=N
         if name == "dwa":
             methods.append(sr.dwa_method(env, plan_params, label=METHOD_LABELS["dwa"]))
         elif name in ("orca", "social_force"):
-            methods.append(sr.crowd_robot_method(name))
+            methods.append(sr.crowd_robot_method(name, env=env))
         else:
             run_dir = runs.get(name)
             if run_dir is None:

@@ -160,15 +160,38 @@ def lattice_planner(network=None, lookahead: str = "constant_velocity", features
                           lattice_speeds=lattice_speeds, lattice_omegas=lattice_omegas, features=features)
 
 
+def goal_is_moving(env, state) -> jnp.ndarray:
+    """The env's ``goal_is_moving(state)`` (the site: accompany); ``False`` for an env without one."""
+    return jnp.asarray(env.goal_is_moving(state) if hasattr(env, "goal_is_moving") else False)
+
+
+def predicted_goal(env, state, obs, horizon) -> jnp.ndarray:
+    """The robot's goal ``horizon`` s ahead at the env's ``goal_velocity(state)`` (constant velocity;
+    accompany: the follow point moves with the target); the goal itself for an env without one."""
+    if env is None or not hasattr(env, "goal_velocity"):
+        return obs.robot.goal
+    return obs.robot.goal + horizon * env.goal_velocity(state)
+
+
 def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner | None = None,
                name: str = "dwa", label: str = "DWA") -> Method:
-    """The DWA-only baseline on the site (the paper's non-RL row)."""
+    """The DWA-only baseline on the site (the paper's non-RL row).
+
+    On a moving goal (accompany's follow point) the DWA does not brake at the goal, and its heading
+    critic, which compares the end of every held arc (``brake_horizon`` s ahead) with the goal, aims at
+    the goal predicted to that time (:func:`predicted_goal`): against the follow point as it is now,
+    every arc that keeps pace overshoots it, so the robot would settle ``brake_horizon * target speed``
+    m behind the follow point (1.2 m at 0.6 m/s), outside the band.
+    """
     planner = lattice_planner() if planner is None else planner
 
     def make_policy(plan):
         def policy(key, state, obs, params):
             del key
-            decision = planner.dwa_decide(plan, params, obs.robot, obs.humans, env.clutter(state))
+            horizon = jnp.maximum(plan.brake_horizon, params.time_step)  # the critics' held-arc time
+            robot = obs.robot.replace(goal=predicted_goal(env, state, obs, horizon))
+            decision = planner.dwa_decide(plan, params, robot, obs.humans, env.clutter(state),
+                                          brake_at_goal=~goal_is_moving(env, state))
             return decision.action, brake_only(decision.admissible)
 
         return policy
@@ -241,10 +264,15 @@ def _social_force_velocity(obs, state, params, robot_params: CrowdRobotParams):
 
 
 def crowd_robot_method(kind: str, robot_params: CrowdRobotParams | None = None, max_obstacle_lines: int = 16,
-                       name: str | None = None, label: str | None = None) -> Method:
+                       name: str | None = None, label: str | None = None, env=None) -> Method:
     """The ORCA (``kind="orca"``) or social-force robot on the site, driven by :func:`heading_controller`.
 
-    ORCA keeps the ``max_obstacle_lines`` nearest obstacle edges (RVO2 ignores far ones anyway).
+    ORCA keeps the ``max_obstacle_lines`` nearest obstacle edges (RVO2 ignores far ones anyway). With
+    ``env`` (the SiteEnv), a moving goal (accompany's follow point) is tracked: both preferred
+    velocities read ``goal - position`` as a velocity over one second, so they aim at the goal
+    predicted 1 s ahead (:func:`predicted_goal`: feed-forward of its velocity; against the goal as it
+    is now the robot settles ``target speed x 1 s`` behind it, outside the band), and the robot does
+    not stop "at" a moving goal. Without ``env`` the goal is taken as fixed.
     """
     if kind not in ("orca", "social_force"):
         raise ValueError(f"crowd robot kind must be 'orca' or 'social_force', got {kind!r}")
@@ -252,11 +280,13 @@ def crowd_robot_method(kind: str, robot_params: CrowdRobotParams | None = None, 
     def make_policy(rp: CrowdRobotParams):
         def policy(key, state, obs, params):
             del key
+            moving = goal_is_moving(env, state)
+            obs = obs._replace(robot=obs.robot.replace(goal=predicted_goal(env, state, obs, 1.0)))
             if kind == "orca":
                 velocity = _orca_velocity(obs, state, params, rp, max_obstacle_lines)
             else:
                 velocity = _social_force_velocity(obs, state, params, rp)
-            at_goal = jnp.linalg.norm(obs.robot.position - obs.robot.goal) < obs.robot.radius
+            at_goal = (jnp.linalg.norm(obs.robot.position - obs.robot.goal) < obs.robot.radius) & ~moving
             velocity = jnp.where(at_goal, 0.0, velocity)
             action = heading_controller(obs.robot, velocity, params.robot_limits, params.time_step, rp.control)
             return action, jnp.bool_(False)

@@ -635,13 +635,14 @@ class Runtime:
 
     # ------------------------------------------------------------------ decisions
 
-    def decide(self, robot: Robot, humans: Workers, clutter: Clutter) -> PlanResult:
-        """``Planner.decide`` (greedy): masked argmax of the lookahead scores, brake at the goal."""
+    def decide(self, robot: Robot, humans: Workers, clutter: Clutter, brake_at_goal: bool = True) -> PlanResult:
+        """``Planner.decide`` (greedy): masked argmax of the lookahead scores, brake at the goal unless
+        ``brake_at_goal`` is ``False`` (a moving goal, such as the accompany goal of :mod:`export.tasks`)."""
         candidates = self.candidates(robot)
         mask = self.admissible(robot, humans, clutter, candidates)
         scores, values = self.scores(self.constant_velocity_lookahead(robot, humans, candidates))
         index = masked_argmax(scores, mask)
-        at_goal = bool(_norm(robot.position - robot.goal) < robot.radius)
+        at_goal = bool(_norm(robot.position - robot.goal) < robot.radius) and bool(brake_at_goal)
         count = int(mask.sum())
         reason = ""
         if at_goal:
@@ -659,14 +660,16 @@ class Runtime:
         )
 
     def plan(self, robot, workers=None, obstacles=None, *, now: float | None = None,
-             on_error: str = "raise") -> PlanResult:
+             on_error: str = "raise", brake_at_goal: bool = True) -> PlanResult:
         """One decision from validated inputs (dataclasses from :mod:`export.types` or mappings).
 
         ``now`` (seconds, same clock as the inputs' ``stamp``) enables the staleness checks
         (``limits.max_robot_age`` / ``max_workers_age`` of the manifest). Malformed, stale or
         too-many inputs raise :class:`InvalidInput`; with ``on_error="stop"`` they return a safe
         stop instead (command ``(0, 0)``, ``index -1``, ``braking`` and the error as ``reason``):
-        the base controller then decelerates at its own limits.
+        the base controller then decelerates at its own limits. ``brake_at_goal=False`` for a moving goal
+        (accompany: the goal moves with the worker, so braking within the robot radius of it would let
+        it run away; :meth:`decide`).
         """
         if on_error not in ("raise", "stop"):
             raise ValueError(f"on_error must be 'raise' or 'stop', got {on_error!r}")
@@ -676,7 +679,7 @@ class Runtime:
             if on_error == "raise":
                 raise
             return self.safe_stop(f"invalid input: {error}")
-        return self.decide(*self.to_state(robot_in, workers_in, obstacles_in))
+        return self.decide(*self.to_state(robot_in, workers_in, obstacles_in), brake_at_goal=brake_at_goal)
 
     def validate(self, robot, workers=None, obstacles=None, now: float | None = None):
         robot = as_input(RobotInput, robot, "robot")

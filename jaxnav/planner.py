@@ -328,11 +328,13 @@ class Planner:
         key=None,
         epsilon=0.0,
         reference_params=None,
+        brake_at_goal=True,
     ) -> Decision:
         """Choose a command: masked argmax of the lookahead scores, epsilon-greedy if ``key`` is given.
 
         ``look_fn(candidates) -> Lookahead`` supplies the lookahead (privileged or constant velocity).
-        Within its radius of the goal the robot brakes (CrowdNav returns a zero action there).
+        Within its radius of the goal the robot brakes (CrowdNav returns a zero action there), unless
+        ``brake_at_goal`` (traced bool) is ``False``: a moving goal (the accompany follow point).
         ``reference_params`` (optional) scores the same lookahead with a second model, returned as
         ``reference_scores`` (the curriculum's policy-shift penalty compares the two).
         """
@@ -350,30 +352,34 @@ class Planner:
             logits = jnp.where(mask, 0.0, -jnp.inf)
             random_index = jnp.where(jnp.any(mask), jax.random.categorical(key_pick, logits), 0)
             index = jnp.where(explored, random_index, index).astype(jnp.int32)
-        return _decision(robot, candidates, index, scores, mask, explored)._replace(reference_scores=reference)
+        return _decision(robot, candidates, index, scores, mask, explored, brake_at_goal)._replace(
+            reference_scores=reference)
 
     def act(self, net_params, params: PlannerParams, env, state, env_params, clutter=None, key=None, epsilon=0.0,
             reference_params=None):
-        """:meth:`decide` on an environment state with this planner's lookahead mode."""
+        """:meth:`decide` on an environment state with this planner's lookahead mode. An env with a
+        ``goal_is_moving(state)`` method (the site: accompany) turns the at-goal brake off where it says so."""
         obs = env.observe(state)
+        brake_at_goal = ~env.goal_is_moving(state) if hasattr(env, "goal_is_moving") else True
         clutter = geometry.empty_clutter() if clutter is None else clutter
         if self.lookahead_mode == "privileged":
             look_fn = lambda c: self.privileged_lookahead(env, state, c, env_params)  # noqa: E731
         else:
             look_fn = lambda c: self.constant_velocity_lookahead(obs.robot, obs.humans, c, env_params)  # noqa: E731
         return self.decide(net_params, params, env_params, obs.robot, obs.humans, clutter, look_fn, key, epsilon,
-                           reference_params)
+                           reference_params, brake_at_goal)
 
     # ------------------------------------------------------------------ DWA-only baseline
 
     def dwa_decide(
-        self, params: PlannerParams, env_params, robot: RobotState, humans: ObservableAgents, clutter
+        self, params: PlannerParams, env_params, robot: RobotState, humans: ObservableAgents, clutter,
+        brake_at_goal=True,
     ) -> Decision:
         """Classic DWA: maximise heading + clearance + velocity critics (each scaled to [0, 1]) over admissible candidates.
 
         heading: alignment of the predicted heading with the goal direction at the end of the held arc;
         clearance: free arc length before clutter or a constant-velocity worker, capped at ``clearance_cap``;
-        velocity: speed over the maximum speed.
+        velocity: speed over the maximum speed. ``brake_at_goal``: as :meth:`decide`.
         """
         candidates = self.candidates(robot, env_params)
         mask = self.admissible(params, env_params, robot, humans, clutter, candidates)
@@ -406,7 +412,7 @@ class Planner:
         reaches = jnp.linalg.norm(next_position - robot.goal, axis=-1) < robot.radius
         scores = scores + jnp.where(reaches, 10.0, 0.0)
         index = masked_argmax(scores, mask)
-        return _decision(robot, candidates, index, scores, mask, jnp.bool_(False))
+        return _decision(robot, candidates, index, scores, mask, jnp.bool_(False), brake_at_goal)
 
 
 def _worker_gaps(robot: RobotState, humans: ObservableAgents, robot_positions, times):
@@ -417,9 +423,10 @@ def _worker_gaps(robot: RobotState, humans: ObservableAgents, robot_positions, t
     return distance - robot.radius - humans.radius
 
 
-def _decision(robot: RobotState, candidates, index, scores, mask, explored) -> Decision:
-    """Package a pick; within its radius of the goal the robot brakes (CrowdNav returns a zero action)."""
-    at_goal = jnp.linalg.norm(robot.position - robot.goal) < robot.radius
+def _decision(robot: RobotState, candidates, index, scores, mask, explored, brake_at_goal=True) -> Decision:
+    """Package a pick; within its radius of the goal the robot brakes (CrowdNav returns a zero action),
+    unless ``brake_at_goal`` is ``False`` (a moving goal: braking on it would let the goal run away)."""
+    at_goal = (jnp.linalg.norm(robot.position - robot.goal) < robot.radius) & brake_at_goal
     index = jnp.where(at_goal, 0, index)
     return Decision(
         action=candidates[index],

@@ -145,7 +145,9 @@ def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path):
     from training.trainer import Trainer
 
     out, _ = curriculum_run
-    sweep = {"name": "tiny_sweep", "curriculum": {**TINY, "pretrained": None}, "pretrained": str(out / "00_generic"),
+    # no shift measurement here (the curriculum test covers it): two compiled programs fewer per sweep
+    sweep = {"name": "tiny_sweep", "curriculum": {**TINY, "pretrained": None, "shift_episodes": 0},
+             "pretrained": str(out / "00_generic"),
              "seeds": [3], "axes": {"kl.weight": [0.0, 1.0], "rl.learning_rate": [0.001, 0.004]}, "test_episodes": 2}
     batched = run_sweep(sweep, tmp_path / "batched", progress=False)
     single = run_sweep(sweep, tmp_path / "single", progress=False, one_by_one=True)
@@ -156,7 +158,7 @@ def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path):
     np.testing.assert_allclose(flat(batched["net_params"]), flat(single["net_params"]), rtol=1e-4, atol=1e-6)
     for a, b in zip(batched["results"], single["results"]):
         assert a["test"]["success_rate"] == b["test"]["success_rate"]
-        assert a["stages"][0]["agreement"] == pytest.approx(b["stages"][0]["agreement"], abs=1e-6)
+        assert a["stages"][0]["iterations"] == b["stages"][0]["iterations"] == 2
     # the run with the curriculum's own values is the curriculum's stage 1
     same = [i for i, c in enumerate(combos) if c == (1.0, 0.001)][0]
     trainer = Trainer(stage_config(load_curriculum(TINY), 1))

@@ -177,6 +177,34 @@ def test_orca_and_social_force_robots_roll(setup):
         assert not np.asarray(log.brake_only).any()
 
 
+FOLLOW_CASE = lab.LabCase("tiny_follow", 2, "accompany", "tiny: the target alone walks to the next zone", 3, 1,
+                          {"zone_walk": 1}, layout=TINY_LAYOUT, workers=dict(walk_speed=0.6))
+
+
+def _follow_results(methods, seeds=4):
+    setup = lab.build_cases(ENV, (FOLLOW_CASE,), num_steps=60)  # the walk ends within ~45 steps
+    return lab.run_lab(methods, setup=setup, seeds=seeds)
+
+
+def test_dwa_keeps_pace_with_a_walking_target():
+    """Regression (accompany, 0.6 m/s target): the DWA used to brake "at the goal" on the follow point it
+    starts on and to aim its heading critic at the follow point as it is now (every arc that keeps pace
+    overshoots it), so it trailed 2-3.5 m behind the target, above the 1.5 m band: 0 % success."""
+    entry = _follow_results([sr.dwa_method(ENV)]).summary["dwa"]["tiny_follow"]
+    assert entry["success"]["value"] >= 0.75, entry["success"]
+
+
+@pytest.mark.slow
+def test_crowd_robots_keep_pace_with_a_walking_target():
+    """Regression: the ORCA / social-force robots stopped at the moving follow point and read it as a fixed
+    goal (preferred speed = distance / 1 s), settling >= 0.6 m behind it, out of band."""
+    methods = [sr.crowd_robot_method(kind, env=ENV) for kind in ("orca", "social_force")]
+    summary = _follow_results(methods).summary
+    # before the fix both scored 0 here; the social-force robot still loses the band in some seeds (0.5 on 8)
+    for kind, least in (("orca", 0.75), ("social_force", 0.25)):
+        assert summary[kind]["tiny_follow"]["success"]["value"] >= least, (kind, summary[kind]["tiny_follow"]["success"])
+
+
 def test_heading_controller():
     limits, dt, control = kinematics.husky_limits(), 0.25, sr.HeadingControl()
     robot = make_robot(position=[0.0, 0.0], goal=[5.0, 0.0], heading=0.0)

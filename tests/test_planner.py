@@ -172,3 +172,53 @@ def test_dwa_only_policy_swerves_a_husky_past_a_box(husky):
     distance = np.linalg.norm(np.asarray(path) - np.array([0.0, 4.0]), axis=1)
     assert distance.min() < 0.3, f"closest approach to the goal {distance.min():.2f} m"
     assert np.asarray(clearance).min() > 0.0
+
+
+def test_at_goal_brake_holds_for_a_fixed_goal_and_not_for_a_moving_one(husky):
+    """CrowdNav brakes within the robot radius of the goal (the default); a moving goal (the accompany
+    follow point: ``brake_at_goal=False``, traced) keeps the argmax, so the robot can keep pace."""
+    env, params, planner, net_params = husky
+    humans = make_agent_set(np.zeros((0, 2)), size=5).observable()
+    clutter = geometry.empty_clutter()
+    robot = make_robot((0.0, 0.0), (0.2, 0.0), heading=0.0, radius=0.3).replace(speed=jnp.float32(0.6))
+    look = lambda c: planner.constant_velocity_lookahead(robot, humans, c, params)  # noqa: E731
+
+    @jax.jit
+    def decisions(brake):
+        return (planner.dwa_decide(PlannerParams(), params, robot, humans, clutter),
+                planner.dwa_decide(PlannerParams(), params, robot, humans, clutter, brake_at_goal=brake),
+                planner.decide(net_params, PlannerParams(), params, robot, humans, clutter, look),
+                planner.decide(net_params, PlannerParams(), params, robot, humans, clutter, look, brake_at_goal=brake))
+
+    dwa_default, dwa_held, sarl_default, sarl_held = decisions(jnp.bool_(True))
+    _, dwa_free, _, sarl_free = decisions(jnp.bool_(False))
+    for default, held, free in ((dwa_default, dwa_held, dwa_free), (sarl_default, sarl_held, sarl_free)):
+        assert int(default.index) == 0 and int(held.index) == 0  # CrowdNav: brake at the goal
+        np.testing.assert_array_equal(np.asarray(default.action), np.asarray(held.action))
+        masked = np.where(np.asarray(free.admissible), np.asarray(free.scores), -np.inf)
+        assert int(free.index) == int(np.argmax(masked)) != 0  # the plain argmax, not the brake
+    assert float(dwa_free.action[0]) > 0.3  # keeps driving
+
+
+def test_act_reads_the_envs_moving_goal_flag(husky):
+    """``Planner.act`` turns the at-goal brake off where the env's ``goal_is_moving(state)`` says so."""
+    env, params, planner, net_params = husky
+    _, state = env.reset(jax.random.key(2), params)
+    state = state.replace(robot=state.robot.replace(goal=state.robot.position, speed=jnp.float32(0.5)))
+
+    class Moving:  # the CrowdNav env with a moving-goal flag
+        def __init__(self, moving):
+            self.moving = moving
+
+        def __getattr__(self, name):
+            return getattr(env, name)
+
+        def goal_is_moving(self, state):
+            return jnp.bool_(self.moving)
+
+    plan = PlannerParams()
+    fixed = planner.act(net_params, plan, env, state, params)
+    held = planner.act(net_params, plan, Moving(False), state, params)
+    free = planner.act(net_params, plan, Moving(True), state, params)
+    assert int(fixed.index) == int(held.index) == 0
+    assert int(free.index) == int(masked_argmax(free.scores, free.admissible)) != 0

@@ -277,6 +277,32 @@ def test_accompany_standing_robot_fails(fns, layout):
     assert site.REACH_GOAL not in codes
 
 
+def test_accompany_goal_moves_with_the_walking_target(fns, layout):
+    """``goal_is_moving`` / ``goal_velocity``: off (zero) while the target stands and for a fixed goal; on
+    (the target's velocity) once it walks, and the follow point then advances by that velocity."""
+    params = make_params()
+    _, s = start(fns, layout, site.SEND, params)
+    assert not bool(ENV.goal_is_moving(s)) and np.all(np.asarray(ENV.goal_velocity(s)) == 0)
+    _, s = start(fns, layout, site.ACCOMPANY, params)
+    assert not bool(ENV.goal_is_moving(s)) and np.all(np.asarray(ENV.goal_velocity(s)) == 0)
+    moving = []
+    for t in range(30):
+        previous = s
+        _, s, _, terminated, _, _ = fns["step"](jax.random.key(t), s, jnp.array([0.0, 0.0]), params)
+        moving.append(bool(ENV.goal_is_moving(s)))
+        if moving[-1] and bool(ENV.goal_is_moving(previous)):
+            break
+    assert moving[-1], moving
+    target = s.workers.velocity[s.target]
+    np.testing.assert_allclose(np.asarray(ENV.goal_velocity(s)), np.asarray(target))
+    assert float(jnp.linalg.norm(target)) > 0.1
+    # the follow point is radii + mid-band gap behind the target, against its walking direction
+    d = float(s.robot.radius + s.workers.radius[s.target]
+              + 0.5 * (params.accompany_min_gap + params.accompany_max_gap))
+    np.testing.assert_allclose(np.asarray(s.robot.goal),
+                               np.asarray(s.workers.position[s.target]) - d * _unit(target), atol=1e-4)
+
+
 def test_dwa_rollout_never_penetrates_clutter(fns, layout):
     params = make_params()
     planner = Planner(kinematics="unicycle", candidates="lattice")
