@@ -1,0 +1,101 @@
+name: curriculum_gpu
+seed: 0
+base:
+  env:
+    kinematics: unicycle
+  planner:
+    network: sarl
+    candidates: lattice
+    lookahead: privileged
+    lattice_speeds: 8
+    lattice_omegas: 10
+    params:
+      clutter_margin: 0.05
+      worker_horizon: 1.0
+      worker_margin: 0.1
+  imitation:
+    demonstrator: dwa
+  rl:
+    parallel_envs: 50
+    updates_per_iteration: 100
+    epsilon_start: 0.3
+    epsilon_end: 0.05
+    epsilon_decay: 1000
+    capacity: 100000
+  kl:
+    weight: 1.0
+    mode: shift
+    floor: 0.05
+  eval:
+    val_episodes: 50
+    val_interval: 1000
+    test_episodes: 200
+  checkpoint_interval: 10
+pretrained: null
+stages:
+- name: generic
+  overrides:
+    env:
+      scenario: circle_crossing
+      max_humans: 5
+      params:
+        num_humans: 5
+        robot_radius: 0.6
+    imitation:
+      episodes: 1000
+      epochs: 30
+      parallel_envs: 500
+    rl:
+      episodes: 2000
+- name: clutter
+  overrides:
+    env:
+      scenario: site
+      max_humans: 2
+      site:
+        sensing: false
+        tasks:
+        - send
+        - summon
+        layout_pool: 32
+      params:
+        time_limit: 40.0
+        layout:
+          area_size:
+          - 25.0
+          - 20.0
+          bench_distance_min: 8.0
+          bench_distance_max: 10.0
+          num_tall: 12
+          num_low: 12
+        workers:
+          num_workers: 2
+          behavior_weights:
+          - 0.0
+          - 0.0
+          - 0.0
+          - 0.0
+          - 1.0
+    rl:
+      episodes: 1000
+- name: carpentry
+  overrides:
+    env:
+      scenario: site
+      max_humans: 3
+      site:
+        sensing: false
+        layout_pool: 32
+      params:
+        time_limit: 50.0
+        layout:
+          area_size:
+          - 35.0
+          - 25.0
+          bench_distance_min: 10.0
+          bench_distance_max: 14.0
+        workers:
+          num_workers: 3
+    rl:
+      episodes: 1000
+shift_episodes: 50
