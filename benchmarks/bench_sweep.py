@@ -59,7 +59,7 @@ def main() -> None:
         base = trainer.default_hyper()
         hyper = _stack([base.replace(seed=jnp.int32(r), kl_weight=jnp.float32(r % 4)) for r in range(count)])
         reference = _stack([params] * count)
-        ts = jax.vmap(trainer.init_train_state, in_axes=(0, None))(reference, memory)
+        ts = jax.jit(jax.vmap(trainer.init_train_state, in_axes=(0, None)))(reference, memory)
         t0 = time.perf_counter()
         ts, metrics = program(ts, reference, hyper)
         jax.block_until_ready(ts.net_params)

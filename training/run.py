@@ -112,7 +112,7 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
             if cfg.imitation.episodes and cfg.eval.val_episodes:
                 il_entry.update({f"val_{k}": v for k, v in trainer.evaluate(net_params, "val", cfg.eval.val_episodes).items()})
             log.write(il_entry)
-            ts = trainer.init_train_state(net_params, memory)
+            ts = trainer._init_state(net_params, memory)
             checkpoint.save(out, 0, ts, {"wall_seconds": time.perf_counter() - started})
 
         done_iterations = int(ts.iteration)

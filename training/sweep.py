@@ -305,7 +305,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                 final = []
                 for r in range(len(padded)):
                     params_r = jax.tree.map(lambda a, r=r: a[r], reference)
-                    ts = trainer.init_train_state(params_r, memory)
+                    ts = trainer._init_state(params_r, memory)
                     for _ in range(lengths[r]):
                         ts, _ = trainer._rl_iteration(ts, params_r, hypers[r])
                     final.append(ts.net_params)
@@ -314,7 +314,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                 last_metrics = None
             else:
                 iteration, _, _ = _batched_programs(trainer)
-                ts = shard(jax.vmap(trainer.init_train_state, in_axes=(0, None))(reference, memory))
+                ts = shard(jax.jit(jax.vmap(trainer.init_train_state, in_axes=(0, None)))(reference, memory))
                 hyper = shard(_stack(list(hypers)))
                 lengths_arr = np.array(lengths)
                 reference = shard(reference)

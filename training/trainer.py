@@ -161,6 +161,9 @@ class Trainer:
         self._collect_demos = jax.jit(self._demo_trajectories)
         self._insert = jax.jit(self._insert_returns)
         self._rl_iteration = jax.jit(self.rl_iteration)
+        # the initial state comes out of a jitted program too: arrays made eagerly are uncommitted, the
+        # iteration's outputs are committed, and the mismatch made the second iteration compile again
+        self._init_state = jax.jit(self.init_train_state)
         self._epoch_programs = {}  # one compiled IL epoch per number of minibatches
 
     # ------------------------------------------------------------------ pieces
