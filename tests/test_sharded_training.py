@@ -72,3 +72,48 @@ def test_training_sharded_over_8_host_devices_matches_one_device():
     assert abs(result["val"][0] - result["val"][1]) <= 0.125, result
     assert result["param_diff"] < 1e-3, result
     assert "spec=P()" in result["sharded"], result  # the replay memory stays replicated
+
+
+SWEEP_SCRIPT = textwrap.dedent(
+    """
+    import json, os, tempfile
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=8"
+    import jax, numpy as np
+    from training.sweep import run_sweep
+    assert len(jax.local_devices()) == 8
+    base = {"imitation": {"episodes": 16, "epochs": 1, "parallel_envs": 16, "batch_size": 50},
+            "rl": {"episodes": 4, "parallel_envs": 4, "updates_per_iteration": 2, "batch_size": 16, "capacity": 2000},
+            "eval": {"val_episodes": 0, "test_episodes": 0}}
+    curriculum = {"name": "crowd", "seed": 0, "shift_episodes": 4, "base": base, "stages": [
+        {"name": "generic", "overrides": {"env": {"max_humans": 3, "params": {"num_humans": 3}}}},
+        {"name": "denser", "overrides": {"env": {"max_humans": 3, "params": {"num_humans": 3}},
+                                         "rl": {"episodes": 8}}}]}
+    out = tempfile.mkdtemp()
+    sweep = {"curriculum": curriculum, "seeds": [0, 1, 2, 3], "axes": {"kl.weight": [0.0, 1.0]},
+             "test_episodes": 4}
+    one = run_sweep({**sweep, "devices": 1}, out + "/one", progress=False)
+    eight = run_sweep({**sweep, "devices": 0, "pretrained": out + "/one/00_generic"}, out + "/eight", progress=False)
+    flat = lambda tree: np.concatenate([np.ravel(a) for a in jax.tree.leaves(tree)])
+    print("RESULT " + json.dumps({
+        "devices": [one["devices"], eight["devices"]],
+        "runs": [one["runs"], eight["runs"]],
+        "param_diff": float(np.max(np.abs(flat(one["net_params"]) - flat(eight["net_params"])))),
+        "success": [[r["test"]["success_rate"] for r in s["results"]] for s in (one, eight)],
+    }))
+    """
+)
+
+
+@pytest.mark.slow
+def test_sweep_sharded_over_8_host_devices_matches_one_device():
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    done = subprocess.run([sys.executable, "-c", SWEEP_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
+                          timeout=1200)
+    assert done.returncode == 0, done.stderr[-3000:]
+    line = next(l for l in done.stdout.splitlines() if l.startswith("RESULT "))
+    result = json.loads(line[len("RESULT "):])
+    assert result["devices"] == [1, 8] and result["runs"] == [8, 8], result
+    assert result["param_diff"] < 1e-3, result  # runs are independent: one per device, last-bit differences only
+    differing = sum(a != b for a, b in zip(*result["success"]))
+    assert differing <= 2, result
