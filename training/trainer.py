@@ -240,8 +240,9 @@ class Trainer:
             if cfg.demonstrator == "orca":
                 action = orca_robot_action(obs, self.env_params, safety_space=cfg.safety_space)
             else:
+                moving = self.env.goal_is_moving(state) if self.site else jnp.bool_(False)
                 action = self.planner.dwa_decide(self.plan_params, self.env_params, obs.robot, obs.humans,
-                                                 self.state_clutter(state)).action
+                                                 self.state_clutter(state), brake_at_goal=~moving).action
             return action, jnp.bool_(False), _no_shift()
 
         return rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps)
