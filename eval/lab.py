@@ -324,6 +324,16 @@ def _metrics_module():
     return metrics
 
 
+def _resolve_metrics(metrics_fn, summarize_fn, thresholds):
+    """``eval.metrics``' functions and default thresholds wherever the caller gave none."""
+    if metrics_fn is None or summarize_fn is None:
+        metrics = _metrics_module()
+        metrics_fn = metrics_fn or metrics.episode_metrics
+        summarize_fn = summarize_fn or metrics.summarize
+        thresholds = metrics.make_thresholds() if thresholds is None else thresholds
+    return metrics_fn, summarize_fn, thresholds
+
+
 @dataclasses.dataclass
 class LabResults:
     """Everything :func:`run_lab` measured (host numpy).
@@ -440,11 +450,7 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise ValueError(f"duplicate method names {names}")
-    if metrics_fn is None or summarize_fn is None:
-        metrics = _metrics_module()
-        metrics_fn = metrics_fn or metrics.episode_metrics
-        summarize_fn = summarize_fn or metrics.summarize
-        thresholds = metrics.make_thresholds() if thresholds is None else thresholds
+    metrics_fn, summarize_fn, thresholds = _resolve_metrics(metrics_fn, summarize_fn, thresholds)
     if setup is None:
         setup = build_cases(make_lab_env() if env is None else env, cases, base, num_steps)
     cases = setup.cases
@@ -544,11 +550,7 @@ def run_crowdnav(env, params, methods, episodes: int = 500, seed: int = 0, thres
         raise ValueError("no methods to run" + (f" ({'; '.join(notes)})" if notes else ""))
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if metrics_fn is None or summarize_fn is None:
-        metrics = _metrics_module()
-        metrics_fn = metrics_fn or metrics.episode_metrics
-        summarize_fn = summarize_fn or metrics.summarize
-        thresholds = metrics.make_thresholds() if thresholds is None else thresholds
+    metrics_fn, summarize_fn, thresholds = _resolve_metrics(metrics_fn, summarize_fn, thresholds)
     from envs.crowdnav import max_steps
 
     steps = max_steps(params)
