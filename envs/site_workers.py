@@ -64,7 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import orca, social_force
+from jaxnav import orca, social_force, sparse
 from jaxnav.types import AgentSet, Array
 
 BEHAVIORS = ("stop_and_go", "pacing", "tool_retrieval", "lifting", "zone_walk")
@@ -442,17 +442,23 @@ def _transition(u, w: WorkerState, zones, num_zones, params: WorkerBehaviorParam
     # dwell -> walk: the behaviour's next target
     even = (w.leg % 2) == 0
     clearance = w.base_radius + _PLACEMENT_GAP
-    stop_point = _sample_free_point(u_stop, w.anchor, params.stop_spread, clearance, edges, w.anchor)
     pace_end = w.anchor + jnp.where(even, 1.0, -1.0) * params.pacing_half_width * w.band_dir
     tool_end = jnp.where(even, w.tool_point, w.anchor)
     next_zone, next_dir = _next_zone(w.zone_index, w.zone_dir, num_zones)
-    zone_point = _sample_free_point(u_zone, zones[next_zone], params.zone_spread, clearance, edges,
-                                    zones[next_zone])
-    walk_goal = jnp.stack([stop_point, pace_end, tool_end, w.tool_point, zone_point])[w.behavior]
     zone_walk = w.behavior == ZONE_WALK
     # lift -> dwell (install, stop-duration range) ; dwell -> walk
     from_dwell = timed_over & (w.phase == DWELL)
     from_lift = timed_over & (w.phase == LIFT)
+    # a free point near the anchor (stop-and-go) or in the next zone (zone walk), drawn only on the
+    # steps that start such a walk: the clearance test against every edge is the costly part
+    draws_point = from_dwell & ((w.behavior == STOP_AND_GO) | zone_walk)
+    centre = jnp.where(zone_walk, zones[next_zone], w.anchor)
+    free_point = sparse.where_needed(
+        _sample_free_point, draws_point,
+        (jnp.where(zone_walk, u_zone, u_stop), centre, jnp.where(zone_walk, params.zone_spread, params.stop_spread),
+         clearance, edges, centre), centre)
+    stop_point = zone_point = free_point
+    walk_goal = jnp.stack([stop_point, pace_end, tool_end, w.tool_point, zone_point])[w.behavior]
 
     phase = jnp.where(walk_over, after_walk_phase, jnp.where(from_dwell, WALK, jnp.where(from_lift, DWELL, w.phase)))
     duration = jnp.where(walk_over, after_walk_duration,

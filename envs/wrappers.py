@@ -6,6 +6,8 @@ terminated, truncated, info)`` so they stack in any order and vmap like the bare
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -102,9 +104,16 @@ class VmapAutoReset:
     a few percent of the batch finishes, so resets cost a few percent of a full-batch reset.
     """
 
-    def __init__(self, env, chunk: int = 64):
+    def __init__(self, env, chunk: int | None = None, chunk_fraction: float = 1.0 / 32.0):
+        """``chunk`` resets per loop trip; by default ``ceil(chunk_fraction * batch)``, so that a
+        typical step (a few percent of the batch finishing) takes one trip at any batch size."""
+        if chunk is not None and int(chunk) < 1:
+            raise ValueError(f"chunk must be >= 1, got {chunk}")
+        if not 0.0 < chunk_fraction <= 1.0:
+            raise ValueError(f"chunk_fraction must be in (0, 1], got {chunk_fraction}")
         self.env = env
-        self.chunk = int(chunk)
+        self.chunk = None if chunk is None else int(chunk)
+        self.chunk_fraction = float(chunk_fraction)
 
     def __getattr__(self, name):
         return getattr(self.env, name)
@@ -120,7 +129,8 @@ class VmapAutoReset:
             step_keys, state, action, params
         )
         done = terminated | truncated
-        chunk = min(self.chunk, batch)
+        chunk = math.ceil(self.chunk_fraction * batch) if self.chunk is None else self.chunk
+        chunk = max(1, min(chunk, batch))
         finished = jnp.nonzero(done, size=batch + chunk, fill_value=batch)[0]
         num_chunks = (jnp.sum(done) + chunk - 1) // chunk
 

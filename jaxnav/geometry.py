@@ -219,6 +219,22 @@ def segment_distance(clutter: Clutter, start: Array, end: Array) -> Array:
     )
 
 
+def segment_blocked(clutter: Clutter, start: Array, end: Array) -> Array:
+    """``()`` bool: the closed segment ``start``-``end`` touches clutter (``segment_distance <= 0``).
+
+    The same answer as :func:`segment_distance` up to rounding at a fraction of its cost (boxes are
+    clipped in their own frame instead of measured edge by edge): for line-of-sight tests.
+    """
+    c = _sanitize(clutter)
+    motion = end - start
+    axis = jnp.stack([jnp.cos(c.box_angle), jnp.sin(c.box_angle)], axis=-1)
+    hits_box = jnp.isfinite(_rectangle_entry_time(start, motion, c.box_center, axis, c.box_half_extent))
+    hits_segment = segment_segment_distance(start, end, c.segment_start, c.segment_end) <= 0.0
+    hits_circle = point_segment_distance(c.circle_center, start, end) <= c.circle_radius
+    return (jnp.any(hits_segment & c.segment_mask) | jnp.any(hits_box & c.box_mask)
+            | jnp.any(hits_circle & c.circle_mask))
+
+
 def sweep_time_of_contact(clutter: Clutter, start: Array, end: Array, radius: Array) -> Array:
     """First fraction ``t`` in [0, 1] at which a disc moving linearly ``start -> end`` touches clutter.
 

@@ -21,6 +21,7 @@ use the edges as given (see ``tests/test_orca_rvo2.py`` for how this is measured
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import Sequence
 
@@ -29,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxnav import sparse
 from jaxnav.types import AgentSet
 
 RVO_EPSILON = 1e-5
@@ -503,11 +505,29 @@ def orca_lines(
     return points, dirs, valid
 
 
+def _dense_fallback() -> bool:
+    """``JAXNAV_ORCA_DENSE_LP3=1`` evaluates ``linearProgram3`` on every lane (the old, slower way; kept
+    as the benchmarks' baseline). Read at trace time."""
+    return os.environ.get("JAXNAV_ORCA_DENSE_LP3") == "1"
+
+
 def solve_orca_lines(points, dirs, valid, num_obstacle_slots: int, max_speed, pref_velocity):
-    """RVO2's ``linearProgram2`` with the ``linearProgram3`` fallback over slotted lines."""
+    """RVO2's ``linearProgram2`` with the ``linearProgram3`` fallback over slotted lines.
+
+    ``linearProgram3`` costs ~L times ``linearProgram2`` and is needed only where that failed (about
+    1-2 % of agents in CrowdNav and site crowds), so under ``vmap`` it runs only on those lanes
+    (:func:`jaxnav.sparse.where_needed`); the result is the same as evaluating it everywhere.
+    """
     result, fail_slot = _linear_program2(points, dirs, valid, max_speed, pref_velocity, False)
-    fallback = _linear_program3(points, dirs, valid, num_obstacle_slots, fail_slot, max_speed, result)
-    return jnp.where(fail_slot < points.shape[0], fallback, result)
+    failed = fail_slot < points.shape[0]
+    max_speed = jnp.asarray(max_speed, jnp.float32)
+    if _dense_fallback():
+        fallback = _linear_program3(points, dirs, valid, num_obstacle_slots, fail_slot, max_speed, result)
+        return jnp.where(failed, fallback, result)
+    lp3 = functools.partial(_linear_program3, num_obstacle_slots=int(num_obstacle_slots))
+    return sparse.where_needed(
+        lambda p, d, v, begin, speed, res: lp3(p, d, v, begin_slot=begin, radius=speed, result=res),
+        failed, (points, dirs, valid, fail_slot, max_speed, result), result)
 
 
 def orca_velocity(

@@ -183,7 +183,7 @@ def line_of_sight(robot_position, positions, radii, occluders: geometry.Clutter)
     perp = jnp.stack([-rel[:, 1], rel[:, 0]], -1) / jnp.maximum(dist, 1e-9)
     targets = jnp.stack([positions, positions + 0.9 * radii[:, None] * perp, positions - 0.9 * radii[:, None] * perp],
                         axis=1)  # (N, 3, 2)
-    clear = jax.vmap(jax.vmap(lambda t: geometry.segment_distance(occluders, robot_position, t) > 0))(targets)
+    clear = jax.vmap(jax.vmap(lambda t: ~geometry.segment_blocked(occluders, robot_position, t)))(targets)
     return jnp.any(clear, axis=-1)
 
 

@@ -327,6 +327,20 @@ def test_segment_distance_matches_dense_sampling(clutter, seed):
     assert np.all(d[lowest < -tol] <= tol)  # a penetrating segment is reported as touching
 
 
+segment_blocked_batch = jax.jit(jax.vmap(geo.segment_blocked, (None, 0, 0)))
+
+
+@settings(max_examples=50, deadline=None)
+@given(random_clutter(), st.integers(0, 2**31 - 1))
+def test_segment_blocked_agrees_with_segment_distance(clutter, seed):
+    """The cheap line-of-sight test is ``segment_distance <= 0`` except within rounding of contact."""
+    starts, ends, _ = random_rays(seed)
+    d = run(clutter, starts, ends)[2]
+    blocked = np.asarray(segment_blocked_batch(clutter, jnp.asarray(starts), jnp.asarray(ends)))
+    decided = np.abs(d) > 1e-4
+    np.testing.assert_array_equal(blocked[decided], (d <= 0)[decided])
+
+
 # ---------------------------------------------------------------------------------------------
 # Masking, padding, empty groups, vmap over clutter batches.
 

@@ -90,3 +90,24 @@ def test_nearest_obstacle_lines_cap_is_exact_when_enough_and_close_otherwise():
     np.testing.assert_array_equal(np.asarray(orca.orca_velocity(*args, max_obstacle_lines=20)), np.asarray(full))
     capped = np.asarray(orca.orca_velocity(*args, max_obstacle_lines=4))
     np.testing.assert_allclose(capped, np.asarray(full), atol=1e-5)  # the far boxes do not bind here
+
+
+def test_linear_program3_on_needing_lanes_only_matches_dense(monkeypatch):
+    """The sparse ``linearProgram3`` fallback gives the dense result in crowded, overlapping scenes."""
+    rng = np.random.default_rng(11)
+    batch, n = 48, 8
+    positions = rng.uniform(-1.5, 1.5, (batch, n, 2)).astype(np.float32)  # dense: LP2 fails often
+    velocities = rng.uniform(-1, 1, (batch, n, 2)).astype(np.float32)
+    prefs = rng.uniform(-1, 1, (batch, n, 2)).astype(np.float32)
+    radii = np.full((batch, n), 0.3, np.float32)
+    edges = orca.make_obstacle_edges([[(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)]])
+    params = orca.OrcaParams()
+
+    def solve():
+        f = lambda p, v, r, pv: orca.crowd_velocities(p, v, r, jnp.ones(n), pv, jnp.ones(n, bool), edges, params)  # noqa: E731
+        return np.asarray(jax.jit(jax.vmap(f))(positions, velocities, radii, prefs))
+
+    sparse_result = solve()
+    monkeypatch.setenv("JAXNAV_ORCA_DENSE_LP3", "1")
+    dense_result = solve()
+    np.testing.assert_array_equal(sparse_result, dense_result)
