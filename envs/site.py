@@ -469,7 +469,8 @@ class SiteEnv:
         ORCA's linear programs cost O(E^2) in the edge slots, and a full layout has ~330 edges, so by
         default (``worker_obstacle_slots = (segments, boxes, circles)``) only the primitives nearest to
         any active worker are kept, whole (every edge of a kept polygon, so the inside tests stay
-        right): the ``k`` nearest segments, boxes and circles by their distance to the nearest worker.
+        right): the ``k`` nearest segments, boxes and circles by the distance from their boundary (a
+        circle's, not its polygon's) to the nearest worker.
         RVO2 ignores edges beyond ``time_horizon_obst * max_speed + radius`` (5.3 m at the defaults)
         anyway, so this is exact whenever no more than ``k`` primitives of a group lie within that
         range of some worker; otherwise the farthest are dropped. ``None`` keeps every edge.
@@ -477,17 +478,22 @@ class SiteEnv:
         edges = state.edges
         if self.worker_obstacle_slots is None:
             return edges
-        c = state.layout.clutter
+        c = geometry._sanitize(sl.static_clutter(state.layout, include_low=True))  # the edges' primitives
         groups = ((c.max_segments, 2), (c.max_boxes, 4), (c.max_circles, self.circle_sides))
         w = state.workers
-        dist = jax.vmap(lambda p: geometry.point_segment_distance(p, edges.point, edges.next_point))(w.position)
-        dist = jnp.min(jnp.where(w.mask[:, None], dist, jnp.inf), axis=0)  # (E,)
-        dist = jnp.where(edges.mask, dist, jnp.inf)
+        # distance from the nearest worker to each primitive's boundary (a box's = its nearest edge's;
+        # a circle's is within r (1 - cos(pi / sides)) of its polygon's)
+        distances = jax.vmap(lambda p: (
+            geometry.point_segment_distance(p, c.segment_start, c.segment_end),
+            jnp.abs(geometry.point_box_signed_distance(p, c.box_center, c.box_half_extent, c.box_angle)),
+            jnp.abs(jnp.linalg.norm(p - c.circle_center, axis=-1) - c.circle_radius)))(w.position)
+        masks = (c.segment_mask, c.box_mask, c.circle_mask)
+        nearest = [jnp.where(m, jnp.min(jnp.where(w.mask[:, None], d, jnp.inf), axis=0), jnp.inf)
+                   for d, m in zip(distances, masks)]
         picks, offset = [], 0
-        for (count, sides), keep in zip(groups, self.worker_obstacle_slots):
+        for (count, sides), keep, per_primitive in zip(groups, self.worker_obstacle_slots, nearest):
             keep = min(keep, count)
             if keep > 0:
-                per_primitive = jnp.min(dist[offset:offset + count * sides].reshape(count, sides), axis=1)
                 _, chosen = jax.lax.top_k(-per_primitive, keep)
                 picks.append((offset + chosen[:, None] * sides + jnp.arange(sides)[None]).reshape(-1))
             offset += count * sides

@@ -10,7 +10,10 @@ An artifact is a directory with
   time step, planner parameters (margins, horizons, gamma), the lookahead model (always
   ``constant_velocity`` on the rover; the trained one is recorded), the reward terms the
   constant-velocity lookahead uses, input limits (max workers, staleness), training provenance and
-  the SHA-256 of the weights file.
+  the SHA-256 of the weights file;
+* optionally (``onnx=True``, ``jaxnav export --onnx``) ``value_net.onnx``: the value network converted
+  by jax2onnx and checked against JAX (:mod:`export.onnx_export`), described in the manifest's
+  ``"onnx"`` section (``null`` without it) for the onnxruntime backend (:mod:`export.onnx_backend`).
 
 This module uses JAX / Flax (it reads checkpoints); the runtime does not.
 """
@@ -127,12 +130,20 @@ def build_manifest(*, network_name: str, network, planner, plan_params, env_para
 
 
 def write_artifact(out_dir, *, network_name: str, planner, plan_params, env_params, net_params, max_workers: int,
-                   trained_lookahead: str | None = None, training: dict | None = None) -> Path:
-    """Write ``weights.safetensors`` + ``manifest.json`` into ``out_dir``; returns the directory."""
+                   trained_lookahead: str | None = None, training: dict | None = None, onnx: bool = False) -> Path:
+    """Write ``weights.safetensors`` + ``manifest.json`` (+ ``value_net.onnx`` with ``onnx``) into ``out_dir``.
+
+    With ``onnx`` the missing-package check runs before anything is written, and a conversion or
+    check failure raises :class:`ArtifactError` before the manifest is written. Returns the directory.
+    """
     from safetensors.numpy import save_file
 
     from jaxnav import value_networks
 
+    if onnx:
+        from export.onnx_export import require_onnx_export
+
+        require_onnx_export()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     network = planner.network
@@ -146,6 +157,12 @@ def write_artifact(out_dir, *, network_name: str, planner, plan_params, env_para
     manifest = build_manifest(network_name=name, network=network, planner=planner, plan_params=plan_params,
                               env_params=env_params, max_workers=max_workers, weights_sha256=digest,
                               tensors=tensors, trained_lookahead=trained_lookahead, training=training)
+    if onnx:
+        from export.onnx_export import onnx_section
+
+        manifest["onnx"] = onnx_section(out, name=name, network=network, net_params=net_params,
+                                        max_workers=max_workers, num_candidates=planner.num_candidates,
+                                        weights_sha256=digest)
     (out / MANIFEST).write_text(json.dumps(manifest, indent=2))
     return out
 
@@ -169,37 +186,27 @@ def export_run(run_dir, out_dir, step: int | None = None, onnx: bool = False) ->
     """Export a run directory's checkpoint (default: the latest) to ``out_dir``; returns the manifest."""
     from eval.policy_eval import load_run
 
+    if onnx:
+        from export.onnx_export import require_onnx_export
+
+        require_onnx_export()  # before loading the run: fail fast
+
     run_dir = Path(run_dir)
     trainer, net_params, step = load_run(run_dir, step=step)
     planner = trainer.planner
     out = write_artifact(
         out_dir, network_name=trainer.config.planner.network, planner=planner, plan_params=trainer.plan_params,
         env_params=trainer.env_params, net_params=net_params, max_workers=trainer.env.max_humans,
-        trained_lookahead=planner.lookahead_mode, training=training_provenance(run_dir, trainer, step),
+        trained_lookahead=planner.lookahead_mode, training=training_provenance(run_dir, trainer, step), onnx=onnx,
     )
-    if onnx:
-        export_onnx(out)
     return json.loads((out / MANIFEST).read_text())
-
-
-def export_onnx(out_dir) -> None:
-    """ONNX export through jax2onnx: not available in this environment (see the issue note)."""
-    try:
-        import jax2onnx  # noqa: F401
-    except ImportError:
-        raise ArtifactError(
-            "--onnx needs jax2onnx, which is not installed: `pip install jax2onnx` would also downgrade "
-            "orbax-checkpoint (via orbax-export), so it is not a dependency of jaxnav; the numpy runtime does "
-            "not need ONNX"
-        ) from None
-    raise ArtifactError("ONNX export through jax2onnx is not implemented yet")
 
 
 BENCH_SETS = {"holonomic81": ("holonomic", "crowdnav"), "husky_lattice": ("unicycle", "lattice")}
 
 
 def random_artifact(out_dir, candidate_set: str = "husky_lattice", network: str = "sarl", seed: int = 0,
-                    max_workers: int = 5) -> Path:
+                    max_workers: int = 5, onnx: bool = False) -> Path:
     """An artifact of a randomly initialised network at CrowdNav's dims (for latency benchmarks and tests)."""
     import jax
 
@@ -217,4 +224,5 @@ def random_artifact(out_dir, candidate_set: str = "husky_lattice", network: str 
     params = value_networks.init_params(net, jax.random.key(seed), max_workers)
     return write_artifact(out_dir, network_name=network, planner=planner, plan_params=plan_params,
                           env_params=env.make_params(), net_params=params, max_workers=max_workers,
-                          training={"note": "randomly initialised network (benchmark artifact, not trained)"})
+                          training={"note": "randomly initialised network (benchmark artifact, not trained)"},
+                          onnx=onnx)

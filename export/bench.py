@@ -1,7 +1,8 @@
 """Per-decision latency of the numpy runtime on one CPU core (``jaxnav bench runtime``).
 
 ``python -m export.bench ARTIFACT --decisions N --workers 5 --out FILE.json`` times ``Runtime.plan``
-(input validation included) on a pool of random scenes with ``--workers`` workers and a few obstacles.
+(input validation included) on a pool of random scenes with ``--workers`` workers and a few obstacles;
+``--backend onnxruntime`` computes the value network with the artifact's ``value_net.onnx`` (one thread).
 The CLI runs it in a subprocess with ``OMP/MKL/OPENBLAS_NUM_THREADS=1`` and pins it to one core, so
 the numbers are single-core; this module imports numpy only.
 """
@@ -15,6 +16,12 @@ import platform
 import time
 
 import numpy as np
+
+
+def _version(package: str) -> str:
+    from importlib.metadata import version
+
+    return version(package)
 
 
 def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str):
@@ -35,11 +42,12 @@ def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str):
     return out
 
 
-def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, seed: int = 0) -> dict:
+def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, seed: int = 0,
+          backend: str = "numpy") -> dict:
     from export.runtime import load_artifact
     from export.types import ObstaclesInput, RobotInput, WorkersInput
 
-    rt = load_artifact(artifact)
+    rt = load_artifact(artifact, backend=backend)
     pool = scenes(np.random.default_rng(seed), 256, workers, rt.config.kinematics)
     times = np.empty(decisions)
     for i in range(warmup):
@@ -56,6 +64,7 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
         "kinematics": rt.config.kinematics,
         "candidates": rt.num_candidates,
         "network": rt.config.network,
+        "backend": rt.backend,
         "workers": workers,
         "obstacles": "2 segments, 2 boxes, 2 circles",
         "decisions": decisions,
@@ -67,6 +76,7 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
         "threads": {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
         "cpu_affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "numpy": np.__version__,
+        **({"onnxruntime": _version("onnxruntime")} if rt.backend == "onnxruntime" else {}),
         "python": platform.python_version(),
         "machine": platform.processor() or platform.machine(),
         "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
@@ -79,11 +89,12 @@ def main(argv=None) -> int:
     parser.add_argument("--decisions", type=int, default=2000)
     parser.add_argument("--workers", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--backend", default="numpy", choices=("numpy", "onnxruntime"))
     parser.add_argument("--pin-core", type=int, default=None, help="run on this CPU core only")
     args = parser.parse_args(argv)
     if args.pin_core is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.pin_core})
-    print(json.dumps(bench(args.artifact, args.decisions, args.workers, seed=args.seed)))
+    print(json.dumps(bench(args.artifact, args.decisions, args.workers, seed=args.seed, backend=args.backend)))
     return 0
 
 

@@ -13,3 +13,7 @@ class InvalidInput(ExportError, ValueError):
 
 class ArtifactError(ExportError, ValueError):
     """An artifact cannot be used: missing files or keys, wrong schema, incompatible version, checksum mismatch."""
+
+
+class NodeConfigError(ExportError, ValueError):
+    """A setting of the rover node (``export/node_core.py``, ``export/ros2_node.py``) is missing or out of range."""

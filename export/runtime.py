@@ -27,6 +27,7 @@ simulator).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -50,6 +51,7 @@ CANDIDATE_SETS = ("crowdnav", "lattice")
 LIMIT_FIELDS = ("max_speed", "max_omega", "max_accel", "max_brake", "max_alpha", "min_speed")
 PLANNER_FIELDS = ("gamma", "clutter_margin", "worker_margin", "worker_horizon", "brake_horizon")
 REWARD_FIELDS = ("success_reward", "collision_penalty", "discomfort_dist", "discomfort_penalty_factor")
+BACKENDS = ("numpy", "onnxruntime")  # value-network backends of load_artifact
 REQUIRED_KEYS = ("schema", "schema_version", "network", "features", "candidates", "dwa", "kinematic_limits",
                  "robot", "time_step", "planner_params", "lookahead", "reward", "limits", "weights")
 
@@ -503,12 +505,16 @@ class RuntimeConfig:
 class Runtime:
     """A loaded artifact: :meth:`plan` turns (robot, workers, obstacles) into one command."""
 
-    def __init__(self, manifest: dict, params: dict[str, np.ndarray], config: RuntimeConfig, path: str = ""):
+    def __init__(self, manifest: dict, params: dict[str, np.ndarray], config: RuntimeConfig, path: str = "",
+                 forward=None):
+        """``forward`` replaces the numpy value network (``networks.FORWARD`` signature), e.g. the
+        onnxruntime backend of :mod:`export.onnx_backend`; everything else is unchanged."""
         self.manifest = manifest
         self.params = params
         self.config = config
         self.path = path
-        self._forward = networks.FORWARD[config.network]
+        self._forward = networks.FORWARD[config.network] if forward is None else forward
+        self.backend = getattr(self._forward, "backend", "numpy")
         c = config
         self._discount = np.power(c.planner["gamma"], c.time_step * c.robot_v_pref).astype(F32)  # planner.discount
         self._fixed_actions = None
@@ -679,7 +685,28 @@ class Runtime:
             if on_error == "raise":
                 raise
             return self.safe_stop(f"invalid input: {error}")
-        return self.decide(*self.to_state(robot_in, workers_in, obstacles_in), brake_at_goal=brake_at_goal)
+        return self.within_static_limits(
+            self.decide(*self.to_state(robot_in, workers_in, obstacles_in), brake_at_goal=brake_at_goal))
+
+    def within_static_limits(self, result: PlanResult) -> PlanResult:
+        """A unicycle command clipped to the static limits ``[min_speed, max_speed] x [-max_omega, max_omega]``.
+
+        The dynamic window keeps a measured velocity outside the static limits reachable (from 1.5 m/s
+        with a 1 m/s limit the window is the speeds reachable within one step, down to 1.25 m/s), which
+        is right for the planner's model; the rover is never commanded beyond its limits, and the base
+        controller decelerates at its own rate. The clip is reported in ``reason``.
+        """
+        if self.config.kinematics != "unicycle":
+            return result
+        limits = self.config.limits
+        v, omega = (float(x) for x in result.command)
+        clipped_v = min(max(v, float(limits["min_speed"])), float(limits["max_speed"]))
+        clipped_omega = min(max(omega, -float(limits["max_omega"])), float(limits["max_omega"]))
+        if (clipped_v, clipped_omega) == (v, omega):
+            return result
+        note = f"command ({v:.3f}, {omega:.3f}) clipped to the static limits (measured velocity outside them)"
+        return dataclasses.replace(result, command=np.array([clipped_v, clipped_omega], F32),
+                                   reason=f"{result.reason}; {note}" if result.reason else note)
 
     def validate(self, robot, workers=None, obstacles=None, now: float | None = None):
         robot = as_input(RobotInput, robot, "robot")
@@ -756,14 +783,20 @@ def _int(section: dict, key: str, where: str) -> int:
     return value
 
 
-def load_artifact(directory, verify_checksum: bool = True) -> Runtime:
+def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy") -> Runtime:
     """Load and verify an artifact directory (``manifest.json`` + weights) into a :class:`Runtime`.
+
+    ``backend`` computes the value network: ``"numpy"`` (:mod:`export.networks`) or
+    ``"onnxruntime"`` (the artifact's ``value_net.onnx``, :mod:`export.onnx_backend`; also checked
+    against its SHA-256, and refused when the artifact has no ONNX model).
 
     Raises :class:`ArtifactError` for a missing or unreadable manifest, another schema, an
     incompatible schema or feature version, missing keys, unsupported settings, a weights file whose
     SHA-256 differs from the manifest's (tampered or corrupted), or tensors of the wrong names,
     shapes or dtypes.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     directory = Path(directory)
     path = directory / MANIFEST
     if not path.is_file():
@@ -859,4 +892,9 @@ def load_artifact(directory, verify_checksum: bool = True) -> Runtime:
         planner=planner, reward=reward, max_workers=_int(lim, "max_workers", "limits"),
         max_robot_age=float(lim.get("max_robot_age", 0.3)), max_workers_age=float(lim.get("max_workers_age", 0.5)),
     )
-    return Runtime(manifest, params, config, str(directory))
+    forward = None
+    if backend == "onnxruntime":
+        from export.onnx_backend import load_value_function
+
+        forward = load_value_function(directory, manifest, verify_checksum=verify_checksum)
+    return Runtime(manifest, params, config, str(directory), forward=forward)

@@ -153,7 +153,14 @@ def cmd_render_episode(args) -> int:
     reset, step = jax.jit(env.reset_with_layout), jax.jit(env.step)
     planner = Planner(kinematics="unicycle", candidates="lattice")
     plan = PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
-    decide = jax.jit(lambda robot, humans, clutter: planner.dwa_decide(plan, params, robot, humans, clutter))
+    from eval.site_rollout import predicted_goal
+
+    def dwa(obs, state):  # as the lab's DWA: on the moving accompany goal, aim ahead and do not brake
+        robot = obs.robot.replace(goal=predicted_goal(env, state, obs, jnp.maximum(plan.brake_horizon, params.time_step)))
+        return planner.dwa_decide(plan, params, robot, obs.humans, env.clutter(state),
+                                  brake_at_goal=~env.goal_is_moving(state))
+
+    decide = jax.jit(dwa)
     obs, state = reset(key_reset, layout, params, task)
     robots, headings, workers, masks, outcome = [], [], [], [], 0
     for t in range(args.steps):
@@ -161,7 +168,7 @@ def cmd_render_episode(args) -> int:
         headings.append(float(state.robot.heading))
         workers.append(np.asarray(state.workers.position))
         masks.append(np.asarray(state.workers.mask))
-        action = decide(obs.robot, obs.humans, env.clutter(state)).action
+        action = decide(obs, state).action
         obs, state, _, terminated, truncated, info = step(jax.random.PRNGKey(t), state, action, params)
         outcome = int(info["outcome"])
         if bool(terminated | truncated):
@@ -543,6 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
     pol.set_defaults(func=cmd_bench_policy)
     _add_site_commands(sub)
     _add_export_commands(sub, bench_sub)
+    _add_ros2_command(sub)
     return parser
 
 
@@ -595,11 +603,33 @@ def cmd_export(args) -> int:
           f"{cand['set']} candidates ({cand['kinematics']}), lookahead constant_velocity (trained with "
           f"{manifest['lookahead']['trained_with']}), checkpoint {manifest['training']['checkpoint_step']}, "
           f"sha256 {manifest['weights']['sha256'][:12]}...")
+    if manifest.get("onnx"):
+        onnx = manifest["onnx"]
+        print(f"  + {onnx['file']} (opset {onnx['opset']}, workers axis {onnx['workers_axis']}): onnxruntime matches "
+              f"JAX to {onnx['check']['max_rel_error']:.1e} relative; sha256 {onnx['sha256'][:12]}...")
     return 0
 
 
+def _onnx_bench_note(args) -> str | None:
+    """Why ``bench runtime`` has no onnxruntime rows (``None``: it has them)."""
+    import importlib.util
+
+    from export.onnx_export import INSTALL_HINT, missing_packages
+
+    if "onnxruntime" not in args.backends:
+        return None
+    if importlib.util.find_spec("onnxruntime") is None:
+        return f"onnxruntime rows skipped: onnxruntime is not installed ({INSTALL_HINT})"
+    if args.artifact:
+        manifest = json.loads((Path(args.artifact) / "manifest.json").read_text())
+        return None if manifest.get("onnx") else "onnxruntime rows skipped: the artifact has no ONNX model (--onnx)"
+    missing = missing_packages()
+    return f"onnxruntime rows skipped: {', '.join(missing)} not installed to export the ONNX models ({INSTALL_HINT})" \
+        if missing else None
+
+
 def cmd_bench_runtime(args) -> int:
-    """p50 / p99 per decision of the numpy runtime on one CPU core (a subprocess with 1 BLAS thread, pinned)."""
+    """p50 / p99 per decision of the runtime on one CPU core (a subprocess with 1 BLAS / onnxruntime thread, pinned)."""
     import os
     import subprocess
     import tempfile
@@ -614,32 +644,42 @@ def cmd_bench_runtime(args) -> int:
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    note = _onnx_bench_note(args)
+    backends = [b for b in args.backends if b == "numpy" or note is None]
+    if note:
+        print(f"  note: {note}", flush=True)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         targets = [(None, args.artifact)] if args.artifact else []
         if not targets:
             from export.artifact import random_artifact
 
-            targets = [(name, random_artifact(Path(tmp) / name, name, max_workers=max(5, args.workers)))
+            targets = [(name, random_artifact(Path(tmp) / name, name, max_workers=max(5, args.workers),
+                                              onnx="onnxruntime" in backends))
                        for name in args.candidates]
         for name, artifact in targets:
-            cmd = [sys.executable, "-m", "export.bench", str(artifact), "--decisions", str(args.decisions),
-                   "--workers", str(args.workers)] + (["--pin-core", str(cores[-1])] if cores else [])
-            proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise ValueError(f"runtime benchmark failed: {proc.stderr.strip()[-2000:]}")
-            rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
-            print(f"  {name or artifact}: p50 {rows[-1]['p50_ms']:.3f} ms, p99 {rows[-1]['p99_ms']:.3f} ms", flush=True)
-    table = Table(title=f"numpy runtime, ms per decision on one core ({args.workers} workers, 6 obstacles, "
+            for backend in backends:
+                cmd = [sys.executable, "-m", "export.bench", str(artifact), "--decisions", str(args.decisions),
+                       "--workers", str(args.workers), "--backend", backend] + \
+                    (["--pin-core", str(cores[-1])] if cores else [])
+                proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+                if proc.returncode != 0:
+                    raise ValueError(f"runtime benchmark failed: {proc.stderr.strip()[-2000:]}")
+                rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+                print(f"  {name or artifact} ({backend}): p50 {rows[-1]['p50_ms']:.3f} ms, "
+                      f"p99 {rows[-1]['p99_ms']:.3f} ms", flush=True)
+    table = Table(title=f"runtime, ms per decision on one core ({args.workers} workers, 6 obstacles, "
               f"{args.decisions} decisions, validation included)")
-    for column in ("candidates", "K", "network", "p50", "p90", "p99", "max", "p99 <= 1 ms"):
+    for column in ("candidates", "K", "network", "backend", "p50", "p90", "p99", "max", "p99 <= 1 ms"):
         table.add_column(column, justify="right")
     for row in rows:
         table.add_row(f"{row['candidate_set']} ({row['kinematics']})", str(row["candidates"]), row["network"],
-                      f"{row['p50_ms']:.3f}", f"{row['p90_ms']:.3f}", f"{row['p99_ms']:.3f}", f"{row['max_ms']:.3f}",
-                      "yes" if row["p99_ms"] <= 1.0 else "no")
+                      row["backend"], f"{row['p50_ms']:.3f}", f"{row['p90_ms']:.3f}", f"{row['p99_ms']:.3f}",
+                      f"{row['max_ms']:.3f}", "yes" if row["p99_ms"] <= 1.0 else "no")
     Console().print(table)
-    _write_json(args.out, {"benchmark": "runtime", "rows": rows, "provenance": provenance()})
+    if note:
+        print(f"note: {note}")
+    _write_json(args.out, {"benchmark": "runtime", "rows": rows, "onnx_note": note, "provenance": provenance()})
     return 0
 
 
@@ -649,16 +689,36 @@ def _add_export_commands(sub, bench_sub) -> None:
     exp.add_argument("run_dir", help="a run directory from `jaxnav train`")
     exp.add_argument("--out", required=True, help="artifact directory to write")
     exp.add_argument("--step", type=int, default=None, help="checkpoint step (default: the latest)")
-    exp.add_argument("--onnx", action="store_true", help="also export the value net as ONNX (needs jax2onnx)")
+    exp.add_argument("--onnx", action="store_true",
+                     help="also write value_net.onnx, checked against JAX (pip install 'jaxnav[onnx]')")
     exp.set_defaults(func=cmd_export)
-    rt = bench_sub.add_parser("runtime", help="numpy runtime latency per decision on one CPU core")
+    rt = bench_sub.add_parser("runtime", help="runtime latency per decision on one CPU core (numpy, onnxruntime)")
     rt.add_argument("--candidates", nargs="+", default=["holonomic81", "husky_lattice"],
                     choices=("holonomic81", "husky_lattice"), help="candidate sets (random-init SARL artifacts)")
     rt.add_argument("--artifact", default=None, help="time this artifact instead")
     rt.add_argument("--decisions", type=int, default=2000, help="timed decisions per candidate set")
     rt.add_argument("--workers", type=int, default=5, help="workers per scene")
+    rt.add_argument("--backends", nargs="+", default=["numpy", "onnxruntime"], choices=("numpy", "onnxruntime"),
+                    help="value-network backends (onnxruntime rows are skipped, with a note, when unavailable)")
     rt.add_argument("--out", default=None, help="write rows and provenance as JSON here")
     rt.set_defaults(func=cmd_bench_runtime)
+
+
+def cmd_ros2_node(args) -> int:
+    """``jaxnav ros2-node ARTIFACT [ROS_ARGS...]``: the rover's ROS 2 node (export/ros2_node.py; needs a sourced ROS 2)."""
+    from export.ros2_node import main as ros2_main
+
+    return ros2_main([args.artifact, *args.ros_args])
+
+
+def _add_ros2_command(sub) -> None:
+    ros = sub.add_parser("ros2-node", help="run the rover's ROS 2 navigation node on an artifact (source ROS 2 first)",
+                         description="Subscribes odometry, people (PoseArray), LaserScan and the keypad; publishes "
+                         "cmd_vel at >= 10 Hz; logic in export/node_core.py. ROS arguments follow, e.g. --ros-args "
+                         "-p bench:=[8.0,0.0,0.0] -p zones:=[0.0,0.0,3.14].")
+    ros.add_argument("artifact", help="artifact directory (from `jaxnav export`)")
+    ros.add_argument("ros_args", nargs=argparse.REMAINDER, help="--ros-args ... passed to rclpy")
+    ros.set_defaults(func=cmd_ros2_node)
 
 
 def cmd_curriculum(args) -> int:

@@ -273,6 +273,18 @@ def test_commands_respect_limits_and_never_collide_while_the_brake_is_admissible
     check()
 
 
+def test_measured_velocity_beyond_the_limits_still_gives_a_command_within_them(runtimes):
+    """From 1.5 m/s (limit 1 m/s) the dynamic window holds only speeds above the limit; plan() clips."""
+    rt = runtimes["husky_lattice"]
+    lim = rt.config.limits
+    fast = dict(ROBOT, speed=1.5 * float(lim["max_speed"]), omega=1.5 * float(lim["max_omega"]), velocity=(1.5, 0.0))
+    result = rt.plan(fast)
+    v, omega = (float(x) for x in result.command)
+    assert float(lim["min_speed"]) <= v <= float(lim["max_speed"]) and abs(omega) <= float(lim["max_omega"])
+    assert "clipped to the static limits" in result.reason
+    assert "clipped" not in rt.plan(ROBOT).reason
+
+
 # ------------------------------------------------------------------ no JAX
 
 

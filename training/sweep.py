@@ -186,7 +186,7 @@ def run_curriculum_config(curriculum: DictConfig, run: dict) -> DictConfig:
 # ---------------------------------------------------------------------- batched stage training
 
 
-def _stage_hyper(trainer, config: DictConfig, run: dict, targets: dict[str, list[tuple[int, str]]], index: int):
+def _stage_hyper(config: DictConfig, run: dict, targets: dict[str, list[tuple[int, str]]], index: int):
     from training.trainer import RunHyper
 
     hyper = RunHyper(seed=jnp.int32(run["seed"]), learning_rate=jnp.float32(config.rl.learning_rate),
@@ -215,7 +215,7 @@ def _stack(trees):
     return jax.tree.map(lambda *leaves: jnp.stack(leaves), *trees)
 
 
-def _run_mesh(count: int, devices: int):
+def _run_mesh(devices: int):
     available = jax.local_devices()
     n = len(available) if devices == 0 else devices
     if n > len(available):
@@ -223,21 +223,28 @@ def _run_mesh(count: int, devices: int):
     return jax.sharding.Mesh(np.array(available[:n]), ("runs",)), n
 
 
-def _batched_programs(trainer):
-    """The stage's vmapped programs: one RL iteration, greedy test episodes, the policy shift."""
+def _batched_iteration(trainer):
+    """One RL iteration of every run; runs past their stage length (``active`` False) keep their state."""
 
     def iteration(ts, reference, hyper, active):
         new, metrics = trainer.rl_iteration(ts, reference, hyper)
         return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, ts), metrics
 
-    def greedy(net_params, hyper, keys, base_params, reference):
-        env_params = _overridden(base_params, hyper)
-        return trainer._greedy_trajectories(net_params, keys, env_params, reference)
+    return jax.jit(jax.vmap(iteration))
 
-    return (jax.jit(jax.vmap(iteration)),
-            jax.jit(jax.vmap(greedy, in_axes=(0, 0, None, None, 0))),
-            jax.jit(jax.vmap(lambda p, h, k, b: trainer._greedy_trajectories(p, k, _overridden(b, h)),
-                             in_axes=(0, 0, None, None))))
+
+def _batched_greedy(trainer, with_reference: bool):
+    """Greedy episodes of every run on shared keys; ``with_reference`` also scores the policy shift."""
+    if with_reference:
+        def greedy(net_params, hyper, keys, base_params, reference):
+            return trainer._greedy_trajectories(net_params, keys, _overridden(base_params, hyper), reference)
+
+        return jax.jit(jax.vmap(greedy, in_axes=(0, 0, None, None, 0)))
+
+    def greedy(net_params, hyper, keys, base_params):
+        return trainer._greedy_trajectories(net_params, keys, _overridden(base_params, hyper))
+
+    return jax.jit(jax.vmap(greedy, in_axes=(0, 0, None, None)))
 
 
 def _overridden(base_params, hyper):
@@ -281,7 +288,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
         pretrained, previous_config = final_params(directory, stage0), config0
 
     count = len(plan)
-    mesh, num_devices = _run_mesh(count, sweep.devices)
+    mesh, num_devices = _run_mesh(sweep.devices)
     padded = plan + [plan[-1]] * (-count % num_devices)  # copies fill the last devices; dropped from the results
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
     shard = (lambda tree: jax.device_put(tree, sharding)) if not one_by_one else (lambda tree: tree)
@@ -295,7 +302,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
             config.devices = 1  # the runs axis is what gets sharded
             check_compatible(previous_config, config, f"curriculum stage {index}")
             trainer = Trainer(config)
-            hypers, lengths = zip(*[_stage_hyper(trainer, config, run, targets, index) for run in padded])
+            hypers, lengths = zip(*[_stage_hyper(config, run, targets, index) for run in padded])
             reference = net_params
             memory = trainer.empty_memory()
             t0 = time.perf_counter()
@@ -313,7 +320,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                 net_params = _stack(final)
                 last_metrics = None
             else:
-                iteration, _, _ = _batched_programs(trainer)
+                iteration = _batched_iteration(trainer)
                 ts = shard(jax.jit(jax.vmap(trainer.init_train_state, in_axes=(0, None)))(reference, memory))
                 hyper = shard(_stack(list(hypers)))
                 lengths_arr = np.array(lengths)
@@ -328,8 +335,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
             jax.block_until_ready(net_params)
             stage_seconds.append(time.perf_counter() - t0)
             if curriculum.shift_episodes:
-                shifts = _batched_shift(trainer, net_params, reference, hypers, curriculum.shift_episodes, shard,
-                                        sweep.test_episodes)
+                shifts = _batched_shift(trainer, net_params, reference, hypers, curriculum.shift_episodes, shard)
             else:
                 shifts = [None] * len(padded)
             for r in range(len(padded)):
@@ -377,9 +383,8 @@ def _chunked_greedy(program, trainer, params, hypers, phase, episodes, shard, re
     return program(params, hyper, keys, base, reference)
 
 
-def _batched_shift(trainer, params, reference, hypers, episodes, shard, _test_episodes):
-    _, greedy_ref, _ = _batched_programs(trainer)
-    trajectory = _chunked_greedy(greedy_ref, trainer, params, hypers, "val", episodes, shard, reference)
+def _batched_shift(trainer, params, reference, hypers, episodes, shard):
+    trajectory = _chunked_greedy(_batched_greedy(trainer, with_reference=True), trainer, params, hypers, "val", episodes, shard, reference)
     active = np.asarray(trajectory.active)  # (R, T, E)
     kl, agree = np.asarray(trajectory.shift_kl), np.asarray(trajectory.agreement)
     steps = np.maximum(active.sum(axis=(1, 2)), 1)
@@ -391,8 +396,7 @@ def _batched_test(trainer, params, hypers, episodes, shard):
     from eval.episodes import crowdnav_summary, site_summary
     from training import rollout
 
-    _, _, greedy = _batched_programs(trainer)
-    trajectory = _chunked_greedy(greedy, trainer, params, hypers, "test", episodes, shard)
+    trajectory = _chunked_greedy(_batched_greedy(trainer, with_reference=False), trainer, params, hypers, "test", episodes, shard)
     summaries = []
     for r in range(len(hypers)):
         one = jax.tree.map(lambda a, r=r: a[r], trajectory)
