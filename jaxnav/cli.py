@@ -435,20 +435,28 @@ def cmd_eval_mjx(args) -> int:
     params = env.with_layout_pool(params, key_pool, args.pool_size)
     cases = mjx_eval.make_cases(params, key_cases, args.episodes or 64,
                                 -1 if args.task == "any" else site.TASKS.index(args.task))
-    policy = mjx_eval.dwa_policy(Planner(kinematics="unicycle", candidates="lattice"),
-                                 PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1))
+    if args.policy_run is None:
+        policy, policy_name = mjx_eval.dwa_policy(
+            Planner(kinematics="unicycle", candidates="lattice"),
+            PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)), "dwa"
+    else:  # the lab's DWA + SARL method of a trained run (same mask margins as the DWA row)
+        from eval import lab
+
+        method = lab.method_from_run(env, args.policy_run, "sarl")
+        inner = method.make_policy(method.params)
+        policy, policy_name = (lambda env_, obs, state, p: inner(None, state, obs, p)[0]), f"sarl ({args.policy_run})"
     steps = args.steps or int(round((float(params.time_limit) - 1.0) / float(params.time_step))) + 1
     result = mjx_eval.compare(env, policy, params, cases, steps, payloads=args.payloads, frictions=args.frictions)
     columns = ("success", "collision", "clutter_collision", "timeout", "v_error", "omega_error", "min_gap_mean",
                "contact", "divergence_mean", "wall_seconds_incl_compile")
-    table = Table(title=f"DWA planner, kinematic vs MJX, {result['cases']} cases x {steps} steps (seed {seed})")
+    table = Table(title=f"{policy_name} planner, kinematic vs MJX, {result['cases']} cases x {steps} steps (seed {seed})")
     for name in ("backend", "payload kg", "friction") + columns:
         table.add_column(name)
     for row in result["rows"]:
         table.add_row(row["backend"], str(row["payload_mass"]), str(row["floor_friction"]),
                       *(f"{row[c]:.3f}" if c in row else "-" for c in columns))
     Console().print(table)
-    _write_json(args.out, {**result, "task": args.task, "seed": seed, "policy": "dwa", "provenance": provenance()})
+    _write_json(args.out, {**result, "task": args.task, "seed": seed, "policy": policy_name, "provenance": provenance()})
     return 0
 
 
@@ -462,6 +470,8 @@ def _add_mjx_arguments(ev) -> None:
     ev.add_argument("--task", default="any", help="mjx: send, summon, accompany or any (default)")
     ev.add_argument("--workers", type=int, default=3, help="mjx: workers per site (1-4)")
     ev.add_argument("--pool-size", type=int, default=16, help="mjx: layouts the cases cycle over")
+    ev.add_argument("--policy-run", default=None,
+                    help="mjx: drive a trained run's DWA + SARL planner (latest checkpoint) instead of DWA alone")
 
 
 def _add_lab_arguments(ev) -> None:

@@ -174,6 +174,7 @@ def test_commands_stay_within_the_kinematic_limits(runtime):
     node = core(runtime, require_people=False)
     node.on_key("SEND")
     bounds = node.bounds
+    clipped = 0
     for k in range(120):  # random robot states and crowds; from tick 60 on, measured states beyond the limits
         t = k * TICK
         over = 1.0 if k < 60 else 1.6
@@ -182,12 +183,14 @@ def test_commands_stay_within_the_kinematic_limits(runtime):
         people = rng.uniform([-2, -2], [8, 2], (int(rng.integers(0, 6)), 2))
         node.on_detections(DetectionsInput(stamp=t, positions=people, frame="world"))
         twist = node.tick(t)
+        clipped += "clipped to the static limits" in node.status.reason
         assert bounds["v_min"] <= twist.linear_x <= bounds["v_max"]
         assert abs(twist.angular_z) <= bounds["omega"] and twist.linear_y == 0.0
         if k == 59:  # within the limits the planner's lattice never needs the clamp
             assert node.status.clamped == 0
-    # beyond them the dynamic window itself leaves the limits (e.g. v 1.5 -> fastest braking to 1.25): clamped
-    assert node.status.clamped > 0
+    # beyond them the dynamic window itself leaves the limits (e.g. v 1.5 -> fastest braking to 1.25); the
+    # runtime's plan() clips to the static limits (and says so), so the node's own clamp stays a backstop
+    assert node.status.clamped == 0 and clipped > 0
     assert clamp_twist(Twist(5.0, 1.0, -9.0), bounds) == (Twist(1.0, 0.0, -1.0), True)
     assert clamp_twist(Twist(math.nan, 0.0, 0.1), bounds) == (STOP, True)
 
