@@ -575,14 +575,16 @@ class Runtime:
         step_floor = np.minimum(p["clutter_margin"], clearance_now)
         contact_free = np.all(step_clear >= step_floor - CONTACT_SLACK, axis=-1)
 
-        # 2. braking distance along the held arc
+        # 2. braking distance along the held arc: d_free runs from where braking can start (the candidate is
+        # held for the step dt before the next decision) to the last sample before the arc is blocked
         horizon_times = self._horizon_times
         arc_clear = clear[:, ns:]
         blocked = arc_clear < p["clutter_margin"]
         first_block = np.min(np.where(blocked, horizon_times[None, :], np.inf), axis=-1).astype(F32)
         speed = self._speeds(candidates, robot)
         with np.errstate(invalid="ignore"):
-            free_distance = np.where(np.isfinite(first_block), speed * first_block, np.inf).astype(F32)
+            brake_time = np.maximum(first_block - horizon_times[0] - self.config.time_step, F32(0.0)).astype(F32)
+            free_distance = np.where(np.isfinite(first_block), speed * brake_time, np.inf).astype(F32)
         stoppable = speed <= np.sqrt(F32(2.0) * np.maximum(free_distance, F32(0.0)) * self.config.limits["max_brake"]) \
             + F32(1e-6)
         stoppable = stoppable | (clearance_now < p["clutter_margin"])

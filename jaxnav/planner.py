@@ -8,7 +8,11 @@ One implementation serves training, evaluation and (through ``export/``) the rov
    (stop for the CrowdNav sets, the window's point closest to standstill for the lattice), which is also
    the fallback when nothing is admissible.
 2. **DWA admissibility** (Fox et al. 1997): inside the kinematic limits; no clutter contact while the
-   action is executed; stoppable before clutter along the held arc (``|v| <= sqrt(2 d_free a_brake)``);
+   action is executed; stoppable before clutter along the held arc (``|v| <= sqrt(2 d_free a_brake)``,
+   ``d_free`` measured from where braking can start, one step ``dt`` along the arc, to the last clear sample
+   before the arc is blocked: Fox et al.'s condition assumes braking starts at once, but a candidate is
+   held for a whole step before the next decision can brake, and without that term a robot at full speed
+   ran into walls it "could" have stopped for);
    no contact with workers propagated at constant velocity over ``worker_horizon`` seconds. A check that
    is already violated at the current pose only rejects candidates that make it worse, so a robot that
    starts too close can still back out.
@@ -249,13 +253,15 @@ class Planner:
         step_floor = jnp.minimum(params.clutter_margin, clearance_now)
         contact_free = jnp.all(step_clear >= step_floor - CONTACT_SLACK, axis=-1)
 
-        # 2. braking distance along the held arc
+        # 2. braking distance along the held arc: d_free runs from where braking can start (the candidate is
+        # held for the step dt before the next decision) to the last sample before the arc is blocked
         horizon_times = params.brake_horizon * fraction(self.horizon_samples)
         arc_clear = clearance(self._positions(robot, candidates, env_params, horizon_times))
         blocked = arc_clear < params.clutter_margin
         first_block = jnp.min(jnp.where(blocked, horizon_times[None, :], jnp.inf), axis=-1)
         speed = self._speeds(candidates, robot, env_params)
-        free_distance = jnp.where(jnp.isfinite(first_block), speed * first_block, jnp.inf)  # 0 * inf is nan
+        brake_time = jnp.maximum(first_block - horizon_times[0] - dt, 0.0)
+        free_distance = jnp.where(jnp.isfinite(first_block), speed * brake_time, jnp.inf)  # 0 * inf is nan
         stoppable = speed <= jnp.sqrt(2.0 * jnp.maximum(free_distance, 0.0) * env_params.robot_limits.max_brake) + 1e-6
         # a candidate that already starts blocked is judged by the contact test alone
         stoppable = stoppable | (clearance_now < params.clutter_margin)

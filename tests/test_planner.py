@@ -82,16 +82,26 @@ def test_wall_ahead_blocks_contact_and_enforces_braking_distance(husky):
     mask = np.asarray(planner.admissible(PlannerParams(), params, robot, humans, wall, candidates))
     speeds = np.asarray(candidates[:, 0])
     omegas = np.asarray(candidates[:, 1])
-    # free distance straight ahead is 1.4 - 0.3 = 1.1 m: v <= sqrt(2 * 1.1 * 1) holds for all v <= 1
+    # 1.4 - 0.3 = 1.1 m free straight ahead. Braking starts after the step (dt = 0.25 s) and the block is
+    # known to the last clear sample (brake_horizon / 16 = 0.125 s): at v = 1 the arc is blocked from the
+    # 1.125 s sample, so d_free = 1 * (1.125 - 0.125 - 0.25) = 0.75 m and sqrt(2 * 0.75 * 1) >= 1
     assert mask[np.isclose(omegas, 0.0) & (speeds <= 1.0)].all()
-    closer = make_robot((0.8, 0), (5, 0), speed=1.0, velocity=(1.0, 0.0), radius=0.3)
-    candidates = planner.candidates(closer, params)
-    mask = np.asarray(planner.admissible(PlannerParams(), params, closer, humans, wall, candidates))
-    straight = np.isclose(np.asarray(candidates[:, 1]), 0.0)
-    # 0.3 m left: only v <= sqrt(0.6) ~ 0.77 may drive straight on; faster straight candidates are out
-    v = np.asarray(candidates[:, 0])
-    assert not mask[straight & (v > 0.78)].any()
-    assert mask[straight & (v < 0.77)].all()
+
+    def straight_mask(x, speed):
+        robot = make_robot((x, 0), (5, 0), speed=speed, velocity=(speed, 0.0), radius=0.3)
+        candidates = planner.candidates(robot, params)
+        mask = np.asarray(planner.admissible(PlannerParams(), params, robot, humans, wall, candidates))
+        straight = np.isclose(np.asarray(candidates[:, 1]), 0.0)
+        return mask[straight], np.asarray(candidates[:, 0])[straight]
+
+    # 0.3 m left at 1 m/s: the window holds v in [0.75, 1] and none of them can stop in time (without the
+    # step's reaction time, v <= sqrt(2 * 0.3) ~ 0.77 would have passed, and the robot hit the wall)
+    mask, v = straight_mask(0.8, 1.0)
+    assert v.min() >= 0.75 - 1e-6 and not mask.any()
+    # 0.3 m left at 0.5 m/s (window [0.25, 0.75]): v = 0.5 is blocked from the 0.625 s sample, d_free =
+    # 0.5 * 0.25 = 0.125 m, sqrt(0.25) = 0.5: just admissible; v = 0.6 has d_free 0.15 < 0.18: out
+    mask, v = straight_mask(0.8, 0.5)
+    assert mask[v <= 0.5 + 1e-6].all() and not mask[v > 0.56].any()
 
 
 def test_constant_velocity_workers_reject_candidates_that_run_into_them(holonomic):
