@@ -13,12 +13,12 @@ small, so one core gives the lowest, steadiest latency and leaves the others to 
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
 
 from export.errors import ArtifactError, InvalidInput
+from export.runtime import read_artifact_file
 
 SELF_STATE_DIM = 6
 F32 = np.float32
@@ -92,17 +92,10 @@ def load_value_function(directory, manifest: dict, verify_checksum: bool = True,
     if not isinstance(name, str) or not isinstance(section.get("sha256"), str):
         raise ArtifactError(f"{where}: onnx must name a file and its sha256")
     path = directory / name
-    if Path(name).is_absolute() or ".." in Path(name).parts or not path.is_file():
-        raise ArtifactError(f"{where}: ONNX file {name!r} is missing or outside the artifact")
     if section.get("weights_sha256") != manifest["weights"]["sha256"]:
         raise ArtifactError(f"{path} was exported from other weights (weights_sha256 "
                             f"{section.get('weights_sha256')!r} is not the artifact's {manifest['weights']['sha256']})")
-    data = path.read_bytes()
-    if verify_checksum:
-        digest = hashlib.sha256(data).hexdigest()
-        if digest != section["sha256"].lower():
-            raise ArtifactError(f"{path}: SHA-256 {digest} does not match the manifest's {section['sha256']} "
-                                "(tampered or corrupted ONNX model)")
+    data = read_artifact_file(directory, name, section["sha256"], verify_checksum, where, "ONNX model")
     inputs = _describe(section.get("inputs"), "inputs", where)
     outputs = _describe(section.get("outputs"), "outputs", where)
     input_dim = int(manifest["network"]["config"]["input_dim"])

@@ -785,6 +785,24 @@ def _int(section: dict, key: str, where: str) -> int:
     return value
 
 
+def read_artifact_file(directory: Path, name: str, sha256: str, verify_checksum: bool, manifest_path,
+                       what: str) -> bytes:
+    """The bytes of the artifact's file ``name`` (``what``: "weights", "ONNX model"), refused with an
+    :class:`ArtifactError` when it is missing, outside the artifact or (``verify_checksum``) its SHA-256
+    differs from the manifest's."""
+    file = directory / name
+    kind = what.split()[0]
+    if Path(name).is_absolute() or ".." in Path(name).parts or not file.is_file():
+        raise ArtifactError(f"{manifest_path}: {kind} file {name!r} is missing or outside the artifact")
+    data = file.read_bytes()
+    if verify_checksum:
+        digest = hashlib.sha256(data).hexdigest()
+        if digest != sha256.lower():
+            raise ArtifactError(f"{file}: SHA-256 {digest} does not match the manifest's {sha256} "
+                                f"(tampered or corrupted {what})")
+    return data
+
+
 def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy") -> Runtime:
     """Load and verify an artifact directory (``manifest.json`` + weights) into a :class:`Runtime`.
 
@@ -849,14 +867,7 @@ def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy
     if not isinstance(weights, dict) or not isinstance(weights.get("file"), str) or not isinstance(weights.get("sha256"), str):
         raise ArtifactError(f"{path}: weights must name a file and its sha256")
     weights_path = directory / weights["file"]
-    if Path(weights["file"]).is_absolute() or ".." in Path(weights["file"]).parts or not weights_path.is_file():
-        raise ArtifactError(f"{path}: weights file {weights['file']!r} is missing or outside the artifact")
-    data = weights_path.read_bytes()
-    if verify_checksum:
-        digest = hashlib.sha256(data).hexdigest()
-        if digest != weights["sha256"].lower():
-            raise ArtifactError(f"{weights_path}: SHA-256 {digest} does not match the manifest's {weights['sha256']} "
-                                "(tampered or corrupted weights)")
+    data = read_artifact_file(directory, weights["file"], weights["sha256"], verify_checksum, path, "weights")
     tensors, _ = parse_safetensors(data, str(weights_path))
     expected = networks.expected_shapes(name, net_config)
     if set(tensors) != set(expected):
