@@ -127,3 +127,30 @@ def jax_decisions(planner, plan_params, env_params, net_params, states, chunk: i
         index, scores, mask = jax.device_get(run(*to_jax_batch(padded)))
         out.append((index[: len(part)], scores[: len(part)], mask[: len(part)]))
     return tuple(np.concatenate([o[i] for o in out]) for i in range(3))
+
+
+def run_with_imports_blocked(blocked, body: str, timeout: int = 120):
+    """Run the Python source ``body`` in a fresh interpreter (cwd ``/``, the repo on ``sys.path``) where
+    importing any top-level package named in ``blocked`` raises ``ImportError``; ``BLOCKED`` holds the
+    names. Returns the ``subprocess.CompletedProcess``."""
+    import subprocess
+    import sys
+    import textwrap
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    preamble = textwrap.dedent(f"""
+        import importlib.abc, json, sys
+        BLOCKED = {tuple(blocked)!r}
+
+        class Blocker(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in BLOCKED:
+                    raise ImportError(name + " is blocked in this test")
+                return None
+
+        sys.meta_path.insert(0, Blocker())
+        sys.path.insert(0, {str(root)!r})
+    """)
+    return subprocess.run([sys.executable, "-c", preamble + textwrap.dedent(body)], capture_output=True, text=True,
+                          timeout=timeout, cwd="/")

@@ -10,9 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-import subprocess
 import sys
-import textwrap
 import zlib
 from pathlib import Path
 
@@ -24,9 +22,8 @@ from omegaconf import OmegaConf
 from export.errors import ArtifactError
 from export.runtime import load_artifact
 from jaxnav.cli import main
-from tests.export_helpers import MAX_WORKERS, make_artifact, random_states
+from tests.export_helpers import MAX_WORKERS, make_artifact, run_with_imports_blocked, random_states
 
-ROOT = Path(__file__).resolve().parents[1]
 RTOL, ATOL = 1e-5, 1e-6
 SMALL_SARL = dict(mlp1_dims=(16, 12), mlp2_dims=(12, 8), attention_dims=(12, 1), mlp3_dims=(16, 1))
 CASES = {  # name -> (candidate set, network, options, random states checked)
@@ -247,18 +244,7 @@ def test_a_tampered_onnx_file_is_refused(onnx_artifacts, tmp_path):
 
 
 def test_onnxruntime_backend_runs_without_jax(onnx_artifacts):
-    script = textwrap.dedent(f"""
-        import importlib.abc, json, sys
-        BLOCKED = ("jax", "jaxlib", "flax", "optax", "orbax", "chex", "jax2onnx", "onnx", "onnx_ir")
-
-        class Blocker(importlib.abc.MetaPathFinder):
-            def find_spec(self, name, path=None, target=None):
-                if name.split(".")[0] in BLOCKED:
-                    raise ImportError(f"{{name}} is blocked in this test")
-                return None
-
-        sys.meta_path.insert(0, Blocker())
-        sys.path.insert(0, {str(ROOT)!r})
+    proc = run_with_imports_blocked(("jax", "jaxlib", "flax", "optax", "orbax", "chex", "jax2onnx", "onnx", "onnx_ir"), f"""
         from export.runtime import load_artifact
         rt = load_artifact({str(onnx_artifacts["lstm_rl"])!r}, backend="onnxruntime")
         r = rt.plan(dict(position=(0, 0), goal=(3, 1), speed=0.5, omega=0.1, velocity=(0.5, 0)),
@@ -267,7 +253,6 @@ def test_onnxruntime_backend_runs_without_jax(onnx_artifacts):
         loaded = sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED)
         print(json.dumps(dict(backend=rt.backend, index=r.index, empty=empty.index, loaded=loaded)))
     """)
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd="/")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["loaded"] == [] and out["backend"] == "onnxruntime" and out["index"] >= 0 and out["empty"] >= 0

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +13,8 @@ from hypothesis import strategies as st
 from export.errors import ArtifactError, InvalidInput
 from export.runtime import Runtime, dynamic_window, load_artifact
 from export.types import ObstaclesInput, RobotInput, WorkersInput
-from tests.export_helpers import MAX_WORKERS, make_artifact
+from tests.export_helpers import MAX_WORKERS, make_artifact, run_with_imports_blocked
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -289,18 +285,7 @@ def test_measured_velocity_beyond_the_limits_still_gives_a_command_within_them(r
 
 
 def test_runtime_imports_and_plans_without_jax(artifacts):
-    script = textwrap.dedent(f"""
-        import importlib.abc, json, sys
-        BLOCKED = ("jax", "jaxlib", "flax", "optax", "orbax", "chex", "safetensors")
-
-        class Blocker(importlib.abc.MetaPathFinder):
-            def find_spec(self, name, path=None, target=None):
-                if name.split(".")[0] in BLOCKED:
-                    raise ImportError(f"{{name}} is blocked in this test")
-                return None
-
-        sys.meta_path.insert(0, Blocker())
-        sys.path.insert(0, {str(ROOT)!r})
+    proc = run_with_imports_blocked(("jax", "jaxlib", "flax", "optax", "orbax", "chex", "safetensors"), f"""
         try:
             import jax  # noqa: F401
             raise SystemExit("the blocker failed")
@@ -314,7 +299,6 @@ def test_runtime_imports_and_plans_without_jax(artifacts):
         loaded = sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED)
         print(json.dumps(dict(index=r.index, command=r.command.tolist(), admissible=r.admissible_count, loaded=loaded)))
     """)
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd="/")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["loaded"] == [] and out["admissible"] > 0 and len(out["command"]) == 2

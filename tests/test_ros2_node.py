@@ -5,9 +5,7 @@ replayed through the same conversions."""
 from __future__ import annotations
 
 import math
-import subprocess
 import sys
-import textwrap
 import types
 from pathlib import Path
 from types import SimpleNamespace
@@ -22,9 +20,8 @@ from export.node_core import (STOP, DetectionsInput, NodeConfig, NodeCore, Odome
                               points_to_obstacles, robot_to_world, scan_points, world_to_robot)
 from export.runtime import load_artifact
 from export.tasks import Key, SiteConfig, TaskState
-from tests.export_helpers import MAX_WORKERS, make_artifact
+from tests.export_helpers import MAX_WORKERS, make_artifact, run_with_imports_blocked
 
-ROOT = Path(__file__).resolve().parents[1]
 BENCH = (8.0, 0.0, 0.0)
 ZONES = [(0.0, 0.0, math.pi)]
 SITE = SiteConfig(bench=BENCH, zones=ZONES)
@@ -322,18 +319,7 @@ def test_main_without_rclpy_says_to_source_ros(monkeypatch, capsys):
 
 def test_node_modules_import_without_jax_or_ros(artifact):
     """The core and the adapter's pure helpers run where neither JAX nor ROS is installed."""
-    script = textwrap.dedent(f"""
-        import importlib.abc, sys
-        BLOCKED = ("jax", "jaxlib", "flax", "optax", "orbax", "chex", "rclpy", "geometry_msgs", "nav_msgs")
-
-        class Blocker(importlib.abc.MetaPathFinder):
-            def find_spec(self, name, path=None, target=None):
-                if name.split(".")[0] in BLOCKED:
-                    raise ImportError(name + " is blocked in this test")
-                return None
-
-        sys.meta_path.insert(0, Blocker())
-        sys.path.insert(0, {str(ROOT)!r})
+    proc = run_with_imports_blocked(("jax", "jaxlib", "flax", "optax", "orbax", "chex", "rclpy", "geometry_msgs", "nav_msgs"), f"""
         from export.node_core import NodeConfig, NodeCore, OdometryInput
         from export.ros2_node import main
         from export.tasks import SiteConfig
@@ -345,7 +331,6 @@ def test_node_modules_import_without_jax_or_ros(artifact):
         assert main(["x"]) == 2
         print("ok")
     """)
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd="/")
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
 
 
