@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import sys
 import types
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
