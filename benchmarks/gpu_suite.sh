@@ -1,20 +1,46 @@
 #!/usr/bin/env bash
-# Throughput suite for one GPU in one call: env stepping (CrowdNav, site) with the sparse
-# linearProgram3 fallback against the dense baseline (JAXNAV_ORCA_DENSE_LP3=1), and planner decisions.
-# Usage: benchmarks/gpu_suite.sh OUTDIR   (each part has its own timeout; JSON per part in OUTDIR)
+# GPU measurements for one device call, each part with its own timeout and JSON (or run dir) in OUTDIR.
+# Usage: benchmarks/gpu_suite.sh OUTDIR [PART ...]   (no PART: the throughput parts below, in order)
+#   crowdnav     CrowdNav env, sparse linearProgram3 fallback, then the dense baseline (JAXNAV_ORCA_DENSE_LP3=1)
+#   site         site env (4 workers, 64 clutter slots, sensing), sparse then dense
+#   site_loops   site env with ORCA's linear-program loops rolled (JAXNAV_ORCA_UNROLL=0) against unrolled
+#   policy       planner decisions/s (holonomic 81 privileged, Husky lattice), fp32 and bf16
+#   ppo          Brax PPO on the site (configs/ppo_site.yaml), its run directory in OUTDIR/ppo_site
+#   lab          the full lab benchmark (LAB_ARGS: extra `jaxnav eval lab` arguments, e.g. --vanilla RUN)
+# Timeouts per part can be scaled with SCALE (e.g. SCALE=2).
 set -u
-out=${1:?usage: benchmarks/gpu_suite.sh OUTDIR}
+out=${1:?usage: benchmarks/gpu_suite.sh OUTDIR [PART ...]}
+shift
 mkdir -p "$out"
 JAXNAV=${JAXNAV:-python3 -m jaxnav.cli}  # the console script, or the module where it is not installed
+SCALE=${SCALE:-1}
 part() {  # part NAME SECONDS COMMAND...
-  local name=$1 limit=$2; shift 2
+  local name=$1 limit=$(( $2 * SCALE )); shift 2
   echo "=== $name"; local t0=$SECONDS
-  timeout "$limit" "$@" 2>&1 | grep -v "^\s*$" | tail -12
+  timeout "$limit" "$@" 2>&1 | grep -v "^\s*$" | tail -14
   echo "--- $name: rc ${PIPESTATUS[0]}, $((SECONDS - t0)) s"
 }
+run_part() {
+  case $1 in
+    crowdnav)
+      part crowdnav_sparse 120 $JAXNAV bench env --batch-sizes 65536 262144 --steps 100 --repeats 3 --out "$out/env_crowdnav_sparse.json"
+      JAXNAV_ORCA_DENSE_LP3=1 part crowdnav_dense 90 $JAXNAV bench env --batch-sizes 65536 --steps 100 --repeats 3 --out "$out/env_crowdnav_dense.json" ;;
+    site)
+      part site_sparse 240 $JAXNAV bench env --scenario site --batch-sizes 4096 16384 --steps 50 --repeats 2 --out "$out/env_site_sparse.json"
+      JAXNAV_ORCA_DENSE_LP3=1 part site_dense 120 $JAXNAV bench env --scenario site --batch-sizes 16384 --steps 50 --repeats 2 --out "$out/env_site_dense.json" ;;
+    site_loops)
+      JAXNAV_ORCA_UNROLL=0 part site_rolled 200 $JAXNAV bench env --scenario site --batch-sizes 16384 65536 --steps 50 --repeats 2 --out "$out/env_site_rolled.json"
+      JAXNAV_ORCA_UNROLL=1 part site_unrolled 150 $JAXNAV bench env --scenario site --batch-sizes 65536 --steps 50 --repeats 2 --out "$out/env_site_unrolled.json" ;;
+    policy)
+      part policy 150 $JAXNAV bench policy --batch-sizes 65536 --variants holonomic81_privileged husky_lattice_constvel --dtypes float32 bfloat16 --inner 10 --out "$out/policy.json" ;;
+    ppo)
+      part ppo ${PPO_SECONDS:-420} python3 -m training.ppo --config configs/ppo_site.yaml --out "$out/ppo_site" ${PPO_ARGS:-} ;;
+    lab)
+      part lab ${LAB_SECONDS:-400} $JAXNAV eval lab --seeds 100 --report "$out/lab" --out "$out/lab.json" ${LAB_ARGS:-} ;;
+    *) echo "unknown part $1" >&2; return 2 ;;
+  esac
+}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
-part crowdnav_sparse 120 $JAXNAV bench env --batch-sizes 65536 262144 --steps 100 --repeats 3 --out "$out/env_crowdnav_sparse.json"
-JAXNAV_ORCA_DENSE_LP3=1 part crowdnav_dense 90 $JAXNAV bench env --batch-sizes 65536 --steps 100 --repeats 3 --out "$out/env_crowdnav_dense.json"
-part site_sparse 240 $JAXNAV bench env --scenario site --batch-sizes 4096 16384 65536 --steps 50 --repeats 2 --out "$out/env_site_sparse.json"
-JAXNAV_ORCA_DENSE_LP3=1 part site_dense 120 $JAXNAV bench env --scenario site --batch-sizes 16384 --steps 50 --repeats 2 --out "$out/env_site_dense.json"
-part policy 150 $JAXNAV bench policy --batch-sizes 65536 --variants holonomic81_privileged husky_lattice_constvel --dtypes float32 bfloat16 --inner 10 --out "$out/policy.json"
+parts=("$@")
+[ ${#parts[@]} -eq 0 ] && parts=(crowdnav site policy)
+for p in "${parts[@]}"; do run_part "$p"; done

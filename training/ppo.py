@@ -137,8 +137,13 @@ def train(config, out_dir: str | None = None, brax_env=None, quiet: bool = False
             keys = [k for k in ("eval/episode_reward", "eval/episode_success", "eval/episode_collision") if k in row]
             print(f"step {row['step']:>12,}  {row['seconds']:8.1f}s  " + "  ".join(f"{k}={row[k]:.3f}" for k in keys))
 
+    def save_latest(step, make_policy, params):  # every evaluation: a run cut short still leaves its policy
+        if out:
+            brax_model.save_params(str(out / "ppo_params.pkl"), params)
+            (out / "ppo_params_step.txt").write_text(f"{int(step)}\n")
+
     with _device_put_replicated_shim():
-        make_policy, params, metrics = _train_call(ppo_train, brax_env, p, config, progress)
+        make_policy, params, metrics = _train_call(ppo_train, brax_env, p, config, progress, save_latest)
     seconds = time.perf_counter() - start
     if out:
         brax_model.save_params(str(out / "ppo_params.pkl"), params)
@@ -151,7 +156,7 @@ def train(config, out_dir: str | None = None, brax_env=None, quiet: bool = False
     return {"params": params, "make_policy": make_policy, "metrics": metrics, "log": log, "seconds": seconds}
 
 
-def _train_call(ppo_train, brax_env, p, config, progress):
+def _train_call(ppo_train, brax_env, p, config, progress, policy_params_fn=lambda *args: None):
     return ppo_train.train(
         environment=brax_env, num_timesteps=int(p.num_timesteps), num_envs=int(p.num_envs),
         episode_length=int(p.episode_length), wrap_env_fn=ba.wrap_for_training, unroll_length=int(p.unroll_length),
@@ -161,7 +166,7 @@ def _train_call(ppo_train, brax_env, p, config, progress):
         clipping_epsilon=float(p.clipping_epsilon), max_grad_norm=float(p.max_grad_norm),
         normalize_observations=bool(p.normalize_observations), reward_scaling=float(p.reward_scaling),
         num_evals=int(p.num_evals), num_eval_envs=int(p.num_eval_envs), seed=int(config.seed),
-        network_factory=_network_factory(config), progress_fn=progress)
+        network_factory=_network_factory(config), progress_fn=progress, policy_params_fn=policy_params_fn)
 
 
 def make_policy_fn(brax_env: ba.BraxNavEnv, config, params, deterministic: bool = True):
