@@ -10,6 +10,7 @@ env:
   time_limit: 60.0
   progress_reward: 0.1      # potential-based progress shaping per metre (0 = the env's reward only)
   tasks: [send, summon, accompany]
+  local_goal_lookahead: 3.0 # m: the policy sees the local goal of the site's global plan (0 = the task's goal)
 ppo:
   num_timesteps: 50_000_000
   num_envs: 2048

@@ -83,6 +83,17 @@ map), concatenated after the workers in ``obs.humans`` (``N + K`` rows, masks) s
 network consumes workers and static entities in one set. ``obs.workers`` / ``obs.entities`` hold the
 two parts. With ``sensing`` off the observation is the truth.
 
+**Global plan.** ``obs.robot.goal`` is where the planners should steer, not always the task's goal:
+like the global planner of a ROS navigation stack, the env keeps a navigation function of the
+episode's fixed goal (:mod:`jaxnav.navigation`: the 8-connected least-cost field over the layout's
+``nav_clearance`` grid, computed at reset; cells closer than ``nav_min_clearance`` to clutter are
+blocked, cells within ``nav_comfort_clearance`` cost more) and shows the *local goal*
+``local_goal_lookahead`` metres down that field from the estimated pose
+(:meth:`SiteEnv.planner_goal`). Without it DWA's heading critic and SARL's goal features point
+straight at a goal 15-20 m away behind clutter and the robot stalls in front of it. Accompany keeps
+the follow point (a moving goal, always near); ``local_goal_lookahead = 0`` shows the task's goal.
+Success is always judged at the task's goal (``state.robot.goal``).
+
 **Randomness.** The episode key of reset seeds ``state.rng``; every step splits it for the
 workers' behaviour transitions and the sensor. So the dynamics are a function of the state and the
 action (the ``key`` of ``step`` is unused, as in CrowdNav; wrappers use it to auto-reset), and
@@ -102,7 +113,7 @@ from flax import struct
 from envs import site_layout as sl
 from envs import site_workers as sw
 from envs.crowdnav import COLLISION, DANGER, NOTHING, REACH_GOAL, TIMEOUT
-from jaxnav import geometry, kinematics, orca, sensing
+from jaxnav import geometry, kinematics, navigation, orca, sensing
 from jaxnav.types import ObservableAgents, RobotState
 
 TASKS = ("send", "summon", "accompany")
@@ -159,6 +170,11 @@ class SiteParams:
     clutter_range: jnp.ndarray = 6.0
     clutter_entity_radius: jnp.ndarray = 0.05
     start_clearance: jnp.ndarray = 0.1  # free gap required around the accompany start
+    # global plan (jaxnav.navigation): the planners steer for a local goal this far along the best path
+    local_goal_lookahead: jnp.ndarray = 3.0  # m; 0 = the planners see the task's goal itself
+    nav_min_clearance: jnp.ndarray = 0.4  # m: navigation cells closer to clutter are blocked
+    nav_comfort_clearance: jnp.ndarray = 1.2  # m: beyond this a cell costs its length
+    nav_clearance_weight: jnp.ndarray = 3.0  # extra cost per metre at nav_min_clearance
 
 
 @struct.dataclass
@@ -171,6 +187,7 @@ class SiteState:
     est_robot: RobotState  # what the planner believes (== robot without sensing)
     seen_workers: ObservableAgents  # what the planner sees of the workers
     entities: ObservableAgents  # the K nearest clutter entities, from the estimated pose
+    nav_field: jnp.ndarray  # (rows, cols) cost to the episode's fixed goal (jaxnav.navigation.cost_to_goal)
     task: jnp.ndarray  # () int32
     target: jnp.ndarray  # () int32: summon caller / accompany target (worker index)
     walk_time: jnp.ndarray  # accompany: s the target has walked
@@ -178,6 +195,7 @@ class SiteState:
     time: jnp.ndarray
     steps: jnp.ndarray
     rng: jnp.ndarray
+    local_goal_lookahead: jnp.ndarray  # () m: params.local_goal_lookahead, 0 in accompany (a moving goal)
 
 
 class Observation(NamedTuple):
@@ -379,10 +397,25 @@ class SiteEnv:
         zero = jnp.float32(0.0)
         state = SiteState(
             robot=robot, workers=workers, layout=layout, edges=edges, sensor=sensor, est_robot=est,
-            seen_workers=seen, entities=self._entities(layout, est.position, params), task=task, target=target, walk_time=zero, band_time=zero, time=zero,
-            steps=jnp.int32(0), rng=k_rng,
+            seen_workers=seen, entities=self._entities(layout, est.position, params),
+            nav_field=self._nav_field(layout, goal, params), task=task, target=target, walk_time=zero,
+            band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng, local_goal_lookahead=jnp.where(
+                accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
         )
         return self.observe(state), state
+
+    def _nav_field(self, layout: sl.SiteLayout, goal, params: SiteParams):
+        costs = navigation.cell_costs(layout.nav_clearance, params.nav_min_clearance, params.nav_comfort_clearance,
+                                      params.nav_clearance_weight)
+        return navigation.cost_to_goal(costs, goal, (0.0, 0.0), self.layout_config.nav_resolution)
+
+    def planner_goal(self, state: SiteState) -> jnp.ndarray:
+        """Where the planners steer (2,): the local goal ``local_goal_lookahead`` metres along the
+        navigation field from the *estimated* pose (:func:`jaxnav.navigation.local_goal`), or the task's
+        goal itself (accompany, lookahead 0, the goal near along the field, or nothing reachable near)."""
+        carrot = navigation.local_goal(state.nav_field, (0.0, 0.0), self.layout_config.nav_resolution,
+                                       state.est_robot.position, state.est_robot.goal, state.local_goal_lookahead)
+        return jnp.where(state.local_goal_lookahead > 0, carrot, state.est_robot.goal)
 
     def _accompany_start(self, layout, workers: sw.WorkerState, params):
         """A clutter-free spot at mid-band gap from worker 0, behind it w.r.t. its next zone if possible."""
@@ -460,7 +493,8 @@ class SiteEnv:
     def observe(self, state: SiteState) -> Observation:
         """Estimated robot, observed workers and the K nearest clutter entities (from the estimated pose,
         computed when the state was made)."""
-        return Observation(robot=state.est_robot, humans=_concat(state.seen_workers, state.entities),
+        robot = state.est_robot.replace(goal=self.planner_goal(state))
+        return Observation(robot=robot, humans=_concat(state.seen_workers, state.entities),
                            workers=state.seen_workers, entities=state.entities)
 
     def worker_edges(self, state: SiteState) -> orca.ObstacleEdges:
@@ -571,6 +605,7 @@ class SiteEnv:
         reward, code, _ = self.outcome(state, workers_next, robot_next, params)
         agents = sw.workers_as_agent_set(workers_next).observable()
         entities = self._entities(state.layout, robot_next.position, params)
+        robot_next = robot_next.replace(goal=self.planner_goal(state))  # the value net sees what obs shows
         return reward, code, robot_next, _concat(agents, entities)
 
     def step(self, key, state: SiteState, action, params: SiteParams):

@@ -93,7 +93,7 @@ from flax import struct
 from jax import lax
 
 from jaxnav import geometry as geo
-from jaxnav import maps
+from jaxnav import maps, navigation
 from jaxnav.geometry import Clutter
 from jaxnav.occupancy import OccupancyGrid, cell_centers, grid_from_occupied, rasterize_clutter
 from jaxnav.orca import ObstacleEdges
@@ -174,14 +174,15 @@ class SiteLayoutConfig:
     max_tries: int = 4
     thinning_rounds: int = 6
     random_wall_side: bool = True
+    nav_resolution: float = 0.4  # m per cell of the navigation grid (SiteLayout.nav_clearance)
 
     def __post_init__(self):
         if len(self.tall_slots) != len(TALL_KINDS) or len(self.low_slots) != len(LOW_KINDS):
             raise ValueError(f"tall_slots / low_slots need {len(TALL_KINDS)} / {len(LOW_KINDS)} counts")
         if min(self.tall_slots + self.low_slots) < 0 or self.max_zones < 1 or self.placement_candidates < 1:
             raise ValueError("slot counts must be >= 0, max_zones and placement_candidates >= 1")
-        if not self.grid_resolution > 0 or min(self.max_area) <= 0:
-            raise ValueError("grid_resolution and max_area must be positive")
+        if not self.grid_resolution > 0 or not self.nav_resolution > 0 or min(self.max_area) <= 0:
+            raise ValueError("grid_resolution, nav_resolution and max_area must be positive")
         if self.max_tries < 1 or self.thinning_rounds < 1:
             raise ValueError("max_tries and thinning_rounds must be >= 1")
         object.__setattr__(self, "tall_slots", tuple(int(n) for n in self.tall_slots))
@@ -222,6 +223,14 @@ class SiteLayoutConfig:
         """``(rows, cols)`` of the feasibility / occupancy grid (static)."""
         cols = int(math.ceil((self.max_area[0] + 2 * self.grid_border) / self.grid_resolution - 1e-6))
         rows = int(math.ceil((self.max_area[1] + 2 * self.grid_border) / self.grid_resolution - 1e-6))
+        return rows, cols
+
+    @property
+    def nav_shape(self) -> tuple[int, int]:
+        """``(rows, cols)`` of the navigation grid (static): ``[0, max_area]`` at ``nav_resolution``, its
+        cell ``(0, 0)`` with its lower-left corner at the origin."""
+        cols = int(math.ceil(self.max_area[0] / self.nav_resolution - 1e-6))
+        rows = int(math.ceil(self.max_area[1] / self.nav_resolution - 1e-6))
         return rows, cols
 
 
@@ -308,6 +317,7 @@ class SiteLayout:
     circle_height: Array  # (C,)
     feasible: Array  # () bool
     zone_reachable: Array  # (Z,) bool (inactive zones: False)
+    nav_clearance: Array  # (rows, cols) of config.nav_shape: clearance (m) of each navigation cell centre
     attempts: Array  # () int: layouts drawn
     thinning_rounds: Array  # () int: clutter thinning rounds applied
 
@@ -499,10 +509,24 @@ def _finish(parts: dict, objects: SiteObjects, params, config, attempts, thinnin
     layout = SiteLayout(
         **parts, objects=objects, clutter=clutter, **kinds_heights,
         feasible=jnp.asarray(False), zone_reachable=jnp.zeros(config.max_zones, bool),
+        nav_clearance=jnp.zeros(config.nav_shape, jnp.float32),
         attempts=jnp.asarray(attempts, jnp.int32), thinning_rounds=jnp.asarray(thinning_rounds, jnp.int32),
     )
     feasible, zone_reachable = check_feasibility(layout, params, config)
-    return layout.replace(feasible=feasible, zone_reachable=zone_reachable)
+    return layout.replace(feasible=feasible, zone_reachable=zone_reachable,
+                          nav_clearance=navigation_clearance(layout, config))
+
+
+def navigation_clearance(layout: SiteLayout, config: SiteLayoutConfig = DEFAULT_CONFIG) -> Array:
+    """Clearance (m) from every navigation cell centre (``config.nav_shape``) to the static clutter, low
+    objects included (exact distances, :func:`jaxnav.geometry.signed_distance`); ``-1`` outside the
+    area. The input of the site's navigation function (:mod:`jaxnav.navigation`)."""
+    centres = navigation.cell_centres(config.nav_shape, config.nav_resolution, (0.0, 0.0))
+    clutter = static_clutter(layout, include_low=True)
+    flat = centres.reshape(-1, 2)
+    clearance = jax.vmap(lambda p: geo.signed_distance(clutter, p))(flat).reshape(config.nav_shape)
+    inside = jnp.all((centres > 0) & (centres < layout.area_size), axis=-1)
+    return jnp.where(inside, clearance, -1.0).astype(jnp.float32)
 
 
 def _spec_table(config: SiteLayoutConfig, attribute):

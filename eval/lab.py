@@ -49,10 +49,10 @@ CASE_STRIDE = 1_000_000
 _LAYOUT_SLOT = 2**32 - 1  # the test-stream index of a case's layout key (never an episode index)
 SCENARIOS = {1: "scenario 1: workbench <-> work zones (send, summon)",
              2: "scenario 2: accompany between zones"}
-LAB_METHODS = ("dwa", "vanilla", "contextual", "orca", "social_force")
-RUN_METHODS = ("vanilla", "contextual")
+LAB_METHODS = ("dwa", "vanilla", "contextual", "orca", "social_force", "ppo")
+RUN_METHODS = ("vanilla", "contextual", "ppo")
 METHOD_LABELS = {"dwa": "DWA", "vanilla": "DWA+SARL (Vanilla)", "contextual": "DWA+SARL (Contextual)",
-                 "orca": "ORCA robot", "social_force": "Social-force robot", "sarl": "DWA+SARL"}
+                 "orca": "ORCA robot", "social_force": "Social-force robot", "sarl": "DWA+SARL", "ppo": "PPO"}
 
 TABLE_I = (("comfortable_delivery", "Comf. Delivery"), ("comfortable_encounter_rate", "Comf. Encounter"))
 TABLE_II = (("success", "Success"), ("collision", "Collision"), ("frozen", "Freeze"), ("nav_time", "Time (s)"))
@@ -282,11 +282,30 @@ def method_from_run(env, run_dir, name: str, overrides: list[str] | None = None,
                           plan_params, name=name, label=METHOD_LABELS.get(name, name), info=info)
 
 
+def ppo_method_from_run(env, run_dir, name: str = "ppo") -> sr.Method:
+    """The PPO baseline (:mod:`training.ppo`, Brax) from its run directory: a continuous ``(v, omega)``
+    policy with no DWA layer (``brake_only`` is always ``False``); the policy's weights stay traced."""
+    try:
+        from training import ppo
+    except ImportError as error:
+        raise ValueError(f"the PPO method needs brax ({error})") from None
+    brax_env, config, params = ppo.load_run(run_dir, env)
+
+    def make_policy(weights):
+        return ppo.make_policy_fn(brax_env, config, weights)
+
+    steps = Path(run_dir) / "ppo_params_step.txt"
+    info = {"run": str(run_dir), "planner": "ppo", "trained_on": str(config.env.scenario),
+            "env_steps": int(steps.read_text()) if steps.is_file() else None}
+    return sr.Method(name, METHOD_LABELS.get(name, name), make_policy, params, info)
+
+
 def load_methods(env, names=LAB_METHODS, runs: dict | None = None, plan_params=None, lookahead: str | None = None,
                  overrides: list[str] | None = None) -> tuple[list, list[str]]:
     """The named lab methods and the notes on those left out.
 
-    ``runs`` maps ``vanilla`` / ``contextual`` to run directories. A run method without a directory,
+    ``runs`` maps ``vanilla`` / ``contextual`` (SARL training runs) and ``ppo`` (a :mod:`training.ppo` run) to run
+    directories. A run method without a directory,
     or whose directory has no config or checkpoint, is left out with a note naming why.
     """
     names = list(dict.fromkeys(names))
@@ -306,7 +325,10 @@ def load_methods(env, names=LAB_METHODS, runs: dict | None = None, plan_params=N
                 notes.append(f"{name}: left out (no run directory given; pass --{name} RUN_DIR)")
                 continue
             try:
-                methods.append(method_from_run(env, run_dir, name, overrides, lookahead, plan_params=plan_params))
+                if name == "ppo":
+                    methods.append(ppo_method_from_run(env, run_dir))
+                else:
+                    methods.append(method_from_run(env, run_dir, name, overrides, lookahead, plan_params=plan_params))
             except ValueError as error:
                 notes.append(f"{name}: left out ({error})")
     return methods, notes

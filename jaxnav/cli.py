@@ -341,7 +341,8 @@ def cmd_eval_lab(args) -> int:
             raise ValueError(f"unknown lab case(s) {unknown}; known: {sorted(known)}")
         cases = tuple(known[n] for n in args.cases)
     env = lab.make_lab_env()
-    methods, notes = lab.load_methods(env, args.methods, {"vanilla": args.vanilla, "contextual": args.contextual},
+    methods, notes = lab.load_methods(env, args.methods, {"vanilla": args.vanilla, "contextual": args.contextual,
+                                                          "ppo": args.ppo},
                                       lookahead=args.lookahead)
     for note in notes:
         print(f"note: {note}")
@@ -476,11 +477,12 @@ def _add_mjx_arguments(ev) -> None:
 
 def _add_lab_arguments(ev) -> None:
     """Options of ``jaxnav eval lab`` and ``jaxnav eval crowdnav-table`` (eval/lab.py, eval/report.py)."""
-    ev.add_argument("--methods", nargs="+", default=["dwa", "vanilla", "contextual", "orca", "social_force"],
-                    help="lab: methods (dwa vanilla contextual orca social_force); a run method without its "
+    ev.add_argument("--methods", nargs="+", default=["dwa", "vanilla", "contextual", "orca", "social_force", "ppo"],
+                    help="lab: methods (dwa vanilla contextual orca social_force ppo); a run method without its "
                     "run directory is left out with a note")
     ev.add_argument("--vanilla", default=None, help="lab: run directory of the generically trained SARL")
     ev.add_argument("--contextual", default=None, help="lab: run directory of the contextually fine-tuned SARL")
+    ev.add_argument("--ppo", default=None, help="lab: run directory of the Brax PPO baseline (python -m training.ppo)")
     ev.add_argument("--lookahead", default=None, choices=("privileged", "constant_velocity"),
                     help="lab: SARL lookahead (default: each run's config)")
     ev.add_argument("--seeds", type=int, default=100, help="lab: test seeds per case (default 100)")

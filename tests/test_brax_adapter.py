@@ -127,3 +127,18 @@ def test_ppo_smoke_run_saves_a_policy(adapter, tmp_path):
     command, brake_only = jax.jit(lambda k, s, o: policy(k, s, o, adapter.params))(jax.random.PRNGKey(0), state, obs)
     assert brake_only is False or not bool(brake_only)
     assert command.shape == (2,) and 0.0 <= float(command[0]) <= 1.0 and abs(float(command[1])) <= 1.0
+    # the lab's PPO method loads the same run into a given env (no pool drawn), weights traced
+    from eval import lab
+
+    assert (tmp_path / "ppo_params_step.txt").is_file()  # saved at every evaluation, not only at the end
+    method = lab.ppo_method_from_run(ENV, str(tmp_path))
+    lab_command, lab_brake = jax.jit(lambda p, k, s, o: method.policy(p)(k, s, o, adapter.params))(
+        method.params, jax.random.PRNGKey(0), state, obs)
+    np.testing.assert_allclose(lab_command, command, rtol=1e-6)
+    assert not bool(lab_brake)
+    other = site.SiteEnv(max_workers=3, layout_config=CONFIG, num_clutter_entities=4, sensing_on=False)
+    with pytest.raises(ValueError, match="observation features"):
+        lab.ppo_method_from_run(other, str(tmp_path))
+    (tmp_path / "ppo_params.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(ValueError, match="not a Brax PPO parameter file"):
+        lab.ppo_method_from_run(ENV, str(tmp_path))

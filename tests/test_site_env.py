@@ -319,3 +319,42 @@ def test_dwa_rollout_never_penetrates_clutter(fns, layout):
             break
     assert min(clearances) > 0.0
     assert float(jnp.linalg.norm(s.robot.position - s.robot.goal)) < start_distance - 2.0  # it made progress
+
+
+# ------------------------------------------------------------------ global plan (local goal)
+
+
+def test_navigation_field_is_zero_at_the_goal_and_reaches_the_start(fns, layout):
+    obs, state = start(fns, layout, site.SEND)
+    res = CONFIG.nav_resolution
+    goal_cell = (int(state.robot.goal[1] / res), int(state.robot.goal[0] / res))
+    assert float(state.nav_field[goal_cell]) == 0.0
+    # the robot starts at a zone access point: the field there is finite and at least the straight-line distance
+    row, col = int(state.robot.position[1] / res), int(state.robot.position[0] / res)
+    around = np.asarray(state.nav_field[row - 1:row + 2, col - 1:col + 2])
+    assert np.isfinite(around).any()
+    assert np.nanmin(np.where(np.isfinite(around), around, np.nan)) >= (
+        np.linalg.norm(np.asarray(state.robot.position - state.robot.goal)) - 2 * res)
+
+
+def test_observation_shows_the_local_goal_success_is_judged_at_the_task_goal(fns, layout):
+    obs, state = start(fns, layout, site.SEND)
+    distance = float(np.linalg.norm(np.asarray(state.robot.position - state.robot.goal)))
+    assert distance > 5.0
+    local = np.asarray(obs.robot.goal)
+    assert not np.allclose(local, state.robot.goal)
+    # about local_goal_lookahead (3 m) along the path from the robot, and nearer the goal along the field
+    assert 1.5 < np.linalg.norm(local - np.asarray(obs.robot.position)) < 3.8
+    np.testing.assert_allclose(ENV.planner_goal(state), local)
+    # lookahead 0: the task's goal itself
+    obs0, state0 = start(fns, layout, site.SEND, make_params(local_goal_lookahead=0.0))
+    np.testing.assert_allclose(obs0.robot.goal, state0.robot.goal)
+    # accompany keeps the follow point
+    obs_a, state_a = start(fns, layout, site.ACCOMPANY)
+    np.testing.assert_allclose(obs_a.robot.goal, state_a.robot.goal)
+
+
+def test_privileged_lookahead_robot_sees_the_local_goal(fns, layout):
+    obs, state = start(fns, layout, site.SEND)
+    _, _, robot_next, _ = jax.jit(ENV.lookahead)(state, jnp.array([0.5, 0.0]), make_params())
+    np.testing.assert_allclose(robot_next.goal, obs.robot.goal)

@@ -32,7 +32,8 @@ from envs import crowdnav, site
 
 DEFAULTS = {
     "env": {"scenario": "site", "max_workers": 4, "num_workers": 3, "num_clutter_entities": 8, "sensing": True,
-            "pool_size": 64, "time_limit": 60.0, "progress_reward": 0.1, "tasks": list(site.TASKS)},
+            "pool_size": 64, "time_limit": 60.0, "progress_reward": 0.1, "tasks": list(site.TASKS),
+            "local_goal_lookahead": 3.0},
     "ppo": {"num_timesteps": 50_000_000, "num_envs": 2048, "episode_length": 237, "unroll_length": 20,
             "batch_size": 1024, "num_minibatches": 16, "num_updates_per_batch": 4, "learning_rate": 3e-4,
             "entropy_cost": 1e-3, "discounting": 0.99, "gae_lambda": 0.95, "clipping_epsilon": 0.2,
@@ -67,7 +68,8 @@ def make_env(config, key=None):
     else:
         env = site.SiteEnv(max_workers=int(e.max_workers), num_clutter_entities=int(e.num_clutter_entities),
                            sensing_on=bool(e.sensing), tasks=tuple(e.tasks))
-        params = env.make_params(workers=dict(num_workers=int(e.num_workers)), time_limit=float(e.time_limit))
+        params = env.make_params(workers=dict(num_workers=int(e.num_workers)), time_limit=float(e.time_limit),
+                                 local_goal_lookahead=float(e.local_goal_lookahead))
         key = jax.random.PRNGKey(int(config.seed) + 10_000) if key is None else key
         params = env.with_layout_pool(params, key, int(e.pool_size))
     return ba.BraxNavEnv(env, params, progress_reward=float(e.progress_reward)), env, params
@@ -184,26 +186,53 @@ def make_policy_fn(brax_env: ba.BraxNavEnv, config, params, deterministic: bool 
     networks = _network_factory(config)(brax_env.observation_size, brax_env.action_size,
                                         preprocess_observations_fn=preprocess)
     inference = ppo_networks.make_inference_fn(networks)((params[0], params[1]), deterministic=deterministic)
+    # a policy trained on the task's goal (local_goal_lookahead 0) keeps seeing it, whatever the env shows
+    task_goal = config.env.scenario == "site" and float(config.env.local_goal_lookahead) == 0.0
 
     def policy(key, state, obs, env_params):
+        if task_goal:
+            obs = obs._replace(robot=obs.robot.replace(goal=state.est_robot.goal))
         flat = brax_env.observe(obs, state)
         action, _ = inference(flat[None], key)
-        return ba.action_to_command(action[0], env_params.robot_limits), False
+        return ba.action_to_command(action[0], env_params.robot_limits), jnp.bool_(False)
 
     return policy
 
 
-def load_policy(run_dir, deterministic: bool = True):
-    """``(policy, brax_env)`` from a run directory written by :func:`train`."""
+def load_policy(run_dir, deterministic: bool = True, env=None):
+    """``(policy, brax_env)`` from a run directory written by :func:`train` (see :func:`load_run`)."""
+    brax_env, config, params = load_run(run_dir, env)
+    return make_policy_fn(brax_env, config, params, deterministic), brax_env
+
+
+def load_run(run_dir, env=None):
+    """``(brax_env, config, params)`` of a run directory written by :func:`train`.
+
+    ``env``: evaluate in this env (e.g. the lab's SiteEnv) instead of building the run's own (which draws
+    its layout pool); its observation must have the size the policy was trained on, else ``ValueError``.
+    """
     from brax.io import model as brax_model
 
     run = Path(run_dir)
     if not (run / "ppo_params.pkl").is_file():
         raise ValueError(f"{run} is not a PPO run: ppo_params.pkl is missing")
+    if not (run / "config.yaml").is_file():
+        raise ValueError(f"{run} is not a PPO run: config.yaml is missing")
     config = load_config(str(run / "config.yaml"))
-    brax_env = make_env(config)[0]
-    params = brax_model.load_params(str(run / "ppo_params.pkl"))
-    return make_policy_fn(brax_env, config, params, deterministic), brax_env
+    if env is None:
+        brax_env = make_env(config)[0]
+    else:
+        params = env.make_params(time_limit=float(config.env.time_limit))
+        brax_env = ba.BraxNavEnv(env, params)
+    try:
+        params = brax_model.load_params(str(run / "ppo_params.pkl"))
+        trained_size = int(np.shape(params[0].mean)[-1])
+    except Exception as error:  # a truncated or foreign pickle
+        raise ValueError(f"{run / 'ppo_params.pkl'} is not a Brax PPO parameter file ({error})") from None
+    if trained_size != brax_env.observation_size:
+        raise ValueError(f"{run}: the policy was trained on {trained_size} observation features, this env gives "
+                         f"{brax_env.observation_size} (max_workers / num_clutter_entities / scenario differ)")
+    return brax_env, config, params
 
 
 def main(argv: list[str] | None = None) -> int:

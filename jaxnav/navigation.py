@@ -1,0 +1,172 @@
+"""Navigation function on a grid: the geodesic cost to a goal, and the local goal it hands a local planner.
+
+The local planners (DWA, SARL) look one step ahead; towards a goal 15-20 m away behind clutter
+their "head for the goal" terms point straight at a wall. Like the global planner of a ROS
+navigation stack, this module turns a clearance grid into a cost-to-goal field and the field into a
+*local goal* a few metres along the best path; the planners steer for that instead.
+
+**Cell costs** (:func:`cell_costs`). A cell whose centre is closer than ``min_clearance`` to clutter
+is blocked (``inf``); beyond ``comfort_clearance`` a step costs its length; in between the cost
+rises linearly to ``1 + clearance_weight`` at ``min_clearance``, so paths keep away from clutter
+where there is room and still thread passages near the robot's threshold width.
+
+**Cost to goal** (:func:`cost_to_goal`): the least cost of an 8-connected path from each cell to
+the goal's cell, a step out of a cell costing its length (``resolution`` or ``sqrt(2) resolution``)
+times that cell's cost (so blocked cells are unreachable and the goal cell's own cost never counts). Exact for that graph: Bellman-Ford relaxations in which one iteration
+sweeps all eight directions with a min-plus associative scan each (a straight run of any length
+costs one sweep), repeated until nothing changes; the iterations needed are the number of direction
+changes of the optimal paths, not their length. ``inf`` where the goal cannot be reached.
+
+**Local goal** (:func:`local_goal`): from the robot's cell (or, when that cell is blocked because the
+robot stands closer to clutter than ``min_clearance``, the best reachable cell within two cells), follow the steepest
+descent of the field for ``lookahead`` metres; its end cell's centre is the local goal. Where the
+field says the goal is within ``lookahead``, or no reachable cell is near, the goal itself.
+
+Grids are ``(H, W)`` = rows along y, columns along x; cell ``(r, c)`` has its centre at
+``origin + resolution * (c + 0.5, r + 0.5)`` (the convention of :mod:`jaxnav.occupancy`).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+Array = jax.Array
+
+_SQRT2 = float(np.sqrt(2.0))
+_NEIGHBOURS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], np.int32)
+_NEIGHBOUR_STEP = np.linalg.norm(_NEIGHBOURS, axis=1).astype(np.float32)
+
+
+def cell_centres(shape: tuple[int, int], resolution: float, origin) -> Array:
+    """World ``(x, y)`` of every cell centre, ``(H, W, 2)``."""
+    rows, cols = shape
+    x = origin[0] + resolution * (jnp.arange(cols, dtype=jnp.float32) + 0.5)
+    y = origin[1] + resolution * (jnp.arange(rows, dtype=jnp.float32) + 0.5)
+    return jnp.stack(jnp.meshgrid(x, y), axis=-1)
+
+
+def cell_costs(clearance: Array, min_clearance, comfort_clearance, clearance_weight) -> Array:
+    """Cost per metre of entering each cell (``inf`` = blocked) from its centre's ``clearance`` (m)."""
+    clearance = jnp.asarray(clearance, jnp.float32)
+    span = jnp.maximum(comfort_clearance - min_clearance, 1e-6)
+    closeness = jnp.clip((comfort_clearance - clearance) / span, 0.0, 1.0)
+    return jnp.where(clearance >= min_clearance, 1.0 + clearance_weight * closeness, jnp.inf).astype(jnp.float32)
+
+
+def _min_plus_scan(values: Array, steps: Array) -> Array:
+    """Along the last axis: ``out[i] = min(values[i], out[i - 1] + steps[i])`` (``out[-1] = inf``)."""
+
+    def combine(earlier, later):
+        a1, b1 = earlier
+        a2, b2 = later
+        return a1 + a2, jnp.minimum(b2, b1 + a2)
+
+    _, out = lax.associative_scan(combine, (steps, values), axis=-1)
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _diagonal_lines(rows: int, cols: int) -> np.ndarray:
+    """Flat cell indices ``(rows + cols - 1, rows)`` of the grid's diagonals ``(r, c) -> (r + 1, c + 1)``,
+    ``rows * cols`` (a padding slot) where a line runs off the grid."""
+    line = np.arange(rows + cols - 1)[:, None]  # c - r + rows - 1
+    r = np.arange(rows)[None, :]
+    c = line - (rows - 1) + r
+    inside = (c >= 0) & (c < cols)
+    return np.where(inside, r * cols + np.clip(c, 0, cols - 1), rows * cols).astype(np.int32)
+
+
+def _sweep_diagonal(values: Array, steps: Array, flip_cols: bool, reverse: bool) -> Array:
+    rows, cols = values.shape
+    if flip_cols:
+        values, steps = values[:, ::-1], steps[:, ::-1]
+    index = _diagonal_lines(rows, cols)
+    pad = jnp.array([jnp.inf], jnp.float32)
+    line_values = jnp.concatenate([values.ravel(), pad])[index]
+    line_steps = jnp.concatenate([steps.ravel(), pad])[index]
+    if reverse:
+        line_values, line_steps = line_values[:, ::-1], line_steps[:, ::-1]
+    swept = _min_plus_scan(line_values, line_steps)
+    if reverse:
+        swept = swept[:, ::-1]
+    out = jnp.full(rows * cols + 1, jnp.inf, jnp.float32).at[index.ravel()].min(swept.ravel())[:-1]
+    out = jnp.minimum(values.ravel(), out).reshape(rows, cols)
+    return out[:, ::-1] if flip_cols else out
+
+
+def _sweep(values: Array, costs: Array, resolution) -> Array:
+    """One relaxation in all eight directions (rows, columns, both diagonals, both ways)."""
+    straight = resolution * costs
+    diagonal = _SQRT2 * resolution * costs
+    for transpose in (False, True):
+        v, s = (values.T, straight.T) if transpose else (values, straight)
+        v = _min_plus_scan(v, s)
+        v = _min_plus_scan(v[:, ::-1], s[:, ::-1])[:, ::-1]
+        values = v.T if transpose else v
+    for flip_cols in (False, True):
+        for reverse in (False, True):
+            values = _sweep_diagonal(values, diagonal, flip_cols, reverse)
+    return values
+
+
+def point_cell(point: Array, origin, resolution: float, shape: tuple[int, int]) -> tuple[Array, Array]:
+    """``(row, col)`` of the cell holding ``point`` (clipped to the grid)."""
+    rows, cols = shape
+    col = jnp.clip(jnp.floor((point[0] - origin[0]) / resolution), 0, cols - 1).astype(jnp.int32)
+    row = jnp.clip(jnp.floor((point[1] - origin[1]) / resolution), 0, rows - 1).astype(jnp.int32)
+    return row, col
+
+
+def cost_to_goal(costs: Array, goal: Array, origin, resolution: float, max_iters: int = 64) -> Array:
+    """The least path cost ``(H, W)`` from each cell to the cell of ``goal`` (world ``(x, y)``); ``inf``
+    where unreachable. ``max_iters`` bounds the relaxations (each one resolves another turn of the
+    paths; layouts need far fewer). Jittable, vmappable."""
+    costs = jnp.asarray(costs, jnp.float32)
+    row, col = point_cell(goal, origin, resolution, costs.shape)
+    start = jnp.full(costs.shape, jnp.inf, jnp.float32).at[row, col].set(0.0)
+
+    def body(carry):
+        values, _, it = carry
+        new = _sweep(values, costs, resolution)
+        return new, jnp.any(new < values), it + 1
+
+    values, _, _ = lax.while_loop(lambda c: c[1] & (c[2] < max_iters), body, (start, jnp.bool_(True), 0))
+    return values
+
+
+def local_goal(field: Array, origin, resolution: float, position: Array, goal: Array, lookahead,
+               max_steps: int = 24) -> Array:
+    """The point ``lookahead`` metres (at most ``max_steps`` cells) down the field from ``position``
+    (world ``(x, y)``), or ``goal`` where the goal is nearer along the field or nothing near is
+    reachable. ``field``: :func:`cost_to_goal` of the goal. Jittable, vmappable."""
+    rows, cols = field.shape
+    padded = jnp.pad(field, 2, constant_values=jnp.inf)
+    row, col = point_cell(position, origin, resolution, field.shape)
+    # the start: the robot's cell, or the best reachable cell within two cells (robot close to clutter)
+    dr, dc = np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij")
+    window = padded[row + 2 + dr, col + 2 + dc] + resolution * np.hypot(dr, dc).astype(np.float32)
+    best = jnp.where(jnp.isfinite(field[row, col]), 12, jnp.argmin(window))  # 12: the window's centre
+    start_row, start_col = row + jnp.asarray(dr.ravel())[best], col + jnp.asarray(dc.ravel())[best]
+    start_value = window.ravel()[best]
+
+    def descend(carry, _):
+        r, c, travelled = carry
+        around = padded[r + 2 + _NEIGHBOURS[:, 0], c + 2 + _NEIGHBOURS[:, 1]]
+        k = jnp.argmin(around)
+        move = (around[k] < padded[r + 2, c + 2]) & (travelled < lookahead)
+        offsets, steps = jnp.asarray(_NEIGHBOURS), jnp.asarray(_NEIGHBOUR_STEP)
+        r = jnp.where(move, r + offsets[k, 0], r)
+        c = jnp.where(move, c + offsets[k, 1], c)
+        return (r, c, travelled + jnp.where(move, resolution * steps[k], 0.0)), None
+
+    (end_row, end_col, _), _ = lax.scan(descend, (start_row, start_col, jnp.float32(0.0)), None, length=max_steps)
+    end = jnp.stack([origin[0] + resolution * (end_col + 0.5), origin[1] + resolution * (end_row + 0.5)])
+    near_goal = start_value <= lookahead  # costs are >= 1 per metre: the goal is within lookahead metres
+    use_goal = near_goal | ~jnp.isfinite(start_value) | (field[jnp.clip(end_row, 0, rows - 1),
+                                                                jnp.clip(end_col, 0, cols - 1)] <= 0.0)
+    return jnp.where(use_goal, jnp.asarray(goal, jnp.float32), end.astype(jnp.float32))
