@@ -499,6 +499,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="jaxnav",
         description="Train, evaluate and export the navigation policy of a construction-site companion rover "
         "(JAX-vectorised CrowdNav-exact simulator, ORCA checked against RVO2).",
+        epilog="Compiled programs are kept in ~/.cache/jaxnav/xla, so a repeated command starts faster; "
+        "JAXNAV_COMPILE_CACHE=DIR moves the cache, JAXNAV_COMPILE_CACHE=off disables it.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -795,9 +797,31 @@ def _add_curriculum_commands(sub) -> None:
     sw.set_defaults(func=cmd_sweep)
 
 
+def enable_compilation_cache(path: str | None = None) -> str | None:
+    """Keep compiled XLA programs on disk (JAX's persistent compilation cache), so a second run of the same
+    command skips most compilation (a site step compiles in ~20 s on a CPU, ~100 s on a GPU).
+
+    ``path``, else ``$JAXNAV_COMPILE_CACHE``, else ``~/.cache/jaxnav/xla``; ``off`` disables it. Programs
+    that compile in under a second are not stored. Returns the directory used (``None`` when off).
+    """
+    import os
+
+    import jax
+
+    path = path or os.environ.get("JAXNAV_COMPILE_CACHE") or str(Path.home() / ".cache" / "jaxnav" / "xla")
+    if path.lower() in ("off", "0", "none", ""):
+        return None
+    if jax.config.jax_compilation_cache_dir:  # the user (or a test harness) chose one already
+        return jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    enable_compilation_cache()
     try:
         return args.func(args)
     except ValueError as error:

@@ -36,13 +36,20 @@ from jaxnav.types import AgentSet
 RVO_EPSILON = 1e-5
 
 
-def _unroll_loops() -> bool:
-    """Unroll the LP loops on accelerators (fewer kernel launches); keep them rolled on CPU, where
-    unrolling measured ~3x slower. ``JAXNAV_ORCA_UNROLL=0|1`` forces the choice (read at trace time)."""
+UNROLL_MAX_SLOTS = 12
+"""Longest linear-program loop that is unrolled on an accelerator (see :func:`_unroll_loops`)."""
+
+
+def _unroll_loops(length: int) -> bool:
+    """Unroll an LP loop of ``length`` iterations on accelerators (fewer kernel launches: ~15 % faster CrowdNav
+    steps on an H100, 5 humans) when it is short; keep it rolled on CPU, where unrolling measured ~3x slower,
+    and for long loops everywhere: the site workers' loops over ~21 lines (16 obstacle lines + agents) took
+    216 s to compile unrolled against 21 s rolled on the CPU (~100 s on a GPU). ``JAXNAV_ORCA_UNROLL=0|1``
+    forces the choice (read at trace time)."""
     forced = os.environ.get("JAXNAV_ORCA_UNROLL")
     if forced is not None:
         return forced == "1"
-    return jax.default_backend() != "cpu"
+    return jax.default_backend() != "cpu" and int(length) <= UNROLL_MAX_SLOTS
 
 
 @struct.dataclass
@@ -397,7 +404,7 @@ def _linear_program2(points, dirs, valid, radius, opt_velocity, direction_opt: b
         fail_slot = jnp.where(violated & ~feasible, i, fail_slot)
         return result, fail_slot
 
-    return jax.lax.fori_loop(0, num_slots, body, (result, jnp.int32(num_slots)), unroll=_unroll_loops())
+    return jax.lax.fori_loop(0, num_slots, body, (result, jnp.int32(num_slots)), unroll=_unroll_loops(num_slots))
 
 
 def _linear_program3(points, dirs, valid, num_obstacle_slots: int, begin_slot, radius, result):
@@ -426,7 +433,7 @@ def _linear_program3(points, dirs, valid, num_obstacle_slots: int, begin_slot, r
         distance = jnp.where(check, _det(dirs[i], points[i] - result), distance)
         return result, distance
 
-    result, _ = jax.lax.fori_loop(0, num_slots, body, (result, jnp.float32(0.0)), unroll=_unroll_loops())
+    result, _ = jax.lax.fori_loop(0, num_slots, body, (result, jnp.float32(0.0)), unroll=_unroll_loops(num_slots))
     return result
 
 
@@ -446,7 +453,7 @@ def _accept_uncovered(points, dirs, produces, rel1, rel2, radius, inv_t):
         covered = jnp.any(accepted & (jnp.arange(num_edges) < k) & cut1 & cut2)
         return accepted.at[k].set(produces[k] & ~covered)
 
-    return jax.lax.fori_loop(0, num_edges, body, jnp.zeros_like(produces), unroll=_unroll_loops())
+    return jax.lax.fori_loop(0, num_edges, body, jnp.zeros_like(produces), unroll=_unroll_loops(num_edges))
 
 
 def orca_lines(

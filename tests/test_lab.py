@@ -233,8 +233,10 @@ def test_crowdnav_rollout_and_table():
 
 
 def test_bad_method_names_are_clear():
-    with pytest.raises(ValueError, match=r"unknown lab method\(s\) \['ppo'\]"):
-        lab.load_methods(ENV, ["dwa", "ppo"])
+    with pytest.raises(ValueError, match=r"unknown lab method\(s\) \['teleport'\]"):
+        lab.load_methods(ENV, ["dwa", "teleport"])
+    methods, notes = lab.load_methods(ENV, ["dwa", "ppo"])  # a run method without its run: left out, noted
+    assert [m.name for m in methods] == ["dwa"] and any("pass --ppo RUN_DIR" in n for n in notes)
     with pytest.raises(ValueError, match="no methods to run"):
         lab.run_lab([], setup=None, seeds=1)
     with pytest.raises(ValueError, match="crowd robot kind"):
@@ -246,8 +248,8 @@ def test_bad_method_names_are_clear():
 def test_cli_names_bad_input(capsys):
     from jaxnav.cli import main
 
-    assert main(["eval", "lab", "--methods", "dwa", "ppo"]) == 2
-    assert "unknown lab method(s) ['ppo']" in capsys.readouterr().err
+    assert main(["eval", "lab", "--methods", "dwa", "teleport"]) == 2
+    assert "unknown lab method(s) ['teleport']" in capsys.readouterr().err
     assert main(["eval", "lab", "--cases", "s1_nowhere"]) == 2
     assert "unknown lab case(s) ['s1_nowhere']" in capsys.readouterr().err
     assert main(["eval", "crowdnav-table"]) == 2
