@@ -36,7 +36,7 @@ run_part() {
     ppo)
       part ppo ${PPO_SECONDS:-420} python3 -m training.ppo --config configs/ppo_site.yaml --out "$out/ppo_site" ${PPO_ARGS:-} ;;
     lab)
-      part lab ${LAB_SECONDS:-400} $JAXNAV eval lab --seeds 100 --report "$out/lab" --out "$out/lab.json" ${LAB_ARGS:-} ;;
+      part lab ${LAB_SECONDS:-400} $JAXNAV eval lab --seeds 100 --out "$out/lab.json" ${LAB_ARGS:-} ;;
     *) echo "unknown part $1" >&2; return 2 ;;
   esac
 }
