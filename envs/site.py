@@ -85,9 +85,10 @@ two parts. With ``sensing`` off the observation is the truth.
 
 **Global plan.** ``obs.robot.goal`` is where the planners should steer, not always the task's goal:
 like the global planner of a ROS navigation stack, the env keeps a navigation function of the
-episode's fixed goal (:mod:`jaxnav.navigation`: the 8-connected least-cost field over the layout's
-``nav_clearance`` grid, computed at reset; cells closer than ``nav_min_clearance`` to clutter are
-blocked, cells within ``nav_comfort_clearance`` cost more) and shows the *local goal*
+episode's fixed goal (:mod:`jaxnav.navigation`: the 8-connected least-cost field over a grid of the
+layout's clearances; cells closer than ``layout.nav_min_clearance`` to clutter are blocked, cells
+within ``nav_comfort_clearance`` cost more; one field per bench / zone access point, computed with
+the layout, :func:`envs.site_layout.navigation_fields`, so reset only picks one) and shows the *local goal*
 ``local_goal_lookahead`` metres down that field from the estimated pose
 (:meth:`SiteEnv.planner_goal`). Without it DWA's heading critic and SARL's goal features point
 straight at a goal 15-20 m away behind clutter and the robot stalls in front of it. Accompany keeps
@@ -172,9 +173,6 @@ class SiteParams:
     start_clearance: jnp.ndarray = 0.1  # free gap required around the accompany start
     # global plan (jaxnav.navigation): the planners steer for a local goal this far along the best path
     local_goal_lookahead: jnp.ndarray = 3.0  # m; 0 = the planners see the task's goal itself
-    nav_min_clearance: jnp.ndarray = 0.4  # m: navigation cells closer to clutter are blocked
-    nav_comfort_clearance: jnp.ndarray = 1.2  # m: beyond this a cell costs its length
-    nav_clearance_weight: jnp.ndarray = 3.0  # extra cost per metre at nav_min_clearance
 
 
 @struct.dataclass
@@ -187,7 +185,7 @@ class SiteState:
     est_robot: RobotState  # what the planner believes (== robot without sensing)
     seen_workers: ObservableAgents  # what the planner sees of the workers
     entities: ObservableAgents  # the K nearest clutter entities, from the estimated pose
-    nav_field: jnp.ndarray  # (rows, cols) cost to the episode's fixed goal (jaxnav.navigation.cost_to_goal)
+    nav_goal: jnp.ndarray  # () int32: which of layout.nav_fields leads to the episode's goal
     task: jnp.ndarray  # () int32
     target: jnp.ndarray  # () int32: summon caller / accompany target (worker index)
     walk_time: jnp.ndarray  # accompany: s the target has walked
@@ -398,23 +396,20 @@ class SiteEnv:
         state = SiteState(
             robot=robot, workers=workers, layout=layout, edges=edges, sensor=sensor, est_robot=est,
             seen_workers=seen, entities=self._entities(layout, est.position, params),
-            nav_field=self._nav_field(layout, goal, params), task=task, target=target, walk_time=zero,
+            nav_goal=jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32), task=task,
+            target=target, walk_time=zero,
             band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng, local_goal_lookahead=jnp.where(
                 accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
         )
         return self.observe(state), state
 
-    def _nav_field(self, layout: sl.SiteLayout, goal, params: SiteParams):
-        costs = navigation.cell_costs(layout.nav_clearance, params.nav_min_clearance, params.nav_comfort_clearance,
-                                      params.nav_clearance_weight)
-        return navigation.cost_to_goal(costs, goal, (0.0, 0.0), self.layout_config.nav_resolution)
-
     def planner_goal(self, state: SiteState) -> jnp.ndarray:
         """Where the planners steer (2,): the local goal ``local_goal_lookahead`` metres along the
         navigation field from the *estimated* pose (:func:`jaxnav.navigation.local_goal`), or the task's
         goal itself (accompany, lookahead 0, the goal near along the field, or nothing reachable near)."""
-        carrot = navigation.local_goal(state.nav_field, (0.0, 0.0), self.layout_config.nav_resolution,
-                                       state.est_robot.position, state.est_robot.goal, state.local_goal_lookahead)
+        carrot = navigation.local_goal(state.layout.nav_fields, (0.0, 0.0), self.layout_config.nav_resolution,
+                                       state.est_robot.position, state.est_robot.goal, state.local_goal_lookahead,
+                                       field_index=state.nav_goal)
         return jnp.where(state.local_goal_lookahead > 0, carrot, state.est_robot.goal)
 
     def _accompany_start(self, layout, workers: sw.WorkerState, params):

@@ -174,7 +174,7 @@ class SiteLayoutConfig:
     max_tries: int = 4
     thinning_rounds: int = 6
     random_wall_side: bool = True
-    nav_resolution: float = 0.4  # m per cell of the navigation grid (SiteLayout.nav_clearance)
+    nav_resolution: float = 0.5  # m per cell of the navigation grid (SiteLayout.nav_fields)
 
     def __post_init__(self):
         if len(self.tall_slots) != len(TALL_KINDS) or len(self.low_slots) != len(LOW_KINDS):
@@ -265,6 +265,10 @@ class SiteLayoutParams:
     access_clearance: Array = 1.5  # keep-out radius around zone centres and access points
     work_strip_clearance: Array = 1.5  # keep-out half-width along the line of zone centres
     robot_radius: Array = 0.6  # for the feasibility check (Husky circumscribed radius)
+    # the navigation function (SiteLayout.nav_fields, jaxnav.navigation)
+    nav_min_clearance: Array = 0.4  # m: navigation cells closer to clutter are blocked
+    nav_comfort_clearance: Array = 1.2  # m: beyond this a cell costs its length
+    nav_clearance_weight: Array = 3.0  # extra cost per metre at nav_min_clearance
 
 
 @struct.dataclass
@@ -317,7 +321,8 @@ class SiteLayout:
     circle_height: Array  # (C,)
     feasible: Array  # () bool
     zone_reachable: Array  # (Z,) bool (inactive zones: False)
-    nav_clearance: Array  # (rows, cols) of config.nav_shape: clearance (m) of each navigation cell centre
+    nav_fields: Array  # (1 + Z, rows, cols) of config.nav_shape: cost to the bench access point, then to each
+    # zone access point (jaxnav.navigation.cost_to_goal; see navigation_fields)
     attempts: Array  # () int: layouts drawn
     thinning_rounds: Array  # () int: clutter thinning rounds applied
 
@@ -509,24 +514,36 @@ def _finish(parts: dict, objects: SiteObjects, params, config, attempts, thinnin
     layout = SiteLayout(
         **parts, objects=objects, clutter=clutter, **kinds_heights,
         feasible=jnp.asarray(False), zone_reachable=jnp.zeros(config.max_zones, bool),
-        nav_clearance=jnp.zeros(config.nav_shape, jnp.float32),
+        nav_fields=jnp.zeros((1 + config.max_zones, *config.nav_shape), jnp.float32),
         attempts=jnp.asarray(attempts, jnp.int32), thinning_rounds=jnp.asarray(thinning_rounds, jnp.int32),
     )
     feasible, zone_reachable = check_feasibility(layout, params, config)
     return layout.replace(feasible=feasible, zone_reachable=zone_reachable,
-                          nav_clearance=navigation_clearance(layout, config))
+                          nav_fields=navigation_fields(layout, params, config))
 
 
 def navigation_clearance(layout: SiteLayout, config: SiteLayoutConfig = DEFAULT_CONFIG) -> Array:
     """Clearance (m) from every navigation cell centre (``config.nav_shape``) to the static clutter, low
-    objects included (exact distances, :func:`jaxnav.geometry.signed_distance`); ``-1`` outside the
-    area. The input of the site's navigation function (:mod:`jaxnav.navigation`)."""
+    objects included (exact distances, :func:`jaxnav.geometry.signed_distance`); ``-1`` outside the area."""
     centres = navigation.cell_centres(config.nav_shape, config.nav_resolution, (0.0, 0.0))
     clutter = static_clutter(layout, include_low=True)
     flat = centres.reshape(-1, 2)
     clearance = jax.vmap(lambda p: geo.signed_distance(clutter, p))(flat).reshape(config.nav_shape)
     inside = jnp.all((centres > 0) & (centres < layout.area_size), axis=-1)
     return jnp.where(inside, clearance, -1.0).astype(jnp.float32)
+
+
+def navigation_fields(layout: SiteLayout, params: SiteLayoutParams | None = None,
+                      config: SiteLayoutConfig = DEFAULT_CONFIG) -> Array:
+    """The site's navigation functions ``(1 + Z, rows, cols)``: the least path cost to the bench access point,
+    then to each zone access point (inactive zones too), over :func:`navigation_clearance` with the
+    ``nav_*`` cell costs of ``params`` (:mod:`jaxnav.navigation`). Computed once per layout, so an
+    episode's reset and steps only look them up."""
+    params = SiteLayoutParams() if params is None else params
+    costs = navigation.cell_costs(navigation_clearance(layout, config), params.nav_min_clearance,
+                                  params.nav_comfort_clearance, params.nav_clearance_weight)
+    goals = jnp.concatenate([layout.bench_access[None], layout.zone_access])
+    return jax.vmap(lambda g: navigation.cost_to_goal(costs, g, (0.0, 0.0), config.nav_resolution))(goals)
 
 
 def _spec_table(config: SiteLayoutConfig, attribute):
@@ -889,3 +906,10 @@ def generate_layouts(key: Array, count: int, params: SiteLayoutParams | None = N
         params = jax.tree.map(lambda x: jnp.broadcast_to(x, (count,) + x.shape), params)
     keys = jax.random.split(key, count)
     return _generate_batch(keys, params, config, bool(feasible))
+
+
+def generate_layouts_from_keys(keys: Array, params: SiteLayoutParams, config: SiteLayoutConfig = DEFAULT_CONFIG,
+                               feasible: bool = True) -> SiteLayout:
+    """One layout per key (``keys (N,)``) and per row of the batched ``params`` (leading axis ``N``), in one
+    vmapped call: on a GPU one launch of the generator's loops instead of ``N``."""
+    return _generate_batch(keys, canonical_params(params), config, bool(feasible))

@@ -239,16 +239,16 @@ def build_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, nu
     cases = tuple(cases)
     validate_cases(cases)
     params = [case_params(env, c, base) for c in cases]
-    layouts = []
-    for case, p in zip(cases, params):
-        layout = sl.unbatch(sl.generate_layouts(layout_key(case), 1, p.layout, env.layout_config), 0)
-        if not bool(layout.feasible):
-            raise ValueError(f"case {case.name}: its layout (seed {case.layout_seed}) is infeasible even after repair")
-        layouts.append(layout)
     stack = lambda trees: jax.tree.map(lambda *x: jnp.stack(x), *trees)  # noqa: E731
+    # every case's layout in one vmapped call (the key generate_layouts(layout_key(case), 1, ...) would use)
+    keys = jnp.stack([jax.random.split(layout_key(case), 1)[0] for case in cases])
+    layouts = sl.generate_layouts_from_keys(keys, stack([p.layout for p in params]), env.layout_config)
+    for case, feasible in zip(cases, np.asarray(layouts.feasible)):
+        if not feasible:
+            raise ValueError(f"case {case.name}: its layout (seed {case.layout_seed}) is infeasible even after repair")
     tasks = jnp.array([site.TASKS.index(c.task) for c in cases], jnp.int32)
     horizon = sr.max_steps([float(p.time_limit) for p in params], [float(p.time_step) for p in params])
-    return LabSetup(env, cases, stack(params), stack(layouts), tasks, int(num_steps or horizon))
+    return LabSetup(env, cases, stack(params), layouts, tasks, int(num_steps or horizon))
 
 
 def lab_keys(seed: int, num_cases: int, seeds: int):

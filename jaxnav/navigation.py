@@ -140,33 +140,41 @@ def cost_to_goal(costs: Array, goal: Array, origin, resolution: float, max_iters
 
 
 def local_goal(field: Array, origin, resolution: float, position: Array, goal: Array, lookahead,
-               max_steps: int = 24) -> Array:
+               max_steps: int = 12, field_index=None) -> Array:
     """The point ``lookahead`` metres (at most ``max_steps`` cells) down the field from ``position``
     (world ``(x, y)``), or ``goal`` where the goal is nearer along the field or nothing near is
-    reachable. ``field``: :func:`cost_to_goal` of the goal. Jittable, vmappable."""
-    rows, cols = field.shape
-    padded = jnp.pad(field, 2, constant_values=jnp.inf)
-    row, col = point_cell(position, origin, resolution, field.shape)
+    reachable. ``field``: :func:`cost_to_goal` of the goal, or a stack ``(G, H, W)`` of fields with
+    ``field_index`` choosing one (looked up in place: nothing is copied). Jittable, vmappable."""
+    rows, cols = field.shape[-2:]
+
+    def value(r, c):  # the field at cells (r, c), inf off the grid
+        inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+        r, c = jnp.clip(r, 0, rows - 1), jnp.clip(c, 0, cols - 1)
+        v = field[r, c] if field_index is None else field[field_index, r, c]
+        return jnp.where(inside, v, jnp.inf)
+
+    row, col = point_cell(position, origin, resolution, (rows, cols))
     # the start: the robot's cell, or the best reachable cell within two cells (robot close to clutter)
-    dr, dc = np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij")
-    window = padded[row + 2 + dr, col + 2 + dc] + resolution * np.hypot(dr, dc).astype(np.float32)
-    best = jnp.where(jnp.isfinite(field[row, col]), 12, jnp.argmin(window))  # 12: the window's centre
-    start_row, start_col = row + jnp.asarray(dr.ravel())[best], col + jnp.asarray(dc.ravel())[best]
-    start_value = window.ravel()[best]
+    dr, dc = (a.ravel() for a in np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij"))
+    window = value(row + dr, col + dc) + resolution * np.hypot(dr, dc).astype(np.float32)
+    best = jnp.where(jnp.isfinite(window[12]), 12, jnp.argmin(window))  # 12: the window's centre
+    start_row, start_col = row + jnp.asarray(dr)[best], col + jnp.asarray(dc)[best]
+    start_value = window[best]
+    offsets, steps = jnp.asarray(_NEIGHBOURS), jnp.asarray(_NEIGHBOUR_STEP)
 
     def descend(carry, _):
-        r, c, travelled = carry
-        around = padded[r + 2 + _NEIGHBOURS[:, 0], c + 2 + _NEIGHBOURS[:, 1]]
+        r, c, here, travelled = carry
+        around = value(r + offsets[:, 0], c + offsets[:, 1])
         k = jnp.argmin(around)
-        move = (around[k] < padded[r + 2, c + 2]) & (travelled < lookahead)
-        offsets, steps = jnp.asarray(_NEIGHBOURS), jnp.asarray(_NEIGHBOUR_STEP)
+        move = (around[k] < here) & (travelled < lookahead)
         r = jnp.where(move, r + offsets[k, 0], r)
         c = jnp.where(move, c + offsets[k, 1], c)
-        return (r, c, travelled + jnp.where(move, resolution * steps[k], 0.0)), None
+        return (r, c, jnp.where(move, around[k], here), travelled + jnp.where(move, resolution * steps[k], 0.0)), None
 
-    (end_row, end_col, _), _ = lax.scan(descend, (start_row, start_col, jnp.float32(0.0)), None, length=max_steps)
+    start = (start_row, start_col, value(start_row, start_col), jnp.float32(0.0))
+    (end_row, end_col, end_value, _), _ = lax.scan(descend, start, None, length=max_steps,
+                                                   unroll=True)  # one fused kernel, not max_steps launches
     end = jnp.stack([origin[0] + resolution * (end_col + 0.5), origin[1] + resolution * (end_row + 0.5)])
     near_goal = start_value <= lookahead  # costs are >= 1 per metre: the goal is within lookahead metres
-    use_goal = near_goal | ~jnp.isfinite(start_value) | (field[jnp.clip(end_row, 0, rows - 1),
-                                                                jnp.clip(end_col, 0, cols - 1)] <= 0.0)
+    use_goal = near_goal | ~jnp.isfinite(start_value) | (end_value <= 0.0)
     return jnp.where(use_goal, jnp.asarray(goal, jnp.float32), end.astype(jnp.float32))

@@ -328,10 +328,11 @@ def test_navigation_field_is_zero_at_the_goal_and_reaches_the_start(fns, layout)
     obs, state = start(fns, layout, site.SEND)
     res = CONFIG.nav_resolution
     goal_cell = (int(state.robot.goal[1] / res), int(state.robot.goal[0] / res))
-    assert float(state.nav_field[goal_cell]) == 0.0
+    field = state.layout.nav_fields[state.nav_goal]
+    assert float(field[goal_cell]) == 0.0
     # the robot starts at a zone access point: the field there is finite and at least the straight-line distance
     row, col = int(state.robot.position[1] / res), int(state.robot.position[0] / res)
-    around = np.asarray(state.nav_field[row - 1:row + 2, col - 1:col + 2])
+    around = np.asarray(field[row - 1:row + 2, col - 1:col + 2])
     assert np.isfinite(around).any()
     assert np.nanmin(np.where(np.isfinite(around), around, np.nan)) >= (
         np.linalg.norm(np.asarray(state.robot.position - state.robot.goal)) - 2 * res)
@@ -358,3 +359,11 @@ def test_privileged_lookahead_robot_sees_the_local_goal(fns, layout):
     obs, state = start(fns, layout, site.SEND)
     _, _, robot_next, _ = jax.jit(ENV.lookahead)(state, jnp.array([0.5, 0.0]), make_params())
     np.testing.assert_allclose(robot_next.goal, obs.robot.goal)
+
+
+def test_summon_follows_the_field_of_the_callers_zone(fns, layout):
+    obs, state = start(fns, layout, site.SUMMON)
+    field = np.asarray(state.layout.nav_fields[state.nav_goal])
+    res = CONFIG.nav_resolution
+    assert int(state.nav_goal) >= 1
+    assert field[int(state.robot.goal[1] / res), int(state.robot.goal[0] / res)] == 0.0
