@@ -258,3 +258,30 @@ def test_params_validation_and_overrides():
         sl.make_params(tall_mix=[1, 1])
     with pytest.raises(ValueError, match="integer"):
         sl.make_params(num_low=2.5)
+
+
+def test_layouts_from_keys_match_generate_layouts(varied):
+    layouts, params = varied
+    keys = jax.random.split(jax.random.PRNGKey(7), BATCH)  # what generate_layouts(PRNGKey(7), BATCH, ...) uses
+    again = host(sl.generate_layouts_from_keys(keys, sl.stack_params(params), CONFIG))
+    for a, b in zip(jax.tree.leaves(layouts), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_navigation_fields_lead_from_the_bench_to_every_reachable_zone(varied):
+    layouts, _ = varied
+    res, shape = CONFIG.nav_resolution, CONFIG.nav_shape
+    for i in range(BATCH):
+        fields = layouts.nav_fields[i]
+        assert fields.shape == (1 + CONFIG.max_zones, *shape)
+        bench = layouts.bench_access[i]
+        assert fields[0][int(bench[1] / res), int(bench[0] / res)] == 0.0
+        for z in np.flatnonzero(layouts.zone_reachable[i]):
+            access = layouts.zone_access[i, z]
+            row, col = int(access[1] / res), int(access[0] / res)
+            assert fields[1 + z][row, col] == 0.0
+            # the bench is reachable along the zone's field, at no less than the straight-line distance
+            near = fields[1 + z][max(int(bench[1] / res) - 2, 0):int(bench[1] / res) + 3,
+                                 max(int(bench[0] / res) - 2, 0):int(bench[0] / res) + 3]
+            assert np.isfinite(near).any()
+            assert near[np.isfinite(near)].min() >= np.linalg.norm(access - bench) - 3 * res
