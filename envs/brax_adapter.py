@@ -33,12 +33,14 @@ indicators (``success``, ``collision`` (worker / human), ``clutter_collision``, 
 ``brax.training.agents.ppo.train``): ``VmapWrapper -> EpisodeWrapper -> FreshAutoResetWrapper``, where
 :class:`FreshAutoResetWrapper` keeps a per-slot key in ``info["reset_key"]``, and when an episode
 ends calls ``env.reset`` with a new split of it (a new layout from the pool, task, workers, start), then
-selects it with ``jnp.where(done, fresh, current)``. The reset is computed every step and selected,
-the usual cost of branch-free auto-reset.
+scatters it into the batch. Only the finished envs are reset (gathered ``ceil(batch / 32)`` at a time in
+a ``while_loop``, :func:`envs.wrappers.reset_finished`, as :class:`envs.wrappers.VmapAutoReset` does),
+not the whole batch every step: a site reset costs several steps.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
@@ -47,6 +49,7 @@ from brax.envs import base as brax_base
 from brax.envs.wrappers import training as brax_training
 
 from envs import crowdnav, site
+from envs.wrappers import reset_finished
 from jaxnav.types import ObservableAgents, RobotState
 
 ROBOT_FEATURES = 7
@@ -195,19 +198,26 @@ class FreshAutoResetWrapper(brax_training.Wrapper):
             state.info.update(steps=jnp.where(state.done, jnp.zeros_like(state.info["steps"]), state.info["steps"]))
         state = state.replace(done=jnp.zeros_like(state.done))
         state = self.env.step(state, action)
-        split = jax.vmap(jax.random.split) if state.info["reset_key"].ndim > 1 else jax.random.split
-        keys = split(state.info["reset_key"])
-        fresh = self.env.reset(keys[..., 0, :])
         done = state.done
+        if state.info["reset_key"].ndim == 1:  # one unbatched env: reset and select
+            keys = jax.random.split(state.info["reset_key"])
+            fresh = self.env.reset(keys[0])
+            pick = lambda x, y: jnp.where(done, x, y)  # noqa: E731
+            pipeline_state = jax.tree.map(pick, fresh.pipeline_state, state.pipeline_state)
+            obs = pick(fresh.obs, state.obs)
+            state.info["reset_key"] = jnp.where(done > 0, keys[1], state.info["reset_key"])
+            return state.replace(pipeline_state=pipeline_state, obs=obs)
+        keys = jax.vmap(jax.random.split)(state.info["reset_key"])
+        batch = done.shape[0]
 
-        def where_done(x, y):
-            d = jnp.reshape(done, done.shape + (1,) * (x.ndim - done.ndim)) if done.ndim else done
-            return jnp.where(d, x, y)
+        def reset_batch(reset_keys):
+            fresh = self.env.reset(reset_keys)
+            return fresh.pipeline_state, fresh.obs
 
-        pipeline_state = jax.tree.map(where_done, fresh.pipeline_state, state.pipeline_state)
-        obs = where_done(fresh.obs, state.obs)
-        state.info["reset_key"] = jnp.where(jnp.reshape(done, done.shape + (1,)) > 0, keys[..., 1, :],
-                                            state.info["reset_key"])
+        # only the finished envs are reset (compacted, ceil(batch / 32) per loop trip: envs.wrappers.reset_finished)
+        pipeline_state, obs = reset_finished(reset_batch, keys[:, 0], done > 0, (state.pipeline_state, state.obs),
+                                             math.ceil(batch / 32))
+        state.info["reset_key"] = jnp.where((done > 0)[:, None], keys[:, 1], state.info["reset_key"])
         return state.replace(pipeline_state=pipeline_state, obs=obs)
 
 

@@ -95,6 +95,30 @@ class EpisodeStats(Wrapper):
         return obs, next_state, reward, terminated, truncated, info
 
 
+def reset_finished(reset_batch, reset_keys, done, current, chunk: int):
+    """``current`` (a batched pytree) with the entries where ``done`` replaced by ``reset_batch(keys)``.
+
+    ``reset_batch(keys (n, ...))`` resets ``n`` envs at once and returns a pytree shaped like
+    ``current``'s rows; it is called on ``chunk`` gathered keys per ``while_loop`` trip, only as often
+    as the finished envs need (zero trips on a step where none finished), instead of on the whole
+    batch every step. Rows that pad the last chunk are dropped by the scatter.
+    """
+    batch = done.shape[0]
+    chunk = max(1, min(int(chunk), batch))
+    finished = jnp.nonzero(done, size=batch + chunk, fill_value=batch)[0]
+    num_chunks = (jnp.sum(done) + chunk - 1) // chunk
+
+    def body(carry):
+        c, tree = carry
+        ids = jax.lax.dynamic_slice(finished, (c * chunk,), (chunk,))
+        fresh = reset_batch(reset_keys[jnp.minimum(ids, batch - 1)])
+        put = lambda a, f: a.at[ids].set(f, mode="drop")  # noqa: E731 ids == batch are dropped
+        return c + 1, jax.tree.map(put, tree, fresh)
+
+    _, updated = jax.lax.while_loop(lambda carry: carry[0] < num_chunks, body, (jnp.int32(0), current))
+    return updated
+
+
 class VmapAutoReset:
     """A batch of auto-resetting envs that only resets the envs that finished.
 
@@ -130,21 +154,7 @@ class VmapAutoReset:
         )
         done = terminated | truncated
         chunk = math.ceil(self.chunk_fraction * batch) if self.chunk is None else self.chunk
-        chunk = max(1, min(chunk, batch))
-        finished = jnp.nonzero(done, size=batch + chunk, fill_value=batch)[0]
-        num_chunks = (jnp.sum(done) + chunk - 1) // chunk
-
-        def body(carry):
-            c, obs, next_state = carry
-            ids = jax.lax.dynamic_slice(finished, (c * chunk,), (chunk,))
-            fresh_obs, fresh_state = jax.vmap(self.env.reset, in_axes=(0, None))(
-                reset_keys[jnp.minimum(ids, batch - 1)], params
-            )
-            put = lambda a, f: a.at[ids].set(f, mode="drop")  # noqa: E731 ids == batch are dropped
-            return c + 1, jax.tree.map(put, obs, fresh_obs), jax.tree.map(put, next_state, fresh_state)
-
-        _, new_obs, new_state = jax.lax.while_loop(
-            lambda carry: carry[0] < num_chunks, body, (jnp.int32(0), obs, next_state)
-        )
+        new_obs, new_state = reset_finished(lambda k: jax.vmap(self.env.reset, in_axes=(0, None))(k, params),
+                                            reset_keys, done, (obs, next_state), chunk)
         info = dict(info, final_observation=obs, done=done)
         return new_obs, new_state, reward, terminated, truncated, info
