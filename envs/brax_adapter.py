@@ -13,7 +13,8 @@ limits) as for every other policy (:func:`action_to_command`).
 **Observation** (:func:`flat_observation`, size ``ROBOT_FEATURES [+ 4 site] + N * WORKER_FEATURES
 [+ K * ENTITY_FEATURES]``): everything in the robot frame (the rotation that CrowdNav's value
 networks use), padded slots zero with a 0 mask feature:
-robot ``[goal_x, goal_y, goal_distance, speed, omega, v_pref, radius]``; site only: task one-hot
+robot ``[goal_x, goal_y, goal_distance, speed, omega, v_pref, radius]`` (on the site the goal is the
+observation's, i.e. the global plan's local goal, :meth:`envs.site.SiteEnv.planner_goal`); site only: task one-hot
 (send, summon, accompany) and elapsed time / time limit; per worker (observed, after sensing)
 ``[x, y, vx, vy, radius, surface gap, mask]``; per clutter entity ``[x, y, radius, surface gap, mask]``.
 
