@@ -199,14 +199,14 @@ class FreshAutoResetWrapper(brax_training.Wrapper):
             state.info.update(steps=jnp.where(state.done, jnp.zeros_like(state.info["steps"]), state.info["steps"]))
         state = state.replace(done=jnp.zeros_like(state.done))
         state = self.env.step(state, action)
-        done = state.done
+        done = state.done > 0
         if state.info["reset_key"].ndim == 1:  # one unbatched env: reset and select
             keys = jax.random.split(state.info["reset_key"])
             fresh = self.env.reset(keys[0])
             pick = lambda x, y: jnp.where(done, x, y)  # noqa: E731
             pipeline_state = jax.tree.map(pick, fresh.pipeline_state, state.pipeline_state)
             obs = pick(fresh.obs, state.obs)
-            state.info["reset_key"] = jnp.where(done > 0, keys[1], state.info["reset_key"])
+            state.info["reset_key"] = jnp.where(done, keys[1], state.info["reset_key"])
             return state.replace(pipeline_state=pipeline_state, obs=obs)
         keys = jax.vmap(jax.random.split)(state.info["reset_key"])
         batch = done.shape[0]
@@ -216,9 +216,9 @@ class FreshAutoResetWrapper(brax_training.Wrapper):
             return fresh.pipeline_state, fresh.obs
 
         # only the finished envs are reset (compacted, ceil(batch / 32) per loop trip: envs.wrappers.reset_finished)
-        pipeline_state, obs = reset_finished(reset_batch, keys[:, 0], done > 0, (state.pipeline_state, state.obs),
+        pipeline_state, obs = reset_finished(reset_batch, keys[:, 0], done, (state.pipeline_state, state.obs),
                                              math.ceil(batch / 32))
-        state.info["reset_key"] = jnp.where((done > 0)[:, None], keys[:, 1], state.info["reset_key"])
+        state.info["reset_key"] = jnp.where(done[:, None], keys[:, 1], state.info["reset_key"])
         return state.replace(pipeline_state=pipeline_state, obs=obs)
 
 

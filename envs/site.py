@@ -396,10 +396,9 @@ class SiteEnv:
         state = SiteState(
             robot=robot, workers=workers, layout=layout, edges=edges, sensor=sensor, est_robot=est,
             seen_workers=seen, entities=self._entities(layout, est.position, params),
-            nav_goal=jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32), task=task,
-            target=target, walk_time=zero,
-            band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng, local_goal_lookahead=jnp.where(
-                accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
+            nav_goal=jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32),  # field 0: bench
+            task=task, target=target, walk_time=zero, band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng,
+            local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
         )
         return self.observe(state), state
 

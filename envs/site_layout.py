@@ -446,7 +446,7 @@ def generate_layout(key: Array, params: SiteLayoutParams | None = None,
     """
     params = SiteLayoutParams() if params is None else params
     parts, objects = _draw(key, params, config)
-    return _finish(parts, objects, params, config, attempts=1, thinning_rounds=0)
+    return _with_navigation(_finish(parts, objects, params, config, attempts=1, thinning_rounds=0), params, config)
 
 
 def _draw(key: Array, params: SiteLayoutParams, config: SiteLayoutConfig) -> tuple[dict, SiteObjects]:
@@ -518,14 +518,18 @@ def _finish(parts: dict, objects: SiteObjects, params, config, attempts, thinnin
         attempts=jnp.asarray(attempts, jnp.int32), thinning_rounds=jnp.asarray(thinning_rounds, jnp.int32),
     )
     feasible, zone_reachable = check_feasibility(layout, params, config)
-    return layout.replace(feasible=feasible, zone_reachable=zone_reachable,
-                          nav_fields=navigation_fields(layout, params, config))
+    return layout.replace(feasible=feasible, zone_reachable=zone_reachable)
+
+
+def _with_navigation(layout: SiteLayout, params, config: SiteLayoutConfig) -> SiteLayout:
+    """``layout`` with its navigation fields; computed for a finished layout only, not for every redraw."""
+    return layout.replace(nav_fields=navigation_fields(layout, params, config))
 
 
 def navigation_clearance(layout: SiteLayout, config: SiteLayoutConfig = DEFAULT_CONFIG) -> Array:
     """Clearance (m) from every navigation cell centre (``config.nav_shape``) to the static clutter, low
     objects included (exact distances, :func:`jaxnav.geometry.signed_distance`); ``-1`` outside the area."""
-    centres = navigation.cell_centres(config.nav_shape, config.nav_resolution, (0.0, 0.0))
+    centres = cell_centers(config.nav_shape, config.nav_resolution, (0.0, 0.0))
     clutter = static_clutter(layout, include_low=True)
     flat = centres.reshape(-1, 2)
     clearance = jax.vmap(lambda p: geo.signed_distance(clutter, p))(flat).reshape(config.nav_shape)
@@ -707,7 +711,8 @@ def with_objects(layout: SiteLayout, objects: SiteObjects, params: SiteLayoutPar
     """``layout`` with its clutter objects replaced (e.g. edited), clutter rebuilt, feasibility re-checked."""
     params = SiteLayoutParams() if params is None else params
     parts = {name: getattr(layout, name) for name in _PART_FIELDS}
-    return _finish(parts, objects, params, config, layout.attempts, layout.thinning_rounds)
+    return _with_navigation(_finish(parts, objects, params, config, layout.attempts, layout.thinning_rounds),
+                            params, config)
 
 
 _PART_FIELDS = (
@@ -769,7 +774,7 @@ def generate_feasible_layout(key: Array, params: SiteLayoutParams | None = None,
         return ~layout.feasible & (layout.attempts + layout.thinning_rounds < limit)
 
     _, layout = lax.while_loop(cond, body, (key, blank))
-    return layout
+    return _with_navigation(layout, params, config)
 
 
 # ---------------------------------------------------------------------------------------------

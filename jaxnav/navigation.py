@@ -35,19 +35,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from jaxnav.maps import point_cell
+
 Array = jax.Array
 
 _SQRT2 = float(np.sqrt(2.0))
 _NEIGHBOURS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], np.int32)
 _NEIGHBOUR_STEP = np.linalg.norm(_NEIGHBOURS, axis=1).astype(np.float32)
-
-
-def cell_centres(shape: tuple[int, int], resolution: float, origin) -> Array:
-    """World ``(x, y)`` of every cell centre, ``(H, W, 2)``."""
-    rows, cols = shape
-    x = origin[0] + resolution * (jnp.arange(cols, dtype=jnp.float32) + 0.5)
-    y = origin[1] + resolution * (jnp.arange(rows, dtype=jnp.float32) + 0.5)
-    return jnp.stack(jnp.meshgrid(x, y), axis=-1)
 
 
 def cell_costs(clearance: Array, min_clearance, comfort_clearance, clearance_weight) -> Array:
@@ -114,20 +108,12 @@ def _sweep(values: Array, costs: Array, resolution) -> Array:
     return values
 
 
-def point_cell(point: Array, origin, resolution: float, shape: tuple[int, int]) -> tuple[Array, Array]:
-    """``(row, col)`` of the cell holding ``point`` (clipped to the grid)."""
-    rows, cols = shape
-    col = jnp.clip(jnp.floor((point[0] - origin[0]) / resolution), 0, cols - 1).astype(jnp.int32)
-    row = jnp.clip(jnp.floor((point[1] - origin[1]) / resolution), 0, rows - 1).astype(jnp.int32)
-    return row, col
-
-
 def cost_to_goal(costs: Array, goal: Array, origin, resolution: float, max_iters: int = 64) -> Array:
     """The least path cost ``(H, W)`` from each cell to the cell of ``goal`` (world ``(x, y)``); ``inf``
     where unreachable. ``max_iters`` bounds the relaxations (each one resolves another turn of the
     paths; layouts need far fewer). Jittable, vmappable."""
     costs = jnp.asarray(costs, jnp.float32)
-    row, col = point_cell(goal, origin, resolution, costs.shape)
+    row, col, _ = point_cell(goal, origin, resolution, costs.shape)
     start = jnp.full(costs.shape, jnp.inf, jnp.float32).at[row, col].set(0.0)
 
     def body(carry):
@@ -153,7 +139,7 @@ def local_goal(field: Array, origin, resolution: float, position: Array, goal: A
         v = field[r, c] if field_index is None else field[field_index, r, c]
         return jnp.where(inside, v, jnp.inf)
 
-    row, col = point_cell(position, origin, resolution, (rows, cols))
+    row, col, _ = point_cell(position, origin, resolution, (rows, cols))
     # the start: the robot's cell, or the best reachable cell within two cells (robot close to clutter)
     dr, dc = (a.ravel() for a in np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij"))
     window = value(row + dr, col + dc) + resolution * np.hypot(dr, dc).astype(np.float32)
