@@ -67,7 +67,8 @@ def main(argv=None) -> int:
     for name, t in results.timing.items():
         print(f"| {name} | {t['episodes']} | {t['num_steps']} | {t['compile_s']:.1f} | {t['run_s']:.2f} | "
               f"{t['episodes_per_s']:,.1f} | {t['steps_per_s']:,.0f} |")
-    print(f"total (all methods, compile + run + metrics): {total_s:.1f} s; layouts {build_s:.1f} s")
+    print(f"total (all methods, compile + run + metrics): {total_s:.1f} s; layouts {build_s:.1f} s; "
+          f"compilation {results.compile_timing['wall_s']:.1f} s wall, {results.compile_timing['workers']} at a time")
     for table in ("I", "II"):
         print(f"\nTable {table} (all cases)\n" + lab.markdown_table(results, table))
 
@@ -77,7 +78,8 @@ def main(argv=None) -> int:
             for scope in ("all", "scenario1", "scenario2") if scope in results.summary[methods[0].name]}
     payload = {"benchmark": "eval_lab", "cases": [c.name for c in cases], "seeds_per_case": args.seeds,
                "episodes_per_method": episodes, "seed": args.seed, "num_steps": setup.num_steps, "chunk": args.chunk,
-               "layout_build_s": build_s, "total_s": total_s, "timing": results.timing, "tables": rows,
+               "layout_build_s": build_s, "total_s": total_s, "timing": results.timing,
+               "compile_timing": results.compile_timing, "tables": rows,
                "notes": notes, "methods": results.methods, "provenance": info}
     from eval.report import json_safe
 

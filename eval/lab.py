@@ -29,6 +29,7 @@ crossing with the same metrics code.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -379,6 +380,7 @@ class LabResults:
     layouts: Any = None
     kind: str = "lab"
     config: dict = dataclasses.field(default_factory=dict)
+    compile_timing: dict = dataclasses.field(default_factory=dict)  # all methods' compilation: wall_s, workers
 
     def method_names(self) -> list[str]:
         return [m["name"] for m in self.methods]
@@ -396,22 +398,52 @@ def _padded(array, start, stop, size):
     return part
 
 
-def roll_method(setup: LabSetup, method: sr.Method, keys, index, chunk: int | None = None,
-                advance: Callable[[int], None] | None = None) -> tuple[StepLog, dict]:
-    """One method on every (case, seed): one program compiled ahead of time, run in equal chunks.
-
-    Returns the host StepLog (case-major) and the timing (compile and run apart).
-    """
+def compile_method(setup: LabSetup, method: sr.Method, keys, index, chunk: int | None = None):
+    """``(compiled, size, compile_s)``: one method's rollout program compiled ahead of time for chunks of ``size``."""
     env, steps = setup.env, setup.num_steps
 
     def program(method_params, params, layouts, tasks, keys, index):
         return sr.site_rollout(env, method.policy(method_params), params, layouts, tasks, keys, steps, index)
 
-    size, spans = _chunks(int(keys.shape[0]), chunk)
+    size, _ = _chunks(int(keys.shape[0]), chunk)
     t0 = time.perf_counter()
     compiled = jax.jit(program).lower(method.params, setup.params, setup.layouts, setup.tasks, keys[:size],
                                       index[:size]).compile()
-    compile_s = time.perf_counter() - t0
+    return compiled, size, time.perf_counter() - t0
+
+
+def default_compile_workers(num_methods: int) -> int:
+    """Threads :func:`compile_methods` uses by default (see there)."""
+    if jax.default_backend() == "cpu":
+        return 1
+    return max(1, min(int(num_methods), os.cpu_count() or 1))
+
+
+def compile_methods(setup: LabSetup, methods, keys, index, chunk: int | None = None, workers: int | None = None):
+    """:func:`compile_method` for every method, ``workers`` at a time in threads (XLA compiles outside the
+    GIL, so on an accelerator host the programs of several methods build side by side). Returns the
+    results in method order. Default: one at a time on the CPU backend (XLA's CPU compiler already uses
+    the cores: three threads on the 2-core dev machine took 68 s against 56 s one by one), else one
+    thread per method up to the core count."""
+    methods = list(methods)
+    workers = default_compile_workers(len(methods)) if workers is None else max(1, int(workers))
+    if workers <= 1 or len(methods) <= 1:
+        return [compile_method(setup, m, keys, index, chunk) for m in methods]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(lambda m: compile_method(setup, m, keys, index, chunk), methods))
+
+
+def roll_method(setup: LabSetup, method: sr.Method, keys, index, chunk: int | None = None,
+                advance: Callable[[int], None] | None = None, compiled=None) -> tuple[StepLog, dict]:
+    """One method on every (case, seed): one program compiled ahead of time (or ``compiled``, the result
+    of :func:`compile_method`), run in equal chunks.
+
+    Returns the host StepLog (case-major) and the timing (compile and run apart).
+    """
+    compiled, size, compile_s = compile_method(setup, method, keys, index, chunk) if compiled is None else compiled
+    _, spans = _chunks(int(keys.shape[0]), size)
     logs, run_s = [], 0.0
     for start, stop in spans:
         t0 = time.perf_counter()
@@ -423,9 +455,9 @@ def roll_method(setup: LabSetup, method: sr.Method, keys, index, chunk: int | No
             advance(stop - start)
     log = sr.concat_logs(logs)
     episodes = int(keys.shape[0])
-    timing = {"episodes": episodes, "chunk": size, "chunks": len(spans), "num_steps": steps, "compile_s": compile_s,
-              "run_s": run_s, "active_steps": int(np.asarray(log.active).sum()),
-              "episodes_per_s": episodes / max(run_s, 1e-9), "steps_per_s": episodes * steps / max(run_s, 1e-9)}
+    timing = {"episodes": episodes, "chunk": size, "chunks": len(spans), "num_steps": setup.num_steps,
+              "compile_s": compile_s, "run_s": run_s, "active_steps": int(np.asarray(log.active).sum()),
+              "episodes_per_s": episodes / max(run_s, 1e-9), "steps_per_s": episodes * setup.num_steps / max(run_s, 1e-9)}
     return log, timing
 
 
@@ -458,13 +490,16 @@ def score_log(log: StepLog, cases, seeds: int, thresholds, metrics_fn: Callable,
 def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=None, setup: LabSetup | None = None,
             seed: int = 0, chunk: int | None = None, progress: bool = False, keep_logs: bool = False,
             notes: list[str] | None = None, metrics_fn: Callable | None = None, summarize_fn: Callable | None = None,
-            num_steps: int | None = None, base: dict | None = None) -> LabResults:
+            num_steps: int | None = None, base: dict | None = None,
+            compile_workers: int | None = None) -> LabResults:
     """Every method on every case x ``seeds`` test seeds; per-case, per-scenario and overall metrics.
 
     ``methods``: :class:`eval.site_rollout.Method` objects (see :func:`load_methods`). ``thresholds``:
     :func:`eval.metrics.make_thresholds` (default thresholds if ``None``). ``chunk`` splits each
     method's episodes into equal batches (one compilation; bounds memory, feeds the progress bar).
     ``metrics_fn`` / ``summarize_fn`` default to :func:`eval.metrics.episode_metrics` / ``summarize``.
+    Every method's program is compiled first, ``compile_workers`` at a time (default
+    :func:`default_compile_workers`); the wall time this takes is ``compile_timing``.
     """
     methods = list(methods)
     if not methods:
@@ -486,10 +521,14 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
         bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
         bar.start()
     try:
-        for method in methods:
+        t0 = time.perf_counter()
+        compiled = compile_methods(setup, methods, keys, index, chunk, compile_workers)
+        compile_timing = {"wall_s": time.perf_counter() - t0, "methods": len(methods),
+                          "workers": compile_workers or default_compile_workers(len(methods))}
+        for method, program in zip(methods, compiled):
             task = bar.add_task(f"{method.label}", total=int(keys.shape[0])) if bar else None
             advance = (lambda n, t=task: bar.advance(t, n)) if bar else None
-            log, timing[method.name] = roll_method(setup, method, keys, index, chunk, advance)
+            log, timing[method.name] = roll_method(setup, method, keys, index, chunk, advance, program)
             per_method[method.name], summary[method.name] = score_log(log, cases, int(seeds), thresholds,
                                                                       metrics_fn, summarize_fn)
             if keep_logs:
@@ -500,7 +539,8 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
     return LabResults(
         cases=tuple(cases), methods=[{"name": m.name, "label": m.label, "info": dict(m.info)} for m in methods],
         seeds=int(seeds), seed=int(seed), num_steps=setup.num_steps, metrics=per_method, summary=summary,
-        timing=timing, notes=list(notes or []), thresholds=thresholds, logs=logs if keep_logs else None,
+        timing=timing, compile_timing=compile_timing, notes=list(notes or []), thresholds=thresholds,
+        logs=logs if keep_logs else None,
         layouts=jax.device_get(setup.layouts),
         config={"max_workers": setup.env.max_workers, "sensing": setup.env.sensing,
                 "num_clutter_entities": setup.env.num_clutter_entities, "case_stride": CASE_STRIDE,

@@ -349,7 +349,10 @@ def cmd_eval_lab(args) -> int:
     print(f"building {len(cases)} cases (one feasible layout each) ...", flush=True)
     setup = lab.build_cases(env, cases, num_steps=args.steps)
     results = lab.run_lab(methods, setup=setup, seeds=args.seeds, seed=args.seed or 0, chunk=args.chunk,
-                          progress=True, notes=notes, keep_logs=args.report is not None)
+                          progress=True, notes=notes, keep_logs=args.report is not None,
+                          compile_workers=args.compile_workers)
+    c = results.compile_timing
+    print(f"{c['methods']} programs compiled in {c['wall_s']:.1f} s ({c['workers']} at a time)")
     _print_lab_tables(Console(), results, ("I", "II"))
     _finish_lab(args, results)
     return 0
@@ -488,6 +491,8 @@ def _add_lab_arguments(ev) -> None:
     ev.add_argument("--seeds", type=int, default=100, help="lab: test seeds per case (default 100)")
     ev.add_argument("--cases", nargs="+", default=None, help="lab: case names (default: all 20)")
     ev.add_argument("--chunk", type=int, default=None, help="lab: episodes per batch (default: all at once)")
+    ev.add_argument("--compile-workers", type=int, default=None,
+                    help="lab: methods compiled at a time (default: 1 on the CPU, one per method on an accelerator)")
     ev.add_argument("--steps", type=int, default=None, help="lab: horizon in steps (default: the time limit)")
     ev.add_argument("--no-orca", action="store_true", help="crowdnav-table: leave the ORCA robot out")
     ev.add_argument("--report", default=None, help="lab / crowdnav-table: write the report (tables, charts, "
