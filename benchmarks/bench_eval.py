@@ -68,7 +68,7 @@ def main(argv=None) -> int:
         print(f"| {name} | {t['episodes']} | {t['num_steps']} | {t['compile_s']:.1f} | {t['run_s']:.2f} | "
               f"{t['episodes_per_s']:,.1f} | {t['steps_per_s']:,.0f} |")
     print(f"total (all methods, compile + run + metrics): {total_s:.1f} s; layouts {build_s:.1f} s; "
-          f"compilation {results.compile_timing['wall_s']:.1f} s wall, {results.compile_timing['workers']} at a time")
+          f"compilation {results.phases['compile_wall_s']:.1f} s wall, {results.phases['compile_workers']} at a time")
     for table in ("I", "II"):
         print(f"\nTable {table} (all cases)\n" + lab.markdown_table(results, table))
 
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     payload = {"benchmark": "eval_lab", "cases": [c.name for c in cases], "seeds_per_case": args.seeds,
                "episodes_per_method": episodes, "seed": args.seed, "num_steps": setup.num_steps, "chunk": args.chunk,
                "layout_build_s": build_s, "total_s": total_s, "timing": results.timing,
-               "compile_timing": results.compile_timing, "tables": rows,
+               "phases": results.phases, "tables": rows,
                "notes": notes, "methods": results.methods, "provenance": info}
     from eval.report import json_safe
 

@@ -234,22 +234,39 @@ class LabSetup:
     num_steps: int
 
 
-def build_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, num_steps: int | None = None
-                ) -> LabSetup:
-    """Validate the cases, make their params and generate each case's (feasible) layout once."""
+def _case_inputs(env: site.SiteEnv, cases, base: dict | None, num_steps: int | None):
+    """``(setup without layouts, layout keys)``: the validated cases, their stacked params, tasks, horizon."""
     cases = tuple(cases)
     validate_cases(cases)
     params = [case_params(env, c, base) for c in cases]
     stack = lambda trees: jax.tree.map(lambda *x: jnp.stack(x), *trees)  # noqa: E731
-    # every case's layout in one vmapped call (the key generate_layouts(layout_key(case), 1, ...) would use)
+    # the key generate_layouts(layout_key(case), 1, ...) would use
     keys = jnp.stack([jax.random.split(layout_key(case), 1)[0] for case in cases])
-    layouts = sl.generate_layouts_from_keys(keys, stack([p.layout for p in params]), env.layout_config)
-    for case, feasible in zip(cases, np.asarray(layouts.feasible)):
-        if not feasible:
-            raise ValueError(f"case {case.name}: its layout (seed {case.layout_seed}) is infeasible even after repair")
     tasks = jnp.array([site.TASKS.index(c.task) for c in cases], jnp.int32)
     horizon = sr.max_steps([float(p.time_limit) for p in params], [float(p.time_step) for p in params])
-    return LabSetup(env, cases, stack(params), layouts, tasks, int(num_steps or horizon))
+    return LabSetup(env, cases, stack(params), None, tasks, int(num_steps or horizon)), keys
+
+
+def build_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, num_steps: int | None = None
+                ) -> LabSetup:
+    """Validate the cases, make their params and generate each case's (feasible) layout once."""
+    setup, keys = _case_inputs(env, cases, base, num_steps)
+    # every case's layout in one vmapped call
+    layouts = sl.generate_layouts_from_keys(keys, setup.params.layout, env.layout_config)
+    for case, feasible in zip(setup.cases, np.asarray(layouts.feasible)):
+        if not feasible:
+            raise ValueError(f"case {case.name}: its layout (seed {case.layout_seed}) is infeasible even after repair")
+    return dataclasses.replace(setup, layouts=layouts)
+
+
+def abstract_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, num_steps: int | None = None
+                   ) -> LabSetup:
+    """:func:`build_cases` with the layouts as shapes only (``jax.ShapeDtypeStruct``), without generating
+    them: enough to compile the methods' programs while the layouts are being generated."""
+    setup, keys = _case_inputs(env, cases, base, num_steps)
+    layouts = jax.eval_shape(lambda k, p: sl.generate_layouts_from_keys(k, p, env.layout_config), keys,
+                             setup.params.layout)
+    return dataclasses.replace(setup, layouts=layouts)
 
 
 def lab_keys(seed: int, num_cases: int, seeds: int):
@@ -380,7 +397,7 @@ class LabResults:
     layouts: Any = None
     kind: str = "lab"
     config: dict = dataclasses.field(default_factory=dict)
-    compile_timing: dict = dataclasses.field(default_factory=dict)  # all methods' compilation: wall_s, workers
+    phases: dict = dataclasses.field(default_factory=dict)  # wall times: compile_wall_s (all methods), ...
 
     def method_names(self) -> list[str]:
         return [m["name"] for m in self.methods]
@@ -499,7 +516,9 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
     method's episodes into equal batches (one compilation; bounds memory, feeds the progress bar).
     ``metrics_fn`` / ``summarize_fn`` default to :func:`eval.metrics.episode_metrics` / ``summarize``.
     Every method's program is compiled first, ``compile_workers`` at a time (default
-    :func:`default_compile_workers`); the wall time this takes is ``compile_timing``.
+    :func:`default_compile_workers`); with more than one, and no ``setup`` given, the programs compile
+    against the layouts' shapes while the layouts are generated. Wall times go to ``phases``
+    (``build_cases_s``, ``compile_wall_s``: from the start of the build when the two overlap).
     """
     methods = list(methods)
     if not methods:
@@ -508,8 +527,25 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
     if len(set(names)) != len(names):
         raise ValueError(f"duplicate method names {names}")
     metrics_fn, summarize_fn, thresholds = _resolve_metrics(metrics_fn, summarize_fn, thresholds)
+    workers = compile_workers or default_compile_workers(len(methods))
+    phases = {"methods": len(methods), "compile_workers": workers}
+    t0 = time.perf_counter()
+    compiled = None
     if setup is None:
-        setup = build_cases(make_lab_env() if env is None else env, cases, base, num_steps)
+        env = make_lab_env() if env is None else env
+        if workers > 1:  # compile against the layouts' shapes while the layouts are generated
+            abstract = abstract_cases(env, cases, base, num_steps)
+            keys, index = lab_keys(seed, len(abstract.cases), int(seeds))
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=1) as pool:
+                pending = pool.submit(compile_methods, abstract, methods, keys, index, chunk, workers)
+                setup = build_cases(env, cases, base, num_steps)
+                phases["build_cases_s"] = time.perf_counter() - t0
+                compiled = pending.result()
+        else:
+            setup = build_cases(env, cases, base, num_steps)
+            phases["build_cases_s"] = time.perf_counter() - t0
     cases = setup.cases
     keys, index = lab_keys(seed, len(cases), int(seeds))
     per_method, summary, timing, logs = {}, {}, {}, {}
@@ -521,16 +557,18 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
         bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
         bar.start()
     try:
-        t0 = time.perf_counter()
-        compiled = compile_methods(setup, methods, keys, index, chunk, compile_workers)
-        compile_timing = {"wall_s": time.perf_counter() - t0, "methods": len(methods),
-                          "workers": compile_workers or default_compile_workers(len(methods))}
+        if compiled is None:
+            t0 = time.perf_counter()
+            compiled = compile_methods(setup, methods, keys, index, chunk, workers)
+        phases["compile_wall_s"] = time.perf_counter() - t0  # the case building included when overlapped
         for method, program in zip(methods, compiled):
             task = bar.add_task(f"{method.label}", total=int(keys.shape[0])) if bar else None
             advance = (lambda n, t=task: bar.advance(t, n)) if bar else None
             log, timing[method.name] = roll_method(setup, method, keys, index, chunk, advance, program)
+            t0 = time.perf_counter()
             per_method[method.name], summary[method.name] = score_log(log, cases, int(seeds), thresholds,
                                                                       metrics_fn, summarize_fn)
+            timing[method.name]["metrics_s"] = time.perf_counter() - t0
             if keep_logs:
                 logs[method.name] = log
     finally:
@@ -539,7 +577,7 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
     return LabResults(
         cases=tuple(cases), methods=[{"name": m.name, "label": m.label, "info": dict(m.info)} for m in methods],
         seeds=int(seeds), seed=int(seed), num_steps=setup.num_steps, metrics=per_method, summary=summary,
-        timing=timing, compile_timing=compile_timing, notes=list(notes or []), thresholds=thresholds,
+        timing=timing, phases=phases, notes=list(notes or []), thresholds=thresholds,
         logs=logs if keep_logs else None,
         layouts=jax.device_get(setup.layouts),
         config={"max_workers": setup.env.max_workers, "sensing": setup.env.sensing,

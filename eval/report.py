@@ -65,7 +65,7 @@ def results_payload(results: lab.LabResults, provenance: dict | None = None) -> 
         "cases": [dict(c.spec()) for c in results.cases],
         "summary": results.summary,
         "timing": results.timing,
-        "compile_timing": results.compile_timing,
+        "phases": results.phases,
         "notes": results.notes,
         "thresholds": results.thresholds,
         "config": results.config,
@@ -134,9 +134,9 @@ def _markdown(results: lab.LabResults, payload: dict, extra_notes: list[str]) ->
     for name, t in results.timing.items():
         lines.append(f"| {name} | {t['episodes']} | {t['num_steps']} | {t['compile_s']:.1f} | {t['run_s']:.2f} | "
                      f"{t['episodes_per_s']:.1f} |")
-    if results.compile_timing:
-        c = results.compile_timing
-        lines += ["", f"All {c['methods']} programs compiled in {c['wall_s']:.1f} s wall ({c['workers']} at a time)."]
+    if results.phases:
+        c = results.phases
+        lines += ["", f"All {c['methods']} programs compiled in {c['compile_wall_s']:.1f} s wall ({c['compile_workers']} at a time)."]
     lines += ["", f"Commit {prov.get('commit')}, device {prov.get('device')}, jax {prov.get('jax')}, "
               f"{prov.get('date')}.", ""]
     return "\n".join(lines)

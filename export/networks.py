@@ -27,32 +27,48 @@ def _relu(x):
     return np.maximum(x, F32(0.0))
 
 
-def _dense(params: dict, prefix: str, x):
-    """``TorchDense``: ``x @ kernel + bias`` (leading axes flattened: one 2-D GEMM instead of a batch of small ones)."""
-    kernel = params[f"{prefix}/kernel"]
-    y = x.reshape(-1, x.shape[-1]) @ kernel + params[f"{prefix}/bias"]
+def _dense(params: dict, prefix: str, x, relu: bool = False, bias_scale=None):
+    """``TorchDense``: ``x @ kernel + bias`` (``+ bias_scale * bias`` with ``bias_scale (..., 1)``), ReLU if
+    ``relu``. Leading axes are flattened into one 2-D GEMM; bias and ReLU are applied in place."""
+    kernel, bias = params[f"{prefix}/kernel"], params[f"{prefix}/bias"]
+    y = x.reshape(-1, x.shape[-1]) @ kernel
+    if bias_scale is None:
+        y += bias
+    else:
+        y += bias_scale.reshape(-1, 1) * bias
+    if relu:
+        np.maximum(y, F32(0.0), out=y)
     return y.reshape(x.shape[:-1] + (kernel.shape[1],))
 
 
-def _mlp(params: dict, prefix: str, n_layers: int, x, last_relu: bool = False):
-    """``MLP``: ReLU after every layer but the last (unless ``last_relu``)."""
+def _mlp(params: dict, prefix: str, n_layers: int, x, last_relu: bool = False, pool_weights=None):
+    """``MLP``: ReLU after every layer but the last (unless ``last_relu``); with ``pool_weights (..., n)``
+    the weighted sum over axis ``-2`` of the outputs, the affine last layer applied once to the pooled
+    last hidden layer (``MLP.__call__`` with ``pool_weights``)."""
+    last = n_layers - 1
     for i in range(n_layers):
-        x = _dense(params, f"{prefix}/dense_{i}", x)
-        if i != n_layers - 1 or last_relu:
-            x = _relu(x)
+        relu = i != last or last_relu
+        if i == last and pool_weights is not None:
+            w = pool_weights[..., None]
+            x = _dense(params, f"{prefix}/dense_{i}", np.sum(w * x, axis=-2), relu, bias_scale=np.sum(w, axis=-2))
+        else:
+            x = _dense(params, f"{prefix}/dense_{i}", x, relu)
     return x
 
 
 def _pair_mlp(params: dict, prefix: str, n_layers: int, a, b):
-    """``PairMLP``: first layer ``SplitDense`` (``a @ W[:split] + b @ W[split:] + bias``), then ``MLP``."""
+    """``PairMLP``: first layer ``SplitDense`` (``a @ W[:split] + b @ W[split:] + bias``), then ``MLP``.
+
+    ``b`` has a broadcastable set axis (``(K, 1, D)``), so its product is taken once per set."""
     kernel = params[f"{prefix}/dense_0/kernel"]
     split = a.shape[-1]
     width = kernel.shape[1]
-    a_part = (a.reshape(-1, split) @ kernel[:split]).reshape(a.shape[:-1] + (width,))
-    b_part = (b.reshape(-1, b.shape[-1]) @ kernel[split:]).reshape(b.shape[:-1] + (width,))
-    x = a_part + b_part + params[f"{prefix}/dense_0/bias"]
+    b_part = b.reshape(-1, b.shape[-1]) @ kernel[split:]
+    b_part += params[f"{prefix}/dense_0/bias"]
+    x = (a.reshape(-1, split) @ kernel[:split]).reshape(a.shape[:-1] + (width,))
+    x += b_part.reshape(b.shape[:-1] + (width,))
     for i in range(1, n_layers):
-        x = _relu(x)
+        np.maximum(x, F32(0.0), out=x)
         x = _dense(params, f"{prefix}/dense_{i}", x)
     return x
 
@@ -82,7 +98,6 @@ def sarl(params: dict, config: dict, state, self_state):
     na, n3 = len(config["attention_dims"]), len(config["mlp3_dims"])
     k, n = state.shape[0], state.shape[1]
     e = _mlp(params, "mlp1", n1, state, last_relu=True)  # (K, n, D1)
-    h = _mlp(params, "mlp2", n2, e)  # (K, n, D2)
     if n == 0:
         crowd = np.zeros((k, config["mlp2_dims"][-1]), F32)  # no valid human: weights 0, c = 0
     else:
@@ -93,7 +108,7 @@ def sarl(params: dict, config: dict, state, self_state):
         else:
             scores = _mlp(params, "attention", na, e)[..., 0]
         weights = masked_softmax_all_valid(scores)  # (K, n)
-        crowd = np.sum(weights[..., None] * h, axis=-2)
+        crowd = _mlp(params, "mlp2", n2, e, pool_weights=weights)  # sum_i w_i h_i, (K, D2)
     joint = np.concatenate([self_state, crowd], axis=-1)
     return _mlp(params, "mlp3", n3, joint)[..., 0].astype(F32)
 

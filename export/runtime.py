@@ -255,7 +255,7 @@ def action_positions(model: str, robot: Robot, actions, limits: dict, dt, times)
 
 
 def _point_segment_distance(px, py, ax, ay, bx, by):
-    """``geometry.point_segment_distance`` on split coordinates (points ``(M, 1)`` against segments ``(S,)``)."""
+    """``geometry.point_segment_distance`` on split coordinates (points ``(M,)`` against segments ``(S, 1)``)."""
     abx, aby = bx - ax, by - ay
     length_sq = abx * abx + aby * aby
     dx, dy = px - ax, py - ay
@@ -276,40 +276,64 @@ def _point_box_signed_distance(px, py, cx, cy, hx, hy, cos, sin):
 
 
 class Clutter(NamedTuple):
-    """Float32 copies of :class:`ObstaclesInput`, with the box rotations precomputed."""
+    """Float32 copies of :class:`ObstaclesInput`, with the box rotations precomputed; per-primitive
+    arrays carry a trailing unit axis (``(S, 1)``) so they broadcast against points ``(M,)``."""
 
-    seg_a: np.ndarray
+    seg_a: np.ndarray  # (S, 1, 2)
     seg_b: np.ndarray
-    box_center: np.ndarray
+    box_center: np.ndarray  # (B, 1, 2)
     box_half: np.ndarray
-    box_cos: np.ndarray  # cos(-angle)
-    box_sin: np.ndarray  # sin(-angle)
-    circle_center: np.ndarray
-    circle_radius: np.ndarray
+    box_cos: np.ndarray  # (B, 1) cos(-angle)
+    box_sin: np.ndarray  # (B, 1) sin(-angle)
+    circle_center: np.ndarray  # (C, 1, 2)
+    circle_radius: np.ndarray  # (C, 1)
 
     @classmethod
     def from_input(cls, obstacles: ObstaclesInput) -> "Clutter":
-        s, b, c = obstacles.segments, obstacles.boxes, obstacles.circles
-        return cls(s[:, 0:2], s[:, 2:4], b[:, 0:2], b[:, 2:4], np.cos(-b[:, 4]), np.sin(-b[:, 4]), c[:, 0:2], c[:, 2])
+        s, b, c = obstacles.segments[:, None], obstacles.boxes[:, None], obstacles.circles[:, None]
+        return cls(s[..., 0:2], s[..., 2:4], b[..., 0:2], b[..., 2:4], np.cos(-b[..., 4]), np.sin(-b[..., 4]),
+                   c[..., 0:2], c[..., 2])
+
+    def primitive_distances(self, px, py):
+        """Signed distances of the points ``px, py (M,)`` to every primitive: segments ``(S, M)``, boxes
+        ``(B, M)``, circles ``(C, M)``."""
+        a, b, c, h = self.seg_a, self.seg_b, self.box_center, self.box_half
+        segments = _point_segment_distance(px, py, a[..., 0], a[..., 1], b[..., 0], b[..., 1])
+        boxes = _point_box_signed_distance(px, py, c[..., 0], c[..., 1], h[..., 0], h[..., 1], self.box_cos,
+                                           self.box_sin)
+        dx, dy = px - self.circle_center[..., 0], py - self.circle_center[..., 1]
+        circles = np.sqrt(dx * dx + dy * dy) - self.circle_radius
+        return segments, boxes, circles
+
+    def near(self, point, distance) -> "Clutter":
+        """The primitives whose signed distance from ``point (2,)`` is at most ``distance``.
+
+        Exact for the planner's checks when ``distance`` bounds how far the checked points lie from
+        ``point`` plus the largest clearance a check compares against: by the triangle inequality a
+        farther primitive is farther than that from every checked point, so it changes no comparison.
+        """
+        segments, boxes, circles = self.primitive_distances(point[0:1], point[1:2])
+        keep_s, keep_b, keep_c = segments[:, 0] <= distance, boxes[:, 0] <= distance, circles[:, 0] <= distance
+        if keep_s.all() and keep_b.all() and keep_c.all():
+            return self
+        return Clutter(self.seg_a[keep_s], self.seg_b[keep_s], self.box_center[keep_b], self.box_half[keep_b],
+                       self.box_cos[keep_b], self.box_sin[keep_b], self.circle_center[keep_c],
+                       self.circle_radius[keep_c])
+
+    def __len__(self) -> int:  # noqa: D105 - number of primitives
+        return len(self.seg_a) + len(self.box_center) + len(self.circle_center)
 
 
 def signed_distance(clutter: Clutter, points):
     """``geometry.signed_distance`` of every point ``(..., 2)``: ``FAR_DISTANCE`` when there is no clutter."""
     shape = points.shape[:-1]
     flat = points.reshape(-1, 2)
-    px, py = flat[:, 0:1].copy(), flat[:, 1:2].copy()  # (M, 1) contiguous
     d = np.full((flat.shape[0],), FAR_DISTANCE, F32)
-    if len(clutter.seg_a):
-        a, b = clutter.seg_a, clutter.seg_b
-        d = np.minimum(d, _point_segment_distance(px, py, a[:, 0], a[:, 1], b[:, 0], b[:, 1]).min(axis=-1))
-    if len(clutter.box_center):
-        c, h = clutter.box_center, clutter.box_half
-        d = np.minimum(d, _point_box_signed_distance(px, py, c[:, 0], c[:, 1], h[:, 0], h[:, 1], clutter.box_cos,
-                                                     clutter.box_sin).min(axis=-1))
-    if len(clutter.circle_center):
-        c = clutter.circle_center
-        dx, dy = px - c[:, 0], py - c[:, 1]
-        d = np.minimum(d, (np.sqrt(dx * dx + dy * dy) - clutter.circle_radius).min(axis=-1))
+    if len(clutter):
+        for per_primitive in clutter.primitive_distances(np.ascontiguousarray(flat[:, 0]),
+                                                         np.ascontiguousarray(flat[:, 1])):
+            if len(per_primitive):
+                np.minimum(d, np.min(per_primitive, axis=0), out=d)
     return d.reshape(shape)
 
 
@@ -567,6 +591,10 @@ class Runtime:
         ns, nh = len(self._step_times), len(self._horizon_times)
         # one rollout for the three checks (same arithmetic as three calls); split below
         rollout = self._positions(robot, candidates, self._all_times)  # (K, ns + 2 nh, 2)
+        # clutter farther from the robot than any arc point can travel, plus the radius and the margin, changes
+        # no check below (Clutter.near); dropping it first keeps the cost flat in the size of the local map
+        reach = float(np.max(self._speeds(candidates, robot))) * float(max(self._horizon_times[-1], self._step_times[-1]))
+        clutter = clutter.near(robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + 0.05)
         clear = disc_clearance(clutter, rollout[:, : ns + nh], robot.radius)
         clearance_now = disc_clearance(clutter, robot.position[None], robot.radius)[0]
 

@@ -9,7 +9,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
+
+PROCESS_START = time.perf_counter()  # the lab's wall-clock report counts from here
 
 
 def _write_json(path: str | None, payload: dict) -> None:
@@ -340,21 +343,34 @@ def cmd_eval_lab(args) -> int:
         if unknown:
             raise ValueError(f"unknown lab case(s) {unknown}; known: {sorted(known)}")
         cases = tuple(known[n] for n in args.cases)
+    started = time.perf_counter()
     env = lab.make_lab_env()
     methods, notes = lab.load_methods(env, args.methods, {"vanilla": args.vanilla, "contextual": args.contextual,
                                                           "ppo": args.ppo},
                                       lookahead=args.lookahead)
     for note in notes:
         print(f"note: {note}")
-    print(f"building {len(cases)} cases (one feasible layout each) ...", flush=True)
-    setup = lab.build_cases(env, cases, num_steps=args.steps)
-    results = lab.run_lab(methods, setup=setup, seeds=args.seeds, seed=args.seed or 0, chunk=args.chunk,
-                          progress=True, notes=notes, keep_logs=args.report is not None,
-                          compile_workers=args.compile_workers)
-    c = results.compile_timing
-    print(f"{c['methods']} programs compiled in {c['wall_s']:.1f} s ({c['workers']} at a time)")
+    loaded = time.perf_counter()
+    print(f"building {len(cases)} cases (one feasible layout each) and compiling {len(methods)} programs ...",
+          flush=True)
+    results = lab.run_lab(methods, cases=cases, env=env, num_steps=args.steps, seeds=args.seeds,
+                          seed=args.seed or 0, chunk=args.chunk, progress=True, notes=notes,
+                          keep_logs=args.report is not None, compile_workers=args.compile_workers)
+    finished = time.perf_counter()
+    c = results.phases
+    overlap = c["compile_workers"] > 1
+    rollouts = sum(t["run_s"] for t in results.timing.values())
+    metrics = sum(t.get("metrics_s", 0.0) for t in results.timing.values())
+    c.update(imports_s=started - PROCESS_START, load_methods_s=loaded - started, run_lab_s=finished - loaded)
     _print_lab_tables(Console(), results, ("I", "II"))
     _finish_lab(args, results)
+    c["total_s"] = time.perf_counter() - PROCESS_START
+    build = (f"cases built {c['build_cases_s']:.1f} s while {c['methods']} programs compiled "
+             f"({c['compile_workers']} at a time) {c['compile_wall_s']:.1f} s" if overlap else
+             f"cases built {c['build_cases_s']:.1f} s, {c['methods']} programs compiled {c['compile_wall_s']:.1f} s")
+    print(f"lab benchmark: {c['total_s']:.1f} s in this process (imports {c['imports_s']:.1f} s, methods loaded "
+          f"{c['load_methods_s']:.1f} s, {build}, rollouts {rollouts:.1f} s, metrics {metrics:.1f} s, tables and "
+          f"files {c['total_s'] - (finished - PROCESS_START):.1f} s)")
     return 0
 
 

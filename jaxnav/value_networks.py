@@ -63,12 +63,15 @@ class TorchDense(nn.Module):
     param_dtype: Dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x: Array) -> Array:
+    def __call__(self, x: Array, bias_scale: Array | None = None) -> Array:
+        """``x @ kernel + bias``, or ``x @ kernel + bias_scale * bias`` (``bias_scale (..., 1)``)."""
         fan_in = x.shape[-1]
         bound = 1.0 / math.sqrt(fan_in)
         kernel = self.param("kernel", torch_uniform(bound), (fan_in, self.features), self.param_dtype)
-        bias = self.param("bias", torch_uniform(bound), (self.features,), self.param_dtype)
-        return jnp.asarray(x, self.dtype) @ kernel.astype(self.dtype) + bias.astype(self.dtype)
+        bias = self.param("bias", torch_uniform(bound), (self.features,), self.param_dtype).astype(self.dtype)
+        if bias_scale is not None:
+            bias = jnp.asarray(bias_scale, self.dtype) * bias
+        return jnp.asarray(x, self.dtype) @ kernel.astype(self.dtype) + bias
 
 
 class MLP(nn.Module):
@@ -80,10 +83,22 @@ class MLP(nn.Module):
     param_dtype: Dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x: Array) -> Array:
+    def __call__(self, x: Array, pool_weights: Array | None = None) -> Array:
+        """``x (..., F) -> (..., dims[-1])``; with ``pool_weights (..., N)``, the weighted sum over the set
+        axis ``-2`` of the outputs, ``sum_i w_i MLP(x)_i``. The last layer is affine, so that is
+        ``(sum_i w_i z_i) @ W + (sum_i w_i) b`` on the last hidden layer ``z``: the last layer runs once
+        per set instead of once per member (SARL's ``c = sum_i w_i h_i``)."""
+        last = len(self.dims) - 1
         for i, width in enumerate(self.dims):
-            x = TorchDense(width, self.dtype, self.param_dtype, name=f"dense_{i}")(x)
-            if i != len(self.dims) - 1 or self.last_relu:
+            dense = TorchDense(width, self.dtype, self.param_dtype, name=f"dense_{i}")
+            if i == last and pool_weights is not None:
+                if self.last_relu:
+                    raise ValueError("pool_weights needs an affine last layer (last_relu=False)")
+                w = pool_weights[..., None].astype(x.dtype)
+                x = dense(jnp.sum(w * x, axis=-2), bias_scale=jnp.sum(w, axis=-2))
+            else:
+                x = dense(x)
+            if i != last or self.last_relu:
                 x = nn.relu(x)
         return x
 
@@ -210,7 +225,10 @@ class SARL(nn.Module):
     Per valid human ``i``: ``e_i = mlp1(x_i)`` (ReLU after both layers), ``h_i = mlp2(e_i)``
     (no final ReLU), ``g = mean over valid humans of e_i``, ``alpha_i = attention([e_i, g])``,
     ``w = softmax over valid humans of alpha``, ``c = sum_i w_i h_i``,
-    ``V = mlp3([self_state, c])``. With no valid human ``g = 0`` and ``c = 0``.
+    ``V = mlp3([self_state, c])``. With no valid human ``g = 0`` and ``c = 0``. ``h_i`` is never
+    materialised: mlp2's last layer is affine, so it is applied once to ``sum_i w_i z_i`` (``z`` the
+    last hidden layer; :meth:`MLP.__call__` with ``pool_weights``), the same value with one
+    ``D_hidden x D2`` product per set instead of per human.
 
     CrowdNav's "masked softmax" is ``exp(a) * [a != 0] / sum(...)`` without max-subtraction; here
     the softmax is masked by ``mask`` and max-subtracted, which gives the same weights (up to
@@ -246,7 +264,6 @@ class SARL(nn.Module):
         state, mask, self_state = _prepare(state, mask, self.input_dim, "SARL")
         kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
         e = MLP(self.mlp1_dims, last_relu=True, name="mlp1", **kw)(state)  # (..., N, D1)
-        h = MLP(self.mlp2_dims, name="mlp2", **kw)(e)  # (..., N, D2)
         valid = mask[..., None].astype(e.dtype)
         if self.with_global_state:
             count = jnp.maximum(jnp.sum(valid, axis=-2, keepdims=True), 1.0)
@@ -255,7 +272,7 @@ class SARL(nn.Module):
         else:
             scores = MLP(self.attention_dims, name="attention", **kw)(e)[..., 0]
         weights = masked_softmax(scores, mask)  # float32 (..., N)
-        crowd = jnp.sum(weights[..., None].astype(h.dtype) * h, axis=-2)
+        crowd = MLP(self.mlp2_dims, name="mlp2", **kw)(e, pool_weights=weights)  # sum_i w_i h_i, (..., D2)
         joint = jnp.concatenate([self_state.astype(self.dtype), crowd], axis=-1)
         value = MLP(self.mlp3_dims, name="mlp3", **kw)(joint)[..., 0].astype(jnp.float32)
         return (value, weights) if return_attention else value
