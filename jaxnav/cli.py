@@ -788,13 +788,27 @@ def cmd_sweep(args) -> int:
     import configs
     from training.sweep import run_sweep
 
+    if args.distributed or args.coordinator is not None or args.num_processes is not None:
+        from training.distributed import initialize
+
+        process, processes = initialize(args.coordinator, args.num_processes, args.process_id)
+        print(f"process {process} of {processes}: runs split over {processes} processes", flush=True)
     out = args.out or str(Path("runs") / Path(args.config).stem)
     summary = run_sweep(configs.load(args.config, args.overrides), out, progress=not args.quiet,
                         one_by_one=args.one_by_one)
+    if summary.get("processes", 1) > 1 and not _is_lead_process():
+        print(f"process done: {summary['runs']} runs in {summary['wall_seconds']:.0f} s; process 0 writes {out}")
+        return 0
     print(f"{summary['runs']} runs on {summary['devices']} device(s) in {summary['wall_seconds']:.0f} s "
           f"(stages: {', '.join(f'{s:.0f} s' for s in summary['stage_seconds'])}); best run {summary['best_run']} "
           f"by {summary['select']}, saved as {out}/best; tables results.md/.csv/.json, plot sweep.png")
     return 0
+
+
+def _is_lead_process() -> bool:
+    import jax
+
+    return jax.process_index() == 0
 
 
 def _add_curriculum_commands(sub) -> None:
@@ -815,6 +829,13 @@ def _add_curriculum_commands(sub) -> None:
     sw.add_argument("--out", default=None, help="output directory (default runs/<config>)")
     sw.add_argument("--one-by-one", action="store_true", help="train the runs sequentially (the unbatched reference)")
     sw.add_argument("--quiet", action="store_true", help="no progress bars")
+    dist = sw.add_argument_group("several hosts", "run the same command on every host; each trains a slice of the "
+                                 "runs, process 0 writes the results (README: Several devices)")
+    dist.add_argument("--distributed", action="store_true",
+                      help="jax.distributed.initialize() with the cluster detected (SLURM, Open MPI, Kubernetes)")
+    dist.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's address (plain hosts)")
+    dist.add_argument("--num-processes", type=int, default=None, help="number of processes (plain hosts)")
+    dist.add_argument("--process-id", type=int, default=None, help="this process's index (plain hosts)")
     sw.set_defaults(func=cmd_sweep)
 
 

@@ -19,6 +19,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import numpy as np
 
 SCRIPT = textwrap.dedent(
     """
@@ -117,3 +118,76 @@ def test_sweep_sharded_over_8_host_devices_matches_one_device():
     assert result["param_diff"] < 1e-3, result  # runs are independent: one per device, last-bit differences only
     differing = sum(a != b for a, b in zip(*result["success"]))
     assert differing <= 2, result
+
+
+DISTRIBUTED_SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    from training.distributed import initialize
+    process, processes = initialize(sys.argv[1], 2, int(sys.argv[2]))
+    import jax, numpy as np
+    from training.sweep import run_sweep
+    out, reference = sys.argv[3], sys.argv[4]
+    sweep = json.load(open(reference + "/sweep_input.json"))
+    two = run_sweep({**sweep, "devices": 0, "pretrained": reference + "/00_generic"}, out, progress=False)
+    if process == 0:
+        saved = np.load(reference + "/net_params.npz")
+        flat = lambda tree: np.concatenate([np.ravel(a) for a in jax.tree.leaves(tree)])
+        print("RESULT " + json.dumps({
+            "processes": two["processes"], "runs": two["runs"], "indices": [r["index"] for r in two["results"]],
+            "param_diff": float(np.max(np.abs(flat(two["net_params"]) - saved["flat"]))),
+            "success": [r["test"]["success_rate"] for r in two["results"]],
+            "files": sorted(p.name for p in __import__("pathlib").Path(out).iterdir())}))
+    """
+)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_sweep_split_over_two_processes_matches_one_process(tmp_path):
+    """``jax.distributed`` with two CPU processes (gloo): each trains half of a 5-run sweep, process 0
+    gathers; the runs, their order and their parameters match the same sweep in one process."""
+    import jax
+
+    from training.sweep import run_sweep
+
+    base = {"imitation": {"episodes": 16, "epochs": 1, "parallel_envs": 16, "batch_size": 50},
+            "rl": {"episodes": 4, "parallel_envs": 4, "updates_per_iteration": 2, "batch_size": 16, "capacity": 2000},
+            "eval": {"val_episodes": 0, "test_episodes": 0}}
+    curriculum = {"name": "crowd", "seed": 0, "shift_episodes": 4, "base": base, "stages": [
+        {"name": "generic", "overrides": {"env": {"max_humans": 3, "params": {"num_humans": 3}}}},
+        {"name": "denser", "overrides": {"env": {"max_humans": 3, "params": {"num_humans": 3}}, "rl": {"episodes": 8}}}]}
+    # 5 runs: an odd count, so the second process carries a padding copy that must be dropped
+    sweep = {"curriculum": curriculum, "seeds": [0, 1, 2, 3, 4], "axes": {"kl.weight": [1.0]}, "test_episodes": 4}
+    reference = tmp_path / "one"
+    one = run_sweep({**sweep, "devices": 1}, reference, progress=False)
+    (reference / "sweep_input.json").write_text(json.dumps(sweep))
+    np.savez(reference / "net_params.npz",
+             flat=np.concatenate([np.ravel(a) for a in jax.tree.leaves(one["net_params"])]))
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env.pop("XLA_FLAGS", None)
+    address = f"localhost:{_free_port()}"
+    out = tmp_path / "two"
+    procs = [subprocess.Popen([sys.executable, "-c", DISTRIBUTED_SCRIPT, address, str(i), str(out), str(reference)],
+                              cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    outputs = [proc.communicate(timeout=1200) for proc in procs]
+    for proc, (_, err) in zip(procs, outputs):
+        assert proc.returncode == 0, err[-3000:]
+    line = next(l for l in outputs[0][0].splitlines() if l.startswith("RESULT "))
+    result = json.loads(line[len("RESULT "):])
+    assert result["processes"] == 2 and result["runs"] == 5 and result["indices"] == [0, 1, 2, 3, 4], result
+    assert result["param_diff"] < 1e-3, result  # the same runs, batched 3 + 3 instead of 5: last-bit differences
+    differing = sum(a != b for a, b in zip(result["success"], [r["test"]["success_rate"] for r in one["results"]]))
+    assert differing <= 2, result
+    assert {"results.json", "results.csv", "best", "sweep.yaml"} <= set(result["files"]), result
+    assert not any("RESULT" in line for line in outputs[1][0].splitlines())  # only process 0 reports

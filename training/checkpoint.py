@@ -10,14 +10,26 @@ from __future__ import annotations
 from pathlib import Path
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 MAX_TO_KEEP = 2
 
 
 def _manager(run_dir: Path, create: bool = True) -> ocp.CheckpointManager:
-    options = ocp.CheckpointManagerOptions(max_to_keep=MAX_TO_KEEP, create=create, enable_async_checkpointing=False)
-    return ocp.CheckpointManager(Path(run_dir).absolute() / "checkpoints", options=options)
+    """A checkpoint is always one process's own: under ``jax.distributed`` (a sweep over several hosts)
+    the process that saves or restores does it alone, with no barrier on the others."""
+    directory = Path(run_dir).absolute() / "checkpoints"
+    process = {}
+    if jax.process_count() > 1:
+        process["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
+            primary_host=jax.process_index(), active_processes={jax.process_index()})
+        if create:  # orbax creates the directory only when every process takes part
+            directory.mkdir(parents=True, exist_ok=True)
+            create = False
+    options = ocp.CheckpointManagerOptions(max_to_keep=MAX_TO_KEEP, create=create, enable_async_checkpointing=False,
+                                           **process)
+    return ocp.CheckpointManager(directory, options=options)
 
 
 def latest_step(run_dir) -> int | None:
@@ -29,6 +41,8 @@ def latest_step(run_dir) -> int | None:
 
 
 def save(run_dir, step: int, state, metadata: dict) -> None:
+    if jax.process_count() > 1:  # orbax saves host-local jax.Arrays only when every process takes part
+        state = jax.tree.map(np.asarray, state)
     with _manager(run_dir) as manager:
         manager.save(
             int(step),

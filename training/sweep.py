@@ -7,7 +7,9 @@ sweeping it is a plain ``jaxnav train`` job). Per stage, the runs are one batch:
 iteration (:meth:`training.trainer.Trainer.rl_iteration`) is ``vmap``-ed over a batch of
 :class:`~training.trainer.TrainState` and :class:`~training.trainer.RunHyper` and compiled once, and
 the batch is sharded along its run axis over the local devices with :mod:`jax.sharding`, so the same
-command uses 1 CPU, 1 GPU or 8 GPUs (runs are padded with copies to a multiple of the devices).
+command uses 1 CPU, 1 GPU or 8 GPUs (runs are padded with copies to a multiple of the devices). Under
+``jax.distributed`` (several hosts, :mod:`training.distributed`) each process trains a contiguous
+slice of the runs on its own devices and process 0 gathers the results and writes every file.
 
 **Axes** (``axes: {path: values}``), all traced, so they never recompile:
 
@@ -264,15 +266,24 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
     from training.run import _progress, train
     from training.trainer import Trainer
 
+    from training import distributed
+
     sweep, curriculum = load_sweep(config)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(sweep, out / "sweep.yaml")
+    process, processes = jax.process_index(), jax.process_count()
+    lead = process == 0  # several processes (jax.distributed): process 0 writes every file
+    if lead:
+        out.mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(sweep, out / "sweep.yaml")
     started = time.perf_counter()
     plan = runs(sweep)
+    count = len(plan)
     targets = {path: axis_targets(curriculum, path) for path in sweep.axes}
+    # several processes: each trains a contiguous slice of the runs (padded with copies of the last run)
+    start, stop, per_process = distributed.process_slice(count, process, processes)
+    mine = (plan + [plan[-1]] * (per_process * processes - count))[start:stop]
 
-    # stage 0: shared by every run
+    # stage 0: shared by every run (trained by process 0 alone and broadcast)
     if curriculum.pretrained is not None:
         from eval.policy_eval import load_run
 
@@ -282,14 +293,17 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
         config0 = stage_config(curriculum, 0)
         directory = stage_dir(out, curriculum, 0)
         stage0 = Trainer(config0)
-        if not (directory / "results.json").is_file():
-            train(config0, directory, resume=checkpoint.latest_step(directory) is not None, progress=progress,
-                  trainer=stage0)
-        pretrained, previous_config = final_params(directory, stage0), config0
+        if lead:
+            if not (directory / "results.json").is_file():
+                train(config0, directory, resume=checkpoint.latest_step(directory) is not None, progress=progress,
+                      trainer=stage0)
+            pretrained = final_params(directory, stage0)
+        else:
+            pretrained = stage0.init_net_params(jax.random.key(0))  # shapes only: replaced by the broadcast
+        pretrained, previous_config = distributed.broadcast_from_first(pretrained), config0
 
-    count = len(plan)
     mesh, num_devices = _run_mesh(sweep.devices)
-    padded = plan + [plan[-1]] * (-count % num_devices)  # copies fill the last devices; dropped from the results
+    padded = mine + [mine[-1]] * (-len(mine) % num_devices)  # copies fill the last devices; dropped below
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
     shard = (lambda tree: jax.device_put(tree, sharding)) if not one_by_one else (lambda tree: tree)
     net_params = _stack([pretrained] * len(padded))
@@ -348,18 +362,26 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
             previous_config = config
         tests = _batched_test(trainer, net_params, hypers, sweep.test_episodes, shard)
 
-    results = []
-    for r, run in enumerate(plan):
-        results.append({**run, "stages": stage_records[r], "test": tests[r],
-                        "reproduce": OmegaConf.to_container(run_curriculum_config(curriculum, run))["stages"]})
+    local = [{**run, "stages": stage_records[r], "test": tests[r]} for r, run in enumerate(mine)]
+    # every process's runs and parameters, in run order; the padding copies dropped
+    results = [row for part in distributed.allgather_json(local) for row in part][:count]
+    net_params = distributed.allgather_runs(jax.tree.map(lambda a: np.asarray(a[: len(mine)]), net_params))
+    net_params = jax.tree.map(lambda a: a[:count], net_params)
+    seconds = distributed.allgather_json(stage_seconds)
+    for result in results:
+        result["reproduce"] = OmegaConf.to_container(run_curriculum_config(curriculum, result))["stages"]
     best = _best(results, sweep.select)
-    _save_best(out / "best", trainer, config, net_params, best, plan, curriculum, memory)
     summary = {
-        "name": sweep.name, "runs": count, "devices": num_devices, "batched": not one_by_one,
-        "stage_seconds": stage_seconds, "wall_seconds": time.perf_counter() - started,
+        "name": sweep.name, "runs": count, "devices": num_devices * processes, "processes": processes,
+        "batched": not one_by_one, "stage_seconds": [max(s[i] for s in seconds) for i in range(len(stage_seconds))],
+        "wall_seconds": time.perf_counter() - started,
         "select": sweep.select, "best_run": best["index"], "results": results,
         "sweep": OmegaConf.to_container(sweep, resolve=True), "provenance": provenance(),
     }
+    if not lead:
+        summary["net_params"] = net_params
+        return summary
+    _save_best(out / "best", trainer, config, net_params, best, plan, curriculum, memory)
     (out / "results.json").write_text(json.dumps(summary, indent=2, default=float))
     _write_tables(out, results, list(sweep.axes))
     try:
@@ -370,7 +392,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
         summary["plot_error"] = repr(error)
     if progress:
         Console().print(sweep_table(results, list(sweep.axes), sweep.select))
-    summary["net_params"] = jax.tree.map(lambda a: np.asarray(a[:count]), net_params)  # in memory only
+    summary["net_params"] = net_params  # in memory only
     return summary
 
 
