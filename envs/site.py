@@ -593,13 +593,15 @@ class SiteEnv:
     def lookahead(self, state: SiteState, action, params: SiteParams):
         """The privileged one-step lookahead (CrowdNav ``query_env=true``): ``(reward, code, robot_next,
         next observable agents)``; agents = the workers' true next states, then the clutter entities
-        re-centred on the robot's next (true) position. Nothing moves."""
+        re-centred on the robot's next (true) position; the next goal is the planner's goal moved for one step
+        at :meth:`goal_velocity` (accompany's follow point walks with the target). Nothing moves."""
         workers_next = self.worker_step(state, params)
         robot_next = self.robot_next(state.robot, action, params)
         reward, code, _ = self.outcome(state, workers_next, robot_next, params)
         agents = sw.workers_as_agent_set(workers_next).observable()
         entities = self._entities(state.layout, robot_next.position, params)
-        robot_next = robot_next.replace(goal=self.planner_goal(state))  # the value net sees what obs shows
+        # the value net sees what obs shows; a walking accompany target carries the follow point one step on
+        robot_next = robot_next.replace(goal=self.planner_goal(state) + params.time_step * self.goal_velocity(state))
         return reward, code, robot_next, _concat(agents, entities)
 
     def step(self, key, state: SiteState, action, params: SiteParams):

@@ -301,6 +301,11 @@ def test_accompany_goal_moves_with_the_walking_target(fns, layout):
               + 0.5 * (params.accompany_min_gap + params.accompany_max_gap))
     np.testing.assert_allclose(np.asarray(s.robot.goal),
                                np.asarray(s.workers.position[s.target]) - d * _unit(target), atol=1e-4)
+    # the privileged lookahead's next state carries the follow point one step on, where it will be
+    _, _, robot_next, _ = jax.jit(ENV.lookahead)(s, jnp.array([0.0, 0.0]), params)
+    np.testing.assert_allclose(np.asarray(robot_next.goal),
+                               np.asarray(ENV.planner_goal(s) + params.time_step * target), atol=1e-5)
+    assert float(jnp.linalg.norm(robot_next.goal - ENV.planner_goal(s))) > 0.02
 
 
 def test_dwa_rollout_never_penetrates_clutter(fns, layout):
