@@ -9,7 +9,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import jax
 from omegaconf import OmegaConf
 
 from jaxnav.provenance import provenance
@@ -30,7 +29,7 @@ def load_run(run_dir, overrides: list[str] | None = None, step: int | None = Non
             raise ValueError(f"overrides must look like key.path=value, got {bad}")
         config = OmegaConf.merge(config, OmegaConf.from_dotlist(list(overrides)))
     trainer = Trainer(config)
-    template = trainer.init_train_state(trainer.init_net_params(jax.random.key(0)), trainer.empty_memory())
+    template = trainer.checkpoint_template()
     step = checkpoint.latest_step(run_dir) if step is None else step
     state, _ = checkpoint.restore(run_dir, template, step)
     return trainer, state.net_params, step

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-import jax
 from omegaconf import DictConfig, OmegaConf
 
 from jaxnav.provenance import provenance
@@ -113,7 +112,7 @@ def schedule(curriculum: DictConfig) -> list[dict]:
 
 def final_params(run_dir: Path, trainer):
     """The network parameters of ``run_dir``'s latest checkpoint, restored with ``trainer``'s layout."""
-    template = trainer.init_train_state(trainer.init_net_params(jax.random.key(0)), trainer.empty_memory())
+    template = trainer.checkpoint_template()
     state, _ = checkpoint.restore(run_dir, template)
     return state.net_params
 

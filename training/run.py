@@ -100,7 +100,7 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
     with _progress(progress) as bar:
         ts = None
         if resume and checkpoint.latest_step(out) is not None:
-            template = trainer.init_train_state(trainer.init_net_params(jax.random.key(0)), trainer.empty_memory())
+            template = trainer.checkpoint_template()
             ts, meta = checkpoint.restore(out, template)
             log.truncate_after(int(ts.episodes))
             elapsed_before = float(meta.get("wall_seconds", 0.0))

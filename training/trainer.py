@@ -144,12 +144,14 @@ class Trainer:
         self.config = structured(config)
         cfg = self.config
         self.site = cfg.env.scenario == "site"
-        self.env, self.env_params = build_env(cfg, "train")
-        self._phase_params = {"train": self.env_params}
+        # the site's layout pools are generated on first use (phase_params): loading a run for evaluation
+        # elsewhere (the lab) needs only the network, planner and shapes
+        self.env, self._base_params = build_env(cfg, None)
+        self._phase_params = {} if self.site else {phase: self._base_params for phase in PHASES}
         self.planner, self.plan_params = build_planner(cfg, self.env)
         self.network = self.planner.network
-        self.gamma_bar = discount(self.plan_params, self.env_params)
-        self.num_steps = max_steps(self.env_params)
+        self.gamma_bar = discount(self.plan_params, self._base_params)
+        self.num_steps = max_steps(self._base_params)
         self.clutter = geometry.empty_clutter()
         # the learning rate multiplies the updates (so it can be traced): optax's sgd / adam scale by -lr
         # last, so a unit-rate optimizer times lr is the same update, bit for bit
@@ -172,12 +174,19 @@ class Trainer:
         return RunHyper(seed=jnp.int32(self.config.seed), learning_rate=jnp.float32(self.config.rl.learning_rate),
                         kl_weight=jnp.float32(self.config.kl.weight), env_overrides={})
 
+    @property
+    def env_params(self):
+        """The training phase's env params (on the site with its layout pool, generated on first use)."""
+        return self.phase_params("train")
+
     def phase_params(self, phase: str):
         """Env params of a phase; on the site each phase draws its layouts from its own pool."""
         if phase not in PHASES:
             raise ValueError(f"unknown phase {phase!r}; choose one of {sorted(PHASES)}")
         if phase not in self._phase_params:
-            self._phase_params[phase] = build_env(self.config, phase)[1] if self.site else self.env_params
+            # first use may come while a program is traced: the pool is made eagerly, from the config alone
+            with jax.ensure_compile_time_eval():
+                self._phase_params[phase] = build_env(self.config, phase)[1]
         return self._phase_params[phase]
 
     def run_params(self, hyper: RunHyper | None, phase: str = "train"):
@@ -262,8 +271,16 @@ class Trainer:
         slope = (rl.epsilon_end - rl.epsilon_start) / rl.epsilon_decay
         return jnp.where(episode < rl.epsilon_decay, rl.epsilon_start + slope * episode, rl.epsilon_end)
 
+    def checkpoint_template(self):
+        """A training state of this config's structure and shapes, for :func:`training.checkpoint.restore`
+        (made by one jitted program: built op by op, the network init and optimiser state take ~10 s)."""
+        return jax.jit(lambda key: self.init_train_state(self.init_net_params(key), self.empty_memory()))(
+            jax.random.key(0))
+
     def empty_memory(self):
-        probe = jax.eval_shape(self.featurize, self.env.reset(jax.random.key(0), self.env_params)[1])
+        # shapes only: an abstract reset (a pool-less site reset generates its layout; same shapes as the pool's)
+        probe = jax.eval_shape(lambda key: self.featurize(self.env.reset(key, self._base_params)[1]),
+                               jax.random.key(0))
         num_humans, num_features = probe[0].shape
         return replay.init_memory(self.config.rl.capacity, num_humans, num_features)
 
