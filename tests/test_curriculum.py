@@ -168,3 +168,17 @@ def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path):
     # the best run is an ordinary run directory
     for name in ("results.json", "results.csv", "results.md", "sweep.png", "best/config.yaml"):
         assert (tmp_path / "batched" / name).exists(), name
+
+
+@pytest.mark.parametrize("name", ["curriculum_quick", "curriculum_cpu", "curriculum_site"])
+def test_curriculum_presets_validate(name):
+    """Every shipped curriculum preset merges into the schema and each stage is a valid training config."""
+    import configs
+    from training.config import structured
+
+    curriculum = load_curriculum(configs.load(name))
+    assert curriculum.name == name
+    for index in range(len(curriculum.stages)):
+        config = structured(stage_config(curriculum, index))
+        assert config.rl.episodes >= 1
+    assert curriculum.stages[0].overrides.env.scenario == "circle_crossing"
