@@ -6,7 +6,8 @@
 #   site_loops   site env with ORCA's linear-program loops rolled (JAXNAV_ORCA_UNROLL=0) against unrolled
 #   policy       planner decisions/s (holonomic 81 privileged, Husky lattice), fp32 and bf16
 #   ppo          Brax PPO on the site (configs/ppo_site.yaml), its run directory in OUTDIR/ppo_site
-#   lab          the full lab benchmark (LAB_ARGS: extra `jaxnav eval lab` arguments, e.g. --vanilla RUN)
+#   lab          the full lab benchmark, cold then on the warm compile cache (LAB_ARGS: extra `jaxnav eval lab`
+#                arguments, e.g. --vanilla RUN)
 # Timeouts per part can be scaled with SCALE (e.g. SCALE=2).
 set -u
 out=${1:?usage: benchmarks/gpu_suite.sh OUTDIR [PART ...]}
@@ -35,8 +36,10 @@ run_part() {
       part policy 150 $JAXNAV bench policy --batch-sizes 65536 --variants holonomic81_privileged husky_lattice_constvel --dtypes float32 bfloat16 --inner 10 --out "$out/policy.json" ;;
     ppo)
       part ppo ${PPO_SECONDS:-420} python3 -m training.ppo --config configs/ppo_site.yaml --out "$out/ppo_site" ${PPO_ARGS:-} ;;
-    lab)
-      part lab ${LAB_SECONDS:-400} $JAXNAV eval lab --seeds 100 --out "$out/lab.json" ${LAB_ARGS:-} ;;
+    lab)  # cold (empty compile cache), then warm (the cache the first run filled)
+      export JAXNAV_COMPILE_CACHE=${JAXNAV_COMPILE_CACHE:-/tmp/jaxnav_xla_suite}
+      part lab_cold ${LAB_SECONDS:-300} $JAXNAV eval lab --seeds 100 --out "$out/lab_cold.json" ${LAB_ARGS:-}
+      part lab_warm ${LAB_SECONDS:-300} $JAXNAV eval lab --seeds 100 --out "$out/lab_warm.json" ${LAB_ARGS:-} ;;
     *) echo "unknown part $1" >&2; return 2 ;;
   esac
 }
