@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
 
@@ -446,8 +447,6 @@ def compile_methods(setup: LabSetup, methods, keys, index, chunk: int | None = N
     workers = default_compile_workers(len(methods)) if workers is None else max(1, int(workers))
     if workers <= 1 or len(methods) <= 1:
         return [compile_method(setup, m, keys, index, chunk) for m in methods]
-    from concurrent.futures import ThreadPoolExecutor
-
     with ThreadPoolExecutor(max_workers=workers) as pool:
         return list(pool.map(lambda m: compile_method(setup, m, keys, index, chunk), methods))
 
@@ -529,25 +528,23 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
     metrics_fn, summarize_fn, thresholds = _resolve_metrics(metrics_fn, summarize_fn, thresholds)
     workers = compile_workers or default_compile_workers(len(methods))
     phases = {"methods": len(methods), "compile_workers": workers}
+    cases = setup.cases if setup is not None else tuple(cases)
+    keys, index = lab_keys(seed, len(cases), int(seeds))
     t0 = time.perf_counter()
     compiled = None
     if setup is None:
         env = make_lab_env() if env is None else env
         if workers > 1:  # compile against the layouts' shapes while the layouts are generated
             abstract = abstract_cases(env, cases, base, num_steps)
-            keys, index = lab_keys(seed, len(abstract.cases), int(seeds))
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(max_workers=1) as pool:
-                pending = pool.submit(compile_methods, abstract, methods, keys, index, chunk, workers)
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                pending = [pool.submit(compile_method, abstract, m, keys, index, chunk) for m in methods]
                 setup = build_cases(env, cases, base, num_steps)
                 phases["build_cases_s"] = time.perf_counter() - t0
-                compiled = pending.result()
+                compiled = [future.result() for future in pending]
         else:
             setup = build_cases(env, cases, base, num_steps)
             phases["build_cases_s"] = time.perf_counter() - t0
     cases = setup.cases
-    keys, index = lab_keys(seed, len(cases), int(seeds))
     per_method, summary, timing, logs = {}, {}, {}, {}
 
     bar = None

@@ -60,6 +60,7 @@ PI = F32(np.pi)
 TWO_PI = F32(2 * np.pi)
 FAR_DISTANCE = F32(1.0e6)  # jaxnav.geometry.FAR_DISTANCE
 CONTACT_SLACK = F32(1e-5)  # jaxnav.planner.CONTACT_SLACK
+NEAR_SLACK = 0.05  # m beyond the reach at which Clutter.near keeps primitives (far above float error)
 
 # ============================================================================================
 # safetensors (a tiny reader: 8-byte little-endian header length, JSON header, raw buffers)
@@ -551,6 +552,7 @@ class Runtime:
         self._horizon_times = c.planner["brake_horizon"] * _fraction(c.horizon_samples)
         self._worker_times = c.planner["worker_horizon"] * _fraction(c.horizon_samples)
         self._all_times = np.concatenate([self._step_times, self._horizon_times, self._worker_times])
+        self._clutter_time = float(max(self._step_times[-1], self._horizon_times[-1]))  # the clutter checks' last time
 
     # ------------------------------------------------------------------ candidates and DWA
 
@@ -591,10 +593,11 @@ class Runtime:
         ns, nh = len(self._step_times), len(self._horizon_times)
         # one rollout for the three checks (same arithmetic as three calls); split below
         rollout = self._positions(robot, candidates, self._all_times)  # (K, ns + 2 nh, 2)
+        speed = self._speeds(candidates, robot)
         # clutter farther from the robot than any arc point can travel, plus the radius and the margin, changes
         # no check below (Clutter.near); dropping it first keeps the cost flat in the size of the local map
-        reach = float(np.max(self._speeds(candidates, robot))) * float(max(self._horizon_times[-1], self._step_times[-1]))
-        clutter = clutter.near(robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + 0.05)
+        reach = float(np.max(speed)) * self._clutter_time
+        clutter = clutter.near(robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + NEAR_SLACK)
         clear = disc_clearance(clutter, rollout[:, : ns + nh], robot.radius)
         clearance_now = disc_clearance(clutter, robot.position[None], robot.radius)[0]
 
@@ -609,7 +612,6 @@ class Runtime:
         arc_clear = clear[:, ns:]
         blocked = arc_clear < p["clutter_margin"]
         first_block = np.min(np.where(blocked, horizon_times[None, :], np.inf), axis=-1).astype(F32)
-        speed = self._speeds(candidates, robot)
         with np.errstate(invalid="ignore"):
             brake_time = np.maximum(first_block - horizon_times[0] - self.config.time_step, F32(0.0)).astype(F32)
             free_distance = np.where(np.isfinite(first_block), speed * brake_time, np.inf).astype(F32)

@@ -796,19 +796,13 @@ def cmd_sweep(args) -> int:
     out = args.out or str(Path("runs") / Path(args.config).stem)
     summary = run_sweep(configs.load(args.config, args.overrides), out, progress=not args.quiet,
                         one_by_one=args.one_by_one)
-    if summary.get("processes", 1) > 1 and not _is_lead_process():
+    if summary["process"] != 0:
         print(f"process done: {summary['runs']} runs in {summary['wall_seconds']:.0f} s; process 0 writes {out}")
         return 0
     print(f"{summary['runs']} runs on {summary['devices']} device(s) in {summary['wall_seconds']:.0f} s "
           f"(stages: {', '.join(f'{s:.0f} s' for s in summary['stage_seconds'])}); best run {summary['best_run']} "
           f"by {summary['select']}, saved as {out}/best; tables results.md/.csv/.json, plot sweep.png")
     return 0
-
-
-def _is_lead_process() -> bool:
-    import jax
-
-    return jax.process_index() == 0
 
 
 def _add_curriculum_commands(sub) -> None:

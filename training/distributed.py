@@ -37,11 +37,9 @@ def initialize(coordinator_address: str | None = None, num_processes: int | None
     return jax.process_index(), jax.process_count()
 
 
-def process_slice(count: int, process: int | None = None, processes: int | None = None) -> tuple[int, int, int]:
-    """``(start, stop, per_process)``: this process's contiguous share of ``count`` items, every share
+def process_slice(count: int, process: int, processes: int) -> tuple[int, int, int]:
+    """``(start, stop, per_process)``: ``process``'s contiguous share of ``count`` items, every share
     ``per_process = ceil(count / processes)`` long (indices past ``count`` are padding)."""
-    process = jax.process_index() if process is None else process
-    processes = jax.process_count() if processes is None else processes
     per_process = -(-count // processes)
     return process * per_process, (process + 1) * per_process, per_process
 

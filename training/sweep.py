@@ -373,6 +373,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
     best = _best(results, sweep.select)
     summary = {
         "name": sweep.name, "runs": count, "devices": num_devices * processes, "processes": processes,
+        "process": process,
         "batched": not one_by_one, "stage_seconds": [max(s[i] for s in seconds) for i in range(len(stage_seconds))],
         "wall_seconds": time.perf_counter() - started,
         "select": sweep.select, "best_run": best["index"], "results": results,
