@@ -92,7 +92,12 @@ the layout, :func:`envs.site_layout.navigation_fields`, so reset only picks one)
 ``local_goal_lookahead`` metres down that field from the estimated pose
 (:meth:`SiteEnv.planner_goal`). Without it DWA's heading critic and SARL's goal features point
 straight at a goal 15-20 m away behind clutter and the robot stalls in front of it. Accompany keeps
-the follow point (a moving goal, always near); ``local_goal_lookahead = 0`` shows the task's goal.
+the follow point (a moving goal, always near), led by ``accompany_goal_lead`` seconds while the
+target walks: the planners see where the follow point will be (``follow + lead * v_target``). Without
+the lead the robot tracking the follow point sits within its own radius of the goal, where a
+CrowdNav-trained value network has only seen terminal states and the goal frame (the direction to the
+goal) swings with every centimetre: SARL's choices oscillated and the in-band fraction failed (lab
+scenario 2, `benchmarks/RESULTS.md`). ``local_goal_lookahead = 0`` shows the task's goal.
 Success is always judged at the task's goal (``state.robot.goal``).
 
 **Randomness.** The episode key of reset seeds ``state.rng``; every step splits it for the
@@ -173,6 +178,8 @@ class SiteParams:
     start_clearance: jnp.ndarray = 0.1  # free gap required around the accompany start
     # global plan (jaxnav.navigation): the planners steer for a local goal this far along the best path
     local_goal_lookahead: jnp.ndarray = 3.0  # m; 0 = the planners see the task's goal itself
+    # accompany: the planners steer for the follow point this many seconds ahead of a walking target
+    accompany_goal_lead: jnp.ndarray = 1.0  # s; 0 = the follow point as it is now
 
 
 @struct.dataclass
@@ -194,6 +201,7 @@ class SiteState:
     steps: jnp.ndarray
     rng: jnp.ndarray
     local_goal_lookahead: jnp.ndarray  # () m: params.local_goal_lookahead, 0 in accompany (a moving goal)
+    goal_lead: jnp.ndarray  # () s: params.accompany_goal_lead in accompany, else 0
 
 
 class Observation(NamedTuple):
@@ -399,17 +407,26 @@ class SiteEnv:
             nav_goal=jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32),  # field 0: bench
             task=task, target=target, walk_time=zero, band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng,
             local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
+            goal_lead=jnp.where(accompany, params.accompany_goal_lead, 0.0).astype(jnp.float32),
         )
         return self.observe(state), state
 
     def planner_goal(self, state: SiteState) -> jnp.ndarray:
         """Where the planners steer (2,): the local goal ``local_goal_lookahead`` metres along the
         navigation field from the *estimated* pose (:func:`jaxnav.navigation.local_goal`), or the task's
-        goal itself (accompany, lookahead 0, the goal near along the field, or nothing reachable near)."""
+        goal itself (lookahead 0, the goal near along the field, or nothing reachable near); in accompany
+        the follow point ``state.goal_lead`` seconds ahead of the walking target."""
         carrot = navigation.local_goal(state.layout.nav_fields, (0.0, 0.0), self.layout_config.nav_resolution,
                                        state.est_robot.position, state.est_robot.goal, state.local_goal_lookahead,
                                        field_index=state.nav_goal)
-        return jnp.where(state.local_goal_lookahead > 0, carrot, state.est_robot.goal)
+        led = state.est_robot.goal + state.goal_lead * self.goal_velocity(state)
+        return jnp.where(state.local_goal_lookahead > 0, carrot, led)
+
+    def goal_ahead(self, state: SiteState, seconds) -> jnp.ndarray:
+        """The planner goal as it will be ``seconds`` from now at :meth:`goal_velocity` (2,), whatever the
+        lead :meth:`planner_goal` shows: the follow point ``seconds`` ahead of a walking accompany target,
+        :meth:`planner_goal` itself for a fixed goal."""
+        return self.planner_goal(state) + (seconds - state.goal_lead) * self.goal_velocity(state)
 
     def _accompany_start(self, layout, workers: sw.WorkerState, params):
         """A clutter-free spot at mid-band gap from worker 0, behind it w.r.t. its next zone if possible."""

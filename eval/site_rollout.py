@@ -167,10 +167,11 @@ def goal_is_moving(env, state) -> jnp.ndarray:
 
 def predicted_goal(env, state, obs, horizon) -> jnp.ndarray:
     """The robot's goal ``horizon`` s ahead at the env's ``goal_velocity(state)`` (constant velocity;
-    accompany: the follow point moves with the target); the goal itself for an env without one."""
-    if env is None or not hasattr(env, "goal_velocity"):
+    accompany: the follow point moves with the target; :meth:`envs.site.SiteEnv.goal_ahead`, whatever
+    lead the observation shows); the goal itself for an env without one."""
+    if env is None or not hasattr(env, "goal_ahead"):
         return obs.robot.goal
-    return obs.robot.goal + horizon * env.goal_velocity(state)
+    return env.goal_ahead(state, horizon)
 
 
 def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner | None = None,

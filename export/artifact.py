@@ -112,7 +112,8 @@ def build_manifest(*, network_name: str, network, planner, plan_params, env_para
         "time_step": _scalar(env_params.time_step),
         "gamma": _scalar(plan_params.gamma),
         "planner_params": {f: _scalar(getattr(plan_params, f)) for f in PLANNER_FIELDS},
-        "lookahead": {"model": "constant_velocity", "trained_with": trained_lookahead, "note": look_note},
+        "lookahead": {"model": "constant_velocity", "trained_with": trained_lookahead, "note": look_note,
+                      "moving_goal_lead": _scalar(getattr(env_params, "accompany_goal_lead", 0.0))},
         "reward": {f: _scalar(getattr(env_params, f)) for f in REWARD_FIELDS},
         "limits": {"max_workers": int(max_workers), "max_robot_age": 0.3, "max_workers_age": 0.5},
         "weights": {

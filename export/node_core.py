@@ -750,8 +750,9 @@ class NodeCore:
                                speed=o.v if self.runtime.config.kinematics == "unicycle" else None)
             obstacles = merge_obstacles(self._obstacles, self._scan)
             self._obstacle_count = obstacles.count
-            plan = self.runtime.plan(robot, workers, obstacles, now=now,
-                                     brake_at_goal=goal is None or goal.kind != "accompany")
+            accompany = goal is not None and goal.kind == "accompany"
+            plan = self.runtime.plan(robot, workers, obstacles, now=now, brake_at_goal=not accompany,
+                                     goal_velocity=goal.velocity if accompany else None)
             c = self.runtime.config
             self._command = command_to_twist(plan.command, c.kinematics, o.yaw, c.time_step)
             reason = plan.reason if goal is not None else f"holding in {out.state.value}: no goal (brake)"

@@ -525,6 +525,7 @@ class RuntimeConfig:
     max_workers: int
     max_robot_age: float
     max_workers_age: float
+    moving_goal_lead: float = 0.0  # s: a moving goal is steered for this far ahead (the env's accompany_goal_lead)
 
 
 class Runtime:
@@ -634,11 +635,14 @@ class Runtime:
 
     # ------------------------------------------------------------------ lookahead
 
-    def constant_velocity_lookahead(self, robot: Robot, humans: Workers, candidates) -> Lookahead:
-        """``Planner.constant_velocity_lookahead``: humans at ``p + v dt``; CrowdNav's ``compute_reward``."""
+    def constant_velocity_lookahead(self, robot: Robot, humans: Workers, candidates, goal_velocity=None) -> Lookahead:
+        """``Planner.constant_velocity_lookahead``: humans at ``p + v dt``; CrowdNav's ``compute_reward``; the
+        next goal at ``goal + goal_velocity dt`` for a moving goal."""
         c, r = self.config, self.config.reward
         dt = c.time_step
         robot_next = apply_action(c.kinematics, robot, candidates, c.limits, dt)
+        if goal_velocity is not None:
+            robot_next = robot_next._replace(goal=robot_next.goal + dt * goal_velocity)
         humans_next = humans._replace(position=humans.position + humans.velocity * dt)
         gap = (
             _norm(robot_next.position[:, None, :] - humans_next.position[None])
@@ -673,12 +677,14 @@ class Runtime:
 
     # ------------------------------------------------------------------ decisions
 
-    def decide(self, robot: Robot, humans: Workers, clutter: Clutter, brake_at_goal: bool = True) -> PlanResult:
+    def decide(self, robot: Robot, humans: Workers, clutter: Clutter, brake_at_goal: bool = True,
+               goal_velocity=None) -> PlanResult:
         """``Planner.decide`` (greedy): masked argmax of the lookahead scores, brake at the goal unless
-        ``brake_at_goal`` is ``False`` (a moving goal, such as the accompany goal of :mod:`export.tasks`)."""
+        ``brake_at_goal`` is ``False`` (a moving goal, such as the accompany goal of :mod:`export.tasks`).
+        ``goal_velocity``: as :meth:`constant_velocity_lookahead` (``robot.goal`` already led)."""
         candidates = self.candidates(robot)
         mask = self.admissible(robot, humans, clutter, candidates)
-        scores, values = self.scores(self.constant_velocity_lookahead(robot, humans, candidates))
+        scores, values = self.scores(self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity))
         index = masked_argmax(scores, mask)
         at_goal = bool(_norm(robot.position - robot.goal) < robot.radius) and bool(brake_at_goal)
         count = int(mask.sum())
@@ -698,7 +704,7 @@ class Runtime:
         )
 
     def plan(self, robot, workers=None, obstacles=None, *, now: float | None = None,
-             on_error: str = "raise", brake_at_goal: bool = True) -> PlanResult:
+             on_error: str = "raise", brake_at_goal: bool = True, goal_velocity=None) -> PlanResult:
         """One decision from validated inputs (dataclasses from :mod:`export.types` or mappings).
 
         ``now`` (seconds, same clock as the inputs' ``stamp``) enables the staleness checks
@@ -707,18 +713,27 @@ class Runtime:
         stop instead (command ``(0, 0)``, ``index -1``, ``braking`` and the error as ``reason``):
         the base controller then decelerates at its own limits. ``brake_at_goal=False`` for a moving goal
         (accompany: the goal moves with the worker, so braking within the robot radius of it would let
-        it run away; :meth:`decide`).
+        it run away; :meth:`decide`). ``goal_velocity`` (world frame, m/s, shape ``(2,)``): the velocity of a
+        moving goal (the accompanied worker's track); the runtime then steers for the goal
+        ``moving_goal_lead`` s ahead (``lookahead.moving_goal_lead`` of the manifest, the lead the policy
+        was trained with) and predicts it ``dt`` further on in the lookahead, as the JAX planner does
+        with the site's ``goal_velocity``.
         """
         if on_error not in ("raise", "stop"):
             raise ValueError(f"on_error must be 'raise' or 'stop', got {on_error!r}")
         try:
             robot_in, workers_in, obstacles_in = self.validate(robot, workers, obstacles, now)
+            goal_velocity = _goal_velocity(goal_velocity)
         except InvalidInput as error:
             if on_error == "raise":
                 raise
             return self.safe_stop(f"invalid input: {error}")
+        robot_state, humans, clutter = self.to_state(robot_in, workers_in, obstacles_in)
+        if goal_velocity is not None and self.config.moving_goal_lead:
+            robot_state = robot_state._replace(
+                goal=(robot_state.goal + F32(self.config.moving_goal_lead) * goal_velocity).astype(F32))
         return self.within_static_limits(
-            self.decide(*self.to_state(robot_in, workers_in, obstacles_in), brake_at_goal=brake_at_goal))
+            self.decide(robot_state, humans, clutter, brake_at_goal=brake_at_goal, goal_velocity=goal_velocity))
 
     def within_static_limits(self, result: PlanResult) -> PlanResult:
         """A unicycle command clipped to the static limits ``[min_speed, max_speed] x [-max_omega, max_omega]``.
@@ -784,6 +799,21 @@ class Runtime:
 # ============================================================================================
 # loading
 # ============================================================================================
+
+
+def _goal_velocity(value):
+    """``plan``'s ``goal_velocity``: ``None`` or a finite ``(2,)`` float32 array (else :class:`InvalidInput`)."""
+    if value is None:
+        return None
+    try:
+        velocity = np.asarray(value, dtype=F32)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"goal_velocity must be two numbers, got {value!r}") from None
+    if velocity.shape != (2,):
+        raise InvalidInput(f"goal_velocity must have shape (2,), got {velocity.shape}")
+    if not np.all(np.isfinite(velocity)):
+        raise InvalidInput(f"goal_velocity must be finite, got {velocity.tolist()}")
+    return velocity
 
 
 def _section(manifest: dict, key: str, fields) -> dict:
@@ -889,6 +919,12 @@ def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy
     look = manifest["lookahead"]
     if not isinstance(look, dict) or look.get("model") != "constant_velocity":
         raise ArtifactError(f"{path}: the runtime supports only the constant_velocity lookahead, got {look!r}")
+    try:
+        lead = float(look.get("moving_goal_lead", 0.0))  # artifacts before the lead: 0
+    except (TypeError, ValueError):
+        raise ArtifactError(f"{path}: lookahead.moving_goal_lead must be a number") from None
+    if not (math.isfinite(lead) and lead >= 0):
+        raise ArtifactError(f"{path}: lookahead.moving_goal_lead must be finite and >= 0, got {lead}")
     fkin = feats.get("kinematics")
     if fkin not in ("holonomic", "unicycle"):
         raise ArtifactError(f"{path}: features.kinematics must be holonomic or unicycle, got {fkin!r}")
@@ -934,6 +970,7 @@ def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy
         limits=limits, time_step=time_step, robot_radius=robot["radius"], robot_v_pref=robot["v_pref"],
         planner=planner, reward=reward, max_workers=_int(lim, "max_workers", "limits"),
         max_robot_age=float(lim.get("max_robot_age", 0.3)), max_workers_age=float(lim.get("max_workers_age", 0.5)),
+        moving_goal_lead=lead,
     )
     forward = None
     if backend == "onnxruntime":

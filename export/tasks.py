@@ -197,6 +197,7 @@ class Goal:
     tolerance: float
     kind: str  # "bench" | "zone" | "worker" | "accompany"
     label: str
+    velocity: np.ndarray | None = None  # (2,) m/s of a moving goal (accompany: the walking worker's track)
 
     def distance(self, xy) -> float:
         return float(np.linalg.norm(np.asarray(xy, np.float64)[:2] - self.position))
@@ -627,7 +628,8 @@ class TaskManager:
         if n < 1e-6:
             off, n = raw, rl
         off = off * (np.clip(n, cfg.accompany_min_distance, cfg.accompany_max_distance) / n)
-        return Goal(p + off, math.atan2(d[1], d[0]), cfg.arrival_tolerance, "accompany", f"worker {task.worker_id}")
+        return Goal(p + off, math.atan2(d[1], d[0]), cfg.arrival_tolerance, "accompany", f"worker {task.worker_id}",
+                    velocity=np.asarray(v, np.float64).copy() if moving else np.zeros(2))
 
     # -- automatic transitions ------------------------------------------------------------------
 

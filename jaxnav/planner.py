@@ -282,12 +282,18 @@ class Planner:
         reward, _, robot_next, humans_next = jax.vmap(lambda a: env.lookahead(state, a, env_params))(candidates)
         return Lookahead(reward=reward, robot=robot_next, humans=humans_next)
 
-    def constant_velocity_lookahead(self, robot, humans: ObservableAgents, candidates, env_params) -> Lookahead:
-        """Humans at ``p + v dt``; CrowdNav's ``compute_reward`` at the next positions (centre distances)."""
+    def constant_velocity_lookahead(self, robot, humans: ObservableAgents, candidates, env_params,
+                                    goal_velocity=None) -> Lookahead:
+        """Humans at ``p + v dt``; CrowdNav's ``compute_reward`` at the next positions (centre distances).
+
+        ``goal_velocity`` (2,) moves the next states' goal to ``goal + v dt`` (a moving goal: the accompany
+        follow point walks with its target, as in the site's privileged lookahead); default: a fixed goal."""
         dt = env_params.time_step
         robot_next = jax.vmap(
             lambda a: kinematics.apply_action(self.kinematics, robot, a, env_params.robot_limits, dt)
         )(candidates)
+        if goal_velocity is not None:
+            robot_next = robot_next.replace(goal=robot_next.goal + dt * jnp.asarray(goal_velocity)[None])
         humans_next = humans.replace(position=humans.position + humans.velocity * dt)
         gap = (
             jnp.linalg.norm(robot_next.position[:, None, :] - humans_next.position[None], axis=-1)
@@ -364,14 +370,17 @@ class Planner:
     def act(self, net_params, params: PlannerParams, env, state, env_params, clutter=None, key=None, epsilon=0.0,
             reference_params=None):
         """:meth:`decide` on an environment state with this planner's lookahead mode. An env with a
-        ``goal_is_moving(state)`` method (the site: accompany) turns the at-goal brake off where it says so."""
+        ``goal_is_moving(state)`` method (the site: accompany) turns the at-goal brake off where it says so;
+        one with ``goal_velocity(state)`` moves the constant-velocity lookahead's goal with it."""
         obs = env.observe(state)
         brake_at_goal = ~env.goal_is_moving(state) if hasattr(env, "goal_is_moving") else True
+        goal_velocity = env.goal_velocity(state) if hasattr(env, "goal_velocity") else None
         clutter = geometry.empty_clutter() if clutter is None else clutter
         if self.lookahead_mode == "privileged":
             look_fn = lambda c: self.privileged_lookahead(env, state, c, env_params)  # noqa: E731
         else:
-            look_fn = lambda c: self.constant_velocity_lookahead(obs.robot, obs.humans, c, env_params)  # noqa: E731
+            look_fn = lambda c: self.constant_velocity_lookahead(  # noqa: E731
+                obs.robot, obs.humans, c, env_params, goal_velocity)
         return self.decide(net_params, params, env_params, obs.robot, obs.humans, clutter, look_fn, key, epsilon,
                            reference_params, brake_at_goal)
 

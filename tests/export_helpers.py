@@ -106,25 +106,32 @@ def to_jax_batch(states, max_workers: int = MAX_WORKERS):
     return robot, humans, clutter
 
 
-def jax_decisions(planner, plan_params, env_params, net_params, states, chunk: int = 500):
+def jax_decisions(planner, plan_params, env_params, net_params, states, chunk: int = 500, goal_velocities=None,
+                  goal_lead: float = 0.0):
     """``(index, scores, admissible)`` of the JAX planner (greedy, constant-velocity lookahead) for every state.
 
-    One ``jit(vmap(decide))`` compiled once and run in equal chunks (the last one padded).
+    ``goal_velocities (B, 2)``: a moving goal per state (as the site's ``goal_velocity``), the goal led by
+    ``goal_lead`` s as the site's observation shows it. One ``jit(vmap(decide))`` compiled once and run in
+    equal chunks (the last one padded).
     """
     import jax
 
-    def one(robot, humans, clutter):
-        look = lambda c: planner.constant_velocity_lookahead(robot, humans, c, env_params)  # noqa: E731
+    def one(robot, humans, clutter, goal_velocity):
+        robot = robot.replace(goal=robot.goal + goal_lead * goal_velocity)
+        look = lambda c: planner.constant_velocity_lookahead(robot, humans, c, env_params, goal_velocity)  # noqa: E731
         d = planner.decide(net_params, plan_params, env_params, robot, humans, clutter, look)
         return d.index, d.scores, d.admissible
 
     run = jax.jit(jax.vmap(one))
     chunk = min(chunk, len(states))
+    velocities = np.zeros((len(states), 2), np.float32) if goal_velocities is None else np.asarray(goal_velocities, np.float32)
     out = []
     for start in range(0, len(states), chunk):
         part = states[start:start + chunk]
         padded = part + [part[-1]] * (chunk - len(part))
-        index, scores, mask = jax.device_get(run(*to_jax_batch(padded)))
+        moving = velocities[start:start + chunk]
+        moving = np.concatenate([moving, np.repeat(moving[-1:], chunk - len(part), 0)])
+        index, scores, mask = jax.device_get(run(*to_jax_batch(padded), moving))
         out.append((index[: len(part)], scores[: len(part)], mask[: len(part)]))
     return tuple(np.concatenate([o[i] for o in out]) for i in range(3))
 

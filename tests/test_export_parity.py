@@ -3,7 +3,8 @@
 JAX side: ``Planner.decide`` with the constant-velocity lookahead, one ``jit(vmap)`` per planner. Runtime
 side: ``Runtime.plan`` on the same states given as plain mappings (unpadded). States cover no workers and
 the maximum number, near-collisions (gaps in [-0.05, 0.15] m), clutter (segments, boxes, circles, some
-already touching the robot), at-goal states, and unicycle states outside the limits. Most states use
+already touching the robot), at-goal states, unicycle states outside the limits, and moving goals
+(``goal_velocity``, a quarter of the states). Most states use
 small networks (the planner math is what is checked, and CPU time is short); CrowdNav's full SARL and
 the other networks are checked on fewer states.
 """
@@ -31,13 +32,14 @@ CASES = [  # (candidate set, network, options, states)
 ]
 
 
-def compare(runtime, states, jax_out):
+def compare(runtime, states, jax_out, goal_velocities):
     """Assert parity state by state; returns ``(argmax ties, mask differences, max relative score error)``."""
     index_j, scores_j, mask_j = jax_out
     ties = flips = 0
     worst = 0.0
     for i, state in enumerate(states):
-        result = runtime.plan(*state)
+        moving = goal_velocities[i] if np.any(goal_velocities[i]) else None
+        result = runtime.plan(*state, goal_velocity=moving)
         err = np.abs(result.scores - scores_j[i])
         worst = max(worst, float(np.max(err / np.maximum(np.abs(scores_j[i]), ATOL / RTOL))))
         assert np.all(err <= RTOL * np.abs(scores_j[i]) + ATOL), (i, state, float(err.max()))
@@ -58,7 +60,12 @@ def test_runtime_matches_jax_planner(tmp_path, candidate_set, network, options, 
     runtime = load_artifact(out)
     rng = np.random.default_rng(zlib.crc32(f"{candidate_set}/{network}/{bool(options)}".encode()))
     states = random_states(rng, count, planner.kinematics)
-    ties, flips, worst = compare(runtime, states, jax_decisions(planner, pp, ep, params, states))
+    # a quarter of the states with a moving goal (accompany), the runtime leading it by the manifest's lead
+    moving = rng.random(count) < 0.25
+    goal_velocities = np.where(moving[:, None], rng.uniform(-1.2, 1.2, (count, 2)), 0.0).astype(np.float32)
+    lead = runtime.config.moving_goal_lead
+    jax_out = jax_decisions(planner, pp, ep, params, states, goal_velocities=goal_velocities, goal_lead=lead)
+    ties, flips, worst = compare(runtime, states, jax_out, goal_velocities)
     print(f"\n{candidate_set} {network}: {count} states, {ties} argmax ties, {flips} DWA mask differences, "
           f"max relative score error {worst:.2e}")
     # a DWA comparison sitting within float32 rounding of its threshold may flip: allow 0.1 %

@@ -98,6 +98,29 @@ def test_brakes_at_the_goal_and_when_boxed_in(runtimes):
     assert np.allclose(boxed.command, [0.75, 0.0])  # the window's point closest to standstill
 
 
+def test_moving_goal_is_led_and_predicted(artifacts, runtimes, tmp_path):
+    """``goal_velocity``: the lookahead's next goal moves ``v dt`` (other scores than a fixed goal), and an
+    artifact's ``moving_goal_lead`` L makes ``plan(goal=g, goal_velocity=v)`` the decision for ``g + L v``."""
+    rt = runtimes["husky_lattice"]
+    assert rt.config.moving_goal_lead == 0.0  # a CrowdNav-trained artifact has no lead
+    robot = {**ROBOT, "goal": (1.5, 1.2)}
+    fixed = rt.plan(robot, WORKERS, OBSTACLES)
+    moving = rt.plan(robot, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False)
+    assert not np.allclose(fixed.scores, moving.scores)
+    led_path = _copy(artifacts["husky_lattice"], tmp_path / "led")
+    _edit_manifest(led_path, lookahead__moving_goal_lead=1.0)
+    led = load_artifact(led_path)
+    assert led.config.moving_goal_lead == 1.0
+    a = led.plan(robot, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False)
+    b = rt.plan({**robot, "goal": (2.1, 1.2)}, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False)
+    assert a.index == b.index and np.allclose(a.scores, b.scores, rtol=1e-6)
+    with pytest.raises(InvalidInput, match="goal_velocity must be finite"):
+        rt.plan(robot, WORKERS, OBSTACLES, goal_velocity=(np.nan, 0.0))
+    with pytest.raises(InvalidInput, match=r"goal_velocity must have shape \(2,\)"):
+        rt.plan(robot, WORKERS, OBSTACLES, goal_velocity=(1.0, 0.0, 0.0))
+    assert rt.plan(robot, WORKERS, OBSTACLES, goal_velocity="fast", on_error="stop").index == -1
+
+
 # ------------------------------------------------------------------ artifacts
 
 
@@ -133,6 +156,7 @@ def _edit_manifest(path: Path, **changes):
     (dict(weights__sha256="0" * 64), "does not match the manifest's"),
     (dict(weights__file="../elsewhere.safetensors"), "missing or outside the artifact"),
     (dict(kinematic_limits__max_brake="fast"), "kinematic_limits.max_brake must be a number"),
+    (dict(lookahead__moving_goal_lead=-1.0), "moving_goal_lead must be finite and >= 0"),
 ])
 def test_bad_artifacts_are_refused(artifacts, tmp_path, changes, match):
     path = _copy(artifacts["holonomic81"], tmp_path / "copy")

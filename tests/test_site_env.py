@@ -301,11 +301,23 @@ def test_accompany_goal_moves_with_the_walking_target(fns, layout):
               + 0.5 * (params.accompany_min_gap + params.accompany_max_gap))
     np.testing.assert_allclose(np.asarray(s.robot.goal),
                                np.asarray(s.workers.position[s.target]) - d * _unit(target), atol=1e-4)
-    # the privileged lookahead's next state carries the follow point one step on, where it will be
+    # the planners see the follow point accompany_goal_lead s ahead; goal_ahead predicts from the follow point
+    lead = float(params.accompany_goal_lead)
+    assert lead > 0
+    np.testing.assert_allclose(np.asarray(ENV.planner_goal(s)), np.asarray(s.robot.goal + lead * target), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(ENV.goal_ahead(s, 2.0)), np.asarray(s.robot.goal + 2.0 * target), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(ENV.observe(s).robot.goal), np.asarray(ENV.planner_goal(s)))
+    # the privileged lookahead's next state carries the (led) follow point one step on, where it will be
     _, _, robot_next, _ = jax.jit(ENV.lookahead)(s, jnp.array([0.0, 0.0]), params)
     np.testing.assert_allclose(np.asarray(robot_next.goal),
                                np.asarray(ENV.planner_goal(s) + params.time_step * target), atol=1e-5)
     assert float(jnp.linalg.norm(robot_next.goal - ENV.planner_goal(s))) > 0.02
+    # without a lead the planners see the follow point itself; a fixed goal never has one
+    _, s0 = start(fns, layout, site.ACCOMPANY, make_params(accompany_goal_lead=0.0))
+    assert float(s0.goal_lead) == 0.0
+    _, send = start(fns, layout, site.SEND, params)
+    assert float(send.goal_lead) == 0.0
+    np.testing.assert_allclose(np.asarray(ENV.goal_ahead(send, 2.0)), np.asarray(ENV.planner_goal(send)))
 
 
 def test_dwa_rollout_never_penetrates_clutter(fns, layout):

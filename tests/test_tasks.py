@@ -221,6 +221,7 @@ def test_accompany_goal_stays_beside_behind_the_worker():
         assert 0.7 - 1e-9 <= np.linalg.norm(off) <= 1.5 + 1e-9
         if np.linalg.norm(v) > 0.2:
             assert off @ v <= 1e-9, f"goal in front of the walking worker at t={t:.1f}"
+            assert np.allclose(out.goal.velocity, v)  # the moving goal's velocity: the worker's track
         pose = drive(pose, out.goal, speed=1.4)
         assert np.linalg.norm(pose[:2] - p) > 0.3  # the ideal robot never runs into the worker
     assert np.median(dists) == pytest.approx(1.0, abs=0.1)

@@ -250,7 +250,11 @@ class Trainer:
                 action = orca_robot_action(obs, self.env_params, safety_space=cfg.safety_space)
             else:
                 moving = self.env.goal_is_moving(state) if self.site else jnp.bool_(False)
-                action = self.planner.dwa_decide(self.plan_params, self.env_params, obs.robot, obs.humans,
+                robot = obs.robot
+                if self.site:  # as the lab's DWA: aim at the moving goal predicted to the held arc's end
+                    horizon = jnp.maximum(self.plan_params.brake_horizon, self.env_params.time_step)
+                    robot = robot.replace(goal=self.env.goal_ahead(state, horizon))
+                action = self.planner.dwa_decide(self.plan_params, self.env_params, robot, obs.humans,
                                                  self.state_clutter(state), brake_at_goal=~moving).action
             return action, jnp.bool_(False), _no_shift()
 
