@@ -558,16 +558,24 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
             t0 = time.perf_counter()
             compiled = compile_methods(setup, methods, keys, index, chunk, workers)
         phases["compile_wall_s"] = time.perf_counter() - t0  # the case building included when overlapped
-        for method, program in zip(methods, compiled):
-            task = bar.add_task(f"{method.label}", total=int(keys.shape[0])) if bar else None
-            advance = (lambda n, t=task: bar.advance(t, n)) if bar else None
-            log, timing[method.name] = roll_method(setup, method, keys, index, chunk, advance, program)
+
+        def score(log):  # on the scoring thread, while the next method rolls out
             t0 = time.perf_counter()
-            per_method[method.name], summary[method.name] = score_log(log, cases, int(seeds), thresholds,
-                                                                      metrics_fn, summarize_fn)
-            timing[method.name]["metrics_s"] = time.perf_counter() - t0
-            if keep_logs:
-                logs[method.name] = log
+            return score_log(log, cases, int(seeds), thresholds, metrics_fn, summarize_fn), time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(max_workers=1) as scorer:
+            scored = {}
+            for method, program in zip(methods, compiled):
+                task = bar.add_task(f"{method.label}", total=int(keys.shape[0])) if bar else None
+                advance = (lambda n, t=task: bar.advance(t, n)) if bar else None
+                log, timing[method.name] = roll_method(setup, method, keys, index, chunk, advance, program)
+                scored[method.name] = scorer.submit(score, log)
+                if keep_logs:
+                    logs[method.name] = log
+            for name, future in scored.items():
+                (per_method[name], summary[name]), timing[name]["metrics_s"] = future.result()
+        phases["rollouts_and_metrics_s"] = time.perf_counter() - t0
     finally:
         if bar:
             bar.stop()

@@ -357,10 +357,16 @@ def _crowdnav_initial_heading(state):
     return jnp.where(h.mask, _facing(h.goal - h.position, jnp.zeros(h.position.shape[0])), 0.0)
 
 
-def _episode(env, policy, params, obs, state, key, num_steps, agents_fn, heading, task, clearance_fn):
-    """Roll one episode from ``(obs, state)``; returns the StepLog rows ``(T, ...)`` of it."""
+def _episodes(env, policy, params, obs, state, keys, num_steps, agents_fn, heading, task, clearance_fn,
+              params_axis=0):
+    """Roll a batch of episodes from ``(obs, state)`` (leading episode axis ``B``; ``params`` batched along
+    ``params_axis``, ``None`` for one shared set); returns the StepLog rows ``(B, T, ...)``.
 
-    def step(carry, step_key):
+    The time loop is one ``lax.scan`` over a vmapped step (not a vmap of per-episode scans: batching a
+    scan re-traces its body until the batched carry settles, which tripled the lab programs' trace time).
+    """
+
+    def step(carry, step_key, params):
         obs, state, done, heading = carry
         action, only_brake = policy(step_key, state, obs, params)
         next_obs, next_state, _, terminated, truncated, info = env.step(step_key, state, action, params)
@@ -383,10 +389,15 @@ def _episode(env, policy, params, obs, state, key, num_steps, agents_fn, heading
                  jnp.where(active, step_heading, heading))
         return carry, row
 
-    init = (obs, state, jnp.bool_(False), heading)
-    _, rows = jax.lax.scan(step, init, jax.random.split(key, num_steps))
-    rows["dt"] = jnp.asarray(params.time_step, jnp.float32)
-    rows["task"] = jnp.asarray(task, jnp.int32)
+    batched_step = jax.vmap(step, in_axes=(0, 0, params_axis))
+    step_keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, num_steps))(keys), 0, 1)  # (T, B)
+    done = jnp.zeros(keys.shape[:1], bool)
+    _, rows = jax.lax.scan(lambda carry, k: batched_step(carry, k, params), (obs, state, done, heading), step_keys)
+    rows = {name: jnp.swapaxes(value, 0, 1) for name, value in rows.items()}  # (B, T, ...)
+    size = keys.shape[0]
+    time_step = params.time_step if params_axis is not None else jnp.broadcast_to(params.time_step, (size,))
+    rows["dt"] = jnp.asarray(time_step, jnp.float32)
+    rows["task"] = jnp.broadcast_to(jnp.asarray(task, jnp.int32), (size,))
     rows["robot_radius"] = jnp.asarray(state.robot.radius, jnp.float32)
     return rows
 
@@ -412,15 +423,16 @@ def site_rollout(env, policy: Policy, params, layouts, tasks, keys, num_steps: i
     """
     index = jnp.arange(keys.shape[0]) if index is None else jnp.asarray(index, jnp.int32)
 
-    def one(key, i):
+    def start(key, i):
         pick = lambda tree: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
         p, layout, task = pick(params), pick(layouts), tasks[i]
         key_reset, key_run = jax.random.split(key)
         obs, state = env.reset_with_layout(key_reset, layout, p, task)
-        return _episode(env, policy, p, obs, state, key_run, num_steps, _site_agents,
-                        _site_initial_heading(state), state.task, lambda info: info["clutter_clearance"])
+        return p, obs, state, key_run, _site_initial_heading(state)
 
-    return _as_steplog(jax.vmap(one)(keys, index))
+    episode_params, obs, state, run_keys, heading = jax.vmap(start)(keys, index)
+    return _as_steplog(_episodes(env, policy, episode_params, obs, state, run_keys, num_steps, _site_agents, heading,
+                                 state.task, lambda info: info["clutter_clearance"]))
 
 
 def crowdnav_rollout(env, policy: Policy, params, keys, num_steps: int | None = None) -> StepLog:
@@ -429,13 +441,14 @@ def crowdnav_rollout(env, policy: Policy, params, keys, num_steps: int | None = 
 
     num_steps = crowdnav_steps(params) if num_steps is None else int(num_steps)
 
-    def one(key):
+    def start(key):
         key_reset, key_run = jax.random.split(key)
         obs, state = env.reset(key_reset, params)
-        return _episode(env, policy, params, obs, state, key_run, num_steps, _crowdnav_agents,
-                        _crowdnav_initial_heading(state), -1, lambda info: jnp.float32(jnp.inf))
+        return obs, state, key_run, _crowdnav_initial_heading(state)
 
-    return _as_steplog(jax.vmap(one)(keys))
+    obs, state, run_keys, heading = jax.vmap(start)(keys)
+    return _as_steplog(_episodes(env, policy, params, obs, state, run_keys, num_steps, _crowdnav_agents, heading, -1,
+                                 lambda info: jnp.float32(jnp.inf), params_axis=None))
 
 
 def concat_logs(logs) -> StepLog:

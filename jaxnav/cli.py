@@ -363,14 +363,16 @@ def cmd_eval_lab(args) -> int:
     metrics = sum(t.get("metrics_s", 0.0) for t in results.timing.values())
     c.update(imports_s=started - PROCESS_START, load_methods_s=loaded - started, run_lab_s=finished - loaded)
     _print_lab_tables(Console(), results, ("I", "II"))
+    c["total_s"] = time.perf_counter() - PROCESS_START  # to the tables (what the JSON records); then the files
     _finish_lab(args, results)
-    c["total_s"] = time.perf_counter() - PROCESS_START
+    files_s = time.perf_counter() - PROCESS_START - c["total_s"]
     build = (f"cases built {c['build_cases_s']:.1f} s while {c['methods']} programs compiled "
              f"({c['compile_workers']} at a time) {c['compile_wall_s']:.1f} s" if overlap else
              f"cases built {c['build_cases_s']:.1f} s, {c['methods']} programs compiled {c['compile_wall_s']:.1f} s")
     print(f"lab benchmark: {c['total_s']:.1f} s in this process (imports {c['imports_s']:.1f} s, methods loaded "
-          f"{c['load_methods_s']:.1f} s, {build}, rollouts {rollouts:.1f} s, metrics {metrics:.1f} s, tables and "
-          f"files {c['total_s'] - (finished - PROCESS_START):.1f} s)")
+          f"{c['load_methods_s']:.1f} s, {build}, rollouts {rollouts:.1f} s and metrics {metrics:.1f} s side by side "
+          f"in {c.get('rollouts_and_metrics_s', rollouts + metrics):.1f} s, tables "
+          f"{c['total_s'] - (finished - PROCESS_START):.1f} s, files {files_s:.1f} s)")
     return 0
 
 
