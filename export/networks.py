@@ -49,8 +49,9 @@ def _mlp(params: dict, prefix: str, n_layers: int, x, last_relu: bool = False, p
     for i in range(n_layers):
         relu = i != last or last_relu
         if i == last and pool_weights is not None:
-            w = pool_weights[..., None]
-            x = _dense(params, f"{prefix}/dense_{i}", np.sum(w * x, axis=-2), relu, bias_scale=np.sum(w, axis=-2))
+            # sum_i w_i x_i as one small product per set: (..., 1, n) @ (..., n, D)
+            pooled = np.matmul(pool_weights[..., None, :], x)[..., 0, :]
+            x = _dense(params, f"{prefix}/dense_{i}", pooled, relu, bias_scale=np.sum(pool_weights, axis=-1))
         else:
             x = _dense(params, f"{prefix}/dense_{i}", x, relu)
     return x
@@ -103,7 +104,7 @@ def sarl(params: dict, config: dict, state, self_state):
     else:
         if config.get("with_global_state", True):
             count = np.maximum(F32(n), F32(1.0))
-            g = np.sum(e, axis=-2, keepdims=True) / count  # (K, 1, D1)
+            g = np.matmul(np.full((1, n), F32(1.0) / count, F32), e)  # the mean over the set, (K, 1, D1)
             scores = _pair_mlp(params, "attention", na, e, g)[..., 0]
         else:
             scores = _mlp(params, "attention", na, e)[..., 0]

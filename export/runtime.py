@@ -201,8 +201,9 @@ def dynamic_window(speed, omega, limits: dict, dt):
     return F32(v_lo), F32(v_hi), F32(w_lo), F32(w_hi)
 
 
-def clip_to_window(speed, omega, command_v, command_omega, limits: dict, dt):
-    v_lo, v_hi, w_lo, w_hi = dynamic_window(speed, omega, limits, dt)
+def clip_to_window(speed, omega, command_v, command_omega, limits: dict, dt, window=None):
+    """``kinematics.clip_to_window``; ``window``: :func:`dynamic_window` of ``(speed, omega)`` if already known."""
+    v_lo, v_hi, w_lo, w_hi = dynamic_window(speed, omega, limits, dt) if window is None else window
     return _clip(command_v, v_lo, v_hi), _clip(command_omega, w_lo, w_hi)
 
 
@@ -213,8 +214,9 @@ def _chord(heading, v, omega, dt):
     return mean_speed[..., None] * np.stack([np.cos(mid_heading), np.sin(mid_heading)], axis=-1), 2 * half_turn
 
 
-def apply_action(model: str, robot: Robot, actions, limits: dict, dt) -> Robot:
-    """``kinematics.apply_action`` for every candidate ``actions (K, 2)``: next states with a leading ``K`` axis."""
+def apply_action(model: str, robot: Robot, actions, limits: dict, dt, window=None) -> Robot:
+    """``kinematics.apply_action`` for every candidate ``actions (K, 2)``: next states with a leading ``K`` axis
+    (``window``: the robot's :func:`dynamic_window`, if already known)."""
     k = actions.shape[0]
     rep = lambda a: np.broadcast_to(a, (k,) + np.shape(a))  # noqa: E731
     if model == "holonomic":
@@ -228,25 +230,25 @@ def apply_action(model: str, robot: Robot, actions, limits: dict, dt) -> Robot:
         return Robot(position=robot.position + velocity * dt, velocity=velocity, heading=heading, speed=v,
                      omega=(rotation / dt).astype(F32), goal=rep(robot.goal), radius=rep(robot.radius),
                      v_pref=rep(robot.v_pref))
-    v, omega = clip_to_window(robot.speed, robot.omega, actions[:, 0], actions[:, 1], limits, dt)
+    v, omega = clip_to_window(robot.speed, robot.omega, actions[:, 0], actions[:, 1], limits, dt, window)
     mean_velocity, dheading = _chord(robot.heading, v, omega, dt)
     return Robot(position=robot.position + mean_velocity * dt, velocity=mean_velocity,
                  heading=wrap_angle(robot.heading + dheading), speed=v, omega=omega, goal=rep(robot.goal),
                  radius=rep(robot.radius), v_pref=rep(robot.v_pref))
 
 
-def action_positions(model: str, robot: Robot, actions, limits: dict, dt, times):
-    """``kinematics.action_positions`` for every candidate: positions ``(K, T, 2)``."""
+def action_positions(model: str, robot: Robot, actions, limits: dict, dt, times, window=None):
+    """``kinematics.action_positions`` for every candidate: positions ``(K, T, 2)`` (``window``: as
+    :func:`apply_action`)."""
     if model == "holonomic":
         return robot.position + times[None, :, None] * actions[:, None, :]
     if model == "rotate_then_move":
         heading = robot.heading + actions[:, 1]
         direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)  # (K, 2)
         return robot.position + (times[None, :] * actions[:, 0:1])[..., None] * direction[:, None, :]
-    v, omega = clip_to_window(robot.speed, robot.omega, actions[:, 0], actions[:, 1], limits, dt)
+    v, omega = clip_to_window(robot.speed, robot.omega, actions[:, 0], actions[:, 1], limits, dt, window)
     # arc_poses -> arc_displacement(heading, v, omega, times), broadcast to (K, T)
-    heading = np.broadcast_to(robot.heading, (len(actions), len(times)))
-    mean_velocity, _ = _chord(heading, v[:, None], omega[:, None], times[None, :])
+    mean_velocity, _ = _chord(robot.heading, v[:, None], omega[:, None], times[None, :])
     return robot.position + mean_velocity * times[None, :, None]
 
 
@@ -306,20 +308,22 @@ class Clutter(NamedTuple):
         circles = np.sqrt(dx * dx + dy * dy) - self.circle_radius
         return segments, boxes, circles
 
-    def near(self, point, distance) -> "Clutter":
-        """The primitives whose signed distance from ``point (2,)`` is at most ``distance``.
+    def near(self, point, distance) -> tuple["Clutter", np.float32]:
+        """``(the primitives whose signed distance from point (2,) is at most distance, signed_distance at
+        point)``, from one pass over the primitives.
 
         Exact for the planner's checks when ``distance`` bounds how far the checked points lie from
         ``point`` plus the largest clearance a check compares against: by the triangle inequality a
         farther primitive is farther than that from every checked point, so it changes no comparison.
         """
         segments, boxes, circles = self.primitive_distances(point[0:1], point[1:2])
+        nearest = min([FAR_DISTANCE] + [float(d.min()) for d in (segments, boxes, circles) if d.size])
         keep_s, keep_b, keep_c = segments[:, 0] <= distance, boxes[:, 0] <= distance, circles[:, 0] <= distance
         if keep_s.all() and keep_b.all() and keep_c.all():
-            return self
+            return self, F32(nearest)
         return Clutter(self.seg_a[keep_s], self.seg_b[keep_s], self.box_center[keep_b], self.box_half[keep_b],
                        self.box_cos[keep_b], self.box_sin[keep_b], self.circle_center[keep_c],
-                       self.circle_radius[keep_c])
+                       self.circle_radius[keep_c]), F32(nearest)
 
     def __len__(self) -> int:  # noqa: D105 - number of primitives
         return len(self.seg_a) + len(self.box_center) + len(self.circle_center)
@@ -361,7 +365,9 @@ def joint_state(robot: Robot, humans: Workers, kinematics: str):
     rvx = vx * cos + vy * sin
     rvy = vy * cos - vx * sin
     theta = heading - rot if kinematics == "unicycle" else np.zeros_like(rot)
-    self_state = np.stack(np.broadcast_arrays(dg, v_pref, theta, radius, rvx, rvy), axis=-1).astype(F32)
+    self_state = np.empty(np.shape(dg) + (6,), F32)
+    for i, col in enumerate((dg, v_pref, theta, radius, rvx, rvy)):
+        self_state[..., i] = col
 
     px1_w, py1_w = humans.position[:, 0], humans.position[:, 1]
     vx1_w, vy1_w = humans.velocity[:, 0], humans.velocity[:, 1]
@@ -451,13 +457,16 @@ def crowdnav_rotation_actions(v_pref, speed_samples: int, rotation_samples: int)
     return np.concatenate([np.zeros((1, 2), F32), np.stack([v, r], axis=-1)])
 
 
-def window_lattice(robot: Robot, limits: dict, dt, num_speeds: int, num_omegas: int):
-    v_lo, v_hi, w_lo, w_hi = dynamic_window(robot.speed, robot.omega, limits, dt)
+def window_lattice(robot: Robot, limits: dict, dt, num_speeds: int, num_omegas: int, window=None):
+    v_lo, v_hi, w_lo, w_hi = dynamic_window(robot.speed, robot.omega, limits, dt) if window is None else window
     brake = np.array([_clip(F32(0.0), v_lo, v_hi), _clip(F32(0.0), w_lo, w_hi)], F32)
     speeds = _linspace(v_lo, v_hi, num_speeds)
     omegas = _linspace(w_lo, w_hi, num_omegas)
-    grid = np.stack([np.repeat(speeds, num_omegas), np.tile(omegas, num_speeds)], axis=-1)
-    return np.concatenate([brake[None], grid])
+    lattice = np.empty((1 + num_speeds * num_omegas, 2), F32)  # row 0 the brake, then speed-major
+    lattice[0] = brake
+    lattice[1:, 0].reshape(num_speeds, num_omegas)[:] = speeds[:, None]
+    lattice[1:, 1].reshape(num_speeds, num_omegas)[:] = omegas[None, :]
+    return lattice
 
 
 def masked_argmax(scores, mask) -> int:
@@ -557,50 +566,60 @@ class Runtime:
 
     # ------------------------------------------------------------------ candidates and DWA
 
-    def candidates(self, robot: Robot):
+    def window(self, robot: Robot):
+        """The robot's :func:`dynamic_window` (unicycle; ``None`` otherwise), computed once per decision and
+        passed to the steps that clip to it."""
+        c = self.config
+        return dynamic_window(robot.speed, robot.omega, c.limits, c.time_step) if c.kinematics == "unicycle" else None
+
+    def candidates(self, robot: Robot, window=None):
         """``Planner.candidates``: ``(K, 2)``, row 0 the maximum brake."""
         c = self.config
         if c.candidate_set == "lattice":
-            return window_lattice(robot, c.limits, c.time_step, c.lattice_speeds, c.lattice_omegas)
+            return window_lattice(robot, c.limits, c.time_step, c.lattice_speeds, c.lattice_omegas, window)
         if c.kinematics == "holonomic":
             return crowdnav_holonomic_actions(robot.v_pref, c.speed_samples, c.rotation_samples)
         return crowdnav_rotation_actions(robot.v_pref, c.speed_samples, c.rotation_samples)
 
-    def _speeds(self, candidates, robot: Robot):
+    def _speeds(self, candidates, robot: Robot, window=None):
         c = self.config
         if c.kinematics == "holonomic":
             return _norm(candidates)
         if c.kinematics == "rotate_then_move":
             return np.abs(candidates[:, 0])
-        v, _ = clip_to_window(robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], c.limits, c.time_step)
+        v, _ = clip_to_window(robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], c.limits, c.time_step,
+                              window)
         return np.abs(v)
 
-    def _positions(self, robot: Robot, candidates, times):
+    def _positions(self, robot: Robot, candidates, times, window=None):
         c = self.config
-        return action_positions(c.kinematics, robot, candidates, c.limits, c.time_step, times)
+        return action_positions(c.kinematics, robot, candidates, c.limits, c.time_step, times, window)
 
-    def kinematically_feasible(self, robot: Robot, candidates):
+    def kinematically_feasible(self, robot: Robot, candidates, window=None):
         tol = F32(1e-5)
         c = self.config
         if c.kinematics == "unicycle":
-            v_lo, v_hi, w_lo, w_hi = dynamic_window(robot.speed, robot.omega, c.limits, c.time_step)
+            v_lo, v_hi, w_lo, w_hi = self.window(robot) if window is None else window
             v, w = candidates[:, 0], candidates[:, 1]
             return (v >= v_lo - tol) & (v <= v_hi + tol) & (w >= w_lo - tol) & (w <= w_hi + tol)
         return self._speeds(candidates, robot) <= robot.v_pref + tol
 
-    def admissible(self, robot: Robot, humans: Workers, clutter: Clutter, candidates):
+    def admissible(self, robot: Robot, humans: Workers, clutter: Clutter, candidates, window=None):
         """``Planner.admissible``: kinematic limits, clutter contact, braking distance, constant-velocity workers."""
         p = self.config.planner
+        window = self.window(robot) if window is None else window
         ns, nh = len(self._step_times), len(self._horizon_times)
         # one rollout for the three checks (same arithmetic as three calls); split below
-        rollout = self._positions(robot, candidates, self._all_times)  # (K, ns + 2 nh, 2)
-        speed = self._speeds(candidates, robot)
+        rollout = self._positions(robot, candidates, self._all_times, window)  # (K, ns + 2 nh, 2)
+        speed = self._speeds(candidates, robot, window)
         # clutter farther from the robot than any arc point can travel, plus the radius and the margin, changes
-        # no check below (Clutter.near); dropping it first keeps the cost flat in the size of the local map
+        # no check below (Clutter.near); dropping it first keeps the cost flat in the size of the local map.
+        # The same pass gives the robot's own clearance (signed_distance at its position).
         reach = float(np.max(speed)) * self._clutter_time
-        clutter = clutter.near(robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + NEAR_SLACK)
+        clutter, distance_now = clutter.near(
+            robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + NEAR_SLACK)
         clear = disc_clearance(clutter, rollout[:, : ns + nh], robot.radius)
-        clearance_now = disc_clearance(clutter, robot.position[None], robot.radius)[0]
+        clearance_now = distance_now - robot.radius
 
         # 1. no clutter contact while executing the step
         step_clear = clear[:, :ns]
@@ -631,16 +650,17 @@ class Runtime:
         worker_floor = np.minimum(p["worker_margin"], gap_now)
         worker_ok = np.all(gaps >= worker_floor[None, None, :] - CONTACT_SLACK, axis=(1, 2))
 
-        return self.kinematically_feasible(robot, candidates) & contact_free & stoppable & worker_ok
+        return self.kinematically_feasible(robot, candidates, window) & contact_free & stoppable & worker_ok
 
     # ------------------------------------------------------------------ lookahead
 
-    def constant_velocity_lookahead(self, robot: Robot, humans: Workers, candidates, goal_velocity=None) -> Lookahead:
+    def constant_velocity_lookahead(self, robot: Robot, humans: Workers, candidates, goal_velocity=None,
+                                    window=None) -> Lookahead:
         """``Planner.constant_velocity_lookahead``: humans at ``p + v dt``; CrowdNav's ``compute_reward``; the
         next goal at ``goal + goal_velocity dt`` for a moving goal."""
         c, r = self.config, self.config.reward
         dt = c.time_step
-        robot_next = apply_action(c.kinematics, robot, candidates, c.limits, dt)
+        robot_next = apply_action(c.kinematics, robot, candidates, c.limits, dt, window)
         if goal_velocity is not None:
             robot_next = robot_next._replace(goal=robot_next.goal + dt * goal_velocity)
         humans_next = humans._replace(position=humans.position + humans.velocity * dt)
@@ -682,9 +702,10 @@ class Runtime:
         """``Planner.decide`` (greedy): masked argmax of the lookahead scores, brake at the goal unless
         ``brake_at_goal`` is ``False`` (a moving goal, such as the accompany goal of :mod:`export.tasks`).
         ``goal_velocity``: as :meth:`constant_velocity_lookahead` (``robot.goal`` already led)."""
-        candidates = self.candidates(robot)
-        mask = self.admissible(robot, humans, clutter, candidates)
-        scores, values = self.scores(self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity))
+        window = self.window(robot)
+        candidates = self.candidates(robot, window)
+        mask = self.admissible(robot, humans, clutter, candidates, window)
+        scores, values = self.scores(self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity, window))
         index = masked_argmax(scores, mask)
         at_goal = bool(_norm(robot.position - robot.goal) < robot.radius) and bool(brake_at_goal)
         count = int(mask.sum())
