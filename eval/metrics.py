@@ -231,7 +231,11 @@ def _episode(log: StepLog, th: MetricThresholds) -> dict:
     # dangerous movements: at close range, a fast approach, or an approach from outside the worker's FoV
     distance = jnp.linalg.norm(rel_start, axis=-1)
     toward = rel_start / jnp.maximum(distance, _EPS)[..., None]  # robot -> worker
-    approach = jnp.sum(rv[:, None] * toward, axis=-1)  # the robot's own speed toward the worker
+    # the robot's own speed toward the worker, counted while the gap closes at least that fast: a robot that
+    # follows a walking worker at a steady distance approaches by its own motion but closes nothing
+    own = jnp.sum(rv[:, None] * toward, axis=-1)
+    closing_speed = jnp.sum((rv[:, None] - wv) * toward, axis=-1)
+    approach = jnp.minimum(own, closing_speed)
     facing = jnp.stack([jnp.cos(log.worker_heading), jnp.sin(log.worker_heading)], axis=-1).astype(f32)
     unseen = jnp.sum(facing * -toward, axis=-1) < jnp.cos(th.worker_fov_half_angle)
     dangerous = present & (gap < th.danger_range) & (

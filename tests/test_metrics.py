@@ -300,6 +300,24 @@ def test_dangerous_movements_fast_approach_and_approach_from_behind():
     close(m["jerk"], [0.0, 0.0, 0.0])
 
 
+def test_following_a_walking_worker_at_a_steady_gap_is_not_an_approach():
+    """Approach = min(the robot's own speed toward the worker, the closing speed): a robot 0.9 m behind a
+    worker walking away at its own speed closes nothing (not dangerous, though unseen and moving toward
+    it); the same robot gaining on it at 0.3 m/s is a surprise; a worker walking backwards into a standing
+    robot is not the robot's movement."""
+    k = 8
+    walk = np.stack([np.linspace(0, 0.6 * 0.25 * (k - 1), k), np.zeros(k)], -1)
+    follow = episode(line((0, 0), (0.6, 0), k), workers=walk[:, None] + [1.65, 0.0],
+                     worker_velocity=[[0.6, 0.0]], worker_heading=0.0)
+    gaining = episode(line((0, 0), (0.9, 0), k), workers=walk[:, None] + [2.35, 0.0],
+                      worker_velocity=[[0.6, 0.0]], worker_heading=0.0)
+    back = np.stack([2.35 - np.linspace(0, 0.5 * 0.25 * (k - 1), k), np.zeros(k)], -1)
+    backing = episode(still(k), workers=back[:, None], worker_velocity=[[-0.5, 0.0]], worker_heading=0.0)
+    m = run(follow, gaining, backing)
+    np.testing.assert_array_equal(m["dangerous"], [False, True, False])
+    np.testing.assert_array_equal(m["comfortable_encounters"], m["encounters"] * np.array([1, 0, 1]))
+
+
 def test_dangerous_movement_thresholds_are_traced():
     seen = episode(line((0, 0), (0.3, 0), 8), workers=[[2.05, 0.0]], worker_heading=np.pi + 0.05)  # 0.05 rad off
     np.testing.assert_array_equal(run(seen)["dangerous_movements"], [0])
