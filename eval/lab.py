@@ -587,6 +587,7 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
         layouts=jax.device_get(setup.layouts),
         config={"max_workers": setup.env.max_workers, "sensing": setup.env.sensing,
                 "num_clutter_entities": setup.env.num_clutter_entities, "case_stride": CASE_STRIDE,
+                "site_overrides": dict(base or {}),
                 "phase": "test", "phase_id": PHASES["test"], "dwa_defaults": dict(sr.DWA_DEFAULTS),
                 "layout_config": dataclasses.asdict(setup.env.layout_config)},
     )

@@ -326,6 +326,18 @@ def cmd_render_layout(args) -> int:
     return 0
 
 
+def _site_overrides(items) -> dict:
+    """``--site`` ``KEY=VALUE`` items as a (nested) dict of site-parameter overrides (OmegaConf dotlist)."""
+    if not items:
+        return {}
+    from omegaconf import OmegaConf
+
+    bad = [item for item in items if "=" not in item]
+    if bad:
+        raise ValueError(f"--site takes KEY=VALUE items, got {bad}")
+    return OmegaConf.to_container(OmegaConf.from_dotlist(list(items)))
+
+
 def cmd_eval_lab(args) -> int:
     """``jaxnav eval lab``: the paper's lab benchmark in simulation (eval/lab.py), tables and an optional report."""
     from rich.console import Console
@@ -343,8 +355,11 @@ def cmd_eval_lab(args) -> int:
         if unknown:
             raise ValueError(f"unknown lab case(s) {unknown}; known: {sorted(known)}")
         cases = tuple(known[n] for n in args.cases)
+    base = _site_overrides(args.site)
     started = time.perf_counter()
     env = lab.make_lab_env()
+    if base:
+        lab.case_params(env, cases[0], base)  # unknown or invalid site parameters fail here, before any work
     methods, notes = lab.load_methods(env, args.methods, {"vanilla": args.vanilla, "contextual": args.contextual,
                                                           "ppo": args.ppo},
                                       lookahead=args.lookahead)
@@ -355,7 +370,7 @@ def cmd_eval_lab(args) -> int:
           flush=True)
     results = lab.run_lab(methods, cases=cases, env=env, num_steps=args.steps, seeds=args.seeds,
                           seed=args.seed or 0, chunk=args.chunk, progress=True, notes=notes,
-                          keep_logs=args.report is not None, compile_workers=args.compile_workers)
+                          keep_logs=args.report is not None, compile_workers=args.compile_workers, base=base)
     finished = time.perf_counter()
     c = results.phases
     overlap = c["compile_workers"] > 1
@@ -512,6 +527,8 @@ def _add_lab_arguments(ev) -> None:
     ev.add_argument("--compile-workers", type=int, default=None,
                     help="lab: methods compiled at a time (default: 1 on the CPU, one per method on an accelerator)")
     ev.add_argument("--steps", type=int, default=None, help="lab: horizon in steps (default: the time limit)")
+    ev.add_argument("--site", nargs="+", default=None, metavar="KEY=VALUE",
+                    help="lab: site parameters for every case (before the cases' own), e.g. accompany_goal_lead=0")
     ev.add_argument("--no-orca", action="store_true", help="crowdnav-table: leave the ORCA robot out")
     ev.add_argument("--report", default=None, help="lab / crowdnav-table: write the report (tables, charts, "
                     "trajectories, GIFs, results.json) into this folder")

@@ -252,6 +252,10 @@ def test_cli_names_bad_input(capsys):
     assert "unknown lab method(s) ['teleport']" in capsys.readouterr().err
     assert main(["eval", "lab", "--cases", "s1_nowhere"]) == 2
     assert "unknown lab case(s) ['s1_nowhere']" in capsys.readouterr().err
+    assert main(["eval", "lab", "--methods", "dwa", "--site", "accompany_goal_leed=0"]) == 2
+    assert "unknown site parameter(s) ['accompany_goal_leed']" in capsys.readouterr().err
+    assert main(["eval", "lab", "--methods", "dwa", "--site", "accompany_goal_lead"]) == 2
+    assert "--site takes KEY=VALUE items" in capsys.readouterr().err
     assert main(["eval", "crowdnav-table"]) == 2
     assert "needs at least one run directory" in capsys.readouterr().err
 
