@@ -877,6 +877,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     enable_compilation_cache()
+    from jaxnav.provenance import git_commit
+
+    git_commit()  # the commit this process started from (results written later record it)
     try:
         return args.func(args)
     except ValueError as error:

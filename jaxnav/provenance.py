@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime
+import functools
 import platform
 import subprocess
 from pathlib import Path
@@ -10,7 +11,10 @@ from pathlib import Path
 import jax
 
 
+@functools.lru_cache(maxsize=None)
 def git_commit(path: str | Path | None = None) -> str:
+    """The checkout's short commit (``+dirty`` with uncommitted changes to tracked files), read once per
+    process: the code a long run imported at its start, not what the checkout holds when it writes."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
