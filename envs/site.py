@@ -180,6 +180,7 @@ class SiteParams:
     local_goal_lookahead: jnp.ndarray = 3.0  # m; 0 = the planners see the task's goal itself
     # accompany: the planners steer for the follow point this many seconds ahead of a walking target
     accompany_goal_lead: jnp.ndarray = 1.0  # s; 0 = the follow point as it is now
+    accompany_follow_angle: jnp.ndarray = 0.0  # rad from directly behind a walking target, to the robot's side
 
 
 @struct.dataclass
@@ -311,11 +312,15 @@ class SiteEnv:
             if np.any(v(name) <= 0):
                 raise ValueError(f"site parameter {name} must be > 0, got {v(name)}")
         for name in ("discomfort_dist", "discomfort_penalty_factor", "accompany_min_gap", "accompany_reward",
-                     "accompany_start_delay", "accompany_path_length", "clutter_range", "start_clearance"):
+                     "accompany_start_delay", "accompany_path_length", "clutter_range", "start_clearance",
+                     "accompany_goal_lead"):
             if np.any(v(name) < 0):
                 raise ValueError(f"site parameter {name} must be >= 0, got {v(name)}")
         if np.any(v("accompany_min_gap") > v("accompany_max_gap")):
             raise ValueError("site parameters need accompany_min_gap <= accompany_max_gap")
+        angle = v("accompany_follow_angle")
+        if np.any(angle < 0) or np.any(angle > np.pi / 2):
+            raise ValueError(f"accompany_follow_angle must be in [0, pi/2] rad, got {angle}")
         frac = v("accompany_success_fraction")
         if np.any(frac < 0) or np.any(frac > 1):
             raise ValueError(f"accompany_success_fraction must be in [0, 1], got {frac}")
@@ -496,7 +501,13 @@ class SiteEnv:
         speed = jnp.linalg.norm(vel)
         away = robot.position - pos
         away_norm = jnp.linalg.norm(away)
-        back = jnp.where(speed > 1e-3, -vel / jnp.maximum(speed, 1e-9),
+        behind = -vel / jnp.maximum(speed, 1e-9)
+        # turned accompany_follow_angle towards the side of the walking direction the robot is on
+        side = jnp.where(behind[1] * away[0] - behind[0] * away[1] > 0, 1.0, -1.0)  # the robot's side
+        turn = side * params.accompany_follow_angle  # rotate ``behind`` by -turn (towards that side)
+        cos, sin = jnp.cos(turn), jnp.sin(turn)
+        beside = jnp.array([cos * behind[0] + sin * behind[1], -sin * behind[0] + cos * behind[1]])
+        back = jnp.where(speed > 1e-3, beside,
                          jnp.where(away_norm > 1e-6, away / jnp.maximum(away_norm, 1e-9), jnp.array([1.0, 0.0])))
         distance = robot.radius + workers.radius[target] + 0.5 * (params.accompany_min_gap + params.accompany_max_gap)
         return pos + distance * back
