@@ -301,6 +301,14 @@ def test_accompany_goal_moves_with_the_walking_target(fns, layout):
               + 0.5 * (params.accompany_min_gap + params.accompany_max_gap))
     np.testing.assert_allclose(np.asarray(s.robot.goal),
                                np.asarray(s.workers.position[s.target]) - d * _unit(target), atol=1e-4)
+    # accompany_follow_angle turns the follow point from directly behind towards the robot's side
+    turned = ENV._follow_point(s.robot, s.workers, s.target, make_params(accompany_follow_angle=np.pi / 3))
+    offset = np.asarray(turned - s.workers.position[s.target])
+    np.testing.assert_allclose(np.linalg.norm(offset), d, rtol=1e-5)
+    np.testing.assert_allclose(offset @ -_unit(target), d * 0.5, rtol=1e-4)  # 60 degrees from behind
+    cross = lambda a, b: a[0] * b[1] - a[1] * b[0]  # noqa: E731
+    robot_side = cross(np.asarray(target), np.asarray(s.robot.position - s.workers.position[s.target]))
+    assert np.sign(cross(np.asarray(target), offset)) == np.sign(robot_side) != 0
     # the planners see the follow point accompany_goal_lead s ahead; goal_ahead predicts from the follow point
     lead = float(params.accompany_goal_lead)
     assert lead > 0
@@ -384,3 +392,14 @@ def test_summon_follows_the_field_of_the_callers_zone(fns, layout):
     res = CONFIG.nav_resolution
     assert int(state.nav_goal) >= 1
     assert field[int(state.robot.goal[1] / res), int(state.robot.goal[0] / res)] == 0.0
+
+
+@pytest.mark.parametrize("override,match", [
+    (dict(accompany_goal_lead=-0.5), "accompany_goal_lead must be >= 0"),
+    (dict(accompany_follow_angle=2.0), r"accompany_follow_angle must be in \[0, pi/2\]"),
+    (dict(accompany_min_gap=2.0), "accompany_min_gap <= accompany_max_gap"),
+    (dict(accompany_gap=1.0), r"unknown site parameter\(s\) \['accompany_gap'\]"),
+])
+def test_bad_site_parameters_are_named(override, match):
+    with pytest.raises(ValueError, match=match):
+        ENV.make_params(**override)
