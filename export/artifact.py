@@ -8,7 +8,9 @@ An artifact is a directory with
   planner's decision exactly: schema and schema version, network name and config, feature-transform
   version, candidate-set definition, DWA sampling, kinematic limits, robot radius and ``v_pref``,
   time step, planner parameters (margins, horizons, gamma), the lookahead model (always
-  ``constant_velocity`` on the rover; the trained one is recorded), the reward terms the
+  ``constant_velocity`` on the rover; the trained one is recorded; ``moving_goal_lead``, the seconds
+  a moving goal such as the accompany follow point is led by, from the site's ``accompany_goal_lead``,
+  0 for CrowdNav-trained runs and older artifacts), the reward terms the
   constant-velocity lookahead uses, input limits (max workers, staleness), training provenance and
   the SHA-256 of the weights file;
 * optionally (``onnx=True``, ``jaxnav export --onnx``) ``value_net.onnx``: the value network converted
