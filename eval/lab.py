@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
 
@@ -319,6 +319,15 @@ def ppo_method_from_run(env, run_dir, name: str = "ppo") -> sr.Method:
     return sr.Method(name, METHOD_LABELS.get(name, name), make_policy, params, info)
 
 
+def check_method_names(names) -> list[str]:
+    """The method names without repeats, in order; ``ValueError`` naming any unknown one."""
+    names = list(dict.fromkeys(names))
+    unknown = [n for n in names if n not in LAB_METHODS]
+    if unknown:
+        raise ValueError(f"unknown lab method(s) {unknown}; choose from {LAB_METHODS}")
+    return names
+
+
 def load_methods(env, names=LAB_METHODS, runs: dict | None = None, plan_params=None, lookahead: str | None = None,
                  overrides: list[str] | None = None) -> tuple[list, list[str]]:
     """The named lab methods and the notes on those left out.
@@ -327,10 +336,7 @@ def load_methods(env, names=LAB_METHODS, runs: dict | None = None, plan_params=N
     directories. A run method without a directory,
     or whose directory has no config or checkpoint, is left out with a note naming why.
     """
-    names = list(dict.fromkeys(names))
-    unknown = [n for n in names if n not in LAB_METHODS]
-    if unknown:
-        raise ValueError(f"unknown lab method(s) {unknown}; choose from {LAB_METHODS}")
+    names = check_method_names(names)
     runs = dict(runs or {})
     methods, notes = [], []
     for name in names:
@@ -503,7 +509,8 @@ def score_log(log: StepLog, cases, seeds: int, thresholds, metrics_fn: Callable,
             {scope: summarize_fn(values) for scope, values in scopes.items()})
 
 
-def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=None, setup: LabSetup | None = None,
+def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=None,
+            setup: LabSetup | Future | None = None,
             seed: int = 0, chunk: int | None = None, progress: bool = False, keep_logs: bool = False,
             notes: list[str] | None = None, metrics_fn: Callable | None = None, summarize_fn: Callable | None = None,
             num_steps: int | None = None, base: dict | None = None,
@@ -516,8 +523,11 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
     ``metrics_fn`` / ``summarize_fn`` default to :func:`eval.metrics.episode_metrics` / ``summarize``.
     Every method's program is compiled first, ``compile_workers`` at a time (default
     :func:`default_compile_workers`); with more than one, and no ``setup`` given, the programs compile
-    against the layouts' shapes while the layouts are generated. Wall times go to ``phases``
-    (``build_cases_s``, ``compile_wall_s``: from the start of the build when the two overlap).
+    against the layouts' shapes while the layouts are generated. ``setup`` may also be a
+    :class:`concurrent.futures.Future` of :func:`build_cases` for ``cases`` (started before the methods were
+    loaded, say): the programs then compile while it finishes. Wall times go to ``phases``
+    (``build_cases_s``: until the cases were ready; ``compile_wall_s``: from the start of the build when the
+    two overlap).
     """
     methods = list(methods)
     if not methods:
@@ -528,22 +538,29 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
     metrics_fn, summarize_fn, thresholds = _resolve_metrics(metrics_fn, summarize_fn, thresholds)
     workers = compile_workers or default_compile_workers(len(methods))
     phases = {"methods": len(methods), "compile_workers": workers}
+    pending_setup, setup = (setup, None) if isinstance(setup, Future) else (None, setup)
     cases = setup.cases if setup is not None else tuple(cases)
     keys, index = lab_keys(seed, len(cases), int(seeds))
     t0 = time.perf_counter()
     compiled = None
     if setup is None:
         env = make_lab_env() if env is None else env
+
+        def built() -> LabSetup:
+            ready = pending_setup.result() if pending_setup is not None else build_cases(env, cases, base, num_steps)
+            if tuple(ready.cases) != tuple(cases):
+                raise ValueError("the pending setup was built for other cases")
+            phases["build_cases_s"] = time.perf_counter() - t0
+            return ready
+
         if workers > 1:  # compile against the layouts' shapes while the layouts are generated
             abstract = abstract_cases(env, cases, base, num_steps)
             with ThreadPoolExecutor(max_workers=workers) as pool:
                 pending = [pool.submit(compile_method, abstract, m, keys, index, chunk) for m in methods]
-                setup = build_cases(env, cases, base, num_steps)
-                phases["build_cases_s"] = time.perf_counter() - t0
+                setup = built()
                 compiled = [future.result() for future in pending]
         else:
-            setup = build_cases(env, cases, base, num_steps)
-            phases["build_cases_s"] = time.perf_counter() - t0
+            setup = built()
     cases = setup.cases
     per_method, summary, timing, logs = {}, {}, {}, {}
 

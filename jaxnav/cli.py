@@ -356,21 +356,31 @@ def cmd_eval_lab(args) -> int:
             raise ValueError(f"unknown lab case(s) {unknown}; known: {sorted(known)}")
         cases = tuple(known[n] for n in args.cases)
     base = _site_overrides(args.site)
+    lab.check_method_names(args.methods)
     started = time.perf_counter()
     env = lab.make_lab_env()
     if base:
         lab.case_params(env, cases[0], base)  # unknown or invalid site parameters fail here, before any work
-    methods, notes = lab.load_methods(env, args.methods, {"vanilla": args.vanilla, "contextual": args.contextual,
-                                                          "ppo": args.ppo},
-                                      lookahead=args.lookahead)
-    for note in notes:
-        print(f"note: {note}")
-    loaded = time.perf_counter()
-    print(f"building {len(cases)} cases (one feasible layout each) and compiling {len(methods)} programs ...",
-          flush=True)
-    results = lab.run_lab(methods, cases=cases, env=env, num_steps=args.steps, seeds=args.seeds,
-                          seed=args.seed or 0, chunk=args.chunk, progress=True, notes=notes,
-                          keep_logs=args.report is not None, compile_workers=args.compile_workers, base=base)
+    # the cases' layouts are generated on a thread while the runs load (neither needs the other)
+    from concurrent.futures import ThreadPoolExecutor
+
+    builder = ThreadPoolExecutor(max_workers=1)
+    setup = builder.submit(lab.build_cases, env, cases, base, args.steps)
+    try:
+        methods, notes = lab.load_methods(env, args.methods, {"vanilla": args.vanilla,
+                                                              "contextual": args.contextual, "ppo": args.ppo},
+                                          lookahead=args.lookahead)
+        for note in notes:
+            print(f"note: {note}")
+        loaded = time.perf_counter()
+        print(f"building {len(cases)} cases (one feasible layout each) and compiling {len(methods)} programs ...",
+              flush=True)
+        results = lab.run_lab(methods, cases=cases, env=env, num_steps=args.steps, seeds=args.seeds,
+                              seed=args.seed or 0, chunk=args.chunk, progress=True, notes=notes,
+                              keep_logs=args.report is not None, compile_workers=args.compile_workers, base=base,
+                              setup=setup)
+    finally:
+        builder.shutdown(wait=True)
     finished = time.perf_counter()
     c = results.phases
     overlap = c["compile_workers"] > 1
@@ -381,11 +391,12 @@ def cmd_eval_lab(args) -> int:
     c["total_s"] = time.perf_counter() - PROCESS_START  # to the tables (what the JSON records); then the files
     _finish_lab(args, results)
     files_s = time.perf_counter() - PROCESS_START - c["total_s"]
-    build = (f"cases built {c['build_cases_s']:.1f} s while {c['methods']} programs compiled "
+    build = (f"cases ready {c['build_cases_s']:.1f} s later while {c['methods']} programs compiled "
              f"({c['compile_workers']} at a time) {c['compile_wall_s']:.1f} s" if overlap else
-             f"cases built {c['build_cases_s']:.1f} s, {c['methods']} programs compiled {c['compile_wall_s']:.1f} s")
+             f"cases ready {c['build_cases_s']:.1f} s later, {c['methods']} programs compiled "
+             f"{c['compile_wall_s']:.1f} s")
     print(f"lab benchmark: {c['total_s']:.1f} s in this process (imports {c['imports_s']:.1f} s, methods loaded "
-          f"{c['load_methods_s']:.1f} s, {build}, rollouts {rollouts:.1f} s and metrics {metrics:.1f} s side by side "
+          f"{c['load_methods_s']:.1f} s while the cases were being built, {build}, rollouts {rollouts:.1f} s and metrics {metrics:.1f} s side by side "
           f"in {c.get('rollouts_and_metrics_s', rollouts + metrics):.1f} s, tables "
           f"{c['total_s'] - (finished - PROCESS_START):.1f} s, files {files_s:.1f} s)")
     return 0
