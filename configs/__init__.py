@@ -14,7 +14,9 @@ def available() -> list[str]:
 
 def load(name_or_path: str, overrides: list[str] | None = None) -> DictConfig:
     """Load a preset by name (``crowdnav_circle_crossing``) or a YAML path, then apply
-    OmegaConf dot-list ``overrides`` such as ``env.params.num_humans=3``."""
+    OmegaConf dot-list ``overrides`` such as ``env.params.num_humans=3`` (list items by index:
+    ``stages.1.rl.episodes=100``), one by one; an override that does not fit the config is a
+    ``ValueError`` naming it."""
     path = Path(name_or_path)
     if path.suffix in (".yaml", ".yml") and path.exists():
         config = OmegaConf.load(path)
@@ -27,5 +29,11 @@ def load(name_or_path: str, overrides: list[str] | None = None) -> DictConfig:
         bad = [o for o in overrides if "=" not in o]
         if bad:
             raise ValueError(f"overrides must look like key.path=value, got {bad}")
-        config = OmegaConf.merge(config, OmegaConf.from_dotlist(list(overrides)))
+        for override in overrides:
+            key, _, text = override.partition("=")
+            value = OmegaConf.to_container(OmegaConf.from_dotlist([f"value={text}"]))["value"]  # YAML-typed
+            try:
+                OmegaConf.update(config, key, value, merge=True)
+            except Exception as error:  # noqa: BLE001 - OmegaConf raises several types; name the override
+                raise ValueError(f"override {override!r} does not fit the config: {error}") from None
     return config

@@ -182,3 +182,16 @@ def test_curriculum_presets_validate(name):
         config = structured(stage_config(curriculum, index))
         assert config.rl.episodes >= 1
     assert curriculum.stages[0].overrides.env.scenario == "circle_crossing"
+
+
+def test_overrides_reach_list_items_and_bad_ones_are_named():
+    """``configs.load`` overrides address a stage by index; one that does not fit names itself."""
+    import configs
+
+    curriculum = configs.load("curriculum_cpu", ["stages.1.overrides.env.params.accompany_goal_lead=0.5", "seed=3"])
+    assert curriculum.stages[1].overrides.env.params.accompany_goal_lead == 0.5 and curriculum.seed == 3
+    assert curriculum.stages[1].overrides.env.params.time_limit == 40.0  # the stage's other overrides stay
+    with pytest.raises(ValueError, match=r"override 'stages\.7\.rl\.episodes=5' does not fit the config"):
+        configs.load("curriculum_cpu", ["stages.7.rl.episodes=5"])
+    with pytest.raises(ValueError, match="overrides must look like key.path=value"):
+        configs.load("curriculum_cpu", ["seed"])
