@@ -25,15 +25,22 @@ def load(name_or_path: str, overrides: list[str] | None = None) -> DictConfig:
         if not candidate.is_file():
             raise ValueError(f"unknown config {name_or_path!r}: not a YAML file, and presets are {available()}")
         config = OmegaConf.load(str(candidate))
-    if overrides:
-        bad = [o for o in overrides if "=" not in o]
-        if bad:
-            raise ValueError(f"overrides must look like key.path=value, got {bad}")
-        for override in overrides:
-            key, _, text = override.partition("=")
-            value = OmegaConf.to_container(OmegaConf.from_dotlist([f"value={text}"]))["value"]  # YAML-typed
-            try:
-                OmegaConf.update(config, key, value, merge=True)
-            except Exception as error:  # noqa: BLE001 - OmegaConf raises several types; name the override
-                raise ValueError(f"override {override!r} does not fit the config: {error}") from None
+    return apply_overrides(config, overrides)
+
+
+def apply_overrides(config: DictConfig, overrides: list[str] | None) -> DictConfig:
+    """Apply OmegaConf dot-list ``overrides`` to ``config`` in place, one by one (values YAML-typed, list
+    items by index); ``ValueError`` naming a malformed override or one that does not fit."""
+    if not overrides:
+        return config
+    bad = [o for o in overrides if "=" not in o]
+    if bad:
+        raise ValueError(f"overrides must look like key.path=value, got {bad}")
+    for override in overrides:
+        key, _, text = override.partition("=")
+        value = OmegaConf.to_container(OmegaConf.from_dotlist([f"value={text}"]))["value"]
+        try:
+            OmegaConf.update(config, key, value, merge=True)
+        except Exception as error:  # noqa: BLE001 - OmegaConf raises several types; name the override
+            raise ValueError(f"override {override!r} does not fit the config: {error}") from None
     return config

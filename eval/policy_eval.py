@@ -11,6 +11,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+import configs
 from jaxnav.provenance import provenance
 from training import checkpoint
 from training.trainer import Trainer
@@ -22,12 +23,7 @@ def load_run(run_dir, overrides: list[str] | None = None, step: int | None = Non
     config_path = run_dir / "config.yaml"
     if not config_path.is_file():
         raise ValueError(f"{run_dir} is not a training run: {config_path} is missing")
-    config = OmegaConf.load(config_path)
-    if overrides:
-        bad = [o for o in overrides if "=" not in o]
-        if bad:
-            raise ValueError(f"overrides must look like key.path=value, got {bad}")
-        config = OmegaConf.merge(config, OmegaConf.from_dotlist(list(overrides)))
+    config = configs.apply_overrides(OmegaConf.load(config_path), overrides)
     trainer = Trainer(config)
     template = trainer.checkpoint_template()
     step = checkpoint.latest_step(run_dir) if step is None else step
