@@ -71,13 +71,11 @@ def make_cases(params: site.SiteParams, key, num_cases: int, task: int = -1) -> 
 def dwa_policy(planner: Planner, plan_params: PlannerParams) -> Callable:
     """The DWA-only planner as ``policy(env, obs, state, params) -> (v, omega)``; on a moving goal
     (accompany) it aims ahead and does not brake at the goal, as the lab's DWA (``eval.site_rollout``)."""
-    from eval.site_rollout import goal_is_moving, predicted_goal
+    from eval.site_rollout import moving_goal_dwa
 
     def policy(env, obs, state, params):
-        horizon = jnp.maximum(plan_params.brake_horizon, params.time_step)
-        robot = obs.robot.replace(goal=predicted_goal(env, state, obs, horizon))
-        return planner.dwa_decide(plan_params, params, robot, obs.workers, env.clutter(state),
-                                  brake_at_goal=~goal_is_moving(env, state)).action
+        return moving_goal_dwa(planner, plan_params, env, state, obs, params, env.clutter(state),
+                               humans=obs.workers).action
     return policy
 
 

@@ -174,6 +174,17 @@ def predicted_goal(env, state, obs, horizon) -> jnp.ndarray:
     return env.goal_ahead(state, horizon)
 
 
+def moving_goal_dwa(planner: Planner, plan: PlannerParams, env, state, obs, params, clutter, humans=None):
+    """``planner.dwa_decide`` on an env state as every DWA-only planner here runs it: on a moving goal
+    (accompany's follow point) the at-goal brake is off and the heading critic, which compares the end of
+    every held arc (``brake_horizon`` s ahead) with the goal, aims at the goal predicted to that time
+    (:func:`predicted_goal`; see :func:`dwa_method`). ``humans``: default ``obs.humans``."""
+    horizon = jnp.maximum(plan.brake_horizon, params.time_step)  # the critics' held-arc time
+    robot = obs.robot.replace(goal=predicted_goal(env, state, obs, horizon))
+    return planner.dwa_decide(plan, params, robot, obs.humans if humans is None else humans, clutter,
+                              brake_at_goal=~goal_is_moving(env, state))
+
+
 def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner | None = None,
                name: str = "dwa", label: str = "DWA") -> Method:
     """The DWA-only baseline on the site (the paper's non-RL row).
@@ -189,10 +200,7 @@ def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner |
     def make_policy(plan):
         def policy(key, state, obs, params):
             del key
-            horizon = jnp.maximum(plan.brake_horizon, params.time_step)  # the critics' held-arc time
-            robot = obs.robot.replace(goal=predicted_goal(env, state, obs, horizon))
-            decision = planner.dwa_decide(plan, params, robot, obs.humans, env.clutter(state),
-                                          brake_at_goal=~goal_is_moving(env, state))
+            decision = moving_goal_dwa(planner, plan, env, state, obs, params, env.clutter(state))
             return decision.action, brake_only(decision.admissible)
 
         return policy

@@ -156,12 +156,10 @@ def cmd_render_episode(args) -> int:
     reset, step = jax.jit(env.reset_with_layout), jax.jit(env.step)
     planner = Planner(kinematics="unicycle", candidates="lattice")
     plan = PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
-    from eval.site_rollout import predicted_goal
+    from eval.site_rollout import moving_goal_dwa
 
     def dwa(obs, state):  # as the lab's DWA: on the moving accompany goal, aim ahead and do not brake
-        robot = obs.robot.replace(goal=predicted_goal(env, state, obs, jnp.maximum(plan.brake_horizon, params.time_step)))
-        return planner.dwa_decide(plan, params, robot, obs.humans, env.clutter(state),
-                                  brake_at_goal=~env.goal_is_moving(state))
+        return moving_goal_dwa(planner, plan, env, state, obs, params, env.clutter(state))
 
     decide = jax.jit(dwa)
     obs, state = reset(key_reset, layout, params, task)

@@ -30,6 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 from envs.crowdnav import CrowdNavEnv, max_steps
 from envs.policies import orca_robot_action
 from eval.episodes import crowdnav_summary, site_summary
+from eval.site_rollout import moving_goal_dwa
 from jaxnav import geometry, value_networks
 from jaxnav.planner import Planner, PlannerParams, discount
 from jaxnav.seeding import PHASES, episode_keys, layout_pool_key
@@ -249,13 +250,8 @@ class Trainer:
             if cfg.demonstrator == "orca":
                 action = orca_robot_action(obs, self.env_params, safety_space=cfg.safety_space)
             else:
-                moving = self.env.goal_is_moving(state) if self.site else jnp.bool_(False)
-                robot = obs.robot
-                if self.site:  # as the lab's DWA: aim at the moving goal predicted to the held arc's end
-                    horizon = jnp.maximum(self.plan_params.brake_horizon, self.env_params.time_step)
-                    robot = robot.replace(goal=self.env.goal_ahead(state, horizon))
-                action = self.planner.dwa_decide(self.plan_params, self.env_params, robot, obs.humans,
-                                                 self.state_clutter(state), brake_at_goal=~moving).action
+                action = moving_goal_dwa(self.planner, self.plan_params, self.env, state, obs, self.env_params,
+                                         self.state_clutter(state)).action
             return action, jnp.bool_(False), _no_shift()
 
         return rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps)
