@@ -75,6 +75,10 @@ def main() -> None:
                      "env_steps_per_s": count * config.rl.parallel_envs * trainer.num_steps / best,
                      "stage_projection_s": best * iterations_per_stage,
                      "train_success": float(jnp.mean(metrics["train_success"]))})
+        row = rows[-1]
+        print(f"runs {count}: compile {row['compile_s']:.1f} s, iteration {row['iteration_s']:.3f} s, "
+              f"stage projection {row['stage_projection_s']:.0f} s", flush=True)  # a row even if a later one times out
+        _write(args, names[index], rows, iterations_per_stage)
     device = provenance()["device"]
     print(f"\n{args.config} stage {index} ({names[index]}): {config.rl.parallel_envs} envs/run, horizon "
           f"{trainer.num_steps} steps, {config.rl.updates_per_iteration} updates/iteration, "
@@ -84,9 +88,13 @@ def main() -> None:
     for row in rows:
         print(f"| {row['runs']} | {row['compile_s']:.1f} | {row['iteration_s']:.3f} | {row['runs_per_s']:.2f} | "
               f"{row['env_steps_per_s']:.3g} | {row['stage_projection_s']:.0f} |")
+    _write(args, names[index], rows, iterations_per_stage)
+
+
+def _write(args, stage: str, rows: list, iterations_per_stage: int) -> None:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"benchmark": "sweep_stage", "config": args.config, "stage": names[index],
+        Path(args.json).write_text(json.dumps({"benchmark": "sweep_stage", "config": args.config, "stage": stage,
                                                "rows": rows, "iterations_per_stage": iterations_per_stage,
                                                "provenance": provenance()}, indent=2))
 
