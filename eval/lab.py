@@ -436,6 +436,34 @@ def compile_method(setup: LabSetup, method: sr.Method, keys, index, chunk: int |
     return compiled, size, time.perf_counter() - t0
 
 
+def shared_programs(methods) -> list[int]:
+    """For every method, the index of the first method whose compiled program it can run: the same
+    ``program_key`` (not ``None``) and params of the same structure, shapes and dtypes."""
+    def signature(method):
+        leaves, tree = jax.tree.flatten(method.params)
+        return tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves)
+
+    owners, first = [], {}
+    for i, method in enumerate(methods):
+        if method.program_key is None:
+            owners.append(i)
+            continue
+        tree, shapes = signature(method)
+        owner = next((j for (key, t, sh), j in first.items() if key == method.program_key and t == tree
+                      and sh == shapes), None)
+        if owner is None:
+            first[(method.program_key, tree, shapes)] = owner = i
+        owners.append(owner)
+    return owners
+
+
+def _metrics_program(metrics_fn, thresholds, program, episodes: int):
+    """``metrics_fn`` compiled for the host log of ``episodes`` episodes of a compiled rollout ``program``
+    (so the scoring thread starts without compiling)."""
+    log = jax.tree.map(lambda s: jax.ShapeDtypeStruct((episodes,) + s.shape[1:], s.dtype), program.out_info)
+    return jax.jit(metrics_fn).lower(log, thresholds).compile()
+
+
 def default_compile_workers(num_methods: int) -> int:
     """Threads :func:`compile_methods` uses by default (see there)."""
     if jax.default_backend() == "cpu":
@@ -450,11 +478,16 @@ def compile_methods(setup: LabSetup, methods, keys, index, chunk: int | None = N
     the cores: three threads on the 2-core dev machine took 68 s against 56 s one by one), else one
     thread per method up to the core count."""
     methods = list(methods)
-    workers = default_compile_workers(len(methods)) if workers is None else max(1, int(workers))
-    if workers <= 1 or len(methods) <= 1:
-        return [compile_method(setup, m, keys, index, chunk) for m in methods]
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(lambda m: compile_method(setup, m, keys, index, chunk), methods))
+    owners = shared_programs(methods)
+    unique = sorted(set(owners))
+    workers = default_compile_workers(len(unique)) if workers is None else max(1, int(workers))
+    if workers <= 1 or len(unique) <= 1:
+        built = {i: compile_method(setup, methods[i], keys, index, chunk) for i in unique}
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            built = dict(zip(unique, pool.map(lambda i: compile_method(setup, methods[i], keys, index, chunk),
+                                              unique)))
+    return [built[owner] for owner in owners]
 
 
 def roll_method(setup: LabSetup, method: sr.Method, keys, index, chunk: int | None = None,
@@ -491,10 +524,13 @@ def _pool(parts: list[dict]) -> dict:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def score_log(log: StepLog, cases, seeds: int, thresholds, metrics_fn: Callable, summarize_fn: Callable):
+def score_log(log: StepLog, cases, seeds: int, thresholds, metrics_fn: Callable, summarize_fn: Callable,
+              compiled_metrics=None):
     """Per-case metric arrays ``{case: {metric: (S,)}}`` and summaries of every scope of one method's
-    case-major log: ``all``, ``scenario1`` / ``scenario2``, ``task:<name>`` and each case."""
-    metric = {k: np.asarray(v) for k, v in jax.jit(metrics_fn)(log, thresholds).items()}
+    case-major log: ``all``, ``scenario1`` / ``scenario2``, ``task:<name>`` and each case.
+    ``compiled_metrics``: ``metrics_fn`` already compiled for this log's shapes (else jitted here)."""
+    metrics = compiled_metrics if compiled_metrics is not None else jax.jit(metrics_fn)
+    metric = {k: np.asarray(v) for k, v in metrics(log, thresholds).items()}
     parts = _split_metrics(metric, len(cases), int(seeds))
     scopes = {"all": _pool(parts)}
     for s in SCENARIOS:
@@ -555,10 +591,15 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
 
         if workers > 1:  # compile against the layouts' shapes while the layouts are generated
             abstract = abstract_cases(env, cases, base, num_steps)
+            owners = shared_programs(methods)
             with ThreadPoolExecutor(max_workers=workers) as pool:
-                pending = [pool.submit(compile_method, abstract, m, keys, index, chunk) for m in methods]
+                pending = {i: pool.submit(compile_method, abstract, methods[i], keys, index, chunk)
+                           for i in sorted(set(owners))}
+                scoring = pool.submit(lambda: _metrics_program(metrics_fn, thresholds, pending[0].result()[0],
+                                                               int(keys.shape[0])))
                 setup = built()
-                compiled = [future.result() for future in pending]
+                compiled = [pending[owner].result() for owner in owners]
+                compiled_metrics = scoring.result()
         else:
             setup = built()
     cases = setup.cases
@@ -574,19 +615,24 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
         if compiled is None:
             t0 = time.perf_counter()
             compiled = compile_methods(setup, methods, keys, index, chunk, workers)
+            compiled_metrics = None
         phases["compile_wall_s"] = time.perf_counter() - t0  # the case building included when overlapped
+        phases["programs"] = len(set(shared_programs(methods)))
 
         def score(log):  # on the scoring thread, while the next method rolls out
             t0 = time.perf_counter()
-            return score_log(log, cases, int(seeds), thresholds, metrics_fn, summarize_fn), time.perf_counter() - t0
+            return (score_log(log, cases, int(seeds), thresholds, metrics_fn, summarize_fn, compiled_metrics),
+                    time.perf_counter() - t0)
 
         t0 = time.perf_counter()
         with ThreadPoolExecutor(max_workers=1) as scorer:
             scored = {}
-            for method, program in zip(methods, compiled):
+            for method, program, owner in zip(methods, compiled, shared_programs(methods)):
                 task = bar.add_task(f"{method.label}", total=int(keys.shape[0])) if bar else None
                 advance = (lambda n, t=task: bar.advance(t, n)) if bar else None
                 log, timing[method.name] = roll_method(setup, method, keys, index, chunk, advance, program)
+                if methods[owner] is not method:  # compile_s is then the shared program's
+                    timing[method.name]["program_of"] = methods[owner].name
                 scored[method.name] = scorer.submit(score, log)
                 if keep_logs:
                     logs[method.name] = log

@@ -148,6 +148,9 @@ class Method:
     make_policy: Callable[[Any], Policy]
     params: Any
     info: dict = dataclasses.field(default_factory=dict)
+    # methods with equal keys (and params of the same shapes) build the same program from their traced
+    # params, so the lab compiles it once for all of them (two SARL runs of one architecture); None: unique
+    program_key: Any = None
 
     def policy(self, params=None) -> Policy:
         return self.make_policy(self.params if params is None else params)
@@ -240,7 +243,8 @@ def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", 
 
     meta = {"planner": "sarl", "lookahead": lookahead, "features": planner.feature_kinematics,
             "candidates": planner.num_candidates, **(info or {})}
-    return Method(name, label, make_policy, (plan_params, net_params), meta)
+    key = ("sarl", id(env), repr(network), lookahead, planner.feature_kinematics, lattice_speeds, lattice_omegas)
+    return Method(name, label, make_policy, (plan_params, net_params), meta, program_key=key)
 
 
 def _orca_velocity(obs, state, params, robot_params: CrowdRobotParams, max_obstacle_lines: int):

@@ -48,8 +48,10 @@ def setup():
 def results(setup):
     net = value_networks.make_value_network("sarl")
     params = value_networks.init_params(net, jax.random.key(0), 6)
+    other = value_networks.init_params(net, jax.random.key(1), 6)
     methods = [sr.dwa_method(ENV), sr.sarl_method(ENV, net, params, "constant_velocity", name="vanilla",
-                                                  label="DWA+SARL (Vanilla)")]
+                                                  label="DWA+SARL (Vanilla)"),
+               sr.sarl_method(ENV, net, other, "constant_velocity", name="contextual", label="DWA+SARL (Contextual)")]
     return lab.run_lab(methods, setup=setup, seeds=SEEDS, keep_logs=True)
 
 
@@ -145,8 +147,28 @@ def test_methods_play_the_same_episodes(results):
     np.testing.assert_allclose(np.asarray(dwa.worker_position[:, 0]), np.asarray(sarl.worker_position[:, 0]))
 
 
+def test_sarl_runs_of_one_architecture_share_one_program(results):
+    assert results.phases["programs"] == 2  # DWA, and one SARL program for both runs
+    assert results.timing["contextual"]["program_of"] == "vanilla"
+    assert "program_of" not in results.timing["vanilla"]
+    # the shared program takes each run's weights as arguments: other weights drive other episodes
+    vanilla, contextual = results.logs["vanilla"], results.logs["contextual"]
+    assert not np.allclose(np.asarray(vanilla.robot_position), np.asarray(contextual.robot_position))
+
+
+def test_shared_programs_need_equal_keys_and_shapes():
+    small = value_networks.make_value_network("sarl", mlp1_dims=(16, 8), mlp2_dims=(8, 4), attention_dims=(8, 1),
+                                              mlp3_dims=(8, 1))
+    big = value_networks.make_value_network("sarl")
+    make = lambda net, key, look="constant_velocity": sr.sarl_method(  # noqa: E731
+        ENV, net, value_networks.init_params(net, jax.random.key(key), 2), look)
+    methods = [sr.dwa_method(ENV), make(big, 0), make(small, 0), make(big, 1), make(big, 2, "privileged"),
+               sr.dwa_method(ENV)]
+    assert lab.shared_programs(methods) == [0, 1, 2, 1, 4, 5]
+
+
 def test_lab_summaries_and_tables(results):
-    assert results.method_names() == ["dwa", "vanilla"]
+    assert results.method_names() == ["dwa", "vanilla", "contextual"]
     for name in ("dwa", "vanilla"):
         assert set(results.metrics[name]) == {c.name for c in TINY_CASES}
         assert results.metrics[name]["tiny_send"]["success"].shape == (SEEDS,)

@@ -272,10 +272,11 @@ class Trainer:
         return jnp.where(episode < rl.epsilon_decay, rl.epsilon_start + slope * episode, rl.epsilon_end)
 
     def checkpoint_template(self):
-        """A training state of this config's structure and shapes, for :func:`training.checkpoint.restore`
-        (made by one jitted program: built op by op, the network init and optimiser state take ~10 s)."""
-        return jax.jit(lambda key: self.init_train_state(self.init_net_params(key), self.empty_memory()))(
-            jax.random.key(0))
+        """The abstract training state (shapes and dtypes) of this config, the target
+        :func:`training.checkpoint.restore` fills: traced, never computed or compiled (a jitted build took
+        ~5 s per run on the CPU, most of it compiling, and every evaluation of a run paid it)."""
+        return jax.eval_shape(lambda key: self.init_train_state(self.init_net_params(key), self.empty_memory()),
+                              jax.random.key(0))
 
     def empty_memory(self):
         # shapes only: an abstract reset (a pool-less site reset generates its layout; same shapes as the pool's)
