@@ -389,9 +389,10 @@ def cmd_eval_lab(args) -> int:
     c["total_s"] = time.perf_counter() - PROCESS_START  # to the tables (what the JSON records); then the files
     _finish_lab(args, results)
     files_s = time.perf_counter() - PROCESS_START - c["total_s"]
-    build = (f"cases ready {c['build_cases_s']:.1f} s later while {c['methods']} programs compiled "
+    programs = c.get("programs", c["methods"])  # methods of one architecture share a program
+    build = (f"cases ready {c['build_cases_s']:.1f} s later while {programs} programs compiled "
              f"({c['compile_workers']} at a time) {c['compile_wall_s']:.1f} s" if overlap else
-             f"cases ready {c['build_cases_s']:.1f} s later, {c['methods']} programs compiled "
+             f"cases ready {c['build_cases_s']:.1f} s later, {programs} programs compiled "
              f"{c['compile_wall_s']:.1f} s")
     print(f"lab benchmark: {c['total_s']:.1f} s in this process (imports {c['imports_s']:.1f} s, methods loaded "
           f"{c['load_methods_s']:.1f} s while the cases were being built, {build}, rollouts {rollouts:.1f} s and metrics {metrics:.1f} s side by side "
