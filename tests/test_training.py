@@ -64,6 +64,13 @@ def test_an_interrupted_run_resumes_to_the_same_parameters(trainer, tmp_path):
     assert int(a.iteration) == int(b.iteration) == 2
     assert _leaves_equal(a.net_params, b.net_params)
     assert _leaves_equal(a.memory, b.memory) and _leaves_equal(a.opt_state, b.opt_state)
+    # the abstract template (what evaluation restores into) names the device: orbax would otherwise restore onto
+    # the devices the checkpoint was saved from (a CPU-trained run read on a GPU: "topology mismatch")
+    abstract = trainer.checkpoint_template()
+    here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    assert all(leaf.sharding == here for leaf in jax.tree.leaves(abstract))
+    c, _ = checkpoint.restore(tmp_path / "full", abstract)
+    assert _leaves_equal(a.net_params, c.net_params) and _leaves_equal(a.memory, c.memory)
     iterations = [json.loads(line).get("iteration") for line in (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()]
     assert [i for i in iterations if i is not None] == [1, 2]
     assert (tmp_path / "full" / "curves.png").stat().st_size > 0

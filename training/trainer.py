@@ -272,11 +272,15 @@ class Trainer:
         return jnp.where(episode < rl.epsilon_decay, rl.epsilon_start + slope * episode, rl.epsilon_end)
 
     def checkpoint_template(self):
-        """The abstract training state (shapes and dtypes) of this config, the target
-        :func:`training.checkpoint.restore` fills: traced, never computed or compiled (a jitted build took
-        ~5 s per run on the CPU, most of it compiling, and every evaluation of a run paid it)."""
-        return jax.eval_shape(lambda key: self.init_train_state(self.init_net_params(key), self.empty_memory()),
-                              jax.random.key(0))
+        """The abstract training state (shapes, dtypes, and this process's default device) of this config, the
+        target :func:`training.checkpoint.restore` fills: traced, never computed or compiled (a jitted build took
+        ~5 s per run on the CPU, most of it compiling, and every evaluation of a run paid it). The device is
+        explicit: without one orbax restores onto the devices the checkpoint was saved from and refuses a
+        checkpoint written on the CPU when it is read on a GPU ("topology mismatch")."""
+        shapes = jax.eval_shape(lambda key: self.init_train_state(self.init_net_params(key), self.empty_memory()),
+                                jax.random.key(0))
+        device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+        return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=device), shapes)
 
     def empty_memory(self):
         # shapes only: an abstract reset (a pool-less site reset generates its layout; same shapes as the pool's)
