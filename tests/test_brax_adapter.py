@@ -111,17 +111,25 @@ def test_crowdnav_needs_the_unicycle_robot():
 
 
 @pytest.mark.slow
-def test_ppo_smoke_run_saves_a_policy(adapter, tmp_path):
+def test_ppo_smoke_run_saves_a_policy(adapter, tmp_path, monkeypatch):
+    from brax.training import acting
+
     from training import ppo
 
+    evaluators = []
+    init = acting.Evaluator.__init__
+    monkeypatch.setattr(acting.Evaluator, "__init__", lambda self, *a, **k: (evaluators.append(self), init(self, *a, **k))[1])
     config = ppo.load_config(None, [
         "ppo.num_timesteps=320", "ppo.num_envs=4", "ppo.batch_size=4", "ppo.unroll_length=5",
-        "ppo.num_minibatches=2", "ppo.num_updates_per_batch=1", "ppo.episode_length=20", "ppo.num_evals=2",
+        "ppo.num_minibatches=2", "ppo.num_updates_per_batch=1", "ppo.episode_length=20", "ppo.num_evals=4",
         "ppo.num_eval_envs=4", "ppo.policy_hidden=[16]", "ppo.value_hidden=[16]", "env.max_workers=2",
         "env.num_workers=2", "env.num_clutter_entities=4", "env.sensing=false", "env.time_limit=6.0"])
     result = ppo.train(config, str(tmp_path), brax_env=adapter, quiet=True)
     assert (tmp_path / "ppo_params.pkl").is_file() and (tmp_path / "results.json").is_file()
-    assert len(result["log"]) >= 1
+    assert len(result["log"]) == 4
+    # the evaluator compiles for the initial state and once more, not at every evaluation (the replicated
+    # initial state carries the sharding of Brax's pmapped outputs; training/ppo.py)
+    assert len(evaluators) == 1 and evaluators[0]._generate_eval_unroll._cache_size() <= 2
     policy = ppo.make_policy_fn(adapter, config, result["params"])
     obs, state = ENV.reset(jax.random.PRNGKey(5), adapter.params)
     command, brake_only = jax.jit(lambda k, s, o: policy(k, s, o, adapter.params))(jax.random.PRNGKey(0), state, obs)

@@ -91,10 +91,16 @@ def _device_put_replicated_shim():
         pass
 
     def device_put_replicated(x, devices):
+        # through an identity pmap, so the copies carry exactly the sharding of Brax's pmapped outputs: a
+        # sharding of our own (a mesh axis of another name) made the jitted evaluator compile again at every
+        # evaluation, as the donated eval state's leaves drifted from one sharding to the other
         devices = list(devices)
-        mesh = jax.sharding.Mesh(np.array(devices), ("d",))
-        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d"))
-        return jax.tree.map(lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+        stacked = jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
+        return jax.pmap(lambda tree: tree, axis_name=axis, devices=devices)(stacked)
+
+    from brax.training.agents.ppo import train as ppo_train
+
+    axis = getattr(ppo_train, "_PMAP_AXIS_NAME", "i")  # the axis Brax pmaps its training epochs over
 
     jax.device_put_replicated = device_put_replicated
     try:
