@@ -445,15 +445,8 @@ def shared_programs(methods) -> list[int]:
 
     owners, first = [], {}
     for i, method in enumerate(methods):
-        if method.program_key is None:
-            owners.append(i)
-            continue
-        tree, shapes = signature(method)
-        owner = next((j for (key, t, sh), j in first.items() if key == method.program_key and t == tree
-                      and sh == shapes), None)
-        if owner is None:
-            first[(method.program_key, tree, shapes)] = owner = i
-        owners.append(owner)
+        key = None if method.program_key is None else (method.program_key, *signature(method))
+        owners.append(i if key is None else first.setdefault(key, i))
     return owners
 
 
@@ -577,8 +570,10 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
     pending_setup, setup = (setup, None) if isinstance(setup, Future) else (None, setup)
     cases = setup.cases if setup is not None else tuple(cases)
     keys, index = lab_keys(seed, len(cases), int(seeds))
+    owners = shared_programs(methods)
+    phases["programs"] = len(set(owners))
     t0 = time.perf_counter()
-    compiled = None
+    compiled, compiled_metrics = None, None
     if setup is None:
         env = make_lab_env() if env is None else env
 
@@ -591,7 +586,6 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
 
         if workers > 1:  # compile against the layouts' shapes while the layouts are generated
             abstract = abstract_cases(env, cases, base, num_steps)
-            owners = shared_programs(methods)
             with ThreadPoolExecutor(max_workers=workers) as pool:
                 pending = {i: pool.submit(compile_method, abstract, methods[i], keys, index, chunk)
                            for i in sorted(set(owners))}
@@ -615,9 +609,7 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
         if compiled is None:
             t0 = time.perf_counter()
             compiled = compile_methods(setup, methods, keys, index, chunk, workers)
-            compiled_metrics = None
         phases["compile_wall_s"] = time.perf_counter() - t0  # the case building included when overlapped
-        phases["programs"] = len(set(shared_programs(methods)))
 
         def score(log):  # on the scoring thread, while the next method rolls out
             t0 = time.perf_counter()
@@ -627,7 +619,7 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
         t0 = time.perf_counter()
         with ThreadPoolExecutor(max_workers=1) as scorer:
             scored = {}
-            for method, program, owner in zip(methods, compiled, shared_programs(methods)):
+            for method, program, owner in zip(methods, compiled, owners):
                 task = bar.add_task(f"{method.label}", total=int(keys.shape[0])) if bar else None
                 advance = (lambda n, t=task: bar.advance(t, n)) if bar else None
                 log, timing[method.name] = roll_method(setup, method, keys, index, chunk, advance, program)

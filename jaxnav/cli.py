@@ -389,7 +389,7 @@ def cmd_eval_lab(args) -> int:
     c["total_s"] = time.perf_counter() - PROCESS_START  # to the tables (what the JSON records); then the files
     _finish_lab(args, results)
     files_s = time.perf_counter() - PROCESS_START - c["total_s"]
-    programs = c.get("programs", c["methods"])  # methods of one architecture share a program
+    programs = c["programs"]  # methods of one architecture share a program
     build = (f"cases ready {c['build_cases_s']:.1f} s later while {programs} programs compiled "
              f"({c['compile_workers']} at a time) {c['compile_wall_s']:.1f} s" if overlap else
              f"cases ready {c['build_cases_s']:.1f} s later, {programs} programs compiled "
