@@ -1,10 +1,10 @@
 """Time one curriculum stage's RL iteration alone and vmapped over a batch of runs; prints a table, writes JSON.
 
-    python benchmarks/bench_sweep.py curriculum_site --stage carpentry --runs 1 8 64 [--iterations 3]
+    python benchmarks/bench_sweep.py curriculum_site --stage carpentry [sensing ...] --runs 1 8 64 [--iterations 3]
         [--json benchmarks/results/bench_sweep.json]
 
 Each row: the jitted, ``vmap``-ed iteration of ``R`` runs (each with its own seed and KL weight), compile
-time, then the best of ``--iterations`` timed iterations; ``runs/s`` = R / iteration time, and the
+time (with the first iteration), then the best of ``--iterations`` timed iterations; ``runs/s`` = R / iteration time, and the
 projected wall time of that stage (its ``rl.episodes``) for the batch. This is what a sweep spends per
 stage (:mod:`training.sweep`); evaluation and stage 0 come on top.
 """
@@ -24,6 +24,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import configs  # noqa: E402
+from jaxnav.cli import enable_compilation_cache  # noqa: E402
 from jaxnav.provenance import provenance  # noqa: E402
 from training.curriculum import load_curriculum, stage_config  # noqa: E402
 from training.sweep import _stack  # noqa: E402
@@ -33,14 +34,36 @@ from training.trainer import Trainer  # noqa: E402
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config", help="curriculum preset or YAML")
-    parser.add_argument("--stage", default=None, help="stage name (default: the last)")
+    parser.add_argument("--stage", nargs="+", default=None, help="stage name(s), timed in order (default: the last)")
     parser.add_argument("--runs", type=int, nargs="+", default=[1, 8, 64])
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
+    enable_compilation_cache()  # as `jaxnav sweep`: a stage whose program equals an earlier one's reuses it
     curriculum = load_curriculum(configs.load(args.config))
     names = [s.name for s in curriculum.stages]
-    index = len(names) - 1 if args.stage is None else names.index(args.stage)
+    chosen = [names[-1]] if args.stage is None else args.stage
+    unknown = [n for n in chosen if n not in names]
+    if unknown:
+        parser.error(f"unknown stage(s) {unknown}; {args.config} has {names}")
+    stages = []
+    for name in chosen:
+        stages.append(time_stage(curriculum, names.index(name), args.runs, args.iterations))
+        _write(args, stages)
+    device = provenance()["device"]
+    print(f"\n{args.config}, device {device}")
+    print("| stage | runs | envs/run | horizon | iterations/stage | compile + 1st (s) | iteration (s) | "
+          "env steps / s (horizon) | stage (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for stage in stages:
+        for row in stage["rows"]:
+            print(f"| {stage['index']} {stage['stage']} | {row['runs']} | {stage['parallel_envs']} | {stage['horizon']} | "
+                  f"{stage['iterations_per_stage']} | {row['compile_s']:.1f} | {row['iteration_s']:.3f} | "
+                  f"{row['env_steps_per_s']:.3g} | {row['stage_projection_s']:.0f} |")
+
+
+def time_stage(curriculum, index: int, runs, iterations: int) -> dict:
+    """Compile and time stage ``index``'s vmapped RL iteration for every batch size in ``runs``."""
     config = stage_config(curriculum, index)
     config.devices = 1
     start = time.perf_counter()
@@ -54,8 +77,9 @@ def main() -> None:
         return trainer.rl_iteration(ts, reference, hyper)
 
     program = jax.jit(jax.vmap(iteration))
+    name = curriculum.stages[index].name
     rows = []
-    for count in args.runs:
+    for count in runs:
         base = trainer.default_hyper()
         hyper = _stack([base.replace(seed=jnp.int32(r), kl_weight=jnp.float32(r % 4)) for r in range(count)])
         reference = _stack([params] * count)
@@ -65,7 +89,7 @@ def main() -> None:
         jax.block_until_ready(ts.net_params)
         compile_seconds = time.perf_counter() - t0
         times = []
-        for _ in range(args.iterations):
+        for _ in range(iterations):
             t0 = time.perf_counter()
             ts, metrics = program(ts, reference, hyper)
             jax.block_until_ready(ts.net_params)
@@ -76,26 +100,18 @@ def main() -> None:
                      "stage_projection_s": best * iterations_per_stage,
                      "train_success": float(jnp.mean(metrics["train_success"]))})
         row = rows[-1]
-        print(f"runs {count}: compile {row['compile_s']:.1f} s, iteration {row['iteration_s']:.3f} s, "
-              f"stage projection {row['stage_projection_s']:.0f} s", flush=True)  # a row even if a later one times out
-        _write(args, names[index], rows, iterations_per_stage)
-    device = provenance()["device"]
-    print(f"\n{args.config} stage {index} ({names[index]}): {config.rl.parallel_envs} envs/run, horizon "
-          f"{trainer.num_steps} steps, {config.rl.updates_per_iteration} updates/iteration, "
-          f"{iterations_per_stage} iterations/stage; setup {setup:.1f} s; device {device}")
-    print("| runs | compile (s) | iteration (s) | runs x iterations / s | env steps / s (horizon) | stage (s) |")
-    print("|---:|---:|---:|---:|---:|---:|")
-    for row in rows:
-        print(f"| {row['runs']} | {row['compile_s']:.1f} | {row['iteration_s']:.3f} | {row['runs_per_s']:.2f} | "
-              f"{row['env_steps_per_s']:.3g} | {row['stage_projection_s']:.0f} |")
-    _write(args, names[index], rows, iterations_per_stage)
+        print(f"stage {index} {name}, runs {count}: compile + first iteration {row['compile_s']:.1f} s, iteration "
+              f"{row['iteration_s']:.3f} s, stage projection {row['stage_projection_s']:.0f} s",
+              flush=True)  # a row even if a later one times out
+    return {"stage": name, "index": index, "parallel_envs": int(config.rl.parallel_envs),
+            "horizon": int(trainer.num_steps), "updates_per_iteration": int(config.rl.updates_per_iteration),
+            "iterations_per_stage": iterations_per_stage, "setup_s": setup, "rows": rows}
 
 
-def _write(args, stage: str, rows: list, iterations_per_stage: int) -> None:
+def _write(args, stages: list) -> None:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"benchmark": "sweep_stage", "config": args.config, "stage": stage,
-                                               "rows": rows, "iterations_per_stage": iterations_per_stage,
+        Path(args.json).write_text(json.dumps({"benchmark": "sweep_stage", "config": args.config, "stages": stages,
                                                "provenance": provenance()}, indent=2))
 
 

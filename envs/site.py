@@ -46,7 +46,9 @@ timeout (CrowdNav's convention: ``time >= time_limit - 1`` at the start of a ste
 ``clutter_collision_penalty`` for a clutter collision (apart, so a curriculum can raise either),
 ``success_reward``, ``accompany_failure_penalty``; otherwise discomfort
 ``(dmin - discomfort_dist) * discomfort_penalty_factor * dt`` when the closest worker gap ``dmin``
-is below ``discomfort_dist``; in accompany, plus ``accompany_reward * dt`` per in-band step and
+is below ``discomfort_dist``; minus ``danger_penalty * dt`` times :func:`approach_cost` (the m/s by which the
+robot approaches workers at close range faster than the evaluation's dangerous-movement limits; 0 by
+default); in accompany, plus ``accompany_reward * dt`` per in-band step and
 ``-accompany_reward * dt * min(violation, 1)`` otherwise (violation = metres outside the band; 1
 when in the target's path). Terminal steps get only their terminal reward.
 
@@ -163,6 +165,13 @@ class SiteParams:
     low_clutter_collides: jnp.ndarray = True
     discomfort_dist: jnp.ndarray = 0.2
     discomfort_penalty_factor: jnp.ndarray = 0.5
+    # dangerous movements (the evaluation's definition, eval/METRICS.md): per second and m/s of approach above
+    # the limit at close range; 0 = CrowdNav's reward (the default: a curriculum stage turns it on)
+    danger_penalty: jnp.ndarray = 0.0
+    danger_range: jnp.ndarray = 1.0  # m gap
+    danger_approach_speed: jnp.ndarray = 0.5  # m/s toward a worker who sees the robot
+    surprise_approach_speed: jnp.ndarray = 0.2  # m/s toward a worker who does not
+    worker_fov_half_angle: jnp.ndarray = float(np.pi / 2)  # rad either side of the worker's facing
     # accompany
     accompany_min_gap: jnp.ndarray = 0.7
     accompany_max_gap: jnp.ndarray = 1.5
@@ -313,11 +322,15 @@ class SiteEnv:
                 raise ValueError(f"site parameter {name} must be > 0, got {v(name)}")
         for name in ("discomfort_dist", "discomfort_penalty_factor", "accompany_min_gap", "accompany_reward",
                      "accompany_start_delay", "accompany_path_length", "clutter_range", "start_clearance",
-                     "accompany_goal_lead"):
+                     "accompany_goal_lead", "danger_penalty", "danger_range", "danger_approach_speed",
+                     "surprise_approach_speed"):
             if np.any(v(name) < 0):
                 raise ValueError(f"site parameter {name} must be >= 0, got {v(name)}")
         if np.any(v("accompany_min_gap") > v("accompany_max_gap")):
             raise ValueError("site parameters need accompany_min_gap <= accompany_max_gap")
+        fov = v("worker_fov_half_angle")
+        if np.any(fov < 0) or np.any(fov > np.pi):
+            raise ValueError(f"worker_fov_half_angle must be in [0, pi] rad, got {fov}")
         angle = v("accompany_follow_angle")
         if np.any(angle < 0) or np.any(angle > np.pi / 2):
             raise ValueError(f"accompany_follow_angle must be in [0, pi/2] rad, got {angle}")
@@ -606,7 +619,10 @@ class SiteEnv:
             [TIMEOUT, COLLISION, CLUTTER_COLLISION, REACH_GOAL, ACCOMPANY_FAILED, DANGER], NOTHING)
         discomfort = jnp.where(danger, (dmin - params.discomfort_dist) * params.discomfort_penalty_factor
                                * params.time_step, 0.0)
-        shaping = discomfort + jnp.where(accompany, status["reward"], 0.0)
+        danger_cost = approach_cost(robot.position, robot_next.velocity, workers.position, workers_next.velocity,
+                                    worker_facing(workers_next, state.layout), gap, workers_next.mask, params)
+        shaping = discomfort - params.danger_penalty * params.time_step * danger_cost \
+            + jnp.where(accompany, status["reward"], 0.0)
         reward = jnp.select(
             [code == TIMEOUT, code == COLLISION, code == CLUTTER_COLLISION, code == REACH_GOAL,
              code == ACCOMPANY_FAILED],
@@ -669,6 +685,55 @@ def _in_path(robot_position, target_position, target_velocity, radii, path_lengt
     along = jnp.dot(rel, u)
     lateral = jnp.abs(rel[0] * u[1] - rel[1] * u[0])
     return (speed > 1e-3) & (along > 0) & (along <= path_length) & (lateral < radii)
+
+
+MOVING_SPEED = 1e-3  # m/s: slower than this a worker is standing (faces its goal, else the formwork wall)
+
+
+def _heading_of(direction, fallback):
+    """Angle of ``direction`` rows ``(N, 2)``, ``fallback (N,)`` where a row is (near) zero."""
+    moving = jnp.linalg.norm(direction, axis=-1) > 1e-6
+    return jnp.where(moving, jnp.arctan2(direction[..., 1], direction[..., 0]), fallback)
+
+
+def standing_heading(workers: sw.WorkerState, layout: sl.SiteLayout):
+    """Where a worker faces without walking: towards its goal, else the nearest point of the formwork wall
+    (``(N,)`` rad; 0 for padding). The evaluation starts every worker's held heading from it."""
+    a, b = layout.formwork_start, layout.formwork_end
+    ab = b - a
+    t = jnp.clip(jnp.sum((workers.position - a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab), 1e-9), 0.0, 1.0)
+    wall = _heading_of(a + t[:, None] * ab - workers.position, jnp.zeros(workers.position.shape[0]))
+    return jnp.where(workers.mask, _heading_of(workers.goal - workers.position, wall), 0.0)
+
+
+def worker_facing(workers: sw.WorkerState, layout: sl.SiteLayout):
+    """Unit facing ``(N, 2)``: the walking direction of a moving worker, else :func:`standing_heading`."""
+    moving = jnp.linalg.norm(workers.velocity, axis=-1) > MOVING_SPEED
+    angle = jnp.where(moving, jnp.arctan2(workers.velocity[:, 1], workers.velocity[:, 0]),
+                      standing_heading(workers, layout))
+    return jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
+
+
+def approach_cost(robot_position, robot_velocity, worker_position, worker_velocity, facing, gap, mask,
+                  params: SiteParams):
+    """Sum over workers of the m/s by which the robot's approach exceeds its limit at close range: the
+    evaluation's *dangerous movement* (``eval/METRICS.md``) as a graded cost.
+
+    A worker counts when present and its step gap ``< danger_range``. Approach = ``min(own, closing)``: the
+    robot's velocity component toward the worker, counted as far as the gap closes (the metric's
+    convention; following a walking worker at a steady distance approaches nothing). Its limit is
+    ``danger_approach_speed``, or ``surprise_approach_speed`` when the robot lies outside
+    ``worker_fov_half_angle`` of the worker's ``facing`` (unit vectors ``(N, 2)``).
+    """
+    rel = worker_position - robot_position
+    toward = rel / jnp.maximum(jnp.linalg.norm(rel, axis=-1), 1e-6)[:, None]  # robot -> worker
+    own = jnp.sum(robot_velocity * toward, axis=-1)
+    closing = jnp.sum((robot_velocity - worker_velocity) * toward, axis=-1)
+    approach = jnp.minimum(own, closing)
+    unseen = jnp.sum(facing * -toward, axis=-1) < jnp.cos(params.worker_fov_half_angle)
+    limit = jnp.where(unseen, params.surprise_approach_speed, params.danger_approach_speed)
+    near = mask & (gap < params.danger_range)
+    return jnp.sum(jnp.where(near, jnp.maximum(approach - limit, 0.0), 0.0))
 
 
 def accompany_update(gap, in_path, walking, walk_time, band_time, params: SiteParams) -> dict:

@@ -84,6 +84,8 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import functools
+import threading
 from functools import cached_property, partial
 
 import jax
@@ -890,6 +892,28 @@ def canonical_params(params: SiteLayoutParams) -> SiteLayoutParams:
 def stack_params(params_list) -> SiteLayoutParams:
     """Stack several :class:`SiteLayoutParams` into one batched pytree (leading axis)."""
     return jax.tree.map(lambda *x: jnp.stack(x), *[canonical_params(p) for p in params_list])
+
+
+_SHAPES_LOCK = threading.Lock()
+
+
+@functools.lru_cache(maxsize=None)
+def _layout_shapes(config: SiteLayoutConfig) -> SiteLayout:
+    return jax.eval_shape(lambda key: generate_feasible_layout(key, SiteLayoutParams(), config), jax.random.key(0))
+
+
+def layout_shapes(config: SiteLayoutConfig = DEFAULT_CONFIG) -> SiteLayout:
+    """The abstract layout (``jax.ShapeDtypeStruct`` leaves) every generator call makes for ``config``:
+    shapes are static (padded with masks), so one trace per config serves every params value. Tracing
+    the generator costs seconds; callers that only need shapes (compiling the lab while its layouts are
+    generated) share this one, and a caller arriving while another thread traces waits for it."""
+    with _SHAPES_LOCK:
+        return _layout_shapes(config)
+
+
+def batched_layout_shapes(count: int, config: SiteLayoutConfig = DEFAULT_CONFIG) -> SiteLayout:
+    """:func:`layout_shapes` with a leading axis of ``count`` (a batch of layouts)."""
+    return jax.tree.map(lambda s: jax.ShapeDtypeStruct((int(count),) + s.shape, s.dtype), layout_shapes(config))
 
 
 @partial(jax.jit, static_argnums=(2, 3))

@@ -22,7 +22,10 @@ the simulated lab is not the authors' physical sandbox.
 
 Methods: ``dwa`` (DWA only), ``vanilla`` and ``contextual`` (DWA + SARL from a training run
 directory each; a method without a run directory or checkpoint is left out with a note, never
-faked), ``orca`` and ``social_force`` robots. :func:`run_crowdnav` scores runs on CrowdNav circle
+faked), ``orca`` and ``social_force`` robots. A SARL method's lookahead scores candidates with the
+reward its run was trained with (:func:`eval.site_rollout.reward_model`: a contextual stage's raised
+penalties or danger term belong to its policy), not the lab's; the env's reward is used for nothing
+else here (the metrics come from the logs). :func:`run_crowdnav` scores runs on CrowdNav circle
 crossing with the same metrics code.
 """
 
@@ -265,9 +268,7 @@ def abstract_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None,
     """:func:`build_cases` with the layouts as shapes only (``jax.ShapeDtypeStruct``), without generating
     them: enough to compile the methods' programs while the layouts are being generated."""
     setup, keys = _case_inputs(env, cases, base, num_steps)
-    layouts = jax.eval_shape(lambda k, p: sl.generate_layouts_from_keys(k, p, env.layout_config), keys,
-                             setup.params.layout)
-    return dataclasses.replace(setup, layouts=layouts)
+    return dataclasses.replace(setup, layouts=sl.batched_layout_shapes(keys.shape[0], env.layout_config))
 
 
 def lab_keys(seed: int, num_cases: int, seeds: int):
@@ -297,8 +298,10 @@ def method_from_run(env, run_dir, name: str, overrides: list[str] | None = None,
         plan_params = sr.make_plan_params(gamma=float(np.asarray(trainer.plan_params.gamma)))
     info = {"run": str(run_dir), "checkpoint_step": int(step), "network": str(trainer.config.planner.network),
             "trained_on": f"{trainer.config.env.scenario} ({trainer.config.env.kinematics})"}
+    # the lookahead scores with the reward the run was trained with (a contextual stage may raise penalties)
     return sr.sarl_method(env, trainer.network, net_params, look, features or trainer.planner.feature_kinematics,
-                          plan_params, name=name, label=METHOD_LABELS.get(name, name), info=info)
+                          plan_params, name=name, label=METHOD_LABELS.get(name, name), info=info,
+                          reward=sr.reward_model(trainer.base_env_params))
 
 
 def ppo_method_from_run(env, run_dir, name: str = "ppo") -> sr.Method:

@@ -212,11 +212,32 @@ def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner |
                   {"planner": "dwa", "candidates": planner.num_candidates})
 
 
+REWARD_FIELDS = ("success_reward", "collision_penalty", "clutter_collision_penalty", "discomfort_dist",
+                 "discomfort_penalty_factor", "accompany_reward", "accompany_failure_penalty", "danger_penalty",
+                 "danger_range", "danger_approach_speed", "surprise_approach_speed", "worker_fov_half_angle")
+
+
+def reward_model(env_params) -> dict:
+    """The site reward fields (:data:`REWARD_FIELDS`) of a run's env params, as float32 scalars: what its
+    planner's lookahead scored candidates with in training. Fields a CrowdNav run lacks take the site's
+    defaults (CrowdNav's shared ones, ``success_reward`` ... ``discomfort_penalty_factor``, have the same
+    defaults on the site)."""
+    from envs.site import SiteParams
+
+    defaults = SiteParams()
+    return {name: jnp.float32(np.asarray(getattr(env_params, name, getattr(defaults, name)))) for name in REWARD_FIELDS}
+
+
 def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", features: str | None = None,
                 plan_params: PlannerParams | None = None, name: str = "sarl", label: str = "DWA+SARL",
-                info: dict | None = None, lattice_speeds: int = 8, lattice_omegas: int = 10) -> Method:
+                info: dict | None = None, lattice_speeds: int = 8, lattice_omegas: int = 10,
+                reward: dict | None = None) -> Method:
     """DWA mask + value-network lookahead on the site (``env`` = SiteEnv) or on CrowdNav (``env`` =
-    CrowdNavEnv: CrowdNav's own candidates, no clutter). ``params`` = ``(plan_params, net_params)``."""
+    CrowdNavEnv: CrowdNav's own candidates, no clutter). ``params`` = ``(plan_params, net_params, reward)``.
+
+    ``reward`` (site only; :func:`reward_model`): the reward fields the lookahead scores candidates with,
+    replacing the episode's (the env's reward is not otherwise used in an evaluation: metrics come from the
+    logs). ``None``: the episode's own."""
     from envs.site import SiteEnv
 
     if network is None:
@@ -229,12 +250,19 @@ def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", 
                                  candidates="lattice" if env.kinematics_model == "unicycle" else "crowdnav",
                                  lookahead=lookahead, network=network, features=features)
     plan_params = (make_plan_params() if on_site else PlannerParams()) if plan_params is None else plan_params
+    if reward is not None and not on_site:
+        raise ValueError(f"method {name!r}: a reward model applies to the site only")
+    unknown = sorted(set(reward or {}) - set(REWARD_FIELDS))
+    if unknown:
+        raise ValueError(f"method {name!r}: unknown reward field(s) {unknown}; known: {list(REWARD_FIELDS)}")
+    reward = {k: jnp.float32(v) for k, v in (reward or {}).items()}
 
     def make_policy(method_params):
-        plan, weights = method_params
+        plan, weights, reward_fields = method_params
 
         def policy(key, state, obs, params):
             del key
+            params = params.replace(**reward_fields) if reward_fields else params
             clutter = env.clutter(state) if on_site else None
             decision = planner.act(weights, plan, env, state, params, clutter)
             return decision.action, brake_only(decision.admissible)
@@ -244,7 +272,9 @@ def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", 
     meta = {"planner": "sarl", "lookahead": lookahead, "features": planner.feature_kinematics,
             "candidates": planner.num_candidates, **(info or {})}
     key = ("sarl", id(env), repr(network), lookahead, planner.feature_kinematics, lattice_speeds, lattice_omegas)
-    return Method(name, label, make_policy, (plan_params, net_params), meta, program_key=key)
+    if reward:
+        meta["reward"] = {k: float(v) for k, v in reward.items()}
+    return Method(name, label, make_policy, (plan_params, net_params, reward), meta, program_key=key)
 
 
 def _orca_velocity(obs, state, params, robot_params: CrowdRobotParams, max_obstacle_lines: int):
@@ -355,13 +385,10 @@ def _facing(direction, fallback):
 
 
 def _site_initial_heading(state):
-    """Standing workers face the formwork wall (its nearest point); walking ones their goal."""
-    w, layout = state.workers, state.layout
-    a, b = layout.formwork_start, layout.formwork_end
-    ab = b - a
-    t = jnp.clip(jnp.sum((w.position - a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab), 1e-9), 0.0, 1.0)
-    wall = _facing(a + t[:, None] * ab - w.position, jnp.zeros(w.position.shape[0]))
-    return jnp.where(w.mask, _facing(w.goal - w.position, wall), 0.0)
+    """Standing workers face their goal, else the formwork wall (its nearest point); walking ones their goal."""
+    from envs.site import standing_heading
+
+    return standing_heading(state.workers, state.layout)
 
 
 def _crowdnav_initial_heading(state):

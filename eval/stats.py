@@ -7,12 +7,32 @@ draws from ``numpy.random.default_rng(seed)``, so the same inputs and seed give 
 
 from __future__ import annotations
 
+import functools
 import math
 from statistics import NormalDist
 
 import numpy as np
 
 _BOOTSTRAP_CHUNK = 4_000_000  # resampled indices held at once (32 MB of int64)
+
+
+_COUNTS_MAX = 8_000_000  # resamples x n up to which the count matrix is cached (64 MB of float64)
+
+
+@functools.lru_cache(maxsize=32)
+def _resample_counts(n: int, num_resamples: int, seed) -> np.ndarray:
+    """``(num_resamples, n)``: how often each of ``n`` indices occurs in each resample, from the same draws
+    (``default_rng(seed)``, the same chunks) as the gather path. Every metric of a summary with ``n``
+    finite values shares one; its mean is then a matrix-vector product (read-only: cached)."""
+    rng = np.random.default_rng(seed)
+    rows = max(1, _BOOTSTRAP_CHUNK // n)
+    counts = np.empty((num_resamples, n), np.float64)
+    for start in range(0, num_resamples, rows):
+        size = min(rows, num_resamples - start)
+        draws = rng.integers(0, n, size=(size, n)) + (np.arange(size) * n)[:, None]
+        counts[start:start + size] = np.bincount(draws.reshape(-1), minlength=size * n).reshape(size, n)
+    counts.setflags(write=False)
+    return counts
 
 
 def _check_confidence(confidence: float) -> float:
@@ -65,13 +85,17 @@ def bootstrap_mean_interval(values, confidence: float = 0.95, num_resamples: int
     n = x.size
     if n == 0:
         return math.nan, math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    rows = max(1, _BOOTSTRAP_CHUNK // n)
-    means = []
-    for start in range(0, int(num_resamples), rows):  # chunks bound the memory (sizes fixed by n)
-        size = min(rows, int(num_resamples) - start)
-        means.append(x[rng.integers(0, n, size=(size, n))].mean(axis=1))
-    means = np.concatenate(means)
+    counts = _resample_counts(n, int(num_resamples), seed) if n * int(num_resamples) <= _COUNTS_MAX else None
+    if counts is not None:  # resample means as one product with the (cached) counts of each index
+        means = counts @ x / n
+    else:
+        rng = np.random.default_rng(seed)
+        rows = max(1, _BOOTSTRAP_CHUNK // n)
+        means = []
+        for start in range(0, int(num_resamples), rows):  # chunks bound the memory (sizes fixed by n)
+            size = min(rows, int(num_resamples) - start)
+            means.append(x[rng.integers(0, n, size=(size, n))].mean(axis=1))
+        means = np.concatenate(means)
     alpha = (1.0 - confidence) / 2.0
     low, high = np.percentile(means, [100.0 * alpha, 100.0 * (1.0 - alpha)])
     return float(x.mean()), float(low), float(high)

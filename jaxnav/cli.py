@@ -362,8 +362,17 @@ def cmd_eval_lab(args) -> int:
     # the cases' layouts are generated on a thread while the runs load (neither needs the other)
     from concurrent.futures import ThreadPoolExecutor
 
+    from envs import site_layout as sl
+
+    overlapped = (args.compile_workers or lab.default_compile_workers(len(args.methods))) > 1
+
+    def build():  # overlapped: the layouts' shapes first (run_lab compiles against them), then the layouts
+        if overlapped:
+            sl.layout_shapes(env.layout_config)
+        return lab.build_cases(env, cases, base, args.steps)
+
     builder = ThreadPoolExecutor(max_workers=1)
-    setup = builder.submit(lab.build_cases, env, cases, base, args.steps)
+    setup = builder.submit(build)
     try:
         methods, notes = lab.load_methods(env, args.methods, {"vanilla": args.vanilla,
                                                               "contextual": args.contextual, "ppo": args.ppo},

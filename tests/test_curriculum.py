@@ -195,3 +195,16 @@ def test_overrides_reach_list_items_and_bad_ones_are_named():
         configs.load("curriculum_cpu", ["stages.7.rl.episodes=5"])
     with pytest.raises(ValueError, match="overrides must look like key.path=value"):
         configs.load("curriculum_cpu", ["seed"])
+
+
+@pytest.mark.parametrize("index", [0, 1])
+def test_observation_shape_matches_a_featurized_reset(index):
+    """The replay memory's shapes come from the network input on placeholder agents (no env reset traced);
+    they must equal what the env's featurized observations have."""
+    from training.trainer import Trainer
+
+    trainer = Trainer(stage_config(load_curriculum(OmegaConf.create(TINY)), index))
+    probe = jax.eval_shape(lambda key: trainer.featurize(trainer.env.reset(key, trainer.base_env_params)[1]),
+                           jax.random.key(0))
+    assert trainer.observation_shape() == tuple(probe[0].shape)
+    assert trainer.empty_memory().state.shape[1:] == probe[0].shape

@@ -295,3 +295,46 @@ def test_missing_checkpoints_are_left_out_with_a_note(tmp_path):
     assert any("contextual: left out" in n and "config.yaml is missing" in n for n in notes)
     _, notes = lab.load_methods(ENV, ["vanilla"], {"vanilla": str(untrained)})
     assert len(notes) == 1 and "no checkpoint" in notes[0]
+
+
+def test_reward_model_of_a_run_and_its_checks():
+    crowd = CrowdNavEnv(max_humans=5).make_params(collision_penalty=-0.5)
+    reward = sr.reward_model(crowd)
+    assert set(reward) == set(sr.REWARD_FIELDS)
+    assert float(reward["collision_penalty"]) == -0.5  # the run's own value
+    assert float(reward["danger_penalty"]) == 0.0 and float(reward["clutter_collision_penalty"]) == -0.25  # site's
+    assert float(sr.reward_model(ENV.make_params(danger_penalty=2.0))["danger_penalty"]) == 2.0
+    net = value_networks.make_value_network("sarl")
+    params = value_networks.init_params(net, jax.random.key(0), 2)
+    with pytest.raises(ValueError, match=r"unknown reward field\(s\) \['colision_penalty'\]"):
+        sr.sarl_method(ENV, net, params, reward={"colision_penalty": -1.0})
+    with pytest.raises(ValueError, match="applies to the site only"):
+        sr.sarl_method(CrowdNavEnv(max_humans=5), net, params, reward=reward)
+    method = sr.sarl_method(ENV, net, params, "privileged", reward=reward)
+    assert method.info["reward"]["collision_penalty"] == -0.5
+
+
+def test_privileged_lookahead_scores_with_the_methods_reward(setup, monkeypatch):
+    """The lab's episode params carry the lab's reward; a SARL method's lookahead sees its own."""
+    net = value_networks.make_value_network("sarl")
+    params = value_networks.init_params(net, jax.random.key(0), 6)
+    method = sr.sarl_method(ENV, net, params, "privileged", reward={"danger_penalty": 3.0, "collision_penalty": -2.0})
+    seen = []
+    original = site.SiteEnv.lookahead
+
+    def spy(self, state, action, env_params):
+        seen.append((float(env_params.danger_penalty), float(env_params.collision_penalty)))
+        return original(self, state, action, env_params)
+
+    monkeypatch.setattr(site.SiteEnv, "lookahead", spy)
+    case_params = jax.tree.map(lambda a: a[0], setup.params)
+    layout = jax.tree.map(lambda a: a[0], setup.layouts)
+    task = int(setup.tasks[0])
+
+    def decide(key):  # traced only: the spy reads the (concrete, closed-over) reward fields at trace time
+        obs, state = ENV.reset_with_layout(key, layout, case_params, task)
+        return method.policy()(key, state, obs, case_params)
+
+    jax.eval_shape(decide, jax.random.key(0))
+    assert seen and set(seen) == {(3.0, -2.0)}
+    assert float(case_params.danger_penalty) == 0.0

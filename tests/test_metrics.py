@@ -482,6 +482,21 @@ def test_bootstrap_interval_is_reproducible_and_calibrated():
         stats.bootstrap_mean_interval([1.0, np.nan])
 
 
+def test_bootstrap_count_matrix_path_equals_the_gather_path(monkeypatch):
+    """Summaries take resample means as (cached) counts @ x; too large a sample gathers in chunks instead:
+    the same draws, so the same interval up to float summation order."""
+    rng = np.random.default_rng(2)
+    for n in (1, 9, 300, 2100):  # 2100 > one gather chunk of 2000 resamples' rows
+        x = rng.exponential(2.0, size=n)
+        fast = stats.bootstrap_mean_interval(x, seed=5)
+        with monkeypatch.context() as patch:
+            patch.setattr(stats, "_COUNTS_MAX", 0)
+            slow = stats.bootstrap_mean_interval(x, seed=5)
+        np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=0)
+    counts = stats._resample_counts(9, 50, 5)
+    assert counts.shape == (50, 9) and np.all(counts.sum(axis=1) == 9) and not counts.flags.writeable
+
+
 def test_summarize_rates_means_and_pooled_encounters():
     metrics = {
         "valid": np.array([True, True, True, False]),

@@ -398,8 +398,71 @@ def test_summon_follows_the_field_of_the_callers_zone(fns, layout):
     (dict(accompany_goal_lead=-0.5), "accompany_goal_lead must be >= 0"),
     (dict(accompany_follow_angle=2.0), r"accompany_follow_angle must be in \[0, pi/2\]"),
     (dict(accompany_min_gap=2.0), "accompany_min_gap <= accompany_max_gap"),
+    (dict(danger_penalty=-1.0), "danger_penalty must be >= 0"),
+    (dict(worker_fov_half_angle=4.0), r"worker_fov_half_angle must be in \[0, pi\]"),
     (dict(accompany_gap=1.0), r"unknown site parameter\(s\) \['accompany_gap'\]"),
 ])
 def test_bad_site_parameters_are_named(override, match):
     with pytest.raises(ValueError, match=match):
         ENV.make_params(**override)
+
+
+def test_approach_cost_hand_built():
+    """The graded dangerous-movement cost: approach speed above its limit, at close range only."""
+    params = make_params()
+    robot, velocity = jnp.zeros(2), jnp.array([1.0, 0.0])
+    worker = jnp.array([[1.5, 0.0]])
+    gap, mask = jnp.array([0.6]), jnp.array([True])
+
+    def cost(worker_velocity=(0.0, 0.0), facing=(-1.0, 0.0), gap=gap, mask=mask, robot_velocity=velocity):
+        return float(site.approach_cost(robot, jnp.asarray(robot_velocity), worker, jnp.asarray([worker_velocity]),
+                                        jnp.asarray([facing]), gap, mask, params))
+
+    assert cost() == pytest.approx(0.5)  # 1 m/s at a worker facing the robot: 0.5 over danger_approach_speed
+    assert cost(facing=(1.0, 0.0)) == pytest.approx(0.8)  # from behind: 0.8 over surprise_approach_speed
+    assert cost(facing=(0.0, 1.0)) == pytest.approx(0.5)  # exactly side-on (90 deg) still sees it
+    assert cost(worker_velocity=(1.0, 0.0)) == 0.0  # following a worker walking away closes nothing
+    assert cost(worker_velocity=(-0.5, 0.0)) == pytest.approx(0.5)  # own approach caps a worker walking in
+    assert cost(gap=jnp.array([1.0])) == 0.0 and cost(mask=jnp.array([False])) == 0.0
+    assert cost(robot_velocity=(-1.0, 0.0)) == 0.0 and cost(robot_velocity=(0.4, 0.0)) == 0.0
+    slow = make_params(danger_approach_speed=0.3, surprise_approach_speed=0.1)
+    assert float(site.approach_cost(robot, velocity, worker, jnp.zeros((1, 2)), jnp.array([[1.0, 0.0]]), gap, mask,
+                                    slow)) == pytest.approx(0.9)
+
+
+def test_danger_penalty_charges_a_fast_approach_in_the_step_reward(fns, layout):
+    _, s = start(fns, layout, site.SUMMON)
+    s, direction = _near_bench(s, layout, toward_bench=False)
+    workers = _far_positions(layout, 3)
+    workers[1] = np.asarray(s.robot.position) + direction * (0.6 + 0.3 + 0.8)  # 0.8 m gap, 0.55 m after the step
+    s = _park_workers(s, workers)
+    rewards = {}
+    for weight in (0.0, 2.0):
+        _, s2, reward, terminated, _, info = fns["step"](jax.random.key(0), s, jnp.array([1.0, 0.0]),
+                                                         make_params(danger_penalty=weight))
+        assert not bool(terminated) and int(info["outcome"]) == site.NOTHING
+        rewards[weight] = float(reward)
+    assert rewards[0.0] == 0.0  # CrowdNav's reward: no discomfort beyond 0.2 m
+    speed = float(s2.robot.speed)  # the executed speed, all of it toward the worker
+    facing = np.asarray(site.worker_facing(s2.workers, layout))[1]
+    limit = 0.5 if float(np.dot(facing, -direction)) >= 0 else 0.2
+    assert rewards[2.0] == pytest.approx(-2.0 * 0.25 * (speed - limit), rel=1e-4)
+
+
+def test_standing_workers_face_their_goal_else_the_wall(fns, layout):
+    lay = jax.tree.map(np.asarray, layout)
+    a, b = lay.formwork_start, lay.formwork_end
+    mid = (a + b) / 2
+    normal = np.array([-(b - a)[1], (b - a)[0]]) / np.linalg.norm(b - a)
+    _, s = start(fns, layout, site.SEND)
+    here = np.stack([mid + 2.0 * normal, mid + 2.0 * normal, mid - 2.0 * normal]).astype(np.float32)
+    goals = here.copy()
+    goals[1] = here[1] + np.array([3.0, 0.0], np.float32)
+    workers = s.workers.replace(position=jnp.asarray(here), goal=jnp.asarray(goals), velocity=jnp.zeros((3, 2)),
+                                mask=jnp.ones(3, bool))
+    facing = np.asarray(site.worker_facing(workers, layout))
+    np.testing.assert_allclose(facing[0], -normal, atol=1e-5)  # standing at its goal: faces the wall
+    np.testing.assert_allclose(facing[1], [1.0, 0.0], atol=1e-5)  # its goal 3 m east
+    np.testing.assert_allclose(facing[2], normal, atol=1e-5)
+    walking = workers.replace(velocity=jnp.asarray([[0.0, 0.7], [0.0, 0.0], [0.0, 0.0]], jnp.float32))
+    np.testing.assert_allclose(np.asarray(site.worker_facing(walking, layout))[0], [0.0, 1.0], atol=1e-5)

@@ -34,6 +34,7 @@ from eval.site_rollout import moving_goal_dwa
 from jaxnav import geometry, value_networks
 from jaxnav.planner import Planner, PlannerParams, discount
 from jaxnav.seeding import PHASES, episode_keys, layout_pool_key
+from jaxnav.types import ObservableAgents, make_robot
 from training import replay, rollout, shift
 from training.config import structured
 
@@ -176,6 +177,11 @@ class Trainer:
                         kl_weight=jnp.float32(self.config.kl.weight), env_overrides={})
 
     @property
+    def base_env_params(self):
+        """The config's env params without a layout pool (cheap: what evaluation elsewhere needs)."""
+        return self._base_params
+
+    @property
     def env_params(self):
         """The training phase's env params (on the site with its layout pool, generated on first use)."""
         return self.phase_params("train")
@@ -283,11 +289,21 @@ class Trainer:
         return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=device), shapes)
 
     def empty_memory(self):
-        # shapes only: an abstract reset (a pool-less site reset generates its layout; same shapes as the pool's)
-        probe = jax.eval_shape(lambda key: self.featurize(self.env.reset(key, self._base_params)[1]),
-                               jax.random.key(0))
-        num_humans, num_features = probe[0].shape
+        num_humans, num_features = self.observation_shape()
         return replay.init_memory(self.config.rl.capacity, num_humans, num_features)
+
+    def observation_shape(self) -> tuple[int, int]:
+        """``(entities, features)`` of :meth:`featurize`'s output, from the network's input on placeholder agents
+        (the site observes its workers then its clutter entities, CrowdNav its humans): no env reset is
+        traced, which on the site generates a layout (seconds, and every loaded run paid it)."""
+        env = self.env
+        count = env.max_workers + env.num_clutter_entities if self.site else env.max_humans
+        robot = make_robot((0.0, 0.0), (1.0, 0.0))
+        agents = ObservableAgents(position=jnp.zeros((count, 2)), velocity=jnp.zeros((count, 2)),
+                                  radius=jnp.ones((count,)), mask=jnp.zeros((count,), bool))
+        probe = jax.eval_shape(lambda: value_networks.network_input(self.network, robot, agents,
+                                                                    self.planner.feature_kinematics))
+        return tuple(probe[0].shape)
 
     # ------------------------------------------------------------------ imitation learning
 
