@@ -41,4 +41,5 @@ stages:
           time_limit: 40.0
           layout: {area_size: [30.0, 22.0], bench_distance_min: 10.0, bench_distance_max: 14.0}
           workers: {num_workers: 3}
+          danger_penalty: 3.0  # fast / unseen approaches near workers cost reward (benchmarks/RESULTS.md, session 18)
       rl: {episodes: 600}

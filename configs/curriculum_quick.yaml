@@ -41,4 +41,5 @@ stages:
           time_limit: 30.0
           layout: {area_size: [20.0, 15.0], bench_distance_min: 6.0, bench_distance_max: 8.0, num_tall: 8, num_low: 8}
           workers: {num_workers: 2}
+          danger_penalty: 3.0
       rl: {episodes: 40}

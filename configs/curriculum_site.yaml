@@ -1,6 +1,7 @@
 # The paper's contextual curriculum on the construction site (issue 4): a generic crowd model for the Husky
 # (CrowdNav circle crossing, unicycle (v, omega) lattice behind the DWA mask) aligned step by step to the site,
-# each stage with the policy-shift penalty r - kl.weight * KL(P_previous || P). Sized for one GPU (`jaxnav
+# each stage with the policy-shift penalty r - kl.weight * KL(P_previous || P); from the carpentry stage on, the
+# site reward charges fast or unseen approaches near workers (danger_penalty). Sized for one GPU (`jaxnav
 # curriculum curriculum_site`); `curriculum_quick` is the laptop version.
 name: curriculum_site
 seed: 0
@@ -54,6 +55,7 @@ stages:
           time_limit: 50.0
           layout: {area_size: [35.0, 25.0], bench_distance_min: 10.0, bench_distance_max: 14.0}
           workers: {num_workers: 3}
+          danger_penalty: 3.0  # the construction reward: fast / unseen approaches near workers cost
       rl: {episodes: 1000}
   - name: sensing  # two side cameras: limited field of view, noise, dropouts, latency, pose drift
     overrides:
@@ -65,6 +67,7 @@ stages:
           time_limit: 50.0
           layout: {area_size: [35.0, 25.0], bench_distance_min: 10.0, bench_distance_max: 14.0}
           workers: {num_workers: 3}
+          danger_penalty: 3.0  # the construction reward: fast / unseen approaches near workers cost
       rl: {episodes: 1000}
   - name: safety  # the full site, higher collision penalties, more noise
     overrides:
@@ -77,4 +80,5 @@ stages:
           clutter_collision_penalty: -0.5
           sensor: {position_noise_std: 0.1, velocity_noise_std: 0.2}
           workers: {num_workers: 3}
+          danger_penalty: 3.0  # the construction reward: fast / unseen approaches near workers cost
       rl: {episodes: 1000}
