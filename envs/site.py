@@ -690,7 +690,7 @@ def _in_path(robot_position, target_position, target_velocity, radii, path_lengt
 MOVING_SPEED = 1e-3  # m/s: slower than this a worker is standing (faces its goal, else the formwork wall)
 
 
-def _heading_of(direction, fallback):
+def heading_of(direction, fallback):
     """Angle of ``direction`` rows ``(N, 2)``, ``fallback (N,)`` where a row is (near) zero."""
     moving = jnp.linalg.norm(direction, axis=-1) > 1e-6
     return jnp.where(moving, jnp.arctan2(direction[..., 1], direction[..., 0]), fallback)
@@ -702,8 +702,8 @@ def standing_heading(workers: sw.WorkerState, layout: sl.SiteLayout):
     a, b = layout.formwork_start, layout.formwork_end
     ab = b - a
     t = jnp.clip(jnp.sum((workers.position - a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab), 1e-9), 0.0, 1.0)
-    wall = _heading_of(a + t[:, None] * ab - workers.position, jnp.zeros(workers.position.shape[0]))
-    return jnp.where(workers.mask, _heading_of(workers.goal - workers.position, wall), 0.0)
+    wall = heading_of(a + t[:, None] * ab - workers.position, jnp.zeros(workers.position.shape[0]))
+    return jnp.where(workers.mask, heading_of(workers.goal - workers.position, wall), 0.0)
 
 
 def worker_facing(workers: sw.WorkerState, layout: sl.SiteLayout):
@@ -714,26 +714,33 @@ def worker_facing(workers: sw.WorkerState, layout: sl.SiteLayout):
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
 
 
-def approach_cost(robot_position, robot_velocity, worker_position, worker_velocity, facing, gap, mask,
-                  params: SiteParams):
-    """Sum over workers of the m/s by which the robot's approach exceeds its limit at close range: the
-    evaluation's *dangerous movement* (``eval/METRICS.md``) as a graded cost.
+def approach_excess(rel, robot_velocity, worker_velocity, facing, fov_half_angle, approach_speed, surprise_speed):
+    """The m/s (``>= 0``) by which the robot's approach to each worker exceeds its limit: the evaluation's
+    *dangerous movement* rule (``eval/METRICS.md``) before its range test; shapes broadcast over leading axes.
 
-    A worker counts when present and its step gap ``< danger_range``. Approach = ``min(own, closing)``: the
-    robot's velocity component toward the worker, counted as far as the gap closes (the metric's
-    convention; following a walking worker at a steady distance approaches nothing). Its limit is
-    ``danger_approach_speed``, or ``surprise_approach_speed`` when the robot lies outside
-    ``worker_fov_half_angle`` of the worker's ``facing`` (unit vectors ``(N, 2)``).
+    ``rel`` = worker - robot position. Approach = ``min(own, closing)``: the robot's velocity component toward
+    the worker, counted as far as the gap closes (following a walking worker at a steady distance approaches
+    nothing). Its limit is ``approach_speed``, or the smaller of it and ``surprise_speed`` when the robot lies
+    outside ``fov_half_angle`` of the worker's ``facing`` (unit vectors).
     """
-    rel = worker_position - robot_position
-    toward = rel / jnp.maximum(jnp.linalg.norm(rel, axis=-1), 1e-6)[:, None]  # robot -> worker
+    toward = rel / jnp.maximum(jnp.linalg.norm(rel, axis=-1), 1e-9)[..., None]  # robot -> worker
     own = jnp.sum(robot_velocity * toward, axis=-1)
     closing = jnp.sum((robot_velocity - worker_velocity) * toward, axis=-1)
     approach = jnp.minimum(own, closing)
-    unseen = jnp.sum(facing * -toward, axis=-1) < jnp.cos(params.worker_fov_half_angle)
-    limit = jnp.where(unseen, params.surprise_approach_speed, params.danger_approach_speed)
+    unseen = jnp.sum(facing * -toward, axis=-1) < jnp.cos(fov_half_angle)
+    limit = jnp.where(unseen, jnp.minimum(surprise_speed, approach_speed), approach_speed)
+    return jnp.maximum(approach - limit, 0.0)
+
+
+def approach_cost(robot_position, robot_velocity, worker_position, worker_velocity, facing, gap, mask,
+                  params: SiteParams):
+    """Sum over the present workers with step gap ``< danger_range`` of :func:`approach_excess`: the
+    evaluation's dangerous movement as a graded cost (``facing``: unit vectors ``(N, 2)``)."""
+    excess = approach_excess(worker_position - robot_position, robot_velocity, worker_velocity, facing,
+                             params.worker_fov_half_angle, params.danger_approach_speed,
+                             params.surprise_approach_speed)
     near = mask & (gap < params.danger_range)
-    return jnp.sum(jnp.where(near, jnp.maximum(approach - limit, 0.0), 0.0))
+    return jnp.sum(jnp.where(near, excess, 0.0))
 
 
 def accompany_update(gap, in_path, walking, walk_time, band_time, params: SiteParams) -> dict:

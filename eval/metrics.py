@@ -26,7 +26,7 @@ import numpy as np
 from flax import struct
 
 from envs.crowdnav import COLLISION, DANGER, REACH_GOAL
-from envs.site import ACCOMPANY, ACCOMPANY_FAILED, CLUTTER_COLLISION, TASKS
+from envs.site import ACCOMPANY, ACCOMPANY_FAILED, CLUTTER_COLLISION, TASKS, approach_excess
 from eval import stats
 from eval.steplog import StepLog
 from jaxnav import geometry
@@ -228,18 +228,12 @@ def _episode(log: StepLog, th: MetricThresholds) -> dict:
     tau = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.maximum(a, _EPS)
     ttc = jnp.where(present, jnp.where(c <= 0, 0.0, jnp.where(closing, tau, jnp.inf)), jnp.inf)
 
-    # dangerous movements: at close range, a fast approach, or an approach from outside the worker's FoV
-    distance = jnp.linalg.norm(rel_start, axis=-1)
-    toward = rel_start / jnp.maximum(distance, _EPS)[..., None]  # robot -> worker
-    # the robot's own speed toward the worker, counted while the gap closes at least that fast: a robot that
-    # follows a walking worker at a steady distance approaches by its own motion but closes nothing
-    own = jnp.sum(rv[:, None] * toward, axis=-1)
-    closing_speed = jnp.sum((rv[:, None] - wv) * toward, axis=-1)
-    approach = jnp.minimum(own, closing_speed)
+    # dangerous movements: at close range, a fast approach, or an approach from outside the worker's FoV (the
+    # rule the site reward's danger term grades: envs.site.approach_excess)
     facing = jnp.stack([jnp.cos(log.worker_heading), jnp.sin(log.worker_heading)], axis=-1).astype(f32)
-    unseen = jnp.sum(facing * -toward, axis=-1) < jnp.cos(th.worker_fov_half_angle)
-    dangerous = present & (gap < th.danger_range) & (
-        (approach > th.danger_approach_speed) | (unseen & (approach > th.surprise_approach_speed)))
+    excess = approach_excess(rel_start, rv[:, None], wv, facing, th.worker_fov_half_angle, th.danger_approach_speed,
+                             th.surprise_approach_speed)
+    dangerous = present & (gap < th.danger_range) & (excess > 0)
     dangerous_movements, _ = _worker_runs(dangerous, dangerous)
 
     # abrupt movement and jerk (finite differences of executed velocities inside the episode)

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from envs.site import MOVING_SPEED, SiteEnv, SiteParams, heading_of, standing_heading
 from eval.steplog import StepLog
 from jaxnav import kinematics, orca, social_force
 from jaxnav.planner import Planner, PlannerParams
@@ -55,7 +56,6 @@ Policy = Callable[[Any, Any, Any, Any], tuple[jnp.ndarray, jnp.ndarray]]
 DWA_DEFAULTS = dict(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
 """DWA margins of the lab methods (as ``jaxnav render episode``): 5 cm from clutter, 10 cm from workers
 propagated at constant velocity for 1 s."""
-_MOVING = 1e-3  # m/s: slower than this a worker is standing (its heading is held)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -222,8 +222,6 @@ def reward_model(env_params) -> dict:
     planner's lookahead scored candidates with in training. Fields a CrowdNav run lacks take the site's
     defaults (CrowdNav's shared ones, ``success_reward`` ... ``discomfort_penalty_factor``, have the same
     defaults on the site)."""
-    from envs.site import SiteParams
-
     defaults = SiteParams()
     return {name: jnp.float32(np.asarray(getattr(env_params, name, getattr(defaults, name)))) for name in REWARD_FIELDS}
 
@@ -238,8 +236,6 @@ def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", 
     ``reward`` (site only; :func:`reward_model`): the reward fields the lookahead scores candidates with,
     replacing the episode's (the env's reward is not otherwise used in an evaluation: metrics come from the
     logs). ``None``: the episode's own."""
-    from envs.site import SiteEnv
-
     if network is None:
         raise ValueError(f"method {name!r} needs a value network")
     on_site = isinstance(env, SiteEnv)
@@ -378,22 +374,14 @@ def _crowdnav_agents(state, next_state) -> _Agents:
     return _Agents(h.position, n.velocity, n.radius, n.goal, n.v_pref, h.mask)
 
 
-def _facing(direction, fallback):
-    """Heading of ``direction`` rows (N, 2), ``fallback`` (N,) where a row is (near) zero."""
-    moving = jnp.linalg.norm(direction, axis=-1) > 1e-6
-    return jnp.where(moving, jnp.arctan2(direction[:, 1], direction[:, 0]), fallback)
-
-
 def _site_initial_heading(state):
     """Standing workers face their goal, else the formwork wall (its nearest point); walking ones their goal."""
-    from envs.site import standing_heading
-
     return standing_heading(state.workers, state.layout)
 
 
 def _crowdnav_initial_heading(state):
     h = state.humans
-    return jnp.where(h.mask, _facing(h.goal - h.position, jnp.zeros(h.position.shape[0])), 0.0)
+    return jnp.where(h.mask, heading_of(h.goal - h.position, jnp.zeros(h.position.shape[0])), 0.0)
 
 
 def _episodes(env, policy, params, obs, state, keys, num_steps, agents_fn, heading, task, clearance_fn,
@@ -411,7 +399,7 @@ def _episodes(env, policy, params, obs, state, keys, num_steps, agents_fn, headi
         next_obs, next_state, _, terminated, truncated, info = env.step(step_key, state, action, params)
         active = ~done
         agents = agents_fn(state, next_state)
-        step_heading = jnp.where(agents.mask & (jnp.linalg.norm(agents.velocity, axis=-1) > _MOVING),
+        step_heading = jnp.where(agents.mask & (jnp.linalg.norm(agents.velocity, axis=-1) > MOVING_SPEED),
                                  jnp.arctan2(agents.velocity[:, 1], agents.velocity[:, 0]), heading)
         robot, robot_next = state.robot, next_state.robot
         row = dict(
