@@ -165,17 +165,18 @@ def make_site_rollout(env, params, batch: int, num_steps: int):
 
 def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_workers: int = 4, pool_size: int = 8,
                    sensing: bool = True, num_clutter_entities: int = 8, layout_config=None, progress=None,
-                   seed: int = 0):
+                   seed: int = 0, crowd_model: str = "orca"):
     """Site env steps/s against batch size: ``num_workers`` ORCA workers among the default layout's 64
     clutter slots, sensing on, random ``(v, omega)`` in the dynamic window, auto-reset from a pool of
-    ``pool_size`` pre-generated feasible layouts (generation time is reported apart, not timed)."""
+    ``pool_size`` pre-generated feasible layouts (generation time is reported apart, not timed);
+    ``crowd_model``: how workers avoid clutter and each other (``"orca"`` or ``"social_force"``)."""
     from envs import site
     from envs import site_layout as sl
 
     config = sl.DEFAULT_CONFIG if layout_config is None else layout_config
     env = site.SiteEnv(max_workers=num_workers, layout_config=config, num_clutter_entities=num_clutter_entities,
                        sensing_on=sensing)
-    params = env.make_params(workers=dict(num_workers=num_workers))
+    params = env.make_params(workers=dict(num_workers=num_workers, crowd_model=crowd_model))
     start = time.perf_counter()
     params = env.with_layout_pool(params, jax.random.key(seed), pool_size)
     jax.block_until_ready(params.layout_pool)
@@ -202,6 +203,7 @@ def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_work
                 "workers": int(num_workers),
                 "clutter_slots": int(config.num_objects),
                 "sensing": bool(sensing),
+                "crowd_model": crowd_model,
                 "layout_pool": int(pool_size),
                 "pool_generation_s": pool_s,
             }

@@ -115,10 +115,11 @@ def _bench_site_env(args) -> int:
         raise ValueError("--workers must be in [1, 4] and --pool-size positive")
     print(f"generating {args.pool_size} feasible layouts, then timing ...", flush=True)
     rows = bench_site_env(args.batch_sizes, num_steps=args.steps, repeats=args.repeats, num_workers=workers,
-                          pool_size=args.pool_size, sensing=not args.no_sensing,
+                          pool_size=args.pool_size, sensing=not args.no_sensing, crowd_model=args.crowd_model,
                           progress=lambda row: print(f"  batch {row['batch']}: {row['steps_per_second']:,.0f} "
                                                      "steps/s", flush=True))
-    table = Table(title=f"Site env throughput ({workers} ORCA workers, {rows[0]['clutter_slots']} clutter slots, "
+    model = {"orca": "ORCA", "social_force": "social-force"}[args.crowd_model]
+    table = Table(title=f"Site env throughput ({workers} {model} workers, {rows[0]['clutter_slots']} clutter slots, "
                   f"sensing {'on' if not args.no_sensing else 'off'}, random (v, omega), auto-reset from a pool of "
                   f"{args.pool_size} layouts)")
     for column in ("batch", "steps/s", "compile s", "best run s", "episodes ended"):
@@ -608,9 +609,11 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--out", default=None, help="write rows and provenance as JSON here")
     env.add_argument("--scenario", default="crowdnav", choices=("crowdnav", "site"),
                      help="crowdnav (default) or the construction site (envs/site.py)")
-    env.add_argument("--workers", type=int, default=4, help="site: ORCA workers per env (1-4)")
+    env.add_argument("--workers", type=int, default=4, help="site: workers per env (1-4)")
     env.add_argument("--pool-size", type=int, default=8, help="site: pre-generated layouts to reset from")
     env.add_argument("--no-sensing", action="store_true", help="site: observe the truth (no sensor model)")
+    env.add_argument("--crowd-model", default="orca", choices=("orca", "social_force"),
+                     help="site: how workers avoid clutter and each other (default orca)")
     env.set_defaults(func=cmd_bench_env)
     pol = bench_sub.add_parser("policy", help="planner decisions/s against batch size")
     pol.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes to time")
