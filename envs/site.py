@@ -122,6 +122,7 @@ from envs import site_layout as sl
 from envs import site_workers as sw
 from envs.crowdnav import COLLISION, DANGER, NOTHING, REACH_GOAL, TIMEOUT
 from jaxnav import geometry, kinematics, navigation, orca, sensing
+from jaxnav.danger import MOVING_SPEED, approach_excess  # noqa: F401 (re-exported: eval imports them from here)
 from jaxnav.types import ObservableAgents, RobotState
 
 TASKS = ("send", "summon", "accompany")
@@ -687,9 +688,6 @@ def _in_path(robot_position, target_position, target_velocity, radii, path_lengt
     return (speed > 1e-3) & (along > 0) & (along <= path_length) & (lateral < radii)
 
 
-MOVING_SPEED = 1e-3  # m/s: slower than this a worker is standing (faces its goal, else the formwork wall)
-
-
 def heading_of(direction, fallback):
     """Angle of ``direction`` rows ``(N, 2)``, ``fallback (N,)`` where a row is (near) zero."""
     moving = jnp.linalg.norm(direction, axis=-1) > 1e-6
@@ -712,24 +710,6 @@ def worker_facing(workers: sw.WorkerState, layout: sl.SiteLayout):
     angle = jnp.where(moving, jnp.arctan2(workers.velocity[:, 1], workers.velocity[:, 0]),
                       standing_heading(workers, layout))
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
-
-
-def approach_excess(rel, robot_velocity, worker_velocity, facing, fov_half_angle, approach_speed, surprise_speed):
-    """The m/s (``>= 0``) by which the robot's approach to each worker exceeds its limit: the evaluation's
-    *dangerous movement* rule (``eval/METRICS.md``) before its range test; shapes broadcast over leading axes.
-
-    ``rel`` = worker - robot position. Approach = ``min(own, closing)``: the robot's velocity component toward
-    the worker, counted as far as the gap closes (following a walking worker at a steady distance approaches
-    nothing). Its limit is ``approach_speed``, or the smaller of it and ``surprise_speed`` when the robot lies
-    outside ``fov_half_angle`` of the worker's ``facing`` (unit vectors).
-    """
-    toward = rel / jnp.maximum(jnp.linalg.norm(rel, axis=-1), 1e-9)[..., None]  # robot -> worker
-    own = jnp.sum(robot_velocity * toward, axis=-1)
-    closing = jnp.sum((robot_velocity - worker_velocity) * toward, axis=-1)
-    approach = jnp.minimum(own, closing)
-    unseen = jnp.sum(facing * -toward, axis=-1) < jnp.cos(fov_half_angle)
-    limit = jnp.where(unseen, jnp.minimum(surprise_speed, approach_speed), approach_speed)
-    return jnp.maximum(approach - limit, 0.0)
 
 
 def approach_cost(robot_position, robot_velocity, worker_position, worker_velocity, facing, gap, mask,

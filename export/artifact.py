@@ -11,7 +11,8 @@ An artifact is a directory with
   ``constant_velocity`` on the rover; the trained one is recorded; ``moving_goal_lead``, the seconds
   a moving goal such as the accompany follow point is led by, from the site's ``accompany_goal_lead``,
   0 for CrowdNav-trained runs and older artifacts), the reward terms the
-  constant-velocity lookahead uses, input limits (max workers, staleness), training provenance and
+  constant-velocity lookahead uses (with the site's dangerous-approach term, ``danger_penalty`` and its
+  limits, for site-trained runs), input limits (max workers, staleness), training provenance and
   the SHA-256 of the weights file;
 * optionally (``onnx=True``, ``jaxnav export --onnx``) ``value_net.onnx``: the value network converted
   by jax2onnx and checked against JAX (:mod:`export.onnx_export`), described in the manifest's
@@ -32,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from export.errors import ArtifactError
-from export.runtime import FEATURE_VERSION, LIMIT_FIELDS, MANIFEST, PLANNER_FIELDS, REWARD_FIELDS, SCHEMA, SCHEMA_VERSION
+from export.runtime import (DANGER_DEFAULTS, FEATURE_VERSION, LIMIT_FIELDS, MANIFEST, PLANNER_FIELDS, REWARD_FIELDS, SCHEMA,
+                            SCHEMA_VERSION)
 
 WEIGHTS_FILE = "weights.safetensors"
 _MODULE_FIELDS_SKIPPED = ("parent", "name", "dtype", "param_dtype")
@@ -116,7 +118,8 @@ def build_manifest(*, network_name: str, network, planner, plan_params, env_para
         "planner_params": {f: _scalar(getattr(plan_params, f)) for f in PLANNER_FIELDS},
         "lookahead": {"model": "constant_velocity", "trained_with": trained_lookahead, "note": look_note,
                       "moving_goal_lead": _scalar(getattr(env_params, "accompany_goal_lead", 0.0))},
-        "reward": {f: _scalar(getattr(env_params, f)) for f in REWARD_FIELDS},
+        "reward": {**{f: _scalar(getattr(env_params, f)) for f in REWARD_FIELDS},
+                   **{f: _scalar(getattr(env_params, f)) for f in DANGER_DEFAULTS if hasattr(env_params, f)}},
         "limits": {"max_workers": int(max_workers), "max_robot_age": 0.3, "max_workers_age": 0.5},
         "weights": {
             "file": WEIGHTS_FILE,

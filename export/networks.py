@@ -23,8 +23,24 @@ JOINT_STATE_DIM = 13
 F32 = np.float32
 
 
-def _relu(x):
-    return np.maximum(x, F32(0.0))
+_ZEROS: dict[tuple, np.ndarray] = {}
+
+
+def _zeros_like(x):
+    """A cached read-only float32 zeros array of ``x``'s shape: numpy's ``maximum`` against a full array is
+    several times faster than against a scalar (numpy 2.x takes a slow path for the scalar operand)."""
+    zeros = _ZEROS.get(x.shape)
+    if zeros is None:
+        if len(_ZEROS) > 64:
+            _ZEROS.clear()
+        zeros = _ZEROS[x.shape] = np.zeros(x.shape, F32)
+        zeros.flags.writeable = False
+    return zeros
+
+
+def _relu_(x):
+    """ReLU in place."""
+    return np.maximum(x, _zeros_like(x), out=x)
 
 
 def _dense(params: dict, prefix: str, x, relu: bool = False, bias_scale=None):
@@ -37,7 +53,7 @@ def _dense(params: dict, prefix: str, x, relu: bool = False, bias_scale=None):
     else:
         y += bias_scale.reshape(-1, 1) * bias
     if relu:
-        np.maximum(y, F32(0.0), out=y)
+        _relu_(y)
     return y.reshape(x.shape[:-1] + (kernel.shape[1],))
 
 
@@ -69,7 +85,7 @@ def _pair_mlp(params: dict, prefix: str, n_layers: int, a, b):
     x = (a.reshape(-1, split) @ kernel[:split]).reshape(a.shape[:-1] + (width,))
     x += b_part.reshape(b.shape[:-1] + (width,))
     for i in range(1, n_layers):
-        np.maximum(x, F32(0.0), out=x)
+        _relu_(x)
         x = _dense(params, f"{prefix}/dense_{i}", x)
     return x
 

@@ -51,6 +51,11 @@ CANDIDATE_SETS = ("crowdnav", "lattice")
 LIMIT_FIELDS = ("max_speed", "max_omega", "max_accel", "max_brake", "max_alpha", "min_speed")
 PLANNER_FIELDS = ("gamma", "clutter_margin", "worker_margin", "worker_horizon", "brake_horizon")
 REWARD_FIELDS = ("success_reward", "collision_penalty", "discomfort_dist", "discomfort_penalty_factor")
+# the site reward's dangerous-approach term (jaxnav/danger.py), optional in a manifest's "reward": an artifact
+# without it (CrowdNav-trained, or exported before it existed) scores with CrowdNav's reward (danger_penalty 0)
+DANGER_DEFAULTS = {"danger_penalty": 0.0, "danger_range": 1.0, "danger_approach_speed": 0.5,
+                   "surprise_approach_speed": 0.2, "worker_fov_half_angle": math.pi / 2}
+MOVING_SPEED = 1e-3  # m/s, jaxnav.danger.MOVING_SPEED
 BACKENDS = ("numpy", "onnxruntime")  # value-network backends of load_artifact
 REQUIRED_KEYS = ("schema", "schema_version", "network", "features", "candidates", "dwa", "kinematic_limits",
                  "robot", "time_step", "planner_params", "lookahead", "reward", "limits", "weights")
@@ -61,6 +66,7 @@ TWO_PI = F32(2 * np.pi)
 FAR_DISTANCE = F32(1.0e6)  # jaxnav.geometry.FAR_DISTANCE
 CONTACT_SLACK = F32(1e-5)  # jaxnav.planner.CONTACT_SLACK
 NEAR_SLACK = 0.05  # m beyond the reach at which Clutter.near keeps primitives (far above float error)
+NEAR_CULL_MIN = 12  # primitives above which the DWA check culls far clutter first (Clutter.near); exact either way
 
 # ============================================================================================
 # safetensors (a tiny reader: 8-byte little-endian header length, JSON header, raw buffers)
@@ -423,6 +429,40 @@ def occupancy_map(humans: Workers, cell_num: int, cell_size: float, channels: in
 
 
 # ============================================================================================
+# dangerous approaches (jaxnav/danger.py)
+# ============================================================================================
+
+
+def approach_excess(rel, robot_velocity, worker_velocity, facing, fov_half_angle, approach_speed, surprise_speed):
+    """``danger.approach_excess``: m/s by which the approach to each worker exceeds its limit (broadcasting)."""
+    toward = rel / np.maximum(_norm(rel), F32(1e-9))[..., None]
+    own = _dot(robot_velocity, toward)
+    closing = _dot(robot_velocity - worker_velocity, toward)
+    approach = np.minimum(own, closing)
+    unseen = _dot(facing, -toward) < np.cos(fov_half_angle)
+    limit = np.where(unseen, np.minimum(surprise_speed, approach_speed), approach_speed)
+    return np.maximum(approach - limit, F32(0.0))
+
+
+def observed_facing(rel, worker_velocity):
+    """``danger.observed_facing``: the walking direction, or away from the robot for a standing worker."""
+    speed = _norm(worker_velocity)
+    away = rel / np.maximum(_norm(rel), F32(1e-9))[..., None]
+    walking = worker_velocity / np.maximum(speed, F32(1e-9))[..., None]
+    return np.where((speed > MOVING_SPEED)[..., None], walking, away)
+
+
+def danger_cost(robot: Robot, robot_next: Robot, humans: Workers, gap, reward: dict):
+    """``planner._danger_cost`` with every tracked worker a worker: ``(K,)`` summed excess within range."""
+    rel = humans.position - robot.position
+    facing = observed_facing(rel, humans.velocity)
+    excess = approach_excess(rel[None], robot_next.velocity[:, None, :], humans.velocity[None], facing[None],
+                             reward["worker_fov_half_angle"], reward["danger_approach_speed"],
+                             reward["surprise_approach_speed"])
+    return np.sum(np.where(gap < reward["danger_range"], excess, F32(0.0)), axis=-1)
+
+
+# ============================================================================================
 # planner (jaxnav/planner.py)
 # ============================================================================================
 
@@ -615,10 +655,16 @@ class Runtime:
         # clutter farther from the robot than any arc point can travel, plus the radius and the margin, changes
         # no check below (Clutter.near); dropping it first keeps the cost flat in the size of the local map.
         # The same pass gives the robot's own clearance (signed_distance at its position).
-        reach = float(np.max(speed)) * self._clutter_time
-        clutter, distance_now = clutter.near(
-            robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + NEAR_SLACK)
-        clear = disc_clearance(clutter, rollout[:, : ns + nh], robot.radius)
+        if len(clutter) > NEAR_CULL_MIN:
+            reach = float(np.max(speed)) * self._clutter_time
+            clutter, distance_now = clutter.near(
+                robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + NEAR_SLACK)
+            clear = disc_clearance(clutter, rollout[:, : ns + nh], robot.radius)
+        else:  # a few primitives: culling costs more than it saves; the robot's own point joins the arc's
+            points = np.concatenate([rollout[:, : ns + nh].reshape(-1, 2), robot.position[None]])
+            distances = signed_distance(clutter, points)
+            clear = (distances[:-1] - robot.radius).reshape(len(candidates), ns + nh)
+            distance_now = distances[-1]
         clearance_now = distance_now - robot.radius
 
         # 1. no clutter contact while executing the step
@@ -673,11 +719,10 @@ class Runtime:
         collision = dmin < 0
         reaching_goal = _norm(robot_next.position - robot.goal) < robot.radius
         discomfort = (dmin - r["discomfort_dist"]) * r["discomfort_penalty_factor"] * dt
-        reward = np.where(
-            collision,
-            r["collision_penalty"],
-            np.where(reaching_goal, r["success_reward"], np.where(dmin < r["discomfort_dist"], discomfort, F32(0.0))),
-        )
+        shaping = np.where(dmin < r["discomfort_dist"], discomfort, F32(0.0))
+        if r["danger_penalty"] != 0 and len(humans.position):  # (0: the same numbers as subtracting 0 * cost)
+            shaping = shaping - r["danger_penalty"] * dt * danger_cost(robot, robot_next, humans, gap, r)
+        reward = np.where(collision, r["collision_penalty"], np.where(reaching_goal, r["success_reward"], shaping))
         return Lookahead(reward=reward.astype(F32), robot=robot_next, humans=humans_next)
 
     def values(self, robot: Robot, humans: Workers):
@@ -973,6 +1018,9 @@ def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy
     robot = _section(manifest, "robot", ("radius", "v_pref"))
     planner = _section(manifest, "planner_params", PLANNER_FIELDS)
     reward = _section(manifest, "reward", REWARD_FIELDS)
+    reward_section = manifest["reward"]
+    danger = {f: reward_section.get(f, default) for f, default in DANGER_DEFAULTS.items()}
+    reward.update(_section({"reward": danger}, "reward", tuple(DANGER_DEFAULTS)))
     lim = manifest["limits"]
     dwa = manifest["dwa"]
     try:

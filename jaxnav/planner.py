@@ -19,7 +19,9 @@ One implementation serves training, evaluation and (through ``export/``) the rov
 3. **Lookahead**: ``score(a) = R(s, a) + gamma^(dt * v_pref) * V(s'_a)``, where ``s'_a`` comes from the
    ``privileged`` lookahead (the environment's true next human states and exact reward; CrowdNav's
    ``query_env=true``) or the ``constant_velocity`` one (humans at ``p + v dt``, CrowdNav's
-   ``query_env=false`` reward), and the masked argmax takes the first maximum (CrowdNav's strict ``>``).
+   ``query_env=false`` reward, plus the site's dangerous-approach cost on observed workers when the env
+   params charge it: :func:`jaxnav.danger.approach_excess`), and the masked argmax takes the first maximum
+   (CrowdNav's strict ``>``).
 
 A DWA-only policy with the classic heading / clearance / velocity critics (the paper's non-RL
 baseline) reuses the same candidates and mask.
@@ -34,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import geometry, kinematics
+from jaxnav import danger, geometry, kinematics
 from jaxnav.types import ObservableAgents, RobotState
 
 MOTION_MODELS = kinematics.MODELS  # module alias: Planner.__init__'s ``kinematics`` argument shadows the module
@@ -283,11 +285,18 @@ class Planner:
         return Lookahead(reward=reward, robot=robot_next, humans=humans_next)
 
     def constant_velocity_lookahead(self, robot, humans: ObservableAgents, candidates, env_params,
-                                    goal_velocity=None) -> Lookahead:
+                                    goal_velocity=None, worker_slots: int | None = None) -> Lookahead:
         """Humans at ``p + v dt``; CrowdNav's ``compute_reward`` at the next positions (centre distances).
 
         ``goal_velocity`` (2,) moves the next states' goal to ``goal + v dt`` (a moving goal: the accompany
-        follow point walks with its target, as in the site's privileged lookahead); default: a fixed goal."""
+        follow point walks with its target, as in the site's privileged lookahead); default: a fixed goal.
+
+        With env params that charge dangerous approaches (the site's ``danger_penalty``, ``> 0``) and
+        ``worker_slots`` (static: the first ``worker_slots`` entities are workers, the rest clutter entities,
+        as in the site's observation), the non-terminal reward also loses ``danger_penalty * dt`` times the
+        m/s by which each candidate approaches workers within ``danger_range`` too fast
+        (:func:`jaxnav.danger.approach_excess`, the site reward's rule, on observed states: a standing
+        worker's facing is unknown, so it is taken as facing away, :func:`jaxnav.danger.observed_facing`)."""
         dt = env_params.time_step
         robot_next = jax.vmap(
             lambda a: kinematics.apply_action(self.kinematics, robot, a, env_params.robot_limits, dt)
@@ -305,11 +314,12 @@ class Planner:
         collision = dmin < 0
         reaching_goal = jnp.linalg.norm(robot_next.position - robot.goal, axis=-1) < robot.radius
         discomfort = (dmin - env_params.discomfort_dist) * env_params.discomfort_penalty_factor * dt
+        shaping = jnp.where(dmin < env_params.discomfort_dist, discomfort, 0.0)
+        if worker_slots and hasattr(env_params, "danger_penalty"):
+            shaping = shaping - env_params.danger_penalty * dt * _danger_cost(
+                robot, robot_next, humans, gap, worker_slots, env_params)
         reward = jnp.where(
-            collision,
-            env_params.collision_penalty,
-            jnp.where(reaching_goal, env_params.success_reward, jnp.where(dmin < env_params.discomfort_dist, discomfort, 0.0)),
-        )
+            collision, env_params.collision_penalty, jnp.where(reaching_goal, env_params.success_reward, shaping))
         k = candidates.shape[0]
         humans_k = jax.tree.map(lambda a: jnp.broadcast_to(a, (k,) + a.shape), humans_next)
         return Lookahead(reward=reward.astype(jnp.float32), robot=robot_next, humans=humans_k)
@@ -379,8 +389,10 @@ class Planner:
         if self.lookahead_mode == "privileged":
             look_fn = lambda c: self.privileged_lookahead(env, state, c, env_params)  # noqa: E731
         else:
+            workers = getattr(obs, "workers", None)  # the site lists its workers first, then clutter entities
+            worker_slots = None if workers is None else workers.mask.shape[-1]
             look_fn = lambda c: self.constant_velocity_lookahead(  # noqa: E731
-                obs.robot, obs.humans, c, env_params, goal_velocity)
+                obs.robot, obs.humans, c, env_params, goal_velocity, worker_slots)
         return self.decide(net_params, params, env_params, obs.robot, obs.humans, clutter, look_fn, key, epsilon,
                            reference_params, brake_at_goal)
 
@@ -452,3 +464,17 @@ def _decision(robot: RobotState, candidates, index, scores, mask, explored, brak
         explored=explored & ~at_goal,
     )
 
+
+def _danger_cost(robot, robot_next, humans: ObservableAgents, gap, worker_slots: int, env_params):
+    """``(K,)``: per candidate, the summed :func:`jaxnav.danger.approach_excess` over the first ``worker_slots``
+    observed entities that are present and within ``danger_range`` (next-step gap ``gap (K, N)``); relative
+    positions from the current states, velocities from the next (as ``envs.site.approach_cost``)."""
+    position = humans.position[:worker_slots]
+    velocity = humans.velocity[:worker_slots]
+    rel = position - robot.position  # (W, 2)
+    facing = danger.observed_facing(rel, velocity)
+    excess = danger.approach_excess(rel[None], robot_next.velocity[:, None, :], velocity[None], facing[None],
+                                    env_params.worker_fov_half_angle, env_params.danger_approach_speed,
+                                    env_params.surprise_approach_speed)  # (K, W)
+    near = humans.mask[None, :worker_slots] & (gap[:, :worker_slots] < env_params.danger_range)
+    return jnp.sum(jnp.where(near, excess, 0.0), axis=-1)

@@ -11,8 +11,9 @@ SETS = {"holonomic81": ("holonomic", "crowdnav"), "husky_lattice": ("unicycle", 
 
 
 def make_artifact(out_dir, candidate_set: str = "holonomic81", network: str = "sarl", seed: int = 0,
-                  plan_params: dict | None = None, **network_options):
-    """``(planner, plan_params, env_params, net_params, artifact_dir)`` for a randomly initialised network."""
+                  plan_params: dict | None = None, env_params=None, **network_options):
+    """``(planner, plan_params, env_params, net_params, artifact_dir)`` for a randomly initialised network
+    (``env_params``: CrowdNav's by default; the site's to export its reward terms)."""
     import jax
 
     from envs.crowdnav import CrowdNavEnv
@@ -23,7 +24,7 @@ def make_artifact(out_dir, candidate_set: str = "holonomic81", network: str = "s
 
     kin, cset = SETS[candidate_set]
     env = CrowdNavEnv(max_humans=MAX_WORKERS, kinematics_model=kin)
-    env_params = env.make_params()
+    env_params = env.make_params() if env_params is None else env_params
     net = value_networks.make_value_network(network, **network_options)
     planner = Planner(kinematics=kin, candidates=cset, lookahead="constant_velocity", network=net)
     pp = make_planner_params(PLAN_PARAMS if plan_params is None else plan_params)
@@ -107,18 +108,20 @@ def to_jax_batch(states, max_workers: int = MAX_WORKERS):
 
 
 def jax_decisions(planner, plan_params, env_params, net_params, states, chunk: int = 500, goal_velocities=None,
-                  goal_lead: float = 0.0):
+                  goal_lead: float = 0.0, worker_slots: int | None = None):
     """``(index, scores, admissible)`` of the JAX planner (greedy, constant-velocity lookahead) for every state.
 
     ``goal_velocities (B, 2)``: a moving goal per state (as the site's ``goal_velocity``), the goal led by
-    ``goal_lead`` s as the site's observation shows it. One ``jit(vmap(decide))`` compiled once and run in
+    ``goal_lead`` s as the site's observation shows it; ``worker_slots``: as ``constant_velocity_lookahead``
+    (every padded slot a worker: the site's danger term). One ``jit(vmap(decide))`` compiled once and run in
     equal chunks (the last one padded).
     """
     import jax
 
     def one(robot, humans, clutter, goal_velocity):
         robot = robot.replace(goal=robot.goal + goal_lead * goal_velocity)
-        look = lambda c: planner.constant_velocity_lookahead(robot, humans, c, env_params, goal_velocity)  # noqa: E731
+        look = lambda c: planner.constant_velocity_lookahead(  # noqa: E731
+            robot, humans, c, env_params, goal_velocity, worker_slots)
         d = planner.decide(net_params, plan_params, env_params, robot, humans, clutter, look)
         return d.index, d.scores, d.admissible
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from export.runtime import load_artifact
-from tests.export_helpers import jax_decisions, make_artifact, random_states
+from tests.export_helpers import MAX_WORKERS, jax_decisions, make_artifact, random_states
 
 RTOL, ATOL = 1e-5, 1e-6
 SMALL = dict(mlp1_dims=(32, 24), mlp2_dims=(24, 16), attention_dims=(24, 1), mlp3_dims=(32, 24, 1))
@@ -71,6 +71,35 @@ def test_runtime_matches_jax_planner(tmp_path, candidate_set, network, options, 
     # a DWA comparison sitting within float32 rounding of its threshold may flip: allow 0.1 %
     assert flips <= max(1, count // 1000)
     assert ties <= max(2, count // 100)
+
+
+def test_runtime_matches_jax_planner_with_the_danger_term(tmp_path):
+    """Site reward terms in the manifest (``danger_penalty`` > 0): the runtime's constant-velocity lookahead charges
+    fast approaches to workers as the JAX planner's does, standing workers (facing unknown) included."""
+    from envs.site import SiteEnv
+
+    site = SiteEnv(max_workers=4)  # its params only: the reward terms, limits and time step
+    count = 600
+    outs = {}
+    for penalty in (0.0, 3.0):
+        ep = site.make_params(danger_penalty=penalty)
+        outs[penalty] = make_artifact(tmp_path / f"danger{penalty}", "husky_lattice", "sarl", seed=3, env_params=ep,
+                                      **SMALL)
+    planner, pp, ep, params, out = outs[3.0]
+    runtime, without = load_artifact(out), load_artifact(outs[0.0][-1])
+    assert runtime.config.reward["danger_penalty"] == 3.0 and without.config.reward["danger_penalty"] == 0.0
+    rng = np.random.default_rng(11)
+    states = random_states(rng, count, planner.kinematics)
+    for _, workers, _ in states:  # a third of the workers standing: their facing is unknown (taken as away)
+        standing = rng.random(len(workers["radii"])) < 0.35
+        workers["velocities"] = np.where(standing[:, None], 0.0, workers["velocities"])
+    velocities = np.zeros((count, 2), np.float32)
+    jax_out = jax_decisions(planner, pp, ep, params, states, goal_velocities=velocities,
+                            goal_lead=runtime.config.moving_goal_lead, worker_slots=MAX_WORKERS)
+    ties, flips, worst = compare(runtime, states, jax_out, velocities)
+    assert flips <= 1 and ties <= 6
+    charged = sum(np.max(np.abs(runtime.plan(*s).scores - without.plan(*s).scores)) > 1e-4 for s in states)
+    assert charged >= count // 10, charged  # the term is exercised, not vacuously equal
 
 
 def test_parity_covers_ten_thousand_states():

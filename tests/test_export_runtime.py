@@ -13,8 +13,7 @@ from hypothesis import strategies as st
 from export.errors import ArtifactError, InvalidInput
 from export.runtime import Runtime, dynamic_window, load_artifact
 from export.types import ObstaclesInput, RobotInput, WorkersInput
-from tests.export_helpers import MAX_WORKERS, make_artifact, run_with_imports_blocked
-
+from tests.export_helpers import MAX_WORKERS, make_artifact, random_states, run_with_imports_blocked
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +30,32 @@ def runtimes(artifacts):
 ROBOT = dict(position=(0.0, 0.0), goal=(4.0, 1.0), velocity=(0.4, 0.0), heading=0.0, speed=0.4, omega=0.0)
 WORKERS = dict(positions=[[1.5, 0.2], [2.0, -1.0]], velocities=[[-0.3, 0.0], [0.0, 0.4]], radii=[0.3, 0.3])
 OBSTACLES = dict(segments=[[1.0, 1.0, 3.0, 1.2]], boxes=[[0.0, -1.5, 0.5, 0.3, 0.2]], circles=[[-1.0, 1.0, 0.3]])
+
+
+# ------------------------------------------------------------------ DWA clutter culling
+
+
+@pytest.mark.parametrize("name", ["holonomic81", "husky_lattice"])
+def test_culling_far_clutter_changes_no_mask(runtimes, name, monkeypatch):
+    """The DWA check culls far clutter only above ``NEAR_CULL_MIN`` primitives: culling or not, every mask and
+    score is the same (the culling is exact by the triangle inequality)."""
+    from export import runtime as rt_module
+
+    runtime = runtimes[name]
+    rng = np.random.default_rng(7)
+    states = random_states(rng, 300, runtime.config.kinematics)
+    for robot, workers, obstacles in states:
+        extra = rng.uniform(-8, 8, (20, 2))  # far and near circles, so the culled set differs from the full one
+        obstacles = dict(obstacles, circles=np.concatenate(
+            [np.asarray(obstacles.get("circles", np.zeros((0, 3)))).reshape(-1, 3),
+             np.concatenate([extra, rng.uniform(0.1, 0.4, (20, 1))], axis=1)]))
+        monkeypatch.setattr(rt_module, "NEAR_CULL_MIN", 10**9)
+        whole = runtime.plan(robot, workers, obstacles)
+        monkeypatch.setattr(rt_module, "NEAR_CULL_MIN", -1)
+        culled = runtime.plan(robot, workers, obstacles)
+        np.testing.assert_array_equal(whole.admissible, culled.admissible)
+        np.testing.assert_array_equal(whole.scores, culled.scores)
+        assert whole.index == culled.index
 
 
 # ------------------------------------------------------------------ inputs

@@ -148,6 +148,27 @@ def test_constant_velocity_reward_is_crowdnavs_compute_reward(holonomic):
     assert reward[2] == pytest.approx(-0.25)
 
 
+def test_constant_velocity_lookahead_charges_dangerous_approaches_to_workers(holonomic):
+    """Site reward terms (``danger_penalty``): a fast approach within ``danger_range`` of a worker costs
+    ``danger_penalty * dt * excess``; a standing worker counts as not seeing the robot; entities past
+    ``worker_slots`` (clutter) and a run without ``worker_slots`` are not charged."""
+    from envs.site import SiteEnv
+
+    _, _, planner, _ = holonomic
+    site_params = SiteEnv(max_workers=2).make_params(danger_penalty=3.0)
+    robot = make_robot((0, 0), (0, 5.0), radius=0.3)
+    # slot 0: a worker 1.5 m ahead (standing, or walking towards the robot); slot 1: a clutter entity below
+    actions = jnp.array([[1.0, 0.0], [0.0, -1.0], [0.0, 0.0]])
+    for velocity, excess in (((0.0, 0.0), 1.0 - 0.2), ((-0.5, 0.0), 1.0 - 0.5)):
+        humans = make_agent_set([(1.5, 0.0), (0.0, -1.5)], velocity=[velocity, (0.0, 0.0)], size=4).observable()
+        charged = np.asarray(planner.constant_velocity_lookahead(robot, humans, actions, site_params,
+                                                                 worker_slots=1).reward)
+        plain = np.asarray(planner.constant_velocity_lookahead(robot, humans, actions, site_params).reward)
+        np.testing.assert_allclose(charged[0], plain[0] - 3.0 * 0.25 * excess, atol=1e-6)
+        np.testing.assert_allclose(charged[1:], plain[1:], atol=0)  # away from the worker; into the entity
+        assert plain[0] == 0.0  # no discomfort: the gap stays above 0.2 m
+
+
 def test_planner_never_picks_an_inadmissible_candidate(husky):
     env, params, planner, net_params = husky
     clutter = geometry.make_clutter(

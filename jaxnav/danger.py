@@ -1,0 +1,43 @@
+"""Dangerous approaches to workers: one rule for the site reward, the planners' lookahead and the metrics.
+
+A robot's movement towards a worker is *dangerous* when, at close range, it approaches faster than a limit:
+``danger_approach_speed`` for a worker who sees the robot, the smaller ``surprise_approach_speed`` for one
+who does not (the robot lies outside ``fov_half_angle`` of where the worker faces). ``eval/METRICS.md``
+defines the metric; the site reward charges the excess as a graded cost (``SiteParams.danger_penalty``), and
+the constant-velocity lookahead (:meth:`jaxnav.planner.Planner.constant_velocity_lookahead`, mirrored by the
+onboard runtime) predicts the same cost from observed workers.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+MOVING_SPEED = 1e-3  # m/s: slower than this a worker is standing (its facing comes from elsewhere, or is unknown)
+
+
+def approach_excess(rel, robot_velocity, worker_velocity, facing, fov_half_angle, approach_speed, surprise_speed):
+    """The m/s (``>= 0``) by which the robot's approach to each worker exceeds its limit: the evaluation's
+    *dangerous movement* rule (``eval/METRICS.md``) before its range test; shapes broadcast over leading axes.
+
+    ``rel`` = worker - robot position. Approach = ``min(own, closing)``: the robot's velocity component toward
+    the worker, counted as far as the gap closes (following a walking worker at a steady distance approaches
+    nothing). Its limit is ``approach_speed``, or the smaller of it and ``surprise_speed`` when the robot lies
+    outside ``fov_half_angle`` of the worker's ``facing`` (unit vectors).
+    """
+    toward = rel / jnp.maximum(jnp.linalg.norm(rel, axis=-1), 1e-9)[..., None]  # robot -> worker
+    own = jnp.sum(robot_velocity * toward, axis=-1)
+    closing = jnp.sum((robot_velocity - worker_velocity) * toward, axis=-1)
+    approach = jnp.minimum(own, closing)
+    unseen = jnp.sum(facing * -toward, axis=-1) < jnp.cos(fov_half_angle)
+    limit = jnp.where(unseen, jnp.minimum(surprise_speed, approach_speed), approach_speed)
+    return jnp.maximum(approach - limit, 0.0)
+
+
+def observed_facing(rel, worker_velocity):
+    """Where observed workers face, as far as a robot can tell: the walking direction of a moving worker; for a
+    standing one (speed ``<= MOVING_SPEED``) the facing is unknown, so the worst case: away from the robot
+    (``rel`` = worker - robot position; unit vectors, shapes broadcast)."""
+    speed = jnp.linalg.norm(worker_velocity, axis=-1)
+    away = rel / jnp.maximum(jnp.linalg.norm(rel, axis=-1), 1e-9)[..., None]
+    walking = worker_velocity / jnp.maximum(speed, 1e-9)[..., None]
+    return jnp.where((speed > MOVING_SPEED)[..., None], walking, away)
