@@ -10,6 +10,7 @@ section here                   mirrors
 kinematics                     ``jaxnav/kinematics.py`` (dynamic window, arcs with sinc, steps)
 geometry                       ``jaxnav/geometry.py`` (signed distance, disc clearance)
 features                       ``jaxnav/features.py`` (``joint_state``, ``occupancy_map``)
+dangerous approaches           ``jaxnav/danger.py`` (``approach_excess``, ``observed_facing``)
 networks                       ``export/networks.py`` <- ``jaxnav/value_networks.py``
 planner (:class:`Runtime`)     ``jaxnav/planner.py``: ``candidates`` -> ``admissible`` ->
                                ``constant_velocity_lookahead`` -> ``values`` / ``scores`` ->
@@ -18,8 +19,10 @@ planner (:class:`Runtime`)     ``jaxnav/planner.py``: ``candidates`` -> ``admiss
 
 Differences from the JAX planner are only about the input's representation and about safety:
 workers and obstacles come unpadded (exactly the ``n`` real ones, instead of padded sets with
-masks, which give the same numbers); the three DWA rollouts (step, braking horizon, worker horizon)
-share one call to the motion model (the same elementwise arithmetic); and the runtime adds guards
+masks, which give the same numbers; every tracked worker is a worker, where the site's observation
+also lists clutter entities); the three DWA rollouts (step, braking horizon, worker horizon)
+share one call to the motion model (the same elementwise arithmetic); with few primitives the DWA check
+skips the exact far-clutter culling; and the runtime adds guards
 the JAX planner does not need: typed input validation, staleness checks, and a brake whenever a
 score is not finite. The lookahead is always ``constant_velocity`` (the rover cannot query a
 simulator).
