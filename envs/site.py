@@ -122,7 +122,7 @@ from envs import site_layout as sl
 from envs import site_workers as sw
 from envs.crowdnav import COLLISION, DANGER, NOTHING, REACH_GOAL, TIMEOUT
 from jaxnav import geometry, kinematics, navigation, orca, sensing
-from jaxnav.danger import MOVING_SPEED, approach_excess  # noqa: F401 (re-exported: eval imports them from here)
+from jaxnav.danger import MOVING_SPEED, approach_cost, approach_excess  # noqa: F401 (re-exported for eval)
 from jaxnav.types import ObservableAgents, RobotState
 
 TASKS = ("send", "summon", "accompany")
@@ -710,17 +710,6 @@ def worker_facing(workers: sw.WorkerState, layout: sl.SiteLayout):
     angle = jnp.where(moving, jnp.arctan2(workers.velocity[:, 1], workers.velocity[:, 0]),
                       standing_heading(workers, layout))
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
-
-
-def approach_cost(robot_position, robot_velocity, worker_position, worker_velocity, facing, gap, mask,
-                  params: SiteParams):
-    """Sum over the present workers with step gap ``< danger_range`` of :func:`approach_excess`: the
-    evaluation's dangerous movement as a graded cost (``facing``: unit vectors ``(N, 2)``)."""
-    excess = approach_excess(worker_position - robot_position, robot_velocity, worker_velocity, facing,
-                             params.worker_fov_half_angle, params.danger_approach_speed,
-                             params.surprise_approach_speed)
-    near = mask & (gap < params.danger_range)
-    return jnp.sum(jnp.where(near, excess, 0.0))
 
 
 def accompany_update(gap, in_path, walking, walk_time, band_time, params: SiteParams) -> dict:

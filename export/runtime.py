@@ -10,7 +10,7 @@ section here                   mirrors
 kinematics                     ``jaxnav/kinematics.py`` (dynamic window, arcs with sinc, steps)
 geometry                       ``jaxnav/geometry.py`` (signed distance, disc clearance)
 features                       ``jaxnav/features.py`` (``joint_state``, ``occupancy_map``)
-dangerous approaches           ``jaxnav/danger.py`` (``approach_excess``, ``observed_facing``)
+dangerous approaches           ``jaxnav/danger.py`` (``approach_excess``, ``approach_cost``, ``observed_facing``)
 networks                       ``export/networks.py`` <- ``jaxnav/value_networks.py``
 planner (:class:`Runtime`)     ``jaxnav/planner.py``: ``candidates`` -> ``admissible`` ->
                                ``constant_velocity_lookahead`` -> ``values`` / ``scores`` ->
@@ -455,11 +455,9 @@ def observed_facing(rel, worker_velocity):
     return np.where((speed > MOVING_SPEED)[..., None], walking, away)
 
 
-def danger_cost(robot: Robot, robot_next: Robot, humans: Workers, gap, reward: dict):
-    """``planner._danger_cost`` with every tracked worker a worker: ``(K,)`` summed excess within range."""
-    rel = humans.position - robot.position
-    facing = observed_facing(rel, humans.velocity)
-    excess = approach_excess(rel[None], robot_next.velocity[:, None, :], humans.velocity[None], facing[None],
+def approach_cost(robot_position, robot_velocity, worker_position, worker_velocity, facing, gap, reward: dict):
+    """``danger.approach_cost`` with every tracked worker present: summed excess within range, last axis."""
+    excess = approach_excess(worker_position - robot_position, robot_velocity, worker_velocity, facing,
                              reward["worker_fov_half_angle"], reward["danger_approach_speed"],
                              reward["surprise_approach_speed"])
     return np.sum(np.where(gap < reward["danger_range"], excess, F32(0.0)), axis=-1)
@@ -724,7 +722,10 @@ class Runtime:
         discomfort = (dmin - r["discomfort_dist"]) * r["discomfort_penalty_factor"] * dt
         shaping = np.where(dmin < r["discomfort_dist"], discomfort, F32(0.0))
         if r["danger_penalty"] != 0 and len(humans.position):  # (0: the same numbers as subtracting 0 * cost)
-            shaping = shaping - r["danger_penalty"] * dt * danger_cost(robot, robot_next, humans, gap, r)
+            facing = observed_facing(humans.position - robot.position, humans.velocity)
+            cost = approach_cost(robot.position, robot_next.velocity[:, None, :], humans.position, humans.velocity,
+                                 facing, gap, r)  # (K,)
+            shaping = shaping - r["danger_penalty"] * dt * cost
         reward = np.where(collision, r["collision_penalty"], np.where(reaching_goal, r["success_reward"], shaping))
         return Lookahead(reward=reward.astype(F32), robot=robot_next, humans=humans_next)
 

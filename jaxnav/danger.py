@@ -33,6 +33,18 @@ def approach_excess(rel, robot_velocity, worker_velocity, facing, fov_half_angle
     return jnp.maximum(approach - limit, 0.0)
 
 
+def approach_cost(robot_position, robot_velocity, worker_position, worker_velocity, facing, gap, mask, params):
+    """Sum over the last (worker) axis of :func:`approach_excess` for the present workers (``mask``) whose gap
+    is ``< params.danger_range``: the evaluation's dangerous movement as a graded cost. ``params``: the site's
+    reward fields (``SiteParams``: ``danger_range``, ``danger_approach_speed``, ``surprise_approach_speed``,
+    ``worker_fov_half_angle``); ``facing``: unit vectors; leading axes broadcast (a candidate axis, say)."""
+    excess = approach_excess(worker_position - robot_position, robot_velocity, worker_velocity, facing,
+                             params.worker_fov_half_angle, params.danger_approach_speed,
+                             params.surprise_approach_speed)
+    near = mask & (gap < params.danger_range)
+    return jnp.sum(jnp.where(near, excess, 0.0), axis=-1)
+
+
 def observed_facing(rel, worker_velocity):
     """Where observed workers face, as far as a robot can tell: the walking direction of a moving worker; for a
     standing one (speed ``<= MOVING_SPEED``) the facing is unknown, so the worst case: away from the robot

@@ -316,8 +316,12 @@ class Planner:
         discomfort = (dmin - env_params.discomfort_dist) * env_params.discomfort_penalty_factor * dt
         shaping = jnp.where(dmin < env_params.discomfort_dist, discomfort, 0.0)
         if worker_slots and hasattr(env_params, "danger_penalty"):
-            shaping = shaping - env_params.danger_penalty * dt * _danger_cost(
-                robot, robot_next, humans, gap, worker_slots, env_params)
+            # relative positions from the current states, velocities from the next (as the site reward)
+            position, velocity = humans.position[:worker_slots], humans.velocity[:worker_slots]
+            facing = danger.observed_facing(position - robot.position, velocity)
+            cost = danger.approach_cost(robot.position, robot_next.velocity[:, None, :], position, velocity, facing,
+                                        gap[:, :worker_slots], humans.mask[:worker_slots], env_params)  # (K,)
+            shaping = shaping - env_params.danger_penalty * dt * cost
         reward = jnp.where(
             collision, env_params.collision_penalty, jnp.where(reaching_goal, env_params.success_reward, shaping))
         k = candidates.shape[0]
@@ -463,18 +467,3 @@ def _decision(robot: RobotState, candidates, index, scores, mask, explored, brak
         fallback=~jnp.any(mask),
         explored=explored & ~at_goal,
     )
-
-
-def _danger_cost(robot, robot_next, humans: ObservableAgents, gap, worker_slots: int, env_params):
-    """``(K,)``: per candidate, the summed :func:`jaxnav.danger.approach_excess` over the first ``worker_slots``
-    observed entities that are present and within ``danger_range`` (next-step gap ``gap (K, N)``); relative
-    positions from the current states, velocities from the next (as ``envs.site.approach_cost``)."""
-    position = humans.position[:worker_slots]
-    velocity = humans.velocity[:worker_slots]
-    rel = position - robot.position  # (W, 2)
-    facing = danger.observed_facing(rel, velocity)
-    excess = danger.approach_excess(rel[None], robot_next.velocity[:, None, :], velocity[None], facing[None],
-                                    env_params.worker_fov_half_angle, env_params.danger_approach_speed,
-                                    env_params.surprise_approach_speed)  # (K, W)
-    near = humans.mask[None, :worker_slots] & (gap[:, :worker_slots] < env_params.danger_range)
-    return jnp.sum(jnp.where(near, excess, 0.0), axis=-1)
