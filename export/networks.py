@@ -110,7 +110,11 @@ def masked_softmax_all_valid(scores):
 
 
 def sarl(params: dict, config: dict, state, self_state):
-    """``SARL.__call__`` (and LM-SARL: the occupancy map is already part of ``state``)."""
+    """``SARL.__call__`` (and LM-SARL: the occupancy map is already part of ``state``), layer by layer.
+
+    The reference form: :class:`SarlValue` computes the same maps with its weights rearranged once
+    (what the runtime runs); a test keeps the two equal.
+    """
     n1, n2 = len(config["mlp1_dims"]), len(config["mlp2_dims"])
     na, n3 = len(config["attention_dims"]), len(config["mlp3_dims"])
     k, n = state.shape[0], state.shape[1]
@@ -128,6 +132,116 @@ def sarl(params: dict, config: dict, state, self_state):
         crowd = _mlp(params, "mlp2", n2, e, pool_weights=weights)  # sum_i w_i h_i, (K, D2)
     joint = np.concatenate([self_state, crowd], axis=-1)
     return _mlp(params, "mlp3", n3, joint)[..., 0].astype(F32)
+
+
+class SarlValue:
+    """:func:`sarl` with the weights rearranged once at load time: the runtime's SARL / LM-SARL forward.
+
+    The same affine maps, grouped for fewer numpy calls on the ``K x n`` (candidate, worker) rows, whose
+    products are most of a decision (~0.5 ms of matrix products on one core at CrowdNav's dims):
+
+    - attention's first layer on ``[e_i, mean_j e_j]`` is split, the mean's product taken once per
+      candidate, and its ``e_i`` part is one product with mlp2's first layer (both read ``e``);
+    - mlp2's last, affine layer is applied once to the attention-pooled hidden layer (its bias times the
+      weights' sum, as ``MLP`` with ``pool_weights``); mlp3's first layer is split at the self state
+      instead of concatenating;
+    - the row layers write into buffers allocated once per ``(K, n)``: fresh temporaries of this size
+      (0.2-0.3 MB each) come back from glibc as new pages, page-faulted on every call (~0.3 ms a
+      decision, measured), so a steady-state call allocates none of them.
+
+    Not thread-safe (the buffers are shared): one runtime per thread.
+    """
+
+    backend = "numpy"
+
+    def __init__(self, params: dict, config: dict):
+        take = lambda name: np.ascontiguousarray(params[name], F32)  # noqa: E731
+        layers = lambda prefix, count: [(take(f"{prefix}/dense_{i}/kernel"), take(f"{prefix}/dense_{i}/bias"))  # noqa: E731
+                                        for i in range(count)]
+        self.params, self.config = params, config
+        self.mlp1 = layers("mlp1", len(config["mlp1_dims"]))
+        attention = layers("attention", len(config["attention_dims"]))
+        mlp2 = layers("mlp2", len(config["mlp2_dims"]))
+        # one-layer attention or mlp2 (no hidden layer to fuse, no ReLU after the first layer): reference form
+        self.reference = len(attention) < 2 or len(mlp2) < 2
+        mlp3 = layers("mlp3", len(config["mlp3_dims"]))
+        d1 = self.mlp1[-1][0].shape[1]
+        self.global_state = bool(config.get("with_global_state", True))
+        first, first_bias = attention[0]
+        self.width = first.shape[1]  # attention's first width; the fused product's columns [:width]
+        # the fused first layer: e_i -> [attention (e part) | mlp2 hidden]
+        self.first_kernel = np.ascontiguousarray(np.concatenate([first[:d1], mlp2[0][0]], axis=1))
+        self.first_bias = np.concatenate([first_bias, mlp2[0][1]])
+        self.mean_kernel = np.ascontiguousarray(first[d1:]) if self.global_state else None
+        self.attention = attention[1:]
+        self.mlp2_hidden = mlp2[1:-1]
+        self.mlp2_last = mlp2[-1]
+        head, head_bias = mlp3[0]
+        self.mlp3_self = np.ascontiguousarray(head[:SELF_STATE_DIM])
+        self.mlp3_crowd = np.ascontiguousarray(head[SELF_STATE_DIM:])
+        self.mlp3_bias = head_bias
+        self.mlp3 = mlp3[1:]
+        self.crowd_dim = self.mlp2_last[0].shape[1]
+        self._buffers: dict[tuple[int, int], list[np.ndarray]] = {}
+
+    def _workspace(self, rows: int) -> list[np.ndarray]:
+        buffers = self._buffers.get(rows)
+        if buffers is None:
+            if len(self._buffers) > 8:
+                self._buffers.clear()
+            widths = [w.shape[1] for w, _ in self.mlp1] + [self.first_kernel.shape[1]] + \
+                [w.shape[1] for w, _ in self.attention[:-1]] + [w.shape[1] for w, _ in self.mlp2_hidden]
+            buffers = self._buffers[rows] = [np.empty((rows, w), F32) for w in widths]
+        return buffers
+
+    @staticmethod
+    def _affine_relu_(x, kernel, bias, out):
+        np.matmul(x, kernel, out=out)
+        out += bias
+        return _relu_(out)
+
+    def __call__(self, state, self_state):
+        """Values ``(K,)`` of ``state (K, n, F)`` (every row valid) with ``self_state (K, 6)``."""
+        if self.reference:
+            return sarl(self.params, self.config, state, self_state)
+        k, n = state.shape[0], state.shape[1]
+        if n == 0:
+            crowd = np.zeros((k, self.crowd_dim), F32)  # no valid human: weights 0, c = 0
+        else:
+            buffers = iter(self._workspace(k * n))
+            e = state.reshape(k * n, state.shape[-1])
+            for kernel, bias in self.mlp1:
+                e = self._affine_relu_(e, kernel, bias, next(buffers))  # (K n, D1)
+            fused = np.matmul(e, self.first_kernel, out=next(buffers))  # (K n, width [+ mlp2 hidden])
+            per_candidate = np.broadcast_to(self.first_bias, (k, 1, fused.shape[1]))
+            if self.global_state:
+                mean = np.matmul(np.full((1, n), F32(1.0) / F32(n), F32), e.reshape(k, n, -1))[:, 0]  # (K, D1)
+                per_candidate = per_candidate.copy()
+                per_candidate[:, 0, : self.width] += mean @ self.mean_kernel
+            fused.reshape(k, n, -1)[...] += per_candidate
+            _relu_(fused)
+            x = fused[:, : self.width]
+            for kernel, bias in self.attention[:-1]:
+                x = self._affine_relu_(x, kernel, bias, next(buffers))
+            kernel, bias = self.attention[-1]
+            scores = (x @ kernel).reshape(k, n)
+            scores += bias
+            weights = masked_softmax_all_valid(scores)  # (K, n)
+            hidden = fused[:, self.width:]
+            for kernel, bias in self.mlp2_hidden:
+                hidden = self._affine_relu_(hidden, kernel, bias, next(buffers))
+            pooled = np.matmul(weights[:, None, :], hidden.reshape(k, n, -1))[:, 0]  # sum_i w_i h_i, (K, D)
+            kernel, bias = self.mlp2_last
+            crowd = pooled @ kernel
+            crowd += np.sum(weights, axis=-1, keepdims=True) * bias
+        x = self_state @ self.mlp3_self
+        x += crowd @ self.mlp3_crowd
+        x += self.mlp3_bias
+        for kernel, bias in self.mlp3:
+            _relu_(x)
+            x = x @ kernel
+            x += bias
+        return x[:, 0].astype(F32)
 
 
 def cadrl(params: dict, config: dict, state, self_state):
@@ -161,7 +275,17 @@ def lstm_rl(params: dict, config: dict, state, self_state):
     return _mlp(params, "mlp", len(config["mlp_dims"]), joint)[..., 0].astype(F32)
 
 
-FORWARD = {"sarl": sarl, "lm_sarl": sarl, "cadrl": cadrl, "lstm_rl": lstm_rl}
+FORWARD = {"sarl": sarl, "lm_sarl": sarl, "cadrl": cadrl, "lstm_rl": lstm_rl}  # the reference forms
+
+
+def value_function(name: str, params: dict, config: dict):
+    """The runtime's value function of a network: ``(state (K, n, F), self_state (K, 6)) -> (K,)``."""
+    if name not in FORWARD:
+        raise ArtifactError(f"unknown network {name!r}; this runtime knows {sorted(FORWARD)}")
+    if name in ("sarl", "lm_sarl"):
+        return SarlValue(params, config)
+    forward = FORWARD[name]
+    return lambda state, self_state: forward(params, config, state, self_state)
 
 
 def expected_shapes(name: str, config: dict) -> dict[str, tuple[int, ...]]:

@@ -25,9 +25,8 @@ F32 = np.float32
 
 
 class OnnxValueFunction:
-    """``networks.FORWARD``-compatible ``(params, config, state (K, n, F), self_state (K, 6)) -> (K,)`` via onnxruntime.
-
-    ``params`` and ``config`` are ignored (the weights are in the graph). Rows are padded with
+    """The value function ``(state (K, n, F), self_state (K, 6)) -> (K,)`` (as ``networks.value_function``) via
+    onnxruntime, the weights in the graph. Rows are padded with
     masked rows (self state in features 0..5, zeros elsewhere) up to a static worker axis, or to one
     row when there is no worker (an ONNX graph cannot take an empty axis here).
     """
@@ -40,7 +39,7 @@ class OnnxValueFunction:
         self.workers = workers  # static worker axis, or None (symbolic)
         self.input_dim = input_dim
 
-    def __call__(self, params, config, state, self_state):
+    def __call__(self, state, self_state):
         k, n, f = state.shape
         rows = self.workers if self.workers is not None else max(n, 1)
         if n > rows:

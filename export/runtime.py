@@ -583,13 +583,15 @@ class Runtime:
 
     def __init__(self, manifest: dict, params: dict[str, np.ndarray], config: RuntimeConfig, path: str = "",
                  forward=None):
-        """``forward`` replaces the numpy value network (``networks.FORWARD`` signature), e.g. the
-        onnxruntime backend of :mod:`export.onnx_backend`; everything else is unchanged."""
+        """``forward`` replaces the numpy value network (``(state, self_state) -> values``, as
+        :func:`networks.value_function`), e.g. the onnxruntime backend of :mod:`export.onnx_backend`;
+        everything else is unchanged."""
         self.manifest = manifest
         self.params = params
         self.config = config
         self.path = path
-        self._forward = networks.FORWARD[config.network] if forward is None else forward
+        self._forward = networks.value_function(config.network, params, config.network_config) \
+            if forward is None else forward
         self.backend = getattr(self._forward, "backend", "numpy")
         c = config
         self._discount = np.power(c.planner["gamma"], c.time_step * c.robot_v_pref).astype(F32)  # planner.discount
@@ -738,7 +740,7 @@ class Runtime:
                                int(c.network_config["om_channels"]))
             om = np.broadcast_to(om, state.shape[:-1] + om.shape[-1:])
             state = np.concatenate([state, om], axis=-1)
-        return self._forward(self.params, c.network_config, state, self_state)
+        return self._forward(state, self_state)
 
     def scores(self, look: Lookahead):
         next_values = self.values(look.robot, look.humans)
