@@ -95,13 +95,23 @@ def _sigmoid(x):
         return F32(1.0) / (F32(1.0) + np.exp(-x))
 
 
+def _reduce_last(ufunc, x):
+    """``ufunc.reduce(x, axis=-1, keepdims=True)`` for ``(K, n)``, one column at a time: numpy reduces a short
+    last axis several times slower than it combines a few whole columns (n is the worker count)."""
+    out = x[:, 0:1].copy()
+    for j in range(1, x.shape[1]):
+        ufunc(out, x[:, j : j + 1], out=out)
+    return out
+
+
 def masked_softmax_all_valid(scores):
-    """``masked_softmax`` with every entry valid (``(..., n)``, n >= 1): max-subtracted softmax."""
-    top = np.max(scores, axis=-1, keepdims=True)
+    """``masked_softmax`` with every entry valid (``(K, n)``, n >= 1): max-subtracted softmax."""
+    top = _reduce_last(np.maximum, scores)
     top = np.where(np.isfinite(top), top, F32(0.0))
     ex = np.exp(scores - top)
-    total = np.sum(ex, axis=-1, keepdims=True)
-    return ex / np.where(total > 0, total, F32(1.0))
+    total = _reduce_last(np.add, ex)
+    ex /= np.where(total > 0, total, F32(1.0))
+    return ex
 
 
 # --------------------------------------------------------------------------------------------
@@ -134,20 +144,40 @@ def sarl(params: dict, config: dict, state, self_state):
     return _mlp(params, "mlp3", n3, joint)[..., 0].astype(F32)
 
 
+def _augmented(kernel, bias, ones_out: bool, ones_first: bool = False):
+    """``kernel (in, out)`` and ``bias`` as one matrix for an input carrying a ones column, last (``[x, 1]``)
+    or first (``[1, x]``): the product is ``x @ kernel + bias``, followed (``ones_out``) by a ones column
+    in the same place, so the next layer's input has one too (ReLU keeps it: ``max(1, 0) = 1``)."""
+    fan_in, width = kernel.shape
+    extra = int(ones_out)
+    out = np.zeros((fan_in + 1, width + extra), F32)
+    if ones_first:
+        out[0, extra:], out[1:, extra:] = bias, kernel
+        if ones_out:
+            out[0, 0] = 1.0
+    else:
+        out[-1, :width], out[:-1, :width] = bias, kernel
+        if ones_out:
+            out[-1, -1] = 1.0
+    return out
+
+
 class SarlValue:
     """:func:`sarl` with the weights rearranged once at load time: the runtime's SARL / LM-SARL forward.
 
-    The same affine maps, grouped for fewer numpy calls on the ``K x n`` (candidate, worker) rows, whose
-    products are most of a decision (~0.5 ms of matrix products on one core at CrowdNav's dims):
+    The same affine maps, grouped so the ``K x n`` (candidate, worker) rows, whose products are most of a
+    decision (~0.5 ms on one core at CrowdNav's dims), cost one product and one in-place ReLU a layer:
 
-    - attention's first layer on ``[e_i, mean_j e_j]`` is split, the mean's product taken once per
-      candidate, and its ``e_i`` part is one product with mlp2's first layer (both read ``e``);
-    - mlp2's last, affine layer is applied once to the attention-pooled hidden layer (its bias times the
-      weights' sum, as ``MLP`` with ``pool_weights``); mlp3's first layer is split at the self state
-      instead of concatenating;
-    - the row layers write into buffers allocated once per ``(K, n)``: fresh temporaries of this size
-      (0.2-0.3 MB each) come back from glibc as new pages, page-faulted on every call (~0.3 ms a
-      decision, measured), so a steady-state call allocates none of them.
+    - every row activation carries a ones column and every row kernel its bias as one more row
+      (:func:`_augmented`), so no bias is added on its own;
+    - attention's first layer on ``[e_i, mean_j e_j]`` is split: the mean's part (with attention's bias) is
+      taken once per candidate, the ``e_i`` part is one product with mlp2's first layer (both read ``e``):
+      columns ``[attention | 1 | mlp2]``;
+    - mlp2's last, affine layer is applied once to the attention-pooled hidden layer, whose pooled ones
+      column is the weights' sum, the factor ``MLP`` with ``pool_weights`` puts on the bias; mlp3's first
+      layer is split at the self state instead of concatenating;
+    - the row activations live in buffers allocated once per row count: fresh temporaries of this size
+      (0.2-0.3 MB each) come back from glibc as new pages, page-faulted on every call.
 
     Not thread-safe (the buffers are shared): one runtime per thread.
     """
@@ -155,50 +185,53 @@ class SarlValue:
     backend = "numpy"
 
     def __init__(self, params: dict, config: dict):
-        take = lambda name: np.ascontiguousarray(params[name], F32)  # noqa: E731
+        take = lambda name: np.asarray(params[name], F32)  # noqa: E731
         layers = lambda prefix, count: [(take(f"{prefix}/dense_{i}/kernel"), take(f"{prefix}/dense_{i}/bias"))  # noqa: E731
                                         for i in range(count)]
         self.params, self.config = params, config
-        self.mlp1 = layers("mlp1", len(config["mlp1_dims"]))
+        mlp1 = layers("mlp1", len(config["mlp1_dims"]))
         attention = layers("attention", len(config["attention_dims"]))
         mlp2 = layers("mlp2", len(config["mlp2_dims"]))
+        mlp3 = layers("mlp3", len(config["mlp3_dims"]))
         # one-layer attention or mlp2 (no hidden layer to fuse, no ReLU after the first layer): reference form
         self.reference = len(attention) < 2 or len(mlp2) < 2
-        mlp3 = layers("mlp3", len(config["mlp3_dims"]))
-        d1 = self.mlp1[-1][0].shape[1]
-        self.global_state = bool(config.get("with_global_state", True))
+        if self.reference:
+            return
+        self.input_dim = mlp1[0][0].shape[0]
+        self.mlp1 = [_augmented(w, b, ones_out=True) for w, b in mlp1]  # [x, 1] -> [e, 1]
+        d1 = mlp1[-1][0].shape[1]
         first, first_bias = attention[0]
-        self.width = first.shape[1]  # attention's first width; the fused product's columns [:width]
-        # the fused first layer: e_i -> [attention (e part) | mlp2 hidden]
-        self.first_kernel = np.ascontiguousarray(np.concatenate([first[:d1], mlp2[0][0]], axis=1))
-        self.first_bias = np.concatenate([first_bias, mlp2[0][1]])
-        self.mean_kernel = np.ascontiguousarray(first[d1:]) if self.global_state else None
-        self.attention = attention[1:]
-        self.mlp2_hidden = mlp2[1:-1]
-        self.mlp2_last = mlp2[-1]
-        head, head_bias = mlp3[0]
+        self.width = first.shape[1]  # attention's first width: the fused product's columns [:width]
+        m2_kernel, m2_bias = mlp2[0]
+        fused = np.zeros((d1 + 1, self.width + 1 + m2_kernel.shape[1]), F32)  # [e, 1] -> [attention, 1, mlp2]
+        fused[:d1, : self.width] = first[:d1]
+        fused[d1, self.width] = 1.0
+        fused[:d1, self.width + 1 :], fused[d1, self.width + 1 :] = m2_kernel, m2_bias
+        self.fused = fused
+        self.global_state = bool(config.get("with_global_state", True))
+        self.mean_kernel = np.concatenate([first[d1:], first_bias[None]]) if self.global_state else \
+            np.concatenate([np.zeros((d1, self.width), F32), first_bias[None]])  # [mean, 1] -> attention's rest
+        self.attention = [_augmented(w, b, ones_out=i < len(attention) - 2) for i, (w, b) in enumerate(attention[1:])]
+        self.mlp2_hidden = [_augmented(w, b, ones_out=True, ones_first=True) for w, b in mlp2[1:-1]]
+        self.mlp2_last = _augmented(*mlp2[-1], ones_out=False, ones_first=True)  # [sum w, pooled] -> crowd
+        head, self.mlp3_bias = mlp3[0]
         self.mlp3_self = np.ascontiguousarray(head[:SELF_STATE_DIM])
         self.mlp3_crowd = np.ascontiguousarray(head[SELF_STATE_DIM:])
-        self.mlp3_bias = head_bias
         self.mlp3 = mlp3[1:]
-        self.crowd_dim = self.mlp2_last[0].shape[1]
-        self._buffers: dict[tuple[int, int], list[np.ndarray]] = {}
+        self.crowd_dim = mlp2[-1][0].shape[1]
+        self._buffers: dict[int, list[np.ndarray]] = {}
+        self._means: dict[int, np.ndarray] = {}
 
     def _workspace(self, rows: int) -> list[np.ndarray]:
         buffers = self._buffers.get(rows)
         if buffers is None:
             if len(self._buffers) > 8:
                 self._buffers.clear()
-            widths = [w.shape[1] for w, _ in self.mlp1] + [self.first_kernel.shape[1]] + \
-                [w.shape[1] for w, _ in self.attention[:-1]] + [w.shape[1] for w, _ in self.mlp2_hidden]
-            buffers = self._buffers[rows] = [np.empty((rows, w), F32) for w in widths]
+            inputs = np.empty((rows, self.input_dim + 1), F32)
+            inputs[:, -1] = 1.0
+            kernels = self.mlp1 + [self.fused] + self.attention[:-1] + self.mlp2_hidden
+            buffers = self._buffers[rows] = [inputs] + [np.empty((rows, k.shape[1]), F32) for k in kernels]
         return buffers
-
-    @staticmethod
-    def _affine_relu_(x, kernel, bias, out):
-        np.matmul(x, kernel, out=out)
-        out += bias
-        return _relu_(out)
 
     def __call__(self, state, self_state):
         """Values ``(K,)`` of ``state (K, n, F)`` (every row valid) with ``self_state (K, 6)``."""
@@ -209,31 +242,27 @@ class SarlValue:
             crowd = np.zeros((k, self.crowd_dim), F32)  # no valid human: weights 0, c = 0
         else:
             buffers = iter(self._workspace(k * n))
-            e = state.reshape(k * n, state.shape[-1])
-            for kernel, bias in self.mlp1:
-                e = self._affine_relu_(e, kernel, bias, next(buffers))  # (K n, D1)
-            fused = np.matmul(e, self.first_kernel, out=next(buffers))  # (K n, width [+ mlp2 hidden])
-            per_candidate = np.broadcast_to(self.first_bias, (k, 1, fused.shape[1]))
-            if self.global_state:
-                mean = np.matmul(np.full((1, n), F32(1.0) / F32(n), F32), e.reshape(k, n, -1))[:, 0]  # (K, D1)
-                per_candidate = per_candidate.copy()
-                per_candidate[:, 0, : self.width] += mean @ self.mean_kernel
-            fused.reshape(k, n, -1)[...] += per_candidate
+            x = next(buffers)
+            x[:, :-1] = state.reshape(k * n, state.shape[-1])
+            for kernel in self.mlp1:
+                x = _relu_(np.matmul(x, kernel, out=next(buffers)))  # [e, 1] (K n, D1 + 1)
+            mean = self._means.get(n)
+            if mean is None:
+                mean = self._means[n] = np.full((1, n), F32(1.0) / F32(n), F32)
+            per_candidate = np.matmul(mean, x.reshape(k, n, -1))[:, 0] @ self.mean_kernel  # (K, width)
+            fused = np.matmul(x, self.fused, out=next(buffers))  # [attention, 1, mlp2] (K n, width + 1 + D)
+            fused.reshape(k, n, -1)[:, :, : self.width] += per_candidate[:, None, :]
             _relu_(fused)
-            x = fused[:, : self.width]
-            for kernel, bias in self.attention[:-1]:
-                x = self._affine_relu_(x, kernel, bias, next(buffers))
-            kernel, bias = self.attention[-1]
-            scores = (x @ kernel).reshape(k, n)
-            scores += bias
+            x = fused[:, : self.width + 1]
+            for kernel in self.attention[:-1]:
+                x = _relu_(np.matmul(x, kernel, out=next(buffers)))
+            scores = (x @ self.attention[-1]).reshape(k, n)
             weights = masked_softmax_all_valid(scores)  # (K, n)
-            hidden = fused[:, self.width:]
-            for kernel, bias in self.mlp2_hidden:
-                hidden = self._affine_relu_(hidden, kernel, bias, next(buffers))
-            pooled = np.matmul(weights[:, None, :], hidden.reshape(k, n, -1))[:, 0]  # sum_i w_i h_i, (K, D)
-            kernel, bias = self.mlp2_last
-            crowd = pooled @ kernel
-            crowd += np.sum(weights, axis=-1, keepdims=True) * bias
+            hidden = fused[:, self.width :]  # [1, mlp2 hidden]
+            for kernel in self.mlp2_hidden:
+                hidden = _relu_(np.matmul(hidden, kernel, out=next(buffers)))
+            pooled = np.matmul(weights[:, None, :], hidden.reshape(k, n, -1))[:, 0]  # [sum_i w_i, sum_i w_i h_i]
+            crowd = pooled @ self.mlp2_last
         x = self_state @ self.mlp3_self
         x += crowd @ self.mlp3_crowd
         x += self.mlp3_bias

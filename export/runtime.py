@@ -170,6 +170,13 @@ def _norm(xy):
     return np.sqrt(x * x + y * y)
 
 
+def _pairs(x, y):
+    """``np.stack([x, y], axis=-1)`` of two ``(K,)`` arrays, without ``stack``'s overhead."""
+    out = np.empty(x.shape + (2,), F32)
+    out[:, 0], out[:, 1] = x, y
+    return out
+
+
 def _dot(u, v):
     return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
 
@@ -210,6 +217,24 @@ def dynamic_window(speed, omega, limits: dict, dt):
     return F32(v_lo), F32(v_hi), F32(w_lo), F32(w_hi)
 
 
+def dynamic_window_scalar(speed: F32, omega: F32, limits: dict, dt: F32):
+    """:func:`dynamic_window` of one (finite, float32 scalar) velocity: the same float32 operations
+    on numpy scalars, without the array machinery (a decision computes one window)."""
+    magnitude = abs(speed)
+    away = magnitude + limits["max_accel"] * dt
+    brake_span = limits["max_brake"] * dt
+    if magnitude >= brake_span:
+        towards = magnitude - brake_span
+    else:
+        towards = -limits["max_accel"] * (dt - magnitude / limits["max_brake"])
+    reach_v_lo, reach_v_hi = (towards, away) if speed >= 0 else (-away, -towards)
+    turn = limits["max_alpha"] * dt
+    reach_w_lo, reach_w_hi = omega - turn, omega + turn
+    clip = lambda x, lo, hi: min(max(x, lo), hi)  # noqa: E731 - jnp.clip on finite scalars
+    return (F32(clip(limits["min_speed"], reach_v_lo, reach_v_hi)), F32(clip(limits["max_speed"], reach_v_lo, reach_v_hi)),
+            F32(clip(-limits["max_omega"], reach_w_lo, reach_w_hi)), F32(clip(limits["max_omega"], reach_w_lo, reach_w_hi)))
+
+
 def clip_to_window(speed, omega, command_v, command_omega, limits: dict, dt, window=None):
     """``kinematics.clip_to_window``; ``window``: :func:`dynamic_window` of ``(speed, omega)`` if already known."""
     v_lo, v_hi, w_lo, w_hi = dynamic_window(speed, omega, limits, dt) if window is None else window
@@ -246,19 +271,39 @@ def apply_action(model: str, robot: Robot, actions, limits: dict, dt, window=Non
                  radius=rep(robot.radius), v_pref=rep(robot.v_pref))
 
 
-def action_positions(model: str, robot: Robot, actions, limits: dict, dt, times, window=None):
-    """``kinematics.action_positions`` for every candidate: positions ``(K, T, 2)`` (``window``: as
-    :func:`apply_action`)."""
+class Arcs(NamedTuple):
+    """The candidates' motion at sample times ``t (T,)``, time-major (``(T, K)``: the long candidate axis
+    innermost, so numpy's loops run over it): positions ``x, y`` (``kinematics.action_positions``,
+    transposed and in split coordinates) and, for the unicycle, the chord's mean velocity ``vx, vy`` and
+    heading change ``turn`` (what ``apply_action`` returns at ``t = dt``; ``None`` for the other models)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    vx: np.ndarray | None = None
+    vy: np.ndarray | None = None
+    turn: np.ndarray | None = None
+    v: np.ndarray | None = None  # (K,) the commands clipped to the window (unicycle)
+    omega: np.ndarray | None = None
+
+
+def rollout_arcs(model: str, robot: Robot, actions, limits: dict, dt, times, window=None) -> Arcs:
+    """``kinematics.action_positions`` of every candidate at ``times (T,)``, elementwise the same arithmetic
+    (and the unicycle's chord, from which :func:`apply_action`'s next state at ``t = dt`` is read instead of
+    being recomputed)."""
+    px, py = robot.position[0], robot.position[1]
+    t = times[:, None]
     if model == "holonomic":
-        return robot.position + times[None, :, None] * actions[:, None, :]
+        return Arcs(px + t * actions[:, 0], py + t * actions[:, 1])
     if model == "rotate_then_move":
         heading = robot.heading + actions[:, 1]
-        direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)  # (K, 2)
-        return robot.position + (times[None, :] * actions[:, 0:1])[..., None] * direction[:, None, :]
+        reach = t * actions[:, 0]  # (T, K)
+        return Arcs(px + reach * np.cos(heading), py + reach * np.sin(heading))
     v, omega = clip_to_window(robot.speed, robot.omega, actions[:, 0], actions[:, 1], limits, dt, window)
-    # arc_poses -> arc_displacement(heading, v, omega, times), broadcast to (K, T)
-    mean_velocity, _ = _chord(robot.heading, v[:, None], omega[:, None], times[None, :])
-    return robot.position + mean_velocity * times[None, :, None]
+    half_turn = (F32(0.5) * omega) * t  # _chord(heading, v, omega, times), (T, K)
+    mean_speed = v * _sinc(half_turn / PI)
+    mid_heading = robot.heading + half_turn
+    vx, vy = mean_speed * np.cos(mid_heading), mean_speed * np.sin(mid_heading)
+    return Arcs(px + vx * t, py + vy * t, vx, vy, 2 * half_turn, v, omega)
 
 
 # ============================================================================================
@@ -334,25 +379,18 @@ class Clutter(NamedTuple):
                        self.box_cos[keep_b], self.box_sin[keep_b], self.circle_center[keep_c],
                        self.circle_radius[keep_c]), F32(nearest)
 
+    def distance(self, px, py):
+        """``geometry.signed_distance`` of the points ``px, py (M,)`` (float32): the nearest primitive's signed
+        distance, ``FAR_DISTANCE`` when there is none."""
+        d = np.full(px.shape, FAR_DISTANCE, F32)
+        if len(self):
+            for per_primitive in self.primitive_distances(px, py):
+                if len(per_primitive):
+                    np.minimum(d, np.min(per_primitive, axis=0), out=d)
+        return d
+
     def __len__(self) -> int:  # noqa: D105 - number of primitives
         return len(self.seg_a) + len(self.box_center) + len(self.circle_center)
-
-
-def signed_distance(clutter: Clutter, points):
-    """``geometry.signed_distance`` of every point ``(..., 2)``: ``FAR_DISTANCE`` when there is no clutter."""
-    shape = points.shape[:-1]
-    flat = points.reshape(-1, 2)
-    d = np.full((flat.shape[0],), FAR_DISTANCE, F32)
-    if len(clutter):
-        for per_primitive in clutter.primitive_distances(np.ascontiguousarray(flat[:, 0]),
-                                                         np.ascontiguousarray(flat[:, 1])):
-            if len(per_primitive):
-                np.minimum(d, np.min(per_primitive, axis=0), out=d)
-    return d.reshape(shape)
-
-
-def disc_clearance(clutter: Clutter, centers, radius):
-    return signed_distance(clutter, centers) - radius
 
 
 # ============================================================================================
@@ -481,13 +519,23 @@ def crowdnav_holonomic_actions(v_pref, speed_samples: int, rotation_samples: int
     return np.concatenate([np.zeros((1, 2), F32), np.stack([vx, vy], axis=-1)])
 
 
+_LINSPACE_STEPS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
 def _linspace(start, stop, num: int):
     """``jnp.linspace`` (float32): ``start * (1 - s) + stop * s`` with ``s = i / (num - 1)``, exact endpoints."""
     start, stop = F32(start), F32(stop)
     if num == 1:
         return np.array([start], F32)
-    step = np.arange(num - 1, dtype=F32) / F32(num - 1)
-    return np.concatenate([start * (F32(1.0) - step) + stop * step, np.array([stop], F32)])
+    steps = _LINSPACE_STEPS.get(num)
+    if steps is None:
+        step = np.arange(num - 1, dtype=F32) / F32(num - 1)
+        steps = _LINSPACE_STEPS[num] = (F32(1.0) - step, step)
+    out = np.empty(num, F32)
+    np.multiply(start, steps[0], out=out[:-1])
+    out[:-1] += stop * steps[1]
+    out[-1] = stop
+    return out
 
 
 def crowdnav_rotation_actions(v_pref, speed_samples: int, rotation_samples: int):
@@ -500,13 +548,11 @@ def crowdnav_rotation_actions(v_pref, speed_samples: int, rotation_samples: int)
 
 def window_lattice(robot: Robot, limits: dict, dt, num_speeds: int, num_omegas: int, window=None):
     v_lo, v_hi, w_lo, w_hi = dynamic_window(robot.speed, robot.omega, limits, dt) if window is None else window
-    brake = np.array([_clip(F32(0.0), v_lo, v_hi), _clip(F32(0.0), w_lo, w_hi)], F32)
-    speeds = _linspace(v_lo, v_hi, num_speeds)
-    omegas = _linspace(w_lo, w_hi, num_omegas)
     lattice = np.empty((1 + num_speeds * num_omegas, 2), F32)  # row 0 the brake, then speed-major
-    lattice[0] = brake
-    lattice[1:, 0].reshape(num_speeds, num_omegas)[:] = speeds[:, None]
-    lattice[1:, 1].reshape(num_speeds, num_omegas)[:] = omegas[None, :]
+    lattice[0, 0] = min(max(F32(0.0), v_lo), v_hi)
+    lattice[0, 1] = min(max(F32(0.0), w_lo), w_hi)
+    lattice[1:, 0].reshape(num_speeds, num_omegas)[:] = _linspace(v_lo, v_hi, num_speeds)[:, None]
+    lattice[1:, 1].reshape(num_speeds, num_omegas)[:] = _linspace(w_lo, w_hi, num_omegas)[None, :]
     return lattice
 
 
@@ -604,8 +650,12 @@ class Runtime:
         self._step_times = dt * _fraction(c.step_samples)
         self._horizon_times = c.planner["brake_horizon"] * _fraction(c.horizon_samples)
         self._worker_times = c.planner["worker_horizon"] * _fraction(c.horizon_samples)
-        self._all_times = np.concatenate([self._step_times, self._horizon_times, self._worker_times])
+        # the rollout's sample times: 0 (the robot's own position, for its clearance), the step, the braking
+        # horizon, the worker horizon; the step's last sample is t = dt exactly, the lookahead's next state
+        self._all_times = np.concatenate([np.zeros(1, F32), self._step_times, self._horizon_times, self._worker_times])
+        self._next_sample = c.step_samples
         self._clutter_time = float(max(self._step_times[-1], self._horizon_times[-1]))  # the clutter checks' last time
+        self._crowdnav_actions: dict[float, np.ndarray] = {}
 
     # ------------------------------------------------------------------ candidates and DWA
 
@@ -613,16 +663,23 @@ class Runtime:
         """The robot's :func:`dynamic_window` (unicycle; ``None`` otherwise), computed once per decision and
         passed to the steps that clip to it."""
         c = self.config
-        return dynamic_window(robot.speed, robot.omega, c.limits, c.time_step) if c.kinematics == "unicycle" else None
+        return dynamic_window_scalar(robot.speed, robot.omega, c.limits, c.time_step) if c.kinematics == "unicycle" \
+            else None
 
     def candidates(self, robot: Robot, window=None):
         """``Planner.candidates``: ``(K, 2)``, row 0 the maximum brake."""
         c = self.config
         if c.candidate_set == "lattice":
             return window_lattice(robot, c.limits, c.time_step, c.lattice_speeds, c.lattice_omegas, window)
-        if c.kinematics == "holonomic":
-            return crowdnav_holonomic_actions(robot.v_pref, c.speed_samples, c.rotation_samples)
-        return crowdnav_rotation_actions(robot.v_pref, c.speed_samples, c.rotation_samples)
+        actions = self._crowdnav_actions.get(float(robot.v_pref))  # a function of v_pref alone: built once
+        if actions is None:
+            make = crowdnav_holonomic_actions if c.kinematics == "holonomic" else crowdnav_rotation_actions
+            actions = make(robot.v_pref, c.speed_samples, c.rotation_samples)
+            actions.flags.writeable = False
+            if len(self._crowdnav_actions) > 16:
+                self._crowdnav_actions.clear()
+            self._crowdnav_actions[float(robot.v_pref)] = actions
+        return actions
 
     def _speeds(self, candidates, robot: Robot, window=None):
         c = self.config
@@ -634,9 +691,10 @@ class Runtime:
                               window)
         return np.abs(v)
 
-    def _positions(self, robot: Robot, candidates, times, window=None):
+    def arcs(self, robot: Robot, candidates, window=None) -> "Arcs":
+        """Every candidate's motion at the rollout's sample times (``kinematics.action_positions``, split coordinates)."""
         c = self.config
-        return action_positions(c.kinematics, robot, candidates, c.limits, c.time_step, times, window)
+        return rollout_arcs(c.kinematics, robot, candidates, c.limits, c.time_step, self._all_times, window)
 
     def kinematically_feasible(self, robot: Robot, candidates, window=None):
         tol = F32(1e-5)
@@ -647,40 +705,39 @@ class Runtime:
             return (v >= v_lo - tol) & (v <= v_hi + tol) & (w >= w_lo - tol) & (w <= w_hi + tol)
         return self._speeds(candidates, robot) <= robot.v_pref + tol
 
-    def admissible(self, robot: Robot, humans: Workers, clutter: Clutter, candidates, window=None):
-        """``Planner.admissible``: kinematic limits, clutter contact, braking distance, constant-velocity workers."""
+    def admissible(self, robot: Robot, humans: Workers, clutter: Clutter, candidates, window=None, arcs=None):
+        """``Planner.admissible``: kinematic limits, clutter contact, braking distance, constant-velocity workers.
+
+        ``arcs``: :meth:`arcs` of the candidates, if already computed (one rollout serves the three checks
+        and the lookahead)."""
         p = self.config.planner
         window = self.window(robot) if window is None else window
+        arcs = self.arcs(robot, candidates, window) if arcs is None else arcs
         ns, nh = len(self._step_times), len(self._horizon_times)
-        # one rollout for the three checks (same arithmetic as three calls); split below
-        rollout = self._positions(robot, candidates, self._all_times, window)  # (K, ns + 2 nh, 2)
+        k = len(candidates)
+        checked = 1 + ns + nh  # t = 0, the step and the braking horizon meet the clutter
         speed = self._speeds(candidates, robot, window)
         # clutter farther from the robot than any arc point can travel, plus the radius and the margin, changes
         # no check below (Clutter.near); dropping it first keeps the cost flat in the size of the local map.
-        # The same pass gives the robot's own clearance (signed_distance at its position).
         if len(clutter) > NEAR_CULL_MIN:
             reach = float(np.max(speed)) * self._clutter_time
-            clutter, distance_now = clutter.near(
+            clutter, _ = clutter.near(
                 robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + NEAR_SLACK)
-            clear = disc_clearance(clutter, rollout[:, : ns + nh], robot.radius)
-        else:  # a few primitives: culling costs more than it saves; the robot's own point joins the arc's
-            points = np.concatenate([rollout[:, : ns + nh].reshape(-1, 2), robot.position[None]])
-            distances = signed_distance(clutter, points)
-            clear = (distances[:-1] - robot.radius).reshape(len(candidates), ns + nh)
-            distance_now = distances[-1]
-        clearance_now = distance_now - robot.radius
+        # (a few primitives: culling costs more than it saves)
+        clear = clutter.distance(arcs.x[:checked].ravel(), arcs.y[:checked].ravel()).reshape(checked, k)
+        clear -= robot.radius
+        clearance_now = clear[0, 0]  # t = 0: the robot's own clearance (every candidate starts there)
 
         # 1. no clutter contact while executing the step
-        step_clear = clear[:, :ns]
+        step_clear = clear[1 : 1 + ns]
         step_floor = np.minimum(p["clutter_margin"], clearance_now)
-        contact_free = np.all(step_clear >= step_floor - CONTACT_SLACK, axis=-1)
+        contact_free = np.all(step_clear >= step_floor - CONTACT_SLACK, axis=0)
 
         # 2. braking distance along the held arc: d_free runs from where braking can start (the candidate is
         # held for the step dt before the next decision) to the last sample before the arc is blocked
         horizon_times = self._horizon_times
-        arc_clear = clear[:, ns:]
-        blocked = arc_clear < p["clutter_margin"]
-        first_block = np.min(np.where(blocked, horizon_times[None, :], np.inf), axis=-1).astype(F32)
+        blocked = clear[1 + ns :] < p["clutter_margin"]
+        first_block = np.min(np.where(blocked, horizon_times[:, None], np.inf), axis=0).astype(F32)
         with np.errstate(invalid="ignore"):
             brake_time = np.maximum(first_block - horizon_times[0] - self.config.time_step, F32(0.0)).astype(F32)
             free_distance = np.where(np.isfinite(first_block), speed * brake_time, np.inf).astype(F32)
@@ -688,28 +745,45 @@ class Runtime:
             + F32(1e-6)
         stoppable = stoppable | (clearance_now < p["clutter_margin"])
 
-        # 3. workers at constant velocity over the worker horizon
-        worker_times = self._worker_times
-        robot_future = rollout[:, ns + nh:]  # (K, T, 2)
-        worker_future = humans.position[None, :, :] + worker_times[:, None, None] * humans.velocity[None, :, :]
-        dx = robot_future[:, :, None, 0] - worker_future[None, :, :, 0]
-        dy = robot_future[:, :, None, 1] - worker_future[None, :, :, 1]
-        gaps = np.sqrt(dx * dx + dy * dy) - robot.radius - humans.radius[None, None, :]  # (K, T, n)
+        # 3. workers at constant velocity over the worker horizon: gaps (n, T, K)
+        worker_times = self._worker_times[:, None]
+        later = 1 + ns + nh
+        worker_x = (humans.position[:, 0] + worker_times * humans.velocity[:, 0]).T[:, :, None]  # (n, T, 1)
+        worker_y = (humans.position[:, 1] + worker_times * humans.velocity[:, 1]).T[:, :, None]
+        dx = arcs.x[later:] - worker_x
+        dy = arcs.y[later:] - worker_y
+        gaps = np.sqrt(dx * dx + dy * dy) - robot.radius - humans.radius[:, None, None]
         gap_now = _norm(robot.position - humans.position) - robot.radius - humans.radius
         worker_floor = np.minimum(p["worker_margin"], gap_now)
-        worker_ok = np.all(gaps >= worker_floor[None, None, :] - CONTACT_SLACK, axis=(1, 2))
+        worker_ok = np.all((gaps >= (worker_floor - CONTACT_SLACK)[:, None, None]).reshape(-1, k), axis=0)
 
         return self.kinematically_feasible(robot, candidates, window) & contact_free & stoppable & worker_ok
 
     # ------------------------------------------------------------------ lookahead
 
+    def next_states(self, robot: Robot, candidates, window=None, arcs=None) -> Robot:
+        """:func:`apply_action` of every candidate; read off the rollout's ``t = dt`` sample when ``arcs`` is
+        given (the same arithmetic: the step's last sample time is ``dt`` exactly)."""
+        c = self.config
+        if arcs is None or c.kinematics == "rotate_then_move":
+            return apply_action(c.kinematics, robot, candidates, c.limits, c.time_step, window)
+        # the fields every candidate shares stay unbroadcast (goal (2,), scalars): they broadcast where used
+        k, j = len(candidates), self._next_sample
+        position = _pairs(arcs.x[j], arcs.y[j])
+        if c.kinematics == "holonomic":
+            return Robot(position=position, velocity=candidates, heading=robot.heading, speed=_norm(candidates),
+                         omega=np.zeros(k, F32), goal=robot.goal, radius=robot.radius, v_pref=robot.v_pref)
+        return Robot(position=position, velocity=_pairs(arcs.vx[j], arcs.vy[j]),
+                     heading=wrap_angle(robot.heading + arcs.turn[j]), speed=arcs.v, omega=arcs.omega,
+                     goal=robot.goal, radius=robot.radius, v_pref=robot.v_pref)
+
     def constant_velocity_lookahead(self, robot: Robot, humans: Workers, candidates, goal_velocity=None,
-                                    window=None) -> Lookahead:
+                                    window=None, arcs=None) -> Lookahead:
         """``Planner.constant_velocity_lookahead``: humans at ``p + v dt``; CrowdNav's ``compute_reward``; the
-        next goal at ``goal + goal_velocity dt`` for a moving goal."""
+        next goal at ``goal + goal_velocity dt`` for a moving goal (``arcs``: as :meth:`next_states`)."""
         c, r = self.config, self.config.reward
         dt = c.time_step
-        robot_next = apply_action(c.kinematics, robot, candidates, c.limits, dt, window)
+        robot_next = self.next_states(robot, candidates, window, arcs)
         if goal_velocity is not None:
             robot_next = robot_next._replace(goal=robot_next.goal + dt * goal_velocity)
         humans_next = humans._replace(position=humans.position + humans.velocity * dt)
@@ -755,8 +829,10 @@ class Runtime:
         ``goal_velocity``: as :meth:`constant_velocity_lookahead` (``robot.goal`` already led)."""
         window = self.window(robot)
         candidates = self.candidates(robot, window)
-        mask = self.admissible(robot, humans, clutter, candidates, window)
-        scores, values = self.scores(self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity, window))
+        arcs = self.arcs(robot, candidates, window)
+        mask = self.admissible(robot, humans, clutter, candidates, window, arcs)
+        scores, values = self.scores(
+            self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity, window, arcs))
         index = masked_argmax(scores, mask)
         at_goal = bool(_norm(robot.position - robot.goal) < robot.radius) and bool(brake_at_goal)
         count = int(mask.sum())

@@ -28,20 +28,18 @@ _F32_MAX = float(np.finfo(np.float32).max)
 
 
 def _array(owner: str, name: str, value, shape: tuple) -> np.ndarray:
-    """``value`` as a float32 array of ``shape`` (``-1`` = any length), finite; else :class:`InvalidInput`."""
+    """``value`` as a new float32 array of ``shape`` (``-1`` = any length), finite; else :class:`InvalidInput`."""
     try:
         arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, OverflowError) as error:
         raise InvalidInput(f"{owner}.{name} must be numeric, got {value!r} ({error})") from None
-    if arr.ndim != len(shape) or any(s != -1 and s != a for s, a in zip(shape, arr.shape)):
+    if arr.shape != shape and (arr.ndim != len(shape) or any(s != -1 and s != a for s, a in zip(shape, arr.shape))):
         want = "(" + ", ".join("n" if s == -1 else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
         raise InvalidInput(f"{owner}.{name} must have shape {want}, got {arr.shape}")
-    with np.errstate(over="ignore"):
-        out = arr.astype(F32)
-    if not np.isfinite(out).all():  # NaN / inf, or beyond float32's range
+    if not (np.abs(arr) <= _F32_MAX).all():  # NaN / inf (never <=), or beyond float32's range
         what = "contains NaN or inf" if not np.isfinite(arr).all() else "overflows float32"
         raise InvalidInput(f"{owner}.{name} {what}: {arr.tolist()}")
-    return out
+    return arr.astype(F32)
 
 
 def _scalar(owner: str, name: str, value, positive: bool = False) -> F32:
@@ -139,7 +137,7 @@ class WorkersInput:
             raise InvalidInput("workers.radii is required (one radius per worker, metres)")
         radii = np.zeros((0,)) if n == 0 and np.size(self.radii) == 0 else self.radii
         radii = _array("workers", "radii", radii, (n,))
-        if np.any(radii <= 0):
+        if (radii <= 0).any():
             raise InvalidInput(f"workers.radii must be > 0, got {radii.tolist()}")
         set_("radii", radii)
         set_("stamp", _optional_stamp("workers", self.stamp))
@@ -175,12 +173,13 @@ class ObstaclesInput:
                 value = np.reshape(value, (-1, 4)) if np.shape(value)[1:] == (2, 2) else value
             set_(name, _array("obstacles", name, value, (-1, width)))
         seg = self.segments
-        degenerate = np.flatnonzero(np.all(seg[:, :2] == seg[:, 2:], axis=1))
-        if degenerate.size:
-            raise InvalidInput(f"obstacles.segments {degenerate.tolist()} have zero length")
-        if np.any(self.boxes[:, 2:4] <= 0):
+        if len(seg):
+            degenerate = (seg[:, 0] == seg[:, 2]) & (seg[:, 1] == seg[:, 3])
+            if degenerate.any():
+                raise InvalidInput(f"obstacles.segments {np.flatnonzero(degenerate).tolist()} have zero length")
+        if len(self.boxes) and (self.boxes[:, 2:4] <= 0).any():
             raise InvalidInput(f"obstacles.boxes half-extents must be > 0, got {self.boxes[:, 2:4].tolist()}")
-        if np.any(self.circles[:, 2] <= 0):
+        if len(self.circles) and (self.circles[:, 2] <= 0).any():
             raise InvalidInput(f"obstacles.circles radii must be > 0, got {self.circles[:, 2].tolist()}")
 
     @property
