@@ -1,7 +1,9 @@
 """Per-decision latency of the numpy runtime on one CPU core (``jaxnav bench runtime``).
 
 ``python -m export.bench ARTIFACT --decisions N --workers 5 --out FILE.json`` times ``Runtime.plan``
-(input validation included) on a pool of random scenes with ``--workers`` workers and a few obstacles;
+(input validation included) on a pool of 256 random scenes with ``--workers`` workers and a few obstacles,
+cycled (with ``N >= 768`` also the 99th percentile over scenes of each scene's median time, which
+separates what a scene costs from the host's jitter);
 ``--backend onnxruntime`` computes the value network with the artifact's ``value_net.onnx`` (one thread).
 The CLI runs it in a subprocess with ``OMP/MKL/OPENBLAS_NUM_THREADS=1`` and pins it to one core, so
 the numbers are single-core; this module imports numpy only.
@@ -58,6 +60,10 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
         rt.plan(RobotInput(**robot), WorkersInput(**people), ObstaclesInput(**obstacles))
         times[i] = time.perf_counter() - start
     ms = times * 1e3
+    # each scene's median over its repeats: the cost of a scene without the host's jitter (a decision's
+    # cost hardly depends on the scene; the raw tail is the machine's)
+    scene_ms = [np.median(ms[i::len(pool)]) for i in range(min(len(pool), decisions))] \
+        if decisions >= 3 * len(pool) else None
     return {
         "artifact": str(artifact),
         "candidate_set": rt.config.candidate_set,
@@ -73,6 +79,9 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
         "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(ms.max()),
         "mean_ms": float(ms.mean()),
+        "scenes": len(pool),
+        "scene_median_p99_ms": float(np.percentile(scene_ms, 99)) if scene_ms else None,
+        "scene_median_max_ms": float(np.max(scene_ms)) if scene_ms else None,
         "threads": {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
         "cpu_affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "numpy": np.__version__,

@@ -746,13 +746,17 @@ def cmd_bench_runtime(args) -> int:
                       f"p99 {rows[-1]['p99_ms']:.3f} ms", flush=True)
     table = Table(title=f"runtime, ms per decision on one core ({args.workers} workers, 6 obstacles, "
               f"{args.decisions} decisions, validation included)")
-    for column in ("candidates", "K", "network", "backend", "p50", "p90", "p99", "max", "p99 <= 1 ms"):
+    for column in ("candidates", "K", "network", "backend", "p50", "p90", "p99", "max", "scene p99", "p99 <= 1 ms"):
         table.add_column(column, justify="right")
     for row in rows:
+        scene = row.get("scene_median_p99_ms")
         table.add_row(f"{row['candidate_set']} ({row['kinematics']})", str(row["candidates"]), row["network"],
                       row["backend"], f"{row['p50_ms']:.3f}", f"{row['p90_ms']:.3f}", f"{row['p99_ms']:.3f}",
-                      f"{row['max_ms']:.3f}", "yes" if row["p99_ms"] <= 1.0 else "no")
+                      f"{row['max_ms']:.3f}", "-" if scene is None else f"{scene:.3f}",
+                      "yes" if row["p99_ms"] <= 1.0 else "no")
     Console().print(table)
+    print("scene p99: the 99th percentile over the 256 scenes of each scene's median time (host jitter removed; "
+          "needs --decisions >= 768)")
     if note:
         print(f"note: {note}")
     _write_json(args.out, {"benchmark": "runtime", "rows": rows, "onnx_note": note, "provenance": provenance()})

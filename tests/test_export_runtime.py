@@ -61,6 +61,44 @@ def test_culling_far_clutter_changes_no_mask(runtimes, name, monkeypatch):
 # ------------------------------------------------------------------ inputs
 
 
+# ------------------------------------------------------------------ the runtime's SARL forward
+
+
+SARL_CONFIGS = {  # (config, workers per state)
+    "crowdnav": (dict(mlp1_dims=[150, 100], mlp2_dims=[100, 50], attention_dims=[100, 100, 1],
+                      mlp3_dims=[150, 100, 100, 1], with_global_state=True, input_dim=13), 5),
+    "deeper": (dict(mlp1_dims=[12, 10, 9], mlp2_dims=[8, 7, 5], attention_dims=[6, 5, 4, 1],
+                    mlp3_dims=[9, 1], with_global_state=True, input_dim=13), 3),
+    "no_global_state": (dict(mlp1_dims=[12, 10], mlp2_dims=[8, 5], attention_dims=[6, 1], mlp3_dims=[9, 1],
+                             with_global_state=False, input_dim=13), 4),
+    "occupancy_map": (dict(mlp1_dims=[16, 12], mlp2_dims=[8, 5], attention_dims=[6, 1], mlp3_dims=[9, 1],
+                           with_global_state=True, input_dim=13 + 48), 2),
+    "one_layer_attention": (dict(mlp1_dims=[12, 10], mlp2_dims=[8, 5], attention_dims=[1], mlp3_dims=[9, 1],
+                                 with_global_state=True, input_dim=13), 3),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SARL_CONFIGS))
+def test_rearranged_sarl_equals_the_layer_by_layer_forward(name):
+    """``SarlValue`` (fused, bias-folded products, buffers reused across calls) gives ``sarl``'s values for any
+    SARL shape, any worker count (none included) and repeated calls of changing size."""
+    from export import networks
+
+    config, workers = SARL_CONFIGS[name]
+    rng = np.random.default_rng(7)
+    params = {key: (rng.standard_normal(shape) / np.sqrt(shape[0] if len(shape) > 1 else 4)).astype(np.float32)
+              for key, shape in networks.expected_shapes("sarl", config).items()}
+    forward = networks.value_function("sarl", params, config)
+    for n in (workers, 0, 1, workers, 2 * workers):
+        for k in (7, 3):
+            state = rng.standard_normal((k, n, config["input_dim"])).astype(np.float32)
+            self_state = rng.standard_normal((k, networks.SELF_STATE_DIM)).astype(np.float32)
+            want = networks.sarl(params, config, state, self_state)
+            got = forward(state, self_state)
+            assert got.shape == (k,) and got.dtype == np.float32
+            np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-6 * max(1.0, float(np.max(np.abs(want)))))
+
+
 def test_plans_from_dataclasses_and_mappings(runtimes):
     rt = runtimes["husky_lattice"]
     a = rt.plan(RobotInput(**ROBOT), WorkersInput(**WORKERS), ObstaclesInput(**OBSTACLES))
