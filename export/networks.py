@@ -1,4 +1,6 @@
-"""Numpy forward passes of the value networks: a line-by-line mirror of ``jaxnav/value_networks.py``.
+"""Numpy forward passes of the value networks: a line-by-line mirror of ``jaxnav/value_networks.py``
+(``FORWARD``), and the forms the runtime runs (:func:`value_function`: SARL / LM-SARL as :class:`SarlValue`,
+the same maps with the weights rearranged once, which a test keeps equal to the mirror).
 
 Numpy only (no JAX, no Flax): the onboard runtime imports this module. Parameters are the flat
 ``"/"``-joined names of the Flax parameter tree (``"mlp1/dense_0/kernel"``, kernels ``(in, out)``,

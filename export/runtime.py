@@ -20,8 +20,10 @@ planner (:class:`Runtime`)     ``jaxnav/planner.py``: ``candidates`` -> ``admiss
 Differences from the JAX planner are only about the input's representation and about safety:
 workers and obstacles come unpadded (exactly the ``n`` real ones, instead of padded sets with
 masks, which give the same numbers; every tracked worker is a worker, where the site's observation
-also lists clutter entities); the three DWA rollouts (step, braking horizon, worker horizon)
-share one call to the motion model (the same elementwise arithmetic); with few primitives the DWA check
+also lists clutter entities); one time-major rollout of the motion model (:func:`rollout_arcs`, the same
+elementwise arithmetic) serves the three DWA checks (step, braking horizon, worker horizon), the robot's
+own clearance (its ``t = 0`` sample) and the lookahead's next state (its ``t = dt`` sample); the SARL
+forward runs with its weights rearranged once (``networks.SarlValue``); with few primitives the DWA check
 skips the exact far-clutter culling; and the runtime adds guards
 the JAX planner does not need: typed input validation, staleness checks, and a brake whenever a
 score is not finite. The lookahead is always ``constant_velocity`` (the rover cannot query a
