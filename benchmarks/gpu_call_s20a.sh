@@ -5,9 +5,11 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:. PYTHONUNBUFFERED=1
 out=${1:?usage: gpu_call_s20a.sh OUTDIR}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
-for model in social_force orca; do
-  echo "=== $model"; t0=$SECONDS
-  timeout 280 python3 benchmarks/profile_site_step.py --batch 65536 --crowd-model $model --json "$out/site_parts_$model.json" 2>&1 \
-    | grep -v "^\s*$" | tail -14
-  echo "--- $model: rc ${PIPESTATUS[0]}, $((SECONDS - t0)) s"
-done
+echo "=== social_force, with ablations"; t0=$SECONDS
+timeout 330 python3 benchmarks/profile_site_step.py --batch 65536 --crowd-model social_force \
+  --ablate coarse_nav_fields no_sensing no_occlusion --json "$out/site_parts_social_force.json" 2>&1 | grep -v "^\s*$" | tail -20
+echo "--- rc ${PIPESTATUS[0]}, $((SECONDS - t0)) s"
+echo "=== orca"; t0=$SECONDS
+timeout 200 python3 benchmarks/profile_site_step.py --batch 65536 --crowd-model orca --json "$out/site_parts_orca.json" 2>&1 \
+  | grep -v "^\s*$" | tail -14
+echo "--- rc ${PIPESTATUS[0]}, $((SECONDS - t0)) s"

@@ -76,16 +76,47 @@ def profile(batch: int, crowd_model: str, repeats: int = 3, rollout_steps: int =
     return rows
 
 
+ABLATIONS = {  # rollout variants: what the step costs without a part (SiteEnv options, layout config changes)
+    "no_sensing": (dict(sensing_on=False), {}),
+    "no_occlusion": (dict(occlusion=False), {}),
+    "no_entities": (dict(num_clutter_entities=0), {}),
+    "coarse_nav_fields": ({}, dict(nav_resolution=5.0)),  # 7 x 9 navigation cells instead of 70 x 90
+}
+
+
+def ablate(batch: int, crowd_model: str, names, repeats: int = 3, rollout_steps: int = 20, pool_size: int = 8):
+    import dataclasses
+
+    rows = []
+    for name in names:
+        env_options, layout_changes = ABLATIONS[name]
+        config = dataclasses.replace(sl.DEFAULT_CONFIG, **layout_changes)
+        env = site.SiteEnv(max_workers=4, layout_config=config, **{"num_clutter_entities": 8, **env_options})
+        params = env.make_params(workers=dict(num_workers=4, crowd_model=crowd_model))
+        params = env.with_layout_pool(params, jax.random.key(0), pool_size)
+        rollout = make_site_rollout(env, params, batch, rollout_steps)
+        first, best = _best(lambda k: rollout(k), (jax.random.key(2),), repeats)
+        rows.append(dict(part=f"rollout {name}", batch=batch, crowd_model=crowd_model, seconds=best / rollout_steps,
+                         us_per_env=best / rollout_steps / batch * 1e6, compile_s=first - best,
+                         steps_per_second=batch * rollout_steps / best))
+        print(f"  {crowd_model:12s} rollout {name:18s} {batch * rollout_steps / best:12.0f} steps/s", flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=512)
     parser.add_argument("--crowd-model", nargs="+", default=["social_force", "orca"])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--ablate", nargs="*", default=[], choices=sorted(ABLATIONS),
+                        help="also time the rollout without these parts (first crowd model only)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     rows = []
     for model in args.crowd_model:
         rows += profile(args.batch, model, args.repeats)
+    if args.ablate:
+        rows += ablate(args.batch, args.crowd_model[0], args.ablate, args.repeats)
     from rich.console import Console
     from rich.table import Table
 
