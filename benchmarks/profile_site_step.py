@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from envs import site  # noqa: E402
 from envs import site_layout as sl  # noqa: E402
-from eval.throughput import make_site_rollout, random_window_action  # noqa: E402
+from eval.throughput import make_rollout, make_site_rollout, random_window_action  # noqa: E402
 
 
 def _best(fn, args, repeats: int) -> tuple[float, float]:
@@ -81,7 +81,10 @@ ABLATIONS = {  # rollout variants: what the step costs without a part (SiteEnv o
     "no_occlusion": (dict(occlusion=False), {}),
     "no_entities": (dict(num_clutter_entities=0), {}),
     "coarse_nav_fields": ({}, dict(nav_resolution=5.0)),  # 7 x 9 navigation cells instead of 70 x 90
+    "reset_chunk_1_8": ({}, {}),  # VmapAutoReset resetting up to 1/8 of the batch per loop trip (default 1/32)
+    "reset_chunk_1_128": ({}, {}),
 }
+RESET_CHUNKS = {"reset_chunk_1_8": 1 / 8, "reset_chunk_1_128": 1 / 128}
 
 
 def ablate(batch: int, crowd_model: str, names, repeats: int = 3, rollout_steps: int = 20, pool_size: int = 8):
@@ -94,7 +97,9 @@ def ablate(batch: int, crowd_model: str, names, repeats: int = 3, rollout_steps:
         env = site.SiteEnv(max_workers=4, layout_config=config, **{"num_clutter_entities": 8, **env_options})
         params = env.make_params(workers=dict(num_workers=4, crowd_model=crowd_model))
         params = env.with_layout_pool(params, jax.random.key(0), pool_size)
-        rollout = make_site_rollout(env, params, batch, rollout_steps)
+        rollout = make_rollout(env, params, batch, rollout_steps,
+                               lambda key, obs, p: random_window_action(key, obs.robot, p),
+                               reset_chunk_fraction=RESET_CHUNKS.get(name, 1 / 32))
         first, best = _best(lambda k: rollout(k), (jax.random.key(2),), repeats)
         rows.append(dict(part=f"rollout {name}", batch=batch, crowd_model=crowd_model, seconds=best / rollout_steps,
                          us_per_env=best / rollout_steps / batch * 1e6, compile_s=first - best,

@@ -17,9 +17,11 @@ from envs.policies import random_holonomic_action
 from envs.wrappers import VmapAutoReset
 
 
-def make_rollout(env, params, batch: int, num_steps: int, action_fn=random_holonomic_action):
-    """``num_steps`` steps of ``batch`` auto-resetting envs under ``action_fn(key, obs, params)``, jitted."""
-    batched = VmapAutoReset(env)
+def make_rollout(env, params, batch: int, num_steps: int, action_fn=random_holonomic_action,
+                 reset_chunk_fraction: float = 1.0 / 32.0):
+    """``num_steps`` steps of ``batch`` auto-resetting envs under ``action_fn(key, obs, params)``, jitted
+    (``reset_chunk_fraction``: :class:`envs.wrappers.VmapAutoReset`'s resets per loop trip)."""
+    batched = VmapAutoReset(env, chunk_fraction=reset_chunk_fraction)
 
     def rollout(key):
         key_reset, key_run = jax.random.split(key)
