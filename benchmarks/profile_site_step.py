@@ -5,7 +5,9 @@
 Every part runs vmapped over ``--batch`` envs drawn from a layout pool, on the states of a fresh
 reset (inputs of a later part, such as the workers' next states for ``outcome``, are computed
 once beforehand and passed in, so each row times that part only). XLA fuses across parts inside
-the real step, so the rows need not add up to ``step``; they say which parts matter. ``rollout``
+the real step, so the rows need not add up to ``step``; they say which parts matter. Timed alone,
+``step`` also writes a fresh copy of the whole state (~196 KB per env, most of it the layout's
+navigation fields), which the rollout's loop updates in place, so it can exceed a rollout step. ``rollout``
 is the auto-resetting ``jaxnav bench env --scenario site`` loop (random window actions), and
 ``reset`` is the per-env cost of a fresh episode (what finished envs pay).
 """
