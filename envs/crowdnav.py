@@ -269,8 +269,8 @@ class CrowdNavEnv:
             return params.circle_radius * jnp.stack([jnp.cos(angle), jnp.sin(angle)]) + noise
 
         def rejected(p):
-            near = (jnp.linalg.norm(p - positions, axis=-1) < min_dist) | (
-                jnp.linalg.norm(p - goals, axis=-1) < min_dist
+            near = (geometry.norm2(p - positions) < min_dist) | (
+                geometry.norm2(p - goals) < min_dist
             )
             return jnp.any(placed & near)
 
@@ -286,7 +286,7 @@ class CrowdNavEnv:
             return lambda u: jnp.stack([u[0] * width * 0.5 * side, (u[1] - 0.5) * width])
 
         def rejected_by(others):
-            return lambda p: jnp.any(placed & (jnp.linalg.norm(p - others, axis=-1) < min_dist))
+            return lambda p: jnp.any(placed & (geometry.norm2(p - others) < min_dist))
 
         position = self._rejection_loop(key_start, draw_on(sign), rejected_by(positions), width=2)
         goal = self._rejection_loop(key_goal, draw_on(-sign), rejected_by(goals), width=2)

@@ -460,7 +460,7 @@ class SiteEnv:
         distance = params.robot_radius + workers.radius[0] + 0.5 * (params.accompany_min_gap + params.accompany_max_gap)
         candidates = target + distance * jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)
         clear = jax.vmap(lambda p: geometry.disc_clearance(layout.clutter, p, params.robot_radius))(candidates)
-        gaps = (jnp.linalg.norm(candidates[:, None] - workers.position[None], axis=-1) - params.robot_radius
+        gaps = (geometry.norm2(candidates[:, None] - workers.position[None]) - params.robot_radius
                 - workers.radius[None])
         apart = jnp.all((gaps > params.start_clearance) | ~workers.mask[None], axis=1)
         inside = jnp.all((candidates > 0) & (candidates < layout.area_size), axis=1)
@@ -556,7 +556,7 @@ class SiteEnv:
         distances = jax.vmap(lambda p: (
             geometry.point_segment_distance(p, c.segment_start, c.segment_end),
             jnp.abs(geometry.point_box_signed_distance(p, c.box_center, c.box_half_extent, c.box_angle)),
-            jnp.abs(jnp.linalg.norm(p - c.circle_center, axis=-1) - c.circle_radius)))(w.position)
+            jnp.abs(geometry.norm2(p - c.circle_center) - c.circle_radius)))(w.position)
         masks = (c.segment_mask, c.box_mask, c.circle_mask)
         nearest = [jnp.where(m, jnp.min(jnp.where(w.mask[:, None], d, jnp.inf), axis=0), jnp.inf)
                    for d, m in zip(distances, masks)]
@@ -690,7 +690,7 @@ def _in_path(robot_position, target_position, target_velocity, radii, path_lengt
 
 def heading_of(direction, fallback):
     """Angle of ``direction`` rows ``(N, 2)``, ``fallback (N,)`` where a row is (near) zero."""
-    moving = jnp.linalg.norm(direction, axis=-1) > 1e-6
+    moving = geometry.norm2(direction) > 1e-6
     return jnp.where(moving, jnp.arctan2(direction[..., 1], direction[..., 0]), fallback)
 
 
@@ -706,7 +706,7 @@ def standing_heading(workers: sw.WorkerState, layout: sl.SiteLayout):
 
 def worker_facing(workers: sw.WorkerState, layout: sl.SiteLayout):
     """Unit facing ``(N, 2)``: the walking direction of a moving worker, else :func:`standing_heading`."""
-    moving = jnp.linalg.norm(workers.velocity, axis=-1) > MOVING_SPEED
+    moving = geometry.norm2(workers.velocity) > MOVING_SPEED
     angle = jnp.where(moving, jnp.arctan2(workers.velocity[:, 1], workers.velocity[:, 0]),
                       standing_heading(workers, layout))
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)

@@ -64,7 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import orca, social_force, sparse
+from jaxnav import geometry, orca, social_force, sparse
 from jaxnav.types import AgentSet, Array
 
 BEHAVIORS = ("stop_and_go", "pacing", "tool_retrieval", "lifting", "zone_walk")
@@ -223,15 +223,18 @@ def clear_of_edges(point: Array, clearance: Array, edges: orca.ObstacleEdges) ->
     """
     if edges.size == 0:
         return jnp.asarray(True)
-    a, b = edges.point, edges.next_point
-    ab = b - a
-    t = jnp.clip(jnp.sum((point - a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab, -1), 1e-12), 0.0, 1.0)
-    dist = jnp.linalg.norm(point - (a + t[:, None] * ab), axis=-1)
-    near = jnp.any(edges.mask & (dist < clearance))
-    straddles = (a[:, 1] > point[1]) != (b[:, 1] > point[1])
-    dy = jnp.where(straddles, b[:, 1] - a[:, 1], 1.0)
-    x_cross = a[:, 0] + (point[1] - a[:, 1]) * ab[:, 0] / dy
-    crossings = jnp.sum(edges.mask & straddles & (point[0] < x_cross))
+    # split coordinates: the same arithmetic as sums over the (..., 2) axis, which XLA's CPU backend
+    # reduces ~6x slower (placement runs this for every candidate point against every edge)
+    ax, ay, bx, by = edges.point[:, 0], edges.point[:, 1], edges.next_point[:, 0], edges.next_point[:, 1]
+    px, py = point[0], point[1]
+    abx, aby = bx - ax, by - ay
+    t = jnp.clip(((px - ax) * abx + (py - ay) * aby) / jnp.maximum(abx * abx + aby * aby, 1e-12), 0.0, 1.0)
+    ex, ey = px - (ax + t * abx), py - (ay + t * aby)
+    near = jnp.any(edges.mask & (jnp.sqrt(ex * ex + ey * ey) < clearance))
+    straddles = (ay > py) != (by > py)
+    dy = jnp.where(straddles, by - ay, 1.0)
+    x_cross = ax + (py - ay) * abx / dy
+    crossings = jnp.sum(edges.mask & straddles & (px < x_cross))
     return ~near & (crossings % 2 == 0)
 
 
@@ -354,7 +357,7 @@ def init_workers(
             ends_ok = jnp.all(free(ends)) | ~pacing
             tool_ok = clear_of_edges(tool, clearance, edges) | tools_given | ~(
                 (behavior == TOOL_RETRIEVAL) | (behavior == LIFTING))
-            apart = jnp.linalg.norm(placed_pos - start, axis=-1) >= 2 * r + _PLACEMENT_GAP
+            apart = geometry.norm2(placed_pos - start) >= 2 * r + _PLACEMENT_GAP
             outside = jnp.linalg.norm(start - keep_out) >= r + keep_out_radius + _PLACEMENT_GAP
             return (clear_of_edges(anchor, clearance, edges) & clear_of_edges(start, clearance, edges)
                     & ends_ok & tool_ok & jnp.all(apart | ~placed) & outside)
@@ -496,7 +499,7 @@ def _phase_speed(w: WorkerState, params: WorkerBehaviorParams):
 def preferred_velocities(workers: WorkerState, params: WorkerBehaviorParams, dt) -> Array:
     """Towards the goal at the phase speed, shortened to land exactly on it; zero while dwelling."""
     delta = workers.goal - workers.position
-    dist = jnp.linalg.norm(delta, axis=-1)
+    dist = geometry.norm2(delta)
     speed = jnp.minimum(workers.v_pref, dist / dt)
     direction = delta / jnp.where(dist > 0, dist, 1.0)[:, None]
     return jnp.where(workers.mask[:, None], direction * speed[:, None], 0.0)
@@ -533,7 +536,7 @@ def _social_force_velocities(workers, pref, robot_position, robot_velocity, robo
         radius=jnp.concatenate([workers.radius, robot_radius[None]]),
         # desired velocity = pref exactly: goal one second ahead, v_pref = phase speed
         goal=jnp.concatenate([workers.position + pref, robot_position[None]]),
-        v_pref=jnp.concatenate([jnp.maximum(workers.v_pref, jnp.linalg.norm(pref, axis=-1)), jnp.zeros(1)]),
+        v_pref=jnp.concatenate([jnp.maximum(workers.v_pref, geometry.norm2(pref)), jnp.zeros(1)]),
         mask=jnp.concatenate([workers.mask, jnp.array([True])]),
     )
     # every directed edge is a wall (a two-sided segment, stored as two edges, pushes twice)

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxnav import geometry
+
 MOVING_SPEED = 1e-3  # m/s: slower than this a worker is standing (its facing comes from elsewhere, or is unknown)
 
 
@@ -24,11 +26,11 @@ def approach_excess(rel, robot_velocity, worker_velocity, facing, fov_half_angle
     nothing). Its limit is ``approach_speed``, or the smaller of it and ``surprise_speed`` when the robot lies
     outside ``fov_half_angle`` of the worker's ``facing`` (unit vectors).
     """
-    toward = rel / jnp.maximum(jnp.linalg.norm(rel, axis=-1), 1e-9)[..., None]  # robot -> worker
-    own = jnp.sum(robot_velocity * toward, axis=-1)
-    closing = jnp.sum((robot_velocity - worker_velocity) * toward, axis=-1)
+    toward = rel / jnp.maximum(geometry.norm2(rel), 1e-9)[..., None]  # robot -> worker
+    own = geometry.dot2(robot_velocity, toward)
+    closing = geometry.dot2((robot_velocity - worker_velocity), toward)
     approach = jnp.minimum(own, closing)
-    unseen = jnp.sum(facing * -toward, axis=-1) < jnp.cos(fov_half_angle)
+    unseen = geometry.dot2(facing, -toward) < jnp.cos(fov_half_angle)
     limit = jnp.where(unseen, jnp.minimum(surprise_speed, approach_speed), approach_speed)
     return jnp.maximum(approach - limit, 0.0)
 
@@ -49,7 +51,7 @@ def observed_facing(rel, worker_velocity):
     """Where observed workers face, as far as a robot can tell: the walking direction of a moving worker; for a
     standing one (speed ``<= MOVING_SPEED``) the facing is unknown, so the worst case: away from the robot
     (``rel`` = worker - robot position; unit vectors, shapes broadcast)."""
-    speed = jnp.linalg.norm(worker_velocity, axis=-1)
-    away = rel / jnp.maximum(jnp.linalg.norm(rel, axis=-1), 1e-9)[..., None]
+    speed = geometry.norm2(worker_velocity)
+    away = rel / jnp.maximum(geometry.norm2(rel), 1e-9)[..., None]
     walking = worker_velocity / jnp.maximum(speed, 1e-9)[..., None]
     return jnp.where((speed > MOVING_SPEED)[..., None], walking, away)

@@ -160,7 +160,7 @@ def segment_segment_distance(a0: Array, a1: Array, b0: Array, b1: Array) -> Arra
 def point_box_signed_distance(p: Array, center: Array, half_extent: Array, angle: Array) -> Array:
     """Exact signed distance from ``p`` to an oriented box (negative inside)."""
     q = jnp.abs(_rotate(p - center, -angle)) - half_extent
-    return _norm(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+    return _norm(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.maximum(q[..., 0], q[..., 1]), 0.0)
 
 
 def box_corners(center: Array, half_extent: Array, angle: Array) -> Array:
@@ -285,8 +285,24 @@ def sweep_time_of_contact(clutter: Clutter, start: Array, end: Array, radius: Ar
 # Helpers.
 
 
+def dot2(u: Array, v: Array, keepdims: bool = False) -> Array:
+    """``jnp.sum(u * v, axis=-1)``: for 2-vectors written ``u0 v0 + u1 v1``, the same arithmetic, which
+    XLA's CPU backend runs several times faster than a reduction over a length-2 axis."""
+    if jnp.shape(u)[-1:] == (2,) and jnp.shape(v)[-1:] == (2,):
+        out = u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
+        return out[..., None] if keepdims else out
+    return jnp.sum(u * v, axis=-1, keepdims=keepdims)
+
+
+def norm2(v: Array, keepdims: bool = False) -> Array:
+    """``jnp.linalg.norm(v, axis=-1)`` as ``sqrt(v0^2 + v1^2)`` for 2-vectors (see :func:`dot2`)."""
+    if jnp.shape(v)[-1:] == (2,):
+        return jnp.sqrt(dot2(v, v, keepdims))
+    return jnp.linalg.norm(v, axis=-1, keepdims=keepdims)
+
+
 def _dot(u: Array, v: Array) -> Array:
-    return jnp.sum(u * v, axis=-1)
+    return dot2(u, v)
 
 
 def _cross(u: Array, v: Array) -> Array:

@@ -15,12 +15,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxnav import geometry
 from jaxnav.types import Array, RobotState
 
 
 def _norm(xy: Array) -> Array:
     """Euclidean norm over the last axis with a finite gradient at zero."""
-    sq = jnp.sum(xy * xy, axis=-1)
+    sq = geometry.dot2(xy, xy)
     nonzero = sq > 0
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
 

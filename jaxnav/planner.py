@@ -208,7 +208,7 @@ class Planner:
     def _speeds(self, candidates, robot: RobotState, env_params):
         """Linear speed of each candidate as executed (after window clipping for the unicycle)."""
         if self.kinematics == "holonomic":
-            return jnp.linalg.norm(candidates, axis=-1)
+            return geometry.norm2(candidates)
         if self.kinematics == "rotate_then_move":
             return jnp.abs(candidates[:, 0])
         v, _ = kinematics.clip_to_window(
@@ -271,7 +271,7 @@ class Planner:
         # 3. workers at constant velocity over the worker horizon
         worker_times = params.worker_horizon * fraction(self.horizon_samples)
         gaps = _worker_gaps(robot, humans, self._positions(robot, candidates, env_params, worker_times), worker_times)
-        gap_now = jnp.linalg.norm(robot.position - humans.position, axis=-1) - robot.radius - humans.radius
+        gap_now = geometry.norm2(robot.position - humans.position) - robot.radius - humans.radius
         worker_floor = jnp.minimum(params.worker_margin, gap_now)
         worker_ok = jnp.all((gaps >= worker_floor[None, None, :] - CONTACT_SLACK) | ~humans.mask[None, None, :], axis=(1, 2))
 
@@ -305,14 +305,14 @@ class Planner:
             robot_next = robot_next.replace(goal=robot_next.goal + dt * jnp.asarray(goal_velocity)[None])
         humans_next = humans.replace(position=humans.position + humans.velocity * dt)
         gap = (
-            jnp.linalg.norm(robot_next.position[:, None, :] - humans_next.position[None], axis=-1)
+            geometry.norm2(robot_next.position[:, None, :] - humans_next.position[None])
             - robot.radius
             - humans_next.radius[None]
         )
         gap = jnp.where(humans.mask[None], gap, jnp.inf)
         dmin = jnp.min(gap, axis=-1, initial=jnp.inf)
         collision = dmin < 0
-        reaching_goal = jnp.linalg.norm(robot_next.position - robot.goal, axis=-1) < robot.radius
+        reaching_goal = geometry.norm2(robot_next.position - robot.goal) < robot.radius
         discomfort = (dmin - env_params.discomfort_dist) * env_params.discomfort_penalty_factor * dt
         shaping = jnp.where(dmin < env_params.discomfort_dist, discomfort, 0.0)
         if worker_slots and hasattr(env_params, "danger_penalty"):
@@ -419,7 +419,7 @@ class Planner:
         positions = self._positions(robot, candidates, env_params, times)  # (K, T, 2)
         end = positions[:, -1]
         motion = end - robot.position
-        moving = jnp.linalg.norm(motion, axis=-1) > 1e-6
+        moving = geometry.norm2(motion) > 1e-6
         end_heading = jnp.where(moving, jnp.arctan2(motion[:, 1], motion[:, 0]), robot.heading)
         to_goal = robot.goal - end
         goal_angle = jnp.arctan2(to_goal[:, 1], to_goal[:, 0])
@@ -440,7 +440,7 @@ class Planner:
         scores = params.heading_weight * heading + params.clearance_weight * clearance + params.velocity_weight * velocity
         # a goal reachable within this step wins outright
         next_position = self._positions(robot, candidates, env_params, jnp.reshape(dt, (1,)))[:, 0]
-        reaches = jnp.linalg.norm(next_position - robot.goal, axis=-1) < robot.radius
+        reaches = geometry.norm2(next_position - robot.goal) < robot.radius
         scores = scores + jnp.where(reaches, 10.0, 0.0)
         index = masked_argmax(scores, mask)
         return _decision(robot, candidates, index, scores, mask, jnp.bool_(False), brake_at_goal)
@@ -450,7 +450,7 @@ def _worker_gaps(robot: RobotState, humans: ObservableAgents, robot_positions, t
     """Robot-worker gaps ``(K, T, N)`` with the robot at ``robot_positions (K, T, 2)`` and every worker
     propagated at constant velocity to each of ``times (T,)`` (masked workers included)."""
     worker_positions = humans.position[None, :, :] + times[:, None, None] * humans.velocity[None, :, :]
-    distance = jnp.linalg.norm(robot_positions[:, :, None, :] - worker_positions[None], axis=-1)
+    distance = geometry.norm2(robot_positions[:, :, None, :] - worker_positions[None])
     return distance - robot.radius - humans.radius
 
 

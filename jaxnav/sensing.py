@@ -166,7 +166,7 @@ def _wrap(angle):
 def in_field_of_view(robot_position, robot_heading, positions, radii, params: SensorParams) -> Array:
     """``(N,)`` bool: some part of each disc lies inside some camera's wedge and range."""
     rel = positions - robot_position
-    dist = jnp.linalg.norm(rel, axis=-1)
+    dist = geometry.norm2(rel)
     bearing = jnp.arctan2(rel[:, 1], rel[:, 0]) - robot_heading
     # angular half-extent of the disc; a disc covering the robot centre is seen in every direction
     half_extent = jnp.where(dist > radii, jnp.arcsin(jnp.clip(radii / jnp.maximum(dist, 1e-9), 0.0, 1.0)), jnp.pi)
@@ -179,7 +179,7 @@ def in_field_of_view(robot_position, robot_heading, positions, radii, params: Se
 def line_of_sight(robot_position, positions, radii, occluders: geometry.Clutter) -> Array:
     """``(N,)`` bool: a ray from the robot centre reaches the disc's centre or one of its sides."""
     rel = positions - robot_position
-    dist = jnp.linalg.norm(rel, axis=-1, keepdims=True)
+    dist = geometry.norm2(rel, keepdims=True)
     perp = jnp.stack([-rel[:, 1], rel[:, 0]], -1) / jnp.maximum(dist, 1e-9)
     targets = jnp.stack([positions, positions + 0.9 * radii[:, None] * perp, positions - 0.9 * radii[:, None] * perp],
                         axis=1)  # (N, 3, 2)
@@ -281,7 +281,7 @@ def sense(
     # measured in the true body frame, reported through the estimated pose:
     # p_obs = x_est + R(h_est) R(-h) (p - x) + noise, written so that zero error is exact
     rel = true_workers.position - true_robot.position
-    distance = jnp.linalg.norm(rel, axis=-1)
+    distance = geometry.norm2(rel)
     heading_error = estimated.heading - true_robot.heading
     noise_std = params.position_noise_std + params.position_noise_per_meter * distance
     position = (true_workers.position + (estimated.position - true_robot.position) + (_rotate(rel, heading_error) - rel)
@@ -320,7 +320,7 @@ def sense(
 
 
 def _unit(v, fallback):
-    norm = jnp.linalg.norm(v, axis=-1, keepdims=True)
+    norm = geometry.norm2(v, keepdims=True)
     ok = norm > 1e-9
     return jnp.where(ok, v / jnp.where(ok, norm, 1.0), fallback)
 
@@ -341,7 +341,7 @@ def clutter_nearest_points(clutter: geometry.Clutter, point):
     seg_q = a + t[:, None] * ab
     seg_left = _unit(jnp.stack([-ab[:, 1], ab[:, 0]], -1), jnp.array([0.0, 1.0]))
     seg_n = _unit(point - seg_q, seg_left)
-    seg_d = jnp.linalg.norm(point - seg_q, axis=-1)
+    seg_d = geometry.norm2(point - seg_q)
     # oriented boxes: clamp in the box frame; from inside, project onto the nearest face
     half = jnp.maximum(clutter.box_half_extent, 1e-6)
     local = _rotate(point - clutter.box_center, -clutter.box_angle)
@@ -362,7 +362,7 @@ def clutter_nearest_points(clutter: geometry.Clutter, point):
     # circles
     circ_n = _unit(point - clutter.circle_center, jnp.array([1.0, 0.0]))
     circ_q = clutter.circle_center + clutter.circle_radius[:, None] * circ_n
-    circ_d = jnp.linalg.norm(point - clutter.circle_center, axis=-1) - clutter.circle_radius
+    circ_d = geometry.norm2(point - clutter.circle_center) - clutter.circle_radius
     return (
         jnp.concatenate([seg_q, box_q, circ_q]),
         jnp.concatenate([seg_d, box_d, circ_d]),

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxnav import geometry
 from jaxnav.types import Array, AgentSet
 
 # Below this centre distance (m) the direction between two points is taken as undefined.
@@ -78,7 +79,7 @@ def validate_params(params: SocialForceParams) -> None:
 def _length_and_direction(vector: Array, fallback: Array) -> tuple[Array, Array]:
     """Length and unit direction over the last axis; ``fallback`` direction (and length 0) when
     the vector is (near) zero. Gradients stay finite in both branches."""
-    sq = jnp.sum(vector * vector, axis=-1)
+    sq = geometry.dot2(vector, vector)
     defined = sq > _COINCIDENT**2
     length = jnp.sqrt(jnp.where(defined, sq, 1.0))
     direction = jnp.where(defined[..., None], vector / length[..., None], fallback)
@@ -123,8 +124,8 @@ def _agent_forces(agents: AgentSet, params: SocialForceParams, heading_dir: Arra
     distance, normal = _length_and_direction(offset, fallback)
     overlap = agents.radius[:, None] + agents.radius[None, :] - distance
     tangent = _left_normal(normal)
-    dv_tangential = jnp.sum((agents.velocity[None, :, :] - agents.velocity[:, None, :]) * tangent, axis=-1)
-    cos_phi = jnp.sum(heading_dir[:, None, :] * -normal, axis=-1)
+    dv_tangential = geometry.dot2((agents.velocity[None, :, :] - agents.velocity[:, None, :]), tangent)
+    cos_phi = geometry.dot2(heading_dir[:, None, :], -normal)
     weight = params.anisotropy + (1.0 - params.anisotropy) * 0.5 * (1.0 + cos_phi)
     force = _contact_force(params, overlap, normal, dv_tangential, params.agent_strength * weight,
                            params.agent_range)
@@ -142,15 +143,15 @@ def _segment_forces(agents: AgentSet, params: SocialForceParams, segments: Segme
     start = start.astype(jnp.float32)
     end = end.astype(jnp.float32)
     edge = end - start  # (S, 2)
-    edge_sq = jnp.sum(edge * edge, axis=-1)
+    edge_sq = geometry.dot2(edge, edge)
     rel = agents.position[:, None, :] - start[None, :, :]  # (N, S, 2)
-    t = jnp.clip(jnp.sum(rel * edge, axis=-1) / jnp.maximum(edge_sq, 1e-12), 0.0, 1.0)
+    t = jnp.clip(geometry.dot2(rel, edge) / jnp.maximum(edge_sq, 1e-12), 0.0, 1.0)
     offset = rel - t[..., None] * edge
     # An agent centred exactly on a segment is pushed to the segment's left.
     _, edge_dir = _length_and_direction(edge, jnp.zeros_like(edge))
     distance, normal = _length_and_direction(offset, jnp.broadcast_to(_left_normal(edge_dir), offset.shape))
     overlap = agents.radius[:, None] - distance
-    dv_tangential = -jnp.sum(agents.velocity[:, None, :] * _left_normal(normal), axis=-1)
+    dv_tangential = -geometry.dot2(agents.velocity[:, None, :], _left_normal(normal))
     force = _contact_force(params, overlap, normal, dv_tangential, params.obstacle_strength, params.obstacle_range)
     return jnp.sum(jnp.where(seg_mask[None, :, None], force, 0.0), axis=1)
 
@@ -159,7 +160,7 @@ def _clearance_forces(agents: AgentSet, params: SocialForceParams, clearance_fn:
     """Force from the nearest obstacle point reported by ``clearance_fn`` for every agent."""
     distance, normal = jax.vmap(clearance_fn)(agents.position)
     overlap = agents.radius - distance
-    dv_tangential = -jnp.sum(agents.velocity * _left_normal(normal), axis=-1)
+    dv_tangential = -geometry.dot2(agents.velocity, _left_normal(normal))
     return _contact_force(params, overlap, normal, dv_tangential, params.obstacle_strength, params.obstacle_range)
 
 
