@@ -223,17 +223,12 @@ def clear_of_edges(point: Array, clearance: Array, edges: orca.ObstacleEdges) ->
     """
     if edges.size == 0:
         return jnp.asarray(True)
-    # split coordinates: the same arithmetic as sums over the (..., 2) axis, which XLA's CPU backend
-    # reduces ~6x slower (placement runs this for every candidate point against every edge)
-    ax, ay, bx, by = edges.point[:, 0], edges.point[:, 1], edges.next_point[:, 0], edges.next_point[:, 1]
+    near = jnp.any(edges.mask & (geometry.point_segment_distance(point, edges.point, edges.next_point) < clearance))
+    ax, ay, by = edges.point[:, 0], edges.point[:, 1], edges.next_point[:, 1]
     px, py = point[0], point[1]
-    abx, aby = bx - ax, by - ay
-    t = jnp.clip(((px - ax) * abx + (py - ay) * aby) / jnp.maximum(abx * abx + aby * aby, 1e-12), 0.0, 1.0)
-    ex, ey = px - (ax + t * abx), py - (ay + t * aby)
-    near = jnp.any(edges.mask & (jnp.sqrt(ex * ex + ey * ey) < clearance))
     straddles = (ay > py) != (by > py)
     dy = jnp.where(straddles, by - ay, 1.0)
-    x_cross = ax + (py - ay) * abx / dy
+    x_cross = ax + (py - ay) * (edges.next_point[:, 0] - ax) / dy
     crossings = jnp.sum(edges.mask & straddles & (px < x_cross))
     return ~near & (crossings % 2 == 0)
 

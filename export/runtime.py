@@ -643,7 +643,6 @@ class Runtime:
         self.backend = getattr(self._forward, "backend", "numpy")
         c = config
         self._discount = np.power(c.planner["gamma"], c.time_step * c.robot_v_pref).astype(F32)  # planner.discount
-        self._fixed_actions = None
         if c.candidate_set == "crowdnav":
             self.num_candidates = 1 + c.speed_samples * c.rotation_samples
         else:

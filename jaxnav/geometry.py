@@ -132,8 +132,8 @@ def empty_clutter(max_segments: int = 0, max_boxes: int = 0, max_circles: int = 
 def point_segment_distance(p: Array, a: Array, b: Array) -> Array:
     """Euclidean distance from point ``p`` to the closed segment ``a``-``b`` (``a == b`` allowed)."""
     ab = b - a
-    length_sq = _dot(ab, ab)
-    t = _dot(p - a, ab) / jnp.where(length_sq > 0, length_sq, 1.0)
+    length_sq = dot2(ab, ab)
+    t = dot2(p - a, ab) / jnp.where(length_sq > 0, length_sq, 1.0)
     closest = a + jnp.clip(t, 0.0, 1.0)[..., None] * ab
     return _norm(p - closest)
 
@@ -301,10 +301,6 @@ def norm2(v: Array, keepdims: bool = False) -> Array:
     return jnp.linalg.norm(v, axis=-1, keepdims=keepdims)
 
 
-def _dot(u: Array, v: Array) -> Array:
-    return dot2(u, v)
-
-
 def _cross(u: Array, v: Array) -> Array:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
@@ -316,7 +312,7 @@ def _safe_sqrt(x: Array) -> Array:
 
 
 def _norm(v: Array) -> Array:
-    return _safe_sqrt(_dot(v, v))
+    return _safe_sqrt(dot2(v, v))
 
 
 def _rotate(v: Array, angle: Array) -> Array:
@@ -329,9 +325,9 @@ def _rotate(v: Array, angle: Array) -> Array:
 def _disc_entry_time(p0: Array, motion: Array, center: Array, radius: Array) -> Array:
     """First t in [0, 1] with ``|p0 + t * motion - center| <= radius``; +inf if none."""
     m = p0 - center
-    a = _dot(motion, motion)
-    b = _dot(m, motion)
-    c = _dot(m, m) - radius * radius
+    a = dot2(motion, motion)
+    b = dot2(m, motion)
+    c = dot2(m, m) - radius * radius
     disc = b * b - a * c
     approaching = (b < 0) & (disc >= 0)
     # Smaller root (-b - sqrt(disc)) / a in the cancellation-free form c / (-b + sqrt(disc)); the
@@ -345,7 +341,7 @@ def _rectangle_entry_time(p0: Array, motion: Array, center: Array, axis: Array, 
 
     The rectangle has unit first axis ``axis`` and half-sizes ``half``; slab method in its frame.
     """
-    to_local = lambda v: jnp.stack([_dot(v, axis), _cross(axis, v)], axis=-1)  # noqa: E731
+    to_local = lambda v: jnp.stack([dot2(v, axis), _cross(axis, v)], axis=-1)  # noqa: E731
     q0, dq = to_local(p0 - center), to_local(motion)
     moving = dq != 0
     step = jnp.where(moving, dq, 1.0)
