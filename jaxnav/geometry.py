@@ -135,7 +135,7 @@ def point_segment_distance(p: Array, a: Array, b: Array) -> Array:
     length_sq = dot2(ab, ab)
     t = dot2(p - a, ab) / jnp.where(length_sq > 0, length_sq, 1.0)
     closest = a + jnp.clip(t, 0.0, 1.0)[..., None] * ab
-    return _norm(p - closest)
+    return safe_norm2(p - closest)
 
 
 def segment_segment_distance(a0: Array, a1: Array, b0: Array, b1: Array) -> Array:
@@ -160,7 +160,7 @@ def segment_segment_distance(a0: Array, a1: Array, b0: Array, b1: Array) -> Arra
 def point_box_signed_distance(p: Array, center: Array, half_extent: Array, angle: Array) -> Array:
     """Exact signed distance from ``p`` to an oriented box (negative inside)."""
     q = jnp.abs(_rotate(p - center, -angle)) - half_extent
-    return _norm(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.maximum(q[..., 0], q[..., 1]), 0.0)
+    return safe_norm2(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.maximum(q[..., 0], q[..., 1]), 0.0)
 
 
 def box_corners(center: Array, half_extent: Array, angle: Array) -> Array:
@@ -186,7 +186,7 @@ def signed_distance(clutter: Clutter, point: Array) -> Array:
         FAR_DISTANCE,
         (point_segment_distance(point, c.segment_start, c.segment_end), c.segment_mask),
         (point_box_signed_distance(point, c.box_center, c.box_half_extent, c.box_angle), c.box_mask),
-        (_norm(point - c.circle_center) - c.circle_radius, c.circle_mask),
+        (safe_norm2(point - c.circle_center) - c.circle_radius, c.circle_mask),
     )
 
 
@@ -257,7 +257,7 @@ def sweep_time_of_contact(clutter: Clutter, start: Array, end: Array, radius: Ar
 
     # Rectangle pieces: capsule bodies, then the x- and y-expanded slabs of each rounded box.
     along = c.segment_end - c.segment_start
-    length = _norm(along)
+    length = safe_norm2(along)
     has_length = (length > 0)[:, None]
     segment_axis = jnp.where(has_length, along / jnp.where(has_length, length[:, None], 1.0), jnp.array([1.0, 0.0]))
     box_axis = jnp.stack([jnp.cos(c.box_angle), jnp.sin(c.box_angle)], axis=-1)
@@ -311,7 +311,8 @@ def _safe_sqrt(x: Array) -> Array:
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
 
 
-def _norm(v: Array) -> Array:
+def safe_norm2(v: Array) -> Array:
+    """:func:`norm2` with a zero (not NaN) gradient at the zero vector."""
     return _safe_sqrt(dot2(v, v))
 
 

@@ -19,13 +19,6 @@ from jaxnav import geometry
 from jaxnav.types import Array, RobotState
 
 
-def _norm(xy: Array) -> Array:
-    """Euclidean norm over the last axis with a finite gradient at zero."""
-    sq = geometry.dot2(xy, xy)
-    nonzero = sq > 0
-    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
-
-
 def wrap_angle(angle: Array) -> Array:
     """Wrap angles to ``(-pi, pi]``."""
     wrapped = jnp.pi - jnp.mod(jnp.pi - angle, 2 * jnp.pi)
@@ -47,7 +40,7 @@ def holonomic_step(robot: RobotState, velocity_xy: Array, dt) -> RobotState:
     return robot.replace(
         position=robot.position + velocity_xy * dt,
         velocity=velocity_xy,
-        speed=_norm(velocity_xy),
+        speed=geometry.safe_norm2(velocity_xy),
         omega=jnp.zeros_like(robot.omega),
     )
 

@@ -31,6 +31,7 @@ import numpy as np
 from flax import struct
 
 from jaxnav import sparse
+from jaxnav.geometry import dot2
 from jaxnav.types import AgentSet
 
 RVO_EPSILON = 1e-5
@@ -166,12 +167,8 @@ def _det(a, b):
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def _dot(a, b):
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
-
-
 def _abs_sq(a):
-    return _dot(a, a)
+    return dot2(a, a)
 
 
 def _safe_div(num, den):
@@ -221,7 +218,7 @@ def obstacle_lines(position, velocity, radius, edges: ObstacleEdges, inv_time_ho
     dist_sq2 = _abs_sq(rel2)
     radius_sq = radius**2
     obstacle_vector = edges.next_point - edges.point
-    s = _safe_div(_dot(-rel1, obstacle_vector), _abs_sq(obstacle_vector))
+    s = _safe_div(dot2(-rel1, obstacle_vector), _abs_sq(obstacle_vector))
     dist_sq_line = _abs_sq(-rel1 - s[..., None] * obstacle_vector)
     zero = jnp.zeros_like(rel1)
 
@@ -272,9 +269,9 @@ def obstacle_lines(position, velocity, radius, edges: ObstacleEdges, inv_time_ho
     left_cutoff = inv_t * (p1 - position)
     right_cutoff = inv_t * (p2 - position)
     cutoff_vec = right_cutoff - left_cutoff
-    t = jnp.where(same_vertex, 0.5, _safe_div(_dot(velocity - left_cutoff, cutoff_vec), _abs_sq(cutoff_vec)))
-    t_left = _dot(velocity - left_cutoff, left_leg)
-    t_right = _dot(velocity - right_cutoff, right_leg)
+    t = jnp.where(same_vertex, 0.5, _safe_div(dot2(velocity - left_cutoff, cutoff_vec), _abs_sq(cutoff_vec)))
+    t_left = dot2(velocity - left_cutoff, left_leg)
+    t_right = dot2(velocity - right_cutoff, right_leg)
 
     on_left_circle = ((t < 0.0) & (t_left < 0.0)) | (same_vertex & (t_left < 0.0) & (t_right < 0.0))
     on_right_circle = ~on_left_circle & (t > 1.0) & (t_right < 0.0)
@@ -321,7 +318,7 @@ def agent_lines(position, velocity, radius, other_position, other_velocity, othe
     # no collision
     w = relative_velocity - inv_time_horizon * relative_position
     w_length_sq = _abs_sq(w)
-    dot1 = _dot(w, relative_position)
+    dot1 = dot2(w, relative_position)
     on_cutoff = (dot1 < 0.0) & (dot1**2 > combined_radius_sq * w_length_sq)
     w_length = jnp.sqrt(w_length_sq)
     unit_w = w / jnp.where(w_length > 0, w_length, 1.0)[..., None]
@@ -334,7 +331,7 @@ def agent_lines(position, velocity, radius, other_position, other_velocity, othe
     left_leg = jnp.stack([rx * leg - ry * combined_radius, rx * combined_radius + ry * leg], -1) / safe_dist_sq
     right_leg = -jnp.stack([rx * leg + ry * combined_radius, -rx * combined_radius + ry * leg], -1) / safe_dist_sq
     leg_dir = _select(_det(relative_position, w) > 0.0, left_leg, right_leg)
-    leg_u = _dot(relative_velocity, leg_dir)[..., None] * leg_dir - relative_velocity
+    leg_u = dot2(relative_velocity, leg_dir)[..., None] * leg_dir - relative_velocity
 
     free_dir = _select(on_cutoff, cutoff_dir, leg_dir)
     free_u = _select(on_cutoff, cutoff_u, leg_u)
@@ -361,7 +358,7 @@ def agent_lines(position, velocity, radius, other_position, other_velocity, othe
 def _linear_program1(points, dirs, valid, line_no, radius, opt_velocity, direction_opt: bool):
     point = points[line_no]
     direction = dirs[line_no]
-    dot = _dot(point, direction)
+    dot = dot2(point, direction)
     discriminant = dot**2 + radius**2 - _abs_sq(point)
     sqrt_disc = jnp.sqrt(jnp.maximum(discriminant, 0.0))
     t_left = -dot - sqrt_disc
@@ -381,9 +378,9 @@ def _linear_program1(points, dirs, valid, line_no, radius, opt_velocity, directi
     feasible = (discriminant >= 0.0) & ~parallel_infeasible & (t_left <= t_right)
 
     if direction_opt:
-        t_opt = jnp.where(_dot(opt_velocity, direction) > 0.0, t_right, t_left)
+        t_opt = jnp.where(dot2(opt_velocity, direction) > 0.0, t_right, t_left)
     else:
-        t_opt = jnp.clip(_dot(direction, opt_velocity - point), t_left, t_right)
+        t_opt = jnp.clip(dot2(direction, opt_velocity - point), t_left, t_right)
     return point + t_opt * direction, feasible
 
 
@@ -417,7 +414,7 @@ def _linear_program3(points, dirs, valid, num_obstacle_slots: int, begin_slot, r
         check = valid[i] & (i >= begin_slot) & (_det(dirs[i], points[i] - result) > distance)
         determinant = _det(dirs[i], dirs)
         parallel = jnp.abs(determinant) <= RVO_EPSILON
-        same_direction = parallel & (_dot(dirs[i], dirs) > 0.0)
+        same_direction = parallel & (dot2(dirs[i], dirs) > 0.0)
         crossing = points[i] + (_det(dirs, points[i] - points) / jnp.where(parallel, 1.0, determinant))[
             ..., None
         ] * dirs[i]
@@ -482,7 +479,7 @@ def orca_lines(
         rel2 = edges.next_point - position
         edge_vec = edges.next_point - edges.point
         left_of = _det(edges.point - position, edge_vec)  # RVO2 leftOf(p1, p2, position)
-        r = jnp.clip(_safe_div(_dot(position - edges.point, edge_vec), _abs_sq(edge_vec)), 0.0, 1.0)
+        r = jnp.clip(_safe_div(dot2(position - edges.point, edge_vec), _abs_sq(edge_vec)), 0.0, 1.0)
         dist_sq = _abs_sq(position - (edges.point + r[..., None] * edge_vec))
         range_sq = (params.time_horizon_obst * max_speed + radius) ** 2
         selected = edges.mask & (left_of < 0.0) & (dist_sq < range_sq)
