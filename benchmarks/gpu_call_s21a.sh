@@ -9,14 +9,15 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 for model in social_force orca; do
   for tree in . .base; do
     echo "=== $model $tree"; t0=$SECONDS
-    (cd $tree && PYTHONPATH=/tmp/site:. PYTHONUNBUFFERED=1 timeout 100 python3 -m jaxnav.cli bench env --scenario site \
-      --crowd-model $model --batch-sizes 65536 --steps 50 --repeats 2 --out "$out/env_${model}_$(basename $(realpath $tree)).json" 2>&1 \
+    sizes=65536; [ "$tree" = . ] && [ $model = social_force ] && sizes="65536 131072"  # launch-bound if it scales
+    (cd $tree && PYTHONPATH=/tmp/site:. PYTHONUNBUFFERED=1 timeout 110 python3 -m jaxnav.cli bench env --scenario site \
+      --crowd-model $model --batch-sizes $sizes --steps 50 --repeats 2 --out "$out/env_${model}_$(basename $(realpath $tree)).json" 2>&1 \
       | grep -v "^\s*$" | tail -4)
     echo "--- rc $?, $((SECONDS - t0)) s"
   done
 done
 echo "=== profile (new code, social force, ablations)"; t0=$SECONDS
-PYTHONPATH=/tmp/site:. PYTHONUNBUFFERED=1 timeout 170 python3 benchmarks/profile_site_step.py --batch 65536 \
+PYTHONPATH=/tmp/site:. PYTHONUNBUFFERED=1 timeout 150 python3 benchmarks/profile_site_step.py --batch 65536 \
   --crowd-model social_force --ablate coarse_nav_fields no_sensing no_entities reset_chunk_1_8 \
   --json "$out/site_parts_social_force.json" 2>&1 | grep -v "^\s*$" | tail -24
 echo "--- rc ${PIPESTATUS[0]}, $((SECONDS - t0)) s"
