@@ -117,10 +117,11 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--ablate", nargs="*", default=[], choices=sorted(ABLATIONS),
                         help="also time the rollout without these parts (first crowd model only)")
+    parser.add_argument("--skip-parts", action="store_true", help="time only the --ablate rollouts")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     rows = []
-    for model in args.crowd_model:
+    for model in [] if args.skip_parts else args.crowd_model:
         rows += profile(args.batch, model, args.repeats)
     if args.ablate:
         rows += ablate(args.batch, args.crowd_model[0], args.ablate, args.repeats)

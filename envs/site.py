@@ -575,7 +575,9 @@ class SiteEnv:
     def worker_step(self, state: SiteState, params: SiteParams) -> sw.WorkerState:
         """The workers' true next states (depends on the state only, not on the robot's action)."""
         key = jax.random.split(state.rng, 3)[0]
-        return sw.step_workers(key, state.workers, state.robot.position, state.robot.radius, self.worker_edges(state),
+        with jax.named_scope("worker_edges"):
+            edges = self.worker_edges(state)
+        return sw.step_workers(key, state.workers, state.robot.position, state.robot.radius, edges,
                                params.workers, params.time_step, robot_velocity=state.robot.velocity)
 
     def robot_next(self, robot: RobotState, action, params: SiteParams) -> RobotState:
@@ -653,25 +655,33 @@ class SiteEnv:
         """One step. Returns ``(obs, state, reward, terminated, truncated, info)``; ``key`` is unused."""
         del key
         _, k_sense, rng = jax.random.split(state.rng, 3)
-        workers_next = self.worker_step(state, params)
+        with jax.named_scope("worker_step"):  # named scopes: profiler traces group device time by part
+            workers_next = self.worker_step(state, params)
         robot_next = self.robot_next(state.robot, action, params)
-        reward, code, extras = self.outcome(state, workers_next, robot_next, params)
+        with jax.named_scope("outcome"):
+            reward, code, extras = self.outcome(state, workers_next, robot_next, params)
         accompany = state.task == ACCOMPANY
-        follow = self._follow_point(robot_next, workers_next, state.target, params)
+        with jax.named_scope("follow_point"):
+            follow = self._follow_point(robot_next, workers_next, state.target, params)
         robot_next = robot_next.replace(goal=jnp.where(accompany, follow, robot_next.goal))
-        sensor, est, seen = self._sense(k_sense, state.sensor, robot_next, workers_next, state.layout, params)
+        with jax.named_scope("sense"):
+            sensor, est, seen = self._sense(k_sense, state.sensor, robot_next, workers_next, state.layout, params)
         time = state.time + params.time_step
+        with jax.named_scope("entities"):
+            entities = self._entities(state.layout, est.position, params)
         next_state = state.replace(
             robot=robot_next, workers=workers_next, sensor=sensor, est_robot=est, seen_workers=seen,
-            entities=self._entities(state.layout, est.position, params),
-            walk_time=extras["walk_time"], band_time=extras["band_time"], time=time, steps=state.steps + 1, rng=rng,
+            entities=entities, walk_time=extras["walk_time"], band_time=extras["band_time"], time=time,
+            steps=state.steps + 1, rng=rng,
         )
         terminated = (code == COLLISION) | (code == CLUTTER_COLLISION) | (code == REACH_GOAL) | (
             code == ACCOMPANY_FAILED)
         truncated = code == TIMEOUT
         info = {"outcome": code, "dmin": extras["dmin"], "clutter_clearance": extras["clearance"], "task": state.task,
                 "time": time, "target_gap": extras["target_gap"], "in_band": extras["in_band"]}
-        return self.observe(next_state), next_state, reward, terminated, truncated, info
+        with jax.named_scope("observe"):
+            obs = self.observe(next_state)
+        return obs, next_state, reward, terminated, truncated, info
 
 
 def _concat(a: ObservableAgents, b: ObservableAgents) -> ObservableAgents:
