@@ -145,8 +145,15 @@ def trace(batch: int, crowd_model: str, steps: int, pool_size: int, out_dir: Pat
     by_part: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
     by_detail: dict[tuple[str, str], list[float]] = collections.defaultdict(lambda: [0.0, 0])
     scopes = frozenset(c for name in op_names.values() for c in _components(name)[:-1])
+    # a CPU trace also times control flow (a while thunk spans its body's thunks): leaves only
+    kernels = [(op, us) for op, us in kernels if not re.match(r"^(while|conditional|call)[._]\d", op)]
+    total_us = sum(us for _, us in kernels)
+    raw: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
     for op, us in kernels:
-        part, detail = scope_of(op_names.get(op, op), scopes)
+        raw[op][0] += us
+        raw[op][1] += 1
+        name = op if op in op_names else re.sub(r"_(\d+)$", r".\1", op)  # a kernel named after its fusion
+        part, detail = scope_of(op_names.get(name, op), scopes)
         for table, key in ((by_part, part), (by_detail, (part, detail))):
             table[key][0] += us
             table[key][1] += 1
@@ -154,9 +161,12 @@ def trace(batch: int, crowd_model: str, steps: int, pool_size: int, out_dir: Pat
                                   share=us / max(total_us, 1e-9))
     parts = [row(k, us, n) for k, (us, n) in sorted(by_part.items(), key=lambda kv: -kv[1][0])]
     details = [row("/".join(k), us, n) for k, (us, n) in sorted(by_detail.items(), key=lambda kv: -kv[1][0])]
+    heaviest = [dict(row(k, us, n), op_name=op_names.get(k, ""))
+                for k, (us, n) in sorted(raw.items(), key=lambda kv: -kv[1][0])[:60]]
     return dict(batch=batch, crowd_model=crowd_model, steps=steps, device=jax.devices()[0].device_kind,
                 steps_per_second=batch * steps / untraced_s, kernel_us_per_step=total_us / steps,
-                kernels_per_step=len(kernels) / steps, episodes=int(episodes.sum()), parts=parts, details=details)
+                kernels_per_step=len(kernels) / steps, episodes=int(episodes.sum()), parts=parts, details=details,
+                heaviest_kernels=heaviest)
 
 
 def main(argv=None) -> int:
