@@ -373,7 +373,8 @@ class SiteEnv:
         """An episode on ``layout``; ``task`` (traced int) forces a task index, ``-1`` draws it."""
         k_task, k_zone, k_workers, k_caller, k_sense, k_rng = jax.random.split(key, 6)
         n = self.max_workers
-        edges = sl.layout_obstacle_edges(layout, self.circle_sides)
+        with jax.named_scope("obstacle_edges"):
+            edges = sl.layout_obstacle_edges(layout, self.circle_sides)
         weights = jnp.where(jnp.asarray(self.task_mask), params.task_weights, 0.0)
         drawn = jax.random.categorical(k_task, jnp.log(jnp.maximum(weights, 1e-30)))
         drawn = jnp.where(jnp.any(weights > 0), drawn, 0)
@@ -388,8 +389,10 @@ class SiteEnv:
 
         wparams = params.workers.replace(
             num_workers=jnp.where(accompany, jnp.maximum(params.workers.num_workers, 1), params.workers.num_workers))
-        workers = sw.init_workers(k_workers, layout.zone_centers, layout.zone_mask, None, wparams, n, edges,
-                                  keep_out_position=start, keep_out_radius=params.robot_radius)
+        with jax.named_scope("init_workers"):
+            workers = sw.init_workers(k_workers, layout.zone_centers, layout.zone_mask, None, wparams, n,
+                                      sl.placement_clutter(layout, self.circle_sides),
+                                      keep_out_position=start, keep_out_radius=params.robot_radius)
         # accompany: worker 0 migrates between zones, starting after the configured delay
         first = (jnp.arange(n) == 0) & accompany
         workers = workers.replace(
@@ -401,7 +404,8 @@ class SiteEnv:
         target = jnp.where(accompany, 0, caller).astype(jnp.int32)
         caller_zone = jnp.where(jnp.any(workers.mask), workers.zone_index[caller], start_zone)
 
-        follow_start = self._accompany_start(layout, workers, params)
+        with jax.named_scope("accompany_start"):
+            follow_start = self._accompany_start(layout, workers, params)
         position = jnp.where(accompany, follow_start, start)
         goal = jnp.select([task == SEND, task == SUMMON], [layout.bench_access, access[caller_zone]],
                           workers.position[0])
@@ -418,17 +422,21 @@ class SiteEnv:
         )
         robot = robot.replace(goal=jnp.where(accompany, self._follow_point(robot, workers, target, params), goal))
         sensor = sensing.init_sensor(n, self.max_latency)
-        sensor, est, seen = self._sense(k_sense, sensor, robot, workers, layout, params)
+        with jax.named_scope("sense"):
+            sensor, est, seen = self._sense(k_sense, sensor, robot, workers, layout, params)
+        with jax.named_scope("entities"):
+            entities = self._entities(layout, est.position, params)
         zero = jnp.float32(0.0)
         state = SiteState(
             robot=robot, workers=workers, layout=layout, edges=edges, sensor=sensor, est_robot=est,
-            seen_workers=seen, entities=self._entities(layout, est.position, params),
+            seen_workers=seen, entities=entities,
             nav_goal=jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32),  # field 0: bench
             task=task, target=target, walk_time=zero, band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng,
             local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
             goal_lead=jnp.where(accompany, params.accompany_goal_lead, 0.0).astype(jnp.float32),
         )
-        return self.observe(state), state
+        with jax.named_scope("observe"):
+            return self.observe(state), state
 
     def planner_goal(self, state: SiteState) -> jnp.ndarray:
         """Where the planners steer (2,): the local goal ``local_goal_lookahead`` metres along the

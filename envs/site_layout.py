@@ -876,6 +876,14 @@ def layout_obstacle_edges(layout: SiteLayout, circle_sides: int = 8, include_low
     return ObstacleEdges(convex=ones, next_convex=ones, **merged)
 
 
+def placement_clutter(layout: SiteLayout, circle_sides: int = 8) -> Clutter:
+    """The clutter of :func:`layout_obstacle_edges` as primitives, circles grown to their
+    ``circle_sides``-gon's circumscribed radius: a point this clutter's signed distance puts ``d`` clear
+    is at least ``d`` clear of every obstacle edge and inside no polygon (the workers' placement test)."""
+    c = static_clutter(layout, include_low=True)
+    return c.replace(circle_radius=c.circle_radius / np.cos(np.pi / circle_sides))
+
+
 def unbatch(layout: SiteLayout, index: int) -> SiteLayout:
     """Layout ``index`` of a batched (vmapped) layout."""
     return jax.tree.map(lambda x: x[index], layout)

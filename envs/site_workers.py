@@ -214,6 +214,14 @@ def validate_worker_params(params: WorkerBehaviorParams, max_workers: int | None
 # geometry helpers on ORCA obstacle edges
 
 
+def clear_of(point: Array, clearance: Array, obstacles: orca.ObstacleEdges | geometry.Clutter) -> Array:
+    """True if ``point`` is at least ``clearance`` from the obstacles and inside none: ORCA edges
+    (:func:`clear_of_edges`) or primitives (their signed distance, exact, no parity caveat)."""
+    if isinstance(obstacles, geometry.Clutter):
+        return geometry.signed_distance(obstacles, point) >= clearance
+    return clear_of_edges(point, clearance, obstacles)
+
+
 def clear_of_edges(point: Array, clearance: Array, edges: orca.ObstacleEdges) -> Array:
     """True if ``point`` is at least ``clearance`` from every valid edge and inside no polygon.
 
@@ -294,7 +302,7 @@ def init_workers(
     tool_points,
     params: WorkerBehaviorParams,
     max_workers: int,
-    obstacle_edges: orca.ObstacleEdges | None = None,
+    obstacles: orca.ObstacleEdges | geometry.Clutter | None = None,
     keep_out_position=None,
     keep_out_radius=0.0,
 ) -> WorkerState:
@@ -310,12 +318,15 @@ def init_workers(
         local tool point.)
       params: traced behaviour parameters; ``params.num_workers`` are active.
       max_workers: static padded size N.
-      obstacle_edges: the clutter as ORCA edges; anchors, positions, tool points and pacing ends
-        are drawn clear of them (first clear of ``16`` candidates, else the first candidate).
+      obstacles: the clutter, as ORCA edges or as primitives (:class:`jaxnav.geometry.Clutter`, one
+        signed distance per primitive instead of one test per edge: ~5x cheaper; pass circles at
+        their edge polygon's circumscribed radius to stay clear of the workers' polygons); anchors,
+        positions, tool points and pacing ends are drawn clear of them (:func:`clear_of`; the first
+        clear of ``16`` candidates, else the first candidate).
       keep_out_position, keep_out_radius: a disc (e.g. the robot's start) workers must not start in.
     """
     n = int(max_workers)
-    edges = orca.no_obstacles() if obstacle_edges is None else obstacle_edges
+    edges = orca.no_obstacles() if obstacles is None else obstacles
     zpts, order, num_zones = _ordered_zones(zones, zone_mask)
     tools_given = tool_points is not None
     tpts = jnp.asarray(tool_points, jnp.float32).reshape(-1, 2)[order] if tools_given else zpts
@@ -346,16 +357,14 @@ def init_workers(
         starts = jnp.where(pacing, anchors + offset[:, None] * band_dir, anchors)
 
         def ok(anchor, start, tool, direction):
-            free = jax.vmap(lambda p: clear_of_edges(p, clearance, edges))
-            ends = jnp.stack([anchor + params.pacing_half_width * direction,
-                              anchor - params.pacing_half_width * direction])
-            ends_ok = jnp.all(free(ends)) | ~pacing
-            tool_ok = clear_of_edges(tool, clearance, edges) | tools_given | ~(
-                (behavior == TOOL_RETRIEVAL) | (behavior == LIFTING))
+            points = jnp.stack([anchor, start, anchor + params.pacing_half_width * direction,
+                                anchor - params.pacing_half_width * direction, tool])  # one batch of tests
+            free = jax.vmap(lambda p: clear_of(p, clearance, edges))(points)
+            ends_ok = (free[2] & free[3]) | ~pacing
+            tool_ok = free[4] | tools_given | ~((behavior == TOOL_RETRIEVAL) | (behavior == LIFTING))
             apart = geometry.norm2(placed_pos - start) >= 2 * r + _PLACEMENT_GAP
             outside = jnp.linalg.norm(start - keep_out) >= r + keep_out_radius + _PLACEMENT_GAP
-            return (clear_of_edges(anchor, clearance, edges) & clear_of_edges(start, clearance, edges)
-                    & ends_ok & tool_ok & jnp.all(apart | ~placed) & outside)
+            return free[0] & free[1] & ends_ok & tool_ok & jnp.all(apart | ~placed) & outside
 
         good = jax.vmap(ok)(anchors, starts, tools, band_dir)
         j, _ = _first_true(good)

@@ -245,6 +245,21 @@ def test_occupancy_and_orca_edges(varied):
                                    atol=1e-4, err_msg=name)
 
 
+def test_placement_clutter_is_a_conservative_edge_test(varied):
+    """Workers are placed by the primitives' signed distance (circles grown to their polygon's circumscribed
+    radius): a point it calls clear is clear of every ORCA edge too, and the two tests rarely disagree."""
+    from envs import site_workers as sw
+
+    layouts, _ = varied
+    layout = jax.tree.map(jnp.asarray, jax.tree.map(lambda x: x[4], layouts))  # the densest clutter
+    clutter, edges = sl.placement_clutter(layout), obstacle_edges(layout)
+    points = jax.random.uniform(jax.random.PRNGKey(3), (4000, 2)) * layout.area_size
+    by_primitive = np.asarray(jax.vmap(lambda p: sw.clear_of(p, 0.4, clutter))(points))
+    by_edge = np.asarray(jax.vmap(lambda p: sw.clear_of(p, 0.4, edges))(points))
+    assert not np.any(by_primitive & ~by_edge)
+    assert 0.2 < by_primitive.mean() < 0.98 and (by_edge & ~by_primitive).mean() < 0.02
+
+
 def test_params_validation_and_overrides():
     p = sl.params_from_overrides(["num_tall=3", "area_size=[30,20]", "passage_width=1.1"])
     assert int(p.num_tall) == 3 and np.allclose(p.area_size, [30, 20])
