@@ -8,6 +8,8 @@ sums the device time of every kernel by the HLO instruction it ran (the trace's 
 by that instruction's JAX name stack: the step's named scopes (``worker_step``, ``outcome``, ``sense``,
 ``entities``, ``observe``, ``auto_reset``...) and the primitive. Kernels per step say whether the step
 is launch-bound (a few microseconds each) or work-bound; the tables say which parts cost the time.
+On a GPU, kernels that XLA launches as CUDA graphs are reported under their own (fusion) names; run with
+``XLA_FLAGS=--xla_gpu_enable_command_buffer=`` if a trace still shows ``command_buffer`` rows.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from eval.throughput import random_window_action  # noqa: E402
 _INSTRUCTION = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = ")
 _OP_NAME = re.compile(r'op_name="([^"]*)"')
 _TRANSFORM = re.compile(r"^(jit|pjit|vmap|jvp|transpose|checkpoint|remat|custom_jvp_call|custom_vjp_call)\(.*\)$"
-                        r"|^(while|body|cond|closed_call|branch_\d+_fun)$")
+                        r"|^(while|body|cond|closed_call|eval_jaxpr|branch_\d+_fun)$")
 
 
 def hlo_op_names(hlo_text: str) -> dict[str, str]:
@@ -69,6 +71,14 @@ def hlo_op_names(hlo_text: str) -> dict[str, str]:
     return names
 
 
+def _instruction(kernel: str, op_names: dict[str, str]) -> str:
+    """The HLO instruction a kernel name stands for (kernels are named after their fusion, ``.`` -> ``_``)."""
+    for candidate in (kernel, re.sub(r"_(\d+)$", r".\1", kernel), kernel.split("(")[0].strip()):
+        if candidate in op_names:
+            return candidate
+    return kernel
+
+
 def scope_of(op_name: str, scopes: frozenset = frozenset()) -> tuple[str, str]:
     """``(part, detail)`` of an op_name: the outermost named scope (``(top)`` if none) and the scopes
     below it down to the primitive, transformations (jit, vmap, while bodies...) dropped. A name that
@@ -93,8 +103,9 @@ def _components(op_name: str) -> list[str]:
 
 
 def device_kernels(trace_dir: Path) -> list[tuple[str, float]]:
-    """``(hlo_op, microseconds)`` of every device kernel in the perfetto trace under ``trace_dir``
-    (host thunks on a CPU backend)."""
+    """``(instruction, microseconds)`` of every device kernel in the perfetto trace under ``trace_dir``
+    (host thunks on a CPU backend). A kernel launched from a CUDA graph (XLA's command buffers) carries
+    the command buffer as its ``hlo_op``: its own name (its fusion's) is used instead."""
     trace = next(trace_dir.rglob("perfetto_trace.json.gz"))
     events = json.load(gzip.open(trace))
     events = events["traceEvents"] if isinstance(events, dict) else events
@@ -108,7 +119,9 @@ def device_kernels(trace_dir: Path) -> list[tuple[str, float]]:
         op = e.get("args", {}).get("hlo_op")
         if op is None and not on_device:
             continue  # host bookkeeping, not a thunk
-        kernels.append((op or e.get("name", "?"), float(e["dur"])))  # a device kernel without hlo_op: its name
+        if op is None or op.startswith("command_buffer"):
+            op = e.get("name", "?")
+        kernels.append((op, float(e["dur"])))
     return kernels
 
 
@@ -152,7 +165,7 @@ def trace(batch: int, crowd_model: str, steps: int, pool_size: int, out_dir: Pat
     for op, us in kernels:
         raw[op][0] += us
         raw[op][1] += 1
-        name = op if op in op_names else re.sub(r"_(\d+)$", r".\1", op)  # a kernel named after its fusion
+        name = _instruction(op, op_names)
         part, detail = scope_of(op_names.get(name, op), scopes)
         for table, key in ((by_part, part), (by_detail, (part, detail))):
             table[key][0] += us
@@ -161,7 +174,7 @@ def trace(batch: int, crowd_model: str, steps: int, pool_size: int, out_dir: Pat
                                   share=us / max(total_us, 1e-9))
     parts = [row(k, us, n) for k, (us, n) in sorted(by_part.items(), key=lambda kv: -kv[1][0])]
     details = [row("/".join(k), us, n) for k, (us, n) in sorted(by_detail.items(), key=lambda kv: -kv[1][0])]
-    heaviest = [dict(row(k, us, n), op_name=op_names.get(k, ""))
+    heaviest = [dict(row(k, us, n), op_name=op_names.get(_instruction(k, op_names), ""))
                 for k, (us, n) in sorted(raw.items(), key=lambda kv: -kv[1][0])[:60]]
     return dict(batch=batch, crowd_model=crowd_model, steps=steps, device=jax.devices()[0].device_kind,
                 steps_per_second=batch * steps / untraced_s, kernel_us_per_step=total_us / steps,
