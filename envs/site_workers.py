@@ -32,7 +32,9 @@ zero) and ``lift`` (carrying, swollen radius). Timing is exact on the step grid:
 duration ``T`` lasts ``max(1, ceil(T / dt))`` steps (a dwell of 2.0 s at dt = 0.25 s is exactly 8
 stationary steps). A walk ends on arrival (``arrive_tolerance``) or after ``walk_timeout``
 seconds (a blocked worker gives up and moves on, so no FSM can stall). Walk targets are drawn
-clear of the obstacle edges (distance and inside tests) where they are random.
+clear of the obstacle edges (distance and inside tests) where they are random; the episode's start
+(``init_workers``) tests its candidates against the same clutter as primitives where the caller has them
+(the site env does: one signed distance per primitive instead of a test per edge).
 
 Mixing: each worker draws its behaviour once per episode from ``behavior_weights``
 (unnormalised, per behaviour); a one-hot vector selects one behaviour for everyone. Each worker
