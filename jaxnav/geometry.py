@@ -159,8 +159,13 @@ def segment_segment_distance(a0: Array, a1: Array, b0: Array, b1: Array) -> Arra
 
 def point_box_signed_distance(p: Array, center: Array, half_extent: Array, angle: Array) -> Array:
     """Exact signed distance from ``p`` to an oriented box (negative inside)."""
-    q = jnp.abs(_rotate(p - center, -angle)) - half_extent
-    return safe_norm2(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.maximum(q[..., 0], q[..., 1]), 0.0)
+    # in split coordinates (the arithmetic of rotating by -angle, no stacked 2-vectors: see dot2)
+    offset = p - center
+    cos, sin = jnp.cos(-angle), jnp.sin(-angle)
+    qx = jnp.abs(cos * offset[..., 0] - sin * offset[..., 1]) - half_extent[..., 0]
+    qy = jnp.abs(sin * offset[..., 0] + cos * offset[..., 1]) - half_extent[..., 1]
+    outside_x, outside_y = jnp.maximum(qx, 0.0), jnp.maximum(qy, 0.0)
+    return _safe_sqrt(outside_x * outside_x + outside_y * outside_y) + jnp.minimum(jnp.maximum(qx, qy), 0.0)
 
 
 def box_corners(center: Array, half_extent: Array, angle: Array) -> Array:
@@ -340,17 +345,22 @@ def _disc_entry_time(p0: Array, motion: Array, center: Array, radius: Array) -> 
 def _rectangle_entry_time(p0: Array, motion: Array, center: Array, axis: Array, half: Array) -> Array:
     """First t in [0, 1] with ``p0 + t * motion`` in an oriented rectangle; +inf if none.
 
-    The rectangle has unit first axis ``axis`` and half-sizes ``half``; slab method in its frame.
+    The rectangle has unit first axis ``axis`` and half-sizes ``half``; slab method in its frame, one
+    slab at a time (a max / min over a length-2 axis is several times slower on XLA's CPU backend).
     """
-    to_local = lambda v: jnp.stack([dot2(v, axis), _cross(axis, v)], axis=-1)  # noqa: E731
-    q0, dq = to_local(p0 - center), to_local(motion)
-    moving = dq != 0
-    step = jnp.where(moving, dq, 1.0)
-    t_lo, t_hi = (-half - q0) / step, (half - q0) / step
-    inside = jnp.abs(q0) <= half
-    near = jnp.where(moving, jnp.minimum(t_lo, t_hi), jnp.where(inside, -jnp.inf, jnp.inf))
-    far = jnp.where(moving, jnp.maximum(t_lo, t_hi), jnp.where(inside, jnp.inf, -jnp.inf))
-    enter, leave = jnp.max(near, axis=-1), jnp.min(far, axis=-1)
+    offset = p0 - center
+    slabs = ((dot2(offset, axis), dot2(motion, axis), half[..., 0]),
+             (_cross(axis, offset), _cross(axis, motion), half[..., 1]))
+    enter, leave = None, None
+    for q0, dq, h in slabs:
+        moving = dq != 0
+        step = jnp.where(moving, dq, 1.0)
+        t_lo, t_hi = (-h - q0) / step, (h - q0) / step
+        inside = jnp.abs(q0) <= h
+        near = jnp.where(moving, jnp.minimum(t_lo, t_hi), jnp.where(inside, -jnp.inf, jnp.inf))
+        far = jnp.where(moving, jnp.maximum(t_lo, t_hi), jnp.where(inside, jnp.inf, -jnp.inf))
+        enter = near if enter is None else jnp.maximum(enter, near)
+        leave = far if leave is None else jnp.minimum(leave, far)
     hit = (enter <= leave) & (leave >= 0) & (enter <= 1)
     return jnp.where(hit, jnp.maximum(enter, 0.0), jnp.inf)
 

@@ -184,7 +184,7 @@ def line_of_sight(robot_position, positions, radii, occluders: geometry.Clutter)
     targets = jnp.stack([positions, positions + 0.9 * radii[:, None] * perp, positions - 0.9 * radii[:, None] * perp],
                         axis=1)  # (N, 3, 2)
     clear = jax.vmap(jax.vmap(lambda t: ~geometry.segment_blocked(occluders, robot_position, t)))(targets)
-    return jnp.any(clear, axis=-1)
+    return clear[:, 0] | clear[:, 1] | clear[:, 2]  # not jnp.any over a length-3 axis: slow on XLA's CPU backend
 
 
 def visible(robot_position, robot_heading, positions, radii, params: SensorParams, occluders=None) -> Array:
