@@ -484,7 +484,7 @@ class SiteEnv:
         the 1 mm/s that :meth:`_follow_point` takes as walking). A planner must not brake "at the goal"
         there (CrowdNav's at-goal brake would let the goal run away; :meth:`jaxnav.planner.Planner.act`
         reads this); while the target stands the follow point is a fixed goal and the brake holds."""
-        speed = jnp.linalg.norm(state.workers.velocity[state.target])
+        speed = geometry.norm2(state.workers.velocity[state.target])
         return (state.task == ACCOMPANY) & (speed > 1e-3)
 
     def goal_velocity(self, state: SiteState) -> jnp.ndarray:
@@ -520,9 +520,9 @@ class SiteEnv:
 
     def _follow_point(self, robot: RobotState, workers: sw.WorkerState, target, params):
         pos, vel = workers.position[target], workers.velocity[target]
-        speed = jnp.linalg.norm(vel)
+        speed = geometry.norm2(vel)
         away = robot.position - pos
-        away_norm = jnp.linalg.norm(away)
+        away_norm = geometry.norm2(away)
         behind = -vel / jnp.maximum(speed, 1e-9)
         # turned accompany_follow_angle towards the side of the walking direction the robot is on
         side = jnp.where(behind[1] * away[0] - behind[0] * away[1] > 0, 1.0, -1.0)  # the robot's side
@@ -612,9 +612,9 @@ class SiteEnv:
 
         # task progress
         accompany = state.task == ACCOMPANY
-        reached = jnp.linalg.norm(robot_next.position - robot.goal) < robot.radius
+        reached = geometry.norm2(robot_next.position - robot.goal) < robot.radius
         t = state.target
-        target_gap = (jnp.linalg.norm(robot_next.position - workers_next.position[t]) - robot.radius
+        target_gap = (geometry.norm2(robot_next.position - workers_next.position[t]) - robot.radius
                       - workers_next.radius[t])
         in_path = _in_path(robot_next.position, workers_next.position[t], workers_next.velocity[t],
                            robot.radius + workers_next.radius[t], params.accompany_path_length)
@@ -698,7 +698,7 @@ def _concat(a: ObservableAgents, b: ObservableAgents) -> ObservableAgents:
 
 def _in_path(robot_position, target_position, target_velocity, radii, path_length):
     """The robot disc overlaps the corridor ahead of a walking target (its next ``path_length`` m)."""
-    speed = jnp.linalg.norm(target_velocity)
+    speed = geometry.norm2(target_velocity)
     u = target_velocity / jnp.maximum(speed, 1e-9)
     rel = robot_position - target_position
     along = jnp.dot(rel, u)
@@ -717,7 +717,7 @@ def standing_heading(workers: sw.WorkerState, layout: sl.SiteLayout):
     (``(N,)`` rad; 0 for padding). The evaluation starts every worker's held heading from it."""
     a, b = layout.formwork_start, layout.formwork_end
     ab = b - a
-    t = jnp.clip(jnp.sum((workers.position - a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab), 1e-9), 0.0, 1.0)
+    t = jnp.clip(geometry.dot2(workers.position - a, ab) / jnp.maximum(geometry.dot2(ab, ab), 1e-9), 0.0, 1.0)
     wall = heading_of(a + t[:, None] * ab - workers.position, jnp.zeros(workers.position.shape[0]))
     return jnp.where(workers.mask, heading_of(workers.goal - workers.position, wall), 0.0)
 

@@ -365,7 +365,7 @@ def init_workers(
             ends_ok = (free[2] & free[3]) | ~pacing
             tool_ok = free[4] | tools_given | ~((behavior == TOOL_RETRIEVAL) | (behavior == LIFTING))
             apart = geometry.norm2(placed_pos - start) >= 2 * r + _PLACEMENT_GAP
-            outside = jnp.linalg.norm(start - keep_out) >= r + keep_out_radius + _PLACEMENT_GAP
+            outside = geometry.norm2(start - keep_out) >= r + keep_out_radius + _PLACEMENT_GAP
             return free[0] & free[1] & ends_ok & tool_ok & jnp.all(apart | ~placed) & outside
 
         good = jax.vmap(ok)(anchors, starts, tools, band_dir)
@@ -435,7 +435,7 @@ def _transition(u, w: WorkerState, zones, num_zones, params: WorkerBehaviorParam
     """
     c = _NUM_CANDIDATES
     u_stop, u_zone, u_dwell = u[: 2 * c].reshape(c, 2), u[2 * c: 4 * c].reshape(c, 2), u[4 * c]
-    arrived = jnp.linalg.norm(w.goal - w.position) <= params.arrive_tolerance
+    arrived = geometry.norm2(w.goal - w.position) <= params.arrive_tolerance
     walking = w.phase == WALK
     walk_over = walking & (arrived | (w.phase_time >= params.walk_timeout - _EPS_TIME))
     timed_over = ~walking & (w.phase_time >= w.phase_duration - _EPS_TIME)

@@ -63,6 +63,9 @@ moves it relative to the robot.
 
 from __future__ import annotations
 
+import functools
+import operator
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -173,7 +176,8 @@ def in_field_of_view(robot_position, robot_heading, positions, radii, params: Se
     off_axis = jnp.abs(_wrap(bearing[:, None] - params.camera_yaw[None, :]))  # (N, C)
     in_wedge = off_axis <= params.camera_half_fov[None, :] + half_extent[:, None]
     in_range = ((dist - radii)[:, None] <= params.camera_max_range[None, :]) & (dist >= params.min_range)[:, None]
-    return jnp.any(in_wedge & in_range, axis=-1)
+    seen = in_wedge & in_range
+    return functools.reduce(operator.or_, [seen[:, c] for c in range(seen.shape[-1])], jnp.zeros(seen.shape[0], bool))
 
 
 def line_of_sight(robot_position, positions, radii, occluders: geometry.Clutter) -> Array:
@@ -337,7 +341,7 @@ def clutter_nearest_points(clutter: geometry.Clutter, point):
     # segments
     a, b = clutter.segment_start, clutter.segment_end
     ab = b - a
-    t = jnp.clip(jnp.sum((point - a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab, -1), 1e-12), 0.0, 1.0)
+    t = jnp.clip(geometry.dot2(point - a, ab) / jnp.maximum(geometry.dot2(ab, ab), 1e-12), 0.0, 1.0)
     seg_q = a + t[:, None] * ab
     seg_left = _unit(jnp.stack([-ab[:, 1], ab[:, 0]], -1), jnp.array([0.0, 1.0]))
     seg_n = _unit(point - seg_q, seg_left)
@@ -345,7 +349,7 @@ def clutter_nearest_points(clutter: geometry.Clutter, point):
     # oriented boxes: clamp in the box frame; from inside, project onto the nearest face
     half = jnp.maximum(clutter.box_half_extent, 1e-6)
     local = _rotate(point - clutter.box_center, -clutter.box_angle)
-    outside = jnp.any(jnp.abs(local) > half, axis=-1)
+    outside = (jnp.abs(local[:, 0]) > half[:, 0]) | (jnp.abs(local[:, 1]) > half[:, 1])
     clamped = jnp.clip(local, -half, half)
     depth = half - jnp.abs(local)  # distance to each face pair from inside
     face_x = depth[:, 0] <= depth[:, 1]
