@@ -255,11 +255,11 @@ def _first_true(ok):
     return jnp.argmax(ok), jnp.any(ok)
 
 
-def _sample_free_point(u, centre, spread, clearance, edges, fallback):
-    """A point uniform in the disc (centre, spread) clear of the edges, from uniforms ``u``
-    ``(count, 2)`` (the first clear candidate); ``fallback`` if none is clear."""
+def _sample_free_point(u, centre, spread, clearance, obstacles, fallback):
+    """A point uniform in the disc (centre, spread) clear of the obstacles (:func:`clear_of`), from
+    uniforms ``u`` ``(count, 2)`` (the first clear candidate); ``fallback`` if none is clear."""
     candidates = _disc_points(u, centre, spread)
-    ok = jax.vmap(lambda p: clear_of_edges(p, clearance, edges))(candidates)
+    ok = jax.vmap(lambda p: clear_of(p, clearance, obstacles))(candidates)
     index, found = _first_true(ok)
     return jnp.where(found, candidates[index], fallback)
 
@@ -328,7 +328,7 @@ def init_workers(
       keep_out_position, keep_out_radius: a disc (e.g. the robot's start) workers must not start in.
     """
     n = int(max_workers)
-    edges = orca.no_obstacles() if obstacles is None else obstacles
+    obstacles = orca.no_obstacles() if obstacles is None else obstacles
     zpts, order, num_zones = _ordered_zones(zones, zone_mask)
     tools_given = tool_points is not None
     tpts = jnp.asarray(tool_points, jnp.float32).reshape(-1, 2)[order] if tools_given else zpts
@@ -361,7 +361,7 @@ def init_workers(
         def ok(anchor, start, tool, direction):
             points = jnp.stack([anchor, start, anchor + params.pacing_half_width * direction,
                                 anchor - params.pacing_half_width * direction, tool])  # one batch of tests
-            free = jax.vmap(lambda p: clear_of(p, clearance, edges))(points)
+            free = jax.vmap(lambda p: clear_of(p, clearance, obstacles))(points)
             ends_ok = (free[2] & free[3]) | ~pacing
             tool_ok = free[4] | tools_given | ~((behavior == TOOL_RETRIEVAL) | (behavior == LIFTING))
             apart = geometry.norm2(placed_pos - start) >= 2 * r + _PLACEMENT_GAP
