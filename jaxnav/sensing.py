@@ -329,26 +329,24 @@ def _unit(v, fallback):
     return jnp.where(ok, v / jnp.where(ok, norm, 1.0), fallback)
 
 
-def clutter_nearest_points(clutter: geometry.Clutter, point):
-    """Closest surface point of every primitive to ``point``.
+def _segment_nearest(point, start, end):
+    """Closest points ``(S, 2)``, distances ``(S,)`` and normals ``(S, 2)`` (away from the segment; its left
+    side when the point lies on it) of segments ``start``-``end`` to ``point``."""
+    closest, along = _segment_closest(point, start, end)
+    left = _unit(jnp.stack([-along[:, 1], along[:, 0]], -1), jnp.array([0.0, 1.0]))
+    return closest, geometry.norm2(point - closest), _unit(point - closest, left)
 
-    Returns ``(points (P, 2), signed distances (P,), outward normals (P, 2), valid (P,))`` over
-    ``P = S + B + C`` slots in the order segments, boxes, circles; distances are negative inside a
-    box or circle (segments have no inside). Masked slots are valid == False (their values are
-    finite but meaningless).
-    """
-    point = jnp.asarray(point, jnp.float32)
-    # segments
-    a, b = clutter.segment_start, clutter.segment_end
-    ab = b - a
-    t = jnp.clip(geometry.dot2(point - a, ab) / jnp.maximum(geometry.dot2(ab, ab), 1e-12), 0.0, 1.0)
-    seg_q = a + t[:, None] * ab
-    seg_left = _unit(jnp.stack([-ab[:, 1], ab[:, 0]], -1), jnp.array([0.0, 1.0]))
-    seg_n = _unit(point - seg_q, seg_left)
-    seg_d = geometry.norm2(point - seg_q)
-    # oriented boxes: clamp in the box frame; from inside, project onto the nearest face
-    half = jnp.maximum(clutter.box_half_extent, 1e-6)
-    local = _rotate(point - clutter.box_center, -clutter.box_angle)
+
+def _segment_closest(point, start, end):
+    along = end - start
+    t = jnp.clip(geometry.dot2(point - start, along) / jnp.maximum(geometry.dot2(along, along), 1e-12), 0.0, 1.0)
+    return start + t[:, None] * along, along
+
+
+def _box_nearest(point, center, half_extent, angle):
+    """:func:`_segment_nearest` for oriented boxes (signed distances; from inside, the nearest face)."""
+    half = jnp.maximum(half_extent, 1e-6)
+    local = _rotate(point - center, -angle)
     outside = (jnp.abs(local[:, 0]) > half[:, 0]) | (jnp.abs(local[:, 1]) > half[:, 1])
     clamped = jnp.clip(local, -half, half)
     depth = half - jnp.abs(local)  # distance to each face pair from inside
@@ -358,21 +356,54 @@ def clutter_nearest_points(clutter: geometry.Clutter, point):
                       jnp.stack([local[:, 0], sign[:, 1] * half[:, 1]], -1))
     face_normal = jnp.where(face_x[:, None], jnp.stack([sign[:, 0], jnp.zeros_like(sign[:, 0])], -1),
                             jnp.stack([jnp.zeros_like(sign[:, 1]), sign[:, 1]], -1))
-    box_local = jnp.where(outside[:, None], clamped, inner)
-    box_q = clutter.box_center + _rotate(box_local, clutter.box_angle)
-    box_n = jnp.where(outside[:, None], _unit(point - box_q, _rotate(face_normal, clutter.box_angle)),
-                      _rotate(face_normal, clutter.box_angle))
-    box_d = geometry.point_box_signed_distance(point, clutter.box_center, half, clutter.box_angle)
-    # circles
-    circ_n = _unit(point - clutter.circle_center, jnp.array([1.0, 0.0]))
-    circ_q = clutter.circle_center + clutter.circle_radius[:, None] * circ_n
-    circ_d = geometry.norm2(point - clutter.circle_center) - clutter.circle_radius
-    return (
-        jnp.concatenate([seg_q, box_q, circ_q]),
-        jnp.concatenate([seg_d, box_d, circ_d]),
-        jnp.concatenate([seg_n, box_n, circ_n]),
-        jnp.concatenate([clutter.segment_mask, clutter.box_mask, clutter.circle_mask]),
-    )
+    closest = center + _rotate(jnp.where(outside[:, None], clamped, inner), angle)
+    normal = jnp.where(outside[:, None], _unit(point - closest, _rotate(face_normal, angle)),
+                       _rotate(face_normal, angle))
+    return closest, _box_distance(point, center, half_extent, angle), normal
+
+
+def _box_distance(point, center, half_extent, angle):
+    return geometry.point_box_signed_distance(point, center, jnp.maximum(half_extent, 1e-6), angle)
+
+
+def _circle_nearest(point, center, radius):
+    """:func:`_segment_nearest` for circles (signed distances)."""
+    normal = _unit(point - center, jnp.array([1.0, 0.0]))
+    return center + radius[:, None] * normal, _circle_distance(point, center, radius), normal
+
+
+def _circle_distance(point, center, radius):
+    return geometry.norm2(point - center) - radius
+
+
+def _primitive_groups(clutter: geometry.Clutter):
+    """``(nearest function, its primitive arrays, mask)`` per group, in the order segments, boxes, circles."""
+    c = clutter
+    return ((_segment_nearest, (c.segment_start, c.segment_end), c.segment_mask),
+            (_box_nearest, (c.box_center, c.box_half_extent, c.box_angle), c.box_mask),
+            (_circle_nearest, (c.circle_center, c.circle_radius), c.circle_mask))
+
+
+def clutter_nearest_points(clutter: geometry.Clutter, point):
+    """Closest surface point of every primitive to ``point``.
+
+    Returns ``(points (P, 2), signed distances (P,), outward normals (P, 2), valid (P,))`` over
+    ``P = S + B + C`` slots in the order segments, boxes, circles; distances are negative inside a
+    box or circle (segments have no inside). Masked slots are valid == False (their values are
+    finite but meaningless).
+    """
+    point = jnp.asarray(point, jnp.float32)
+    groups = _primitive_groups(clutter)
+    nearest = [fn(point, *arrays) for fn, arrays, _ in groups]
+    return (*(jnp.concatenate(parts) for parts in zip(*nearest)), jnp.concatenate([mask for *_, mask in groups]))
+
+
+def _clutter_distances(clutter: geometry.Clutter, point):
+    """The signed distances of :func:`clutter_nearest_points` alone (the same arithmetic, no points or normals)."""
+    c = clutter
+    segment = geometry.norm2(point - _segment_closest(point, c.segment_start, c.segment_end)[0])
+    return jnp.concatenate([segment, _box_distance(point, c.box_center, c.box_half_extent, c.box_angle),
+                            _circle_distance(point, c.circle_center, c.circle_radius)])
 
 
 def nearest_clutter_entities(
@@ -387,19 +418,29 @@ def nearest_clutter_entities(
     ``k`` is static.
     """
     k = int(k)
-    points, dist, normals, valid = clutter_nearest_points(clutter, robot_position)
-    candidate = valid & (dist <= max_range)
-    total = points.shape[0]
+    point = jnp.asarray(robot_position, jnp.float32)
+    groups = _primitive_groups(clutter)
+    dist = _clutter_distances(clutter, point)
+    candidate = jnp.concatenate([mask for *_, mask in groups]) & (dist <= max_range)
+    total = dist.shape[0]
     if total < k:  # pad the candidate list to k slots
-        pad = k - total
-        points = jnp.concatenate([points, jnp.zeros((pad, 2), jnp.float32)])
-        normals = jnp.concatenate([normals, jnp.zeros((pad, 2), jnp.float32)])
-        dist = jnp.concatenate([dist, jnp.zeros(pad, jnp.float32)])
-        candidate = jnp.concatenate([candidate, jnp.zeros(pad, bool)])
+        dist = jnp.concatenate([dist, jnp.zeros(k - total, jnp.float32)])
+        candidate = jnp.concatenate([candidate, jnp.zeros(k - total, bool)])
     _, order = jax.lax.top_k(-jnp.where(candidate, dist, jnp.inf), k)
     mask = candidate[order]
+    # surface points and normals of the k chosen primitives only
+    points, normals, offset = jnp.zeros((k, 2), jnp.float32), jnp.zeros((k, 2), jnp.float32), 0
+    for nearest, arrays, group_mask in groups:
+        count = group_mask.shape[0]
+        if count:
+            index = jnp.clip(order - offset, 0, count - 1)
+            chosen_points, _, chosen_normals = nearest(point, *(a[index] for a in arrays))
+            in_group = ((order >= offset) & (order < offset + count))[:, None]
+            points = jnp.where(in_group, chosen_points, points)
+            normals = jnp.where(in_group, chosen_normals, normals)
+        offset += count
     entity_radius = jnp.asarray(entity_radius, jnp.float32)
-    centre = points[order] - entity_radius * normals[order]
+    centre = points - entity_radius * normals
     return ObservableAgents(
         position=jnp.where(mask[:, None], centre, 0.0),
         velocity=jnp.zeros((k, 2), jnp.float32),

@@ -271,6 +271,24 @@ def test_nearest_clutter_entities_are_the_k_nearest_surface_points():
     assert e.mask.sum() == 2 and e.mask[:2].all() and np.all(e.position[2:] == 0)
 
 
+@pytest.mark.parametrize("clutter", [CLUTTER, geometry.make_clutter(boxes=[[0.0, -3.0, 1.0, 0.5, 0.0]])],
+                         ids=["all_groups", "boxes_only"])
+def test_entities_are_the_nearest_points_of_the_k_nearest_primitives(clutter):
+    """The entities computed for the k chosen primitives only equal picking from every primitive's nearest point."""
+    points = jax.random.uniform(jax.random.PRNGKey(3), (64, 2), minval=-6.0, maxval=6.0)
+    k, max_range, radius = 3, 4.0, 0.05
+    got = jax.jit(jax.vmap(lambda p: sensing.nearest_clutter_entities(clutter, p, k, max_range, radius)))(points)
+    q, d, n, valid = (np.asarray(x) for x in jax.vmap(lambda p: sensing.clutter_nearest_points(clutter, p))(points))
+    candidate = valid & (d <= max_range)
+    for row in range(len(points)):
+        order = [i for i in np.argsort(np.where(candidate[row], d[row], np.inf), kind="stable") if candidate[row, i]][:k]
+        expected = q[row, order] - radius * n[row, order]
+        m = len(order)
+        assert np.asarray(got.mask[row]).sum() == m
+        np.testing.assert_allclose(np.asarray(got.position[row, :m]), expected, atol=1e-6)
+        assert np.all(np.asarray(got.position[row, m:]) == 0)
+
+
 def test_clutter_nearest_points_lie_on_the_surface_at_the_signed_distance():
     points = jax.random.uniform(jax.random.PRNGKey(7), (64, 2), minval=-6.0, maxval=6.0)
     near = jax.jit(jax.vmap(lambda p: sensing.clutter_nearest_points(CLUTTER, p)))
