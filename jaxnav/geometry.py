@@ -131,11 +131,15 @@ def empty_clutter(max_segments: int = 0, max_boxes: int = 0, max_circles: int = 
 
 def point_segment_distance(p: Array, a: Array, b: Array) -> Array:
     """Euclidean distance from point ``p`` to the closed segment ``a``-``b`` (``a == b`` allowed)."""
+    return _safe_sqrt(_point_segment_distance_squared(p, a, b))
+
+
+def _point_segment_distance_squared(p: Array, a: Array, b: Array) -> Array:
     ab = b - a
     length_sq = dot2(ab, ab)
     t = dot2(p - a, ab) / jnp.where(length_sq > 0, length_sq, 1.0)
-    closest = a + jnp.clip(t, 0.0, 1.0)[..., None] * ab
-    return safe_norm2(p - closest)
+    offset = p - (a + jnp.clip(t, 0.0, 1.0)[..., None] * ab)
+    return dot2(offset, offset)
 
 
 def segment_segment_distance(a0: Array, a1: Array, b0: Array, b1: Array) -> Array:
@@ -155,6 +159,25 @@ def segment_segment_distance(a0: Array, a1: Array, b0: Array, b1: Array) -> Arra
         jnp.minimum(point_segment_distance(b0, a0, a1), point_segment_distance(b1, a0, a1)),
     )
     return jnp.where(proper_crossing, 0.0, endpoint)
+
+
+def segments_intersect(a0: Array, a1: Array, b0: Array, b1: Array) -> Array:
+    """bool: the closed segments ``a0``-``a1`` and ``b0``-``b1`` share a point (touching counts).
+
+    ``segment_segment_distance(...) <= 0`` up to rounding at contact, from four orientations and no
+    square roots or divisions (the orientation test of CLRS 33.1; point segments allowed).
+    """
+    da, db = a1 - a0, b1 - b0
+    o1, o2 = _cross(da, b0 - a0), _cross(da, b1 - a0)
+    o3, o4 = _cross(db, a0 - b0), _cross(db, a1 - b0)
+
+    def within(p, q0, q1):  # p in the bounding box of q0-q1 (for a p on q's line: on the segment)
+        lo, hi = jnp.minimum(q0, q1), jnp.maximum(q0, q1)
+        return (lo[..., 0] <= p[..., 0]) & (p[..., 0] <= hi[..., 0]) & (lo[..., 1] <= p[..., 1]) & (p[..., 1] <= hi[..., 1])
+
+    proper = (((o1 > 0) & (o2 < 0)) | ((o1 < 0) & (o2 > 0))) & (((o3 > 0) & (o4 < 0)) | ((o3 < 0) & (o4 > 0)))
+    return proper | ((o1 == 0) & within(b0, a0, a1)) | ((o2 == 0) & within(b1, a0, a1)) | (
+        (o3 == 0) & within(a0, b0, b1)) | ((o4 == 0) & within(a1, b0, b1))
 
 
 def point_box_signed_distance(p: Array, center: Array, half_extent: Array, angle: Array) -> Array:
@@ -228,14 +251,15 @@ def segment_blocked(clutter: Clutter, start: Array, end: Array) -> Array:
     """``()`` bool: the closed segment ``start``-``end`` touches clutter (``segment_distance <= 0``).
 
     The same answer as :func:`segment_distance` up to rounding at a fraction of its cost (boxes are
-    clipped in their own frame instead of measured edge by edge): for line-of-sight tests.
+    clipped in their own frame instead of measured edge by edge, segments tested by orientations,
+    circles by squared distances): for line-of-sight tests.
     """
     c = _sanitize(clutter)
     motion = end - start
     axis = jnp.stack([jnp.cos(c.box_angle), jnp.sin(c.box_angle)], axis=-1)
     hits_box = jnp.isfinite(_rectangle_entry_time(start, motion, c.box_center, axis, c.box_half_extent))
-    hits_segment = segment_segment_distance(start, end, c.segment_start, c.segment_end) <= 0.0
-    hits_circle = point_segment_distance(c.circle_center, start, end) <= c.circle_radius
+    hits_segment = segments_intersect(start, end, c.segment_start, c.segment_end)
+    hits_circle = _point_segment_distance_squared(c.circle_center, start, end) <= c.circle_radius * c.circle_radius
     return (jnp.any(hits_segment & c.segment_mask) | jnp.any(hits_box & c.box_mask)
             | jnp.any(hits_circle & c.circle_mask))
 

@@ -173,6 +173,22 @@ def test_segment_segment_vs_dense_sampling(seed):
         assert d[k] >= sampled - spacing - 1e-5
 
 
+segments_intersect_batch = jax.jit(jax.vmap(geo.segments_intersect))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_segments_intersect_is_segment_distance_zero(seed):
+    """On a small integer grid (exact orientations; touching, collinear and point segments are common) the
+    orientation test says contact exactly where the distance is zero (below 1e-4: rounding of the exact 0)."""
+    ends = np.random.default_rng(seed).integers(-3, 4, (256, 4, 2)).astype(np.float32)
+    args = [jnp.asarray(ends[:, i]) for i in range(4)]
+    d = np.asarray(segment_segment_batch(*args))
+    hit = np.asarray(segments_intersect_batch(*args))
+    np.testing.assert_array_equal(hit, d < 1e-4)
+    assert hit.any() and (~hit).any()
+
+
 # ---------------------------------------------------------------------------------------------
 # Clutter queries: closed form.
 
