@@ -547,11 +547,9 @@ def _social_force_velocities(workers, pref, robot_position, robot_velocity, robo
     )
     # every directed edge is a wall (a two-sided segment, stored as two edges, pushes twice)
     segments = (edges.point, edges.next_point, edges.mask) if edges.size > 0 else None
-    sf = params.social_force
-    with_robot = social_force.social_force_velocities(agents, sf, dt, segments)[:n]
-    without = social_force.social_force_velocities(agents.replace(mask=agents.mask.at[n].set(False)), sf, dt,
-                                                   segments)[:n]
-    v = jnp.where(workers.attends_robot[:, None], with_robot, without)
+    # a worker feels the robot only while attending to it (the robot's own row is discarded)
+    feels = jnp.ones((n + 1, n + 1), bool).at[:n, n].set(workers.attends_robot)
+    v = social_force.social_force_velocities(agents, params.social_force, dt, segments, feels=feels)[:n]
     return jnp.where(workers.mask[:, None], v, 0.0)
 
 

@@ -111,8 +111,8 @@ def _contact_force(params, overlap, normal, relative_tangential_velocity, streng
     return push[..., None] * normal + slide[..., None] * _left_normal(normal)
 
 
-def _agent_forces(agents: AgentSet, params: SocialForceParams, heading_dir: Array) -> Array:
-    """Sum of pairwise forces on every agent from all other valid agents, ``(N, 2)``."""
+def _agent_forces(agents: AgentSet, params: SocialForceParams, heading_dir: Array, feels=None) -> Array:
+    """Sum of pairwise forces on every agent from all other valid agents it ``feels``, ``(N, 2)``."""
     n = agents.size
     index = jnp.arange(n)
     offset = agents.position[:, None, :] - agents.position[None, :, :]  # from j to i
@@ -130,6 +130,8 @@ def _agent_forces(agents: AgentSet, params: SocialForceParams, heading_dir: Arra
     force = _contact_force(params, overlap, normal, dv_tangential, params.agent_strength * weight,
                            params.agent_range)
     pair = agents.mask[:, None] & agents.mask[None, :] & (index[:, None] != index[None, :])
+    if feels is not None:
+        pair = pair & feels
     return jnp.sum(jnp.where(pair[..., None], force, 0.0), axis=1)
 
 
@@ -169,17 +171,20 @@ def social_force_accelerations(
     params: SocialForceParams,
     segments: Optional[Segments] = None,
     clearance_fn: Optional[ClearanceFn] = None,
+    feels: Optional[Array] = None,
 ) -> Array:
     """Total social force per unit mass on every agent, ``(N, 2)``; zero for padded slots.
 
     Static obstacles can be given as padded line segments ``(start (S, 2), end (S, 2), mask (S,))``
     and/or as ``clearance_fn(point) -> (distance, unit normal)``: distance from the point to the
     nearest obstacle surface (negative inside) and the unit normal pointing away from it; this lets
-    any signed distance field be plugged in. Both may be combined; their forces add.
+    any signed distance field be plugged in. Both may be combined; their forces add. ``feels``
+    ``(N, N)`` bool, if given, says which agents ``j`` each agent ``i`` feels (default: every valid one),
+    for agents that ignore some others (a worker who does not attend to the robot).
     """
     desired = desired_velocities(agents)
     _, heading_dir = _length_and_direction(desired, jnp.zeros_like(desired))
-    accel = (desired - agents.velocity) / params.tau + _agent_forces(agents, params, heading_dir)
+    accel = (desired - agents.velocity) / params.tau + _agent_forces(agents, params, heading_dir, feels)
     if segments is not None:
         accel = accel + _segment_forces(agents, params, segments)
     if clearance_fn is not None:
@@ -193,12 +198,13 @@ def social_force_velocities(
     dt,
     segments: Optional[Segments] = None,
     clearance_fn: Optional[ClearanceFn] = None,
+    feels: Optional[Array] = None,
 ) -> Array:
     """Next velocities ``(N, 2)``: ``v + a dt`` clipped to ``max_speed_factor * v_pref``.
 
-    Padded slots get zero velocity. See :func:`social_force_accelerations` for the obstacles.
+    Padded slots get zero velocity. See :func:`social_force_accelerations` for the obstacles and ``feels``.
     """
-    accel = social_force_accelerations(agents, params, segments, clearance_fn)
+    accel = social_force_accelerations(agents, params, segments, clearance_fn, feels)
     velocity = agents.velocity + accel * dt
     speed, _ = _length_and_direction(velocity, jnp.zeros_like(velocity))
     max_speed = params.max_speed_factor * agents.v_pref

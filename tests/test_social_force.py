@@ -111,6 +111,21 @@ def test_padded_agents_have_no_effect():
     np.testing.assert_allclose(stepped.position[:4], padded.position[:4] + v_small * DT, rtol=1e-6)
 
 
+def test_an_agent_that_does_not_feel_another_moves_as_if_it_were_absent():
+    rng = np.random.default_rng(1)
+    agents = make_agent_set(rng.uniform(-0.6, 0.6, (4, 2)), velocity=rng.uniform(-1, 1, (4, 2)),
+                            goal=rng.uniform(-3, 3, (4, 2)), radius=[0.3, 0.4, 0.25, 0.3])
+    walls = floor_wall()
+    feels = np.ones((4, 4), bool)
+    feels[[0, 2], 3] = False  # agents 0 and 2 ignore agent 3; agent 1 feels it
+    v = np.asarray(velocities(agents, PARAMS, DT, walls, feels=jnp.asarray(feels)))
+    everyone = np.asarray(velocities(agents, PARAMS, DT, walls))
+    without_3 = np.asarray(velocities(agents.replace(mask=agents.mask.at[3].set(False)), PARAMS, DT, walls))
+    np.testing.assert_allclose(v[[0, 2]], without_3[[0, 2]], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(v[[1, 3]], everyone[[1, 3]], rtol=1e-6, atol=1e-7)
+    assert np.abs(everyone[[0, 2]] - without_3[[0, 2]]).max() > 1e-3  # agent 3 is close enough to matter
+
+
 def test_coincident_agents_are_finite_and_separate():
     agents = make_agent_set([(1.0, 1.0)] * 3 + [(0.0, 0.0)], goal=[(1.0, 1.0)] * 3 + [(0.0, 0.0)])
     v = velocities(agents, PARAMS, DT)
