@@ -445,7 +445,7 @@ class SiteEnv:
         the follow point ``state.goal_lead`` seconds ahead of the walking target."""
         carrot = navigation.local_goal(state.layout.nav_fields, (0.0, 0.0), self.layout_config.nav_resolution,
                                        state.est_robot.position, state.est_robot.goal, state.local_goal_lookahead,
-                                       field_index=state.nav_goal)
+                                       field_index=state.nav_goal, moves=state.layout.nav_moves)
         led = state.est_robot.goal + state.goal_lead * self.goal_velocity(state)
         return jnp.where(state.local_goal_lookahead > 0, carrot, led)
 

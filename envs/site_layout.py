@@ -325,6 +325,7 @@ class SiteLayout:
     zone_reachable: Array  # (Z,) bool (inactive zones: False)
     nav_fields: Array  # (1 + Z, rows, cols) of config.nav_shape: cost to the bench access point, then to each
     # zone access point (jaxnav.navigation.cost_to_goal; see navigation_fields)
+    nav_moves: Array  # (1 + Z, rows, cols) uint16: the fields' jaxnav.navigation.descent_moves (the local goal's)
     attempts: Array  # () int: layouts drawn
     thinning_rounds: Array  # () int: clutter thinning rounds applied
 
@@ -517,6 +518,7 @@ def _finish(parts: dict, objects: SiteObjects, params, config, attempts, thinnin
         **parts, objects=objects, clutter=clutter, **kinds_heights,
         feasible=jnp.asarray(False), zone_reachable=jnp.zeros(config.max_zones, bool),
         nav_fields=jnp.zeros((1 + config.max_zones, *config.nav_shape), jnp.float32),
+        nav_moves=jnp.zeros((1 + config.max_zones, *config.nav_shape), jnp.uint16),
         attempts=jnp.asarray(attempts, jnp.int32), thinning_rounds=jnp.asarray(thinning_rounds, jnp.int32),
     )
     feasible, zone_reachable = check_feasibility(layout, params, config)
@@ -524,8 +526,10 @@ def _finish(parts: dict, objects: SiteObjects, params, config, attempts, thinnin
 
 
 def _with_navigation(layout: SiteLayout, params, config: SiteLayoutConfig) -> SiteLayout:
-    """``layout`` with its navigation fields; computed for a finished layout only, not for every redraw."""
-    return layout.replace(nav_fields=navigation_fields(layout, params, config))
+    """``layout`` with its navigation fields and their descent moves; computed for a finished layout only, not
+    for every redraw."""
+    fields = navigation_fields(layout, params, config)
+    return layout.replace(nav_fields=fields, nav_moves=navigation.descent_moves(fields, config.nav_resolution))
 
 
 def navigation_clearance(layout: SiteLayout, config: SiteLayoutConfig = DEFAULT_CONFIG) -> Array:

@@ -125,41 +125,91 @@ def cost_to_goal(costs: Array, goal: Array, origin, resolution: float, max_iters
     return values
 
 
+_WINDOW_ROWS, _WINDOW_COLS = (a.ravel() for a in np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij"))
+_WINDOW_CENTRE = 12
+_STAY = len(_NEIGHBOURS)  # a move code: no lower neighbour
+
+
+def _window_costs(resolution: float) -> np.ndarray:
+    """What reaching each cell of the 5 x 5 start window costs from its centre (float32, as local_goal adds it)."""
+    return resolution * np.hypot(_WINDOW_ROWS, _WINDOW_COLS).astype(np.float32)
+
+
+def _shifted(field: Array, dr: int, dc: int) -> Array:
+    """``field[..., r + dr, c + dc]`` at every cell, ``inf`` off the grid."""
+    rows, cols = field.shape[-2:]
+    pad = [(0, 0)] * (field.ndim - 2) + [(2, 2), (2, 2)]
+    padded = jnp.pad(field, pad, constant_values=jnp.inf)
+    return padded[..., 2 + dr:2 + dr + rows, 2 + dc:2 + dc + cols]
+
+
+def descent_moves(field: Array, resolution: float) -> Array:
+    """What :func:`local_goal` decides at each cell of ``field`` (``(..., H, W)``), precomputed: ``uint16`` codes
+    ``start * 16 + step``, ``start`` the index into the 5 x 5 window of the cell a descent from here begins at
+    and ``step`` the index into the 8 neighbours of the steepest-descent move out of this cell (``8``: none is
+    lower; bit fields, as an integer division is slow on XLA's CPU backend). A field is fixed for a layout's life, so the per-step local goal follows these instead of
+    comparing neighbours (about 15 lookups instead of 121); the answer is the same."""
+    field = jnp.asarray(field, jnp.float32)
+    window = jnp.stack([_shifted(field, int(dr), int(dc)) + cost
+                        for dr, dc, cost in zip(_WINDOW_ROWS, _WINDOW_COLS, _window_costs(resolution))])
+    start = jnp.where(jnp.isfinite(window[_WINDOW_CENTRE]), _WINDOW_CENTRE, jnp.argmin(window, axis=0))
+    around = jnp.stack([_shifted(field, int(dr), int(dc)) for dr, dc in _NEIGHBOURS])
+    step = jnp.argmin(around, axis=0)
+    lower = jnp.take_along_axis(around, step[None], axis=0)[0] < field
+    return (start * 16 + jnp.where(lower, step, _STAY)).astype(jnp.uint16)
+
+
 def local_goal(field: Array, origin, resolution: float, position: Array, goal: Array, lookahead,
-               max_steps: int = 12, field_index=None) -> Array:
+               max_steps: int = 12, field_index=None, moves=None) -> Array:
     """The point ``lookahead`` metres (at most ``max_steps`` cells) down the field from ``position``
     (world ``(x, y)``), or ``goal`` where the goal is nearer along the field or nothing near is
     reachable. ``field``: :func:`cost_to_goal` of the goal, or a stack ``(G, H, W)`` of fields with
-    ``field_index`` choosing one (looked up in place: nothing is copied). Jittable, vmappable."""
+    ``field_index`` choosing one (looked up in place: nothing is copied). ``moves``: the field's
+    :func:`descent_moves` (same shape), if precomputed: the same answer from far fewer lookups.
+    Jittable, vmappable."""
     rows, cols = field.shape[-2:]
+
+    def at(table, r, c):
+        return table[r, c] if field_index is None else table[field_index, r, c]
 
     def value(r, c):  # the field at cells (r, c), inf off the grid
         inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-        r, c = jnp.clip(r, 0, rows - 1), jnp.clip(c, 0, cols - 1)
-        v = field[r, c] if field_index is None else field[field_index, r, c]
-        return jnp.where(inside, v, jnp.inf)
+        return jnp.where(inside, at(field, jnp.clip(r, 0, rows - 1), jnp.clip(c, 0, cols - 1)), jnp.inf)
 
     row, col, _ = point_cell(position, origin, resolution, (rows, cols))
-    # the start: the robot's cell, or the best reachable cell within two cells (robot close to clutter)
-    dr, dc = (a.ravel() for a in np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij"))
-    window = value(row + dr, col + dc) + resolution * np.hypot(dr, dc).astype(np.float32)
-    best = jnp.where(jnp.isfinite(window[12]), 12, jnp.argmin(window))  # 12: the window's centre
-    start_row, start_col = row + jnp.asarray(dr)[best], col + jnp.asarray(dc)[best]
-    start_value = window[best]
+    window_rows, window_cols = jnp.asarray(_WINDOW_ROWS), jnp.asarray(_WINDOW_COLS)
     offsets, steps = jnp.asarray(_NEIGHBOURS), jnp.asarray(_NEIGHBOUR_STEP)
+    # the start: the robot's cell, or the best reachable cell within two cells (robot close to clutter)
+    if moves is None:
+        window = value(row + window_rows, col + window_cols) + _window_costs(resolution)
+        best = jnp.where(jnp.isfinite(window[_WINDOW_CENTRE]), _WINDOW_CENTRE, jnp.argmin(window))
+        start_value = window[best]
+    else:
+        best = at(moves, row, col).astype(jnp.int32) >> 4
+        start_value = value(row + window_rows[best], col + window_cols[best]) + jnp.asarray(
+            _window_costs(resolution))[best]
+    start_row, start_col = row + window_rows[best], col + window_cols[best]
 
-    def descend(carry, _):
+    def descend(carry, _):  # one cell down the field, while short of the lookahead
         r, c, here, travelled = carry
-        around = value(r + offsets[:, 0], c + offsets[:, 1])
-        k = jnp.argmin(around)
-        move = (around[k] < here) & (travelled < lookahead)
+        if moves is None:
+            around = value(r + offsets[:, 0], c + offsets[:, 1])
+            k = jnp.argmin(around)
+            lower, lower_value = around[k] < here, around[k]
+        else:  # a descent stays on the grid (off it is inf), so (r, c) index the moves directly
+            code = at(moves, r, c).astype(jnp.int32) & 15
+            lower, k = code < _STAY, jnp.minimum(code, _STAY - 1)
+            lower_value = here  # read once at the end instead
+        move = lower & (travelled < lookahead)
         r = jnp.where(move, r + offsets[k, 0], r)
         c = jnp.where(move, c + offsets[k, 1], c)
-        return (r, c, jnp.where(move, around[k], here), travelled + jnp.where(move, resolution * steps[k], 0.0)), None
+        return (r, c, jnp.where(move, lower_value, here), travelled + jnp.where(move, resolution * steps[k], 0.0)), None
 
     start = (start_row, start_col, value(start_row, start_col), jnp.float32(0.0))
     (end_row, end_col, end_value, _), _ = lax.scan(descend, start, None, length=max_steps,
                                                    unroll=True)  # one fused kernel, not max_steps launches
+    if moves is not None:
+        end_value = value(end_row, end_col)
     end = jnp.stack([origin[0] + resolution * (end_col + 0.5), origin[1] + resolution * (end_row + 0.5)])
     near_goal = start_value <= lookahead  # costs are >= 1 per metre: the goal is within lookahead metres
     use_goal = near_goal | ~jnp.isfinite(start_value) | (end_value <= 0.0)

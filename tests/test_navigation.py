@@ -119,3 +119,28 @@ def test_vmaps_over_goals(field_fn):
     fields = jax.vmap(lambda g: nav.cost_to_goal(costs, g, ORIGIN, RES))(goals)
     for i in range(2):
         np.testing.assert_allclose(fields[i], field_fn(costs, goals[i]))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_local_goal_from_descent_moves_equals_comparing_neighbours(field_fn, seed):
+    """The precomputed moves (what a layout stores) give exactly the on-the-fly descent's local goal, from
+    blocked cells, cells next to the grid's edge and points off the grid too."""
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(6, 15)), int(rng.integers(6, 15)))
+    goals = rng.uniform(0.0, RES * np.array(shape[::-1]), (3, 2)).astype(np.float32)
+    costs = jnp.asarray(random_costs(rng, shape, blocked_fraction=0.3))
+    fields = jax.vmap(lambda g: field_fn(costs, g))(jnp.asarray(goals))
+    moves = nav.descent_moves(fields, RES)
+    assert moves.dtype == jnp.uint16 and moves.shape == fields.shape
+    positions = rng.uniform(-1.0, RES * np.array(shape[::-1]) + 1.0, (200, 2)).astype(np.float32)
+    lookahead = rng.choice(np.array([0.0, 0.7, 2.0, 3.0, 10.0], np.float32), 200)
+    index = rng.integers(0, 3, 200)
+
+    def both(position, lookahead, i):
+        args = (fields, ORIGIN, RES, position, jnp.asarray(goals)[i], lookahead)
+        return nav.local_goal(*args, field_index=i), nav.local_goal(*args, field_index=i, moves=moves)
+
+    compared, from_moves = jax.jit(jax.vmap(both))(jnp.asarray(positions), jnp.asarray(lookahead), jnp.asarray(index))
+    np.testing.assert_array_equal(np.asarray(from_moves), np.asarray(compared))
+    goal_rows = np.all(np.asarray(compared) == goals[index], axis=-1)
+    assert 0 < goal_rows.sum() < len(positions)  # both kinds of answer occur
