@@ -90,7 +90,7 @@ like the global planner of a ROS navigation stack, the env keeps a navigation fu
 episode's fixed goal (:mod:`jaxnav.navigation`: the 8-connected least-cost field over a grid of the
 layout's clearances; cells closer than ``layout.nav_min_clearance`` to clutter are blocked, cells
 within ``nav_comfort_clearance`` cost more; one field per bench / zone access point, computed with
-the layout, :func:`envs.site_layout.navigation_fields`, so reset only picks one) and shows the *local goal*
+the layout, :func:`envs.site_layout.navigation_fields`, so reset only picks one into the state) and shows the *local goal*
 ``local_goal_lookahead`` metres down that field from the estimated pose
 (:meth:`SiteEnv.planner_goal`). Without it DWA's heading critic and SARL's goal features point
 straight at a goal 15-20 m away behind clutter and the robot stalls in front of it. Accompany keeps
@@ -197,13 +197,16 @@ class SiteParams:
 class SiteState:
     robot: RobotState  # truth
     workers: sw.WorkerState  # truth
-    layout: sl.SiteLayout
+    layout: sl.SiteLayout  # without its navigation fields (nav_fields / nav_moves of shape (0, rows, cols)):
+    # an episode needs only its goal's, nav_field / nav_moves, and the whole set would be 90 % of the state
     edges: orca.ObstacleEdges  # the layout as ORCA obstacle edges (workers)
     sensor: sensing.SensorState
     est_robot: RobotState  # what the planner believes (== robot without sensing)
     seen_workers: ObservableAgents  # what the planner sees of the workers
     entities: ObservableAgents  # the K nearest clutter entities, from the estimated pose
-    nav_goal: jnp.ndarray  # () int32: which of layout.nav_fields leads to the episode's goal
+    nav_goal: jnp.ndarray  # () int32: which of the layout's nav_fields leads to the episode's goal
+    nav_field: jnp.ndarray  # (rows, cols): that field (jaxnav.navigation.cost_to_goal)
+    nav_moves: jnp.ndarray  # (rows, cols) uint16: its descent moves (jaxnav.navigation.descent_moves)
     task: jnp.ndarray  # () int32
     target: jnp.ndarray  # () int32: summon caller / accompany target (worker index)
     walk_time: jnp.ndarray  # accompany: s the target has walked
@@ -427,10 +430,12 @@ class SiteEnv:
         with jax.named_scope("entities"):
             entities = self._entities(layout, est.position, params)
         zero = jnp.float32(0.0)
+        nav_goal = jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32)  # field 0: bench
         state = SiteState(
-            robot=robot, workers=workers, layout=layout, edges=edges, sensor=sensor, est_robot=est,
-            seen_workers=seen, entities=entities,
-            nav_goal=jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32),  # field 0: bench
+            robot=robot, workers=workers, layout=layout.replace(nav_fields=layout.nav_fields[:0],
+                                                                nav_moves=layout.nav_moves[:0]),
+            edges=edges, sensor=sensor, est_robot=est, seen_workers=seen, entities=entities,
+            nav_goal=nav_goal, nav_field=layout.nav_fields[nav_goal], nav_moves=layout.nav_moves[nav_goal],
             task=task, target=target, walk_time=zero, band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng,
             local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
             goal_lead=jnp.where(accompany, params.accompany_goal_lead, 0.0).astype(jnp.float32),
@@ -443,9 +448,9 @@ class SiteEnv:
         navigation field from the *estimated* pose (:func:`jaxnav.navigation.local_goal`), or the task's
         goal itself (lookahead 0, the goal near along the field, or nothing reachable near); in accompany
         the follow point ``state.goal_lead`` seconds ahead of the walking target."""
-        carrot = navigation.local_goal(state.layout.nav_fields, (0.0, 0.0), self.layout_config.nav_resolution,
+        carrot = navigation.local_goal(state.nav_field, (0.0, 0.0), self.layout_config.nav_resolution,
                                        state.est_robot.position, state.est_robot.goal, state.local_goal_lookahead,
-                                       field_index=state.nav_goal, moves=state.layout.nav_moves)
+                                       moves=state.nav_moves)
         led = state.est_robot.goal + state.goal_lead * self.goal_velocity(state)
         return jnp.where(state.local_goal_lookahead > 0, carrot, led)
 
