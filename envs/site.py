@@ -121,7 +121,7 @@ from flax import struct
 from envs import site_layout as sl
 from envs import site_workers as sw
 from envs.crowdnav import COLLISION, DANGER, NOTHING, REACH_GOAL, TIMEOUT
-from jaxnav import geometry, kinematics, navigation, orca, sensing
+from jaxnav import geometry, kinematics, navigation, orca, ranking, sensing
 from jaxnav.danger import MOVING_SPEED, approach_cost, approach_excess  # noqa: F401 (re-exported for eval)
 from jaxnav.types import ObservableAgents, RobotState
 
@@ -577,7 +577,7 @@ class SiteEnv:
         for (count, sides), keep, per_primitive in zip(groups, self.worker_obstacle_slots, nearest):
             keep = min(keep, count)
             if keep > 0:
-                _, chosen = jax.lax.top_k(-per_primitive, keep)
+                chosen = ranking.smallest_k(per_primitive, keep)
                 picks.append((offset + chosen[:, None] * sides + jnp.arange(sides)[None]).reshape(-1))
             offset += count * sides
         if not picks:

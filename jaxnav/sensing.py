@@ -71,7 +71,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import geometry
+from jaxnav import geometry, ranking
 from jaxnav.types import Array, ObservableAgents, RobotState
 
 _COLOUR_HALF_FOV = float(np.deg2rad(69.4 / 2))
@@ -426,7 +426,7 @@ def nearest_clutter_entities(
     if total < k:  # pad the candidate list to k slots
         dist = jnp.concatenate([dist, jnp.zeros(k - total, jnp.float32)])
         candidate = jnp.concatenate([candidate, jnp.zeros(k - total, bool)])
-    _, order = jax.lax.top_k(-jnp.where(candidate, dist, jnp.inf), k)
+    order = ranking.smallest_k(jnp.where(candidate, dist, jnp.inf), k)
     mask = candidate[order]
     # surface points and normals of the k chosen primitives only
     points, normals, offset = jnp.zeros((k, 2), jnp.float32), jnp.zeros((k, 2), jnp.float32), 0
