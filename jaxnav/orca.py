@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import sparse
+from jaxnav import ranking, sparse
 from jaxnav.geometry import dot2
 from jaxnav.types import AgentSet
 
@@ -483,9 +483,8 @@ def orca_lines(
         dist_sq = _abs_sq(position - (edges.point + r[..., None] * edge_vec))
         range_sq = (params.time_horizon_obst * max_speed + radius) ** 2
         selected = edges.mask & (left_of < 0.0) & (dist_sq < range_sq)
-        order = jnp.argsort(jnp.where(selected, dist_sq, jnp.inf), stable=True)
-        if max_obstacle_lines is not None:
-            order = order[: int(max_obstacle_lines)]
+        kept = edges.size if max_obstacle_lines is None else min(int(max_obstacle_lines), edges.size)
+        order = ranking.smallest_k(jnp.where(selected, dist_sq, jnp.inf), kept)  # a stable argsort's first kept
         sorted_edges = jax.tree.map(lambda a: a[order], edges)
         selected = selected[order]
         o_points, o_dirs, o_produces = obstacle_lines(position, velocity, radius, sorted_edges, inv_t_obst)
@@ -570,7 +569,7 @@ def nearest_neighbors(query, positions, candidate, neighbor_dist, max_neighbors:
     dist_sq = _abs_sq(positions - query)
     candidate = candidate & (dist_sq < neighbor_dist**2)
     k = max(0, min(int(max_neighbors), positions.shape[0]))
-    order = jnp.argsort(jnp.where(candidate, dist_sq, jnp.inf), stable=True)[:k]
+    order = ranking.smallest_k(jnp.where(candidate, dist_sq, jnp.inf), k)
     return order, candidate[order]
 
 
