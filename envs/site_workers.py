@@ -59,6 +59,7 @@ Conventions: static sizes live outside the pytrees (``max_workers`` from the arr
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -78,6 +79,7 @@ CROWD_MODELS = ("orca", "social_force")
 _EPS_TIME = 1e-4  # s: phase-timer comparisons on the dt grid
 _PLACEMENT_GAP = 0.1  # m: extra gap between workers (and to clutter) when placing them
 _NUM_CANDIDATES = 16  # random candidates per placement / target draw (first clear one wins)
+_FIRST_CANDIDATES = 4  # placement: tested for every worker; the rest only where none of these is clear (~6 %)
 
 
 @struct.dataclass
@@ -255,6 +257,28 @@ def _first_true(ok):
     return jnp.argmax(ok), jnp.any(ok)
 
 
+def _first_clear_candidate(tools_given, offset, anchors, starts, tools, directions, behavior, half_width, clearance,
+                           spacing, placed_pos, placed, keep_out, keep_out_gap, obstacles):
+    """``(offset + index of the first good candidate, or 0; whether any is good)`` over candidate rows
+    ``(anchor, start, tool, pacing direction)`` of one worker placement: its points clear of the obstacles
+    (:func:`clear_of`; the pacing ends only when pacing, the tool point only when the behaviour uses a drawn
+    one), its start ``spacing`` from the placed workers and ``keep_out_gap`` from the keep-out centre."""
+    pacing = behavior == PACING
+
+    def ok(anchor, start, tool, direction):
+        points = jnp.stack([anchor, start, anchor + half_width * direction, anchor - half_width * direction,
+                            tool])  # one batch of tests
+        free = jax.vmap(lambda p: clear_of(p, clearance, obstacles))(points)
+        ends_ok = (free[2] & free[3]) | ~pacing
+        tool_ok = free[4] | tools_given | ~((behavior == TOOL_RETRIEVAL) | (behavior == LIFTING))
+        apart = geometry.norm2(placed_pos - start) >= spacing
+        outside = geometry.norm2(start - keep_out) >= keep_out_gap
+        return free[0] & free[1] & ends_ok & tool_ok & jnp.all(apart | ~placed) & outside
+
+    index, found = _first_true(jax.vmap(ok)(anchors, starts, tools, directions))
+    return jnp.where(found, offset + index, 0).astype(jnp.int32), found
+
+
 def _sample_free_point(u, centre, spread, clearance, obstacles, fallback):
     """A point uniform in the disc (centre, spread) clear of the obstacles (:func:`clear_of`), from
     uniforms ``u`` ``(count, 2)`` (the first clear candidate); ``fallback`` if none is clear."""
@@ -358,18 +382,16 @@ def init_workers(
         pacing = behavior == PACING
         starts = jnp.where(pacing, anchors + offset[:, None] * band_dir, anchors)
 
-        def ok(anchor, start, tool, direction):
-            points = jnp.stack([anchor, start, anchor + params.pacing_half_width * direction,
-                                anchor - params.pacing_half_width * direction, tool])  # one batch of tests
-            free = jax.vmap(lambda p: clear_of(p, clearance, obstacles))(points)
-            ends_ok = (free[2] & free[3]) | ~pacing
-            tool_ok = free[4] | tools_given | ~((behavior == TOOL_RETRIEVAL) | (behavior == LIFTING))
-            apart = geometry.norm2(placed_pos - start) >= 2 * r + _PLACEMENT_GAP
-            outside = geometry.norm2(start - keep_out) >= r + keep_out_radius + _PLACEMENT_GAP
-            return free[0] & free[1] & ends_ok & tool_ok & jnp.all(apart | ~placed) & outside
-
-        good = jax.vmap(ok)(anchors, starts, tools, band_dir)
-        j, _ = _first_true(good)
+        context = (behavior, params.pacing_half_width, clearance, 2 * r + _PLACEMENT_GAP, placed_pos, placed,
+                   keep_out, r + keep_out_radius + _PLACEMENT_GAP, obstacles)
+        first = min(_FIRST_CANDIDATES, c)
+        j, found = _first_clear_candidate(tools_given, 0, anchors[:first], starts[:first], tools[:first],
+                                          band_dir[:first], *context)
+        if c > first:  # the first clear of all c candidates, the rest tested only on the lanes that need them
+            rest = sparse.where_needed(functools.partial(_first_clear_candidate, tools_given, first), ~found,
+                                       (anchors[first:], starts[first:], tools[first:], band_dir[first:], *context),
+                                       (jnp.int32(0), jnp.asarray(False)), chunk_fraction=1.0 / 8.0)
+            j = jnp.where(found, j, rest[0])
         anchor, start = anchors[j], starts[j]
         lo, hi = _dwell_range(behavior, params)
         first_dwell = take(2 + 6 * c, 1)[0] * _uniform(take(3 + 6 * c, 1)[0], lo, hi)  # desynchronised start

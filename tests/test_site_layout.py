@@ -260,6 +260,36 @@ def test_placement_clutter_is_a_conservative_edge_test(varied):
     assert 0.2 < by_primitive.mean() < 0.98 and (by_edge & ~by_primitive).mean() < 0.02
 
 
+def test_placement_tests_the_later_candidates_only_where_needed_with_the_same_result(varied, monkeypatch):
+    """init_workers tests 4 candidates per worker everywhere and the other 12 only where none of those is clear
+    (sparse.where_needed): the workers equal testing all 16 at once, on the densest layout, batched."""
+    from envs import site_workers as sw
+
+    layouts, _ = varied
+    layout = jax.tree.map(jnp.asarray, jax.tree.map(lambda x: x[4], layouts))
+    params = sw.make_worker_params(4, num_workers=4, zone_spread=2.5)
+
+    def draw(keys):
+        return jax.jit(jax.vmap(lambda k: sw.init_workers(k, layout.zone_centers, layout.zone_mask, None, params, 4,
+                                                          sl.placement_clutter(layout))))(keys)
+
+    keys = jax.random.split(jax.random.PRNGKey(11), 256)
+    needed = []
+    where_needed = sw.sparse.where_needed
+
+    def spy(fn, need, *args, **kwargs):
+        jax.debug.callback(lambda n: needed.append(np.asarray(n)), need)
+        return where_needed(fn, need, *args, **kwargs)
+
+    monkeypatch.setattr(sw.sparse, "where_needed", spy)
+    staged = draw(keys)
+    assert 0 < np.concatenate([n.ravel() for n in needed]).sum()  # the later candidates were needed somewhere
+    monkeypatch.setattr(sw, "_FIRST_CANDIDATES", sw._NUM_CANDIDATES)
+    at_once = draw(keys)
+    for a, b in zip(jax.tree.leaves(staged), jax.tree.leaves(at_once)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_params_validation_and_overrides():
     p = sl.params_from_overrides(["num_tall=3", "area_size=[30,20]", "passage_width=1.1"])
     assert int(p.num_tall) == 3 and np.allclose(p.area_size, [30, 20])
