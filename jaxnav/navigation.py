@@ -20,7 +20,9 @@ changes of the optimal paths, not their length. ``inf`` where the goal cannot be
 **Local goal** (:func:`local_goal`): from the robot's cell (or, when that cell is blocked because the
 robot stands closer to clutter than ``min_clearance``, the best reachable cell within two cells), follow the steepest
 descent of the field for ``lookahead`` metres; its end cell's centre is the local goal. Where the
-field says the goal is within ``lookahead``, or no reachable cell is near, the goal itself.
+field says the goal is within ``lookahead``, or no reachable cell is near, the goal itself. A field is
+fixed for a layout's life, so its :func:`descent_moves` (each cell's start choice and steepest-descent
+neighbour) can be computed once with it; :func:`local_goal` then follows them, with the same answer.
 
 Grids are ``(H, W)`` = rows along y, columns along x; cell ``(r, c)`` has its centre at
 ``origin + resolution * (c + 0.5, r + 0.5)`` (the convention of :mod:`jaxnav.occupancy`).
