@@ -330,11 +330,11 @@ def _unit(v, fallback):
 
 
 def _segment_nearest(point, start, end):
-    """Closest points ``(S, 2)``, distances ``(S,)`` and normals ``(S, 2)`` (away from the segment; its left
-    side when the point lies on it) of segments ``start``-``end`` to ``point``."""
+    """Closest points ``(S, 2)`` and normals ``(S, 2)`` (away from the segment; its left side when the point
+    lies on it) of segments ``start``-``end`` to ``point``."""
     closest, along = _segment_closest(point, start, end)
     left = _unit(jnp.stack([-along[:, 1], along[:, 0]], -1), jnp.array([0.0, 1.0]))
-    return closest, geometry.norm2(point - closest), _unit(point - closest, left)
+    return closest, _unit(point - closest, left)
 
 
 def _segment_closest(point, start, end):
@@ -343,8 +343,12 @@ def _segment_closest(point, start, end):
     return start + t[:, None] * along, along
 
 
+def _segment_distance(point, start, end):
+    return geometry.norm2(point - _segment_closest(point, start, end)[0])
+
+
 def _box_nearest(point, center, half_extent, angle):
-    """:func:`_segment_nearest` for oriented boxes (signed distances; from inside, the nearest face)."""
+    """:func:`_segment_nearest` for oriented boxes (from inside, the nearest face)."""
     half = jnp.maximum(half_extent, 1e-6)
     local = _rotate(point - center, -angle)
     outside = (jnp.abs(local[:, 0]) > half[:, 0]) | (jnp.abs(local[:, 1]) > half[:, 1])
@@ -359,7 +363,7 @@ def _box_nearest(point, center, half_extent, angle):
     closest = center + _rotate(jnp.where(outside[:, None], clamped, inner), angle)
     normal = jnp.where(outside[:, None], _unit(point - closest, _rotate(face_normal, angle)),
                        _rotate(face_normal, angle))
-    return closest, _box_distance(point, center, half_extent, angle), normal
+    return closest, normal
 
 
 def _box_distance(point, center, half_extent, angle):
@@ -369,7 +373,7 @@ def _box_distance(point, center, half_extent, angle):
 def _circle_nearest(point, center, radius):
     """:func:`_segment_nearest` for circles (signed distances)."""
     normal = _unit(point - center, jnp.array([1.0, 0.0]))
-    return center + radius[:, None] * normal, _circle_distance(point, center, radius), normal
+    return center + radius[:, None] * normal, normal
 
 
 def _circle_distance(point, center, radius):
@@ -377,11 +381,12 @@ def _circle_distance(point, center, radius):
 
 
 def _primitive_groups(clutter: geometry.Clutter):
-    """``(nearest function, its primitive arrays, mask)`` per group, in the order segments, boxes, circles."""
+    """``(nearest-point function, signed-distance function, its primitive arrays, mask)`` per group, in the
+    order segments, boxes, circles (both functions take ``(point, *arrays)``)."""
     c = clutter
-    return ((_segment_nearest, (c.segment_start, c.segment_end), c.segment_mask),
-            (_box_nearest, (c.box_center, c.box_half_extent, c.box_angle), c.box_mask),
-            (_circle_nearest, (c.circle_center, c.circle_radius), c.circle_mask))
+    return ((_segment_nearest, _segment_distance, (c.segment_start, c.segment_end), c.segment_mask),
+            (_box_nearest, _box_distance, (c.box_center, c.box_half_extent, c.box_angle), c.box_mask),
+            (_circle_nearest, _circle_distance, (c.circle_center, c.circle_radius), c.circle_mask))
 
 
 def clutter_nearest_points(clutter: geometry.Clutter, point):
@@ -394,16 +399,14 @@ def clutter_nearest_points(clutter: geometry.Clutter, point):
     """
     point = jnp.asarray(point, jnp.float32)
     groups = _primitive_groups(clutter)
-    nearest = [fn(point, *arrays) for fn, arrays, _ in groups]
-    return (*(jnp.concatenate(parts) for parts in zip(*nearest)), jnp.concatenate([mask for *_, mask in groups]))
+    points, normals = zip(*(nearest(point, *arrays) for nearest, _, arrays, _ in groups))
+    return (jnp.concatenate(points), _clutter_distances(groups, point), jnp.concatenate(normals),
+            jnp.concatenate([mask for *_, mask in groups]))
 
 
-def _clutter_distances(clutter: geometry.Clutter, point):
-    """The signed distances of :func:`clutter_nearest_points` alone (the same arithmetic, no points or normals)."""
-    c = clutter
-    segment = geometry.norm2(point - _segment_closest(point, c.segment_start, c.segment_end)[0])
-    return jnp.concatenate([segment, _box_distance(point, c.box_center, c.box_half_extent, c.box_angle),
-                            _circle_distance(point, c.circle_center, c.circle_radius)])
+def _clutter_distances(groups, point):
+    """The signed distances ``(P,)`` of :func:`clutter_nearest_points` alone, over :func:`_primitive_groups`."""
+    return jnp.concatenate([distance(point, *arrays) for _, distance, arrays, _ in groups])
 
 
 def nearest_clutter_entities(
@@ -420,7 +423,7 @@ def nearest_clutter_entities(
     k = int(k)
     point = jnp.asarray(robot_position, jnp.float32)
     groups = _primitive_groups(clutter)
-    dist = _clutter_distances(clutter, point)
+    dist = _clutter_distances(groups, point)
     candidate = jnp.concatenate([mask for *_, mask in groups]) & (dist <= max_range)
     total = dist.shape[0]
     if total < k:  # pad the candidate list to k slots
@@ -430,11 +433,11 @@ def nearest_clutter_entities(
     mask = candidate[order]
     # surface points and normals of the k chosen primitives only
     points, normals, offset = jnp.zeros((k, 2), jnp.float32), jnp.zeros((k, 2), jnp.float32), 0
-    for nearest, arrays, group_mask in groups:
+    for nearest, _, arrays, group_mask in groups:
         count = group_mask.shape[0]
         if count:
             index = jnp.clip(order - offset, 0, count - 1)
-            chosen_points, _, chosen_normals = nearest(point, *(a[index] for a in arrays))
+            chosen_points, chosen_normals = nearest(point, *(a[index] for a in arrays))
             in_group = ((order >= offset) & (order < offset + count))[:, None]
             points = jnp.where(in_group, chosen_points, points)
             normals = jnp.where(in_group, chosen_normals, normals)
