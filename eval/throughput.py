@@ -7,6 +7,7 @@ the timed call is repeated ``repeats`` times after a warm-up, the best time repo
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax
@@ -103,8 +104,11 @@ POLICY_VARIANTS = {
 
 
 def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: str = "float32", inner: int = 20,
-                 repeats: int = 3, num_humans: int = 5, progress=None):
-    """Full decisions/s (candidates, DWA mask, SARL lookahead, masked argmax) against batch size."""
+                 repeats: int = 3, num_humans: int = 5, progress=None, value_kernel: str = "xla",
+                 kernel_config=None):
+    """Full decisions/s (candidates, DWA mask, SARL lookahead, masked argmax) against batch size.
+
+    ``value_kernel``: ``xla`` (the Flax network) or ``fused`` (:mod:`jaxnav.fused_sarl`)."""
     from jaxnav import value_networks
     from jaxnav.planner import Planner, PlannerParams
 
@@ -116,7 +120,8 @@ def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: st
     env = CrowdNavEnv(max_humans=num_humans, kinematics_model=kin)
     params = env.make_params(num_humans=num_humans)
     network = value_networks.make_value_network("sarl", dtype=jnp.dtype(dtype))
-    planner = Planner(kinematics=kin, candidates=candidates, lookahead=lookahead, network=network)
+    planner = Planner(kinematics=kin, candidates=candidates, lookahead=lookahead, network=network,
+                      value_kernel=value_kernel, kernel_config=kernel_config)
     net_params = value_networks.init_params(network, jax.random.key(0), num_humans)
     plan_params = PlannerParams(worker_horizon=1.0) if kin == "unicycle" else PlannerParams()
     rows = []
@@ -134,6 +139,8 @@ def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: st
             {
                 "variant": variant,
                 "dtype": dtype,
+                "value_kernel": value_kernel,
+                "kernel_config": None if kernel_config is None else dataclasses.asdict(kernel_config),
                 "candidates": planner.num_candidates,
                 "batch": int(batch),
                 "decisions_per_second": batch * inner / best,

@@ -220,14 +220,17 @@ def cmd_bench_policy(args) -> int:
     rows = []
     for variant in args.variants:
         for dtype in args.dtypes:
-            rows += bench_policy(args.batch_sizes, variant, dtype, inner=args.inner, repeats=args.repeats,
-                                 progress=lambda row: print(f"  {row['variant']} {row['dtype']} batch {row['batch']}:"
-                                                            f" {row['decisions_per_second']:,.0f} decisions/s", flush=True))
+            for value_kernel in args.value_kernels:
+                rows += bench_policy(
+                    args.batch_sizes, variant, dtype, inner=args.inner, repeats=args.repeats, value_kernel=value_kernel,
+                    progress=lambda row: print(f"  {row['variant']} {row['dtype']} {row['value_kernel']} batch "
+                                               f"{row['batch']}: {row['decisions_per_second']:,.0f} decisions/s",
+                                               flush=True))
     table = Table(title="SARL planner decisions/s (candidates + DWA mask + lookahead + argmax)")
-    for column in ("variant", "dtype", "K", "batch", "decisions/s", "ms / batch", "compile s"):
+    for column in ("variant", "dtype", "value net", "K", "batch", "decisions/s", "ms / batch", "compile s"):
         table.add_column(column, justify="right")
     for row in rows:
-        table.add_row(row["variant"], row["dtype"], str(row["candidates"]), str(row["batch"]),
+        table.add_row(row["variant"], row["dtype"], row["value_kernel"], str(row["candidates"]), str(row["batch"]),
                       f"{row['decisions_per_second']:,.0f}", f"{row['ms_per_batch']:.3f}", f"{row['compile_s']:.1f}")
     Console().print(table)
     _write_json(args.out, {"benchmark": "policy", "rows": rows, "provenance": provenance()})
@@ -620,6 +623,9 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--variants", nargs="+", default=["holonomic81_privileged", "husky_lattice_constvel"],
                      choices=("holonomic81_privileged", "holonomic81_constvel", "husky_lattice_constvel"))
     pol.add_argument("--dtypes", nargs="+", default=["float32"], choices=("float32", "bfloat16"))
+    pol.add_argument("--value-kernels", nargs="+", default=["xla"], choices=("xla", "fused"),
+                     help="how the value network runs: xla (the Flax module) or fused (one Pallas kernel; "
+                     "meant for GPUs, interpreted and slow elsewhere)")
     pol.add_argument("--inner", type=int, default=10, help="chained decisions per timed call")
     pol.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
     pol.add_argument("--out", default=None, help="write rows and provenance as JSON here")

@@ -46,6 +46,7 @@ CONTACT_SLACK = 1e-5
 and the unbatched current-pose query of the same point may round differently (a few ulp), which without
 slack could reject standing still while already inside a margin."""
 LOOKAHEADS = ("privileged", "constant_velocity")
+VALUE_KERNELS = ("xla", "fused")
 
 
 @struct.dataclass
@@ -142,6 +143,9 @@ class Planner:
         (``(v, omega)`` grid over the dynamic window; unicycle only).
       lookahead: ``privileged`` or ``constant_velocity``.
       network: a value network (a Flax module from :mod:`jaxnav.value_networks`) or ``None`` for DWA only.
+      value_kernel: ``xla`` (the Flax module) or ``fused`` (SARL as one Pallas kernel over every candidate
+        of every state, :mod:`jaxnav.fused_sarl`; inference only, for speed on a GPU; the same values to
+        the products' rounding). ``kernel_config`` tunes the fused kernel.
     """
 
     def __init__(
@@ -156,6 +160,8 @@ class Planner:
         lattice_omegas: int = 10,
         step_samples: int = 4,
         horizon_samples: int = 16,
+        value_kernel: str = "xla",
+        kernel_config: Any = None,
     ):
         if kinematics not in MOTION_MODELS:
             raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {MOTION_MODELS}")
@@ -163,6 +169,14 @@ class Planner:
             raise ValueError(f"unknown candidate set {candidates!r}; choose one of {CANDIDATE_SETS}")
         if lookahead not in LOOKAHEADS:
             raise ValueError(f"unknown lookahead {lookahead!r}; choose one of {LOOKAHEADS}")
+        if value_kernel not in VALUE_KERNELS:
+            raise ValueError(f"unknown value_kernel {value_kernel!r}; choose one of {VALUE_KERNELS}")
+        if value_kernel == "fused":
+            from jaxnav import fused_sarl
+
+            if network is None or not fused_sarl.supported(network):
+                raise ValueError("value_kernel='fused' computes SARL (global state, no occupancy map) only; "
+                                 f"got network {type(network).__name__}")
         if candidates == "lattice" and kinematics != "unicycle":
             raise ValueError("the (v, omega) lattice needs kinematics='unicycle'")
         if candidates == "crowdnav" and kinematics == "unicycle":
@@ -182,6 +196,8 @@ class Planner:
         self.lattice_omegas = int(lattice_omegas)
         self.step_samples = int(step_samples)
         self.horizon_samples = int(horizon_samples)
+        self.value_kernel = value_kernel
+        self.kernel_config = kernel_config
 
     @property
     def num_candidates(self) -> int:
@@ -333,6 +349,10 @@ class Planner:
         from jaxnav import value_networks
 
         state, mask = value_networks.network_input(self.network, robot, humans, self.feature_kinematics)
+        if self.value_kernel == "fused":
+            from jaxnav import fused_sarl
+
+            return fused_sarl.sarl_values(net_params, state, mask, self.network.dtype, self.kernel_config)
         return self.network.apply(net_params, state, mask)
 
     def scores(self, net_params, params: PlannerParams, env_params, look: Lookahead):

@@ -1,0 +1,424 @@
+"""SARL's value as one fused Pallas kernel: every layer of a block of candidate sets stays on chip.
+
+XLA runs SARL as a chain of separate matrix products, each writing its activations to device memory and
+the next reading them back (~0.9 MB per 81-candidate decision in bf16), so on a GPU the value network is
+bound by memory traffic, not arithmetic. This kernel computes a block of ``block_sets`` sets (one set =
+one candidate's next state: ``N`` workers x 13 features) from the features to the value without leaving
+registers / shared memory; only the features go in and one float per set comes out.
+
+Same function as :class:`jaxnav.value_networks.SARL` (``with_global_state=True``, no occupancy map), on
+the same Flax parameters:
+
+* ``e_i = mlp1(x_i)``, ``g = mean_valid e_i``, ``alpha_i = attention([e_i, g])``, weights = softmax of
+  ``alpha`` over the valid workers, ``c = sum_i w_i mlp2(e_i)``, ``V = mlp3([self, c])``;
+* the softmax is an online (running-max) softmax over the worker loop, float32; the attention's last bias
+  is dropped (softmax is shift invariant) and mlp3's last bias is added outside the kernel;
+* matrix products take ``dtype`` operands (bfloat16 by default) with float32 accumulation; the
+  activations between layers are rounded to ``dtype`` as the Flax network rounds them.
+
+Layer widths are zero-padded to chunks whose sizes are powers of two >= 16 (Triton's tile rule): zero
+weights and biases keep the padded columns at 0 through every ReLU, so padding changes nothing.
+``split="pow2"`` pads each width to one power of two (150 -> 256, 100 -> 128); ``split="binary"``
+pads to a multiple of 16 and splits it into powers of two (150 -> 128 + 32, 100 -> 64 + 32 + 16): less
+padding, more (smaller) products.
+
+:func:`sarl_values` works under ``vmap`` (a :func:`jax.custom_batching.custom_vmap` rule folds the vmapped
+axes into the kernel's set axis, so a vmapped planner still makes one launch over every candidate of every
+environment). Batched parameters (vmapped sweeps) fall back to the XLA network. Inference only: it has no
+derivative; train through the Flax module. On a backend other than a GPU it runs in Pallas' interpreter
+(slow, for tests).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav.features import JOINT_STATE_DIM, SELF_STATE_DIM
+
+SPLITS = ("pow2", "binary")
+_MIN_TILE = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelConfig:
+    """Static tiling choices of the fused kernel (none changes the function, only its speed).
+
+    block_sets: candidate sets per program (the M dimension of every product; a power of two >= 16).
+    num_warps, num_stages: Triton's warps per program and software-pipelining depth.
+    split: how layer widths are padded into power-of-two chunks (``pow2`` or ``binary``, module doc).
+    recompute: recompute ``mlp1`` in the second worker pass instead of keeping every worker's ``e_i``.
+    interpret: run in Pallas' interpreter (``None``: only where the default backend is not a GPU).
+    """
+
+    block_sets: int = 64
+    num_warps: int = 4
+    num_stages: int = 1
+    split: str = "pow2"
+    recompute: bool = False
+    interpret: bool | None = None
+
+    def __post_init__(self):
+        if self.block_sets < _MIN_TILE or self.block_sets & (self.block_sets - 1):
+            raise ValueError(f"block_sets must be a power of two >= {_MIN_TILE}, got {self.block_sets}")
+        if self.split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
+        if self.num_warps < 1 or self.num_stages < 1:
+            raise ValueError(f"num_warps and num_stages must be >= 1, got {self.num_warps}, {self.num_stages}")
+
+
+def _next_pow2(n: int) -> int:
+    return 1 << max(int(n) - 1, 0).bit_length()
+
+
+def chunk_sizes(width: int, split: str) -> tuple[int, ...]:
+    """The power-of-two column chunks a layer of ``width`` outputs is padded into."""
+    if split == "pow2":
+        return (max(_next_pow2(width), _MIN_TILE),)
+    padded = -(-width // _MIN_TILE) * _MIN_TILE
+    return tuple(1 << bit for bit in reversed(range(padded.bit_length())) if padded >> bit & 1)
+
+
+# ------------------------------------------------------------------------------------------------
+# parameter packing: Flax SARL params -> padded power-of-two blocks
+
+
+def _blocks(kernel, in_segments, out_chunks, dtype):
+    """Split a ``(fan_in, width)`` kernel into zero-padded blocks ``[row_chunk][col_chunk]``.
+
+    ``in_segments``: ``(rows, chunks)`` per logical input piece, in row order (e.g. mlp3's self state then
+    the crowd vector), ``rows`` its logical row count and ``chunks`` its padded chunk sizes."""
+    width = kernel.shape[1]
+    cols = jnp.zeros((kernel.shape[0], sum(out_chunks)), kernel.dtype).at[:, :width].set(kernel)
+    blocks, start = [], 0
+    for rows, chunks in in_segments:
+        piece = jnp.zeros((sum(chunks), cols.shape[1]), kernel.dtype).at[:rows].set(cols[start:start + rows])
+        start += rows
+        r0 = 0
+        for a in chunks:
+            row, c0 = [], 0
+            for b in out_chunks:
+                row.append(piece[r0:r0 + a, c0:c0 + b].astype(dtype))
+                c0 += b
+            blocks.append(tuple(row))
+            r0 += a
+    if start != kernel.shape[0]:
+        raise ValueError(f"segments cover {start} rows of a kernel with fan_in {kernel.shape[0]}")
+    return tuple(blocks)
+
+
+def _bias_chunks(bias, out_chunks):
+    padded = jnp.zeros((sum(out_chunks),), jnp.float32).at[: bias.shape[0]].set(bias.astype(jnp.float32))
+    out, c0 = [], 0
+    for b in out_chunks:
+        out.append(padded[c0:c0 + b])
+        c0 += b
+    return tuple(out)
+
+
+def _vector(kernel, chunks):
+    """A ``(fan_in, 1)`` kernel as padded float32 vectors per row chunk."""
+    return _bias_chunks(kernel[:, 0], chunks)
+
+
+def _dense_layers(tree) -> list[dict]:
+    names = sorted(tree, key=lambda n: int(n.split("_")[-1]))
+    return [tree[n] for n in names]
+
+
+def pack_params(params, dtype=jnp.bfloat16, split: str = "pow2"):
+    """Flax SARL ``params`` (``{'params': {...}}`` or its inside) -> ``(blocks, last_bias)``.
+
+    ``blocks`` is a pytree of padded arrays the kernel reads; ``last_bias`` mlp3's output bias (added
+    outside the kernel). Raises ``ValueError`` on a tree that is not SARL's (global state, no occupancy map).
+    """
+    tree = params.get("params", params)
+    missing = {"mlp1", "mlp2", "attention", "mlp3"} - set(tree)
+    if missing:
+        raise ValueError(f"fused SARL needs SARL parameters; missing {sorted(missing)} in {sorted(tree)}")
+    mlp1, mlp2 = _dense_layers(tree["mlp1"]), _dense_layers(tree["mlp2"])
+    attention, mlp3 = _dense_layers(tree["attention"]), _dense_layers(tree["mlp3"])
+    if mlp1[0]["kernel"].shape[0] != JOINT_STATE_DIM:
+        raise ValueError(f"fused SARL takes the {JOINT_STATE_DIM}-feature joint state (no occupancy map), "
+                         f"got mlp1 fan_in {mlp1[0]['kernel'].shape[0]}")
+    if len(attention) < 2 or attention[-1]["kernel"].shape[1] != 1 or mlp3[-1]["kernel"].shape[1] != 1:
+        raise ValueError("fused SARL needs an attention MLP of >= 2 layers and scalar attention / mlp3 heads")
+    width_e = mlp1[-1]["kernel"].shape[1]
+    if attention[0]["kernel"].shape[0] != 2 * width_e:
+        raise ValueError("fused SARL needs the global state (attention fan_in = 2 x mlp1 width)")
+
+    chunks = lambda w: chunk_sizes(w, split)  # noqa: E731
+    packed: dict[str, Any] = {}
+
+    def dense(layers, first_segments):
+        out, segments = [], first_segments
+        for layer in layers:
+            out_chunks = chunks(layer["kernel"].shape[1])
+            out.append({"w": _blocks(layer["kernel"], segments, out_chunks, dtype),
+                        "b": _bias_chunks(layer["bias"], out_chunks)})
+            segments = [(layer["kernel"].shape[1], out_chunks)]
+        return out, segments
+
+    packed["mlp1"], e_segments = dense(mlp1, [(JOINT_STATE_DIM, (_MIN_TILE,))])
+    e_chunks = e_segments[0][1]
+    a0 = attention[0]
+    a0_chunks = chunks(a0["kernel"].shape[1])
+    packed["attention_e"] = _blocks(a0["kernel"][:width_e], e_segments, a0_chunks, dtype)
+    packed["attention_g"] = {"w": _blocks(a0["kernel"][width_e:], e_segments, a0_chunks, dtype),
+                             "b": _bias_chunks(a0["bias"], a0_chunks)}
+    packed["attention"], a_segments = dense(attention[1:-1], [(a0["kernel"].shape[1], a0_chunks)])
+    packed["attention_score"] = _vector(attention[-1]["kernel"], a_segments[0][1])
+    packed["mlp2"], z_segments = dense(mlp2[:-1], e_segments)
+    pooled_out = chunks(mlp2[-1]["kernel"].shape[1])
+    packed["mlp2_pooled"] = {"w": _blocks(mlp2[-1]["kernel"], z_segments, pooled_out, dtype),
+                             "b": _bias_chunks(mlp2[-1]["bias"], pooled_out)}
+    crowd = mlp2[-1]["kernel"].shape[1]
+    if mlp3[0]["kernel"].shape[0] != SELF_STATE_DIM + crowd:
+        raise ValueError(f"mlp3 fan_in {mlp3[0]['kernel'].shape[0]} != {SELF_STATE_DIM} + mlp2 width {crowd}")
+    packed["mlp3"], v_segments = dense(mlp3[:-1], [(SELF_STATE_DIM, (_MIN_TILE,)), (crowd, pooled_out)])
+    packed["mlp3_value"] = _vector(mlp3[-1]["kernel"], v_segments[0][1])
+    del e_chunks
+    return packed, jnp.asarray(mlp3[-1]["bias"][0], jnp.float32)
+
+
+# ------------------------------------------------------------------------------------------------
+# the per-block computation, written once for the kernel (refs) and for plain arrays
+
+
+def _block_values(load, workers, masks, self_state, dtype, recompute: bool):
+    """Values ``(C,)`` of one block of ``C`` sets.
+
+    ``load(leaf)`` turns a packed leaf into an array (a ref load in the kernel, identity outside);
+    ``workers[i]`` ``(C, 16)`` features of worker ``i``, ``masks[i]`` ``(C,)`` float 0/1; ``self_state``
+    ``(C, 16)``."""
+    f32 = jnp.float32
+
+    def dense(inputs, layer, relu=True, bias_scale=None):
+        outs = []
+        for j, bias in enumerate(layer["b"]):
+            acc = None
+            for i, x in enumerate(inputs):
+                part = jnp.dot(x.astype(dtype), load(layer["w"][i][j]), preferred_element_type=f32)
+                acc = part if acc is None else acc + part
+            b = load(bias)[None, :]
+            acc = acc + (b if bias_scale is None else bias_scale[:, None] * b)
+            outs.append(jnp.maximum(acc, 0.0).astype(dtype) if relu else acc)
+        return outs
+
+    def product(inputs, blocks):
+        outs = []
+        for j in range(len(blocks[0])):
+            acc = None
+            for i, x in enumerate(inputs):
+                part = jnp.dot(x.astype(dtype), load(blocks[i][j]), preferred_element_type=f32)
+                acc = part if acc is None else acc + part
+            outs.append(acc)
+        return outs
+
+    def mlp1(x):
+        h = [x]
+        for layer in load.packed["mlp1"]:
+            h = dense(h, layer)
+        return h
+
+    def dot_vector(h, vector):
+        return sum(jnp.sum(part.astype(f32) * load(v)[None, :], axis=1) for part, v in zip(h, vector))
+
+    count = sum(masks)
+    embeddings, e_sum = [], None
+    for x, m in zip(workers, masks):
+        e = mlp1(x)
+        if not recompute:
+            embeddings.append(e)
+        weighted = [part.astype(f32) * m[:, None] for part in e]
+        e_sum = weighted if e_sum is None else [s + w for s, w in zip(e_sum, weighted)]
+    g = [(s / jnp.maximum(count, 1.0)[:, None]).astype(dtype) for s in e_sum]
+    g_part = dense(g, load.packed["attention_g"], relu=False)
+
+    top = jnp.full(count.shape, -1e30, f32)
+    total = jnp.zeros(count.shape, f32)
+    pooled = None
+    for i, (x, m) in enumerate(zip(workers, masks)):
+        e = mlp1(x) if recompute else embeddings[i]
+        a = [jnp.maximum(p + q, 0.0).astype(dtype) for p, q in zip(product(e, load.packed["attention_e"]), g_part)]
+        for layer in load.packed["attention"]:
+            a = dense(a, layer)
+        score = dot_vector(a, load.packed["attention_score"])
+        z = e
+        for layer in load.packed["mlp2"]:
+            z = dense(z, layer)
+        valid = m > 0
+        new_top = jnp.maximum(top, jnp.where(valid, score, -1e30))
+        rescale = jnp.exp(top - new_top)
+        weight = jnp.where(valid, jnp.exp(score - new_top), 0.0)
+        total = total * rescale + weight
+        contribution = [part.astype(f32) * weight[:, None] for part in z]
+        pooled = contribution if pooled is None else [p * rescale[:, None] + c for p, c in zip(pooled, contribution)]
+        top = new_top
+    any_valid = total > 0
+    share = jnp.where(any_valid, 1.0 / jnp.where(any_valid, total, 1.0), 0.0)
+    crowd = dense([(p * share[:, None]).astype(dtype) for p in pooled], load.packed["mlp2_pooled"], relu=False,
+                  bias_scale=any_valid.astype(f32))
+    h = [self_state] + [c.astype(dtype) for c in crowd]
+    for layer in load.packed["mlp3"]:
+        h = dense(h, layer)
+    return dot_vector(h, load.packed["mlp3_value"])
+
+
+class _ArrayLoad:
+    """``load`` for plain arrays (the reference path): identity, with the packed tree attached."""
+
+    def __init__(self, packed):
+        self.packed = packed
+
+    def __call__(self, leaf):
+        return leaf
+
+
+class _RefLoad:
+    def __init__(self, packed_refs):
+        self.packed = packed_refs
+
+    def __call__(self, ref):
+        return ref[...]
+
+
+# ------------------------------------------------------------------------------------------------
+# input preparation and the kernel call
+
+
+def _prepare(state, mask, dtype, rows: int):
+    """``(S, N, 13)``, ``(S, N)`` -> per-worker ``(rows, 16)`` features, ``(rows,)`` masks and the
+    ``(rows, 16)`` self state (features 0..5 of the first valid worker, as :class:`SARL` reads them)."""
+    sets, num = state.shape[0], state.shape[1]
+    mask = mask.astype(bool)
+    first = jnp.argmax(mask, axis=-1)
+    self_state = jnp.take_along_axis(state[..., :SELF_STATE_DIM], first[:, None, None], axis=1)[:, 0]
+    state = jnp.where(mask[..., None], state, 0.0)
+    pad_rows = rows - sets
+    features = jnp.pad(state.astype(dtype), ((0, pad_rows), (0, 0), (0, _MIN_TILE - state.shape[-1])))
+    masks = jnp.pad(mask.astype(jnp.float32), ((0, pad_rows), (0, 0)))
+    self_state = jnp.pad(self_state.astype(dtype), ((0, pad_rows), (0, _MIN_TILE - SELF_STATE_DIM)))
+    return [features[:, i] for i in range(num)], [masks[:, i] for i in range(num)], self_state
+
+
+def _reference_flat(packed, last_bias, state, mask, dtype, recompute=False):
+    """The kernel's arithmetic on whole arrays with XLA (a test reference and the batched-params path)."""
+    workers, masks, self_state = _prepare(state, mask, dtype, state.shape[0])
+    return _block_values(_ArrayLoad(packed), workers, masks, self_state, dtype, recompute) + last_bias
+
+
+def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
+    from jax.experimental import pallas as pl
+
+    sets, num = state.shape[0], state.shape[1]
+    block = config.block_sets
+    rows = max(-(-sets // block), 1) * block
+    workers, masks, self_state = _prepare(state, mask, dtype, rows)
+    leaves, treedef = jax.tree.flatten(packed)
+    interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
+
+    def kernel(*refs):
+        worker_refs, mask_refs = refs[:num], refs[num:2 * num]
+        self_ref, leaf_refs, out_ref = refs[2 * num], refs[2 * num + 1:-1], refs[-1]
+        load = _RefLoad(jax.tree.unflatten(treedef, leaf_refs))
+        out_ref[...] = _block_values(load, [r[...] for r in worker_refs], [r[...] for r in mask_refs],
+                                     self_ref[...], dtype, config.recompute)
+
+    row_spec = pl.BlockSpec((block, _MIN_TILE), lambda j: (j, 0))
+    vec_spec = pl.BlockSpec((block,), lambda j: (j,))
+    whole = lambda leaf: pl.BlockSpec(leaf.shape, lambda j, _n=leaf.ndim: (0,) * _n)  # noqa: E731
+    compiler_params = None
+    if not interpret:
+        from jax.experimental.pallas import triton as plgpu
+
+        compiler_params = plgpu.CompilerParams(num_warps=config.num_warps, num_stages=config.num_stages)
+    values = pl.pallas_call(
+        kernel,
+        out_shape=jax.ShapeDtypeStruct((rows,), jnp.float32),
+        grid=(rows // block,),
+        in_specs=[row_spec] * num + [vec_spec] * num + [row_spec] + [whole(leaf) for leaf in leaves],
+        out_specs=vec_spec,
+        compiler_params=compiler_params,
+        interpret=interpret,
+        name="fused_sarl",
+    )(*workers, *masks, self_state, *leaves)
+    return values[:sets] + last_bias
+
+
+@jax.custom_batching.custom_vmap
+def _values(packed, last_bias, state, mask, static):
+    dtype, config = static.dtype, static.config
+    lead = state.shape[:-2]
+    flat_state = state.reshape((-1,) + state.shape[-2:])
+    flat_mask = mask.reshape((-1, mask.shape[-1]))
+    return _kernel_flat(packed, last_bias, flat_state, flat_mask, dtype, config).reshape(lead)
+
+
+@_values.def_vmap
+def _values_vmap(axis_size, in_batched, packed, last_bias, state, mask, static):
+    packed_b, bias_b, state_b, mask_b, _ = in_batched
+    if any(jax.tree.leaves(packed_b)) or bias_b:
+        # per-run parameters (a vmapped sweep): one XLA network per run, no fusion across runs
+        in_axes = (jax.tree.map(lambda b: 0 if b else None, packed_b), 0 if bias_b else None,
+                   0 if state_b else None, 0 if mask_b else None)
+
+        def one(p, b, s, m):
+            lead = s.shape[:-2]
+            flat = _reference_flat(p, b, s.reshape((-1,) + s.shape[-2:]), m.reshape((-1, m.shape[-1])),
+                                   static.dtype, static.config.recompute)
+            return flat.reshape(lead)
+
+        return jax.vmap(one, in_axes)(packed, last_bias, state, mask), True
+    if not state_b:
+        state = jnp.broadcast_to(state, (axis_size,) + state.shape)
+    if not mask_b:
+        mask = jnp.broadcast_to(mask, (axis_size,) + mask.shape)
+    return _values(packed, last_bias, state, mask, static), True
+
+
+@dataclasses.dataclass(frozen=True)
+class _Static:
+    dtype: Any
+    config: KernelConfig
+
+
+jax.tree_util.register_static(_Static)
+
+
+def sarl_values(params, state, mask, dtype=jnp.bfloat16, config: KernelConfig | None = None):
+    """SARL values ``(...)`` of ``state (..., N, 13)`` with ``mask (..., N)``, through the fused kernel.
+
+    ``params``: the Flax SARL parameters (as :func:`jaxnav.value_networks.init_params` returns them).
+    ``dtype``: the products' operand dtype (``bfloat16``, or ``float32`` for TF32-class products on a GPU).
+    """
+    config = KernelConfig() if config is None else config
+    state = jnp.asarray(state, jnp.float32)
+    mask = jnp.asarray(mask)
+    if state.ndim < 2 or state.shape[-1] != JOINT_STATE_DIM:
+        raise ValueError(f"fused SARL expects state of shape (..., N, {JOINT_STATE_DIM}), got {state.shape}")
+    if mask.shape != state.shape[:-1]:
+        raise ValueError(f"fused SARL: mask shape {mask.shape} must equal state.shape[:-1] = {state.shape[:-1]}")
+    packed, last_bias = pack_params(params, jnp.dtype(dtype), config.split)
+    return _values(packed, last_bias, state, mask, _Static(jnp.dtype(dtype), config))
+
+
+def reference_values(params, state, mask, dtype=jnp.bfloat16, split: str = "pow2", recompute: bool = False):
+    """The kernel's padded arithmetic with plain XLA ops (for tests and comparisons)."""
+    packed, last_bias = pack_params(params, jnp.dtype(dtype), split)
+    lead = state.shape[:-2]
+    flat = _reference_flat(packed, last_bias, jnp.asarray(state, jnp.float32).reshape((-1,) + state.shape[-2:]),
+                           jnp.asarray(mask).reshape((-1, mask.shape[-1])), jnp.dtype(dtype), recompute)
+    return flat.reshape(lead)
+
+
+def supported(network) -> bool:
+    """Whether ``network`` (a Flax value network) is a SARL this kernel computes."""
+    return (type(network).__name__ == "SARL" and network.with_global_state and not network.with_om)
+
+
+__all__: Sequence[str] = ("KernelConfig", "chunk_sizes", "pack_params", "sarl_values", "reference_values",
+                          "supported")
