@@ -34,8 +34,13 @@ VARIANTS = {
     "c32_w4": fused_sarl.KernelConfig(block_sets=32, num_warps=4),
     "c64_w4_binary": fused_sarl.KernelConfig(block_sets=64, num_warps=4, split="binary"),
     "c128_w8_binary": fused_sarl.KernelConfig(block_sets=128, num_warps=8, split="binary"),
-    "c64_w4_recompute": fused_sarl.KernelConfig(block_sets=64, num_warps=4, recompute=True),
+    "c64_w4_recompute": fused_sarl.KernelConfig(block_sets=64, num_warps=4, order="recompute"),
     "c128_w4": fused_sarl.KernelConfig(block_sets=128, num_warps=4),
+    "c64_w4_cached": fused_sarl.KernelConfig(block_sets=64, num_warps=4, cache_weights=True),
+    "c64_w4_layer": fused_sarl.KernelConfig(block_sets=64, num_warps=4, order="layer", cache_weights=True),
+    "c32_w4_layer": fused_sarl.KernelConfig(block_sets=32, num_warps=4, order="layer", cache_weights=True),
+    "c64_w8_layer": fused_sarl.KernelConfig(block_sets=64, num_warps=8, order="layer", cache_weights=True),
+    "c128_w8_layer": fused_sarl.KernelConfig(block_sets=128, num_warps=8, order="layer", cache_weights=True),
 }
 
 

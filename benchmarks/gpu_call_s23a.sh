@@ -7,8 +7,8 @@ export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/site:.
 out=${1:?usage: gpu_call_s23a.sh OUTDIR}
 nvidia-smi --query-gpu=name --format=csv,noheader
 t0=$SECONDS
-timeout 330 python3 benchmarks/bench_fused_sarl.py --sets 5308416 --check-sets 41472 --repeats 7 --policy-batch 65536 \
-  --variants ${FUSED_VARIANTS:-c64_w4 c64_w8 c128_w8 c32_w4 c64_w4_binary c64_w4_recompute} --out $out/fused_sarl.json 2>&1 | tee $out/fused_sarl.log
+timeout 380 python3 benchmarks/bench_fused_sarl.py --sets 5308416 --check-sets 41472 --repeats 7 --policy-batch 65536 \
+  --variants ${FUSED_VARIANTS:-c64_w4 c64_w8 c128_w8 c32_w4 c64_w4_binary c64_w4_cached c64_w4_layer c32_w4_layer c128_w8_layer} --out $out/fused_sarl.json 2>&1 | tee $out/fused_sarl.log
 echo "=== fused: rc $?, $((SECONDS - t0)) s"
 for run in "social_force ." "social_force .prev" "orca ." "orca .prev"; do
   [ $SECONDS -gt 500 ] && { echo "skip $run (time)"; continue; }

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 from jaxnav.features import JOINT_STATE_DIM, SELF_STATE_DIM
 
 SPLITS = ("pow2", "binary")
+ORDERS = ("worker", "recompute", "layer")
 _MIN_TILE = 16
 
 
@@ -50,7 +51,10 @@ class KernelConfig:
     block_sets: candidate sets per program (the M dimension of every product; a power of two >= 16).
     num_warps, num_stages: Triton's warps per program and software-pipelining depth.
     split: how layer widths are padded into power-of-two chunks (``pow2`` or ``binary``, module doc).
-    recompute: recompute ``mlp1`` in the second worker pass instead of keeping every worker's ``e_i``.
+    order: ``worker`` (each worker through mlp1, then each through attention and mlp2, keeping every
+      ``e_i``), ``recompute`` (the same, recomputing ``e_i`` in the second pass instead of keeping it) or
+      ``layer`` (each layer over all workers before the next: one weight block in use at a time).
+    cache_weights: read each weight block once per program and reuse the value (else once per use).
     interpret: run in Pallas' interpreter (``None``: only where the default backend is not a GPU).
     """
 
@@ -58,7 +62,8 @@ class KernelConfig:
     num_warps: int = 4
     num_stages: int = 1
     split: str = "pow2"
-    recompute: bool = False
+    order: str = "worker"
+    cache_weights: bool = False
     interpret: bool | None = None
 
     def __post_init__(self):
@@ -66,6 +71,8 @@ class KernelConfig:
             raise ValueError(f"block_sets must be a power of two >= {_MIN_TILE}, got {self.block_sets}")
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
+        if self.order not in ORDERS:
+            raise ValueError(f"order must be one of {ORDERS}, got {self.order!r}")
         if self.num_warps < 1 or self.num_stages < 1:
             raise ValueError(f"num_warps and num_stages must be >= 1, got {self.num_warps}, {self.num_stages}")
 
@@ -188,13 +195,14 @@ def pack_params(params, dtype=jnp.bfloat16, split: str = "pow2"):
 # the per-block computation, written once for the kernel (refs) and for plain arrays
 
 
-def _block_values(load, workers, masks, self_state, dtype, recompute: bool):
+def _block_values(load, workers, masks, self_state, dtype, order: str):
     """Values ``(C,)`` of one block of ``C`` sets.
 
     ``load(leaf)`` turns a packed leaf into an array (a ref load in the kernel, identity outside);
     ``workers[i]`` ``(C, 16)`` features of worker ``i``, ``masks[i]`` ``(C,)`` float 0/1; ``self_state``
-    ``(C, 16)``."""
+    ``(C, 16)``. ``order`` (:class:`KernelConfig`) only reorders the same operations."""
     f32 = jnp.float32
+    packed = load.packed
 
     def dense(inputs, layer, relu=True, bias_scale=None):
         outs = []
@@ -218,38 +226,57 @@ def _block_values(load, workers, masks, self_state, dtype, recompute: bool):
             outs.append(acc)
         return outs
 
-    def mlp1(x):
-        h = [x]
-        for layer in load.packed["mlp1"]:
-            h = dense(h, layer)
-        return h
-
     def dot_vector(h, vector):
         return sum(jnp.sum(part.astype(f32) * load(v)[None, :], axis=1) for part, v in zip(h, vector))
 
+    def through(h, layers):
+        for layer in layers:
+            h = dense(h, layer)
+        return h
+
+    def each(fn, per_worker):
+        return [fn(item) for item in per_worker]
+
+    def attention_and_hidden(e, g_part):
+        a = [jnp.maximum(p + q, 0.0).astype(dtype) for p, q in zip(product(e, packed["attention_e"]), g_part)]
+        score = dot_vector(through(a, packed["attention"]), packed["attention_score"])
+        return score, through(e, packed["mlp2"])
+
     count = sum(masks)
-    embeddings, e_sum = [], None
-    for x, m in zip(workers, masks):
-        e = mlp1(x)
-        if not recompute:
-            embeddings.append(e)
+    if order == "layer":  # each layer over every worker before the next layer
+        embeddings = [[x] for x in workers]
+        for layer in packed["mlp1"]:
+            embeddings = each(lambda e, _l=layer: dense(e, _l), embeddings)
+    else:
+        embeddings = each(lambda x: through([x], packed["mlp1"]), workers)
+    e_sum = None
+    for e, m in zip(embeddings, masks):
         weighted = [part.astype(f32) * m[:, None] for part in e]
         e_sum = weighted if e_sum is None else [s + w for s, w in zip(e_sum, weighted)]
     g = [(s / jnp.maximum(count, 1.0)[:, None]).astype(dtype) for s in e_sum]
-    g_part = dense(g, load.packed["attention_g"], relu=False)
+    g_part = dense(g, packed["attention_g"], relu=False)
 
+    if order == "layer":
+        a = [[jnp.maximum(p + q, 0.0).astype(dtype) for p, q in zip(product(e, packed["attention_e"]), g_part)]
+             for e in embeddings]
+        for layer in packed["attention"]:
+            a = each(lambda h, _l=layer: dense(h, _l), a)
+        scores = each(lambda h: dot_vector(h, packed["attention_score"]), a)
+        hidden = embeddings
+        for layer in packed["mlp2"]:
+            hidden = each(lambda h, _l=layer: dense(h, _l), hidden)
+        per_worker = lambda i: (scores[i], hidden[i])  # noqa: E731
+    elif order == "recompute":  # mlp1 again instead of keeping every e_i live
+        per_worker = lambda i: attention_and_hidden(through([workers[i]], packed["mlp1"]), g_part)  # noqa: E731
+    else:
+        per_worker = lambda i: attention_and_hidden(embeddings[i], g_part)  # noqa: E731
+
+    # online (running-max) softmax over the workers, float32
     top = jnp.full(count.shape, -1e30, f32)
     total = jnp.zeros(count.shape, f32)
     pooled = None
-    for i, (x, m) in enumerate(zip(workers, masks)):
-        e = mlp1(x) if recompute else embeddings[i]
-        a = [jnp.maximum(p + q, 0.0).astype(dtype) for p, q in zip(product(e, load.packed["attention_e"]), g_part)]
-        for layer in load.packed["attention"]:
-            a = dense(a, layer)
-        score = dot_vector(a, load.packed["attention_score"])
-        z = e
-        for layer in load.packed["mlp2"]:
-            z = dense(z, layer)
+    for i, m in enumerate(masks):
+        score, z = per_worker(i)
         valid = m > 0
         new_top = jnp.maximum(top, jnp.where(valid, score, -1e30))
         rescale = jnp.exp(top - new_top)
@@ -260,12 +287,10 @@ def _block_values(load, workers, masks, self_state, dtype, recompute: bool):
         top = new_top
     any_valid = total > 0
     share = jnp.where(any_valid, 1.0 / jnp.where(any_valid, total, 1.0), 0.0)
-    crowd = dense([(p * share[:, None]).astype(dtype) for p in pooled], load.packed["mlp2_pooled"], relu=False,
+    crowd = dense([(p * share[:, None]).astype(dtype) for p in pooled], packed["mlp2_pooled"], relu=False,
                   bias_scale=any_valid.astype(f32))
-    h = [self_state] + [c.astype(dtype) for c in crowd]
-    for layer in load.packed["mlp3"]:
-        h = dense(h, layer)
-    return dot_vector(h, load.packed["mlp3_value"])
+    h = through([self_state] + [c.astype(dtype) for c in crowd], packed["mlp3"])
+    return dot_vector(h, packed["mlp3_value"])
 
 
 class _ArrayLoad:
@@ -279,11 +304,18 @@ class _ArrayLoad:
 
 
 class _RefLoad:
-    def __init__(self, packed_refs):
+    """``load`` in the kernel: a ref read, once per ref with ``cache`` (the value is then reused)."""
+
+    def __init__(self, packed_refs, cache: bool):
         self.packed = packed_refs
+        self.cache = {} if cache else None
 
     def __call__(self, ref):
-        return ref[...]
+        if self.cache is None:
+            return ref[...]
+        if id(ref) not in self.cache:
+            self.cache[id(ref)] = ref[...]
+        return self.cache[id(ref)]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -305,10 +337,10 @@ def _prepare(state, mask, dtype, rows: int):
     return [features[:, i] for i in range(num)], [masks[:, i] for i in range(num)], self_state
 
 
-def _reference_flat(packed, last_bias, state, mask, dtype, recompute=False):
+def _reference_flat(packed, last_bias, state, mask, dtype, order="worker"):
     """The kernel's arithmetic on whole arrays with XLA (a test reference and the batched-params path)."""
     workers, masks, self_state = _prepare(state, mask, dtype, state.shape[0])
-    return _block_values(_ArrayLoad(packed), workers, masks, self_state, dtype, recompute) + last_bias
+    return _block_values(_ArrayLoad(packed), workers, masks, self_state, dtype, order) + last_bias
 
 
 def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
@@ -324,9 +356,9 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
     def kernel(*refs):
         worker_refs, mask_refs = refs[:num], refs[num:2 * num]
         self_ref, leaf_refs, out_ref = refs[2 * num], refs[2 * num + 1:-1], refs[-1]
-        load = _RefLoad(jax.tree.unflatten(treedef, leaf_refs))
+        load = _RefLoad(jax.tree.unflatten(treedef, leaf_refs), config.cache_weights)
         out_ref[...] = _block_values(load, [r[...] for r in worker_refs], [r[...] for r in mask_refs],
-                                     self_ref[...], dtype, config.recompute)
+                                     self_ref[...], dtype, config.order)
 
     row_spec = pl.BlockSpec((block, _MIN_TILE), lambda j: (j, 0))
     vec_spec = pl.BlockSpec((block,), lambda j: (j,))
@@ -369,7 +401,7 @@ def _values_vmap(axis_size, in_batched, packed, last_bias, state, mask, static):
         def one(p, b, s, m):
             lead = s.shape[:-2]
             flat = _reference_flat(p, b, s.reshape((-1,) + s.shape[-2:]), m.reshape((-1, m.shape[-1])),
-                                   static.dtype, static.config.recompute)
+                                   static.dtype, static.config.order)
             return flat.reshape(lead)
 
         return jax.vmap(one, in_axes)(packed, last_bias, state, mask), True
@@ -406,12 +438,12 @@ def sarl_values(params, state, mask, dtype=jnp.bfloat16, config: KernelConfig | 
     return _values(packed, last_bias, state, mask, _Static(jnp.dtype(dtype), config))
 
 
-def reference_values(params, state, mask, dtype=jnp.bfloat16, split: str = "pow2", recompute: bool = False):
+def reference_values(params, state, mask, dtype=jnp.bfloat16, split: str = "pow2", order: str = "worker"):
     """The kernel's padded arithmetic with plain XLA ops (for tests and comparisons)."""
     packed, last_bias = pack_params(params, jnp.dtype(dtype), split)
     lead = state.shape[:-2]
     flat = _reference_flat(packed, last_bias, jnp.asarray(state, jnp.float32).reshape((-1,) + state.shape[-2:]),
-                           jnp.asarray(mask).reshape((-1, mask.shape[-1])), jnp.dtype(dtype), recompute)
+                           jnp.asarray(mask).reshape((-1, mask.shape[-1])), jnp.dtype(dtype), order)
     return flat.reshape(lead)
 
 

@@ -50,16 +50,17 @@ def test_chunks_are_powers_of_two_that_cover_the_width():
             assert sum(chunks) >= width and all(c >= 16 and c & (c - 1) == 0 for c in chunks)
 
 
-@pytest.mark.parametrize("split,recompute,block", [("pow2", False, 32), ("binary", True, 16)])
-def test_kernel_equals_the_flax_network_in_float32(sarl, split, recompute, block):
+@pytest.mark.parametrize("split,order,cache,block", [("pow2", "worker", False, 32), ("binary", "recompute", True, 16),
+                                                     ("pow2", "layer", True, 64)])
+def test_kernel_equals_the_flax_network_in_float32(sarl, split, order, cache, block):
     network, params = sarl
     state, mask = _inputs(jax.random.key(1), 70)  # not a multiple of the block: padded sets are dropped
-    config = fused_sarl.KernelConfig(block_sets=block, split=split, recompute=recompute)
+    config = fused_sarl.KernelConfig(block_sets=block, split=split, order=order, cache_weights=cache)
     fused = fused_sarl.sarl_values(params, state, mask, jnp.float32, config)
     expected = network.apply(params, state, mask)
     assert fused.shape == expected.shape == (70,)
     np.testing.assert_allclose(fused, expected, rtol=2e-5, atol=2e-5)
-    np.testing.assert_allclose(fused_sarl.reference_values(params, state, mask, jnp.float32, split, recompute),
+    np.testing.assert_allclose(fused_sarl.reference_values(params, state, mask, jnp.float32, split, order),
                                expected, rtol=2e-5, atol=2e-5)
 
 
@@ -134,6 +135,8 @@ def test_fused_kernel_refuses_what_it_does_not_compute(sarl):
         Planner(network=value_networks.make_value_network("sarl"), value_kernel="cuda")
     with pytest.raises(ValueError, match="block_sets"):
         fused_sarl.KernelConfig(block_sets=48)
+    with pytest.raises(ValueError, match="order"):
+        fused_sarl.KernelConfig(order="diagonal")
     with pytest.raises(ValueError, match="split"):
         fused_sarl.KernelConfig(split="halves")
     with pytest.raises(ValueError, match="missing"):
