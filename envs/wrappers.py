@@ -95,27 +95,53 @@ class EpisodeStats(Wrapper):
         return obs, next_state, reward, terminated, truncated, info
 
 
-def reset_finished(reset_batch, reset_keys, done, current, chunk: int):
+SELECT_ROW_BYTES = 512
+"""Leaves with at most this many bytes per env take the first chunk's resets by a gather and a select
+(:func:`reset_finished`); larger ones by a scatter."""
+
+
+def reset_finished(reset_batch, reset_keys, done, current, chunk: int, select_row_bytes: int = SELECT_ROW_BYTES):
     """``current`` (a batched pytree) with the entries where ``done`` replaced by ``reset_batch(keys)``.
 
     ``reset_batch(keys (n, ...))`` resets ``n`` envs at once and returns a pytree shaped like
-    ``current``'s rows; it is called on ``chunk`` gathered keys per ``while_loop`` trip, only as often
-    as the finished envs need (zero trips on a step where none finished), instead of on the whole
-    batch every step. Rows that pad the last chunk are dropped by the scatter.
+    ``current``'s rows. The first ``chunk`` finished envs are reset outside any loop; leaves of at most
+    ``select_row_bytes`` per env take them as ``where(first_chunk, fresh[slot], leaf)`` (a gather and a
+    select that XLA fuses with the step that made the leaf, and with each other: one pass instead of one
+    scatter kernel per leaf), larger leaves (the layout, the navigation field) by a scatter that touches
+    only the finished rows. Finished envs beyond the first chunk (rare: ``chunk`` is a few percent of
+    the batch) are reset ``chunk`` at a time in a ``while_loop`` that scatters every leaf. Same values as
+    resetting every finished env; a step where none finished still resets one chunk (of the first keys,
+    results unused).
     """
     batch = done.shape[0]
     chunk = max(1, min(int(chunk), batch))
     finished = jnp.nonzero(done, size=batch + chunk, fill_value=batch)[0]
     num_chunks = (jnp.sum(done) + chunk - 1) // chunk
 
+    def fresh_for(ids):
+        return reset_batch(reset_keys[jnp.minimum(ids, batch - 1)])
+
+    first_ids = finished[:chunk]
+    first = fresh_for(first_ids)
+    slot = jnp.cumsum(done) - 1  # where each finished env sits among the finished ones
+    in_first = done & (slot < chunk)
+    slot = jnp.clip(slot, 0, chunk - 1)
+
+    def take_first(leaf, fresh):
+        if leaf.size // max(batch, 1) * leaf.dtype.itemsize <= select_row_bytes:
+            pick = in_first.reshape((batch,) + (1,) * (leaf.ndim - 1))
+            return jnp.where(pick, fresh[slot], leaf)
+        return leaf.at[first_ids].set(fresh, mode="drop")  # ids == batch (no env) are dropped
+
+    updated = jax.tree.map(take_first, current, first)
+
     def body(carry):
         c, tree = carry
         ids = jax.lax.dynamic_slice(finished, (c * chunk,), (chunk,))
-        fresh = reset_batch(reset_keys[jnp.minimum(ids, batch - 1)])
-        put = lambda a, f: a.at[ids].set(f, mode="drop")  # noqa: E731 ids == batch are dropped
-        return c + 1, jax.tree.map(put, tree, fresh)
+        put = lambda a, f: a.at[ids].set(f, mode="drop")  # noqa: E731
+        return c + 1, jax.tree.map(put, tree, fresh_for(ids))
 
-    _, updated = jax.lax.while_loop(lambda carry: carry[0] < num_chunks, body, (jnp.int32(0), current))
+    _, updated = jax.lax.while_loop(lambda carry: carry[0] < num_chunks, body, (jnp.int32(1), updated))
     return updated
 
 
