@@ -45,6 +45,7 @@ class PlannerSection:
     lookahead: str = "privileged"
     lattice_speeds: int = 8
     lattice_omegas: int = 10
+    value_kernel: str = "xla"  # or "fused": SARL as one Pallas kernel when acting (jaxnav/fused_sarl.py; GPU)
     params: dict[str, Any] = field(default_factory=dict)
 
 

@@ -128,6 +128,7 @@ def build_planner(config: DictConfig, env):
         network=network,
         lattice_speeds=config.planner.lattice_speeds,
         lattice_omegas=config.planner.lattice_omegas,
+        value_kernel=config.planner.value_kernel,
     )
     params = make_planner_params(OmegaConf.to_container(config.planner.params, resolve=True))
     return planner, params
