@@ -7,7 +7,7 @@ import pytest
 
 from envs import AutoReset, CrowdNavEnv, EpisodeStats
 from envs.policies import orca_robot_action
-from envs.wrappers import VmapAutoReset
+from envs.wrappers import VmapAutoReset, reset_finished
 from eval.episodes import crowdnav_summary, run_episodes
 from jaxnav.seeding import episode_keys
 
@@ -56,6 +56,29 @@ def test_auto_reset_draws_a_fresh_scenario(two_rollouts):
 def test_batched_auto_reset_equals_per_env_auto_reset(two_rollouts):
     for a, b in zip(*two_rollouts):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_reset_finished_selects_and_scatters_the_same_rows():
+    """Every leaf by select, every leaf by scatter, and the default mix give the same rows, also when more envs
+    finish than one chunk holds (the loop's later trips)."""
+    batch, chunk = 12, 3
+    current = {"small": jnp.arange(batch * 2, dtype=jnp.float32).reshape(batch, 2),
+               "big": jnp.arange(batch * 200, dtype=jnp.int32).reshape(batch, 200), "flag": jnp.zeros(batch, bool)}
+
+    def reset_batch(keys):
+        n = keys.shape[0]
+        return {"small": -jnp.stack([keys, keys], 1).astype(jnp.float32),
+                "big": jnp.broadcast_to(-keys[:, None], (n, 200)), "flag": jnp.ones(n, bool)}
+
+    keys = jnp.arange(100, 100 + batch, dtype=jnp.int32)
+    for pattern in ([0] * batch, [1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 1], [1] * 7 + [0] * 5, [1] * batch):
+        done = jnp.array(pattern, bool)
+        expected = {k: np.where(np.asarray(done).reshape((batch,) + (1,) * (v.ndim - 1)), np.asarray(reset_batch(keys)[k]),
+                                np.asarray(v)) for k, v in current.items()}
+        for row_bytes in (0, 16, 10**6):
+            out = jax.jit(lambda d, _b=row_bytes: reset_finished(reset_batch, keys, d, current, chunk, _b))(done)
+            for k in current:
+                np.testing.assert_array_equal(np.asarray(out[k]), expected[k], err_msg=f"{k} {pattern} {row_bytes}")
 
 
 def test_episode_stats_report_finished_episodes():
