@@ -9,11 +9,11 @@ export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/site:.
 out=${1:?usage: gpu_call_s23a.sh OUTDIR}
 nvidia-smi --query-gpu=name --format=csv,noheader
 t0=$SECONDS
-timeout 220 python3 benchmarks/bench_fused_sarl.py --sets 5308416 --check-sets 41472 --repeats 5 --policy-batch 65536 \
-  --variants ${FUSED_VARIANTS:-c64_w4 c128_w8 c64_w4_binary c64_w4_layer c128_w8_layer} --out $out/fused_sarl.json 2>&1 | tee $out/fused_sarl.log
+timeout ${FUSED_S:-200} python3 benchmarks/bench_fused_sarl.py --sets 5308416 --check-sets 41472 --repeats 5 --policy-batch 65536 \
+  --variants ${FUSED_VARIANTS:-c64_w4 c128_w8 c64_w4_binary c64_w4_layer} --out $out/fused_sarl.json 2>&1 | tee $out/fused_sarl.log
 echo "=== fused: rc $?, $((SECONDS - t0)) s"
 for run in "social_force ." "social_force .var" "orca ." "orca .var"; do
-  [ $SECONDS -gt 290 ] && { echo "skip $run (time)"; continue; }
+  [ $SECONDS -gt ${SITE_AFTER_S:-230} ] && { echo "skip $run (time)"; continue; }
   set -- $run; t0=$SECONDS
   (cd $2 && PYTHONPATH=/tmp/site:. timeout 50 python3 -m jaxnav.cli bench env --scenario site --crowd-model $1 \
     --batch-sizes 65536 --steps 50 --repeats 2 --out "$out/env_$1_$(basename $(realpath $2)).json" 2>&1 | grep "best:")
