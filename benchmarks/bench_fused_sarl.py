@@ -86,6 +86,8 @@ def main(argv=None) -> int:
     parser.add_argument("--policy-batch", type=int, default=0,
                         help="then time full planner decisions (jaxnav bench policy) at this batch, the Flax network "
                         "against the fastest correct variant, bfloat16")
+    parser.add_argument("--policy-variants", nargs="+", default=["holonomic81_privileged", "husky_lattice_constvel"])
+    parser.add_argument("--no-float32", action="store_true", help="skip the float32 rows")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
@@ -117,13 +119,15 @@ def main(argv=None) -> int:
         print(json.dumps(row), flush=True)
 
     record("flax", jax.jit(net16.apply), jnp.bfloat16)
-    record("flax", jax.jit(net32.apply), jnp.float32)
+    if not args.no_float32:
+        record("flax", jax.jit(net32.apply), jnp.float32)
     for name in args.variants:
         config = VARIANTS[name]
         fn = jax.jit(lambda p, s, m, _c=config: fused_sarl.sarl_values(p, s, m, jnp.bfloat16, _c))
         record(name, fn, jnp.bfloat16)
-    fn = jax.jit(lambda p, s, m: fused_sarl.sarl_values(p, s, m, jnp.float32, VARIANTS["c64_w4"]))
-    record("c64_w4", fn, jnp.float32)
+    if not args.no_float32:
+        fn = jax.jit(lambda p, s, m: fused_sarl.sarl_values(p, s, m, jnp.float32, VARIANTS["c64_w4"]))
+        record("c64_w4", fn, jnp.float32)
 
     print(f"\nSARL value of {args.sets:,} sets x {args.workers} workers on {jax.devices()[0].device_kind}; "
           f"{macs:,} logical MACs per set")
@@ -141,7 +145,7 @@ def main(argv=None) -> int:
         from eval.throughput import bench_policy
 
         best = max(good, key=lambda r: r["sets_per_s"])["variant"]
-        for variant in ("holonomic81_privileged", "husky_lattice_constvel"):
+        for variant in args.policy_variants:
             policy_rows += bench_policy([args.policy_batch], variant, "bfloat16", inner=10, repeats=3)
             policy_rows += bench_policy([args.policy_batch], variant, "bfloat16", inner=10, repeats=3,
                                         value_kernel="fused", kernel_config=VARIANTS[best])

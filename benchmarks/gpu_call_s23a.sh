@@ -9,7 +9,7 @@ export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/site:.
 out=${1:?usage: gpu_call_s23a.sh OUTDIR}
 nvidia-smi --query-gpu=name --format=csv,noheader
 t0=$SECONDS
-timeout ${FUSED_S:-200} python3 benchmarks/bench_fused_sarl.py --sets 5308416 --check-sets 41472 --repeats 5 --policy-batch 65536 \
+timeout ${FUSED_S:-200} python3 benchmarks/bench_fused_sarl.py --sets 5308416 --check-sets 41472 --repeats 5 --policy-batch 65536 $FUSED_ARGS \
   --variants ${FUSED_VARIANTS:-c64_w4 c128_w8 c64_w4_binary c64_w4_layer} --out $out/fused_sarl.json 2>&1 | tee $out/fused_sarl.log
 echo "=== fused: rc $?, $((SECONDS - t0)) s"
 for run in "social_force ." "social_force .var" "orca ." "orca .var"; do
