@@ -95,23 +95,20 @@ class EpisodeStats(Wrapper):
         return obs, next_state, reward, terminated, truncated, info
 
 
-SELECT_ROW_BYTES = 512
-"""Leaves with at most this many bytes per env take the first chunk's resets by a gather and a select
-(:func:`reset_finished`); larger ones by a scatter."""
-
-
-def reset_finished(reset_batch, reset_keys, done, current, chunk: int, select_row_bytes: int = SELECT_ROW_BYTES):
+def reset_finished(reset_batch, reset_keys, done, current, chunk: int, select_row_bytes: int = 0):
     """``current`` (a batched pytree) with the entries where ``done`` replaced by ``reset_batch(keys)``.
 
     ``reset_batch(keys (n, ...))`` resets ``n`` envs at once and returns a pytree shaped like
-    ``current``'s rows. The first ``chunk`` finished envs are reset outside any loop; leaves of at most
-    ``select_row_bytes`` per env take them as ``where(first_chunk, fresh[slot], leaf)`` (a gather and a
-    select that XLA fuses with the step that made the leaf, and with each other: one pass instead of one
-    scatter kernel per leaf), larger leaves (the layout, the navigation field) by a scatter that touches
-    only the finished rows. Finished envs beyond the first chunk (rare: ``chunk`` is a few percent of
-    the batch) are reset ``chunk`` at a time in a ``while_loop`` that scatters every leaf. Same values as
-    resetting every finished env; a step where none finished still resets one chunk (of the first keys,
-    results unused).
+    ``current``'s rows; it is called on ``chunk`` gathered keys per ``while_loop`` trip, only as often
+    as the finished envs need (zero trips on a step where none finished), instead of on the whole
+    batch every step. Rows that pad the last chunk are dropped by the scatter.
+
+    ``select_row_bytes > 0`` (opt-in): the first chunk is reset outside the loop, and leaves of at most that
+    many bytes per env take it as ``where(first_chunk, fresh[slot], leaf)`` (a gather and a select, which
+    XLA can fuse with the step that made the leaf and with each other, instead of one scatter kernel per
+    leaf), larger ones by a scatter; later chunks go through the loop. Same values. Meant for GPUs, where
+    a trace showed ~130 small scatter kernels per step (not timed on a GPU yet); on the 2-core CPU the site
+    at batch 1,024 runs within noise of the default.
     """
     batch = done.shape[0]
     chunk = max(1, min(int(chunk), batch))
@@ -121,27 +118,28 @@ def reset_finished(reset_batch, reset_keys, done, current, chunk: int, select_ro
     def fresh_for(ids):
         return reset_batch(reset_keys[jnp.minimum(ids, batch - 1)])
 
-    first_ids = finished[:chunk]
-    first = fresh_for(first_ids)
-    slot = jnp.cumsum(done) - 1  # where each finished env sits among the finished ones
-    in_first = done & (slot < chunk)
-    slot = jnp.clip(slot, 0, chunk - 1)
-
-    def take_first(leaf, fresh):
-        if leaf.size // max(batch, 1) * leaf.dtype.itemsize <= select_row_bytes:
-            pick = in_first.reshape((batch,) + (1,) * (leaf.ndim - 1))
-            return jnp.where(pick, fresh[slot], leaf)
-        return leaf.at[first_ids].set(fresh, mode="drop")  # ids == batch (no env) are dropped
-
-    updated = jax.tree.map(take_first, current, first)
-
     def body(carry):
         c, tree = carry
         ids = jax.lax.dynamic_slice(finished, (c * chunk,), (chunk,))
-        put = lambda a, f: a.at[ids].set(f, mode="drop")  # noqa: E731
+        put = lambda a, f: a.at[ids].set(f, mode="drop")  # noqa: E731 ids == batch are dropped
         return c + 1, jax.tree.map(put, tree, fresh_for(ids))
 
-    _, updated = jax.lax.while_loop(lambda carry: carry[0] < num_chunks, body, (jnp.int32(1), updated))
+    first_trip = 0
+    if select_row_bytes > 0:
+        first_ids = finished[:chunk]
+        first = fresh_for(first_ids)
+        slot = jnp.cumsum(done) - 1  # where each finished env sits among the finished ones
+        in_first = done & (slot < chunk)
+        slot = jnp.clip(slot, 0, chunk - 1)
+
+        def take_first(leaf, fresh):
+            if leaf.size // max(batch, 1) * leaf.dtype.itemsize <= select_row_bytes:
+                return jnp.where(in_first.reshape((batch,) + (1,) * (leaf.ndim - 1)), fresh[slot], leaf)
+            return leaf.at[first_ids].set(fresh, mode="drop")
+
+        current = jax.tree.map(take_first, current, first)
+        first_trip = 1
+    _, updated = jax.lax.while_loop(lambda carry: carry[0] < num_chunks, body, (jnp.int32(first_trip), current))
     return updated
 
 
@@ -154,9 +152,10 @@ class VmapAutoReset:
     a few percent of the batch finishes, so resets cost a few percent of a full-batch reset.
     """
 
-    def __init__(self, env, chunk: int | None = None, chunk_fraction: float = 1.0 / 32.0):
+    def __init__(self, env, chunk: int | None = None, chunk_fraction: float = 1.0 / 32.0, select_row_bytes: int = 0):
         """``chunk`` resets per loop trip; by default ``ceil(chunk_fraction * batch)``, so that a
-        typical step (a few percent of the batch finishing) takes one trip at any batch size."""
+        typical step (a few percent of the batch finishing) takes one trip at any batch size.
+        ``select_row_bytes``: see :func:`reset_finished` (0: scatter every leaf)."""
         if chunk is not None and int(chunk) < 1:
             raise ValueError(f"chunk must be >= 1, got {chunk}")
         if not 0.0 < chunk_fraction <= 1.0:
@@ -164,6 +163,7 @@ class VmapAutoReset:
         self.env = env
         self.chunk = None if chunk is None else int(chunk)
         self.chunk_fraction = float(chunk_fraction)
+        self.select_row_bytes = int(select_row_bytes)
 
     def __getattr__(self, name):
         return getattr(self.env, name)
@@ -182,6 +182,6 @@ class VmapAutoReset:
         chunk = math.ceil(self.chunk_fraction * batch) if self.chunk is None else self.chunk
         with jax.named_scope("auto_reset"):
             new_obs, new_state = reset_finished(lambda k: jax.vmap(self.env.reset, in_axes=(0, None))(k, params),
-                                                reset_keys, done, (obs, next_state), chunk)
+                                                reset_keys, done, (obs, next_state), chunk, self.select_row_bytes)
         info = dict(info, final_observation=obs, done=done)
         return new_obs, new_state, reward, terminated, truncated, info

@@ -19,10 +19,10 @@ from envs.wrappers import VmapAutoReset
 
 
 def make_rollout(env, params, batch: int, num_steps: int, action_fn=random_holonomic_action,
-                 reset_chunk_fraction: float = 1.0 / 32.0):
+                 reset_chunk_fraction: float = 1.0 / 32.0, reset_select_bytes: int = 0):
     """``num_steps`` steps of ``batch`` auto-resetting envs under ``action_fn(key, obs, params)``, jitted
-    (``reset_chunk_fraction``: :class:`envs.wrappers.VmapAutoReset`'s resets per loop trip)."""
-    batched = VmapAutoReset(env, chunk_fraction=reset_chunk_fraction)
+    (``reset_chunk_fraction``, ``reset_select_bytes``: :class:`envs.wrappers.VmapAutoReset`'s options)."""
+    batched = VmapAutoReset(env, chunk_fraction=reset_chunk_fraction, select_row_bytes=reset_select_bytes)
 
     def rollout(key):
         key_reset, key_run = jax.random.split(key)
@@ -167,18 +167,20 @@ def random_window_action(key, robot, params):
     return jnp.stack([v_lo + u[0] * (v_hi - v_lo), w_lo + u[1] * (w_hi - w_lo)])
 
 
-def make_site_rollout(env, params, batch: int, num_steps: int):
+def make_site_rollout(env, params, batch: int, num_steps: int, reset_select_bytes: int = 0):
     """``num_steps`` steps of ``batch`` auto-resetting site envs (resets draw from ``params.layout_pool``)."""
-    return make_rollout(env, params, batch, num_steps, lambda key, obs, p: random_window_action(key, obs.robot, p))
+    return make_rollout(env, params, batch, num_steps, lambda key, obs, p: random_window_action(key, obs.robot, p),
+                        reset_select_bytes=reset_select_bytes)
 
 
 def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_workers: int = 4, pool_size: int = 8,
                    sensing: bool = True, num_clutter_entities: int = 8, layout_config=None, progress=None,
-                   seed: int = 0, crowd_model: str = "orca"):
+                   seed: int = 0, crowd_model: str = "orca", reset_select_bytes: int = 0):
     """Site env steps/s against batch size: ``num_workers`` ORCA workers among the default layout's 64
     clutter slots, sensing on, random ``(v, omega)`` in the dynamic window, auto-reset from a pool of
     ``pool_size`` pre-generated feasible layouts (generation time is reported apart, not timed);
-    ``crowd_model``: how workers avoid clutter and each other (``"orca"`` or ``"social_force"``)."""
+    ``crowd_model``: how workers avoid clutter and each other (``"orca"`` or ``"social_force"``);
+    ``reset_select_bytes``: :func:`envs.wrappers.reset_finished`'s ``select_row_bytes``."""
     from envs import site
     from envs import site_layout as sl
 
@@ -192,7 +194,7 @@ def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_work
     pool_s = time.perf_counter() - start
     rows = []
     for batch in batch_sizes:
-        rollout = make_site_rollout(env, params, int(batch), num_steps)
+        rollout = make_site_rollout(env, params, int(batch), num_steps, reset_select_bytes)
         start = time.perf_counter()
         jax.block_until_ready(rollout(jax.random.key(seed)))
         compile_s = time.perf_counter() - start
@@ -213,6 +215,7 @@ def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_work
                 "clutter_slots": int(config.num_objects),
                 "sensing": bool(sensing),
                 "crowd_model": crowd_model,
+                "reset_select_bytes": int(reset_select_bytes),
                 "layout_pool": int(pool_size),
                 "pool_generation_s": pool_s,
             }

@@ -116,6 +116,7 @@ def _bench_site_env(args) -> int:
     print(f"generating {args.pool_size} feasible layouts, then timing ...", flush=True)
     rows = bench_site_env(args.batch_sizes, num_steps=args.steps, repeats=args.repeats, num_workers=workers,
                           pool_size=args.pool_size, sensing=not args.no_sensing, crowd_model=args.crowd_model,
+                          reset_select_bytes=args.reset_select_bytes,
                           progress=lambda row: print(f"  batch {row['batch']}: {row['steps_per_second']:,.0f} "
                                                      "steps/s", flush=True))
     model = {"orca": "ORCA", "social_force": "social-force"}[args.crowd_model]
@@ -617,6 +618,9 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--no-sensing", action="store_true", help="site: observe the truth (no sensor model)")
     env.add_argument("--crowd-model", default="orca", choices=("orca", "social_force"),
                      help="site: how workers avoid clutter and each other (default orca)")
+    env.add_argument("--reset-select-bytes", type=int, default=0,
+                     help="site: reset the first chunk of finished envs by gather + select on state leaves of at "
+                     "most this many bytes per env, by scatter on larger ones (0: scatter all; envs/wrappers.py)")
     env.set_defaults(func=cmd_bench_env)
     pol = bench_sub.add_parser("policy", help="planner decisions/s against batch size")
     pol.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes to time")

@@ -75,7 +75,7 @@ def test_reset_finished_selects_and_scatters_the_same_rows():
         done = jnp.array(pattern, bool)
         expected = {k: np.where(np.asarray(done).reshape((batch,) + (1,) * (v.ndim - 1)), np.asarray(reset_batch(keys)[k]),
                                 np.asarray(v)) for k, v in current.items()}
-        for row_bytes in (0, 16, 10**6):
+        for row_bytes in (0, 1, 16, 10**6):
             out = jax.jit(lambda d, _b=row_bytes: reset_finished(reset_batch, keys, d, current, chunk, _b))(done)
             for k in current:
                 np.testing.assert_array_equal(np.asarray(out[k]), expected[k], err_msg=f"{k} {pattern} {row_bytes}")
