@@ -32,6 +32,8 @@ derivative; train through the Flax module. On a backend other than a GPU it runs
 from __future__ import annotations
 
 import dataclasses
+import functools
+import operator
 from typing import Any, Sequence
 
 import jax
@@ -170,7 +172,6 @@ def pack_params(params, dtype=jnp.bfloat16, split: str = "pow2"):
         return out, segments
 
     packed["mlp1"], e_segments = dense(mlp1, [(JOINT_STATE_DIM, (_MIN_TILE,))])
-    e_chunks = e_segments[0][1]
     a0 = attention[0]
     a0_chunks = chunks(a0["kernel"].shape[1])
     packed["attention_e"] = _blocks(a0["kernel"][:width_e], e_segments, a0_chunks, dtype)
@@ -187,7 +188,6 @@ def pack_params(params, dtype=jnp.bfloat16, split: str = "pow2"):
         raise ValueError(f"mlp3 fan_in {mlp3[0]['kernel'].shape[0]} != {SELF_STATE_DIM} + mlp2 width {crowd}")
     packed["mlp3"], v_segments = dense(mlp3[:-1], [(SELF_STATE_DIM, (_MIN_TILE,)), (crowd, pooled_out)])
     packed["mlp3_value"] = _vector(mlp3[-1]["kernel"], v_segments[0][1])
-    del e_chunks
     return packed, jnp.asarray(mlp3[-1]["bias"][0], jnp.float32)
 
 
@@ -204,26 +204,21 @@ def _block_values(load, workers, masks, self_state, dtype, order: str):
     f32 = jnp.float32
     packed = load.packed
 
+    def product(inputs, blocks):
+        """``concat(inputs) @ W`` as output chunks, ``W`` given as ``blocks[input chunk][output chunk]``."""
+        def column(j):
+            parts = (jnp.dot(x.astype(dtype), load(blocks[i][j]), preferred_element_type=f32)
+                     for i, x in enumerate(inputs))
+            return functools.reduce(operator.add, parts)
+
+        return [column(j) for j in range(len(blocks[0]))]
+
     def dense(inputs, layer, relu=True, bias_scale=None):
         outs = []
-        for j, bias in enumerate(layer["b"]):
-            acc = None
-            for i, x in enumerate(inputs):
-                part = jnp.dot(x.astype(dtype), load(layer["w"][i][j]), preferred_element_type=f32)
-                acc = part if acc is None else acc + part
+        for acc, bias in zip(product(inputs, layer["w"]), layer["b"]):
             b = load(bias)[None, :]
             acc = acc + (b if bias_scale is None else bias_scale[:, None] * b)
             outs.append(jnp.maximum(acc, 0.0).astype(dtype) if relu else acc)
-        return outs
-
-    def product(inputs, blocks):
-        outs = []
-        for j in range(len(blocks[0])):
-            acc = None
-            for i, x in enumerate(inputs):
-                part = jnp.dot(x.astype(dtype), load(blocks[i][j]), preferred_element_type=f32)
-                acc = part if acc is None else acc + part
-            outs.append(acc)
         return outs
 
     def dot_vector(h, vector):
