@@ -24,9 +24,10 @@ padding, more (smaller) products.
 
 :func:`sarl_values` works under ``vmap`` (a :func:`jax.custom_batching.custom_vmap` rule folds the vmapped
 axes into the kernel's set axis, so a vmapped planner still makes one launch over every candidate of every
-environment). Batched parameters (vmapped sweeps) fall back to the XLA network. Inference only: it has no
-derivative; train through the Flax module. On a backend other than a GPU it runs in Pallas' interpreter
-(slow, for tests).
+environment). Batched parameters (vmapped sweeps) fall back to the same arithmetic as plain XLA ops, one
+network per run. Inference only: it has no derivative; train through the Flax module. On a backend other
+than a GPU it runs in Pallas' interpreter (slow, for tests). Speed: ``benchmarks/bench_fused_sarl.py``
+and ``benchmarks/RESULTS.md``.
 """
 
 from __future__ import annotations
