@@ -40,6 +40,7 @@ from typing import Any, Sequence
 import jax
 import jax.numpy as jnp
 
+from jaxnav import value_networks
 from jaxnav.features import JOINT_STATE_DIM, SELF_STATE_DIM
 
 SPLITS = ("pow2", "binary")
@@ -322,10 +323,7 @@ def _prepare(state, mask, dtype, rows: int):
     """``(S, N, 13)``, ``(S, N)`` -> per-worker ``(rows, 16)`` features, ``(rows,)`` masks and the
     ``(rows, 16)`` self state (features 0..5 of the first valid worker, as :class:`SARL` reads them)."""
     sets, num = state.shape[0], state.shape[1]
-    mask = mask.astype(bool)
-    first = jnp.argmax(mask, axis=-1)
-    self_state = jnp.take_along_axis(state[..., :SELF_STATE_DIM], first[:, None, None], axis=1)[:, 0]
-    state = jnp.where(mask[..., None], state, 0.0)
+    state, mask, self_state = value_networks.prepare_set(state, mask, JOINT_STATE_DIM, "fused SARL")
     pad_rows = rows - sets
     features = jnp.pad(state.astype(dtype), ((0, pad_rows), (0, 0), (0, _MIN_TILE - state.shape[-1])))
     masks = jnp.pad(mask.astype(jnp.float32), ((0, pad_rows), (0, 0)))
@@ -377,13 +375,16 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
     return values[:sets] + last_bias
 
 
+def _over_sets(flat_fn, state, mask):
+    """``flat_fn(state (S, N, F), mask (S, N)) -> (S,)`` on ``state (..., N, F)``: leading axes flattened."""
+    values = flat_fn(state.reshape((-1,) + state.shape[-2:]), mask.reshape((-1, mask.shape[-1])))
+    return values.reshape(state.shape[:-2])
+
+
 @jax.custom_batching.custom_vmap
 def _values(packed, last_bias, state, mask, static):
-    dtype, config = static.dtype, static.config
-    lead = state.shape[:-2]
-    flat_state = state.reshape((-1,) + state.shape[-2:])
-    flat_mask = mask.reshape((-1, mask.shape[-1]))
-    return _kernel_flat(packed, last_bias, flat_state, flat_mask, dtype, config).reshape(lead)
+    return _over_sets(functools.partial(_kernel_flat, packed, last_bias, dtype=static.dtype, config=static.config),
+                      state, mask)
 
 
 @_values.def_vmap
@@ -395,10 +396,8 @@ def _values_vmap(axis_size, in_batched, packed, last_bias, state, mask, static):
                    0 if state_b else None, 0 if mask_b else None)
 
         def one(p, b, s, m):
-            lead = s.shape[:-2]
-            flat = _reference_flat(p, b, s.reshape((-1,) + s.shape[-2:]), m.reshape((-1, m.shape[-1])),
-                                   static.dtype, static.config.order)
-            return flat.reshape(lead)
+            return _over_sets(functools.partial(_reference_flat, p, b, dtype=static.dtype, order=static.config.order),
+                              s, m)
 
         return jax.vmap(one, in_axes)(packed, last_bias, state, mask), True
     if not state_b:
@@ -437,15 +436,13 @@ def sarl_values(params, state, mask, dtype=jnp.bfloat16, config: KernelConfig | 
 def reference_values(params, state, mask, dtype=jnp.bfloat16, split: str = "pow2", order: str = "worker"):
     """The kernel's padded arithmetic with plain XLA ops (for tests and comparisons)."""
     packed, last_bias = pack_params(params, jnp.dtype(dtype), split)
-    lead = state.shape[:-2]
-    flat = _reference_flat(packed, last_bias, jnp.asarray(state, jnp.float32).reshape((-1,) + state.shape[-2:]),
-                           jnp.asarray(mask).reshape((-1, mask.shape[-1])), jnp.dtype(dtype), order)
-    return flat.reshape(lead)
+    return _over_sets(functools.partial(_reference_flat, packed, last_bias, dtype=jnp.dtype(dtype), order=order),
+                      jnp.asarray(state, jnp.float32), jnp.asarray(mask))
 
 
 def supported(network) -> bool:
     """Whether ``network`` (a Flax value network) is a SARL this kernel computes."""
-    return (type(network).__name__ == "SARL" and network.with_global_state and not network.with_om)
+    return isinstance(network, value_networks.SARL) and network.with_global_state and not network.with_om
 
 
 __all__: Sequence[str] = ("KernelConfig", "chunk_sizes", "pack_params", "sarl_values", "reference_values",

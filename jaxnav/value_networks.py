@@ -195,7 +195,7 @@ def masked_softmax(scores: Array, mask: Array, axis: int = -1) -> Array:
     return ex / jnp.where(total > 0, total, 1.0)
 
 
-def _prepare(state: Array, mask: Array, input_dim: int, name: str):
+def prepare_set(state: Array, mask: Array, input_dim: int, name: str):
     """Validate shapes; return (state with padded rows zeroed, bool mask, self state (..., 6))."""
     state = jnp.asarray(state)
     mask = jnp.asarray(mask, bool)
@@ -261,7 +261,7 @@ class SARL(nn.Module):
     def __call__(self, state: Array, mask: Array, return_attention: bool = False):
         _check_scalar_head(self.attention_dims, "attention_dims", "SARL")
         _check_scalar_head(self.mlp3_dims, "mlp3_dims", "SARL")
-        state, mask, self_state = _prepare(state, mask, self.input_dim, "SARL")
+        state, mask, self_state = prepare_set(state, mask, self.input_dim, "SARL")
         kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
         e = MLP(self.mlp1_dims, last_relu=True, name="mlp1", **kw)(state)  # (..., N, D1)
         valid = mask[..., None].astype(e.dtype)
@@ -303,7 +303,7 @@ class CADRL(nn.Module):
     @nn.compact
     def __call__(self, state: Array, mask: Array) -> Array:
         _check_scalar_head(self.mlp_dims, "mlp_dims", "CADRL")
-        state, mask, self_state = _prepare(state, mask, self.input_dim, "CADRL")
+        state, mask, self_state = prepare_set(state, mask, self.input_dim, "CADRL")
         null_row = jnp.concatenate(
             [self_state, jnp.zeros(self_state.shape[:-1] + (JOINT_STATE_DIM - SELF_STATE_DIM,), state.dtype)], -1
         )
@@ -341,7 +341,7 @@ class LSTMRL(nn.Module):
     @nn.compact
     def __call__(self, state: Array, mask: Array) -> Array:
         _check_scalar_head(self.mlp_dims, "mlp_dims", "LSTMRL")
-        state, mask, self_state = _prepare(state, mask, self.input_dim, "LSTMRL")
+        state, mask, self_state = prepare_set(state, mask, self.input_dim, "LSTMRL")
         distance = jnp.where(mask, state[..., features.DA_INDEX], jnp.inf)  # padded first (skipped)
         order = jnp.argsort(-distance, axis=-1, stable=True)
         state = jnp.take_along_axis(state, order[..., None], axis=-2)
