@@ -41,6 +41,12 @@ VARIANTS = {
     "c32_w4_layer": fused_sarl.KernelConfig(block_sets=32, num_warps=4, order="layer", cache_weights=True),
     "c64_w8_layer": fused_sarl.KernelConfig(block_sets=64, num_warps=8, order="layer", cache_weights=True),
     "c128_w8_layer": fused_sarl.KernelConfig(block_sets=128, num_warps=8, order="layer", cache_weights=True),
+    # after session 24's H100 call (c32_w4 and c64_w4_binary twice as fast as c64_w4: smaller tiles win)
+    "c32_w4_binary": fused_sarl.KernelConfig(block_sets=32, num_warps=4, split="binary"),
+    "c16_w4": fused_sarl.KernelConfig(block_sets=16, num_warps=4),
+    "c16_w4_binary": fused_sarl.KernelConfig(block_sets=16, num_warps=4, split="binary"),
+    "c32_w2_binary": fused_sarl.KernelConfig(block_sets=32, num_warps=2, split="binary"),
+    "c16_w2_binary": fused_sarl.KernelConfig(block_sets=16, num_warps=2, split="binary"),
 }
 
 
