@@ -43,32 +43,28 @@ def make_rollout(env, params, batch: int, num_steps: int, action_fn=random_holon
     return jax.jit(rollout)
 
 
+def time_rollout(rollout, batch: int, num_steps: int, repeats: int, seed: int = 0) -> dict:
+    """Compile ``rollout(key)`` (timed apart), then its best of ``repeats`` calls on fresh keys:
+    ``{batch, steps, steps_per_second, compile_s, run_s, episodes_finished}``."""
+    start = time.perf_counter()
+    jax.block_until_ready(rollout(jax.random.key(seed)))
+    compile_s = time.perf_counter() - start
+    best = float("inf")
+    for r in range(repeats):
+        start = time.perf_counter()
+        episodes, _ = jax.block_until_ready(rollout(jax.random.key(seed + r + 1)))
+        best = min(best, time.perf_counter() - start)
+    return {"batch": int(batch), "steps": int(num_steps), "steps_per_second": batch * num_steps / best,
+            "compile_s": compile_s, "run_s": best, "episodes_finished": int(episodes)}
+
+
 def bench_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_humans: int = 5, progress=None):
     """Rows of ``{batch, steps_per_second, compile_s, run_s, episodes}`` for each batch size."""
     env = CrowdNavEnv(max_humans=num_humans)
     params = env.make_params(num_humans=num_humans)
     rows = []
     for batch in batch_sizes:
-        rollout = make_rollout(env, params, int(batch), num_steps)
-        key = jax.random.key(0)
-        start = time.perf_counter()
-        jax.block_until_ready(rollout(key))
-        compile_s = time.perf_counter() - start
-        best = float("inf")
-        for r in range(repeats):
-            start = time.perf_counter()
-            episodes, _ = jax.block_until_ready(rollout(jax.random.key(r + 1)))
-            best = min(best, time.perf_counter() - start)
-        rows.append(
-            {
-                "batch": int(batch),
-                "steps": int(num_steps),
-                "steps_per_second": batch * num_steps / best,
-                "compile_s": compile_s,
-                "run_s": best,
-                "episodes_finished": int(episodes),
-            }
-        )
+        rows.append(time_rollout(make_rollout(env, params, int(batch), num_steps), batch, num_steps, repeats))
         if progress is not None:
             progress(rows[-1])
     return rows
@@ -195,22 +191,9 @@ def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_work
     rows = []
     for batch in batch_sizes:
         rollout = make_site_rollout(env, params, int(batch), num_steps, reset_select_bytes)
-        start = time.perf_counter()
-        jax.block_until_ready(rollout(jax.random.key(seed)))
-        compile_s = time.perf_counter() - start
-        best = float("inf")
-        for r in range(repeats):
-            start = time.perf_counter()
-            episodes, _ = jax.block_until_ready(rollout(jax.random.key(seed + r + 1)))
-            best = min(best, time.perf_counter() - start)
         rows.append(
             {
-                "batch": int(batch),
-                "steps": int(num_steps),
-                "steps_per_second": batch * num_steps / best,
-                "compile_s": compile_s,
-                "run_s": best,
-                "episodes_finished": int(episodes),
+                **time_rollout(rollout, batch, num_steps, repeats, seed),
                 "workers": int(num_workers),
                 "clutter_slots": int(config.num_objects),
                 "sensing": bool(sensing),
