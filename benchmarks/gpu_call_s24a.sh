@@ -17,7 +17,7 @@ site() {  # crowd model, tree, label
 }
 site social_force . head
 site social_force .t_fb08810 fb08810
-site social_force .t_a13e2b7 a13e2b7
+[ -z "$SKIP_A13" ] && site social_force .t_a13e2b7 a13e2b7
 site social_force .t_2a7c0b5 2a7c0b5
 site social_force .t_0a0914b 0a0914b
 site social_force .t_topk head_topk
