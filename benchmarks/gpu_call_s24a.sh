@@ -15,13 +15,9 @@ site() {  # crowd model, tree, label
     --batch-sizes 65536 --steps 50 --repeats 2 --out "$out/env_$1_$3.json" > "$out/env_$1_$3.log" 2>&1)
   echo "=== $1 $3: rc $?, $((SECONDS - t0)) s: $(grep 'best:' $out/env_$1_$3.log)"
 }
-site social_force . head
-site social_force .t_fb08810 fb08810
-[ -z "$SKIP_A13" ] && site social_force .t_a13e2b7 a13e2b7
-site social_force .t_2a7c0b5 2a7c0b5
-site social_force .t_0a0914b 0a0914b
-site social_force .t_topk head_topk
-site social_force .t_onestage head_onestage
+for run in ${SF_RUNS:-head:. fb08810:.t_fb08810 a13e2b7:.t_a13e2b7 2a7c0b5:.t_2a7c0b5 0a0914b:.t_0a0914b head_topk:.t_topk head_onestage:.t_onestage}; do
+  site social_force ${run#*:} ${run%%:*}
+done
 t0=$SECONDS
 [ $SECONDS -lt ${FUSED_BEFORE_S:-360} ] && PYTHONPATH=/tmp/site:. timeout ${FUSED_S:-150} python3 benchmarks/bench_fused_sarl.py --sets 5308416 \
   --check-sets 41472 --repeats 5 --no-float32 --variants c32_w4 c32_w4_binary c16_w4 c16_w4_binary c32_w2_binary \
