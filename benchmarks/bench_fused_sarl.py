@@ -132,8 +132,8 @@ def main(argv=None) -> int:
         fn = jax.jit(lambda p, s, m, _c=config: fused_sarl.sarl_values(p, s, m, jnp.bfloat16, _c))
         record(name, fn, jnp.bfloat16)
     if not args.no_float32:
-        fn = jax.jit(lambda p, s, m: fused_sarl.sarl_values(p, s, m, jnp.float32, VARIANTS["c64_w4"]))
-        record("c64_w4", fn, jnp.float32)
+        fn = jax.jit(lambda p, s, m: fused_sarl.sarl_values(p, s, m, jnp.float32, VARIANTS["c32_w4"]))
+        record("c32_w4", fn, jnp.float32)
 
     print(f"\nSARL value of {args.sets:,} sets x {args.workers} workers on {jax.devices()[0].device_kind}; "
           f"{macs:,} logical MACs per set")

@@ -60,9 +60,12 @@ class KernelConfig:
       ``layer`` (each layer over all workers before the next: one weight block in use at a time).
     cache_weights: read each weight block once per program and reuse the value (else once per use).
     interpret: run in Pallas' interpreter (``None``: only where the default backend is not a GPU).
+
+    The default is the fastest of the variants timed on an H100 (``benchmarks/bench_fused_sarl.py``, session
+    24: 32 sets a block 59.7 ms for 5.3 M sets, 64 sets 111 ms, 128 sets 114 ms; larger blocks spill).
     """
 
-    block_sets: int = 64
+    block_sets: int = 32
     num_warps: int = 4
     num_stages: int = 1
     split: str = "pow2"
