@@ -47,6 +47,8 @@ VARIANTS = {
     "c16_w4_binary": fused_sarl.KernelConfig(block_sets=16, num_warps=4, split="binary"),
     "c32_w2_binary": fused_sarl.KernelConfig(block_sets=32, num_warps=2, split="binary"),
     "c16_w2_binary": fused_sarl.KernelConfig(block_sets=16, num_warps=2, split="binary"),
+    "c32_w8": fused_sarl.KernelConfig(block_sets=32, num_warps=8),
+    "c64_w8_binary": fused_sarl.KernelConfig(block_sets=64, num_warps=8, split="binary"),
 }
 
 
