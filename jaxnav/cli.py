@@ -238,6 +238,16 @@ def cmd_bench_policy(args) -> int:
     return 0
 
 
+def _run_subcommand(argv: list[str]) -> int:
+    """Run ``jaxnav ARGV`` in this process through the real parser (so every option gets its default);
+    a step that fails stops the caller with its exit code."""
+    args = build_parser().parse_args(argv)
+    code = args.func(args)
+    if code:
+        raise SystemExit(code)
+    return code
+
+
 def cmd_quickstart(args) -> int:
     """The embedded default job: a short SARL training and evaluation, the ORCA baseline, export, a runtime decision."""
     out = Path(args.out)
@@ -247,13 +257,12 @@ def cmd_quickstart(args) -> int:
         print(f"replacing the previous quickstart run in {out / 'sarl'}")
         shutil.rmtree(out / "sarl")
     print("1/4  train SARL on CrowdNav circle crossing (preset sarl_quickstart: IL from ORCA, then deep V-learning) ...")
-    cmd_train(argparse.Namespace(config="sarl_quickstart", overrides=[], out=str(out / "sarl"), resume=False,
-                                 quiet=False))
+    _run_subcommand(["train", "sarl_quickstart", "--out", str(out / "sarl")])
     print("2/4  ORCA robot on the same 500 test episodes, for comparison ...")
-    cmd_eval(argparse.Namespace(target=None, config="crowdnav_circle_crossing", overrides=[], policy="orca",
-                                episodes=None, seed=None, out=str(out / "orca_robot.json")))
+    _run_subcommand(["eval", "--config", "crowdnav_circle_crossing", "--policy", "orca",
+                     "--out", str(out / "orca_robot.json")])
     print("3/4  export to the rover artifact and plan one decision with the numpy runtime ...")
-    cmd_export(argparse.Namespace(run_dir=str(out / "sarl"), out=str(out / "artifact"), step=None, onnx=False))
+    _run_subcommand(["export", str(out / "sarl"), "--out", str(out / "artifact")])
     from export.runtime import load_artifact
 
     runtime = load_artifact(out / "artifact")
@@ -264,8 +273,8 @@ def cmd_quickstart(args) -> int:
     print(f"     runtime command {decision.command.round(3).tolist()} (candidate {decision.index}, value "
           f"{decision.value:.3f}, {decision.admissible_count} admissible)")
     print("4/4  planner decision throughput ...")
-    cmd_bench_policy(argparse.Namespace(batch_sizes=[1, 256], variants=["holonomic81_privileged"], dtypes=["float32"],
-                                        inner=5, repeats=2, out=str(out / "bench_policy.json")))
+    _run_subcommand(["bench", "policy", "--batch-sizes", "1", "256", "--variants", "holonomic81_privileged",
+                     "--dtypes", "float32", "--inner", "5", "--repeats", "2", "--out", str(out / "bench_policy.json")])
     print(f"done: {out}/sarl holds the run (curves.png, metrics.jsonl, checkpoints/, results.json), "
           f"{out}/artifact the exported policy (weights.safetensors, manifest.json).")
     return 0

@@ -68,3 +68,32 @@ def test_site_bench_and_episode_render_run(tmp_path):
     gif = tmp_path / "episode.gif"
     assert main(["render", "episode", "--out", str(gif), "--steps", "8", "--stride", "4", "--workers", "2"]) == 0
     assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+
+
+def test_quickstart_runs_its_steps_through_the_real_parser(tmp_path, monkeypatch, capsys):
+    """Every quickstart step is parsed like a typed command (so a new option of a subcommand gets its default
+    instead of breaking the quickstart); the heavy steps are replaced by recorders, the export by a small artifact."""
+    from export.artifact import random_artifact
+    from jaxnav import cli
+
+    seen = {}
+
+    def recorder(name, action=None):
+        def run(args):
+            seen[name] = args
+            if action:
+                action(args)
+            return 0
+        return run
+
+    monkeypatch.setattr(cli, "cmd_train", recorder("train"))
+    monkeypatch.setattr(cli, "cmd_eval", recorder("eval"))
+    monkeypatch.setattr(cli, "cmd_export", recorder("export", lambda a: random_artifact(a.out, "holonomic81")))
+    monkeypatch.setattr(cli, "cmd_bench_policy", recorder("bench_policy"))
+    assert main(["quickstart", "--out", str(tmp_path)]) == 0
+    assert seen["train"].config == "sarl_quickstart" and seen["train"].out == str(tmp_path / "sarl")
+    assert seen["eval"].policy == "orca" and seen["eval"].target is None
+    assert seen["export"].run_dir == str(tmp_path / "sarl") and not seen["export"].onnx
+    bench = seen["bench_policy"]
+    assert bench.batch_sizes == [1, 256] and bench.value_kernels == ["xla"] and bench.dtypes == ["float32"]
+    assert "runtime command" in capsys.readouterr().out
