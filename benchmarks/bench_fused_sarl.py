@@ -49,6 +49,8 @@ VARIANTS = {
     "c16_w2_binary": fused_sarl.KernelConfig(block_sets=16, num_warps=2, split="binary"),
     "c32_w8": fused_sarl.KernelConfig(block_sets=32, num_warps=8),
     "c64_w8_binary": fused_sarl.KernelConfig(block_sets=64, num_warps=8, split="binary"),
+    "c32_w4_recompute": fused_sarl.KernelConfig(block_sets=32, num_warps=4, order="recompute"),
+    "c64_w4_recompute_binary": fused_sarl.KernelConfig(block_sets=64, num_warps=4, order="recompute", split="binary"),
 }
 
 

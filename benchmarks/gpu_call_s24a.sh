@@ -20,8 +20,9 @@ for run in ${SF_RUNS:-head:. fb08810:.t_fb08810 a13e2b7:.t_a13e2b7 2a7c0b5:.t_2a
   site social_force ${run#*:} ${run%%:*}
 done
 t0=$SECONDS
-[ -n "$FUSED" ] && [ $SECONDS -lt ${FUSED_BEFORE_S:-420} ] && PYTHONPATH=/tmp/site:. timeout ${FUSED_S:-200} python3 benchmarks/bench_fused_sarl.py --sets 5308416 \
-  --check-sets 41472 --repeats 5 --no-float32 --variants c32_w4 c32_w4_binary c16_w4 c16_w4_binary c32_w8 c64_w8 c64_w8_binary \
+[ -n "$FUSED" ] && [ $SECONDS -lt ${FUSED_BEFORE_S:-420} ] && PYTHONPATH=/tmp/site:. timeout ${FUSED_S:-240} python3 benchmarks/bench_fused_sarl.py --sets 5308416 \
+  --check-sets 41472 --repeats 5 --no-float32 --variants c32_w4 c32_w4_binary c16_w4 c16_w4_binary c32_w8 c64_w8 c64_w8_binary c32_w4_recompute \
+  c64_w4_recompute_binary \
   --out $out/fused_sarl_small.json > $out/fused_sarl_small.log 2>&1
 [ -n "$FUSED" ] && { echo "=== fused small tiles: $((SECONDS - t0)) s"; grep -v '^{' $out/fused_sarl_small.log | tail -12; }
 for run in ${ORCA_RUNS:-head:. head_dense:.t_dense}; do
