@@ -125,10 +125,13 @@ def cell_centers(shape: tuple[int, int], resolution, origin) -> Array:
 
 def rasterize_clutter(clutter: Clutter, shape: tuple[int, int], resolution, origin) -> Array:
     """Occupancy ``(H, W)`` of ``clutter``: a cell is occupied if its centre is within half a cell
-    of a valid primitive (``signed_distance <= resolution / 2``), which also catches thin segments.
+    of a valid primitive (``signed_distance <= resolution / 2``), which also catches thin segments,
+    or if it holds one of a primitive's anchor points (segment ends, box and circle centres).
 
     The threshold has a 0.1 % margin so that a primitive lying exactly on a cell boundary (e.g. a
-    grid-aligned wall) marks the cells on both sides instead of, through rounding, neither.
+    grid-aligned wall) marks the cells on both sides instead of, through rounding, neither. The
+    anchors keep a primitive smaller than a cell from vanishing when it sits near a cell corner,
+    farther than half a cell from every centre (a 1 cm post there would otherwise mark nothing).
     ``shape`` must be static (a Python tuple).
 
     The grid built from the result is conservative: its interpolated distance is the analytic
@@ -138,7 +141,16 @@ def rasterize_clutter(clutter: Clutter, shape: tuple[int, int], resolution, orig
     """
     centers = cell_centers(shape, resolution, origin)
     distance = jax.vmap(jax.vmap(signed_distance, (None, 0)), (None, 0))(clutter, centers)
-    return distance <= _HALF_CELL_MARGIN * jnp.asarray(resolution, jnp.float32)
+    occupied = distance <= _HALF_CELL_MARGIN * jnp.asarray(resolution, jnp.float32)
+    c = clutter
+    anchors = jnp.concatenate([c.segment_start, c.segment_end, c.box_center, c.circle_center])
+    valid = jnp.concatenate([c.segment_mask, c.segment_mask, c.box_mask, c.circle_mask])
+    cell = jnp.floor((anchors - jnp.asarray(origin, jnp.float32)) / jnp.asarray(resolution, jnp.float32))
+    rows, cols = shape
+    inside = valid & (cell[:, 0] >= 0) & (cell[:, 0] < cols) & (cell[:, 1] >= 0) & (cell[:, 1] < rows)
+    row = jnp.where(inside, cell[:, 1], rows).astype(jnp.int32)  # out of range: dropped
+    col = jnp.where(inside, cell[:, 0], cols).astype(jnp.int32)
+    return occupied.at[row, col].set(True, mode="drop")
 
 
 def grid_distance(grid: OccupancyGrid, point: Array) -> Array:

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
@@ -243,6 +243,15 @@ def test_rasterize_grid_aligned_wall_marks_both_sides():
     assert grid[:, 4].all() and grid[:, 5].all()
 
 
+def test_rasterize_marks_the_cell_of_a_primitive_smaller_than_a_cell():
+    """A post or a short cable piece near a cell corner is farther than half a cell from every centre; its
+    anchor cell is marked all the same (and a primitive off the map marks nothing)."""
+    c = geo.make_clutter(segments=[[(0.4, 0.4), (0.402, 0.4)]], circles=[(1.005, 0.995, 0.01), (9.0, 9.0, 0.01)])
+    grid = np.asarray(rasterize(c, RASTER_SHAPE, 0.2, jnp.zeros(2)))
+    assert grid[2, 2] and grid[4, 5]  # the cells holding (0.4, 0.4) and (1.005, 0.995)
+    assert grid.sum() == 2
+
+
 CROSS_SHAPE, CROSS_RESOLUTION, CROSS_ORIGIN = (80, 80), 0.05, jnp.array([-2.0, -2.0])
 
 
@@ -279,6 +288,9 @@ def random_clutter(draw):
 
 @settings(max_examples=15, deadline=None)
 @given(random_clutter(), st.integers(0, 2**31 - 1))
+# a 1 cm segment at a cell corner, farther than half a cell from every centre (found by hypothesis in CI-like runs)
+@example(geo.make_clutter(segments=[[(0.0, 0.0), (0.01, 0.0)]], boxes=[(0.0, 1.0, 0.5, 0.5, 0.0)],
+                          circles=[(0.0, 1.0, 0.5)]), 0)
 def test_rasterized_grid_never_overestimates_clearance_by_more_than_interpolation_error(clutter, seed):
     """Rasterisation only merges nearby features (grid distance can be far too small), never the reverse."""
     grid = rasterized_grid(clutter)
