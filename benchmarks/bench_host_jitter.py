@@ -146,9 +146,8 @@ def main(argv=None) -> int:
             print(f"{'':16s} each scene's fastest repeat: p50 {r['scene_fastest_p50_ms']:.3f}, max "
                   f"{r['scene_fastest_max_ms']:.3f}; excess over it p99 {r['excess_over_scene_fastest_p99_ms']:.3f}")
     if args.out:
-        from importlib.metadata import version
         meta = {"numpy": np.__version__, "threads": os.environ.get("OPENBLAS_NUM_THREADS"), "pin_core": args.pin_core,
-                "load_average": os.getloadavg(), "date": time.strftime("%Y-%m-%d"), "numpy_dist": version("numpy")}
+                "load_average": os.getloadavg(), "date": time.strftime("%Y-%m-%d")}
         Path(args.out).write_text(json.dumps({"rows": rows, "meta": meta}, indent=1))
     return 0
 

@@ -59,7 +59,7 @@ def test_batched_auto_reset_equals_per_env_auto_reset(two_rollouts):
 
 
 def test_reset_finished_selects_and_scatters_the_same_rows():
-    """Every leaf by select, every leaf by scatter, and the default mix give the same rows, also when more envs
+    """Every leaf by scatter (the default), every leaf by select, and a mix give the same rows, also when more envs
     finish than one chunk holds (the loop's later trips)."""
     batch, chunk = 12, 3
     current = {"small": jnp.arange(batch * 2, dtype=jnp.float32).reshape(batch, 2),
