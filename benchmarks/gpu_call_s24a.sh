@@ -18,7 +18,7 @@ site() {  # crowd model, tree, label
   echo "=== $1 $3: rc $?, $((SECONDS - t0)) s: $(grep 'best:' $out/env_$1_$3.log)"
 }
 for run in ${SF_RUNS:-head:. fb08810:.t_fb08810 a13e2b7:.t_a13e2b7 2a7c0b5:.t_2a7c0b5 0a0914b:.t_0a0914b head_topk:.t_topk head_onestage:.t_onestage head_dense:.t_dense}; do
-  site social_force ${run#*:} ${run%%:*}
+  [ $SECONDS -lt ${SF_BEFORE_S:-100000} ] && site social_force ${run#*:} ${run%%:*}
 done
 for run in ${ORCA_RUNS:-head:. head_dense:.t_dense}; do
   [ $SECONDS -lt ${ORCA_BEFORE_S:-420} ] && SITE_S=80 site orca ${run#*:} ${run%%:*} && tail -3 $out/env_orca_${run%%:*}.log

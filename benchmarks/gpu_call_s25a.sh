@@ -11,7 +11,7 @@ for rep in 1 2; do
     --decisions 2560 --out $out/runtime_host_$rep.json 2>&1 | grep -E 'p50|Error|error' | head -5
 done
 # the most telling trees first; ORCA's dense tree before HEAD (HEAD's ORCA missed its limit in session 24)
-SKIP_PIP=1 FUSED=${FUSED:-} FUSED_END_S=$(( 560 - SECONDS )) ORCA_BEFORE_S=$(( ${ORCA_BEFORE_S:-400} - SECONDS )) \
+SKIP_PIP=1 FUSED=${FUSED:-} FUSED_END_S=$(( 560 - SECONDS )) ORCA_BEFORE_S=$(( ${ORCA_BEFORE_S:-380} - SECONDS )) SF_BEFORE_S=$(( ${SF_BEFORE_S:-330} - SECONDS )) \
   SF_RUNS=${SF_RUNS:-"head:. fb08810:.t_fb08810 head_dense:.t_dense head_onestage:.t_onestage head_topk:.t_topk 0a0914b:.t_0a0914b 2a7c0b5:.t_2a7c0b5 a13e2b7:.t_a13e2b7"} \
   ORCA_RUNS=${ORCA_RUNS:-"head_dense:.t_dense head:."} bash benchmarks/gpu_call_s24a.sh $out
 # at most 8 files come back: everything in one archive
