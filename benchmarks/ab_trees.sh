@@ -3,7 +3,9 @@
 # repository root, then carry them: run(carry=[".whl", ".t_fb08810", ...])):
 #   .t_<commit>    the code of a past commit (fb08810: 11.9 M social-force steps/s on an H100 in session 22;
 #                  a13e2b7, 2a7c0b5, 0a0914b: the later session-22 changes one by one)
-#   .t_topk        HEAD with ranking.smallest_k as lax.top_k (the ranking before 2a7c0b5)
+#   .t_topk        bc9afb1 (the code before session 25's fix) with ranking.smallest_k as lax.top_k (the ranking
+#                  before 2a7c0b5; since session 25 HEAD's default off the CPU, and JAXNAV_RANKING=top_k|counts
+#                  picks either form without a tree)
 #   .t_onestage    HEAD with the worker placement in one stage (_FIRST_CANDIDATES = 16, as before 0a0914b)
 #   .t_dense       HEAD with sparse.where_needed as a dense where (no data-dependent while loop: the staged
 #                  placement and ORCA's linearProgram3)
@@ -15,7 +17,7 @@ tree() {  # name, commit
   grep -qx "/$1/" .git/info/exclude 2>/dev/null || echo "/$1/" >> .git/info/exclude
 }
 for commit in ${COMMITS:-fb08810 a13e2b7 2a7c0b5 0a0914b}; do tree ".t_$commit" "$commit"; done
-tree .t_topk HEAD
+tree .t_topk bc9afb1
 python3 - <<'EOF'
 from pathlib import Path
 p = Path(".t_topk/jaxnav/ranking.py"); s = p.read_text()

@@ -1,25 +1,54 @@
-"""Ranking small rows without a sort.
+"""The ``k`` smallest entries of small rows, in the form that is fast on the backend.
 
-XLA runs ``lax.top_k`` and ``argsort`` as a sort per row; for the rows of a few dozen entries this
-codebase ranks per environment (the primitives nearest the workers, the clutter entities nearest the
-robot) that is a slow kernel of its own on the GPU. Counting, for every entry, how many entries come
-before it is ``n^2`` comparisons, which fuse with their neighbours into plain elementwise work.
+This codebase ranks short rows per environment (the primitives nearest the workers, the clutter
+entities nearest the robot, ORCA's neighbours and obstacle edges, 13-90 entries). Two exact forms:
+
+* ``"top_k"``: ``lax.top_k(-values, k)``. On a GPU it is the fast one: an H200 at batch 65,536 runs the site
+  env at 16.5 M social-force steps/s with it against 10.0 M with rank counts, and ORCA workers at 5.0 M against
+  1.4 M (session 25, ``benchmarks/RESULTS.md``).
+* ``"counts"``: count, for every entry, how many entries come before it (``n^2`` comparisons that fuse into
+  elementwise work). On the CPU, where XLA runs ``top_k`` as a sort per row, this was ~1.5x faster for the
+  site's rollout (session 22).
+
+:func:`smallest_k` picks ``"counts"`` on the CPU and ``"top_k"`` elsewhere (decided at trace time);
+``JAXNAV_RANKING=top_k|counts`` forces one. Both give the same indices.
 """
 
 from __future__ import annotations
 
+import os
+
+import jax
 import jax.numpy as jnp
 
 from jaxnav.types import Array
 
+METHODS = ("top_k", "counts")
 
-def smallest_k(values: Array, k: int) -> Array:
+
+def default_method() -> str:
+    """``JAXNAV_RANKING`` if set (read at trace time), else ``"counts"`` on the CPU and ``"top_k"`` elsewhere."""
+    forced = os.environ.get("JAXNAV_RANKING")
+    if forced is not None:
+        if forced not in METHODS:
+            raise ValueError(f"JAXNAV_RANKING must be one of {METHODS}, got {forced!r}")
+        return forced
+    return "counts" if jax.default_backend() == "cpu" else "top_k"
+
+
+def smallest_k(values: Array, k: int, method: str | None = None) -> Array:
     """Indices ``(..., k)`` of the ``k`` smallest of ``values`` ``(..., n)`` along the last axis, smallest first,
-    ties to the lower index: ``lax.top_k(-values, k)[1]`` exactly (``values`` without NaN; ``k <= n`` static)."""
+    ties to the lower index: ``lax.top_k(-values, k)[1]`` exactly (``values`` without NaN; ``k <= n`` static).
+    ``method``: ``"top_k"`` or ``"counts"`` (module docstring); ``None``: :func:`default_method`."""
     n = values.shape[-1]
     k = int(k)
     if not 0 <= k <= n:
         raise ValueError(f"k must be in [0, {n}], got {k}")
+    method = default_method() if method is None else method
+    if method == "top_k":
+        return jax.lax.top_k(-values, k)[1].astype(jnp.int32)
+    if method != "counts":
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     index = jnp.arange(n)
     other, this = values[..., None, :], values[..., :, None]
     before = (other < this) | ((other == this) & (index[None, :] < index[:, None]))  # (..., n this, n other)

@@ -1,4 +1,4 @@
-"""jaxnav.ranking: the sort-free k smallest against lax.top_k, ties and infinities included."""
+"""jaxnav.ranking: both forms of the k smallest against lax.top_k, ties and infinities included."""
 
 import jax
 import jax.numpy as jnp
@@ -7,21 +7,34 @@ import pytest
 
 from jaxnav import ranking
 
-smallest = jax.jit(ranking.smallest_k, static_argnames="k")
+smallest = jax.jit(ranking.smallest_k, static_argnames=("k", "method"))
 
 
+@pytest.mark.parametrize("method", ranking.METHODS)
 @pytest.mark.parametrize("n,k", [(1, 1), (13, 4), (39, 8), (70, 8), (5, 0), (6, 6)])
-def test_smallest_k_is_top_k_of_the_negated_values(n, k):
+def test_smallest_k_is_top_k_of_the_negated_values(n, k, method):
     rng = np.random.default_rng(n * 100 + k)
     values = rng.integers(0, 6, (64, n)).astype(np.float32)  # many ties
     values[rng.random((64, n)) < 0.2] = np.inf  # masked entries
     values[:4] = np.inf  # rows of nothing but ties at inf
     expected = np.asarray(jax.lax.top_k(-jnp.asarray(values), k)[1])
-    got = np.asarray(smallest(jnp.asarray(values), k=k))
+    got = np.asarray(smallest(jnp.asarray(values), k=k, method=method))
     np.testing.assert_array_equal(got, expected)
     assert got.dtype == np.int32 and got.shape == (64, k)
 
 
-def test_smallest_k_rejects_a_k_beyond_the_row():
+def test_smallest_k_rejects_a_k_beyond_the_row_and_an_unknown_method():
     with pytest.raises(ValueError, match="k must be in"):
         ranking.smallest_k(jnp.zeros(3), 4)
+    with pytest.raises(ValueError, match="method must be one of"):
+        ranking.smallest_k(jnp.zeros(3), 2, method="sort")
+
+
+def test_the_default_form_is_counts_on_the_cpu_and_the_environment_overrides_it(monkeypatch):
+    monkeypatch.delenv("JAXNAV_RANKING", raising=False)
+    assert ranking.default_method() == ("counts" if jax.default_backend() == "cpu" else "top_k")
+    monkeypatch.setenv("JAXNAV_RANKING", "top_k")
+    assert ranking.default_method() == "top_k"
+    monkeypatch.setenv("JAXNAV_RANKING", "argsort")
+    with pytest.raises(ValueError, match="JAXNAV_RANKING must be one of"):
+        ranking.default_method()
