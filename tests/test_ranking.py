@@ -33,6 +33,8 @@ def test_smallest_k_rejects_a_k_beyond_the_row_and_an_unknown_method():
 def test_the_default_form_is_counts_on_the_cpu_and_the_environment_overrides_it(monkeypatch):
     monkeypatch.delenv("JAXNAV_RANKING", raising=False)
     assert ranking.default_method() == ("counts" if jax.default_backend() == "cpu" else "top_k")
+    monkeypatch.setenv("JAXNAV_RANKING", "")
+    assert ranking.default_method() == ("counts" if jax.default_backend() == "cpu" else "top_k")
     monkeypatch.setenv("JAXNAV_RANKING", "top_k")
     assert ranking.default_method() == "top_k"
     monkeypatch.setenv("JAXNAV_RANKING", "argsort")
