@@ -179,6 +179,7 @@ def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_work
     ``reset_select_bytes``: :func:`envs.wrappers.reset_finished`'s ``select_row_bytes``."""
     from envs import site
     from envs import site_layout as sl
+    from jaxnav import ranking
 
     config = sl.DEFAULT_CONFIG if layout_config is None else layout_config
     env = site.SiteEnv(max_workers=num_workers, layout_config=config, num_clutter_entities=num_clutter_entities,
@@ -198,6 +199,7 @@ def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_work
                 "clutter_slots": int(config.num_objects),
                 "sensing": bool(sensing),
                 "crowd_model": crowd_model,
+                "ranking": ranking.default_method(),  # the k-smallest form this backend traced (jaxnav/ranking.py)
                 "reset_select_bytes": int(reset_select_bytes),
                 "layout_pool": int(pool_size),
                 "pool_generation_s": pool_s,

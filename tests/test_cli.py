@@ -60,11 +60,14 @@ def test_bench_policy_runs(tmp_path):
 
 @pytest.mark.slow
 def test_site_bench_and_episode_render_run(tmp_path):
+    from jaxnav import ranking
+
     out = tmp_path / "site.json"
     assert main(["bench", "env", "--scenario", "site", "--batch-sizes", "2", "--steps", "2", "--repeats", "1",
                  "--workers", "2", "--pool-size", "1", "--out", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert rows[0]["batch"] == 2 and rows[0]["steps_per_second"] > 0
+    assert rows[0]["ranking"] == ranking.default_method()
     gif = tmp_path / "episode.gif"
     assert main(["render", "episode", "--out", str(gif), "--steps", "8", "--stride", "4", "--workers", "2"]) == 0
     assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
