@@ -27,9 +27,10 @@ METHODS = ("top_k", "counts")
 
 
 def default_method() -> str:
-    """``JAXNAV_RANKING`` if set and not empty (read at trace time), else ``"counts"`` on the CPU and ``"top_k"`` elsewhere."""
-    forced = os.environ.get("JAXNAV_RANKING") or None  # set but empty: unset
-    if forced is not None:
+    """``JAXNAV_RANKING`` if set and not empty (read at trace time), else ``"counts"`` on the CPU and
+    ``"top_k"`` elsewhere."""
+    forced = os.environ.get("JAXNAV_RANKING")
+    if forced:
         if forced not in METHODS:
             raise ValueError(f"JAXNAV_RANKING must be one of {METHODS}, got {forced!r}")
         return forced
