@@ -9,6 +9,8 @@ entities nearest the robot, ORCA's neighbours and obstacle edges, 13-90 entries)
 * ``"counts"``: count, for every entry, how many entries come before it (``n^2`` comparisons that fuse into
   elementwise work). On the CPU, where XLA runs ``top_k`` as a sort per row, this was ~1.5x faster for the
   site's rollout (session 22).
+* ``"extract"``: ``k`` passes of an argmin, each taking the smallest entry not yet taken (``k`` reductions over
+  ``n``, no sort and no ``n^2`` work); the candidate for a GPU, where ``top_k`` runs as a sort of each row.
 
 :func:`smallest_k` picks ``"counts"`` on the CPU and ``"top_k"`` elsewhere (decided at trace time);
 ``JAXNAV_RANKING=top_k|counts`` forces one. Both give the same indices.
@@ -23,7 +25,7 @@ import jax.numpy as jnp
 
 from jaxnav.types import Array
 
-METHODS = ("top_k", "counts")
+METHODS = ("top_k", "counts", "extract")
 
 
 def default_method() -> str:
@@ -48,6 +50,8 @@ def smallest_k(values: Array, k: int, method: str | None = None) -> Array:
     method = default_method() if method is None else method
     if method == "top_k":
         return jax.lax.top_k(-values, k)[1].astype(jnp.int32)
+    if method == "extract":
+        return _by_extraction(values, k)
     if method != "counts":
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     index = jnp.arange(n)
@@ -56,3 +60,21 @@ def smallest_k(values: Array, k: int, method: str | None = None) -> Array:
     rank = jnp.sum(before, axis=-1, dtype=jnp.int32)  # a permutation of 0 .. n-1
     at_rank = rank[..., None, :] == jnp.arange(k, dtype=jnp.int32)[:, None]  # (..., k, n)
     return jnp.sum(jnp.where(at_rank, index, 0), axis=-1, dtype=jnp.int32)
+
+
+_TAKEN = jnp.iinfo(jnp.int32).max  # above every finite or infinite value's key
+
+
+def _by_extraction(values: Array, k: int) -> Array:
+    """``k`` argmin passes over int32 keys that order like the floats (``-0.0`` as ``0.0``): argmin's first
+    occurrence gives the ties to the lower index, and a taken entry's key becomes :data:`_TAKEN`."""
+    values = jnp.where(values == 0, 0.0, values).astype(jnp.float32)
+    bits = jax.lax.bitcast_convert_type(values, jnp.int32)
+    key = jnp.where(bits < 0, bits ^ 0x7FFFFFFF, bits)  # negative floats: larger magnitude, smaller key
+    index = jnp.arange(values.shape[-1], dtype=jnp.int32)
+    picks = []
+    for _ in range(k):
+        pick = jnp.argmin(key, axis=-1).astype(jnp.int32)
+        key = jnp.where(index == pick[..., None], _TAKEN, key)
+        picks.append(pick)
+    return jnp.stack(picks, axis=-1) if picks else jnp.zeros(values.shape[:-1] + (0,), jnp.int32)

@@ -111,51 +111,83 @@ def _contact_force(params, overlap, normal, relative_tangential_velocity, streng
     return push[..., None] * normal + slide[..., None] * _left_normal(normal)
 
 
+def _unit(x: Array, y: Array, fallback_x: Array, fallback_y: Array):
+    """Length and unit direction of the vectors ``(x, y)`` (components apart), ``fallback`` direction and
+    length 0 where a vector is (near) zero: :func:`_length_and_direction` written per component."""
+    sq = x * x + y * y
+    defined = sq > _COINCIDENT**2
+    length = jnp.sqrt(jnp.where(defined, sq, 1.0))
+    return (jnp.where(defined, length, 0.0), jnp.where(defined, x / length, fallback_x),
+            jnp.where(defined, y / length, fallback_y))
+
+
+def _contact_components(params, overlap, normal_x, normal_y, relative_tangential_velocity, strength, range_):
+    """:func:`_contact_force` per component: exponential repulsion along the normal plus body and sliding
+    friction along its left normal ``(-n_y, n_x)``."""
+    compression = jnp.maximum(overlap, 0.0)
+    push = strength * jnp.exp(overlap / range_) + params.body_stiffness * compression
+    slide = params.friction * compression * relative_tangential_velocity
+    return push * normal_x - slide * normal_y, push * normal_y + slide * normal_x
+
+
 def _agent_forces(agents: AgentSet, params: SocialForceParams, heading_dir: Array, feels=None) -> Array:
-    """Sum of pairwise forces on every agent from all other valid agents it ``feels``, ``(N, 2)``."""
+    """Sum of pairwise forces on every agent from all other valid agents it ``feels``, ``(N, 2)``.
+
+    Written per component on ``(N, N)`` arrays (no trailing axis of 2), which XLA fuses into one reduction."""
     n = agents.size
     index = jnp.arange(n)
-    offset = agents.position[:, None, :] - agents.position[None, :, :]  # from j to i
+    px, py = agents.position[:, 0], agents.position[:, 1]
+    vx, vy = agents.velocity[:, 0], agents.velocity[:, 1]
+    offset_x, offset_y = px[:, None] - px[None, :], py[:, None] - py[None, :]  # from j to i
     # Coincident agents are pushed apart along a direction fixed by the slot pair (antisymmetric,
     # golden-angle spread so that three or more coincident agents do not cancel out).
     pair_angle = _GOLDEN_ANGLE * (index[:, None] + index[None, :]).astype(jnp.float32)
     fallback_sign = jnp.where(index[:, None] < index[None, :], -1.0, 1.0)
-    fallback = fallback_sign[..., None] * jnp.stack([jnp.cos(pair_angle), jnp.sin(pair_angle)], axis=-1)
-    distance, normal = _length_and_direction(offset, fallback)
+    distance, normal_x, normal_y = _unit(offset_x, offset_y, fallback_sign * jnp.cos(pair_angle),
+                                         fallback_sign * jnp.sin(pair_angle))
     overlap = agents.radius[:, None] + agents.radius[None, :] - distance
-    tangent = _left_normal(normal)
-    dv_tangential = geometry.dot2((agents.velocity[None, :, :] - agents.velocity[:, None, :]), tangent)
-    cos_phi = geometry.dot2(heading_dir[:, None, :], -normal)
+    # (v_j - v_i) . t_ij with the tangent t = (-n_y, n_x)
+    dv_tangential = (vx[None, :] - vx[:, None]) * -normal_y + (vy[None, :] - vy[:, None]) * normal_x
+    cos_phi = heading_dir[:, 0, None] * -normal_x + heading_dir[:, 1, None] * -normal_y
     weight = params.anisotropy + (1.0 - params.anisotropy) * 0.5 * (1.0 + cos_phi)
-    force = _contact_force(params, overlap, normal, dv_tangential, params.agent_strength * weight,
-                           params.agent_range)
+    force_x, force_y = _contact_components(params, overlap, normal_x, normal_y, dv_tangential,
+                                           params.agent_strength * weight, params.agent_range)
     pair = agents.mask[:, None] & agents.mask[None, :] & (index[:, None] != index[None, :])
     if feels is not None:
         pair = pair & feels
-    return jnp.sum(jnp.where(pair[..., None], force, 0.0), axis=1)
+    return jnp.stack([jnp.sum(jnp.where(pair, force_x, 0.0), axis=1),
+                      jnp.sum(jnp.where(pair, force_y, 0.0), axis=1)], axis=-1)
 
 
 def _segment_forces(agents: AgentSet, params: SocialForceParams, segments: Segments) -> Array:
     """Sum over valid segments of the force from each segment's closest point, ``(N, 2)``.
 
     Every segment acts as a separate wall (as in Helbing-Molnar), so a convex corner shared by two
-    segments pushes twice as hard near its vertex.
+    segments pushes twice as hard near its vertex. Written per component on ``(N, S)`` arrays: with a
+    trailing axis of 2 XLA's GPU backend materialised a dozen ``(N, S, 2)`` intermediates per step.
     """
     start, end, seg_mask = (jnp.asarray(x) for x in segments)
     start = start.astype(jnp.float32)
     end = end.astype(jnp.float32)
-    edge = end - start  # (S, 2)
-    edge_sq = geometry.dot2(edge, edge)
-    rel = agents.position[:, None, :] - start[None, :, :]  # (N, S, 2)
-    t = jnp.clip(geometry.dot2(rel, edge) / jnp.maximum(edge_sq, 1e-12), 0.0, 1.0)
-    offset = rel - t[..., None] * edge
+    start_x, start_y = start[:, 0], start[:, 1]
+    edge_x, edge_y = end[:, 0] - start_x, end[:, 1] - start_y  # (S,)
+    edge_sq = edge_x * edge_x + edge_y * edge_y
+    rel_x = agents.position[:, 0, None] - start_x[None, :]  # (N, S)
+    rel_y = agents.position[:, 1, None] - start_y[None, :]
+    t = jnp.clip((rel_x * edge_x + rel_y * edge_y) / jnp.maximum(edge_sq, 1e-12), 0.0, 1.0)
+    offset_x, offset_y = rel_x - t * edge_x, rel_y - t * edge_y
     # An agent centred exactly on a segment is pushed to the segment's left.
-    _, edge_dir = _length_and_direction(edge, jnp.zeros_like(edge))
-    distance, normal = _length_and_direction(offset, jnp.broadcast_to(_left_normal(edge_dir), offset.shape))
+    zero = jnp.zeros_like(edge_x)
+    _, edge_dir_x, edge_dir_y = _unit(edge_x, edge_y, zero, zero)
+    distance, normal_x, normal_y = _unit(offset_x, offset_y, jnp.broadcast_to(-edge_dir_y, offset_x.shape),
+                                         jnp.broadcast_to(edge_dir_x, offset_x.shape))
     overlap = agents.radius[:, None] - distance
-    dv_tangential = -geometry.dot2(agents.velocity[:, None, :], _left_normal(normal))
-    force = _contact_force(params, overlap, normal, dv_tangential, params.obstacle_strength, params.obstacle_range)
-    return jnp.sum(jnp.where(seg_mask[None, :, None], force, 0.0), axis=1)
+    # -v . t with the tangent t = (-n_y, n_x)
+    dv_tangential = -(agents.velocity[:, 0, None] * -normal_y + agents.velocity[:, 1, None] * normal_x)
+    force_x, force_y = _contact_components(params, overlap, normal_x, normal_y, dv_tangential,
+                                           params.obstacle_strength, params.obstacle_range)
+    return jnp.stack([jnp.sum(jnp.where(seg_mask[None, :], force_x, 0.0), axis=1),
+                      jnp.sum(jnp.where(seg_mask[None, :], force_y, 0.0), axis=1)], axis=-1)
 
 
 def _clearance_forces(agents: AgentSet, params: SocialForceParams, clearance_fn: ClearanceFn) -> Array:

@@ -49,25 +49,41 @@ def _single(fn, chunk_fraction):
 
     @single.def_vmap
     def _rule(axis_size, in_batched, needed, operands, default):
-        needed, operands, default = _broadcast(axis_size, (needed, operands, default), in_batched)
-        out = _many(fn, chunk_fraction)(needed, operands, default)
+        needed, default = _broadcast(axis_size, (needed, default), (in_batched[0], in_batched[2]))
+        leaves, treedef = jax.tree.flatten(operands)
+        flags = jax.tree.leaves(in_batched[1])
+        # an operand shared by every lane (unbatched) stays one row: broadcasting it would write a copy per lane
+        repeats = tuple(1 if b else axis_size for b in flags)
+        leaves = [x if b else x[None] for x, b in zip(leaves, flags, strict=True)]
+        out = _many(fn, chunk_fraction, treedef, repeats)(needed, leaves, default)
         return out, jax.tree.map(lambda _: True, out)
 
     return single
 
 
-def _many(fn, chunk_fraction):
-    """A flat batch of lanes (leading axis); when vmapped again, the new axis is folded into it."""
+def _many(fn, chunk_fraction, treedef, repeats):
+    """A flat batch of lanes (leading axis). Operand leaf ``i`` has one row per ``repeats[i]`` lanes (lane ``l``
+    reads row ``l // repeats[i]``); when vmapped again, the new axis is folded into the lanes."""
 
     @custom_vmap
-    def many(needed, operands, default):
-        return _compacted(fn, chunk_fraction, needed, operands, default)
+    def many(needed, leaves, default):
+        return _compacted(fn, chunk_fraction, needed, jax.tree.unflatten(treedef, leaves), default, repeats)
 
     @many.def_vmap
-    def _rule(axis_size, in_batched, needed, operands, default):
-        needed, operands, default = _broadcast(axis_size, (needed, operands, default), in_batched)
-        fold = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731 (outer, lanes, ...) -> (outer*lanes, ...)
-        out = many(fold(needed), jax.tree.map(fold, operands), jax.tree.map(fold, default))
+    def _rule(axis_size, in_batched, needed, leaves, default):
+        needed, default = _broadcast(axis_size, (needed, default), (in_batched[0], in_batched[2]))
+        lanes = needed.shape[1]
+        fold = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731 (outer, rows, ...) -> (outer*rows, ...)
+        new_leaves, new_repeats = [], []
+        for x, batched, repeat in zip(leaves, in_batched[1], repeats, strict=True):
+            if not batched and x.shape[0] == 1:  # one row (repeat == lanes) for every lane at both levels
+                new_leaves.append(x)
+                new_repeats.append(lanes * axis_size)
+            else:  # rows of lane groups: fold the outer axis into them (a group keeps its size)
+                new_leaves.append(fold(x if batched else jnp.broadcast_to(x, (axis_size,) + x.shape)))
+                new_repeats.append(repeat)
+        out = _many(fn, chunk_fraction, treedef, tuple(new_repeats))(
+            fold(needed), new_leaves, jax.tree.map(fold, default))
         unfold = lambda x: x.reshape((axis_size, -1) + x.shape[1:])  # noqa: E731
         out = jax.tree.map(unfold, out)
         return out, jax.tree.map(lambda _: True, out)
@@ -75,18 +91,20 @@ def _many(fn, chunk_fraction):
     return many
 
 
-def _compacted(fn, chunk_fraction, needed, operands, default):
+def _compacted(fn, chunk_fraction, needed, operands, default, repeats):
     lanes = needed.shape[0]
     if lanes == 0:
         return default
     chunk = max(1, min(lanes, math.ceil(chunk_fraction * lanes)))
     ids = jnp.nonzero(needed, size=lanes + chunk, fill_value=lanes)[0]
     trips = (jnp.sum(needed) + chunk - 1) // chunk
+    leaves, treedef = jax.tree.flatten(operands)
 
     def body(carry):
         trip, out = carry
         picked = jax.lax.dynamic_slice(ids, (trip * chunk,), (chunk,))
-        lane_operands = jax.tree.map(lambda x: x[jnp.minimum(picked, lanes - 1)], operands)
+        lane = jnp.minimum(picked, lanes - 1)
+        lane_operands = jax.tree.unflatten(treedef, [x[lane // r] for x, r in zip(leaves, repeats, strict=True)])
         values = jax.vmap(fn)(*lane_operands)
         out = jax.tree.map(lambda o, v: o.at[picked].set(v.astype(o.dtype), mode="drop"), out, values)
         return trip + 1, out

@@ -23,6 +23,17 @@ def test_smallest_k_is_top_k_of_the_negated_values(n, k, method):
     assert got.dtype == np.int32 and got.shape == (64, k)
 
 
+@pytest.mark.parametrize("method", ranking.METHODS)
+def test_smallest_k_orders_signed_values_and_both_zeros_like_top_k(method):
+    rng = np.random.default_rng(7)
+    values = np.concatenate([rng.normal(0, 3, (64, 20)), rng.integers(-2, 3, (64, 20))], axis=1).astype(np.float32)
+    values[rng.random(values.shape) < 0.1] = -0.0  # ties between -0.0 and 0.0
+    values[rng.random(values.shape) < 0.05] = -np.inf
+    values[rng.random(values.shape) < 0.05] = np.inf
+    expected = np.asarray(jax.lax.top_k(-jnp.asarray(values), 12)[1])
+    np.testing.assert_array_equal(np.asarray(smallest(jnp.asarray(values), k=12, method=method)), expected)
+
+
 def test_smallest_k_rejects_a_k_beyond_the_row_and_an_unknown_method():
     with pytest.raises(ValueError, match="k must be in"):
         ranking.smallest_k(jnp.zeros(3), 4)

@@ -52,6 +52,23 @@ def test_nested_vmap_matches_dense_where(shape):
     np.testing.assert_allclose(np.asarray(got["value"]), np.asarray(want["value"]), rtol=1e-6)
 
 
+@pytest.mark.parametrize("scale_axes", [(0, None), (None, 0), (0, None, None), (None, 0, None), (None, None, 0)])
+def test_an_operand_shared_by_the_inner_lanes_is_read_by_lane_group(scale_axes):
+    """A per-env operand shared by that env's workers (batched at one level only) reaches the right lanes."""
+    shape = (4, 3, 5)[: len(scale_axes)]
+    needed, x, default = _inputs(shape, seed=len(scale_axes))
+    batched_dim = scale_axes.index(0)
+    scale = jnp.arange(1.0, shape[batched_dim] + 1.0, dtype=jnp.float32)
+    f_dense, f_sparse = dense, sparse_call
+    for axis in reversed(scale_axes):
+        f_dense = jax.vmap(f_dense, in_axes=(0, 0, axis, 0))
+        f_sparse = jax.vmap(f_sparse, in_axes=(0, 0, axis, 0))
+    want = jax.jit(f_dense)(needed, x, scale, default)
+    got = jax.jit(f_sparse)(needed, x, scale, default)
+    np.testing.assert_allclose(np.asarray(got["value"]), np.asarray(want["value"]), rtol=1e-6)
+    assert not np.allclose(np.asarray(got["value"]), np.asarray(dense(needed, x, 1.0, default)["value"]))
+
+
 def test_all_and_none_needed_and_non_leading_axes():
     _, x, default = _inputs((8, 5))
     for needed in (jnp.ones((8, 5), bool), jnp.zeros((8, 5), bool)):
