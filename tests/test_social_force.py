@@ -201,3 +201,61 @@ def test_validate_params():
                 dict(anisotropy=1.5), dict(max_speed_factor=0.0)):
         with pytest.raises(ValueError):
             sf.validate_params(PARAMS.replace(**bad))
+
+
+def _vector_form_forces(agents, params, heading_dir, segments, feels):
+    """The pair and wall forces written on (..., 2) vectors, the textbook form the per-component code
+    in ``jaxnav.social_force`` replaces (eager numpy, float64)."""
+    p, v, r = (np.asarray(a, np.float64) for a in (agents.position, agents.velocity, agents.radius))
+    m, n = np.asarray(agents.mask), len(agents.radius)
+    A, B, k, kappa, lam = (float(getattr(params, x)) for x in
+                           ("agent_strength", "agent_range", "body_stiffness", "friction", "anisotropy"))
+    left = lambda u: np.stack([-u[..., 1], u[..., 0]], -1)  # noqa: E731
+    pair_force = np.zeros((n, 2))
+    for i in range(n):
+        for j in range(n):
+            if i == j or not (m[i] and m[j] and feels[i, j]):
+                continue
+            d = np.linalg.norm(p[i] - p[j])
+            normal = (p[i] - p[j]) / d
+            overlap = r[i] + r[j] - d
+            cos_phi = np.dot(heading_dir[i], -normal)
+            weight = lam + (1 - lam) * 0.5 * (1 + cos_phi)
+            push = A * weight * np.exp(overlap / B) + k * max(overlap, 0.0)
+            slide = kappa * max(overlap, 0.0) * np.dot(v[j] - v[i], left(normal))
+            pair_force[i] += push * normal + slide * left(normal)
+    start, end, seg_mask = (np.asarray(x, np.float64) for x in segments)
+    wall_force = np.zeros((n, 2))
+    U, R = float(params.obstacle_strength), float(params.obstacle_range)
+    for i in range(n):
+        for s in np.flatnonzero(seg_mask):
+            edge = end[s] - start[s]
+            t = np.clip(np.dot(p[i] - start[s], edge) / max(np.dot(edge, edge), 1e-12), 0, 1)
+            offset = p[i] - (start[s] + t * edge)
+            d = np.linalg.norm(offset)
+            normal = offset / d
+            overlap = r[i] - d
+            push = U * np.exp(overlap / R) + k * max(overlap, 0.0)
+            slide = kappa * max(overlap, 0.0) * -np.dot(v[i], left(normal))
+            wall_force[i] += push * normal + slide * left(normal)
+    return pair_force, wall_force
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_per_component_forces_equal_the_vector_form(seed):
+    rng = np.random.default_rng(seed)
+    n, s = 5, 12
+    agents = make_agent_set(position=rng.uniform(-3, 3, (n, 2)), velocity=rng.normal(size=(n, 2)),
+                            radius=rng.uniform(0.2, 0.5, n), goal=rng.uniform(-3, 3, (n, 2)), v_pref=np.ones(n))
+    agents = agents.replace(mask=jnp.asarray(rng.random(n) > 0.2))
+    start = rng.uniform(-3, 3, (s, 2)).astype(f32)
+    segments = (start, start + rng.normal(size=(s, 2)).astype(f32), rng.random(s) > 0.3)
+    feels = rng.random((n, n)) > 0.2
+    heading = rng.normal(size=(n, 2)).astype(f32)
+    heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+    params = sf.SocialForceParams(anisotropy=f32(0.4), body_stiffness=f32(20.0), friction=f32(30.0))
+    want_pairs, want_walls = _vector_form_forces(agents, params, heading, segments, feels)
+    got_pairs = sf._agent_forces(agents, params, jnp.asarray(heading), jnp.asarray(feels))
+    got_walls = sf._segment_forces(agents, params, segments)
+    np.testing.assert_allclose(np.asarray(got_pairs), want_pairs, rtol=2e-5, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(got_walls), want_walls, rtol=2e-5, atol=2e-5)
