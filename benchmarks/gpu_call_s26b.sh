@@ -19,7 +19,6 @@ site() {  # tree, crowd model, label, then env assignments
 site .t_s26base social_force base JAXNAV_RANKING=
 site . social_force head JAXNAV_RANKING=
 site . social_force extract JAXNAV_RANKING=extract
-site .t_s26base orca base JAXNAV_RANKING=
 site . orca head JAXNAV_RANKING=
 site . orca extract JAXNAV_RANKING=extract
 t0=$SECONDS
