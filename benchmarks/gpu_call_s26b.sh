@@ -17,15 +17,17 @@ site() {  # tree, crowd model, label, then env assignments
   echo "=== $model $label: rc $?, $((SECONDS - t0)) s"; grep -E '^│' "$out/env_${model}_$label.log"
 }
 both="${BATCHES:-65536 131072}"
+budget=${BUDGET_S:-280}  # the steps that cannot finish inside it are skipped (the last ones matter least)
 site .t_s26base social_force base ${BATCH:-65536} JAXNAV_RANKING=
 site . social_force head "$both" JAXNAV_RANKING=
-site . social_force extract "$both" JAXNAV_RANKING=extract
 site . orca head "$both" JAXNAV_RANKING=
-site . orca extract "$both" JAXNAV_RANKING=extract
+[ $SECONDS -lt $((budget - 60)) ] && site . social_force extract ${BATCH:-65536} JAXNAV_RANKING=extract
 t0=$SECONDS
+[ $SECONDS -lt $((budget - 60)) ] && \
 PYTHONPATH=/tmp/site:. XLA_FLAGS="--xla_gpu_enable_command_buffer= --xla_dump_to=/tmp/hlo --xla_dump_hlo_as_text --xla_dump_hlo_module_re=.*run.*" \
-  timeout 150 python3 benchmarks/trace_site_step.py --batch ${BATCH:-65536} --steps 5 --crowd-model social_force --top 30 \
+  timeout 75 python3 benchmarks/trace_site_step.py --batch ${BATCH:-65536} --steps 5 --crowd-model social_force --top 30 \
   --json "$out/trace_site_social_force.json" > "$out/trace.log" 2>&1
 echo "=== trace: rc $?, $((SECONDS - t0)) s"; grep -v "^\s*$" "$out/trace.log" | grep -v "^[┏┡└]" | head -14
+[ $SECONDS -lt $((budget - 70)) ] && site . orca extract ${BATCH:-65536} JAXNAV_RANKING=extract
 mkdir -p $out/hlo && cp $(ls -S /tmp/hlo/*after_optimizations.txt 2>/dev/null | head -2) $out/hlo/ 2>/dev/null
 tar czf /tmp/s26b.tgz -C $out . && rm -rf $out/* && mv /tmp/s26b.tgz $out/ && ls -la $out
