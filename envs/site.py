@@ -200,6 +200,7 @@ class SiteState:
     layout: sl.SiteLayout  # without its navigation fields (nav_fields / nav_moves of shape (0, rows, cols)):
     # an episode needs only its goal's, nav_field / nav_moves, and the whole set would be 90 % of the state
     edges: orca.ObstacleEdges  # the layout as ORCA obstacle edges (workers)
+    sweep_pieces: geometry.SweepPieces  # the clutter's pieces for the robot's swept collision test (static)
     sensor: sensing.SensorState
     est_robot: RobotState  # what the planner believes (== robot without sensing)
     seen_workers: ObservableAgents  # what the planner sees of the workers
@@ -434,7 +435,7 @@ class SiteEnv:
         state = SiteState(
             robot=robot, workers=workers, layout=layout.replace(nav_fields=layout.nav_fields[:0],
                                                                 nav_moves=layout.nav_moves[:0]),
-            edges=edges, sensor=sensor, est_robot=est, seen_workers=seen, entities=entities,
+            edges=edges, sweep_pieces=geometry.sweep_pieces(layout.clutter), sensor=sensor, est_robot=est, seen_workers=seen, entities=entities,
             nav_goal=nav_goal, nav_field=layout.nav_fields[nav_goal], nav_moves=layout.nav_moves[nav_goal],
             task=task, target=target, walk_time=zero, band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng,
             local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
@@ -611,7 +612,7 @@ class SiteEnv:
         dmin = jnp.min(gap, initial=jnp.inf)
         worker_collision = jnp.any(gap < 0.0)
         toc = geometry.sweep_time_of_contact(self.collision_clutter(state, params), robot.position,
-                                             robot_next.position, robot.radius)
+                                             robot_next.position, robot.radius, pieces=state.sweep_pieces)
         clutter_collision = toc <= 1.0
         clearance = geometry.disc_clearance(state.layout.clutter, robot_next.position, robot.radius)
 

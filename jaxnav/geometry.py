@@ -264,48 +264,69 @@ def segment_blocked(clutter: Clutter, start: Array, end: Array) -> Array:
             | jnp.any(hits_circle & c.circle_mask))
 
 
-def sweep_time_of_contact(clutter: Clutter, start: Array, end: Array, radius: Array) -> Array:
+@struct.dataclass
+class SweepPieces:
+    """The convex pieces of :func:`sweep_time_of_contact` before they grow by the disc's radius: a function of
+    the clutter alone, so an episode with static clutter computes them once (``sweep_pieces``) instead of
+    rebuilding (and writing out) the concatenated pieces on every step. Pieces of masked slots are unit
+    primitives; the masks come from the clutter of each query."""
+
+    disc_center: Array  # (D, 2): circles, segment starts, segment ends, box corners (4 per box)
+    disc_radius: Array  # (D,): circle radii, 0 for the point discs
+    rect_center: Array  # (R, 2): capsule bodies, then every box's x-slab, then every box's y-slab
+    rect_axis: Array  # (R, 2): unit first axis
+    rect_half: Array  # (R, 2): half sizes before growing
+
+
+def sweep_pieces(clutter: Clutter) -> SweepPieces:
+    """:class:`SweepPieces` of ``clutter`` (sanitised first)."""
+    c = _sanitize(clutter)
+    along = c.segment_end - c.segment_start
+    length = safe_norm2(along)
+    has_length = (length > 0)[:, None]
+    segment_axis = jnp.where(has_length, along / jnp.where(has_length, length[:, None], 1.0), jnp.array([1.0, 0.0]))
+    box_axis = jnp.stack([jnp.cos(c.box_angle), jnp.sin(c.box_angle)], axis=-1)
+    n_disc_points = 2 * c.max_segments + 4 * c.max_boxes
+    return SweepPieces(
+        disc_center=jnp.concatenate([c.circle_center, c.segment_start, c.segment_end, box_polygons(c).reshape(-1, 2)]),
+        disc_radius=jnp.concatenate([c.circle_radius, jnp.zeros(n_disc_points, jnp.float32)]),
+        rect_center=jnp.concatenate([0.5 * (c.segment_start + c.segment_end), c.box_center, c.box_center]),
+        rect_axis=jnp.concatenate([segment_axis, box_axis, box_axis]),
+        rect_half=jnp.concatenate([jnp.stack([0.5 * length, jnp.zeros_like(length)], axis=-1), c.box_half_extent,
+                                   c.box_half_extent]),
+    )
+
+
+def _rect_growth(clutter: Clutter) -> np.ndarray:
+    """Which half size of each rectangle piece grows by the radius: a capsule body's width, a box's x-slab
+    along its first axis, its y-slab along its second (static)."""
+    n_seg, n_box = clutter.max_segments, clutter.max_boxes
+    return np.concatenate([np.tile([0.0, 1.0], (n_seg, 1)), np.tile([1.0, 0.0], (n_box, 1)),
+                           np.tile([0.0, 1.0], (n_box, 1))]).astype(np.float32).reshape(-1, 2)
+
+
+def sweep_time_of_contact(clutter: Clutter, start: Array, end: Array, radius: Array,
+                          pieces: SweepPieces | None = None) -> Array:
     """First fraction ``t`` in [0, 1] at which a disc moving linearly ``start -> end`` touches clutter.
 
     ``radius >= 0``. 0 if the disc already touches clutter at ``start`` (``disc_clearance <= 0``),
     ``+inf`` if it never does. Exact: the moving centre is tested against each primitive grown by
     ``radius`` (circle: larger circle; segment: capsule = two end discs + a rectangle; box: rounded
     box = two slab-expanded rectangles + four corner discs), taking the earliest entry into any of
-    these convex pieces. Differentiable almost everywhere, with finite gradients.
+    these convex pieces. Differentiable almost everywhere, with finite gradients. ``pieces``: this
+    clutter's :func:`sweep_pieces` (of the same primitives; the masks are ``clutter``'s), if already known.
     """
     c = _sanitize(clutter)
+    pieces = sweep_pieces(c) if pieces is None else pieces
     motion = end - start
     radius = jnp.asarray(radius, jnp.float32)
-    grown = lambda n: jnp.broadcast_to(radius, (n,))  # noqa: E731
-    n_seg, n_box = c.max_segments, c.max_boxes
-
-    # Disc pieces: grown circles, capsule end discs, rounded-box corner discs.
-    disc_center = jnp.concatenate([c.circle_center, c.segment_start, c.segment_end, box_polygons(c).reshape(-1, 2)])
-    disc_radius = jnp.concatenate([c.circle_radius + radius, grown(2 * n_seg + 4 * n_box)])
     disc_mask = jnp.concatenate([c.circle_mask, c.segment_mask, c.segment_mask, jnp.repeat(c.box_mask, 4)])
-
-    # Rectangle pieces: capsule bodies, then the x- and y-expanded slabs of each rounded box.
-    along = c.segment_end - c.segment_start
-    length = safe_norm2(along)
-    has_length = (length > 0)[:, None]
-    segment_axis = jnp.where(has_length, along / jnp.where(has_length, length[:, None], 1.0), jnp.array([1.0, 0.0]))
-    box_axis = jnp.stack([jnp.cos(c.box_angle), jnp.sin(c.box_angle)], axis=-1)
-    h = c.box_half_extent
-    rect_center = jnp.concatenate([0.5 * (c.segment_start + c.segment_end), c.box_center, c.box_center])
-    rect_axis = jnp.concatenate([segment_axis, box_axis, box_axis])
-    rect_half = jnp.concatenate(
-        [
-            jnp.stack([0.5 * length, grown(n_seg)], axis=-1),
-            h + jnp.stack([grown(n_box), jnp.zeros(n_box)], axis=-1),
-            h + jnp.stack([jnp.zeros(n_box), grown(n_box)], axis=-1),
-        ]
-    )
     rect_mask = jnp.concatenate([c.segment_mask, c.box_mask, c.box_mask])
-
+    rect_half = pieces.rect_half + radius * _rect_growth(c)
     t = _masked_min(
         jnp.inf,
-        (_disc_entry_time(start, motion, disc_center, disc_radius), disc_mask),
-        (_rectangle_entry_time(start, motion, rect_center, rect_axis, rect_half), rect_mask),
+        (_disc_entry_time(start, motion, pieces.disc_center, pieces.disc_radius + radius), disc_mask),
+        (_rectangle_entry_time(start, motion, pieces.rect_center, pieces.rect_axis, rect_half), rect_mask),
     )
     return jnp.where(disc_clearance(clutter, start, radius) <= 0, 0.0, t)
 

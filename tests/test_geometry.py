@@ -497,3 +497,22 @@ def test_make_clutter_formats_and_padding():
 def test_make_clutter_validation(kwargs, message):
     with pytest.raises(ValueError, match=message):
         geo.make_clutter(**kwargs)
+
+
+def test_sweep_with_precomputed_pieces_equals_building_them_per_query():
+    """Pieces of the whole clutter, queried through a clutter that masks some of it out (the site's low
+    objects), give the sweep of that masked clutter exactly."""
+    rng = np.random.default_rng(11)
+    clutter = geo.make_clutter(segments=[[0.0, 2.0, 3.0, 2.0], [1.0, -1.0, 1.5, -1.0]],
+                               boxes=[[2.0, 0.0, 0.5, 0.3, 0.7], [-2.0, 1.0, 0.2, 0.6, -0.3]],
+                               circles=[[-1.0, -2.0, 0.4]], max_segments=3, max_boxes=3, max_circles=2)
+    pieces = geo.sweep_pieces(clutter)
+    masked = clutter.replace(box_mask=clutter.box_mask.at[1].set(False), segment_mask=clutter.segment_mask.at[0].set(False))
+    starts = jnp.asarray(rng.uniform(-4, 4, (256, 2)), jnp.float32)
+    ends = starts + jnp.asarray(rng.normal(0, 1.5, (256, 2)), jnp.float32)
+    sweep = jax.jit(jax.vmap(geo.sweep_time_of_contact, (None, 0, 0, None, None)))
+    for c in (clutter, masked):
+        want = sweep(c, starts, ends, jnp.float32(0.3), None)
+        got = sweep(c, starts, ends, jnp.float32(0.3), pieces)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+        assert 0 < np.mean(np.isfinite(np.asarray(want))) < 1
