@@ -20,7 +20,7 @@ both="${BATCHES:-65536 131072}"
 budget=${BUDGET_S:-280}  # the steps that cannot finish inside it are skipped (the last ones matter least)
 site .t_s26base social_force base ${BATCH:-65536} JAXNAV_RANKING=
 site . social_force head "$both" JAXNAV_RANKING=
-site . orca head "$both" JAXNAV_RANKING=
+[ $SECONDS -lt $((budget - 70)) ] && site . orca head "$both" JAXNAV_RANKING=
 [ $SECONDS -lt $((budget - 60)) ] && site . social_force extract ${BATCH:-65536} JAXNAV_RANKING=extract
 t0=$SECONDS
 [ $SECONDS -lt $((budget - 60)) ] && \
