@@ -13,7 +13,7 @@ entities nearest the robot, ORCA's neighbours and obstacle edges, 13-90 entries)
   ``n``, no sort and no ``n^2`` work); the candidate for a GPU, where ``top_k`` runs as a sort of each row.
 
 :func:`smallest_k` picks ``"counts"`` on the CPU and ``"top_k"`` elsewhere (decided at trace time);
-``JAXNAV_RANKING=top_k|counts`` forces one. Both give the same indices.
+``JAXNAV_RANKING=top_k|counts|extract`` forces one. All give the same indices.
 """
 
 from __future__ import annotations
