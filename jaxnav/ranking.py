@@ -1,7 +1,7 @@
 """The ``k`` smallest entries of small rows, in the form that is fast on the backend.
 
 This codebase ranks short rows per environment (the primitives nearest the workers, the clutter
-entities nearest the robot, ORCA's neighbours and obstacle edges, 13-90 entries). Two exact forms:
+entities nearest the robot, ORCA's neighbours and obstacle edges, 13-90 entries). Three exact forms:
 
 * ``"top_k"``: ``lax.top_k(-values, k)``. On a GPU it is the fast one: an H200 at batch 65,536 runs the site
   env at 16.5 M social-force steps/s with it against 10.0 M with rank counts, and ORCA workers at 5.0 M against
