@@ -71,7 +71,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import geometry, ranking, sparse
+from jaxnav import geometry, ranking
 from jaxnav.types import Array, ObservableAgents, RobotState
 
 _COLOUR_HALF_FOV = float(np.deg2rad(69.4 / 2))
@@ -180,41 +180,24 @@ def in_field_of_view(robot_position, robot_heading, positions, radii, params: Se
     return functools.reduce(operator.or_, [seen[:, c] for c in range(seen.shape[-1])], jnp.zeros(seen.shape[0], bool))
 
 
-def _sight_targets(robot_position, position, radius):
-    """The centre of a disc and its two sides as seen from the robot, ``(3, 2)``."""
-    rel = position - robot_position
-    side = jnp.stack([-rel[1], rel[0]]) / jnp.maximum(geometry.norm2(rel), 1e-9) * (0.9 * radius)
-    return jnp.stack([position, position + side, position - side])
+def line_of_sight(robot_position, positions, radii, occluders: geometry.Clutter) -> Array:
+    """``(N,)`` bool: a ray from the robot centre reaches the disc's centre or one of its sides."""
+    rel = positions - robot_position
+    dist = geometry.norm2(rel, keepdims=True)
+    perp = jnp.stack([-rel[:, 1], rel[:, 0]], -1) / jnp.maximum(dist, 1e-9)
+    targets = jnp.stack([positions, positions + 0.9 * radii[:, None] * perp, positions - 0.9 * radii[:, None] * perp],
+                        axis=1)  # (N, 3, 2)
+    clear = jax.vmap(jax.vmap(lambda t: ~geometry.segment_blocked(occluders, robot_position, t)))(targets)
+    return clear[:, 0] | clear[:, 1] | clear[:, 2]  # not jnp.any over a length-3 axis: slow on XLA's CPU backend
 
 
-def _any_ray_clear(robot_position, targets, occluders):
-    clear = jax.vmap(lambda t: ~geometry.segment_blocked(occluders, robot_position, t))(targets)
-    return clear[0] | clear[1] | clear[2]  # not jnp.any over a length-3 axis: slow on XLA's CPU backend
-
-
-def line_of_sight(robot_position, positions, radii, occluders: geometry.Clutter, needed=None) -> Array:
-    """``(N,)`` bool: a ray from the robot centre reaches the disc's centre or one of its sides.
-
-    ``needed`` ``(N,)`` bool, optional: the discs whose answer is used (say those in the field of view); the
-    rays are cast for those only (:func:`jaxnav.sparse.where_needed`) and the others read False.
-    """
-    targets = jax.vmap(_sight_targets, in_axes=(None, 0, 0))(robot_position, positions, radii)  # (N, 3, 2)
-    if needed is None:
-        return jax.vmap(_any_ray_clear, in_axes=(None, 0, None))(robot_position, targets, occluders)
-    return jax.vmap(lambda need, t: sparse.where_needed(_any_ray_clear, need, (robot_position, t, occluders),
-                                                        jnp.asarray(False), chunk_fraction=0.25))(needed, targets)
-
-
-def visible(robot_position, robot_heading, positions, radii, params: SensorParams, occluders=None, mask=None) -> Array:
+def visible(robot_position, robot_heading, positions, radii, params: SensorParams, occluders=None) -> Array:
     """``(N,)`` bool: workers inside the cameras' field of view (and, given ``occluders`` — the
-    tall clutter — not hidden behind it). ``mask`` (optional): the real rows; padding reads False, and
-    line of sight is only traced for real rows in the field of view (a small share on a large site)."""
+    tall clutter — not hidden behind it). Padding masks are the caller's to apply."""
     robot_position = jnp.asarray(robot_position, jnp.float32)
     seen = in_field_of_view(robot_position, robot_heading, positions, radii, params)
-    if mask is not None:
-        seen = seen & mask
     if occluders is not None:
-        seen = seen & line_of_sight(robot_position, positions, radii, occluders, needed=seen)
+        seen = seen & line_of_sight(robot_position, positions, radii, occluders)
     return seen
 
 
@@ -296,8 +279,8 @@ def sense(
     bias = sensor_state.pose_bias + drift * z[:3]
     estimated = estimate_robot(None, true_robot, bias, params, normals=z[3:6])
 
-    detected = visible(true_robot.position, true_robot.heading, true_workers.position, true_workers.radius, params,
-                       occluders, mask=true_workers.mask)
+    detected = true_workers.mask & visible(true_robot.position, true_robot.heading, true_workers.position,
+                                           true_workers.radius, params, occluders)
     detected = detected & (jax.random.uniform(k_drop, (n,)) >= params.dropout_prob)
     # measured in the true body frame, reported through the estimated pose:
     # p_obs = x_est + R(h_est) R(-h) (p - x) + noise, written so that zero error is exact

@@ -90,20 +90,6 @@ def test_brief_example_mounting_would_leave_a_blind_wedge_ahead():
                                   [False, False, False, False])
 
 
-def test_line_of_sight_cast_only_where_needed_equals_casting_everywhere():
-    rng = np.random.default_rng(3)
-    wall = geometry.make_clutter(segments=[[2.0, -1.0, 2.0, 1.0]], boxes=[[-2.0, 1.0, 0.5, 0.3, 0.4]],
-                                 circles=[[0.0, -2.0, 0.4]])
-    pts = jnp.asarray(rng.uniform(-5, 5, (64, N, 2)), jnp.float32)
-    needed = jnp.asarray(rng.random((64, N)) < 0.3)
-    robot = jnp.asarray(rng.uniform(-1, 1, (64, 2)), jnp.float32)
-    dense = jax.jit(jax.vmap(sensing.line_of_sight, in_axes=(0, 0, None, None)))(robot, pts, jnp.full(N, 0.3), wall)
-    sparse_los = jax.jit(jax.vmap(sensing.line_of_sight, in_axes=(0, 0, None, None, 0)))(
-        robot, pts, jnp.full(N, 0.3), wall, needed)
-    assert 0 < np.mean(np.asarray(dense)) < 1  # some rays blocked, some clear
-    np.testing.assert_array_equal(np.asarray(sparse_los), np.asarray(dense & needed))
-
-
 def test_tall_clutter_occludes_but_a_partly_hidden_worker_is_seen():
     wall = geometry.make_clutter(segments=[[2.0, -1.0, 2.0, 1.0]], circles=[[2.0, -3.0, 0.2]])
     # the column (3.61 m away) hides +-3.2 deg; a 0.3 m worker 7.2 m away has its side rays at +-2.1 deg
