@@ -20,31 +20,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 def rollout_states(crowd_model: str, batch: int, steps: int, seed: int = 0) -> dict[str, np.ndarray]:
     from envs import site
-    from envs.wrappers import VmapAutoReset
-    from eval.throughput import random_window_action
+    from eval.throughput import auto_reset_rollout, random_site_action
 
     env = site.SiteEnv(max_workers=4, num_clutter_entities=8, sensing_on=True)
     params = env.make_params(workers=dict(num_workers=4, crowd_model=crowd_model))
     params = env.with_layout_pool(params, jax.random.key(seed), 4)
-    batched = VmapAutoReset(env)
-
-    @jax.jit
-    def run(key):
-        key_reset, key_run = jax.random.split(key)
-        obs, state = batched.reset(jax.random.split(key_reset, batch), params)
-
-        def step(carry, step_key):
-            obs, state = carry
-            action_key, env_key = jax.random.split(step_key)
-            actions = jax.vmap(lambda k, o: random_window_action(k, o.robot, params))(
-                jax.random.split(action_key, batch), obs)
-            obs, state, reward, *_ = batched.step(jax.random.split(env_key, batch), state, actions, params)
-            return (obs, state), reward
-
-        (obs, state), rewards = jax.lax.scan(step, (obs, state), jax.random.split(key_run, steps))
-        return state, obs, rewards
-
-    state, obs, rewards = run(jax.random.key(seed + 1))
+    (obs, state), rewards = jax.jit(auto_reset_rollout(env, params, batch, steps, random_site_action))(
+        jax.random.key(seed + 1))
     leaves = {"rewards": rewards}
     for prefix, tree in (("state", state), ("obs", obs)):
         for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:

@@ -435,7 +435,8 @@ class SiteEnv:
         state = SiteState(
             robot=robot, workers=workers, layout=layout.replace(nav_fields=layout.nav_fields[:0],
                                                                 nav_moves=layout.nav_moves[:0]),
-            edges=edges, sweep_pieces=geometry.sweep_pieces(layout.clutter), sensor=sensor, est_robot=est, seen_workers=seen, entities=entities,
+            edges=edges, sweep_pieces=geometry.sweep_pieces(layout.clutter), sensor=sensor, est_robot=est,
+            seen_workers=seen, entities=entities,
             nav_goal=nav_goal, nav_field=layout.nav_fields[nav_goal], nav_moves=layout.nav_moves[nav_goal],
             task=task, target=target, walk_time=zero, band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng,
             local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),

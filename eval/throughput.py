@@ -18,13 +18,15 @@ from envs.policies import random_holonomic_action
 from envs.wrappers import VmapAutoReset
 
 
-def make_rollout(env, params, batch: int, num_steps: int, action_fn=random_holonomic_action,
-                 reset_chunk_fraction: float = 1.0 / 32.0, reset_select_bytes: int = 0):
-    """``num_steps`` steps of ``batch`` auto-resetting envs under ``action_fn(key, obs, params)``, jitted
-    (``reset_chunk_fraction``, ``reset_select_bytes``: :class:`envs.wrappers.VmapAutoReset`'s options)."""
+def auto_reset_rollout(env, params, batch: int, num_steps: int, action_fn=random_holonomic_action,
+                       record=lambda terminated, truncated, reward: reward, reset_chunk_fraction: float = 1.0 / 32.0,
+                       reset_select_bytes: int = 0):
+    """``run(key) -> ((obs, state), records)``, not jitted: ``num_steps`` steps of ``batch`` auto-resetting envs
+    under ``action_fn(key, obs, params)``, the final carry and ``record(terminated, truncated, reward)`` of every
+    step (``reset_chunk_fraction``, ``reset_select_bytes``: :class:`envs.wrappers.VmapAutoReset`'s options)."""
     batched = VmapAutoReset(env, chunk_fraction=reset_chunk_fraction, select_row_bytes=reset_select_bytes)
 
-    def rollout(key):
+    def run(key):
         key_reset, key_run = jax.random.split(key)
         obs, state = batched.reset(jax.random.split(key_reset, batch), params)
 
@@ -35,9 +37,22 @@ def make_rollout(env, params, batch: int, num_steps: int, action_fn=random_holon
             obs, state, reward, terminated, truncated, _ = batched.step(
                 jax.random.split(env_key, batch), state, actions, params
             )
-            return (obs, state), (jnp.sum(terminated | truncated), jnp.sum(reward))
+            return (obs, state), record(terminated, truncated, reward)
 
-        _, (episodes, rewards) = jax.lax.scan(step, (obs, state), jax.random.split(key_run, num_steps))
+        return jax.lax.scan(step, (obs, state), jax.random.split(key_run, num_steps))
+
+    return run
+
+
+def make_rollout(env, params, batch: int, num_steps: int, action_fn=random_holonomic_action,
+                 reset_chunk_fraction: float = 1.0 / 32.0, reset_select_bytes: int = 0):
+    """:func:`auto_reset_rollout` reduced to ``(episodes finished, total reward)``, jitted."""
+    run = auto_reset_rollout(env, params, batch, num_steps, action_fn,
+                             lambda terminated, truncated, reward: (jnp.sum(terminated | truncated), jnp.sum(reward)),
+                             reset_chunk_fraction, reset_select_bytes)
+
+    def rollout(key):
+        _, (episodes, rewards) = run(key)
         return jnp.sum(episodes), jnp.sum(rewards)
 
     return jax.jit(rollout)
@@ -163,10 +178,14 @@ def random_window_action(key, robot, params):
     return jnp.stack([v_lo + u[0] * (v_hi - v_lo), w_lo + u[1] * (w_hi - w_lo)])
 
 
+def random_site_action(key, obs, params):
+    """A uniform ``(v, omega)`` in the robot's dynamic window (``obs``: a site observation)."""
+    return random_window_action(key, obs.robot, params)
+
+
 def make_site_rollout(env, params, batch: int, num_steps: int, reset_select_bytes: int = 0):
     """``num_steps`` steps of ``batch`` auto-resetting site envs (resets draw from ``params.layout_pool``)."""
-    return make_rollout(env, params, batch, num_steps, lambda key, obs, p: random_window_action(key, obs.robot, p),
-                        reset_select_bytes=reset_select_bytes)
+    return make_rollout(env, params, batch, num_steps, random_site_action, reset_select_bytes=reset_select_bytes)
 
 
 def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_workers: int = 4, pool_size: int = 8,

@@ -317,7 +317,7 @@ def sweep_time_of_contact(clutter: Clutter, start: Array, end: Array, radius: Ar
     clutter's :func:`sweep_pieces` (of the same primitives; the masks are ``clutter``'s), if already known.
     """
     c = _sanitize(clutter)
-    pieces = sweep_pieces(c) if pieces is None else pieces
+    pieces = sweep_pieces(clutter) if pieces is None else pieces
     motion = end - start
     radius = jnp.asarray(radius, jnp.float32)
     disc_mask = jnp.concatenate([c.circle_mask, c.segment_mask, c.segment_mask, jnp.repeat(c.box_mask, 4)])

@@ -42,7 +42,7 @@ def default_method() -> str:
 def smallest_k(values: Array, k: int, method: str | None = None) -> Array:
     """Indices ``(..., k)`` of the ``k`` smallest of ``values`` ``(..., n)`` along the last axis, smallest first,
     ties to the lower index: ``lax.top_k(-values, k)[1]`` exactly (``values`` without NaN; ``k <= n`` static).
-    ``method``: ``"top_k"`` or ``"counts"`` (module docstring); ``None``: :func:`default_method`."""
+    ``method``: one of :data:`METHODS` (module docstring); ``None``: :func:`default_method`."""
     n = values.shape[-1]
     k = int(k)
     if not 0 <= k <= n:

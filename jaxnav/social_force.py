@@ -105,15 +105,13 @@ def desired_velocities(agents: AgentSet) -> Array:
 
 def _contact_force(params, overlap, normal, relative_tangential_velocity, strength, range_):
     """Exponential repulsion plus body and sliding friction for one (agent, other) contact."""
-    compression = jnp.maximum(overlap, 0.0)
-    push = strength * jnp.exp(overlap / range_) + params.body_stiffness * compression
-    slide = params.friction * compression * relative_tangential_velocity
-    return push[..., None] * normal + slide[..., None] * _left_normal(normal)
+    return jnp.stack(_contact_components(params, overlap, normal[..., 0], normal[..., 1], relative_tangential_velocity,
+                                         strength, range_), axis=-1)
 
 
 def _unit(x: Array, y: Array, fallback_x: Array, fallback_y: Array):
     """Length and unit direction of the vectors ``(x, y)`` (components apart), ``fallback`` direction and
-    length 0 where a vector is (near) zero: :func:`_length_and_direction` written per component."""
+    length 0 where a vector is (near) zero."""
     sq = x * x + y * y
     defined = sq > _COINCIDENT**2
     length = jnp.sqrt(jnp.where(defined, sq, 1.0))
@@ -122,8 +120,8 @@ def _unit(x: Array, y: Array, fallback_x: Array, fallback_y: Array):
 
 
 def _contact_components(params, overlap, normal_x, normal_y, relative_tangential_velocity, strength, range_):
-    """:func:`_contact_force` per component: exponential repulsion along the normal plus body and sliding
-    friction along its left normal ``(-n_y, n_x)``."""
+    """The contact force per component: exponential repulsion along the normal plus body and sliding friction
+    along its left normal ``(-n_y, n_x)``."""
     compression = jnp.maximum(overlap, 0.0)
     push = strength * jnp.exp(overlap / range_) + params.body_stiffness * compression
     slide = params.friction * compression * relative_tangential_velocity
