@@ -54,12 +54,14 @@ def profile(batch: int, crowd_model: str, repeats: int = 3, rollout_steps: int =
     robot_next = vmap(lambda s, a: env.robot_next(s.robot, a, params))(state, actions)
     parts = {
         "step": (vmap(lambda k, s, a: env.step(k, s, a, params)), (keys, state, actions)),
-        "worker_edges": (vmap(env.worker_edges), (state,)),
+        "worker_edges": (vmap(lambda s: env.worker_edges(s, params)), (state,)),
         "worker_step": (vmap(lambda s: env.worker_step(s, params)), (state,)),
         "outcome": (vmap(lambda s, w, r: env.outcome(s, w, r, params)), (state, workers_next, robot_next)),
-        "sense": (vmap(lambda k, s, r, w: env._sense(k, s.sensor, r, w, s.layout, params)),
+        "sense": (vmap(lambda k, s, r, w: env._sense(k, s.sensor, r, w, env.site_map(s, params).layout,
+                                                               params)),
                   (keys, state, robot_next, workers_next)),
-        "entities": (vmap(lambda s, r: env._entities(s.layout, r.position, params)), (state, robot_next)),
+        "entities": (vmap(lambda s, r: env._entities(env.site_map(s, params).layout, r.position, params)),
+                     (state, robot_next)),
         "observe": (vmap(env.observe), (state,)),
         "reset": (vmap(lambda k: env.reset(k, params)), (keys,)),
     }

@@ -28,9 +28,12 @@ def rollout_states(crowd_model: str, batch: int, steps: int, seed: int = 0) -> d
     (obs, state), rewards = jax.jit(auto_reset_rollout(env, params, batch, steps, random_site_action))(
         jax.random.key(seed + 1))
     leaves = {"rewards": rewards}
+    if hasattr(env, "site_map"):  # the layout, edges and pieces under the names of a state that held them
+        site_map = jax.vmap(env.site_map, in_axes=(0, None))(state, params)
+        state = state.replace(site_map=site_map, layout_index=None)
     for prefix, tree in (("state", state), ("obs", obs)):
         for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
-            leaves[prefix + jax.tree_util.keystr(path)] = leaf
+            leaves[prefix + jax.tree_util.keystr(path).replace(".site_map", "")] = leaf
     return {name: np.asarray(jax.random.key_data(v) if jnp.issubdtype(v.dtype, jax.dtypes.prng_key) else v)
             for name, v in leaves.items()}
 

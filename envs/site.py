@@ -65,15 +65,20 @@ walls and the bench collide). Workers always avoid all clutter.
 
 **Layouts: per episode or from a pool.** Generating a feasible layout costs ~0.5 s per layout on a
 CPU at the default 0.1 m feasibility grid (the flood fill dominates), far more than a step. So
-``SiteParams.layout_pool`` may hold a pre-generated batch of layouts (leading axis = pool size,
-from :func:`envs.site_layout.generate_layouts`; :meth:`SiteEnv.with_layout_pool` builds it) and
-:meth:`SiteEnv.reset` then draws one uniformly; with ``layout_pool=None`` it generates a fresh
-feasible layout per episode (:func:`envs.site_layout.generate_feasible_layout`, slow but exact).
-:meth:`SiteEnv.reset_with_layout` starts an episode on a given layout (and optionally a given task).
-The pool lives in the params (not on the env object) so it is a traced argument: swapping pools as
-a curriculum moves the layout params does not recompile, and nothing large is baked into the
-compiled program as a constant. When vmapping over params, map the pool with ``in_axes=None``
-(or broadcast it). The layout used by an episode is kept in the state.
+``SiteParams.layout_pool`` may hold a pre-generated batch of layouts with their step geometry
+(a batched :class:`SiteMap`: leading axis = pool size; :meth:`SiteEnv.with_layout_pool` generates it with
+:func:`envs.site_layout.generate_layouts`, :meth:`SiteEnv.make_layout_pool` wraps given layouts) and
+:meth:`SiteEnv.reset` then draws one uniformly (:meth:`SiteEnv.reset_from_pool` picks one by index);
+with ``layout_pool=None`` it generates a fresh feasible layout per episode
+(:func:`envs.site_layout.generate_feasible_layout`, slow but exact). :meth:`SiteEnv.reset_with_layout`
+starts an episode on a given layout (and optionally a given task). The pool lives in the params (not on
+the env object) so it is a traced argument: swapping pools as a curriculum moves the layout params does
+not recompile, and nothing large is baked into the compiled program as a constant. When vmapping over
+params, map the pool with ``in_axes=None`` (or broadcast it). A state from the pool keeps only the
+layout's index (``layout_index``; reset writes and the step reads no per-env copy, the pool stays in
+the GPU's cache), one from ``reset_with_layout`` keeps its own :class:`SiteMap`;
+:meth:`SiteEnv.site_map` reads either, so a pooled state must be stepped with the params whose pool it
+came from.
 
 **Observation** (:meth:`SiteEnv.observe`): the *estimated* robot state and the *observed* workers
 (through :func:`jaxnav.sensing.sense` when ``sensing`` is on: FoV, occlusion by tall clutter,
@@ -143,6 +148,23 @@ def _f32(*values):
 
 
 @struct.dataclass
+class SiteMap:
+    """A layout and the geometry the step derives from it, fixed for an episode: the workers' obstacle
+    edges and the robot's swept-collision pieces. Batched (leading axis = pool size) it is
+    ``SiteParams.layout_pool``; a state holds one (``SiteState.site_map``) only when its layout did not come
+    from the pool."""
+
+    layout: sl.SiteLayout
+    edges: orca.ObstacleEdges  # the layout as ORCA obstacle edges (workers)
+    sweep_pieces: geometry.SweepPieces  # the clutter's pieces for the robot's swept collision test
+
+    @property
+    def size(self) -> int:
+        """The pool size (leading axis) of a batched map."""
+        return int(self.edges.point.shape[0])
+
+
+@struct.dataclass
 class SiteParams:
     """Traced construction-site parameters (m, s, rad). Names shared with CrowdNav's params where the
     planner reads them (``time_step``, ``robot_limits``, ``robot_v_pref``, ``collision_penalty``,
@@ -151,7 +173,7 @@ class SiteParams:
     layout: sl.SiteLayoutParams = struct.field(default_factory=sl.SiteLayoutParams)
     workers: sw.WorkerBehaviorParams = struct.field(default_factory=sw.WorkerBehaviorParams)
     sensor: sensing.SensorParams = struct.field(default_factory=sensing.SensorParams)
-    layout_pool: Any = None  # optional batched SiteLayout (leading axis = pool size)
+    layout_pool: Any = None  # optional batched SiteMap (leading axis = pool size): SiteEnv.with_layout_pool
     # robot
     robot_radius: jnp.ndarray = HUSKY_RADIUS
     robot_v_pref: jnp.ndarray = 1.0
@@ -197,10 +219,10 @@ class SiteParams:
 class SiteState:
     robot: RobotState  # truth
     workers: sw.WorkerState  # truth
-    layout: sl.SiteLayout  # without its navigation fields (nav_fields / nav_moves of shape (0, rows, cols)):
-    # an episode needs only its goal's, nav_field / nav_moves, and the whole set would be 90 % of the state
-    edges: orca.ObstacleEdges  # the layout as ORCA obstacle edges (workers)
-    sweep_pieces: geometry.SweepPieces  # the clutter's pieces for the robot's swept collision test (static)
+    layout_index: jnp.ndarray  # () int32: the episode's map in params.layout_pool, -1 when site_map holds it
+    site_map: Any  # the episode's SiteMap when its layout is not from the pool (reset_with_layout), else None;
+    # its layout has no navigation fields (nav_fields / nav_moves of shape (0, rows, cols)): an episode needs
+    # only its goal's, nav_field / nav_moves. Read it through SiteEnv.site_map(state, params) either way.
     sensor: sensing.SensorState
     est_robot: RobotState  # what the planner believes (== robot without sensing)
     seen_workers: ObservableAgents  # what the planner sees of the workers
@@ -295,6 +317,11 @@ class SiteEnv:
             elif given is None:
                 values[name] = build(**({"num_workers": min(3, self.max_workers)} if name == "workers" else {}))
         pool = values.pop("layout_pool", None)
+        if isinstance(pool, sl.SiteLayout):
+            pool = self.make_layout_pool(pool)
+        elif pool is not None and not isinstance(pool, SiteMap):
+            raise ValueError(f"layout_pool must be a batched SiteMap (SiteEnv.make_layout_pool) or SiteLayout, "
+                             f"got {type(pool).__name__}")
         params = SiteParams().replace(**values)
         cast = {}
         for f in dataclasses.fields(SiteParams):
@@ -356,8 +383,23 @@ class SiteEnv:
 
     def with_layout_pool(self, params: SiteParams, key, size: int) -> SiteParams:
         """``params`` with a pool of ``size`` feasible layouts generated from ``params.layout``."""
-        pool = sl.generate_layouts(key, int(size), params.layout, self.layout_config, feasible=True)
-        return params.replace(layout_pool=pool)
+        layouts = sl.generate_layouts(key, int(size), params.layout, self.layout_config, feasible=True)
+        return params.replace(layout_pool=self.make_layout_pool(layouts))
+
+    def make_site_map(self, layout: sl.SiteLayout) -> SiteMap:
+        """``layout`` with the step's geometry derived from it (obstacle edges, swept-collision pieces)."""
+        with jax.named_scope("obstacle_edges"):
+            edges = sl.layout_obstacle_edges(layout, self.circle_sides)
+        return SiteMap(layout=layout, edges=edges, sweep_pieces=geometry.sweep_pieces(layout.clutter))
+
+    def make_layout_pool(self, layouts: sl.SiteLayout) -> SiteMap:
+        """A batch of layouts (leading axis = pool size) as ``SiteParams.layout_pool``: every layout with its
+        geometry, derived once here instead of on every reset."""
+        return jax.jit(jax.vmap(self.make_site_map))(layouts)
+
+    def site_map(self, state: SiteState, params: SiteParams) -> SiteMap:
+        """The episode's layout and geometry (:func:`state_site_map`)."""
+        return state_site_map(state, params)
 
     # ------------------------------------------------------------------ reset
 
@@ -367,18 +409,27 @@ class SiteEnv:
         key_layout, key_rest = jax.random.split(key)
         if params.layout_pool is None:
             layout = sl.generate_feasible_layout(key_layout, params.layout, self.layout_config)
-        else:
-            size = jax.tree.leaves(params.layout_pool)[0].shape[0]
-            index = jax.random.randint(key_layout, (), 0, size)
-            layout = jax.tree.map(lambda x: x[index], params.layout_pool)
-        return self.reset_with_layout(key_rest, layout, params)
+            return self.reset_with_layout(key_rest, layout, params)
+        index = jax.random.randint(key_layout, (), 0, _layout_pool(params).size)
+        return self.reset_from_pool(key_rest, index, params)
+
+    def reset_from_pool(self, key, index, params: SiteParams, task=-1):
+        """An episode on ``params.layout_pool[index]`` (traced int); the state keeps only the index, so a
+        reset writes and a step reads no per-env copy of the layout. ``task`` as :meth:`reset_with_layout`."""
+        site_map = jax.tree.map(lambda x: x[index], _layout_pool(params))
+        return self._reset(key, site_map, jnp.asarray(index, jnp.int32), params, task)
 
     def reset_with_layout(self, key, layout: sl.SiteLayout, params: SiteParams, task=-1):
-        """An episode on ``layout``; ``task`` (traced int) forces a task index, ``-1`` draws it."""
+        """An episode on ``layout``, kept in the state; ``task`` (traced int) forces a task index, ``-1``
+        draws it."""
+        return self._reset(key, self.make_site_map(layout), None, params, task)
+
+    def _reset(self, key, site_map: SiteMap, layout_index, params: SiteParams, task):
+        """The episode on ``site_map``: pooled (``layout_index``, the state holds the index) or the state's own
+        (``layout_index is None``)."""
         k_task, k_zone, k_workers, k_caller, k_sense, k_rng = jax.random.split(key, 6)
         n = self.max_workers
-        with jax.named_scope("obstacle_edges"):
-            edges = sl.layout_obstacle_edges(layout, self.circle_sides)
+        layout = site_map.layout
         weights = jnp.where(jnp.asarray(self.task_mask), params.task_weights, 0.0)
         drawn = jax.random.categorical(k_task, jnp.log(jnp.maximum(weights, 1e-30)))
         drawn = jnp.where(jnp.any(weights > 0), drawn, 0)
@@ -432,10 +483,11 @@ class SiteEnv:
             entities = self._entities(layout, est.position, params)
         zero = jnp.float32(0.0)
         nav_goal = jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32)  # field 0: bench
+        own_map = None if layout_index is not None else site_map.replace(
+            layout=layout.replace(nav_fields=layout.nav_fields[:0], nav_moves=layout.nav_moves[:0]))
         state = SiteState(
-            robot=robot, workers=workers, layout=layout.replace(nav_fields=layout.nav_fields[:0],
-                                                                nav_moves=layout.nav_moves[:0]),
-            edges=edges, sweep_pieces=geometry.sweep_pieces(layout.clutter), sensor=sensor, est_robot=est,
+            robot=robot, workers=workers, sensor=sensor, est_robot=est,
+            layout_index=jnp.int32(-1) if layout_index is None else layout_index, site_map=own_map,
             seen_workers=seen, entities=entities,
             nav_goal=nav_goal, nav_field=layout.nav_fields[nav_goal], nav_moves=layout.nav_moves[nav_goal],
             task=task, target=target, walk_time=zero, band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng,
@@ -500,13 +552,14 @@ class SiteEnv:
         while it walks straight), zero for a fixed goal. Planners can aim where the goal will be."""
         return jnp.where(self.goal_is_moving(state), state.workers.velocity[state.target], 0.0)
 
-    def clutter(self, state: SiteState) -> geometry.Clutter:
+    def clutter(self, state: SiteState, params: SiteParams) -> geometry.Clutter:
         """The layout's clutter (walls, workbench, tall and low objects), for the planner's DWA mask."""
-        return state.layout.clutter
+        return self.site_map(state, params).layout.clutter
 
     def collision_clutter(self, state: SiteState, params: SiteParams) -> geometry.Clutter:
         """What the robot collides with: all clutter, or without the low objects (``low_clutter_collides``)."""
-        c, layout = state.layout.clutter, state.layout
+        layout = self.site_map(state, params).layout
+        c = layout.clutter
         keep = lambda mask, kind: mask & (params.low_clutter_collides | ~sl._low_kind(kind))  # noqa: E731
         return c.replace(
             segment_mask=keep(c.segment_mask, layout.segment_kind),
@@ -548,7 +601,7 @@ class SiteEnv:
         return Observation(robot=robot, humans=_concat(state.seen_workers, state.entities),
                            workers=state.seen_workers, entities=state.entities)
 
-    def worker_edges(self, state: SiteState) -> orca.ObstacleEdges:
+    def worker_edges(self, state: SiteState, params: SiteParams) -> orca.ObstacleEdges:
         """The obstacle edges the workers' ORCA sees this step.
 
         ORCA's linear programs cost O(E^2) in the edge slots, and a full layout has ~330 edges, so by
@@ -560,10 +613,11 @@ class SiteEnv:
         anyway, so this is exact whenever no more than ``k`` primitives of a group lie within that
         range of some worker; otherwise the farthest are dropped. ``None`` keeps every edge.
         """
-        edges = state.edges
+        site_map = self.site_map(state, params)
+        edges = site_map.edges
         if self.worker_obstacle_slots is None:
             return edges
-        c = geometry._sanitize(sl.static_clutter(state.layout, include_low=True))  # the edges' primitives
+        c = geometry._sanitize(sl.static_clutter(site_map.layout, include_low=True))  # the edges' primitives
         groups = ((c.max_segments, 2), (c.max_boxes, 4), (c.max_circles, self.circle_sides))
         w = state.workers
         # distance from the nearest worker to each primitive's boundary (a box's = its nearest edge's;
@@ -591,7 +645,7 @@ class SiteEnv:
         """The workers' true next states (depends on the state only, not on the robot's action)."""
         key = jax.random.split(state.rng, 3)[0]
         with jax.named_scope("worker_edges"):
-            edges = self.worker_edges(state)
+            edges = self.worker_edges(state, params)
         return sw.step_workers(key, state.workers, state.robot.position, state.robot.radius, edges,
                                params.workers, params.time_step, robot_velocity=state.robot.velocity)
 
@@ -605,6 +659,7 @@ class SiteEnv:
         gap, in_band).
         """
         robot, workers = state.robot, state.workers
+        site_map = self.site_map(state, params)
         rel_start = workers.position - robot.position
         rel_end = workers_next.position - robot_next.position
         gap = (jax.vmap(lambda a, b: geometry.point_segment_distance(jnp.zeros(2), a, b))(rel_start, rel_end)
@@ -613,9 +668,9 @@ class SiteEnv:
         dmin = jnp.min(gap, initial=jnp.inf)
         worker_collision = jnp.any(gap < 0.0)
         toc = geometry.sweep_time_of_contact(self.collision_clutter(state, params), robot.position,
-                                             robot_next.position, robot.radius, pieces=state.sweep_pieces)
+                                             robot_next.position, robot.radius, pieces=site_map.sweep_pieces)
         clutter_collision = toc <= 1.0
-        clearance = geometry.disc_clearance(state.layout.clutter, robot_next.position, robot.radius)
+        clearance = geometry.disc_clearance(site_map.layout.clutter, robot_next.position, robot.radius)
 
         # task progress
         accompany = state.task == ACCOMPANY
@@ -638,7 +693,7 @@ class SiteEnv:
         discomfort = jnp.where(danger, (dmin - params.discomfort_dist) * params.discomfort_penalty_factor
                                * params.time_step, 0.0)
         danger_cost = approach_cost(robot.position, robot_next.velocity, workers.position, workers_next.velocity,
-                                    worker_facing(workers_next, state.layout), gap, workers_next.mask, params)
+                                    worker_facing(workers_next, site_map.layout), gap, workers_next.mask, params)
         shaping = discomfort - params.danger_penalty * params.time_step * danger_cost \
             + jnp.where(accompany, status["reward"], 0.0)
         reward = jnp.select(
@@ -661,7 +716,7 @@ class SiteEnv:
         robot_next = self.robot_next(state.robot, action, params)
         reward, code, _ = self.outcome(state, workers_next, robot_next, params)
         agents = sw.workers_as_agent_set(workers_next).observable()
-        entities = self._entities(state.layout, robot_next.position, params)
+        entities = self._entities(self.site_map(state, params).layout, robot_next.position, params)
         # the value net sees what obs shows; a walking accompany target carries the follow point one step on
         robot_next = robot_next.replace(goal=self.planner_goal(state) + params.time_step * self.goal_velocity(state))
         return reward, code, robot_next, _concat(agents, entities)
@@ -679,11 +734,12 @@ class SiteEnv:
         with jax.named_scope("follow_point"):
             follow = self._follow_point(robot_next, workers_next, state.target, params)
         robot_next = robot_next.replace(goal=jnp.where(accompany, follow, robot_next.goal))
+        layout = self.site_map(state, params).layout
         with jax.named_scope("sense"):
-            sensor, est, seen = self._sense(k_sense, state.sensor, robot_next, workers_next, state.layout, params)
+            sensor, est, seen = self._sense(k_sense, state.sensor, robot_next, workers_next, layout, params)
         time = state.time + params.time_step
         with jax.named_scope("entities"):
-            entities = self._entities(state.layout, est.position, params)
+            entities = self._entities(layout, est.position, params)
         next_state = state.replace(
             robot=robot_next, workers=workers_next, sensor=sensor, est_robot=est, seen_workers=seen,
             entities=entities, walk_time=extras["walk_time"], band_time=extras["band_time"], time=time,
@@ -697,6 +753,28 @@ class SiteEnv:
         with jax.named_scope("observe"):
             obs = self.observe(next_state)
         return obs, next_state, reward, terminated, truncated, info
+
+
+def state_site_map(state: SiteState, params: SiteParams) -> SiteMap:
+    """The episode's layout and geometry: the state's own, or its entry of ``params.layout_pool`` (the pool the
+    state was reset from: an index into another pool reads another layout). The layout comes without its
+    navigation fields (the state holds its goal's)."""
+    if state.site_map is not None:
+        return state.site_map
+    if params.layout_pool is None:
+        raise ValueError("this site state's layout is params.layout_pool[state.layout_index], but the params "
+                         "have no layout_pool: pass the params the state was reset with")
+    pool = _layout_pool(params)
+    layout = pool.layout.replace(nav_fields=pool.layout.nav_fields[:, :0], nav_moves=pool.layout.nav_moves[:, :0])
+    return jax.tree.map(lambda x: x[state.layout_index], pool.replace(layout=layout))
+
+
+def _layout_pool(params: SiteParams) -> SiteMap:
+    pool = params.layout_pool
+    if not isinstance(pool, SiteMap):
+        raise ValueError(f"params.layout_pool must be a batched SiteMap (SiteEnv.with_layout_pool, "
+                         f"SiteEnv.make_layout_pool), got {type(pool).__name__}")
+    return pool
 
 
 def _concat(a: ObservableAgents, b: ObservableAgents) -> ObservableAgents:

@@ -61,9 +61,8 @@ def make_cases(params: site.SiteParams, key, num_cases: int, task: int = -1) -> 
         raise ValueError("make_cases needs params with a layout_pool (SiteEnv.with_layout_pool)")
     if int(num_cases) < 1:
         raise ValueError(f"num_cases must be >= 1, got {num_cases}")
-    size = jax.tree.leaves(params.layout_pool)[0].shape[0]
-    index = jnp.arange(num_cases) % size
-    layouts = jax.tree.map(lambda x: x[index], params.layout_pool)
+    index = jnp.arange(num_cases) % params.layout_pool.size
+    layouts = jax.tree.map(lambda x: x[index], params.layout_pool.layout)
     return Cases(layouts=layouts, keys=jax.random.split(key, num_cases),
                  tasks=jnp.full((num_cases,), int(task), jnp.int32))
 
@@ -74,7 +73,7 @@ def dwa_policy(planner: Planner, plan_params: PlannerParams) -> Callable:
     from eval.site_rollout import moving_goal_dwa
 
     def policy(env, obs, state, params):
-        return moving_goal_dwa(planner, plan_params, env, state, obs, params, env.clutter(state),
+        return moving_goal_dwa(planner, plan_params, env, state, obs, params, env.clutter(state, params),
                                humans=obs.workers).action
     return policy
 
@@ -85,7 +84,7 @@ def sarl_policy(planner: Planner, plan_params: PlannerParams, net_params) -> Cal
         raise ValueError("sarl_policy needs a Planner with a value network")
 
     def policy(env, obs, state, params):
-        return planner.act(net_params, plan_params, env, state, params, clutter=env.clutter(state)).action
+        return planner.act(net_params, plan_params, env, state, params, clutter=env.clutter(state, params)).action
     return policy
 
 
@@ -100,10 +99,11 @@ def posed_step(env: site.SiteEnv, state: site.SiteState, robot_next, workers_nex
     accompany = state.task == site.ACCOMPANY
     follow = env._follow_point(robot_next, workers_next, state.target, params)
     robot_next = robot_next.replace(goal=jnp.where(accompany, follow, robot_next.goal))
-    sensor, est, seen = env._sense(k_sense, state.sensor, robot_next, workers_next, state.layout, params)
+    layout = env.site_map(state, params).layout
+    sensor, est, seen = env._sense(k_sense, state.sensor, robot_next, workers_next, layout, params)
     time_ = state.time + params.time_step
     nxt = state.replace(robot=robot_next, workers=workers_next, sensor=sensor, est_robot=est, seen_workers=seen,
-                        entities=env._entities(state.layout, est.position, params), walk_time=extras["walk_time"],
+                        entities=env._entities(layout, est.position, params), walk_time=extras["walk_time"],
                         band_time=extras["band_time"], time=time_, steps=state.steps + 1, rng=rng)
     terminated = (code == site.COLLISION) | (code == site.CLUTTER_COLLISION) | (code == site.REACH_GOAL) | (
         code == site.ACCOMPANY_FAILED)

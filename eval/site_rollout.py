@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.site import MOVING_SPEED, SiteEnv, SiteParams, heading_of, standing_heading
+from envs.site import MOVING_SPEED, SiteEnv, SiteParams, heading_of, standing_heading, state_site_map
 from eval.steplog import StepLog
 from jaxnav import kinematics, orca, social_force
 from jaxnav.planner import Planner, PlannerParams
@@ -203,7 +203,7 @@ def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner |
     def make_policy(plan):
         def policy(key, state, obs, params):
             del key
-            decision = moving_goal_dwa(planner, plan, env, state, obs, params, env.clutter(state))
+            decision = moving_goal_dwa(planner, plan, env, state, obs, params, env.clutter(state, params))
             return decision.action, brake_only(decision.admissible)
 
         return policy
@@ -259,7 +259,7 @@ def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", 
         def policy(key, state, obs, params):
             del key
             params = params.replace(**reward_fields) if reward_fields else params
-            clutter = env.clutter(state) if on_site else None
+            clutter = env.clutter(state, params) if on_site else None
             decision = planner.act(weights, plan, env, state, params, clutter)
             return decision.action, brake_only(decision.admissible)
 
@@ -281,7 +281,7 @@ def _orca_velocity(obs, state, params, robot_params: CrowdRobotParams, max_obsta
     pref = orca.goal_pref_velocity(robot.position, robot.goal, robot.v_pref)
     return orca.orca_velocity(robot.position, robot.velocity, radius, params.robot_limits.max_speed, pref,
                               workers.position[order], workers.velocity[order], workers.radius[order], valid,
-                              state.edges, robot_params.orca.replace(time_step=params.time_step), max_obstacle_lines)
+                              state_site_map(state, params).edges, robot_params.orca.replace(time_step=params.time_step), max_obstacle_lines)
 
 
 def _social_force_velocity(obs, state, params, robot_params: CrowdRobotParams):
@@ -294,7 +294,7 @@ def _social_force_velocity(obs, state, params, robot_params: CrowdRobotParams):
         v_pref=jnp.concatenate([robot.v_pref[None], jnp.linalg.norm(workers.velocity, axis=-1)]),
         mask=jnp.concatenate([jnp.array([True]), workers.mask]),
     )
-    edges = state.edges
+    edges = state_site_map(state, params).edges
     velocity = social_force.social_force_velocities(agents, robot_params.social_force, params.time_step,
                                                     (edges.point, edges.next_point, edges.mask))[0]
     speed = jnp.linalg.norm(velocity)
@@ -374,9 +374,9 @@ def _crowdnav_agents(state, next_state) -> _Agents:
     return _Agents(h.position, n.velocity, n.radius, n.goal, n.v_pref, h.mask)
 
 
-def _site_initial_heading(state):
+def _site_initial_heading(state, params):
     """Standing workers face their goal, else the formwork wall (its nearest point); walking ones their goal."""
-    return standing_heading(state.workers, state.layout)
+    return standing_heading(state.workers, state_site_map(state, params).layout)
 
 
 def _crowdnav_initial_heading(state):
@@ -455,7 +455,7 @@ def site_rollout(env, policy: Policy, params, layouts, tasks, keys, num_steps: i
         p, layout, task = pick(params), pick(layouts), tasks[i]
         key_reset, key_run = jax.random.split(key)
         obs, state = env.reset_with_layout(key_reset, layout, p, task)
-        return p, obs, state, key_run, _site_initial_heading(state)
+        return p, obs, state, key_run, _site_initial_heading(state, p)
 
     episode_params, obs, state, run_keys, heading = jax.vmap(start)(keys, index)
     return _as_steplog(_episodes(env, policy, episode_params, obs, state, run_keys, num_steps, _site_agents, heading,

@@ -190,19 +190,21 @@ def make_site_rollout(env, params, batch: int, num_steps: int, reset_select_byte
 
 def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_workers: int = 4, pool_size: int = 8,
                    sensing: bool = True, num_clutter_entities: int = 8, layout_config=None, progress=None,
-                   seed: int = 0, crowd_model: str = "orca", reset_select_bytes: int = 0):
+                   seed: int = 0, crowd_model: str = "orca", reset_select_bytes: int = 0,
+                   worker_obstacle_slots: tuple[int, int, int] | None = (4, 8, 4)):
     """Site env steps/s against batch size: ``num_workers`` ORCA workers among the default layout's 64
     clutter slots, sensing on, random ``(v, omega)`` in the dynamic window, auto-reset from a pool of
     ``pool_size`` pre-generated feasible layouts (generation time is reported apart, not timed);
     ``crowd_model``: how workers avoid clutter and each other (``"orca"`` or ``"social_force"``);
-    ``reset_select_bytes``: :func:`envs.wrappers.reset_finished`'s ``select_row_bytes``."""
+    ``reset_select_bytes``: :func:`envs.wrappers.reset_finished`'s ``select_row_bytes``;
+    ``worker_obstacle_slots``: :class:`envs.site.SiteEnv`'s (``None``: every edge)."""
     from envs import site
     from envs import site_layout as sl
     from jaxnav import ranking
 
     config = sl.DEFAULT_CONFIG if layout_config is None else layout_config
     env = site.SiteEnv(max_workers=num_workers, layout_config=config, num_clutter_entities=num_clutter_entities,
-                       sensing_on=sensing)
+                       sensing_on=sensing, worker_obstacle_slots=worker_obstacle_slots)
     params = env.make_params(workers=dict(num_workers=num_workers, crowd_model=crowd_model))
     start = time.perf_counter()
     params = env.with_layout_pool(params, jax.random.key(seed), pool_size)
@@ -220,6 +222,7 @@ def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_work
                 "crowd_model": crowd_model,
                 "ranking": ranking.default_method(),  # the k-smallest form this backend traced (jaxnav/ranking.py)
                 "reset_select_bytes": int(reset_select_bytes),
+                "worker_obstacle_slots": None if worker_obstacle_slots is None else list(worker_obstacle_slots),
                 "layout_pool": int(pool_size),
                 "pool_generation_s": pool_s,
             }

@@ -102,6 +102,19 @@ def cmd_bench_env(args) -> int:
     return 0
 
 
+def _obstacle_slots(text: str):
+    """``--worker-obstacle-slots``: ``all`` or three counts ``S,B,C``."""
+    if text == "all":
+        return None
+    try:
+        slots = tuple(int(k) for k in text.split(","))
+    except ValueError:
+        slots = ()
+    if len(slots) != 3 or min(slots) < 0:
+        raise argparse.ArgumentTypeError(f"expected 'all' or three counts >= 0 like 4,8,4, got {text!r}")
+    return slots
+
+
 def _bench_site_env(args) -> int:
     """``jaxnav bench env --scenario site``: the construction-site env (envs/site.py)."""
     from rich.console import Console
@@ -116,7 +129,7 @@ def _bench_site_env(args) -> int:
     print(f"generating {args.pool_size} feasible layouts, then timing ...", flush=True)
     rows = bench_site_env(args.batch_sizes, num_steps=args.steps, repeats=args.repeats, num_workers=workers,
                           pool_size=args.pool_size, sensing=not args.no_sensing, crowd_model=args.crowd_model,
-                          reset_select_bytes=args.reset_select_bytes,
+                          reset_select_bytes=args.reset_select_bytes, worker_obstacle_slots=args.worker_obstacle_slots,
                           progress=lambda row: print(f"  batch {row['batch']}: {row['steps_per_second']:,.0f} "
                                                      "steps/s", flush=True))
     model = {"orca": "ORCA", "social_force": "social-force"}[args.crowd_model]
@@ -161,7 +174,7 @@ def cmd_render_episode(args) -> int:
     from eval.site_rollout import moving_goal_dwa
 
     def dwa(obs, state):  # as the lab's DWA: on the moving accompany goal, aim ahead and do not brake
-        return moving_goal_dwa(planner, plan, env, state, obs, params, env.clutter(state))
+        return moving_goal_dwa(planner, plan, env, state, obs, params, env.clutter(state, params))
 
     decide = jax.jit(dwa)
     obs, state = reset(key_reset, layout, params, task)
@@ -627,6 +640,9 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--no-sensing", action="store_true", help="site: observe the truth (no sensor model)")
     env.add_argument("--crowd-model", default="orca", choices=("orca", "social_force"),
                      help="site: how workers avoid clutter and each other (default orca)")
+    env.add_argument("--worker-obstacle-slots", type=_obstacle_slots, default=(4, 8, 4), metavar="S,B,C|all",
+                     help="site: the nearest segments, boxes and circles each env's workers avoid (default 4,8,4; "
+                     "all: every edge of the layout)")
     env.add_argument("--reset-select-bytes", type=int, default=0,
                      help="site: reset the first chunk of finished envs by gather + select on state leaves of at "
                      "most this many bytes per env, by scatter on larger ones (0: scatter all; envs/wrappers.py)")

@@ -184,7 +184,7 @@ def test_posed_step_equals_site_step(tiny_site):
     from eval import mjx_eval
 
     env, params = tiny_site
-    layout = jax.tree.map(lambda x: x[0], params.layout_pool)
+    layout = jax.tree.map(lambda x: x[0], params.layout_pool.layout)
     _, state = env.reset_with_layout(jax.random.PRNGKey(2), layout, params, site.SEND)
     action = jnp.array([0.25, 0.2])
 

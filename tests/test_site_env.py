@@ -36,7 +36,7 @@ def make_params(**overrides):
 
 @pytest.fixture(scope="module")
 def pool():
-    return ENV.with_layout_pool(make_params(), jax.random.key(0), 2).layout_pool
+    return ENV.with_layout_pool(make_params(), jax.random.key(0), 2).layout_pool.layout
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def _unit(v):
 
 
 def test_reset_step_shapes_under_vmap_over_keys_and_params(pool):
-    params = make_params().replace(layout_pool=pool)
+    params = make_params().replace(layout_pool=ENV.make_layout_pool(pool))
     batch = 3
     batched = params.replace(clutter_collision_penalty=jnp.array([-0.1, -0.2, -0.3], jnp.float32))
     axes = jax.tree.map(lambda _: None, params).replace(clutter_collision_penalty=0)
@@ -82,6 +82,30 @@ def test_reset_step_shapes_under_vmap_over_keys_and_params(pool):
     assert state.workers.position.shape == (batch, ENV.max_workers, 2)
     assert np.all(np.asarray(state.steps) == 1)
     assert np.all(np.isfinite(np.asarray(obs2.humans.position)))
+
+
+def test_a_pooled_episode_equals_the_same_layout_held_in_the_state(fns, pool):
+    """A state reset from the pool keeps only the layout's index; stepping it gives the episode that holding
+    the layout in the state gives (the pool's geometry is derived apart: equal to float32 rounding)."""
+    params = make_params(layout_pool=pool)  # make_params wraps a batch of SiteLayouts into a SiteMap pool
+    assert isinstance(params.layout_pool, site.SiteMap) and params.layout_pool.size == 2
+    key = jax.random.key(4)
+    obs_pooled, pooled = jax.jit(ENV.reset_from_pool)(key, 1, params, site.SUMMON)
+    obs_held, held = fns["reset"](key, sl.unbatch(pool, 1), params, site.SUMMON)
+    assert pooled.site_map is None and int(pooled.layout_index) == 1
+    assert held.site_map is not None and int(held.layout_index) == -1
+    close = lambda a, b: jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, atol=1e-5), a, b)  # noqa: E731
+    close(obs_pooled, obs_held)
+    close(ENV.site_map(pooled, params), ENV.site_map(held, params))
+    for action in ([0.5, 0.2], [0.8, -0.3], [0.3, 0.0]):
+        obs_pooled, pooled, reward_pooled, *_ = fns["step"](key, pooled, jnp.array(action), params)
+        obs_held, held, reward_held, *_ = fns["step"](key, held, jnp.array(action), params)
+        close(obs_pooled, obs_held)
+        np.testing.assert_allclose(reward_pooled, reward_held, atol=1e-6)
+    with pytest.raises(ValueError, match="no layout_pool"):
+        ENV.site_map(pooled, make_params())
+    with pytest.raises(ValueError, match="layout_pool must be"):
+        make_params(layout_pool=np.zeros(3))
 
 
 def test_each_task_sets_the_right_goal(fns, layout):
@@ -168,7 +192,7 @@ def test_clutter_collision_detected_with_its_penalty(fns, layout):
 
 
 def test_low_clutter_policy_masks(layout):
-    state_like = type("S", (), {"layout": layout})()
+    state_like = type("S", (), {"site_map": site.SiteMap(layout=layout, edges=None, sweep_pieces=None)})()
     _, _, low = sl.primitive_attributes(layout)
     low = np.asarray(low)
     assert low.any()
@@ -336,7 +360,7 @@ def test_dwa_rollout_never_penetrates_clutter(fns, layout):
     clearances = []
     start_distance = float(jnp.linalg.norm(s.robot.position - s.robot.goal))
     for t in range(40):
-        decision = decide(obs.robot, obs.workers, ENV.clutter(s), params)
+        decision = decide(obs.robot, obs.workers, ENV.clutter(s, params), params)
         obs, s, _, terminated, _, info = fns["step"](jax.random.key(t), s, decision.action, params)
         clearances.append(float(info["clutter_clearance"]))
         assert int(info["outcome"]) != site.CLUTTER_COLLISION

@@ -208,13 +208,13 @@ class Trainer:
     def init_net_params(self, key):
         return value_networks.init_params(self.network, key, self.env.max_workers if self.site else self.env.max_humans)
 
-    def state_clutter(self, state):
+    def state_clutter(self, state, env_params):
         """The clutter the planner's DWA mask sees: the site's map, none in CrowdNav."""
-        return self.env.clutter(state) if self.site else self.clutter
+        return self.env.clutter(state, env_params) if self.site else self.clutter
 
     def decide(self, net_params, state, key=None, epsilon=0.0, env_params=None, reference_params=None):
         env_params = self.env_params if env_params is None else env_params
-        return self.planner.act(net_params, self.plan_params, self.env, state, env_params, self.state_clutter(state),
+        return self.planner.act(net_params, self.plan_params, self.env, state, env_params, self.state_clutter(state, env_params),
                                 key=key, epsilon=epsilon, reference_params=reference_params)
 
     def shift_of(self, decision, kl_config=None):
@@ -258,7 +258,7 @@ class Trainer:
                 action = orca_robot_action(obs, self.env_params, safety_space=cfg.safety_space)
             else:
                 action = moving_goal_dwa(self.planner, self.plan_params, self.env, state, obs, self.env_params,
-                                         self.state_clutter(state)).action
+                                         self.state_clutter(state, self.env_params)).action
             return action, jnp.bool_(False), _no_shift()
 
         return rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps)
