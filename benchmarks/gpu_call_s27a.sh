@@ -2,7 +2,7 @@
 # Session 27's device call (issue 9): the site env at three trees in one call, social force at batch 65,536:
 # b3f5450 (session 26's start, .t_s26base), bf2d32b (session 26's untimed changes, .t_s26head) and the working
 # tree (layouts read from the pool by index); the working tree also at 131,072, with ORCA, with the ranking by
-# extraction, with social force against every edge (no nearest-primitive selection); then a per-scope trace of its social-force step. Steps that cannot finish inside BUDGET_S are
+# extraction, with social force against every edge (no nearest-primitive selection); then a per-scope trace of its social-force step, with its optimised HLO dumped for offline study. Steps that cannot finish inside BUDGET_S are
 # skipped (the last ones matter least). Build the trees first:
 #   mkdir .t_s26base && git archive b3f5450 jaxnav envs eval training configs export pyproject.toml | tar -x -C .t_s26base
 #   mkdir .t_s26head && git archive bf2d32b jaxnav envs eval training configs export pyproject.toml | tar -x -C .t_s26head
@@ -29,9 +29,10 @@ site . social_force pool "$b ${BATCHES:-131072}" JAXNAV_RANKING=
 [ $SECONDS -lt $((budget - 50)) ] && EXTRA="--worker-obstacle-slots all" site . social_force alledges $b JAXNAV_RANKING=
 t0=$SECONDS
 [ $SECONDS -lt $((budget - 60)) ] && \
-PYTHONPATH=/tmp/site:. XLA_FLAGS="--xla_gpu_enable_command_buffer=" \
+PYTHONPATH=/tmp/site:. XLA_FLAGS="--xla_gpu_enable_command_buffer= --xla_dump_to=/tmp/hlo --xla_dump_hlo_as_text --xla_dump_hlo_module_re=.*run.*" \
   timeout 75 python3 benchmarks/trace_site_step.py --batch $b --steps 5 --crowd-model social_force --top 30 \
   --json "$out/trace_site_social_force.json" > "$out/trace.log" 2>&1
 echo "=== trace: rc $?, $((SECONDS - t0)) s"; grep -v "^\s*$" "$out/trace.log" | grep -v "^[┏┡└]" | head -14
 [ $SECONDS -lt $((budget - 50)) ] && site .t_s26head orca s26head $b JAXNAV_RANKING=
+mkdir -p $out/hlo && cp $(ls -S /tmp/hlo/*after_optimizations.txt 2>/dev/null | head -2) $out/hlo/ 2>/dev/null
 tar czf /tmp/s27a.tgz -C $out . && rm -rf $out/* && mv /tmp/s27a.tgz $out/ && ls -la $out
