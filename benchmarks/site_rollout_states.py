@@ -30,7 +30,10 @@ def rollout_states(crowd_model: str, batch: int, steps: int, seed: int = 0) -> d
     leaves = {"rewards": rewards}
     if hasattr(env, "site_map"):  # the layout, edges and pieces under the names of a state that held them
         site_map = jax.vmap(env.site_map, in_axes=(0, None))(state, params)
-        state = state.replace(site_map=site_map, layout_index=None)
+        layout = site_map.layout
+        leaves["state.nav_field"], leaves["state.nav_moves"] = layout.nav_fields[:, 0], layout.nav_moves[:, 0]
+        layout = layout.replace(nav_fields=None, nav_moves=None)  # kept as the goal's field, named as it was
+        state = state.replace(site_map=site_map.replace(layout=layout), layout_index=None)
     for prefix, tree in (("state", state), ("obs", obs)):
         for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
             leaves[prefix + jax.tree_util.keystr(path).replace(".site_map", "")] = leaf
@@ -44,6 +47,9 @@ def compare(a: dict, b: dict) -> int:
     for name in sorted(set(a) | set(b)):
         if name not in a or name not in b:
             print(f"{name}: only in {'first' if name in a else 'second'}")
+            differ += 1
+        elif a[name].shape != b[name].shape:
+            print(f"{name}: shape {a[name].shape} against {b[name].shape}")
             differ += 1
         elif not np.array_equal(a[name], b[name], equal_nan=True):
             diff = np.abs(a[name].astype(np.float64) - b[name].astype(np.float64))

@@ -95,9 +95,9 @@ like the global planner of a ROS navigation stack, the env keeps a navigation fu
 episode's fixed goal (:mod:`jaxnav.navigation`: the 8-connected least-cost field over a grid of the
 layout's clearances; cells closer than ``layout.nav_min_clearance`` to clutter are blocked, cells
 within ``nav_comfort_clearance`` cost more; one field per bench / zone access point, computed with
-the layout, :func:`envs.site_layout.navigation_fields`, so reset only picks one into the state) and shows the *local goal*
-``local_goal_lookahead`` metres down that field from the estimated pose
-(:meth:`SiteEnv.planner_goal`). Without it DWA's heading critic and SARL's goal features point
+the layout, :func:`envs.site_layout.navigation_fields`, so reset only picks one) and shows the *local goal*
+``local_goal_lookahead`` metres down that field from the estimated pose (:meth:`SiteEnv.planner_goal`; reset and
+step compute it once the estimate is known, :meth:`SiteEnv.with_path_goal`, and keep it as ``path_goal``). Without it DWA's heading critic and SARL's goal features point
 straight at a goal 15-20 m away behind clutter and the robot stalls in front of it. Accompany keeps
 the follow point (a moving goal, always near), led by ``accompany_goal_lead`` seconds while the
 target walks: the planners see where the follow point will be (``follow + lead * v_target``). Without
@@ -221,15 +221,14 @@ class SiteState:
     workers: sw.WorkerState  # truth
     layout_index: jnp.ndarray  # () int32: the episode's map in params.layout_pool, -1 when site_map holds it
     site_map: Any  # the episode's SiteMap when its layout is not from the pool (reset_with_layout), else None;
-    # its layout has no navigation fields (nav_fields / nav_moves of shape (0, rows, cols)): an episode needs
-    # only its goal's, nav_field / nav_moves. Read it through SiteEnv.site_map(state, params) either way.
+    # its layout keeps only the goal's navigation field (nav_fields / nav_moves of shape (1, rows, cols)).
+    # Read it through SiteEnv.site_map(state, params) either way.
     sensor: sensing.SensorState
     est_robot: RobotState  # what the planner believes (== robot without sensing)
     seen_workers: ObservableAgents  # what the planner sees of the workers
     entities: ObservableAgents  # the K nearest clutter entities, from the estimated pose
     nav_goal: jnp.ndarray  # () int32: which of the layout's nav_fields leads to the episode's goal
-    nav_field: jnp.ndarray  # (rows, cols): that field (jaxnav.navigation.cost_to_goal)
-    nav_moves: jnp.ndarray  # (rows, cols) uint16: its descent moves (jaxnav.navigation.descent_moves)
+    path_goal: jnp.ndarray  # (2,): the global plan's local goal from the estimated pose (SiteEnv.with_path_goal)
     task: jnp.ndarray  # () int32
     target: jnp.ndarray  # () int32: summon caller / accompany target (worker index)
     walk_time: jnp.ndarray  # accompany: s the target has walked
@@ -484,29 +483,43 @@ class SiteEnv:
         zero = jnp.float32(0.0)
         nav_goal = jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32)  # field 0: bench
         own_map = None if layout_index is not None else site_map.replace(
-            layout=layout.replace(nav_fields=layout.nav_fields[:0], nav_moves=layout.nav_moves[:0]))
+            layout=_goal_field_only(layout, nav_goal))
         state = SiteState(
             robot=robot, workers=workers, sensor=sensor, est_robot=est,
             layout_index=jnp.int32(-1) if layout_index is None else layout_index, site_map=own_map,
-            seen_workers=seen, entities=entities,
-            nav_goal=nav_goal, nav_field=layout.nav_fields[nav_goal], nav_moves=layout.nav_moves[nav_goal],
+            seen_workers=seen, entities=entities, nav_goal=nav_goal, path_goal=jnp.zeros(2, jnp.float32),
             task=task, target=target, walk_time=zero, band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng,
             local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
             goal_lead=jnp.where(accompany, params.accompany_goal_lead, 0.0).astype(jnp.float32),
         )
+        state = self.with_path_goal(state, params)
         with jax.named_scope("observe"):
             return self.observe(state), state
 
+    def with_path_goal(self, state: SiteState, params: SiteParams) -> SiteState:
+        """``state`` with ``path_goal``: the point ``local_goal_lookahead`` metres along the episode's navigation
+        field from the *estimated* pose (:func:`jaxnav.navigation.local_goal`), or the task's goal itself
+        (lookahead 0, the goal near along the field, or nothing reachable near). Reset and step call it once
+        the estimate is known; code that builds a state by hand (``eval.mjx_eval.posed_step``) calls it too."""
+        if state.site_map is not None:  # the state's own layout keeps only its goal's field
+            fields, moves, index = state.site_map.layout.nav_fields, state.site_map.layout.nav_moves, 0
+        else:  # the pool's fields, looked up in place: (pool size x fields) stacked
+            pool = _layout_pool(params).layout
+            count = pool.nav_fields.shape[1]
+            fields = pool.nav_fields.reshape((-1,) + pool.nav_fields.shape[2:])
+            moves = pool.nav_moves.reshape((-1,) + pool.nav_moves.shape[2:])
+            index = state.layout_index * count + state.nav_goal
+        path_goal = navigation.local_goal(fields, (0.0, 0.0), self.layout_config.nav_resolution,
+                                          state.est_robot.position, state.est_robot.goal, state.local_goal_lookahead,
+                                          field_index=index, moves=moves)
+        return state.replace(path_goal=path_goal.astype(jnp.float32))
+
     def planner_goal(self, state: SiteState) -> jnp.ndarray:
-        """Where the planners steer (2,): the local goal ``local_goal_lookahead`` metres along the
-        navigation field from the *estimated* pose (:func:`jaxnav.navigation.local_goal`), or the task's
-        goal itself (lookahead 0, the goal near along the field, or nothing reachable near); in accompany
-        the follow point ``state.goal_lead`` seconds ahead of the walking target."""
-        carrot = navigation.local_goal(state.nav_field, (0.0, 0.0), self.layout_config.nav_resolution,
-                                       state.est_robot.position, state.est_robot.goal, state.local_goal_lookahead,
-                                       moves=state.nav_moves)
+        """Where the planners steer (2,): ``state.path_goal`` (:meth:`with_path_goal`: the global plan's local
+        goal, or the task's goal); in accompany the follow point ``state.goal_lead`` seconds ahead of the
+        walking target."""
         led = state.est_robot.goal + state.goal_lead * self.goal_velocity(state)
-        return jnp.where(state.local_goal_lookahead > 0, carrot, led)
+        return jnp.where(state.local_goal_lookahead > 0, state.path_goal, led)
 
     def goal_ahead(self, state: SiteState, seconds) -> jnp.ndarray:
         """The planner goal as it will be ``seconds`` from now at :meth:`goal_velocity` (2,), whatever the
@@ -745,6 +758,7 @@ class SiteEnv:
             entities=entities, walk_time=extras["walk_time"], band_time=extras["band_time"], time=time,
             steps=state.steps + 1, rng=rng,
         )
+        next_state = self.with_path_goal(next_state, params)
         terminated = (code == COLLISION) | (code == CLUTTER_COLLISION) | (code == REACH_GOAL) | (
             code == ACCOMPANY_FAILED)
         truncated = code == TIMEOUT
@@ -757,16 +771,20 @@ class SiteEnv:
 
 def state_site_map(state: SiteState, params: SiteParams) -> SiteMap:
     """The episode's layout and geometry: the state's own, or its entry of ``params.layout_pool`` (the pool the
-    state was reset from: an index into another pool reads another layout). The layout comes without its
-    navigation fields (the state holds its goal's)."""
+    state was reset from: an index into another pool reads another layout). Of the layout's navigation fields
+    only the goal's is kept (``nav_fields`` / ``nav_moves`` of shape ``(1, rows, cols)``)."""
     if state.site_map is not None:
         return state.site_map
     if params.layout_pool is None:
         raise ValueError("this site state's layout is params.layout_pool[state.layout_index], but the params "
                          "have no layout_pool: pass the params the state was reset with")
-    pool = _layout_pool(params)
-    layout = pool.layout.replace(nav_fields=pool.layout.nav_fields[:, :0], nav_moves=pool.layout.nav_moves[:, :0])
-    return jax.tree.map(lambda x: x[state.layout_index], pool.replace(layout=layout))
+    site_map = jax.tree.map(lambda x: x[state.layout_index], _layout_pool(params))
+    return site_map.replace(layout=_goal_field_only(site_map.layout, state.nav_goal))
+
+
+def _goal_field_only(layout: sl.SiteLayout, nav_goal) -> sl.SiteLayout:
+    """``layout`` with only navigation field ``nav_goal`` (and its moves) kept, as a stack of one."""
+    return layout.replace(nav_fields=layout.nav_fields[nav_goal][None], nav_moves=layout.nav_moves[nav_goal][None])
 
 
 def _layout_pool(params: SiteParams) -> SiteMap:

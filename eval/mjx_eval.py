@@ -105,6 +105,7 @@ def posed_step(env: site.SiteEnv, state: site.SiteState, robot_next, workers_nex
     nxt = state.replace(robot=robot_next, workers=workers_next, sensor=sensor, est_robot=est, seen_workers=seen,
                         entities=env._entities(layout, est.position, params), walk_time=extras["walk_time"],
                         band_time=extras["band_time"], time=time_, steps=state.steps + 1, rng=rng)
+    nxt = env.with_path_goal(nxt, params)
     terminated = (code == site.COLLISION) | (code == site.CLUTTER_COLLISION) | (code == site.REACH_GOAL) | (
         code == site.ACCOMPANY_FAILED)
     truncated = code == site.TIMEOUT

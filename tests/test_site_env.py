@@ -377,7 +377,7 @@ def test_navigation_field_is_zero_at_the_goal_and_reaches_the_start(fns, layout)
     obs, state = start(fns, layout, site.SEND)
     res = CONFIG.nav_resolution
     goal_cell = (int(state.robot.goal[1] / res), int(state.robot.goal[0] / res))
-    field = state.nav_field
+    field = state.site_map.layout.nav_fields[0]
     assert float(field[goal_cell]) == 0.0
     # the robot starts at a zone access point: the field there is finite and at least the straight-line distance
     row, col = int(state.robot.position[1] / res), int(state.robot.position[0] / res)
@@ -412,7 +412,7 @@ def test_privileged_lookahead_robot_sees_the_local_goal(fns, layout):
 
 def test_summon_follows_the_field_of_the_callers_zone(fns, layout):
     obs, state = start(fns, layout, site.SUMMON)
-    field = np.asarray(state.nav_field)
+    field = np.asarray(state.site_map.layout.nav_fields[0])
     res = CONFIG.nav_resolution
     assert int(state.nav_goal) >= 1
     assert field[int(state.robot.goal[1] / res), int(state.robot.goal[0] / res)] == 0.0
