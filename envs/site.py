@@ -413,8 +413,9 @@ class SiteEnv:
         return self.reset_from_pool(key_rest, index, params)
 
     def reset_from_pool(self, key, index, params: SiteParams, task=-1):
-        """An episode on ``params.layout_pool[index]`` (traced int); the state keeps only the index, so a
-        reset writes and a step reads no per-env copy of the layout. ``task`` as :meth:`reset_with_layout`."""
+        """An episode on ``params.layout_pool[index]`` (traced int, so it cannot be checked: out of range, JAX's
+        indexing clamps it); the state keeps only the index, so a reset writes and a step reads no per-env copy of
+        the layout. ``task`` as :meth:`reset_with_layout`."""
         site_map = jax.tree.map(lambda x: x[index], _layout_pool(params))
         return self._reset(key, site_map, jnp.asarray(index, jnp.int32), params, task)
 
