@@ -28,12 +28,12 @@ def rollout_states(crowd_model: str, batch: int, steps: int, seed: int = 0) -> d
     (obs, state), rewards = jax.jit(auto_reset_rollout(env, params, batch, steps, random_site_action))(
         jax.random.key(seed + 1))
     leaves = {"rewards": rewards}
-    if hasattr(env, "site_map"):  # the layout, edges and pieces under the names of a state that held them
-        site_map = jax.vmap(env.site_map, in_axes=(0, None))(state, params)
-        layout = site_map.layout
-        leaves["state.nav_field"], leaves["state.nav_moves"] = layout.nav_fields[:, 0], layout.nav_moves[:, 0]
-        layout = layout.replace(nav_fields=None, nav_moves=None)  # kept as the goal's field, named as it was
-        state = state.replace(site_map=site_map.replace(layout=layout), layout_index=None)
+    # the layout, edges, pieces and goal's navigation field under the names of a state that held them (bf2d32b)
+    site_map = jax.vmap(env.site_map, in_axes=(0, None))(state, params)
+    layout = site_map.layout
+    leaves["state.nav_field"], leaves["state.nav_moves"] = layout.nav_fields[:, 0], layout.nav_moves[:, 0]
+    layout = layout.replace(nav_fields=None, nav_moves=None)
+    state = state.replace(site_map=site_map.replace(layout=layout), layout_index=None)
     for prefix, tree in (("state", state), ("obs", obs)):
         for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
             leaves[prefix + jax.tree_util.keystr(path).replace(".site_map", "")] = leaf

@@ -97,8 +97,9 @@ layout's clearances; cells closer than ``layout.nav_min_clearance`` to clutter a
 within ``nav_comfort_clearance`` cost more; one field per bench / zone access point, computed with
 the layout, :func:`envs.site_layout.navigation_fields`, so reset only picks one) and shows the *local goal*
 ``local_goal_lookahead`` metres down that field from the estimated pose (:meth:`SiteEnv.planner_goal`; reset and
-step compute it once the estimate is known, :meth:`SiteEnv.with_path_goal`, and keep it as ``path_goal``). Without it DWA's heading critic and SARL's goal features point
-straight at a goal 15-20 m away behind clutter and the robot stalls in front of it. Accompany keeps
+step compute it once the estimate is known, :meth:`SiteEnv.with_path_goal`, and keep it as ``path_goal``).
+Without it DWA's heading critic and SARL's goal features point straight at a goal 15-20 m away behind clutter
+and the robot stalls in front of it. Accompany keeps
 the follow point (a moving goal, always near), led by ``accompany_goal_lead`` seconds while the
 target walks: the planners see where the follow point will be (``follow + lead * v_target``). Without
 the lead the robot tracking the follow point sits within its own radius of the goal, where a
@@ -116,6 +117,7 @@ action (the ``key`` of ``step`` is unused, as in CrowdNav; wrappers use it to au
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -394,7 +396,12 @@ class SiteEnv:
     def make_layout_pool(self, layouts: sl.SiteLayout) -> SiteMap:
         """A batch of layouts (leading axis = pool size) as ``SiteParams.layout_pool``: every layout with its
         geometry, derived once here instead of on every reset."""
-        return jax.jit(jax.vmap(self.make_site_map))(layouts)
+        return self._site_maps(layouts)
+
+    @functools.cached_property
+    def _site_maps(self):
+        """:meth:`make_site_map` over a batch, jitted once per env (every pool of a run reuses the program)."""
+        return jax.jit(jax.vmap(self.make_site_map))
 
     def site_map(self, state: SiteState, params: SiteParams) -> SiteMap:
         """The episode's layout and geometry (:func:`state_site_map`)."""

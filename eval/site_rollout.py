@@ -281,7 +281,8 @@ def _orca_velocity(obs, state, params, robot_params: CrowdRobotParams, max_obsta
     pref = orca.goal_pref_velocity(robot.position, robot.goal, robot.v_pref)
     return orca.orca_velocity(robot.position, robot.velocity, radius, params.robot_limits.max_speed, pref,
                               workers.position[order], workers.velocity[order], workers.radius[order], valid,
-                              state_site_map(state, params).edges, robot_params.orca.replace(time_step=params.time_step), max_obstacle_lines)
+                              state_site_map(state, params).edges,
+                              robot_params.orca.replace(time_step=params.time_step), max_obstacle_lines)
 
 
 def _social_force_velocity(obs, state, params, robot_params: CrowdRobotParams):

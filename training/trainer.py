@@ -214,8 +214,9 @@ class Trainer:
 
     def decide(self, net_params, state, key=None, epsilon=0.0, env_params=None, reference_params=None):
         env_params = self.env_params if env_params is None else env_params
-        return self.planner.act(net_params, self.plan_params, self.env, state, env_params, self.state_clutter(state, env_params),
-                                key=key, epsilon=epsilon, reference_params=reference_params)
+        return self.planner.act(net_params, self.plan_params, self.env, state, env_params,
+                                self.state_clutter(state, env_params), key=key, epsilon=epsilon,
+                                reference_params=reference_params)
 
     def shift_of(self, decision, kl_config=None):
         """``(KL(P_reference || P_policy), agreement)`` of a decision made with ``reference_params``."""
