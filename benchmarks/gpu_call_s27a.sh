@@ -2,7 +2,7 @@
 # Session 27's device call (issue 9): the site env at three trees in one call, social force at batch 65,536:
 # b3f5450 (session 26's start, .t_s26base), bf2d32b (session 26's untimed changes, .t_s26head) and the working
 # tree (layouts read from the pool by index); the working tree also at 131,072 and 262,144 (its state is 1.2 KB per env), with ORCA, with the ranking by
-# extraction, with social force against every edge (no nearest-primitive selection); then a per-scope trace of its social-force step, with its optimised HLO dumped for offline study. Steps that cannot finish inside BUDGET_S are
+# extraction, with the reset's gather/select for every leaf (--reset-select-bytes 4096: the whole 1.2 KB state), with social force against every edge (no nearest-primitive selection); then a per-scope trace of its social-force step, with its optimised HLO dumped for offline study. Steps that cannot finish inside BUDGET_S are
 # skipped (the last ones matter least). Build the trees first:
 #   mkdir .t_s26base && git archive b3f5450 jaxnav envs eval training configs export pyproject.toml | tar -x -C .t_s26base
 #   mkdir .t_s26head && git archive bf2d32b jaxnav envs eval training configs export pyproject.toml | tar -x -C .t_s26head
@@ -25,6 +25,7 @@ budget=${BUDGET_S:-330}
 [ -n "$SKIP_BASE" ] || site .t_s26base social_force base $b JAXNAV_RANKING=
 site .t_s26head social_force s26head $b JAXNAV_RANKING=
 site . social_force pool "$b ${BATCHES:-131072 262144}" JAXNAV_RANKING=
+[ $SECONDS -lt $((budget - 50)) ] && EXTRA="--reset-select-bytes 4096" site . social_force select4k $b JAXNAV_RANKING=
 [ $SECONDS -lt $((budget - 50)) ] && site . orca pool "$b ${BATCHES:-131072}" JAXNAV_RANKING=
 [ $SECONDS -lt $((budget - 50)) ] && EXTRA="--worker-obstacle-slots all" site . social_force alledges $b JAXNAV_RANKING=
 [ $SECONDS -lt $((budget - 50)) ] && site . social_force extract $b JAXNAV_RANKING=extract
