@@ -639,7 +639,8 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--pool-size", type=int, default=8, help="site: pre-generated layouts to reset from")
     env.add_argument("--no-sensing", action="store_true", help="site: observe the truth (no sensor model)")
     env.add_argument("--crowd-model", default="orca", choices=("orca", "social_force"),
-                     help="site: how workers avoid clutter and each other (default orca)")
+                     help="site: how workers avoid clutter and each other (default orca; social_force steps "
+                     "about 4.5x faster on an H100, benchmarks/RESULTS.md)")
     env.add_argument("--worker-obstacle-slots", type=_obstacle_slots, default=(4, 8, 4), metavar="S,B,C|all",
                      help="site: the nearest segments, boxes and circles each env's workers avoid (default 4,8,4; "
                      "all: every edge of the layout)")
