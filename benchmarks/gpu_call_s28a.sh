@@ -15,7 +15,7 @@ out=${1:?usage: gpu_call_s28a.sh OUTDIR}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
 site() {  # label, batch sizes, then extra bench flags
   local label=$1 batches=$2; shift 2; local t0=$SECONDS
-  JAXNAV_RANKING=${RANKING:-} timeout ${SITE_S:-120} python3 -m jaxnav.cli bench env --scenario site \
+  JAXNAV_RANKING= timeout ${SITE_S:-120} python3 -m jaxnav.cli bench env --scenario site \
     --crowd-model social_force --batch-sizes $batches --steps 50 --repeats 3 "$@" --out "$out/env_$label.json" \
     > "$out/env_$label.log" 2>&1
   echo "=== $label: rc $?, $((SECONDS - t0)) s"; grep -E '^│' "$out/env_$label.log"

@@ -24,8 +24,8 @@ def git_commit(path: str | Path | None = None) -> str:
     """The checkout's short commit (``+dirty`` with uncommitted changes to tracked files), read once per
     process: the code a long run imported at its start, not what the checkout holds when it writes.
 
-    ``$JAXNAV_COMMIT``, if set, is returned as is: a tree unpacked from ``git archive`` (the A/B device
-    scripts) has no history of its own and names its commit that way. A tree that is not the root of its
+    ``$JAXNAV_COMMIT``, if set, is returned as is: a tree unpacked from ``git archive`` (as for an A/B
+    timing of two commits) has no history of its own and can name its commit that way. A tree that is not the root of its
     git checkout (unpacked inside another repository) is ``"unknown"``, never the enclosing repository's
     commit, which is other code."""
     override = os.environ.get("JAXNAV_COMMIT")
