@@ -384,11 +384,16 @@ class Planner:
         ``reference_params`` (optional) scores the same lookahead with a second model, returned as
         ``reference_scores`` (the curriculum's policy-shift penalty compares the two).
         """
-        candidates = self.candidates(robot, env_params)
-        mask = self.admissible(params, env_params, robot, humans, clutter, candidates)
-        look = look_fn(candidates)
-        scores = self.scores(net_params, params, env_params, look)
-        reference = None if reference_params is None else self.scores(reference_params, params, env_params, look)
+        # named scopes: profiler traces (benchmarks/trace_policy_decision.py) group device time by part
+        with jax.named_scope("candidates"):
+            candidates = self.candidates(robot, env_params)
+        with jax.named_scope("admissible"):
+            mask = self.admissible(params, env_params, robot, humans, clutter, candidates)
+        with jax.named_scope("lookahead"):
+            look = look_fn(candidates)
+        with jax.named_scope("value"):
+            scores = self.scores(net_params, params, env_params, look)
+            reference = None if reference_params is None else self.scores(reference_params, params, env_params, look)
         index = masked_argmax(scores, mask)
         explored = jnp.bool_(False)
         if key is not None:

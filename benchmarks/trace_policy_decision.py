@@ -1,0 +1,125 @@
+"""Device time of batched planner decisions, by part: candidates, DWA mask, lookahead, value network.
+
+``python benchmarks/trace_policy_decision.py --batch 65536 --variant holonomic81_privileged --dtype bfloat16``
+
+Runs ``--inner`` chained decisions of ``--batch`` environments (the loop of ``jaxnav bench policy``) under
+``jax.profiler`` and sums every kernel's device time by the planner's named scope it came from
+(``Planner.decide``: ``candidates``, ``admissible``, ``lookahead``, ``value``; ``(top)`` is the argmax,
+the loop and the robots' nudge). The ``value`` share says how far a faster value network alone could take
+the decision rate (issue 3's target): ``decisions/s if value were free`` is the rate the other parts allow.
+Uses the trace helpers of ``trace_site_step.py``; run with ``XLA_FLAGS=--xla_gpu_enable_command_buffer=`` on
+a GPU so that kernels are reported under their own names.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from trace_site_step import _components, _instruction, device_kernels, hlo_op_names, scope_of  # noqa: E402
+
+from envs.crowdnav import CrowdNavEnv  # noqa: E402
+from eval.throughput import POLICY_VARIANTS  # noqa: E402
+from jaxnav import geometry, value_networks  # noqa: E402
+from jaxnav.planner import Planner, PlannerParams  # noqa: E402
+from jaxnav.provenance import provenance  # noqa: E402
+
+
+def trace(batch: int, variant: str, dtype: str, inner: int, value_kernel: str, out_dir: Path) -> dict:
+    kin, candidate_set, lookahead = POLICY_VARIANTS[variant]
+    env = CrowdNavEnv(max_humans=5, kinematics_model=kin)
+    params = env.make_params(num_humans=5)
+    network = value_networks.make_value_network("sarl", dtype=jnp.dtype(dtype))
+    planner = Planner(kinematics=kin, candidates=candidate_set, lookahead=lookahead, network=network,
+                      value_kernel=value_kernel)
+    net_params = value_networks.init_params(network, jax.random.key(0), 5)
+    plan_params = PlannerParams(worker_horizon=1.0) if kin == "unicycle" else PlannerParams()
+    clutter = geometry.empty_clutter()
+    _, states = jax.jit(lambda k: jax.vmap(env.reset, (0, None))(jax.random.split(k, batch), params))(
+        jax.random.key(1))
+
+    def run(states):
+        def body(states, _):
+            decision = jax.vmap(lambda s: planner.act(net_params, plan_params, env, s, params, clutter))(states)
+            robot = states.robot.replace(position=states.robot.position + 1e-3 * decision.action)
+            return states.replace(robot=robot), jnp.sum(decision.index)
+
+        return jax.lax.scan(body, states, None, length=inner)
+
+    compiled = jax.jit(run).lower(states).compile()
+    op_names = hlo_op_names(compiled.as_text())
+    jax.block_until_ready(compiled(states))  # warm
+    start = time.perf_counter()
+    jax.block_until_ready(compiled(states))
+    untraced_s = time.perf_counter() - start
+    with jax.profiler.trace(str(out_dir), create_perfetto_trace=True):
+        jax.block_until_ready(compiled(states))
+    import re
+
+    kernels = [(op, us) for op, us in device_kernels(out_dir) if not re.match(r"^(while|conditional|call)[._]\d", op)]
+    total_us = sum(us for _, us in kernels)
+    scopes = frozenset(c for name in op_names.values() for c in _components(name)[:-1])
+    by_part: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    by_detail: dict[tuple[str, str], list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    for op, us in kernels:
+        part, detail = scope_of(op_names.get(_instruction(op, op_names), op), scopes)
+        for table, key in ((by_part, part), (by_detail, (part, detail))):
+            table[key][0] += us
+            table[key][1] += 1
+    row = lambda key, us, n: dict(scope=key, us_per_decision_batch=us / inner, kernels=n / inner,  # noqa: E731
+                                  share=us / max(total_us, 1e-9))
+    parts = [row(k, us, n) for k, (us, n) in sorted(by_part.items(), key=lambda kv: -kv[1][0])]
+    details = [row("/".join(k), us, n) for k, (us, n) in sorted(by_detail.items(), key=lambda kv: -kv[1][0])[:40]]
+    value_us = by_part.get("value", [0.0, 0])[0]
+    decisions_per_s = batch * inner / untraced_s
+    without_value = batch * inner / max(1e-12, untraced_s * (1.0 - value_us / max(total_us, 1e-9)))
+    return dict(batch=batch, variant=variant, dtype=dtype, value_kernel=value_kernel, inner=inner,
+                device=jax.devices()[0].device_kind, decisions_per_second=decisions_per_s,
+                decisions_per_second_if_value_free=without_value, kernel_us_per_decision_batch=total_us / inner,
+                parts=parts, details=details, provenance=provenance())
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--variant", default="holonomic81_privileged", choices=sorted(POLICY_VARIANTS))
+    parser.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"))
+    parser.add_argument("--value-kernel", default="xla", choices=("xla", "fused"))
+    parser.add_argument("--inner", type=int, default=5, help="chained decisions per traced call")
+    parser.add_argument("--top", type=int, default=20, help="scope / primitive rows shown")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as out_dir:
+        result = trace(args.batch, args.variant, args.dtype, args.inner, args.value_kernel, Path(out_dir))
+    from rich.console import Console
+    from rich.table import Table
+
+    title = (f"{args.variant} {args.dtype} {args.value_kernel}, batch {args.batch} ({result['device']}): "
+             f"{result['decisions_per_second']:,.0f} decisions/s untraced; "
+             f"{result['decisions_per_second_if_value_free']:,.0f} if the value network were free")
+    for name, rows in (("part", result["parts"]), ("part / primitive", result["details"][: args.top])):
+        table = Table(title=title if name == "part" else None)
+        for column in (name, "us per decision batch", "kernels", "share"):
+            table.add_column(column, justify="left" if column == name else "right")
+        for r in rows:
+            table.add_row(r["scope"], f"{r['us_per_decision_batch']:,.1f}", f"{r['kernels']:.1f}", f"{r['share']:.1%}")
+        Console(width=160).print(table)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
