@@ -51,6 +51,13 @@ VARIANTS = {
     "c64_w8_binary": fused_sarl.KernelConfig(block_sets=64, num_warps=8, split="binary"),
     "c32_w4_recompute": fused_sarl.KernelConfig(block_sets=32, num_warps=4, order="recompute"),
     "c64_w4_recompute_binary": fused_sarl.KernelConfig(block_sets=64, num_warps=4, order="recompute", split="binary"),
+    # session 29: mlp1 in a kernel of its own (row blocks), the rest in a second (set blocks)
+    "two_r128_c32_w4": fused_sarl.KernelConfig(block_sets=32, num_warps=4, order="two_pass", row_block=128),
+    "two_r64_c32_w4": fused_sarl.KernelConfig(block_sets=32, num_warps=4, order="two_pass", row_block=64),
+    "two_r128_c64_w4": fused_sarl.KernelConfig(block_sets=64, num_warps=4, order="two_pass", row_block=128),
+    "two_r128_c32_w4_binary": fused_sarl.KernelConfig(block_sets=32, num_warps=4, order="two_pass", row_block=128,
+                                                      split="binary"),
+    "two_r128_c64_w8": fused_sarl.KernelConfig(block_sets=64, num_warps=8, order="two_pass", row_block=128),
 }
 
 

@@ -44,7 +44,7 @@ from jaxnav import value_networks
 from jaxnav.features import JOINT_STATE_DIM, SELF_STATE_DIM
 
 SPLITS = ("pow2", "binary")
-ORDERS = ("worker", "recompute", "layer")
+ORDERS = ("worker", "recompute", "layer", "two_pass")
 _MIN_TILE = 16
 
 
@@ -57,7 +57,11 @@ class KernelConfig:
     split: how layer widths are padded into power-of-two chunks (``pow2`` or ``binary``, module doc).
     order: ``worker`` (each worker through mlp1, then each through attention and mlp2, keeping every
       ``e_i``), ``recompute`` (the same, recomputing ``e_i`` in the second pass instead of keeping it) or
-      ``layer`` (each layer over all workers before the next: one weight block in use at a time).
+      ``layer`` (each layer over all workers before the next: one weight block in use at a time) or
+      ``two_pass`` (two kernels: mlp1 over blocks of ``row_block`` (set, worker) rows, its embeddings written
+      to device memory in ``dtype``, ~0.2 KB a row; then the rest over blocks of sets, reading them back:
+      each kernel holds half the working set).
+    row_block: the first kernel's rows per program with ``two_pass`` (a power of two >= 16).
     cache_weights: read each weight block once per program and reuse the value (else once per use).
     interpret: run in Pallas' interpreter (``None``: only where the default backend is not a GPU).
 
@@ -70,12 +74,15 @@ class KernelConfig:
     num_stages: int = 1
     split: str = "pow2"
     order: str = "worker"
+    row_block: int = 128
     cache_weights: bool = False
     interpret: bool | None = None
 
     def __post_init__(self):
         if self.block_sets < _MIN_TILE or self.block_sets & (self.block_sets - 1):
             raise ValueError(f"block_sets must be a power of two >= {_MIN_TILE}, got {self.block_sets}")
+        if self.row_block < _MIN_TILE or self.row_block & (self.row_block - 1):
+            raise ValueError(f"row_block must be a power of two >= {_MIN_TILE}, got {self.row_block}")
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
         if self.order not in ORDERS:
@@ -200,39 +207,52 @@ def pack_params(params, dtype=jnp.bfloat16, split: str = "pow2"):
 # the per-block computation, written once for the kernel (refs) and for plain arrays
 
 
-def _block_values(load, workers, masks, self_state, dtype, order: str):
+def _product(load, inputs, blocks, dtype):
+    """``concat(inputs) @ W`` as output chunks, ``W`` given as ``blocks[input chunk][output chunk]``."""
+    def column(j):
+        parts = (jnp.dot(x.astype(dtype), load(blocks[i][j]), preferred_element_type=jnp.float32)
+                 for i, x in enumerate(inputs))
+        return functools.reduce(operator.add, parts)
+
+    return [column(j) for j in range(len(blocks[0]))]
+
+
+def _dense(load, inputs, layer, dtype, relu=True, bias_scale=None):
+    outs = []
+    for acc, bias in zip(_product(load, inputs, layer["w"], dtype), layer["b"]):
+        b = load(bias)[None, :]
+        acc = acc + (b if bias_scale is None else bias_scale[:, None] * b)
+        outs.append(jnp.maximum(acc, 0.0).astype(dtype) if relu else acc)
+    return outs
+
+
+def _through(load, h, layers, dtype):
+    for layer in layers:
+        h = _dense(load, h, layer, dtype)
+    return h
+
+
+def _embedding_rows(load, rows, dtype):
+    """mlp1 of a block of rows ``(R, 16)``: the embedding's chunks in ``dtype`` (``two_pass``'s first kernel)."""
+    return _through(load, [rows], load.packed["mlp1"], dtype)
+
+
+def _block_values(load, workers, masks, self_state, dtype, order: str, embeddings=None):
     """Values ``(C,)`` of one block of ``C`` sets.
 
     ``load(leaf)`` turns a packed leaf into an array (a ref load in the kernel, identity outside);
     ``workers[i]`` ``(C, 16)`` features of worker ``i``, ``masks[i]`` ``(C,)`` float 0/1; ``self_state``
-    ``(C, 16)``. ``order`` (:class:`KernelConfig`) only reorders the same operations."""
+    ``(C, 16)``. ``order`` (:class:`KernelConfig`) only reorders the same operations. ``embeddings[i]``:
+    worker ``i``'s mlp1 chunks, if already computed (``two_pass``; ``workers`` is then unused)."""
     f32 = jnp.float32
     packed = load.packed
-
-    def product(inputs, blocks):
-        """``concat(inputs) @ W`` as output chunks, ``W`` given as ``blocks[input chunk][output chunk]``."""
-        def column(j):
-            parts = (jnp.dot(x.astype(dtype), load(blocks[i][j]), preferred_element_type=f32)
-                     for i, x in enumerate(inputs))
-            return functools.reduce(operator.add, parts)
-
-        return [column(j) for j in range(len(blocks[0]))]
-
-    def dense(inputs, layer, relu=True, bias_scale=None):
-        outs = []
-        for acc, bias in zip(product(inputs, layer["w"]), layer["b"]):
-            b = load(bias)[None, :]
-            acc = acc + (b if bias_scale is None else bias_scale[:, None] * b)
-            outs.append(jnp.maximum(acc, 0.0).astype(dtype) if relu else acc)
-        return outs
+    product = lambda inputs, blocks: _product(load, inputs, blocks, dtype)  # noqa: E731
+    dense = lambda inputs, layer, relu=True, bias_scale=None: _dense(load, inputs, layer, dtype, relu,  # noqa: E731
+                                                                     bias_scale)
+    through = lambda h, layers: _through(load, h, layers, dtype)  # noqa: E731
 
     def dot_vector(h, vector):
         return sum(jnp.sum(part.astype(f32) * load(v)[None, :], axis=1) for part, v in zip(h, vector))
-
-    def through(h, layers):
-        for layer in layers:
-            h = dense(h, layer)
-        return h
 
     def each(fn, per_worker):
         return [fn(item) for item in per_worker]
@@ -243,7 +263,9 @@ def _block_values(load, workers, masks, self_state, dtype, order: str):
         return score, through(e, packed["mlp2"])
 
     count = sum(masks)
-    if order == "layer":  # each layer over every worker before the next layer
+    if embeddings is not None:
+        pass
+    elif order == "layer":  # each layer over every worker before the next layer
         embeddings = [[x] for x in workers]
         for layer in packed["mlp1"]:
             embeddings = each(lambda e, _l=layer: dense(e, _l), embeddings)
@@ -345,10 +367,21 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
 
     sets, num = state.shape[0], state.shape[1]
     block = config.block_sets
-    rows = max(-(-sets // block), 1) * block
+    two_pass = config.order == "two_pass"
+    unit = max(block, config.row_block) if two_pass else block  # both powers of two: a multiple of each
+    rows = max(-(-sets // unit), 1) * unit
     workers, masks, self_state = _prepare(state, mask, dtype, rows)
     leaves, treedef = jax.tree.flatten(packed)
     interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
+    compiler_params = None
+    if not interpret:
+        from jax.experimental.pallas import triton as plgpu
+
+        compiler_params = plgpu.CompilerParams(num_warps=config.num_warps, num_stages=config.num_stages)
+    whole = lambda leaf: pl.BlockSpec(leaf.shape, lambda j, _n=leaf.ndim: (0,) * _n)  # noqa: E731
+    if two_pass:
+        return _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config, whole,
+                         compiler_params, interpret)[:sets] + last_bias
 
     def kernel(*refs):
         worker_refs, mask_refs = refs[:num], refs[num:2 * num]
@@ -359,12 +392,6 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
 
     row_spec = pl.BlockSpec((block, _MIN_TILE), lambda j: (j, 0))
     vec_spec = pl.BlockSpec((block,), lambda j: (j,))
-    whole = lambda leaf: pl.BlockSpec(leaf.shape, lambda j, _n=leaf.ndim: (0,) * _n)  # noqa: E731
-    compiler_params = None
-    if not interpret:
-        from jax.experimental.pallas import triton as plgpu
-
-        compiler_params = plgpu.CompilerParams(num_warps=config.num_warps, num_stages=config.num_stages)
     values = pl.pallas_call(
         kernel,
         out_shape=jax.ShapeDtypeStruct((rows,), jnp.float32),
@@ -376,6 +403,61 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
         name="fused_sarl",
     )(*workers, *masks, self_state, *leaves)
     return values[:sets] + last_bias
+
+
+def _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config, whole, compiler_params,
+              interpret):
+    """``order="two_pass"``: mlp1 of every (worker, set) row in a first kernel, whose embedding chunks go to device
+    memory worker-major (``(num * rows, chunk)``); the second kernel reads each worker's block of them back."""
+    from jax.experimental import pallas as pl
+
+    features = jnp.concatenate(workers, axis=0)  # (num * rows, 16), worker-major
+    chunks = [leaf.shape[-1] for leaf in packed["mlp1"][-1]["b"]]
+    row_block, block = config.row_block, config.block_sets
+
+    def embed(*refs):
+        rows_ref, leaf_refs, out_refs = refs[0], refs[1:1 + len(leaves)], refs[1 + len(leaves):]
+        load = _RefLoad(jax.tree.unflatten(treedef, leaf_refs), config.cache_weights)
+        for out_ref, part in zip(out_refs, _embedding_rows(load, rows_ref[...], dtype)):
+            out_ref[...] = part
+
+    embedded = pl.pallas_call(
+        embed,
+        out_shape=[jax.ShapeDtypeStruct((num * rows, c), dtype) for c in chunks],
+        grid=(num * rows // row_block,),
+        in_specs=[pl.BlockSpec((row_block, _MIN_TILE), lambda j: (j, 0))] + [whole(leaf) for leaf in leaves],
+        out_specs=[pl.BlockSpec((row_block, c), lambda j: (j, 0)) for c in chunks],
+        compiler_params=compiler_params,
+        interpret=interpret,
+        name="fused_sarl_mlp1",
+    )(features, *leaves)
+
+    per_set = rows // block
+
+    def rest(*refs):
+        e_refs = refs[:num * len(chunks)]
+        mask_refs = refs[num * len(chunks):num * len(chunks) + num]
+        self_ref = refs[num * len(chunks) + num]
+        leaf_refs, out_ref = refs[num * len(chunks) + num + 1:-1], refs[-1]
+        load = _RefLoad(jax.tree.unflatten(treedef, leaf_refs), config.cache_weights)
+        embeddings = [[e_refs[i * len(chunks) + k][...] for k in range(len(chunks))] for i in range(num)]
+        out_ref[...] = _block_values(load, None, [r[...] for r in mask_refs], self_ref[...], dtype, config.order,
+                                     embeddings)
+
+    e_specs = [pl.BlockSpec((block, c), lambda j, _i=i: (_i * per_set + j, 0)) for i in range(num) for c in chunks]
+    e_args = [embedded[k] for _ in range(num) for k in range(len(chunks))]
+    vec_spec = pl.BlockSpec((block,), lambda j: (j,))
+    return pl.pallas_call(
+        rest,
+        out_shape=jax.ShapeDtypeStruct((rows,), jnp.float32),
+        grid=(per_set,),
+        in_specs=e_specs + [vec_spec] * num + [pl.BlockSpec((block, _MIN_TILE), lambda j: (j, 0))]
+        + [whole(leaf) for leaf in leaves],
+        out_specs=vec_spec,
+        compiler_params=compiler_params,
+        interpret=interpret,
+        name="fused_sarl_rest",
+    )(*e_args, *masks, self_state, *leaves)
 
 
 def _over_sets(flat_fn, state, mask):

@@ -51,7 +51,7 @@ def test_chunks_are_powers_of_two_that_cover_the_width():
 
 
 @pytest.mark.parametrize("split,order,cache,block", [("pow2", "worker", False, 32), ("binary", "recompute", True, 16),
-                                                     ("pow2", "layer", True, 64)])
+                                                     ("pow2", "layer", True, 64), ("binary", "two_pass", False, 16)])
 def test_kernel_equals_the_flax_network_in_float32(sarl, split, order, cache, block):
     network, params = sarl
     state, mask = _inputs(jax.random.key(1), 70)  # not a multiple of the block: padded sets are dropped
@@ -135,6 +135,8 @@ def test_fused_kernel_refuses_what_it_does_not_compute(sarl):
         Planner(network=value_networks.make_value_network("sarl"), value_kernel="cuda")
     with pytest.raises(ValueError, match="block_sets"):
         fused_sarl.KernelConfig(block_sets=48)
+    with pytest.raises(ValueError, match="row_block"):
+        fused_sarl.KernelConfig(order="two_pass", row_block=100)
     with pytest.raises(ValueError, match="order"):
         fused_sarl.KernelConfig(order="diagonal")
     with pytest.raises(ValueError, match="split"):
