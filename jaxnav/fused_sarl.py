@@ -66,7 +66,9 @@ class KernelConfig:
     interpret: run in Pallas' interpreter (``None``: only where the default backend is not a GPU).
 
     The default is the fastest of the variants timed on an H100 (``benchmarks/bench_fused_sarl.py``, session
-    24: 32 sets a block 59.7 ms for 5.3 M sets, 64 sets 111 ms, 128 sets 114 ms; larger blocks spill).
+    24: 32 sets a block 59.7 ms for 5.3 M sets, 64 sets 111 ms, 128 sets 114 ms; larger blocks spill). ``two_pass``
+    was slower in every configuration timed (session 29, H100: 74 ms with 64-set blocks against 63.5 ms for the
+    default in the same call, ~600 ms with 32-set blocks).
     """
 
     block_sets: int = 32
