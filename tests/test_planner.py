@@ -253,3 +253,13 @@ def test_act_reads_the_envs_moving_goal_flag(husky):
     free = planner.act(net_params, plan, Moving(True), state, params)
     assert int(fixed.index) == int(held.index) == 0
     assert int(free.index) == int(masked_argmax(free.scores, free.admissible)) != 0
+
+
+def test_decide_names_its_parts_for_profiler_traces(holonomic):
+    """``benchmarks/trace_policy_decision.py`` groups device time by these scopes; a refactor must keep them."""
+    env, params, planner, net_params = holonomic
+    _, state = env.reset(jax.random.key(0), params)
+    lowered = jax.jit(lambda s: planner.act(net_params, PlannerParams(), env, s, params)).lower(state)
+    text = lowered.as_text(debug_info=True)
+    for scope in ("candidates", "admissible", "lookahead", "value"):
+        assert f"/{scope}/" in text, scope
