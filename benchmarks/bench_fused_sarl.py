@@ -58,6 +58,12 @@ VARIANTS = {
     "two_r128_c32_w4_binary": fused_sarl.KernelConfig(block_sets=32, num_warps=4, order="two_pass", row_block=128,
                                                       split="binary"),
     "two_r128_c64_w8": fused_sarl.KernelConfig(block_sets=64, num_warps=8, order="two_pass", row_block=128),
+    # after session 29's trace (mlp1 is 37 % of the XLA network's time): mlp1 as a kernel, the rest as XLA ops
+    "mlp1k_r128_w8": fused_sarl.KernelConfig(num_warps=8, order="mlp1_kernel", row_block=128),
+    "mlp1k_r128_w4": fused_sarl.KernelConfig(num_warps=4, order="mlp1_kernel", row_block=128),
+    "mlp1k_r64_w4": fused_sarl.KernelConfig(num_warps=4, order="mlp1_kernel", row_block=64),
+    "mlp1k_r128_w8_binary": fused_sarl.KernelConfig(num_warps=8, order="mlp1_kernel", row_block=128, split="binary"),
+    "mlp1k_r256_w8": fused_sarl.KernelConfig(num_warps=8, order="mlp1_kernel", row_block=256),
 }
 
 

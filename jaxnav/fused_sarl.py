@@ -44,7 +44,7 @@ from jaxnav import value_networks
 from jaxnav.features import JOINT_STATE_DIM, SELF_STATE_DIM
 
 SPLITS = ("pow2", "binary")
-ORDERS = ("worker", "recompute", "layer", "two_pass")
+ORDERS = ("worker", "recompute", "layer", "two_pass", "mlp1_kernel")
 _MIN_TILE = 16
 
 
@@ -60,8 +60,10 @@ class KernelConfig:
       ``layer`` (each layer over all workers before the next: one weight block in use at a time) or
       ``two_pass`` (two kernels: mlp1 over blocks of ``row_block`` (set, worker) rows, its embeddings written
       to device memory in ``dtype``, ~0.2 KB a row; then the rest over blocks of sets, reading them back:
-      each kernel holds half the working set).
-    row_block: the first kernel's rows per program with ``two_pass`` (a power of two >= 16).
+      each kernel holds half the working set) or ``mlp1_kernel`` (that first kernel only; the rest as XLA
+      operations on its embeddings: mlp1's two products and its 150-wide hidden layer, 37 % of the XLA network's
+      device time in session 29's trace, become one kernel that reads 32 bytes a row and writes 256).
+    row_block: the first kernel's rows per program with ``two_pass`` and ``mlp1_kernel`` (a power of two >= 16).
     cache_weights: read each weight block once per program and reuse the value (else once per use).
     interpret: run in Pallas' interpreter (``None``: only where the default backend is not a GPU).
 
@@ -369,7 +371,7 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
 
     sets, num = state.shape[0], state.shape[1]
     block = config.block_sets
-    two_pass = config.order == "two_pass"
+    two_pass = config.order in ("two_pass", "mlp1_kernel")
     unit = max(block, config.row_block) if two_pass else block  # both powers of two: a multiple of each
     rows = max(-(-sets // unit), 1) * unit
     workers, masks, self_state = _prepare(state, mask, dtype, rows)
@@ -407,15 +409,14 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
     return values[:sets] + last_bias
 
 
-def _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config, whole, compiler_params,
-              interpret):
-    """``order="two_pass"``: mlp1 of every (worker, set) row in a first kernel, whose embedding chunks go to device
-    memory worker-major (``(num * rows, chunk)``); the second kernel reads each worker's block of them back."""
+def _embedding_kernel(packed, leaves, treedef, workers, num, rows, dtype, config, whole, compiler_params, interpret):
+    """mlp1 of every (worker, set) row, ``row_block`` rows a program: the embedding's chunks ``(num * rows, c)``,
+    worker-major, in ``dtype``; and the chunk widths."""
     from jax.experimental import pallas as pl
 
     features = jnp.concatenate(workers, axis=0)  # (num * rows, 16), worker-major
     chunks = [leaf.shape[-1] for leaf in packed["mlp1"][-1]["b"]]
-    row_block, block = config.row_block, config.block_sets
+    row_block = config.row_block
 
     def embed(*refs):
         rows_ref, leaf_refs, out_refs = refs[0], refs[1:1 + len(leaves)], refs[1 + len(leaves):]
@@ -433,7 +434,22 @@ def _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dt
         interpret=interpret,
         name="fused_sarl_mlp1",
     )(features, *leaves)
+    return embedded, chunks
 
+
+def _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config, whole, compiler_params,
+              interpret):
+    """``order="two_pass"``: mlp1 of every (worker, set) row in a first kernel, whose embedding chunks go to device
+    memory worker-major (``(num * rows, chunk)``); the second kernel reads each worker's block of them back.
+    ``order="mlp1_kernel"``: the first kernel, then the rest of the network as XLA operations."""
+    from jax.experimental import pallas as pl
+
+    embedded, chunks = _embedding_kernel(packed, leaves, treedef, workers, num, rows, dtype, config, whole,
+                                         compiler_params, interpret)
+    if config.order == "mlp1_kernel":
+        embeddings = [[part[i * rows:(i + 1) * rows] for part in embedded] for i in range(num)]
+        return _block_values(_ArrayLoad(packed), None, masks, self_state, dtype, "worker", embeddings)
+    block = config.block_sets
     per_set = rows // block
 
     def rest(*refs):

@@ -51,7 +51,8 @@ def test_chunks_are_powers_of_two_that_cover_the_width():
 
 
 @pytest.mark.parametrize("split,order,cache,block", [("pow2", "worker", False, 32), ("binary", "recompute", True, 16),
-                                                     ("pow2", "layer", True, 64), ("binary", "two_pass", False, 16)])
+                                                     ("pow2", "layer", True, 64), ("binary", "two_pass", False, 16),
+                                                     ("pow2", "mlp1_kernel", False, 32)])
 def test_kernel_equals_the_flax_network_in_float32(sarl, split, order, cache, block):
     network, params = sarl
     state, mask = _inputs(jax.random.key(1), 70)  # not a multiple of the block: padded sets are dropped
