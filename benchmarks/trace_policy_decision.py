@@ -14,7 +14,6 @@ a GPU so that kernels are reported under their own names.
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import sys
 import tempfile
@@ -28,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from trace_site_step import _components, _instruction, device_kernels, hlo_op_names, scope_of  # noqa: E402
+from trace_site_step import device_kernels, device_time_by_scope, hlo_op_names  # noqa: E402
 
 from envs.crowdnav import CrowdNavEnv  # noqa: E402
 from eval.throughput import POLICY_VARIANTS  # noqa: E402
@@ -66,18 +65,7 @@ def trace(batch: int, variant: str, dtype: str, inner: int, value_kernel: str, o
     untraced_s = time.perf_counter() - start
     with jax.profiler.trace(str(out_dir), create_perfetto_trace=True):
         jax.block_until_ready(compiled(states))
-    import re
-
-    kernels = [(op, us) for op, us in device_kernels(out_dir) if not re.match(r"^(while|conditional|call)[._]\d", op)]
-    total_us = sum(us for _, us in kernels)
-    scopes = frozenset(c for name in op_names.values() for c in _components(name)[:-1])
-    by_part: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
-    by_detail: dict[tuple[str, str], list[float]] = collections.defaultdict(lambda: [0.0, 0])
-    for op, us in kernels:
-        part, detail = scope_of(op_names.get(_instruction(op, op_names), op), scopes)
-        for table, key in ((by_part, part), (by_detail, (part, detail))):
-            table[key][0] += us
-            table[key][1] += 1
+    by_part, by_detail, _, total_us, _ = device_time_by_scope(device_kernels(out_dir), op_names)
     row = lambda key, us, n: dict(scope=key, us_per_decision_batch=us / inner, kernels=n / inner,  # noqa: E731
                                   share=us / max(total_us, 1e-9))
     parts = [row(k, us, n) for k, (us, n) in sorted(by_part.items(), key=lambda kv: -kv[1][0])]

@@ -125,6 +125,23 @@ def device_kernels(trace_dir: Path) -> list[tuple[str, float]]:
     return kernels
 
 
+def device_time_by_scope(kernels: list[tuple[str, float]], op_names: dict[str, str]):
+    """``(by_part, by_detail, by_kernel, total_us, leaf_kernels)``: the kernels' device time and count summed
+    by outermost named scope, by ``(scope, detail)`` (:func:`scope_of`) and by kernel, each ``key -> [us, n]``."""
+    scopes = frozenset(c for name in op_names.values() for c in _components(name)[:-1])
+    # a CPU trace also times control flow (a while thunk spans its body's thunks): leaves only
+    kernels = [(op, us) for op, us in kernels if not re.match(r"^(while|conditional|call)[._]\d", op)]
+    by_part: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    by_detail: dict[tuple[str, str], list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    raw: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    for op, us in kernels:
+        part, detail = scope_of(op_names.get(_instruction(op, op_names), op), scopes)
+        for table, key in ((raw, op), (by_part, part), (by_detail, (part, detail))):
+            table[key][0] += us
+            table[key][1] += 1
+    return by_part, by_detail, raw, sum(us for _, us in kernels), kernels
+
+
 def trace(batch: int, crowd_model: str, steps: int, pool_size: int, out_dir: Path) -> dict:
     env = site.SiteEnv(max_workers=4, layout_config=sl.DEFAULT_CONFIG, num_clutter_entities=8)
     params = env.make_params(workers=dict(num_workers=4, crowd_model=crowd_model))
@@ -153,23 +170,7 @@ def trace(batch: int, crowd_model: str, steps: int, pool_size: int, out_dir: Pat
     untraced_s = time.perf_counter() - start
     with jax.profiler.trace(str(out_dir), create_perfetto_trace=True):
         carry, episodes = jax.block_until_ready(compiled(carry, jax.random.key(5)))
-    kernels = device_kernels(out_dir)
-    total_us = sum(us for _, us in kernels)
-    by_part: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
-    by_detail: dict[tuple[str, str], list[float]] = collections.defaultdict(lambda: [0.0, 0])
-    scopes = frozenset(c for name in op_names.values() for c in _components(name)[:-1])
-    # a CPU trace also times control flow (a while thunk spans its body's thunks): leaves only
-    kernels = [(op, us) for op, us in kernels if not re.match(r"^(while|conditional|call)[._]\d", op)]
-    total_us = sum(us for _, us in kernels)
-    raw: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
-    for op, us in kernels:
-        raw[op][0] += us
-        raw[op][1] += 1
-        name = _instruction(op, op_names)
-        part, detail = scope_of(op_names.get(name, op), scopes)
-        for table, key in ((by_part, part), (by_detail, (part, detail))):
-            table[key][0] += us
-            table[key][1] += 1
+    by_part, by_detail, raw, total_us, kernels = device_time_by_scope(device_kernels(out_dir), op_names)
     row = lambda key, us, n: dict(scope=key, us_per_step=us / steps, kernels_per_step=n / steps,  # noqa: E731
                                   share=us / max(total_us, 1e-9))
     parts = [row(k, us, n) for k, (us, n) in sorted(by_part.items(), key=lambda kv: -kv[1][0])]

@@ -237,7 +237,8 @@ def _through(load, h, layers, dtype):
 
 
 def _embedding_rows(load, rows, dtype):
-    """mlp1 of a block of rows ``(R, 16)``: the embedding's chunks in ``dtype`` (``two_pass``'s first kernel)."""
+    """mlp1 of a block of rows ``(R, 16)``: the embedding's chunks in ``dtype`` (the first kernel of ``two_pass``
+    and ``mlp1_kernel``)."""
     return _through(load, [rows], load.packed["mlp1"], dtype)
 
 
@@ -247,7 +248,7 @@ def _block_values(load, workers, masks, self_state, dtype, order: str, embedding
     ``load(leaf)`` turns a packed leaf into an array (a ref load in the kernel, identity outside);
     ``workers[i]`` ``(C, 16)`` features of worker ``i``, ``masks[i]`` ``(C,)`` float 0/1; ``self_state``
     ``(C, 16)``. ``order`` (:class:`KernelConfig`) only reorders the same operations. ``embeddings[i]``:
-    worker ``i``'s mlp1 chunks, if already computed (``two_pass``; ``workers`` is then unused)."""
+    worker ``i``'s mlp1 chunks, if already computed (``two_pass``, ``mlp1_kernel``; ``workers`` is then unused)."""
     f32 = jnp.float32
     packed = load.packed
     product = lambda inputs, blocks: _product(load, inputs, blocks, dtype)  # noqa: E731
@@ -267,13 +268,11 @@ def _block_values(load, workers, masks, self_state, dtype, order: str, embedding
         return score, through(e, packed["mlp2"])
 
     count = sum(masks)
-    if embeddings is not None:
-        pass
-    elif order == "layer":  # each layer over every worker before the next layer
+    if embeddings is None and order == "layer":  # each layer over every worker before the next layer
         embeddings = [[x] for x in workers]
         for layer in packed["mlp1"]:
             embeddings = each(lambda e, _l=layer: dense(e, _l), embeddings)
-    else:
+    elif embeddings is None:
         embeddings = each(lambda x: through([x], packed["mlp1"]), workers)
     e_sum = None
     for e, m in zip(embeddings, masks):
