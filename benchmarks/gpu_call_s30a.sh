@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Ready for the next device call (issue 3; written in session 29): the fused SARL variants not yet timed on a GPU,
-# against the Flax network and the one-kernel default in the same process: mlp1 as a Pallas kernel with the rest as
-# XLA operations (order="mlp1_kernel"; session 29's trace puts 37 % of the XLA network's time in mlp1), then the
+# against the Flax network and the one-kernel default in the same process: mlp1 as a Pallas kernel with the Flax
+# network's rest in XLA (order="mlp1_kernel"; session 29's trace puts 37 % of the XLA network's time in mlp1), then the
 # smaller one-kernel tiles. Rows are written to $OUT as they come (a step cut off by its limit keeps what it
 # printed). run(carry=[".whl"]), about 6 min plus the start. JAXNAV_COMMIT names the tree in the JSON.
 # CPU dry run: SKIP_PIP=1 SETS=4050 bash benchmarks/gpu_call_s30a.sh DIR

@@ -60,9 +60,9 @@ class KernelConfig:
       ``layer`` (each layer over all workers before the next: one weight block in use at a time) or
       ``two_pass`` (two kernels: mlp1 over blocks of ``row_block`` (set, worker) rows, its embeddings written
       to device memory in ``dtype``, ~0.2 KB a row; then the rest over blocks of sets, reading them back:
-      each kernel holds half the working set) or ``mlp1_kernel`` (that first kernel only; the rest as XLA
-      operations on its embeddings: mlp1's two products and its 150-wide hidden layer, 37 % of the XLA network's
-      device time in session 29's trace, become one kernel that reads 32 bytes a row and writes 256).
+      each kernel holds half the working set) or ``mlp1_kernel`` (that first kernel only, then the Flax network
+      from mlp1's output on, unpadded, in XLA: mlp1's two products and its 150-wide hidden layer, 37 % of the XLA
+      network's device time in session 29's trace, become one kernel that reads 32 bytes a row and writes 256).
     row_block: the first kernel's rows per program with ``two_pass`` and ``mlp1_kernel`` (a power of two >= 16).
     cache_weights: read each weight block once per program and reuse the value (else once per use).
     interpret: run in Pallas' interpreter (``None``: only where the default backend is not a GPU).
@@ -370,18 +370,15 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
 
     sets, num = state.shape[0], state.shape[1]
     block = config.block_sets
-    two_pass = config.order in ("two_pass", "mlp1_kernel")
+    if config.order == "mlp1_kernel":
+        return _mlp1_kernel_values(packed, state, mask, dtype, config)
+    two_pass = config.order == "two_pass"
     unit = max(block, config.row_block) if two_pass else block  # both powers of two: a multiple of each
     rows = max(-(-sets // unit), 1) * unit
     workers, masks, self_state = _prepare(state, mask, dtype, rows)
     leaves, treedef = jax.tree.flatten(packed)
     interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
-    compiler_params = None
-    if not interpret:
-        from jax.experimental.pallas import triton as plgpu
-
-        compiler_params = plgpu.CompilerParams(num_warps=config.num_warps, num_stages=config.num_stages)
-    whole = lambda leaf: pl.BlockSpec(leaf.shape, lambda j, _n=leaf.ndim: (0,) * _n)  # noqa: E731
+    compiler_params, whole = _compiler_params(config, interpret), _whole
     if two_pass:
         return _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config, whole,
                          compiler_params, interpret)[:sets] + last_bias
@@ -408,12 +405,50 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
     return values[:sets] + last_bias
 
 
-def _embedding_kernel(packed, leaves, treedef, workers, num, rows, dtype, config, whole, compiler_params, interpret):
-    """mlp1 of every (worker, set) row, ``row_block`` rows a program: the embedding's chunks ``(num * rows, c)``,
-    worker-major, in ``dtype``; and the chunk widths."""
+def _compiler_params(config: KernelConfig, interpret: bool):
+    if interpret:
+        return None
+    from jax.experimental.pallas import triton as plgpu
+
+    return plgpu.CompilerParams(num_warps=config.num_warps, num_stages=config.num_stages)
+
+
+def _whole(leaf):
     from jax.experimental import pallas as pl
 
-    features = jnp.concatenate(workers, axis=0)  # (num * rows, 16), worker-major
+    return pl.BlockSpec(leaf.shape, lambda j, _n=leaf.ndim: (0,) * _n)
+
+
+def _mlp1_kernel_values(packed, state, mask, dtype, config: KernelConfig):
+    """``order="mlp1_kernel"``: mlp1 of every (set, worker) row in the embedding kernel, set-major, then the
+    Flax SARL from its output on (:class:`jaxnav.value_networks.SARL` with ``embedding``)."""
+    sets, num = state.shape[0], state.shape[1]
+    rows = max(-(-sets // config.row_block), 1) * config.row_block
+    workers, _, _ = _prepare(state, mask, dtype, rows)
+    features = jnp.stack(workers, axis=1).reshape(rows * num, _MIN_TILE)  # set-major: no transpose afterwards
+    mlp1 = {"mlp1": packed["mlp1"]}
+    leaves, treedef = jax.tree.flatten(mlp1)
+    interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
+    embedded, _ = _embedding_kernel(mlp1, leaves, treedef, features, rows * num, dtype, config, _whole,
+                                    _compiler_params(config, interpret), interpret)
+    tree = packed["flax"]
+    width = tree["mlp1"][f"dense_{len(tree['mlp1']) - 1}"]["kernel"].shape[1]
+    embedding = jnp.concatenate(embedded, axis=-1).reshape(rows, num, -1)[:sets, :, :width]
+    return _flax_sarl(tree, dtype).apply({"params": tree}, state, mask, embedding=embedding)
+
+
+def _flax_sarl(tree, dtype):
+    """The :class:`~jaxnav.value_networks.SARL` whose layer widths are those of the parameters ``tree``."""
+    dims = lambda name: tuple(int(tree[name][f"dense_{i}"]["kernel"].shape[1]) for i in range(len(tree[name])))  # noqa: E731
+    return value_networks.SARL(mlp1_dims=dims("mlp1"), mlp2_dims=dims("mlp2"), attention_dims=dims("attention"),
+                               mlp3_dims=dims("mlp3"), dtype=dtype)
+
+
+def _embedding_kernel(packed, leaves, treedef, features, count, dtype, config, whole, compiler_params, interpret):
+    """mlp1 of ``count`` rows ``features (count, 16)``, ``row_block`` rows a program: the embedding's chunks
+    ``(count, c)`` in ``dtype``; and the chunk widths."""
+    from jax.experimental import pallas as pl
+
     chunks = [leaf.shape[-1] for leaf in packed["mlp1"][-1]["b"]]
     row_block = config.row_block
 
@@ -425,8 +460,8 @@ def _embedding_kernel(packed, leaves, treedef, workers, num, rows, dtype, config
 
     embedded = pl.pallas_call(
         embed,
-        out_shape=[jax.ShapeDtypeStruct((num * rows, c), dtype) for c in chunks],
-        grid=(num * rows // row_block,),
+        out_shape=[jax.ShapeDtypeStruct((count, c), dtype) for c in chunks],
+        grid=(count // row_block,),
         in_specs=[pl.BlockSpec((row_block, _MIN_TILE), lambda j: (j, 0))] + [whole(leaf) for leaf in leaves],
         out_specs=[pl.BlockSpec((row_block, c), lambda j: (j, 0)) for c in chunks],
         compiler_params=compiler_params,
@@ -439,15 +474,12 @@ def _embedding_kernel(packed, leaves, treedef, workers, num, rows, dtype, config
 def _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config, whole, compiler_params,
               interpret):
     """``order="two_pass"``: mlp1 of every (worker, set) row in a first kernel, whose embedding chunks go to device
-    memory worker-major (``(num * rows, chunk)``); the second kernel reads each worker's block of them back.
-    ``order="mlp1_kernel"``: the first kernel, then the rest of the network as XLA operations."""
+    memory worker-major (``(num * rows, chunk)``); the second kernel reads each worker's block of them back."""
     from jax.experimental import pallas as pl
 
-    embedded, chunks = _embedding_kernel(packed, leaves, treedef, workers, num, rows, dtype, config, whole,
+    features = jnp.concatenate(workers, axis=0)  # (num * rows, 16), worker-major
+    embedded, chunks = _embedding_kernel(packed, leaves, treedef, features, num * rows, dtype, config, whole,
                                          compiler_params, interpret)
-    if config.order == "mlp1_kernel":
-        embeddings = [[part[i * rows:(i + 1) * rows] for part in embedded] for i in range(num)]
-        return _block_values(_ArrayLoad(packed), None, masks, self_state, dtype, "worker", embeddings)
     block = config.block_sets
     per_set = rows // block
 
@@ -532,6 +564,8 @@ def sarl_values(params, state, mask, dtype=jnp.bfloat16, config: KernelConfig | 
     if mask.shape != state.shape[:-1]:
         raise ValueError(f"fused SARL: mask shape {mask.shape} must equal state.shape[:-1] = {state.shape[:-1]}")
     packed, last_bias = pack_params(params, jnp.dtype(dtype), config.split)
+    if config.order == "mlp1_kernel":  # the Flax network runs the rest: it needs the unpadded parameters too
+        packed = {**packed, "flax": params.get("params", params)}
     return _values(packed, last_bias, state, mask, _Static(jnp.dtype(dtype), config))
 
 

@@ -355,6 +355,17 @@ def test_attention_weights(nets):
     np.testing.assert_allclose(value, nets["sarl"][2](params, state, mask), atol=1e-6)
 
 
+def test_sarl_from_a_given_embedding_equals_the_whole_network(nets):
+    net, params, apply = nets["sarl"]
+    state, mask = _inputs("sarl", ROBOT, _padded_humans())
+    embedding = vn.MLP(net.mlp1_dims, last_relu=True).apply({"params": params["params"]["mlp1"]}, state)
+    np.testing.assert_allclose(net.apply(params, state, mask, embedding=embedding), apply(params, state, mask),
+                               rtol=1e-6, atol=1e-6)
+    assert not np.allclose(net.apply(params, state, mask, embedding=0.5 * embedding), apply(params, state, mask))
+    with pytest.raises(ValueError, match="embedding shape"):
+        net.apply(params, state, mask, embedding=embedding[..., :-1])
+
+
 def test_no_humans_is_finite(nets):
     humans = _padded_humans().replace(mask=jnp.zeros(6, bool))
     for name, (net, params, apply) in nets.items():
