@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -29,33 +28,18 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from trace_site_step import device_kernels, device_time_by_scope, hlo_op_names  # noqa: E402
 
-from envs.crowdnav import CrowdNavEnv  # noqa: E402
-from eval.throughput import POLICY_VARIANTS  # noqa: E402
-from jaxnav import geometry, value_networks  # noqa: E402
-from jaxnav.planner import Planner, PlannerParams  # noqa: E402
+from eval.throughput import POLICY_VARIANTS, decision_step, policy_setup  # noqa: E402
 from jaxnav.provenance import provenance  # noqa: E402
 
 
 def trace(batch: int, variant: str, dtype: str, inner: int, value_kernel: str, out_dir: Path) -> dict:
-    kin, candidate_set, lookahead = POLICY_VARIANTS[variant]
-    env = CrowdNavEnv(max_humans=5, kinematics_model=kin)
-    params = env.make_params(num_humans=5)
-    network = value_networks.make_value_network("sarl", dtype=jnp.dtype(dtype))
-    planner = Planner(kinematics=kin, candidates=candidate_set, lookahead=lookahead, network=network,
-                      value_kernel=value_kernel)
-    net_params = value_networks.init_params(network, jax.random.key(0), 5)
-    plan_params = PlannerParams(worker_horizon=1.0) if kin == "unicycle" else PlannerParams()
-    clutter = geometry.empty_clutter()
+    env, params, planner, plan_params, net_params = policy_setup(variant, dtype, value_kernel=value_kernel)
+    step = decision_step(env, params, planner, plan_params, net_params)
     _, states = jax.jit(lambda k: jax.vmap(env.reset, (0, None))(jax.random.split(k, batch), params))(
         jax.random.key(1))
 
-    def run(states):
-        def body(states, _):
-            decision = jax.vmap(lambda s: planner.act(net_params, plan_params, env, s, params, clutter))(states)
-            robot = states.robot.replace(position=states.robot.position + 1e-3 * decision.action)
-            return states.replace(robot=robot), jnp.sum(decision.index)
-
-        return jax.lax.scan(body, states, None, length=inner)
+    def run(states):  # the resets stay out of the traced call
+        return jax.lax.scan(step, states, None, length=inner)
 
     compiled = jax.jit(run).lower(states).compile()
     op_names = hlo_op_names(compiled.as_text())

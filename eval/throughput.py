@@ -85,22 +85,28 @@ def bench_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_humans: i
     return rows
 
 
-def make_decision_loop(env, params, planner, plan_params, net_params, batch: int, inner: int, clutter=None):
-    """``inner`` chained batched decisions (each nudges the robots by its action, so none is hoisted)."""
+def decision_step(env, params, planner, plan_params, net_params, clutter=None):
+    """``step(states, _) -> (states, sum of picks)``: one batched decision that nudges the robots by its action
+    (so chained decisions are not hoisted), for ``lax.scan``."""
     from jaxnav import geometry
 
     clutter = geometry.empty_clutter() if clutter is None else clutter
 
+    def step(states, _):
+        decision = jax.vmap(lambda s: planner.act(net_params, plan_params, env, s, params, clutter))(states)
+        robot = states.robot.replace(position=states.robot.position + 1e-3 * decision.action)
+        return states.replace(robot=robot), jnp.sum(decision.index)
+
+    return step
+
+
+def make_decision_loop(env, params, planner, plan_params, net_params, batch: int, inner: int, clutter=None):
+    """``inner`` chained batched decisions (:func:`decision_step`) from ``batch`` fresh resets, jitted."""
+    step = decision_step(env, params, planner, plan_params, net_params, clutter)
+
     def run(key):
         _, states = jax.vmap(env.reset, (0, None))(jax.random.split(key, batch), params)
-
-        def body(states, _):
-            decide = lambda s: planner.act(net_params, plan_params, env, s, params, clutter)  # noqa: E731
-            decision = jax.vmap(decide)(states)
-            robot = states.robot.replace(position=states.robot.position + 1e-3 * decision.action)
-            return states.replace(robot=robot), jnp.sum(decision.index)
-
-        _, picks = jax.lax.scan(body, states, None, length=inner)
+        _, picks = jax.lax.scan(step, states, None, length=inner)
         return jnp.sum(picks)
 
     return jax.jit(run)
@@ -114,12 +120,9 @@ POLICY_VARIANTS = {
 }
 
 
-def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: str = "float32", inner: int = 20,
-                 repeats: int = 3, num_humans: int = 5, progress=None, value_kernel: str = "xla",
-                 kernel_config=None):
-    """Full decisions/s (candidates, DWA mask, SARL lookahead, masked argmax) against batch size.
-
-    ``value_kernel``: ``xla`` (the Flax network) or ``fused`` (:mod:`jaxnav.fused_sarl`)."""
+def policy_setup(variant: str, dtype: str, num_humans: int = 5, value_kernel: str = "xla", kernel_config=None):
+    """``(env, env_params, planner, planner_params, net_params)`` of a :data:`POLICY_VARIANTS` entry: CrowdNav env
+    with ``num_humans`` humans, a randomly initialised SARL computing in ``dtype`` (speed does not depend on it)."""
     from jaxnav import value_networks
     from jaxnav.planner import Planner, PlannerParams
 
@@ -135,6 +138,17 @@ def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: st
                       value_kernel=value_kernel, kernel_config=kernel_config)
     net_params = value_networks.init_params(network, jax.random.key(0), num_humans)
     plan_params = PlannerParams(worker_horizon=1.0) if kin == "unicycle" else PlannerParams()
+    return env, params, planner, plan_params, net_params
+
+
+def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: str = "float32", inner: int = 20,
+                 repeats: int = 3, num_humans: int = 5, progress=None, value_kernel: str = "xla",
+                 kernel_config=None):
+    """Full decisions/s (candidates, DWA mask, SARL lookahead, masked argmax) against batch size.
+
+    ``value_kernel``: ``xla`` (the Flax network) or ``fused`` (:mod:`jaxnav.fused_sarl`)."""
+    env, params, planner, plan_params, net_params = policy_setup(variant, dtype, num_humans, value_kernel,
+                                                                 kernel_config)
     rows = []
     for batch in batch_sizes:
         run = make_decision_loop(env, params, planner, plan_params, net_params, int(batch), inner)

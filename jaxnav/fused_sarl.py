@@ -368,20 +368,18 @@ def _reference_flat(packed, last_bias, state, mask, dtype, order="worker"):
 def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
     from jax.experimental import pallas as pl
 
-    sets, num = state.shape[0], state.shape[1]
-    block = config.block_sets
     if config.order == "mlp1_kernel":
         return _mlp1_kernel_values(packed, state, mask, dtype, config)
+    sets, num = state.shape[0], state.shape[1]
+    block = config.block_sets
     two_pass = config.order == "two_pass"
     unit = max(block, config.row_block) if two_pass else block  # both powers of two: a multiple of each
     rows = max(-(-sets // unit), 1) * unit
     workers, masks, self_state = _prepare(state, mask, dtype, rows)
     leaves, treedef = jax.tree.flatten(packed)
-    interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
-    compiler_params, whole = _compiler_params(config, interpret), _whole
     if two_pass:
-        return _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config, whole,
-                         compiler_params, interpret)[:sets] + last_bias
+        return _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config)[:sets] \
+            + last_bias
 
     def kernel(*refs):
         worker_refs, mask_refs = refs[:num], refs[num:2 * num]
@@ -396,21 +394,25 @@ def _kernel_flat(packed, last_bias, state, mask, dtype, config: KernelConfig):
         kernel,
         out_shape=jax.ShapeDtypeStruct((rows,), jnp.float32),
         grid=(rows // block,),
-        in_specs=[row_spec] * num + [vec_spec] * num + [row_spec] + [whole(leaf) for leaf in leaves],
+        in_specs=[row_spec] * num + [vec_spec] * num + [row_spec] + [_whole(leaf) for leaf in leaves],
         out_specs=vec_spec,
-        compiler_params=compiler_params,
-        interpret=interpret,
         name="fused_sarl",
+        **_call_options(config),
     )(*workers, *masks, self_state, *leaves)
     return values[:sets] + last_bias
 
 
-def _compiler_params(config: KernelConfig, interpret: bool):
+def _call_options(config: KernelConfig) -> dict:
+    """``pallas_call``'s ``interpret`` and ``compiler_params`` for ``config``: Pallas' interpreter where
+    :attr:`KernelConfig.interpret` says so (by default where the backend is not a GPU), else Triton's warps
+    and stages."""
+    interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
     if interpret:
-        return None
+        return dict(interpret=True, compiler_params=None)
     from jax.experimental.pallas import triton as plgpu
 
-    return plgpu.CompilerParams(num_warps=config.num_warps, num_stages=config.num_stages)
+    return dict(interpret=False,
+                compiler_params=plgpu.CompilerParams(num_warps=config.num_warps, num_stages=config.num_stages))
 
 
 def _whole(leaf):
@@ -428,13 +430,11 @@ def _mlp1_kernel_values(packed, state, mask, dtype, config: KernelConfig):
     features = jnp.stack(workers, axis=1).reshape(rows * num, _MIN_TILE)  # set-major: no transpose afterwards
     mlp1 = {"mlp1": packed["mlp1"]}
     leaves, treedef = jax.tree.flatten(mlp1)
-    interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
-    embedded, _ = _embedding_kernel(mlp1, leaves, treedef, features, rows * num, dtype, config, _whole,
-                                    _compiler_params(config, interpret), interpret)
+    embedded, _ = _embedding_kernel(mlp1, leaves, treedef, features, rows * num, dtype, config)
     tree = packed["flax"]
-    width = tree["mlp1"][f"dense_{len(tree['mlp1']) - 1}"]["kernel"].shape[1]
-    embedding = jnp.concatenate(embedded, axis=-1).reshape(rows, num, -1)[:sets, :, :width]
-    return _flax_sarl(tree, dtype).apply({"params": tree}, state, mask, embedding=embedding)
+    network = _flax_sarl(tree, dtype)
+    embedding = jnp.concatenate(embedded, axis=-1).reshape(rows, num, -1)[:sets, :, :network.mlp1_dims[-1]]
+    return network.apply({"params": tree}, state, mask, embedding=embedding)
 
 
 def _flax_sarl(tree, dtype):
@@ -444,7 +444,7 @@ def _flax_sarl(tree, dtype):
                                mlp3_dims=dims("mlp3"), dtype=dtype)
 
 
-def _embedding_kernel(packed, leaves, treedef, features, count, dtype, config, whole, compiler_params, interpret):
+def _embedding_kernel(packed, leaves, treedef, features, count, dtype, config):
     """mlp1 of ``count`` rows ``features (count, 16)``, ``row_block`` rows a program: the embedding's chunks
     ``(count, c)`` in ``dtype``; and the chunk widths."""
     from jax.experimental import pallas as pl
@@ -462,24 +462,21 @@ def _embedding_kernel(packed, leaves, treedef, features, count, dtype, config, w
         embed,
         out_shape=[jax.ShapeDtypeStruct((count, c), dtype) for c in chunks],
         grid=(count // row_block,),
-        in_specs=[pl.BlockSpec((row_block, _MIN_TILE), lambda j: (j, 0))] + [whole(leaf) for leaf in leaves],
+        in_specs=[pl.BlockSpec((row_block, _MIN_TILE), lambda j: (j, 0))] + [_whole(leaf) for leaf in leaves],
         out_specs=[pl.BlockSpec((row_block, c), lambda j: (j, 0)) for c in chunks],
-        compiler_params=compiler_params,
-        interpret=interpret,
         name="fused_sarl_mlp1",
+        **_call_options(config),
     )(features, *leaves)
     return embedded, chunks
 
 
-def _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config, whole, compiler_params,
-              interpret):
+def _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dtype, config):
     """``order="two_pass"``: mlp1 of every (worker, set) row in a first kernel, whose embedding chunks go to device
     memory worker-major (``(num * rows, chunk)``); the second kernel reads each worker's block of them back."""
     from jax.experimental import pallas as pl
 
     features = jnp.concatenate(workers, axis=0)  # (num * rows, 16), worker-major
-    embedded, chunks = _embedding_kernel(packed, leaves, treedef, features, num * rows, dtype, config, whole,
-                                         compiler_params, interpret)
+    embedded, chunks = _embedding_kernel(packed, leaves, treedef, features, num * rows, dtype, config)
     block = config.block_sets
     per_set = rows // block
 
@@ -501,11 +498,10 @@ def _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dt
         out_shape=jax.ShapeDtypeStruct((rows,), jnp.float32),
         grid=(per_set,),
         in_specs=e_specs + [vec_spec] * num + [pl.BlockSpec((block, _MIN_TILE), lambda j: (j, 0))]
-        + [whole(leaf) for leaf in leaves],
+        + [_whole(leaf) for leaf in leaves],
         out_specs=vec_spec,
-        compiler_params=compiler_params,
-        interpret=interpret,
         name="fused_sarl_rest",
+        **_call_options(config),
     )(*e_args, *masks, self_state, *leaves)
 
 
