@@ -17,6 +17,7 @@ import json
 import math
 import sys
 import time
+import traceback
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -24,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from jaxnav import fused_sarl, value_networks  # noqa: E402
+from jaxnav import fused_sarl, value_networks, wgmma_sarl  # noqa: E402
 from jaxnav.provenance import provenance  # noqa: E402
 
 VARIANTS = {
@@ -64,7 +65,22 @@ VARIANTS = {
     "mlp1k_r64_w4": fused_sarl.KernelConfig(num_warps=4, order="mlp1_kernel", row_block=64),
     "mlp1k_r128_w8_binary": fused_sarl.KernelConfig(num_warps=8, order="mlp1_kernel", row_block=128, split="binary"),
     "mlp1k_r256_w8": fused_sarl.KernelConfig(num_warps=8, order="mlp1_kernel", row_block=256),
+    # session 30: the per-worker layers as one Hopper (Mosaic GPU, wgmma) kernel, weights in shared memory
+    "wgmma": wgmma_sarl.WgmmaConfig(),
+    "wgmma_p264": wgmma_sarl.WgmmaConfig(programs=264),
 }
+
+
+def kernel_values(name):
+    """The value function of a variant: ``(params, state, mask) -> values`` in bf16 products."""
+    config = VARIANTS[name]
+    if isinstance(config, wgmma_sarl.WgmmaConfig):
+        return lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, config)
+    return lambda p, s, m: fused_sarl.sarl_values(p, s, m, jnp.bfloat16, config)
+
+
+def value_kernel_name(name) -> str:
+    return "wgmma" if isinstance(VARIANTS[name], wgmma_sarl.WgmmaConfig) else "fused"
 
 
 def logical_macs(params, workers: int) -> int:
@@ -138,6 +154,7 @@ def main(argv=None) -> int:
                        logical_tflops=2 * macs * args.sets / seconds / 1e12)
         except Exception as error:  # a variant that does not compile is reported, not fatal
             row["error"] = f"{type(error).__name__}: {str(error)[:400]}"
+            traceback.print_exc()
         rows.append(row)
         print(json.dumps(row), flush=True)
 
@@ -145,9 +162,7 @@ def main(argv=None) -> int:
     if not args.no_float32:
         record("flax", jax.jit(net32.apply), jnp.float32)
     for name in args.variants:
-        config = VARIANTS[name]
-        fn = jax.jit(lambda p, s, m, _c=config: fused_sarl.sarl_values(p, s, m, jnp.bfloat16, _c))
-        record(name, fn, jnp.bfloat16)
+        record(name, jax.jit(kernel_values(name)), jnp.bfloat16)
     if not args.no_float32:
         fn = jax.jit(lambda p, s, m: fused_sarl.sarl_values(p, s, m, jnp.float32, VARIANTS["c32_w4"]))
         record("c32_w4", fn, jnp.float32)
@@ -171,7 +186,7 @@ def main(argv=None) -> int:
         for variant in args.policy_variants:
             policy_rows += bench_policy([args.policy_batch], variant, "bfloat16", inner=10, repeats=3)
             policy_rows += bench_policy([args.policy_batch], variant, "bfloat16", inner=10, repeats=3,
-                                        value_kernel="fused", kernel_config=VARIANTS[best])
+                                        value_kernel=value_kernel_name(best), kernel_config=VARIANTS[best])
         print(f"\nfull decisions at batch {args.policy_batch:,}, bfloat16 (fused: {best})")
         for row in policy_rows:
             print(f"{row['variant']:>24} {row['value_kernel']:>6} {row['decisions_per_second']:13,.0f} decisions/s "

@@ -653,9 +653,10 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--variants", nargs="+", default=["holonomic81_privileged", "husky_lattice_constvel"],
                      choices=("holonomic81_privileged", "holonomic81_constvel", "husky_lattice_constvel"))
     pol.add_argument("--dtypes", nargs="+", default=["float32"], choices=("float32", "bfloat16"))
-    pol.add_argument("--value-kernels", nargs="+", default=["xla"], choices=("xla", "fused"),
-                     help="how the value network runs: xla (the Flax module) or fused (one Pallas kernel; "
-                     "meant for GPUs, interpreted and slow elsewhere)")
+    pol.add_argument("--value-kernels", nargs="+", default=["xla"], choices=("xla", "fused", "wgmma"),
+                     help="how the value network runs: xla (the Flax module), fused (one Pallas Triton kernel) or "
+                     "wgmma (a Pallas Mosaic GPU kernel for Hopper; bf16); the kernels are meant for GPUs and run "
+                     "interpreted, slowly, elsewhere")
     pol.add_argument("--inner", type=int, default=10, help="chained decisions per timed call")
     pol.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
     pol.add_argument("--out", default=None, help="write rows and provenance as JSON here")

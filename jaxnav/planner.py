@@ -46,7 +46,7 @@ CONTACT_SLACK = 1e-5
 and the unbatched current-pose query of the same point may round differently (a few ulp), which without
 slack could reject standing still while already inside a margin."""
 LOOKAHEADS = ("privileged", "constant_velocity")
-VALUE_KERNELS = ("xla", "fused")
+VALUE_KERNELS = ("xla", "fused", "wgmma")
 
 
 @struct.dataclass
@@ -145,7 +145,9 @@ class Planner:
       network: a value network (a Flax module from :mod:`jaxnav.value_networks`) or ``None`` for DWA only.
       value_kernel: ``xla`` (the Flax module) or ``fused`` (SARL as one Pallas kernel over every candidate
         of every state, :mod:`jaxnav.fused_sarl`; inference only, for speed on a GPU; the same values to
-        the products' rounding). ``kernel_config`` tunes the fused kernel.
+        the products' rounding) or ``wgmma`` (SARL's per-worker layers as a Hopper kernel with the weights in
+        shared memory, :mod:`jaxnav.wgmma_sarl`; bf16, inference only, H100-class GPUs). ``kernel_config`` tunes
+        the fused kernel (a :class:`fused_sarl.KernelConfig`) or the wgmma one (a :class:`wgmma_sarl.WgmmaConfig`).
     """
 
     def __init__(
@@ -171,11 +173,13 @@ class Planner:
             raise ValueError(f"unknown lookahead {lookahead!r}; choose one of {LOOKAHEADS}")
         if value_kernel not in VALUE_KERNELS:
             raise ValueError(f"unknown value_kernel {value_kernel!r}; choose one of {VALUE_KERNELS}")
-        if value_kernel == "fused":
-            from jaxnav import fused_sarl
+        if value_kernel in ("fused", "wgmma"):
+            from jaxnav import fused_sarl, wgmma_sarl
 
-            if network is None or not fused_sarl.supported(network):
-                raise ValueError("value_kernel='fused' computes SARL (global state, no occupancy map) only; "
+            kernel_module = fused_sarl if value_kernel == "fused" else wgmma_sarl
+            if network is None or not kernel_module.supported(network):
+                raise ValueError(f"value_kernel={value_kernel!r} computes SARL (global state, no occupancy map"
+                                 f"{', widths that fit its tiles' if value_kernel == 'wgmma' else ''}) only; "
                                  f"got network {type(network).__name__}")
         if candidates == "lattice" and kinematics != "unicycle":
             raise ValueError("the (v, omega) lattice needs kinematics='unicycle'")
@@ -353,6 +357,10 @@ class Planner:
             from jaxnav import fused_sarl
 
             return fused_sarl.sarl_values(net_params, state, mask, self.network.dtype, self.kernel_config)
+        if self.value_kernel == "wgmma":
+            from jaxnav import wgmma_sarl
+
+            return wgmma_sarl.sarl_values(net_params, state, mask, self.kernel_config)
         return self.network.apply(net_params, state, mask)
 
     def scores(self, net_params, params: PlannerParams, env_params, look: Lookahead):

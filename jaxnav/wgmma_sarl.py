@@ -1,0 +1,338 @@
+"""SARL's per-worker layers as one Hopper kernel (Pallas Mosaic GPU, ``wgmma``): the weights stay in shared memory.
+
+Session 29's trace put 90 % of a batched planner decision in the value network and showed XLA's products
+memory-bound (mlp1's 150 -> 100 layer at 1.5 TB/s); the Triton kernel of :mod:`jaxnav.fused_sarl` keeps every
+activation on chip but runs its products with Ampere-style ``mma`` on 32-set blocks and was no faster than XLA.
+This kernel is the Hopper shape of the same idea:
+
+* one persistent program per SM loads the per-worker weights (~180 KB in bf16) into shared memory once, then
+  walks over tiles of 64 candidate sets; a tile's features (``N`` workers x 64 sets x 16) come in by TMA;
+* every product is a warpgroup ``wgmma`` (M = 64 sets, bf16 operands in shared memory, float32 accumulators in
+  registers), with bias, ReLU and the conversion to bf16 on the accumulators;
+* per tile, pass 1 runs mlp1 over each worker and sums the embeddings (the global state's mean); pass 2 recomputes
+  each worker's embedding (keeping five of them would not fit next to the weights), runs the attention and mlp2's
+  hidden layer, and pools with an online softmax (float32); out go the pooled hidden layers ``sum_i w_i z_i``
+  (with ``sum_i w_i`` in its ones column), 256 bytes a set;
+* mlp2's last layer and mlp3 run per set afterwards in XLA (a seventh of the network's products).
+
+Same function as :class:`jaxnav.value_networks.SARL` (global state, no occupancy map) on the same Flax
+parameters, in bf16 products with float32 accumulation. Every bias rides in the product: each activation carries
+a ones column (the features' column 13 is the worker's validity, so a padded worker's whole embedding is 0 and its
+ones column counts the valid workers). Widths are padded: 13 -> 16, 150 -> 160, 100 -> 128.
+
+Inference only (no derivative), GPU only (``interpret=True`` runs it in Pallas' GPU interpreter on the CPU, for the
+tests). Speed: ``benchmarks/bench_fused_sarl.py`` (variants ``wgmma*``) and ``benchmarks/RESULTS.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxnav import value_networks
+from jaxnav.features import JOINT_STATE_DIM, SELF_STATE_DIM
+
+TILE = 64  # candidate sets per tile: the M of every wgmma (one warpgroup)
+FEATURES = 16  # 13 features, the validity column, 2 zero columns
+VALID = JOINT_STATE_DIM  # the features' validity / ones column
+HIDDEN = 160  # mlp1's 150-wide hidden layer with its ones column (150), padded to a multiple of 32
+WIDTH = 128  # the 100-wide layers with their ones column (100)
+SCORE_COLUMNS = 16  # attention's last layer as a 16-column product whose every column is the score
+NEG = -1.0e30  # "no valid worker yet" in the online softmax (finite, so exp(NEG - NEG) is not NaN)
+
+
+@dataclasses.dataclass(frozen=True)
+class WgmmaConfig:
+    """Static choices of the kernel (none changes the function).
+
+    programs: persistent programs (``None``: the device's SM count, 132 on an H100 SXM).
+    interpret: run in Pallas' GPU interpreter (``None``: only where the default backend is not a GPU).
+    """
+
+    programs: int | None = None
+    interpret: bool | None = None
+
+
+def _dense(tree, name):
+    layer = tree[name]
+    return jnp.asarray(layer["kernel"], jnp.float32), jnp.asarray(layer["bias"], jnp.float32)
+
+
+def pack_params(params, dims_check: bool = True):
+    """The kernel's padded bf16 weights from Flax SARL parameters, and the per-set tail's float32 ones.
+
+    Row ``K - 1``-style ones columns: ``w0 (16, 160)`` takes ``[x, valid]`` to ``[h, valid]`` (h at 0..149, the ones
+    column at 150); ``w1 (160, 128)`` to ``[e, valid]`` (e at 0..99, ones at 100); ``wg`` the global state's part of
+    attention's first layer with its bias; ``wae`` the embedding's part (ones carried); ``wa1`` attention's hidden
+    layer; ``wa2`` its score in every column; ``wm0`` mlp2's hidden layer.
+    """
+    tree = params.get("params", params)
+    w0, b0 = _dense(tree["mlp1"], "dense_0")
+    w1, b1 = _dense(tree["mlp1"], "dense_1")
+    att0, att_b0 = _dense(tree["attention"], "dense_0")
+    att1, att_b1 = _dense(tree["attention"], "dense_1")
+    att2, att_b2 = _dense(tree["attention"], "dense_2")
+    m0, m_b0 = _dense(tree["mlp2"], "dense_0")
+    m1, m_b1 = _dense(tree["mlp2"], "dense_1")
+    d_in, d_h = w0.shape
+    d_e = w1.shape[1]
+    if dims_check and not (d_in == JOINT_STATE_DIM and d_h < HIDDEN and d_e < WIDTH and att1.shape[1] < WIDTH
+                           and m0.shape[1] < WIDTH and att0.shape[0] == 2 * d_e and att2.shape[1] == 1):
+        raise ValueError(f"the wgmma SARL kernel needs mlp1 widths < ({HIDDEN}, {WIDTH}), attention / mlp2 hidden "
+                         f"widths < {WIDTH} and the global state; got mlp1 {d_h, d_e}, attention {att1.shape}, "
+                         f"mlp2 {m0.shape}")
+    d_a, d_m = att1.shape[0], m0.shape[1]
+
+    def block(rows, cols, kernel, bias=None, ones_from=None, ones_to=None):
+        out = jnp.zeros((rows, cols), jnp.float32)
+        out = out.at[: kernel.shape[0], : kernel.shape[1]].set(kernel)
+        if bias is not None:
+            out = out.at[ones_from, : kernel.shape[1]].set(bias)
+        if ones_to is not None:
+            out = out.at[ones_from, ones_to].set(1.0)
+        return out
+
+    packed = {
+        "w0": block(FEATURES, HIDDEN, w0, b0, VALID, d_h),
+        "w1": block(HIDDEN, WIDTH, w1, b1, d_h, d_e),
+        "wg": block(WIDTH, WIDTH, att0[d_e:], att_b0, d_e),
+        "wae": block(WIDTH, WIDTH, att0[:d_e], None, d_e, d_a),
+        "wa1": block(WIDTH, WIDTH, att1, att_b1, d_a, d_a),
+        "wa2": block(WIDTH, SCORE_COLUMNS, jnp.tile(att2, (1, SCORE_COLUMNS)), jnp.tile(att_b2, SCORE_COLUMNS), d_a),
+        "wm0": block(WIDTH, WIDTH, m0, m_b0, d_e, d_m),
+    }
+    packed = {k: v.astype(jnp.bfloat16) for k, v in packed.items()}
+    tail = {"mlp2_last": (m1, m_b1), "ones_column": d_m,
+            "mlp3": [_dense(tree["mlp3"], f"dense_{i}") for i in range(len(tree["mlp3"]))]}
+    return packed, tail
+
+
+WEIGHTS = ("w0", "w1", "wg", "wae", "wa1", "wa2", "wm0")
+
+
+# each weight's swizzle (bytes) is its product's left operand's: wgmma needs the two to match
+SWIZZLE = {"w0": 32, "w1": 32, "wg": 128, "wae": 128, "wa1": 32, "wa2": 32, "wm0": 128}
+
+
+def _transforms(minor: int, swizzle: int | None = None):
+    """Tiling and swizzle of a bf16 shared-memory operand whose minor dimension is ``minor`` elements (default: the
+    widest swizzle, 128, 64 or 32 bytes, that divides a row)."""
+    from jax.experimental.pallas import mosaic_gpu as plgpu
+
+    swizzle = swizzle or next(s for s in (128, 64, 32) if (2 * minor) % s == 0)
+    return (plgpu.TilingTransform((8, swizzle // 2)), plgpu.SwizzleTransform(swizzle))
+
+
+def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, interpret):
+    """``features (N, S, 16)`` bf16 (S a multiple of 64) -> pooled ``(S, 128)`` bf16; ``ones``: the embedding's
+    (and every 128-wide activation's) ones column."""
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import mosaic_gpu as plgpu
+
+    sets = features.shape[1]
+    tiles = sets // TILE
+    weights = [packed[k] for k in WEIGHTS]
+    row_layout = plgpu.Layout.WGMMA.reduce(1)
+    on_gpu = interpret is None  # the interpreter has no register layouts
+
+    def cast(x, layout):
+        return plgpu.layout_cast(x, layout) if on_gpu else x
+
+    def mm(a_ref, b_ref, columns):
+        def scope(acc_ref):
+            plgpu.wgmma(acc_ref, a_ref, b_ref)
+            return acc_ref[...]
+
+        return pl.run_scoped(scope, plgpu.ACC((TILE, columns), jnp.float32))
+
+    def relu(x):
+        return jnp.maximum(x, 0.0)
+
+    def column(x, index):
+        """Column ``index`` of a WGMMA-layout ``(64, C)`` array, as a row vector ``(64,)``."""
+        ids = plgpu.broadcasted_iota(jnp.int32, x.shape, 1, layout=plgpu.Layout.WGMMA) if on_gpu else \
+            lax.broadcasted_iota(jnp.int32, x.shape, 1)
+        return jnp.where(ids == index, x, 0.0).sum(axis=1)
+
+    def rows(v, shape):
+        return lax.broadcast_in_dim(v, shape, [0])
+
+    def body(x_gmem, out_gmem, weights_gmem, w_smem, x_smem, h0_smem, e_smem, w_bar, x_bar):
+        for i, (src, dst) in enumerate(zip(weights_gmem, w_smem)):
+            plgpu.copy_gmem_to_smem(src, dst, w_bar.at[i])
+        for i in range(len(w_smem)):
+            plgpu.barrier_wait(w_bar.at[i])
+        w0_s, w1_s, wg_s, wae_s, wa1_s, wa2_s, wm0_s = w_smem
+        a_smem = h0_smem.at[:, pl.ds(0, WIDTH)]  # the attention's activations reuse mlp1's hidden buffer
+
+        def embedding(w):
+            h0 = relu(mm(x_smem.at[w], w0_s, HIDDEN))
+            h0_smem[...] = h0.astype(jnp.bfloat16)
+            plgpu.commit_smem()
+            return relu(mm(h0_smem, w1_s, WIDTH))
+
+        @pl.loop(lax.axis_index("program"), tiles, step=programs)
+        def _tile(tile):
+            plgpu.copy_gmem_to_smem(x_gmem.at[:, pl.ds(tile * TILE, TILE)], x_smem, x_bar.at[0])
+            plgpu.barrier_wait(x_bar.at[0])
+            total = embedding(0)
+            for w in range(1, num_workers):
+                total = total + embedding(w)
+            count = column(total, ones)
+            mean = total * rows(1.0 / jnp.maximum(count, 1.0), total.shape)
+            e_smem[...] = mean.astype(jnp.bfloat16)
+            plgpu.commit_smem()
+            per_set = mm(e_smem, wg_s, WIDTH)
+
+            top = cast(jnp.full((TILE,), NEG, jnp.float32), row_layout)
+            norm = cast(jnp.zeros((TILE,), jnp.float32), row_layout)
+            pooled = cast(jnp.zeros((TILE, WIDTH), jnp.float32), plgpu.Layout.WGMMA)
+            for w in range(num_workers):
+                e = embedding(w)
+                valid = column(e, ones)
+                e_smem[...] = e.astype(jnp.bfloat16)
+                plgpu.commit_smem()
+                a = relu(mm(e_smem, wae_s, WIDTH) + per_set)
+                a_smem[...] = a.astype(jnp.bfloat16)
+                plgpu.commit_smem()
+                a = relu(mm(a_smem, wa1_s, WIDTH))
+                a_smem[...] = a.astype(jnp.bfloat16)
+                plgpu.commit_smem()
+                score = mm(a_smem, wa2_s, SCORE_COLUMNS).max(axis=1)
+                hidden = relu(mm(e_smem, wm0_s, WIDTH))
+                score = jnp.where(valid > 0, score, NEG)
+                new_top = jnp.maximum(top, score)
+                scale = jnp.exp(top - new_top)
+                weight = jnp.exp(score - new_top) * valid
+                norm = norm * scale + weight
+                pooled = pooled * rows(scale, pooled.shape) + rows(weight, pooled.shape) * hidden
+                top = new_top
+            inverse = jnp.where(norm > 0, 1.0 / jnp.where(norm > 0, norm, 1.0), 0.0)
+            e_smem[...] = (pooled * rows(inverse, pooled.shape)).astype(jnp.bfloat16)
+            plgpu.commit_smem()
+            plgpu.copy_smem_to_gmem(e_smem, out_gmem.at[pl.ds(tile * TILE, TILE)])
+            plgpu.wait_smem_to_gmem(0)
+
+    scratch = (
+        [plgpu.SMEM(packed[k].shape, jnp.bfloat16, transforms=_transforms(packed[k].shape[1], SWIZZLE[k]))
+         for k in WEIGHTS],
+        plgpu.SMEM((num_workers, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES)),
+        plgpu.SMEM((TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
+        plgpu.SMEM((TILE, WIDTH), jnp.bfloat16, transforms=_transforms(WIDTH)),
+        plgpu.Barrier(num_barriers=len(weights)),
+        plgpu.Barrier(num_barriers=1),
+    )
+
+    def entry(x_gmem, *refs):
+        *weights_gmem, out_gmem = refs
+        pl.run_scoped(lambda *s: body(x_gmem, out_gmem, weights_gmem, *s), *scratch)
+
+    return plgpu.kernel(entry, out_type=jax.ShapeDtypeStruct((sets, WIDTH), jnp.bfloat16), grid=(programs,),
+                        grid_names=("program",), interpret=interpret)(features, *weights)
+
+
+def _programs(config: WgmmaConfig) -> int:
+    if config.programs is not None:
+        return config.programs
+    device = jax.devices()[0]
+    return int(getattr(device, "core_count", 0) or 132)
+
+
+def _interpret(config: WgmmaConfig):
+    interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
+    if not interpret:
+        return None
+    from jax._src.pallas.mosaic_gpu.interpret.params import InterpretGPUParams
+
+    return InterpretGPUParams()
+
+
+def pooled_hidden(params, state, mask, config: WgmmaConfig | None = None):
+    """The kernel's output for ``state (S, N, 13)``, ``mask (S, N)``: ``(S, 128)`` float32, ``sum_i w_i z_i`` of
+    mlp2's hidden layer with ``sum_i w_i`` (1, or 0 without a valid worker) in the ones column; and the self state."""
+    config = WgmmaConfig() if config is None else config
+    packed, tail = pack_params(params)
+    state, mask, self_state = value_networks.prepare_set(state, mask, JOINT_STATE_DIM, "wgmma SARL")
+    sets, num_workers = state.shape[0], state.shape[1]
+    padded = -(-sets // TILE) * TILE
+    valid = mask.astype(jnp.float32)[..., None]
+    features = jnp.concatenate([state * valid, valid, jnp.zeros(state.shape[:-1] + (FEATURES - VALID - 1,))], -1)
+    features = jnp.pad(features, ((0, padded - sets), (0, 0), (0, 0)))
+    features = jnp.transpose(features, (1, 0, 2)).astype(jnp.bfloat16)  # worker-major: (N, S, 16)
+    pooled = _kernel_call(features, packed, num_workers, tail["ones_column"], _programs(config), _interpret(config))
+    return pooled[:sets].astype(jnp.float32), self_state, tail
+
+
+def _flat_values(params, state, mask, config: WgmmaConfig):
+    """``(S, N, 13)``, ``(S, N)`` -> ``(S,)``: the kernel, then mlp2's last layer and mlp3 per set in XLA (bf16
+    operands, float32 accumulation, as the Flax bf16 network)."""
+    pooled, self_state, tail = pooled_hidden(params, state, mask, config)
+    kernel, bias = tail["mlp2_last"]
+    ones = tail["ones_column"]
+    bf16 = jnp.bfloat16
+
+    def dense(x, kernel, bias):
+        return jnp.dot(x.astype(bf16), kernel.astype(bf16), preferred_element_type=jnp.float32) + bias
+
+    crowd = dense(pooled[:, :ones], kernel, 0.0) + pooled[:, ones : ones + 1] * bias
+    x = jnp.concatenate([self_state.astype(jnp.float32), crowd], axis=-1)
+    layers = tail["mlp3"]
+    for i, (k, b) in enumerate(layers):
+        x = dense(x, k, b)
+        if i < len(layers) - 1:
+            x = jnp.maximum(x, 0.0)
+    return x[:, 0]
+
+
+def _over_sets(params, state, mask, config):
+    values = _flat_values(params, state.reshape((-1,) + state.shape[-2:]), mask.reshape((-1, mask.shape[-1])), config)
+    return values.reshape(state.shape[:-2])
+
+
+@jax.custom_batching.custom_vmap
+def _values(params, state, mask, config):
+    return _over_sets(params, state, mask, config)
+
+
+@_values.def_vmap
+def _values_vmap(axis_size, in_batched, params, state, mask, config):
+    params_b, state_b, mask_b, _ = in_batched
+    if any(jax.tree.leaves(params_b)):  # per-run parameters (a vmapped sweep): the Flax bf16 network per run
+        network = value_networks.make_value_network("sarl", dtype=jnp.bfloat16)
+        in_axes = (jax.tree.map(lambda b: 0 if b else None, params_b), 0 if state_b else None, 0 if mask_b else None)
+        return jax.vmap(network.apply, in_axes)(params, state, mask), True
+    if not state_b:
+        state = jnp.broadcast_to(state, (axis_size,) + state.shape)
+    if not mask_b:
+        mask = jnp.broadcast_to(mask, (axis_size,) + mask.shape)
+    return _values(params, state, mask, config), True
+
+
+jax.tree_util.register_static(WgmmaConfig)
+
+
+def sarl_values(params, state, mask, config: WgmmaConfig | None = None):
+    """SARL values ``(...)`` of ``state (..., N, 13)`` with ``mask (..., N)`` through the kernel (bf16 products).
+
+    Works under ``vmap``: the vmapped axes fold into the kernel's set axis (one launch for every candidate of every
+    environment); batched parameters fall back to the Flax bf16 network, one per run."""
+    config = WgmmaConfig() if config is None else config
+    state = jnp.asarray(state, jnp.float32)
+    mask = jnp.asarray(mask)
+    if state.ndim < 2 or state.shape[-1] != JOINT_STATE_DIM:
+        raise ValueError(f"wgmma SARL expects state of shape (..., N, {JOINT_STATE_DIM}), got {state.shape}")
+    if mask.shape != state.shape[:-1]:
+        raise ValueError(f"wgmma SARL: mask shape {mask.shape} must equal state.shape[:-1] = {state.shape[:-1]}")
+    return _values(params, state, mask, config)
+
+
+def supported(network) -> bool:
+    """Whether ``network`` is a SARL this kernel computes (global state, no occupancy map, widths that fit)."""
+    return (isinstance(network, value_networks.SARL) and network.with_global_state and not network.with_om
+            and network.mlp1_dims[0] < HIDDEN and network.mlp1_dims[-1] < WIDTH and len(network.mlp1_dims) == 2
+            and len(network.attention_dims) == 3 and network.attention_dims[0] < WIDTH
+            and network.attention_dims[1] < WIDTH and len(network.mlp2_dims) == 2 and network.mlp2_dims[0] < WIDTH)
