@@ -56,6 +56,10 @@ class WgmmaConfig:
     programs: int | None = None
     interpret: bool | None = None
 
+    def __post_init__(self):
+        if self.programs is not None and int(self.programs) < 1:
+            raise ValueError(f"programs must be >= 1 (or None for the SM count), got {self.programs}")
+
 
 def _dense(tree, name):
     layer = tree[name]

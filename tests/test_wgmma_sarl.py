@@ -1,0 +1,129 @@
+"""The Mosaic GPU SARL kernel (jaxnav.wgmma_sarl): its values in Pallas' GPU interpreter, and its lowering for a GPU.
+
+The interpreter runs the same kernel body (TMA copies, wgmma on shared-memory operands, barriers) on the CPU, so
+the arithmetic is checked here; the lowering for ``cuda`` (no GPU needed) checks what only a GPU compile would
+otherwise find: operand swizzles that wgmma accepts and a shared-memory footprint within an H100's 227 KB.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.crowdnav import CrowdNavEnv
+from jaxnav import value_networks, wgmma_sarl
+from jaxnav.planner import Planner, PlannerParams
+
+WORKERS = 5
+INTERPRET = wgmma_sarl.WgmmaConfig(programs=2, interpret=True)
+
+
+@pytest.fixture(scope="module")
+def sarl():
+    network = value_networks.make_value_network("sarl")
+    params = value_networks.init_params(network, jax.random.key(0), WORKERS)
+    return network, params
+
+
+def _inputs(key, sets, workers=WORKERS, valid=0.7):
+    k_state, k_mask = jax.random.split(key)
+    state = jax.random.normal(k_state, (sets, workers, 13))
+    mask = jax.random.uniform(k_mask, (sets, workers)) < valid
+    # edge cases: a set with no valid worker, one with all, one with only the last
+    mask = mask.at[0].set(False).at[1].set(True).at[2].set(jnp.arange(workers) == workers - 1)
+    return state, mask
+
+
+def _relative(a, b):
+    return float(jnp.linalg.norm(a - b) / jnp.linalg.norm(b))
+
+
+@pytest.fixture(scope="module")
+def values_200(sarl):
+    _, params = sarl
+    state, mask = _inputs(jax.random.key(1), 200)  # 4 tiles over 2 programs, the last one padded
+    return state, mask, wgmma_sarl.sarl_values(params, state, mask, INTERPRET)
+
+
+def test_kernel_is_within_bf16_rounding_of_the_float32_network(sarl, values_200):
+    network, params = sarl
+    state, mask, values = values_200
+    assert values.shape == (200,) and values.dtype == jnp.float32
+    reference = network.apply(params, state, mask)
+    bf16 = value_networks.make_value_network("sarl", dtype=jnp.bfloat16).apply(params, state, mask)
+    error = _relative(values, reference)
+    assert 1e-4 < error < 1e-2  # bf16 products, float32 accumulation: no worse than the Flax bf16 network
+    assert error < 1.5 * _relative(bf16, reference)
+    # no valid worker: c = 0, the value of mlp3 on the self state alone, as in the Flax network
+    np.testing.assert_allclose(values[0], reference[0], rtol=2e-2, atol=2e-3)
+
+
+def test_padded_workers_never_change_the_value(sarl, values_200):
+    _, params = sarl
+    state, mask, clean = values_200
+    human = jnp.arange(13) >= 6
+    poisoned = jnp.where(mask[..., None] | ~human, state, jnp.nan)  # padded rows: NaN beyond the self state
+    np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, poisoned, mask, INTERPRET), clean)
+    wide_state = jnp.concatenate([state, jnp.full((200, 2, 13), 7.0)], axis=1)  # two more invalid workers
+    wide_mask = jnp.concatenate([mask, jnp.zeros((200, 2), bool)], axis=1)
+    np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, wide_state, wide_mask, INTERPRET), clean)
+
+
+def test_it_lowers_for_an_h100_as_one_launch_under_vmap(sarl):
+    """Nested vmaps fold into the kernel's set axis (one launch); the kernel fits an H100's shared memory and its
+    operands' swizzles match (either would raise here)."""
+    _, params = sarl
+    state, mask = _inputs(jax.random.key(2), 48)
+    state, mask = state.reshape(2, 3, 8, WORKERS, 13), mask.reshape(2, 3, 8, WORKERS)
+    config = wgmma_sarl.WgmmaConfig(programs=132, interpret=False)
+    fn = jax.vmap(jax.vmap(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, config), (None, 0, 0)), (None, 0, 0))
+    text = jax.jit(fn).trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("@mosaic_gpu") == 1
+
+
+def test_vmapped_sweep_parameters_fall_back_to_the_flax_network(sarl):
+    network, params = sarl
+    other = value_networks.init_params(network, jax.random.key(5), WORKERS)
+    stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, other)
+    state, mask = _inputs(jax.random.key(3), 16)
+    per_run = jax.vmap(lambda p: wgmma_sarl.sarl_values(p, state, mask, INTERPRET))(stacked)
+    bf16 = value_networks.make_value_network("sarl", dtype=jnp.bfloat16)
+    np.testing.assert_allclose(per_run[1], bf16.apply(other, state, mask), rtol=1e-6, atol=1e-6)
+
+
+def test_planner_with_the_wgmma_kernel_scores_within_bf16_rounding(sarl):
+    network, params = sarl
+    env = CrowdNavEnv(max_humans=WORKERS)
+    env_params = env.make_params()
+    xla = Planner(network=network)
+    kernel = Planner(network=network, value_kernel="wgmma", kernel_config=INTERPRET)
+
+    def decide(planner, key):
+        _, state = env.reset(key, env_params)
+        return planner.act(params, PlannerParams(), env, state, env_params)
+
+    keys = jax.random.split(jax.random.key(6), 2)
+    a = jax.jit(jax.vmap(lambda k: decide(xla, k)))(keys)
+    b = jax.jit(jax.vmap(lambda k: decide(kernel, k)))(keys)
+    finite = np.isfinite(np.asarray(a.scores))
+    np.testing.assert_array_equal(np.isfinite(np.asarray(b.scores)), finite)
+    # values ~0.03 here; bf16 products move them by ~1e-2 relative
+    np.testing.assert_allclose(np.asarray(b.scores)[finite], np.asarray(a.scores)[finite], atol=2e-3)
+    np.testing.assert_array_equal(b.admissible, a.admissible)
+
+
+def test_wgmma_kernel_refuses_what_it_does_not_compute(sarl):
+    _, params = sarl
+    with pytest.raises(ValueError, match="wgmma"):
+        Planner(network=value_networks.make_value_network("lm_sarl"), value_kernel="wgmma")
+    with pytest.raises(ValueError, match="wgmma"):
+        Planner(network=value_networks.make_value_network("sarl", mlp1_dims=(200, 100)), value_kernel="wgmma")
+    with pytest.raises(ValueError, match="programs"):
+        wgmma_sarl.WgmmaConfig(programs=0)
+    with pytest.raises(ValueError, match="state of shape"):
+        wgmma_sarl.sarl_values(params, jnp.zeros((4, 5, 12)), jnp.ones((4, 5), bool))
+    wide = value_networks.make_value_network("sarl", mlp1_dims=(200, 100))
+    with pytest.raises(ValueError, match="widths"):
+        wgmma_sarl.pack_params(value_networks.init_params(wide, jax.random.key(0), WORKERS))
