@@ -67,7 +67,7 @@ VARIANTS = {
     "mlp1k_r256_w8": fused_sarl.KernelConfig(num_warps=8, order="mlp1_kernel", row_block=256),
     # session 30: the per-worker layers as one Hopper (Mosaic GPU, wgmma) kernel, weights in shared memory
     "wgmma": wgmma_sarl.WgmmaConfig(),
-    "wgmma_p264": wgmma_sarl.WgmmaConfig(programs=264),
+    "wgmma_regs": wgmma_sarl.WgmmaConfig(registers=True),
 }
 
 

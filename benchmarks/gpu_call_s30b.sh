@@ -12,7 +12,7 @@ python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
 sets=${SETS:-5308416}
 t0=$SECONDS
 timeout ${WGMMA_LIMIT:-330} python3 benchmarks/bench_fused_sarl.py --sets $sets --check-sets ${CHECK:-41472} --repeats 5 \
-  --no-float32 --variants wgmma wgmma_p264 c32_w4 --policy-batch ${POLICY_BATCH:-65536} \
+  --no-float32 --variants wgmma wgmma_regs c32_w4 --policy-batch ${POLICY_BATCH:-65536} \
   --policy-variants holonomic81_privileged husky_lattice_constvel --out "$out/wgmma.json" > "$out/wgmma.log" 2>&1
 echo "=== wgmma: rc $?, $((SECONDS - t0)) s"
 grep -v "^{" "$out/wgmma.log" | grep -v "^ *File\|^    " | tail -25

@@ -50,10 +50,14 @@ class WgmmaConfig:
     """Static choices of the kernel (none changes the function).
 
     programs: persistent programs (``None``: the device's SM count, 132 on an H100 SXM).
+    registers: the chained products (mlp1's second layer, attention's second and third) take their left operand
+      from registers, as bf16 arrays, instead of a store to shared memory and a fence (GPU only: the interpreter
+      has no register operands, so there it is ignored).
     interpret: run in Pallas' GPU interpreter (``None``: only where the default backend is not a GPU).
     """
 
     programs: int | None = None
+    registers: bool = False
     interpret: bool | None = None
 
     def __post_init__(self):
@@ -131,7 +135,7 @@ def _transforms(minor: int, swizzle: int | None = None):
     return (plgpu.TilingTransform((8, swizzle // 2)), plgpu.SwizzleTransform(swizzle))
 
 
-def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, interpret):
+def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, registers: bool, interpret):
     """``features (N, S, 16)`` bf16 (S a multiple of 64) -> pooled ``(S, 128)`` bf16; ``ones``: the embedding's
     (and every 128-wide activation's) ones column."""
     from jax.experimental import pallas as pl
@@ -142,6 +146,7 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, i
     weights = [packed[k] for k in WEIGHTS]
     row_layout = plgpu.Layout.WGMMA.reduce(1)
     on_gpu = interpret is None  # the interpreter has no register layouts
+    registers = registers and on_gpu
 
     def cast(x, layout):
         return plgpu.layout_cast(x, layout) if on_gpu else x
@@ -173,11 +178,17 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, i
         w0_s, w1_s, wg_s, wae_s, wa1_s, wa2_s, wm0_s = w_smem
         a_smem = h0_smem.at[:, pl.ds(0, WIDTH)]  # the attention's activations reuse mlp1's hidden buffer
 
+        def staged(x, ref):
+            """``x`` as the next product's left operand: a bf16 array, or stored to ``ref`` (fenced)."""
+            if registers:
+                return x.astype(jnp.bfloat16)
+            ref[...] = x.astype(jnp.bfloat16)
+            plgpu.commit_smem()
+            return ref
+
         def embedding(w):
             h0 = relu(mm(x_smem.at[w], w0_s, HIDDEN))
-            h0_smem[...] = h0.astype(jnp.bfloat16)
-            plgpu.commit_smem()
-            return relu(mm(h0_smem, w1_s, WIDTH))
+            return relu(mm(staged(h0, h0_smem), w1_s, WIDTH))
 
         @pl.loop(lax.axis_index("program"), tiles, step=programs)
         def _tile(tile):
@@ -201,12 +212,8 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, i
                 e_smem[...] = e.astype(jnp.bfloat16)
                 plgpu.commit_smem()
                 a = relu(mm(e_smem, wae_s, WIDTH) + per_set)
-                a_smem[...] = a.astype(jnp.bfloat16)
-                plgpu.commit_smem()
-                a = relu(mm(a_smem, wa1_s, WIDTH))
-                a_smem[...] = a.astype(jnp.bfloat16)
-                plgpu.commit_smem()
-                score = mm(a_smem, wa2_s, SCORE_COLUMNS).max(axis=1)
+                a = relu(mm(staged(a, a_smem), wa1_s, WIDTH))
+                score = mm(staged(a, a_smem), wa2_s, SCORE_COLUMNS).max(axis=1)
                 hidden = relu(mm(e_smem, wm0_s, WIDTH))
                 score = jnp.where(valid > 0, score, NEG)
                 new_top = jnp.maximum(top, score)
@@ -267,7 +274,8 @@ def pooled_hidden(params, state, mask, config: WgmmaConfig | None = None):
     features = jnp.concatenate([state * valid, valid, jnp.zeros(state.shape[:-1] + (FEATURES - VALID - 1,))], -1)
     features = jnp.pad(features, ((0, padded - sets), (0, 0), (0, 0)))
     features = jnp.transpose(features, (1, 0, 2)).astype(jnp.bfloat16)  # worker-major: (N, S, 16)
-    pooled = _kernel_call(features, packed, num_workers, tail["ones_column"], _programs(config), _interpret(config))
+    pooled = _kernel_call(features, packed, num_workers, tail["ones_column"], _programs(config), config.registers,
+                          _interpret(config))
     return pooled[:sets].astype(jnp.float32), self_state, tail
 
 
