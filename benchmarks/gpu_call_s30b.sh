@@ -15,7 +15,8 @@ timeout ${WGMMA_LIMIT:-330} python3 benchmarks/bench_fused_sarl.py --sets $sets 
   --no-float32 --variants wgmma wgmma_regs c32_w4 --policy-batch ${POLICY_BATCH:-65536} \
   --policy-variants holonomic81_privileged husky_lattice_constvel --out "$out/wgmma.json" > "$out/wgmma.log" 2>&1
 echo "=== wgmma: rc $?, $((SECONDS - t0)) s"
-grep -v "^{" "$out/wgmma.log" | grep -v "^ *File\|^    " | tail -25
+grep -E "^[A-Za-z]*(Error|Exception)" "$out/wgmma.log" | sort | uniq -c | head -5
+sed -n '/^SARL value of/,$p' "$out/wgmma.log"
 t0=$SECONDS
 JAX_PLATFORMS=cpu timeout 120 python3 -m jaxnav.cli bench runtime --backends numpy --decisions 2560 \
   --out "$out/runtime_host.json" > "$out/runtime_host.log" 2>&1
@@ -25,4 +26,4 @@ t0=$SECONDS
 timeout ${MLP1K_LIMIT:-150} python3 benchmarks/bench_fused_sarl.py --sets $sets --check-sets ${CHECK:-41472} --repeats 5 \
   --no-float32 --variants mlp1k_r128_w8 mlp1k_r128_w4 mlp1k_r64_w4 --out "$out/mlp1k.json" > "$out/mlp1k.log" 2>&1
 echo "=== mlp1k: rc $?, $((SECONDS - t0)) s"
-grep -v "^{" "$out/mlp1k.log" | grep -v "^ *File\|^    " | tail -8
+sed -n '/^SARL value of/,$p' "$out/mlp1k.log"
