@@ -146,7 +146,7 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, r
     weights = [packed[k] for k in WEIGHTS]
     row_layout = plgpu.Layout.WGMMA.reduce(1)
     on_gpu = interpret is None  # the interpreter has no register layouts
-    registers = registers and on_gpu
+    prefetch, registers = registers, registers and on_gpu
 
     def cast(x, layout):
         return plgpu.layout_cast(x, layout) if on_gpu else x
@@ -170,13 +170,17 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, r
     def rows(v, shape):
         return lax.broadcast_in_dim(v, shape, [0])
 
+    # with register operands there is room to fetch the next tile's features during this one (in the interpreter,
+    # which ignores ``registers``, the two slots are kept so that the prefetch is tested)
+    slots = 2 if prefetch else 1
+
     def body(x_gmem, out_gmem, weights_gmem, w_smem, x_smem, h0_smem, e_smem, w_bar, x_bar):
         for i, (src, dst) in enumerate(zip(weights_gmem, w_smem)):
             plgpu.copy_gmem_to_smem(src, dst, w_bar.at[i])
         for i in range(len(w_smem)):
             plgpu.barrier_wait(w_bar.at[i])
         w0_s, w1_s, wg_s, wae_s, wa1_s, wa2_s, wm0_s = w_smem
-        a_smem = h0_smem.at[:, pl.ds(0, WIDTH)]  # the attention's activations reuse mlp1's hidden buffer
+        a_smem = None if registers else h0_smem.at[:, pl.ds(0, WIDTH)]  # attention's activations reuse h0's buffer
 
         def staged(x, ref):
             """``x`` as the next product's left operand: a bf16 array, or stored to ``ref`` (fenced)."""
@@ -186,22 +190,41 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, r
             plgpu.commit_smem()
             return ref
 
-        def embedding(w):
-            h0 = relu(mm(x_smem.at[w], w0_s, HIDDEN))
-            return relu(mm(staged(h0, h0_smem), w1_s, WIDTH))
+        def fetch(tile, slot):
+            plgpu.copy_gmem_to_smem(x_gmem.at[:, pl.ds(tile * TILE, TILE)], x_smem.at[slot], x_bar.at[slot])
 
-        @pl.loop(lax.axis_index("program"), tiles, step=programs)
+        first = lax.axis_index("program")
+        if slots > 1:
+            @pl.when(first < tiles)
+            def _():
+                fetch(first, 0)
+
+        @pl.loop(first, tiles, step=programs)
         def _tile(tile):
-            plgpu.copy_gmem_to_smem(x_gmem.at[:, pl.ds(tile * TILE, TILE)], x_smem, x_bar.at[0])
-            plgpu.barrier_wait(x_bar.at[0])
+            if slots > 1:  # this tile's features were fetched during the previous one; fetch the next
+                slot = lax.rem(lax.div(tile - first, programs), slots)
+
+                @pl.when(tile + programs < tiles)
+                def _():
+                    fetch(tile + programs, 1 - slot)
+            else:
+                slot = 0
+                fetch(tile, slot)
+            plgpu.barrier_wait(x_bar.at[slot])
+            x_tile = x_smem.at[slot]
+
+            def embedding(w):
+                h0 = relu(mm(x_tile.at[w], w0_s, HIDDEN))
+                return relu(mm(staged(h0, h0_smem), w1_s, WIDTH))
+
             total = embedding(0)
             for w in range(1, num_workers):
                 total = total + embedding(w)
             count = column(total, ones)
             mean = total * rows(1.0 / jnp.maximum(count, 1.0), total.shape)
-            e_smem[...] = mean.astype(jnp.bfloat16)
-            plgpu.commit_smem()
-            per_set = mm(e_smem, wg_s, WIDTH)
+            if not registers:
+                plgpu.wait_smem_to_gmem(0, wait_read_only=True)  # the previous tile's output has left e_smem
+            per_set = mm(staged(mean, e_smem), wg_s, WIDTH)
 
             top = cast(jnp.full((TILE,), NEG, jnp.float32), row_layout)
             norm = cast(jnp.zeros((TILE,), jnp.float32), row_layout)
@@ -209,12 +232,11 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, r
             for w in range(num_workers):
                 e = embedding(w)
                 valid = column(e, ones)
-                e_smem[...] = e.astype(jnp.bfloat16)
-                plgpu.commit_smem()
-                a = relu(mm(e_smem, wae_s, WIDTH) + per_set)
+                e_operand = staged(e, e_smem)
+                a = relu(mm(e_operand, wae_s, WIDTH) + per_set)
                 a = relu(mm(staged(a, a_smem), wa1_s, WIDTH))
                 score = mm(staged(a, a_smem), wa2_s, SCORE_COLUMNS).max(axis=1)
-                hidden = relu(mm(e_smem, wm0_s, WIDTH))
+                hidden = relu(mm(e_operand, wm0_s, WIDTH))
                 score = jnp.where(valid > 0, score, NEG)
                 new_top = jnp.maximum(top, score)
                 scale = jnp.exp(top - new_top)
@@ -223,19 +245,21 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, r
                 pooled = pooled * rows(scale, pooled.shape) + rows(weight, pooled.shape) * hidden
                 top = new_top
             inverse = jnp.where(norm > 0, 1.0 / jnp.where(norm > 0, norm, 1.0), 0.0)
+            plgpu.wait_smem_to_gmem(0, wait_read_only=True)  # the previous tile's output has left e_smem
             e_smem[...] = (pooled * rows(inverse, pooled.shape)).astype(jnp.bfloat16)
             plgpu.commit_smem()
             plgpu.copy_smem_to_gmem(e_smem, out_gmem.at[pl.ds(tile * TILE, TILE)])
-            plgpu.wait_smem_to_gmem(0)
+
+        plgpu.wait_smem_to_gmem(0)
 
     scratch = (
         [plgpu.SMEM(packed[k].shape, jnp.bfloat16, transforms=_transforms(packed[k].shape[1], SWIZZLE[k]))
          for k in WEIGHTS],
-        plgpu.SMEM((num_workers, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES)),
-        plgpu.SMEM((TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
+        plgpu.SMEM((slots, num_workers, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES)),
+        None if registers else plgpu.SMEM((TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
         plgpu.SMEM((TILE, WIDTH), jnp.bfloat16, transforms=_transforms(WIDTH)),
         plgpu.Barrier(num_barriers=len(weights)),
-        plgpu.Barrier(num_barriers=1),
+        plgpu.Barrier(num_barriers=slots),
     )
 
     def entry(x_gmem, *refs):

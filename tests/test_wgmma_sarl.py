@@ -60,6 +60,16 @@ def test_kernel_is_within_bf16_rounding_of_the_float32_network(sarl, values_200)
     np.testing.assert_allclose(values[0], reference[0], rtol=2e-2, atol=2e-3)
 
 
+def test_prefetching_the_next_tile_changes_nothing(sarl, values_200):
+    """``registers=True`` fetches each program's next tile into a second slot during the current one (in the
+    interpreter the operands stay in shared memory, so the arithmetic is the same to the bit)."""
+    _, params = sarl
+    state, mask, values = values_200
+    for programs in (1, 3):  # 4 tiles: 4 a program; 2, 1 and 1
+        config = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, interpret=True)
+        np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, state, mask, config), values)
+
+
 def test_padded_workers_never_change_the_value(sarl, values_200):
     _, params = sarl
     state, mask, clean = values_200
