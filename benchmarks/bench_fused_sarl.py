@@ -68,6 +68,8 @@ VARIANTS = {
     # session 30: the per-worker layers as one Hopper (Mosaic GPU, wgmma) kernel, weights in shared memory
     "wgmma": wgmma_sarl.WgmmaConfig(),
     "wgmma_regs": wgmma_sarl.WgmmaConfig(registers=True),
+    "wgmma_w112_regs": wgmma_sarl.WgmmaConfig(registers=True, width=112),
+    "wgmma_w112_keep": wgmma_sarl.WgmmaConfig(registers=True, width=112, keep_embeddings=True),
 }
 
 

@@ -12,9 +12,9 @@ nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv,noheader 2>/
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
 sets=${SETS:-5308416}
 variants=""
-for v in wgmma wgmma_regs; do
+for v in wgmma wgmma_regs wgmma_w112_regs wgmma_w112_keep; do
   t0=$SECONDS
-  timeout ${CHECK_LIMIT:-75} python3 benchmarks/bench_fused_sarl.py --sets ${CHECK:-41472} --check-sets ${CHECK:-41472} \
+  timeout ${CHECK_LIMIT:-60} python3 benchmarks/bench_fused_sarl.py --sets ${CHECK:-41472} --check-sets ${CHECK:-41472} \
     --repeats 1 --no-float32 --variants $v > "$out/check_$v.log" 2>&1
   rc=$?
   echo "=== check $v: rc $rc, $((SECONDS - t0)) s"

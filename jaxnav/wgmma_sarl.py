@@ -40,7 +40,8 @@ TILE = 64  # candidate sets per tile: the M of every wgmma (one warpgroup)
 FEATURES = 16  # 13 features, the validity column, 2 zero columns
 VALID = JOINT_STATE_DIM  # the features' validity / ones column
 HIDDEN = 160  # mlp1's 150-wide hidden layer with its ones column (150), padded to a multiple of 32
-WIDTH = 128  # the 100-wide layers with their ones column (100)
+WIDTH = 128  # the 100-wide layers with their ones column (100), padded (the default; 112 is the other choice)
+WIDTHS = (128, 112)
 SCORE_COLUMNS = 16  # attention's last layer as a 16-column product whose every column is the score
 NEG = -1.0e30  # "no valid worker yet" in the online softmax (finite, so exp(NEG - NEG) is not NaN)
 
@@ -53,16 +54,24 @@ class WgmmaConfig:
     registers: the chained products (mlp1's second layer, attention's second and third) take their left operand
       from registers, as bf16 arrays, instead of a store to shared memory and a fence (GPU only: the interpreter
       has no register operands, so there it is ignored).
+    width: the padded width of the 100-wide layers: 128 (128-byte swizzled operands) or 112 (32-byte swizzles,
+      23 % fewer products and 43 KB less shared memory for the weights).
+    keep_embeddings: keep each worker's embedding from pass 1 in shared memory for pass 2 instead of recomputing
+      it (a fifth fewer products; on a GPU it fits only with ``registers`` and ``width=112``).
     interpret: run in Pallas' GPU interpreter (``None``: only where the default backend is not a GPU).
     """
 
     programs: int | None = None
     registers: bool = False
+    width: int = WIDTH
+    keep_embeddings: bool = False
     interpret: bool | None = None
 
     def __post_init__(self):
         if self.programs is not None and int(self.programs) < 1:
             raise ValueError(f"programs must be >= 1 (or None for the SM count), got {self.programs}")
+        if self.width not in WIDTHS:
+            raise ValueError(f"width must be one of {WIDTHS}, got {self.width}")
 
 
 def _dense(tree, name):
@@ -70,7 +79,7 @@ def _dense(tree, name):
     return jnp.asarray(layer["kernel"], jnp.float32), jnp.asarray(layer["bias"], jnp.float32)
 
 
-def pack_params(params, dims_check: bool = True):
+def pack_params(params, width: int = WIDTH):
     """The kernel's padded bf16 weights from Flax SARL parameters, and the per-set tail's float32 ones.
 
     Row ``K - 1``-style ones columns: ``w0 (16, 160)`` takes ``[x, valid]`` to ``[h, valid]`` (h at 0..149, the ones
@@ -88,10 +97,10 @@ def pack_params(params, dims_check: bool = True):
     m1, m_b1 = _dense(tree["mlp2"], "dense_1")
     d_in, d_h = w0.shape
     d_e = w1.shape[1]
-    if dims_check and not (d_in == JOINT_STATE_DIM and d_h < HIDDEN and d_e < WIDTH and att1.shape[1] < WIDTH
-                           and m0.shape[1] < WIDTH and att0.shape[0] == 2 * d_e and att2.shape[1] == 1):
-        raise ValueError(f"the wgmma SARL kernel needs mlp1 widths < ({HIDDEN}, {WIDTH}), attention / mlp2 hidden "
-                         f"widths < {WIDTH} and the global state; got mlp1 {d_h, d_e}, attention {att1.shape}, "
+    if not (d_in == JOINT_STATE_DIM and d_h < HIDDEN and d_e < width and att1.shape[1] < width
+            and m0.shape[1] < width and att0.shape[0] == 2 * d_e and att2.shape[1] == 1):
+        raise ValueError(f"the wgmma SARL kernel needs mlp1 widths < ({HIDDEN}, {width}), attention / mlp2 hidden "
+                         f"widths < {width} and the global state; got mlp1 {d_h, d_e}, attention {att1.shape}, "
                          f"mlp2 {m0.shape}")
     d_a, d_m = att1.shape[0], m0.shape[1]
 
@@ -106,12 +115,12 @@ def pack_params(params, dims_check: bool = True):
 
     packed = {
         "w0": block(FEATURES, HIDDEN, w0, b0, VALID, d_h),
-        "w1": block(HIDDEN, WIDTH, w1, b1, d_h, d_e),
-        "wg": block(WIDTH, WIDTH, att0[d_e:], att_b0, d_e),
-        "wae": block(WIDTH, WIDTH, att0[:d_e], None, d_e, d_a),
-        "wa1": block(WIDTH, WIDTH, att1, att_b1, d_a, d_a),
-        "wa2": block(WIDTH, SCORE_COLUMNS, jnp.tile(att2, (1, SCORE_COLUMNS)), jnp.tile(att_b2, SCORE_COLUMNS), d_a),
-        "wm0": block(WIDTH, WIDTH, m0, m_b0, d_e, d_m),
+        "w1": block(HIDDEN, width, w1, b1, d_h, d_e),
+        "wg": block(width, width, att0[d_e:], att_b0, d_e),
+        "wae": block(width, width, att0[:d_e], None, d_e, d_a),
+        "wa1": block(width, width, att1, att_b1, d_a, d_a),
+        "wa2": block(width, SCORE_COLUMNS, jnp.tile(att2, (1, SCORE_COLUMNS)), jnp.tile(att_b2, SCORE_COLUMNS), d_a),
+        "wm0": block(width, width, m0, m_b0, d_e, d_m),
     }
     packed = {k: v.astype(jnp.bfloat16) for k, v in packed.items()}
     tail = {"mlp2_last": (m1, m_b1), "ones_column": d_m,
@@ -122,8 +131,11 @@ def pack_params(params, dims_check: bool = True):
 WEIGHTS = ("w0", "w1", "wg", "wae", "wa1", "wa2", "wm0")
 
 
-# each weight's swizzle (bytes) is its product's left operand's: wgmma needs the two to match
-SWIZZLE = {"w0": 32, "w1": 32, "wg": 128, "wae": 128, "wa1": 32, "wa2": 32, "wm0": 128}
+# each weight's swizzle (bytes) is its product's left operand's: wgmma needs the two to match (x and mlp1's hidden
+# layer: 32; the embedding: the widest a row allows; attention's activations share the hidden layer's buffer)
+def _swizzles(width: int) -> dict[str, int]:
+    embedding = 128 if width == 128 else 32
+    return {"w0": 32, "w1": 32, "wg": embedding, "wae": embedding, "wa1": 32, "wa2": 32, "wm0": embedding}
 
 
 def _transforms(minor: int, swizzle: int | None = None):
@@ -135,18 +147,25 @@ def _transforms(minor: int, swizzle: int | None = None):
     return (plgpu.TilingTransform((8, swizzle // 2)), plgpu.SwizzleTransform(swizzle))
 
 
-def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, registers: bool, interpret):
-    """``features (N, S, 16)`` bf16 (S a multiple of 64) -> pooled ``(S, 128)`` bf16; ``ones``: the embedding's
-    (and every 128-wide activation's) ones column."""
+def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, config: WgmmaConfig, interpret):
+    """``features (N, S, 16)`` bf16 (S a multiple of 64) -> pooled ``(S, width)`` bf16; ``ones``: the embedding's
+    (and every ``width``-wide activation's) ones column."""
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import mosaic_gpu as plgpu
 
     sets = features.shape[1]
     tiles = sets // TILE
+    width, keep = config.width, config.keep_embeddings
+    swizzles = _swizzles(width)
     weights = [packed[k] for k in WEIGHTS]
     row_layout = plgpu.Layout.WGMMA.reduce(1)
     on_gpu = interpret is None  # the interpreter has no register layouts
-    prefetch, registers = registers, registers and on_gpu
+    prefetch, registers = config.registers, config.registers and on_gpu
+    if on_gpu and keep and not (registers and width == 112):
+        raise ValueError("keep_embeddings fits an H100's shared memory only with registers=True and width=112")
+    # with register operands there is room to fetch the next tile's features during this one (in the interpreter,
+    # which ignores ``registers``, the two slots are kept so that the prefetch is tested)
+    slots = 2 if prefetch and not keep else 1  # (keeping the embeddings leaves no room for a second slot)
 
     def cast(x, layout):
         return plgpu.layout_cast(x, layout) if on_gpu else x
@@ -170,22 +189,25 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, r
     def rows(v, shape):
         return lax.broadcast_in_dim(v, shape, [0])
 
-    # with register operands there is room to fetch the next tile's features during this one (in the interpreter,
-    # which ignores ``registers``, the two slots are kept so that the prefetch is tested)
-    slots = 2 if prefetch else 1
-
     def body(x_gmem, out_gmem, weights_gmem, w_smem, x_smem, h0_smem, e_smem, w_bar, x_bar):
         for i, (src, dst) in enumerate(zip(weights_gmem, w_smem)):
             plgpu.copy_gmem_to_smem(src, dst, w_bar.at[i])
         for i in range(len(w_smem)):
             plgpu.barrier_wait(w_bar.at[i])
         w0_s, w1_s, wg_s, wae_s, wa1_s, wa2_s, wm0_s = w_smem
-        a_smem = None if registers else h0_smem.at[:, pl.ds(0, WIDTH)]  # attention's activations reuse h0's buffer
+        a_smem = None if registers else h0_smem.at[:, pl.ds(0, width)]  # attention's activations reuse h0's buffer
+        out_smem = e_smem.at[0] if keep else e_smem  # staging for the tile's output
 
         def staged(x, ref):
             """``x`` as the next product's left operand: a bf16 array, or stored to ``ref`` (fenced)."""
             if registers:
                 return x.astype(jnp.bfloat16)
+            ref[...] = x.astype(jnp.bfloat16)
+            plgpu.commit_smem()
+            return ref
+
+        def stored(x, ref):
+            """``x`` stored to ``ref`` (fenced) as a left operand in shared memory."""
             ref[...] = x.astype(jnp.bfloat16)
             plgpu.commit_smem()
             return ref
@@ -215,49 +237,59 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, r
 
             def embedding(w):
                 h0 = relu(mm(x_tile.at[w], w0_s, HIDDEN))
-                return relu(mm(staged(h0, h0_smem), w1_s, WIDTH))
+                return relu(mm(staged(h0, h0_smem), w1_s, width))
 
-            total = embedding(0)
-            for w in range(1, num_workers):
-                total = total + embedding(w)
+            if keep or not registers:  # the previous tile's output must have left the buffer pass 1 / the mean write
+                plgpu.wait_smem_to_gmem(0, wait_read_only=True)
+            total, valid, operands = None, [], []
+            for w in range(num_workers):
+                e = embedding(w)
+                total = e if total is None else total + e
+                if keep:
+                    valid.append(column(e, ones))
+                    operands.append(stored(e, e_smem.at[w]))
             count = column(total, ones)
             mean = total * rows(1.0 / jnp.maximum(count, 1.0), total.shape)
-            if not registers:
-                plgpu.wait_smem_to_gmem(0, wait_read_only=True)  # the previous tile's output has left e_smem
-            per_set = mm(staged(mean, e_smem), wg_s, WIDTH)
+            per_set = mm(staged(mean, None if keep else e_smem), wg_s, width) if registers or not keep else \
+                mm(stored(mean, h0_smem.at[:, pl.ds(0, width)]), wg_s, width)
 
             top = cast(jnp.full((TILE,), NEG, jnp.float32), row_layout)
             norm = cast(jnp.zeros((TILE,), jnp.float32), row_layout)
-            pooled = cast(jnp.zeros((TILE, WIDTH), jnp.float32), plgpu.Layout.WGMMA)
+            pooled = cast(jnp.zeros((TILE, width), jnp.float32), plgpu.Layout.WGMMA)
             for w in range(num_workers):
-                e = embedding(w)
-                valid = column(e, ones)
-                e_operand = staged(e, e_smem)
-                a = relu(mm(e_operand, wae_s, WIDTH) + per_set)
-                a = relu(mm(staged(a, a_smem), wa1_s, WIDTH))
+                if keep:
+                    e_operand, is_valid = operands[w], valid[w]
+                else:
+                    e = embedding(w)
+                    is_valid = column(e, ones)
+                    e_operand = staged(e, e_smem)
+                a = relu(mm(e_operand, wae_s, width) + per_set)
+                a = relu(mm(staged(a, a_smem), wa1_s, width))
                 score = mm(staged(a, a_smem), wa2_s, SCORE_COLUMNS).max(axis=1)
-                hidden = relu(mm(e_operand, wm0_s, WIDTH))
-                score = jnp.where(valid > 0, score, NEG)
+                hidden = relu(mm(e_operand, wm0_s, width))
+                score = jnp.where(is_valid > 0, score, NEG)
                 new_top = jnp.maximum(top, score)
                 scale = jnp.exp(top - new_top)
-                weight = jnp.exp(score - new_top) * valid
+                weight = jnp.exp(score - new_top) * is_valid
                 norm = norm * scale + weight
                 pooled = pooled * rows(scale, pooled.shape) + rows(weight, pooled.shape) * hidden
                 top = new_top
             inverse = jnp.where(norm > 0, 1.0 / jnp.where(norm > 0, norm, 1.0), 0.0)
-            plgpu.wait_smem_to_gmem(0, wait_read_only=True)  # the previous tile's output has left e_smem
-            e_smem[...] = (pooled * rows(inverse, pooled.shape)).astype(jnp.bfloat16)
-            plgpu.commit_smem()
-            plgpu.copy_smem_to_gmem(e_smem, out_gmem.at[pl.ds(tile * TILE, TILE)])
+            if not keep:
+                plgpu.wait_smem_to_gmem(0, wait_read_only=True)
+            stored(pooled * rows(inverse, pooled.shape), out_smem)
+            plgpu.copy_smem_to_gmem(out_smem, out_gmem.at[pl.ds(tile * TILE, TILE)])
 
         plgpu.wait_smem_to_gmem(0)
 
+    embedding_swizzle = swizzles["wae"]
     scratch = (
-        [plgpu.SMEM(packed[k].shape, jnp.bfloat16, transforms=_transforms(packed[k].shape[1], SWIZZLE[k]))
+        [plgpu.SMEM(packed[k].shape, jnp.bfloat16, transforms=_transforms(packed[k].shape[1], swizzles[k]))
          for k in WEIGHTS],
         plgpu.SMEM((slots, num_workers, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES)),
         None if registers else plgpu.SMEM((TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
-        plgpu.SMEM((TILE, WIDTH), jnp.bfloat16, transforms=_transforms(WIDTH)),
+        plgpu.SMEM(((num_workers,) if keep else ()) + (TILE, width), jnp.bfloat16,
+                   transforms=_transforms(width, embedding_swizzle)),
         plgpu.Barrier(num_barriers=len(weights)),
         plgpu.Barrier(num_barriers=slots),
     )
@@ -266,7 +298,7 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, r
         *weights_gmem, out_gmem = refs
         pl.run_scoped(lambda *s: body(x_gmem, out_gmem, weights_gmem, *s), *scratch)
 
-    return plgpu.kernel(entry, out_type=jax.ShapeDtypeStruct((sets, WIDTH), jnp.bfloat16), grid=(programs,),
+    return plgpu.kernel(entry, out_type=jax.ShapeDtypeStruct((sets, width), jnp.bfloat16), grid=(programs,),
                         grid_names=("program",), interpret=interpret)(features, *weights)
 
 
@@ -287,10 +319,10 @@ def _interpret(config: WgmmaConfig):
 
 
 def pooled_hidden(params, state, mask, config: WgmmaConfig | None = None):
-    """The kernel's output for ``state (S, N, 13)``, ``mask (S, N)``: ``(S, 128)`` float32, ``sum_i w_i z_i`` of
+    """The kernel's output for ``state (S, N, 13)``, ``mask (S, N)``: ``(S, width)`` float32, ``sum_i w_i z_i`` of
     mlp2's hidden layer with ``sum_i w_i`` (1, or 0 without a valid worker) in the ones column; and the self state."""
     config = WgmmaConfig() if config is None else config
-    packed, tail = pack_params(params)
+    packed, tail = pack_params(params, config.width)
     state, mask, self_state = value_networks.prepare_set(state, mask, JOINT_STATE_DIM, "wgmma SARL")
     sets, num_workers = state.shape[0], state.shape[1]
     padded = -(-sets // TILE) * TILE
@@ -298,7 +330,7 @@ def pooled_hidden(params, state, mask, config: WgmmaConfig | None = None):
     features = jnp.concatenate([state * valid, valid, jnp.zeros(state.shape[:-1] + (FEATURES - VALID - 1,))], -1)
     features = jnp.pad(features, ((0, padded - sets), (0, 0), (0, 0)))
     features = jnp.transpose(features, (1, 0, 2)).astype(jnp.bfloat16)  # worker-major: (N, S, 16)
-    pooled = _kernel_call(features, packed, num_workers, tail["ones_column"], _programs(config), config.registers,
+    pooled = _kernel_call(features, packed, num_workers, tail["ones_column"], _programs(config), config,
                           _interpret(config))
     return pooled[:sets].astype(jnp.float32), self_state, tail
 

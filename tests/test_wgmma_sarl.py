@@ -70,6 +70,16 @@ def test_prefetching_the_next_tile_changes_nothing(sarl, values_200):
         np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, state, mask, config), values)
 
 
+@pytest.mark.parametrize("width,keep", [(112, False), (128, True), (112, True)])
+def test_narrower_padding_and_kept_embeddings_change_nothing(sarl, values_200, width, keep):
+    """``width=112`` pads the 100-wide layers less; ``keep_embeddings`` stores pass 1's embeddings (rounded to bf16
+    as pass 2 would round its recomputed ones) instead of recomputing them."""
+    _, params = sarl
+    state, mask, values = values_200
+    config = wgmma_sarl.WgmmaConfig(programs=2, width=width, keep_embeddings=keep, interpret=True)
+    np.testing.assert_allclose(wgmma_sarl.sarl_values(params, state, mask, config), values, rtol=1e-5, atol=1e-6)
+
+
 def test_padded_workers_never_change_the_value(sarl, values_200):
     _, params = sarl
     state, mask, clean = values_200
@@ -88,6 +98,9 @@ def test_it_lowers_for_an_h100_as_one_launch_under_vmap(sarl):
     state, mask = _inputs(jax.random.key(2), 48)
     state, mask = state.reshape(2, 3, 8, WORKERS, 13), mask.reshape(2, 3, 8, WORKERS)
     config = wgmma_sarl.WgmmaConfig(programs=132, interpret=False)
+    keep = wgmma_sarl.WgmmaConfig(programs=132, registers=True, width=112, keep_embeddings=True, interpret=False)
+    single = jax.jit(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, keep))  # the tightest fit of shared memory
+    assert single.trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text().count("@mosaic_gpu") == 1
     fn = jax.vmap(jax.vmap(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, config), (None, 0, 0)), (None, 0, 0))
     text = jax.jit(fn).trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("@mosaic_gpu") == 1
@@ -132,6 +145,13 @@ def test_wgmma_kernel_refuses_what_it_does_not_compute(sarl):
         Planner(network=value_networks.make_value_network("sarl", mlp1_dims=(200, 100)), value_kernel="wgmma")
     with pytest.raises(ValueError, match="programs"):
         wgmma_sarl.WgmmaConfig(programs=0)
+    with pytest.raises(ValueError, match="width"):
+        wgmma_sarl.WgmmaConfig(width=100)
+    with pytest.raises(ValueError, match="shared memory"):  # what would not fit an H100, refused before lowering
+        state, mask = _inputs(jax.random.key(7), 64)
+        config = wgmma_sarl.WgmmaConfig(programs=1, keep_embeddings=True, interpret=False)
+        jax.jit(lambda p: wgmma_sarl.sarl_values(p, state, mask, config)).trace(params).lower(
+            lowering_platforms=("cuda",))
     with pytest.raises(ValueError, match="state of shape"):
         wgmma_sarl.sarl_values(params, jnp.zeros((4, 5, 12)), jnp.ones((4, 5), bool))
     wide = value_networks.make_value_network("sarl", mlp1_dims=(200, 100))
