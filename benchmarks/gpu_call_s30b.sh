@@ -14,7 +14,7 @@ sets=${SETS:-5308416}
 variants=""
 for v in wgmma wgmma_regs wgmma_w112_regs wgmma_w112_keep; do
   t0=$SECONDS
-  timeout ${CHECK_LIMIT:-60} python3 benchmarks/bench_fused_sarl.py --sets ${CHECK:-41472} --check-sets ${CHECK:-41472} \
+  timeout ${CHECK_LIMIT:-50} python3 benchmarks/bench_fused_sarl.py --sets ${CHECK:-41472} --check-sets ${CHECK:-41472} \
     --repeats 1 --no-float32 --variants $v > "$out/check_$v.log" 2>&1
   rc=$?
   echo "=== check $v: rc $rc, $((SECONDS - t0)) s"
@@ -23,9 +23,9 @@ for v in wgmma wgmma_regs wgmma_w112_regs wgmma_w112_keep; do
   if [ $rc = 0 ] && ! grep -q "failed:" "$out/check_$v.log"; then variants="$variants $v"; fi
 done
 t0=$SECONDS
-timeout ${MAIN_LIMIT:-330} python3 benchmarks/bench_fused_sarl.py --sets $sets --check-sets ${CHECK:-41472} --repeats 5 \
+timeout ${MAIN_LIMIT:-280} python3 benchmarks/bench_fused_sarl.py --sets $sets --check-sets ${CHECK:-41472} --repeats 3 \
   --no-float32 --variants $variants c32_w4 --policy-batch ${POLICY_BATCH:-65536} \
-  --policy-variants holonomic81_privileged husky_lattice_constvel --out "$out/wgmma.json" > "$out/wgmma.log" 2>&1
+  --policy-variants ${POLICY_VARIANTS:-holonomic81_privileged} --out "$out/wgmma.json" > "$out/wgmma.log" 2>&1
 echo "=== main ($variants c32_w4): rc $?, $((SECONDS - t0)) s"
 grep -E "^[A-Za-z.]*(Error|Exception)" "$out/wgmma.log" | sort | uniq -c | head -3
 sed -n '/^SARL value of/,$p' "$out/wgmma.log"
