@@ -5,20 +5,24 @@ memory-bound (mlp1's 150 -> 100 layer at 1.5 TB/s); the Triton kernel of :mod:`j
 activation on chip but runs its products with Ampere-style ``mma`` on 32-set blocks and was no faster than XLA.
 This kernel is the Hopper shape of the same idea:
 
-* one persistent program per SM loads the per-worker weights (~180 KB in bf16) into shared memory once, then
-  walks over tiles of 64 candidate sets; a tile's features (``N`` workers x 64 sets x 16) come in by TMA;
-* every product is a warpgroup ``wgmma`` (M = 64 sets, bf16 operands in shared memory, float32 accumulators in
-  registers), with bias, ReLU and the conversion to bf16 on the accumulators;
-* per tile, pass 1 runs mlp1 over each worker and sums the embeddings (the global state's mean); pass 2 recomputes
-  each worker's embedding (keeping five of them would not fit next to the weights), runs the attention and mlp2's
-  hidden layer, and pools with an online softmax (float32); out go the pooled hidden layers ``sum_i w_i z_i``
-  (with ``sum_i w_i`` in its ones column), 256 bytes a set;
+* one persistent program per SM loads the per-worker weights (145-185 KB in bf16) into shared memory once, then
+  walks over tiles of 64 candidate sets; a tile's features (``N`` workers x 64 sets x 16) come in by TMA (with
+  ``registers``, the next tile's during this one);
+* every product is a warpgroup ``wgmma`` (M = 64 sets, bf16 operands, float32 accumulators in registers), with
+  bias, ReLU and the conversion to bf16 on the accumulators; the chained products' left operands come from
+  registers (``registers``) or from a store to shared memory;
+* per tile, pass 1 runs mlp1 over each worker and sums the embeddings (the global state's mean); pass 2 runs the
+  attention and mlp2's hidden layer over each worker's embedding, recomputed or (``keep_embeddings``) kept in shared
+  memory from pass 1, and pools with an online softmax (float32); out go the pooled hidden layers ``sum_i w_i z_i``
+  (with ``sum_i w_i`` in their ones column), 224-256 bytes a set;
 * mlp2's last layer and mlp3 run per set afterwards in XLA (a seventh of the network's products).
 
 Same function as :class:`jaxnav.value_networks.SARL` (global state, no occupancy map) on the same Flax
 parameters, in bf16 products with float32 accumulation. Every bias rides in the product: each activation carries
 a ones column (the features' column 13 is the worker's validity, so a padded worker's whole embedding is 0 and its
-ones column counts the valid workers). Widths are padded: 13 -> 16, 150 -> 160, 100 -> 128.
+ones column counts the valid workers). Widths are padded: 13 -> 16, 150 -> 160, 100 -> 128 (or 112, ``width``).
+Shared memory bounds the variants: an H100 block has 227 KB, and ``tests/test_wgmma_sarl.py`` lowers the tightest
+one for a GPU on the CPU to keep it within that.
 
 Inference only (no derivative), GPU only (``interpret=True`` runs it in Pallas' GPU interpreter on the CPU, for the
 tests). Speed: ``benchmarks/bench_fused_sarl.py`` (variants ``wgmma*``) and ``benchmarks/RESULTS.md``.
@@ -27,14 +31,13 @@ tests). Speed: ``benchmarks/bench_fused_sarl.py`` (variants ``wgmma*``) and ``be
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
 from jaxnav import value_networks
-from jaxnav.features import JOINT_STATE_DIM, SELF_STATE_DIM
+from jaxnav.features import JOINT_STATE_DIM
 
 TILE = 64  # candidate sets per tile: the M of every wgmma (one warpgroup)
 FEATURES = 16  # 13 features, the validity column, 2 zero columns
