@@ -12,9 +12,9 @@ nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv,noheader 2>/
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
 sets=${SETS:-5308416}
 variants=""
-for v in wgmma wgmma_regs wgmma_w112_regs wgmma_w112_keep; do
+for v in ${CHECKED:-wgmma_w112_keep}; do
   t0=$SECONDS
-  timeout ${CHECK_LIMIT:-50} python3 benchmarks/bench_fused_sarl.py --sets ${CHECK:-41472} --check-sets ${CHECK:-41472} \
+  timeout ${CHECK_LIMIT:-45} python3 benchmarks/bench_fused_sarl.py --sets ${CHECK:-41472} --check-sets ${CHECK:-41472} \
     --repeats 1 --no-float32 --variants $v > "$out/check_$v.log" 2>&1
   rc=$?
   echo "=== check $v: rc $rc, $((SECONDS - t0)) s"
@@ -23,14 +23,14 @@ for v in wgmma wgmma_regs wgmma_w112_regs wgmma_w112_keep; do
   if [ $rc = 0 ] && ! grep -q "failed:" "$out/check_$v.log"; then variants="$variants $v"; fi
 done
 t0=$SECONDS
-timeout ${MAIN_LIMIT:-280} python3 benchmarks/bench_fused_sarl.py --sets $sets --check-sets ${CHECK:-41472} --repeats 3 \
-  --no-float32 --variants $variants c32_w4 --policy-batch ${POLICY_BATCH:-65536} \
+timeout ${MAIN_LIMIT:-260} python3 benchmarks/bench_fused_sarl.py --sets $sets --check-sets ${CHECK:-41472} --repeats 3 \
+  --no-float32 --variants ${MAIN_VARIANTS:-wgmma_w112_keep wgmma_regs wgmma wgmma_w112_regs} c32_w4 --policy-batch ${POLICY_BATCH:-65536} \
   --policy-variants ${POLICY_VARIANTS:-holonomic81_privileged} --out "$out/wgmma.json" > "$out/wgmma.log" 2>&1
-echo "=== main ($variants c32_w4): rc $?, $((SECONDS - t0)) s"
+echo "=== main (checked:$variants): rc $?, $((SECONDS - t0)) s"
 grep -E "^[A-Za-z.]*(Error|Exception)" "$out/wgmma.log" | sort | uniq -c | head -3
 sed -n '/^SARL value of/,$p' "$out/wgmma.log"
 t0=$SECONDS
-JAX_PLATFORMS=cpu timeout 100 python3 -m jaxnav.cli bench runtime --backends numpy --decisions 2560 \
+JAX_PLATFORMS=cpu timeout 45 python3 -m jaxnav.cli bench runtime --backends numpy --decisions 2560 \
   --out "$out/runtime_host.json" > "$out/runtime_host.log" 2>&1
 echo "=== runtime on the host CPU: rc $?, $((SECONDS - t0)) s"
 tail -8 "$out/runtime_host.log"
