@@ -29,6 +29,7 @@ timeout ${MAIN_LIMIT:-260} python3 benchmarks/bench_fused_sarl.py --sets $sets -
 echo "=== main (checked:$variants): rc $?, $((SECONDS - t0)) s"
 grep -E "^[A-Za-z.]*(Error|Exception)" "$out/wgmma.log" | sort | uniq -c | head -3
 sed -n '/^SARL value of/,$p' "$out/wgmma.log"
+grep -q "^SARL value of" "$out/wgmma.log" || grep "^{" "$out/wgmma.log" | cut -c1-260  # cut off: the rows so far
 t0=$SECONDS
 JAX_PLATFORMS=cpu timeout 45 python3 -m jaxnav.cli bench runtime --backends numpy --decisions 2560 \
   --out "$out/runtime_host.json" > "$out/runtime_host.log" 2>&1
