@@ -14,7 +14,7 @@ sets=${SETS:-5308416}
 variants=""
 for v in ${CHECKED:-wgmma_w112_keep}; do
   t0=$SECONDS
-  timeout ${CHECK_LIMIT:-45} python3 benchmarks/bench_fused_sarl.py --sets ${CHECK:-41472} --check-sets ${CHECK:-41472} \
+  timeout ${CHECK_LIMIT:-40} python3 benchmarks/bench_fused_sarl.py --sets ${CHECK:-41472} --check-sets ${CHECK:-41472} \
     --repeats 1 --no-float32 --variants $v > "$out/check_$v.log" 2>&1
   rc=$?
   echo "=== check $v: rc $rc, $((SECONDS - t0)) s"
@@ -22,11 +22,15 @@ for v in ${CHECKED:-wgmma_w112_keep}; do
   sed -n '/^SARL value of/,$p' "$out/check_$v.log"
   if [ $rc = 0 ] && ! grep -q "failed:" "$out/check_$v.log"; then variants="$variants $v"; fi
 done
+main="${MAIN_VARIANTS:-wgmma_w112_keep wgmma_regs wgmma}"
+for v in ${CHECKED:-wgmma_w112_keep}; do  # a checked variant that failed is left out of the main run
+  case " $variants " in *" $v "*) ;; *) main=$(echo " $main " | sed "s/ $v / /g");; esac
+done
 t0=$SECONDS
-timeout ${MAIN_LIMIT:-260} python3 benchmarks/bench_fused_sarl.py --sets $sets --check-sets ${CHECK:-41472} --repeats 3 \
-  --no-float32 --variants ${MAIN_VARIANTS:-wgmma_w112_keep wgmma_regs wgmma wgmma_w112_regs} c32_w4 --policy-batch ${POLICY_BATCH:-65536} \
+timeout ${MAIN_LIMIT:-230} python3 benchmarks/bench_fused_sarl.py --sets $sets --check-sets ${CHECK:-41472} --repeats 3 \
+  --no-float32 --variants $main --policy-batch ${POLICY_BATCH:-65536} \
   --policy-variants ${POLICY_VARIANTS:-holonomic81_privileged} --out "$out/wgmma.json" > "$out/wgmma.log" 2>&1
-echo "=== main (checked:$variants): rc $?, $((SECONDS - t0)) s"
+echo "=== main ($main; checked:$variants): rc $?, $((SECONDS - t0)) s"
 grep -E "^[A-Za-z.]*(Error|Exception)" "$out/wgmma.log" | sort | uniq -c | head -3
 sed -n '/^SARL value of/,$p' "$out/wgmma.log"
 grep -q "^SARL value of" "$out/wgmma.log" || grep "^{" "$out/wgmma.log" | cut -c1-260  # cut off: the rows so far
