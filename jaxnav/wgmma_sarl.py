@@ -316,8 +316,11 @@ def _interpret(config: WgmmaConfig):
     interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
     if not interpret:
         return None
-    from jax._src.pallas.mosaic_gpu.interpret.params import InterpretGPUParams
-
+    try:  # not re-exported by jax.experimental.pallas.mosaic_gpu (jax 0.10)
+        from jax._src.pallas.mosaic_gpu.interpret.params import InterpretGPUParams
+    except ImportError as error:
+        raise RuntimeError(f"the wgmma SARL kernel needs a GPU or Pallas' GPU interpreter, which jax "
+                           f"{jax.__version__} does not provide where expected ({error})") from None
     return InterpretGPUParams()
 
 
