@@ -20,6 +20,19 @@ WORKERS = 5
 INTERPRET = wgmma_sarl.WgmmaConfig(programs=2, interpret=True)
 
 
+def _has_gpu_interpreter() -> bool:
+    try:
+        from jax._src.pallas.mosaic_gpu.interpret.params import InterpretGPUParams  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# the interpreter lives in a private module (jax 0.10); where a jax release moves it, the interpreted tests say so
+needs_interpreter = pytest.mark.skipif(not _has_gpu_interpreter(), reason="this jax has no Pallas GPU interpreter "
+                                       "at jax._src.pallas.mosaic_gpu.interpret")
+
+
 @pytest.fixture(scope="module")
 def sarl():
     network = value_networks.make_value_network("sarl")
@@ -47,6 +60,7 @@ def values_200(sarl):
     return state, mask, wgmma_sarl.sarl_values(params, state, mask, INTERPRET)
 
 
+@needs_interpreter
 def test_kernel_is_within_bf16_rounding_of_the_float32_network(sarl, values_200):
     network, params = sarl
     state, mask, values = values_200
@@ -60,6 +74,7 @@ def test_kernel_is_within_bf16_rounding_of_the_float32_network(sarl, values_200)
     np.testing.assert_allclose(values[0], reference[0], rtol=2e-2, atol=2e-3)
 
 
+@needs_interpreter
 def test_prefetching_the_next_tile_changes_nothing(sarl, values_200):
     """``registers=True`` fetches each program's next tile into a second slot during the current one (in the
     interpreter the operands stay in shared memory, so the arithmetic is the same to the bit)."""
@@ -70,6 +85,7 @@ def test_prefetching_the_next_tile_changes_nothing(sarl, values_200):
         np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, state, mask, config), values)
 
 
+@needs_interpreter
 @pytest.mark.parametrize("width,keep", [(112, False), (128, True), (112, True)])
 def test_narrower_padding_and_kept_embeddings_change_nothing(sarl, values_200, width, keep):
     """``width=112`` pads the 100-wide layers less; ``keep_embeddings`` stores pass 1's embeddings (rounded to bf16
@@ -80,6 +96,7 @@ def test_narrower_padding_and_kept_embeddings_change_nothing(sarl, values_200, w
     np.testing.assert_allclose(wgmma_sarl.sarl_values(params, state, mask, config), values, rtol=1e-5, atol=1e-6)
 
 
+@needs_interpreter
 def test_padded_workers_never_change_the_value(sarl, values_200):
     _, params = sarl
     state, mask, clean = values_200
@@ -116,6 +133,7 @@ def test_vmapped_sweep_parameters_fall_back_to_the_flax_network(sarl):
     np.testing.assert_allclose(per_run[1], bf16.apply(other, state, mask), rtol=1e-6, atol=1e-6)
 
 
+@needs_interpreter
 def test_planner_with_the_wgmma_kernel_scores_within_bf16_rounding(sarl):
     network, params = sarl
     env = CrowdNavEnv(max_humans=WORKERS)
