@@ -505,7 +505,7 @@ def _two_pass(packed, leaves, treedef, workers, masks, self_state, rows, num, dt
     )(*e_args, *masks, self_state, *leaves)
 
 
-def _over_sets(flat_fn, state, mask):
+def over_sets(flat_fn, state, mask):
     """``flat_fn(state (S, N, F), mask (S, N)) -> (S,)`` on ``state (..., N, F)``: leading axes flattened."""
     values = flat_fn(state.reshape((-1,) + state.shape[-2:]), mask.reshape((-1, mask.shape[-1])))
     return values.reshape(state.shape[:-2])
@@ -513,7 +513,7 @@ def _over_sets(flat_fn, state, mask):
 
 @jax.custom_batching.custom_vmap
 def _values(packed, last_bias, state, mask, static):
-    return _over_sets(functools.partial(_kernel_flat, packed, last_bias, dtype=static.dtype, config=static.config),
+    return over_sets(functools.partial(_kernel_flat, packed, last_bias, dtype=static.dtype, config=static.config),
                       state, mask)
 
 
@@ -526,7 +526,7 @@ def _values_vmap(axis_size, in_batched, packed, last_bias, state, mask, static):
                    0 if state_b else None, 0 if mask_b else None)
 
         def one(p, b, s, m):
-            return _over_sets(functools.partial(_reference_flat, p, b, dtype=static.dtype, order=static.config.order),
+            return over_sets(functools.partial(_reference_flat, p, b, dtype=static.dtype, order=static.config.order),
                               s, m)
 
         return jax.vmap(one, in_axes)(packed, last_bias, state, mask), True
@@ -568,7 +568,7 @@ def sarl_values(params, state, mask, dtype=jnp.bfloat16, config: KernelConfig | 
 def reference_values(params, state, mask, dtype=jnp.bfloat16, split: str = "pow2", order: str = "worker"):
     """The kernel's padded arithmetic with plain XLA ops (for tests and comparisons)."""
     packed, last_bias = pack_params(params, jnp.dtype(dtype), split)
-    return _over_sets(functools.partial(_reference_flat, packed, last_bias, dtype=jnp.dtype(dtype), order=order),
+    return over_sets(functools.partial(_reference_flat, packed, last_bias, dtype=jnp.dtype(dtype), order=order),
                       jnp.asarray(state, jnp.float32), jnp.asarray(mask))
 
 

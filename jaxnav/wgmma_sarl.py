@@ -31,12 +31,14 @@ tests). Speed: ``benchmarks/bench_fused_sarl.py`` (variants ``wgmma*``) and ``be
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
 from jaxnav import value_networks
+from jaxnav.fused_sarl import over_sets
 from jaxnav.features import JOINT_STATE_DIM
 
 TILE = 64  # candidate sets per tile: the M of every wgmma (one warpgroup)
@@ -312,16 +314,30 @@ def _programs(config: WgmmaConfig) -> int:
     return int(getattr(device, "core_count", 0) or 132)
 
 
+def _interpreter_params():
+    """Pallas' GPU interpreter parameters class, or ``None`` where this jax keeps none at the expected place (it is
+    not re-exported by ``jax.experimental.pallas.mosaic_gpu`` in jax 0.10)."""
+    try:
+        from jax._src.pallas.mosaic_gpu.interpret.params import InterpretGPUParams
+    except ImportError:
+        return None
+    return InterpretGPUParams
+
+
+def has_gpu_interpreter() -> bool:
+    """Whether the kernel can run in Pallas' GPU interpreter (off a GPU) with this jax."""
+    return _interpreter_params() is not None
+
+
 def _interpret(config: WgmmaConfig):
     interpret = config.interpret if config.interpret is not None else jax.default_backend() != "gpu"
     if not interpret:
         return None
-    try:  # not re-exported by jax.experimental.pallas.mosaic_gpu (jax 0.10)
-        from jax._src.pallas.mosaic_gpu.interpret.params import InterpretGPUParams
-    except ImportError as error:
+    params = _interpreter_params()
+    if params is None:
         raise RuntimeError(f"the wgmma SARL kernel needs a GPU or Pallas' GPU interpreter, which jax "
-                           f"{jax.__version__} does not provide where expected ({error})") from None
-    return InterpretGPUParams()
+                           f"{jax.__version__} does not provide where expected")
+    return params()
 
 
 def pooled_hidden(params, state, mask, config: WgmmaConfig | None = None):
@@ -362,14 +378,9 @@ def _flat_values(params, state, mask, config: WgmmaConfig):
     return x[:, 0]
 
 
-def _over_sets(params, state, mask, config):
-    values = _flat_values(params, state.reshape((-1,) + state.shape[-2:]), mask.reshape((-1, mask.shape[-1])), config)
-    return values.reshape(state.shape[:-2])
-
-
 @jax.custom_batching.custom_vmap
 def _values(params, state, mask, config):
-    return _over_sets(params, state, mask, config)
+    return over_sets(functools.partial(_flat_values, params, config=config), state, mask)
 
 
 @_values.def_vmap

@@ -15,8 +15,8 @@ import pytest
 from envs.crowdnav import CrowdNavEnv
 from jaxnav import fused_sarl, value_networks
 from jaxnav.planner import Planner, PlannerParams
+from tests.sarl_helpers import WORKERS, random_sets, relative_error
 
-WORKERS = 5
 
 
 @pytest.fixture(scope="module")
@@ -24,19 +24,6 @@ def sarl():
     network = value_networks.make_value_network("sarl")
     params = value_networks.init_params(network, jax.random.key(0), WORKERS)
     return network, params
-
-
-def _inputs(key, sets, workers=WORKERS, valid=0.7):
-    k_state, k_mask = jax.random.split(key)
-    state = jax.random.normal(k_state, (sets, workers, 13))
-    mask = jax.random.uniform(k_mask, (sets, workers)) < valid
-    # edge cases: a set with no valid worker, one with all, one with only the last
-    mask = mask.at[0].set(False).at[1].set(True).at[2].set(jnp.arange(workers) == workers - 1)
-    return state, mask
-
-
-def _relative(a, b):
-    return float(jnp.linalg.norm(a - b) / jnp.linalg.norm(b))
 
 
 def test_chunks_are_powers_of_two_that_cover_the_width():
@@ -55,7 +42,7 @@ def test_chunks_are_powers_of_two_that_cover_the_width():
                                                      ("pow2", "mlp1_kernel", False, 32)])
 def test_kernel_equals_the_flax_network_in_float32(sarl, split, order, cache, block):
     network, params = sarl
-    state, mask = _inputs(jax.random.key(1), 70)  # not a multiple of the block: padded sets are dropped
+    state, mask = random_sets(jax.random.key(1), 70)  # not a multiple of the block: padded sets are dropped
     config = fused_sarl.KernelConfig(block_sets=block, split=split, order=order, cache_weights=cache)
     fused = fused_sarl.sarl_values(params, state, mask, jnp.float32, config)
     expected = network.apply(params, state, mask)
@@ -67,15 +54,15 @@ def test_kernel_equals_the_flax_network_in_float32(sarl, split, order, cache, bl
 
 def test_bfloat16_kernel_is_within_bf16_rounding_of_float32(sarl):
     network, params = sarl
-    state, mask = _inputs(jax.random.key(2), 64)
+    state, mask = random_sets(jax.random.key(2), 64)
     fused = fused_sarl.sarl_values(params, state, mask, jnp.bfloat16, fused_sarl.KernelConfig(block_sets=64))
-    error = _relative(fused, network.apply(params, state, mask))
+    error = relative_error(fused, network.apply(params, state, mask))
     assert 1e-4 < error < 1e-2  # bf16 products (not float32 ones), but no worse than bf16 rounding
 
 
 def test_padded_workers_never_change_the_value(sarl):
     _, params = sarl
-    state, mask = _inputs(jax.random.key(3), 32)
+    state, mask = random_sets(jax.random.key(3), 32)
     # padded rows carry the self state (features 0..5, the convention both networks read) and NaN elsewhere
     human = jnp.arange(13) >= 6
     poisoned = jnp.where(mask[..., None] | ~human, state, jnp.nan)
@@ -91,7 +78,7 @@ def test_padded_workers_never_change_the_value(sarl):
 
 def test_vmap_folds_into_one_launch_and_batched_params_fall_back(sarl):
     network, params = sarl
-    state, mask = _inputs(jax.random.key(4), 48)
+    state, mask = random_sets(jax.random.key(4), 48)
     state, mask = state.reshape(2, 3, 8, WORKERS, 13), mask.reshape(2, 3, 8, WORKERS)
     config = fused_sarl.KernelConfig(block_sets=64)
     fn = lambda p, s, m: fused_sarl.sarl_values(p, s, m, jnp.float32, config)  # noqa: E731

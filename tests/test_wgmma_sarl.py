@@ -15,22 +15,12 @@ import pytest
 from envs.crowdnav import CrowdNavEnv
 from jaxnav import value_networks, wgmma_sarl
 from jaxnav.planner import Planner, PlannerParams
+from tests.sarl_helpers import WORKERS, random_sets, relative_error
 
-WORKERS = 5
 INTERPRET = wgmma_sarl.WgmmaConfig(programs=2, interpret=True)
-
-
-def _has_gpu_interpreter() -> bool:
-    try:
-        from jax._src.pallas.mosaic_gpu.interpret.params import InterpretGPUParams  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 # the interpreter lives in a private module (jax 0.10); where a jax release moves it, the interpreted tests say so
-needs_interpreter = pytest.mark.skipif(not _has_gpu_interpreter(), reason="this jax has no Pallas GPU interpreter "
-                                       "at jax._src.pallas.mosaic_gpu.interpret")
+needs_interpreter = pytest.mark.skipif(not wgmma_sarl.has_gpu_interpreter(),
+                                       reason="this jax has no Pallas GPU interpreter at jax._src.pallas.mosaic_gpu")
 
 
 @pytest.fixture(scope="module")
@@ -40,23 +30,10 @@ def sarl():
     return network, params
 
 
-def _inputs(key, sets, workers=WORKERS, valid=0.7):
-    k_state, k_mask = jax.random.split(key)
-    state = jax.random.normal(k_state, (sets, workers, 13))
-    mask = jax.random.uniform(k_mask, (sets, workers)) < valid
-    # edge cases: a set with no valid worker, one with all, one with only the last
-    mask = mask.at[0].set(False).at[1].set(True).at[2].set(jnp.arange(workers) == workers - 1)
-    return state, mask
-
-
-def _relative(a, b):
-    return float(jnp.linalg.norm(a - b) / jnp.linalg.norm(b))
-
-
 @pytest.fixture(scope="module")
 def values_200(sarl):
     _, params = sarl
-    state, mask = _inputs(jax.random.key(1), 200)  # 4 tiles over 2 programs, the last one padded
+    state, mask = random_sets(jax.random.key(1), 200)  # 4 tiles over 2 programs, the last one padded
     return state, mask, wgmma_sarl.sarl_values(params, state, mask, INTERPRET)
 
 
@@ -67,9 +44,9 @@ def test_kernel_is_within_bf16_rounding_of_the_float32_network(sarl, values_200)
     assert values.shape == (200,) and values.dtype == jnp.float32
     reference = network.apply(params, state, mask)
     bf16 = value_networks.make_value_network("sarl", dtype=jnp.bfloat16).apply(params, state, mask)
-    error = _relative(values, reference)
+    error = relative_error(values, reference)
     assert 1e-4 < error < 1e-2  # bf16 products, float32 accumulation: no worse than the Flax bf16 network
-    assert error < 1.5 * _relative(bf16, reference)
+    assert error < 1.5 * relative_error(bf16, reference)
     # no valid worker: c = 0, the value of mlp3 on the self state alone, as in the Flax network
     np.testing.assert_allclose(values[0], reference[0], rtol=2e-2, atol=2e-3)
 
@@ -112,7 +89,7 @@ def test_it_lowers_for_an_h100_as_one_launch_under_vmap(sarl):
     """Nested vmaps fold into the kernel's set axis (one launch); the kernel fits an H100's shared memory and its
     operands' swizzles match (either would raise here)."""
     _, params = sarl
-    state, mask = _inputs(jax.random.key(2), 48)
+    state, mask = random_sets(jax.random.key(2), 48)
     state, mask = state.reshape(2, 3, 8, WORKERS, 13), mask.reshape(2, 3, 8, WORKERS)
     config = wgmma_sarl.WgmmaConfig(programs=132, interpret=False)
     keep = wgmma_sarl.WgmmaConfig(programs=132, registers=True, width=112, keep_embeddings=True, interpret=False)
@@ -127,7 +104,7 @@ def test_vmapped_sweep_parameters_fall_back_to_the_flax_network(sarl):
     network, params = sarl
     other = value_networks.init_params(network, jax.random.key(5), WORKERS)
     stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, other)
-    state, mask = _inputs(jax.random.key(3), 16)
+    state, mask = random_sets(jax.random.key(3), 16)
     per_run = jax.vmap(lambda p: wgmma_sarl.sarl_values(p, state, mask, INTERPRET))(stacked)
     bf16 = value_networks.make_value_network("sarl", dtype=jnp.bfloat16)
     np.testing.assert_allclose(per_run[1], bf16.apply(other, state, mask), rtol=1e-6, atol=1e-6)
@@ -166,7 +143,7 @@ def test_wgmma_kernel_refuses_what_it_does_not_compute(sarl):
     with pytest.raises(ValueError, match="width"):
         wgmma_sarl.WgmmaConfig(width=100)
     with pytest.raises(ValueError, match="shared memory"):  # what would not fit an H100, refused before lowering
-        state, mask = _inputs(jax.random.key(7), 64)
+        state, mask = random_sets(jax.random.key(7), 64)
         config = wgmma_sarl.WgmmaConfig(programs=1, keep_embeddings=True, interpret=False)
         jax.jit(lambda p: wgmma_sarl.sarl_values(p, state, mask, config)).trace(params).lower(
             lowering_platforms=("cuda",))
