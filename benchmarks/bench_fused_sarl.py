@@ -70,6 +70,8 @@ VARIANTS = {
     "wgmma_regs": wgmma_sarl.WgmmaConfig(registers=True),
     "wgmma_w112_regs": wgmma_sarl.WgmmaConfig(registers=True, width=112),
     "wgmma_w112_keep": wgmma_sarl.WgmmaConfig(registers=True, width=112, keep_embeddings=True),
+    # session 31: two warpgroups a program over the shared weights (one's products overlap the other's epilogues)
+    "wgmma_w112_wg2": wgmma_sarl.WgmmaConfig(registers=True, width=112, warpgroups=2),
 }
 
 

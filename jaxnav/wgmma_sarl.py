@@ -63,6 +63,9 @@ class WgmmaConfig:
       23 % fewer products and 43 KB less shared memory for the weights).
     keep_embeddings: keep each worker's embedding from pass 1 in shared memory for pass 2 instead of recomputing
       it (a fifth fewer products; on a GPU it fits only with ``registers`` and ``width=112``).
+    warpgroups: warpgroups per program, each walking its own tiles over the shared weights (2: one's products run
+      while the other's bias, ReLU and softmax do, the tensor core's idle time in a single chain of dependent
+      ``wgmma``s); 2 needs ``registers`` (no staging buffer for the chained operands) and no ``keep_embeddings``.
     interpret: run in Pallas' GPU interpreter (``None``: only where the default backend is not a GPU).
     """
 
@@ -70,6 +73,7 @@ class WgmmaConfig:
     registers: bool = False
     width: int = WIDTH
     keep_embeddings: bool = False
+    warpgroups: int = 1
     interpret: bool | None = None
 
     def __post_init__(self):
@@ -77,6 +81,11 @@ class WgmmaConfig:
             raise ValueError(f"programs must be >= 1 (or None for the SM count), got {self.programs}")
         if self.width not in WIDTHS:
             raise ValueError(f"width must be one of {WIDTHS}, got {self.width}")
+        if self.warpgroups not in (1, 2):
+            raise ValueError(f"warpgroups must be 1 or 2, got {self.warpgroups}")
+        if self.warpgroups > 1 and (self.keep_embeddings or not self.registers):
+            raise ValueError("warpgroups=2 needs registers=True and keep_embeddings=False (shared memory holds the "
+                             "weights and two warpgroups' tiles only without the staging and embedding buffers)")
 
 
 def _dense(tree, name):
@@ -171,6 +180,7 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
     # with register operands there is room to fetch the next tile's features during this one (in the interpreter,
     # which ignores ``registers``, the two slots are kept so that the prefetch is tested)
     slots = 2 if prefetch and not keep else 1  # (keeping the embeddings leaves no room for a second slot)
+    groups = config.warpgroups  # every per-tile buffer and barrier below has one copy per warpgroup
 
     def cast(x, layout):
         return plgpu.layout_cast(x, layout) if on_gpu else x
@@ -195,11 +205,18 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
         return lax.broadcast_in_dim(v, shape, [0])
 
     def body(x_gmem, out_gmem, weights_gmem, w_smem, x_smem, h0_smem, e_smem, w_bar, x_bar):
-        for i, (src, dst) in enumerate(zip(weights_gmem, w_smem)):
-            plgpu.copy_gmem_to_smem(src, dst, w_bar.at[i])
+        group = lax.axis_index("warpgroup") if groups > 1 else 0
+
+        @pl.when(group == 0)  # one warpgroup loads the shared weights (a barrier counts one warpgroup's arrivals)
+        def _():
+            for i, (src, dst) in enumerate(zip(weights_gmem, w_smem)):
+                plgpu.copy_gmem_to_smem(src, dst, w_bar.at[i])
+
         for i in range(len(w_smem)):
             plgpu.barrier_wait(w_bar.at[i])
         w0_s, w1_s, wg_s, wae_s, wa1_s, wa2_s, wm0_s = w_smem
+        x_smem, e_smem = x_smem.at[group], e_smem.at[group]
+        h0_smem = None if h0_smem is None else h0_smem.at[group]
         a_smem = None if registers else h0_smem.at[:, pl.ds(0, width)]  # attention's activations reuse h0's buffer
         out_smem = e_smem.at[0] if keep else e_smem  # staging for the tile's output
 
@@ -218,26 +235,28 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
             return ref
 
         def fetch(tile, slot):
-            plgpu.copy_gmem_to_smem(x_gmem.at[:, pl.ds(tile * TILE, TILE)], x_smem.at[slot], x_bar.at[slot])
+            plgpu.copy_gmem_to_smem(x_gmem.at[:, pl.ds(tile * TILE, TILE)], x_smem.at[slot],
+                                    x_bar.at[group * slots + slot])
 
-        first = lax.axis_index("program")
+        first = lax.axis_index("program") * groups + group
+        stride = programs * groups
         if slots > 1:
             @pl.when(first < tiles)
             def _():
                 fetch(first, 0)
 
-        @pl.loop(first, tiles, step=programs)
+        @pl.loop(first, tiles, step=stride)
         def _tile(tile):
             if slots > 1:  # this tile's features were fetched during the previous one; fetch the next
-                slot = lax.rem(lax.div(tile - first, programs), slots)
+                slot = lax.rem(lax.div(tile - first, stride), slots)
 
-                @pl.when(tile + programs < tiles)
+                @pl.when(tile + stride < tiles)
                 def _():
-                    fetch(tile + programs, 1 - slot)
+                    fetch(tile + stride, 1 - slot)
             else:
                 slot = 0
                 fetch(tile, slot)
-            plgpu.barrier_wait(x_bar.at[slot])
+            plgpu.barrier_wait(x_bar.at[group * slots + slot])
             x_tile = x_smem.at[slot]
 
             def embedding(w):
@@ -291,20 +310,23 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
     scratch = (
         [plgpu.SMEM(packed[k].shape, jnp.bfloat16, transforms=_transforms(packed[k].shape[1], swizzles[k]))
          for k in WEIGHTS],
-        plgpu.SMEM((slots, num_workers, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES)),
-        None if registers else plgpu.SMEM((TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
-        plgpu.SMEM(((num_workers,) if keep else ()) + (TILE, width), jnp.bfloat16,
+        plgpu.SMEM((groups, slots, num_workers, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES)),
+        None if registers else plgpu.SMEM((groups, TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
+        plgpu.SMEM((groups,) + ((num_workers,) if keep else ()) + (TILE, width), jnp.bfloat16,
                    transforms=_transforms(width, embedding_swizzle)),
         plgpu.Barrier(num_barriers=len(weights)),
-        plgpu.Barrier(num_barriers=slots),
+        plgpu.Barrier(num_barriers=groups * slots),
     )
+    # a kernel of several warpgroups allocates its shared memory for all of them (each indexes its own copies)
+    shared = {"collective_axes": "warpgroup"} if groups > 1 else {}
+    threads = {"num_threads": groups, "thread_name": "warpgroup"} if groups > 1 else {}
 
     def entry(x_gmem, *refs):
         *weights_gmem, out_gmem = refs
-        pl.run_scoped(lambda *s: body(x_gmem, out_gmem, weights_gmem, *s), *scratch)
+        pl.run_scoped(lambda *s: body(x_gmem, out_gmem, weights_gmem, *s), *scratch, **shared)
 
     return plgpu.kernel(entry, out_type=jax.ShapeDtypeStruct((sets, width), jnp.bfloat16), grid=(programs,),
-                        grid_names=("program",), interpret=interpret)(features, *weights)
+                        grid_names=("program",), interpret=interpret, **threads)(features, *weights)
 
 
 def _programs(config: WgmmaConfig) -> int:

@@ -74,6 +74,19 @@ def test_narrower_padding_and_kept_embeddings_change_nothing(sarl, values_200, w
 
 
 @needs_interpreter
+def test_two_warpgroups_a_program_change_nothing(sarl, values_200):
+    """``warpgroups=2``: two warpgroups of a program walk alternate tiles over the one copy of the weights (4 tiles
+    over 2 programs: one each; over 1: two each, so each warpgroup's second tile reuses its buffers)."""
+    _, params = sarl
+    state, mask, values = values_200
+    for programs in (1, 2):
+        config = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=2, interpret=True)
+        reference = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=112, interpret=True)
+        np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, state, mask, config),
+                                      wgmma_sarl.sarl_values(params, state, mask, reference))
+
+
+@needs_interpreter
 def test_padded_workers_never_change_the_value(sarl, values_200):
     _, params = sarl
     state, mask, clean = values_200
@@ -93,8 +106,10 @@ def test_it_lowers_for_an_h100_as_one_launch_under_vmap(sarl):
     state, mask = state.reshape(2, 3, 8, WORKERS, 13), mask.reshape(2, 3, 8, WORKERS)
     config = wgmma_sarl.WgmmaConfig(programs=132, interpret=False)
     keep = wgmma_sarl.WgmmaConfig(programs=132, registers=True, width=112, keep_embeddings=True, interpret=False)
-    single = jax.jit(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, keep))  # the tightest fit of shared memory
-    assert single.trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text().count("@mosaic_gpu") == 1
+    pair = wgmma_sarl.WgmmaConfig(programs=132, registers=True, width=112, warpgroups=2, interpret=False)
+    for tight in (keep, pair):  # the tightest fits of shared memory
+        single = jax.jit(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, tight))
+        assert single.trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text().count("@mosaic_gpu") == 1
     fn = jax.vmap(jax.vmap(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, config), (None, 0, 0)), (None, 0, 0))
     text = jax.jit(fn).trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("@mosaic_gpu") == 1
@@ -142,6 +157,15 @@ def test_wgmma_kernel_refuses_what_it_does_not_compute(sarl):
         wgmma_sarl.WgmmaConfig(programs=0)
     with pytest.raises(ValueError, match="width"):
         wgmma_sarl.WgmmaConfig(width=100)
+    with pytest.raises(ValueError, match="warpgroups"):
+        wgmma_sarl.WgmmaConfig(warpgroups=3)
+    with pytest.raises(ValueError, match="warpgroups=2 needs registers"):
+        wgmma_sarl.WgmmaConfig(warpgroups=2)
+    with pytest.raises(ValueError, match="shared memory"):  # two warpgroups' tiles at width 128: 257 KB
+        state, mask = random_sets(jax.random.key(7), 64)
+        config = wgmma_sarl.WgmmaConfig(programs=1, registers=True, warpgroups=2, interpret=False)
+        jax.jit(lambda p: wgmma_sarl.sarl_values(p, state, mask, config)).trace(params).lower(
+            lowering_platforms=("cuda",))
     with pytest.raises(ValueError, match="shared memory"):  # what would not fit an H100, refused before lowering
         state, mask = random_sets(jax.random.key(7), 64)
         config = wgmma_sarl.WgmmaConfig(programs=1, keep_embeddings=True, interpret=False)
