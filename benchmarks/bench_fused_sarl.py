@@ -66,12 +66,13 @@ VARIANTS = {
     "mlp1k_r128_w8_binary": fused_sarl.KernelConfig(num_warps=8, order="mlp1_kernel", row_block=128, split="binary"),
     "mlp1k_r256_w8": fused_sarl.KernelConfig(num_warps=8, order="mlp1_kernel", row_block=256),
     # session 30: the per-worker layers as one Hopper (Mosaic GPU, wgmma) kernel, weights in shared memory
-    "wgmma": wgmma_sarl.WgmmaConfig(),
-    "wgmma_regs": wgmma_sarl.WgmmaConfig(registers=True),
-    "wgmma_w112_regs": wgmma_sarl.WgmmaConfig(registers=True, width=112),
-    "wgmma_w112_keep": wgmma_sarl.WgmmaConfig(registers=True, width=112, keep_embeddings=True),
+    # (session 30's names; session 31 made two warpgroups, width 112 the default)
+    "wgmma": wgmma_sarl.WgmmaConfig(registers=False, width=128, warpgroups=1),
+    "wgmma_regs": wgmma_sarl.WgmmaConfig(registers=True, width=128, warpgroups=1),
+    "wgmma_w112_regs": wgmma_sarl.WgmmaConfig(registers=True, width=112, warpgroups=1),
+    "wgmma_w112_keep": wgmma_sarl.WgmmaConfig(registers=True, width=112, keep_embeddings=True, warpgroups=1),
     # session 31: two warpgroups a program over the shared weights (one's products overlap the other's epilogues)
-    "wgmma_w112_wg2": wgmma_sarl.WgmmaConfig(registers=True, width=112, warpgroups=2),
+    "wgmma_w112_wg2": wgmma_sarl.WgmmaConfig(registers=True, width=112, warpgroups=2),  # = WgmmaConfig()
 }
 
 

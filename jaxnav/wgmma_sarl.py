@@ -53,7 +53,9 @@ NEG = -1.0e30  # "no valid worker yet" in the online softmax (finite, so exp(NEG
 
 @dataclasses.dataclass(frozen=True)
 class WgmmaConfig:
-    """Static choices of the kernel (none changes the function).
+    """Static choices of the kernel (none changes the function). The default is the fastest measured on an H100
+    (``benchmarks/RESULTS.md``, session 31: 18.8 ms for 5.3 M sets against 22.9 ms with ``keep_embeddings`` and
+    24.4-24.7 ms for one warpgroup at ``width=128``).
 
     programs: persistent programs (``None``: the device's SM count, 132 on an H100 SXM).
     registers: the chained products (mlp1's second layer, attention's second and third) take their left operand
@@ -70,10 +72,10 @@ class WgmmaConfig:
     """
 
     programs: int | None = None
-    registers: bool = False
-    width: int = WIDTH
+    registers: bool = True
+    width: int = 112
     keep_embeddings: bool = False
-    warpgroups: int = 1
+    warpgroups: int = 2
     interpret: bool | None = None
 
     def __post_init__(self):

@@ -17,7 +17,8 @@ from jaxnav import value_networks, wgmma_sarl
 from jaxnav.planner import Planner, PlannerParams
 from tests.sarl_helpers import WORKERS, random_sets, relative_error
 
-INTERPRET = wgmma_sarl.WgmmaConfig(programs=2, interpret=True)
+PLAIN = dict(registers=False, width=128, warpgroups=1)  # one warpgroup, shared-memory operands, 128-wide
+INTERPRET = wgmma_sarl.WgmmaConfig(programs=2, interpret=True, **PLAIN)
 # the interpreter lives in a private module (jax 0.10); where a jax release moves it, the interpreted tests say so
 needs_interpreter = pytest.mark.skipif(not wgmma_sarl.has_gpu_interpreter(),
                                        reason="this jax has no Pallas GPU interpreter at jax._src.pallas.mosaic_gpu")
@@ -58,7 +59,7 @@ def test_prefetching_the_next_tile_changes_nothing(sarl, values_200):
     _, params = sarl
     state, mask, values = values_200
     for programs in (1, 3):  # 4 tiles: 4 a program; 2, 1 and 1
-        config = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, interpret=True)
+        config = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=128, warpgroups=1, interpret=True)
         np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, state, mask, config), values)
 
 
@@ -69,7 +70,8 @@ def test_narrower_padding_and_kept_embeddings_change_nothing(sarl, values_200, w
     as pass 2 would round its recomputed ones) instead of recomputing them."""
     _, params = sarl
     state, mask, values = values_200
-    config = wgmma_sarl.WgmmaConfig(programs=2, width=width, keep_embeddings=keep, interpret=True)
+    config = wgmma_sarl.WgmmaConfig(programs=2, registers=False, width=width, keep_embeddings=keep, warpgroups=1,
+                                    interpret=True)
     np.testing.assert_allclose(wgmma_sarl.sarl_values(params, state, mask, config), values, rtol=1e-5, atol=1e-6)
 
 
@@ -81,7 +83,7 @@ def test_two_warpgroups_a_program_change_nothing(sarl, values_200):
     state, mask, values = values_200
     for programs in (1, 2):
         config = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=2, interpret=True)
-        reference = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=112, interpret=True)
+        reference = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=1, interpret=True)
         np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, state, mask, config),
                                       wgmma_sarl.sarl_values(params, state, mask, reference))
 
@@ -104,10 +106,9 @@ def test_it_lowers_for_an_h100_as_one_launch_under_vmap(sarl):
     _, params = sarl
     state, mask = random_sets(jax.random.key(2), 48)
     state, mask = state.reshape(2, 3, 8, WORKERS, 13), mask.reshape(2, 3, 8, WORKERS)
-    config = wgmma_sarl.WgmmaConfig(programs=132, interpret=False)
-    keep = wgmma_sarl.WgmmaConfig(programs=132, registers=True, width=112, keep_embeddings=True, interpret=False)
-    pair = wgmma_sarl.WgmmaConfig(programs=132, registers=True, width=112, warpgroups=2, interpret=False)
-    for tight in (keep, pair):  # the tightest fits of shared memory
+    config = wgmma_sarl.WgmmaConfig(programs=132, interpret=False)  # the default: two warpgroups, width 112
+    keep = wgmma_sarl.WgmmaConfig(programs=132, keep_embeddings=True, warpgroups=1, interpret=False)
+    for tight in (keep, config):  # the tightest fits of shared memory
         single = jax.jit(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, tight))
         assert single.trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text().count("@mosaic_gpu") == 1
     fn = jax.vmap(jax.vmap(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, config), (None, 0, 0)), (None, 0, 0))
@@ -160,15 +161,15 @@ def test_wgmma_kernel_refuses_what_it_does_not_compute(sarl):
     with pytest.raises(ValueError, match="warpgroups"):
         wgmma_sarl.WgmmaConfig(warpgroups=3)
     with pytest.raises(ValueError, match="warpgroups=2 needs registers"):
-        wgmma_sarl.WgmmaConfig(warpgroups=2)
+        wgmma_sarl.WgmmaConfig(registers=False)
     with pytest.raises(ValueError, match="shared memory"):  # two warpgroups' tiles at width 128: 257 KB
         state, mask = random_sets(jax.random.key(7), 64)
-        config = wgmma_sarl.WgmmaConfig(programs=1, registers=True, warpgroups=2, interpret=False)
+        config = wgmma_sarl.WgmmaConfig(programs=1, width=128, interpret=False)
         jax.jit(lambda p: wgmma_sarl.sarl_values(p, state, mask, config)).trace(params).lower(
             lowering_platforms=("cuda",))
     with pytest.raises(ValueError, match="shared memory"):  # what would not fit an H100, refused before lowering
         state, mask = random_sets(jax.random.key(7), 64)
-        config = wgmma_sarl.WgmmaConfig(programs=1, keep_embeddings=True, interpret=False)
+        config = wgmma_sarl.WgmmaConfig(programs=1, keep_embeddings=True, interpret=False, **PLAIN)
         jax.jit(lambda p: wgmma_sarl.sarl_values(p, state, mask, config)).trace(params).lower(
             lowering_platforms=("cuda",))
     with pytest.raises(ValueError, match="state of shape"):
