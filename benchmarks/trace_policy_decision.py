@@ -68,7 +68,7 @@ def main(argv=None) -> int:
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--variant", default="holonomic81_privileged", choices=sorted(POLICY_VARIANTS))
     parser.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"))
-    parser.add_argument("--value-kernel", default="xla", choices=("xla", "fused"))
+    parser.add_argument("--value-kernel", default="xla", choices=("xla", "fused", "wgmma"))
     parser.add_argument("--inner", type=int, default=5, help="chained decisions per traced call")
     parser.add_argument("--top", type=int, default=20, help="scope / primitive rows shown")
     parser.add_argument("--json", default=None)
