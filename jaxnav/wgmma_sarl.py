@@ -331,11 +331,13 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
                         grid_names=("program",), interpret=interpret, **threads)(features, *weights)
 
 
-def _programs(config: WgmmaConfig) -> int:
-    if config.programs is not None:
-        return config.programs
-    device = jax.devices()[0]
-    return int(getattr(device, "core_count", 0) or 132)
+def _programs(config: WgmmaConfig, tiles: int) -> int:
+    """Persistent programs to launch: ``config.programs`` or the SM count, and never more than have a tile to take
+    (a small batch launches no idle programs; in the interpreter each one costs about a second)."""
+    programs = config.programs
+    if programs is None:
+        programs = int(getattr(jax.devices()[0], "core_count", 0) or 132)
+    return max(1, min(programs, -(-tiles // config.warpgroups)))
 
 
 def _interpreter_params():
@@ -376,8 +378,8 @@ def pooled_hidden(params, state, mask, config: WgmmaConfig | None = None):
     features = jnp.concatenate([state * valid, valid, jnp.zeros(state.shape[:-1] + (FEATURES - VALID - 1,))], -1)
     features = jnp.pad(features, ((0, padded - sets), (0, 0), (0, 0)))
     features = jnp.transpose(features, (1, 0, 2)).astype(jnp.bfloat16)  # worker-major: (N, S, 16)
-    pooled = _kernel_call(features, packed, num_workers, tail["ones_column"], _programs(config), config,
-                          _interpret(config))
+    programs = _programs(config, padded // TILE)
+    pooled = _kernel_call(features, packed, num_workers, tail["ones_column"], programs, config, _interpret(config))
     return pooled[:sets].astype(jnp.float32), self_state, tail
 
 

@@ -116,6 +116,12 @@ def test_it_lowers_for_an_h100_as_one_launch_under_vmap(sarl):
     assert text.count("@mosaic_gpu") == 1
 
 
+def test_a_small_batch_launches_no_idle_programs():
+    assert wgmma_sarl._programs(wgmma_sarl.WgmmaConfig(programs=132), tiles=3) == 2  # two warpgroups a program
+    assert wgmma_sarl._programs(wgmma_sarl.WgmmaConfig(programs=132, warpgroups=1), tiles=3) == 3
+    assert wgmma_sarl._programs(wgmma_sarl.WgmmaConfig(programs=4), tiles=1000) == 4
+
+
 def test_vmapped_sweep_parameters_fall_back_to_the_flax_network(sarl):
     network, params = sarl
     other = value_networks.init_params(network, jax.random.key(5), WORKERS)
