@@ -572,8 +572,8 @@ def reference_values(params, state, mask, dtype=jnp.bfloat16, split: str = "pow2
                       jnp.asarray(state, jnp.float32), jnp.asarray(mask))
 
 
-def supported(network) -> bool:
-    """Whether ``network`` (a Flax value network) is a SARL this kernel computes."""
+def supported(network, config: KernelConfig | None = None) -> bool:
+    """Whether ``network`` (a Flax value network) is a SARL this kernel computes (whatever ``config``)."""
     return isinstance(network, value_networks.SARL) and network.with_global_state and not network.with_om
 
 

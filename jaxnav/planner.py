@@ -177,7 +177,7 @@ class Planner:
             from jaxnav import fused_sarl, wgmma_sarl
 
             kernel_module = fused_sarl if value_kernel == "fused" else wgmma_sarl
-            if network is None or not kernel_module.supported(network):
+            if network is None or not kernel_module.supported(network, kernel_config):
                 raise ValueError(f"value_kernel={value_kernel!r} computes SARL (global state, no occupancy map"
                                  f"{', widths that fit its tiles' if value_kernel == 'wgmma' else ''}) only; "
                                  f"got network {type(network).__name__}")

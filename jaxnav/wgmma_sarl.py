@@ -20,7 +20,7 @@ This kernel is the Hopper shape of the same idea:
 Same function as :class:`jaxnav.value_networks.SARL` (global state, no occupancy map) on the same Flax
 parameters, in bf16 products with float32 accumulation. Every bias rides in the product: each activation carries
 a ones column (the features' column 13 is the worker's validity, so a padded worker's whole embedding is 0 and its
-ones column counts the valid workers). Widths are padded: 13 -> 16, 150 -> 160, 100 -> 128 (or 112, ``width``).
+ones column counts the valid workers). Widths are padded: 13 -> 16, 150 -> 160, 100 -> 112 (or 128, ``width``).
 Shared memory bounds the variants: an H100 block has 227 KB, and ``tests/test_wgmma_sarl.py`` lowers the tightest
 one for a GPU on the CPU to keep it within that.
 
@@ -45,7 +45,7 @@ TILE = 64  # candidate sets per tile: the M of every wgmma (one warpgroup)
 FEATURES = 16  # 13 features, the validity column, 2 zero columns
 VALID = JOINT_STATE_DIM  # the features' validity / ones column
 HIDDEN = 160  # mlp1's 150-wide hidden layer with its ones column (150), padded to a multiple of 32
-WIDTH = 128  # the 100-wide layers with their ones column (100), padded (the default; 112 is the other choice)
+WIDTH = 112  # the 100-wide layers with their ones column (100), padded (the default; 128 is the other choice)
 WIDTHS = (128, 112)
 SCORE_COLUMNS = 16  # attention's last layer as a 16-column product whose every column is the score
 NEG = -1.0e30  # "no valid worker yet" in the online softmax (finite, so exp(NEG - NEG) is not NaN)
@@ -73,7 +73,7 @@ class WgmmaConfig:
 
     programs: int | None = None
     registers: bool = True
-    width: int = 112
+    width: int = WIDTH
     keep_embeddings: bool = False
     warpgroups: int = 2
     interpret: bool | None = None
@@ -99,7 +99,7 @@ def pack_params(params, width: int = WIDTH):
     """The kernel's padded bf16 weights from Flax SARL parameters, and the per-set tail's float32 ones.
 
     Row ``K - 1``-style ones columns: ``w0 (16, 160)`` takes ``[x, valid]`` to ``[h, valid]`` (h at 0..149, the ones
-    column at 150); ``w1 (160, 128)`` to ``[e, valid]`` (e at 0..99, ones at 100); ``wg`` the global state's part of
+    column at 150); ``w1 (160, width)`` to ``[e, valid]`` (e at 0..99, ones at 100); ``wg`` the global state's part of
     attention's first layer with its bias; ``wae`` the embedding's part (ones carried); ``wa1`` attention's hidden
     layer; ``wa2`` its score in every column; ``wm0`` mlp2's hidden layer.
     """
@@ -441,9 +441,11 @@ def sarl_values(params, state, mask, config: WgmmaConfig | None = None):
     return _values(params, state, mask, config)
 
 
-def supported(network) -> bool:
-    """Whether ``network`` is a SARL this kernel computes (global state, no occupancy map, widths that fit)."""
+def supported(network, config: WgmmaConfig | None = None) -> bool:
+    """Whether ``network`` is a SARL this kernel computes (global state, no occupancy map, widths that fit the
+    padding of ``config``, the default's without one)."""
+    width = (WgmmaConfig() if config is None else config).width
     return (isinstance(network, value_networks.SARL) and network.with_global_state and not network.with_om
-            and network.mlp1_dims[0] < HIDDEN and network.mlp1_dims[-1] < WIDTH and len(network.mlp1_dims) == 2
-            and len(network.attention_dims) == 3 and network.attention_dims[0] < WIDTH
-            and network.attention_dims[1] < WIDTH and len(network.mlp2_dims) == 2 and network.mlp2_dims[0] < WIDTH)
+            and network.mlp1_dims[0] < HIDDEN and network.mlp1_dims[-1] < width and len(network.mlp1_dims) == 2
+            and len(network.attention_dims) == 3 and network.attention_dims[0] < width
+            and network.attention_dims[1] < width and len(network.mlp2_dims) == 2 and network.mlp2_dims[0] < width)

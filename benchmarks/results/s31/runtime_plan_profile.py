@@ -9,7 +9,7 @@ from export.types import RobotInput, WorkersInput, ObstaclesInput
 cs = sys.argv[1] if len(sys.argv)>1 else "husky_lattice"
 d = f"/tmp/s31/art_{cs}"
 if not os.path.exists(d):
-    random_artifact(d, candidate_set=cs) if 'candidate_set' in random_artifact.__code__.co_varnames else random_artifact(d)
+    random_artifact(d, candidate_set=cs)
 rt = load_artifact(d)
 pool = scenes(np.random.default_rng(0), 256, 5, rt.config.kinematics)
 inputs = [(RobotInput(**r), WorkersInput(**p), ObstaclesInput(**o)) for r,p,o in pool]
