@@ -72,7 +72,10 @@ VARIANTS = {
     "wgmma_w112_regs": wgmma_sarl.WgmmaConfig(registers=True, width=112, warpgroups=1),
     "wgmma_w112_keep": wgmma_sarl.WgmmaConfig(registers=True, width=112, keep_embeddings=True, warpgroups=1),
     # session 31: two warpgroups a program over the shared weights (one's products overlap the other's epilogues)
-    "wgmma_w112_wg2": wgmma_sarl.WgmmaConfig(registers=True, width=112, warpgroups=2),  # = WgmmaConfig()
+    "wgmma_w112_wg2": wgmma_sarl.WgmmaConfig(registers=True, width=112, warpgroups=2, tail="xla"),
+    # session 32: mlp2's last layer and mlp3 as a second kernel (the trace put the XLA tail at 5.5 ms of 27.6)
+    "wgmma_w112_wg2_tailk": wgmma_sarl.WgmmaConfig(registers=True, width=112, warpgroups=2),  # = WgmmaConfig()
+    "wgmma_w112_wg2_tailk1": wgmma_sarl.WgmmaConfig(registers=True, width=112, warpgroups=1),
 }
 
 

@@ -14,6 +14,7 @@ a GPU so that kernels are reported under their own names.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -32,8 +33,10 @@ from eval.throughput import POLICY_VARIANTS, decision_step, policy_setup  # noqa
 from jaxnav.provenance import provenance  # noqa: E402
 
 
-def trace(batch: int, variant: str, dtype: str, inner: int, value_kernel: str, out_dir: Path) -> dict:
-    env, params, planner, plan_params, net_params = policy_setup(variant, dtype, value_kernel=value_kernel)
+def trace(batch: int, variant: str, dtype: str, inner: int, value_kernel: str, out_dir: Path,
+          kernel_config=None) -> dict:
+    env, params, planner, plan_params, net_params = policy_setup(variant, dtype, value_kernel=value_kernel,
+                                                                 kernel_config=kernel_config)
     step = decision_step(env, params, planner, plan_params, net_params)
     _, states = jax.jit(lambda k: jax.vmap(env.reset, (0, None))(jax.random.split(k, batch), params))(
         jax.random.key(1))
@@ -57,7 +60,8 @@ def trace(batch: int, variant: str, dtype: str, inner: int, value_kernel: str, o
     value_us = by_part.get("value", [0.0, 0])[0]
     decisions_per_s = batch * inner / untraced_s
     without_value = batch * inner / max(1e-12, untraced_s * (1.0 - value_us / max(total_us, 1e-9)))
-    return dict(batch=batch, variant=variant, dtype=dtype, value_kernel=value_kernel, inner=inner,
+    config = None if kernel_config is None else dataclasses.asdict(kernel_config)
+    return dict(batch=batch, variant=variant, dtype=dtype, value_kernel=value_kernel, kernel_config=config, inner=inner,
                 device=jax.devices()[0].device_kind, decisions_per_second=decisions_per_s,
                 decisions_per_second_if_value_free=without_value, kernel_us_per_decision_batch=total_us / inner,
                 parts=parts, details=details, provenance=provenance())
@@ -69,16 +73,27 @@ def main(argv=None) -> int:
     parser.add_argument("--variant", default="holonomic81_privileged", choices=sorted(POLICY_VARIANTS))
     parser.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"))
     parser.add_argument("--value-kernel", default="xla", choices=("xla", "fused", "wgmma"))
+    parser.add_argument("--wgmma-tail", default=None, choices=("kernel", "xla"),
+                        help="with --value-kernel wgmma: where mlp2's last layer and mlp3 run (default: the kernel's)")
     parser.add_argument("--inner", type=int, default=5, help="chained decisions per traced call")
     parser.add_argument("--top", type=int, default=20, help="scope / primitive rows shown")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as out_dir:
-        result = trace(args.batch, args.variant, args.dtype, args.inner, args.value_kernel, Path(out_dir))
+        kernel_config = None
+        if args.wgmma_tail is not None:
+            if args.value_kernel != "wgmma":
+                parser.error("--wgmma-tail needs --value-kernel wgmma")
+            from jaxnav.wgmma_sarl import WgmmaConfig
+
+            kernel_config = WgmmaConfig(tail=args.wgmma_tail)
+        result = trace(args.batch, args.variant, args.dtype, args.inner, args.value_kernel, Path(out_dir),
+                       kernel_config)
     from rich.console import Console
     from rich.table import Table
 
-    title = (f"{args.variant} {args.dtype} {args.value_kernel}, batch {args.batch} ({result['device']}): "
+    kernel = args.value_kernel + (f" (tail {args.wgmma_tail})" if args.wgmma_tail else "")
+    title = (f"{args.variant} {args.dtype} {kernel}, batch {args.batch} ({result['device']}): "
              f"{result['decisions_per_second']:,.0f} decisions/s untraced; "
              f"{result['decisions_per_second_if_value_free']:,.0f} if the value network were free")
     for name, rows in (("part", result["parts"]), ("part / primitive", result["details"][: args.top])):

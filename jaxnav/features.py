@@ -44,6 +44,11 @@ def joint_state(robot: RobotState, humans: ObservableAgents, kinematics: str = "
     ``kinematics``: ``"holonomic"`` (theta feature 0, as in CrowdNav), ``"unicycle"`` or
     ``"rotate_then_move"`` (theta = heading - rot). Static.
     """
+    return jnp.stack(joint_state_columns(robot, humans, kinematics), axis=-1)
+
+
+def _robot_frame(robot: RobotState, kinematics: str):
+    """The goal-aligned frame's ``(px, py, cos, sin)`` and the six self-state features, each ``(...)``."""
     if kinematics not in KINEMATICS:
         raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {KINEMATICS}")
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
@@ -59,11 +64,25 @@ def joint_state(robot: RobotState, humans: ObservableAgents, kinematics: str = "
     rvx = vx * cos + vy * sin
     rvy = vy * cos - vx * sin
     theta = heading - rot if kinematics in KINEMATICS_WITH_THETA else jnp.zeros_like(rot)
+    shape = jnp.broadcast_shapes(dg.shape, v_pref.shape, theta.shape, radius.shape)
+    own = [jnp.broadcast_to(col, shape) for col in (dg, v_pref, theta, radius, rvx, rvy)]
+    return (px, py, cos, sin), own
 
-    hpos, hvel = f32(humans.position), f32(humans.velocity)
+
+def self_state(robot: RobotState, kinematics: str = "holonomic") -> Array:
+    """The joint state's self-state features 0..5 (``dg, v_pref, theta, radius, vx, vy``): ``(..., 6)`` float32,
+    what every row of :func:`joint_state` starts with."""
+    return jnp.stack(_robot_frame(robot, kinematics)[1], axis=-1)
+
+
+def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics: str = "holonomic") -> list[Array]:
+    """:func:`joint_state`'s 13 features as separate ``(..., N)`` float32 arrays, for callers that lay them out
+    themselves (the wgmma SARL kernel's worker-major bf16 input, built in one pass)."""
+    (px, py, cos, sin), own = _robot_frame(robot, kinematics)
+    hpos, hvel = jnp.asarray(humans.position, jnp.float32), jnp.asarray(humans.velocity, jnp.float32)
     px1_w, py1_w = hpos[..., 0], hpos[..., 1]
     vx1_w, vy1_w = hvel[..., 0], hvel[..., 1]
-    radius1 = f32(humans.radius)
+    radius1 = jnp.asarray(humans.radius, jnp.float32)
 
     e = lambda a: a[..., None]  # noqa: E731  robot scalar -> broadcast over the N humans
     c, s = e(cos), e(sin)
@@ -73,12 +92,10 @@ def joint_state(robot: RobotState, humans: ObservableAgents, kinematics: str = "
     vx1 = vx1_w * c + vy1_w * s
     vy1 = vy1_w * c - vx1_w * s
     da = jnp.sqrt(rel_x * rel_x + rel_y * rel_y)
-    radius_sum = e(radius) + radius1
+    radius_sum = e(own[3]) + radius1
 
-    shape = jnp.broadcast_shapes(px1.shape, e(dg).shape)
-    b = lambda a: jnp.broadcast_to(a, shape)  # noqa: E731
-    columns = [e(dg), e(v_pref), e(theta), e(radius), e(rvx), e(rvy), px1, py1, vx1, vy1, radius1, da, radius_sum]
-    return jnp.stack([b(col) for col in columns], axis=-1)
+    shape = jnp.broadcast_shapes(px1.shape, e(own[0]).shape, radius1.shape)
+    return [jnp.broadcast_to(col, shape) for col in [e(f) for f in own] + [px1, py1, vx1, vy1, radius1, da, radius_sum]]
 
 
 def occupancy_map_dim(cell_num: int = 4, channels: int = 3) -> int:

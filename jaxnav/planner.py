@@ -352,15 +352,15 @@ class Planner:
         """``V`` of a single state (unbatched robot, ``(N,)`` humans)."""
         from jaxnav import value_networks
 
+        if self.value_kernel == "wgmma":  # builds its bf16 input from the agents itself (one pass, no f32 joint state)
+            from jaxnav import wgmma_sarl
+
+            return wgmma_sarl.agent_values(net_params, robot, humans, self.feature_kinematics, self.kernel_config)
         state, mask = value_networks.network_input(self.network, robot, humans, self.feature_kinematics)
         if self.value_kernel == "fused":
             from jaxnav import fused_sarl
 
             return fused_sarl.sarl_values(net_params, state, mask, self.network.dtype, self.kernel_config)
-        if self.value_kernel == "wgmma":
-            from jaxnav import wgmma_sarl
-
-            return wgmma_sarl.sarl_values(net_params, state, mask, self.kernel_config)
         return self.network.apply(net_params, state, mask)
 
     def scores(self, net_params, params: PlannerParams, env_params, look: Lookahead):

@@ -39,7 +39,8 @@ from jax import lax
 
 from jaxnav import value_networks
 from jaxnav.fused_sarl import over_sets
-from jaxnav.features import JOINT_STATE_DIM
+from jaxnav import features as joint_features
+from jaxnav.features import JOINT_STATE_DIM, SELF_STATE_DIM
 
 TILE = 64  # candidate sets per tile: the M of every wgmma (one warpgroup)
 FEATURES = 16  # 13 features, the validity column, 2 zero columns
@@ -48,6 +49,7 @@ HIDDEN = 160  # mlp1's 150-wide hidden layer with its ones column (150), padded 
 WIDTH = 112  # the 100-wide layers with their ones column (100), padded (the default; 128 is the other choice)
 WIDTHS = (128, 112)
 SCORE_COLUMNS = 16  # attention's last layer as a 16-column product whose every column is the score
+TAILS = ("kernel", "xla")
 NEG = -1.0e30  # "no valid worker yet" in the online softmax (finite, so exp(NEG - NEG) is not NaN)
 
 
@@ -68,6 +70,9 @@ class WgmmaConfig:
     warpgroups: warpgroups per program, each walking its own tiles over the shared weights (2: one's products run
       while the other's bias, ReLU and softmax do, the tensor core's idle time in a single chain of dependent
       ``wgmma``s); 2 needs ``registers`` (no staging buffer for the chained operands) and no ``keep_embeddings``.
+    tail: where mlp2's last layer and mlp3 run per set: ``kernel`` (a second kernel with their weights in shared
+      memory, mlp2's last layer folded into mlp3's first: both affine) or ``xla`` (XLA products, float32 between
+      layers: session 32's trace put them at 5.5 ms of the 27.6 ms decision batch).
     interpret: run in Pallas' GPU interpreter (``None``: only where the default backend is not a GPU).
     """
 
@@ -76,9 +81,12 @@ class WgmmaConfig:
     width: int = WIDTH
     keep_embeddings: bool = False
     warpgroups: int = 2
+    tail: str = "kernel"
     interpret: bool | None = None
 
     def __post_init__(self):
+        if self.tail not in TAILS:
+            raise ValueError(f"tail must be one of {TAILS}, got {self.tail!r}")
         if self.programs is not None and int(self.programs) < 1:
             raise ValueError(f"programs must be >= 1 (or None for the SM count), got {self.programs}")
         if self.width not in WIDTHS:
@@ -93,6 +101,18 @@ class WgmmaConfig:
 def _dense(tree, name):
     layer = tree[name]
     return jnp.asarray(layer["kernel"], jnp.float32), jnp.asarray(layer["bias"], jnp.float32)
+
+
+def _block(rows, cols, kernel, bias=None, ones_from=None, ones_to=None):
+    """``kernel`` zero-padded to ``(rows, cols)``, its bias in row ``ones_from`` (the input's ones column) and, with
+    ``ones_to``, a 1 taking that column to the output's ones column ``ones_to``."""
+    out = jnp.zeros((rows, cols), jnp.float32)
+    out = out.at[: kernel.shape[0], : kernel.shape[1]].set(kernel)
+    if bias is not None:
+        out = out.at[ones_from, : kernel.shape[1]].set(bias)
+    if ones_to is not None:
+        out = out.at[ones_from, ones_to].set(1.0)
+    return out
 
 
 def pack_params(params, width: int = WIDTH):
@@ -119,15 +139,7 @@ def pack_params(params, width: int = WIDTH):
                          f"widths < {width} and the global state; got mlp1 {d_h, d_e}, attention {att1.shape}, "
                          f"mlp2 {m0.shape}")
     d_a, d_m = att1.shape[0], m0.shape[1]
-
-    def block(rows, cols, kernel, bias=None, ones_from=None, ones_to=None):
-        out = jnp.zeros((rows, cols), jnp.float32)
-        out = out.at[: kernel.shape[0], : kernel.shape[1]].set(kernel)
-        if bias is not None:
-            out = out.at[ones_from, : kernel.shape[1]].set(bias)
-        if ones_to is not None:
-            out = out.at[ones_from, ones_to].set(1.0)
-        return out
+    block = _block
 
     packed = {
         "w0": block(FEATURES, HIDDEN, w0, b0, VALID, d_h),
@@ -331,6 +343,153 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
                         grid_names=("program",), interpret=interpret, **threads)(features, *weights)
 
 
+
+def pack_tail(params, width: int = WIDTH):
+    """The tail kernel's padded bf16 weights: mlp2's last layer on the pooled hidden layer, then mlp3 on
+    ``[self state, c]``.
+
+    ``mlp2 (width, C)`` takes the kernel's pooled output ``P`` (ones column ``s = sum_i w_i``) to
+    ``c = P W2 + s b2`` (``C``: mlp2's width padded to a multiple of 16); mlp3's first layer is two blocks,
+    ``self (16, 160)`` on ``[self state, 1, 0...]`` (the 1 at column 6 carries the bias and the hidden ones column)
+    and ``crowd (C, 160)`` on ``c``; then one block per further layer, the last one's value in each of 16 columns
+    (the last block has no bias row).
+    (Folding mlp2's last layer into mlp3's first, both affine, would save no product here, 50 < 100, and measured
+    no less rounding error.) The value's own bias is left out: :func:`_flat_values` adds it in float32, where
+    rounded to bf16 it was the largest of the tail's errors on small values."""
+    tree = params.get("params", params)
+    m1, m_b1 = _dense(tree["mlp2"], "dense_1")
+    layers = [_dense(tree["mlp3"], f"dense_{i}") for i in range(len(tree["mlp3"]))]
+    k0, b0 = layers[0]
+    d_m, d_c = m1.shape
+    hidden = [k.shape[1] for k, _ in layers]
+    if not (len(layers) >= 2 and k0.shape[0] == SELF_STATE_DIM + d_c and d_m < width and hidden[0] < HIDDEN
+            and all(h < width for h in hidden[1:-1]) and hidden[-1] == 1):
+        raise ValueError(f"the wgmma SARL tail needs mlp3 widths (< {HIDDEN}, < {width}..., 1) on [self state, "
+                         f"mlp2 output] and mlp2's hidden width < {width}; got mlp3 {tuple(hidden)}, mlp2 {m1.shape}")
+    crowd = -(-d_c // 16) * 16
+    blocks = {
+        "mlp2": _block(width, crowd, m1, m_b1, d_m),
+        "self": _block(FEATURES, HIDDEN, k0[:SELF_STATE_DIM], b0, SELF_STATE_DIM, hidden[0]),
+        "crowd": _block(crowd, HIDDEN, k0[SELF_STATE_DIM:]),
+    }
+    rows, ones = HIDDEN, hidden[0]
+    for i, (kernel, bias) in enumerate(layers[1:], 1):
+        if i == len(layers) - 1:
+            blocks[f"mlp3_{i}"] = _block(rows, SCORE_COLUMNS, jnp.tile(kernel, (1, SCORE_COLUMNS)))
+        else:
+            blocks[f"mlp3_{i}"] = _block(rows, width, kernel, bias, ones, kernel.shape[1])
+            rows, ones = width, kernel.shape[1]
+    return {k: v.astype(jnp.bfloat16) for k, v in blocks.items()}
+
+
+def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret):
+    """``pooled (S, width)`` bf16 (the SARL kernel's output) and ``own (S, 16)`` bf16 (``[self state, 1, 0...]``) ->
+    values ``(S, 16)`` float32, every column the value: mlp3 over tiles of 64 sets with its weights in shared memory,
+    the chained products' left operands from registers (shared memory in the interpreter)."""
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import mosaic_gpu as plgpu
+
+    sets, width = pooled.shape
+    tiles = sets // TILE
+    names = list(tail)
+    weights = [tail[k] for k in names]
+    on_gpu = interpret is None
+    registers = config.registers and on_gpu
+    groups, slots = config.warpgroups, 2
+    crowd_columns = tail["mlp2"].shape[1]
+
+    def mm(pairs, columns):
+        def scope(acc_ref):
+            for a, b in pairs:
+                plgpu.wgmma(acc_ref, a, b)
+            return acc_ref[...]
+
+        return pl.run_scoped(scope, plgpu.ACC((TILE, columns), jnp.float32))
+
+    def body(p_gmem, o_gmem, out_gmem, weights_gmem, w_smem, p_smem, o_smem, c_smem, h_smem, a_smem, out_smem, w_bar,
+             x_bar):
+        group = lax.axis_index("warpgroup") if groups > 1 else 0
+
+        @pl.when(group == 0)
+        def _():
+            for i, (src, dst) in enumerate(zip(weights_gmem, w_smem)):
+                plgpu.copy_gmem_to_smem(src, dst, w_bar.at[i])
+
+        for i in range(len(w_smem)):
+            plgpu.barrier_wait(w_bar.at[i])
+        mlp2_w, self_w, crowd_w, *chain = w_smem
+        p_smem, o_smem, out_smem = p_smem.at[group], o_smem.at[group], out_smem.at[group]
+        c_smem = None if c_smem is None else c_smem.at[group]
+        h_smem = None if h_smem is None else h_smem.at[group]
+        a_smem = None if a_smem is None else a_smem.at[group]
+
+        def staged(x, ref):
+            if registers:
+                return x.astype(jnp.bfloat16)
+            ref[...] = x.astype(jnp.bfloat16)
+            plgpu.commit_smem()
+            return ref
+
+        def fetch(tile, slot):  # pooled and own rows arrive on a barrier each (one arrival a barrier)
+            rows = pl.ds(tile * TILE, TILE)
+            plgpu.copy_gmem_to_smem(p_gmem.at[rows], p_smem.at[slot], x_bar.at[(group * slots + slot) * 2])
+            plgpu.copy_gmem_to_smem(o_gmem.at[rows], o_smem.at[slot], x_bar.at[(group * slots + slot) * 2 + 1])
+
+        first = lax.axis_index("program") * groups + group
+        stride = programs * groups
+
+        @pl.when(first < tiles)
+        def _():
+            fetch(first, 0)
+
+        @pl.loop(first, tiles, step=stride)
+        def _tile(tile):
+            slot = lax.rem(lax.div(tile - first, stride), slots)
+
+            @pl.when(tile + stride < tiles)
+            def _():
+                fetch(tile + stride, 1 - slot)
+
+            plgpu.barrier_wait(x_bar.at[(group * slots + slot) * 2])
+            plgpu.barrier_wait(x_bar.at[(group * slots + slot) * 2 + 1])
+            crowd = staged(mm([(p_smem.at[slot], mlp2_w)], crowd_columns), c_smem)
+            x = jnp.maximum(mm([(o_smem.at[slot], self_w), (crowd, crowd_w)], HIDDEN), 0.0)
+            operand = staged(x, h_smem)
+            for i, w in enumerate(chain):
+                last = i == len(chain) - 1
+                x = mm([(operand, w)], SCORE_COLUMNS if last else width)
+                if not last:
+                    operand = staged(jnp.maximum(x, 0.0), a_smem)
+            plgpu.wait_smem_to_gmem(0, wait_read_only=True)  # the previous tile's values have left the buffer
+            out_smem[...] = x
+            plgpu.commit_smem()
+            plgpu.copy_smem_to_gmem(out_smem, out_gmem.at[pl.ds(tile * TILE, TILE)])
+
+        plgpu.wait_smem_to_gmem(0)
+
+    scratch = (
+        [plgpu.SMEM(w.shape, jnp.bfloat16, transforms=_transforms(w.shape[1], 32)) for w in weights],
+        plgpu.SMEM((groups, slots, TILE, width), jnp.bfloat16, transforms=_transforms(width, 32)),
+        plgpu.SMEM((groups, slots, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES, 32)),
+        None if registers else plgpu.SMEM((groups, TILE, crowd_columns), jnp.bfloat16,
+                                          transforms=_transforms(crowd_columns, 32)),
+        None if registers else plgpu.SMEM((groups, TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
+        None if registers else plgpu.SMEM((groups, TILE, width), jnp.bfloat16, transforms=_transforms(width, 32)),
+        plgpu.SMEM((groups, TILE, SCORE_COLUMNS), jnp.float32),
+        plgpu.Barrier(num_barriers=len(weights)),
+        plgpu.Barrier(num_barriers=groups * slots * 2),
+    )
+    shared = {"collective_axes": "warpgroup"} if groups > 1 else {}
+    threads = {"num_threads": groups, "thread_name": "warpgroup"} if groups > 1 else {}
+
+    def entry(p_gmem, o_gmem, *refs):
+        *weights_gmem, out_gmem = refs
+        pl.run_scoped(lambda *s: body(p_gmem, o_gmem, out_gmem, weights_gmem, *s), *scratch, **shared)
+
+    return plgpu.kernel(entry, out_type=jax.ShapeDtypeStruct((sets, SCORE_COLUMNS), jnp.float32), grid=(programs,),
+                        grid_names=("program",), interpret=interpret, **threads)(pooled, own, *weights)
+
+
 def _programs(config: WgmmaConfig, tiles: int) -> int:
     """Persistent programs to launch: ``config.programs`` or the SM count, and never more than have a tile to take
     (a small batch launches no idle programs; in the interpreter each one costs about a second)."""
@@ -366,27 +525,35 @@ def _interpret(config: WgmmaConfig):
     return params()
 
 
-def pooled_hidden(params, state, mask, config: WgmmaConfig | None = None):
-    """The kernel's output for ``state (S, N, 13)``, ``mask (S, N)``: ``(S, width)`` float32, ``sum_i w_i z_i`` of
-    mlp2's hidden layer with ``sum_i w_i`` (1, or 0 without a valid worker) in the ones column; and the self state."""
-    config = WgmmaConfig() if config is None else config
-    packed, tail = pack_params(params, config.width)
-    state, mask, self_state = value_networks.prepare_set(state, mask, JOINT_STATE_DIM, "wgmma SARL")
-    sets, num_workers = state.shape[0], state.shape[1]
+def _kernel_inputs(columns, valid, own):
+    """The kernels' inputs from the joint state's 13 feature ``columns`` (each ``(S, N)`` float32), ``valid (S, N)``
+    and the self state ``own (S, 6)``: worker-major features ``(N, S', 16)`` bf16 (padded workers' rows all zero, the
+    validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets padded to whole tiles. One
+    stack of elementwise columns, so XLA writes the features in one pass, already transposed and rounded."""
+    sets = valid.shape[0]
     padded = -(-sets // TILE) * TILE
-    valid = mask.astype(jnp.float32)[..., None]
-    features = jnp.concatenate([state * valid, valid, jnp.zeros(state.shape[:-1] + (FEATURES - VALID - 1,))], -1)
-    features = jnp.pad(features, ((0, padded - sets), (0, 0), (0, 0)))
-    features = jnp.transpose(features, (1, 0, 2)).astype(jnp.bfloat16)  # worker-major: (N, S, 16)
-    programs = _programs(config, padded // TILE)
-    pooled = _kernel_call(features, packed, num_workers, tail["ones_column"], programs, config, _interpret(config))
-    return pooled[:sets].astype(jnp.float32), self_state, tail
+    ones = valid.astype(jnp.float32)
+    zero = jnp.zeros_like(ones)
+    planes = [jnp.where(valid, col, 0.0) for col in columns] + [ones] + [zero] * (FEATURES - VALID - 1)
+    features = jnp.stack([plane.T for plane in planes], axis=-1)
+    features = jnp.pad(features, ((0, 0), (0, padded - sets), (0, 0))).astype(jnp.bfloat16)
+    own = jnp.asarray(own, jnp.float32)
+    own = jnp.concatenate([own, jnp.ones((sets, 1)), jnp.zeros((sets, FEATURES - SELF_STATE_DIM - 1))], axis=-1)
+    return features, jnp.pad(own, ((0, padded - sets), (0, 0))).astype(jnp.bfloat16)
 
 
-def _flat_values(params, state, mask, config: WgmmaConfig):
-    """``(S, N, 13)``, ``(S, N)`` -> ``(S,)``: the kernel, then mlp2's last layer and mlp3 per set in XLA (bf16
-    operands, float32 accumulation, as the Flax bf16 network)."""
-    pooled, self_state, tail = pooled_hidden(params, state, mask, config)
+def _flat_values(params, features, own, sets: int, config: WgmmaConfig):
+    """Kernel inputs (:func:`_kernel_inputs`) -> values ``(sets,)``: the per-worker kernel, then mlp2's last layer and
+    mlp3 per set (the tail kernel, or XLA with bf16 operands and float32 accumulation as the Flax bf16 network)."""
+    packed, tail = pack_params(params, config.width)
+    tiles = features.shape[1] // TILE
+    interpret = _interpret(config)
+    pooled = _kernel_call(features, packed, features.shape[0], tail["ones_column"], _programs(config, tiles), config,
+                          interpret)
+    if config.tail == "kernel":
+        values = _tail_call(pooled, own, pack_tail(params, config.width), _programs(config, tiles), config, interpret)
+        return values[:sets, 0] + tail["mlp3"][-1][1][0]
+    pooled = pooled[:sets].astype(jnp.float32)
     kernel, bias = tail["mlp2_last"]
     ones = tail["ones_column"]
     bf16 = jnp.bfloat16
@@ -395,7 +562,7 @@ def _flat_values(params, state, mask, config: WgmmaConfig):
         return jnp.dot(x.astype(bf16), kernel.astype(bf16), preferred_element_type=jnp.float32) + bias
 
     crowd = dense(pooled[:, :ones], kernel, 0.0) + pooled[:, ones : ones + 1] * bias
-    x = jnp.concatenate([self_state.astype(jnp.float32), crowd], axis=-1)
+    x = jnp.concatenate([own[:sets, :SELF_STATE_DIM].astype(jnp.float32), crowd], axis=-1)
     layers = tail["mlp3"]
     for i, (k, b) in enumerate(layers):
         x = dense(x, k, b)
@@ -404,9 +571,40 @@ def _flat_values(params, state, mask, config: WgmmaConfig):
     return x[:, 0]
 
 
+def _state_values(params, state, mask, config: WgmmaConfig):
+    """``(S, N, 13)``, ``(S, N)`` -> ``(S,)``."""
+    state, mask, own = value_networks.prepare_set(state, mask, JOINT_STATE_DIM, "wgmma SARL")
+    columns = [state[..., j].astype(jnp.float32) for j in range(JOINT_STATE_DIM)]
+    features, own = _kernel_inputs(columns, mask, own)
+    return _flat_values(params, features, own, state.shape[0], config)
+
+
+@dataclasses.dataclass(frozen=True)
+class _AgentStatic:
+    kinematics: str
+    config: WgmmaConfig
+
+
+def _agent_values_flat(params, robot, humans, static: _AgentStatic):
+    """Robot fields ``(S, ...)``, humans ``(S, N, ...)`` -> ``(S,)``: the joint state built straight into the
+    kernel's layout (no ``(S, N, 13)`` float32 array, no gather of the self state from it)."""
+    columns = joint_features.joint_state_columns(robot, humans, static.kinematics)
+    valid = jnp.broadcast_to(jnp.asarray(humans.mask, bool), columns[0].shape)
+    own = joint_features.self_state(robot, static.kinematics)
+    sets = valid.shape[0]
+    columns = [col.reshape(sets, -1) for col in columns]
+    features, own = _kernel_inputs(columns, valid.reshape(sets, -1), own.reshape(sets, SELF_STATE_DIM))
+    return _flat_values(params, features, own, sets, static.config)
+
+
+def _fold(tree, axes: int):
+    """Leading ``axes`` axes of every leaf folded into one."""
+    return jax.tree.map(lambda a: a.reshape((-1,) + a.shape[axes:]), tree)
+
+
 @jax.custom_batching.custom_vmap
 def _values(params, state, mask, config):
-    return over_sets(functools.partial(_flat_values, params, config=config), state, mask)
+    return over_sets(functools.partial(_state_values, params, config=config), state, mask)
 
 
 @_values.def_vmap
@@ -423,7 +621,32 @@ def _values_vmap(axis_size, in_batched, params, state, mask, config):
     return _values(params, state, mask, config), True
 
 
+@jax.custom_batching.custom_vmap
+def _agent_values(params, robot, humans, static):
+    batch = jnp.shape(robot.position)[:-1]  # the robot's leading (vmapped, folded) axes
+    values = _agent_values_flat(params, _fold(robot, len(batch)), _fold(humans, len(batch)), static)
+    return values.reshape(batch)
+
+
+@_agent_values.def_vmap
+def _agent_values_vmap(axis_size, in_batched, params, robot, humans, static):
+    params_b, robot_b, humans_b, _ = in_batched
+    if any(jax.tree.leaves(params_b)):  # per-run parameters: the Flax bf16 network per run
+        network = value_networks.make_value_network("sarl", dtype=jnp.bfloat16)
+
+        def one(p, r, h):
+            state, mask = value_networks.network_input(network, r, h, static.kinematics)
+            return network.apply(p, state, mask)
+
+        axes = lambda b: jax.tree.map(lambda x: 0 if x else None, b)  # noqa: E731
+        return jax.vmap(one, (axes(params_b), axes(robot_b), axes(humans_b)))(params, robot, humans), True
+    grow = lambda tree, batched: jax.tree.map(  # noqa: E731
+        lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a)), tree, batched)
+    return _agent_values(params, grow(robot, robot_b), grow(humans, humans_b), static), True
+
+
 jax.tree_util.register_static(WgmmaConfig)
+jax.tree_util.register_static(_AgentStatic)
 
 
 def sarl_values(params, state, mask, config: WgmmaConfig | None = None):
@@ -439,6 +662,22 @@ def sarl_values(params, state, mask, config: WgmmaConfig | None = None):
     if mask.shape != state.shape[:-1]:
         raise ValueError(f"wgmma SARL: mask shape {mask.shape} must equal state.shape[:-1] = {state.shape[:-1]}")
     return _values(params, state, mask, config)
+
+
+def agent_values(params, robot, humans, kinematics: str = "holonomic", config: WgmmaConfig | None = None):
+    """SARL value of the joint state of ``robot`` and ``humans`` (what :func:`sarl_values` computes on
+    ``features.joint_state(robot, humans)``), with the features built straight into the kernel's input (one pass,
+    bf16, worker-major) and the self state from the robot; the planner's path. A single state (robot fields
+    unbatched, humans ``(N, ...)``) or vmapped over any axes, which fold into one launch."""
+    config = WgmmaConfig() if config is None else config
+    if kinematics not in joint_features.KINEMATICS:
+        raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {joint_features.KINEMATICS}")
+    robot = jax.tree.map(jnp.asarray, robot)
+    humans = jax.tree.map(jnp.asarray, humans)
+    if jnp.shape(robot.position) != (2,) or jnp.ndim(humans.position) != 2:
+        raise ValueError(f"wgmma agent_values takes one state (vmap it for batches): robot position (2,), humans "
+                         f"(N, 2); got {jnp.shape(robot.position)}, {jnp.shape(humans.position)}")
+    return _agent_values(params, robot, humans, _AgentStatic(kinematics, config))
 
 
 def supported(network, config: WgmmaConfig | None = None) -> bool:

@@ -101,19 +101,21 @@ def test_padded_workers_never_change_the_value(sarl, values_200):
 
 
 def test_it_lowers_for_an_h100_as_one_launch_under_vmap(sarl):
-    """Nested vmaps fold into the kernel's set axis (one launch); the kernel fits an H100's shared memory and its
-    operands' swizzles match (either would raise here)."""
+    """Nested vmaps fold into the kernel's set axis (one launch of the per-worker kernel and one of the tail); the
+    kernels fit an H100's shared memory and their operands' swizzles match (either would raise here)."""
     _, params = sarl
     state, mask = random_sets(jax.random.key(2), 48)
     state, mask = state.reshape(2, 3, 8, WORKERS, 13), mask.reshape(2, 3, 8, WORKERS)
     config = wgmma_sarl.WgmmaConfig(programs=132, interpret=False)  # the default: two warpgroups, width 112
     keep = wgmma_sarl.WgmmaConfig(programs=132, keep_embeddings=True, warpgroups=1, interpret=False)
-    for tight in (keep, config):  # the tightest fits of shared memory
+    xla_tail = wgmma_sarl.WgmmaConfig(programs=132, tail="xla", interpret=False)
+    for tight, launches in ((keep, 2), (config, 2), (xla_tail, 1)):  # the tightest fits of shared memory
         single = jax.jit(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, tight))
-        assert single.trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text().count("@mosaic_gpu") == 1
+        text = single.trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text()
+        assert text.count("@mosaic_gpu") == launches
     fn = jax.vmap(jax.vmap(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, config), (None, 0, 0)), (None, 0, 0))
     text = jax.jit(fn).trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text()
-    assert text.count("@mosaic_gpu") == 1
+    assert text.count("@mosaic_gpu") == 2
 
 
 def test_a_small_batch_launches_no_idle_programs():
