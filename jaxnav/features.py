@@ -47,7 +47,7 @@ def joint_state(robot: RobotState, humans: ObservableAgents, kinematics: str = "
     return jnp.stack(joint_state_columns(robot, humans, kinematics), axis=-1)
 
 
-def _robot_frame(robot: RobotState, kinematics: str):
+def robot_frame(robot: RobotState, kinematics: str = "holonomic"):
     """The goal-aligned frame's ``(px, py, cos, sin)`` and the six self-state features, each ``(...)``."""
     if kinematics not in KINEMATICS:
         raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {KINEMATICS}")
@@ -72,13 +72,15 @@ def _robot_frame(robot: RobotState, kinematics: str):
 def self_state(robot: RobotState, kinematics: str = "holonomic") -> Array:
     """The joint state's self-state features 0..5 (``dg, v_pref, theta, radius, vx, vy``): ``(..., 6)`` float32,
     what every row of :func:`joint_state` starts with."""
-    return jnp.stack(_robot_frame(robot, kinematics)[1], axis=-1)
+    return jnp.stack(robot_frame(robot, kinematics)[1], axis=-1)
 
 
-def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics: str = "holonomic") -> list[Array]:
+def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics: str = "holonomic",
+                        frame=None) -> list[Array]:
     """:func:`joint_state`'s 13 features as separate ``(..., N)`` float32 arrays, for callers that lay them out
-    themselves (the wgmma SARL kernel's worker-major bf16 input, built in one pass)."""
-    (px, py, cos, sin), own = _robot_frame(robot, kinematics)
+    themselves (the wgmma SARL kernel's worker-major bf16 input, built in one pass). ``frame``: the robot's
+    :func:`robot_frame`, if already computed (``robot`` is then not read)."""
+    (px, py, cos, sin), own = robot_frame(robot, kinematics) if frame is None else frame
     hpos, hvel = jnp.asarray(humans.position, jnp.float32), jnp.asarray(humans.velocity, jnp.float32)
     px1_w, py1_w = hpos[..., 0], hpos[..., 1]
     vx1_w, vy1_w = hvel[..., 0], hvel[..., 1]

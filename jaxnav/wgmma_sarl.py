@@ -588,9 +588,13 @@ class _AgentStatic:
 def _agent_values_flat(params, robot, humans, static: _AgentStatic):
     """Robot fields ``(S, ...)``, humans ``(S, N, ...)`` -> ``(S,)``: the joint state built straight into the
     kernel's layout (no ``(S, N, 13)`` float32 array, no gather of the self state from it)."""
-    columns = joint_features.joint_state_columns(robot, humans, static.kinematics)
+    # the per-set frame (its atan2, cos and sin) and the workers are written out once: left to XLA, the one fusion
+    # that writes the features recomputed them (and the lookahead behind them) for each of a set's 80 entries
+    # (session 32's trace: 6.9 ms for 0.85 GB)
+    frame, humans = lax.optimization_barrier((joint_features.robot_frame(robot, static.kinematics), humans))
+    columns = joint_features.joint_state_columns(None, humans, static.kinematics, frame=frame)
     valid = jnp.broadcast_to(jnp.asarray(humans.mask, bool), columns[0].shape)
-    own = joint_features.self_state(robot, static.kinematics)
+    own = jnp.stack(frame[1], axis=-1)
     sets = valid.shape[0]
     columns = [col.reshape(sets, -1) for col in columns]
     features, own = _kernel_inputs(columns, valid.reshape(sets, -1), own.reshape(sets, SELF_STATE_DIM))
