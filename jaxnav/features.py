@@ -76,17 +76,18 @@ def self_state(robot: RobotState, kinematics: str = "holonomic") -> Array:
 
 
 def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics: str = "holonomic",
-                        frame=None) -> list[Array]:
+                        frame=None, workers_first: bool = False) -> list[Array]:
     """:func:`joint_state`'s 13 features as separate ``(..., N)`` float32 arrays, for callers that lay them out
     themselves (the wgmma SARL kernel's worker-major bf16 input, built in one pass). ``frame``: the robot's
-    :func:`robot_frame`, if already computed (``robot`` is then not read)."""
+    :func:`robot_frame`, if already computed (``robot`` is then not read). ``workers_first``: the humans' fields
+    carry the worker axis first (``(N, ...)`` against the robot's ``(...)``) and so do the columns."""
     (px, py, cos, sin), own = robot_frame(robot, kinematics) if frame is None else frame
     hpos, hvel = jnp.asarray(humans.position, jnp.float32), jnp.asarray(humans.velocity, jnp.float32)
     px1_w, py1_w = hpos[..., 0], hpos[..., 1]
     vx1_w, vy1_w = hvel[..., 0], hvel[..., 1]
     radius1 = jnp.asarray(humans.radius, jnp.float32)
 
-    e = lambda a: a[..., None]  # noqa: E731  robot scalar -> broadcast over the N humans
+    e = (lambda a: a[None]) if workers_first else (lambda a: a[..., None])  # robot scalar -> over the N humans
     c, s = e(cos), e(sin)
     rel_x, rel_y = px1_w - e(px), py1_w - e(py)
     px1 = rel_x * c + rel_y * s

@@ -526,16 +526,17 @@ def _interpret(config: WgmmaConfig):
 
 
 def _kernel_inputs(columns, valid, own):
-    """The kernels' inputs from the joint state's 13 feature ``columns`` (each ``(S, N)`` float32), ``valid (S, N)``
-    and the self state ``own (S, 6)``: worker-major features ``(N, S', 16)`` bf16 (padded workers' rows all zero, the
-    validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets padded to whole tiles. One
-    stack of elementwise columns, so XLA writes the features in one pass, already transposed and rounded."""
-    sets = valid.shape[0]
+    """The kernels' inputs from the joint state's 13 feature ``columns`` (each worker-major, ``(N, S)`` float32),
+    ``valid (N, S)`` and the self state ``own (S, 6)``: features ``(N, S', 16)`` bf16 (padded workers' rows all zero,
+    the validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets padded to whole tiles. One
+    stack of elementwise columns already in the output's order, so XLA writes the features in one coalesced pass
+    (session 32: stacking set-major columns transposed cost 6.9 ms for 0.85 GB on an H100 and on an H200)."""
+    sets = valid.shape[1]
     padded = -(-sets // TILE) * TILE
     ones = valid.astype(jnp.float32)
     zero = jnp.zeros_like(ones)
     planes = [jnp.where(valid, col, 0.0) for col in columns] + [ones] + [zero] * (FEATURES - VALID - 1)
-    features = jnp.stack([plane.T for plane in planes], axis=-1)
+    features = jnp.stack(planes, axis=-1)
     features = jnp.pad(features, ((0, 0), (0, padded - sets), (0, 0))).astype(jnp.bfloat16)
     own = jnp.asarray(own, jnp.float32)
     own = jnp.concatenate([own, jnp.ones((sets, 1)), jnp.zeros((sets, FEATURES - SELF_STATE_DIM - 1))], axis=-1)
@@ -574,8 +575,8 @@ def _flat_values(params, features, own, sets: int, config: WgmmaConfig):
 def _state_values(params, state, mask, config: WgmmaConfig):
     """``(S, N, 13)``, ``(S, N)`` -> ``(S,)``."""
     state, mask, own = value_networks.prepare_set(state, mask, JOINT_STATE_DIM, "wgmma SARL")
-    columns = [state[..., j].astype(jnp.float32) for j in range(JOINT_STATE_DIM)]
-    features, own = _kernel_inputs(columns, mask, own)
+    columns = [state[..., j].astype(jnp.float32).T for j in range(JOINT_STATE_DIM)]
+    features, own = _kernel_inputs(columns, mask.T, own)
     return _flat_values(params, features, own, state.shape[0], config)
 
 
@@ -588,17 +589,14 @@ class _AgentStatic:
 def _agent_values_flat(params, robot, humans, static: _AgentStatic):
     """Robot fields ``(S, ...)``, humans ``(S, N, ...)`` -> ``(S,)``: the joint state built straight into the
     kernel's layout (no ``(S, N, 13)`` float32 array, no gather of the self state from it)."""
-    # the per-set frame (its atan2, cos and sin) and the workers are written out once: left to XLA, the one fusion
-    # that writes the features recomputed them (and the lookahead behind them) for each of a set's 80 entries
-    # (session 32's trace: 6.9 ms for 0.85 GB)
-    frame, humans = lax.optimization_barrier((joint_features.robot_frame(robot, static.kinematics), humans))
-    columns = joint_features.joint_state_columns(None, humans, static.kinematics, frame=frame)
-    valid = jnp.broadcast_to(jnp.asarray(humans.mask, bool), columns[0].shape)
-    own = jnp.stack(frame[1], axis=-1)
-    sets = valid.shape[0]
-    columns = [col.reshape(sets, -1) for col in columns]
-    features, own = _kernel_inputs(columns, valid.reshape(sets, -1), own.reshape(sets, SELF_STATE_DIM))
-    return _flat_values(params, features, own, sets, static.config)
+    # the per-set frame and the workers, worker-major, are written out once, so that the fusion writing the features
+    # is elementwise in its output's order (and recomputes neither the frame's trig nor the lookahead behind them)
+    workers = jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), humans)  # (N, S, ...)
+    frame, workers = lax.optimization_barrier((joint_features.robot_frame(robot, static.kinematics), workers))
+    columns = joint_features.joint_state_columns(None, workers, static.kinematics, frame=frame, workers_first=True)
+    valid = jnp.broadcast_to(jnp.asarray(workers.mask, bool), columns[0].shape)
+    features, own = _kernel_inputs(columns, valid, jnp.stack(frame[1], axis=-1))
+    return _flat_values(params, features, own, valid.shape[1], static.config)
 
 
 def _fold(tree, axes: int):
