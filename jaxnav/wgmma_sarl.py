@@ -529,14 +529,17 @@ def _kernel_inputs(columns, valid, own):
     """The kernels' inputs from the joint state's 13 feature ``columns`` (each worker-major, ``(N, S)`` float32),
     ``valid (N, S)`` and the self state ``own (S, 6)``: features ``(N, S', 16)`` bf16 (padded workers' rows all zero,
     the validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets padded to whole tiles. One
-    stack of elementwise columns already in the output's order, so XLA writes the features in one coalesced pass
-    (session 32: stacking set-major columns transposed cost 6.9 ms for 0.85 GB on an H100 and on an H200)."""
+    elementwise pass in the output's order, so XLA writes the features coalesced."""
     sets = valid.shape[1]
     padded = -(-sets // TILE) * TILE
     ones = valid.astype(jnp.float32)
-    zero = jnp.zeros_like(ones)
-    planes = [jnp.where(valid, col, 0.0) for col in columns] + [ones] + [zero] * (FEATURES - VALID - 1)
-    features = jnp.stack(planes, axis=-1)
+    planes = [jnp.where(valid, col, 0.0) for col in columns] + [ones]
+    # a select per feature over the output's elements, not a stack: XLA writes a minor-axis concatenate operand by
+    # operand, 2-byte stores 32 bytes apart (session 32: 6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike)
+    feature = lax.broadcasted_iota(jnp.int32, valid.shape + (FEATURES,), 2)
+    features = jnp.zeros(valid.shape + (FEATURES,), jnp.float32)
+    for j, plane in enumerate(planes):
+        features = jnp.where(feature == j, plane[..., None], features)
     features = jnp.pad(features, ((0, 0), (0, padded - sets), (0, 0))).astype(jnp.bfloat16)
     own = jnp.asarray(own, jnp.float32)
     own = jnp.concatenate([own, jnp.ones((sets, 1)), jnp.zeros((sets, FEATURES - SELF_STATE_DIM - 1))], axis=-1)
@@ -589,10 +592,10 @@ class _AgentStatic:
 def _agent_values_flat(params, robot, humans, static: _AgentStatic):
     """Robot fields ``(S, ...)``, humans ``(S, N, ...)`` -> ``(S,)``: the joint state built straight into the
     kernel's layout (no ``(S, N, 13)`` float32 array, no gather of the self state from it)."""
-    # the per-set frame and the workers, worker-major, are written out once, so that the fusion writing the features
-    # is elementwise in its output's order (and recomputes neither the frame's trig nor the lookahead behind them)
+    # the per-set frame is written out once (the features' fusion would otherwise recompute its trig per entry);
+    # the columns are worker-major, the output's order
     workers = jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), humans)  # (N, S, ...)
-    frame, workers = lax.optimization_barrier((joint_features.robot_frame(robot, static.kinematics), workers))
+    frame = lax.optimization_barrier(joint_features.robot_frame(robot, static.kinematics))
     columns = joint_features.joint_state_columns(None, workers, static.kinematics, frame=frame, workers_first=True)
     valid = jnp.broadcast_to(jnp.asarray(workers.mask, bool), columns[0].shape)
     features, own = _kernel_inputs(columns, valid, jnp.stack(frame[1], axis=-1))
