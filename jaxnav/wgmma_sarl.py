@@ -15,7 +15,16 @@ This kernel is the Hopper shape of the same idea:
   attention and mlp2's hidden layer over each worker's embedding, recomputed or (``keep_embeddings``) kept in shared
   memory from pass 1, and pools with an online softmax (float32); out go the pooled hidden layers ``sum_i w_i z_i``
   (with ``sum_i w_i`` in their ones column), 224-256 bytes a set;
-* mlp2's last layer and mlp3 run per set afterwards in XLA (a seventh of the network's products).
+* mlp2's last layer and mlp3 run per set afterwards in a second kernel of the same shape (``tail="kernel"``: 105 KB
+  of weights in shared memory, tiles of 64 sets, the chained products' operands in registers; the value's own
+  bias added in float32 outside) or in XLA (``tail="xla"``, float32 between layers: session 32's trace put that at
+  5.5 ms of a 27.6 ms decision batch, the kernel at 0.8 ms).
+
+The planner's path, :func:`agent_values`, builds the kernel's worker-major bf16 input from the robot and the
+workers in one elementwise pass (one select per feature; the per-set frame passes an optimization barrier first).
+Built from a float32 joint state instead, the stack, concatenation, transposition and conversions cost 8.7 ms of
+that batch, and a minor-axis stack alone 6.9-7.0 ms on an H100 and an H200 alike (XLA writes it operand by
+operand); the select pass about 1.6 ms (``benchmarks/RESULTS.md``, session 32).
 
 Same function as :class:`jaxnav.value_networks.SARL` (global state, no occupancy map) on the same Flax
 parameters, in bf16 products with float32 accumulation. Every bias rides in the product: each activation carries
@@ -55,9 +64,10 @@ NEG = -1.0e30  # "no valid worker yet" in the online softmax (finite, so exp(NEG
 
 @dataclasses.dataclass(frozen=True)
 class WgmmaConfig:
-    """Static choices of the kernel (none changes the function). The default is the fastest measured on an H100
-    (``benchmarks/RESULTS.md``, session 31: 18.8 ms for 5.3 M sets against 22.9 ms with ``keep_embeddings`` and
-    24.4-24.7 ms for one warpgroup at ``width=128``).
+    """Static choices of the kernels (none changes the function beyond bf16 rounding). The default is the fastest
+    measured (``benchmarks/RESULTS.md``; session 31, H100: 18.8 ms for 5.3 M sets against 22.9 ms with
+    ``keep_embeddings`` and 24.4-24.7 ms for one warpgroup at ``width=128``; session 32, H200: 15.0 ms with the tail
+    kernel against 19.8 ms with the XLA tail).
 
     programs: persistent programs (``None``: the device's SM count, 132 on an H100 SXM).
     registers: the chained products (mlp1's second layer, attention's second and third) take their left operand
@@ -686,10 +696,17 @@ def agent_values(params, robot, humans, kinematics: str = "holonomic", config: W
 
 
 def supported(network, config: WgmmaConfig | None = None) -> bool:
-    """Whether ``network`` is a SARL this kernel computes (global state, no occupancy map, widths that fit the
-    padding of ``config``, the default's without one)."""
+    """Whether ``network`` is a SARL these kernels compute (global state, no occupancy map, widths that fit the
+    padding of ``config``, the default's without one; mlp3's widths too where the tail is a kernel)."""
     width = (WgmmaConfig() if config is None else config).width
     return (isinstance(network, value_networks.SARL) and network.with_global_state and not network.with_om
             and network.mlp1_dims[0] < HIDDEN and network.mlp1_dims[-1] < width and len(network.mlp1_dims) == 2
             and len(network.attention_dims) == 3 and network.attention_dims[0] < width
-            and network.attention_dims[1] < width and len(network.mlp2_dims) == 2 and network.mlp2_dims[0] < width)
+            and network.attention_dims[1] < width and len(network.mlp2_dims) == 2 and network.mlp2_dims[0] < width
+            and (config is not None and config.tail == "xla" or _tail_fits(network.mlp3_dims, width)))
+
+
+def _tail_fits(mlp3_dims, width: int) -> bool:
+    """Whether the tail kernel holds mlp3 of these widths (first < 160, the others < ``width``, a scalar last)."""
+    dims = tuple(mlp3_dims)
+    return len(dims) >= 2 and dims[0] < HIDDEN and all(d < width for d in dims[1:-1]) and dims[-1] == 1

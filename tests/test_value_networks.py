@@ -225,6 +225,24 @@ def test_joint_state_vmaps_and_broadcasts_over_candidate_robots():
         np.testing.assert_allclose(vmapped[k], single, atol=1e-6)
 
 
+def test_joint_state_columns_self_state_and_the_worker_major_layout_agree_with_joint_state():
+    """The pieces the wgmma kernel's input is built from: the 13 columns (set- or worker-major, with or without a
+    precomputed frame) and the self state are the joint state's, to the bit."""
+    humans = _humans()
+    actions = jnp.asarray(np.random.RandomState(2).uniform(-1, 1, (7, 2)), jnp.float32)
+    robots = jax.vmap(lambda a: ROBOT.replace(position=ROBOT.position + 0.25 * a, velocity=a))(actions)
+    humans_k = jax.tree.map(lambda a: jnp.broadcast_to(a, (7,) + a.shape), humans)  # (7, N, ...)
+    for kinematics in ("holonomic", "unicycle"):
+        full = np.asarray(ft.joint_state(robots, humans_k, kinematics))  # (7, N, 13)
+        columns = ft.joint_state_columns(robots, humans_k, kinematics)
+        np.testing.assert_array_equal(np.stack(columns, -1), full)
+        workers = jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), humans_k)  # (N, 7, ...)
+        frame = ft.robot_frame(robots, kinematics)
+        transposed = ft.joint_state_columns(None, workers, kinematics, frame=frame, workers_first=True)
+        np.testing.assert_array_equal(np.stack(transposed, -1), np.swapaxes(full, 0, 1))
+        np.testing.assert_array_equal(np.asarray(ft.self_state(robots, kinematics)), full[:, 0, :6])
+
+
 def test_joint_state_rejects_unknown_kinematics():
     with pytest.raises(ValueError, match="kinematics"):
         ft.joint_state(ROBOT, _humans(), "diff_drive")

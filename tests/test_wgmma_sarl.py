@@ -14,6 +14,8 @@ import pytest
 
 from envs.crowdnav import CrowdNavEnv
 from jaxnav import value_networks, wgmma_sarl
+from jaxnav.features import joint_state
+from jaxnav.types import ObservableAgents, RobotState
 from jaxnav.planner import Planner, PlannerParams
 from tests.sarl_helpers import WORKERS, random_sets, relative_error
 
@@ -86,6 +88,44 @@ def test_two_warpgroups_a_program_change_nothing(sarl, values_200):
         reference = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=1, interpret=True)
         np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, state, mask, config),
                                       wgmma_sarl.sarl_values(params, state, mask, reference))
+
+
+@needs_interpreter
+def test_the_tail_kernel_agrees_with_the_xla_tail(sarl, values_200):
+    """mlp2's last layer and mlp3 as a kernel (bf16 operands and biases) against the same layers as XLA products
+    (float32 biases): the same bf16 rounding class, and the value's own bias added in float32 by both."""
+    network, params = sarl
+    state, mask, values = values_200
+    xla_tail = wgmma_sarl.WgmmaConfig(programs=2, interpret=True, tail="xla", **PLAIN)
+    other = wgmma_sarl.sarl_values(params, state, mask, xla_tail)
+    assert relative_error(values, other) < 1e-2
+    reference = network.apply(params, state, mask)
+    assert relative_error(other, reference) < relative_error(values, reference) * 1.5
+
+
+@needs_interpreter
+def test_the_planner_path_from_the_agents_equals_the_joint_state_path(sarl):
+    """:func:`wgmma_sarl.agent_values` builds the kernel's input from robot and workers (worker-major, one pass);
+    the values are those of :func:`wgmma_sarl.sarl_values` on ``features.joint_state`` to the bit."""
+    _, params = sarl
+    keys = jax.random.split(jax.random.key(8), 7)
+    sets = 70  # two tiles, the second padded
+    u = lambda k, shape: jax.random.uniform(k, shape, minval=-4.0, maxval=4.0)  # noqa: E731
+    robot = RobotState(position=u(keys[0], (sets, 2)), velocity=u(keys[1], (sets, 2)) / 4,
+                       heading=u(keys[2], (sets,)), speed=jnp.zeros(sets), omega=jnp.zeros(sets),
+                       goal=u(keys[3], (sets, 2)), radius=jnp.full(sets, 0.3), v_pref=jnp.ones(sets))
+    humans = ObservableAgents(position=u(keys[4], (sets, WORKERS, 2)), velocity=u(keys[5], (sets, WORKERS, 2)) / 4,
+                              radius=jnp.full((sets, WORKERS), 0.3),
+                              mask=(jax.random.uniform(keys[6], (sets, WORKERS)) < 0.7).at[0].set(False))
+    for kinematics in ("holonomic", "unicycle"):
+        by_agents = jax.vmap(lambda r, h: wgmma_sarl.agent_values(params, r, h, kinematics, INTERPRET))(robot, humans)
+        by_state = wgmma_sarl.sarl_values(params, joint_state(robot, humans, kinematics), humans.mask, INTERPRET)
+        np.testing.assert_array_equal(by_agents, by_state)
+    with pytest.raises(ValueError, match="one state"):
+        wgmma_sarl.agent_values(params, robot, humans)
+    with pytest.raises(ValueError, match="kinematics"):
+        wgmma_sarl.agent_values(params, jax.tree.map(lambda a: a[0], robot), jax.tree.map(lambda a: a[0], humans),
+                                "diff_drive")
 
 
 @needs_interpreter
@@ -185,3 +225,10 @@ def test_wgmma_kernel_refuses_what_it_does_not_compute(sarl):
     wide = value_networks.make_value_network("sarl", mlp1_dims=(200, 100))
     with pytest.raises(ValueError, match="widths"):
         wgmma_sarl.pack_params(value_networks.init_params(wide, jax.random.key(0), WORKERS))
+    wide_tail = value_networks.make_value_network("sarl", mlp3_dims=(200, 100, 100, 1))
+    assert not wgmma_sarl.supported(wide_tail)  # mlp3's first layer wider than the tail kernel's 160
+    assert wgmma_sarl.supported(wide_tail, wgmma_sarl.WgmmaConfig(tail="xla"))
+    with pytest.raises(ValueError, match="tail"):
+        wgmma_sarl.pack_tail(value_networks.init_params(wide_tail, jax.random.key(0), WORKERS))
+    with pytest.raises(ValueError, match="tail must be"):
+        wgmma_sarl.WgmmaConfig(tail="fused")
