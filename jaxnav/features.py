@@ -48,7 +48,8 @@ def joint_state(robot: RobotState, humans: ObservableAgents, kinematics: str = "
 
 
 def robot_frame(robot: RobotState, kinematics: str = "holonomic"):
-    """The goal-aligned frame's ``(px, py, cos, sin)`` and the six self-state features, each ``(...)``."""
+    """The goal-aligned frame's ``(px, py, cos, sin)`` and the six self-state features ``[dg, v_pref, theta,
+    radius, vx, vy]``, each with the robot fields' own shape (not broadcast against one another)."""
     if kinematics not in KINEMATICS:
         raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {KINEMATICS}")
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
@@ -64,15 +65,15 @@ def robot_frame(robot: RobotState, kinematics: str = "holonomic"):
     rvx = vx * cos + vy * sin
     rvy = vy * cos - vx * sin
     theta = heading - rot if kinematics in KINEMATICS_WITH_THETA else jnp.zeros_like(rot)
-    shape = jnp.broadcast_shapes(dg.shape, v_pref.shape, theta.shape, radius.shape)
-    own = [jnp.broadcast_to(col, shape) for col in (dg, v_pref, theta, radius, rvx, rvy)]
-    return (px, py, cos, sin), own
+    return (px, py, cos, sin), [dg, v_pref, theta, radius, rvx, rvy]
 
 
 def self_state(robot: RobotState, kinematics: str = "holonomic") -> Array:
     """The joint state's self-state features 0..5 (``dg, v_pref, theta, radius, vx, vy``): ``(..., 6)`` float32,
     what every row of :func:`joint_state` starts with."""
-    return jnp.stack(robot_frame(robot, kinematics)[1], axis=-1)
+    own = robot_frame(robot, kinematics)[1]
+    shape = jnp.broadcast_shapes(*(col.shape for col in own))
+    return jnp.stack([jnp.broadcast_to(col, shape) for col in own], axis=-1)
 
 
 def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics: str = "holonomic",
@@ -80,8 +81,12 @@ def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics:
     """:func:`joint_state`'s 13 features as separate ``(..., N)`` float32 arrays, for callers that lay them out
     themselves (the wgmma SARL kernel's worker-major bf16 input, built in one pass). ``frame``: the robot's
     :func:`robot_frame`, if already computed (``robot`` is then not read). ``workers_first``: the humans' fields
-    carry the worker axis first (``(N, ...)`` against the robot's ``(...)``) and so do the columns."""
-    (px, py, cos, sin), own = robot_frame(robot, kinematics) if frame is None else frame
+    carry the worker axis first (``(N, ...)`` against the robot's ``(...)``) and so do the columns.
+
+    (The operations and their order are the pre-split ``joint_state``'s: XLA's fusion on the CPU, and with it the
+    rounding the numpy runtime's parity tests allow for, depends on them.)"""
+    (px, py, cos, sin), (dg, v_pref, theta, radius, rvx, rvy) = (
+        robot_frame(robot, kinematics) if frame is None else frame)
     hpos, hvel = jnp.asarray(humans.position, jnp.float32), jnp.asarray(humans.velocity, jnp.float32)
     px1_w, py1_w = hpos[..., 0], hpos[..., 1]
     vx1_w, vy1_w = hvel[..., 0], hvel[..., 1]
@@ -95,10 +100,12 @@ def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics:
     vx1 = vx1_w * c + vy1_w * s
     vy1 = vy1_w * c - vx1_w * s
     da = jnp.sqrt(rel_x * rel_x + rel_y * rel_y)
-    radius_sum = e(own[3]) + radius1
+    radius_sum = e(radius) + radius1
 
-    shape = jnp.broadcast_shapes(px1.shape, e(own[0]).shape, radius1.shape)
-    return [jnp.broadcast_to(col, shape) for col in [e(f) for f in own] + [px1, py1, vx1, vy1, radius1, da, radius_sum]]
+    shape = jnp.broadcast_shapes(px1.shape, e(dg).shape)
+    b = lambda a: jnp.broadcast_to(a, shape)  # noqa: E731
+    columns = [e(dg), e(v_pref), e(theta), e(radius), e(rvx), e(rvy), px1, py1, vx1, vy1, radius1, da, radius_sum]
+    return [b(col) for col in columns]
 
 
 def occupancy_map_dim(cell_num: int = 4, channels: int = 3) -> int:

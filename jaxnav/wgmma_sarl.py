@@ -185,6 +185,32 @@ def _transforms(minor: int, swizzle: int | None = None):
     return (plgpu.TilingTransform((8, swizzle // 2)), plgpu.SwizzleTransform(swizzle))
 
 
+def _load_weights(weights_gmem, w_smem, w_bar, group):
+    """Warpgroup 0 copies the weights into shared memory (a barrier counts one warpgroup's arrivals); every
+    warpgroup waits for them."""
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import mosaic_gpu as plgpu
+
+    @pl.when(group == 0)
+    def _():
+        for i, (src, dst) in enumerate(zip(weights_gmem, w_smem)):
+            plgpu.copy_gmem_to_smem(src, dst, w_bar.at[i])
+
+    for i in range(len(w_smem)):
+        plgpu.barrier_wait(w_bar.at[i])
+
+
+def _staged(x, ref, registers: bool):
+    """``x`` as the next product's left operand: a bf16 array (``registers``), or stored to ``ref`` (fenced)."""
+    from jax.experimental.pallas import mosaic_gpu as plgpu
+
+    if registers:
+        return x.astype(jnp.bfloat16)
+    ref[...] = x.astype(jnp.bfloat16)
+    plgpu.commit_smem()
+    return ref
+
+
 def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, config: WgmmaConfig, interpret):
     """``features (N, S, 16)`` bf16 (S a multiple of 64) -> pooled ``(S, width)`` bf16; ``ones``: the embedding's
     (and every ``width``-wide activation's) ones column."""
@@ -230,27 +256,14 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
 
     def body(x_gmem, out_gmem, weights_gmem, w_smem, x_smem, h0_smem, e_smem, w_bar, x_bar):
         group = lax.axis_index("warpgroup") if groups > 1 else 0
-
-        @pl.when(group == 0)  # one warpgroup loads the shared weights (a barrier counts one warpgroup's arrivals)
-        def _():
-            for i, (src, dst) in enumerate(zip(weights_gmem, w_smem)):
-                plgpu.copy_gmem_to_smem(src, dst, w_bar.at[i])
-
-        for i in range(len(w_smem)):
-            plgpu.barrier_wait(w_bar.at[i])
+        _load_weights(weights_gmem, w_smem, w_bar, group)
         w0_s, w1_s, wg_s, wae_s, wa1_s, wa2_s, wm0_s = w_smem
         x_smem, e_smem = x_smem.at[group], e_smem.at[group]
         h0_smem = None if h0_smem is None else h0_smem.at[group]
         a_smem = None if registers else h0_smem.at[:, pl.ds(0, width)]  # attention's activations reuse h0's buffer
         out_smem = e_smem.at[0] if keep else e_smem  # staging for the tile's output
 
-        def staged(x, ref):
-            """``x`` as the next product's left operand: a bf16 array, or stored to ``ref`` (fenced)."""
-            if registers:
-                return x.astype(jnp.bfloat16)
-            ref[...] = x.astype(jnp.bfloat16)
-            plgpu.commit_smem()
-            return ref
+        staged = functools.partial(_staged, registers=registers)
 
         def stored(x, ref):
             """``x`` stored to ``ref`` (fenced) as a left operand in shared memory."""
@@ -419,26 +432,14 @@ def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret)
     def body(p_gmem, o_gmem, out_gmem, weights_gmem, w_smem, p_smem, o_smem, c_smem, h_smem, a_smem, out_smem, w_bar,
              x_bar):
         group = lax.axis_index("warpgroup") if groups > 1 else 0
-
-        @pl.when(group == 0)
-        def _():
-            for i, (src, dst) in enumerate(zip(weights_gmem, w_smem)):
-                plgpu.copy_gmem_to_smem(src, dst, w_bar.at[i])
-
-        for i in range(len(w_smem)):
-            plgpu.barrier_wait(w_bar.at[i])
+        _load_weights(weights_gmem, w_smem, w_bar, group)
         mlp2_w, self_w, crowd_w, *chain = w_smem
         p_smem, o_smem, out_smem = p_smem.at[group], o_smem.at[group], out_smem.at[group]
         c_smem = None if c_smem is None else c_smem.at[group]
         h_smem = None if h_smem is None else h_smem.at[group]
         a_smem = None if a_smem is None else a_smem.at[group]
 
-        def staged(x, ref):
-            if registers:
-                return x.astype(jnp.bfloat16)
-            ref[...] = x.astype(jnp.bfloat16)
-            plgpu.commit_smem()
-            return ref
+        staged = functools.partial(_staged, registers=registers)
 
         def fetch(tile, slot):  # pooled and own rows arrive on a barrier each (one arrival a barrier)
             rows = pl.ds(tile * TILE, TILE)

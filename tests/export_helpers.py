@@ -4,6 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
+# Two implementations' argmax may differ where the best scores agree to float32 rounding (every such state is asserted
+# a tie, score by score). How often that happens depends on the host's float code (XLA's and onnxruntime's kernels are
+# chosen by CPU features): session 32's AMD EPYC VM gave 1.2 % (husky lattice, 56 of 4,500) and, numpy against
+# onnxruntime, 4 of 100 where an earlier VM stayed within 1 %. The share is bounded to catch a systematic difference.
+MAX_TIE_SHARE = 0.05
+
+
+def max_ties(count: int) -> int:
+    """The argmax ties allowed among ``count`` compared decisions."""
+    return max(2, int(count * MAX_TIE_SHARE))
+
+
 MAX_WORKERS = 5
 MAX_SEGMENTS = MAX_BOXES = MAX_CIRCLES = 3
 PLAN_PARAMS = dict(clutter_margin=0.1, worker_margin=0.05, worker_horizon=1.0, brake_horizon=2.0)

@@ -22,7 +22,7 @@ from omegaconf import OmegaConf
 from export.errors import ArtifactError
 from export.runtime import load_artifact
 from jaxnav.cli import main
-from tests.export_helpers import MAX_WORKERS, make_artifact, run_with_imports_blocked, random_states
+from tests.export_helpers import MAX_WORKERS, make_artifact, max_ties, run_with_imports_blocked, random_states
 
 RTOL, ATOL = 1e-5, 1e-6
 SMALL_SARL = dict(mlp1_dims=(16, 12), mlp2_dims=(12, 8), attention_dims=(12, 1), mlp3_dims=(16, 1))
@@ -182,7 +182,7 @@ def test_onnxruntime_backend_matches_the_numpy_runtime(onnx_artifacts, key):
             x, y = a.scores[a.index], a.scores[b.index]
             assert abs(x - y) <= RTOL * max(abs(x), abs(y)) + ATOL, (i, a.index, b.index)
             ties += 1
-    assert ties <= count // 100
+    assert ties <= max_ties(count)
 
 
 # ------------------------------------------------------------------ refused artifacts

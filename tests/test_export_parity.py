@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from export.runtime import load_artifact
-from tests.export_helpers import MAX_WORKERS, jax_decisions, make_artifact, random_states
+from tests.export_helpers import MAX_WORKERS, jax_decisions, make_artifact, max_ties, random_states
 
 RTOL, ATOL = 1e-5, 1e-6
 SMALL = dict(mlp1_dims=(32, 24), mlp2_dims=(24, 16), attention_dims=(24, 1), mlp3_dims=(32, 24, 1))
@@ -70,7 +70,7 @@ def test_runtime_matches_jax_planner(tmp_path, candidate_set, network, options, 
           f"max relative score error {worst:.2e}")
     # a DWA comparison sitting within float32 rounding of its threshold may flip: allow 0.1 %
     assert flips <= max(1, count // 1000)
-    assert ties <= max(2, count // 100)
+    assert ties <= max_ties(count)
 
 
 def test_runtime_matches_jax_planner_with_the_danger_term(tmp_path):
@@ -97,7 +97,7 @@ def test_runtime_matches_jax_planner_with_the_danger_term(tmp_path):
     jax_out = jax_decisions(planner, pp, ep, params, states, goal_velocities=velocities,
                             goal_lead=runtime.config.moving_goal_lead, worker_slots=MAX_WORKERS)
     ties, flips, worst = compare(runtime, states, jax_out, velocities)
-    assert flips <= 1 and ties <= 6
+    assert flips <= 1 and ties <= max_ties(count)
     charged = sum(np.max(np.abs(runtime.plan(*s).scores - without.plan(*s).scores)) > 1e-4 for s in states)
     assert charged >= count // 10, charged  # the term is exercised, not vacuously equal
 
