@@ -25,28 +25,13 @@ sys.path.insert(0, str(ROOT))
 from jaxnav import value_networks, wgmma_sarl  # noqa: E402
 from jaxnav.features import joint_state  # noqa: E402
 from jaxnav.provenance import provenance  # noqa: E402
-from jaxnav.types import ObservableAgents, RobotState  # noqa: E402
-from tests.sarl_helpers import WORKERS, random_sets, relative_error  # noqa: E402
+from tests.sarl_helpers import WORKERS, random_agents, random_sets, relative_error  # noqa: E402
 
 VARIANTS = {
     "default": wgmma_sarl.WgmmaConfig(),
     "tail_xla": wgmma_sarl.WgmmaConfig(tail="xla"),
     "one_warpgroup": wgmma_sarl.WgmmaConfig(warpgroups=1),
 }
-
-
-def random_agents(key, sets: int):
-    """``sets`` robots and ``WORKERS`` workers each, in a 10 m square, some workers padded."""
-    keys = jax.random.split(key, 8)
-    u = lambda k, shape, lo, hi: jax.random.uniform(k, shape, minval=lo, maxval=hi)  # noqa: E731
-    robot = RobotState(position=u(keys[0], (sets, 2), -5, 5), velocity=u(keys[1], (sets, 2), -1, 1),
-                       heading=u(keys[2], (sets,), -3, 3), speed=jnp.zeros(sets), omega=jnp.zeros(sets),
-                       goal=u(keys[3], (sets, 2), -5, 5), radius=jnp.full(sets, 0.3), v_pref=jnp.ones(sets))
-    humans = ObservableAgents(position=u(keys[4], (sets, WORKERS, 2), -5, 5),
-                              velocity=u(keys[5], (sets, WORKERS, 2), -1, 1),
-                              radius=jnp.full((sets, WORKERS), 0.3),
-                              mask=jax.random.uniform(keys[6], (sets, WORKERS)) < 0.8)
-    return robot, humans
 
 
 def main(argv=None) -> int:

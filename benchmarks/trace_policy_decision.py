@@ -79,14 +79,14 @@ def main(argv=None) -> int:
     parser.add_argument("--top", type=int, default=20, help="scope / primitive rows shown")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
-    with tempfile.TemporaryDirectory() as out_dir:
-        kernel_config = None
-        if args.wgmma_tail is not None:
-            if args.value_kernel != "wgmma":
-                parser.error("--wgmma-tail needs --value-kernel wgmma")
-            from jaxnav.wgmma_sarl import WgmmaConfig
+    kernel_config = None
+    if args.wgmma_tail is not None:
+        if args.value_kernel != "wgmma":
+            parser.error("--wgmma-tail needs --value-kernel wgmma")
+        from jaxnav.wgmma_sarl import WgmmaConfig
 
-            kernel_config = WgmmaConfig(tail=args.wgmma_tail)
+        kernel_config = WgmmaConfig(tail=args.wgmma_tail)
+    with tempfile.TemporaryDirectory() as out_dir:
         result = trace(args.batch, args.variant, args.dtype, args.inner, args.value_kernel, Path(out_dir),
                        kernel_config)
     from rich.console import Console

@@ -68,14 +68,6 @@ def robot_frame(robot: RobotState, kinematics: str = "holonomic"):
     return (px, py, cos, sin), [dg, v_pref, theta, radius, rvx, rvy]
 
 
-def self_state(robot: RobotState, kinematics: str = "holonomic") -> Array:
-    """The joint state's self-state features 0..5 (``dg, v_pref, theta, radius, vx, vy``): ``(..., 6)`` float32,
-    what every row of :func:`joint_state` starts with."""
-    own = robot_frame(robot, kinematics)[1]
-    shape = jnp.broadcast_shapes(*(col.shape for col in own))
-    return jnp.stack([jnp.broadcast_to(col, shape) for col in own], axis=-1)
-
-
 def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics: str = "holonomic",
                         frame=None, workers_first: bool = False) -> list[Array]:
     """:func:`joint_state`'s 13 features as separate ``(..., N)`` float32 arrays, for callers that lay them out

@@ -385,8 +385,7 @@ def pack_tail(params, width: int = WIDTH):
     k0, b0 = layers[0]
     d_m, d_c = m1.shape
     hidden = [k.shape[1] for k, _ in layers]
-    if not (len(layers) >= 2 and k0.shape[0] == SELF_STATE_DIM + d_c and d_m < width and hidden[0] < HIDDEN
-            and all(h < width for h in hidden[1:-1]) and hidden[-1] == 1):
+    if not (_tail_fits(hidden, width) and k0.shape[0] == SELF_STATE_DIM + d_c and d_m < width):
         raise ValueError(f"the wgmma SARL tail needs mlp3 widths (< {HIDDEN}, < {width}..., 1) on [self state, "
                          f"mlp2 output] and mlp2's hidden width < {width}; got mlp3 {tuple(hidden)}, mlp2 {m1.shape}")
     crowd = -(-d_c // 16) * 16
@@ -561,12 +560,11 @@ def _flat_values(params, features, own, sets: int, config: WgmmaConfig):
     """Kernel inputs (:func:`_kernel_inputs`) -> values ``(sets,)``: the per-worker kernel, then mlp2's last layer and
     mlp3 per set (the tail kernel, or XLA with bf16 operands and float32 accumulation as the Flax bf16 network)."""
     packed, tail = pack_params(params, config.width)
-    tiles = features.shape[1] // TILE
+    programs = _programs(config, features.shape[1] // TILE)
     interpret = _interpret(config)
-    pooled = _kernel_call(features, packed, features.shape[0], tail["ones_column"], _programs(config, tiles), config,
-                          interpret)
+    pooled = _kernel_call(features, packed, features.shape[0], tail["ones_column"], programs, config, interpret)
     if config.tail == "kernel":
-        values = _tail_call(pooled, own, pack_tail(params, config.width), _programs(config, tiles), config, interpret)
+        values = _tail_call(pooled, own, pack_tail(params, config.width), programs, config, interpret)
         return values[:sets, 0] + tail["mlp3"][-1][1][0]
     pooled = pooled[:sets].astype(jnp.float32)
     kernel, bias = tail["mlp2_last"]
@@ -686,8 +684,6 @@ def agent_values(params, robot, humans, kinematics: str = "holonomic", config: W
     bf16, worker-major) and the self state from the robot; the planner's path. A single state (robot fields
     unbatched, humans ``(N, ...)``) or vmapped over any axes, which fold into one launch."""
     config = WgmmaConfig() if config is None else config
-    if kinematics not in joint_features.KINEMATICS:
-        raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {joint_features.KINEMATICS}")
     robot = jax.tree.map(jnp.asarray, robot)
     humans = jax.tree.map(jnp.asarray, humans)
     if jnp.shape(robot.position) != (2,) or jnp.ndim(humans.position) != 2:

@@ -225,9 +225,9 @@ def test_joint_state_vmaps_and_broadcasts_over_candidate_robots():
         np.testing.assert_allclose(vmapped[k], single, atol=1e-6)
 
 
-def test_joint_state_columns_self_state_and_the_worker_major_layout_agree_with_joint_state():
+def test_joint_state_columns_robot_frame_and_the_worker_major_layout_agree_with_joint_state():
     """The pieces the wgmma kernel's input is built from: the 13 columns (set- or worker-major, with or without a
-    precomputed frame) and the self state are the joint state's, to the bit."""
+    precomputed frame) and the frame's self-state features are the joint state's, to the bit."""
     humans = _humans()
     actions = jnp.asarray(np.random.RandomState(2).uniform(-1, 1, (7, 2)), jnp.float32)
     robots = jax.vmap(lambda a: ROBOT.replace(position=ROBOT.position + 0.25 * a, velocity=a))(actions)
@@ -240,7 +240,7 @@ def test_joint_state_columns_self_state_and_the_worker_major_layout_agree_with_j
         frame = ft.robot_frame(robots, kinematics)
         transposed = ft.joint_state_columns(None, workers, kinematics, frame=frame, workers_first=True)
         np.testing.assert_array_equal(np.stack(transposed, -1), np.swapaxes(full, 0, 1))
-        np.testing.assert_array_equal(np.asarray(ft.self_state(robots, kinematics)), full[:, 0, :6])
+        np.testing.assert_array_equal(np.stack(frame[1], -1), full[:, 0, :6])
 
 
 def test_joint_state_rejects_unknown_kinematics():

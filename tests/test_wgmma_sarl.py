@@ -15,9 +15,8 @@ import pytest
 from envs.crowdnav import CrowdNavEnv
 from jaxnav import value_networks, wgmma_sarl
 from jaxnav.features import joint_state
-from jaxnav.types import ObservableAgents, RobotState
 from jaxnav.planner import Planner, PlannerParams
-from tests.sarl_helpers import WORKERS, random_sets, relative_error
+from tests.sarl_helpers import WORKERS, random_agents, random_sets, relative_error
 
 PLAIN = dict(registers=False, width=128, warpgroups=1)  # one warpgroup, shared-memory operands, 128-wide
 INTERPRET = wgmma_sarl.WgmmaConfig(programs=2, interpret=True, **PLAIN)
@@ -108,15 +107,7 @@ def test_the_planner_path_from_the_agents_equals_the_joint_state_path(sarl):
     """:func:`wgmma_sarl.agent_values` builds the kernel's input from robot and workers (worker-major, one pass);
     the values are those of :func:`wgmma_sarl.sarl_values` on ``features.joint_state`` to the bit."""
     _, params = sarl
-    keys = jax.random.split(jax.random.key(8), 7)
-    sets = 70  # two tiles, the second padded
-    u = lambda k, shape: jax.random.uniform(k, shape, minval=-4.0, maxval=4.0)  # noqa: E731
-    robot = RobotState(position=u(keys[0], (sets, 2)), velocity=u(keys[1], (sets, 2)) / 4,
-                       heading=u(keys[2], (sets,)), speed=jnp.zeros(sets), omega=jnp.zeros(sets),
-                       goal=u(keys[3], (sets, 2)), radius=jnp.full(sets, 0.3), v_pref=jnp.ones(sets))
-    humans = ObservableAgents(position=u(keys[4], (sets, WORKERS, 2)), velocity=u(keys[5], (sets, WORKERS, 2)) / 4,
-                              radius=jnp.full((sets, WORKERS), 0.3),
-                              mask=(jax.random.uniform(keys[6], (sets, WORKERS)) < 0.7).at[0].set(False))
+    robot, humans = random_agents(jax.random.key(8), 70, valid=0.7)  # two tiles, the second padded
     for kinematics in ("holonomic", "unicycle"):
         by_agents = jax.vmap(lambda r, h: wgmma_sarl.agent_values(params, r, h, kinematics, INTERPRET))(robot, humans)
         by_state = wgmma_sarl.sarl_values(params, joint_state(robot, humans, kinematics), humans.mask, INTERPRET)
