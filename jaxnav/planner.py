@@ -290,13 +290,10 @@ class Planner:
 
         # 3. workers at constant velocity over the worker horizon
         worker_times = params.worker_horizon * fraction(self.horizon_samples)
-        path = self._positions(robot, candidates, env_params, worker_times)
-        gaps = _worker_gaps(robot, humans, path, worker_times, candidates_last=True)  # (T, N, K)
+        gaps = _worker_gaps(robot, humans, self._positions(robot, candidates, env_params, worker_times), worker_times)
         gap_now = geometry.norm2(robot.position - humans.position) - robot.radius - humans.radius
-        worker_floor = jnp.minimum(params.worker_margin, gap_now)[None, :, None]
-        # all over the major axes, the candidates minor: batched, a GPU runs this as a column reduction, one thread
-        # a candidate (over (K, T, N) it was a row reduction of 80 entries a warp: 1.6 ms of a 65,536-decision batch)
-        worker_ok = jnp.all((gaps >= worker_floor - CONTACT_SLACK) | ~humans.mask[None, :, None], axis=(0, 1))
+        worker_floor = jnp.minimum(params.worker_margin, gap_now)
+        worker_ok = jnp.all((gaps >= worker_floor[None, None, :] - CONTACT_SLACK) | ~humans.mask[None, None, :], axis=(1, 2))
 
         return self.kinematically_feasible(robot, candidates, env_params) & contact_free & stoppable & worker_ok
 
@@ -482,15 +479,10 @@ class Planner:
         return _decision(robot, candidates, index, scores, mask, jnp.bool_(False), brake_at_goal)
 
 
-def _worker_gaps(robot: RobotState, humans: ObservableAgents, robot_positions, times, candidates_last=False):
-    """Robot-worker gaps ``(K, T, N)`` (``candidates_last``: ``(T, N, K)``, the same numbers) with the robot at
-    ``robot_positions (K, T, 2)`` and every worker propagated at constant velocity to each of ``times (T,)``
-    (masked workers included)."""
-    worker_positions = humans.position[None, :, :] + times[:, None, None] * humans.velocity[None, :, :]  # (T, N, 2)
-    if candidates_last:
-        path = jnp.moveaxis(robot_positions, 0, -1)[:, None]  # (T, 1, 2, K)
-        distance = geometry.norm2(jnp.moveaxis(path - worker_positions[..., None], -1, -2))  # (T, N, K)
-        return distance - robot.radius - humans.radius[None, :, None]
+def _worker_gaps(robot: RobotState, humans: ObservableAgents, robot_positions, times):
+    """Robot-worker gaps ``(K, T, N)`` with the robot at ``robot_positions (K, T, 2)`` and every worker
+    propagated at constant velocity to each of ``times (T,)`` (masked workers included)."""
+    worker_positions = humans.position[None, :, :] + times[:, None, None] * humans.velocity[None, :, :]
     distance = geometry.norm2(robot_positions[:, :, None, :] - worker_positions[None])
     return distance - robot.radius - humans.radius
 

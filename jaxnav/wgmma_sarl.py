@@ -211,26 +211,13 @@ def _staged(x, ref, registers: bool):
     return ref
 
 
-def _feature_major(ref, staging):
-    """A feature-major ``(16, 64)`` tile in shared memory as wgmma's ``(64, 16)`` left operand: a transposed view
-    (``staging`` None; on a GPU), or a transposed copy stored to ``staging`` (Pallas' GPU interpreter, which has no
-    transposed operands)."""
-    from jax.experimental.pallas import mosaic_gpu as plgpu
-
-    if staging is None:
-        return plgpu.transpose_ref(ref, (1, 0))
-    staging[...] = ref[...].T
-    plgpu.commit_smem()
-    return staging
-
-
 def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, config: WgmmaConfig, interpret):
-    """``features (N, 16, S)`` bf16 (feature-major, S a multiple of 64) -> pooled ``(S, width)`` bf16; ``ones``: the
-    embedding's (and every ``width``-wide activation's) ones column."""
+    """``features (N, S, 16)`` bf16 (S a multiple of 64) -> pooled ``(S, width)`` bf16; ``ones``: the embedding's
+    (and every ``width``-wide activation's) ones column."""
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import mosaic_gpu as plgpu
 
-    sets = features.shape[2]
+    sets = features.shape[1]
     tiles = sets // TILE
     width, keep = config.width, config.keep_embeddings
     swizzles = _swizzles(width)
@@ -267,12 +254,11 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
     def rows(v, shape):
         return lax.broadcast_in_dim(v, shape, [0])
 
-    def body(x_gmem, out_gmem, weights_gmem, w_smem, x_smem, xt_smem, h0_smem, e_smem, w_bar, x_bar):
+    def body(x_gmem, out_gmem, weights_gmem, w_smem, x_smem, h0_smem, e_smem, w_bar, x_bar):
         group = lax.axis_index("warpgroup") if groups > 1 else 0
         _load_weights(weights_gmem, w_smem, w_bar, group)
         w0_s, w1_s, wg_s, wae_s, wa1_s, wa2_s, wm0_s = w_smem
         x_smem, e_smem = x_smem.at[group], e_smem.at[group]
-        xt_smem = None if xt_smem is None else xt_smem.at[group]
         h0_smem = None if h0_smem is None else h0_smem.at[group]
         a_smem = None if registers else h0_smem.at[:, pl.ds(0, width)]  # attention's activations reuse h0's buffer
         out_smem = e_smem.at[0] if keep else e_smem  # staging for the tile's output
@@ -286,7 +272,7 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
             return ref
 
         def fetch(tile, slot):
-            plgpu.copy_gmem_to_smem(x_gmem.at[:, :, pl.ds(tile * TILE, TILE)], x_smem.at[slot],
+            plgpu.copy_gmem_to_smem(x_gmem.at[:, pl.ds(tile * TILE, TILE)], x_smem.at[slot],
                                     x_bar.at[group * slots + slot])
 
         first = lax.axis_index("program") * groups + group
@@ -310,8 +296,8 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
             plgpu.barrier_wait(x_bar.at[group * slots + slot])
             x_tile = x_smem.at[slot]
 
-            def embedding(w):  # the features arrive feature-major: wgmma reads them as a transposed operand
-                h0 = relu(mm(_feature_major(x_tile.at[w], xt_smem), w0_s, HIDDEN))
+            def embedding(w):
+                h0 = relu(mm(x_tile.at[w], w0_s, HIDDEN))
                 return relu(mm(staged(h0, h0_smem), w1_s, width))
 
             if keep or not registers:  # the previous tile's output must have left the buffer pass 1 / the mean write
@@ -361,8 +347,7 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
     scratch = (
         [plgpu.SMEM(packed[k].shape, jnp.bfloat16, transforms=_transforms(packed[k].shape[1], swizzles[k]))
          for k in WEIGHTS],
-        plgpu.SMEM((groups, slots, num_workers, FEATURES, TILE), jnp.bfloat16, transforms=_transforms(TILE, 32)),
-        None if on_gpu else plgpu.SMEM((groups, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES)),
+        plgpu.SMEM((groups, slots, num_workers, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES)),
         None if registers else plgpu.SMEM((groups, TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
         plgpu.SMEM((groups,) + ((num_workers,) if keep else ()) + (TILE, width), jnp.bfloat16,
                    transforms=_transforms(width, embedding_swizzle)),
@@ -420,8 +405,7 @@ def pack_tail(params, width: int = WIDTH):
 
 
 def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret):
-    """``pooled (S, width)`` bf16 (the SARL kernel's output) and ``own (16, S)`` bf16 (``[self state, 1, 0...]``,
-    feature-major) ->
+    """``pooled (S, width)`` bf16 (the SARL kernel's output) and ``own (S, 16)`` bf16 (``[self state, 1, 0...]``) ->
     values ``(S, 16)`` float32, every column the value: mlp3 over tiles of 64 sets with its weights in shared memory,
     the chained products' left operands from registers (shared memory in the interpreter)."""
     from jax.experimental import pallas as pl
@@ -444,14 +428,13 @@ def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret)
 
         return pl.run_scoped(scope, plgpu.ACC((TILE, columns), jnp.float32))
 
-    def body(p_gmem, o_gmem, out_gmem, weights_gmem, w_smem, p_smem, o_smem, ot_smem, c_smem, h_smem, a_smem, out_smem,
-             w_bar, x_bar):
+    def body(p_gmem, o_gmem, out_gmem, weights_gmem, w_smem, p_smem, o_smem, c_smem, h_smem, a_smem, out_smem, w_bar,
+             x_bar):
         group = lax.axis_index("warpgroup") if groups > 1 else 0
         _load_weights(weights_gmem, w_smem, w_bar, group)
         mlp2_w, self_w, crowd_w, *chain = w_smem
         p_smem, o_smem, out_smem = p_smem.at[group], o_smem.at[group], out_smem.at[group]
         c_smem = None if c_smem is None else c_smem.at[group]
-        ot_smem = None if ot_smem is None else ot_smem.at[group]
         h_smem = None if h_smem is None else h_smem.at[group]
         a_smem = None if a_smem is None else a_smem.at[group]
 
@@ -460,7 +443,7 @@ def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret)
         def fetch(tile, slot):  # pooled and own rows arrive on a barrier each (one arrival a barrier)
             rows = pl.ds(tile * TILE, TILE)
             plgpu.copy_gmem_to_smem(p_gmem.at[rows], p_smem.at[slot], x_bar.at[(group * slots + slot) * 2])
-            plgpu.copy_gmem_to_smem(o_gmem.at[:, rows], o_smem.at[slot], x_bar.at[(group * slots + slot) * 2 + 1])
+            plgpu.copy_gmem_to_smem(o_gmem.at[rows], o_smem.at[slot], x_bar.at[(group * slots + slot) * 2 + 1])
 
         first = lax.axis_index("program") * groups + group
         stride = programs * groups
@@ -480,8 +463,7 @@ def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret)
             plgpu.barrier_wait(x_bar.at[(group * slots + slot) * 2])
             plgpu.barrier_wait(x_bar.at[(group * slots + slot) * 2 + 1])
             crowd = staged(mm([(p_smem.at[slot], mlp2_w)], crowd_columns), c_smem)
-            own = _feature_major(o_smem.at[slot], ot_smem)
-            x = jnp.maximum(mm([(own, self_w), (crowd, crowd_w)], HIDDEN), 0.0)
+            x = jnp.maximum(mm([(o_smem.at[slot], self_w), (crowd, crowd_w)], HIDDEN), 0.0)
             operand = staged(x, h_smem)
             for i, w in enumerate(chain):
                 last = i == len(chain) - 1
@@ -498,8 +480,7 @@ def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret)
     scratch = (
         [plgpu.SMEM(w.shape, jnp.bfloat16, transforms=_transforms(w.shape[1], 32)) for w in weights],
         plgpu.SMEM((groups, slots, TILE, width), jnp.bfloat16, transforms=_transforms(width, 32)),
-        plgpu.SMEM((groups, slots, FEATURES, TILE), jnp.bfloat16, transforms=_transforms(TILE, 32)),
-        None if on_gpu else plgpu.SMEM((groups, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES, 32)),
+        plgpu.SMEM((groups, slots, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES, 32)),
         None if registers else plgpu.SMEM((groups, TILE, crowd_columns), jnp.bfloat16,
                                           transforms=_transforms(crowd_columns, 32)),
         None if registers else plgpu.SMEM((groups, TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
@@ -556,28 +537,30 @@ def _interpret(config: WgmmaConfig):
 
 def _kernel_inputs(columns, valid, own):
     """The kernels' inputs from the joint state's 13 feature ``columns`` (each worker-major, ``(N, S)`` float32),
-    ``valid (N, S)`` and the self state's 6 columns ``own`` (each ``(S,)``): features ``(N, 16, S')`` bf16 (padded
-    workers' entries all zero, the validity as feature 13) and ``[own, 1, 0...]`` ``(16, S')`` bf16, ``S'`` the sets
-    padded to whole tiles. Feature-major (the kernels read them as transposed operands), so that each feature is
-    computed once and written as a contiguous run of sets: a stack along the minor axis is written operand by
-    operand, 2-byte stores 32 bytes apart (session 32: 6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike),
-    and a select per feature over a feature-minor output computes every feature for every entry (1.6 ms)."""
+    ``valid (N, S)`` and the self state ``own (S, 6)``: features ``(N, S', 16)`` bf16 (padded workers' rows all zero,
+    the validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets padded to whole tiles. One
+    elementwise pass in the output's order, so XLA writes the features coalesced."""
     sets = valid.shape[1]
     padded = -(-sets // TILE) * TILE
-    zeros = jnp.zeros(valid.shape, jnp.float32)
-    planes = [jnp.where(valid, col, 0.0) for col in columns] + [valid.astype(jnp.float32)]
-    planes += [zeros] * (FEATURES - len(planes))
-    features = jnp.pad(jnp.stack(planes, axis=1), ((0, 0), (0, 0), (0, padded - sets))).astype(jnp.bfloat16)
-    own = [jnp.broadcast_to(jnp.asarray(col, jnp.float32), (sets,)) for col in own]
-    own += [jnp.ones((sets,), jnp.float32)] + [jnp.zeros((sets,), jnp.float32)] * (FEATURES - len(own) - 1)
-    return features, jnp.pad(jnp.stack(own), ((0, 0), (0, padded - sets))).astype(jnp.bfloat16)
+    ones = valid.astype(jnp.float32)
+    planes = [jnp.where(valid, col, 0.0) for col in columns] + [ones]
+    # a select per feature over the output's elements, not a stack: XLA writes a minor-axis concatenate operand by
+    # operand, 2-byte stores 32 bytes apart (session 32: 6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike)
+    feature = lax.broadcasted_iota(jnp.int32, valid.shape + (FEATURES,), 2)
+    features = jnp.zeros(valid.shape + (FEATURES,), jnp.float32)
+    for j, plane in enumerate(planes):
+        features = jnp.where(feature == j, plane[..., None], features)
+    features = jnp.pad(features, ((0, 0), (0, padded - sets), (0, 0))).astype(jnp.bfloat16)
+    own = jnp.asarray(own, jnp.float32)
+    own = jnp.concatenate([own, jnp.ones((sets, 1)), jnp.zeros((sets, FEATURES - SELF_STATE_DIM - 1))], axis=-1)
+    return features, jnp.pad(own, ((0, padded - sets), (0, 0))).astype(jnp.bfloat16)
 
 
 def _flat_values(params, features, own, sets: int, config: WgmmaConfig):
     """Kernel inputs (:func:`_kernel_inputs`) -> values ``(sets,)``: the per-worker kernel, then mlp2's last layer and
     mlp3 per set (the tail kernel, or XLA with bf16 operands and float32 accumulation as the Flax bf16 network)."""
     packed, tail = pack_params(params, config.width)
-    programs = _programs(config, features.shape[2] // TILE)
+    programs = _programs(config, features.shape[1] // TILE)
     interpret = _interpret(config)
     pooled = _kernel_call(features, packed, features.shape[0], tail["ones_column"], programs, config, interpret)
     if config.tail == "kernel":
@@ -592,7 +575,7 @@ def _flat_values(params, features, own, sets: int, config: WgmmaConfig):
         return jnp.dot(x.astype(bf16), kernel.astype(bf16), preferred_element_type=jnp.float32) + bias
 
     crowd = dense(pooled[:, :ones], kernel, 0.0) + pooled[:, ones : ones + 1] * bias
-    x = jnp.concatenate([own[:SELF_STATE_DIM, :sets].T.astype(jnp.float32), crowd], axis=-1)
+    x = jnp.concatenate([own[:sets, :SELF_STATE_DIM].astype(jnp.float32), crowd], axis=-1)
     layers = tail["mlp3"]
     for i, (k, b) in enumerate(layers):
         x = dense(x, k, b)
@@ -605,7 +588,7 @@ def _state_values(params, state, mask, config: WgmmaConfig):
     """``(S, N, 13)``, ``(S, N)`` -> ``(S,)``."""
     state, mask, own = value_networks.prepare_set(state, mask, JOINT_STATE_DIM, "wgmma SARL")
     columns = [state[..., j].astype(jnp.float32).T for j in range(JOINT_STATE_DIM)]
-    features, own = _kernel_inputs(columns, mask.T, [own[:, j] for j in range(SELF_STATE_DIM)])
+    features, own = _kernel_inputs(columns, mask.T, own)
     return _flat_values(params, features, own, state.shape[0], config)
 
 
@@ -624,7 +607,7 @@ def _agent_values_flat(params, robot, humans, static: _AgentStatic):
     frame = lax.optimization_barrier(joint_features.robot_frame(robot, static.kinematics))
     columns = joint_features.joint_state_columns(None, workers, static.kinematics, frame=frame, workers_first=True)
     valid = jnp.broadcast_to(jnp.asarray(workers.mask, bool), columns[0].shape)
-    features, own = _kernel_inputs(columns, valid, frame[1])
+    features, own = _kernel_inputs(columns, valid, jnp.stack(frame[1], axis=-1))
     return _flat_values(params, features, own, valid.shape[1], static.config)
 
 
