@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gzip
 import json
 import sys
 import tempfile
@@ -34,7 +35,7 @@ from jaxnav.provenance import provenance  # noqa: E402
 
 
 def trace(batch: int, variant: str, dtype: str, inner: int, value_kernel: str, out_dir: Path,
-          kernel_config=None) -> dict:
+          kernel_config=None, hlo_path: str | None = None) -> dict:
     env, params, planner, plan_params, net_params = policy_setup(variant, dtype, value_kernel=value_kernel,
                                                                  kernel_config=kernel_config)
     step = decision_step(env, params, planner, plan_params, net_params)
@@ -46,6 +47,9 @@ def trace(batch: int, variant: str, dtype: str, inner: int, value_kernel: str, o
 
     compiled = jax.jit(run).lower(states).compile()
     op_names = hlo_op_names(compiled.as_text())
+    if hlo_path:  # the optimized module, to read what each traced kernel computes
+        with gzip.open(hlo_path, "wt") as f:
+            f.write(compiled.as_text())
     jax.block_until_ready(compiled(states))  # warm
     start = time.perf_counter()
     jax.block_until_ready(compiled(states))
@@ -78,6 +82,7 @@ def main(argv=None) -> int:
     parser.add_argument("--inner", type=int, default=5, help="chained decisions per traced call")
     parser.add_argument("--top", type=int, default=20, help="scope / primitive rows shown")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--hlo", default=None, help="write the compiled HLO module here (gzipped text)")
     args = parser.parse_args(argv)
     kernel_config = None
     if args.wgmma_tail is not None:
@@ -88,7 +93,7 @@ def main(argv=None) -> int:
         kernel_config = WgmmaConfig(tail=args.wgmma_tail)
     with tempfile.TemporaryDirectory() as out_dir:
         result = trace(args.batch, args.variant, args.dtype, args.inner, args.value_kernel, Path(out_dir),
-                       kernel_config)
+                       kernel_config, args.hlo)
     from rich.console import Console
     from rich.table import Table
 

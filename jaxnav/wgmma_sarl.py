@@ -538,19 +538,25 @@ def _interpret(config: WgmmaConfig):
 def _kernel_inputs(columns, valid, own):
     """The kernels' inputs from the joint state's 13 feature ``columns`` (each worker-major, ``(N, S)`` float32),
     ``valid (N, S)`` and the self state ``own (S, 6)``: features ``(N, S', 16)`` bf16 (padded workers' rows all zero,
-    the validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets padded to whole tiles. One
-    elementwise pass in the output's order, so XLA writes the features coalesced."""
+    the validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets padded to whole tiles.
+
+    One elementwise pass in the output's order, so XLA writes the features coalesced: each 32-bit word holds two
+    features, picked by one select per pair (a stack along the minor axis is written operand by operand, 2-byte
+    stores 32 bytes apart: session 32 measured 6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike; a select
+    per feature over the 16 bf16 entries of a row computes every feature for each of them, 1.6 ms)."""
     sets = valid.shape[1]
     padded = -(-sets // TILE) * TILE
-    ones = valid.astype(jnp.float32)
-    planes = [jnp.where(valid, col, 0.0) for col in columns] + [ones]
-    # a select per feature over the output's elements, not a stack: XLA writes a minor-axis concatenate operand by
-    # operand, 2-byte stores 32 bytes apart (session 32: 6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike)
-    feature = lax.broadcasted_iota(jnp.int32, valid.shape + (FEATURES,), 2)
-    features = jnp.zeros(valid.shape + (FEATURES,), jnp.float32)
-    for j, plane in enumerate(planes):
-        features = jnp.where(feature == j, plane[..., None], features)
-    features = jnp.pad(features, ((0, 0), (0, padded - sets), (0, 0))).astype(jnp.bfloat16)
+    zeros = jnp.zeros(valid.shape, jnp.float32)
+    planes = [jnp.where(valid, col, 0.0) for col in columns] + [valid.astype(jnp.float32)]
+    planes += [zeros] * (FEATURES - len(planes))
+    word = lax.broadcasted_iota(jnp.int32, valid.shape + (FEATURES // 2,), 2)
+    low, high = planes[0][..., None], planes[1][..., None]
+    for j in range(1, FEATURES // 2):
+        low = jnp.where(word == j, planes[2 * j][..., None], low)
+        high = jnp.where(word == j, planes[2 * j + 1][..., None], high)
+    bits = lambda x: lax.bitcast_convert_type(x.astype(jnp.bfloat16), jnp.uint16).astype(jnp.uint32)  # noqa: E731
+    pairs = jnp.pad(bits(low) | (bits(high) << 16), ((0, 0), (0, padded - sets), (0, 0)))
+    features = lax.bitcast_convert_type(pairs, jnp.bfloat16).reshape(pairs.shape[:2] + (FEATURES,))
     own = jnp.asarray(own, jnp.float32)
     own = jnp.concatenate([own, jnp.ones((sets, 1)), jnp.zeros((sets, FEATURES - SELF_STATE_DIM - 1))], axis=-1)
     return features, jnp.pad(own, ((0, padded - sets), (0, 0))).astype(jnp.bfloat16)
