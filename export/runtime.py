@@ -652,8 +652,10 @@ class Runtime:
         self._horizon_times = c.planner["brake_horizon"] * _fraction(c.horizon_samples)
         self._worker_times = c.planner["worker_horizon"] * _fraction(c.horizon_samples)
         # the rollout's sample times: 0 (the robot's own position, for its clearance), the step, the braking
-        # horizon, the worker horizon; the step's last sample is t = dt exactly, the lookahead's next state
-        self._all_times = np.concatenate([np.zeros(1, F32), self._step_times, self._horizon_times, self._worker_times])
+        # horizon, the worker horizon (none where it is 0: the check is skipped); the step's last sample is t = dt
+        # exactly, the lookahead's next state
+        worker_times = self._worker_times if c.planner["worker_horizon"] != 0 else np.zeros(0, F32)
+        self._all_times = np.concatenate([np.zeros(1, F32), self._step_times, self._horizon_times, worker_times])
         self._next_sample = c.step_samples
         self._clutter_time = float(max(self._step_times[-1], self._horizon_times[-1]))  # the clutter checks' last time
         self._crowdnav_actions: dict[float, np.ndarray] = {}
@@ -746,17 +748,22 @@ class Runtime:
             + F32(1e-6)
         stoppable = stoppable | (clearance_now < p["clutter_margin"])
 
-        # 3. workers at constant velocity over the worker horizon: gaps (n, T, K)
-        worker_times = self._worker_times[:, None]
-        later = 1 + ns + nh
-        worker_x = (humans.position[:, 0] + worker_times * humans.velocity[:, 0]).T[:, :, None]  # (n, T, 1)
-        worker_y = (humans.position[:, 1] + worker_times * humans.velocity[:, 1]).T[:, :, None]
-        dx = arcs.x[later:] - worker_x
-        dy = arcs.y[later:] - worker_y
-        gaps = np.sqrt(dx * dx + dy * dy) - robot.radius - humans.radius[:, None, None]
-        gap_now = _norm(robot.position - humans.position) - robot.radius - humans.radius
-        worker_floor = np.minimum(p["worker_margin"], gap_now)
-        worker_ok = np.all((gaps >= (worker_floor - CONTACT_SLACK)[:, None, None]).reshape(-1, k), axis=0)
+        # 3. workers at constant velocity over the worker horizon: gaps (n, T, K); a zero horizon puts every sample
+        # at the present gap, which the floor admits (the planner skips the check too)
+        worker_ok = True
+        if p["worker_horizon"] != 0:
+            worker_times = self._worker_times[:, None]
+            later = 1 + ns + nh
+            worker_x = (humans.position[:, 0] + worker_times * humans.velocity[:, 0]).T[:, :, None]  # (n, T, 1)
+            worker_y = (humans.position[:, 1] + worker_times * humans.velocity[:, 1]).T[:, :, None]
+            dx = arcs.x[later:] - worker_x
+            dy = arcs.y[later:] - worker_y
+            gap_now = _norm(robot.position - humans.position) - robot.radius - humans.radius
+            worker_floor = np.minimum(p["worker_margin"], gap_now)
+            # gap >= floor - slack as centre distances compared squared; a reach <= 0 admits any distance
+            reach = worker_floor - CONTACT_SLACK + robot.radius + humans.radius
+            reach2 = np.where(reach > 0, reach * reach, -np.inf).astype(F32)
+            worker_ok = np.all(((dx * dx + dy * dy) >= reach2[:, None, None]).reshape(-1, k), axis=0)
 
         return self.kinematically_feasible(robot, candidates, window) & contact_free & stoppable & worker_ok
 

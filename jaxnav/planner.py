@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 import numpy as np
 from flax import struct
 
@@ -289,11 +290,24 @@ class Planner:
         stoppable = stoppable | (clearance_now < params.clutter_margin)
 
         # 3. workers at constant velocity over the worker horizon
-        worker_times = params.worker_horizon * fraction(self.horizon_samples)
-        gaps = _worker_gaps(robot, humans, self._positions(robot, candidates, env_params, worker_times), worker_times)
-        gap_now = geometry.norm2(robot.position - humans.position) - robot.radius - humans.radius
-        worker_floor = jnp.minimum(params.worker_margin, gap_now)
-        worker_ok = jnp.all((gaps >= worker_floor[None, None, :] - CONTACT_SLACK) | ~humans.mask[None, None, :], axis=(1, 2))
+        def workers_clear():
+            worker_times = params.worker_horizon * fraction(self.horizon_samples)
+            path = self._positions(robot, candidates, env_params, worker_times)
+            gap_now = geometry.norm2(robot.position - humans.position) - robot.radius - humans.radius
+            worker_floor = jnp.minimum(params.worker_margin, gap_now)
+            # gap >= floor - slack at every sample, as centre distances compared squared (no square root a sample):
+            # a reach <= 0 admits any distance, and so does a masked worker (whose entries are made finite)
+            reach = worker_floor - CONTACT_SLACK + robot.radius + humans.radius
+            reach2 = jnp.where(humans.mask & (reach > 0), reach * reach, -jnp.inf)
+            shown = humans.mask[:, None]
+            distance2 = _worker_distances2(jnp.where(shown, humans.position, 0.0), jnp.where(shown, humans.velocity, 0.0),
+                                           path, worker_times)
+            return jnp.all(distance2 >= reach2, axis=(1, 2))
+
+        # a zero horizon puts every sample at the present gap, which the floor admits: the check is skipped (where
+        # the horizon is one for the whole batch; 1.5 ms of a 65,536-decision batch on an H100, session 33)
+        worker_ok = lax.cond(jnp.asarray(params.worker_horizon) != 0, workers_clear,
+                             lambda: jnp.ones(candidates.shape[:1], bool))
 
         return self.kinematically_feasible(robot, candidates, env_params) & contact_free & stoppable & worker_ok
 
@@ -477,6 +491,14 @@ class Planner:
         scores = scores + jnp.where(reaches, 10.0, 0.0)
         index = masked_argmax(scores, mask)
         return _decision(robot, candidates, index, scores, mask, jnp.bool_(False), brake_at_goal)
+
+
+def _worker_distances2(position, velocity, robot_positions, times):
+    """Squared robot-worker centre distances ``(K, T, N)`` with the robot at ``robot_positions (K, T, 2)`` and
+    every worker (``position``, ``velocity``: ``(N, 2)``) propagated at constant velocity to each of ``times (T,)``."""
+    worker_positions = position[None, :, :] + times[:, None, None] * velocity[None, :, :]
+    offset = robot_positions[:, :, None, :] - worker_positions[None]
+    return geometry.dot2(offset, offset)
 
 
 def _worker_gaps(robot: RobotState, humans: ObservableAgents, robot_positions, times):

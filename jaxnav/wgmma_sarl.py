@@ -21,10 +21,12 @@ This kernel is the Hopper shape of the same idea:
   5.5 ms of a 27.6 ms decision batch, the kernel at 0.8 ms).
 
 The planner's path, :func:`agent_values`, builds the kernel's worker-major bf16 input from the robot and the
-workers in one elementwise pass (one select per feature; the per-set frame passes an optimization barrier first).
-Built from a float32 joint state instead, the stack, concatenation, transposition and conversions cost 8.7 ms of
-that batch, and a minor-axis stack alone 6.9-7.0 ms on an H100 and an H200 alike (XLA writes it operand by
-operand); the select pass about 1.6 ms (``benchmarks/RESULTS.md``, session 32).
+workers in one elementwise pass (32-bit words of two features, one select per word; the per-set frame passes an
+optimization barrier first). Built from a float32 joint state instead, the stack, concatenation, transposition and
+conversions cost 8.7 ms of that batch, and a minor-axis stack alone 6.9-7.0 ms on an H100 and an H200 alike (XLA
+writes it operand by operand); a select per bf16 feature 1.4 ms on an H100, per word 0.7 ms; a feature-major input
+(a stack of contiguous runs, read as a transposed operand) 2.2 ms, and the kernel 1.5 ms slower
+(``benchmarks/RESULTS.md``, sessions 32-33).
 
 Same function as :class:`jaxnav.value_networks.SARL` (global state, no occupancy map) on the same Flax
 parameters, in bf16 products with float32 accumulation. Every bias rides in the product: each activation carries
@@ -535,31 +537,35 @@ def _interpret(config: WgmmaConfig):
     return params()
 
 
-def _kernel_inputs(columns, valid, own):
-    """The kernels' inputs from the joint state's 13 feature ``columns`` (each worker-major, ``(N, S)`` float32),
-    ``valid (N, S)`` and the self state ``own (S, 6)``: features ``(N, S', 16)`` bf16 (padded workers' rows all zero,
-    the validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets padded to whole tiles.
-
-    One elementwise pass in the output's order, so XLA writes the features coalesced: each 32-bit word holds two
-    features, picked by one select per pair (a stack along the minor axis is written operand by operand, 2-byte
-    stores 32 bytes apart: session 32 measured 6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike; a select
-    per feature over the 16 bf16 entries of a row computes every feature for each of them, 1.6 ms)."""
-    sets = valid.shape[1]
-    padded = -(-sets // TILE) * TILE
-    zeros = jnp.zeros(valid.shape, jnp.float32)
-    planes = [jnp.where(valid, col, 0.0) for col in columns] + [valid.astype(jnp.float32)]
-    planes += [zeros] * (FEATURES - len(planes))
-    word = lax.broadcasted_iota(jnp.int32, valid.shape + (FEATURES // 2,), 2)
+def _interleaved(planes):
+    """``FEATURES`` float32 planes of one shape ``X`` -> ``X + (FEATURES,)`` bf16, the features minor, in one
+    elementwise pass in the output's order (so XLA writes it coalesced): each 32-bit word holds two features, picked
+    by one select per pair. (A stack along the minor axis is written operand by operand, 2-byte stores 32 bytes
+    apart: session 32 measured 6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike; a select per feature over
+    the 16 bf16 entries of a row computes every feature for each of them: 1.4 ms on an H100, 0.7 ms in words.)"""
+    shape = planes[0].shape
+    word = lax.broadcasted_iota(jnp.int32, shape + (FEATURES // 2,), len(shape))
     low, high = planes[0][..., None], planes[1][..., None]
     for j in range(1, FEATURES // 2):
         low = jnp.where(word == j, planes[2 * j][..., None], low)
         high = jnp.where(word == j, planes[2 * j + 1][..., None], high)
     bits = lambda x: lax.bitcast_convert_type(x.astype(jnp.bfloat16), jnp.uint16).astype(jnp.uint32)  # noqa: E731
-    pairs = jnp.pad(bits(low) | (bits(high) << 16), ((0, 0), (0, padded - sets), (0, 0)))
-    features = lax.bitcast_convert_type(pairs, jnp.bfloat16).reshape(pairs.shape[:2] + (FEATURES,))
-    own = jnp.asarray(own, jnp.float32)
-    own = jnp.concatenate([own, jnp.ones((sets, 1)), jnp.zeros((sets, FEATURES - SELF_STATE_DIM - 1))], axis=-1)
-    return features, jnp.pad(own, ((0, padded - sets), (0, 0))).astype(jnp.bfloat16)
+    return lax.bitcast_convert_type(bits(low) | (bits(high) << 16), jnp.bfloat16).reshape(shape + (FEATURES,))
+
+
+def _kernel_inputs(columns, valid, own):
+    """The kernels' inputs from the joint state's 13 feature ``columns`` (each worker-major, ``(N, S)`` float32),
+    ``valid (N, S)`` and the self state's 6 columns ``own`` (each ``(S,)``): features ``(N, S', 16)`` bf16 (padded
+    workers' rows all zero, the validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets
+    padded to whole tiles."""
+    sets = valid.shape[1]
+    padded = -(-sets // TILE) * TILE
+    planes = [jnp.where(valid, col, 0.0) for col in columns] + [valid.astype(jnp.float32)]
+    planes += [jnp.zeros(valid.shape, jnp.float32)] * (FEATURES - len(planes))
+    features = jnp.pad(_interleaved(planes), ((0, 0), (0, padded - sets), (0, 0)))
+    own = [jnp.broadcast_to(jnp.asarray(col, jnp.float32), (sets,)) for col in own] + [jnp.ones((sets,), jnp.float32)]
+    own += [jnp.zeros((sets,), jnp.float32)] * (FEATURES - len(own))
+    return features, jnp.pad(_interleaved(own), ((0, padded - sets), (0, 0)))
 
 
 def _flat_values(params, features, own, sets: int, config: WgmmaConfig):
@@ -594,7 +600,7 @@ def _state_values(params, state, mask, config: WgmmaConfig):
     """``(S, N, 13)``, ``(S, N)`` -> ``(S,)``."""
     state, mask, own = value_networks.prepare_set(state, mask, JOINT_STATE_DIM, "wgmma SARL")
     columns = [state[..., j].astype(jnp.float32).T for j in range(JOINT_STATE_DIM)]
-    features, own = _kernel_inputs(columns, mask.T, own)
+    features, own = _kernel_inputs(columns, mask.T, [own[:, j] for j in range(SELF_STATE_DIM)])
     return _flat_values(params, features, own, state.shape[0], config)
 
 
@@ -613,7 +619,7 @@ def _agent_values_flat(params, robot, humans, static: _AgentStatic):
     frame = lax.optimization_barrier(joint_features.robot_frame(robot, static.kinematics))
     columns = joint_features.joint_state_columns(None, workers, static.kinematics, frame=frame, workers_first=True)
     valid = jnp.broadcast_to(jnp.asarray(workers.mask, bool), columns[0].shape)
-    features, own = _kernel_inputs(columns, valid, jnp.stack(frame[1], axis=-1))
+    features, own = _kernel_inputs(columns, valid, frame[1])
     return _flat_values(params, features, own, valid.shape[1], static.config)
 
 
