@@ -59,7 +59,8 @@ VALID = JOINT_STATE_DIM  # the features' validity / ones column
 HIDDEN = 160  # mlp1's 150-wide hidden layer with its ones column (150), padded to a multiple of 32
 WIDTH = 112  # the 100-wide layers with their ones column (100), padded (the default; 128 is the other choice)
 WIDTHS = (128, 112)
-SCORE_COLUMNS = 16  # attention's last layer as a 16-column product whose every column is the score
+SCORE_COLUMNS = 16  # attention's last layer as a 16-column product: the score in column 0..14, the validity in 15
+VALID_SCORE = SCORE_COLUMNS - 1
 TAILS = ("kernel", "xla")
 NEG = -1.0e30  # "no valid worker yet" in the online softmax (finite, so exp(NEG - NEG) is not NaN)
 
@@ -133,7 +134,9 @@ def pack_params(params, width: int = WIDTH):
     Row ``K - 1``-style ones columns: ``w0 (16, 160)`` takes ``[x, valid]`` to ``[h, valid]`` (h at 0..149, the ones
     column at 150); ``w1 (160, width)`` to ``[e, valid]`` (e at 0..99, ones at 100); ``wg`` the global state's part of
     attention's first layer with its bias; ``wae`` the embedding's part (ones carried); ``wa1`` attention's hidden
-    layer; ``wa2`` its score in every column; ``wm0`` mlp2's hidden layer.
+    layer; ``wa2`` its score in columns 0..14 and, in column 15, the ones column (the worker's validity: a padded
+    worker's embedding is 0 but attention's hidden layer, by the global state, is not); ``wm0`` mlp2's hidden
+    layer.
     """
     tree = params.get("params", params)
     w0, b0 = _dense(tree["mlp1"], "dense_0")
@@ -159,7 +162,8 @@ def pack_params(params, width: int = WIDTH):
         "wg": block(width, width, att0[d_e:], att_b0, d_e),
         "wae": block(width, width, att0[:d_e], None, d_e, d_a),
         "wa1": block(width, width, att1, att_b1, d_a, d_a),
-        "wa2": block(width, SCORE_COLUMNS, jnp.tile(att2, (1, SCORE_COLUMNS)), jnp.tile(att_b2, SCORE_COLUMNS), d_a),
+        "wa2": block(width, SCORE_COLUMNS, jnp.concatenate([jnp.tile(att2, (1, VALID_SCORE)), 0.0 * att2], axis=1),
+                     jnp.concatenate([jnp.tile(att_b2, VALID_SCORE), jnp.ones(1)]), d_a),
         "wm0": block(width, width, m0, m_b0, d_e, d_m),
     }
     packed = {k: v.astype(jnp.bfloat16) for k, v in packed.items()}
@@ -304,12 +308,11 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
 
             if keep or not registers:  # the previous tile's output must have left the buffer pass 1 / the mean write
                 plgpu.wait_smem_to_gmem(0, wait_read_only=True)
-            total, valid, operands = None, [], []
+            total, operands = None, []
             for w in range(num_workers):
                 e = embedding(w)
                 total = e if total is None else total + e
                 if keep:
-                    valid.append(column(e, ones))
                     operands.append(stored(e, e_smem.at[w]))
             count = column(total, ones)
             mean = total * rows(1.0 / jnp.maximum(count, 1.0), total.shape)
@@ -320,15 +323,11 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
             norm = cast(jnp.zeros((TILE,), jnp.float32), row_layout)
             pooled = cast(jnp.zeros((TILE, width), jnp.float32), plgpu.Layout.WGMMA)
             for w in range(num_workers):
-                if keep:
-                    e_operand, is_valid = operands[w], valid[w]
-                else:
-                    e = embedding(w)
-                    is_valid = column(e, ones)
-                    e_operand = staged(e, e_smem)
+                e_operand = operands[w] if keep else staged(embedding(w), e_smem)
                 a = relu(mm(e_operand, wae_s, width) + per_set)
                 a = relu(mm(staged(a, a_smem), wa1_s, width))
-                score = mm(staged(a, a_smem), wa2_s, SCORE_COLUMNS).max(axis=1)
+                scored = mm(staged(a, a_smem), wa2_s, SCORE_COLUMNS)  # a reduction over 16 columns, not the 112 of e
+                score, is_valid = column(scored, 0), column(scored, VALID_SCORE)
                 hidden = relu(mm(e_operand, wm0_s, width))
                 score = jnp.where(is_valid > 0, score, NEG)
                 new_top = jnp.maximum(top, score)
@@ -537,35 +536,52 @@ def _interpret(config: WgmmaConfig):
     return params()
 
 
-def _interleaved(planes):
-    """``FEATURES`` float32 planes of one shape ``X`` -> ``X + (FEATURES,)`` bf16, the features minor, in one
-    elementwise pass in the output's order (so XLA writes it coalesced): each 32-bit word holds two features, picked
-    by one select per pair. (A stack along the minor axis is written operand by operand, 2-byte stores 32 bytes
-    apart: session 32 measured 6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike; a select per feature over
-    the 16 bf16 entries of a row computes every feature for each of them: 1.4 ms on an H100, 0.7 ms in words.)"""
-    shape = planes[0].shape
-    word = lax.broadcasted_iota(jnp.int32, shape + (FEATURES // 2,), len(shape))
-    low, high = planes[0][..., None], planes[1][..., None]
-    for j in range(1, FEATURES // 2):
-        low = jnp.where(word == j, planes[2 * j][..., None], low)
-        high = jnp.where(word == j, planes[2 * j + 1][..., None], high)
+WORDS = FEATURES // 2  # a row of the kernel's input as 32-bit words of two bf16 features
+
+
+def _word(low, high):
+    """Two float32 arrays rounded to bf16 and packed in one 32-bit word, ``low`` first in memory."""
     bits = lambda x: lax.bitcast_convert_type(x.astype(jnp.bfloat16), jnp.uint16).astype(jnp.uint32)  # noqa: E731
-    return lax.bitcast_convert_type(bits(low) | (bits(high) << 16), jnp.bfloat16).reshape(shape + (FEATURES,))
+    return bits(low) | (bits(high) << 16)
+
+
+def _interleaved(words):
+    """``WORDS`` uint32 arrays of one shape ``X`` -> ``X + (FEATURES,)`` bf16, the features minor, in one
+    elementwise pass in the output's order (so XLA writes it coalesced): one select per word.
+
+    (A stack along the minor axis is written operand by operand, 2-byte stores 32 bytes apart: session 32 measured
+    6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike; a select per bf16 feature computes every feature for
+    each of the 16 entries of a row: 1.4 ms on an H100, against 0.74 ms per word, session 33.)"""
+    shape = words[0].shape
+    index = lax.broadcasted_iota(jnp.int32, shape + (WORDS,), len(shape))
+    out = words[0][..., None]
+    for j in range(1, WORDS):
+        out = jnp.where(index == j, words[j][..., None], out)
+    return lax.bitcast_convert_type(out, jnp.bfloat16).reshape(shape + (FEATURES,))
 
 
 def _kernel_inputs(columns, valid, own):
     """The kernels' inputs from the joint state's 13 feature ``columns`` (each worker-major, ``(N, S)`` float32),
     ``valid (N, S)`` and the self state's 6 columns ``own`` (each ``(S,)``): features ``(N, S', 16)`` bf16 (padded
     workers' rows all zero, the validity in column 13) and ``[own, 1, 0...]`` ``(S', 16)`` bf16, ``S'`` the sets
-    padded to whole tiles."""
+    padded to whole tiles.
+
+    The worker's own four words (its seven features and the validity) are written once, through an optimization
+    barrier, and the interleaving pass reads them: left to XLA, the pass either computes every feature for every
+    word of a row or first writes five of the features as float32 planes (0.33 ms on an H100, session 33)."""
     sets = valid.shape[1]
     padded = -(-sets // TILE) * TILE
-    planes = [jnp.where(valid, col, 0.0) for col in columns] + [valid.astype(jnp.float32)]
-    planes += [jnp.zeros(valid.shape, jnp.float32)] * (FEATURES - len(planes))
-    features = jnp.pad(_interleaved(planes), ((0, 0), (0, padded - sets), (0, 0)))
-    own = [jnp.broadcast_to(jnp.asarray(col, jnp.float32), (sets,)) for col in own] + [jnp.ones((sets,), jnp.float32)]
-    own += [jnp.zeros((sets,), jnp.float32)] * (FEATURES - len(own))
-    return features, jnp.pad(_interleaved(own), ((0, padded - sets), (0, 0)))
+    masked = [jnp.where(valid, col, 0.0) for col in columns] + [valid.astype(jnp.float32)]
+    per_set = [_word(masked[2 * j], masked[2 * j + 1]) for j in range(SELF_STATE_DIM // 2)]
+    worker = lax.optimization_barrier([_word(masked[j], masked[j + 1]) for j in range(SELF_STATE_DIM, len(masked), 2)])
+    words = per_set + list(worker)
+    words += [jnp.zeros(valid.shape, jnp.uint32)] * (WORDS - len(words))
+    features = jnp.pad(_interleaved(words), ((0, 0), (0, padded - sets), (0, 0)))
+    own = [jnp.broadcast_to(jnp.asarray(col, jnp.float32), (sets,)) for col in own]
+    own_words = [_word(own[2 * j], own[2 * j + 1]) for j in range(SELF_STATE_DIM // 2)]
+    own_words.append(_word(jnp.ones((sets,), jnp.float32), jnp.zeros((sets,), jnp.float32)))
+    own_words += [jnp.zeros((sets,), jnp.uint32)] * (WORDS - len(own_words))
+    return features, jnp.pad(_interleaved(own_words), ((0, padded - sets), (0, 0)))
 
 
 def _flat_values(params, features, own, sets: int, config: WgmmaConfig):
