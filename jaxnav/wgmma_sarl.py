@@ -13,16 +13,18 @@ This kernel is the Hopper shape of the same idea:
   registers (``registers``) or from a store to shared memory;
 * per tile, pass 1 runs mlp1 over each worker and sums the embeddings (the global state's mean); pass 2 runs the
   attention and mlp2's hidden layer over each worker's embedding, recomputed or (``keep_embeddings``) kept in shared
-  memory from pass 1, and pools with an online softmax (float32); out go the pooled hidden layers ``sum_i w_i z_i``
-  (with ``sum_i w_i`` in their ones column), 224-256 bytes a set;
+  memory from pass 1, and pools with an online softmax (float32); a worker's validity comes from a 16th column of
+  the score product (a reduction over its 16 columns: read from the embedding's 112, it cost 2 ms of a decision
+  batch's kernel time on an H100, session 33); out go the pooled hidden layers ``sum_i w_i z_i`` (with
+  ``sum_i w_i`` in their ones column), 224-256 bytes a set;
 * mlp2's last layer and mlp3 run per set afterwards in a second kernel of the same shape (``tail="kernel"``: 105 KB
   of weights in shared memory, tiles of 64 sets, the chained products' operands in registers; the value's own
   bias added in float32 outside) or in XLA (``tail="xla"``, float32 between layers: session 32's trace put that at
   5.5 ms of a 27.6 ms decision batch, the kernel at 0.8 ms).
 
 The planner's path, :func:`agent_values`, builds the kernel's worker-major bf16 input from the robot and the
-workers in one elementwise pass (32-bit words of two features, one select per word; the per-set frame passes an
-optimization barrier first). Built from a float32 joint state instead, the stack, concatenation, transposition and
+workers in two elementwise passes (the worker's own features as 32-bit words of two, then every row interleaved,
+one select per word; the per-set frame passes an optimization barrier first). Built from a float32 joint state instead, the stack, concatenation, transposition and
 conversions cost 8.7 ms of that batch, and a minor-axis stack alone 6.9-7.0 ms on an H100 and an H200 alike (XLA
 writes it operand by operand); a select per bf16 feature 1.4 ms on an H100, per word 0.7 ms; a feature-major input
 (a stack of contiguous runs, read as a transposed operand) 2.2 ms, and the kernel 1.5 ms slower
@@ -70,7 +72,7 @@ class WgmmaConfig:
     """Static choices of the kernels (none changes the function beyond bf16 rounding). The default is the fastest
     measured (``benchmarks/RESULTS.md``; session 31, H100: 18.8 ms for 5.3 M sets against 22.9 ms with
     ``keep_embeddings`` and 24.4-24.7 ms for one warpgroup at ``width=128``; session 32, H200: 15.0 ms with the tail
-    kernel against 19.8 ms with the XLA tail).
+    kernel against 19.8 ms with the XLA tail; session 33, H100: both kernels 8.7 ms in a 65,536-decision batch).
 
     programs: persistent programs (``None``: the device's SM count, 132 on an H100 SXM).
     registers: the chained products (mlp1's second layer, attention's second and third) take their left operand
