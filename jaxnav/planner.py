@@ -300,8 +300,8 @@ class Planner:
             reach = worker_floor - CONTACT_SLACK + robot.radius + humans.radius
             reach2 = jnp.where(humans.mask & (reach > 0), reach * reach, -jnp.inf)
             shown = humans.mask[:, None]
-            distance2 = _worker_distances2(jnp.where(shown, humans.position, 0.0), jnp.where(shown, humans.velocity, 0.0),
-                                           path, worker_times)
+            distance2 = _worker_distances2(jnp.where(shown, humans.position, 0.0),
+                                           jnp.where(shown, humans.velocity, 0.0), path, worker_times)
             return jnp.all(distance2 >= reach2, axis=(1, 2))
 
         # a zero horizon puts every sample at the present gap, which the floor admits: the check is skipped (where

@@ -24,11 +24,11 @@ This kernel is the Hopper shape of the same idea:
 
 The planner's path, :func:`agent_values`, builds the kernel's worker-major bf16 input from the robot and the
 workers in two elementwise passes (the worker's own features as 32-bit words of two, then every row interleaved,
-one select per word; the per-set frame passes an optimization barrier first). Built from a float32 joint state instead, the stack, concatenation, transposition and
-conversions cost 8.7 ms of that batch, and a minor-axis stack alone 6.9-7.0 ms on an H100 and an H200 alike (XLA
-writes it operand by operand); a select per bf16 feature 1.4 ms on an H100, per word 0.7 ms; a feature-major input
-(a stack of contiguous runs, read as a transposed operand) 2.2 ms, and the kernel 1.5 ms slower
-(``benchmarks/RESULTS.md``, sessions 32-33).
+one select per word; the per-set frame passes an optimization barrier first). Built from a float32 joint state
+instead, the stack, concatenation, transposition and conversions cost 8.7 ms of that batch, and a minor-axis stack
+alone 6.9-7.0 ms on an H100 and an H200 alike (XLA writes it operand by operand); a select per bf16 feature 1.4 ms
+on an H100, per word 0.7 ms; a feature-major input (a stack of contiguous runs, read as a transposed operand)
+2.2 ms, and the kernel 1.5 ms slower (``benchmarks/RESULTS.md``, sessions 32-33).
 
 Same function as :class:`jaxnav.value_networks.SARL` (global state, no occupancy map) on the same Flax
 parameters, in bf16 products with float32 accumulation. Every bias rides in the product: each activation carries
