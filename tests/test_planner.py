@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -119,6 +121,59 @@ def test_constant_velocity_workers_reject_candidates_that_run_into_them(holonomi
     assert not guarded[0]  # standing still, the worker walks into the robot within the horizon
     sideways = np.abs(np.asarray(candidates[:, 0])) > 0.9  # fast escapes to the left or right
     assert guarded[sideways].any()
+
+
+@pytest.mark.parametrize("which", ["holonomic", "husky"])
+def test_worker_check_admits_what_the_gap_form_admits(which, request):
+    """The worker check compares squared centre distances with the squared reach; on random near-worker states it
+    admits exactly what ``gap >= min(margin, gap now) - slack`` over every sample admits (masked workers, here at
+    NaN positions, admit everything). A horizon batched over runs (a sweep: the zero-horizon skip becomes a select)
+    gives each run what it gives alone, a zero horizon (the check off) included."""
+    from jaxnav import planner as planner_module
+    from jaxnav.types import ObservableAgents, RobotState
+
+    env, params, planner, _ = request.getfixturevalue(which)
+    sets, workers = 48, 5
+    keys = jax.random.split(jax.random.key(11), 8)
+    u = lambda k, shape, lo, hi: jax.random.uniform(k, shape, minval=lo, maxval=hi)  # noqa: E731
+    robot = RobotState(position=u(keys[0], (sets, 2), -0.5, 0.5), velocity=u(keys[1], (sets, 2), -0.5, 0.5),
+                       heading=u(keys[2], (sets,), -3, 3), speed=u(keys[3], (sets,), 0.0, 0.8),
+                       omega=u(keys[4], (sets,), -0.4, 0.4), goal=jnp.tile(jnp.array([0.0, 4.0]), (sets, 1)),
+                       radius=jnp.full(sets, 0.3), v_pref=jnp.ones(sets))
+    mask = jax.random.uniform(keys[5], (sets, workers)) < 0.7
+    position = jnp.where(mask[..., None], u(keys[6], (sets, workers, 2), -2.0, 2.0), jnp.nan)
+    humans = ObservableAgents(position=position, velocity=u(keys[7], (sets, workers, 2), -1.5, 1.5),
+                              radius=jnp.full((sets, workers), 0.3), mask=mask)
+    clutter = geometry.empty_clutter()
+
+    def by_gaps(plan, robot, humans):
+        candidates = planner.candidates(robot, params)
+        times = plan.worker_horizon * jnp.arange(1, planner.horizon_samples + 1) / planner.horizon_samples
+        gaps = planner_module._worker_gaps(robot, humans, planner._positions(robot, candidates, params, times), times)
+        gap_now = geometry.norm2(robot.position - humans.position) - robot.radius - humans.radius
+        floor = jnp.minimum(plan.worker_margin, gap_now)
+        ok = jnp.all((gaps >= floor - planner_module.CONTACT_SLACK) | ~humans.mask, axis=(1, 2))
+        return planner.kinematically_feasible(robot, candidates, params) & ok
+
+    def check(plan, robot, humans):
+        return planner.admissible(plan, params, robot, humans, clutter, planner.candidates(robot, params))
+
+    plan = PlannerParams(worker_horizon=1.0, worker_margin=0.1)
+    admitted = jax.jit(jax.vmap(functools.partial(check, plan)))(robot, humans)
+    expected = jax.jit(jax.vmap(functools.partial(by_gaps, plan)))(robot, humans)
+    np.testing.assert_array_equal(admitted, expected)
+    assert 0.05 < float(jnp.mean(admitted)) < 0.95  # the states exercise both answers
+
+    horizons = jnp.array([0.0, 1.0, 0.5])
+    sweep = jax.vmap(lambda h: jax.vmap(lambda r, w: check(PlannerParams(worker_horizon=h, worker_margin=0.1), r, w))(
+        robot, humans))
+    swept = jax.jit(sweep)(horizons)
+    for i, h in enumerate(np.asarray(horizons)):
+        alone = jax.jit(jax.vmap(functools.partial(check, PlannerParams(worker_horizon=float(h), worker_margin=0.1))))(
+            robot, humans)
+        np.testing.assert_array_equal(swept[i], alone)
+    off = jax.vmap(lambda r: planner.kinematically_feasible(r, planner.candidates(r, params), params))(robot)
+    np.testing.assert_array_equal(swept[0], off)
 
 
 def test_privileged_lookahead_score_equals_hand_computation(holonomic):
