@@ -504,8 +504,7 @@ def _worker_distances2(position, velocity, robot_positions, times):
 def _worker_gaps(robot: RobotState, humans: ObservableAgents, robot_positions, times):
     """Robot-worker gaps ``(K, T, N)`` with the robot at ``robot_positions (K, T, 2)`` and every worker
     propagated at constant velocity to each of ``times (T,)`` (masked workers included)."""
-    worker_positions = humans.position[None, :, :] + times[:, None, None] * humans.velocity[None, :, :]
-    distance = geometry.norm2(robot_positions[:, :, None, :] - worker_positions[None])
+    distance = jnp.sqrt(_worker_distances2(humans.position, humans.velocity, robot_positions, times))
     return distance - robot.radius - humans.radius
 
 

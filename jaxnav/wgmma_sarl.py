@@ -273,11 +273,7 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
 
         staged = functools.partial(_staged, registers=registers)
 
-        def stored(x, ref):
-            """``x`` stored to ``ref`` (fenced) as a left operand in shared memory."""
-            ref[...] = x.astype(jnp.bfloat16)
-            plgpu.commit_smem()
-            return ref
+        stored = functools.partial(_staged, registers=False)  # a left operand stored to shared memory, always
 
         def fetch(tile, slot):
             plgpu.copy_gmem_to_smem(x_gmem.at[:, pl.ds(tile * TILE, TILE)], x_smem.at[slot],
