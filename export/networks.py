@@ -23,6 +23,9 @@ from export.errors import ArtifactError
 SELF_STATE_DIM = 6
 JOINT_STATE_DIM = 13
 F32 = np.float32
+# SarlValue: a candidate's unnormalised softmax weights summing below this are recomputed with its own maximum
+# (its scores lie far below the largest of all candidates); above it, each weight keeps float32's precision
+SOFTMAX_FLOOR = F32(1e-20)
 
 
 _ZEROS: dict[tuple, np.ndarray] = {}
@@ -176,8 +179,10 @@ class SarlValue:
       taken once per candidate, the ``e_i`` part is one product with mlp2's first layer (both read ``e``):
       columns ``[attention | 1 | mlp2]``;
     - mlp2's last, affine layer is applied once to the attention-pooled hidden layer, whose pooled ones
-      column is the weights' sum, the factor ``MLP`` with ``pool_weights`` puts on the bias; mlp3's first
-      layer is split at the self state instead of concatenating;
+      column is the weights' sum, the factor ``MLP`` with ``pool_weights`` puts on the bias. The weights are
+      the softmax's numerators shifted by the largest score of all candidates, so the normalisation is one
+      division of mlp2's output (a candidate whose scores lie far below that largest one is recomputed with
+      its own maximum, ``SOFTMAX_FLOOR``); mlp2 writes into mlp3's input ``[self state, crowd, 1]``;
     - the row activations live in buffers allocated once per row count: fresh temporaries of this size
       (0.2-0.3 MB each) come back from glibc as new pages, page-faulted on every call.
 
@@ -216,12 +221,11 @@ class SarlValue:
         self.attention = [_augmented(w, b, ones_out=i < len(attention) - 2) for i, (w, b) in enumerate(attention[1:])]
         self.mlp2_hidden = [_augmented(w, b, ones_out=True, ones_first=True) for w, b in mlp2[1:-1]]
         self.mlp2_last = _augmented(*mlp2[-1], ones_out=False, ones_first=True)  # [sum w, pooled] -> crowd
-        head, self.mlp3_bias = mlp3[0]
-        self.mlp3_self = np.ascontiguousarray(head[:SELF_STATE_DIM])
-        self.mlp3_crowd = np.ascontiguousarray(head[SELF_STATE_DIM:])
-        self.mlp3 = mlp3[1:]
+        # mlp3 reads [self state, crowd, 1]: its first layer's kernel is already split that way (SARL's concat)
+        self.mlp3 = [_augmented(w, b, ones_out=i < len(mlp3) - 1) for i, (w, b) in enumerate(mlp3)]
         self.crowd_dim = mlp2[-1][0].shape[1]
         self._buffers: dict[int, list[np.ndarray]] = {}
+        self._joints: dict[int, np.ndarray] = {}
         self._means: dict[int, np.ndarray] = {}
 
     def _workspace(self, rows: int) -> list[np.ndarray]:
@@ -235,13 +239,26 @@ class SarlValue:
             buffers = self._buffers[rows] = [inputs] + [np.empty((rows, k.shape[1]), F32) for k in kernels]
         return buffers
 
+    def _joint(self, k: int) -> np.ndarray:
+        """mlp3's input buffer ``(K, 6 + D2 + 1)``: ``[self state, crowd, 1]``."""
+        joint = self._joints.get(k)
+        if joint is None:
+            if len(self._joints) > 8:
+                self._joints.clear()
+            joint = self._joints[k] = np.empty((k, SELF_STATE_DIM + self.crowd_dim + 1), F32)
+            joint[:, -1] = 1.0
+        return joint
+
     def __call__(self, state, self_state):
         """Values ``(K,)`` of ``state (K, n, F)`` (every row valid) with ``self_state (K, 6)``."""
         if self.reference:
             return sarl(self.params, self.config, state, self_state)
         k, n = state.shape[0], state.shape[1]
+        joint = self._joint(k)
+        joint[:, :SELF_STATE_DIM] = self_state
+        crowd = joint[:, SELF_STATE_DIM:-1]
         if n == 0:
-            crowd = np.zeros((k, self.crowd_dim), F32)  # no valid human: weights 0, c = 0
+            crowd[:] = 0.0  # no valid human: weights 0, c = 0
         else:
             buffers = iter(self._workspace(k * n))
             x = next(buffers)
@@ -259,20 +276,25 @@ class SarlValue:
             for kernel in self.attention[:-1]:
                 x = _relu_(np.matmul(x, kernel, out=next(buffers)))
             scores = (x @ self.attention[-1]).reshape(k, n)
-            weights = masked_softmax_all_valid(scores)  # (K, n)
             hidden = fused[:, self.width :]  # [1, mlp2 hidden]
             for kernel in self.mlp2_hidden:
                 hidden = _relu_(np.matmul(hidden, kernel, out=next(buffers)))
-            pooled = np.matmul(weights[:, None, :], hidden.reshape(k, n, -1))[:, 0]  # [sum_i w_i, sum_i w_i h_i]
-            crowd = pooled @ self.mlp2_last
-        x = self_state @ self.mlp3_self
-        x += crowd @ self.mlp3_crowd
-        x += self.mlp3_bias
-        for kernel, bias in self.mlp3:
-            _relu_(x)
-            x = x @ kernel
-            x += bias
-        return x[:, 0].astype(F32)
+            hidden = hidden.reshape(k, n, -1)
+            # the softmax's numerators up to a factor per candidate: shifted by the largest score of all
+            # candidates, not each one's own (softmax does not depend on the shift); the pooled ones column is
+            # each candidate's sum of them, divided out after mlp2's affine last layer
+            weights = np.exp(scores - scores.max())
+            pooled = np.matmul(weights[:, None, :], hidden)[:, 0]  # [sum_i w_i, sum_i w_i h_i]
+            total = pooled[:, 0:1]
+            if not total.min() >= SOFTMAX_FLOOR:  # a candidate's scores far below the largest (or not finite)
+                pooled = np.matmul(masked_softmax_all_valid(scores)[:, None, :], hidden)[:, 0]
+                total = pooled[:, 0:1]
+            np.matmul(pooled, self.mlp2_last, out=crowd)
+            crowd /= total
+        x = joint
+        for kernel in self.mlp3[:-1]:
+            x = _relu_(x @ kernel)
+        return (x @ self.mlp3[-1])[:, 0].astype(F32)
 
 
 def cadrl(params: dict, config: dict, state, self_state):

@@ -99,6 +99,32 @@ def test_rearranged_sarl_equals_the_layer_by_layer_forward(name):
             np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-6 * max(1.0, float(np.max(np.abs(want)))))
 
 
+def test_rearranged_sarl_softmax_holds_when_candidates_scores_lie_far_apart(monkeypatch):
+    """``SarlValue`` shifts every candidate's attention scores by the largest of all; a candidate whose scores
+    lie ~100s below it would underflow, and is recomputed with its own maximum (``SOFTMAX_FLOOR``)."""
+    from export import networks
+
+    config, n = SARL_CONFIGS["crowdnav"]
+    rng = np.random.default_rng(8)
+    params = {key: (rng.standard_normal(shape) / np.sqrt(shape[0] if len(shape) > 1 else 4)).astype(np.float32)
+              for key, shape in networks.expected_shapes("sarl", config).items()}
+    forward = networks.value_function("sarl", params, config)
+    state = rng.standard_normal((6, n, config["input_dim"])).astype(np.float32)
+    self_state = rng.standard_normal((6, networks.SELF_STATE_DIM)).astype(np.float32)
+    state[3:] *= 1000.0  # larger inputs: the largest scores 0.08 and 269 apart between the two halves
+    recomputed = []
+    softmax = networks.masked_softmax_all_valid
+    monkeypatch.setattr(networks, "masked_softmax_all_valid", lambda s: recomputed.append(1) or softmax(s))
+    want = networks.sarl(params, config, state, self_state)
+    assert len(recomputed) == 1  # the reference forward's own softmax
+    got = forward(state, self_state)
+    assert len(recomputed) == 2, "the far-apart candidates did not take the per-candidate softmax"
+    np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-6 * float(np.max(np.abs(want))))
+    got = forward(state[:3], self_state[:3])  # close scores: the shared shift alone
+    assert len(recomputed) == 2
+    np.testing.assert_allclose(got, want[:3], rtol=2e-5, atol=2e-6 * float(np.max(np.abs(want[:3]))))
+
+
 def test_plans_from_dataclasses_and_mappings(runtimes):
     rt = runtimes["husky_lattice"]
     a = rt.plan(RobotInput(**ROBOT), WorkersInput(**WORKERS), ObstaclesInput(**OBSTACLES))
