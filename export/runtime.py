@@ -183,6 +183,17 @@ def _dot(u, v):
     return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
 
 
+def _reduce_columns(ufunc, x, empty):
+    """``ufunc.reduce(x, axis=-1)`` of ``(K, n)``, a column at a time (numpy reduces a short last axis several
+    times slower than it combines whole columns); ``empty`` where ``n = 0``."""
+    if x.shape[1] == 0:
+        return np.full(x.shape[0], empty, x.dtype)
+    out = x[:, 0].copy()
+    for j in range(1, x.shape[1]):
+        ufunc(out, x[:, j], out=out)
+    return out
+
+
 def wrap_angle(angle):
     wrapped = PI - np.mod(PI - angle, TWO_PI)
     return np.where(wrapped <= -PI, wrapped + TWO_PI, wrapped)
@@ -271,6 +282,40 @@ def apply_action(model: str, robot: Robot, actions, limits: dict, dt, window=Non
     return Robot(position=robot.position + mean_velocity * dt, velocity=mean_velocity,
                  heading=wrap_angle(robot.heading + dheading), speed=v, omega=omega, goal=rep(robot.goal),
                  radius=rep(robot.radius), v_pref=rep(robot.v_pref))
+
+
+class SampleRows(NamedTuple):
+    """Where the DWA checks' sample times lie among the rollout's rows (:func:`rollout_arcs`).
+
+    The step's, the braking horizon's and the worker horizon's samples share times (at CrowdNav's
+    ``dt = 0.25`` s, 2 s and 1 s horizons and 4 / 16 samples, 24 distinct times of 36), and a sample's position
+    depends on its time alone, so each distinct time is one row: first t = 0 (the robot's own position, for
+    its clearance), the step's samples that the braking horizon lacks, then the shared ones, then the rest of
+    the horizon (so each check's rows are a slice, in which order does not matter: they are reduced over),
+    then the worker horizon's other times.
+    """
+
+    times: np.ndarray  # (T,) the rollout's sample times
+    clutter: int  # rows [0, clutter) meet the clutter: t = 0, the step and the braking horizon
+    step: slice
+    horizon: slice
+    worker: np.ndarray  # (Tw,) rows of the worker horizon's samples (in the order of ``times[worker]``)
+    next_state: int  # the row at t = dt, the step's last sample: the lookahead's next state
+
+    @classmethod
+    def of(cls, step_times, horizon_times, worker_times) -> "SampleRows":
+        in_horizon = np.isin(step_times, horizon_times)
+        shared = step_times[in_horizon]
+        times = np.concatenate([np.zeros(1, F32), step_times[~in_horizon], shared,
+                                horizon_times[~np.isin(horizon_times, shared)]])
+        clutter = len(times)
+        times = np.concatenate([times, np.setdiff1d(worker_times, times)]).astype(F32)
+        row = {float(t): i for i, t in enumerate(times)}
+        start = 1 + len(step_times) - len(shared)
+        horizon = slice(start, start + len(horizon_times))
+        assert sorted(times[horizon]) == sorted(horizon_times) and len(row) == len(times)
+        worker = np.array([row[float(t)] for t in worker_times], dtype=np.intp)
+        return cls(times, clutter, slice(1, 1 + len(step_times)), horizon, worker, row[float(step_times[-1])])
 
 
 class Arcs(NamedTuple):
@@ -400,8 +445,25 @@ class Clutter(NamedTuple):
 # ============================================================================================
 
 
-def joint_state(robot: Robot, humans: Workers, kinematics: str):
-    """``features.joint_state`` for ``K`` robot states and ``n`` humans: ``(K, n, 13)``; also the self state ``(K, 6)``."""
+class Offsets(NamedTuple):
+    """Workers relative to each next robot state, ``(K, n)``: ``p_worker - p_robot`` and its norm (the lookahead's
+    centre distances and the joint state's ``da``, computed once for both)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    distance: np.ndarray
+
+    @classmethod
+    def of(cls, robot: Robot, humans: Workers) -> "Offsets":
+        x = humans.position[:, 0] - robot.position[:, 0, None]
+        y = humans.position[:, 1] - robot.position[:, 1, None]
+        return cls(x, y, np.sqrt(x * x + y * y))
+
+
+def joint_state(robot: Robot, humans: Workers, kinematics: str, offsets: Offsets | None = None):
+    """``features.joint_state`` for ``K`` robot states and ``n`` humans: ``(K, n, 13)``; also the self state ``(K, 6)``.
+
+    ``offsets``: :class:`Offsets` of these states, if already computed (the lookahead's)."""
     px, py = robot.position[..., 0], robot.position[..., 1]
     vx, vy = robot.velocity[..., 0], robot.velocity[..., 1]
     gx, gy = robot.goal[..., 0], robot.goal[..., 1]
@@ -418,23 +480,25 @@ def joint_state(robot: Robot, humans: Workers, kinematics: str):
     for i, col in enumerate((dg, v_pref, theta, radius, rvx, rvy)):
         self_state[..., i] = col
 
-    px1_w, py1_w = humans.position[:, 0], humans.position[:, 1]
-    vx1_w, vy1_w = humans.velocity[:, 0], humans.velocity[:, 1]
-    e = lambda a: a[..., None]  # noqa: E731
-    c, s = e(cos), e(sin)
-    rel_x, rel_y = px1_w - e(px), py1_w - e(py)
-    px1 = rel_x * c + rel_y * s
-    py1 = rel_y * c - rel_x * s
-    vx1 = vx1_w * c + vy1_w * s
-    vy1 = vy1_w * c - vx1_w * s
-    da = np.sqrt(rel_x * rel_x + rel_y * rel_y)
-    radius_sum = e(radius) + humans.radius
-
     k, n = self_state.shape[0], humans.position.shape[0]
+    offsets = Offsets.of(robot, humans) if offsets is None else offsets
+    rel_x, rel_y = offsets.x, offsets.y
+    vx1_w, vy1_w = humans.velocity[:, 0], humans.velocity[:, 1]
+    c, s = cos[:, None], sin[:, None]
     out = np.empty((k, n, 13), F32)
     out[..., :6] = self_state[:, None, :]
-    for i, col in enumerate((px1, py1, vx1, vy1, np.broadcast_to(humans.radius, (k, n)), da, radius_sum), start=6):
-        out[..., i] = col
+    # each feature written straight into its column: px1, py1 (the offset rotated), vx1, vy1, radius1, da, radius_sum
+    for column, (a, b, rotated_y) in enumerate(((rel_x, rel_y, False), (rel_y, rel_x, True),
+                                                 (vx1_w, vy1_w, False), (vy1_w, vx1_w, True)), start=6):
+        target = out[..., column]
+        np.multiply(a, c, out=target)
+        if rotated_y:  # a cos - b sin
+            target -= b * s
+        else:  # a cos + b sin
+            target += b * s
+    out[..., 10] = humans.radius
+    out[..., 11] = offsets.distance
+    np.add(radius[..., None], humans.radius, out=out[..., 12])
     return out, self_state
 
 
@@ -573,6 +637,7 @@ class Lookahead(NamedTuple):
     reward: np.ndarray  # (K,)
     robot: Robot  # (K,) next robot states
     humans: Workers  # next worker states (the same for every candidate)
+    offsets: Offsets | None = None  # the next workers relative to the next robot states
 
 
 @dataclass
@@ -651,12 +716,8 @@ class Runtime:
         self._step_times = dt * _fraction(c.step_samples)
         self._horizon_times = c.planner["brake_horizon"] * _fraction(c.horizon_samples)
         self._worker_times = c.planner["worker_horizon"] * _fraction(c.horizon_samples)
-        # the rollout's sample times: 0 (the robot's own position, for its clearance), the step, the braking
-        # horizon, the worker horizon (none where it is 0: the check is skipped); the step's last sample is t = dt
-        # exactly, the lookahead's next state
-        worker_times = self._worker_times if c.planner["worker_horizon"] != 0 else np.zeros(0, F32)
-        self._all_times = np.concatenate([np.zeros(1, F32), self._step_times, self._horizon_times, worker_times])
-        self._next_sample = c.step_samples
+        self._rows = SampleRows.of(self._step_times, self._horizon_times,
+                                   self._worker_times if c.planner["worker_horizon"] != 0 else np.zeros(0, F32))
         self._clutter_time = float(max(self._step_times[-1], self._horizon_times[-1]))  # the clutter checks' last time
         self._crowdnav_actions: dict[float, np.ndarray] = {}
 
@@ -697,7 +758,7 @@ class Runtime:
     def arcs(self, robot: Robot, candidates, window=None) -> "Arcs":
         """Every candidate's motion at the rollout's sample times (``kinematics.action_positions``, split coordinates)."""
         c = self.config
-        return rollout_arcs(c.kinematics, robot, candidates, c.limits, c.time_step, self._all_times, window)
+        return rollout_arcs(c.kinematics, robot, candidates, c.limits, c.time_step, self._rows.times, window)
 
     def kinematically_feasible(self, robot: Robot, candidates, window=None):
         tol = F32(1e-5)
@@ -716,10 +777,9 @@ class Runtime:
         p = self.config.planner
         window = self.window(robot) if window is None else window
         arcs = self.arcs(robot, candidates, window) if arcs is None else arcs
-        ns, nh = len(self._step_times), len(self._horizon_times)
+        rows = self._rows
         k = len(candidates)
-        checked = 1 + ns + nh  # t = 0, the step and the braking horizon meet the clutter
-        speed = self._speeds(candidates, robot, window)
+        speed = np.abs(arcs.v) if arcs.v is not None else self._speeds(candidates, robot, window)  # (the unicycle's clip)
         # clutter farther from the robot than any arc point can travel, plus the radius and the margin, changes
         # no check below (Clutter.near); dropping it first keeps the cost flat in the size of the local map.
         if len(clutter) > NEAR_CULL_MIN:
@@ -727,23 +787,22 @@ class Runtime:
             clutter, _ = clutter.near(
                 robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + NEAR_SLACK)
         # (a few primitives: culling costs more than it saves)
-        clear = clutter.distance(arcs.x[:checked].ravel(), arcs.y[:checked].ravel()).reshape(checked, k)
+        clear = clutter.distance(arcs.x[: rows.clutter].ravel(), arcs.y[: rows.clutter].ravel()).reshape(-1, k)
         clear -= robot.radius
         clearance_now = clear[0, 0]  # t = 0: the robot's own clearance (every candidate starts there)
 
         # 1. no clutter contact while executing the step
-        step_clear = clear[1 : 1 + ns]
+        step_clear = clear[rows.step]
         step_floor = np.minimum(p["clutter_margin"], clearance_now)
         contact_free = np.all(step_clear >= step_floor - CONTACT_SLACK, axis=0)
 
         # 2. braking distance along the held arc: d_free runs from where braking can start (the candidate is
         # held for the step dt before the next decision) to the last sample before the arc is blocked
-        horizon_times = self._horizon_times
-        blocked = clear[1 + ns :] < p["clutter_margin"]
-        first_block = np.min(np.where(blocked, horizon_times[:, None], np.inf), axis=0).astype(F32)
-        with np.errstate(invalid="ignore"):
-            brake_time = np.maximum(first_block - horizon_times[0] - self.config.time_step, F32(0.0)).astype(F32)
-            free_distance = np.where(np.isfinite(first_block), speed * brake_time, np.inf).astype(F32)
+        blocked = clear[rows.horizon] < p["clutter_margin"]
+        first_block = np.min(np.where(blocked, rows.times[rows.horizon, None], np.inf), axis=0)  # float32
+        brake_time = np.maximum(first_block - self._horizon_times[0] - self.config.time_step, F32(0.0))
+        free_distance = np.full(k, np.inf, F32)  # unblocked: inf (not speed * inf, nan at speed 0)
+        np.multiply(speed, brake_time, out=free_distance, where=np.isfinite(first_block))
         stoppable = speed <= np.sqrt(F32(2.0) * np.maximum(free_distance, F32(0.0)) * self.config.limits["max_brake"]) \
             + F32(1e-6)
         stoppable = stoppable | (clearance_now < p["clutter_margin"])
@@ -752,12 +811,11 @@ class Runtime:
         # at the present gap, which the floor admits (the planner skips the check too)
         worker_ok = True
         if p["worker_horizon"] != 0:
-            worker_times = self._worker_times[:, None]
-            later = 1 + ns + nh
+            worker_times = rows.times[rows.worker, None]
             worker_x = (humans.position[:, 0] + worker_times * humans.velocity[:, 0]).T[:, :, None]  # (n, T, 1)
             worker_y = (humans.position[:, 1] + worker_times * humans.velocity[:, 1]).T[:, :, None]
-            dx = arcs.x[later:] - worker_x
-            dy = arcs.y[later:] - worker_y
+            dx = arcs.x[rows.worker] - worker_x
+            dy = arcs.y[rows.worker] - worker_y
             gap_now = _norm(robot.position - humans.position) - robot.radius - humans.radius
             worker_floor = np.minimum(p["worker_margin"], gap_now)
             # gap >= floor - slack as centre distances compared squared; a reach <= 0 admits any distance
@@ -776,7 +834,7 @@ class Runtime:
         if arcs is None or c.kinematics == "rotate_then_move":
             return apply_action(c.kinematics, robot, candidates, c.limits, c.time_step, window)
         # the fields every candidate shares stay unbroadcast (goal (2,), scalars): they broadcast where used
-        k, j = len(candidates), self._next_sample
+        k, j = len(candidates), self._rows.next_state
         position = _pairs(arcs.x[j], arcs.y[j])
         if c.kinematics == "holonomic":
             return Robot(position=position, velocity=candidates, heading=robot.heading, speed=_norm(candidates),
@@ -795,12 +853,9 @@ class Runtime:
         if goal_velocity is not None:
             robot_next = robot_next._replace(goal=robot_next.goal + dt * goal_velocity)
         humans_next = humans._replace(position=humans.position + humans.velocity * dt)
-        gap = (
-            _norm(robot_next.position[:, None, :] - humans_next.position[None])
-            - robot.radius
-            - humans_next.radius[None]
-        )
-        dmin = np.min(gap, axis=-1, initial=np.inf)
+        offsets = Offsets.of(robot_next, humans_next)
+        gap = offsets.distance - robot.radius - humans_next.radius[None]
+        dmin = _reduce_columns(np.minimum, gap, np.inf)
         collision = dmin < 0
         reaching_goal = _norm(robot_next.position - robot.goal) < robot.radius
         discomfort = (dmin - r["discomfort_dist"]) * r["discomfort_penalty_factor"] * dt
@@ -811,12 +866,13 @@ class Runtime:
                                  facing, gap, r)  # (K,)
             shaping = shaping - r["danger_penalty"] * dt * cost
         reward = np.where(collision, r["collision_penalty"], np.where(reaching_goal, r["success_reward"], shaping))
-        return Lookahead(reward=reward.astype(F32), robot=robot_next, humans=humans_next)
+        return Lookahead(reward=reward.astype(F32), robot=robot_next, humans=humans_next, offsets=offsets)
 
-    def values(self, robot: Robot, humans: Workers):
-        """``V`` of every next state (``network_input`` then the network's forward)."""
+    def values(self, robot: Robot, humans: Workers, offsets: Offsets | None = None):
+        """``V`` of every next state (``network_input`` then the network's forward; ``offsets``: as
+        :func:`joint_state`)."""
         c = self.config
-        state, self_state = joint_state(robot, humans, c.feature_kinematics)
+        state, self_state = joint_state(robot, humans, c.feature_kinematics, offsets)
         if c.network_config.get("with_om", False):
             om = occupancy_map(humans, int(c.network_config["cell_num"]), float(c.network_config["cell_size"]),
                                int(c.network_config["om_channels"]))
@@ -825,7 +881,7 @@ class Runtime:
         return self._forward(state, self_state)
 
     def scores(self, look: Lookahead):
-        next_values = self.values(look.robot, look.humans)
+        next_values = self.values(look.robot, look.humans, look.offsets)
         return look.reward + self._discount * next_values, next_values
 
     # ------------------------------------------------------------------ decisions
