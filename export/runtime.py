@@ -202,8 +202,9 @@ def wrap_angle(angle):
 def _sinc(x):
     """``jnp.sinc`` (normalised): ``sin(pi x) / (pi x)``, 1 at 0."""
     y = PI * x
-    safe = np.where(y == 0, F32(1.0), y)
-    return np.where(y == 0, F32(1.0), np.sin(safe) / safe)
+    zero = y == 0
+    safe = np.where(zero, F32(1.0), y)
+    return np.where(zero, F32(1.0), np.sin(safe) / safe)
 
 
 def _reachable_speeds(speed, limits: dict, dt):
@@ -358,7 +359,7 @@ def rollout_arcs(model: str, robot: Robot, actions, limits: dict, dt, times, win
 # ============================================================================================
 
 
-def _point_segment_distance(px, py, ax, ay, bx, by):
+def _point_segment_distance(px, py, ax, ay, bx, by, out=None):
     """``geometry.point_segment_distance`` on split coordinates (points ``(M,)`` against segments ``(S, 1)``)."""
     abx, aby = bx - ax, by - ay
     length_sq = abx * abx + aby * aby
@@ -366,17 +367,24 @@ def _point_segment_distance(px, py, ax, ay, bx, by):
     t = (dx * abx + dy * aby) / np.where(length_sq > 0, length_sq, F32(1.0))
     t = _clip(t, F32(0.0), F32(1.0))
     ex, ey = px - (ax + t * abx), py - (ay + t * aby)
-    return np.sqrt(ex * ex + ey * ey)
+    ex *= ex
+    ey *= ey
+    ex += ey
+    return np.sqrt(ex, out=out)
 
 
-def _point_box_signed_distance(px, py, cx, cy, hx, hy, cos, sin):
+def _point_box_signed_distance(px, py, cx, cy, hx, hy, cos, sin, out=None):
     """``geometry.point_box_signed_distance`` on split coordinates, ``cos, sin`` of ``-angle`` precomputed."""
     x, y = px - cx, py - cy
     qx = np.abs(cos * x - sin * y) - hx
     qy = np.abs(sin * x + cos * y) - hy
     zero = F32(0.0)
     ox, oy = np.maximum(qx, zero), np.maximum(qy, zero)
-    return np.sqrt(ox * ox + oy * oy) + np.minimum(np.maximum(qx, qy), zero)
+    ox *= ox
+    oy *= oy
+    ox += oy
+    inside = np.minimum(np.maximum(qx, qy), zero)
+    return np.add(np.sqrt(ox, out=ox), inside, out=out)
 
 
 class Clutter(NamedTuple):
@@ -399,15 +407,24 @@ class Clutter(NamedTuple):
                    c[..., 0:2], c[..., 2])
 
     def primitive_distances(self, px, py):
-        """Signed distances of the points ``px, py (M,)`` to every primitive: segments ``(S, M)``, boxes
-        ``(B, M)``, circles ``(C, M)``."""
-        a, b, c, h = self.seg_a, self.seg_b, self.box_center, self.box_half
-        segments = _point_segment_distance(px, py, a[..., 0], a[..., 1], b[..., 0], b[..., 1])
-        boxes = _point_box_signed_distance(px, py, c[..., 0], c[..., 1], h[..., 0], h[..., 1], self.box_cos,
-                                           self.box_sin)
-        dx, dy = px - self.circle_center[..., 0], py - self.circle_center[..., 1]
-        circles = np.sqrt(dx * dx + dy * dy) - self.circle_radius
-        return segments, boxes, circles
+        """Signed distances of the points ``px, py (M,)`` to every primitive, ``(S + B + C, M)``: segments,
+        then boxes, then circles (each kind's last operation writes its rows)."""
+        out = np.empty((len(self), px.shape[0]), F32)
+        s, b = len(self.seg_a), len(self.box_center)
+        if s:
+            a, e = self.seg_a, self.seg_b
+            _point_segment_distance(px, py, a[..., 0], a[..., 1], e[..., 0], e[..., 1], out=out[:s])
+        if b:
+            c, h = self.box_center, self.box_half
+            _point_box_signed_distance(px, py, c[..., 0], c[..., 1], h[..., 0], h[..., 1], self.box_cos, self.box_sin,
+                                       out=out[s : s + b])
+        if len(self.circle_center):
+            dx, dy = px - self.circle_center[..., 0], py - self.circle_center[..., 1]
+            dx *= dx
+            dy *= dy
+            dx += dy
+            np.subtract(np.sqrt(dx, out=dx), self.circle_radius, out=out[s + b :])
+        return out
 
     def near(self, point, distance) -> tuple["Clutter", np.float32]:
         """``(the primitives whose signed distance from point (2,) is at most distance, signed_distance at
@@ -417,11 +434,13 @@ class Clutter(NamedTuple):
         ``point`` plus the largest clearance a check compares against: by the triangle inequality a
         farther primitive is farther than that from every checked point, so it changes no comparison.
         """
-        segments, boxes, circles = self.primitive_distances(point[0:1], point[1:2])
-        nearest = min([FAR_DISTANCE] + [float(d.min()) for d in (segments, boxes, circles) if d.size])
-        keep_s, keep_b, keep_c = segments[:, 0] <= distance, boxes[:, 0] <= distance, circles[:, 0] <= distance
-        if keep_s.all() and keep_b.all() and keep_c.all():
+        at_point = self.primitive_distances(point[0:1], point[1:2])[:, 0]
+        nearest = float(at_point.min()) if len(at_point) else FAR_DISTANCE
+        keep = at_point <= distance
+        if keep.all():
             return self, F32(nearest)
+        s, b = len(self.seg_a), len(self.box_center)
+        keep_s, keep_b, keep_c = keep[:s], keep[s : s + b], keep[s + b :]
         return Clutter(self.seg_a[keep_s], self.seg_b[keep_s], self.box_center[keep_b], self.box_half[keep_b],
                        self.box_cos[keep_b], self.box_sin[keep_b], self.circle_center[keep_c],
                        self.circle_radius[keep_c]), F32(nearest)
@@ -429,12 +448,9 @@ class Clutter(NamedTuple):
     def distance(self, px, py):
         """``geometry.signed_distance`` of the points ``px, py (M,)`` (float32): the nearest primitive's signed
         distance, ``FAR_DISTANCE`` when there is none."""
-        d = np.full(px.shape, FAR_DISTANCE, F32)
-        if len(self):
-            for per_primitive in self.primitive_distances(px, py):
-                if len(per_primitive):
-                    np.minimum(d, np.min(per_primitive, axis=0), out=d)
-        return d
+        if not len(self):
+            return np.full(px.shape, FAR_DISTANCE, F32)
+        return np.minimum(np.min(self.primitive_distances(px, py), axis=0), FAR_DISTANCE)
 
     def __len__(self) -> int:  # noqa: D105 - number of primitives
         return len(self.seg_a) + len(self.box_center) + len(self.circle_center)
