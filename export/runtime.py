@@ -450,7 +450,7 @@ class Clutter(NamedTuple):
         distance, ``FAR_DISTANCE`` when there is none."""
         if not len(self):
             return np.full(px.shape, FAR_DISTANCE, F32)
-        return np.minimum(np.min(self.primitive_distances(px, py), axis=0), FAR_DISTANCE)
+        return np.minimum(np.minimum.reduce(self.primitive_distances(px, py), axis=0), FAR_DISTANCE)
 
     def __len__(self) -> int:  # noqa: D105 - number of primitives
         return len(self.seg_a) + len(self.box_center) + len(self.circle_center)
@@ -810,12 +810,12 @@ class Runtime:
         # 1. no clutter contact while executing the step
         step_clear = clear[rows.step]
         step_floor = np.minimum(p["clutter_margin"], clearance_now)
-        contact_free = np.all(step_clear >= step_floor - CONTACT_SLACK, axis=0)
+        contact_free = np.logical_and.reduce(step_clear >= step_floor - CONTACT_SLACK, axis=0)
 
         # 2. braking distance along the held arc: d_free runs from where braking can start (the candidate is
         # held for the step dt before the next decision) to the last sample before the arc is blocked
         blocked = clear[rows.horizon] < p["clutter_margin"]
-        first_block = np.min(np.where(blocked, rows.times[rows.horizon, None], np.inf), axis=0)  # float32
+        first_block = np.minimum.reduce(np.where(blocked, rows.times[rows.horizon, None], np.inf), axis=0)  # float32
         brake_time = np.maximum(first_block - self._horizon_times[0] - self.config.time_step, F32(0.0))
         free_distance = np.full(k, np.inf, F32)  # unblocked: inf (not speed * inf, nan at speed 0)
         np.multiply(speed, brake_time, out=free_distance, where=np.isfinite(first_block))
@@ -837,7 +837,10 @@ class Runtime:
             # gap >= floor - slack as centre distances compared squared; a reach <= 0 admits any distance
             reach = worker_floor - CONTACT_SLACK + robot.radius + humans.radius
             reach2 = np.where(reach > 0, reach * reach, -np.inf).astype(F32)
-            worker_ok = np.all(((dx * dx + dy * dy) >= reach2[:, None, None]).reshape(-1, k), axis=0)
+            dx *= dx
+            dy *= dy
+            dx += dy  # squared centre distances (n, T, K)
+            worker_ok = np.logical_and.reduce((dx >= reach2[:, None, None]).reshape(-1, k), axis=0)
 
         return self.kinematically_feasible(robot, candidates, window) & contact_free & stoppable & worker_ok
 
