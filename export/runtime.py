@@ -412,8 +412,8 @@ class Clutter(NamedTuple):
         out = np.empty((len(self), px.shape[0]), F32)
         s, b = len(self.seg_a), len(self.box_center)
         if s:
-            a, e = self.seg_a, self.seg_b
-            _point_segment_distance(px, py, a[..., 0], a[..., 1], e[..., 0], e[..., 1], out=out[:s])
+            start, end = self.seg_a, self.seg_b
+            _point_segment_distance(px, py, start[..., 0], start[..., 1], end[..., 0], end[..., 1], out=out[:s])
         if b:
             c, h = self.box_center, self.box_half
             _point_box_signed_distance(px, py, c[..., 0], c[..., 1], h[..., 0], h[..., 1], self.box_cos, self.box_sin,
@@ -500,7 +500,7 @@ def joint_state(robot: Robot, humans: Workers, kinematics: str, offsets: Offsets
     offsets = Offsets.of(robot, humans) if offsets is None else offsets
     rel_x, rel_y = offsets.x, offsets.y
     vx1_w, vy1_w = humans.velocity[:, 0], humans.velocity[:, 1]
-    c, s = cos[:, None], sin[:, None]
+    c, s = cos[..., None], sin[..., None]
     out = np.empty((k, n, 13), F32)
     out[..., :6] = self_state[:, None, :]
     # each feature written straight into its column: px1, py1 (the offset rotated), vx1, vy1, radius1, da, radius_sum
