@@ -294,7 +294,7 @@ class SarlValue:
         x = joint
         for kernel in self.mlp3[:-1]:
             x = _relu_(x @ kernel)
-        return (x @ self.mlp3[-1])[:, 0].astype(F32)
+        return (x @ self.mlp3[-1])[:, 0].astype(F32, copy=False)
 
 
 def cadrl(params: dict, config: dict, state, self_state):

@@ -628,21 +628,39 @@ def crowdnav_rotation_actions(v_pref, speed_samples: int, rotation_samples: int)
     return np.concatenate([np.zeros((1, 2), F32), np.stack([v, r], axis=-1)])
 
 
+_LATTICE_WEIGHTS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _lattice_weights(num_speeds: int, num_omegas: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(1 - s, s)`` of :func:`_linspace` for the speeds (column 0) and the omegas (column 1) of every lattice row,
+    speed-major, with ``s = 1`` at each axis' end: ``lo (1 - s) + hi s`` is then exactly ``hi`` there."""
+    weights = _LATTICE_WEIGHTS.get((num_speeds, num_omegas))
+    if weights is None:
+        fraction = lambda n: np.append(np.arange(n - 1, dtype=F32) / F32(n - 1), F32(1.0)) if n > 1 \
+            else np.zeros(1, F32)  # noqa: E731
+        s = np.stack([np.repeat(fraction(num_speeds), num_omegas), np.tile(fraction(num_omegas), num_speeds)], axis=1)
+        weights = _LATTICE_WEIGHTS[(num_speeds, num_omegas)] = (F32(1.0) - s, s)
+    return weights
+
+
 def window_lattice(robot: Robot, limits: dict, dt, num_speeds: int, num_omegas: int, window=None):
+    """``Planner.candidates`` for the lattice: row 0 the brake (zero clipped to the window), then the
+    ``num_speeds x num_omegas`` grid of :func:`_linspace` over the window, speed-major."""
     v_lo, v_hi, w_lo, w_hi = dynamic_window(robot.speed, robot.omega, limits, dt) if window is None else window
-    lattice = np.empty((1 + num_speeds * num_omegas, 2), F32)  # row 0 the brake, then speed-major
+    lattice = np.empty((1 + num_speeds * num_omegas, 2), F32)
     lattice[0, 0] = min(max(F32(0.0), v_lo), v_hi)
     lattice[0, 1] = min(max(F32(0.0), w_lo), w_hi)
-    lattice[1:, 0].reshape(num_speeds, num_omegas)[:] = _linspace(v_lo, v_hi, num_speeds)[:, None]
-    lattice[1:, 1].reshape(num_speeds, num_omegas)[:] = _linspace(w_lo, w_hi, num_omegas)[None, :]
+    low, high = _lattice_weights(num_speeds, num_omegas)
+    grid = lattice[1:]
+    np.multiply(np.array([v_lo, w_lo], F32), low, out=grid)
+    grid += np.array([v_hi, w_hi], F32) * high
     return lattice
 
 
 def masked_argmax(scores, mask) -> int:
     """Index of the first maximum of ``scores`` among ``mask`` (0, the brake, if the mask is empty)."""
-    if not mask.any():
-        return 0
-    return int(np.argmax(np.where(mask, scores, -np.inf)))
+    index = int(np.argmax(np.where(mask, scores, -np.inf)))
+    return index if mask[index] else 0
 
 
 def _fraction(n: int):
@@ -836,7 +854,7 @@ class Runtime:
             worker_floor = np.minimum(p["worker_margin"], gap_now)
             # gap >= floor - slack as centre distances compared squared; a reach <= 0 admits any distance
             reach = worker_floor - CONTACT_SLACK + robot.radius + humans.radius
-            reach2 = np.where(reach > 0, reach * reach, -np.inf).astype(F32)
+            reach2 = np.where(reach > 0, reach * reach, -np.inf).astype(F32, copy=False)
             dx *= dx
             dy *= dy
             dx += dy  # squared centre distances (n, T, K)
@@ -885,7 +903,7 @@ class Runtime:
                                  facing, gap, r)  # (K,)
             shaping = shaping - r["danger_penalty"] * dt * cost
         reward = np.where(collision, r["collision_penalty"], np.where(reaching_goal, r["success_reward"], shaping))
-        return Lookahead(reward=reward.astype(F32), robot=robot_next, humans=humans_next, offsets=offsets)
+        return Lookahead(reward=reward.astype(F32, copy=False), robot=robot_next, humans=humans_next, offsets=offsets)
 
     def values(self, robot: Robot, humans: Workers, offsets: Offsets | None = None):
         """``V`` of every next state (``network_input`` then the network's forward; ``offsets``: as
