@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Session 34 (issue 6): the numpy runtime on the device host's CPU (no GPU used), this tree against 3a1f788 (the
-# session's start). Here first: the artifacts as in cpu_call_s34a.sh; `rm -rf .t_base; mkdir -p .t_base/benchmarks;
+# session's start). Here first: `python -c "from export.artifact import random_artifact as r; r('.var/art/husky_lattice',
+# candidate_set='husky_lattice'); r('.var/art/holonomic81', candidate_set='holonomic81')"`; `rm -rf .t_base; mkdir -p .t_base/benchmarks;
 # git archive 3a1f788 export | tar -x -C .t_base; cp benchmarks/profile_runtime.py .t_base/benchmarks/`;
 # `git rev-parse --short HEAD > .commit`; then run(carry=[".var/art", ".t_base", ".commit"]):
 # `bash benchmarks/cpu_call_s34b.sh $OUT` (~4 min).
