@@ -100,21 +100,24 @@ def _sigmoid(x):
         return F32(1.0) / (F32(1.0) + np.exp(-x))
 
 
-def _reduce_last(ufunc, x):
-    """``ufunc.reduce(x, axis=-1, keepdims=True)`` for ``(K, n)``, one column at a time: numpy reduces a short
-    last axis several times slower than it combines a few whole columns (n is the worker count)."""
-    out = x[:, 0:1].copy()
-    for j in range(1, x.shape[1]):
+def reduce_last(ufunc, x, initial=None):
+    """``ufunc.reduce(x, axis=-1, keepdims=True, initial=initial)`` for ``(K, n)``, one column at a time: numpy
+    reduces a short last axis several times slower than it combines a few whole columns (n is the worker count)."""
+    if initial is None:
+        out, first = x[:, 0:1].copy(), 1
+    else:
+        out, first = np.full((x.shape[0], 1), initial, x.dtype), 0
+    for j in range(first, x.shape[1]):
         ufunc(out, x[:, j : j + 1], out=out)
     return out
 
 
 def masked_softmax_all_valid(scores):
     """``masked_softmax`` with every entry valid (``(K, n)``, n >= 1): max-subtracted softmax."""
-    top = _reduce_last(np.maximum, scores)
+    top = reduce_last(np.maximum, scores)
     top = np.where(np.isfinite(top), top, F32(0.0))
     ex = np.exp(scores - top)
-    total = _reduce_last(np.add, ex)
+    total = reduce_last(np.add, ex)
     ex /= np.where(total > 0, total, F32(1.0))
     return ex
 

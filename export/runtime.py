@@ -183,17 +183,6 @@ def _dot(u, v):
     return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
 
 
-def _reduce_columns(ufunc, x, empty):
-    """``ufunc.reduce(x, axis=-1)`` of ``(K, n)``, a column at a time (numpy reduces a short last axis several
-    times slower than it combines whole columns); ``empty`` where ``n = 0``."""
-    if x.shape[1] == 0:
-        return np.full(x.shape[0], empty, x.dtype)
-    out = x[:, 0].copy()
-    for j in range(1, x.shape[1]):
-        ufunc(out, x[:, j], out=out)
-    return out
-
-
 def wrap_angle(angle):
     wrapped = PI - np.mod(PI - angle, TWO_PI)
     return np.where(wrapped <= -PI, wrapped + TWO_PI, wrapped)
@@ -601,23 +590,23 @@ def crowdnav_holonomic_actions(v_pref, speed_samples: int, rotation_samples: int
     return np.concatenate([np.zeros((1, 2), F32), np.stack([vx, vy], axis=-1)])
 
 
-_LINSPACE_STEPS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+_LINSPACE_WEIGHTS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _linspace_weights(num: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(1 - s, s)`` with ``s = i / (num - 1)`` (float32; 1 exactly at the end, 0 for ``num = 1``): ``start (1 - s) +
+    stop s`` is ``jnp.linspace``, exactly ``stop`` at the end."""
+    weights = _LINSPACE_WEIGHTS.get(num)
+    if weights is None:
+        s = np.append(np.arange(num - 1, dtype=F32) / F32(num - 1), F32(1.0)) if num > 1 else np.zeros(1, F32)
+        weights = _LINSPACE_WEIGHTS[num] = (F32(1.0) - s, s)
+    return weights
 
 
 def _linspace(start, stop, num: int):
-    """``jnp.linspace`` (float32): ``start * (1 - s) + stop * s`` with ``s = i / (num - 1)``, exact endpoints."""
-    start, stop = F32(start), F32(stop)
-    if num == 1:
-        return np.array([start], F32)
-    steps = _LINSPACE_STEPS.get(num)
-    if steps is None:
-        step = np.arange(num - 1, dtype=F32) / F32(num - 1)
-        steps = _LINSPACE_STEPS[num] = (F32(1.0) - step, step)
-    out = np.empty(num, F32)
-    np.multiply(start, steps[0], out=out[:-1])
-    out[:-1] += stop * steps[1]
-    out[-1] = stop
-    return out
+    """``jnp.linspace`` (float32), exact endpoints."""
+    low, high = _linspace_weights(num)
+    return F32(start) * low + F32(stop) * high
 
 
 def crowdnav_rotation_actions(v_pref, speed_samples: int, rotation_samples: int):
@@ -632,14 +621,12 @@ _LATTICE_WEIGHTS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
 
 def _lattice_weights(num_speeds: int, num_omegas: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(1 - s, s)`` of :func:`_linspace` for the speeds (column 0) and the omegas (column 1) of every lattice row,
-    speed-major, with ``s = 1`` at each axis' end: ``lo (1 - s) + hi s`` is then exactly ``hi`` there."""
+    """:func:`_linspace_weights` of the speeds (column 0) and the omegas (column 1) of every lattice row, speed-major."""
     weights = _LATTICE_WEIGHTS.get((num_speeds, num_omegas))
     if weights is None:
-        fraction = lambda n: np.append(np.arange(n - 1, dtype=F32) / F32(n - 1), F32(1.0)) if n > 1 \
-            else np.zeros(1, F32)  # noqa: E731
-        s = np.stack([np.repeat(fraction(num_speeds), num_omegas), np.tile(fraction(num_omegas), num_speeds)], axis=1)
-        weights = _LATTICE_WEIGHTS[(num_speeds, num_omegas)] = (F32(1.0) - s, s)
+        speeds, omegas = _linspace_weights(num_speeds), _linspace_weights(num_omegas)
+        weights = _LATTICE_WEIGHTS[(num_speeds, num_omegas)] = tuple(
+            np.stack([np.repeat(v, num_omegas), np.tile(w, num_speeds)], axis=1) for v, w in zip(speeds, omegas))
     return weights
 
 
@@ -747,12 +734,12 @@ class Runtime:
         else:
             self.num_candidates = 1 + c.lattice_speeds * c.lattice_omegas
         dt = c.time_step
-        self._step_times = dt * _fraction(c.step_samples)
+        step_times = dt * _fraction(c.step_samples)
         self._horizon_times = c.planner["brake_horizon"] * _fraction(c.horizon_samples)
-        self._worker_times = c.planner["worker_horizon"] * _fraction(c.horizon_samples)
-        self._rows = SampleRows.of(self._step_times, self._horizon_times,
-                                   self._worker_times if c.planner["worker_horizon"] != 0 else np.zeros(0, F32))
-        self._clutter_time = float(max(self._step_times[-1], self._horizon_times[-1]))  # the clutter checks' last time
+        worker_times = c.planner["worker_horizon"] * _fraction(c.horizon_samples) if c.planner["worker_horizon"] != 0 \
+            else np.zeros(0, F32)  # a zero horizon: the worker check is skipped
+        self._rows = SampleRows.of(step_times, self._horizon_times, worker_times)
+        self._clutter_time = float(max(step_times[-1], self._horizon_times[-1]))  # the clutter checks' last time
         self._crowdnav_actions: dict[float, np.ndarray] = {}
 
     # ------------------------------------------------------------------ candidates and DWA
@@ -779,12 +766,16 @@ class Runtime:
             self._crowdnav_actions[float(robot.v_pref)] = actions
         return actions
 
-    def _speeds(self, candidates, robot: Robot, window=None):
+    def _speeds(self, candidates, robot: Robot, window=None, arcs=None):
+        """Linear speed of each candidate as executed (``arcs``: :meth:`arcs`, whose unicycle commands are already
+        clipped to the window)."""
         c = self.config
         if c.kinematics == "holonomic":
             return _norm(candidates)
         if c.kinematics == "rotate_then_move":
             return np.abs(candidates[:, 0])
+        if arcs is not None:
+            return np.abs(arcs.v)
         v, _ = clip_to_window(robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], c.limits, c.time_step,
                               window)
         return np.abs(v)
@@ -813,7 +804,7 @@ class Runtime:
         arcs = self.arcs(robot, candidates, window) if arcs is None else arcs
         rows = self._rows
         k = len(candidates)
-        speed = np.abs(arcs.v) if arcs.v is not None else self._speeds(candidates, robot, window)  # (the unicycle's clip)
+        speed = self._speeds(candidates, robot, window, arcs)
         # clutter farther from the robot than any arc point can travel, plus the radius and the margin, changes
         # no check below (Clutter.near); dropping it first keeps the cost flat in the size of the local map.
         if len(clutter) > NEAR_CULL_MIN:
@@ -892,7 +883,7 @@ class Runtime:
         humans_next = humans._replace(position=humans.position + humans.velocity * dt)
         offsets = Offsets.of(robot_next, humans_next)
         gap = offsets.distance - robot.radius - humans_next.radius[None]
-        dmin = _reduce_columns(np.minimum, gap, np.inf)
+        dmin = networks.reduce_last(np.minimum, gap, initial=np.inf)[:, 0]
         collision = dmin < 0
         reaching_goal = _norm(robot_next.position - robot.goal) < robot.radius
         discomfort = (dmin - r["discomfort_dist"]) * r["discomfort_penalty_factor"] * dt
