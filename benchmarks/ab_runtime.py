@@ -69,7 +69,8 @@ def main(argv=None) -> int:
         worst = 0.0
         for i in range(len(pool)):
             a, b = (runtimes[name].plan(*inputs[name][i]) for name in ("base", "new"))
-            worst = max(worst, float(np.max(np.abs(a.scores - b.scores) / np.maximum(np.abs(a.scores), 0.1))))
+            # NaN: a candidate one of them did not value (a runtime values only the admissible ones)
+            worst = max(worst, float(np.nanmax(np.abs(a.scores - b.scores) / np.maximum(np.abs(a.scores), 0.1))))
             if a.index != b.index and abs(a.scores[a.index] - a.scores[b.index]) > 1e-5 * abs(a.scores[a.index]):
                 raise SystemExit(f"{artifact} scene {i}: base picks {a.index}, new picks {b.index}")
         times = {"base": [], "new": []}
@@ -84,12 +85,14 @@ def main(argv=None) -> int:
                "max_relative_score_difference": worst}
         for name, seconds in times.items():
             ms = np.asarray(seconds) * 1e3
-            row[name] = {f"p{q}_ms": float(np.percentile(ms, q)) for q in (50, 90, 99)}
+            row[name] = {**{f"p{q}_ms": float(np.percentile(ms, q)) for q in (50, 90, 99)}, "mean_ms": float(ms.mean())}
         row["new_over_base_p50"] = row["new"]["p50_ms"] / row["base"]["p50_ms"]
+        row["new_over_base_mean"] = row["new"]["mean_ms"] / row["base"]["mean_ms"]
         rows.append(row)
-        print(f"{row['candidate_set']:>9}: base p50 {row['base']['p50_ms']:.3f} p99 {row['base']['p99_ms']:.3f} | "
-              f"new p50 {row['new']['p50_ms']:.3f} p99 {row['new']['p99_ms']:.3f} ms | new/base p50 "
-              f"{row['new_over_base_p50']:.3f} | max rel. score difference {worst:.1e}")
+        print(f"{row['candidate_set']:>9}: base p50 {row['base']['p50_ms']:.3f} p99 {row['base']['p99_ms']:.3f} "
+              f"mean {row['base']['mean_ms']:.3f} | new p50 {row['new']['p50_ms']:.3f} p99 {row['new']['p99_ms']:.3f} "
+              f"mean {row['new']['mean_ms']:.3f} ms | new/base p50 {row['new_over_base_p50']:.3f} mean "
+              f"{row['new_over_base_mean']:.3f} | max rel. score difference {worst:.1e}")
     if args.out:
         Path(args.out).write_text(json.dumps({"rows": rows, "decisions": args.decisions, "numpy": np.__version__,
                                               "commit": os.environ.get("JAXNAV_COMMIT"),

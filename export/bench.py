@@ -4,7 +4,10 @@
 (input validation included) on a pool of 256 random scenes with ``--workers`` workers and a few obstacles,
 cycled (with ``N >= 768`` also the 99th percentile over scenes of each scene's median time, which
 separates what a scene costs from the host's jitter);
-``--backend onnxruntime`` computes the value network with the artifact's ``value_net.onnx`` (one thread).
+``--backend onnxruntime`` computes the value network with the artifact's ``value_net.onnx`` (one thread);
+``--score-all`` values every candidate, not only the admissible ones and the brake (``Runtime.plan``'s
+default), so a decision costs the same in every scene. The JSON also splits p50 by whether the DWA mask
+rejected any candidate.
 The CLI runs it in a subprocess with ``OMP/MKL/OPENBLAS_NUM_THREADS=1`` and pins it to one core, so
 the numbers are single-core; this module imports numpy only.
 """
@@ -45,7 +48,7 @@ def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str):
 
 
 def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, seed: int = 0,
-          backend: str = "numpy") -> dict:
+          backend: str = "numpy", score_all: bool = False) -> dict:
     from export.runtime import load_artifact
     from export.types import ObstaclesInput, RobotInput, WorkersInput
 
@@ -53,13 +56,15 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
     pool = scenes(np.random.default_rng(seed), 256, workers, rt.config.kinematics)
     times = np.empty(decisions)
     for i in range(warmup):
-        rt.plan(*pool[i % len(pool)])
+        rt.plan(*pool[i % len(pool)], score_all=score_all)
+    admissible = np.array([rt.plan(*scene).admissible_count for scene in pool])
     for i in range(decisions):
         robot, people, obstacles = pool[i % len(pool)]
         start = time.perf_counter()
-        rt.plan(RobotInput(**robot), WorkersInput(**people), ObstaclesInput(**obstacles))
+        rt.plan(RobotInput(**robot), WorkersInput(**people), ObstaclesInput(**obstacles), score_all=score_all)
         times[i] = time.perf_counter() - start
     ms = times * 1e3
+    every = admissible[np.arange(decisions) % len(pool)] >= rt.num_candidates - 1  # at most the brake rejected
     # each scene's median over its repeats: the cost of a scene without the host's jitter (a decision's
     # cost hardly depends on the scene; the raw tail is the machine's)
     scene_ms = [np.median(ms[i::len(pool)]) for i in range(min(len(pool), decisions))] \
@@ -71,6 +76,7 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
         "candidates": rt.num_candidates,
         "network": rt.config.network,
         "backend": rt.backend,
+        "score_all": score_all,
         "workers": workers,
         "obstacles": "2 segments, 2 boxes, 2 circles",
         "decisions": decisions,
@@ -79,6 +85,10 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
         "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(ms.max()),
         "mean_ms": float(ms.mean()),
+        "admissible_mean": float(admissible.mean()),
+        "scenes_all_admissible": int(np.sum(admissible >= rt.num_candidates - 1)),
+        "p50_ms_all_admissible": float(np.percentile(ms[every], 50)) if every.any() else None,
+        "p50_ms_some_rejected": float(np.percentile(ms[~every], 50)) if not every.all() else None,
         "scenes": len(pool),
         "scene_median_p99_ms": float(np.percentile(scene_ms, 99)) if scene_ms else None,
         "scene_median_max_ms": float(np.max(scene_ms)) if scene_ms else None,
@@ -99,11 +109,13 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--backend", default="numpy", choices=("numpy", "onnxruntime"))
+    parser.add_argument("--score-all", action="store_true", help="value every candidate, admissible or not")
     parser.add_argument("--pin-core", type=int, default=None, help="run on this CPU core only")
     args = parser.parse_args(argv)
     if args.pin_core is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.pin_core})
-    print(json.dumps(bench(args.artifact, args.decisions, args.workers, seed=args.seed, backend=args.backend)))
+    print(json.dumps(bench(args.artifact, args.decisions, args.workers, seed=args.seed, backend=args.backend,
+                           score_all=args.score_all)))
     return 0
 
 

@@ -186,8 +186,9 @@ class SarlValue:
       the softmax's numerators shifted by the largest score of all candidates, so the normalisation is one
       division of mlp2's output (a candidate whose scores lie far below that largest one is recomputed with
       its own maximum, ``SOFTMAX_FLOOR``); mlp2 writes into mlp3's input ``[self state, crowd, 1]``;
-    - the row activations live in buffers allocated once per row count: fresh temporaries of this size
-      (0.2-0.3 MB each) come back from glibc as new pages, page-faulted on every call.
+    - the row activations live in buffers allocated once, for the most rows seen, and used as leading slices:
+      fresh temporaries of this size (0.2-0.3 MB each) come back from glibc as new pages, page-faulted on
+      every call.
 
     Not thread-safe (the buffers are shared): one runtime per thread.
     """
@@ -227,30 +228,27 @@ class SarlValue:
         # mlp3 reads [self state, crowd, 1]: its first layer's kernel is already split that way (SARL's concat)
         self.mlp3 = [_augmented(w, b, ones_out=i < len(mlp3) - 1) for i, (w, b) in enumerate(mlp3)]
         self.crowd_dim = mlp2[-1][0].shape[1]
-        self._buffers: dict[int, list[np.ndarray]] = {}
-        self._joints: dict[int, np.ndarray] = {}
+        self._buffers: list[np.ndarray] | None = None
+        self._joints: np.ndarray | None = None
         self._means: dict[int, np.ndarray] = {}
 
     def _workspace(self, rows: int) -> list[np.ndarray]:
-        buffers = self._buffers.get(rows)
-        if buffers is None:
-            if len(self._buffers) > 8:
-                self._buffers.clear()
+        """The row activations' buffers, leading slices of ones sized for the most rows seen (the row count
+        varies from decision to decision when only admissible candidates are valued)."""
+        if self._buffers is None or len(self._buffers[0]) < rows:
             inputs = np.empty((rows, self.input_dim + 1), F32)
             inputs[:, -1] = 1.0
             kernels = self.mlp1 + [self.fused] + self.attention[:-1] + self.mlp2_hidden
-            buffers = self._buffers[rows] = [inputs] + [np.empty((rows, k.shape[1]), F32) for k in kernels]
-        return buffers
+            self._buffers = [inputs] + [np.empty((rows, k.shape[1]), F32) for k in kernels]
+        return [buffer[:rows] for buffer in self._buffers]
 
     def _joint(self, k: int) -> np.ndarray:
-        """mlp3's input buffer ``(K, 6 + D2 + 1)``: ``[self state, crowd, 1]``."""
-        joint = self._joints.get(k)
-        if joint is None:
-            if len(self._joints) > 8:
-                self._joints.clear()
-            joint = self._joints[k] = np.empty((k, SELF_STATE_DIM + self.crowd_dim + 1), F32)
-            joint[:, -1] = 1.0
-        return joint
+        """mlp3's input buffer ``(K, 6 + D2 + 1)``: ``[self state, crowd, 1]`` (a leading slice, as
+        :meth:`_workspace`)."""
+        if self._joints is None or len(self._joints) < k:
+            self._joints = np.empty((k, SELF_STATE_DIM + self.crowd_dim + 1), F32)
+            self._joints[:, -1] = 1.0
+        return self._joints[:k]
 
     def __call__(self, state, self_state):
         """Values ``(K,)`` of ``state (K, n, F)`` (every row valid) with ``self_state (K, 6)``."""

@@ -148,6 +148,14 @@ class Robot(NamedTuple):
     radius: np.ndarray
     v_pref: np.ndarray
 
+    def take(self, rows) -> "Robot":
+        """The candidates ``rows`` of robot states with a leading candidate axis (fields without one, such as
+        a shared goal ``(2,)`` or the scalars, are kept as they are)."""
+        pick = lambda a, ndim: a[rows] if np.ndim(a) == ndim else a  # noqa: E731 - candidate axis present
+        return Robot(position=pick(self.position, 2), velocity=pick(self.velocity, 2), heading=pick(self.heading, 1),
+                     speed=pick(self.speed, 1), omega=pick(self.omega, 1), goal=pick(self.goal, 2),
+                     radius=self.radius, v_pref=self.v_pref)
+
 
 class Workers(NamedTuple):
     """``jaxnav.types.ObservableAgents`` without padding: ``position (n, 2)``, ``velocity (n, 2)``, ``radius (n,)``."""
@@ -464,6 +472,9 @@ class Offsets(NamedTuple):
         y = humans.position[:, 1] - robot.position[:, 1, None]
         return cls(x, y, np.sqrt(x * x + y * y))
 
+    def take(self, rows) -> "Offsets":
+        return Offsets(self.x[rows], self.y[rows], self.distance[rows])
+
 
 def joint_state(robot: Robot, humans: Workers, kinematics: str, offsets: Offsets | None = None):
     """``features.joint_state`` for ``K`` robot states and ``n`` humans: ``(K, n, 13)``; also the self state ``(K, 6)``.
@@ -668,7 +679,8 @@ class PlanResult:
     ``command``: ``(v, omega)`` (unicycle), ``(vx, vy)`` world frame (holonomic) or ``(v, rotation)``
     (rotate-then-move); ``index``: the chosen candidate (0 is the brake; -1 for an input safe stop);
     ``value``: ``V(s')`` of the chosen candidate and ``score`` its ``R + gamma^(dt v_pref) V``;
-    ``scores`` / ``values`` / ``admissible`` / ``candidates`` per candidate; ``braking``: the brake
+    ``scores`` / ``values`` / ``admissible`` / ``candidates`` per candidate (``scores`` / ``values`` NaN for the
+    candidates the DWA mask rejects, unless planned with ``score_all``); ``braking``: the brake
     (or a safe stop) was commanded, ``reason`` says why (empty when driving).
     """
 
@@ -908,26 +920,42 @@ class Runtime:
             state = np.concatenate([state, om], axis=-1)
         return self._forward(state, self_state)
 
-    def scores(self, look: Lookahead):
-        next_values = self.values(look.robot, look.humans, look.offsets)
+    def scores(self, look: Lookahead, rows=None):
+        """``R + gamma^(dt v_pref) V(s')`` and ``V(s')`` of every candidate, or only of the candidates ``rows``
+        (the others NaN: not valued)."""
+        if rows is None:
+            next_values = self.values(look.robot, look.humans, look.offsets)
+        else:
+            next_values = np.full(len(look.reward), np.nan, F32)
+            next_values[rows] = self.values(look.robot.take(rows), look.humans,
+                                            None if look.offsets is None else look.offsets.take(rows))
         return look.reward + self._discount * next_values, next_values
 
     # ------------------------------------------------------------------ decisions
 
     def decide(self, robot: Robot, humans: Workers, clutter: Clutter, brake_at_goal: bool = True,
-               goal_velocity=None) -> PlanResult:
+               goal_velocity=None, score_all: bool = False) -> PlanResult:
         """``Planner.decide`` (greedy): masked argmax of the lookahead scores, brake at the goal unless
         ``brake_at_goal`` is ``False`` (a moving goal, such as the accompany goal of :mod:`export.tasks`).
-        ``goal_velocity``: as :meth:`constant_velocity_lookahead` (``robot.goal`` already led)."""
+        ``goal_velocity``: as :meth:`constant_velocity_lookahead` (``robot.goal`` already led).
+
+        Only the admissible candidates and the brake are valued (the argmax, the at-goal brake and the
+        fallback read no other score), so a decision costs less where the DWA mask rejects candidates;
+        ``score_all`` values every candidate, as the JAX planner does (diagnostics, parity)."""
         window = self.window(robot)
         candidates = self.candidates(robot, window)
         arcs = self.arcs(robot, candidates, window)
         mask = self.admissible(robot, humans, clutter, candidates, window, arcs)
+        count = int(np.count_nonzero(mask))
+        rows = None
+        if not score_all and count < len(mask) - (not mask[0]):  # some candidate other than the brake rejected
+            valued = mask.copy()
+            valued[0] = True
+            rows = np.flatnonzero(valued)
         scores, values = self.scores(
-            self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity, window, arcs))
+            self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity, window, arcs), rows)
         index = masked_argmax(scores, mask)
         at_goal = bool(_norm(robot.position - robot.goal) < robot.radius) and bool(brake_at_goal)
-        count = int(mask.sum())
         reason = ""
         if at_goal:
             index, reason = 0, "at goal"
@@ -944,7 +972,8 @@ class Runtime:
         )
 
     def plan(self, robot, workers=None, obstacles=None, *, now: float | None = None,
-             on_error: str = "raise", brake_at_goal: bool = True, goal_velocity=None) -> PlanResult:
+             on_error: str = "raise", brake_at_goal: bool = True, goal_velocity=None,
+             score_all: bool = False) -> PlanResult:
         """One decision from validated inputs (dataclasses from :mod:`export.types` or mappings).
 
         ``now`` (seconds, same clock as the inputs' ``stamp``) enables the staleness checks
@@ -957,7 +986,7 @@ class Runtime:
         moving goal (the accompanied worker's track); the runtime then steers for the goal
         ``moving_goal_lead`` s ahead (``lookahead.moving_goal_lead`` of the manifest, the lead the policy
         was trained with) and predicts it ``dt`` further on in the lookahead, as the JAX planner does
-        with the site's ``goal_velocity``.
+        with the site's ``goal_velocity``. ``score_all``: value the inadmissible candidates too (:meth:`decide`).
         """
         if on_error not in ("raise", "stop"):
             raise ValueError(f"on_error must be 'raise' or 'stop', got {on_error!r}")
@@ -973,7 +1002,8 @@ class Runtime:
             robot_state = robot_state._replace(
                 goal=(robot_state.goal + F32(self.config.moving_goal_lead) * goal_velocity).astype(F32))
         return self.within_static_limits(
-            self.decide(robot_state, humans, clutter, brake_at_goal=brake_at_goal, goal_velocity=goal_velocity))
+            self.decide(robot_state, humans, clutter, brake_at_goal=brake_at_goal, goal_velocity=goal_velocity,
+                        score_all=score_all))
 
     def within_static_limits(self, result: PlanResult) -> PlanResult:
         """A unicycle command clipped to the static limits ``[min_speed, max_speed] x [-max_omega, max_omega]``.

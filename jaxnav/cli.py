@@ -774,24 +774,28 @@ def cmd_bench_runtime(args) -> int:
             for backend in backends:
                 cmd = [sys.executable, "-m", "export.bench", str(artifact), "--decisions", str(args.decisions),
                        "--workers", str(args.workers), "--backend", backend] + \
-                    (["--pin-core", str(cores[-1])] if cores else [])
+                    (["--pin-core", str(cores[-1])] if cores else []) + (["--score-all"] if args.score_all else [])
                 proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
                 if proc.returncode != 0:
                     raise ValueError(f"runtime benchmark failed: {proc.stderr.strip()[-2000:]}")
                 rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
                 print(f"  {name or artifact} ({backend}): p50 {rows[-1]['p50_ms']:.3f} ms, "
                       f"p99 {rows[-1]['p99_ms']:.3f} ms", flush=True)
+    valued = "every candidate valued" if args.score_all else "admissible candidates valued"
     table = Table(title=f"runtime, ms per decision on one core ({args.workers} workers, 6 obstacles, "
-              f"{args.decisions} decisions, validation included)")
-    for column in ("candidates", "K", "network", "backend", "p50", "p90", "p99", "max", "scene p99", "p99 <= 1 ms"):
+              f"{args.decisions} decisions, validation included, {valued})")
+    for column in ("candidates", "K", "network", "backend", "mean admissible", "p50", "mean", "p90", "p99", "max",
+                   "scene p99", "p99 <= 1 ms"):
         table.add_column(column, justify="right")
     for row in rows:
         scene = row.get("scene_median_p99_ms")
         table.add_row(f"{row['candidate_set']} ({row['kinematics']})", str(row["candidates"]), row["network"],
-                      row["backend"], f"{row['p50_ms']:.3f}", f"{row['p90_ms']:.3f}", f"{row['p99_ms']:.3f}",
+                      row["backend"], f"{row['admissible_mean']:.1f}", f"{row['p50_ms']:.3f}", f"{row['mean_ms']:.3f}",
+                      f"{row['p90_ms']:.3f}", f"{row['p99_ms']:.3f}",
                       f"{row['max_ms']:.3f}", "-" if scene is None else f"{scene:.3f}",
                       "yes" if row["p99_ms"] <= 1.0 else "no")
-    Console().print(table)
+    console = Console()
+    (console if console.is_terminal else Console(width=132)).print(table)  # a log or pipe: not cut to 80 columns
     print("scene p99: the 99th percentile over the 256 scenes of each scene's median time (host jitter removed; "
           "needs --decisions >= 768)")
     if note:
@@ -817,6 +821,8 @@ def _add_export_commands(sub, bench_sub) -> None:
     rt.add_argument("--workers", type=int, default=5, help="workers per scene")
     rt.add_argument("--backends", nargs="+", default=["numpy", "onnxruntime"], choices=("numpy", "onnxruntime"),
                     help="value-network backends (onnxruntime rows are skipped, with a note, when unavailable)")
+    rt.add_argument("--score-all", action="store_true",
+                    help="value every candidate, as the JAX planner does (default: the admissible ones and the brake)")
     rt.add_argument("--out", default=None, help="write rows and provenance as JSON here")
     rt.set_defaults(func=cmd_bench_runtime)
 

@@ -91,3 +91,7 @@ def test_bench_runtime_runs(tmp_path):
     row = json.loads(out.read_text())["rows"][0]
     assert row["candidates"] == 81 and row["workers"] == 5 and 0 < row["p50_ms"] <= row["p99_ms"]
     assert row["threads"]["OPENBLAS_NUM_THREADS"] == "1" and len(row["cpu_affinity"]) == 1
+    assert not row["score_all"] and 0 <= row["admissible_mean"] <= 81 and 0 <= row["scenes_all_admissible"] <= 256
+    assert main(["bench", "runtime", "--candidates", "holonomic81", "--decisions", "30", "--backends", "numpy",
+                 "--score-all", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["rows"][0]["score_all"]

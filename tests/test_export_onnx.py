@@ -116,7 +116,7 @@ def test_cli_export_onnx_writes_a_checked_model(small_run, tmp_path, capsys):
     numpy_rt, onnx_rt = load_artifact(out), load_artifact(out, backend="onnxruntime")
     assert (numpy_rt.backend, onnx_rt.backend) == ("numpy", "onnxruntime")
     a, b = numpy_rt.plan(ROBOT, WORKERS), onnx_rt.plan(ROBOT, WORKERS)
-    assert a.index == b.index and np.allclose(a.values, b.values, rtol=RTOL, atol=ATOL)
+    assert a.index == b.index and np.allclose(a.values, b.values, rtol=RTOL, atol=ATOL, equal_nan=True)
 
 
 def test_cli_export_onnx_without_the_packages_names_them(small_run, tmp_path, capsys, monkeypatch):

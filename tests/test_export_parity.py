@@ -1,12 +1,12 @@
 """Parity: the numpy runtime picks the JAX planner's candidate and reproduces its scores (>= 10,000 states).
 
 JAX side: ``Planner.decide`` with the constant-velocity lookahead, one ``jit(vmap)`` per planner. Runtime
-side: ``Runtime.plan`` on the same states given as plain mappings (unpadded). States cover no workers and
-the maximum number, near-collisions (gaps in [-0.05, 0.15] m), clutter (segments, boxes, circles, some
-already touching the robot), at-goal states, unicycle states outside the limits, and moving goals
-(``goal_velocity``, a quarter of the states). Most states use
-small networks (the planner math is what is checked, and CPU time is short); CrowdNav's full SARL and
-the other networks are checked on fewer states.
+side: ``Runtime.plan`` on the same states given as plain mappings (unpadded), with every candidate valued
+(``score_all``) and as it decides by default (only the admissible candidates and the brake valued). States
+cover no workers and the maximum number, near-collisions (gaps in [-0.05, 0.15] m), clutter (segments, boxes,
+circles, some already touching the robot), at-goal states, unicycle states outside the limits, and moving
+goals (``goal_velocity``, a quarter of the states). Most states use small networks (the planner math is what
+is checked, and CPU time is short); CrowdNav's full SARL and the other networks are checked on fewer states.
 """
 
 from __future__ import annotations
@@ -39,10 +39,20 @@ def compare(runtime, states, jax_out, goal_velocities):
     worst = 0.0
     for i, state in enumerate(states):
         moving = goal_velocities[i] if np.any(goal_velocities[i]) else None
-        result = runtime.plan(*state, goal_velocity=moving)
+        result = runtime.plan(*state, goal_velocity=moving, score_all=True)  # every candidate valued
         err = np.abs(result.scores - scores_j[i])
         worst = max(worst, float(np.max(err / np.maximum(np.abs(scores_j[i]), ATOL / RTOL))))
         assert np.all(err <= RTOL * np.abs(scores_j[i]) + ATOL), (i, state, float(err.max()))
+        # the default decision values only the admissible candidates and the brake: the same scores there
+        lean = runtime.plan(*state, goal_velocity=moving)
+        np.testing.assert_array_equal(lean.admissible, result.admissible)
+        valued = lean.admissible.copy()
+        valued[0] = True
+        np.testing.assert_array_equal(np.isfinite(lean.values), valued & np.isfinite(result.values), err_msg=str(i))
+        lean_err = np.abs(lean.scores[valued] - scores_j[i][valued])
+        assert np.all(lean_err <= RTOL * np.abs(scores_j[i][valued]) + ATOL), (i, float(lean_err.max()))
+        a, b = result.scores[lean.index], result.scores[result.index]
+        assert lean.index == result.index or abs(a - b) <= RTOL * max(abs(a), abs(b)) + ATOL, (i, lean.index)
         same_mask = np.array_equal(result.admissible, mask_j[i])
         flips += not same_mask
         if result.index != index_j[i]:
@@ -98,7 +108,8 @@ def test_runtime_matches_jax_planner_with_the_danger_term(tmp_path):
                             goal_lead=runtime.config.moving_goal_lead, worker_slots=MAX_WORKERS)
     ties, flips, worst = compare(runtime, states, jax_out, velocities)
     assert flips <= 1 and ties <= max_ties(count)
-    charged = sum(np.max(np.abs(runtime.plan(*s).scores - without.plan(*s).scores)) > 1e-4 for s in states)
+    scores = lambda rt, s: rt.plan(*s, score_all=True).scores  # noqa: E731 - every candidate valued
+    charged = sum(np.max(np.abs(scores(runtime, s) - scores(without, s))) > 1e-4 for s in states)
     assert charged >= count // 10, charged  # the term is exercised, not vacuously equal
 
 

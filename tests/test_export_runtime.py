@@ -129,10 +129,37 @@ def test_plans_from_dataclasses_and_mappings(runtimes):
     rt = runtimes["husky_lattice"]
     a = rt.plan(RobotInput(**ROBOT), WorkersInput(**WORKERS), ObstaclesInput(**OBSTACLES))
     b = rt.plan(ROBOT, WORKERS, OBSTACLES)
-    assert a.index == b.index and np.array_equal(a.scores, b.scores)
+    assert a.index == b.index and np.array_equal(a.scores, b.scores, equal_nan=True)
     assert a.command.shape == (2,) and a.admissible_count == int(a.admissible.sum()) > 0
     assert rt.plan(ROBOT).scores.shape == (81,)  # no workers, no obstacles
 
+
+@pytest.mark.parametrize("name", ["holonomic81", "husky_lattice"])
+def test_only_admissible_candidates_and_the_brake_are_valued(runtimes, name, monkeypatch):
+    """By default the network sees the admissible candidates and the brake only (their rows, no others); their
+    scores, the choice and its value are those of ``score_all``, which values every candidate."""
+    rt = runtimes[name]
+    seen = []
+    forward = rt._forward
+    monkeypatch.setattr(rt, "_forward", lambda state, self_state: seen.append(len(state)) or forward(state, self_state))
+    states = random_states(np.random.default_rng(5), 60, rt.config.kinematics)
+    lean_calls = 0
+    for robot, workers, obstacles in states:
+        seen.clear()
+        full = rt.plan(robot, workers, obstacles, score_all=True)
+        assert seen == [rt.num_candidates] and np.all(np.isfinite(full.values))
+        seen.clear()
+        lean = rt.plan(robot, workers, obstacles)
+        valued = full.admissible.copy()
+        valued[0] = True
+        np.testing.assert_array_equal(lean.admissible, full.admissible)
+        assert seen == [int(valued.sum())]
+        np.testing.assert_array_equal(np.isnan(lean.values), ~valued)
+        np.testing.assert_allclose(lean.scores[valued], full.scores[valued], rtol=1e-5, atol=1e-6)
+        assert lean.index == full.index and lean.reason == full.reason
+        assert lean.value == pytest.approx(full.value, rel=1e-5, abs=1e-6)
+        lean_calls += seen[0] < rt.num_candidates
+    assert lean_calls >= 10  # the states reject candidates often enough to exercise the subset
 
 @pytest.mark.parametrize("robot,workers,obstacles,match", [
     ({**ROBOT, "position": (np.nan, 0.0)}, WORKERS, None, "robot.position contains NaN"),
@@ -193,15 +220,16 @@ def test_moving_goal_is_led_and_predicted(artifacts, runtimes, tmp_path):
     rt = runtimes["husky_lattice"]
     assert rt.config.moving_goal_lead == 0.0  # a CrowdNav-trained artifact has no lead
     robot = {**ROBOT, "goal": (1.5, 1.2)}
-    fixed = rt.plan(robot, WORKERS, OBSTACLES)
-    moving = rt.plan(robot, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False)
+    fixed = rt.plan(robot, WORKERS, OBSTACLES, score_all=True)
+    moving = rt.plan(robot, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False, score_all=True)
     assert not np.allclose(fixed.scores, moving.scores)
     led_path = _copy(artifacts["husky_lattice"], tmp_path / "led")
     _edit_manifest(led_path, lookahead__moving_goal_lead=1.0)
     led = load_artifact(led_path)
     assert led.config.moving_goal_lead == 1.0
-    a = led.plan(robot, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False)
-    b = rt.plan({**robot, "goal": (2.1, 1.2)}, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False)
+    a = led.plan(robot, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False, score_all=True)
+    b = rt.plan({**robot, "goal": (2.1, 1.2)}, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False,
+                score_all=True)
     assert a.index == b.index and np.allclose(a.scores, b.scores, rtol=1e-6)
     with pytest.raises(InvalidInput, match="goal_velocity must be finite"):
         rt.plan(robot, WORKERS, OBSTACLES, goal_velocity=(np.nan, 0.0))
