@@ -19,7 +19,7 @@ for type in default Haswell SkylakeX Cooperlake SapphireRapids; do
   if [ $type = default ]; then unset OPENBLAS_CORETYPE; else export OPENBLAS_CORETYPE=$type; fi
   echo "--- $type"
   timeout 120 python3 benchmarks/profile_runtime.py .var/art/husky_lattice --decisions 1500 --pin-core $core \
-    --out $out/profile_core_$type.json 2>&1 | head -1
+    $([ $type = default ] && echo --out $out/profile_default.json) 2>&1 | head -1
 done
 unset OPENBLAS_CORETYPE
 echo "=== A/B in one process (base b6b556c = session start, new $JAXNAV_COMMIT)"
