@@ -22,6 +22,8 @@ for type in default Haswell SkylakeX Cooperlake SapphireRapids; do
     $([ $type = default ] && echo --out $out/profile_default.json) 2>&1 | head -1
 done
 unset OPENBLAS_CORETYPE
+echo "=== valuing only admissible candidates vs every one, one runtime"
+python3 benchmarks/ab_valuation.py $arts --decisions 3072 --pin-core $core --out $out/ab_valuation.json
 echo "=== A/B in one process (base b6b556c = session start, new $JAXNAV_COMMIT)"
 python3 benchmarks/ab_runtime.py .t_head $arts --decisions 4000 --pin-core $core --out $out/ab.json
 echo "=== export.bench (jaxnav bench runtime's worker): default, then --score-all"
