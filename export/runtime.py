@@ -24,7 +24,9 @@ also lists clutter entities); one time-major rollout of the motion model (:func:
 elementwise arithmetic) serves the three DWA checks (step, braking horizon, worker horizon), the robot's
 own clearance (its ``t = 0`` sample) and the lookahead's next state (its ``t = dt`` sample); the SARL
 forward runs with its weights rearranged once (``networks.SarlValue``); with few primitives the DWA check
-skips the exact far-clutter culling; and the runtime adds guards
+skips the exact far-clutter culling; a decision values only the admissible candidates and the brake, the only
+scores the masked argmax reads (``score_all`` values every one, as the JAX planner; the others are NaN in
+``PlanResult``); and the runtime adds guards
 the JAX planner does not need: typed input validation, staleness checks, and a brake whenever a
 score is not finite. The lookahead is always ``constant_velocity`` (the rover cannot query a
 simulator).
