@@ -156,8 +156,10 @@ def test_only_admissible_candidates_and_the_brake_are_valued(runtimes, name, mon
         assert seen == [int(valued.sum())]
         np.testing.assert_array_equal(np.isnan(lean.values), ~valued)
         np.testing.assert_allclose(lean.scores[valued], full.scores[valued], rtol=1e-5, atol=1e-6)
-        assert lean.index == full.index and lean.reason == full.reason
-        assert lean.value == pytest.approx(full.value, rel=1e-5, abs=1e-6)
+        a, b = full.scores[lean.index], full.scores[full.index]  # float rounding may flip an exact tie only
+        assert lean.index == full.index or abs(a - b) <= 1e-5 * max(abs(a), abs(b)) + 1e-6, (lean.index, full.index)
+        assert lean.reason == full.reason or lean.index != full.index
+        assert lean.value == pytest.approx(full.values[lean.index], rel=1e-5, abs=1e-6)
         lean_calls += seen[0] < rt.num_candidates
     assert lean_calls >= 10  # the states reject candidates often enough to exercise the subset
 
