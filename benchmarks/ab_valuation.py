@@ -1,6 +1,7 @@
 """What valuing only the admissible candidates saves: one runtime, ``plan()`` against ``plan(score_all=True)``.
 
-    python benchmarks/ab_valuation.py ARTIFACT [ARTIFACT ...] [--decisions 3072] [--pin-core 1] [--out F.json]
+    python benchmarks/ab_valuation.py ARTIFACT [ARTIFACT ...] [--decisions 3072] [--clutter 6] [--pin-core 1]
+        [--out F.json]
 
 One process, one loaded runtime, ``export.bench``'s 256 scenes; every decision is planned both ways, the order
 swapped each time, so the host's slow spells fall on both alike. Reports p50 / mean / p99 of each, and each
@@ -31,9 +32,9 @@ from export.types import ObstaclesInput, RobotInput, WorkersInput  # noqa: E402
 MODES = {"admissible": False, "score_all": True}
 
 
-def measure(artifact, decisions: int, workers: int = 5) -> dict:
+def measure(artifact, decisions: int, workers: int = 5, clutter: int = 6) -> dict:
     runtime = load_artifact(artifact)
-    pool = scenes(np.random.default_rng(0), 256, workers, runtime.config.kinematics)
+    pool = scenes(np.random.default_rng(0), 256, workers, runtime.config.kinematics, clutter)
     inputs = [(RobotInput(**r), WorkersInput(**p), ObstaclesInput(**o)) for r, p, o in pool]
     counts = np.array([runtime.plan(*scene).admissible_count for scene in inputs])
     for i in range(300):
@@ -50,7 +51,7 @@ def measure(artifact, decisions: int, workers: int = 5) -> dict:
     binned = lambda c: {"< 40": c < 40, "40 to K-2": (c >= 40) & (c < k - 1), ">= K-1": c >= k - 1}  # noqa: E731
     bins = binned(counts[np.arange(decisions) % len(inputs)])  # per decision
     row = {"artifact": str(artifact), "candidate_set": runtime.config.candidate_set, "candidates": k,
-           "decisions": decisions, "admissible_mean": float(counts.mean()),
+           "decisions": decisions, "clutter": clutter, "admissible_mean": float(counts.mean()),
            "scenes_per_bin": {name: int(b.sum()) for name, b in binned(counts).items()}}
     for mode, seconds in times.items():
         ms = seconds * 1e3
@@ -66,12 +67,13 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("artifacts", nargs="+")
     parser.add_argument("--decisions", type=int, default=3072)
+    parser.add_argument("--clutter", type=int, default=6, help="clutter primitives per scene (export.bench.scenes)")
     parser.add_argument("--pin-core", type=int, default=None)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     if args.pin_core is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.pin_core})
-    rows = [measure(a, args.decisions) for a in args.artifacts]
+    rows = [measure(a, args.decisions, clutter=args.clutter) for a in args.artifacts]
     print(f"{'candidates':>10} {'mode':>11} {'p50':>7} {'mean':>7} {'p99':>7} | mean by admissible count: "
           f"{'< 40':>7} {'40..K-2':>7} {'>= K-1':>7}  (ms)")
     for row in rows:

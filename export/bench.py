@@ -1,7 +1,7 @@
 """Per-decision latency of the numpy runtime on one CPU core (``jaxnav bench runtime``).
 
-``python -m export.bench ARTIFACT --decisions N --workers 5 --out FILE.json`` times ``Runtime.plan``
-(input validation included) on a pool of 256 random scenes with ``--workers`` workers and a few obstacles,
+``python -m export.bench ARTIFACT --decisions N --workers 5 --clutter 6`` times ``Runtime.plan``
+(input validation included) on a pool of 256 random scenes with ``--workers`` workers and ``--clutter`` obstacles,
 cycled (with ``N >= 768`` also the 99th percentile over scenes of each scene's median time, which
 separates what a scene costs from the host's jitter);
 ``--backend onnxruntime`` computes the value network with the artifact's ``value_net.onnx`` (one thread);
@@ -29,7 +29,13 @@ def _version(package: str) -> str:
     return version(package)
 
 
-def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str):
+def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str, clutter: int = 6):
+    """``count`` random ``(robot, workers, obstacles)`` mappings: ``workers`` within 0.8-4 m of the robot, and
+    ``clutter`` primitives (a third each segments, boxes and circles, the remainder circles) within 5 m."""
+    if clutter < 0:
+        raise ValueError(f"clutter must be >= 0, got {clutter}")
+    segments, boxes = clutter // 3, clutter // 3
+    circles = clutter - segments - boxes
     out = []
     for _ in range(count):
         heading = rng.uniform(-np.pi, np.pi)
@@ -40,20 +46,21 @@ def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str):
         angles = rng.uniform(-np.pi, np.pi, workers)
         people = dict(positions=robot["position"] + rng.uniform(0.8, 4, (workers, 1)) * np.stack([np.cos(angles), np.sin(angles)], 1),
                       velocities=rng.uniform(-1, 1, (workers, 2)), radii=np.full(workers, 0.3))
-        obstacles = dict(segments=rng.uniform(-5, 5, (2, 4)),
-                         boxes=np.concatenate([rng.uniform(-5, 5, (2, 2)), rng.uniform(0.2, 1, (2, 2)), rng.uniform(-3, 3, (2, 1))], 1),
-                         circles=np.concatenate([rng.uniform(-5, 5, (2, 2)), rng.uniform(0.1, 0.5, (2, 1))], 1))
+        obstacles = dict(segments=rng.uniform(-5, 5, (segments, 4)),
+                         boxes=np.concatenate([rng.uniform(-5, 5, (boxes, 2)), rng.uniform(0.2, 1, (boxes, 2)),
+                                               rng.uniform(-3, 3, (boxes, 1))], 1),
+                         circles=np.concatenate([rng.uniform(-5, 5, (circles, 2)), rng.uniform(0.1, 0.5, (circles, 1))], 1))
         out.append((robot, people, obstacles))
     return out
 
 
 def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, seed: int = 0,
-          backend: str = "numpy", score_all: bool = False) -> dict:
+          backend: str = "numpy", score_all: bool = False, clutter: int = 6) -> dict:
     from export.runtime import load_artifact
     from export.types import ObstaclesInput, RobotInput, WorkersInput
 
     rt = load_artifact(artifact, backend=backend)
-    pool = scenes(np.random.default_rng(seed), 256, workers, rt.config.kinematics)
+    pool = scenes(np.random.default_rng(seed), 256, workers, rt.config.kinematics, clutter)
     times = np.empty(decisions)
     for i in range(warmup):
         rt.plan(*pool[i % len(pool)], score_all=score_all)
@@ -78,7 +85,8 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
         "backend": rt.backend,
         "score_all": score_all,
         "workers": workers,
-        "obstacles": "2 segments, 2 boxes, 2 circles",
+        "clutter": clutter,
+        "obstacles": f"{clutter // 3} segments, {clutter // 3} boxes, {clutter - 2 * (clutter // 3)} circles",
         "decisions": decisions,
         "p50_ms": float(np.percentile(ms, 50)),
         "p90_ms": float(np.percentile(ms, 90)),
@@ -110,12 +118,13 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--backend", default="numpy", choices=("numpy", "onnxruntime"))
     parser.add_argument("--score-all", action="store_true", help="value every candidate, admissible or not")
+    parser.add_argument("--clutter", type=int, default=6, help="clutter primitives per scene (segments, boxes, circles)")
     parser.add_argument("--pin-core", type=int, default=None, help="run on this CPU core only")
     args = parser.parse_args(argv)
     if args.pin_core is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.pin_core})
     print(json.dumps(bench(args.artifact, args.decisions, args.workers, seed=args.seed, backend=args.backend,
-                           score_all=args.score_all)))
+                           score_all=args.score_all, clutter=args.clutter)))
     return 0
 
 

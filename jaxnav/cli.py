@@ -752,8 +752,8 @@ def cmd_bench_runtime(args) -> int:
 
     from jaxnav.provenance import provenance
 
-    if args.decisions <= 0 or args.workers < 0:
-        raise ValueError("--decisions must be positive and --workers >= 0")
+    if args.decisions <= 0 or args.workers < 0 or args.clutter < 0:
+        raise ValueError("--decisions must be positive, --workers and --clutter >= 0")
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
@@ -773,7 +773,7 @@ def cmd_bench_runtime(args) -> int:
         for name, artifact in targets:
             for backend in backends:
                 cmd = [sys.executable, "-m", "export.bench", str(artifact), "--decisions", str(args.decisions),
-                       "--workers", str(args.workers), "--backend", backend] + \
+                       "--workers", str(args.workers), "--clutter", str(args.clutter), "--backend", backend] + \
                     (["--pin-core", str(cores[-1])] if cores else []) + (["--score-all"] if args.score_all else [])
                 proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
                 if proc.returncode != 0:
@@ -782,7 +782,7 @@ def cmd_bench_runtime(args) -> int:
                 print(f"  {name or artifact} ({backend}): p50 {rows[-1]['p50_ms']:.3f} ms, "
                       f"p99 {rows[-1]['p99_ms']:.3f} ms", flush=True)
     valued = "every candidate valued" if args.score_all else "admissible candidates valued"
-    table = Table(title=f"runtime, ms per decision on one core ({args.workers} workers, 6 obstacles, "
+    table = Table(title=f"runtime, ms per decision on one core ({args.workers} workers, {args.clutter} obstacles, "
               f"{args.decisions} decisions, validation included, {valued})")
     for column in ("candidates", "K", "network", "backend", "mean admissible", "p50", "mean", "p90", "p99", "max",
                    "scene p99", "p99 <= 1 ms"):
@@ -819,6 +819,8 @@ def _add_export_commands(sub, bench_sub) -> None:
     rt.add_argument("--artifact", default=None, help="time this artifact instead")
     rt.add_argument("--decisions", type=int, default=2000, help="timed decisions per candidate set")
     rt.add_argument("--workers", type=int, default=5, help="workers per scene")
+    rt.add_argument("--clutter", type=int, default=6,
+                    help="clutter primitives per scene within 5 m (a third each segments, boxes, circles)")
     rt.add_argument("--backends", nargs="+", default=["numpy", "onnxruntime"], choices=("numpy", "onnxruntime"),
                     help="value-network backends (onnxruntime rows are skipped, with a note, when unavailable)")
     rt.add_argument("--score-all", action="store_true",

@@ -85,7 +85,7 @@ def test_export_errors_are_clear(run_dir, tmp_path, capsys):
         assert code == 2 and "jax2onnx" in capsys.readouterr().err
 
 
-def test_bench_runtime_runs(tmp_path):
+def test_bench_runtime_runs(tmp_path, capsys):
     out = tmp_path / "bench.json"
     assert main(["bench", "runtime", "--candidates", "husky_lattice", "--decisions", "30", "--out", str(out)]) == 0
     row = json.loads(out.read_text())["rows"][0]
@@ -93,5 +93,8 @@ def test_bench_runtime_runs(tmp_path):
     assert row["threads"]["OPENBLAS_NUM_THREADS"] == "1" and len(row["cpu_affinity"]) == 1
     assert not row["score_all"] and 0 <= row["admissible_mean"] <= 81 and 0 <= row["scenes_all_admissible"] <= 256
     assert main(["bench", "runtime", "--candidates", "holonomic81", "--decisions", "30", "--backends", "numpy",
-                 "--score-all", "--out", str(out)]) == 0
-    assert json.loads(out.read_text())["rows"][0]["score_all"]
+                 "--score-all", "--clutter", "30", "--out", str(out)]) == 0
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["score_all"] and row["clutter"] == 30 and row["obstacles"] == "10 segments, 10 boxes, 10 circles"
+    assert main(["bench", "runtime", "--clutter", "-1"]) == 2
+    assert "--clutter" in capsys.readouterr().err
