@@ -29,13 +29,17 @@ def _version(package: str) -> str:
     return version(package)
 
 
-def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str, clutter: int = 6):
-    """``count`` random ``(robot, workers, obstacles)`` mappings: ``workers`` within 0.8-4 m of the robot, and
-    ``clutter`` primitives (a third each segments, boxes and circles, the remainder circles) within 5 m."""
+def clutter_split(clutter: int) -> tuple[int, int, int]:
+    """``(segments, boxes, circles)`` of ``clutter`` primitives: a third each, the remainder circles."""
     if clutter < 0:
         raise ValueError(f"clutter must be >= 0, got {clutter}")
-    segments, boxes = clutter // 3, clutter // 3
-    circles = clutter - segments - boxes
+    return clutter // 3, clutter // 3, clutter - 2 * (clutter // 3)
+
+
+def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str, clutter: int = 6):
+    """``count`` random ``(robot, workers, obstacles)`` mappings: ``workers`` within 0.8-4 m of the robot, and
+    ``clutter`` primitives (:func:`clutter_split`) within 5 m."""
+    segments, boxes, circles = clutter_split(clutter)
     out = []
     for _ in range(count):
         heading = rng.uniform(-np.pi, np.pi)
@@ -65,13 +69,14 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
     for i in range(warmup):
         rt.plan(*pool[i % len(pool)], score_all=score_all)
     admissible = np.array([rt.plan(*scene).admissible_count for scene in pool])
+    admits_all = admissible >= rt.num_candidates - 1  # per scene: at most the brake rejected
     for i in range(decisions):
         robot, people, obstacles = pool[i % len(pool)]
         start = time.perf_counter()
         rt.plan(RobotInput(**robot), WorkersInput(**people), ObstaclesInput(**obstacles), score_all=score_all)
         times[i] = time.perf_counter() - start
     ms = times * 1e3
-    every = admissible[np.arange(decisions) % len(pool)] >= rt.num_candidates - 1  # at most the brake rejected
+    every = admits_all[np.arange(decisions) % len(pool)]  # per decision
     # each scene's median over its repeats: the cost of a scene without the host's jitter (a decision's
     # cost hardly depends on the scene; the raw tail is the machine's)
     scene_ms = [np.median(ms[i::len(pool)]) for i in range(min(len(pool), decisions))] \
@@ -86,7 +91,7 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
         "score_all": score_all,
         "workers": workers,
         "clutter": clutter,
-        "obstacles": f"{clutter // 3} segments, {clutter // 3} boxes, {clutter - 2 * (clutter // 3)} circles",
+        "obstacles": "{} segments, {} boxes, {} circles".format(*clutter_split(clutter)),
         "decisions": decisions,
         "p50_ms": float(np.percentile(ms, 50)),
         "p90_ms": float(np.percentile(ms, 90)),
@@ -94,7 +99,7 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
         "max_ms": float(ms.max()),
         "mean_ms": float(ms.mean()),
         "admissible_mean": float(admissible.mean()),
-        "scenes_all_admissible": int(np.sum(admissible >= rt.num_candidates - 1)),
+        "scenes_all_admissible": int(admits_all.sum()),
         "p50_ms_all_admissible": float(np.percentile(ms[every], 50)) if every.any() else None,
         "p50_ms_some_rejected": float(np.percentile(ms[~every], 50)) if not every.all() else None,
         "scenes": len(pool),

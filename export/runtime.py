@@ -949,11 +949,12 @@ class Runtime:
         arcs = self.arcs(robot, candidates, window)
         mask = self.admissible(robot, humans, clutter, candidates, window, arcs)
         count = int(np.count_nonzero(mask))
-        rows = None
-        if not score_all and count < len(mask) - (not mask[0]):  # some candidate other than the brake rejected
+        rows = None  # every candidate
+        if not score_all:
             valued = mask.copy()
             valued[0] = True
-            rows = np.flatnonzero(valued)
+            if not valued.all():
+                rows = np.flatnonzero(valued)
         scores, values = self.scores(
             self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity, window, arcs), rows)
         index = masked_argmax(scores, mask)
