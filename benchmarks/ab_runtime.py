@@ -1,4 +1,4 @@
-"""A/B latency of two numpy runtimes in one process, alternating decision by decision (issue 6).
+"""A/B latency of two numpy runtimes in one process, alternating decision by decision.
 
     python benchmarks/ab_runtime.py BASE_TREE ARTIFACT [ARTIFACT ...] [--decisions 3000] [--pin-core 1] [--out F.json]
 
@@ -31,7 +31,7 @@ def import_base(tree: Path):
     """The ``export`` package of ``tree``, renamed ``export_base`` (its own imports rewritten)."""
     package = Path(tempfile.mkdtemp(prefix="ab_runtime_"))
     shutil.copytree(tree / "export", package / "export_base")
-    for source in (package / "export_base").glob("*.py"):
+    for source in (package / "export_base").rglob("*.py"):  # subpackages too
         text = source.read_text()
         text = re.sub(r"\bfrom export(\.| import)", r"from export_base\1", text)
         text = re.sub(r"\bimport export\.", "import export_base.", text)

@@ -1,11 +1,11 @@
-"""How this host's timing jitter falls on the kinds of work in a runtime decision (issue 6's p99).
+"""How this host's timing jitter falls on the kinds of work in a runtime decision.
 
     python benchmarks/bench_host_jitter.py [--artifact DIR] [--pin-core 1] [--out jitter.json]
 
 On one pinned core, with one BLAS thread, each workload is timed ``--repeats`` times in a row:
 
 - ``products``: the twelve matrix products of a CrowdNav-size SARL forward for 81 candidates x 5 workers
-  (preallocated outputs, the shapes ``export.networks.SarlValue`` multiplies), ~0.5 ms of float32 GEMM;
+  (preallocated outputs, the shapes ``export.value_networks.SarlValue`` multiplies), ~0.5 ms of float32 GEMM;
 - ``small numpy ops``: elementwise numpy calls on ``(81, 5)`` arrays, the kind of call the DWA mask, the
   lookahead and the features are made of, as many as take about as long as the products;
 - ``pure Python``: an interpreter loop of about the same length, no numpy;

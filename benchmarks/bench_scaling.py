@@ -5,8 +5,8 @@
 
 Each row times ``--iterations`` jitted RL iterations (collection of ``envs_per_device x devices`` episodes,
 TD targets, memory insertion, updates) after one compile iteration, and reports episodes/s and the scaling
-efficiency against the first row. The replay memory and
-the updates are replicated, so only collection scales; that is the part issue 7's 0.9 x target is about.
+efficiency against the first row. The replay memory and the updates are replicated, so only collection
+scales; the target is a scaling efficiency of at least 0.9.
 """
 
 from __future__ import annotations
@@ -20,14 +20,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def main() -> None:
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--devices", type=int, nargs="+", default=None, help="device counts (default 1, 2, 4, .. all)")
     parser.add_argument("--envs-per-device", type=int, default=64)
     parser.add_argument("--updates", type=int, default=50, help="updates per iteration")
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--out", default=None)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     import jax
     import configs

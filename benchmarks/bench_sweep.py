@@ -1,7 +1,7 @@
 """Time one curriculum stage's RL iteration alone and vmapped over a batch of runs; prints a table, writes JSON.
 
     python benchmarks/bench_sweep.py curriculum_site --stage carpentry [sensing ...] --runs 1 8 64 [--iterations 3]
-        [--json benchmarks/results/bench_sweep.json]
+        [--json sweep_stages.json]
 
 Each row: the jitted, ``vmap``-ed iteration of ``R`` runs (each with its own seed and KL weight), compile
 time (with the first iteration), then the best of ``--iterations`` timed iterations; ``runs/s`` = R / iteration time, and the
@@ -31,14 +31,14 @@ from training.sweep import _stack  # noqa: E402
 from training.trainer import Trainer  # noqa: E402
 
 
-def main() -> None:
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config", help="curriculum preset or YAML")
     parser.add_argument("--stage", nargs="+", default=None, help="stage name(s), timed in order (default: the last)")
     parser.add_argument("--runs", type=int, nargs="+", default=[1, 8, 64])
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--json", default=None)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     enable_compilation_cache()  # as `jaxnav sweep`: a stage whose program equals an earlier one's reuses it
     curriculum = load_curriculum(configs.load(args.config))
     names = [s.name for s in curriculum.stages]

@@ -1,5 +1,5 @@
-"""On a GPU: the wgmma SARL kernels' values against the float32 Flax network, per variant, and the planner's path
-(features built from the agents) against the joint-state path, bit for bit.
+"""On a GPU: the wgmma value backend's SARL kernels' values against the float32 Flax network, per variant, and
+the planner's path (features built from the agents) against the joint-state path, bit for bit.
 
     python benchmarks/check_wgmma_sarl.py [--sets 65536] [--json OUT]
 
@@ -22,15 +22,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from jaxnav import value_networks, wgmma_sarl  # noqa: E402
+from jaxnav import value_networks  # noqa: E402
 from jaxnav.features import joint_state  # noqa: E402
 from jaxnav.provenance import provenance  # noqa: E402
+from jaxnav.value_backends import wgmma  # noqa: E402
 from tests.sarl_helpers import WORKERS, random_agents, random_sets, relative_error  # noqa: E402
 
 VARIANTS = {
-    "default": wgmma_sarl.WgmmaConfig(),
-    "tail_xla": wgmma_sarl.WgmmaConfig(tail="xla"),
-    "one_warpgroup": wgmma_sarl.WgmmaConfig(warpgroups=1),
+    "default": wgmma.WgmmaConfig(),
+    "tail_xla": wgmma.WgmmaConfig(tail="xla"),
+    "one_warpgroup": wgmma.WgmmaConfig(warpgroups=1),
 }
 
 
@@ -48,15 +49,15 @@ def main(argv=None) -> int:
     bf16_error = float(relative_error(bf16, reference))
     rows.append(dict(variant="flax_bf16", relative_error=bf16_error))
     for name, config in VARIANTS.items():
-        values = jax.jit(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, config))(params, state, mask)
+        values = jax.jit(lambda p, s, m: wgmma.sarl_values(p, s, m, config))(params, state, mask)
         error = float(relative_error(values, reference))
         ok &= bool(np.isfinite(error) and error < 1.5 * bf16_error)
         rows.append(dict(variant=name, relative_error=error, config=dataclasses.asdict(config)))
     robot, humans = random_agents(jax.random.key(2), args.sets)
-    agents = jax.jit(jax.vmap(lambda p, r, h: wgmma_sarl.agent_values(p, r, h, "unicycle"), (None, 0, 0)))(
+    agents = jax.jit(jax.vmap(lambda p, r, h: wgmma.agent_values(p, r, h, "unicycle"), (None, 0, 0)))(
         params, robot, humans)
     joint = joint_state(robot, humans, "unicycle")
-    states = jax.jit(wgmma_sarl.sarl_values)(params, joint, humans.mask)
+    states = jax.jit(wgmma.sarl_values)(params, joint, humans.mask)
     same = bool(np.array_equal(np.asarray(agents), np.asarray(states)))
     ok &= same
     for r in rows:

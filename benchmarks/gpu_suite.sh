@@ -4,16 +4,20 @@
 #   crowdnav     CrowdNav env, sparse linearProgram3 fallback, then the dense baseline (JAXNAV_ORCA_DENSE_LP3=1)
 #   site         site env (4 workers, 64 clutter slots, sensing), sparse then dense
 #   site_loops   site env with ORCA's linear-program loops rolled (JAXNAV_ORCA_UNROLL=0) against unrolled
-#   policy       planner decisions/s (holonomic 81 privileged, Husky lattice), fp32 and bf16
+#   policy       planner decisions/s (holonomic 81 privileged, Husky lattice): the XLA network in fp32 and bf16,
+#                then bf16 with the xla value backend against wgmma (jaxnav/value_backends/wgmma.py; Hopper GPUs only)
 #   ppo          Brax PPO on the site (configs/ppo_site.yaml), its run directory in OUTDIR/ppo_site
 #   lab          the full lab benchmark, cold then on the warm compile cache (LAB_ARGS: extra `jaxnav eval lab`
 #                arguments, e.g. --vanilla RUN)
-# Timeouts per part can be scaled with SCALE (e.g. SCALE=2).
+# Timeouts per part can be scaled with SCALE (e.g. SCALE=2). JAXNAV and PPO name the commands (default: the
+# modules through python3); tests/test_benchmarks.py points them at a recorder to check every command's arguments.
+# Set JAXNAV_COMMIT=<hash> where the checkout's git metadata is not the tree's (results record it as the commit).
 set -u
 out=${1:?usage: benchmarks/gpu_suite.sh OUTDIR [PART ...]}
 shift
 mkdir -p "$out"
 JAXNAV=${JAXNAV:-python3 -m jaxnav.cli}  # the console script, or the module where it is not installed
+PPO=${PPO:-python3 -m training.ppo}
 SCALE=${SCALE:-1}
 part() {  # part NAME SECONDS COMMAND...
   local name=$1 limit=$(( $2 * SCALE )); shift 2
@@ -33,9 +37,10 @@ run_part() {
       JAXNAV_ORCA_UNROLL=0 part site_rolled 200 $JAXNAV bench env --scenario site --batch-sizes 16384 65536 --steps 50 --repeats 2 --out "$out/env_site_rolled.json"
       JAXNAV_ORCA_UNROLL=1 part site_unrolled 150 $JAXNAV bench env --scenario site --batch-sizes 65536 --steps 50 --repeats 2 --out "$out/env_site_unrolled.json" ;;
     policy)
-      part policy 150 $JAXNAV bench policy --batch-sizes 65536 --variants holonomic81_privileged husky_lattice_constvel --dtypes float32 bfloat16 --inner 10 --out "$out/policy.json" ;;
+      part policy 150 $JAXNAV bench policy --batch-sizes 65536 --variants holonomic81_privileged husky_lattice_constvel --dtypes float32 bfloat16 --inner 10 --out "$out/policy.json"
+      part policy_backends 200 $JAXNAV bench policy --batch-sizes 65536 --variants holonomic81_privileged husky_lattice_constvel --dtypes bfloat16 --value-backends xla wgmma --inner 10 --out "$out/policy_backends.json" ;;
     ppo)
-      part ppo ${PPO_SECONDS:-420} python3 -m training.ppo --config configs/ppo_site.yaml --out "$out/ppo_site" ${PPO_ARGS:-} ;;
+      part ppo ${PPO_SECONDS:-420} $PPO --config configs/ppo_site.yaml --out "$out/ppo_site" ${PPO_ARGS:-} ;;
     lab)  # cold (empty compile cache), then warm (the cache the first run filled)
       export JAXNAV_COMPILE_CACHE=${JAXNAV_COMPILE_CACHE:-/tmp/jaxnav_xla_suite}
       part lab_cold ${LAB_SECONDS:-300} $JAXNAV eval lab --seeds 100 --out "$out/lab_cold.json" ${LAB_ARGS:-}

@@ -1,4 +1,4 @@
-"""Where a numpy runtime decision goes, per part, on one pinned core (issue 6's latency).
+"""Where a numpy runtime decision goes, per part, on one pinned core.
 
     python benchmarks/profile_runtime.py ARTIFACT [ARTIFACT ...] [--decisions 3000] [--pin-core 1] [--out F.json]
 
@@ -7,7 +7,9 @@ with each ``Runtime`` step wrapped in a timer (medians per decision, in µs: val
 window, candidates, arcs, DWA mask and its clutter distances, lookahead, features, network), and the
 network's matrix products alone at the decision's shapes (preallocated outputs), which no exact
 rearrangement removes. Imports numpy and ``export`` only; set ``OPENBLAS_NUM_THREADS=1`` (done here
-before numpy loads).
+before numpy loads). The per-part timers wrap the ``Runtime`` methods (:mod:`export.decide`) by name and
+``export.geometry.Clutter.distance``; a step not found is reported on stderr and left out of the parts, the rest
+still timed.
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from export import runtime as rt_module  # noqa: E402
 from export.bench import scenes  # noqa: E402
+from export.geometry import Clutter  # noqa: E402
 from export.runtime import load_artifact  # noqa: E402
 from export.types import ObstaclesInput, RobotInput, WorkersInput  # noqa: E402
 
@@ -97,18 +99,24 @@ def profile(artifact, decisions: int, workers: int) -> dict:
             return out
         return wrapper
 
-    for step in STEPS:
-        setattr(runtime, step, timed(step, getattr(runtime, step)))
-    runtime._forward = timed("network", runtime._forward)
-    distance = rt_module.Clutter.distance
-    rt_module.Clutter.distance = timed("clutter distances", distance)
+    missing = []
+    for step, label in [(s, s) for s in STEPS] + [("_forward", "network")]:
+        if callable(getattr(runtime, step, None)):
+            setattr(runtime, step, timed(label, getattr(runtime, step)))
+        else:
+            missing.append(step)
+    distance = Clutter.distance
+    Clutter.distance = timed("clutter distances", distance)
     try:
         for i in range(decisions):
             runtime.plan(*inputs[i % len(inputs)])
     finally:
-        rt_module.Clutter.distance = distance
+        Clutter.distance = distance
+    if missing:
+        print(f"profile_runtime: not timed (not found in the runtime): {', '.join(missing)}", file=sys.stderr)
     medians = {label: float(np.median(v) * 1e6) for label, v in parts.items()}
-    medians["features"] = medians["values"] - medians["network"]
+    if "values" in medians and "network" in medians:
+        medians["features"] = medians["values"] - medians["network"]
     return {"artifact": str(artifact), "candidate_set": runtime.config.candidate_set,
             "kinematics": runtime.config.kinematics, "decisions": decisions, "workers": workers,
             **_percentiles(plain), "parts_us": medians, "products_us": products}

@@ -59,14 +59,14 @@ def compare(a: dict, b: dict) -> int:
     return differ
 
 
-def main() -> None:
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out", nargs="?")
     parser.add_argument("--compare", nargs=2, metavar=("A", "B"))
     parser.add_argument("--crowd-model", default="social_force", choices=("orca", "social_force"))
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--steps", type=int, default=40)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.compare:
         sys.exit(1 if compare(*(dict(np.load(p)) for p in args.compare)) else 0)
     np.savez(args.out, **rollout_states(args.crowd_model, args.batch, args.steps))

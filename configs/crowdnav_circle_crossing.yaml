@@ -2,7 +2,7 @@
 # invisible holonomic robot, 25 s limit, 0.25 s step, 500 test episodes.
 env:
   scenario: circle_crossing
-  max_humans: 5
+  max_workers: 5
   kinematics: holonomic
   params:
     num_humans: 5

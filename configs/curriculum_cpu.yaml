@@ -28,18 +28,18 @@ base:
 stages:
   - name: generic
     overrides:
-      env: {scenario: circle_crossing, max_humans: 5, params: {num_humans: 5, robot_radius: 0.6}}
+      env: {scenario: circle_crossing, max_workers: 5, params: {num_humans: 5, robot_radius: 0.6}}
       imitation: {episodes: 500, epochs: 20, parallel_envs: 250}
       rl: {episodes: 1000}
   - name: site
     overrides:
       env:
         scenario: site
-        max_humans: 3
+        max_workers: 3
         site: {sensing: true, num_clutter_entities: 8, layout_pool: 16, tasks: [send, summon, accompany]}
         params:
           time_limit: 40.0
           layout: {area_size: [30.0, 22.0], bench_distance_min: 10.0, bench_distance_max: 14.0}
           workers: {num_workers: 3}
-          danger_penalty: 3.0  # fast / unseen approaches near workers cost reward (benchmarks/RESULTS.md, session 18)
+          danger_penalty: 3.0  # fast / unseen approaches near workers cost reward (a deviation from the paper's reward: docs/differences.md)
       rl: {episodes: 600}

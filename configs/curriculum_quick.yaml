@@ -28,14 +28,14 @@ base:
 stages:
   - name: generic
     overrides:
-      env: {scenario: circle_crossing, max_humans: 5, params: {num_humans: 5, robot_radius: 0.6}}
+      env: {scenario: circle_crossing, max_workers: 5, params: {num_humans: 5, robot_radius: 0.6}}
       imitation: {episodes: 100, epochs: 10, parallel_envs: 100}
       rl: {episodes: 100}
   - name: site
     overrides:
       env:
         scenario: site
-        max_humans: 2
+        max_workers: 2
         site: {sensing: true, num_clutter_entities: 4, layout_pool: 4}
         params:
           time_limit: 30.0

@@ -1,4 +1,4 @@
-# The paper's contextual curriculum on the construction site (issue 4): a generic crowd model for the Husky
+# The paper's contextual curriculum on the construction site: a generic crowd model for the Husky
 # (CrowdNav circle crossing, unicycle (v, omega) lattice behind the DWA mask) aligned step by step to the site,
 # each stage with the policy-shift penalty r - kl.weight * KL(P_previous || P); from the carpentry stage on, the
 # site reward charges fast or unseen approaches near workers (danger_penalty). Sized for one GPU (`jaxnav
@@ -31,14 +31,14 @@ base:
 stages:
   - name: generic  # CrowdNav crossing: 5 ORCA humans, the Husky's disc and limits
     overrides:
-      env: {scenario: circle_crossing, max_humans: 5, params: {num_humans: 5, robot_radius: 0.6}}
+      env: {scenario: circle_crossing, max_workers: 5, params: {num_humans: 5, robot_radius: 0.6}}
       imitation: {episodes: 1000, epochs: 30, parallel_envs: 500}
       rl: {episodes: 2000}
   - name: clutter  # a small site: clutter, walls, bench; two workers walking between zones; perfect sensing
     overrides:
       env:
         scenario: site
-        max_humans: 2
+        max_workers: 2
         site: {sensing: false, tasks: [send, summon], layout_pool: 32}
         params:
           time_limit: 40.0
@@ -49,7 +49,7 @@ stages:
     overrides:
       env:
         scenario: site
-        max_humans: 3
+        max_workers: 3
         site: {sensing: false, layout_pool: 32}
         params:
           time_limit: 50.0
@@ -61,7 +61,7 @@ stages:
     overrides:
       env:
         scenario: site
-        max_humans: 3
+        max_workers: 3
         site: {sensing: true, layout_pool: 32}
         params:
           time_limit: 50.0
@@ -73,7 +73,7 @@ stages:
     overrides:
       env:
         scenario: site
-        max_humans: 3
+        max_workers: 3
         site: {sensing: true, layout_pool: 32}
         params:
           collision_penalty: -0.5

@@ -7,7 +7,7 @@ name: sarl_quickstart
 seed: 0
 env:
   scenario: circle_crossing
-  max_humans: 5
+  max_workers: 5
   kinematics: holonomic
   params:
     num_humans: 5

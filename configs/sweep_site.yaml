@@ -1,4 +1,4 @@
-# 64 runs of curriculum_site's fine-tuning stages in one batch (issue 4): KL weight x final-stage collision
+# 64 runs of curriculum_site's fine-tuning stages in one batch: KL weight x final-stage collision
 # penalty x learning rate, times 4 seeds, from one shared generic model (pretrained, or stage 0 trained once).
 name: sweep_site
 curriculum: curriculum_site

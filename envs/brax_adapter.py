@@ -1,4 +1,4 @@
-"""Our environments behind Brax's ``Env`` API, for Brax's trainers (PPO) and wrappers (issue 8, item 3).
+"""Our environments behind Brax's ``Env`` API, for Brax's trainers (PPO) and wrappers.
 
 :class:`BraxNavEnv` wraps a :class:`envs.site.SiteEnv` or a unicycle :class:`envs.crowdnav.CrowdNavEnv`
 with fixed params: ``reset(rng) -> State``, ``step(state, action) -> State``, ``observation_size``,

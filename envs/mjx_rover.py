@@ -1,4 +1,4 @@
-"""A Husky-class skid-steer rover in MuJoCo MJX, on a construction site with kinematic workers (issue 8, item 1).
+"""A Husky-class skid-steer rover in MuJoCo MJX, on a construction site with kinematic workers.
 
 The physics backend for a *sim-to-sim* check of policies trained on the kinematic simulator
 (:mod:`envs.site`): the same layout and the same worker motion, but the robot is a rigid body on

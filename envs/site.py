@@ -1,6 +1,6 @@
 """The construction-site environment: send / summon / accompany among carpentry workers and clutter.
 
-Issue 9, items 3 (tasks), 4 (robot) and 6 (rewards), built on :mod:`envs.site_layout` (procedural
+Tasks, robot and rewards, built on :mod:`envs.site_layout` (procedural
 formwork sites), :mod:`envs.site_workers` (worker behaviours over ORCA with the clutter's obstacle
 lines) and :mod:`jaxnav.sensing` (camera FoV, noise, dropouts, latency, pose drift, clutter as
 static entities). The API mirrors :mod:`envs.crowdnav` (gymnax-style): the :class:`SiteEnv` object
@@ -105,7 +105,7 @@ target walks: the planners see where the follow point will be (``follow + lead *
 the lead the robot tracking the follow point sits within its own radius of the goal, where a
 CrowdNav-trained value network has only seen terminal states and the goal frame (the direction to the
 goal) swings with every centimetre: SARL's choices oscillated and the in-band fraction failed (lab
-scenario 2, `benchmarks/RESULTS.md`). ``local_goal_lookahead = 0`` shows the task's goal.
+scenario 2). ``local_goal_lookahead = 0`` shows the task's goal.
 Success is always judged at the task's goal (``state.robot.goal``).
 
 **Randomness.** The episode key of reset seeds ``state.rng``; every step splits it for the

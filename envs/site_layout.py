@@ -1,6 +1,6 @@
 """Procedural carpentry-formwork site layouts in JAX: one per episode, vmappable over keys and params.
 
-The paper's setting (issue 9): a 45 m x 35 m formwork area on an active floor, a target formwork
+The paper's setting: a 45 m x 35 m formwork area on an active floor, a target formwork
 wall with sequential work zones along it, a central workbench 15-20 m from the zones, floors
 cluttered with tall objects (ladders, steel columns, frames, material stacks, boxes) and low ones
 (hand tools, material piles, waste, extension sockets and cables, down to 8 cm), passageways near

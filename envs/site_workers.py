@@ -1,7 +1,7 @@
 """Carpentry worker behaviours for the construction site: 1-4 workers, padded, pure JAX, vmappable.
 
 The paper (Sec. III, "custom agent behaviors that reflect real-world observations") names four
-worker motions; issue 9 adds a fifth. Each is a small finite-state machine that produces a *goal*
+worker motions; we add a fifth. Each is a small finite-state machine that produces a *goal*
 and a *phase*; a crowd model (ORCA with the clutter's obstacle lines, or social force) turns the
 resulting preferred velocities into actual velocities, so workers avoid clutter and each other.
 

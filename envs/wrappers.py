@@ -107,10 +107,8 @@ def reset_finished(reset_batch, reset_keys, done, current, chunk: int, select_ro
     many bytes per env take it as ``where(first_chunk, fresh[slot], leaf)`` (a gather and a select, which
     XLA can fuse with the step that made the leaf and with each other, instead of one scatter kernel per
     leaf), larger ones by a scatter; later chunks go through the loop. Same values. Meant for GPUs, where
-    a trace showed ~130 small scatter kernels per step. On an H100 (site env, social force, batch 65,536) it
-    lost 13 % while the state held per-env layouts (62 KB per env) and gained 2.3 % in one run with the
-    1.2 KB pooled state, within run-to-run spread; on the 2-core CPU the site at batch 1,024 runs within noise
-    of the default. So it stays opt-in (``benchmarks/RESULTS.md``).
+    a trace showed ~130 small scatter kernels per step. Measured on the site env it made no gain beyond
+    run-to-run spread on a GPU or the CPU, so it stays opt-in.
     """
     batch = done.shape[0]
     chunk = max(1, min(int(chunk), batch))

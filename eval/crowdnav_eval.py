@@ -9,7 +9,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from envs.crowdnav import CrowdNavEnv
 from envs import policies
-from eval.episodes import crowdnav_summary, run_episodes
+from envs.episodes import crowdnav_summary, run_episodes
 from jaxnav.provenance import provenance
 from jaxnav.seeding import episode_keys
 
@@ -19,7 +19,7 @@ POLICIES = ("orca", "linear", "random")
 def make_env(config: DictConfig):
     env_cfg = config.env
     env = CrowdNavEnv(
-        max_humans=int(env_cfg.max_humans), scenario=str(env_cfg.scenario), kinematics_model=str(env_cfg.kinematics)
+        max_humans=int(env_cfg.max_workers), scenario=str(env_cfg.scenario), kinematics_model=str(env_cfg.kinematics)
     )
     params = env.make_params(**OmegaConf.to_container(env_cfg.params, resolve=True))
     return env, params
@@ -40,7 +40,7 @@ def evaluate_policy(config: DictConfig, policy_name: str, episodes: int | None =
     env, params = make_env(config)
     if env.kinematics_model != "holonomic":
         raise ValueError("the scripted CrowdNav policies are holonomic; set env.kinematics=holonomic")
-    episodes = int(config.eval.episodes if episodes is None else episodes)
+    episodes = int(config.envs.episodes if episodes is None else episodes)
     seed = int(config.eval.seed if seed is None else seed)
     if episodes <= 0:
         raise ValueError(f"episodes must be > 0, got {episodes}")

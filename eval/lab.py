@@ -45,6 +45,7 @@ import numpy as np
 from envs import site
 from envs import site_layout as sl
 from envs import site_workers as sw
+from envs.dwa import DWA_DEFAULTS
 from eval import site_rollout as sr
 from eval.steplog import StepLog
 from jaxnav.seeding import PHASES, episode_keys, phase_stream
@@ -286,7 +287,7 @@ def lab_keys(seed: int, num_cases: int, seeds: int):
 def method_from_run(env, run_dir, name: str, overrides: list[str] | None = None, lookahead: str | None = None,
                     features: str | None = None, plan_params=None) -> sr.Method:
     """A DWA + SARL method from a training run directory (latest checkpoint); ``ValueError`` if none."""
-    from eval.policy_eval import load_run
+    from training.run import load_run
 
     if run_dir is None:
         raise ValueError(f"method {name!r} needs a run directory")
@@ -646,7 +647,7 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
         config={"max_workers": setup.env.max_workers, "sensing": setup.env.sensing,
                 "num_clutter_entities": setup.env.num_clutter_entities, "case_stride": CASE_STRIDE,
                 "site_overrides": dict(base or {}),
-                "phase": "test", "phase_id": PHASES["test"], "dwa_defaults": dict(sr.DWA_DEFAULTS),
+                "phase": "test", "phase_id": PHASES["test"], "dwa_defaults": dict(DWA_DEFAULTS),
                 "layout_config": dataclasses.asdict(setup.env.layout_config)},
     )
 
@@ -658,7 +659,7 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
 def crowdnav_methods(runs: dict, include_orca: bool = True, overrides: list[str] | None = None):
     """``(env, params, methods, notes)`` for CrowdNav: each named run's SARL (its own env and planner) and the
     ORCA robot. All runs must share the env of the first loadable one."""
-    from eval.policy_eval import load_run
+    from training.run import load_run
 
     env = params = None
     methods, notes = [], []

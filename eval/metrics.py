@@ -4,7 +4,7 @@
 ``(E,)`` arrays, jittable (one per-episode function ``vmap``-ed over episodes, masks instead of
 Python branches); :func:`summarize` aggregates them with 95% intervals (Wilson for rates,
 bootstrap for means, :mod:`eval.stats`); :func:`crowdnav_table` gives CrowdNav's columns with
-:func:`eval.episodes.crowdnav_summary`'s conventions. Every threshold is a traced field of
+:func:`envs.episodes.crowdnav_summary`'s conventions. Every threshold is a traced field of
 :class:`MetricThresholds`, so sweeping one does not recompile.
 
 Conventions (details in METRICS.md): every distance to a worker is the **surface gap** (centre
@@ -380,7 +380,7 @@ def summarize_by_task(metrics: Mapping[str, Any], **kwargs: Any) -> dict[str, di
 
 
 def crowdnav_table(metrics: Mapping[str, Any], time_limit: float) -> dict[str, float]:
-    """CrowdNav's test columns from per-episode metrics, with :func:`eval.episodes.crowdnav_summary`'s rules.
+    """CrowdNav's test columns from per-episode metrics, with :func:`envs.episodes.crowdnav_summary`'s rules.
 
     success / collision (worker) / timeout (neither) rates; ``nav_time`` = mean end time of
     successes (``time_limit`` if none); ``danger_frequency`` (CrowdNav's discomfort frequency,

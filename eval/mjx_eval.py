@@ -1,4 +1,4 @@
-"""Closed-loop sim-to-sim check: the same planner on the same site cases, kinematic sim vs MJX (issue 8, item 2).
+"""Closed-loop sim-to-sim check: the same planner on the same site cases, kinematic sim vs MJX.
 
 A *case* is a layout from the params' pool, a reset key and a task. For each case:
 
@@ -69,8 +69,8 @@ def make_cases(params: site.SiteParams, key, num_cases: int, task: int = -1) -> 
 
 def dwa_policy(planner: Planner, plan_params: PlannerParams) -> Callable:
     """The DWA-only planner as ``policy(env, obs, state, params) -> (v, omega)``; on a moving goal
-    (accompany) it aims ahead and does not brake at the goal, as the lab's DWA (``eval.site_rollout``)."""
-    from eval.site_rollout import moving_goal_dwa
+    (accompany) it aims ahead and does not brake at the goal, as the lab's DWA (:mod:`envs.dwa`)."""
+    from envs.dwa import moving_goal_dwa
 
     def policy(env, obs, state, params):
         return moving_goal_dwa(planner, plan_params, env, state, obs, params, env.clutter(state, params),

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from envs.dwa import DWA_DEFAULTS, goal_is_moving, moving_goal_dwa, predicted_goal
 from envs.site import MOVING_SPEED, SiteEnv, SiteParams, heading_of, standing_heading, state_site_map
 from eval.steplog import StepLog
 from jaxnav import kinematics, orca, social_force
@@ -53,17 +54,12 @@ SITE_METHODS = ("dwa", "sarl", "orca", "social_force")
 CROWDNAV_METHODS = ("sarl", "orca")
 Policy = Callable[[Any, Any, Any, Any], tuple[jnp.ndarray, jnp.ndarray]]
 
-DWA_DEFAULTS = dict(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
-"""DWA margins of the lab methods (as ``jaxnav render episode``): 5 cm from clutter, 10 cm from workers
-propagated at constant velocity for 1 s."""
-
-
 # ------------------------------------------------------------------------------------------------
 # method parameters
 
 
 def make_plan_params(**overrides) -> PlannerParams:
-    """:class:`PlannerParams` with the lab's DWA margins (:data:`DWA_DEFAULTS`) and ``overrides``."""
+    """:class:`PlannerParams` with the lab's DWA margins (:data:`envs.dwa.DWA_DEFAULTS`) and ``overrides``."""
     names = set(PlannerParams.__dataclass_fields__)
     unknown = sorted(set(overrides) - names)
     if unknown:
@@ -163,41 +159,11 @@ def lattice_planner(network=None, lookahead: str = "constant_velocity", features
                           lattice_speeds=lattice_speeds, lattice_omegas=lattice_omegas, features=features)
 
 
-def goal_is_moving(env, state) -> jnp.ndarray:
-    """The env's ``goal_is_moving(state)`` (the site: accompany); ``False`` for an env without one."""
-    return jnp.asarray(env.goal_is_moving(state) if hasattr(env, "goal_is_moving") else False)
-
-
-def predicted_goal(env, state, obs, horizon) -> jnp.ndarray:
-    """The robot's goal ``horizon`` s ahead at the env's ``goal_velocity(state)`` (constant velocity;
-    accompany: the follow point moves with the target; :meth:`envs.site.SiteEnv.goal_ahead`, whatever
-    lead the observation shows); the goal itself for an env without one."""
-    if env is None or not hasattr(env, "goal_ahead"):
-        return obs.robot.goal
-    return env.goal_ahead(state, horizon)
-
-
-def moving_goal_dwa(planner: Planner, plan: PlannerParams, env, state, obs, params, clutter, humans=None):
-    """``planner.dwa_decide`` on an env state as every DWA-only planner here runs it: on a moving goal
-    (accompany's follow point) the at-goal brake is off and the heading critic, which compares the end of
-    every held arc (``brake_horizon`` s ahead) with the goal, aims at the goal predicted to that time
-    (:func:`predicted_goal`; see :func:`dwa_method`). ``humans``: default ``obs.humans``."""
-    horizon = jnp.maximum(plan.brake_horizon, params.time_step)  # the critics' held-arc time
-    robot = obs.robot.replace(goal=predicted_goal(env, state, obs, horizon))
-    return planner.dwa_decide(plan, params, robot, obs.humans if humans is None else humans, clutter,
-                              brake_at_goal=~goal_is_moving(env, state))
-
-
 def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner | None = None,
                name: str = "dwa", label: str = "DWA") -> Method:
-    """The DWA-only baseline on the site (the paper's non-RL row).
-
-    On a moving goal (accompany's follow point) the DWA does not brake at the goal, and its heading
-    critic, which compares the end of every held arc (``brake_horizon`` s ahead) with the goal, aims at
-    the goal predicted to that time (:func:`predicted_goal`): against the follow point as it is now,
-    every arc that keeps pace overshoots it, so the robot would settle ``brake_horizon * target speed``
-    m behind the follow point (1.2 m at 0.6 m/s), outside the band.
-    """
+    """The DWA-only baseline on the site (the paper's non-RL row): :func:`envs.dwa.moving_goal_dwa`, which
+    on a moving goal (accompany's follow point) aims at the goal predicted to the end of the held arcs and
+    does not brake at the goal."""
     planner = lattice_planner() if planner is None else planner
 
     def make_policy(plan):

@@ -120,9 +120,10 @@ POLICY_VARIANTS = {
 }
 
 
-def policy_setup(variant: str, dtype: str, num_humans: int = 5, value_kernel: str = "xla", kernel_config=None):
+def policy_setup(variant: str, dtype: str, num_humans: int = 5, value_backend: str = "xla", backend_config=None):
     """``(env, env_params, planner, planner_params, net_params)`` of a :data:`POLICY_VARIANTS` entry: CrowdNav env
-    with ``num_humans`` humans, a randomly initialised SARL computing in ``dtype`` (speed does not depend on it)."""
+    with ``num_humans`` humans, a randomly initialised SARL computing in ``dtype`` (speed does not depend on it),
+    its values from ``value_backend`` (with ``backend_config``; :mod:`jaxnav.value_backends`)."""
     from jaxnav import value_networks
     from jaxnav.planner import Planner, PlannerParams
 
@@ -135,20 +136,21 @@ def policy_setup(variant: str, dtype: str, num_humans: int = 5, value_kernel: st
     params = env.make_params(num_humans=num_humans)
     network = value_networks.make_value_network("sarl", dtype=jnp.dtype(dtype))
     planner = Planner(kinematics=kin, candidates=candidates, lookahead=lookahead, network=network,
-                      value_kernel=value_kernel, kernel_config=kernel_config)
+                      value_backend=value_backend, backend_config=backend_config)
     net_params = value_networks.init_params(network, jax.random.key(0), num_humans)
     plan_params = PlannerParams(worker_horizon=1.0) if kin == "unicycle" else PlannerParams()
     return env, params, planner, plan_params, net_params
 
 
 def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: str = "float32", inner: int = 20,
-                 repeats: int = 3, num_humans: int = 5, progress=None, value_kernel: str = "xla",
-                 kernel_config=None):
+                 repeats: int = 3, num_humans: int = 5, progress=None, value_backend: str = "xla",
+                 backend_config=None):
     """Full decisions/s (candidates, DWA mask, SARL lookahead, masked argmax) against batch size.
 
-    ``value_kernel``: ``xla`` (the Flax network) or ``fused`` (:mod:`jaxnav.fused_sarl`)."""
-    env, params, planner, plan_params, net_params = policy_setup(variant, dtype, num_humans, value_kernel,
-                                                                 kernel_config)
+    ``value_backend``: how the values are computed, by name (:func:`jaxnav.value_backends.names`: ``xla``, the
+    Flax network; ``wgmma``, the Hopper kernels), with its options ``backend_config``."""
+    env, params, planner, plan_params, net_params = policy_setup(variant, dtype, num_humans, value_backend,
+                                                                 backend_config)
     rows = []
     for batch in batch_sizes:
         run = make_decision_loop(env, params, planner, plan_params, net_params, int(batch), inner)
@@ -164,8 +166,8 @@ def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: st
             {
                 "variant": variant,
                 "dtype": dtype,
-                "value_kernel": value_kernel,
-                "kernel_config": None if kernel_config is None else dataclasses.asdict(kernel_config),
+                "value_backend": value_backend,
+                "backend_config": None if backend_config is None else dataclasses.asdict(backend_config),
                 "candidates": planner.num_candidates,
                 "batch": int(batch),
                 "decisions_per_second": batch * inner / best,

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from export.errors import ArtifactError
-from export.runtime import (DANGER_DEFAULTS, FEATURE_VERSION, LIMIT_FIELDS, MANIFEST, PLANNER_FIELDS, REWARD_FIELDS, SCHEMA,
+from export.loading import (DANGER_DEFAULTS, FEATURE_VERSION, LIMIT_FIELDS, MANIFEST, PLANNER_FIELDS, REWARD_FIELDS, SCHEMA,
                             SCHEMA_VERSION)
 
 WEIGHTS_FILE = "weights.safetensors"
@@ -190,7 +190,7 @@ def training_provenance(run_dir: Path, trainer, step) -> dict:
 
 def export_run(run_dir, out_dir, step: int | None = None, onnx: bool = False) -> dict:
     """Export a run directory's checkpoint (default: the latest) to ``out_dir``; returns the manifest."""
-    from eval.policy_eval import load_run
+    from training.run import load_run
 
     if onnx:
         from export.onnx_export import require_onnx_export

@@ -1,7 +1,7 @@
 """The onnxruntime backend of the runtime: the value network from ``value_net.onnx`` instead of numpy.
 
 ``load_artifact(directory, backend="onnxruntime")`` swaps only the value computation
-(:meth:`export.runtime.Runtime.values`); candidates, DWA, lookahead, validation and decisions stay
+(:meth:`export.decide.Runtime.values`); candidates, DWA, lookahead, validation and decisions stay
 the numpy runtime's. No JAX here; onnxruntime is imported only when the backend is loaded.
 
 The backend verifies the ONNX file's SHA-256 against the manifest, that it was exported from the
@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from export.errors import ArtifactError, InvalidInput
-from export.runtime import read_artifact_file
+from export.loading import read_artifact_file
+from export.value_networks import SELF_STATE_DIM
 
-SELF_STATE_DIM = 6
 F32 = np.float32
 
 
 class OnnxValueFunction:
-    """The value function ``(state (K, n, F), self_state (K, 6)) -> (K,)`` (as ``networks.value_function``) via
+    """The value function ``(state (K, n, F), self_state (K, 6)) -> (K,)`` (as ``value_networks.value_function``) via
     onnxruntime, the weights in the graph. Rows are padded with
     masked rows (self state in features 0..5, zeros elsewhere) up to a static worker axis, or to one
     row when there is no worker (an ONNX graph cannot take an empty axis here).

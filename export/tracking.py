@@ -1,7 +1,6 @@
 """Worker tracking for the onboard runtime: two side cameras' detections -> fused -> Kalman tracks.
 
-numpy only (``scipy.optimize.linear_sum_assignment`` is used when importable; otherwise
-:func:`hungarian`, an exact O(n^2 m) shortest-augmenting-path solver). No JAX.
+numpy, and ``scipy.optimize.linear_sum_assignment`` for the assignments. No JAX.
 
 **Pipeline, one call of** :meth:`WorkerTracker.update` **per planner cycle.**
 
@@ -70,6 +69,7 @@ from dataclasses import dataclass
 from typing import Any, Hashable, Iterable, Sequence
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 __all__ = [
     "TrackingError",
@@ -84,18 +84,8 @@ __all__ = [
     "Cluster",
     "fuse_detections",
     "linear_assignment",
-    "hungarian",
     "gated_assignment",
-    "HAVE_SCIPY",
 ]
-
-try:  # optional dependency
-    from scipy.optimize import linear_sum_assignment as _scipy_lsa
-
-    HAVE_SCIPY = True
-except Exception:  # pragma: no cover - exercised only where scipy is absent
-    _scipy_lsa = None
-    HAVE_SCIPY = False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -127,83 +117,19 @@ class UnknownCameraError(TrackingError):
 # Assignment
 
 
-def hungarian(cost) -> tuple[np.ndarray, np.ndarray]:
-    """Exact minimum-cost assignment of a rectangular cost matrix (no scipy).
-
-    Shortest augmenting paths with potentials (Kuhn-Munkres as in Jonker-Volgenant), O(n^2 m) for
-    n = min(rows, cols): every row (or column, whichever is fewer) is assigned exactly once. Entries
-    must be finite. Returns ``(rows, cols)`` sorted by row, like ``scipy.optimize.linear_sum_assignment``.
-    """
-    c = np.asarray(cost, dtype=np.float64)
-    if c.ndim != 2:
-        raise ValueError(f"cost matrix must be 2-D, got shape {c.shape}")
-    if not np.all(np.isfinite(c)):
-        raise ValueError("cost matrix must be finite (set gated entries to a large constant)")
-    n, m = c.shape
-    if n == 0 or m == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    transposed = n > m
-    if transposed:
-        c = c.T
-        n, m = m, n
-    u = np.zeros(n + 1)
-    v = np.zeros(m + 1)
-    p = np.zeros(m + 1, dtype=np.int64)  # p[j]: 1-based row matched to column j (0: none); p[0]: row being added
-    way = np.zeros(m + 1, dtype=np.int64)
-    for i in range(1, n + 1):
-        p[0] = i
-        j0 = 0
-        minv = np.full(m + 1, np.inf)
-        used = np.zeros(m + 1, dtype=bool)
-        while True:
-            used[j0] = True
-            i0 = p[j0]
-            js = np.nonzero(~used[1:])[0] + 1
-            cur = c[i0 - 1, js - 1] - u[i0] - v[js]
-            better = cur < minv[js]
-            minv[js[better]] = cur[better]
-            way[js[better]] = j0
-            k = int(np.argmin(minv[js]))
-            j1 = int(js[k])
-            delta = minv[j1]
-            used_j = np.nonzero(used)[0]
-            u[p[used_j]] += delta  # the rows of used columns are distinct
-            v[used_j] -= delta
-            minv[js] -= delta
-            j0 = j1
-            if p[j0] == 0:
-                break
-        while j0:
-            j1 = way[j0]
-            p[j0] = p[j1]
-            j0 = j1
-    cols = np.nonzero(p[1:])[0]
-    rows = p[cols + 1] - 1
-    if transposed:
-        rows, cols = cols, rows
-    order = np.argsort(rows, kind="stable")
-    return rows[order].astype(np.int64), cols[order].astype(np.int64)
-
-
-def linear_assignment(cost, use_scipy: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Minimum-cost assignment: scipy's ``linear_sum_assignment`` when available (or ``use_scipy``
-    True), else :func:`hungarian`. ``(rows, cols)`` sorted by row."""
+def linear_assignment(cost) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-cost assignment of a rectangular cost matrix (``scipy.optimize.linear_sum_assignment``): every
+    row (or column, whichever is fewer) assigned exactly once. ``(rows, cols)`` sorted by row, int64."""
     c = np.asarray(cost, dtype=np.float64)
     if c.ndim != 2:
         raise ValueError(f"cost matrix must be 2-D, got shape {c.shape}")
     if c.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    if use_scipy is None:
-        use_scipy = HAVE_SCIPY
-    if use_scipy:
-        if not HAVE_SCIPY:
-            raise RuntimeError("scipy is not installed")
-        r, k = _scipy_lsa(c)
-        return np.asarray(r, np.int64), np.asarray(k, np.int64)
-    return hungarian(c)
+    r, k = linear_sum_assignment(c)
+    return np.asarray(r, np.int64), np.asarray(k, np.int64)
 
 
-def gated_assignment(cost, admissible, use_scipy: bool | None = None):
+def gated_assignment(cost, admissible):
     """Assignment restricted to ``admissible`` pairs.
 
     Inadmissible entries get a constant larger than any sum of admissible costs, so the solver
@@ -217,7 +143,7 @@ def gated_assignment(cost, admissible, use_scipy: bool | None = None):
         return np.zeros((0, 2), np.int64), np.arange(n), np.arange(m)
     big = (float(np.max(np.abs(c[ok]))) + 1.0) * (min(n, m) + 1) * 10.0
     filled = np.where(ok, c, big)
-    rows, cols = linear_assignment(filled, use_scipy=use_scipy)
+    rows, cols = linear_assignment(filled)
     keep = ok[rows, cols]
     matches = np.stack([rows[keep], cols[keep]], axis=1)
     taken_r, taken_c = set(matches[:, 0].tolist()), set(matches[:, 1].tolist())
@@ -555,11 +481,8 @@ class TrackedWorkers:
 class WorkerTracker:
     """Multi-camera worker tracker (see the module docstring). Not thread-safe; one per robot."""
 
-    def __init__(self, config: TrackerConfig | None = None, use_scipy: bool | None = None):
+    def __init__(self, config: TrackerConfig | None = None):
         self.config = config or TrackerConfig()
-        if use_scipy and not HAVE_SCIPY:
-            raise TrackingConfigError("use_scipy=True but scipy is not installed")
-        self.use_scipy = use_scipy
         self.reset()
 
     def reset(self) -> None:
@@ -661,7 +584,7 @@ class WorkerTracker:
             if not idx or not unused:
                 continue
             cost, ok = self._cost(idx, [clusters[k] for k in unused])
-            matches, _, _ = gated_assignment(cost, ok, use_scipy=self.use_scipy)
+            matches, _, _ = gated_assignment(cost, ok)
             taken = []
             for r, c in matches:
                 tr, cl = self._tracks[idx[r]], clusters[unused[c]]

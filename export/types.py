@@ -1,4 +1,5 @@
-"""Inputs of the onboard runtime: plain, validated dataclasses of numpy arrays (numpy only, no JAX).
+"""Inputs and states of the onboard runtime: validated dataclasses of numpy arrays, and the planner's states
+(numpy only, no JAX).
 
 Every constructor checks shapes, finiteness and ranges and raises :class:`export.errors.InvalidInput`
 naming the offending field; ``from_mapping`` builds one from a dict and rejects unknown keys. Units
@@ -10,6 +11,8 @@ are SI, positions and velocities in the planner's world frame (the frame of the 
 * :class:`ObstaclesInput`: local clutter as segments ``(S, 4)`` ``(x0, y0, x1, y1)``, oriented boxes
   ``(B, 5)`` ``(cx, cy, half_x, half_y, angle)`` and circles ``(C, 3)`` ``(cx, cy, radius)``, the
   primitives of ``jaxnav.geometry.Clutter``.
+* :class:`Robot` / :class:`Workers`: the planner's float32 states, twins of ``jaxnav.types.RobotState`` and
+  ``ObservableAgents`` (unpadded).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -204,3 +207,32 @@ def as_input(cls, value, what: str):
     if isinstance(value, Mapping):
         return cls.from_mapping(value)
     raise InvalidInput(f"{what} must be a {cls.__name__} or a mapping, got {type(value).__name__}")
+
+
+class Robot(NamedTuple):
+    """``jaxnav.types.RobotState`` as numpy float32 (fields may carry a leading candidate axis)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    omega: np.ndarray
+    goal: np.ndarray
+    radius: np.ndarray
+    v_pref: np.ndarray
+
+    def take(self, rows) -> "Robot":
+        """The candidates ``rows`` of robot states with a leading candidate axis (fields without one, such as
+        a shared goal ``(2,)`` or the scalars, are kept as they are)."""
+        pick = lambda a, ndim: a[rows] if np.ndim(a) == ndim else a  # noqa: E731 - candidate axis present
+        return Robot(position=pick(self.position, 2), velocity=pick(self.velocity, 2), heading=pick(self.heading, 1),
+                     speed=pick(self.speed, 1), omega=pick(self.omega, 1), goal=pick(self.goal, 2),
+                     radius=self.radius, v_pref=self.v_pref)
+
+
+class Workers(NamedTuple):
+    """``jaxnav.types.ObservableAgents`` without padding: ``position (n, 2)``, ``velocity (n, 2)``, ``radius (n,)``."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    radius: np.ndarray

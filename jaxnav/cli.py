@@ -222,6 +222,12 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _value_backend_names() -> tuple[str, ...]:
+    from jaxnav import value_backends  # no JAX: the registry's names only
+
+    return value_backends.names()
+
+
 def cmd_bench_policy(args) -> int:
     from rich.console import Console
     from rich.table import Table
@@ -234,17 +240,18 @@ def cmd_bench_policy(args) -> int:
     rows = []
     for variant in args.variants:
         for dtype in args.dtypes:
-            for value_kernel in args.value_kernels:
+            for value_backend in args.value_backends:
                 rows += bench_policy(
-                    args.batch_sizes, variant, dtype, inner=args.inner, repeats=args.repeats, value_kernel=value_kernel,
-                    progress=lambda row: print(f"  {row['variant']} {row['dtype']} {row['value_kernel']} batch "
+                    args.batch_sizes, variant, dtype, inner=args.inner, repeats=args.repeats,
+                    value_backend=value_backend,
+                    progress=lambda row: print(f"  {row['variant']} {row['dtype']} {row['value_backend']} batch "
                                                f"{row['batch']}: {row['decisions_per_second']:,.0f} decisions/s",
                                                flush=True))
     table = Table(title="SARL planner decisions/s (candidates + DWA mask + lookahead + argmax)")
     for column in ("variant", "dtype", "value net", "K", "batch", "decisions/s", "ms / batch", "compile s"):
         table.add_column(column, justify="right")
     for row in rows:
-        table.add_row(row["variant"], row["dtype"], row["value_kernel"], str(row["candidates"]), str(row["batch"]),
+        table.add_row(row["variant"], row["dtype"], row["value_backend"], str(row["candidates"]), str(row["batch"]),
                       f"{row['decisions_per_second']:,.0f}", f"{row['ms_per_batch']:.3f}", f"{row['compile_s']:.1f}")
     Console().print(table)
     _write_json(args.out, {"benchmark": "policy", "rows": rows, "provenance": provenance()})
@@ -639,8 +646,8 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--pool-size", type=int, default=8, help="site: pre-generated layouts to reset from")
     env.add_argument("--no-sensing", action="store_true", help="site: observe the truth (no sensor model)")
     env.add_argument("--crowd-model", default="orca", choices=("orca", "social_force"),
-                     help="site: how workers avoid clutter and each other (default orca; social_force steps "
-                     "about 4.5x faster on an H100, benchmarks/RESULTS.md)")
+                     help="site: how workers avoid clutter and each other (default orca; social_force is "
+                     "cheaper per step, see benchmarks/RESULTS.md)")
     env.add_argument("--worker-obstacle-slots", type=_obstacle_slots, default=(4, 8, 4), metavar="S,B,C|all",
                      help="site: the nearest segments, boxes and circles each env's workers avoid (default 4,8,4; "
                      "all: every edge of the layout)")
@@ -653,10 +660,9 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--variants", nargs="+", default=["holonomic81_privileged", "husky_lattice_constvel"],
                      choices=("holonomic81_privileged", "holonomic81_constvel", "husky_lattice_constvel"))
     pol.add_argument("--dtypes", nargs="+", default=["float32"], choices=("float32", "bfloat16"))
-    pol.add_argument("--value-kernels", nargs="+", default=["xla"], choices=("xla", "fused", "wgmma"),
-                     help="how the value network runs: xla (the Flax module), fused (one Pallas Triton kernel) or "
-                     "wgmma (a Pallas Mosaic GPU kernel for Hopper; bf16); the kernels are meant for GPUs and run "
-                     "interpreted, slowly, elsewhere")
+    pol.add_argument("--value-backends", nargs="+", default=["xla"], choices=_value_backend_names(),
+                     help="how the value network runs (jaxnav.value_backends): xla (the Flax module) or wgmma "
+                     "(Pallas Mosaic GPU kernels for Hopper; bf16, meant for GPUs, interpreted and slow elsewhere)")
     pol.add_argument("--inner", type=int, default=10, help="chained decisions per timed call")
     pol.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
     pol.add_argument("--out", default=None, help="write rows and provenance as JSON here")
@@ -925,7 +931,7 @@ def _add_curriculum_commands(sub) -> None:
 
 def enable_compilation_cache(path: str | None = None) -> str | None:
     """Keep compiled XLA programs on disk (JAX's persistent compilation cache), so a second run of the same
-    command skips most compilation (a site step compiles in ~20 s on a CPU, ~100 s on a GPU).
+    command skips most compilation (a site step's compilation dominates a short run).
 
     ``path``, else ``$JAXNAV_COMPILE_CACHE``, else ``~/.cache/jaxnav/xla``; ``off`` disables it. Programs
     that compile in under a second are not stored. Returns the directory used (``None`` when off).

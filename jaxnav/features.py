@@ -68,35 +68,44 @@ def robot_frame(robot: RobotState, kinematics: str = "holonomic"):
     return (px, py, cos, sin), [dg, v_pref, theta, radius, rvx, rvy]
 
 
-def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics: str = "holonomic",
-                        frame=None, workers_first: bool = False) -> list[Array]:
+def joint_state_columns(robot: RobotState, humans: ObservableAgents, kinematics: str = "holonomic") -> list[Array]:
     """:func:`joint_state`'s 13 features as separate ``(..., N)`` float32 arrays, for callers that lay them out
-    themselves (the wgmma SARL kernel's worker-major bf16 input, built in one pass). ``frame``: the robot's
-    :func:`robot_frame`, if already computed (``robot`` is then not read). ``workers_first``: the humans' fields
-    carry the worker axis first (``(N, ...)`` against the robot's ``(...)``) and so do the columns.
+    themselves: :func:`frame_columns` in the frame of :func:`robot_frame`, the humans' axis last."""
+    return frame_columns(expand_frame(robot_frame(robot, kinematics), lambda a: a[..., None]), humans)
+
+
+def expand_frame(frame, expand):
+    """:func:`robot_frame`'s output with ``expand`` applied to every array, to broadcast against the humans'
+    fields in :func:`frame_columns` (``lambda a: a[..., None]`` for humans ``(..., N)``, ``lambda a: a[None]``
+    for humans whose fields carry their axis first, ``(N, ...)``)."""
+    (px, py, cos, sin), own = frame
+    return tuple(expand(a) for a in (px, py, cos, sin)), [expand(a) for a in own]
+
+
+def frame_columns(frame, humans: ObservableAgents) -> list[Array]:
+    """:func:`joint_state`'s 13 features, each one array of the broadcast shape of the humans' fields and ``frame``:
+    :func:`robot_frame`'s output, its arrays already shaped to broadcast against the humans' per-human fields
+    (:func:`expand_frame`).
 
     (The operations and their order are the pre-split ``joint_state``'s: XLA's fusion on the CPU, and with it the
     rounding the numpy runtime's parity tests allow for, depends on them.)"""
-    (px, py, cos, sin), (dg, v_pref, theta, radius, rvx, rvy) = (
-        robot_frame(robot, kinematics) if frame is None else frame)
+    (px, py, cos, sin), (dg, v_pref, theta, radius, rvx, rvy) = frame
     hpos, hvel = jnp.asarray(humans.position, jnp.float32), jnp.asarray(humans.velocity, jnp.float32)
     px1_w, py1_w = hpos[..., 0], hpos[..., 1]
     vx1_w, vy1_w = hvel[..., 0], hvel[..., 1]
     radius1 = jnp.asarray(humans.radius, jnp.float32)
 
-    e = (lambda a: a[None]) if workers_first else (lambda a: a[..., None])  # robot scalar -> over the N humans
-    c, s = e(cos), e(sin)
-    rel_x, rel_y = px1_w - e(px), py1_w - e(py)
-    px1 = rel_x * c + rel_y * s
-    py1 = rel_y * c - rel_x * s
-    vx1 = vx1_w * c + vy1_w * s
-    vy1 = vy1_w * c - vx1_w * s
+    rel_x, rel_y = px1_w - px, py1_w - py
+    px1 = rel_x * cos + rel_y * sin
+    py1 = rel_y * cos - rel_x * sin
+    vx1 = vx1_w * cos + vy1_w * sin
+    vy1 = vy1_w * cos - vx1_w * sin
     da = jnp.sqrt(rel_x * rel_x + rel_y * rel_y)
-    radius_sum = e(radius) + radius1
+    radius_sum = radius + radius1
 
-    shape = jnp.broadcast_shapes(px1.shape, e(dg).shape)
+    shape = jnp.broadcast_shapes(px1.shape, dg.shape)
     b = lambda a: jnp.broadcast_to(a, shape)  # noqa: E731
-    columns = [e(dg), e(v_pref), e(theta), e(radius), e(rvx), e(rvy), px1, py1, vx1, vy1, radius1, da, radius_sum]
+    columns = [dg, v_pref, theta, radius, rvx, rvy, px1, py1, vx1, vy1, radius1, da, radius_sum]
     return [b(col) for col in columns]
 
 

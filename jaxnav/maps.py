@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from importlib import resources
 from pathlib import Path
 
@@ -148,60 +147,71 @@ def _as_grid_map(grid) -> GridMap:
 
 
 # ---------------------------------------------------------------------------------------------
-# Images: PGM (P5 / P2) read and written here; other formats through Pillow.
+# Images, through Pillow: PGM (P5 / P2, 8- or 16-bit) and every other format map_server reads.
 
-_PGM_TOKEN = re.compile(rb"(#[^\n\r]*[\n\r]?)|(\S+)")
+
+def _pillow():
+    try:
+        from PIL import Image
+    except ImportError:
+        raise ValueError("reading and writing map images needs Pillow (pip install pillow)") from None
+    return Image
+
+
+def _pgm_maxval(image) -> int:
+    """The header's maxval of a PGM opened by Pillow (before ``load``): its decoder's last argument, or 255 /
+    65535 for the raw 8- / 16-bit decoder Pillow picks when maxval is one of those."""
+    args = image.tile[0].args
+    if isinstance(args, tuple):
+        return int(args[-1])
+    return 65535 if args == "I;16B" else 255
 
 
 def read_pgm(path) -> tuple[np.ndarray, int]:
-    """Read a binary (P5) or ASCII (P2) PGM. Returns ``(pixels (H, W) as stored, maxval)``."""
+    """Read a binary (P5) or ASCII (P2) PGM. Returns ``(pixels (H, W) as stored, maxval)``.
+
+    Pillow rescales a maxval other than 255 / 65535 to the full 8- / 16-bit range; the stored values are
+    recovered exactly from that (``round(v / maxval * full)`` is one-to-one for ``maxval <= full``)."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        with path.open("rb") as file:
+            magic = file.read(2)
     except OSError as error:
         raise ValueError(f"{path}: cannot read the image: {error.strerror or error}") from None
-    magic = data[:2]
     if magic not in (b"P5", b"P2"):
         raise ValueError(f"{path}: not a PGM image (magic {magic!r}, expected P5 or P2)")
-    header, position = [], 2
-    while len(header) < 3:
-        match = _PGM_TOKEN.search(data, position)
-        if match is None:
-            raise ValueError(f"{path}: truncated PGM header (need width, height and maxval)")
-        position = match.end()
-        if match.group(2) is not None:
-            header.append(match.group(2))
+    Image = _pillow()
     try:
-        width, height, maxval = (int(token) for token in header)
-    except ValueError:
-        tokens = [t.decode(errors="replace") for t in header]
-        raise ValueError(f"{path}: PGM header is not three integers: {tokens}") from None
-    if width <= 0 or height <= 0:
-        raise ValueError(f"{path}: PGM size must be positive, got {width} x {height}")
-    if not 0 < maxval < 65536:
-        raise ValueError(f"{path}: PGM maxval must be in 1..65535, got {maxval}")
-    count = width * height
-    if magic == b"P5":
-        raster = data[position + 1 :]  # exactly one whitespace byte after maxval
-        itemsize = 1 if maxval < 256 else 2
-        if len(raster) < count * itemsize:
-            raise ValueError(
-                f"{path}: size mismatch: header says {width} x {height} ({count * itemsize} bytes of pixels) "
-                f"but the file holds {len(raster)}"
-            )
-        pixels = np.frombuffer(raster[: count * itemsize], np.uint8 if itemsize == 1 else ">u2")
-    else:
+        image = Image.open(path, formats=["PPM"])
+    except ValueError as error:  # Pillow's header parser
+        if "EOF" in str(error):
+            raise ValueError(f"{path}: truncated PGM header (need width, height and maxval)") from None
+        raise ValueError(f"{path}: bad PGM header: {error}") from None
+    except OSError as error:  # UnidentifiedImageError among them (a zero size)
+        raise ValueError(f"{path}: not a readable PGM image: {error}") from None
+    with image:
+        width, height = image.size
+        maxval = _pgm_maxval(image)
+        offset = image.tile[0].offset
         try:
-            values = [int(token) for token in re.sub(rb"#[^\n\r]*", b" ", data[position:]).split()]
-        except ValueError:
-            raise ValueError(f"{path}: P2 raster holds a non-integer value") from None
-        if len(values) != count:
-            raise ValueError(
-                f"{path}: size mismatch: header says {width} x {height} = {count} pixels, found {len(values)}")
-        pixels = np.asarray(values, np.int64)
-    if pixels.max(initial=0) > maxval:
-        raise ValueError(f"{path}: pixel values exceed maxval {maxval}")
-    return pixels.reshape(height, width).astype(np.uint16 if maxval > 255 else np.uint8), maxval
+            image.load()
+        except (OSError, ValueError) as error:
+            if magic == b"P5":
+                itemsize = 1 if maxval < 256 else 2
+                held = path.stat().st_size - offset
+                if held < width * height * itemsize:
+                    raise ValueError(
+                        f"{path}: size mismatch: header says {width} x {height} ({width * height * itemsize} bytes of "
+                        f"pixels) but the file holds {held}") from None
+            elif "not enough image data" in str(error):
+                raise ValueError(f"{path}: size mismatch: header says {width} x {height} = {width * height} pixels, "
+                                 "the raster holds fewer") from None
+            raise ValueError(f"{path}: bad PGM raster: {error}") from None
+        pixels = np.asarray(image)
+        full = 65535 if image.mode == "I" else 255
+    if maxval != full:
+        pixels = np.rint(pixels.astype(np.float64) * (maxval / full))
+    return pixels.astype(np.uint16 if maxval > 255 else np.uint8), maxval
 
 
 def write_pgm(path, pixels) -> Path:
@@ -211,9 +221,7 @@ def write_pgm(path, pixels) -> Path:
         raise ValueError(f"{path}: write_pgm needs a 2-D uint8 array, got {pixels.dtype} {pixels.shape}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    height, width = pixels.shape
-    header = b"P5\n# jaxnav occupancy map\n%d %d\n255\n" % (width, height)
-    path.write_bytes(header + np.ascontiguousarray(pixels).tobytes())
+    _pillow().fromarray(np.ascontiguousarray(pixels)).save(path, format="PPM")
     return path
 
 
@@ -221,12 +229,13 @@ def _read_image(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """``(grey (H, W) float on 0..255, alpha (H, W) on 0..255 or None)``; row 0 = top of the image."""
     if not path.is_file():
         raise ValueError(f"{path}: image file missing")
-    if path.suffix.lower() in (".pgm", ".pnm") or path.read_bytes()[:2] in (b"P5", b"P2"):
+    with path.open("rb") as file:
+        magic = file.read(2)
+    if path.suffix.lower() in (".pgm", ".pnm") or magic in (b"P5", b"P2"):
         pixels, maxval = read_pgm(path)
         return pixels.astype(np.float64) * (255.0 / maxval), None
+    Image = _pillow()
     try:
-        from PIL import Image
-
         with Image.open(path) as image:
             image.load()
             bands = image.getbands()
@@ -237,8 +246,6 @@ def _read_image(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
             if image.mode not in ("L", "LA", "RGB", "RGBA"):
                 image = image.convert("RGBA" if "A" in bands else "RGB")
             array = np.asarray(image, np.float64)
-    except ImportError:
-        raise ValueError(f"{path}: reading non-PGM images needs Pillow (pip install pillow)") from None
     except (OSError, SyntaxError) as error:
         raise ValueError(f"{path}: cannot read the image: {error}") from None
     if array.ndim == 2:

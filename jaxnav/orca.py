@@ -42,11 +42,10 @@ UNROLL_MAX_SLOTS = 12
 
 
 def _unroll_loops(length: int) -> bool:
-    """Unroll an LP loop of ``length`` iterations on accelerators (fewer kernel launches: ~15 % faster CrowdNav
-    steps on an H100, 5 humans) when it is short; keep it rolled on CPU, where unrolling measured ~3x slower,
-    and for long loops everywhere: the site workers' loops over ~21 lines (16 obstacle lines + agents) took
-    216 s to compile unrolled against 21 s rolled on the CPU (~100 s on a GPU). ``JAXNAV_ORCA_UNROLL=0|1``
-    forces the choice (read at trace time)."""
+    """Unroll an LP loop of ``length`` iterations on accelerators when it is short (fewer kernel launches, so
+    faster CrowdNav steps on a GPU); keep it rolled on CPU, where unrolling runs slower, and for long loops
+    everywhere: the site workers' loops over ~21 lines (16 obstacle lines + agents) take about ten times longer
+    to compile unrolled. ``JAXNAV_ORCA_UNROLL=0|1`` forces the choice (read at trace time)."""
     forced = os.environ.get("JAXNAV_ORCA_UNROLL")
     if forced is not None:
         return forced == "1"

@@ -37,7 +37,8 @@ from jax import lax
 import numpy as np
 from flax import struct
 
-from jaxnav import danger, geometry, kinematics
+from jaxnav import danger, geometry, kinematics, value_backends
+from jaxnav.env_contract import DangerParams, MovingGoalEnv
 from jaxnav.types import ObservableAgents, RobotState
 
 MOTION_MODELS = kinematics.MODELS  # module alias: Planner.__init__'s ``kinematics`` argument shadows the module
@@ -47,7 +48,6 @@ CONTACT_SLACK = 1e-5
 and the unbatched current-pose query of the same point may round differently (a few ulp), which without
 slack could reject standing still while already inside a margin."""
 LOOKAHEADS = ("privileged", "constant_velocity")
-VALUE_KERNELS = ("xla", "fused", "wgmma")
 
 
 @struct.dataclass
@@ -144,11 +144,12 @@ class Planner:
         (``(v, omega)`` grid over the dynamic window; unicycle only).
       lookahead: ``privileged`` or ``constant_velocity``.
       network: a value network (a Flax module from :mod:`jaxnav.value_networks`) or ``None`` for DWA only.
-      value_kernel: ``xla`` (the Flax module) or ``fused`` (SARL as one Pallas kernel over every candidate
-        of every state, :mod:`jaxnav.fused_sarl`; inference only, for speed on a GPU; the same values to
-        the products' rounding) or ``wgmma`` (SARL's per-worker layers as a Hopper kernel with the weights in
-        shared memory, :mod:`jaxnav.wgmma_sarl`; bf16, inference only, H100-class GPUs). ``kernel_config`` tunes
-        the fused kernel (a :class:`fused_sarl.KernelConfig`) or the wgmma one (a :class:`wgmma_sarl.WgmmaConfig`).
+      value_backend: how ``V`` is computed (:mod:`jaxnav.value_backends`): a registered name (``xla``, the
+        Flax module, the default; ``wgmma``, SARL as Hopper kernels, inference only) or a
+        :class:`~jaxnav.value_backends.ValueBackend`. ``backend_config``: the options of a backend
+        given by name (e.g. a :class:`~jaxnav.value_backends.wgmma.WgmmaConfig`), as
+        :func:`jaxnav.value_backends.get` takes it. A backend that does not compute ``network`` is refused
+        here (``ValueError``).
     """
 
     def __init__(
@@ -163,8 +164,8 @@ class Planner:
         lattice_omegas: int = 10,
         step_samples: int = 4,
         horizon_samples: int = 16,
-        value_kernel: str = "xla",
-        kernel_config: Any = None,
+        value_backend: str | value_backends.ValueBackend = "xla",
+        backend_config: Any = None,
     ):
         if kinematics not in MOTION_MODELS:
             raise ValueError(f"unknown kinematics {kinematics!r}; choose one of {MOTION_MODELS}")
@@ -172,16 +173,10 @@ class Planner:
             raise ValueError(f"unknown candidate set {candidates!r}; choose one of {CANDIDATE_SETS}")
         if lookahead not in LOOKAHEADS:
             raise ValueError(f"unknown lookahead {lookahead!r}; choose one of {LOOKAHEADS}")
-        if value_kernel not in VALUE_KERNELS:
-            raise ValueError(f"unknown value_kernel {value_kernel!r}; choose one of {VALUE_KERNELS}")
-        if value_kernel in ("fused", "wgmma"):
-            from jaxnav import fused_sarl, wgmma_sarl
-
-            kernel_module = fused_sarl if value_kernel == "fused" else wgmma_sarl
-            if network is None or not kernel_module.supported(network, kernel_config):
-                raise ValueError(f"value_kernel={value_kernel!r} computes SARL (global state, no occupancy map"
-                                 f"{', widths that fit its tiles' if value_kernel == 'wgmma' else ''}) only; "
-                                 f"got network {type(network).__name__}")
+        backend = value_backends.get(value_backend, backend_config)
+        if network is not None and not backend.supports(network):
+            raise ValueError(f"the {backend.name!r} value backend does not compute this network "
+                             f"({type(network).__name__}); choose another backend or network")
         if candidates == "lattice" and kinematics != "unicycle":
             raise ValueError("the (v, omega) lattice needs kinematics='unicycle'")
         if candidates == "crowdnav" and kinematics == "unicycle":
@@ -201,8 +196,7 @@ class Planner:
         self.lattice_omegas = int(lattice_omegas)
         self.step_samples = int(step_samples)
         self.horizon_samples = int(horizon_samples)
-        self.value_kernel = value_kernel
-        self.kernel_config = kernel_config
+        self.value_backend = backend
 
     @property
     def num_candidates(self) -> int:
@@ -305,7 +299,7 @@ class Planner:
             return jnp.all(distance2 >= reach2, axis=(1, 2))
 
         # a zero horizon puts every sample at the present gap, which the floor admits: the check is skipped (where
-        # the horizon is one for the whole batch; 1.5 ms of a 65,536-decision batch on an H100, session 33)
+        # the horizon is one for the whole batch)
         worker_ok = lax.cond(jnp.asarray(params.worker_horizon) != 0, workers_clear,
                              lambda: jnp.ones(candidates.shape[:1], bool))
 
@@ -325,7 +319,7 @@ class Planner:
         ``goal_velocity`` (2,) moves the next states' goal to ``goal + v dt`` (a moving goal: the accompany
         follow point walks with its target, as in the site's privileged lookahead); default: a fixed goal.
 
-        With env params that charge dangerous approaches (the site's ``danger_penalty``, ``> 0``) and
+        With :class:`~jaxnav.env_contract.DangerParams` env params (the site's: ``danger_penalty > 0`` charges) and
         ``worker_slots`` (static: the first ``worker_slots`` entities are workers, the rest clutter entities,
         as in the site's observation), the non-terminal reward also loses ``danger_penalty * dt`` times the
         m/s by which each candidate approaches workers within ``danger_range`` too fast
@@ -349,7 +343,7 @@ class Planner:
         reaching_goal = geometry.norm2(robot_next.position - robot.goal) < robot.radius
         discomfort = (dmin - env_params.discomfort_dist) * env_params.discomfort_penalty_factor * dt
         shaping = jnp.where(dmin < env_params.discomfort_dist, discomfort, 0.0)
-        if worker_slots and hasattr(env_params, "danger_penalty"):
+        if worker_slots and isinstance(env_params, DangerParams):
             # relative positions from the current states, velocities from the next (as the site reward)
             position, velocity = humans.position[:worker_slots], humans.velocity[:worker_slots]
             facing = danger.observed_facing(position - robot.position, velocity)
@@ -363,19 +357,8 @@ class Planner:
         return Lookahead(reward=reward.astype(jnp.float32), robot=robot_next, humans=humans_k)
 
     def values(self, net_params, robot: RobotState, humans: ObservableAgents):
-        """``V`` of a single state (unbatched robot, ``(N,)`` humans)."""
-        from jaxnav import value_networks
-
-        if self.value_kernel == "wgmma":  # builds its bf16 input from the agents itself (one pass, no f32 joint state)
-            from jaxnav import wgmma_sarl
-
-            return wgmma_sarl.agent_values(net_params, robot, humans, self.feature_kinematics, self.kernel_config)
-        state, mask = value_networks.network_input(self.network, robot, humans, self.feature_kinematics)
-        if self.value_kernel == "fused":
-            from jaxnav import fused_sarl
-
-            return fused_sarl.sarl_values(net_params, state, mask, self.network.dtype, self.kernel_config)
-        return self.network.apply(net_params, state, mask)
+        """``V`` of a single state (unbatched robot, ``(N,)`` humans), computed by the value backend."""
+        return self.value_backend.values(self.network, net_params, robot, humans, self.feature_kinematics)
 
     def scores(self, net_params, params: PlannerParams, env_params, look: Lookahead):
         """``R(s, a) + gamma^(dt v_pref) V(s'_a)`` for every candidate."""
@@ -430,12 +413,14 @@ class Planner:
 
     def act(self, net_params, params: PlannerParams, env, state, env_params, clutter=None, key=None, epsilon=0.0,
             reference_params=None):
-        """:meth:`decide` on an environment state with this planner's lookahead mode. An env with a
-        ``goal_is_moving(state)`` method (the site: accompany) turns the at-goal brake off where it says so;
-        one with ``goal_velocity(state)`` moves the constant-velocity lookahead's goal with it."""
+        """:meth:`decide` on an environment state with this planner's lookahead mode. A
+        :class:`~jaxnav.env_contract.MovingGoalEnv` (the site: accompany) turns the at-goal brake off where its
+        ``goal_is_moving(state)`` says so and moves the constant-velocity lookahead's goal at its
+        ``goal_velocity(state)``."""
         obs = env.observe(state)
-        brake_at_goal = ~env.goal_is_moving(state) if hasattr(env, "goal_is_moving") else True
-        goal_velocity = env.goal_velocity(state) if hasattr(env, "goal_velocity") else None
+        moving_goal = isinstance(env, MovingGoalEnv)
+        brake_at_goal = ~env.goal_is_moving(state) if moving_goal else True
+        goal_velocity = env.goal_velocity(state) if moving_goal else None
         clutter = geometry.empty_clutter() if clutter is None else clutter
         if self.lookahead_mode == "privileged":
             look_fn = lambda c: self.privileged_lookahead(env, state, c, env_params)  # noqa: E731

@@ -3,12 +3,11 @@
 This codebase ranks short rows per environment (the primitives nearest the workers, the clutter
 entities nearest the robot, ORCA's neighbours and obstacle edges, 13-90 entries). Three exact forms:
 
-* ``"top_k"``: ``lax.top_k(-values, k)``. On a GPU it is the fast one: an H200 at batch 65,536 runs the site
-  env at 16.5 M social-force steps/s with it against 10.0 M with rank counts, and ORCA workers at 5.0 M against
-  1.4 M (session 25, ``benchmarks/RESULTS.md``).
+* ``"top_k"``: ``lax.top_k(-values, k)``. On a GPU it is the fast one: the site env runs markedly faster with
+  it than with rank counts, for both crowd models (``jaxnav bench env --scenario site``).
 * ``"counts"``: count, for every entry, how many entries come before it (``n^2`` comparisons that fuse into
-  elementwise work). On the CPU, where XLA runs ``top_k`` as a sort per row, this was ~1.5x faster for the
-  site's rollout (session 22).
+  elementwise work). On the CPU, where XLA runs ``top_k`` as a sort per row, this is the faster one for the
+  site's rollout.
 * ``"extract"``: ``k`` passes of an argmin, each taking the smallest entry not yet taken (``k`` reductions over
   ``n``, no sort and no ``n^2`` work); the candidate for a GPU, where ``top_k`` runs as a sort of each row.
 

@@ -258,19 +258,12 @@ class SARL(nn.Module):
         return JOINT_STATE_DIM + (features.occupancy_map_dim(self.cell_num, self.om_channels) if self.with_om else 0)
 
     @nn.compact
-    def __call__(self, state: Array, mask: Array, return_attention: bool = False, embedding: Array | None = None):
-        """``embedding (..., N, mlp1_dims[-1])``: ``mlp1(state)`` if already computed (e.g. by the fused mlp1
-        kernel of :mod:`jaxnav.fused_sarl`); mlp1 is then skipped (its parameters are neither read nor created)."""
+    def __call__(self, state: Array, mask: Array, return_attention: bool = False):
         _check_scalar_head(self.attention_dims, "attention_dims", "SARL")
         _check_scalar_head(self.mlp3_dims, "mlp3_dims", "SARL")
         state, mask, self_state = prepare_set(state, mask, self.input_dim, "SARL")
         kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
-        if embedding is None:
-            e = MLP(self.mlp1_dims, last_relu=True, name="mlp1", **kw)(state)  # (..., N, D1)
-        elif embedding.shape != state.shape[:-1] + (self.mlp1_dims[-1],):
-            raise ValueError(f"SARL embedding shape {embedding.shape} != {state.shape[:-1] + (self.mlp1_dims[-1],)}")
-        else:
-            e = jnp.asarray(embedding, self.dtype)
+        e = MLP(self.mlp1_dims, last_relu=True, name="mlp1", **kw)(state)  # (..., N, D1)
         valid = mask[..., None].astype(e.dtype)
         if self.with_global_state:
             count = jnp.maximum(jnp.sum(valid, axis=-2, keepdims=True), 1.0)

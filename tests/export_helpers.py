@@ -6,8 +6,8 @@ import numpy as np
 
 # Two implementations' argmax may differ where the best scores agree to float32 rounding (every such state is asserted
 # a tie, score by score). How often that happens depends on the host's float code (XLA's and onnxruntime's kernels are
-# chosen by CPU features): session 32's AMD EPYC VM gave 1.2 % (husky lattice, 56 of 4,500) and, numpy against
-# onnxruntime, 4 of 100 where an earlier VM stayed within 1 %. The share is bounded to catch a systematic difference.
+# chosen by CPU features): an AMD EPYC VM gave 1.2 % (husky lattice, 56 of 4,500) and, numpy against onnxruntime,
+# 4 of 100 where another VM stayed within 1 %. The share is bounded to catch a systematic difference.
 MAX_TIE_SHARE = 0.05
 
 

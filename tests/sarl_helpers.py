@@ -1,4 +1,4 @@
-"""Inputs and error measure shared by the SARL kernel tests (test_fused_sarl, test_wgmma_sarl)."""
+"""Inputs and error measure shared by the SARL value backend tests (test_wgmma_sarl, test_value_backends)."""
 
 from __future__ import annotations
 

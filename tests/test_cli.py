@@ -56,6 +56,9 @@ def test_bench_policy_runs(tmp_path):
                  "--variants", "holonomic81_privileged", "--out", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert rows[0]["candidates"] == 81 and rows[0]["decisions_per_second"] > 0
+    assert rows[0]["value_backend"] == "xla" and rows[0]["backend_config"] is None
+    with pytest.raises(SystemExit):  # the choices are the registry's names
+        main(["bench", "policy", "--value-backends", "fused"])
 
 
 @pytest.mark.slow
@@ -98,5 +101,5 @@ def test_quickstart_runs_its_steps_through_the_real_parser(tmp_path, monkeypatch
     assert seen["eval"].policy == "orca" and seen["eval"].target is None
     assert seen["export"].run_dir == str(tmp_path / "sarl") and not seen["export"].onnx
     bench = seen["bench_policy"]
-    assert bench.batch_sizes == [1, 256] and bench.value_kernels == ["xla"] and bench.dtypes == ["float32"]
+    assert bench.batch_sizes == [1, 256] and bench.value_backends == ["xla"] and bench.dtypes == ["float32"]
     assert "runtime command" in capsys.readouterr().out

@@ -1,4 +1,4 @@
-"""Curriculum, policy-shift penalty and sweeps (issue 4): the KL term, the stage schedule, a tiny two-stage
+"""Curriculum, policy-shift penalty and sweeps: the KL term, the stage schedule, a tiny two-stage
 curriculum, and a 2 x 2 sweep that matches the same runs trained one by one."""
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ TINY = {
         "eval": {"val_episodes": 2, "val_interval": 2, "test_episodes": 2},
     },
     "stages": [
-        {"name": "generic", "overrides": {"env": {"scenario": "circle_crossing", "max_humans": 2,
+        {"name": "generic", "overrides": {"env": {"scenario": "circle_crossing", "max_workers": 2,
                                                   "params": {"num_humans": 2, "robot_radius": 0.6}}}},
         {"name": "site", "overrides": {
-            "env": {"scenario": "site", "max_humans": 1,
+            "env": {"scenario": "site", "max_workers": 1,
                     "site": {"num_clutter_entities": 2, "layout_pool": 1, "tasks": ["send", "summon"]},
                     "params": {"time_limit": 5.0, "collision_penalty": -0.5, "workers": {"num_workers": 1},
                                "layout": {"area_size": [16.0, 12.0], "bench_distance_min": 5.0,

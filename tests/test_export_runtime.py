@@ -39,7 +39,7 @@ OBSTACLES = dict(segments=[[1.0, 1.0, 3.0, 1.2]], boxes=[[0.0, -1.5, 0.5, 0.3, 0
 def test_culling_far_clutter_changes_no_mask(runtimes, name, monkeypatch):
     """The DWA check culls far clutter only above ``NEAR_CULL_MIN`` primitives: culling or not, every mask and
     score is the same (the culling is exact by the triangle inequality)."""
-    from export import runtime as rt_module
+    from export import dwa
 
     runtime = runtimes[name]
     rng = np.random.default_rng(7)
@@ -49,9 +49,9 @@ def test_culling_far_clutter_changes_no_mask(runtimes, name, monkeypatch):
         obstacles = dict(obstacles, circles=np.concatenate(
             [np.asarray(obstacles.get("circles", np.zeros((0, 3)))).reshape(-1, 3),
              np.concatenate([extra, rng.uniform(0.1, 0.4, (20, 1))], axis=1)]))
-        monkeypatch.setattr(rt_module, "NEAR_CULL_MIN", 10**9)
+        monkeypatch.setattr(dwa, "NEAR_CULL_MIN", 10**9)
         whole = runtime.plan(robot, workers, obstacles)
-        monkeypatch.setattr(rt_module, "NEAR_CULL_MIN", -1)
+        monkeypatch.setattr(dwa, "NEAR_CULL_MIN", -1)
         culled = runtime.plan(robot, workers, obstacles)
         np.testing.assert_array_equal(whole.admissible, culled.admissible)
         np.testing.assert_array_equal(whole.scores, culled.scores)
@@ -82,7 +82,7 @@ SARL_CONFIGS = {  # (config, workers per state)
 def test_rearranged_sarl_equals_the_layer_by_layer_forward(name):
     """``SarlValue`` (fused, bias-folded products, buffers reused across calls) gives ``sarl``'s values for any
     SARL shape, any worker count (none included) and repeated calls of changing size."""
-    from export import networks
+    from export import value_networks as networks
 
     config, workers = SARL_CONFIGS[name]
     rng = np.random.default_rng(7)
@@ -102,7 +102,7 @@ def test_rearranged_sarl_equals_the_layer_by_layer_forward(name):
 def test_rearranged_sarl_softmax_holds_when_candidates_scores_lie_far_apart(monkeypatch):
     """``SarlValue`` shifts every candidate's attention scores by the largest of all; a candidate whose scores
     lie ~100s below it would underflow, and is recomputed with its own maximum (``SOFTMAX_FLOOR``)."""
-    from export import networks
+    from export import value_networks as networks
 
     config, n = SARL_CONFIGS["crowdnav"]
     rng = np.random.default_rng(8)
@@ -305,7 +305,7 @@ def test_tampered_or_mismatched_weights_are_refused(artifacts, tmp_path):
 
 
 def test_truncated_safetensors_is_refused(artifacts, tmp_path):
-    from export.runtime import parse_safetensors
+    from export.loading import parse_safetensors
 
     data = (artifacts["holonomic81"] / "weights.safetensors").read_bytes()
     tensors, meta = parse_safetensors(data)
@@ -428,7 +428,7 @@ def test_measured_velocity_beyond_the_limits_still_gives_a_command_within_them(r
 
 
 def test_runtime_imports_and_plans_without_jax(artifacts):
-    proc = run_with_imports_blocked(("jax", "jaxlib", "flax", "optax", "orbax", "chex", "safetensors"), f"""
+    proc = run_with_imports_blocked(("jax", "jaxlib", "flax", "optax", "orbax", "chex"), f"""
         try:
             import jax  # noqa: F401
             raise SystemExit("the blocker failed")

@@ -18,7 +18,7 @@ from omegaconf import OmegaConf
 from envs.crowdnav import COLLISION, DANGER, NOTHING, REACH_GOAL, TIMEOUT
 from envs.site import ACCOMPANY, ACCOMPANY_FAILED, CLUTTER_COLLISION, SEND, SUMMON
 from eval import stats
-from eval.episodes import EpisodeLog, crowdnav_summary
+from envs.episodes import EpisodeLog, crowdnav_summary
 from eval.metrics import (crowdnav_table, episode_metrics, make_thresholds, summarize, summarize_by_task,
                           thresholds_from_config)
 from eval.steplog import StepLog

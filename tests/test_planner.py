@@ -11,6 +11,7 @@ import pytest
 
 from envs.crowdnav import CrowdNavEnv
 from jaxnav import geometry, kinematics, value_networks
+from jaxnav.env_contract import DangerParams, MovingGoalEnv
 from jaxnav.planner import (
     Planner,
     PlannerParams,
@@ -224,6 +225,16 @@ def test_constant_velocity_lookahead_charges_dangerous_approaches_to_workers(hol
         assert plain[0] == 0.0  # no discomfort: the gap stays above 0.2 m
 
 
+def test_the_site_env_and_its_params_carry_the_optional_contracts_and_crowdnav_does_not():
+    """What :meth:`Planner.act` and the constant-velocity lookahead detect: the site's moving goal and danger terms."""
+    from envs.site import SiteEnv
+
+    site = SiteEnv(max_workers=2)
+    assert isinstance(site, MovingGoalEnv) and isinstance(site.make_params(), DangerParams)
+    crowdnav = CrowdNavEnv(max_humans=2)
+    assert not isinstance(crowdnav, MovingGoalEnv) and not isinstance(crowdnav.make_params(), DangerParams)
+
+
 def test_planner_never_picks_an_inadmissible_candidate(husky):
     env, params, planner, net_params = husky
     clutter = geometry.make_clutter(
@@ -287,12 +298,12 @@ def test_at_goal_brake_holds_for_a_fixed_goal_and_not_for_a_moving_one(husky):
 
 
 def test_act_reads_the_envs_moving_goal_flag(husky):
-    """``Planner.act`` turns the at-goal brake off where the env's ``goal_is_moving(state)`` says so."""
+    """``Planner.act`` turns the at-goal brake off where a moving-goal env's ``goal_is_moving(state)`` says so."""
     env, params, planner, net_params = husky
     _, state = env.reset(jax.random.key(2), params)
     state = state.replace(robot=state.robot.replace(goal=state.robot.position, speed=jnp.float32(0.5)))
 
-    class Moving:  # the CrowdNav env with a moving-goal flag
+    class Moving:  # the CrowdNav env as a MovingGoalEnv whose goal stands still
         def __init__(self, moving):
             self.moving = moving
 
@@ -302,6 +313,10 @@ def test_act_reads_the_envs_moving_goal_flag(husky):
         def goal_is_moving(self, state):
             return jnp.bool_(self.moving)
 
+        def goal_velocity(self, state):
+            return jnp.zeros(2)
+
+    assert isinstance(Moving(True), MovingGoalEnv) and not isinstance(env, MovingGoalEnv)
     plan = PlannerParams()
     fixed = planner.act(net_params, plan, env, state, params)
     held = planner.act(net_params, plan, Moving(False), state, params)

@@ -1,4 +1,4 @@
-"""Training sharded over 8 simulated host devices matches one device (issue 7, item 1).
+"""Training sharded over 8 simulated host devices matches one device.
 
 Runs in a subprocess because the device count must be fixed before JAX starts. Episodes are
 independent, so the rollout is partitioned along the environment axis. It is not bit-identical:
@@ -86,8 +86,8 @@ SWEEP_SCRIPT = textwrap.dedent(
             "rl": {"episodes": 4, "parallel_envs": 4, "updates_per_iteration": 2, "batch_size": 16, "capacity": 2000},
             "eval": {"val_episodes": 0, "test_episodes": 0}}
     curriculum = {"name": "crowd", "seed": 0, "shift_episodes": 4, "base": base, "stages": [
-        {"name": "generic", "overrides": {"env": {"max_humans": 3, "params": {"num_humans": 3}}}},
-        {"name": "denser", "overrides": {"env": {"max_humans": 3, "params": {"num_humans": 3}},
+        {"name": "generic", "overrides": {"env": {"max_workers": 3, "params": {"num_humans": 3}}}},
+        {"name": "denser", "overrides": {"env": {"max_workers": 3, "params": {"num_humans": 3}},
                                          "rl": {"episodes": 8}}}]}
     out = tempfile.mkdtemp()
     sweep = {"curriculum": curriculum, "seeds": [0, 1, 2, 3], "axes": {"kl.weight": [0.0, 1.0]},
@@ -162,8 +162,8 @@ def test_sweep_split_over_two_processes_matches_one_process(tmp_path):
             "rl": {"episodes": 4, "parallel_envs": 4, "updates_per_iteration": 2, "batch_size": 16, "capacity": 2000},
             "eval": {"val_episodes": 0, "test_episodes": 0}}
     curriculum = {"name": "crowd", "seed": 0, "shift_episodes": 4, "base": base, "stages": [
-        {"name": "generic", "overrides": {"env": {"max_humans": 3, "params": {"num_humans": 3}}}},
-        {"name": "denser", "overrides": {"env": {"max_humans": 3, "params": {"num_humans": 3}}, "rl": {"episodes": 8}}}]}
+        {"name": "generic", "overrides": {"env": {"max_workers": 3, "params": {"num_humans": 3}}}},
+        {"name": "denser", "overrides": {"env": {"max_workers": 3, "params": {"num_humans": 3}}, "rl": {"episodes": 8}}}]}
     # 5 runs: an odd count, so the second process carries a padding copy that must be dropped
     sweep = {"curriculum": curriculum, "seeds": [0, 1, 2, 3, 4], "axes": {"kl.weight": [1.0]}, "test_episodes": 4}
     reference = tmp_path / "one"

@@ -1,5 +1,5 @@
 """Tests for export.tracking: cross-camera fusion, Kalman tracks, association, birth / death, input
-validation, the exact assignment fallback, numpy-only import."""
+validation, the assignment, no-JAX import."""
 
 import itertools
 import math
@@ -11,10 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from export import tracking
 from export.tracking import (CameraFrame, InvalidDetectionError, TimestampError, TrackerConfig, TrackingConfigError,
                              TrackingError, UnknownCameraError, WorkerTracker, fuse_detections, gated_assignment,
-                             hungarian, linear_assignment)
+                             linear_assignment)
 
 REPO = Path(__file__).resolve().parents[1]
 DT = 0.1
@@ -429,58 +428,48 @@ def brute_force(cost):
     return brute_force(cost.T)
 
 
-def test_hungarian_fallback_matches_brute_force_and_scipy():
+def test_linear_assignment_matches_brute_force():
     rng = np.random.default_rng(0)
     for trial in range(300):
         n, m = rng.integers(1, 7, size=2)
         cost = rng.normal(size=(n, m)) * rng.choice([0.1, 1.0, 100.0])
         if trial % 5 == 0:
             cost = np.round(cost)  # ties
-        rows, cols = hungarian(cost)
+        rows, cols = linear_assignment(cost)
         assert len(rows) == min(n, m) and len(set(rows)) == len(rows) and len(set(cols)) == len(cols)
         assert np.all(np.diff(rows) > 0)
         assert cost[rows, cols].sum() == pytest.approx(brute_force(cost), abs=1e-9)
-        if tracking.HAVE_SCIPY:
-            r2, c2 = linear_assignment(cost, use_scipy=True)
-            assert cost[rows, cols].sum() == pytest.approx(cost[r2, c2].sum(), abs=1e-9)
-            if trial % 5:  # continuous costs: the optimum is unique
-                assert rows.tolist() == r2.tolist() and cols.tolist() == c2.tolist()
-    if tracking.HAVE_SCIPY:
-        for n, m in [(30, 30), (20, 45), (45, 20)]:
-            cost = rng.uniform(size=(n, m))
-            r1, c1 = hungarian(cost)
-            r2, c2 = linear_assignment(cost, use_scipy=True)
-            assert r1.tolist() == r2.tolist() and c1.tolist() == c2.tolist()
-    assert hungarian(np.zeros((0, 3)))[0].size == 0
+    assert linear_assignment(np.zeros((0, 3)))[0].size == 0
     with pytest.raises(ValueError):
-        hungarian(np.array([[np.inf]]))
+        linear_assignment(np.array([[np.inf]]))  # infeasible (gated entries get a large constant instead)
+    with pytest.raises(ValueError):
+        linear_assignment(np.zeros(3))
 
 
 def test_gated_assignment_prefers_more_admissible_matches_and_drops_gated():
     cost = np.array([[1.0, 2.0], [1.5, 100.0]])
     ok = np.array([[True, True], [True, False]])
-    matches, un_r, un_c = gated_assignment(cost, ok, use_scipy=False)
+    matches, un_r, un_c = gated_assignment(cost, ok)
     assert sorted(map(tuple, matches.tolist())) == [(0, 1), (1, 0)]
     ok = np.array([[True, False], [False, False]])
-    matches, un_r, un_c = gated_assignment(cost, ok, use_scipy=False)
+    matches, un_r, un_c = gated_assignment(cost, ok)
     assert matches.tolist() == [[0, 0]] and un_r.tolist() == [1] and un_c.tolist() == [1]
 
 
 # ------------------------------------------------------------------------------------------------
-# numpy only
+# no JAX
 
 
-def test_imports_without_jax_and_runs_without_scipy():
+def test_imports_and_runs_without_jax():
     code = textwrap.dedent("""
         import sys, importlib.abc
         class Block(importlib.abc.MetaPathFinder):
             def find_spec(self, name, path=None, target=None):
-                if name.split('.')[0] in ('jax', 'jaxlib', 'flax', 'scipy'):
+                if name.split('.')[0] in ('jax', 'jaxlib', 'flax'):
                     raise ImportError('blocked ' + name)
         sys.meta_path.insert(0, Block())
         import numpy as np
         from export import tracking, tasks
-        assert not tracking.HAVE_SCIPY
         tr = tracking.WorkerTracker()
         for k in range(5):
             f = [tracking.CameraFrame(c, k * 0.1, np.zeros(3), [[2.0, 0.0], [3.0, 1.0]], [0.9, 0.9]) for c in (0, 1)]
@@ -488,7 +477,7 @@ def test_imports_without_jax_and_runs_without_scipy():
         assert out.count == 2
         m = tasks.TaskManager(tasks.SiteConfig(bench=(10.0, 0.0, 0.0), zones=[(0.0, 0.0)]))
         assert m.step(0.0, np.zeros(3), out, keys=['ACCOMPANY']).state.value == 'ACCOMPANYING'
-        assert not any(n.split('.')[0] in ('jax', 'scipy') for n in sys.modules)
+        assert not any(n.split('.')[0] in ('jax', 'jaxlib', 'flax') for n in sys.modules)
         print('ok')
     """)
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)

@@ -83,3 +83,17 @@ def test_an_interrupted_run_resumes_to_the_same_parameters(trainer, tmp_path):
         checkpoint.restore(tmp_path / "full", wrong)
     with pytest.raises(ValueError, match="no checkpoint"):
         checkpoint.restore(tmp_path / "nothing", template)
+
+
+def test_renamed_config_keys_migrate_or_are_refused_when_both_are_set():
+    """An old config's ``env.max_humans`` / ``planner.value_kernel`` are read as ``env.max_workers`` /
+    ``planner.value_backend`` (with a warning); both names at once, or a removed backend, are refused."""
+    from training.config import structured
+
+    with pytest.warns(DeprecationWarning, match="env.max_humans was renamed env.max_workers"):
+        config = structured({"env": {"max_humans": 3}, "planner": {"value_kernel": "xla"}})
+    assert config.env.max_workers == 3 and config.planner.value_backend == "xla" and "max_humans" not in config.env
+    with pytest.raises(ValueError, match="sets both"):
+        structured({"env": {"max_humans": 3, "max_workers": 2}})
+    with pytest.raises(ValueError, match="planner.value_backend"):
+        structured({"planner": {"value_backend": "fused"}})

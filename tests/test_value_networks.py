@@ -226,8 +226,8 @@ def test_joint_state_vmaps_and_broadcasts_over_candidate_robots():
 
 
 def test_joint_state_columns_robot_frame_and_the_worker_major_layout_agree_with_joint_state():
-    """The pieces the wgmma kernel's input is built from: the 13 columns (set- or worker-major, with or without a
-    precomputed frame) and the frame's self-state features are the joint state's, to the bit."""
+    """The pieces the wgmma backend's input is built from: the 13 columns (set- or worker-major, from the robot or
+    from a precomputed frame) and the frame's self-state features are the joint state's, to the bit."""
     humans = _humans()
     actions = jnp.asarray(np.random.RandomState(2).uniform(-1, 1, (7, 2)), jnp.float32)
     robots = jax.vmap(lambda a: ROBOT.replace(position=ROBOT.position + 0.25 * a, velocity=a))(actions)
@@ -238,7 +238,7 @@ def test_joint_state_columns_robot_frame_and_the_worker_major_layout_agree_with_
         np.testing.assert_array_equal(np.stack(columns, -1), full)
         workers = jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), humans_k)  # (N, 7, ...)
         frame = ft.robot_frame(robots, kinematics)
-        transposed = ft.joint_state_columns(None, workers, kinematics, frame=frame, workers_first=True)
+        transposed = ft.frame_columns(ft.expand_frame(frame, lambda a: a[None]), workers)
         np.testing.assert_array_equal(np.stack(transposed, -1), np.swapaxes(full, 0, 1))
         np.testing.assert_array_equal(np.stack(frame[1], -1), full[:, 0, :6])
 
@@ -371,17 +371,6 @@ def test_attention_weights(nets):
     np.testing.assert_array_equal(pw[~np.asarray(pmask)], 0.0)
     np.testing.assert_allclose(w, sarl_np(params, np.asarray(state, np.float64))[1], atol=1e-6)
     np.testing.assert_allclose(value, nets["sarl"][2](params, state, mask), atol=1e-6)
-
-
-def test_sarl_from_a_given_embedding_equals_the_whole_network(nets):
-    net, params, apply = nets["sarl"]
-    state, mask = _inputs("sarl", ROBOT, _padded_humans())
-    embedding = vn.MLP(net.mlp1_dims, last_relu=True).apply({"params": params["params"]["mlp1"]}, state)
-    np.testing.assert_allclose(net.apply(params, state, mask, embedding=embedding), apply(params, state, mask),
-                               rtol=1e-6, atol=1e-6)
-    assert not np.allclose(net.apply(params, state, mask, embedding=0.5 * embedding), apply(params, state, mask))
-    with pytest.raises(ValueError, match="embedding shape"):
-        net.apply(params, state, mask, embedding=embedding[..., :-1])
 
 
 def test_no_humans_is_finite(nets):

@@ -1,4 +1,5 @@
-"""The Mosaic GPU SARL kernel (jaxnav.wgmma_sarl): its values in Pallas' GPU interpreter, and its lowering for a GPU.
+"""The wgmma value backend (jaxnav.value_backends.wgmma): its Mosaic GPU SARL kernels' values in Pallas' GPU
+interpreter, and their lowering for a GPU.
 
 The interpreter runs the same kernel body (TMA copies, wgmma on shared-memory operands, barriers) on the CPU, so
 the arithmetic is checked here; the lowering for ``cuda`` (no GPU needed) checks what only a GPU compile would
@@ -13,15 +14,16 @@ import numpy as np
 import pytest
 
 from envs.crowdnav import CrowdNavEnv
-from jaxnav import value_networks, wgmma_sarl
+from jaxnav import value_networks
 from jaxnav.features import joint_state
 from jaxnav.planner import Planner, PlannerParams
+from jaxnav.value_backends import wgmma
 from tests.sarl_helpers import WORKERS, random_agents, random_sets, relative_error
 
 PLAIN = dict(registers=False, width=128, warpgroups=1)  # one warpgroup, shared-memory operands, 128-wide
-INTERPRET = wgmma_sarl.WgmmaConfig(programs=2, interpret=True, **PLAIN)
+INTERPRET = wgmma.WgmmaConfig(programs=2, interpret=True, **PLAIN)
 # the interpreter lives in a private module (jax 0.10); where a jax release moves it, the interpreted tests say so
-needs_interpreter = pytest.mark.skipif(not wgmma_sarl.has_gpu_interpreter(),
+needs_interpreter = pytest.mark.skipif(not wgmma.has_gpu_interpreter(),
                                        reason="this jax has no Pallas GPU interpreter at jax._src.pallas.mosaic_gpu")
 
 
@@ -36,7 +38,7 @@ def sarl():
 def values_200(sarl):
     _, params = sarl
     state, mask = random_sets(jax.random.key(1), 200)  # 4 tiles over 2 programs, the last one padded
-    return state, mask, wgmma_sarl.sarl_values(params, state, mask, INTERPRET)
+    return state, mask, wgmma.sarl_values(params, state, mask, INTERPRET)
 
 
 @needs_interpreter
@@ -60,8 +62,8 @@ def test_prefetching_the_next_tile_changes_nothing(sarl, values_200):
     _, params = sarl
     state, mask, values = values_200
     for programs in (1, 3):  # 4 tiles: 4 a program; 2, 1 and 1
-        config = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=128, warpgroups=1, interpret=True)
-        np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, state, mask, config), values)
+        config = wgmma.WgmmaConfig(programs=programs, registers=True, width=128, warpgroups=1, interpret=True)
+        np.testing.assert_array_equal(wgmma.sarl_values(params, state, mask, config), values)
 
 
 @needs_interpreter
@@ -71,9 +73,9 @@ def test_narrower_padding_and_kept_embeddings_change_nothing(sarl, values_200, w
     as pass 2 would round its recomputed ones) instead of recomputing them."""
     _, params = sarl
     state, mask, values = values_200
-    config = wgmma_sarl.WgmmaConfig(programs=2, registers=False, width=width, keep_embeddings=keep, warpgroups=1,
+    config = wgmma.WgmmaConfig(programs=2, registers=False, width=width, keep_embeddings=keep, warpgroups=1,
                                     interpret=True)
-    np.testing.assert_allclose(wgmma_sarl.sarl_values(params, state, mask, config), values, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(wgmma.sarl_values(params, state, mask, config), values, rtol=1e-5, atol=1e-6)
 
 
 @needs_interpreter
@@ -83,10 +85,10 @@ def test_two_warpgroups_a_program_change_nothing(sarl, values_200):
     _, params = sarl
     state, mask, values = values_200
     for programs in (1, 2):
-        config = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=2, interpret=True)
-        reference = wgmma_sarl.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=1, interpret=True)
-        np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, state, mask, config),
-                                      wgmma_sarl.sarl_values(params, state, mask, reference))
+        config = wgmma.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=2, interpret=True)
+        reference = wgmma.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=1, interpret=True)
+        np.testing.assert_array_equal(wgmma.sarl_values(params, state, mask, config),
+                                      wgmma.sarl_values(params, state, mask, reference))
 
 
 @needs_interpreter
@@ -95,8 +97,8 @@ def test_the_tail_kernel_agrees_with_the_xla_tail(sarl, values_200):
     (float32 biases): the same bf16 rounding class, and the value's own bias added in float32 by both."""
     network, params = sarl
     state, mask, values = values_200
-    xla_tail = wgmma_sarl.WgmmaConfig(programs=2, interpret=True, tail="xla", **PLAIN)
-    other = wgmma_sarl.sarl_values(params, state, mask, xla_tail)
+    xla_tail = wgmma.WgmmaConfig(programs=2, interpret=True, tail="xla", **PLAIN)
+    other = wgmma.sarl_values(params, state, mask, xla_tail)
     assert relative_error(values, other) < 1e-2
     reference = network.apply(params, state, mask)
     assert relative_error(other, reference) < relative_error(values, reference) * 1.5
@@ -104,18 +106,18 @@ def test_the_tail_kernel_agrees_with_the_xla_tail(sarl, values_200):
 
 @needs_interpreter
 def test_the_planner_path_from_the_agents_equals_the_joint_state_path(sarl):
-    """:func:`wgmma_sarl.agent_values` builds the kernel's input from robot and workers (worker-major, one pass);
-    the values are those of :func:`wgmma_sarl.sarl_values` on ``features.joint_state`` to the bit."""
+    """:func:`wgmma.agent_values` builds the kernel's input from robot and workers (worker-major, one pass);
+    the values are those of :func:`wgmma.sarl_values` on ``features.joint_state`` to the bit."""
     _, params = sarl
     robot, humans = random_agents(jax.random.key(8), 70, valid=0.7)  # two tiles, the second padded
     for kinematics in ("holonomic", "unicycle"):
-        by_agents = jax.vmap(lambda r, h: wgmma_sarl.agent_values(params, r, h, kinematics, INTERPRET))(robot, humans)
-        by_state = wgmma_sarl.sarl_values(params, joint_state(robot, humans, kinematics), humans.mask, INTERPRET)
+        by_agents = jax.vmap(lambda r, h: wgmma.agent_values(params, r, h, kinematics, INTERPRET))(robot, humans)
+        by_state = wgmma.sarl_values(params, joint_state(robot, humans, kinematics), humans.mask, INTERPRET)
         np.testing.assert_array_equal(by_agents, by_state)
     with pytest.raises(ValueError, match="one state"):
-        wgmma_sarl.agent_values(params, robot, humans)
+        wgmma.agent_values(params, robot, humans)
     with pytest.raises(ValueError, match="kinematics"):
-        wgmma_sarl.agent_values(params, jax.tree.map(lambda a: a[0], robot), jax.tree.map(lambda a: a[0], humans),
+        wgmma.agent_values(params, jax.tree.map(lambda a: a[0], robot), jax.tree.map(lambda a: a[0], humans),
                                 "diff_drive")
 
 
@@ -125,10 +127,10 @@ def test_padded_workers_never_change_the_value(sarl, values_200):
     state, mask, clean = values_200
     human = jnp.arange(13) >= 6
     poisoned = jnp.where(mask[..., None] | ~human, state, jnp.nan)  # padded rows: NaN beyond the self state
-    np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, poisoned, mask, INTERPRET), clean)
+    np.testing.assert_array_equal(wgmma.sarl_values(params, poisoned, mask, INTERPRET), clean)
     wide_state = jnp.concatenate([state, jnp.full((200, 2, 13), 7.0)], axis=1)  # two more invalid workers
     wide_mask = jnp.concatenate([mask, jnp.zeros((200, 2), bool)], axis=1)
-    np.testing.assert_array_equal(wgmma_sarl.sarl_values(params, wide_state, wide_mask, INTERPRET), clean)
+    np.testing.assert_array_equal(wgmma.sarl_values(params, wide_state, wide_mask, INTERPRET), clean)
 
 
 def test_it_lowers_for_an_h100_as_one_launch_under_vmap(sarl):
@@ -137,22 +139,22 @@ def test_it_lowers_for_an_h100_as_one_launch_under_vmap(sarl):
     _, params = sarl
     state, mask = random_sets(jax.random.key(2), 48)
     state, mask = state.reshape(2, 3, 8, WORKERS, 13), mask.reshape(2, 3, 8, WORKERS)
-    config = wgmma_sarl.WgmmaConfig(programs=132, interpret=False)  # the default: two warpgroups, width 112
-    keep = wgmma_sarl.WgmmaConfig(programs=132, keep_embeddings=True, warpgroups=1, interpret=False)
-    xla_tail = wgmma_sarl.WgmmaConfig(programs=132, tail="xla", interpret=False)
+    config = wgmma.WgmmaConfig(programs=132, interpret=False)  # the default: two warpgroups, width 112
+    keep = wgmma.WgmmaConfig(programs=132, keep_embeddings=True, warpgroups=1, interpret=False)
+    xla_tail = wgmma.WgmmaConfig(programs=132, tail="xla", interpret=False)
     for tight, launches in ((keep, 2), (config, 2), (xla_tail, 1)):  # the tightest fits of shared memory
-        single = jax.jit(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, tight))
+        single = jax.jit(lambda p, s, m: wgmma.sarl_values(p, s, m, tight))
         text = single.trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text()
         assert text.count("@mosaic_gpu") == launches
-    fn = jax.vmap(jax.vmap(lambda p, s, m: wgmma_sarl.sarl_values(p, s, m, config), (None, 0, 0)), (None, 0, 0))
+    fn = jax.vmap(jax.vmap(lambda p, s, m: wgmma.sarl_values(p, s, m, config), (None, 0, 0)), (None, 0, 0))
     text = jax.jit(fn).trace(params, state, mask).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("@mosaic_gpu") == 2
 
 
 def test_a_small_batch_launches_no_idle_programs():
-    assert wgmma_sarl._programs(wgmma_sarl.WgmmaConfig(programs=132), tiles=3) == 2  # two warpgroups a program
-    assert wgmma_sarl._programs(wgmma_sarl.WgmmaConfig(programs=132, warpgroups=1), tiles=3) == 3
-    assert wgmma_sarl._programs(wgmma_sarl.WgmmaConfig(programs=4), tiles=1000) == 4
+    assert wgmma._programs(wgmma.WgmmaConfig(programs=132), tiles=3) == 2  # two warpgroups a program
+    assert wgmma._programs(wgmma.WgmmaConfig(programs=132, warpgroups=1), tiles=3) == 3
+    assert wgmma._programs(wgmma.WgmmaConfig(programs=4), tiles=1000) == 4
 
 
 def test_vmapped_sweep_parameters_fall_back_to_the_flax_network(sarl):
@@ -160,7 +162,7 @@ def test_vmapped_sweep_parameters_fall_back_to_the_flax_network(sarl):
     other = value_networks.init_params(network, jax.random.key(5), WORKERS)
     stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, other)
     state, mask = random_sets(jax.random.key(3), 16)
-    per_run = jax.vmap(lambda p: wgmma_sarl.sarl_values(p, state, mask, INTERPRET))(stacked)
+    per_run = jax.vmap(lambda p: wgmma.sarl_values(p, state, mask, INTERPRET))(stacked)
     bf16 = value_networks.make_value_network("sarl", dtype=jnp.bfloat16)
     np.testing.assert_allclose(per_run[1], bf16.apply(other, state, mask), rtol=1e-6, atol=1e-6)
 
@@ -171,7 +173,7 @@ def test_planner_with_the_wgmma_kernel_scores_within_bf16_rounding(sarl):
     env = CrowdNavEnv(max_humans=WORKERS)
     env_params = env.make_params()
     xla = Planner(network=network)
-    kernel = Planner(network=network, value_kernel="wgmma", kernel_config=INTERPRET)
+    kernel = Planner(network=network, value_backend="wgmma", backend_config=INTERPRET)
 
     def decide(planner, key):
         _, state = env.reset(key, env_params)
@@ -190,36 +192,36 @@ def test_planner_with_the_wgmma_kernel_scores_within_bf16_rounding(sarl):
 def test_wgmma_kernel_refuses_what_it_does_not_compute(sarl):
     _, params = sarl
     with pytest.raises(ValueError, match="wgmma"):
-        Planner(network=value_networks.make_value_network("lm_sarl"), value_kernel="wgmma")
+        Planner(network=value_networks.make_value_network("lm_sarl"), value_backend="wgmma")
     with pytest.raises(ValueError, match="wgmma"):
-        Planner(network=value_networks.make_value_network("sarl", mlp1_dims=(200, 100)), value_kernel="wgmma")
+        Planner(network=value_networks.make_value_network("sarl", mlp1_dims=(200, 100)), value_backend="wgmma")
     with pytest.raises(ValueError, match="programs"):
-        wgmma_sarl.WgmmaConfig(programs=0)
+        wgmma.WgmmaConfig(programs=0)
     with pytest.raises(ValueError, match="width"):
-        wgmma_sarl.WgmmaConfig(width=100)
+        wgmma.WgmmaConfig(width=100)
     with pytest.raises(ValueError, match="warpgroups"):
-        wgmma_sarl.WgmmaConfig(warpgroups=3)
+        wgmma.WgmmaConfig(warpgroups=3)
     with pytest.raises(ValueError, match="warpgroups=2 needs registers"):
-        wgmma_sarl.WgmmaConfig(registers=False)
+        wgmma.WgmmaConfig(registers=False)
     with pytest.raises(ValueError, match="shared memory"):  # two warpgroups' tiles at width 128: 257 KB
         state, mask = random_sets(jax.random.key(7), 64)
-        config = wgmma_sarl.WgmmaConfig(programs=1, width=128, interpret=False)
-        jax.jit(lambda p: wgmma_sarl.sarl_values(p, state, mask, config)).trace(params).lower(
+        config = wgmma.WgmmaConfig(programs=1, width=128, interpret=False)
+        jax.jit(lambda p: wgmma.sarl_values(p, state, mask, config)).trace(params).lower(
             lowering_platforms=("cuda",))
     with pytest.raises(ValueError, match="shared memory"):  # what would not fit an H100, refused before lowering
         state, mask = random_sets(jax.random.key(7), 64)
-        config = wgmma_sarl.WgmmaConfig(programs=1, keep_embeddings=True, interpret=False, **PLAIN)
-        jax.jit(lambda p: wgmma_sarl.sarl_values(p, state, mask, config)).trace(params).lower(
+        config = wgmma.WgmmaConfig(programs=1, keep_embeddings=True, interpret=False, **PLAIN)
+        jax.jit(lambda p: wgmma.sarl_values(p, state, mask, config)).trace(params).lower(
             lowering_platforms=("cuda",))
     with pytest.raises(ValueError, match="state of shape"):
-        wgmma_sarl.sarl_values(params, jnp.zeros((4, 5, 12)), jnp.ones((4, 5), bool))
+        wgmma.sarl_values(params, jnp.zeros((4, 5, 12)), jnp.ones((4, 5), bool))
     wide = value_networks.make_value_network("sarl", mlp1_dims=(200, 100))
     with pytest.raises(ValueError, match="widths"):
-        wgmma_sarl.pack_params(value_networks.init_params(wide, jax.random.key(0), WORKERS))
+        wgmma.pack_params(value_networks.init_params(wide, jax.random.key(0), WORKERS))
     wide_tail = value_networks.make_value_network("sarl", mlp3_dims=(200, 100, 100, 1))
-    assert not wgmma_sarl.supported(wide_tail)  # mlp3's first layer wider than the tail kernel's 160
-    assert wgmma_sarl.supported(wide_tail, wgmma_sarl.WgmmaConfig(tail="xla"))
+    assert not wgmma.supported(wide_tail)  # mlp3's first layer wider than the tail kernel's 160
+    assert wgmma.supported(wide_tail, wgmma.WgmmaConfig(tail="xla"))
     with pytest.raises(ValueError, match="tail"):
-        wgmma_sarl.pack_tail(value_networks.init_params(wide_tail, jax.random.key(0), WORKERS))
+        wgmma.pack_tail(value_networks.init_params(wide_tail, jax.random.key(0), WORKERS))
     with pytest.raises(ValueError, match="tail must be"):
-        wgmma_sarl.WgmmaConfig(tail="fused")
+        wgmma.WgmmaConfig(tail="triton")

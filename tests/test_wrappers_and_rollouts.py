@@ -8,7 +8,7 @@ import pytest
 from envs import AutoReset, CrowdNavEnv, EpisodeStats
 from envs.policies import orca_robot_action
 from envs.wrappers import VmapAutoReset, reset_finished
-from eval.episodes import crowdnav_summary, run_episodes
+from envs.episodes import crowdnav_summary, run_episodes
 from jaxnav.seeding import episode_keys
 
 ENV = CrowdNavEnv()

@@ -6,10 +6,13 @@ ranges are checked in :func:`validate`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+
+from jaxnav import value_backends
 
 OPTIMIZERS = ("sgd", "adam")
 SCENARIOS = ("circle_crossing", "square_crossing", "site")
@@ -31,7 +34,7 @@ class SiteSection:
 @dataclass
 class EnvSection:
     scenario: str = "circle_crossing"  # CrowdNav crossing, or "site"
-    max_humans: int = 5  # padded humans (CrowdNav) or workers (site, 1-4)
+    max_workers: int = 5  # workers the env pads to: CrowdNav's crowd (its max_humans) or the site's workers (1-4)
     kinematics: str = "holonomic"  # the site robot is always a unicycle
     params: dict[str, Any] = field(default_factory=dict)
     site: SiteSection = field(default_factory=SiteSection)
@@ -45,7 +48,7 @@ class PlannerSection:
     lookahead: str = "privileged"
     lattice_speeds: int = 8
     lattice_omegas: int = 10
-    value_kernel: str = "xla"  # or "fused": SARL as one Pallas kernel when acting (jaxnav/fused_sarl.py; GPU)
+    value_backend: str = "xla"  # how the planner computes values when acting (jaxnav.value_backends: xla, wgmma)
     params: dict[str, Any] = field(default_factory=dict)
 
 
@@ -110,8 +113,34 @@ class TrainConfig:
     devices: int = 1  # local devices the environments are sharded over (0 = all)
 
 
+# keys renamed since configs were first written: an old config still loads, its value under the new name
+RENAMED = {"env.max_humans": "env.max_workers", "planner.value_kernel": "planner.value_backend"}
+
+
+def migrate(config: DictConfig | dict) -> DictConfig:
+    """``config`` with every renamed key (:data:`RENAMED`) moved to its new name, with a warning; a config that
+    sets both names is refused, since one of its values would be lost."""
+    config = OmegaConf.create(OmegaConf.to_container(config) if isinstance(config, DictConfig) else config)
+    for old, new in RENAMED.items():
+        section, leaf = old.rsplit(".", 1)
+        node = OmegaConf.select(config, section)
+        if not isinstance(node, DictConfig) or leaf not in node:
+            continue
+        if OmegaConf.select(config, new) is not None:
+            raise ValueError(f"invalid training config: {old} was renamed {new}; this config sets both")
+        warnings.warn(f"config key {old} was renamed {new}; reading it as {new}", DeprecationWarning, stacklevel=3)
+        OmegaConf.update(config, new, node.pop(leaf), merge=False)
+    return config
+
+
 def structured(config: DictConfig | dict) -> DictConfig:
-    """Merge ``config`` into the schema (type- and key-checked) and validate the ranges."""
+    """Merge ``config`` into the schema (type- and key-checked, renamed keys migrated) and validate the ranges."""
+    try:
+        config = migrate(config)
+    except ValueError:
+        raise
+    except Exception as error:
+        raise ValueError(f"invalid training config: {error}") from None
     try:
         merged = OmegaConf.merge(OmegaConf.structured(TrainConfig), config)
     except Exception as error:  # omegaconf raises ValidationError / ConfigKeyError subclasses
@@ -140,7 +169,8 @@ def validate(config: DictConfig) -> None:
         value = OmegaConf.select(config, path)
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{path} must be in [0, 1], got {value}")
-    choices = (("env.scenario", SCENARIOS), ("imitation.demonstrator", DEMONSTRATORS), ("kl.mode", KL_MODES))
+    choices = (("env.scenario", SCENARIOS), ("imitation.demonstrator", DEMONSTRATORS), ("kl.mode", KL_MODES),
+               ("planner.value_backend", value_backends.names()))
     for path, allowed in choices:
         if OmegaConf.select(config, path) not in allowed:
             raise ValueError(f"{path} must be one of {allowed}, got {OmegaConf.select(config, path)!r}")

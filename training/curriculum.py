@@ -152,7 +152,7 @@ def run_curriculum(config: DictConfig | dict, out_dir, resume: bool = False, pro
         directory = stage_dir(out, curriculum, index)
         entry = {"stage": index, "name": stage.name, "run_dir": str(directory), "scenario": config.env.scenario}
         if index == 0 and curriculum.pretrained is not None:
-            from eval.policy_eval import load_run
+            from training.run import load_run
 
             trainer, previous, _ = load_run(curriculum.pretrained)
             previous_config = trainer.config
@@ -193,7 +193,7 @@ def slim_run(run_dir, destination) -> Path:
     ``results.json``, ``metrics.jsonl`` and ``curves.png`` are copied along."""
     import shutil
 
-    from eval.policy_eval import load_run
+    from training.run import load_run
     from training.trainer import Trainer
 
     source, destination = Path(run_dir), Path(destination)

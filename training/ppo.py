@@ -1,4 +1,4 @@
-"""PPO baseline: Brax's ``ppo.train`` on the site (or CrowdNav) through :mod:`envs.brax_adapter` (issue 8, item 4).
+"""PPO baseline: Brax's ``ppo.train`` on the site (or CrowdNav) through :mod:`envs.brax_adapter`.
 
 A continuous-action (``tanh_normal``) policy over the adapter's flat observation, next to the DWA and
 SARL planners. ``ppo.train`` is called with :func:`envs.brax_adapter.wrap_for_training` as its

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.crowdnav import COLLISION, REACH_GOAL, TIMEOUT
-from eval.episodes import EpisodeLog
+from envs.episodes import EpisodeLog
 
 
 class Trajectory(NamedTuple):
@@ -125,7 +125,7 @@ def td_targets(reward, active, next_value, gamma_bar):
 
 
 def episode_log(trajectory: Trajectory, gamma_bar) -> EpisodeLog:
-    """The trajectory as an :class:`~eval.episodes.EpisodeLog` (episode-major), for the summaries."""
+    """The trajectory as an :class:`~envs.episodes.EpisodeLog` (episode-major), for the summaries."""
     last, outcome = episode_end(trajectory)
     time = jnp.take_along_axis(trajectory.time, last[None], axis=0)[0]
     steps = jnp.arange(trajectory.reward.shape[0])[:, None]

@@ -3,7 +3,7 @@
 A run directory holds ``config.yaml`` (the merged config), ``metrics.jsonl`` (one JSON object per IL
 summary, RL iteration and validation), ``checkpoints/`` (orbax; the whole :class:`TrainState`,
 replay memory included, so a resumed run continues bit-for-bit), ``curves.png`` and ``results.json``
-(test metrics with config, seed, commit and device).
+(test metrics with config, seed, commit and device). :func:`load_run` restores a run from its directory.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from pathlib import Path
 import jax
 from omegaconf import DictConfig, OmegaConf
 
+import configs
 from jaxnav.provenance import provenance
 from training import checkpoint
 from training.trainer import Trainer
@@ -161,3 +162,21 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
     except Exception as error:  # a plotting failure must not lose a finished run
         results["plot_error"] = repr(error)
     return results
+
+
+def load_run(run_dir, overrides: list[str] | None = None, step: int | None = None):
+    """``(trainer, net_params, step)`` for a run directory written by :func:`train` (``step``: default the latest).
+
+    ``overrides`` apply to the run's own ``config.yaml`` (e.g. ``planner.lookahead=constant_velocity``); the
+    network architecture must stay the one that was trained.
+    """
+    run_dir = Path(run_dir)
+    config_path = run_dir / "config.yaml"
+    if not config_path.is_file():
+        raise ValueError(f"{run_dir} is not a training run: {config_path} is missing")
+    config = configs.apply_overrides(OmegaConf.load(config_path), overrides)
+    trainer = Trainer(config)
+    template = trainer.checkpoint_template()
+    step = checkpoint.latest_step(run_dir) if step is None else step
+    state, _ = checkpoint.restore(run_dir, template, step)
+    return trainer, state.net_params, step

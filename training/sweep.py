@@ -285,7 +285,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
 
     # stage 0: shared by every run (trained by process 0 alone and broadcast)
     if curriculum.pretrained is not None:
-        from eval.policy_eval import load_run
+        from training.run import load_run
 
         stage0, pretrained, _ = load_run(curriculum.pretrained)
         previous_config = stage0.config
@@ -416,7 +416,7 @@ def _batched_shift(trainer, params, reference, hypers, episodes, shard):
 
 
 def _batched_test(trainer, params, hypers, episodes, shard):
-    from eval.episodes import crowdnav_summary, site_summary
+    from envs.episodes import crowdnav_summary, site_summary
     from training import rollout
 
     trajectory = _chunked_greedy(_batched_greedy(trainer, with_reference=False), trainer, params, hypers, "test", episodes, shard)

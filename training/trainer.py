@@ -28,9 +28,9 @@ from flax import struct
 from omegaconf import DictConfig, OmegaConf
 
 from envs.crowdnav import CrowdNavEnv, max_steps
+from envs.dwa import moving_goal_dwa
+from envs.episodes import crowdnav_summary, site_summary
 from envs.policies import orca_robot_action
-from eval.episodes import crowdnav_summary, site_summary
-from eval.site_rollout import moving_goal_dwa
 from jaxnav import geometry, value_networks
 from jaxnav.planner import Planner, PlannerParams, discount
 from jaxnav.seeding import PHASES, episode_keys, layout_pool_key
@@ -102,12 +102,12 @@ def build_env(config: DictConfig, pool_phase: str | None = "train"):
     cfg = config.env
     params = OmegaConf.to_container(cfg.params, resolve=True)
     if cfg.scenario != "site":
-        env = CrowdNavEnv(max_humans=cfg.max_humans, scenario=cfg.scenario, kinematics_model=cfg.kinematics)
+        env = CrowdNavEnv(max_humans=cfg.max_workers, scenario=cfg.scenario, kinematics_model=cfg.kinematics)
         return env, env.make_params(**params)
     from envs.site import SiteEnv
 
     site = cfg.site
-    env = SiteEnv(max_workers=cfg.max_humans, num_clutter_entities=site.num_clutter_entities, sensing_on=site.sensing,
+    env = SiteEnv(max_workers=cfg.max_workers, num_clutter_entities=site.num_clutter_entities, sensing_on=site.sensing,
                   tasks=tuple(site.tasks), occlusion=site.occlusion)
     env_params = env.make_params(**params)
     if pool_phase is not None:
@@ -128,7 +128,7 @@ def build_planner(config: DictConfig, env):
         network=network,
         lattice_speeds=config.planner.lattice_speeds,
         lattice_omegas=config.planner.lattice_omegas,
-        value_kernel=config.planner.value_kernel,
+        value_backend=config.planner.value_backend,
     )
     params = make_planner_params(OmegaConf.to_container(config.planner.params, resolve=True))
     return planner, params

@@ -1,17 +1,16 @@
-"""Numpy forward passes of the value networks: a line-by-line mirror of ``jaxnav/value_networks.py``
-(``FORWARD``), and the forms the runtime runs (:func:`value_function`: SARL / LM-SARL as :class:`SarlValue`,
-the same maps with the weights rearranged once, which a test keeps equal to the mirror).
+"""Numpy twin of ``jaxnav/value_networks.py``: the value networks' forward passes (``FORWARD``, layer by layer)
+and the form the runtime runs (:func:`value_function`: SARL / LM-SARL as :class:`SarlValue`, the same maps with
+the weights rearranged once; a test keeps it equal to :func:`sarl`, which also serves the shapes it does not fuse).
 
-Numpy only (no JAX, no Flax): the onboard runtime imports this module. Parameters are the flat
-``"/"``-joined names of the Flax parameter tree (``"mlp1/dense_0/kernel"``, kernels ``(in, out)``,
-LSTM tensors in PyTorch layout), as the exporter writes them to ``weights.safetensors``.
+Parameters are the flat ``"/"``-joined names of the Flax parameter tree (``"mlp1/dense_0/kernel"``, kernels
+``(in, out)``, LSTM tensors in PyTorch layout), as the exporter writes them to ``weights.safetensors``.
 
 Inputs differ from the JAX modules in one way only: the JAX networks take a padded set with a
 mask, the runtime has exactly the ``n`` real workers, so ``state`` is ``(K, n, F)`` with every row
 valid and the self state ``(K, 6)`` is passed explicitly (the JAX networks read features 0..5 of
 the first valid row, which every row built by ``joint_state`` carries). Padded rows never change a
 JAX value, so both give the same numbers; ``n = 0`` takes the same "no valid human" branch.
-Computation is float32, as in the JAX networks (``dtype=float32``).
+Computation is float32, as in the JAX networks. Numpy only (the onboard runtime).
 """
 
 from __future__ import annotations
@@ -174,7 +173,7 @@ class SarlValue:
     """:func:`sarl` with the weights rearranged once at load time: the runtime's SARL / LM-SARL forward.
 
     The same affine maps, grouped so the ``K x n`` (candidate, worker) rows, whose products are most of a
-    decision (~0.5 ms on one core at CrowdNav's dims), cost one product and one in-place ReLU a layer:
+    decision, cost one product and one in-place ReLU a layer:
 
     - every row activation carries a ones column and every row kernel its bias as one more row
       (:func:`_augmented`), so no bias is added on its own;

@@ -1,34 +1,28 @@
-"""SARL's per-worker layers as one Hopper kernel (Pallas Mosaic GPU, ``wgmma``): the weights stay in shared memory.
+"""The ``"wgmma"`` value backend: SARL as two persistent Hopper kernels (Pallas Mosaic GPU), weights in shared memory.
 
-Session 29's trace put 90 % of a batched planner decision in the value network and showed XLA's products
-memory-bound (mlp1's 150 -> 100 layer at 1.5 TB/s); the Triton kernel of :mod:`jaxnav.fused_sarl` keeps every
-activation on chip but runs its products with Ampere-style ``mma`` on 32-set blocks and was no faster than XLA.
-This kernel is the Hopper shape of the same idea:
+Why: a batched planner decision spends most of its time in the value network, and XLA's per-layer products are
+memory-bound (every activation makes a round trip through device memory). These kernels keep the weights and every
+activation on chip and run each product as a warpgroup ``wgmma``:
 
-* one persistent program per SM loads the per-worker weights (145-185 KB in bf16) into shared memory once, then
-  walks over tiles of 64 candidate sets; a tile's features (``N`` workers x 64 sets x 16) come in by TMA (with
-  ``registers``, the next tile's during this one);
+* one persistent program per SM loads the per-worker weights (bf16) into shared memory once, then walks over tiles
+  of 64 candidate sets; a tile's features (``N`` workers x 64 sets x 16) come in by TMA (with ``registers``, the
+  next tile's during this one);
 * every product is a warpgroup ``wgmma`` (M = 64 sets, bf16 operands, float32 accumulators in registers), with
   bias, ReLU and the conversion to bf16 on the accumulators; the chained products' left operands come from
   registers (``registers``) or from a store to shared memory;
 * per tile, pass 1 runs mlp1 over each worker and sums the embeddings (the global state's mean); pass 2 runs the
   attention and mlp2's hidden layer over each worker's embedding, recomputed or (``keep_embeddings``) kept in shared
   memory from pass 1, and pools with an online softmax (float32); a worker's validity comes from a 16th column of
-  the score product (a reduction over its 16 columns: read from the embedding's 112, it cost 2 ms of a decision
-  batch's kernel time on an H100, session 33); out go the pooled hidden layers ``sum_i w_i z_i`` (with
-  ``sum_i w_i`` in their ones column), 224-256 bytes a set;
-* mlp2's last layer and mlp3 run per set afterwards in a second kernel of the same shape (``tail="kernel"``: 105 KB
-  of weights in shared memory, tiles of 64 sets, the chained products' operands in registers; the value's own
-  bias added in float32 outside) or in XLA (``tail="xla"``, float32 between layers: session 32's trace put that at
-  5.5 ms of a 27.6 ms decision batch, the kernel at 0.8 ms).
+  the score product (a reduction over 16 columns rather than the embedding's 112); out go the pooled hidden layers
+  ``sum_i w_i z_i`` (with ``sum_i w_i`` in their ones column);
+* mlp2's last layer and mlp3 run per set afterwards in a second kernel of the same shape (``tail="kernel"``: their
+  weights in shared memory, tiles of 64 sets, the chained products' operands in registers; the value's own bias
+  added in float32 outside) or in XLA (``tail="xla"``, float32 between layers).
 
 The planner's path, :func:`agent_values`, builds the kernel's worker-major bf16 input from the robot and the
 workers in two elementwise passes (the worker's own features as 32-bit words of two, then every row interleaved,
-one select per word; the per-set frame passes an optimization barrier first). Built from a float32 joint state
-instead, the stack, concatenation, transposition and conversions cost 8.7 ms of that batch, and a minor-axis stack
-alone 6.9-7.0 ms on an H100 and an H200 alike (XLA writes it operand by operand); a select per bf16 feature 1.4 ms
-on an H100, per word 0.7 ms; a feature-major input (a stack of contiguous runs, read as a transposed operand)
-2.2 ms, and the kernel 1.5 ms slower (``benchmarks/RESULTS.md``, sessions 32-33).
+one select per word; the per-set frame passes an optimization barrier first), so that no float32 joint state is
+stacked, transposed and converted on the way (XLA writes a minor-axis stack operand by operand).
 
 Same function as :class:`jaxnav.value_networks.SARL` (global state, no occupancy map) on the same Flax
 parameters, in bf16 products with float32 accumulation. Every bias rides in the product: each activation carries
@@ -38,7 +32,7 @@ Shared memory bounds the variants: an H100 block has 227 KB, and ``tests/test_wg
 one for a GPU on the CPU to keep it within that.
 
 Inference only (no derivative), GPU only (``interpret=True`` runs it in Pallas' GPU interpreter on the CPU, for the
-tests). Speed: ``benchmarks/bench_fused_sarl.py`` (variants ``wgmma*``) and ``benchmarks/RESULTS.md``.
+tests). Measured speed: ``benchmarks/RESULTS.md``.
 """
 
 from __future__ import annotations
@@ -49,10 +43,11 @@ import functools
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jax.experimental import pallas as pl
+from jax.experimental.pallas import mosaic_gpu as plgpu
 
-from jaxnav import value_networks
-from jaxnav.fused_sarl import over_sets
 from jaxnav import features as joint_features
+from jaxnav import value_networks
 from jaxnav.features import JOINT_STATE_DIM, SELF_STATE_DIM
 
 TILE = 64  # candidate sets per tile: the M of every wgmma (one warpgroup)
@@ -69,25 +64,22 @@ NEG = -1.0e30  # "no valid worker yet" in the online softmax (finite, so exp(NEG
 
 @dataclasses.dataclass(frozen=True)
 class WgmmaConfig:
-    """Static choices of the kernels (none changes the function beyond bf16 rounding). The default is the fastest
-    measured (``benchmarks/RESULTS.md``; session 31, H100: 18.8 ms for 5.3 M sets against 22.9 ms with
-    ``keep_embeddings`` and 24.4-24.7 ms for one warpgroup at ``width=128``; session 32, H200: 15.0 ms with the tail
-    kernel against 19.8 ms with the XLA tail; session 33, H100: both kernels 8.7 ms in a 65,536-decision batch).
+    """Static choices of the kernels (none changes the function beyond bf16 rounding); the default is the fastest
+    measured (``benchmarks/RESULTS.md``).
 
     programs: persistent programs (``None``: the device's SM count, 132 on an H100 SXM).
     registers: the chained products (mlp1's second layer, attention's second and third) take their left operand
       from registers, as bf16 arrays, instead of a store to shared memory and a fence (GPU only: the interpreter
       has no register operands, so there it is ignored).
     width: the padded width of the 100-wide layers: 128 (128-byte swizzled operands) or 112 (32-byte swizzles,
-      23 % fewer products and 43 KB less shared memory for the weights).
+      fewer products and less shared memory for the weights).
     keep_embeddings: keep each worker's embedding from pass 1 in shared memory for pass 2 instead of recomputing
       it (a fifth fewer products; on a GPU it fits only with ``registers`` and ``width=112``).
     warpgroups: warpgroups per program, each walking its own tiles over the shared weights (2: one's products run
       while the other's bias, ReLU and softmax do, the tensor core's idle time in a single chain of dependent
       ``wgmma``s); 2 needs ``registers`` (no staging buffer for the chained operands) and no ``keep_embeddings``.
     tail: where mlp2's last layer and mlp3 run per set: ``kernel`` (a second kernel with their weights in shared
-      memory, mlp2's last layer folded into mlp3's first: both affine) or ``xla`` (XLA products, float32 between
-      layers: session 32's trace put them at 5.5 ms of the 27.6 ms decision batch).
+      memory) or ``xla`` (XLA products, float32 between layers).
     interpret: run in Pallas' GPU interpreter (``None``: only where the default backend is not a GPU).
     """
 
@@ -187,8 +179,6 @@ def _swizzles(width: int) -> dict[str, int]:
 def _transforms(minor: int, swizzle: int | None = None):
     """Tiling and swizzle of a bf16 shared-memory operand whose minor dimension is ``minor`` elements (default: the
     widest swizzle, 128, 64 or 32 bytes, that divides a row)."""
-    from jax.experimental.pallas import mosaic_gpu as plgpu
-
     swizzle = swizzle or next(s for s in (128, 64, 32) if (2 * minor) % s == 0)
     return (plgpu.TilingTransform((8, swizzle // 2)), plgpu.SwizzleTransform(swizzle))
 
@@ -196,8 +186,6 @@ def _transforms(minor: int, swizzle: int | None = None):
 def _load_weights(weights_gmem, w_smem, w_bar, group):
     """Warpgroup 0 copies the weights into shared memory (a barrier counts one warpgroup's arrivals); every
     warpgroup waits for them."""
-    from jax.experimental import pallas as pl
-    from jax.experimental.pallas import mosaic_gpu as plgpu
 
     @pl.when(group == 0)
     def _():
@@ -210,8 +198,6 @@ def _load_weights(weights_gmem, w_smem, w_bar, group):
 
 def _staged(x, ref, registers: bool):
     """``x`` as the next product's left operand: a bf16 array (``registers``), or stored to ``ref`` (fenced)."""
-    from jax.experimental.pallas import mosaic_gpu as plgpu
-
     if registers:
         return x.astype(jnp.bfloat16)
     ref[...] = x.astype(jnp.bfloat16)
@@ -222,9 +208,6 @@ def _staged(x, ref, registers: bool):
 def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, config: WgmmaConfig, interpret):
     """``features (N, S, 16)`` bf16 (S a multiple of 64) -> pooled ``(S, width)`` bf16; ``ones``: the embedding's
     (and every ``width``-wide activation's) ones column."""
-    from jax.experimental import pallas as pl
-    from jax.experimental.pallas import mosaic_gpu as plgpu
-
     sets = features.shape[1]
     tiles = sets // TILE
     width, keep = config.width, config.keep_embeddings
@@ -407,9 +390,6 @@ def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret)
     """``pooled (S, width)`` bf16 (the SARL kernel's output) and ``own (S, 16)`` bf16 (``[self state, 1, 0...]``) ->
     values ``(S, 16)`` float32, every column the value: mlp3 over tiles of 64 sets with its weights in shared memory,
     the chained products' left operands from registers (shared memory in the interpreter)."""
-    from jax.experimental import pallas as pl
-    from jax.experimental.pallas import mosaic_gpu as plgpu
-
     sets, width = pooled.shape
     tiles = sets // TILE
     names = list(tail)
@@ -509,9 +489,12 @@ def _programs(config: WgmmaConfig, tiles: int) -> int:
 
 
 def _interpreter_params():
-    """Pallas' GPU interpreter parameters class, or ``None`` where this jax keeps none at the expected place (it is
-    not re-exported by ``jax.experimental.pallas.mosaic_gpu`` in jax 0.10)."""
-    try:
+    """Pallas' GPU interpreter parameters class, or ``None`` where this jax has none: from
+    ``jax.experimental.pallas.mosaic_gpu`` where this jax exports it, else from the private module below."""
+    public = getattr(plgpu, "InterpretGPUParams", None)
+    if public is not None:
+        return public
+    try:  # the only private import of this backend: jax 0.10 does not export the GPU interpreter's parameters
         from jax._src.pallas.mosaic_gpu.interpret.params import InterpretGPUParams
     except ImportError:
         return None
@@ -547,9 +530,8 @@ def _interleaved(words):
     """``WORDS`` uint32 arrays of one shape ``X`` -> ``X + (FEATURES,)`` bf16, the features minor, in one
     elementwise pass in the output's order (so XLA writes it coalesced): one select per word.
 
-    (A stack along the minor axis is written operand by operand, 2-byte stores 32 bytes apart: session 32 measured
-    6.9-7.0 ms for 0.85 GB on an H100 and on an H200 alike; a select per bf16 feature computes every feature for
-    each of the 16 entries of a row: 1.4 ms on an H100, against 0.74 ms per word, session 33.)"""
+    (A stack along the minor axis is written operand by operand, 2-byte stores 32 bytes apart; a select per bf16
+    feature would compute every feature for each of the 16 entries of a row.)"""
     shape = words[0].shape
     index = lax.broadcasted_iota(jnp.int32, shape + (WORDS,), len(shape))
     out = words[0][..., None]
@@ -566,7 +548,7 @@ def _kernel_inputs(columns, valid, own):
 
     The worker's own four words (its seven features and the validity) are written once, through an optimization
     barrier, and the interleaving pass reads them: left to XLA, the pass either computes every feature for every
-    word of a row or first writes five of the features as float32 planes (0.33 ms on an H100, session 33)."""
+    word of a row or first writes five of the features as float32 planes."""
     sets = valid.shape[1]
     padded = -(-sets // TILE) * TILE
     masked = [jnp.where(valid, col, 0.0) for col in columns] + [valid.astype(jnp.float32)]
@@ -631,10 +613,16 @@ def _agent_values_flat(params, robot, humans, static: _AgentStatic):
     # the columns are worker-major, the output's order
     workers = jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), humans)  # (N, S, ...)
     frame = lax.optimization_barrier(joint_features.robot_frame(robot, static.kinematics))
-    columns = joint_features.joint_state_columns(None, workers, static.kinematics, frame=frame, workers_first=True)
+    columns = joint_features.frame_columns(joint_features.expand_frame(frame, lambda a: a[None]), workers)
     valid = jnp.broadcast_to(jnp.asarray(workers.mask, bool), columns[0].shape)
     features, own = _kernel_inputs(columns, valid, frame[1])
     return _flat_values(params, features, own, valid.shape[1], static.config)
+
+
+def _over_sets(flat_fn, state, mask):
+    """``flat_fn(state (S, N, F), mask (S, N)) -> (S,)`` on ``state (..., N, F)``: leading axes flattened."""
+    values = flat_fn(state.reshape((-1,) + state.shape[-2:]), mask.reshape((-1, mask.shape[-1])))
+    return values.reshape(state.shape[:-2])
 
 
 def _fold(tree, axes: int):
@@ -644,7 +632,7 @@ def _fold(tree, axes: int):
 
 @jax.custom_batching.custom_vmap
 def _values(params, state, mask, config):
-    return over_sets(functools.partial(_state_values, params, config=config), state, mask)
+    return _over_sets(functools.partial(_state_values, params, config=config), state, mask)
 
 
 @_values.def_vmap
@@ -733,3 +721,25 @@ def _tail_fits(mlp3_dims, width: int) -> bool:
     """Whether the tail kernel holds mlp3 of these widths (first < 160, the others < ``width``, a scalar last)."""
     dims = tuple(mlp3_dims)
     return len(dims) >= 2 and dims[0] < HIDDEN and all(d < width for d in dims[1:-1]) and dims[-1] == 1
+
+
+@dataclasses.dataclass(frozen=True, init=False)
+class WgmmaBackend:
+    """The ``"wgmma"`` value backend (:class:`jaxnav.value_backends.ValueBackend`): :func:`agent_values` with
+    ``config`` (default :class:`WgmmaConfig` ``()``). Computes the SARLs :func:`supported` accepts; bf16 products,
+    no derivative."""
+
+    config: WgmmaConfig
+    name: str = "wgmma"
+    differentiable: bool = False
+
+    def __init__(self, config: WgmmaConfig | None = None):
+        if config is not None and not isinstance(config, WgmmaConfig):
+            raise TypeError(f"the wgmma value backend's options are a WgmmaConfig, got {config!r}")
+        object.__setattr__(self, "config", WgmmaConfig() if config is None else config)
+
+    def supports(self, network) -> bool:
+        return supported(network, self.config)
+
+    def values(self, network, params, robot, humans, kinematics):
+        return agent_values(params, robot, humans, kinematics, self.config)

@@ -1,0 +1,93 @@
+"""The DWA-only planner driven on an env state: the one non-learned driver that training (the site's
+imitation demonstrator), the evaluation (the lab's and the MJX table's DWA rows) and the episode renderer
+share, so all of them run the same DWA.
+
+On a moving goal (accompany's follow point) the DWA does not brake at the goal, and its heading critic,
+which compares the end of every held arc (``brake_horizon`` s ahead) with the goal, aims at the goal
+predicted to that time: against the follow point as it is now, every arc that keeps pace overshoots it,
+so the robot would settle ``brake_horizon * target speed`` m behind the follow point, outside the band.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.env_contract import MovingGoalEnv
+from jaxnav.planner import Planner, PlannerParams
+
+DWA_DEFAULTS = dict(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
+"""DWA margins of the evaluated and rendered DWA: 5 cm from clutter, 10 cm from workers propagated at
+constant velocity for 1 s."""
+
+
+def goal_is_moving(env, state) -> jnp.ndarray:
+    """The env's ``goal_is_moving(state)`` (the site: accompany); ``False`` for an env without one."""
+    return jnp.asarray(env.goal_is_moving(state) if isinstance(env, MovingGoalEnv) else False)
+
+
+def predicted_goal(env, state, obs, horizon) -> jnp.ndarray:
+    """The robot's goal ``horizon`` s ahead at the env's ``goal_velocity(state)`` (constant velocity;
+    accompany: the follow point moves with the target; :meth:`envs.site.SiteEnv.goal_ahead`, whatever
+    lead the observation shows); the goal itself for an env without one."""
+    if env is None or not hasattr(env, "goal_ahead"):
+        return obs.robot.goal
+    return env.goal_ahead(state, horizon)
+
+
+def moving_goal_dwa(planner: Planner, plan: PlannerParams, env, state, obs, params, clutter, humans=None):
+    """``planner.dwa_decide`` on an env state as every DWA-only planner runs it: on a moving goal the
+    at-goal brake is off and the heading critic aims at the goal predicted to the end of the held arcs
+    (:func:`predicted_goal`). ``humans``: default ``obs.humans``."""
+    horizon = jnp.maximum(plan.brake_horizon, params.time_step)  # the critics' held-arc time
+    robot = obs.robot.replace(goal=predicted_goal(env, state, obs, horizon))
+    return planner.dwa_decide(plan, params, robot, obs.humans if humans is None else humans, clutter,
+                              brake_at_goal=~goal_is_moving(env, state))
+
+
+def roll_site_episode(task: str = "send", seed: int = 0, steps: int = 80, workers: int = 3) -> dict:
+    """One short SiteEnv episode on a generated layout, driven by the DWA-only lattice planner (as the lab's DWA).
+
+    Returns host arrays for the renderer: ``layout``, ``robot_positions`` ``(T + 1, 2)``, ``robot_headings``,
+    ``worker_positions`` / ``worker_mask`` ``(T + 1, N, ...)``, the camera ``fov`` ``(angle, range)``, the
+    ``robot_radius``, the final ``outcome`` name and the number of ``steps`` taken.
+    """
+    from envs import site
+    from envs import site_layout as sl
+
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    env = site.SiteEnv(max_workers=workers)
+    params = env.make_params(workers=dict(num_workers=workers))
+    key_layout, key_reset = jax.random.split(jax.random.PRNGKey(seed))
+    layout = sl.unbatch(sl.generate_layouts(key_layout, 1, params.layout, env.layout_config), 0)
+    reset, step = jax.jit(env.reset_with_layout), jax.jit(env.step)
+    planner = Planner(kinematics="unicycle", candidates="lattice")
+    plan = PlannerParams(**DWA_DEFAULTS)
+    decide = jax.jit(lambda obs, state: moving_goal_dwa(planner, plan, env, state, obs, params,
+                                                        env.clutter(state, params)))
+    obs, state = reset(key_reset, layout, params, site.TASKS.index(task))
+    robots, headings, positions, masks, outcome = [], [], [], [], 0
+
+    def record(state):
+        robots.append(np.asarray(state.robot.position))
+        headings.append(float(state.robot.heading))
+        positions.append(np.asarray(state.workers.position))
+        masks.append(np.asarray(state.workers.mask))
+
+    for t in range(steps):
+        record(state)
+        action = decide(obs, state).action
+        obs, state, _, terminated, truncated, info = step(jax.random.PRNGKey(t), state, action, params)
+        outcome = int(info["outcome"])
+        if bool(terminated | truncated):
+            break
+    record(state)
+    sensor = params.sensor
+    fov = float(np.asarray(jnp.max(sensor.camera_yaw + sensor.camera_half_fov)
+                           - jnp.min(sensor.camera_yaw - sensor.camera_half_fov)))
+    return dict(layout=layout, robot_positions=np.stack(robots), robot_headings=np.array(headings),
+                worker_positions=np.stack(positions), worker_mask=np.stack(masks),
+                fov=(fov, float(sensor.camera_max_range[0])), robot_radius=float(params.robot_radius),
+                outcome=site.OUTCOME_NAMES[outcome], steps=len(robots) - 1)

@@ -1,0 +1,7 @@
+"""``python -m jaxnav``: the command line (:mod:`jaxnav.cli`)."""
+
+import sys
+
+from jaxnav.cli import main
+
+sys.exit(main())
