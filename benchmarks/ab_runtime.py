@@ -56,7 +56,8 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT))
     import numpy as np
 
-    from export import runtime as new_runtime, types as new_types
+    from export import runtime as new_runtime
+    from export import types as new_types
     from export.bench import scenes
 
     base_runtime, base_types = import_base(args.base_tree.resolve())
@@ -64,8 +65,10 @@ def main(argv=None) -> int:
     for artifact in args.artifacts:
         runtimes = {"base": base_runtime.load_artifact(artifact), "new": new_runtime.load_artifact(artifact)}
         pool = scenes(np.random.default_rng(0), 256, 5, runtimes["new"].config.kinematics)
-        inputs = {name: [(t.RobotInput(**r), t.WorkersInput(**p), t.ObstaclesInput(**o)) for r, p, o in pool]
-                  for name, t in (("base", base_types), ("new", new_types))}
+        inputs = {
+            name: [(t.RobotInput(**r), t.WorkersInput(**p), t.ObstaclesInput(**o)) for r, p, o in pool]
+            for name, t in (("base", base_types), ("new", new_types))
+        }
         worst = 0.0
         for i in range(len(pool)):
             a, b = (runtimes[name].plan(*inputs[name][i]) for name in ("base", "new"))
@@ -81,22 +84,36 @@ def main(argv=None) -> int:
                 start = time.perf_counter()
                 runtimes[name].plan(*scene)
                 times[name].append(time.perf_counter() - start)
-        row = {"artifact": str(artifact), "candidate_set": runtimes["new"].config.candidate_set,
-               "max_relative_score_difference": worst}
+        row = {
+            "artifact": str(artifact),
+            "candidate_set": runtimes["new"].config.candidate_set,
+            "max_relative_score_difference": worst,
+        }
         for name, seconds in times.items():
             ms = np.asarray(seconds) * 1e3
             row[name] = {**{f"p{q}_ms": float(np.percentile(ms, q)) for q in (50, 90, 99)}, "mean_ms": float(ms.mean())}
         row["new_over_base_p50"] = row["new"]["p50_ms"] / row["base"]["p50_ms"]
         row["new_over_base_mean"] = row["new"]["mean_ms"] / row["base"]["mean_ms"]
         rows.append(row)
-        print(f"{row['candidate_set']:>9}: base p50 {row['base']['p50_ms']:.3f} p99 {row['base']['p99_ms']:.3f} "
-              f"mean {row['base']['mean_ms']:.3f} | new p50 {row['new']['p50_ms']:.3f} p99 {row['new']['p99_ms']:.3f} "
-              f"mean {row['new']['mean_ms']:.3f} ms | new/base p50 {row['new_over_base_p50']:.3f} mean "
-              f"{row['new_over_base_mean']:.3f} | max rel. score difference {worst:.1e}")
+        print(
+            f"{row['candidate_set']:>9}: base p50 {row['base']['p50_ms']:.3f} p99 {row['base']['p99_ms']:.3f} "
+            f"mean {row['base']['mean_ms']:.3f} | new p50 {row['new']['p50_ms']:.3f} p99 {row['new']['p99_ms']:.3f} "
+            f"mean {row['new']['mean_ms']:.3f} ms | new/base p50 {row['new_over_base_p50']:.3f} mean "
+            f"{row['new_over_base_mean']:.3f} | max rel. score difference {worst:.1e}"
+        )
     if args.out:
-        Path(args.out).write_text(json.dumps({"rows": rows, "decisions": args.decisions, "numpy": np.__version__,
-                                              "commit": os.environ.get("JAXNAV_COMMIT"),
-                                              "base_tree": str(args.base_tree)}, indent=1))
+        Path(args.out).write_text(
+            json.dumps(
+                {
+                    "rows": rows,
+                    "decisions": args.decisions,
+                    "numpy": np.__version__,
+                    "commit": os.environ.get("JAXNAV_COMMIT"),
+                    "base_tree": str(args.base_tree),
+                },
+                indent=1,
+            )
+        )
     return 0
 
 

@@ -50,15 +50,23 @@ def measure(artifact, decisions: int, workers: int = 5, clutter: int = 6) -> dic
     k = runtime.num_candidates
     binned = lambda c: {"< 40": c < 40, "40 to K-2": (c >= 40) & (c < k - 1), ">= K-1": c >= k - 1}  # noqa: E731
     bins = binned(counts[np.arange(decisions) % len(inputs)])  # per decision
-    row = {"artifact": str(artifact), "candidate_set": runtime.config.candidate_set, "candidates": k,
-           "decisions": decisions, "clutter": clutter, "admissible_mean": float(counts.mean()),
-           "scenes_per_bin": {name: int(b.sum()) for name, b in binned(counts).items()}}
+    row = {
+        "artifact": str(artifact),
+        "candidate_set": runtime.config.candidate_set,
+        "candidates": k,
+        "decisions": decisions,
+        "clutter": clutter,
+        "admissible_mean": float(counts.mean()),
+        "scenes_per_bin": {name: int(b.sum()) for name, b in binned(counts).items()},
+    }
     for mode, seconds in times.items():
         ms = seconds * 1e3
-        row[mode] = {"p50_ms": float(np.percentile(ms, 50)), "mean_ms": float(ms.mean()),
-                     "p99_ms": float(np.percentile(ms, 99)),
-                     "mean_ms_by_admissible": {name: float(ms[b].mean()) if b.any() else None
-                                               for name, b in bins.items()}}
+        row[mode] = {
+            "p50_ms": float(np.percentile(ms, 50)),
+            "mean_ms": float(ms.mean()),
+            "p99_ms": float(np.percentile(ms, 99)),
+            "mean_ms_by_admissible": {name: float(ms[b].mean()) if b.any() else None for name, b in bins.items()},
+        }
     row["mean_ratio"] = row["admissible"]["mean_ms"] / row["score_all"]["mean_ms"]
     return row
 
@@ -74,19 +82,30 @@ def main(argv=None) -> int:
     if args.pin_core is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.pin_core})
     rows = [measure(a, args.decisions, clutter=args.clutter) for a in args.artifacts]
-    print(f"{'candidates':>10} {'mode':>11} {'p50':>7} {'mean':>7} {'p99':>7} | mean by admissible count: "
-          f"{'< 40':>7} {'40..K-2':>7} {'>= K-1':>7}  (ms)")
+    print(
+        f"{'candidates':>10} {'mode':>11} {'p50':>7} {'mean':>7} {'p99':>7} | mean by admissible count: "
+        f"{'< 40':>7} {'40..K-2':>7} {'>= K-1':>7}  (ms)"
+    )
     for row in rows:
         for mode in MODES:
             r = row[mode]
             binned = " ".join("      -" if v is None else f"{v:7.3f}" for v in r["mean_ms_by_admissible"].values())
-            print(f"{row['candidate_set']:>10} {mode:>11} {r['p50_ms']:7.3f} {r['mean_ms']:7.3f} {r['p99_ms']:7.3f} | "
-                  f"{'':25s}{binned}")
-        print(f"{'':>10} scenes per bin {row['scenes_per_bin']}, mean admissible {row['admissible_mean']:.1f}, "
-              f"mean ratio {row['mean_ratio']:.3f}")
+            print(
+                f"{row['candidate_set']:>10} {mode:>11} {r['p50_ms']:7.3f} {r['mean_ms']:7.3f} {r['p99_ms']:7.3f} | "
+                f"{'':25s}{binned}"
+            )
+        print(
+            f"{'':>10} scenes per bin {row['scenes_per_bin']}, mean admissible {row['admissible_mean']:.1f}, "
+            f"mean ratio {row['mean_ratio']:.3f}"
+        )
     if args.out:
-        provenance = {"numpy": np.__version__, "python": platform.python_version(), "machine": platform.processor(),
-                      "commit": os.environ.get("JAXNAV_COMMIT"), "load_average": os.getloadavg()}
+        provenance = {
+            "numpy": np.__version__,
+            "python": platform.python_version(),
+            "machine": platform.processor(),
+            "commit": os.environ.get("JAXNAV_COMMIT"),
+            "load_average": os.getloadavg(),
+        }
         Path(args.out).write_text(json.dumps({"rows": rows, "provenance": provenance}, indent=1))
     return 0
 

@@ -31,17 +31,32 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 F32 = np.float32
 # (rows, inner, outer) of a CrowdNav-size SARL decision: 81 x 5 rows, the runtime's rearranged layers
-PRODUCTS = [(405, 14, 151), (405, 151, 101), (81, 101, 100), (405, 101, 201), (405, 101, 101), (405, 101, 1),
-            (81, 101, 50), (81, 6, 150), (81, 50, 150), (81, 150, 100), (81, 100, 100), (81, 100, 1)]
+PRODUCTS = [
+    (405, 14, 151),
+    (405, 151, 101),
+    (81, 101, 100),
+    (405, 101, 201),
+    (405, 101, 101),
+    (405, 101, 1),
+    (81, 101, 50),
+    (81, 6, 150),
+    (81, 50, 150),
+    (81, 150, 100),
+    (81, 100, 100),
+    (81, 100, 1),
+]
 
 
 def products_workload(rng):
-    operands = [(rng.normal(size=(m, k)).astype(F32), rng.normal(size=(k, n)).astype(F32), np.empty((m, n), F32))
-                for m, k, n in PRODUCTS]
+    operands = [
+        (rng.normal(size=(m, k)).astype(F32), rng.normal(size=(k, n)).astype(F32), np.empty((m, n), F32))
+        for m, k, n in PRODUCTS
+    ]
 
     def run():
         for a, b, out in operands:
             np.matmul(a, b, out=out)
+
     return run
 
 
@@ -54,6 +69,7 @@ def small_ops_workload(count: int):
         for _ in range(count // 2):
             x = x * scale
             x = x + shift
+
     return run
 
 
@@ -63,6 +79,7 @@ def python_workload(count: int):
         for i in range(count):
             total += i * 0.5
         return total
+
     return run
 
 
@@ -80,6 +97,7 @@ def plan_workload(artifact: str):
         robot, workers, obstacles = inputs[state["i"] % len(inputs)]
         state["i"] += 1
         runtime.plan(robot, workers, obstacles)
+
     return run, len(inputs)
 
 
@@ -106,9 +124,15 @@ def calibrate(make, target_ms: float, start: int = 100) -> int:
 def summary(name: str, ms: np.ndarray, scene_period: int | None = None) -> dict:
     p50, p90, p99 = np.percentile(ms, [50, 90, 99])
     slow = ms > 1.2 * p50
-    row = {"workload": name, "repeats": int(ms.size), "p50_ms": float(p50), "p90_ms": float(p90), "p99_ms": float(p99),
-           "slow_fraction": float(slow.mean()),
-           "p_slow_after_slow": float((slow[1:] & slow[:-1]).sum() / max(int(slow[:-1].sum()), 1))}
+    row = {
+        "workload": name,
+        "repeats": int(ms.size),
+        "p50_ms": float(p50),
+        "p90_ms": float(p90),
+        "p99_ms": float(p99),
+        "slow_fraction": float(slow.mean()),
+        "p_slow_after_slow": float((slow[1:] & slow[:-1]).sum() / max(int(slow[:-1].sum()), 1)),
+    }
     if scene_period:
         usable = ms[: ms.size // scene_period * scene_period].reshape(-1, scene_period)
         fastest = usable.min(axis=0)
@@ -118,7 +142,9 @@ def summary(name: str, ms: np.ndarray, scene_period: int | None = None) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python benchmarks/bench_host_jitter.py", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python benchmarks/bench_host_jitter.py", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--artifact", help="also time Runtime.plan of this artifact (export.artifact.random_artifact)")
     parser.add_argument("--repeats", type=int, default=5000)
     parser.add_argument("--pin-core", type=int, default=None, help="run on this CPU core only")
@@ -140,14 +166,23 @@ def main(argv=None) -> int:
         rows.append(summary("runtime plan", time_loop(plan, repeats), scene_period=period))
     print(f"{'workload':16s} {'p50':>7s} {'p90':>7s} {'p99':>7s}  slow  P(slow|slow)   (ms; slow = > 1.2 x p50)")
     for r in rows:
-        print(f"{r['workload']:16s} {r['p50_ms']:7.3f} {r['p90_ms']:7.3f} {r['p99_ms']:7.3f}  {r['slow_fraction']:.3f}  "
-              f"{r['p_slow_after_slow']:.3f}")
+        print(
+            f"{r['workload']:16s} {r['p50_ms']:7.3f} {r['p90_ms']:7.3f} {r['p99_ms']:7.3f}  {r['slow_fraction']:.3f}  "
+            f"{r['p_slow_after_slow']:.3f}"
+        )
         if "scene_fastest_p50_ms" in r:
-            print(f"{'':16s} each scene's fastest repeat: p50 {r['scene_fastest_p50_ms']:.3f}, max "
-                  f"{r['scene_fastest_max_ms']:.3f}; excess over it p99 {r['excess_over_scene_fastest_p99_ms']:.3f}")
+            print(
+                f"{'':16s} each scene's fastest repeat: p50 {r['scene_fastest_p50_ms']:.3f}, max "
+                f"{r['scene_fastest_max_ms']:.3f}; excess over it p99 {r['excess_over_scene_fastest_p99_ms']:.3f}"
+            )
     if args.out:
-        meta = {"numpy": np.__version__, "threads": os.environ.get("OPENBLAS_NUM_THREADS"), "pin_core": args.pin_core,
-                "load_average": os.getloadavg(), "date": time.strftime("%Y-%m-%d")}
+        meta = {
+            "numpy": np.__version__,
+            "threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+            "pin_core": args.pin_core,
+            "load_average": os.getloadavg(),
+            "date": time.strftime("%Y-%m-%d"),
+        }
         Path(args.out).write_text(json.dumps({"rows": rows, "meta": meta}, indent=1))
     return 0
 

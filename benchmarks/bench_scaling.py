@@ -30,6 +30,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
 
     import jax
+
     import configs
     from jaxnav.provenance import provenance
     from training.trainer import Trainer
@@ -39,9 +40,15 @@ def main(argv=None) -> None:
     rows = []
     for count in counts:
         envs = args.envs_per_device * count
-        config = configs.load("sarl_crowdnav", [f"devices={count}", f"rl.parallel_envs={envs}",
-                                                f"imitation.parallel_envs={envs}",
-                                                f"rl.updates_per_iteration={args.updates}"])
+        config = configs.load(
+            "sarl_crowdnav",
+            [
+                f"devices={count}",
+                f"rl.parallel_envs={envs}",
+                f"imitation.parallel_envs={envs}",
+                f"rl.updates_per_iteration={args.updates}",
+            ],
+        )
         trainer = Trainer(config)
         state = trainer.init_train_state(trainer.init_net_params(jax.random.key(0)), trainer.empty_memory())
         start = time.perf_counter()
@@ -51,19 +58,30 @@ def main(argv=None) -> None:
         for _ in range(args.iterations):
             state, metrics = jax.block_until_ready(trainer._rl_iteration(state))
         wall = time.perf_counter() - start
-        rows.append({"devices": count, "episodes_per_iteration": envs, "compile_s": compile_s,
-                     "episodes_per_second": envs * args.iterations / wall,
-                     "seconds_per_iteration": wall / args.iterations})
-        print(f"  {count} device(s): {rows[-1]['episodes_per_second']:,.1f} episodes/s "
-              f"({rows[-1]['seconds_per_iteration']:.3f} s per iteration)", flush=True)
+        rows.append(
+            {
+                "devices": count,
+                "episodes_per_iteration": envs,
+                "compile_s": compile_s,
+                "episodes_per_second": envs * args.iterations / wall,
+                "seconds_per_iteration": wall / args.iterations,
+            }
+        )
+        print(
+            f"  {count} device(s): {rows[-1]['episodes_per_second']:,.1f} episodes/s "
+            f"({rows[-1]['seconds_per_iteration']:.3f} s per iteration)",
+            flush=True,
+        )
     base = rows[0]["episodes_per_second"] / rows[0]["devices"]
     info = provenance()
     print(f"\n| devices | episodes / iteration | episodes/s | efficiency |   ({info['device']}, jax {info['jax']})")
     print("|---:|---:|---:|---:|")
     for row in rows:
         row["efficiency"] = row["episodes_per_second"] / (base * row["devices"])
-        print(f"| {row['devices']} | {row['episodes_per_iteration']} | {row['episodes_per_second']:,.1f} |"
-              f" {row['efficiency']:.2f} |")
+        print(
+            f"| {row['devices']} | {row['episodes_per_iteration']} | {row['episodes_per_second']:,.1f} |"
+            f" {row['efficiency']:.2f} |"
+        )
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({"benchmark": "scaling", "rows": rows, "provenance": info}, indent=2))

@@ -52,14 +52,18 @@ def main(argv=None) -> None:
         _write(args, stages)
     device = provenance()["device"]
     print(f"\n{args.config}, device {device}")
-    print("| stage | runs | envs/run | horizon | iterations/stage | compile + 1st (s) | iteration (s) | "
-          "env steps / s (horizon) | stage (s) |")
+    print(
+        "| stage | runs | envs/run | horizon | iterations/stage | compile + 1st (s) | iteration (s) | "
+        "env steps / s (horizon) | stage (s) |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for stage in stages:
         for row in stage["rows"]:
-            print(f"| {stage['index']} {stage['stage']} | {row['runs']} | {stage['parallel_envs']} | {stage['horizon']} | "
-                  f"{stage['iterations_per_stage']} | {row['compile_s']:.1f} | {row['iteration_s']:.3f} | "
-                  f"{row['env_steps_per_s']:.3g} | {row['stage_projection_s']:.0f} |")
+            print(
+                f"| {stage['index']} {stage['stage']} | {row['runs']} | {stage['parallel_envs']} | {stage['horizon']} | "
+                f"{stage['iterations_per_stage']} | {row['compile_s']:.1f} | {row['iteration_s']:.3f} | "
+                f"{row['env_steps_per_s']:.3g} | {row['stage_projection_s']:.0f} |"
+            )
 
 
 def time_stage(curriculum, index: int, runs, iterations: int) -> dict:
@@ -95,24 +99,44 @@ def time_stage(curriculum, index: int, runs, iterations: int) -> dict:
             jax.block_until_ready(ts.net_params)
             times.append(time.perf_counter() - t0)
         best = min(times)
-        rows.append({"runs": count, "compile_s": compile_seconds, "iteration_s": best, "runs_per_s": count / best,
-                     "env_steps_per_s": count * config.rl.parallel_envs * trainer.num_steps / best,
-                     "stage_projection_s": best * iterations_per_stage,
-                     "train_success": float(jnp.mean(metrics["train_success"]))})
+        rows.append(
+            {
+                "runs": count,
+                "compile_s": compile_seconds,
+                "iteration_s": best,
+                "runs_per_s": count / best,
+                "env_steps_per_s": count * config.rl.parallel_envs * trainer.num_steps / best,
+                "stage_projection_s": best * iterations_per_stage,
+                "train_success": float(jnp.mean(metrics["train_success"])),
+            }
+        )
         row = rows[-1]
-        print(f"stage {index} {name}, runs {count}: compile + first iteration {row['compile_s']:.1f} s, iteration "
-              f"{row['iteration_s']:.3f} s, stage projection {row['stage_projection_s']:.0f} s",
-              flush=True)  # a row even if a later one times out
-    return {"stage": name, "index": index, "parallel_envs": int(config.rl.parallel_envs),
-            "horizon": int(trainer.num_steps), "updates_per_iteration": int(config.rl.updates_per_iteration),
-            "iterations_per_stage": iterations_per_stage, "setup_s": setup, "rows": rows}
+        print(
+            f"stage {index} {name}, runs {count}: compile + first iteration {row['compile_s']:.1f} s, iteration "
+            f"{row['iteration_s']:.3f} s, stage projection {row['stage_projection_s']:.0f} s",
+            flush=True,
+        )  # a row even if a later one times out
+    return {
+        "stage": name,
+        "index": index,
+        "parallel_envs": int(config.rl.parallel_envs),
+        "horizon": int(trainer.num_steps),
+        "updates_per_iteration": int(config.rl.updates_per_iteration),
+        "iterations_per_stage": iterations_per_stage,
+        "setup_s": setup,
+        "rows": rows,
+    }
 
 
 def _write(args, stages: list) -> None:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"benchmark": "sweep_stage", "config": args.config, "stages": stages,
-                                               "provenance": provenance()}, indent=2))
+        Path(args.json).write_text(
+            json.dumps(
+                {"benchmark": "sweep_stage", "config": args.config, "stages": stages, "provenance": provenance()},
+                indent=2,
+            )
+        )
 
 
 if __name__ == "__main__":

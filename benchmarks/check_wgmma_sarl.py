@@ -55,7 +55,8 @@ def main(argv=None) -> int:
         rows.append(dict(variant=name, relative_error=error, config=dataclasses.asdict(config)))
     robot, humans = random_agents(jax.random.key(2), args.sets)
     agents = jax.jit(jax.vmap(lambda p, r, h: wgmma.agent_values(p, r, h, "unicycle"), (None, 0, 0)))(
-        params, robot, humans)
+        params, robot, humans
+    )
     joint = joint_state(robot, humans, "unicycle")
     states = jax.jit(wgmma.sarl_values)(params, joint, humans.mask)
     same = bool(np.array_equal(np.asarray(agents), np.asarray(states)))
@@ -64,8 +65,18 @@ def main(argv=None) -> int:
         print(f"{r['variant']:>16}: relative error {r['relative_error']:.3e}")
     print(f"agent path == joint-state path: {same} (max |diff| {float(jnp.max(jnp.abs(agents - states))):.3e})")
     if args.json:
-        Path(args.json).write_text(json.dumps(dict(sets=args.sets, device=jax.devices()[0].device_kind, rows=rows,
-                                                   agent_path_equal=same, provenance=provenance()), indent=2))
+        Path(args.json).write_text(
+            json.dumps(
+                dict(
+                    sets=args.sets,
+                    device=jax.devices()[0].device_kind,
+                    rows=rows,
+                    agent_path_equal=same,
+                    provenance=provenance(),
+                ),
+                indent=2,
+            )
+        )
     return 0 if ok else 1
 
 

@@ -34,8 +34,7 @@ from export.geometry import Clutter  # noqa: E402
 from export.runtime import load_artifact  # noqa: E402
 from export.types import ObstaclesInput, RobotInput, WorkersInput  # noqa: E402
 
-STEPS = ("validate", "to_state", "window", "candidates", "arcs", "admissible", "constant_velocity_lookahead",
-         "values")
+STEPS = ("validate", "to_state", "window", "candidates", "arcs", "admissible", "constant_velocity_lookahead", "values")
 
 
 def _percentiles(seconds) -> dict:
@@ -65,15 +64,21 @@ def products_us(runtime, workers: int, repeats: int) -> float:
     """Median µs of the SARL forward's matrix products at this decision's row counts (81 x workers rows)."""
     shapes = product_shapes(runtime.config.network_config, runtime.num_candidates, workers)
     rng = np.random.default_rng(0)
-    ops = [(rng.normal(size=(m, i)).astype(np.float32), rng.normal(size=(i, o)).astype(np.float32),
-            np.empty((m, o), np.float32)) for m, i, o in shapes]
+    ops = [
+        (
+            rng.normal(size=(m, i)).astype(np.float32),
+            rng.normal(size=(i, o)).astype(np.float32),
+            np.empty((m, o), np.float32),
+        )
+        for m, i, o in shapes
+    ]
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         for a, b, out in ops:
             np.matmul(a, b, out=out)
         times.append(time.perf_counter() - start)
-    return float(np.median(times[repeats // 10:]) * 1e6)
+    return float(np.median(times[repeats // 10 :]) * 1e6)
 
 
 def profile(artifact, decisions: int, workers: int) -> dict:
@@ -97,6 +102,7 @@ def profile(artifact, decisions: int, workers: int) -> dict:
             out = function(*args, **kwargs)
             parts[label].append(time.perf_counter() - start)
             return out
+
         return wrapper
 
     missing = []
@@ -117,9 +123,16 @@ def profile(artifact, decisions: int, workers: int) -> dict:
     medians = {label: float(np.median(v) * 1e6) for label, v in parts.items()}
     if "values" in medians and "network" in medians:
         medians["features"] = medians["values"] - medians["network"]
-    return {"artifact": str(artifact), "candidate_set": runtime.config.candidate_set,
-            "kinematics": runtime.config.kinematics, "decisions": decisions, "workers": workers,
-            **_percentiles(plain), "parts_us": medians, "products_us": products}
+    return {
+        "artifact": str(artifact),
+        "candidate_set": runtime.config.candidate_set,
+        "kinematics": runtime.config.kinematics,
+        "decisions": decisions,
+        "workers": workers,
+        **_percentiles(plain),
+        "parts_us": medians,
+        "products_us": products,
+    }
 
 
 def main(argv=None) -> int:
@@ -134,14 +147,21 @@ def main(argv=None) -> int:
         os.sched_setaffinity(0, {args.pin_core})
     rows = [profile(a, args.decisions, args.workers) for a in args.artifacts]
     for row in rows:
-        print(f"{row['candidate_set']:>9} {row['kinematics']:>9}: plan p50 {row['p50_ms']:.3f} p90 {row['p90_ms']:.3f} "
-              f"p99 {row['p99_ms']:.3f} ms; products alone {row['products_us']:.0f} us")
+        print(
+            f"{row['candidate_set']:>9} {row['kinematics']:>9}: plan p50 {row['p50_ms']:.3f} p90 {row['p90_ms']:.3f} "
+            f"p99 {row['p99_ms']:.3f} ms; products alone {row['products_us']:.0f} us"
+        )
         for label, us in row["parts_us"].items():
             print(f"    {label:30s} {us:7.1f} us")
     if args.out:
-        provenance = {"numpy": np.__version__, "python": platform.python_version(), "machine": platform.processor(),
-                      "commit": os.environ.get("JAXNAV_COMMIT"), "cpu_affinity": sorted(os.sched_getaffinity(0)),
-                      "load_average": os.getloadavg()}
+        provenance = {
+            "numpy": np.__version__,
+            "python": platform.python_version(),
+            "machine": platform.processor(),
+            "commit": os.environ.get("JAXNAV_COMMIT"),
+            "cpu_affinity": sorted(os.sched_getaffinity(0)),
+            "load_average": os.getloadavg(),
+        }
         Path(args.out).write_text(json.dumps({"rows": rows, "provenance": provenance}, indent=1))
     return 0
 

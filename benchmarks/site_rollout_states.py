@@ -26,7 +26,8 @@ def rollout_states(crowd_model: str, batch: int, steps: int, seed: int = 0) -> d
     params = env.make_params(workers=dict(num_workers=4, crowd_model=crowd_model))
     params = env.with_layout_pool(params, jax.random.key(seed), 4)
     (obs, state), rewards = jax.jit(auto_reset_rollout(env, params, batch, steps, random_site_action))(
-        jax.random.key(seed + 1))
+        jax.random.key(seed + 1)
+    )
     leaves = {"rewards": rewards}
     # the layout, edges, pieces and goal's navigation field under the names of a state that held them (bf2d32b)
     site_map = jax.vmap(env.site_map, in_axes=(0, None))(state, params)
@@ -37,8 +38,10 @@ def rollout_states(crowd_model: str, batch: int, steps: int, seed: int = 0) -> d
     for prefix, tree in (("state", state), ("obs", obs)):
         for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
             leaves[prefix + jax.tree_util.keystr(path).replace(".site_map", "")] = leaf
-    return {name: np.asarray(jax.random.key_data(v) if jnp.issubdtype(v.dtype, jax.dtypes.prng_key) else v)
-            for name, v in leaves.items()}
+    return {
+        name: np.asarray(jax.random.key_data(v) if jnp.issubdtype(v.dtype, jax.dtypes.prng_key) else v)
+        for name, v in leaves.items()
+    }
 
 
 def compare(a: dict, b: dict) -> int:

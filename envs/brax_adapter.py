@@ -75,20 +75,25 @@ def _to_robot_frame(robot: RobotState, xy):
 
 def _agent_features(robot: RobotState, agents: ObservableAgents, with_velocity: bool):
     rel = _to_robot_frame(robot, agents.position - robot.position)
-    gap = jnp.clip(jnp.linalg.norm(agents.position - robot.position, axis=-1) - agents.radius - robot.radius,
-                   -GAP_CAP, GAP_CAP)
+    gap = jnp.clip(
+        jnp.linalg.norm(agents.position - robot.position, axis=-1) - agents.radius - robot.radius, -GAP_CAP, GAP_CAP
+    )
     parts = [rel] + ([_to_robot_frame(robot, agents.velocity)] if with_velocity else [])
     parts += [agents.radius[:, None], gap[:, None], jnp.ones_like(gap)[:, None]]
     features = jnp.concatenate(parts, -1)
     return jnp.where(agents.mask[:, None], features, 0.0).reshape(-1)
 
 
-def flat_observation(robot: RobotState, humans: ObservableAgents, entities: ObservableAgents | None = None,
-                     task=None, time_fraction=None) -> jnp.ndarray:
+def flat_observation(
+    robot: RobotState, humans: ObservableAgents, entities: ObservableAgents | None = None, task=None, time_fraction=None
+) -> jnp.ndarray:
     """The flat observation vector (layout in the module docstring). Pure, unbatched."""
     goal = _to_robot_frame(robot, robot.goal - robot.position)
-    parts = [goal, jnp.linalg.norm(robot.goal - robot.position)[None], jnp.stack(
-        [robot.speed, robot.omega, robot.v_pref, robot.radius]).astype(jnp.float32)]
+    parts = [
+        goal,
+        jnp.linalg.norm(robot.goal - robot.position)[None],
+        jnp.stack([robot.speed, robot.omega, robot.v_pref, robot.radius]).astype(jnp.float32),
+    ]
     if task is not None:
         parts += [jax.nn.one_hot(task, len(site.TASKS)), jnp.reshape(time_fraction, (1,))]
     parts.append(_agent_features(robot, humans, True))
@@ -111,8 +116,10 @@ class BraxNavEnv(brax_base.Env):
             self._site = True
         elif isinstance(env, crowdnav.CrowdNavEnv):
             if env.kinematics_model != "unicycle":
-                raise ValueError("the Brax adapter's action is (v, omega): build CrowdNavEnv(kinematics_model="
-                                 f"'unicycle'), got {env.kinematics_model!r}")
+                raise ValueError(
+                    "the Brax adapter's action is (v, omega): build CrowdNavEnv(kinematics_model="
+                    f"'unicycle'), got {env.kinematics_model!r}"
+                )
             self._site = False
         else:
             raise TypeError(f"BraxNavEnv wraps a SiteEnv or a CrowdNavEnv, got {type(env).__name__}")
@@ -125,8 +132,12 @@ class BraxNavEnv(brax_base.Env):
     @property
     def observation_size(self) -> int:
         if self._site:
-            return (ROBOT_FEATURES + SITE_EXTRA_FEATURES + self.env.max_workers * WORKER_FEATURES
-                    + self.env.num_clutter_entities * ENTITY_FEATURES)
+            return (
+                ROBOT_FEATURES
+                + SITE_EXTRA_FEATURES
+                + self.env.max_workers * WORKER_FEATURES
+                + self.env.num_clutter_entities * ENTITY_FEATURES
+            )
         return ROBOT_FEATURES + self.env.max_humans * WORKER_FEATURES
 
     @property
@@ -142,16 +153,22 @@ class BraxNavEnv(brax_base.Env):
         zero = jnp.float32(0.0)
         metrics = {k: zero for k in METRIC_KEYS}
         metrics["min_gap"] = jnp.float32(GAP_CAP)
-        return brax_base.State(pipeline_state=state, obs=self.observe(obs, state), reward=zero, done=zero,
-                               metrics=metrics, info={"truncation": zero})
+        return brax_base.State(
+            pipeline_state=state,
+            obs=self.observe(obs, state),
+            reward=zero,
+            done=zero,
+            metrics=metrics,
+            info={"truncation": zero},
+        )
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
         prev = state.pipeline_state
         command = action_to_command(action, self.params.robot_limits)
-        obs, nxt, reward, terminated, truncated, info = self.env.step(jax.random.PRNGKey(0), prev, command,
-                                                                      self.params)
-        progress = (jnp.linalg.norm(prev.robot.goal - prev.robot.position)
-                    - jnp.linalg.norm(prev.robot.goal - nxt.robot.position))
+        obs, nxt, reward, terminated, truncated, info = self.env.step(jax.random.PRNGKey(0), prev, command, self.params)
+        progress = jnp.linalg.norm(prev.robot.goal - prev.robot.position) - jnp.linalg.norm(
+            prev.robot.goal - nxt.robot.position
+        )
         # accompany moves the goal (the follow point): no progress term for it
         if self._site:
             progress = jnp.where(prev.task == site.ACCOMPANY, 0.0, progress)
@@ -168,16 +185,22 @@ class BraxNavEnv(brax_base.Env):
         }
         done = (terminated | truncated).astype(jnp.float32)
         state.info.update(truncation=truncated.astype(jnp.float32))
-        return state.replace(pipeline_state=nxt, obs=self.observe(obs, nxt), reward=reward.astype(jnp.float32),
-                             done=done, metrics=metrics)
+        return state.replace(
+            pipeline_state=nxt,
+            obs=self.observe(obs, nxt),
+            reward=reward.astype(jnp.float32),
+            done=done,
+            metrics=metrics,
+        )
 
     # ------------------------------------------------------------------ helpers
 
     def observe(self, obs, state) -> jnp.ndarray:
         """The flat observation of an env observation / state pair (also used by the PPO policy)."""
         if self._site:
-            return flat_observation(obs.robot, obs.workers, obs.entities, state.task,
-                                    state.time / self.params.time_limit)
+            return flat_observation(
+                obs.robot, obs.workers, obs.entities, state.task, state.time / self.params.time_limit
+            )
         return flat_observation(obs.robot, obs.humans)
 
     def command(self, action) -> jnp.ndarray:
@@ -216,18 +239,21 @@ class FreshAutoResetWrapper(brax_training.Wrapper):
             return fresh.pipeline_state, fresh.obs
 
         # only the finished envs are reset (compacted, ceil(batch / 32) per loop trip: envs.wrappers.reset_finished)
-        pipeline_state, obs = reset_finished(reset_batch, keys[:, 0], done, (state.pipeline_state, state.obs),
-                                             math.ceil(batch / 32))
+        pipeline_state, obs = reset_finished(
+            reset_batch, keys[:, 0], done, (state.pipeline_state, state.obs), math.ceil(batch / 32)
+        )
         state.info["reset_key"] = jnp.where(done[:, None], keys[:, 1], state.info["reset_key"])
         return state.replace(pipeline_state=pipeline_state, obs=obs)
 
 
-def wrap_for_training(env: brax_base.Env, episode_length: int = 1000, action_repeat: int = 1,
-                      randomization_fn: Any = None) -> brax_base.Env:
+def wrap_for_training(
+    env: brax_base.Env, episode_length: int = 1000, action_repeat: int = 1, randomization_fn: Any = None
+) -> brax_base.Env:
     """Brax's training wrapping with a fresh-scenario auto-reset (pass as ``ppo.train(wrap_env_fn=...)``)."""
     if randomization_fn is not None:
-        raise ValueError("domain randomisation goes through the env params (e.g. a layout pool), not Brax's "
-                         "randomization_fn")
+        raise ValueError(
+            "domain randomisation goes through the env params (e.g. a layout pool), not Brax's randomization_fn"
+        )
     env = brax_training.VmapWrapper(env)
     env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
     return FreshAutoResetWrapper(env)

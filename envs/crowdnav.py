@@ -133,8 +133,16 @@ class CrowdNavEnv:
                 continue
             if not np.all(np.isfinite(values(name.name))):
                 raise ValueError(f"parameter {name.name} must be finite, got {values(name.name)}")
-        positive = ("time_step", "time_limit", "human_radius", "robot_radius", "robot_v_pref", "human_v_pref",
-                    "circle_radius", "square_width")
+        positive = (
+            "time_step",
+            "time_limit",
+            "human_radius",
+            "robot_radius",
+            "robot_v_pref",
+            "human_v_pref",
+            "circle_radius",
+            "square_width",
+        )
         for name in positive:
             if np.any(values(name) <= 0):
                 raise ValueError(f"parameter {name} must be > 0, got {values(name)}")
@@ -218,7 +226,7 @@ class CrowdNavEnv:
 
         def place(i, carry):
             positions, goals = carry
-            placed = (jnp.arange(n + 1) <= i)  # robot and humans 0..i-1
+            placed = jnp.arange(n + 1) <= i  # robot and humans 0..i-1
             min_dist = radius[i] + radii + params.discomfort_dist
             if self.scenario == "circle_crossing":
                 position, goal = self._sample_circle(keys[i], positions, goals, placed, min_dist, v_pref[i], params)
@@ -269,9 +277,7 @@ class CrowdNavEnv:
             return params.circle_radius * jnp.stack([jnp.cos(angle), jnp.sin(angle)]) + noise
 
         def rejected(p):
-            near = (geometry.norm2(p - positions) < min_dist) | (
-                geometry.norm2(p - goals) < min_dist
-            )
+            near = (geometry.norm2(p - positions) < min_dist) | (geometry.norm2(p - goals) < min_dist)
             return jnp.any(placed & near)
 
         position = self._rejection_loop(key, draw, rejected, width=3)
@@ -372,10 +378,8 @@ class CrowdNavEnv:
         return self.observe(next_state), next_state, reward, terminated, truncated, info
 
 
-
 def max_steps(params: CrowdNavParams) -> int:
     """Steps until the timeout fires: the first k with ``k * dt >= time_limit - 1``, plus one."""
     dt = float(np.asarray(params.time_step))
     limit = float(np.asarray(params.time_limit))
     return int(np.ceil(np.float32(limit - 1.0) / np.float32(dt) - 1e-6)) + 1
-

@@ -42,8 +42,14 @@ def moving_goal_dwa(planner: Planner, plan: PlannerParams, env, state, obs, para
     (:func:`predicted_goal`). ``humans``: default ``obs.humans``."""
     horizon = jnp.maximum(plan.brake_horizon, params.time_step)  # the critics' held-arc time
     robot = obs.robot.replace(goal=predicted_goal(env, state, obs, horizon))
-    return planner.dwa_decide(plan, params, robot, obs.humans if humans is None else humans, clutter,
-                              brake_at_goal=~goal_is_moving(env, state))
+    return planner.dwa_decide(
+        plan,
+        params,
+        robot,
+        obs.humans if humans is None else humans,
+        clutter,
+        brake_at_goal=~goal_is_moving(env, state),
+    )
 
 
 def roll_site_episode(task: str = "send", seed: int = 0, steps: int = 80, workers: int = 3) -> dict:
@@ -65,8 +71,9 @@ def roll_site_episode(task: str = "send", seed: int = 0, steps: int = 80, worker
     reset, step = jax.jit(env.reset_with_layout), jax.jit(env.step)
     planner = Planner(kinematics="unicycle", candidates="lattice")
     plan = PlannerParams(**DWA_DEFAULTS)
-    decide = jax.jit(lambda obs, state: moving_goal_dwa(planner, plan, env, state, obs, params,
-                                                        env.clutter(state, params)))
+    decide = jax.jit(
+        lambda obs, state: moving_goal_dwa(planner, plan, env, state, obs, params, env.clutter(state, params))
+    )
     obs, state = reset(key_reset, layout, params, site.TASKS.index(task))
     robots, headings, positions, masks, outcome = [], [], [], [], 0
 
@@ -85,9 +92,19 @@ def roll_site_episode(task: str = "send", seed: int = 0, steps: int = 80, worker
             break
     record(state)
     sensor = params.sensor
-    fov = float(np.asarray(jnp.max(sensor.camera_yaw + sensor.camera_half_fov)
-                           - jnp.min(sensor.camera_yaw - sensor.camera_half_fov)))
-    return dict(layout=layout, robot_positions=np.stack(robots), robot_headings=np.array(headings),
-                worker_positions=np.stack(positions), worker_mask=np.stack(masks),
-                fov=(fov, float(sensor.camera_max_range[0])), robot_radius=float(params.robot_radius),
-                outcome=site.OUTCOME_NAMES[outcome], steps=len(robots) - 1)
+    fov = float(
+        np.asarray(
+            jnp.max(sensor.camera_yaw + sensor.camera_half_fov) - jnp.min(sensor.camera_yaw - sensor.camera_half_fov)
+        )
+    )
+    return dict(
+        layout=layout,
+        robot_positions=np.stack(robots),
+        robot_headings=np.array(headings),
+        worker_positions=np.stack(positions),
+        worker_mask=np.stack(masks),
+        fov=(fov, float(sensor.camera_max_range[0])),
+        robot_radius=float(params.robot_radius),
+        outcome=site.OUTCOME_NAMES[outcome],
+        steps=len(robots) - 1,
+    )

@@ -132,18 +132,25 @@ class RoverConfig:
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError("solver_iterations and ls_iterations must be >= 1")
         if self.max_geom_pairs < max(5, self.max_workers):
-            raise ValueError(f"max_geom_pairs must be >= max(5, max_workers) so walls and workers are never culled, "
-                             f"got {self.max_geom_pairs}")
+            raise ValueError(
+                f"max_geom_pairs must be >= max(5, max_workers) so walls and workers are never culled, "
+                f"got {self.max_geom_pairs}"
+            )
 
     @property
     def substeps(self) -> int:
         return int(round(self.control_dt / self.timestep))
 
     @classmethod
-    def for_clutter(cls, clutter: Clutter, max_workers: int, **overrides) -> "RoverConfig":
+    def for_clutter(cls, clutter: Clutter, max_workers: int, **overrides) -> RoverConfig:
         """A config whose clutter slots match ``clutter`` (the layout's padded sizes)."""
-        return cls(max_segments=clutter.max_segments, max_boxes=clutter.max_boxes,
-                   max_circles=clutter.max_circles, max_workers=int(max_workers), **overrides)
+        return cls(
+            max_segments=clutter.max_segments,
+            max_boxes=clutter.max_boxes,
+            max_circles=clutter.max_circles,
+            max_workers=int(max_workers),
+            **overrides,
+        )
 
 
 @struct.dataclass
@@ -207,21 +214,34 @@ def husky_mjcf(config: RoverConfig = RoverConfig()) -> str:
             f'<body name="{name}_wheel" pos="{sx * WHEELBASE / 2} {sy * TRACK / 2} {wz}">'
             f'<joint name="{name}" type="hinge" axis="0 1 0" damping="0.05" armature="{WHEEL_ARMATURE}"/>'
             f'<geom name="{name}_tyre" type="sphere" size="{WHEEL_RADIUS}" mass="{WHEEL_MASS}" '
-            f'contype="2" conaffinity="0" condim="3" friction="0.8 0.005 0.0001"/></body>')
+            f'contype="2" conaffinity="0" condim="3" friction="0.8 0.005 0.0001"/></body>'
+        )
     actuators = "".join(
         f'<velocity name="{n}_motor" joint="{n}" kv="{WHEEL_KV}" forcelimited="true" '
-        f'forcerange="{-WHEEL_TORQUE} {WHEEL_TORQUE}"/>' for n in WHEEL_NAMES)
+        f'forcerange="{-WHEEL_TORQUE} {WHEEL_TORQUE}"/>'
+        for n in WHEEL_NAMES
+    )
     far = f'pos="0 0 {BURIED_Z}"'
-    segs = "".join(f'<geom name="segment_{i}" type="capsule" size="{SEGMENT_RADIUS} 0.5" {far} '
-                   f'contype="0" conaffinity="4" condim="3" density="0"/>' for i in range(config.max_segments))
-    boxes = "".join(f'<geom name="box_{i}" type="box" size="0.5 0.5 0.5" {far} contype="0" conaffinity="4" '
-                    f'condim="3" density="0"/>' for i in range(config.max_boxes))
-    circles = "".join(f'<geom name="circle_{i}" type="capsule" size="0.3 0.5" {far} contype="0" '
-                      f'conaffinity="4" condim="3" density="0"/>' for i in range(config.max_circles))
+    segs = "".join(
+        f'<geom name="segment_{i}" type="capsule" size="{SEGMENT_RADIUS} 0.5" {far} '
+        f'contype="0" conaffinity="4" condim="3" density="0"/>'
+        for i in range(config.max_segments)
+    )
+    boxes = "".join(
+        f'<geom name="box_{i}" type="box" size="0.5 0.5 0.5" {far} contype="0" conaffinity="4" condim="3" density="0"/>'
+        for i in range(config.max_boxes)
+    )
+    circles = "".join(
+        f'<geom name="circle_{i}" type="capsule" size="0.3 0.5" {far} contype="0" '
+        f'conaffinity="4" condim="3" density="0"/>'
+        for i in range(config.max_circles)
+    )
     workers = "".join(
         f'<body name="worker_{i}" mocap="true" {far}><geom name="worker_{i}" type="capsule" '
         f'size="0.3 {WORKER_HEIGHT / 2 - 0.3}" pos="0 0 {WORKER_HEIGHT / 2}" contype="0" conaffinity="4" '
-        f'condim="1" priority="1" density="0" rgba="0.9 0.5 0.1 1"/></body>' for i in range(config.max_workers))
+        f'condim="1" priority="1" density="0" rgba="0.9 0.5 0.1 1"/></body>'
+        for i in range(config.max_workers)
+    )
     return f"""<mujoco model="husky_site">
   <compiler angle="radian"/>
   <option timestep="{config.timestep}" iterations="{config.solver_iterations}"
@@ -243,7 +263,7 @@ def husky_mjcf(config: RoverConfig = RoverConfig()) -> str:
         <geom name="payload" type="box" size="{px} {py} {pz}" mass="{REFERENCE_PAYLOAD}" contype="0"
               conaffinity="0" rgba="0.4 0.4 0.4 1"/>
       </body>
-      {''.join(wheels)}
+      {"".join(wheels)}
     </body>
     {workers}
   </worldbody>
@@ -290,35 +310,61 @@ def clutter_geoms(clutter: Clutter, segment_height, box_height, circle_height) -
     # capsule axis = local z: rotate z onto x (about y by pi/2), then yaw about the world z
     qy = jnp.array([math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0], jnp.float32)
     seg_quat = jax.vmap(lambda q: _quat_mul(q, qy))(_yaw_quat(yaw))
-    seg = (jnp.concatenate([mid, z[:, None]], -1), seg_quat, jnp.stack([r, half_len, 0 * r], -1),
-           half_len + r, jnp.stack([r, r, half_len + r], -1), clutter.segment_mask)
+    seg = (
+        jnp.concatenate([mid, z[:, None]], -1),
+        seg_quat,
+        jnp.stack([r, half_len, 0 * r], -1),
+        half_len + r,
+        jnp.stack([r, r, half_len + r], -1),
+        clutter.segment_mask,
+    )
     # boxes: boxes of the object's height
     hb = jnp.maximum(f32(box_height), 0.01)
     ext = f32(clutter.box_half_extent)
-    box = (jnp.concatenate([f32(clutter.box_center), 0.5 * hb[:, None]], -1), _yaw_quat(f32(clutter.box_angle)),
-           jnp.concatenate([ext, 0.5 * hb[:, None]], -1), jnp.sqrt(jnp.sum(ext**2, -1) + 0.25 * hb**2),
-           jnp.concatenate([ext, 0.5 * hb[:, None]], -1), clutter.box_mask)
+    box = (
+        jnp.concatenate([f32(clutter.box_center), 0.5 * hb[:, None]], -1),
+        _yaw_quat(f32(clutter.box_angle)),
+        jnp.concatenate([ext, 0.5 * hb[:, None]], -1),
+        jnp.sqrt(jnp.sum(ext**2, -1) + 0.25 * hb**2),
+        jnp.concatenate([ext, 0.5 * hb[:, None]], -1),
+        clutter.box_mask,
+    )
     # circles: vertical capsules, cylindrical part on [-r, h - r]
     rc = jnp.maximum(f32(clutter.circle_radius), 0.005)
     hc = jnp.maximum(f32(circle_height), 0.01)
-    circ = (jnp.concatenate([f32(clutter.circle_center), (0.5 * hc - rc)[:, None]], -1),
-            _yaw_quat(jnp.zeros_like(rc)), jnp.stack([rc, 0.5 * hc, 0 * rc], -1), 0.5 * hc + rc,
-            jnp.stack([rc, rc, 0.5 * hc + rc], -1), clutter.circle_mask)
+    circ = (
+        jnp.concatenate([f32(clutter.circle_center), (0.5 * hc - rc)[:, None]], -1),
+        _yaw_quat(jnp.zeros_like(rc)),
+        jnp.stack([rc, 0.5 * hc, 0 * rc], -1),
+        0.5 * hc + rc,
+        jnp.stack([rc, rc, 0.5 * hc + rc], -1),
+        clutter.circle_mask,
+    )
     parts = [seg, box, circ]
     pos = jnp.concatenate([p[0] for p in parts])
     mask = jnp.concatenate([p[5] for p in parts])
     pos = jnp.where(mask[:, None], pos, jnp.array([0.0, 0.0, BURIED_Z]))
     aabb = jnp.concatenate([jnp.concatenate([jnp.zeros_like(p[4]), p[4]], -1) for p in parts])
-    return ClutterGeoms(pos=pos, quat=jnp.concatenate([p[1] for p in parts]),
-                        size=jnp.concatenate([p[2] for p in parts]), rbound=jnp.concatenate([p[3] for p in parts]),
-                        aabb=aabb)
+    return ClutterGeoms(
+        pos=pos,
+        quat=jnp.concatenate([p[1] for p in parts]),
+        size=jnp.concatenate([p[2] for p in parts]),
+        rbound=jnp.concatenate([p[3] for p in parts]),
+        aabb=aabb,
+    )
 
 
 def _quat_mul(a, b):
     w1, x1, y1, z1 = a[0], a[1], a[2], a[3]
     w2, x2, y2, z2 = b[0], b[1], b[2], b[3]
-    return jnp.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return jnp.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 @struct.dataclass
@@ -356,14 +402,18 @@ class MjxRover:
         self.floor_geom = name(g, "floor")
         self.chassis_geom = name(g, "chassis")
         self.wheel_geoms = np.array([name(g, f"{n}_tyre") for n in WHEEL_NAMES])
-        slots = ([f"segment_{i}" for i in range(config.max_segments)] + [f"box_{i}" for i in range(config.max_boxes)]
-                 + [f"circle_{i}" for i in range(config.max_circles)])
+        slots = (
+            [f"segment_{i}" for i in range(config.max_segments)]
+            + [f"box_{i}" for i in range(config.max_boxes)]
+            + [f"circle_{i}" for i in range(config.max_circles)]
+        )
         self.clutter_geom_ids = np.array([name(g, s) for s in slots], np.int32)
         self.worker_geom_ids = np.array([name(g, f"worker_{i}") for i in range(config.max_workers)], np.int32)
         self.payload_body = name(b, "payload")
         self.chassis_body = name(b, "chassis")
-        self.worker_mocap = np.array([self.mj_model.body_mocapid[name(b, f"worker_{i}")]
-                                      for i in range(config.max_workers)], np.int32)
+        self.worker_mocap = np.array(
+            [self.mj_model.body_mocapid[name(b, f"worker_{i}")] for i in range(config.max_workers)], np.int32
+        )
         self.num_clutter = len(slots)
 
     # ------------------------------------------------------------------ the model of one episode
@@ -379,24 +429,35 @@ class MjxRover:
         subtree = m.body_subtreemass.at[jnp.array([0, self.chassis_body])].add(delta).at[p].set(mass)
         friction_ids = jnp.asarray(np.concatenate([[self.floor_geom], self.wheel_geoms]))
         friction = m.geom_friction.at[friction_ids, 0].set(jnp.asarray(params.floor_friction, jnp.float32))
-        replace = dict(body_mass=m.body_mass.at[p].set(mass), body_inertia=m.body_inertia.at[p].set(inertia),
-                       body_subtreemass=subtree, geom_friction=friction)
+        replace = dict(
+            body_mass=m.body_mass.at[p].set(mass),
+            body_inertia=m.body_inertia.at[p].set(inertia),
+            body_subtreemass=subtree,
+            geom_friction=friction,
+        )
         if geoms is not None:
             ids = jnp.asarray(self.clutter_geom_ids)
-            replace.update(geom_pos=m.geom_pos.at[ids].set(geoms.pos), geom_quat=m.geom_quat.at[ids].set(geoms.quat),
-                           geom_size=m.geom_size.at[ids].set(geoms.size),
-                           geom_rbound=m.geom_rbound.at[ids].set(geoms.rbound),
-                           geom_aabb=m.geom_aabb.at[ids].set(geoms.aabb))
+            replace.update(
+                geom_pos=m.geom_pos.at[ids].set(geoms.pos),
+                geom_quat=m.geom_quat.at[ids].set(geoms.quat),
+                geom_size=m.geom_size.at[ids].set(geoms.size),
+                geom_rbound=m.geom_rbound.at[ids].set(geoms.rbound),
+                geom_aabb=m.geom_aabb.at[ids].set(geoms.aabb),
+            )
         return m.replace(**replace)
 
     def site_model(self, params: RoverParams, layout) -> mjx.Model:
         """:meth:`model` with the clutter of a :class:`envs.site_layout.SiteLayout`."""
         c, cfg = layout.clutter, self.config
-        slots, expected = (c.max_segments, c.max_boxes, c.max_circles), (cfg.max_segments, cfg.max_boxes,
-                                                                        cfg.max_circles)
+        slots, expected = (
+            (c.max_segments, c.max_boxes, c.max_circles),
+            (cfg.max_segments, cfg.max_boxes, cfg.max_circles),
+        )
         if slots != expected:
-            raise ValueError(f"layout clutter slots {slots} differ from the rover config's {expected}; build the "
-                             "rover with RoverConfig.for_clutter(layout.clutter, ...)")
+            raise ValueError(
+                f"layout clutter slots {slots} differ from the rover config's {expected}; build the "
+                "rover with RoverConfig.for_clutter(layout.clutter, ...)"
+            )
         return self.model(params, clutter_geoms(c, layout.segment_height, layout.box_height, layout.circle_height))
 
     def with_worker_radius(self, model: mjx.Model, radius) -> mjx.Model:
@@ -405,10 +466,11 @@ class MjxRover:
         half = jnp.maximum(0.5 * WORKER_HEIGHT - r, 0.0)
         ids = jnp.asarray(self.worker_geom_ids)
         size = jnp.stack([r, half, jnp.zeros_like(r)], -1)
-        return model.replace(geom_size=model.geom_size.at[ids].set(size),
-                             geom_rbound=model.geom_rbound.at[ids].set(half + r),
-                             geom_aabb=model.geom_aabb.at[ids].set(
-                                 jnp.stack([0 * r, 0 * r, 0 * r, r, r, half + r], -1)))
+        return model.replace(
+            geom_size=model.geom_size.at[ids].set(size),
+            geom_rbound=model.geom_rbound.at[ids].set(half + r),
+            geom_aabb=model.geom_aabb.at[ids].set(jnp.stack([0 * r, 0 * r, 0 * r, r, r, half + r], -1)),
+        )
 
     # ------------------------------------------------------------------ state
 
@@ -422,11 +484,13 @@ class MjxRover:
         quat = _yaw_quat(jnp.asarray(heading, jnp.float32))
         qpos = d.qpos.at[0:2].set(position).at[2].set(CHASSIS_Z).at[3:7].set(quat)
         d = d.replace(qpos=qpos, mocap_pos=self._mocap(d.mocap_pos, worker_position, worker_position, worker_mask, 1.0))
-        state = RoverState(data=d, v_ref=jnp.float32(0), omega_ref=jnp.float32(0), int_v=jnp.float32(0),
-                           int_omega=jnp.float32(0))
+        state = RoverState(
+            data=d, v_ref=jnp.float32(0), omega_ref=jnp.float32(0), int_v=jnp.float32(0), int_omega=jnp.float32(0)
+        )
         if self.config.settle_steps:
-            d = jax.lax.fori_loop(0, self.config.settle_steps,
-                                  lambda _, x: mjx.step(model, x.replace(ctrl=jnp.zeros_like(x.ctrl))), d)
+            d = jax.lax.fori_loop(
+                0, self.config.settle_steps, lambda _, x: mjx.step(model, x.replace(ctrl=jnp.zeros_like(x.ctrl))), d
+            )
             state = state.replace(data=d)
         return state
 
@@ -459,8 +523,17 @@ class MjxRover:
 
     # ------------------------------------------------------------------ control
 
-    def control_step(self, model: mjx.Model, state: RoverState, command, params: RoverParams,
-                     worker_start=None, worker_end=None, worker_mask=None, worker_radius=None):
+    def control_step(
+        self,
+        model: mjx.Model,
+        state: RoverState,
+        command,
+        params: RoverParams,
+        worker_start=None,
+        worker_end=None,
+        worker_mask=None,
+        worker_radius=None,
+    ):
         """Hold ``command = (v, omega)`` for one control step (``config.substeps`` physics steps) under the
         wheel-speed controller, moving the workers from ``worker_start`` to ``worker_end`` (W, 2).
 
@@ -487,8 +560,10 @@ class MjxRover:
             u_w = w_ref + params.kp_omega * e_w + params.ki_omega * int_w
             d = st.data
             fraction = (k + 1.0) / cfg.substeps
-            d = d.replace(ctrl=self.wheel_speeds(u_v, u_w, params),
-                          mocap_pos=self._mocap(d.mocap_pos, worker_start, worker_end, worker_mask, fraction))
+            d = d.replace(
+                ctrl=self.wheel_speeds(u_v, u_w, params),
+                mocap_pos=self._mocap(d.mocap_pos, worker_start, worker_end, worker_mask, fraction),
+            )
             d = mjx.step(model, d)
             st = st.replace(data=d, v_ref=v_ref, omega_ref=w_ref, int_v=int_v, int_omega=int_w)
             gaps = jnp.minimum(gaps, _contact_gaps(d, clutter_ids, worker_ids, self.chassis_geom))
@@ -498,8 +573,14 @@ class MjxRover:
 
         init = (state, jnp.full(2, jnp.inf, jnp.float32), jnp.zeros(4, jnp.float32))
         (state, gaps, torque), twists = jax.lax.scan(substep, init, jnp.arange(cfg.substeps, dtype=jnp.float32))
-        return state, Telemetry(command=command, achieved=twists[-1], mean_achieved=jnp.mean(twists, 0),
-                                clutter_gap=gaps[0], worker_gap=gaps[1], wheel_torque=torque)
+        return state, Telemetry(
+            command=command,
+            achieved=twists[-1],
+            mean_achieved=jnp.mean(twists, 0),
+            clutter_gap=gaps[0],
+            worker_gap=gaps[1],
+            wheel_torque=torque,
+        )
 
 
 def _yaw_rate(d) -> jnp.ndarray:
@@ -528,5 +609,9 @@ def _contact_gaps(d, clutter_ids, worker_ids, chassis_geom):
     is_clutter = jnp.any(other[:, None] == clutter_ids[None], axis=1)
     is_worker = jnp.any(other[:, None] == worker_ids[None], axis=1) if worker_ids.size else jnp.zeros_like(is_clutter)
     dist = c.dist
-    return jnp.stack([jnp.min(jnp.where(is_clutter, dist, jnp.inf), initial=jnp.inf),
-                      jnp.min(jnp.where(is_worker, dist, jnp.inf), initial=jnp.inf)]).astype(jnp.float32)
+    return jnp.stack(
+        [
+            jnp.min(jnp.where(is_clutter, dist, jnp.inf), initial=jnp.inf),
+            jnp.min(jnp.where(is_worker, dist, jnp.inf), initial=jnp.inf),
+        ]
+    ).astype(jnp.float32)

@@ -29,9 +29,16 @@ from envs.site_layout import OBJECT_KINDS, Kind, SiteLayout
 WALL_COLOUR, FORMWORK_COLOUR, ZONE_COLOUR, BENCH_COLOUR = "black", "#8b4513", "#ff8c00", "#1f5fbf"
 TALL_COLOUR, LOW_COLOUR, ROBOT_COLOUR, WORKER_COLOUR = "#5a5a5a", "#e6b800", "#2e8b57", "#d62728"
 KIND_COLOURS = {
-    Kind.LADDER: "#6e6e6e", Kind.COLUMN: "#3a3a3a", Kind.FRAME: "#8c7565", Kind.STACK: "#7a5c3a",
-    Kind.BOX: "#9a8a78", Kind.TOOL: "#f0c419", Kind.PILE: "#e3a82b", Kind.WASTE: "#c8b560",
-    Kind.SOCKET: "#ffd84d", Kind.CABLE: "#e6b800",
+    Kind.LADDER: "#6e6e6e",
+    Kind.COLUMN: "#3a3a3a",
+    Kind.FRAME: "#8c7565",
+    Kind.STACK: "#7a5c3a",
+    Kind.BOX: "#9a8a78",
+    Kind.TOOL: "#f0c419",
+    Kind.PILE: "#e3a82b",
+    Kind.WASTE: "#c8b560",
+    Kind.SOCKET: "#ffd84d",
+    Kind.CABLE: "#e6b800",
 }
 _TRAJECTORY_COLOURS = ("#2e8b57", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
@@ -62,24 +69,36 @@ def draw_layout(ax, layout: SiteLayout, *, legend: bool = True, labels: bool = T
     ax.set_facecolor("#f7f5f0")
     for start, end in zip(lay.walls_start, lay.walls_end):
         ax.plot([start[0], end[0]], [start[1], end[1]], color=WALL_COLOUR, lw=2.5, solid_capstyle="butt", zorder=3)
-    ax.plot(*np.stack([lay.formwork_start, lay.formwork_end], 1), color=FORMWORK_COLOUR, lw=5, zorder=3,
-            solid_capstyle="butt")
+    ax.plot(
+        *np.stack([lay.formwork_start, lay.formwork_end], 1),
+        color=FORMWORK_COLOUR,
+        lw=5,
+        zorder=3,
+        solid_capstyle="butt",
+    )
     for i in np.flatnonzero(lay.zone_mask):
         cx, cy = lay.zone_centers[i]
         ax.add_patch(Circle((cx, cy), 1.0, color=ZONE_COLOUR, alpha=0.3, lw=0, zorder=1))
         ax.plot(*lay.zone_access[i], marker="x", color=ZONE_COLOUR, ms=6, mew=2, zorder=4)
         if labels:
             ax.text(cx, cy, str(i + 1), ha="center", va="center", fontsize=7, color="#7a3d00", zorder=5)
-    ax.add_patch(Polygon(_box_corners(lay.bench_center, lay.bench_half_extent, lay.bench_angle), closed=True,
-                         color=BENCH_COLOUR, zorder=2))
+    ax.add_patch(
+        Polygon(
+            _box_corners(lay.bench_center, lay.bench_half_extent, lay.bench_angle),
+            closed=True,
+            color=BENCH_COLOUR,
+            zorder=2,
+        )
+    )
     ax.plot(*lay.bench_access, marker="x", color=BENCH_COLOUR, ms=6, mew=2, zorder=4)
     obj = lay.objects
     for i in np.flatnonzero(obj.mask):
         spec = next(s for s in OBJECT_KINDS if s.kind == int(obj.kind[i]))
         colour = KIND_COLOURS.get(spec.kind, TALL_COLOUR if spec.tall else LOW_COLOUR)
         if spec.group == "box":
-            ax.add_patch(Polygon(_box_corners(obj.center[i], obj.size[i], obj.angle[i]), closed=True, color=colour,
-                                 zorder=2))
+            ax.add_patch(
+                Polygon(_box_corners(obj.center[i], obj.size[i], obj.angle[i]), closed=True, color=colour, zorder=2)
+            )
         elif spec.group == "circle":
             ax.add_patch(Circle(obj.center[i], float(obj.size[i, 0]), color=colour, zorder=2))
         else:
@@ -98,12 +117,30 @@ def draw_layout(ax, layout: SiteLayout, *, legend: bool = True, labels: bool = T
             Patch(color=TALL_COLOUR, label="tall clutter"),
             Patch(color=LOW_COLOUR, label="low clutter"),
         ]
-        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.045), ncol=len(handles), fontsize=6,
-                  frameon=False, handlelength=1.5, columnspacing=1.0)
+        ax.legend(
+            handles=handles,
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.045),
+            ncol=len(handles),
+            fontsize=6,
+            frameon=False,
+            handlelength=1.5,
+            columnspacing=1.0,
+        )
 
 
-def draw_agents(ax, *, robot=None, robot_heading=None, robot_radius: float = 0.6, workers=None,
-                worker_radius=0.3, worker_mask=None, trajectories=None, fov=None) -> dict:
+def draw_agents(
+    ax,
+    *,
+    robot=None,
+    robot_heading=None,
+    robot_radius: float = 0.6,
+    workers=None,
+    worker_radius=0.3,
+    worker_mask=None,
+    trajectories=None,
+    fov=None,
+) -> dict:
     """Draw the optional robot (2,), workers (N, 2), trajectories (list of (T, 2)) and FoV wedge.
 
     ``fov`` is ``(total_angle_rad, range_m)``, centred on ``robot_heading``. Returns the artists.
@@ -112,22 +149,39 @@ def draw_agents(ax, *, robot=None, robot_heading=None, robot_radius: float = 0.6
     for k, path in enumerate(trajectories or []):
         path = np.asarray(path, float)
         artists.setdefault("trajectories", []).append(
-            ax.plot(path[:, 0], path[:, 1], color=_TRAJECTORY_COLOURS[k % len(_TRAJECTORY_COLOURS)], lw=1.2,
-                    alpha=0.8, zorder=6)[0])
+            ax.plot(
+                path[:, 0],
+                path[:, 1],
+                color=_TRAJECTORY_COLOURS[k % len(_TRAJECTORY_COLOURS)],
+                lw=1.2,
+                alpha=0.8,
+                zorder=6,
+            )[0]
+        )
     if workers is not None:
         workers = np.asarray(workers, float).reshape(-1, 2)
         mask = np.ones(len(workers), bool) if worker_mask is None else np.asarray(worker_mask, bool).reshape(-1)
         radii = np.broadcast_to(np.asarray(worker_radius, float), (len(workers),))
-        artists["workers"] = [ax.add_patch(Circle(p, r, color=WORKER_COLOUR, alpha=0.85, zorder=7, visible=bool(m)))
-                              for p, r, m in zip(workers, radii, mask)]
+        artists["workers"] = [
+            ax.add_patch(Circle(p, r, color=WORKER_COLOUR, alpha=0.85, zorder=7, visible=bool(m)))
+            for p, r, m in zip(workers, radii, mask)
+        ]
     if robot is not None:
         robot = np.asarray(robot, float)
         heading = 0.0 if robot_heading is None else float(robot_heading)
         if fov is not None:
             angle, reach = (float(v) for v in fov)
-            artists["fov"] = ax.add_patch(Wedge(robot, reach, math.degrees(heading - angle / 2),
-                                                math.degrees(heading + angle / 2), color=ROBOT_COLOUR, alpha=0.12,
-                                                zorder=5))
+            artists["fov"] = ax.add_patch(
+                Wedge(
+                    robot,
+                    reach,
+                    math.degrees(heading - angle / 2),
+                    math.degrees(heading + angle / 2),
+                    color=ROBOT_COLOUR,
+                    alpha=0.12,
+                    zorder=5,
+                )
+            )
         artists["robot"] = ax.add_patch(Circle(robot, robot_radius, color=ROBOT_COLOUR, alpha=0.9, zorder=8))
         tip = robot + robot_radius * np.array([math.cos(heading), math.sin(heading)])
         artists["heading"] = ax.plot(*np.stack([robot, tip], 1), color="white", lw=1.5, zorder=9)[0]
@@ -141,8 +195,16 @@ def _save(fig, path) -> Path:
     return path
 
 
-def render_layout(layout: SiteLayout, path=None, *, title: str | None = None, dpi: int = 100, figsize=None,
-                  legend: bool = True, **agents) -> Figure:
+def render_layout(
+    layout: SiteLayout,
+    path=None,
+    *,
+    title: str | None = None,
+    dpi: int = 100,
+    figsize=None,
+    legend: bool = True,
+    **agents,
+) -> Figure:
     """Render one layout (plus the optional ``draw_agents`` keywords) and save it as PNG if ``path``."""
     width, height = (float(v) for v in np.asarray(jax.device_get(layout.area_size)).reshape(-1)[:2])
     figsize = figsize or (7.0, 7.0 * height / width + (0.7 if legend else 0.4))
@@ -158,8 +220,9 @@ def render_layout(layout: SiteLayout, path=None, *, title: str | None = None, dp
     return fig
 
 
-def render_gallery(layouts: SiteLayout, path=None, *, ncols: int | None = None, titles=None, dpi: int = 80,
-                   panel_width: float = 3.2) -> Figure:
+def render_gallery(
+    layouts: SiteLayout, path=None, *, ncols: int | None = None, titles=None, dpi: int = 80, panel_width: float = 3.2
+) -> Figure:
     """A grid of the layouts of a batched :class:`SiteLayout` (leading axis = layouts)."""
     layouts = jax.device_get(layouts)
     count = int(np.shape(layouts.area_size)[0]) if np.ndim(layouts.area_size) == 2 else 0
@@ -174,7 +237,7 @@ def render_gallery(layouts: SiteLayout, path=None, *, ncols: int | None = None, 
         if i >= count:
             ax.axis("off")
             continue
-        one = jax.tree.map(lambda x: x[i], layouts)
+        one = jax.tree.map(lambda x, i=i: x[i], layouts)
         draw_layout(ax, one, legend=False, labels=False)
         ax.set_xticks([])
         ax.set_yticks([])
@@ -209,9 +272,23 @@ def render_grid_map(grid, path=None, *, title: str | None = None, dpi: int = 100
     return fig
 
 
-def save_episode_gif(layout: SiteLayout, robot_positions, path, *, worker_positions=None, robot_headings=None,
-                     worker_mask=None, robot_radius: float = 0.6, worker_radius=0.3, fov=None, fps: int = 8,
-                     stride: int = 1, dpi: int = 70, trail: bool = True, title: str | None = None) -> Path:
+def save_episode_gif(
+    layout: SiteLayout,
+    robot_positions,
+    path,
+    *,
+    worker_positions=None,
+    robot_headings=None,
+    worker_mask=None,
+    robot_radius: float = 0.6,
+    worker_radius=0.3,
+    fov=None,
+    fps: int = 8,
+    stride: int = 1,
+    dpi: int = 70,
+    trail: bool = True,
+    title: str | None = None,
+) -> Path:
     """Write an animated GIF of an episode (matplotlib ``FuncAnimation`` + ``PillowWriter``).
 
     ``robot_positions`` (T, 2); ``worker_positions`` (T, N, 2); ``robot_headings`` (T,) (default:
@@ -242,9 +319,16 @@ def save_episode_gif(layout: SiteLayout, robot_positions, path, *, worker_positi
     fig = _new_figure((6.0, 6.0 * height / width + 0.4), dpi)
     ax = fig.add_subplot()
     draw_layout(ax, layout, legend=False)
-    art = draw_agents(ax, robot=robot[0], robot_heading=headings[0], robot_radius=robot_radius,
-                      workers=None if workers is None else workers[0], worker_radius=worker_radius,
-                      worker_mask=None if worker_mask is None else worker_mask[0], fov=fov)
+    art = draw_agents(
+        ax,
+        robot=robot[0],
+        robot_heading=headings[0],
+        robot_radius=robot_radius,
+        workers=None if workers is None else workers[0],
+        worker_radius=worker_radius,
+        worker_mask=None if worker_mask is None else worker_mask[0],
+        fov=fov,
+    )
     robot_trail = ax.plot([], [], color=ROBOT_COLOUR, lw=1.0, alpha=0.7, zorder=6)[0] if trail else None
     clock = ax.text(0.01, 0.99, "", transform=ax.transAxes, ha="left", va="top", fontsize=7)
     if title:

@@ -311,7 +311,7 @@ class SiteEnv:
             "sensor": (sensing.make_sensor_params, sensing.SensorParams),
         }
         values = dict(overrides)
-        for name, (build, cls) in sub.items():
+        for name, (build, _cls) in sub.items():
             given = values.get(name)
             if isinstance(given, dict):
                 values[name] = build(**given)
@@ -321,8 +321,10 @@ class SiteEnv:
         if isinstance(pool, sl.SiteLayout):
             pool = self.make_layout_pool(pool)
         elif pool is not None and not isinstance(pool, SiteMap):
-            raise ValueError(f"layout_pool must be a batched SiteMap (SiteEnv.make_layout_pool) or SiteLayout, "
-                             f"got {type(pool).__name__}")
+            raise ValueError(
+                f"layout_pool must be a batched SiteMap (SiteEnv.make_layout_pool) or SiteLayout, "
+                f"got {type(pool).__name__}"
+            )
         params = SiteParams().replace(**values)
         cast = {}
         for f in dataclasses.fields(SiteParams):
@@ -349,14 +351,31 @@ class SiteEnv:
                 continue
             if not np.all(np.isfinite(v(f.name))):
                 raise ValueError(f"site parameter {f.name} must be finite, got {v(f.name)}")
-        for name in ("robot_radius", "robot_v_pref", "time_step", "time_limit", "accompany_lost_gap",
-                     "clutter_entity_radius"):
+        for name in (
+            "robot_radius",
+            "robot_v_pref",
+            "time_step",
+            "time_limit",
+            "accompany_lost_gap",
+            "clutter_entity_radius",
+        ):
             if np.any(v(name) <= 0):
                 raise ValueError(f"site parameter {name} must be > 0, got {v(name)}")
-        for name in ("discomfort_dist", "discomfort_penalty_factor", "accompany_min_gap", "accompany_reward",
-                     "accompany_start_delay", "accompany_path_length", "clutter_range", "start_clearance",
-                     "accompany_goal_lead", "danger_penalty", "danger_range", "danger_approach_speed",
-                     "surprise_approach_speed"):
+        for name in (
+            "discomfort_dist",
+            "discomfort_penalty_factor",
+            "accompany_min_gap",
+            "accompany_reward",
+            "accompany_start_delay",
+            "accompany_path_length",
+            "clutter_range",
+            "start_clearance",
+            "accompany_goal_lead",
+            "danger_penalty",
+            "danger_range",
+            "danger_approach_speed",
+            "surprise_approach_speed",
+        ):
             if np.any(v(name) < 0):
                 raise ValueError(f"site parameter {name} must be >= 0, got {v(name)}")
         if np.any(v("accompany_min_gap") > v("accompany_max_gap")):
@@ -379,7 +398,8 @@ class SiteEnv:
         sw.validate_worker_params(params.workers, self.max_workers)
         sensing.validate_sensor_params(params.sensor, self.max_latency)
         if np.any(weights[..., ACCOMPANY] * self.task_mask[ACCOMPANY] > 0) and np.any(
-                np.asarray(params.workers.num_workers) < 1):
+            np.asarray(params.workers.num_workers) < 1
+        ):
             raise ValueError("the accompany task needs num_workers >= 1")
 
     def with_layout_pool(self, params: SiteParams, key, size: int) -> SiteParams:
@@ -450,11 +470,20 @@ class SiteEnv:
         start = jnp.where(task == SEND, access[start_zone], layout.bench_access)
 
         wparams = params.workers.replace(
-            num_workers=jnp.where(accompany, jnp.maximum(params.workers.num_workers, 1), params.workers.num_workers))
+            num_workers=jnp.where(accompany, jnp.maximum(params.workers.num_workers, 1), params.workers.num_workers)
+        )
         with jax.named_scope("init_workers"):
-            workers = sw.init_workers(k_workers, layout.zone_centers, layout.zone_mask, None, wparams, n,
-                                      sl.placement_clutter(layout, self.circle_sides),
-                                      keep_out_position=start, keep_out_radius=params.robot_radius)
+            workers = sw.init_workers(
+                k_workers,
+                layout.zone_centers,
+                layout.zone_mask,
+                None,
+                wparams,
+                n,
+                sl.placement_clutter(layout, self.circle_sides),
+                keep_out_position=start,
+                keep_out_radius=params.robot_radius,
+            )
         # accompany: worker 0 migrates between zones, starting after the configured delay
         first = (jnp.arange(n) == 0) & accompany
         workers = workers.replace(
@@ -469,8 +498,9 @@ class SiteEnv:
         with jax.named_scope("accompany_start"):
             follow_start = self._accompany_start(layout, workers, params)
         position = jnp.where(accompany, follow_start, start)
-        goal = jnp.select([task == SEND, task == SUMMON], [layout.bench_access, access[caller_zone]],
-                          workers.position[0])
+        goal = jnp.select(
+            [task == SEND, task == SUMMON], [layout.bench_access, access[caller_zone]], workers.position[0]
+        )
         look_at = jnp.where(accompany, workers.position[0], goal) - position
         robot = RobotState(
             position=position.astype(jnp.float32),
@@ -490,13 +520,25 @@ class SiteEnv:
             entities = self._entities(layout, est.position, params)
         zero = jnp.float32(0.0)
         nav_goal = jnp.where(task == SUMMON, 1 + order[caller_zone], 0).astype(jnp.int32)  # field 0: bench
-        own_map = None if layout_index is not None else site_map.replace(
-            layout=_goal_field_only(layout, nav_goal))
+        own_map = None if layout_index is not None else site_map.replace(layout=_goal_field_only(layout, nav_goal))
         state = SiteState(
-            robot=robot, workers=workers, sensor=sensor, est_robot=est,
-            layout_index=jnp.int32(-1) if layout_index is None else layout_index, site_map=own_map,
-            seen_workers=seen, entities=entities, nav_goal=nav_goal, path_goal=jnp.zeros(2, jnp.float32),
-            task=task, target=target, walk_time=zero, band_time=zero, time=zero, steps=jnp.int32(0), rng=k_rng,
+            robot=robot,
+            workers=workers,
+            sensor=sensor,
+            est_robot=est,
+            layout_index=jnp.int32(-1) if layout_index is None else layout_index,
+            site_map=own_map,
+            seen_workers=seen,
+            entities=entities,
+            nav_goal=nav_goal,
+            path_goal=jnp.zeros(2, jnp.float32),
+            task=task,
+            target=target,
+            walk_time=zero,
+            band_time=zero,
+            time=zero,
+            steps=jnp.int32(0),
+            rng=k_rng,
             local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
             goal_lead=jnp.where(accompany, params.accompany_goal_lead, 0.0).astype(jnp.float32),
         )
@@ -517,9 +559,16 @@ class SiteEnv:
             fields = pool.nav_fields.reshape((-1,) + pool.nav_fields.shape[2:])
             moves = pool.nav_moves.reshape((-1,) + pool.nav_moves.shape[2:])
             index = state.layout_index * count + state.nav_goal
-        path_goal = navigation.local_goal(fields, (0.0, 0.0), self.layout_config.nav_resolution,
-                                          state.est_robot.position, state.est_robot.goal, state.local_goal_lookahead,
-                                          field_index=index, moves=moves)
+        path_goal = navigation.local_goal(
+            fields,
+            (0.0, 0.0),
+            self.layout_config.nav_resolution,
+            state.est_robot.position,
+            state.est_robot.goal,
+            state.local_goal_lookahead,
+            field_index=index,
+            moves=moves,
+        )
         return state.replace(path_goal=path_goal.astype(jnp.float32))
 
     def planner_goal(self, state: SiteState) -> jnp.ndarray:
@@ -542,14 +591,14 @@ class SiteEnv:
         ahead = workers.zones[nxt] - target
         behind = jnp.arctan2(-ahead[1], -ahead[0])
         # candidates: behind first, then alternating sides further and further round
-        offsets = np.array([0.0] + [s * k for k in range(1, _START_CANDIDATES // 2 + 1) for s in (1, -1)]
-                           )[:_START_CANDIDATES] * (2 * np.pi / _START_CANDIDATES)
+        offsets = np.array([0.0] + [s * k for k in range(1, _START_CANDIDATES // 2 + 1) for s in (1, -1)])[
+            :_START_CANDIDATES
+        ] * (2 * np.pi / _START_CANDIDATES)
         angles = behind + jnp.asarray(offsets, jnp.float32)
         distance = params.robot_radius + workers.radius[0] + 0.5 * (params.accompany_min_gap + params.accompany_max_gap)
         candidates = target + distance * jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)
         clear = jax.vmap(lambda p: geometry.disc_clearance(layout.clutter, p, params.robot_radius))(candidates)
-        gaps = (geometry.norm2(candidates[:, None] - workers.position[None]) - params.robot_radius
-                - workers.radius[None])
+        gaps = geometry.norm2(candidates[:, None] - workers.position[None]) - params.robot_radius - workers.radius[None]
         apart = jnp.all((gaps > params.start_clearance) | ~workers.mask[None], axis=1)
         inside = jnp.all((candidates > 0) & (candidates < layout.area_size), axis=1)
         ok = (clear > params.start_clearance) & apart & inside
@@ -596,8 +645,9 @@ class SiteEnv:
         return sensing.sense(key, sensor, robot, truth, params.sensor, occluders)
 
     def _entities(self, layout, position, params) -> ObservableAgents:
-        return sensing.nearest_clutter_entities(layout.clutter, position, self.num_clutter_entities,
-                                                params.clutter_range, params.clutter_entity_radius)
+        return sensing.nearest_clutter_entities(
+            layout.clutter, position, self.num_clutter_entities, params.clutter_range, params.clutter_entity_radius
+        )
 
     def _follow_point(self, robot: RobotState, workers: sw.WorkerState, target, params):
         pos, vel = workers.position[target], workers.velocity[target]
@@ -610,8 +660,11 @@ class SiteEnv:
         turn = side * params.accompany_follow_angle  # rotate ``behind`` by -turn (towards that side)
         cos, sin = jnp.cos(turn), jnp.sin(turn)
         beside = jnp.array([cos * behind[0] + sin * behind[1], -sin * behind[0] + cos * behind[1]])
-        back = jnp.where(speed > 1e-3, beside,
-                         jnp.where(away_norm > 1e-6, away / jnp.maximum(away_norm, 1e-9), jnp.array([1.0, 0.0])))
+        back = jnp.where(
+            speed > 1e-3,
+            beside,
+            jnp.where(away_norm > 1e-6, away / jnp.maximum(away_norm, 1e-9), jnp.array([1.0, 0.0])),
+        )
         distance = robot.radius + workers.radius[target] + 0.5 * (params.accompany_min_gap + params.accompany_max_gap)
         return pos + distance * back
 
@@ -619,8 +672,12 @@ class SiteEnv:
         """Estimated robot, observed workers and the K nearest clutter entities (from the estimated pose,
         computed when the state was made)."""
         robot = state.est_robot.replace(goal=self.planner_goal(state))
-        return Observation(robot=robot, humans=_concat(state.seen_workers, state.entities),
-                           workers=state.seen_workers, entities=state.entities)
+        return Observation(
+            robot=robot,
+            humans=_concat(state.seen_workers, state.entities),
+            workers=state.seen_workers,
+            entities=state.entities,
+        )
 
     def worker_edges(self, state: SiteState, params: SiteParams) -> orca.ObstacleEdges:
         """The obstacle edges the workers' ORCA sees this step.
@@ -643,13 +700,18 @@ class SiteEnv:
         w = state.workers
         # distance from the nearest worker to each primitive's boundary (a box's = its nearest edge's;
         # a circle's is within r (1 - cos(pi / sides)) of its polygon's)
-        distances = jax.vmap(lambda p: (
-            geometry.point_segment_distance(p, c.segment_start, c.segment_end),
-            jnp.abs(geometry.point_box_signed_distance(p, c.box_center, c.box_half_extent, c.box_angle)),
-            jnp.abs(geometry.norm2(p - c.circle_center) - c.circle_radius)))(w.position)
+        distances = jax.vmap(
+            lambda p: (
+                geometry.point_segment_distance(p, c.segment_start, c.segment_end),
+                jnp.abs(geometry.point_box_signed_distance(p, c.box_center, c.box_half_extent, c.box_angle)),
+                jnp.abs(geometry.norm2(p - c.circle_center) - c.circle_radius),
+            )
+        )(w.position)
         masks = (c.segment_mask, c.box_mask, c.circle_mask)
-        nearest = [jnp.where(m, jnp.min(jnp.where(w.mask[:, None], d, jnp.inf), axis=0), jnp.inf)
-                   for d, m in zip(distances, masks)]
+        nearest = [
+            jnp.where(m, jnp.min(jnp.where(w.mask[:, None], d, jnp.inf), axis=0), jnp.inf)
+            for d, m in zip(distances, masks)
+        ]
         picks, offset = [], 0
         for (count, sides), keep, per_primitive in zip(groups, self.worker_obstacle_slots, nearest):
             keep = min(keep, count)
@@ -667,8 +729,16 @@ class SiteEnv:
         key = jax.random.split(state.rng, 3)[0]
         with jax.named_scope("worker_edges"):
             edges = self.worker_edges(state, params)
-        return sw.step_workers(key, state.workers, state.robot.position, state.robot.radius, edges,
-                               params.workers, params.time_step, robot_velocity=state.robot.velocity)
+        return sw.step_workers(
+            key,
+            state.workers,
+            state.robot.position,
+            state.robot.radius,
+            edges,
+            params.workers,
+            params.time_step,
+            robot_velocity=state.robot.velocity,
+        )
 
     def robot_next(self, robot: RobotState, action, params: SiteParams) -> RobotState:
         return kinematics.apply_action("unicycle", robot, action, params.robot_limits, params.time_step)
@@ -683,13 +753,21 @@ class SiteEnv:
         site_map = self.site_map(state, params)
         rel_start = workers.position - robot.position
         rel_end = workers_next.position - robot_next.position
-        gap = (jax.vmap(lambda a, b: geometry.point_segment_distance(jnp.zeros(2), a, b))(rel_start, rel_end)
-               - workers_next.radius - robot.radius)
+        gap = (
+            jax.vmap(lambda a, b: geometry.point_segment_distance(jnp.zeros(2), a, b))(rel_start, rel_end)
+            - workers_next.radius
+            - robot.radius
+        )
         gap = jnp.where(workers_next.mask, gap, jnp.inf)
         dmin = jnp.min(gap, initial=jnp.inf)
         worker_collision = jnp.any(gap < 0.0)
-        toc = geometry.sweep_time_of_contact(self.collision_clutter(state, params), robot.position,
-                                             robot_next.position, robot.radius, pieces=site_map.sweep_pieces)
+        toc = geometry.sweep_time_of_contact(
+            self.collision_clutter(state, params),
+            robot.position,
+            robot_next.position,
+            robot.radius,
+            pieces=site_map.sweep_pieces,
+        )
         clutter_collision = toc <= 1.0
         clearance = geometry.disc_clearance(site_map.layout.clutter, robot_next.position, robot.radius)
 
@@ -697,10 +775,16 @@ class SiteEnv:
         accompany = state.task == ACCOMPANY
         reached = geometry.norm2(robot_next.position - robot.goal) < robot.radius
         t = state.target
-        target_gap = (geometry.norm2(robot_next.position - workers_next.position[t]) - robot.radius
-                      - workers_next.radius[t])
-        in_path = _in_path(robot_next.position, workers_next.position[t], workers_next.velocity[t],
-                           robot.radius + workers_next.radius[t], params.accompany_path_length)
+        target_gap = (
+            geometry.norm2(robot_next.position - workers_next.position[t]) - robot.radius - workers_next.radius[t]
+        )
+        in_path = _in_path(
+            robot_next.position,
+            workers_next.position[t],
+            workers_next.velocity[t],
+            robot.radius + workers_next.radius[t],
+            params.accompany_path_length,
+        )
         walking = workers_next.phase[t] == sw.WALK
         status = accompany_update(target_gap, in_path, walking, state.walk_time, state.band_time, params)
         success = jnp.where(accompany, status["success"], reached)
@@ -710,20 +794,52 @@ class SiteEnv:
         danger = dmin < params.discomfort_dist
         code = jnp.select(
             [timeout, worker_collision, clutter_collision, success, failed, danger],
-            [TIMEOUT, COLLISION, CLUTTER_COLLISION, REACH_GOAL, ACCOMPANY_FAILED, DANGER], NOTHING)
-        discomfort = jnp.where(danger, (dmin - params.discomfort_dist) * params.discomfort_penalty_factor
-                               * params.time_step, 0.0)
-        danger_cost = approach_cost(robot.position, robot_next.velocity, workers.position, workers_next.velocity,
-                                    worker_facing(workers_next, site_map.layout), gap, workers_next.mask, params)
-        shaping = discomfort - params.danger_penalty * params.time_step * danger_cost \
+            [TIMEOUT, COLLISION, CLUTTER_COLLISION, REACH_GOAL, ACCOMPANY_FAILED, DANGER],
+            NOTHING,
+        )
+        discomfort = jnp.where(
+            danger, (dmin - params.discomfort_dist) * params.discomfort_penalty_factor * params.time_step, 0.0
+        )
+        danger_cost = approach_cost(
+            robot.position,
+            robot_next.velocity,
+            workers.position,
+            workers_next.velocity,
+            worker_facing(workers_next, site_map.layout),
+            gap,
+            workers_next.mask,
+            params,
+        )
+        shaping = (
+            discomfort
+            - params.danger_penalty * params.time_step * danger_cost
             + jnp.where(accompany, status["reward"], 0.0)
+        )
         reward = jnp.select(
-            [code == TIMEOUT, code == COLLISION, code == CLUTTER_COLLISION, code == REACH_GOAL,
-             code == ACCOMPANY_FAILED],
-            [0.0, params.collision_penalty, params.clutter_collision_penalty, params.success_reward,
-             params.accompany_failure_penalty], shaping)
-        extras = dict(dmin=dmin, clearance=clearance, walk_time=status["walk_time"], band_time=status["band_time"],
-                      target_gap=target_gap, in_band=status["in_band"] & accompany)
+            [
+                code == TIMEOUT,
+                code == COLLISION,
+                code == CLUTTER_COLLISION,
+                code == REACH_GOAL,
+                code == ACCOMPANY_FAILED,
+            ],
+            [
+                0.0,
+                params.collision_penalty,
+                params.clutter_collision_penalty,
+                params.success_reward,
+                params.accompany_failure_penalty,
+            ],
+            shaping,
+        )
+        extras = dict(
+            dmin=dmin,
+            clearance=clearance,
+            walk_time=status["walk_time"],
+            band_time=status["band_time"],
+            target_gap=target_gap,
+            in_band=status["in_band"] & accompany,
+        )
         return reward.astype(jnp.float32), code.astype(jnp.int32), extras
 
     # ------------------------------------------------------------------ dynamics
@@ -762,16 +878,32 @@ class SiteEnv:
         with jax.named_scope("entities"):
             entities = self._entities(layout, est.position, params)
         next_state = state.replace(
-            robot=robot_next, workers=workers_next, sensor=sensor, est_robot=est, seen_workers=seen,
-            entities=entities, walk_time=extras["walk_time"], band_time=extras["band_time"], time=time,
-            steps=state.steps + 1, rng=rng,
+            robot=robot_next,
+            workers=workers_next,
+            sensor=sensor,
+            est_robot=est,
+            seen_workers=seen,
+            entities=entities,
+            walk_time=extras["walk_time"],
+            band_time=extras["band_time"],
+            time=time,
+            steps=state.steps + 1,
+            rng=rng,
         )
         next_state = self.with_path_goal(next_state, params)
-        terminated = (code == COLLISION) | (code == CLUTTER_COLLISION) | (code == REACH_GOAL) | (
-            code == ACCOMPANY_FAILED)
+        terminated = (
+            (code == COLLISION) | (code == CLUTTER_COLLISION) | (code == REACH_GOAL) | (code == ACCOMPANY_FAILED)
+        )
         truncated = code == TIMEOUT
-        info = {"outcome": code, "dmin": extras["dmin"], "clutter_clearance": extras["clearance"], "task": state.task,
-                "time": time, "target_gap": extras["target_gap"], "in_band": extras["in_band"]}
+        info = {
+            "outcome": code,
+            "dmin": extras["dmin"],
+            "clutter_clearance": extras["clearance"],
+            "task": state.task,
+            "time": time,
+            "target_gap": extras["target_gap"],
+            "in_band": extras["in_band"],
+        }
         with jax.named_scope("observe"):
             obs = self.observe(next_state)
         return obs, next_state, reward, terminated, truncated, info
@@ -784,8 +916,10 @@ def state_site_map(state: SiteState, params: SiteParams) -> SiteMap:
     if state.site_map is not None:
         return state.site_map
     if params.layout_pool is None:
-        raise ValueError("this site state's layout is params.layout_pool[state.layout_index], but the params "
-                         "have no layout_pool: pass the params the state was reset with")
+        raise ValueError(
+            "this site state's layout is params.layout_pool[state.layout_index], but the params "
+            "have no layout_pool: pass the params the state was reset with"
+        )
     site_map = jax.tree.map(lambda x: x[state.layout_index], _layout_pool(params))
     return site_map.replace(layout=_goal_field_only(site_map.layout, state.nav_goal))
 
@@ -798,8 +932,10 @@ def _goal_field_only(layout: sl.SiteLayout, nav_goal) -> sl.SiteLayout:
 def _layout_pool(params: SiteParams) -> SiteMap:
     pool = params.layout_pool
     if not isinstance(pool, SiteMap):
-        raise ValueError(f"params.layout_pool must be a batched SiteMap (SiteEnv.with_layout_pool, "
-                         f"SiteEnv.make_layout_pool), got {type(pool).__name__}")
+        raise ValueError(
+            f"params.layout_pool must be a batched SiteMap (SiteEnv.with_layout_pool, "
+            f"SiteEnv.make_layout_pool), got {type(pool).__name__}"
+        )
     return pool
 
 
@@ -836,8 +972,9 @@ def standing_heading(workers: sw.WorkerState, layout: sl.SiteLayout):
 def worker_facing(workers: sw.WorkerState, layout: sl.SiteLayout):
     """Unit facing ``(N, 2)``: the walking direction of a moving worker, else :func:`standing_heading`."""
     moving = geometry.norm2(workers.velocity) > MOVING_SPEED
-    angle = jnp.where(moving, jnp.arctan2(workers.velocity[:, 1], workers.velocity[:, 0]),
-                      standing_heading(workers, layout))
+    angle = jnp.where(
+        moving, jnp.arctan2(workers.velocity[:, 1], workers.velocity[:, 0]), standing_heading(workers, layout)
+    )
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
 
 
@@ -859,5 +996,11 @@ def accompany_update(gap, in_path, walking, walk_time, band_time, params: SitePa
     violation = jnp.maximum(params.accompany_min_gap - gap, 0.0) + jnp.maximum(gap - params.accompany_max_gap, 0.0)
     violation = jnp.where(in_path, 1.0, jnp.minimum(violation, 1.0))
     reward = jnp.where(in_band, params.accompany_reward * dt, -params.accompany_reward * dt * violation)
-    return dict(walk_time=walk_time_new, band_time=band_time_new, in_band=in_band, success=finished & enough & ~lost,
-                failure=lost | (finished & ~enough), reward=reward)
+    return dict(
+        walk_time=walk_time_new,
+        band_time=band_time_new,
+        in_band=in_band,
+        success=finished & enough & ~lost,
+        failure=lost | (finished & ~enough),
+        reward=reward,
+    )

@@ -83,8 +83,8 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import math
 import functools
+import math
 import threading
 from functools import cached_property, partial
 
@@ -423,16 +423,12 @@ def config_from_overrides(overrides: list[str] | None = None) -> SiteLayoutConfi
 # Generation.
 
 # Canonical (u along the wall, v into the area) -> world: world = offset + M @ (u, v).
-_SIDE_MATRICES = np.array(
-    [[[1, 0], [0, -1]], [[-1, 0], [0, 1]], [[0, 1], [1, 0]], [[0, -1], [-1, 0]]], np.float32
-)
+_SIDE_MATRICES = np.array([[[1, 0], [0, -1]], [[-1, 0], [0, 1]], [[0, 1], [1, 0]], [[0, -1], [-1, 0]]], np.float32)
 
 
 def _side_transform(side: Array, width: Array, height: Array):
     matrix = jnp.asarray(_SIDE_MATRICES)[side]
-    offsets = jnp.stack(
-        [jnp.stack([0.0, height]), jnp.stack([width, 0.0]), jnp.zeros(2), jnp.stack([width, height])]
-    )
+    offsets = jnp.stack([jnp.stack([0.0, height]), jnp.stack([width, 0.0]), jnp.zeros(2), jnp.stack([width, height])])
     offset = offsets[side]
     return lambda uv: offset + uv @ matrix.T, matrix
 
@@ -441,8 +437,9 @@ def _uniform(key, lo, hi, shape=()):
     return lo + (hi - lo) * jax.random.uniform(key, shape)
 
 
-def generate_layout(key: Array, params: SiteLayoutParams | None = None,
-                    config: SiteLayoutConfig = DEFAULT_CONFIG) -> SiteLayout:
+def generate_layout(
+    key: Array, params: SiteLayoutParams | None = None, config: SiteLayoutConfig = DEFAULT_CONFIG
+) -> SiteLayout:
     """Draw one site layout and check its feasibility (``layout.feasible``). Jittable, vmappable.
 
     ``config`` is static (close over it or mark it static under ``jax.jit``).
@@ -515,11 +512,16 @@ def _draw(key: Array, params: SiteLayoutParams, config: SiteLayoutConfig) -> tup
 def _finish(parts: dict, objects: SiteObjects, params, config, attempts, thinning_rounds) -> SiteLayout:
     clutter, kinds_heights = _assemble_clutter(parts, objects, config)
     layout = SiteLayout(
-        **parts, objects=objects, clutter=clutter, **kinds_heights,
-        feasible=jnp.asarray(False), zone_reachable=jnp.zeros(config.max_zones, bool),
+        **parts,
+        objects=objects,
+        clutter=clutter,
+        **kinds_heights,
+        feasible=jnp.asarray(False),
+        zone_reachable=jnp.zeros(config.max_zones, bool),
         nav_fields=jnp.zeros((1 + config.max_zones, *config.nav_shape), jnp.float32),
         nav_moves=jnp.zeros((1 + config.max_zones, *config.nav_shape), jnp.uint16),
-        attempts=jnp.asarray(attempts, jnp.int32), thinning_rounds=jnp.asarray(thinning_rounds, jnp.int32),
+        attempts=jnp.asarray(attempts, jnp.int32),
+        thinning_rounds=jnp.asarray(thinning_rounds, jnp.int32),
     )
     feasible, zone_reachable = check_feasibility(layout, params, config)
     return layout.replace(feasible=feasible, zone_reachable=zone_reachable)
@@ -543,15 +545,20 @@ def navigation_clearance(layout: SiteLayout, config: SiteLayoutConfig = DEFAULT_
     return jnp.where(inside, clearance, -1.0).astype(jnp.float32)
 
 
-def navigation_fields(layout: SiteLayout, params: SiteLayoutParams | None = None,
-                      config: SiteLayoutConfig = DEFAULT_CONFIG) -> Array:
+def navigation_fields(
+    layout: SiteLayout, params: SiteLayoutParams | None = None, config: SiteLayoutConfig = DEFAULT_CONFIG
+) -> Array:
     """The site's navigation functions ``(1 + Z, rows, cols)``: the least path cost to the bench access point,
     then to each zone access point (inactive zones too), over :func:`navigation_clearance` with the
     ``nav_*`` cell costs of ``params`` (:mod:`jaxnav.navigation`). Computed once per layout, so an
     episode's reset and steps only look them up."""
     params = SiteLayoutParams() if params is None else params
-    costs = navigation.cell_costs(navigation_clearance(layout, config), params.nav_min_clearance,
-                                  params.nav_comfort_clearance, params.nav_clearance_weight)
+    costs = navigation.cell_costs(
+        navigation_clearance(layout, config),
+        params.nav_min_clearance,
+        params.nav_comfort_clearance,
+        params.nav_clearance_weight,
+    )
     goals = jnp.concatenate([layout.bench_access[None], layout.zone_access])
     return jax.vmap(lambda g: navigation.cost_to_goal(costs, g, (0.0, 0.0), config.nav_resolution))(goals)
 
@@ -674,9 +681,14 @@ def _place_objects(key, params, config: SiteLayoutConfig, parts: dict) -> SiteOb
     init = (cand_pos[:, 0], cand_angle[:, 0], jnp.zeros(n, bool))
     (center, angle, placed), _ = lax.scan(place, init, order)
     return SiteObjects(
-        center=center, angle=angle, size=size, height=obj_height,
-        kind=jnp.asarray(config.object_kinds), tall=jnp.asarray(config.object_tall),
-        mask=placed, requested=requested,
+        center=center,
+        angle=angle,
+        size=size,
+        height=obj_height,
+        kind=jnp.asarray(config.object_kinds),
+        tall=jnp.asarray(config.object_tall),
+        mask=placed,
+        requested=requested,
     )
 
 
@@ -687,9 +699,11 @@ def _assemble_clutter(parts: dict, objects: SiteObjects, config: SiteLayoutConfi
     half_length = objects.size[seg, 0][:, None]
     clutter = Clutter(
         segment_start=jnp.concatenate(
-            [parts["walls_start"], parts["formwork_start"][None], objects.center[seg] - half_length * direction]),
+            [parts["walls_start"], parts["formwork_start"][None], objects.center[seg] - half_length * direction]
+        ),
         segment_end=jnp.concatenate(
-            [parts["walls_end"], parts["formwork_end"][None], objects.center[seg] + half_length * direction]),
+            [parts["walls_end"], parts["formwork_end"][None], objects.center[seg] + half_length * direction]
+        ),
         segment_mask=jnp.concatenate([jnp.ones(_NUM_WALLS + 1, bool), objects.mask[seg]]),
         box_center=jnp.concatenate([parts["bench_center"][None], objects.center[box]]),
         box_half_extent=jnp.concatenate([parts["bench_half_extent"][None], objects.size[box]]),
@@ -701,9 +715,11 @@ def _assemble_clutter(parts: dict, objects: SiteObjects, config: SiteLayoutConfi
     )
     info = dict(
         segment_kind=jnp.asarray(
-            np.concatenate([[Kind.WALL] * _NUM_WALLS, [Kind.FORMWORK], kinds[seg]]).astype(np.int32)),
+            np.concatenate([[Kind.WALL] * _NUM_WALLS, [Kind.FORMWORK], kinds[seg]]).astype(np.int32)
+        ),
         segment_height=jnp.concatenate(
-            [jnp.full(_NUM_WALLS, WALL_HEIGHT), jnp.full(1, FORMWORK_HEIGHT), objects.height[seg]]),
+            [jnp.full(_NUM_WALLS, WALL_HEIGHT), jnp.full(1, FORMWORK_HEIGHT), objects.height[seg]]
+        ),
         box_kind=jnp.asarray(np.concatenate([[Kind.WORKBENCH], kinds[box]]).astype(np.int32)),
         box_height=jnp.concatenate([jnp.full(1, WORKBENCH_HEIGHT), objects.height[box]]),
         circle_kind=jnp.asarray(kinds[circ].astype(np.int32)),
@@ -712,18 +728,34 @@ def _assemble_clutter(parts: dict, objects: SiteObjects, config: SiteLayoutConfi
     return clutter, info
 
 
-def with_objects(layout: SiteLayout, objects: SiteObjects, params: SiteLayoutParams | None = None,
-                 config: SiteLayoutConfig = DEFAULT_CONFIG) -> SiteLayout:
+def with_objects(
+    layout: SiteLayout,
+    objects: SiteObjects,
+    params: SiteLayoutParams | None = None,
+    config: SiteLayoutConfig = DEFAULT_CONFIG,
+) -> SiteLayout:
     """``layout`` with its clutter objects replaced (e.g. edited), clutter rebuilt, feasibility re-checked."""
     params = SiteLayoutParams() if params is None else params
     parts = {name: getattr(layout, name) for name in _PART_FIELDS}
-    return _with_navigation(_finish(parts, objects, params, config, layout.attempts, layout.thinning_rounds),
-                            params, config)
+    return _with_navigation(
+        _finish(parts, objects, params, config, layout.attempts, layout.thinning_rounds), params, config
+    )
 
 
 _PART_FIELDS = (
-    "area_size", "wall_side", "walls_start", "walls_end", "formwork_start", "formwork_end", "zone_centers",
-    "zone_access", "zone_mask", "bench_center", "bench_half_extent", "bench_angle", "bench_access",
+    "area_size",
+    "wall_side",
+    "walls_start",
+    "walls_end",
+    "formwork_start",
+    "formwork_end",
+    "zone_centers",
+    "zone_access",
+    "zone_mask",
+    "bench_center",
+    "bench_half_extent",
+    "bench_angle",
+    "bench_access",
 )
 
 
@@ -739,14 +771,16 @@ def _on_corridors(layout: SiteLayout, params: SiteLayoutParams, config: SiteLayo
     half = jnp.stack([0.5 * jnp.linalg.norm(delta, axis=-1), jnp.zeros(len(ends))], -1)
     angle = jnp.arctan2(delta[:, 1], delta[:, 0])
     width = jnp.asarray(params.robot_radius, jnp.float32) + 2 * config.grid_resolution
-    gap = _rounded_gap(obj.center[:, None], core_half[:, None], obj.angle[:, None], rho[:, None],
-                       centre, half, angle, width)  # (N, Z)
+    gap = _rounded_gap(
+        obj.center[:, None], core_half[:, None], obj.angle[:, None], rho[:, None], centre, half, angle, width
+    )  # (N, Z)
     blocked_zone = layout.zone_mask & ~layout.zone_reachable
     return obj.mask & jnp.any((gap <= 0) & blocked_zone, axis=1)
 
 
-def generate_feasible_layout(key: Array, params: SiteLayoutParams | None = None,
-                             config: SiteLayoutConfig = DEFAULT_CONFIG) -> SiteLayout:
+def generate_feasible_layout(
+    key: Array, params: SiteLayoutParams | None = None, config: SiteLayoutConfig = DEFAULT_CONFIG
+) -> SiteLayout:
     """A layout that is feasible, or flagged: redraw up to ``config.max_tries`` times, then thin the clutter.
 
     See "Repair strategy" in the module docstring. One bounded ``lax.while_loop`` whose body draws a
@@ -771,8 +805,14 @@ def generate_feasible_layout(key: Array, params: SiteLayoutParams | None = None,
         pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(redraw, x, y), a, b)  # noqa: E731
         parts = pick(fresh_parts, {name: getattr(layout, name) for name in _PART_FIELDS})
         objects = pick(fresh_objects, thinned)
-        new = _finish(parts, objects, params, config, layout.attempts + redraw,
-                      layout.thinning_rounds + (~redraw).astype(jnp.int32))
+        new = _finish(
+            parts,
+            objects,
+            params,
+            config,
+            layout.attempts + redraw,
+            layout.thinning_rounds + (~redraw).astype(jnp.int32),
+        )
         return key, new
 
     def cond(state):
@@ -820,21 +860,27 @@ def layout_occupied(layout: SiteLayout, config: SiteLayoutConfig = DEFAULT_CONFI
     return occupied | outside
 
 
-def layout_occupancy(layout: SiteLayout, config: SiteLayoutConfig = DEFAULT_CONFIG,
-                     include_low: bool = True) -> OccupancyGrid:
+def layout_occupancy(
+    layout: SiteLayout, config: SiteLayoutConfig = DEFAULT_CONFIG, include_low: bool = True
+) -> OccupancyGrid:
     """The layout as an :class:`~jaxnav.occupancy.OccupancyGrid` (with its distance field). Jittable."""
     occupied = layout_occupied(layout, config, include_low)
     return grid_from_occupied(occupied, config.grid_resolution, config.grid_origin)
 
 
-def check_feasibility(layout: SiteLayout, params: SiteLayoutParams | None = None,
-                      config: SiteLayoutConfig = DEFAULT_CONFIG) -> tuple[Array, Array]:
+def check_feasibility(
+    layout: SiteLayout, params: SiteLayoutParams | None = None, config: SiteLayoutConfig = DEFAULT_CONFIG
+) -> tuple[Array, Array]:
     """``(feasible (), zone_reachable (Z,))``: rasterise, inflate by ``params.robot_radius``, flood-fill
     from the bench access point; feasible when every active zone access point is reached."""
     params = SiteLayoutParams() if params is None else params
     occupied = layout_occupied(layout, config)
     start_ok, reached = maps.reachable_points(
-        occupied, config.grid_resolution, config.grid_origin, layout.bench_access, layout.zone_access,
+        occupied,
+        config.grid_resolution,
+        config.grid_origin,
+        layout.bench_access,
+        layout.zone_access,
         jnp.asarray(params.robot_radius, jnp.float32),
     )
     reached = reached & layout.zone_mask & start_ok
@@ -853,8 +899,11 @@ def _polygon_edges(vertices: Array, mask: Array):
     k = vertices.shape[-2]
     flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
     return dict(
-        point=flat(vertices), next_point=flat(nxt), unit_dir=flat(unit),
-        prev_dir=flat(jnp.roll(unit, 1, axis=-2)), next_dir=flat(jnp.roll(unit, -1, axis=-2)),
+        point=flat(vertices),
+        next_point=flat(nxt),
+        unit_dir=flat(unit),
+        prev_dir=flat(jnp.roll(unit, 1, axis=-2)),
+        next_dir=flat(jnp.roll(unit, -1, axis=-2)),
         mask=jnp.repeat(mask, k),
     )
 
@@ -895,10 +944,12 @@ def unbatch(layout: SiteLayout, index: int) -> SiteLayout:
 
 def canonical_params(params: SiteLayoutParams) -> SiteLayoutParams:
     """``params`` with int32 counts and float32 everything else (one jit cache entry for all values)."""
-    return SiteLayoutParams(**{
-        f.name: jnp.asarray(getattr(params, f.name), jnp.int32 if f.name in _INT_PARAMS else jnp.float32)
-        for f in dataclasses.fields(SiteLayoutParams)
-    })
+    return SiteLayoutParams(
+        **{
+            f.name: jnp.asarray(getattr(params, f.name), jnp.int32 if f.name in _INT_PARAMS else jnp.float32)
+            for f in dataclasses.fields(SiteLayoutParams)
+        }
+    )
 
 
 def stack_params(params_list) -> SiteLayoutParams:
@@ -909,7 +960,7 @@ def stack_params(params_list) -> SiteLayoutParams:
 _SHAPES_LOCK = threading.Lock()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _layout_shapes(config: SiteLayoutConfig) -> SiteLayout:
     return jax.eval_shape(lambda key: generate_feasible_layout(key, SiteLayoutParams(), config), jax.random.key(0))
 
@@ -934,9 +985,14 @@ def _generate_batch(keys, params, config, feasible_only):
     return jax.vmap(fn, (0, 0, None))(keys, params, config)
 
 
-def generate_layouts(key: Array, count: int, params: SiteLayoutParams | None = None,
-                     config: SiteLayoutConfig = DEFAULT_CONFIG, feasible: bool = True,
-                     batched_params: bool = False) -> SiteLayout:
+def generate_layouts(
+    key: Array,
+    count: int,
+    params: SiteLayoutParams | None = None,
+    config: SiteLayoutConfig = DEFAULT_CONFIG,
+    feasible: bool = True,
+    batched_params: bool = False,
+) -> SiteLayout:
     """Host convenience: ``count`` layouts (a batched pytree) from one key, jitted once per config.
 
     ``feasible`` picks :func:`generate_feasible_layout` over :func:`generate_layout`;
@@ -949,8 +1005,9 @@ def generate_layouts(key: Array, count: int, params: SiteLayoutParams | None = N
     return _generate_batch(keys, params, config, bool(feasible))
 
 
-def generate_layouts_from_keys(keys: Array, params: SiteLayoutParams, config: SiteLayoutConfig = DEFAULT_CONFIG,
-                               feasible: bool = True) -> SiteLayout:
+def generate_layouts_from_keys(
+    keys: Array, params: SiteLayoutParams, config: SiteLayoutConfig = DEFAULT_CONFIG, feasible: bool = True
+) -> SiteLayout:
     """One layout per key (``keys (N,)``) and per row of the batched ``params`` (leading axis ``N``), in one
     vmapped call: on a GPU one launch of the generator's loops instead of ``N``."""
     return _generate_batch(keys, canonical_params(params), config, bool(feasible))

@@ -194,13 +194,23 @@ def validate_worker_params(params: WorkerBehaviorParams, max_workers: int | None
     for name in ("base_radius", "walk_speed", "pacing_speed", "carry_speed", "walk_timeout", "lift_duration"):
         if np.any(v(name) <= 0):
             raise ValueError(f"worker parameter {name} must be > 0, got {v(name)}")
-    for name in ("stop_spread", "pacing_half_width", "lift_ramp", "zone_spread", "arrive_tolerance",
-                 "orca_radius_padding"):
+    for name in (
+        "stop_spread",
+        "pacing_half_width",
+        "lift_ramp",
+        "zone_spread",
+        "arrive_tolerance",
+        "orca_radius_padding",
+    ):
         if np.any(v(name) < 0):
             raise ValueError(f"worker parameter {name} must be >= 0, got {v(name)}")
-    for lo, hi in (("stop_duration_min", "stop_duration_max"), ("pacing_pause_min", "pacing_pause_max"),
-                   ("close_range_min", "close_range_max"), ("tool_dwell_min", "tool_dwell_max"),
-                   ("zone_dwell_min", "zone_dwell_max")):
+    for lo, hi in (
+        ("stop_duration_min", "stop_duration_max"),
+        ("pacing_pause_min", "pacing_pause_max"),
+        ("close_range_min", "close_range_max"),
+        ("tool_dwell_min", "tool_dwell_max"),
+        ("zone_dwell_min", "zone_dwell_max"),
+    ):
         if np.any(v(lo) < 0) or np.any(v(lo) > v(hi)):
             raise ValueError(f"worker parameters need 0 <= {lo} <= {hi}, got {v(lo)} and {v(hi)}")
     if np.any(v("lift_radius") < v("base_radius")):
@@ -257,8 +267,23 @@ def _first_true(ok):
     return jnp.argmax(ok), jnp.any(ok)
 
 
-def _first_clear_candidate(tools_given, offset, anchors, starts, tools, directions, behavior, half_width, clearance,
-                           spacing, placed_pos, placed, keep_out, keep_out_gap, obstacles):
+def _first_clear_candidate(
+    tools_given,
+    offset,
+    anchors,
+    starts,
+    tools,
+    directions,
+    behavior,
+    half_width,
+    clearance,
+    spacing,
+    placed_pos,
+    placed,
+    keep_out,
+    keep_out_gap,
+    obstacles,
+):
     """``(offset + index of the first good candidate, or 0; whether any is good)`` over candidate rows
     ``(anchor, start, tool, pacing direction)`` of one worker placement: its points clear of the obstacles
     (:func:`clear_of`; the pacing ends only when pacing, the tool point only when the behaviour uses a drawn
@@ -266,8 +291,9 @@ def _first_clear_candidate(tools_given, offset, anchors, starts, tools, directio
     pacing = behavior == PACING
 
     def ok(anchor, start, tool, direction):
-        points = jnp.stack([anchor, start, anchor + half_width * direction, anchor - half_width * direction,
-                            tool])  # one batch of tests
+        points = jnp.stack(
+            [anchor, start, anchor + half_width * direction, anchor - half_width * direction, tool]
+        )  # one batch of tests
         free = jax.vmap(lambda p: clear_of(p, clearance, obstacles))(points)
         ends_ok = (free[2] & free[3]) | ~pacing
         tool_ok = free[4] | tools_given | ~((behavior == TOOL_RETRIEVAL) | (behavior == LIFTING))
@@ -294,10 +320,24 @@ def _uniform(u, lo, hi):
 
 def _dwell_range(behavior, params: WorkerBehaviorParams):
     """Dwell-duration range of each behaviour at its walk's end (lifting: the install stop)."""
-    lo = jnp.stack([params.stop_duration_min, params.pacing_pause_min, params.tool_dwell_min,
-                    params.stop_duration_min, params.zone_dwell_min])
-    hi = jnp.stack([params.stop_duration_max, params.pacing_pause_max, params.tool_dwell_max,
-                    params.stop_duration_max, params.zone_dwell_max])
+    lo = jnp.stack(
+        [
+            params.stop_duration_min,
+            params.pacing_pause_min,
+            params.tool_dwell_min,
+            params.stop_duration_min,
+            params.zone_dwell_min,
+        ]
+    )
+    hi = jnp.stack(
+        [
+            params.stop_duration_max,
+            params.pacing_pause_max,
+            params.tool_dwell_max,
+            params.stop_duration_max,
+            params.zone_dwell_max,
+        ]
+    )
     return lo[behavior], hi[behavior]
 
 
@@ -356,8 +396,9 @@ def init_workers(
     zpts, order, num_zones = _ordered_zones(zones, zone_mask)
     tools_given = tool_points is not None
     tpts = jnp.asarray(tool_points, jnp.float32).reshape(-1, 2)[order] if tools_given else zpts
-    keep_out = jnp.full(2, 1e6, jnp.float32) if keep_out_position is None else jnp.asarray(keep_out_position,
-                                                                                             jnp.float32)
+    keep_out = (
+        jnp.full(2, 1e6, jnp.float32) if keep_out_position is None else jnp.asarray(keep_out_position, jnp.float32)
+    )
     keep_out_radius = jnp.asarray(keep_out_radius, jnp.float32)
     r = params.base_radius
     clearance = r + _PLACEMENT_GAP
@@ -368,7 +409,7 @@ def init_workers(
     def place(carry, inputs):
         placed_pos, placed = carry
         i, u = inputs  # one block of uniforms per worker (one PRNG call for all workers)
-        take = lambda start, count: u[start:start + count]  # noqa: E731
+        take = lambda start, count: u[start : start + count]  # noqa: E731
         behavior = jnp.sum(take(0, 1) >= cdf[:-1]).astype(jnp.int32)  # inverse CDF of the weights
         zone = jnp.minimum(jnp.floor(take(1, 1)[0] * num_zones), num_zones - 1).astype(jnp.int32)
         anchors = _disc_points(take(2, 2 * c).reshape(c, 2), zpts[zone], params.zone_spread)
@@ -382,15 +423,29 @@ def init_workers(
         pacing = behavior == PACING
         starts = jnp.where(pacing, anchors + offset[:, None] * band_dir, anchors)
 
-        context = (behavior, params.pacing_half_width, clearance, 2 * r + _PLACEMENT_GAP, placed_pos, placed,
-                   keep_out, r + keep_out_radius + _PLACEMENT_GAP, obstacles)
+        context = (
+            behavior,
+            params.pacing_half_width,
+            clearance,
+            2 * r + _PLACEMENT_GAP,
+            placed_pos,
+            placed,
+            keep_out,
+            r + keep_out_radius + _PLACEMENT_GAP,
+            obstacles,
+        )
         first = min(_FIRST_CANDIDATES, c)
-        j, found = _first_clear_candidate(tools_given, 0, anchors[:first], starts[:first], tools[:first],
-                                          band_dir[:first], *context)
+        j, found = _first_clear_candidate(
+            tools_given, 0, anchors[:first], starts[:first], tools[:first], band_dir[:first], *context
+        )
         if c > first:  # the first clear of all c candidates, the rest tested only on the lanes that need them
-            rest = sparse.where_needed(functools.partial(_first_clear_candidate, tools_given, first), ~found,
-                                       (anchors[first:], starts[first:], tools[first:], band_dir[first:], *context),
-                                       (jnp.int32(0), jnp.asarray(False)), chunk_fraction=1.0 / 8.0)
+            rest = sparse.where_needed(
+                functools.partial(_first_clear_candidate, tools_given, first),
+                ~found,
+                (anchors[first:], starts[first:], tools[first:], band_dir[first:], *context),
+                (jnp.int32(0), jnp.asarray(False)),
+                chunk_fraction=1.0 / 8.0,
+            )
             j = jnp.where(found, j, rest[0])
         anchor, start = anchors[j], starts[j]
         lo, hi = _dwell_range(behavior, params)
@@ -456,7 +511,7 @@ def _transition(u, w: WorkerState, zones, num_zones, params: WorkerBehaviorParam
     ``u``: ``_TRANSITION_UNIFORMS`` uniforms (stop-point candidates, zone-point candidates, dwell).
     """
     c = _NUM_CANDIDATES
-    u_stop, u_zone, u_dwell = u[: 2 * c].reshape(c, 2), u[2 * c: 4 * c].reshape(c, 2), u[4 * c]
+    u_stop, u_zone, u_dwell = u[: 2 * c].reshape(c, 2), u[2 * c : 4 * c].reshape(c, 2), u[4 * c]
     arrived = geometry.norm2(w.goal - w.position) <= params.arrive_tolerance
     walking = w.phase == WALK
     walk_over = walking & (arrived | (w.phase_time >= params.walk_timeout - _EPS_TIME))
@@ -485,17 +540,30 @@ def _transition(u, w: WorkerState, zones, num_zones, params: WorkerBehaviorParam
     draws_point = from_dwell & ((w.behavior == STOP_AND_GO) | zone_walk)
     centre = jnp.where(zone_walk, zones[next_zone], w.anchor)
     free_point = sparse.where_needed(
-        _sample_free_point, draws_point,
-        (jnp.where(zone_walk, u_zone, u_stop), centre, jnp.where(zone_walk, params.zone_spread, params.stop_spread),
-         clearance, edges, centre), centre)
+        _sample_free_point,
+        draws_point,
+        (
+            jnp.where(zone_walk, u_zone, u_stop),
+            centre,
+            jnp.where(zone_walk, params.zone_spread, params.stop_spread),
+            clearance,
+            edges,
+            centre,
+        ),
+        centre,
+    )
     stop_point = zone_point = free_point
     walk_goal = jnp.stack([stop_point, pace_end, tool_end, w.tool_point, zone_point])[w.behavior]
 
     phase = jnp.where(walk_over, after_walk_phase, jnp.where(from_dwell, WALK, jnp.where(from_lift, DWELL, w.phase)))
-    duration = jnp.where(walk_over, after_walk_duration,
-                         jnp.where(from_dwell, params.walk_timeout, jnp.where(from_lift, dwell, w.phase_duration)))
-    goal = jnp.where(walk_over, after_walk_goal,
-                     jnp.where(from_dwell, walk_goal, jnp.where(from_lift, w.position, w.goal)))
+    duration = jnp.where(
+        walk_over,
+        after_walk_duration,
+        jnp.where(from_dwell, params.walk_timeout, jnp.where(from_lift, dwell, w.phase_duration)),
+    )
+    goal = jnp.where(
+        walk_over, after_walk_goal, jnp.where(from_dwell, walk_goal, jnp.where(from_lift, w.position, w.goal))
+    )
     changed = walk_over | timed_over
     moved_zone = from_dwell & zone_walk
     return w.replace(
@@ -549,8 +617,20 @@ def _orca_velocities(workers, pref, robot_position, robot_velocity, robot_radius
         candidate = jnp.concatenate([workers.mask, jnp.array([True])]) & (index != i)
         candidate = candidate & (~is_robot | workers.attends_robot[i])
         order, valid = orca.nearest_neighbors(pos[i], pos, candidate, params.orca.neighbor_dist, n)
-        v = orca.orca_velocity(pos[i], vel[i], rad[i], workers.v_pref[i], pref[i], pos[order], vel[order],
-                               rad[order], valid, edges, params.orca, params.max_obstacle_lines)
+        v = orca.orca_velocity(
+            pos[i],
+            vel[i],
+            rad[i],
+            workers.v_pref[i],
+            pref[i],
+            pos[order],
+            vel[order],
+            rad[order],
+            valid,
+            edges,
+            params.orca,
+            params.max_obstacle_lines,
+        )
         return jnp.where(workers.mask[i], v, 0.0)
 
     return jax.vmap(one)(jnp.arange(n))
@@ -594,12 +674,12 @@ def step_workers(
     dt = jnp.asarray(dt, jnp.float32)
     robot_position = jnp.asarray(robot_position, jnp.float32)
     robot_radius = jnp.asarray(robot_radius, jnp.float32)
-    robot_velocity = jnp.zeros(2, jnp.float32) if robot_velocity is None else jnp.asarray(robot_velocity,
-                                                                                          jnp.float32)
+    robot_velocity = jnp.zeros(2, jnp.float32) if robot_velocity is None else jnp.asarray(robot_velocity, jnp.float32)
     rows = workers.replace(zones=jnp.zeros((n,)), num_zones=jnp.zeros((n,)))  # per-worker vmap view
     uniforms = jax.random.uniform(key, (n, _TRANSITION_UNIFORMS))  # one PRNG call per step
     rows = jax.vmap(lambda u, w: _transition(u, w, workers.zones, workers.num_zones, params, obstacle_edges))(
-        uniforms, rows)
+        uniforms, rows
+    )
     workers = rows.replace(zones=workers.zones, num_zones=workers.num_zones)
     workers = workers.replace(
         radius=jnp.where(workers.mask, _lift_radius(workers, params, dt), workers.base_radius),
@@ -607,11 +687,11 @@ def step_workers(
     )
     pref = preferred_velocities(workers, params, dt)
     if params.crowd_model == "orca":
-        velocity = _orca_velocities(workers, pref, robot_position, robot_velocity, robot_radius, obstacle_edges,
-                                    params)
+        velocity = _orca_velocities(workers, pref, robot_position, robot_velocity, robot_radius, obstacle_edges, params)
     elif params.crowd_model == "social_force":
-        velocity = _social_force_velocities(workers, pref, robot_position, robot_velocity, robot_radius,
-                                            obstacle_edges, params, dt)
+        velocity = _social_force_velocities(
+            workers, pref, robot_position, robot_velocity, robot_radius, obstacle_edges, params, dt
+        )
     else:
         raise ValueError(f"crowd_model must be one of {CROWD_MODELS}, got {params.crowd_model!r}")
     position = jnp.where(workers.mask[:, None], workers.position + velocity * dt, 0.0)

@@ -181,7 +181,13 @@ class VmapAutoReset:
         done = terminated | truncated
         chunk = math.ceil(self.chunk_fraction * batch) if self.chunk is None else self.chunk
         with jax.named_scope("auto_reset"):
-            new_obs, new_state = reset_finished(lambda k: jax.vmap(self.env.reset, in_axes=(0, None))(k, params),
-                                                reset_keys, done, (obs, next_state), chunk, self.select_row_bytes)
+            new_obs, new_state = reset_finished(
+                lambda k: jax.vmap(self.env.reset, in_axes=(0, None))(k, params),
+                reset_keys,
+                done,
+                (obs, next_state),
+                chunk,
+                self.select_row_bytes,
+            )
         info = dict(info, final_observation=obs, done=done)
         return new_obs, new_state, reward, terminated, truncated, info

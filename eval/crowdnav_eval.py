@@ -7,8 +7,8 @@ import time
 import jax
 from omegaconf import DictConfig, OmegaConf
 
-from envs.crowdnav import CrowdNavEnv
 from envs import policies
+from envs.crowdnav import CrowdNavEnv
 from envs.episodes import crowdnav_summary, run_episodes
 from jaxnav.provenance import provenance
 from jaxnav.seeding import episode_keys

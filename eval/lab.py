@@ -34,9 +34,10 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -53,28 +54,57 @@ from jaxnav.seeding import PHASES, episode_keys, phase_stream
 CASE_STRIDE = 1_000_000
 """Test-stream episode indices reserved per case: case ``c`` seed ``i`` is episode ``c * CASE_STRIDE + i``."""
 _LAYOUT_SLOT = 2**32 - 1  # the test-stream index of a case's layout key (never an episode index)
-SCENARIOS = {1: "scenario 1: workbench <-> work zones (send, summon)",
-             2: "scenario 2: accompany between zones"}
+SCENARIOS = {1: "scenario 1: workbench <-> work zones (send, summon)", 2: "scenario 2: accompany between zones"}
 LAB_METHODS = ("dwa", "vanilla", "contextual", "orca", "social_force", "ppo")
 RUN_METHODS = ("vanilla", "contextual", "ppo")
-METHOD_LABELS = {"dwa": "DWA", "vanilla": "DWA+SARL (Vanilla)", "contextual": "DWA+SARL (Contextual)",
-                 "orca": "ORCA robot", "social_force": "Social-force robot", "sarl": "DWA+SARL", "ppo": "PPO"}
+METHOD_LABELS = {
+    "dwa": "DWA",
+    "vanilla": "DWA+SARL (Vanilla)",
+    "contextual": "DWA+SARL (Contextual)",
+    "orca": "ORCA robot",
+    "social_force": "Social-force robot",
+    "sarl": "DWA+SARL",
+    "ppo": "PPO",
+}
 
 TABLE_I = (("comfortable_delivery", "Comf. Delivery"), ("comfortable_encounter_rate", "Comf. Encounter"))
 TABLE_II = (("success", "Success"), ("collision", "Collision"), ("frozen", "Freeze"), ("nav_time", "Time (s)"))
-CROWDNAV_TABLE = (("success", "Success"), ("collision", "Collision"), ("nav_time", "Time (s)"),
-                  ("danger_frequency", "Disc. freq."), ("min_gap_in_danger", "Avg. min sep. in danger (m)"))
+CROWDNAV_TABLE = (
+    ("success", "Success"),
+    ("collision", "Collision"),
+    ("nav_time", "Time (s)"),
+    ("danger_frequency", "Disc. freq."),
+    ("min_gap_in_danger", "Avg. min sep. in danger (m)"),
+)
 """CrowdNav's test columns; the last two with CrowdNav's conventions (:func:`eval.metrics.crowdnav_table`:
 pooled over episodes, no interval)."""
 TABLES = {"I": TABLE_I, "II": TABLE_II, "crowdnav": CROWDNAV_TABLE}
 
 PAPER = {
-    "dwa": {"comfortable_delivery": 0.82, "comfortable_encounter_rate": 0.56, "success": 0.83, "collision": 0.05,
-            "frozen": 0.95, "nav_time": 29.40},
-    "vanilla": {"comfortable_delivery": 0.95, "comfortable_encounter_rate": 0.87, "success": 1.00, "collision": 0.07,
-                "frozen": 0.23, "nav_time": 25.59},
-    "contextual": {"comfortable_delivery": 0.97, "comfortable_encounter_rate": 0.91, "success": 1.00,
-                   "collision": 0.05, "frozen": 0.10, "nav_time": 25.89},
+    "dwa": {
+        "comfortable_delivery": 0.82,
+        "comfortable_encounter_rate": 0.56,
+        "success": 0.83,
+        "collision": 0.05,
+        "frozen": 0.95,
+        "nav_time": 29.40,
+    },
+    "vanilla": {
+        "comfortable_delivery": 0.95,
+        "comfortable_encounter_rate": 0.87,
+        "success": 1.00,
+        "collision": 0.07,
+        "frozen": 0.23,
+        "nav_time": 25.59,
+    },
+    "contextual": {
+        "comfortable_delivery": 0.97,
+        "comfortable_encounter_rate": 0.91,
+        "success": 1.00,
+        "collision": 0.05,
+        "frozen": 0.10,
+        "nav_time": 25.89,
+    },
 }
 """The paper's Tables I and II (physical lab, 10 cases x 6 runs shared by three methods), for reference."""
 
@@ -119,56 +149,224 @@ class LabCase:
 _MIXED = {"stop_and_go": 1, "pacing": 1, "tool_retrieval": 1, "lifting": 1, "zone_walk": 1}
 _STANDING = dict(stop_duration_min=30.0, stop_duration_max=60.0, stop_spread=0.3)  # stands for the whole episode
 _CARRY = dict(walk_speed=0.6)  # scenario 2: workers migrate carrying tools; the 1 m/s Husky can keep up
-_COMPACT = dict(area_size=[28.0, 20.0], bench_distance_min=9.0, bench_distance_max=11.0, num_zones=4,
-                zone_spacing=4.0, num_tall=14, num_low=14)
+_COMPACT = dict(
+    area_size=[28.0, 20.0],
+    bench_distance_min=9.0,
+    bench_distance_max=11.0,
+    num_zones=4,
+    zone_spacing=4.0,
+    num_tall=14,
+    num_low=14,
+)
 
 SCENARIO_1 = (
-    LabCase("s1_wall_installers_send", 1, "send", "send: two workers install hardware at the formwork wall "
-            "(stop-and-go) around the start zone", 101, 2, {"stop_and_go": 1}),
-    LabCase("s1_standing_summon", 1, "summon", "summon: three workers stand still at their zones (measuring, "
-            "sawing); the caller's zone is among them", 102, 3, {"stop_and_go": 1}, workers=_STANDING),
-    LabCase("s1_pacing_send", 1, "send", "send: two workers pace in place (3 m bands) near the zones", 103, 2,
-            {"pacing": 1}, workers=dict(pacing_half_width=1.5)),
-    LabCase("s1_tool_retrieval_summon", 1, "summon", "summon: three workers fetch tools back and forth 1.5-3 m "
-            "from their work points", 104, 3, {"tool_retrieval": 1}, workers=dict(close_range_min=1.5)),
-    LabCase("s1_panel_lifting_send", 1, "send", "send: two workers lift and carry panels (safety radius swells "
-            "to 0.9 m)", 105, 2, {"lifting": 1}, workers=dict(lift_radius=0.9)),
-    LabCase("s1_zone_walkers_summon", 1, "summon", "summon: three workers move between zones along the wall "
-            "(short dwells)", 106, 3, {"zone_walk": 1}, workers=dict(zone_dwell_min=2.0, zone_dwell_max=6.0)),
-    LabCase("s1_dense_clutter_send", 1, "send", "send: dense clutter (32 tall, 34 low objects), three mixed "
-            "workers", 107, 3, _MIXED, layout=dict(num_tall=32, num_low=34)),
-    LabCase("s1_narrow_passages_summon", 1, "summon", "summon: 1.3 m passages (robot 1.2 m wide) among 30 tall "
-            "objects, three mixed workers", 108, 3, _MIXED, layout=dict(passage_width=1.3, num_tall=30)),
-    LabCase("s1_compact_site_send", 1, "send", "send: compact 28 x 20 m site, bench 9-11 m from the zones, four "
-            "mixed workers", 109, 4, _MIXED, layout=_COMPACT),
-    LabCase("s1_crowded_wall_summon", 1, "summon", "summon: four engrossed workers (none attends the robot) "
-            "crowd three zones 3.5 m apart", 110, 4, _MIXED, layout=dict(num_zones=3, zone_spacing=3.5),
-            workers=dict(attention_prob=0.0)),
+    LabCase(
+        "s1_wall_installers_send",
+        1,
+        "send",
+        "send: two workers install hardware at the formwork wall (stop-and-go) around the start zone",
+        101,
+        2,
+        {"stop_and_go": 1},
+    ),
+    LabCase(
+        "s1_standing_summon",
+        1,
+        "summon",
+        "summon: three workers stand still at their zones (measuring, sawing); the caller's zone is among them",
+        102,
+        3,
+        {"stop_and_go": 1},
+        workers=_STANDING,
+    ),
+    LabCase(
+        "s1_pacing_send",
+        1,
+        "send",
+        "send: two workers pace in place (3 m bands) near the zones",
+        103,
+        2,
+        {"pacing": 1},
+        workers=dict(pacing_half_width=1.5),
+    ),
+    LabCase(
+        "s1_tool_retrieval_summon",
+        1,
+        "summon",
+        "summon: three workers fetch tools back and forth 1.5-3 m from their work points",
+        104,
+        3,
+        {"tool_retrieval": 1},
+        workers=dict(close_range_min=1.5),
+    ),
+    LabCase(
+        "s1_panel_lifting_send",
+        1,
+        "send",
+        "send: two workers lift and carry panels (safety radius swells to 0.9 m)",
+        105,
+        2,
+        {"lifting": 1},
+        workers=dict(lift_radius=0.9),
+    ),
+    LabCase(
+        "s1_zone_walkers_summon",
+        1,
+        "summon",
+        "summon: three workers move between zones along the wall (short dwells)",
+        106,
+        3,
+        {"zone_walk": 1},
+        workers=dict(zone_dwell_min=2.0, zone_dwell_max=6.0),
+    ),
+    LabCase(
+        "s1_dense_clutter_send",
+        1,
+        "send",
+        "send: dense clutter (32 tall, 34 low objects), three mixed workers",
+        107,
+        3,
+        _MIXED,
+        layout=dict(num_tall=32, num_low=34),
+    ),
+    LabCase(
+        "s1_narrow_passages_summon",
+        1,
+        "summon",
+        "summon: 1.3 m passages (robot 1.2 m wide) among 30 tall objects, three mixed workers",
+        108,
+        3,
+        _MIXED,
+        layout=dict(passage_width=1.3, num_tall=30),
+    ),
+    LabCase(
+        "s1_compact_site_send",
+        1,
+        "send",
+        "send: compact 28 x 20 m site, bench 9-11 m from the zones, four mixed workers",
+        109,
+        4,
+        _MIXED,
+        layout=_COMPACT,
+    ),
+    LabCase(
+        "s1_crowded_wall_summon",
+        1,
+        "summon",
+        "summon: four engrossed workers (none attends the robot) crowd three zones 3.5 m apart",
+        110,
+        4,
+        _MIXED,
+        layout=dict(num_zones=3, zone_spacing=3.5),
+        workers=dict(attention_prob=0.0),
+    ),
 )
 
 SCENARIO_2 = (
-    LabCase("s2_solo_target", 2, "accompany", "accompany: the target alone walks to the next zone", 201, 1,
-            {"zone_walk": 1}, workers=_CARRY),
-    LabCase("s2_installer_nearby", 2, "accompany", "accompany: a stop-and-go installer works near the target's "
-            "path", 202, 2, {"stop_and_go": 1}, workers=_CARRY),
-    LabCase("s2_pacing_nearby", 2, "accompany", "accompany: two workers pace in place along the wall", 203, 3,
-            {"pacing": 1}, workers=_CARRY),
-    LabCase("s2_tool_retrieval_nearby", 2, "accompany", "accompany: two workers fetch tools back and forth near "
-            "the zones", 204, 3, {"tool_retrieval": 1}, workers=_CARRY),
-    LabCase("s2_panel_lifter_nearby", 2, "accompany", "accompany: a worker lifts panels (radius swells to 0.9 m) "
-            "beside the path", 205, 2, {"lifting": 1}, workers=dict(_CARRY, lift_radius=0.9)),
-    LabCase("s2_two_migrating", 2, "accompany", "accompany: a second worker also migrates between zones", 206, 2,
-            {"zone_walk": 1}, workers=dict(_CARRY, zone_dwell_min=2.0, zone_dwell_max=6.0)),
-    LabCase("s2_constrained_strip", 2, "accompany", "accompany: clutter up to 1 m from the work strip, 1.3 m "
-            "passages, three mixed workers", 207, 3, _MIXED,
-            layout=dict(work_strip_clearance=1.0, access_clearance=1.2, passage_width=1.3, num_tall=32), workers=_CARRY),
-    LabCase("s2_low_clutter_floor", 2, "accompany", "accompany: floor strewn with low objects (40: cables, tools, "
-            "sockets), three mixed workers", 208, 3, _MIXED,
-            layout=dict(num_low=40, num_tall=16, low_mix=[2.0, 1.0, 1.0, 2.0, 2.0]), workers=_CARRY),
-    LabCase("s2_close_zones", 2, "accompany", "accompany: six zones 3 m apart, four mixed workers", 209, 4, _MIXED,
-            layout=dict(num_zones=6, zone_spacing=3.0), workers=_CARRY),
-    LabCase("s2_compact_site", 2, "accompany", "accompany: compact 28 x 20 m site, two workers standing still",
-            210, 3, {"stop_and_go": 1}, layout=_COMPACT, workers=dict(_STANDING, **_CARRY)),
+    LabCase(
+        "s2_solo_target",
+        2,
+        "accompany",
+        "accompany: the target alone walks to the next zone",
+        201,
+        1,
+        {"zone_walk": 1},
+        workers=_CARRY,
+    ),
+    LabCase(
+        "s2_installer_nearby",
+        2,
+        "accompany",
+        "accompany: a stop-and-go installer works near the target's path",
+        202,
+        2,
+        {"stop_and_go": 1},
+        workers=_CARRY,
+    ),
+    LabCase(
+        "s2_pacing_nearby",
+        2,
+        "accompany",
+        "accompany: two workers pace in place along the wall",
+        203,
+        3,
+        {"pacing": 1},
+        workers=_CARRY,
+    ),
+    LabCase(
+        "s2_tool_retrieval_nearby",
+        2,
+        "accompany",
+        "accompany: two workers fetch tools back and forth near the zones",
+        204,
+        3,
+        {"tool_retrieval": 1},
+        workers=_CARRY,
+    ),
+    LabCase(
+        "s2_panel_lifter_nearby",
+        2,
+        "accompany",
+        "accompany: a worker lifts panels (radius swells to 0.9 m) beside the path",
+        205,
+        2,
+        {"lifting": 1},
+        workers=dict(_CARRY, lift_radius=0.9),
+    ),
+    LabCase(
+        "s2_two_migrating",
+        2,
+        "accompany",
+        "accompany: a second worker also migrates between zones",
+        206,
+        2,
+        {"zone_walk": 1},
+        workers=dict(_CARRY, zone_dwell_min=2.0, zone_dwell_max=6.0),
+    ),
+    LabCase(
+        "s2_constrained_strip",
+        2,
+        "accompany",
+        "accompany: clutter up to 1 m from the work strip, 1.3 m passages, three mixed workers",
+        207,
+        3,
+        _MIXED,
+        layout=dict(work_strip_clearance=1.0, access_clearance=1.2, passage_width=1.3, num_tall=32),
+        workers=_CARRY,
+    ),
+    LabCase(
+        "s2_low_clutter_floor",
+        2,
+        "accompany",
+        "accompany: floor strewn with low objects (40: cables, tools, sockets), three mixed workers",
+        208,
+        3,
+        _MIXED,
+        layout=dict(num_low=40, num_tall=16, low_mix=[2.0, 1.0, 1.0, 2.0, 2.0]),
+        workers=_CARRY,
+    ),
+    LabCase(
+        "s2_close_zones",
+        2,
+        "accompany",
+        "accompany: six zones 3 m apart, four mixed workers",
+        209,
+        4,
+        _MIXED,
+        layout=dict(num_zones=6, zone_spacing=3.0),
+        workers=_CARRY,
+    ),
+    LabCase(
+        "s2_compact_site",
+        2,
+        "accompany",
+        "accompany: compact 28 x 20 m site, two workers standing still",
+        210,
+        3,
+        {"stop_and_go": 1},
+        layout=_COMPACT,
+        workers=dict(_STANDING, **_CARRY),
+    ),
 )
 
 LAB_CASES = SCENARIO_1 + SCENARIO_2
@@ -201,19 +399,31 @@ def validate_cases(cases) -> None:
         specs[key] = c.name
 
 
-def make_lab_env(max_workers: int = 4, layout_config: sl.SiteLayoutConfig = sl.DEFAULT_CONFIG,
-                 num_clutter_entities: int = 8, sensing_on: bool = True) -> site.SiteEnv:
+def make_lab_env(
+    max_workers: int = 4,
+    layout_config: sl.SiteLayoutConfig = sl.DEFAULT_CONFIG,
+    num_clutter_entities: int = 8,
+    sensing_on: bool = True,
+) -> site.SiteEnv:
     """The simulated lab: Husky, up to four workers, full-size layout grid, two-camera sensing."""
-    return site.SiteEnv(max_workers=max_workers, layout_config=layout_config,
-                        num_clutter_entities=num_clutter_entities, sensing_on=sensing_on)
+    return site.SiteEnv(
+        max_workers=max_workers,
+        layout_config=layout_config,
+        num_clutter_entities=num_clutter_entities,
+        sensing_on=sensing_on,
+    )
 
 
 def case_params(env: site.SiteEnv, case: LabCase, base: dict | None = None) -> site.SiteParams:
     """The case's SiteParams: ``base`` site overrides, then the case's layout / worker / site overrides."""
     base = dict(base or {})
     layout = {**base.pop("layout", {}), **case.layout}
-    workers = {**base.pop("workers", {}), **case.workers, "num_workers": int(case.num_workers),
-               "behavior_weights": case.behavior_weights()}
+    workers = {
+        **base.pop("workers", {}),
+        **case.workers,
+        "num_workers": int(case.num_workers),
+        "behavior_weights": case.behavior_weights(),
+    }
     if int(case.num_workers) > env.max_workers:
         raise ValueError(f"case {case.name} needs {case.num_workers} workers; the env holds {env.max_workers}")
     try:
@@ -252,8 +462,7 @@ def _case_inputs(env: site.SiteEnv, cases, base: dict | None, num_steps: int | N
     return LabSetup(env, cases, stack(params), None, tasks, int(num_steps or horizon)), keys
 
 
-def build_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, num_steps: int | None = None
-                ) -> LabSetup:
+def build_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, num_steps: int | None = None) -> LabSetup:
     """Validate the cases, make their params and generate each case's (feasible) layout once."""
     setup, keys = _case_inputs(env, cases, base, num_steps)
     # every case's layout in one vmapped call
@@ -264,8 +473,9 @@ def build_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, nu
     return dataclasses.replace(setup, layouts=layouts)
 
 
-def abstract_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, num_steps: int | None = None
-                   ) -> LabSetup:
+def abstract_cases(
+    env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, num_steps: int | None = None
+) -> LabSetup:
     """:func:`build_cases` with the layouts as shapes only (``jax.ShapeDtypeStruct``), without generating
     them: enough to compile the methods' programs while the layouts are being generated."""
     setup, keys = _case_inputs(env, cases, base, num_steps)
@@ -284,8 +494,15 @@ def lab_keys(seed: int, num_cases: int, seeds: int):
 # methods
 
 
-def method_from_run(env, run_dir, name: str, overrides: list[str] | None = None, lookahead: str | None = None,
-                    features: str | None = None, plan_params=None) -> sr.Method:
+def method_from_run(
+    env,
+    run_dir,
+    name: str,
+    overrides: list[str] | None = None,
+    lookahead: str | None = None,
+    features: str | None = None,
+    plan_params=None,
+) -> sr.Method:
     """A DWA + SARL method from a training run directory (latest checkpoint); ``ValueError`` if none."""
     from training.run import load_run
 
@@ -297,12 +514,25 @@ def method_from_run(env, run_dir, name: str, overrides: list[str] | None = None,
     look = lookahead or str(trainer.config.planner.lookahead)
     if plan_params is None:  # the lab's DWA margins (the same mask for every method), the run's discount
         plan_params = sr.make_plan_params(gamma=float(np.asarray(trainer.plan_params.gamma)))
-    info = {"run": str(run_dir), "checkpoint_step": int(step), "network": str(trainer.config.planner.network),
-            "trained_on": f"{trainer.config.env.scenario} ({trainer.config.env.kinematics})"}
+    info = {
+        "run": str(run_dir),
+        "checkpoint_step": int(step),
+        "network": str(trainer.config.planner.network),
+        "trained_on": f"{trainer.config.env.scenario} ({trainer.config.env.kinematics})",
+    }
     # the lookahead scores with the reward the run was trained with (a contextual stage may raise penalties)
-    return sr.sarl_method(env, trainer.network, net_params, look, features or trainer.planner.feature_kinematics,
-                          plan_params, name=name, label=METHOD_LABELS.get(name, name), info=info,
-                          reward=sr.reward_model(trainer.base_env_params))
+    return sr.sarl_method(
+        env,
+        trainer.network,
+        net_params,
+        look,
+        features or trainer.planner.feature_kinematics,
+        plan_params,
+        name=name,
+        label=METHOD_LABELS.get(name, name),
+        info=info,
+        reward=sr.reward_model(trainer.base_env_params),
+    )
 
 
 def ppo_method_from_run(env, run_dir, name: str = "ppo") -> sr.Method:
@@ -318,8 +548,12 @@ def ppo_method_from_run(env, run_dir, name: str = "ppo") -> sr.Method:
         return ppo.make_policy_fn(brax_env, config, weights)
 
     steps = Path(run_dir) / "ppo_params_step.txt"
-    info = {"run": str(run_dir), "planner": "ppo", "trained_on": str(config.env.scenario),
-            "env_steps": int(steps.read_text()) if steps.is_file() else None}
+    info = {
+        "run": str(run_dir),
+        "planner": "ppo",
+        "trained_on": str(config.env.scenario),
+        "env_steps": int(steps.read_text()) if steps.is_file() else None,
+    }
     return sr.Method(name, METHOD_LABELS.get(name, name), make_policy, params, info)
 
 
@@ -332,8 +566,14 @@ def check_method_names(names) -> list[str]:
     return names
 
 
-def load_methods(env, names=LAB_METHODS, runs: dict | None = None, plan_params=None, lookahead: str | None = None,
-                 overrides: list[str] | None = None) -> tuple[list, list[str]]:
+def load_methods(
+    env,
+    names=LAB_METHODS,
+    runs: dict | None = None,
+    plan_params=None,
+    lookahead: str | None = None,
+    overrides: list[str] | None = None,
+) -> tuple[list, list[str]]:
     """The named lab methods and the notes on those left out.
 
     ``runs`` maps ``vanilla`` / ``contextual`` (SARL training runs) and ``ppo`` (a :mod:`training.ppo` run) to run
@@ -435,14 +675,18 @@ def compile_method(setup: LabSetup, method: sr.Method, keys, index, chunk: int |
 
     size, _ = _chunks(int(keys.shape[0]), chunk)
     t0 = time.perf_counter()
-    compiled = jax.jit(program).lower(method.params, setup.params, setup.layouts, setup.tasks, keys[:size],
-                                      index[:size]).compile()
+    compiled = (
+        jax.jit(program)
+        .lower(method.params, setup.params, setup.layouts, setup.tasks, keys[:size], index[:size])
+        .compile()
+    )
     return compiled, size, time.perf_counter() - t0
 
 
 def shared_programs(methods) -> list[int]:
     """For every method, the index of the first method whose compiled program it can run: the same
     ``program_key`` (not ``None``) and params of the same structure, shapes and dtypes."""
+
     def signature(method):
         leaves, tree = jax.tree.flatten(method.params)
         return tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves)
@@ -482,13 +726,19 @@ def compile_methods(setup: LabSetup, methods, keys, index, chunk: int | None = N
         built = {i: compile_method(setup, methods[i], keys, index, chunk) for i in unique}
     else:
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            built = dict(zip(unique, pool.map(lambda i: compile_method(setup, methods[i], keys, index, chunk),
-                                              unique)))
+            built = dict(zip(unique, pool.map(lambda i: compile_method(setup, methods[i], keys, index, chunk), unique)))
     return [built[owner] for owner in owners]
 
 
-def roll_method(setup: LabSetup, method: sr.Method, keys, index, chunk: int | None = None,
-                advance: Callable[[int], None] | None = None, compiled=None) -> tuple[StepLog, dict]:
+def roll_method(
+    setup: LabSetup,
+    method: sr.Method,
+    keys,
+    index,
+    chunk: int | None = None,
+    advance: Callable[[int], None] | None = None,
+    compiled=None,
+) -> tuple[StepLog, dict]:
     """One method on every (case, seed): one program compiled ahead of time (or ``compiled``, the result
     of :func:`compile_method`), run in equal chunks.
 
@@ -499,17 +749,33 @@ def roll_method(setup: LabSetup, method: sr.Method, keys, index, chunk: int | No
     logs, run_s = [], 0.0
     for start, stop in spans:
         t0 = time.perf_counter()
-        log = jax.block_until_ready(compiled(method.params, setup.params, setup.layouts, setup.tasks,
-                                             _padded(keys, start, stop, size), _padded(index, start, stop, size)))
+        log = jax.block_until_ready(
+            compiled(
+                method.params,
+                setup.params,
+                setup.layouts,
+                setup.tasks,
+                _padded(keys, start, stop, size),
+                _padded(index, start, stop, size),
+            )
+        )
         run_s += time.perf_counter() - t0
         logs.append(sr.take_episodes(jax.device_get(log), np.arange(stop - start)))
         if advance:
             advance(stop - start)
     log = sr.concat_logs(logs)
     episodes = int(keys.shape[0])
-    timing = {"episodes": episodes, "chunk": size, "chunks": len(spans), "num_steps": setup.num_steps,
-              "compile_s": compile_s, "run_s": run_s, "active_steps": int(np.asarray(log.active).sum()),
-              "episodes_per_s": episodes / max(run_s, 1e-9), "steps_per_s": episodes * setup.num_steps / max(run_s, 1e-9)}
+    timing = {
+        "episodes": episodes,
+        "chunk": size,
+        "chunks": len(spans),
+        "num_steps": setup.num_steps,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "active_steps": int(np.asarray(log.active).sum()),
+        "episodes_per_s": episodes / max(run_s, 1e-9),
+        "steps_per_s": episodes * setup.num_steps / max(run_s, 1e-9),
+    }
     return log, timing
 
 
@@ -521,8 +787,9 @@ def _pool(parts: list[dict]) -> dict:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def score_log(log: StepLog, cases, seeds: int, thresholds, metrics_fn: Callable, summarize_fn: Callable,
-              compiled_metrics=None):
+def score_log(
+    log: StepLog, cases, seeds: int, thresholds, metrics_fn: Callable, summarize_fn: Callable, compiled_metrics=None
+):
     """Per-case metric arrays ``{case: {metric: (S,)}}`` and summaries of every scope of one method's
     case-major log: ``all``, ``scenario1`` / ``scenario2``, ``task:<name>`` and each case.
     ``compiled_metrics``: ``metrics_fn`` already compiled for this log's shapes (else jitted here)."""
@@ -538,16 +805,31 @@ def score_log(log: StepLog, cases, seeds: int, thresholds, metrics_fn: Callable,
     for t in np.unique(pooled["task"]):
         scopes[f"task:{site.TASKS[int(t)]}"] = {k: v[pooled["task"] == t] for k, v in pooled.items()}
     scopes.update({c.name: p for c, p in zip(cases, parts)})
-    return ({c.name: p for c, p in zip(cases, parts)},
-            {scope: summarize_fn(values) for scope, values in scopes.items()})
+    return (
+        {c.name: p for c, p in zip(cases, parts)},
+        {scope: summarize_fn(values) for scope, values in scopes.items()},
+    )
 
 
-def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=None,
-            setup: LabSetup | Future | None = None,
-            seed: int = 0, chunk: int | None = None, progress: bool = False, keep_logs: bool = False,
-            notes: list[str] | None = None, metrics_fn: Callable | None = None, summarize_fn: Callable | None = None,
-            num_steps: int | None = None, base: dict | None = None,
-            compile_workers: int | None = None) -> LabResults:
+def run_lab(
+    methods,
+    cases=LAB_CASES,
+    seeds: int = 100,
+    thresholds=None,
+    *,
+    env=None,
+    setup: LabSetup | Future | None = None,
+    seed: int = 0,
+    chunk: int | None = None,
+    progress: bool = False,
+    keep_logs: bool = False,
+    notes: list[str] | None = None,
+    metrics_fn: Callable | None = None,
+    summarize_fn: Callable | None = None,
+    num_steps: int | None = None,
+    base: dict | None = None,
+    compile_workers: int | None = None,
+) -> LabResults:
     """Every method on every case x ``seeds`` test seeds; per-case, per-scenario and overall metrics.
 
     ``methods``: :class:`eval.site_rollout.Method` objects (see :func:`load_methods`). ``thresholds``:
@@ -591,10 +873,13 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
         if workers > 1:  # compile against the layouts' shapes while the layouts are generated
             abstract = abstract_cases(env, cases, base, num_steps)
             with ThreadPoolExecutor(max_workers=workers) as pool:
-                pending = {i: pool.submit(compile_method, abstract, methods[i], keys, index, chunk)
-                           for i in sorted(set(owners))}
-                scoring = pool.submit(lambda: _metrics_program(metrics_fn, thresholds, pending[0].result()[0],
-                                                               int(keys.shape[0])))
+                pending = {
+                    i: pool.submit(compile_method, abstract, methods[i], keys, index, chunk)
+                    for i in sorted(set(owners))
+                }
+                scoring = pool.submit(
+                    lambda: _metrics_program(metrics_fn, thresholds, pending[0].result()[0], int(keys.shape[0]))
+                )
                 setup = built()
                 compiled = [pending[owner].result() for owner in owners]
                 compiled_metrics = scoring.result()
@@ -617,8 +902,10 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
 
         def score(log):  # on the scoring thread, while the next method rolls out
             t0 = time.perf_counter()
-            return (score_log(log, cases, int(seeds), thresholds, metrics_fn, summarize_fn, compiled_metrics),
-                    time.perf_counter() - t0)
+            return (
+                score_log(log, cases, int(seeds), thresholds, metrics_fn, summarize_fn, compiled_metrics),
+                time.perf_counter() - t0,
+            )
 
         t0 = time.perf_counter()
         with ThreadPoolExecutor(max_workers=1) as scorer:
@@ -639,16 +926,30 @@ def run_lab(methods, cases=LAB_CASES, seeds: int = 100, thresholds=None, *, env=
         if bar:
             bar.stop()
     return LabResults(
-        cases=tuple(cases), methods=[{"name": m.name, "label": m.label, "info": dict(m.info)} for m in methods],
-        seeds=int(seeds), seed=int(seed), num_steps=setup.num_steps, metrics=per_method, summary=summary,
-        timing=timing, phases=phases, notes=list(notes or []), thresholds=thresholds,
+        cases=tuple(cases),
+        methods=[{"name": m.name, "label": m.label, "info": dict(m.info)} for m in methods],
+        seeds=int(seeds),
+        seed=int(seed),
+        num_steps=setup.num_steps,
+        metrics=per_method,
+        summary=summary,
+        timing=timing,
+        phases=phases,
+        notes=list(notes or []),
+        thresholds=thresholds,
         logs=logs if keep_logs else None,
         layouts=jax.device_get(setup.layouts),
-        config={"max_workers": setup.env.max_workers, "sensing": setup.env.sensing,
-                "num_clutter_entities": setup.env.num_clutter_entities, "case_stride": CASE_STRIDE,
-                "site_overrides": dict(base or {}),
-                "phase": "test", "phase_id": PHASES["test"], "dwa_defaults": dict(DWA_DEFAULTS),
-                "layout_config": dataclasses.asdict(setup.env.layout_config)},
+        config={
+            "max_workers": setup.env.max_workers,
+            "sensing": setup.env.sensing,
+            "num_clutter_entities": setup.env.num_clutter_entities,
+            "case_stride": CASE_STRIDE,
+            "site_overrides": dict(base or {}),
+            "phase": "test",
+            "phase_id": PHASES["test"],
+            "dwa_defaults": dict(DWA_DEFAULTS),
+            "layout_config": dataclasses.asdict(setup.env.layout_config),
+        },
     )
 
 
@@ -672,8 +973,12 @@ def crowdnav_methods(runs: dict, include_orca: bool = True, overrides: list[str]
         if env is None:
             env, params = trainer.env, trainer.env_params
         planner = trainer.planner
-        info = {"run": str(run_dir), "checkpoint_step": int(step), "lookahead": planner.lookahead_mode,
-                "network": str(trainer.config.planner.network)}
+        info = {
+            "run": str(run_dir),
+            "checkpoint_step": int(step),
+            "lookahead": planner.lookahead_mode,
+            "network": str(trainer.config.planner.network),
+        }
 
         def make_policy(method_params, planner=planner, trainer=trainer):
             plan, weights = method_params
@@ -701,13 +1006,26 @@ def _crowdnav_columns(metric: dict, time_limit: float) -> dict:
     table = crowdnav_table(metric, time_limit)
     danger_steps = int(np.asarray(metric["danger_steps"]).sum())
     entry = lambda value, n: {"value": float(value), "low": None, "high": None, "n": n, "kind": "crowdnav"}  # noqa: E731
-    return {"danger_frequency": entry(table["danger_frequency"], int(table["episodes"])),
-            "min_gap_in_danger": entry(table["mean_min_distance_in_danger"], danger_steps)}
+    return {
+        "danger_frequency": entry(table["danger_frequency"], int(table["episodes"])),
+        "min_gap_in_danger": entry(table["mean_min_distance_in_danger"], danger_steps),
+    }
 
 
-def run_crowdnav(env, params, methods, episodes: int = 500, seed: int = 0, thresholds=None, *,
-                 keep_logs: bool = False, notes: list[str] | None = None, metrics_fn=None, summarize_fn=None,
-                 progress: bool = False) -> LabResults:
+def run_crowdnav(
+    env,
+    params,
+    methods,
+    episodes: int = 500,
+    seed: int = 0,
+    thresholds=None,
+    *,
+    keep_logs: bool = False,
+    notes: list[str] | None = None,
+    metrics_fn=None,
+    summarize_fn=None,
+    progress: bool = False,
+) -> LabResults:
     """The methods on ``episodes`` CrowdNav test episodes (:func:`jaxnav.seeding.episode_keys`), scored with
     the lab's metrics code (workers = humans, no clutter)."""
     methods = list(methods)
@@ -732,19 +1050,39 @@ def run_crowdnav(env, params, methods, episodes: int = 500, seed: int = 0, thres
         metric = {k: np.asarray(v) for k, v in jax.jit(metrics_fn)(log, thresholds).items()}
         per_method[method.name] = {"crowdnav": metric}
         summary[method.name] = {"all": {**summarize_fn(metric), **_crowdnav_columns(metric, float(params.time_limit))}}
-        timing[method.name] = {"episodes": episodes, "num_steps": steps, "compile_s": compile_s, "run_s": run_s,
-                               "episodes_per_s": episodes / max(run_s, 1e-9),
-                               "steps_per_s": episodes * steps / max(run_s, 1e-9)}
+        timing[method.name] = {
+            "episodes": episodes,
+            "num_steps": steps,
+            "compile_s": compile_s,
+            "run_s": run_s,
+            "episodes_per_s": episodes / max(run_s, 1e-9),
+            "steps_per_s": episodes * steps / max(run_s, 1e-9),
+        }
         if progress:
             print(f"  {method.label}: {episodes} episodes in {run_s:.2f} s (+{compile_s:.1f} s compile)")
         if keep_logs:
             logs[method.name] = log
     return LabResults(
-        cases=(), methods=[{"name": m.name, "label": m.label, "info": dict(m.info)} for m in methods],
-        seeds=int(episodes), seed=int(seed), num_steps=steps, metrics=per_method, summary=summary, timing=timing,
-        notes=list(notes or []), thresholds=thresholds, logs=logs if keep_logs else None, kind="crowdnav",
-        config={"scenario": env.scenario, "max_humans": env.max_humans, "kinematics": env.kinematics_model,
-                "phase": "test", "time_limit": float(params.time_limit), "time_step": float(params.time_step)},
+        cases=(),
+        methods=[{"name": m.name, "label": m.label, "info": dict(m.info)} for m in methods],
+        seeds=int(episodes),
+        seed=int(seed),
+        num_steps=steps,
+        metrics=per_method,
+        summary=summary,
+        timing=timing,
+        notes=list(notes or []),
+        thresholds=thresholds,
+        logs=logs if keep_logs else None,
+        kind="crowdnav",
+        config={
+            "scenario": env.scenario,
+            "max_humans": env.max_humans,
+            "kinematics": env.kinematics_model,
+            "phase": "test",
+            "time_limit": float(params.time_limit),
+            "time_step": float(params.time_step),
+        },
     )
 
 
@@ -755,8 +1093,10 @@ def run_crowdnav(env, params, methods, episodes: int = 500, seed: int = 0, thres
 def _value(entry) -> dict | None:
     if entry is None:
         return None
-    return {k: (float(entry[k]) if isinstance(entry.get(k), (int, float, np.floating, np.integer)) else entry.get(k))
-            for k in ("value", "low", "high", "n", "kind")}
+    return {
+        k: (float(entry[k]) if isinstance(entry.get(k), (int, float, np.floating, np.integer)) else entry.get(k))
+        for k in ("value", "low", "high", "n", "kind")
+    }
 
 
 def table_rows(results: LabResults, table: str = "I", scope: str = "all") -> list[dict]:
@@ -796,8 +1136,11 @@ def markdown_table(results: LabResults, table: str = "I", scope: str = "all", pa
     columns = TABLES[table]
     rows = table_rows(results, table, scope)
     show_paper = paper and any(r["paper"] for r in rows)
-    head = ["Method"] + [label for _, label in columns] + (["Paper (" + " / ".join(l for _, l in columns) + ")"]
-                                                           if show_paper else [])
+    head = (
+        ["Method"]
+        + [label for _, label in columns]
+        + (["Paper (" + " / ".join(l for _, l in columns) + ")"] if show_paper else [])
+    )
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join([" --- "] + [" ---: "] * (len(head) - 1)) + "|"]
     for r in rows:
         cells = [r["label"]] + [format_value(r[key], _DIGITS.get(key, 2)) for key, _ in columns]

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from numbers import Real
-from typing import Any, Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -69,8 +70,17 @@ class MetricThresholds:
 
 
 THRESHOLD_NAMES = tuple(f.name for f in dataclasses.fields(MetricThresholds))
-_POSITIVE = ("freeze_speed", "freeze_omega", "freeze_min_duration", "freeze_worker_range", "danger_range",
-             "abrupt_accel", "obstruction_horizon", "encounter_range", "reference_speed")
+_POSITIVE = (
+    "freeze_speed",
+    "freeze_omega",
+    "freeze_min_duration",
+    "freeze_worker_range",
+    "danger_range",
+    "abrupt_accel",
+    "obstruction_horizon",
+    "encounter_range",
+    "reference_speed",
+)
 
 
 def make_thresholds(**overrides: Any) -> MetricThresholds:
@@ -87,15 +97,19 @@ def make_thresholds(**overrides: Any) -> MetricThresholds:
         if array.shape != () or not np.isfinite(array):
             raise ValueError(f"metric threshold {name} must be a finite scalar, got {value!r}")
         if array < 0 or (name in _POSITIVE and array == 0):
-            raise ValueError(f"metric threshold {name} must be {'> 0' if name in _POSITIVE else '>= 0'}, "
-                             f"got {float(array)}")
+            raise ValueError(
+                f"metric threshold {name} must be {'> 0' if name in _POSITIVE else '>= 0'}, got {float(array)}"
+            )
         values[name] = float(array)
     if values["worker_fov_half_angle"] > math.pi:
-        raise ValueError(f"metric threshold worker_fov_half_angle must be in [0, pi], "
-                         f"got {values['worker_fov_half_angle']}")
+        raise ValueError(
+            f"metric threshold worker_fov_half_angle must be in [0, pi], got {values['worker_fov_half_angle']}"
+        )
     if values["intimate_gap"] > values["personal_gap"]:
-        raise ValueError(f"metric thresholds need intimate_gap <= personal_gap, got {values['intimate_gap']} > "
-                         f"{values['personal_gap']}")
+        raise ValueError(
+            f"metric thresholds need intimate_gap <= personal_gap, got {values['intimate_gap']} > "
+            f"{values['personal_gap']}"
+        )
     return MetricThresholds(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 
 
@@ -194,14 +208,18 @@ def _episode(log: StepLog, th: MetricThresholds) -> dict:
     # collision severity: relative speed at the final step (to the nearest worker, or the robot's speed for clutter)
     relative_speed = jnp.linalg.norm(rv[last][None] - wv[last], axis=-1)  # (N,)
     hit = jnp.argmin(gap[last])
-    collision_speed = jnp.select([worker_collision, clutter_collision],
-                                 [relative_speed[hit], jnp.linalg.norm(rv[last])], jnp.nan)
+    collision_speed = jnp.select(
+        [worker_collision, clutter_collision], [relative_speed[hit], jnp.linalg.norm(rv[last])], jnp.nan
+    )
     major = collision & (collision_speed >= th.major_collision_speed)
 
     # freezing: not moving, not at the goal, a worker near, not a commanded wait (accompany target standing)
     if wp.shape[1] > 0:
-        target_standing = ((task == ACCOMPANY) & log.worker_mask[:, 0].astype(bool)
-                           & (jnp.linalg.norm(wv[:, 0], axis=-1) < th.freeze_speed))
+        target_standing = (
+            (task == ACCOMPANY)
+            & log.worker_mask[:, 0].astype(bool)
+            & (jnp.linalg.norm(wv[:, 0], axis=-1) < th.freeze_speed)
+        )
     else:
         target_standing = jnp.zeros((size,), bool)
     away_from_goal = jnp.linalg.norm(rp - log.goal.astype(f32), axis=-1) >= radius
@@ -215,14 +233,15 @@ def _episode(log: StepLog, th: MetricThresholds) -> dict:
     # time and path
     end_time = jnp.where(valid, log.time[last] + dt, jnp.nan)
     duration = end_time - log.time[0]
-    path_length = jnp.sum(jnp.where(active, jnp.linalg.norm(log.next_robot_position - log.robot_position, axis=-1),
-                                    0.0))
+    path_length = jnp.sum(
+        jnp.where(active, jnp.linalg.norm(log.next_robot_position - log.robot_position, axis=-1), 0.0)
+    )
 
     # constant-velocity time to contact of the two discs, from the state at the start of each step
     rel_velocity = wv - rv[:, None]
-    a = jnp.sum(rel_velocity ** 2, axis=-1)
+    a = jnp.sum(rel_velocity**2, axis=-1)
     b = jnp.sum(rel_start * rel_velocity, axis=-1)
-    c = jnp.sum(rel_start ** 2, axis=-1) - radii ** 2
+    c = jnp.sum(rel_start**2, axis=-1) - radii**2
     disc = b * b - a * c
     closing = (b < 0) & (disc >= 0) & (a > _EPS)
     tau = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.maximum(a, _EPS)
@@ -231,8 +250,15 @@ def _episode(log: StepLog, th: MetricThresholds) -> dict:
     # dangerous movements: at close range, a fast approach, or an approach from outside the worker's FoV (the
     # rule the site reward's danger term grades: envs.site.approach_excess)
     facing = jnp.stack([jnp.cos(log.worker_heading), jnp.sin(log.worker_heading)], axis=-1).astype(f32)
-    excess = approach_excess(rel_start, rv[:, None], wv, facing, th.worker_fov_half_angle, th.danger_approach_speed,
-                             th.surprise_approach_speed)
+    excess = approach_excess(
+        rel_start,
+        rv[:, None],
+        wv,
+        facing,
+        th.worker_fov_half_angle,
+        th.danger_approach_speed,
+        th.surprise_approach_speed,
+    )
     dangerous = present & (gap < th.danger_range) & (excess > 0)
     dangerous_movements, _ = _worker_runs(dangerous, dangerous)
 
@@ -319,9 +345,20 @@ def episode_metrics(log: StepLog, thresholds: MetricThresholds | None = None) ->
 
 # ---------------------------------------------------------------------------------------------- summaries
 
-RATE_METRICS = ("success", "collision", "worker_collision", "clutter_collision", "major_collision",
-                "minor_collision", "timeout", "accompany_failed", "frozen", "dangerous", "obstructed",
-                "comfortable_delivery")
+RATE_METRICS = (
+    "success",
+    "collision",
+    "worker_collision",
+    "clutter_collision",
+    "major_collision",
+    "minor_collision",
+    "timeout",
+    "accompany_failed",
+    "frozen",
+    "dangerous",
+    "obstructed",
+    "comfortable_delivery",
+)
 POOLED_RATES = {"comfortable_encounter_rate": ("comfortable_encounters", "encounters")}
 NOT_SUMMARIZED = ("valid", "task", "dt", "end_time", "danger_steps", "danger_gap_sum")
 
@@ -330,8 +367,9 @@ def _host(metrics: Mapping[str, Any]) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in metrics.items()}
 
 
-def summarize(metrics: Mapping[str, Any], *, confidence: float = 0.95, num_resamples: int = 2000, seed: int = 0,
-              episodes=None) -> dict[str, dict]:
+def summarize(
+    metrics: Mapping[str, Any], *, confidence: float = 0.95, num_resamples: int = 2000, seed: int = 0, episodes=None
+) -> dict[str, dict]:
     """Aggregate per-episode metrics into ``{metric: {"value", "low", "high", "n", "kind"}}``.
 
     Over valid (non-empty) episodes, optionally restricted by the boolean ``episodes`` mask.

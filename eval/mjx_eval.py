@@ -32,7 +32,8 @@ from __future__ import annotations
 
 import itertools
 import time
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -63,8 +64,9 @@ def make_cases(params: site.SiteParams, key, num_cases: int, task: int = -1) -> 
         raise ValueError(f"num_cases must be >= 1, got {num_cases}")
     index = jnp.arange(num_cases) % params.layout_pool.size
     layouts = jax.tree.map(lambda x: x[index], params.layout_pool.layout)
-    return Cases(layouts=layouts, keys=jax.random.split(key, num_cases),
-                 tasks=jnp.full((num_cases,), int(task), jnp.int32))
+    return Cases(
+        layouts=layouts, keys=jax.random.split(key, num_cases), tasks=jnp.full((num_cases,), int(task), jnp.int32)
+    )
 
 
 def dwa_policy(planner: Planner, plan_params: PlannerParams) -> Callable:
@@ -73,8 +75,10 @@ def dwa_policy(planner: Planner, plan_params: PlannerParams) -> Callable:
     from envs.dwa import moving_goal_dwa
 
     def policy(env, obs, state, params):
-        return moving_goal_dwa(planner, plan_params, env, state, obs, params, env.clutter(state, params),
-                               humans=obs.workers).action
+        return moving_goal_dwa(
+            planner, plan_params, env, state, obs, params, env.clutter(state, params), humans=obs.workers
+        ).action
+
     return policy
 
 
@@ -85,6 +89,7 @@ def sarl_policy(planner: Planner, plan_params: PlannerParams, net_params) -> Cal
 
     def policy(env, obs, state, params):
         return planner.act(net_params, plan_params, env, state, params, clutter=env.clutter(state, params)).action
+
     return policy
 
 
@@ -102,12 +107,26 @@ def posed_step(env: site.SiteEnv, state: site.SiteState, robot_next, workers_nex
     layout = env.site_map(state, params).layout
     sensor, est, seen = env._sense(k_sense, state.sensor, robot_next, workers_next, layout, params)
     time_ = state.time + params.time_step
-    nxt = state.replace(robot=robot_next, workers=workers_next, sensor=sensor, est_robot=est, seen_workers=seen,
-                        entities=env._entities(layout, est.position, params), walk_time=extras["walk_time"],
-                        band_time=extras["band_time"], time=time_, steps=state.steps + 1, rng=rng)
+    nxt = state.replace(
+        robot=robot_next,
+        workers=workers_next,
+        sensor=sensor,
+        est_robot=est,
+        seen_workers=seen,
+        entities=env._entities(layout, est.position, params),
+        walk_time=extras["walk_time"],
+        band_time=extras["band_time"],
+        time=time_,
+        steps=state.steps + 1,
+        rng=rng,
+    )
     nxt = env.with_path_goal(nxt, params)
-    terminated = (code == site.COLLISION) | (code == site.CLUTTER_COLLISION) | (code == site.REACH_GOAL) | (
-        code == site.ACCOMPANY_FAILED)
+    terminated = (
+        (code == site.COLLISION)
+        | (code == site.CLUTTER_COLLISION)
+        | (code == site.REACH_GOAL)
+        | (code == site.ACCOMPANY_FAILED)
+    )
     truncated = code == site.TIMEOUT
     return env.observe(nxt), nxt, reward, terminated, truncated, code, extras["dmin"]
 
@@ -133,8 +152,15 @@ def kinematic_episodes(env: site.SiteEnv, policy: Callable, params: site.SitePar
             workers_next = env.worker_step(state, params)
             obs2, state2, _, term, trunc, code, dmin = posed_step(env, state, robot_next, workers_next, params)
             applied = jnp.stack([moved.speed, moved.omega])
-            out = dict(code=code, dmin=dmin, done_before=done, cmd=action, achieved=applied,
-                       position=robot_next.position, workers=workers_next)
+            out = dict(
+                code=code,
+                dmin=dmin,
+                done_before=done,
+                cmd=action,
+                achieved=applied,
+                position=robot_next.position,
+                workers=workers_next,
+            )
             return (obs2, state2, done | term | trunc), out
 
         _, out = jax.lax.scan(body, (obs, state, jnp.bool_(False)), None, length=num_steps)
@@ -165,8 +191,16 @@ def _summarize_trajectories(code, dmin, done_before, cmd, achieved, mean_achieve
     return result
 
 
-def mjx_episodes(env: site.SiteEnv, rover: mr.MjxRover, policy: Callable, params: site.SiteParams,
-                 rover_params: mr.RoverParams, cases: Cases, replay: Replay, num_steps: int):
+def mjx_episodes(
+    env: site.SiteEnv,
+    rover: mr.MjxRover,
+    policy: Callable,
+    params: site.SiteParams,
+    rover_params: mr.RoverParams,
+    cases: Cases,
+    replay: Replay,
+    num_steps: int,
+):
     """MJX closed loop on the same cases with the workers replaying ``replay``. Returns ``(metrics, positions)``."""
     dt = params.time_step
 
@@ -180,17 +214,24 @@ def mjx_episodes(env: site.SiteEnv, rover: mr.MjxRover, policy: Callable, params
             action = jnp.where(done, 0.0, policy(env, obs, state, params))
             w0 = jax.tree.map(lambda x: x[t], workers)
             w1 = jax.tree.map(lambda x: x[t + 1], workers)
-            rs2, tel = rover.control_step(model, rs, action, rover_params, w0.position, w1.position, w1.mask,
-                                          w1.radius)
+            rs2, tel = rover.control_step(model, rs, action, rover_params, w0.position, w1.position, w1.mask, w1.radius)
             pos, heading, v, w = rover.pose(rs2)
-            moved = state.robot.replace(position=pos, heading=heading, speed=v, omega=w,
-                                        velocity=(pos - state.robot.position) / dt)
+            moved = state.robot.replace(
+                position=pos, heading=heading, speed=v, omega=w, velocity=(pos - state.robot.position) / dt
+            )
             held = state.robot.replace(speed=jnp.float32(0), omega=jnp.float32(0), velocity=jnp.zeros(2))
             robot_next = jax.tree.map(lambda a, b: jnp.where(done, a, b), held, moved)
             obs2, state2, _, term, trunc, code, dmin = posed_step(env, state, robot_next, w1, params)
             touched = (jnp.minimum(tel.clutter_gap, tel.worker_gap) < 0) & ~done
-            out = dict(code=code, dmin=dmin, done_before=done, cmd=action, achieved=tel.achieved,
-                       mean_achieved=tel.mean_achieved, position=robot_next.position)
+            out = dict(
+                code=code,
+                dmin=dmin,
+                done_before=done,
+                cmd=action,
+                achieved=tel.achieved,
+                mean_achieved=tel.mean_achieved,
+                position=robot_next.position,
+            )
             return (obs2, state2, rs2, done | term | trunc, contact | touched), out
 
         init = (obs, state, rs, jnp.bool_(False), jnp.bool_(False))
@@ -198,8 +239,9 @@ def mjx_episodes(env: site.SiteEnv, rover: mr.MjxRover, policy: Callable, params
         return out, contact
 
     out, contact = jax.vmap(one)(cases.layouts, cases.keys, cases.tasks, replay.workers)
-    metrics = _summarize_trajectories(out["code"], out["dmin"], out["done_before"], out["cmd"], out["achieved"],
-                                      out["mean_achieved"])
+    metrics = _summarize_trajectories(
+        out["code"], out["dmin"], out["done_before"], out["cmd"], out["achieved"], out["mean_achieved"]
+    )
     metrics["contact"] = contact.astype(jnp.float32)
     return metrics, out["position"], out["done_before"]
 
@@ -214,24 +256,41 @@ def summarize(metrics: dict) -> dict:
     return result
 
 
-def compare(env: site.SiteEnv, policy: Callable, params: site.SiteParams, cases: Cases, num_steps: int,
-            payloads=(0.0, 35.0), frictions=(0.8,), rover_config: mr.RoverConfig | None = None,
-            rover_overrides: dict | None = None) -> dict:
+def compare(
+    env: site.SiteEnv,
+    policy: Callable,
+    params: site.SiteParams,
+    cases: Cases,
+    num_steps: int,
+    payloads=(0.0, 35.0),
+    frictions=(0.8,),
+    rover_config: mr.RoverConfig | None = None,
+    rover_overrides: dict | None = None,
+) -> dict:
     """The sim-to-sim table: the kinematic row, then one MJX row per (payload, friction)."""
     if int(num_steps) < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
     clutter = jax.tree.map(lambda x: x[0], cases.layouts).clutter
-    rover_config = rover_config or mr.RoverConfig.for_clutter(clutter, env.max_workers,
-                                                              control_dt=float(params.time_step))
+    rover_config = rover_config or mr.RoverConfig.for_clutter(
+        clutter, env.max_workers, control_dt=float(params.time_step)
+    )
     if abs(float(params.time_step) - rover_config.control_dt) > 1e-6:
-        raise ValueError(f"the rover's control_dt {rover_config.control_dt} must equal the site time_step "
-                         f"{float(params.time_step)}")
+        raise ValueError(
+            f"the rover's control_dt {rover_config.control_dt} must equal the site time_step {float(params.time_step)}"
+        )
     rover = mr.MjxRover(rover_config)
     t0 = time.perf_counter()
     kin = jax.jit(lambda c: kinematic_episodes(env, policy, params, c, num_steps))
     kin_metrics, replay, kin_pos = jax.block_until_ready(kin(cases))
-    rows = [dict(backend="kinematic", payload_mass=None, floor_friction=None, **summarize(kin_metrics),
-                 wall_seconds_incl_compile=time.perf_counter() - t0)]
+    rows = [
+        dict(
+            backend="kinematic",
+            payload_mass=None,
+            floor_friction=None,
+            **summarize(kin_metrics),
+            wall_seconds_incl_compile=time.perf_counter() - t0,
+        )
+    ]
     run = jax.jit(lambda rp, c, r: mjx_episodes(env, rover, policy, params, rp, c, r, num_steps))
     kin_active = ~_done_mask(kin_metrics, num_steps)
     for payload, friction in itertools.product(payloads, frictions):
@@ -245,8 +304,13 @@ def compare(env: site.SiteEnv, policy: Callable, params: site.SiteParams, cases:
         row["divergence_max"] = float(dist[both].max()) if both.any() else 0.0
         row["wall_seconds_incl_compile"] = time.perf_counter() - t0
         rows.append(row)
-    return dict(rows=rows, cases=int(cases.keys.shape[0]), num_steps=int(num_steps),
-                rover_config=rover.config.__dict__, physics_steps_per_control_step=rover.config.substeps)
+    return dict(
+        rows=rows,
+        cases=int(cases.keys.shape[0]),
+        num_steps=int(num_steps),
+        rover_config=rover.config.__dict__,
+        physics_steps_per_control_step=rover.config.substeps,
+    )
 
 
 def _done_mask(metrics, num_steps):

@@ -55,23 +55,25 @@ def results_payload(results: lab.LabResults, provenance: dict | None = None) -> 
     """The JSON content of a report (everything but the logs and layouts)."""
     from jaxnav.provenance import provenance as current
 
-    return json_safe({
-        "kind": results.kind,
-        "seeds_per_case" if results.kind == "lab" else "episodes": results.seeds,
-        "seed": results.seed,
-        "phase": "test",
-        "num_steps": results.num_steps,
-        "methods": results.methods,
-        "cases": [dict(c.spec()) for c in results.cases],
-        "summary": results.summary,
-        "timing": results.timing,
-        "phases": results.phases,
-        "notes": results.notes,
-        "thresholds": results.thresholds,
-        "config": results.config,
-        "paper": lab.PAPER if results.kind == "lab" else {},
-        "provenance": provenance or current(),
-    })
+    return json_safe(
+        {
+            "kind": results.kind,
+            "seeds_per_case" if results.kind == "lab" else "episodes": results.seeds,
+            "seed": results.seed,
+            "phase": "test",
+            "num_steps": results.num_steps,
+            "methods": results.methods,
+            "cases": [dict(c.spec()) for c in results.cases],
+            "summary": results.summary,
+            "timing": results.timing,
+            "phases": results.phases,
+            "notes": results.notes,
+            "thresholds": results.thresholds,
+            "config": results.config,
+            "paper": lab.PAPER if results.kind == "lab" else {},
+            "provenance": provenance or current(),
+        }
+    )
 
 
 def _tables(results: lab.LabResults) -> list[str]:
@@ -93,8 +95,9 @@ def _case_rows(results: lab.LabResults) -> list[list]:
             for key in keys:
                 e = summary.get(key)
                 if e is not None:
-                    rows.append([scope, m["name"], key, e["value"], e.get("low"), e.get("high"), e.get("n"),
-                                 e.get("kind")])
+                    rows.append(
+                        [scope, m["name"], key, e["value"], e.get("low"), e.get("high"), e.get("n"), e.get("kind")]
+                    )
     return rows
 
 
@@ -103,23 +106,38 @@ def _markdown(results: lab.LabResults, payload: dict, extra_notes: list[str]) ->
     title = "Lab benchmark (simulation)" if results.kind == "lab" else "CrowdNav circle crossing"
     lines = [f"# {title}", ""]
     if results.kind == "lab":
-        lines += [f"{len(results.cases)} cases x {results.seeds} test seeds per case (test stream, seed "
-                  f"{results.seed}); 95% intervals in brackets (Wilson for rates, bootstrap for means; comfortable "
-                  "encounter pooled over encounters). Paper values (physical lab, 10 cases x 6 runs) are for "
-                  "reference only.", ""]
+        lines += [
+            f"{len(results.cases)} cases x {results.seeds} test seeds per case (test stream, seed "
+            f"{results.seed}); 95% intervals in brackets (Wilson for rates, bootstrap for means; comfortable "
+            "encounter pooled over encounters). Paper values (physical lab, 10 cases x 6 runs) are for "
+            "reference only.",
+            "",
+        ]
     else:
-        lines += [f"{results.seeds} test episodes (seed {results.seed}); disc. freq. and min separation with "
-                  "CrowdNav's conventions (pooled, no interval).", ""]
-    scopes = ["all"] + ([s for s in ("scenario1", "scenario2") if s in lab.scopes(results)]
-                        if results.kind == "lab" else [])
+        lines += [
+            f"{results.seeds} test episodes (seed {results.seed}); disc. freq. and min separation with "
+            "CrowdNav's conventions (pooled, no interval).",
+            "",
+        ]
+    scopes = ["all"] + (
+        [s for s in ("scenario1", "scenario2") if s in lab.scopes(results)] if results.kind == "lab" else []
+    )
     for table in _tables(results):
         for scope in scopes:
-            name = {"I": "Table I: comfort", "II": "Table II: success, collision, freeze, time",
-                    "crowdnav": "CrowdNav test metrics"}[table]
+            name = {
+                "I": "Table I: comfort",
+                "II": "Table II: success, collision, freeze, time",
+                "crowdnav": "CrowdNav test metrics",
+            }[table]
             where = {"all": "all cases", "scenario1": lab.SCENARIOS[1], "scenario2": lab.SCENARIOS[2]}[scope]
             lines += [f"## {name} ({where})", "", lab.markdown_table(results, table, scope), ""]
     if results.kind == "lab":
-        lines += ["## Cases", "", "| case | scenario | task | workers | description |", "| --- | ---: | --- | ---: | --- |"]
+        lines += [
+            "## Cases",
+            "",
+            "| case | scenario | task | workers | description |",
+            "| --- | ---: | --- | ---: | --- |",
+        ]
         lines += [f"| {c.name} | {c.scenario} | {c.task} | {c.num_workers} | {c.description} |" for c in results.cases]
         lines.append("")
     lines += ["## Methods", ""]
@@ -129,16 +147,29 @@ def _markdown(results: lab.LabResults, payload: dict, extra_notes: list[str]) ->
     notes = list(results.notes) + list(extra_notes)
     if notes:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
-    lines += ["", "## Timing", "", "| method | episodes | steps | compile s | run s | episodes/s |",
-              "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    lines += [
+        "",
+        "## Timing",
+        "",
+        "| method | episodes | steps | compile s | run s | episodes/s |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
     for name, t in results.timing.items():
-        lines.append(f"| {name} | {t['episodes']} | {t['num_steps']} | {t['compile_s']:.1f} | {t['run_s']:.2f} | "
-                     f"{t['episodes_per_s']:.1f} |")
+        lines.append(
+            f"| {name} | {t['episodes']} | {t['num_steps']} | {t['compile_s']:.1f} | {t['run_s']:.2f} | "
+            f"{t['episodes_per_s']:.1f} |"
+        )
     if results.phases:
         c = results.phases
-        lines += ["", f"All {c['methods']} programs compiled in {c['compile_wall_s']:.1f} s wall ({c['compile_workers']} at a time)."]
-    lines += ["", f"Commit {prov.get('commit')}, device {prov.get('device')}, jax {prov.get('jax')}, "
-              f"{prov.get('date')}.", ""]
+        lines += [
+            "",
+            f"All {c['methods']} programs compiled in {c['compile_wall_s']:.1f} s wall ({c['compile_workers']} at a time).",
+        ]
+    lines += [
+        "",
+        f"Commit {prov.get('commit')}, device {prov.get('device')}, jax {prov.get('jax')}, {prov.get('date')}.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -170,19 +201,33 @@ def bar_chart(results: lab.LabResults, table: str, path, scope: str = "all") -> 
             err = None
             if low is not None and high is not None and np.isfinite(value):
                 err = [[max(value - low, 0.0)], [max(high - value, 0.0)]]
-            ax.bar(i, 0.0 if np.isnan(value) else value, yerr=err, color=colours[i % len(colours)], capsize=3,
-                   label=r["label"])
+            ax.bar(
+                i,
+                0.0 if np.isnan(value) else value,
+                yerr=err,
+                color=colours[i % len(colours)],
+                capsize=3,
+                label=r["label"],
+            )
             if key in r["paper"]:
-                ax.plot(i, r["paper"][key], marker="D", color="black", markersize=5, linestyle="none",
-                        label="paper" if i == 0 else None)
+                ax.plot(
+                    i,
+                    r["paper"][key],
+                    marker="D",
+                    color="black",
+                    markersize=5,
+                    linestyle="none",
+                    label="paper" if i == 0 else None,
+                )
         ax.set_xticks(range(len(rows)))
         ax.set_xticklabels([r["label"].replace("DWA+SARL ", "SARL\n") for r in rows], fontsize=6)
         ax.set_title(label, fontsize=9)
         if key in ("success", "collision", "frozen", "comfortable_delivery", "comfortable_encounter_rate"):
             ax.set_ylim(0.0, 1.05)
         ax.tick_params(axis="y", labelsize=7)
-    fig.suptitle(f"{table if table != 'crowdnav' else 'CrowdNav'} ({scope}); error bars: 95% CI, diamonds: paper",
-                 fontsize=9)
+    fig.suptitle(
+        f"{table if table != 'crowdnav' else 'CrowdNav'} ({scope}); error bars: 95% CI, diamonds: paper", fontsize=9
+    )
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)
@@ -192,7 +237,7 @@ def bar_chart(results: lab.LabResults, table: str, path, scope: str = "all") -> 
 def _episode_path(log, e: int):
     """Robot positions ``(n + 1, 2)``, headings, worker positions ``(n + 1, N, 2)``, mask, final outcome."""
     n = max(int(np.asarray(log.active[e]).sum()), 1)
-    robot = np.concatenate([np.asarray(log.robot_position[e, :n]), np.asarray(log.next_robot_position[e, n - 1:n])])
+    robot = np.concatenate([np.asarray(log.robot_position[e, :n]), np.asarray(log.next_robot_position[e, n - 1 : n])])
     workers = np.asarray(log.worker_position[e, :n])
     step = np.asarray(log.worker_velocity[e, n - 1]) * float(np.asarray(log.dt[e]))
     workers = np.concatenate([workers, workers[-1:] + step[None]])
@@ -234,9 +279,16 @@ def trajectory_comparison(results: lab.LabResults, case_index: int, seed_index: 
         ax = fig.add_subplot(1, len(names), j + 1)
         render.draw_layout(ax, layout, legend=False, labels=False)
         trails = [robot] + [workers[mask[:, k], k] for k in range(workers.shape[1]) if mask[:, k].any()]
-        render.draw_agents(ax, robot=robot[-1], robot_heading=heading[-1],
-                           robot_radius=float(np.asarray(log.robot_radius[e])), workers=workers[-1],
-                           worker_radius=np.asarray(log.worker_radius[e, 0]), worker_mask=mask[-1], trajectories=trails)
+        render.draw_agents(
+            ax,
+            robot=robot[-1],
+            robot_heading=heading[-1],
+            robot_radius=float(np.asarray(log.robot_radius[e])),
+            workers=workers[-1],
+            worker_radius=np.asarray(log.worker_radius[e, 0]),
+            worker_mask=mask[-1],
+            trajectories=trails,
+        )
         ax.plot(*np.asarray(log.goal[e, 0]), marker="*", color="gold", markersize=10, zorder=10)
         ax.set_title(f"{labels[name]}: {_outcome_name(code)} ({len(robot) - 1} steps)", fontsize=8)
     case = results.cases[case_index]
@@ -258,11 +310,18 @@ def episode_gif(results: lab.LabResults, method: str, case_index: int, seed_inde
     robot, heading, workers, mask, code = _episode_path(log, e)
     case = results.cases[case_index]
     label = {m["name"]: m["label"] for m in results.methods}[method]
-    return render.save_episode_gif(sl.unbatch(results.layouts, case_index), robot, path, worker_positions=workers,
-                                   robot_headings=heading, worker_mask=mask,
-                                   robot_radius=float(np.asarray(log.robot_radius[e])),
-                                   worker_radius=np.asarray(log.worker_radius[e, 0]), stride=stride,
-                                   title=f"{label}, {case.name} seed {seed_index}: {_outcome_name(code)}")
+    return render.save_episode_gif(
+        sl.unbatch(results.layouts, case_index),
+        robot,
+        path,
+        worker_positions=workers,
+        robot_headings=heading,
+        worker_mask=mask,
+        robot_radius=float(np.asarray(log.robot_radius[e])),
+        worker_radius=np.asarray(log.worker_radius[e, 0]),
+        stride=stride,
+        title=f"{label}, {case.name} seed {seed_index}: {_outcome_name(code)}",
+    )
 
 
 def default_selection(results: lab.LabResults) -> list[int]:
@@ -275,8 +334,17 @@ def default_selection(results: lab.LabResults) -> list[int]:
     return picks
 
 
-def write_report(results: lab.LabResults, out_dir, *, trajectory_cases=None, gif_cases=None, gif_methods=None,
-                 seed_index: int = 0, gif_stride: int = 2, provenance: dict | None = None) -> dict:
+def write_report(
+    results: lab.LabResults,
+    out_dir,
+    *,
+    trajectory_cases=None,
+    gif_cases=None,
+    gif_methods=None,
+    seed_index: int = 0,
+    gif_stride: int = 2,
+    provenance: dict | None = None,
+) -> dict:
     """Write the report (see the module docstring) into ``out_dir``; returns ``{artifact: path(s)}``.
 
     ``trajectory_cases`` / ``gif_cases``: case indices to illustrate (default: the first case of each
@@ -306,17 +374,27 @@ def write_report(results: lab.LabResults, out_dir, *, trajectory_cases=None, gif
                 extra_notes.append("trajectory plots and GIFs skipped: the run kept no logs (keep_logs=False)")
         else:
             written["trajectories"] = [
-                trajectory_comparison(results, i, seed_index,
-                                      out / "trajectories" / f"{results.cases[i].name}__seed{seed_index}.png")
-                for i in picks_traj]
+                trajectory_comparison(
+                    results, i, seed_index, out / "trajectories" / f"{results.cases[i].name}__seed{seed_index}.png"
+                )
+                for i in picks_traj
+            ]
             methods = results.method_names() if gif_methods is None else list(gif_methods)
             unknown = [m for m in methods if m not in results.method_names()]
             if unknown:
                 raise ValueError(f"gif_methods {unknown} not among the run's methods {results.method_names()}")
             written["gifs"] = [
-                episode_gif(results, m, i, seed_index, out / "gifs" / f"{m}__{results.cases[i].name}__seed{seed_index}.gif",
-                            gif_stride)
-                for i in picks_gif for m in methods]
+                episode_gif(
+                    results,
+                    m,
+                    i,
+                    seed_index,
+                    out / "gifs" / f"{m}__{results.cases[i].name}__seed{seed_index}.gif",
+                    gif_stride,
+                )
+                for i in picks_gif
+                for m in methods
+            ]
     payload["notes"] = list(payload["notes"]) + extra_notes
     (out / "results.json").write_text(json.dumps(payload, indent=2, allow_nan=False))
     written["results_json"] = out / "results.json"

@@ -36,7 +36,8 @@ the step (``inf`` on CrowdNav), the step outcome and the DWA ``brake_only`` flag
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -85,8 +86,9 @@ class CrowdRobotParams:
     control: HeadingControl = HeadingControl()
 
 
-def heading_controller(robot: RobotState, velocity, limits: kinematics.UnicycleLimits, dt,
-                       control: HeadingControl) -> jnp.ndarray:
+def heading_controller(
+    robot: RobotState, velocity, limits: kinematics.UnicycleLimits, dt, control: HeadingControl
+) -> jnp.ndarray:
     """A unicycle command ``(v, omega)`` tracking a holonomic ``velocity`` (2,), within the limits.
 
     Turn towards the velocity's direction at ``omega = error / turn_time`` (a first-order heading
@@ -152,15 +154,28 @@ class Method:
         return self.make_policy(self.params if params is None else params)
 
 
-def lattice_planner(network=None, lookahead: str = "constant_velocity", features: str | None = None,
-                    lattice_speeds: int = 8, lattice_omegas: int = 10) -> Planner:
+def lattice_planner(
+    network=None,
+    lookahead: str = "constant_velocity",
+    features: str | None = None,
+    lattice_speeds: int = 8,
+    lattice_omegas: int = 10,
+) -> Planner:
     """The Husky ``(v, omega)`` lattice planner (DWA only without ``network``)."""
-    return FeaturePlanner(kinematics="unicycle", candidates="lattice", lookahead=lookahead, network=network,
-                          lattice_speeds=lattice_speeds, lattice_omegas=lattice_omegas, features=features)
+    return FeaturePlanner(
+        kinematics="unicycle",
+        candidates="lattice",
+        lookahead=lookahead,
+        network=network,
+        lattice_speeds=lattice_speeds,
+        lattice_omegas=lattice_omegas,
+        features=features,
+    )
 
 
-def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner | None = None,
-               name: str = "dwa", label: str = "DWA") -> Method:
+def dwa_method(
+    env, plan_params: PlannerParams | None = None, planner: Planner | None = None, name: str = "dwa", label: str = "DWA"
+) -> Method:
     """The DWA-only baseline on the site (the paper's non-RL row): :func:`envs.dwa.moving_goal_dwa`, which
     on a moving goal (accompany's follow point) aims at the goal predicted to the end of the held arcs and
     does not brake at the goal."""
@@ -174,13 +189,29 @@ def dwa_method(env, plan_params: PlannerParams | None = None, planner: Planner |
 
         return policy
 
-    return Method(name, label, make_policy, make_plan_params() if plan_params is None else plan_params,
-                  {"planner": "dwa", "candidates": planner.num_candidates})
+    return Method(
+        name,
+        label,
+        make_policy,
+        make_plan_params() if plan_params is None else plan_params,
+        {"planner": "dwa", "candidates": planner.num_candidates},
+    )
 
 
-REWARD_FIELDS = ("success_reward", "collision_penalty", "clutter_collision_penalty", "discomfort_dist",
-                 "discomfort_penalty_factor", "accompany_reward", "accompany_failure_penalty", "danger_penalty",
-                 "danger_range", "danger_approach_speed", "surprise_approach_speed", "worker_fov_half_angle")
+REWARD_FIELDS = (
+    "success_reward",
+    "collision_penalty",
+    "clutter_collision_penalty",
+    "discomfort_dist",
+    "discomfort_penalty_factor",
+    "accompany_reward",
+    "accompany_failure_penalty",
+    "danger_penalty",
+    "danger_range",
+    "danger_approach_speed",
+    "surprise_approach_speed",
+    "worker_fov_half_angle",
+)
 
 
 def reward_model(env_params) -> dict:
@@ -192,10 +223,20 @@ def reward_model(env_params) -> dict:
     return {name: jnp.float32(np.asarray(getattr(env_params, name, getattr(defaults, name)))) for name in REWARD_FIELDS}
 
 
-def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", features: str | None = None,
-                plan_params: PlannerParams | None = None, name: str = "sarl", label: str = "DWA+SARL",
-                info: dict | None = None, lattice_speeds: int = 8, lattice_omegas: int = 10,
-                reward: dict | None = None) -> Method:
+def sarl_method(
+    env,
+    network,
+    net_params,
+    lookahead: str = "constant_velocity",
+    features: str | None = None,
+    plan_params: PlannerParams | None = None,
+    name: str = "sarl",
+    label: str = "DWA+SARL",
+    info: dict | None = None,
+    lattice_speeds: int = 8,
+    lattice_omegas: int = 10,
+    reward: dict | None = None,
+) -> Method:
     """DWA mask + value-network lookahead on the site (``env`` = SiteEnv) or on CrowdNav (``env`` =
     CrowdNavEnv: CrowdNav's own candidates, no clutter). ``params`` = ``(plan_params, net_params, reward)``.
 
@@ -208,9 +249,13 @@ def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", 
     if on_site:
         planner = lattice_planner(network, lookahead, features, lattice_speeds, lattice_omegas)
     else:
-        planner = FeaturePlanner(kinematics=env.kinematics_model,
-                                 candidates="lattice" if env.kinematics_model == "unicycle" else "crowdnav",
-                                 lookahead=lookahead, network=network, features=features)
+        planner = FeaturePlanner(
+            kinematics=env.kinematics_model,
+            candidates="lattice" if env.kinematics_model == "unicycle" else "crowdnav",
+            lookahead=lookahead,
+            network=network,
+            features=features,
+        )
     plan_params = (make_plan_params() if on_site else PlannerParams()) if plan_params is None else plan_params
     if reward is not None and not on_site:
         raise ValueError(f"method {name!r}: a reward model applies to the site only")
@@ -231,8 +276,13 @@ def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", 
 
         return policy
 
-    meta = {"planner": "sarl", "lookahead": lookahead, "features": planner.feature_kinematics,
-            "candidates": planner.num_candidates, **(info or {})}
+    meta = {
+        "planner": "sarl",
+        "lookahead": lookahead,
+        "features": planner.feature_kinematics,
+        "candidates": planner.num_candidates,
+        **(info or {}),
+    }
     key = ("sarl", id(env), repr(network), lookahead, planner.feature_kinematics, lattice_speeds, lattice_omegas)
     if reward:
         meta["reward"] = {k: float(v) for k, v in reward.items()}
@@ -242,13 +292,24 @@ def sarl_method(env, network, net_params, lookahead: str = "constant_velocity", 
 def _orca_velocity(obs, state, params, robot_params: CrowdRobotParams, max_obstacle_lines: int):
     robot, workers = obs.robot, obs.workers
     radius = robot.radius + robot_params.safety_space
-    order, valid = orca.nearest_neighbors(robot.position, workers.position, workers.mask,
-                                          robot_params.orca.neighbor_dist, workers.position.shape[0])
+    order, valid = orca.nearest_neighbors(
+        robot.position, workers.position, workers.mask, robot_params.orca.neighbor_dist, workers.position.shape[0]
+    )
     pref = orca.goal_pref_velocity(robot.position, robot.goal, robot.v_pref)
-    return orca.orca_velocity(robot.position, robot.velocity, radius, params.robot_limits.max_speed, pref,
-                              workers.position[order], workers.velocity[order], workers.radius[order], valid,
-                              state_site_map(state, params).edges,
-                              robot_params.orca.replace(time_step=params.time_step), max_obstacle_lines)
+    return orca.orca_velocity(
+        robot.position,
+        robot.velocity,
+        radius,
+        params.robot_limits.max_speed,
+        pref,
+        workers.position[order],
+        workers.velocity[order],
+        workers.radius[order],
+        valid,
+        state_site_map(state, params).edges,
+        robot_params.orca.replace(time_step=params.time_step),
+        max_obstacle_lines,
+    )
 
 
 def _social_force_velocity(obs, state, params, robot_params: CrowdRobotParams):
@@ -262,15 +323,22 @@ def _social_force_velocity(obs, state, params, robot_params: CrowdRobotParams):
         mask=jnp.concatenate([jnp.array([True]), workers.mask]),
     )
     edges = state_site_map(state, params).edges
-    velocity = social_force.social_force_velocities(agents, robot_params.social_force, params.time_step,
-                                                    (edges.point, edges.next_point, edges.mask))[0]
+    velocity = social_force.social_force_velocities(
+        agents, robot_params.social_force, params.time_step, (edges.point, edges.next_point, edges.mask)
+    )[0]
     speed = jnp.linalg.norm(velocity)
     cap = jnp.minimum(robot.v_pref, params.robot_limits.max_speed)
     return velocity * jnp.minimum(1.0, cap / jnp.maximum(speed, 1e-9))
 
 
-def crowd_robot_method(kind: str, robot_params: CrowdRobotParams | None = None, max_obstacle_lines: int = 16,
-                       name: str | None = None, label: str | None = None, env=None) -> Method:
+def crowd_robot_method(
+    kind: str,
+    robot_params: CrowdRobotParams | None = None,
+    max_obstacle_lines: int = 16,
+    name: str | None = None,
+    label: str | None = None,
+    env=None,
+) -> Method:
     """The ORCA (``kind="orca"``) or social-force robot on the site, driven by :func:`heading_controller`.
 
     ORCA keeps the ``max_obstacle_lines`` nearest obstacle edges (RVO2 ignores far ones anyway). With
@@ -300,8 +368,13 @@ def crowd_robot_method(kind: str, robot_params: CrowdRobotParams | None = None, 
         return policy
 
     labels = {"orca": "ORCA robot", "social_force": "Social-force robot"}
-    return Method(name or kind, label or labels[kind], make_policy,
-                  CrowdRobotParams() if robot_params is None else robot_params, {"planner": kind})
+    return Method(
+        name or kind,
+        label or labels[kind],
+        make_policy,
+        CrowdRobotParams() if robot_params is None else robot_params,
+        {"planner": kind},
+    )
 
 
 def crowdnav_orca_method(safety_space: float = 0.0) -> Method:
@@ -351,8 +424,7 @@ def _crowdnav_initial_heading(state):
     return jnp.where(h.mask, heading_of(h.goal - h.position, jnp.zeros(h.position.shape[0])), 0.0)
 
 
-def _episodes(env, policy, params, obs, state, keys, num_steps, agents_fn, heading, task, clearance_fn,
-              params_axis=0):
+def _episodes(env, policy, params, obs, state, keys, num_steps, agents_fn, heading, task, clearance_fn, params_axis=0):
     """Roll a batch of episodes from ``(obs, state)`` (leading episode axis ``B``; ``params`` batched along
     ``params_axis``, ``None`` for one shared set); returns the StepLog rows ``(B, T, ...)``.
 
@@ -366,21 +438,40 @@ def _episodes(env, policy, params, obs, state, keys, num_steps, agents_fn, headi
         next_obs, next_state, _, terminated, truncated, info = env.step(step_key, state, action, params)
         active = ~done
         agents = agents_fn(state, next_state)
-        step_heading = jnp.where(agents.mask & (jnp.linalg.norm(agents.velocity, axis=-1) > MOVING_SPEED),
-                                 jnp.arctan2(agents.velocity[:, 1], agents.velocity[:, 0]), heading)
+        step_heading = jnp.where(
+            agents.mask & (jnp.linalg.norm(agents.velocity, axis=-1) > MOVING_SPEED),
+            jnp.arctan2(agents.velocity[:, 1], agents.velocity[:, 0]),
+            heading,
+        )
         robot, robot_next = state.robot, next_state.robot
         row = dict(
-            active=active, time=state.time, outcome=info["outcome"].astype(jnp.int32),
-            robot_position=robot.position, next_robot_position=robot_next.position, robot_heading=robot.heading,
-            robot_velocity=robot_next.velocity, robot_speed=robot_next.speed, robot_omega=robot_next.omega,
-            goal=robot.goal, worker_position=agents.position, worker_velocity=agents.velocity,
-            worker_radius=agents.radius, worker_heading=step_heading, worker_goal=agents.goal,
-            worker_v_pref=agents.v_pref, worker_mask=agents.mask, brake_only=jnp.asarray(only_brake, bool),
+            active=active,
+            time=state.time,
+            outcome=info["outcome"].astype(jnp.int32),
+            robot_position=robot.position,
+            next_robot_position=robot_next.position,
+            robot_heading=robot.heading,
+            robot_velocity=robot_next.velocity,
+            robot_speed=robot_next.speed,
+            robot_omega=robot_next.omega,
+            goal=robot.goal,
+            worker_position=agents.position,
+            worker_velocity=agents.velocity,
+            worker_radius=agents.radius,
+            worker_heading=step_heading,
+            worker_goal=agents.goal,
+            worker_v_pref=agents.v_pref,
+            worker_mask=agents.mask,
+            brake_only=jnp.asarray(only_brake, bool),
             clutter_clearance=clearance_fn(info).astype(jnp.float32),
         )
         keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)  # noqa: E731
-        carry = (keep(next_obs, obs), keep(next_state, state), done | terminated | truncated,
-                 jnp.where(active, step_heading, heading))
+        carry = (
+            keep(next_obs, obs),
+            keep(next_state, state),
+            done | terminated | truncated,
+            jnp.where(active, step_heading, heading),
+        )
         return carry, row
 
     batched_step = jax.vmap(step, in_axes=(0, 0, params_axis))
@@ -425,8 +516,21 @@ def site_rollout(env, policy: Policy, params, layouts, tasks, keys, num_steps: i
         return p, obs, state, key_run, _site_initial_heading(state, p)
 
     episode_params, obs, state, run_keys, heading = jax.vmap(start)(keys, index)
-    return _as_steplog(_episodes(env, policy, episode_params, obs, state, run_keys, num_steps, _site_agents, heading,
-                                 state.task, lambda info: info["clutter_clearance"]))
+    return _as_steplog(
+        _episodes(
+            env,
+            policy,
+            episode_params,
+            obs,
+            state,
+            run_keys,
+            num_steps,
+            _site_agents,
+            heading,
+            state.task,
+            lambda info: info["clutter_clearance"],
+        )
+    )
 
 
 def crowdnav_rollout(env, policy: Policy, params, keys, num_steps: int | None = None) -> StepLog:
@@ -441,8 +545,22 @@ def crowdnav_rollout(env, policy: Policy, params, keys, num_steps: int | None = 
         return obs, state, key_run, _crowdnav_initial_heading(state)
 
     obs, state, run_keys, heading = jax.vmap(start)(keys)
-    return _as_steplog(_episodes(env, policy, params, obs, state, run_keys, num_steps, _crowdnav_agents, heading, -1,
-                                 lambda info: jnp.float32(jnp.inf), params_axis=None))
+    return _as_steplog(
+        _episodes(
+            env,
+            policy,
+            params,
+            obs,
+            state,
+            run_keys,
+            num_steps,
+            _crowdnav_agents,
+            heading,
+            -1,
+            lambda info: jnp.float32(jnp.inf),
+            params_axis=None,
+        )
+    )
 
 
 def concat_logs(logs) -> StepLog:
@@ -454,4 +572,3 @@ def take_episodes(log: StepLog, index) -> StepLog:
     """The episodes ``index`` of a StepLog (host arrays)."""
     index = np.asarray(index)
     return StepLog(*[np.asarray(getattr(log, f))[index] for f in StepLog._fields])
-

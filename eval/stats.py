@@ -36,7 +36,7 @@ def _resample_counts(n: int, num_resamples: int, seed) -> np.ndarray:
     for start in range(0, num_resamples, rows):
         size = min(rows, num_resamples - start)
         draws = rng.integers(0, n, size=(size, n)) + (np.arange(size) * n)[:, None]
-        counts[start:start + size] = np.bincount(draws.reshape(-1), minlength=size * n).reshape(size, n)
+        counts[start : start + size] = np.bincount(draws.reshape(-1), minlength=size * n).reshape(size, n)
     counts.setflags(write=False)
     return counts
 
@@ -68,8 +68,9 @@ def wilson_interval(successes, n, confidence: float = 0.95) -> tuple[float, floa
     return k / n, float(ci.low), float(ci.high)
 
 
-def bootstrap_mean_interval(values, confidence: float = 0.95, num_resamples: int = 2000,
-                            seed: int = 0) -> tuple[float, float, float]:
+def bootstrap_mean_interval(
+    values, confidence: float = 0.95, num_resamples: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
     """Percentile-bootstrap interval of the mean of ``values`` (1-D, finite; the caller drops NaNs).
 
     ``num_resamples`` resamples of size ``n`` with replacement; the interval is the
@@ -93,8 +94,15 @@ def bootstrap_mean_interval(values, confidence: float = 0.95, num_resamples: int
         alpha = (1.0 - confidence) / 2.0
         low, high = np.percentile(means, [100.0 * alpha, 100.0 * (1.0 - alpha)])
     else:
-        result = scipy.stats.bootstrap((x,), np.mean, n_resamples=int(num_resamples), batch=_chunk_rows(n),
-                                       vectorized=True, confidence_level=confidence, method="percentile",
-                                       random_state=np.random.default_rng(seed))
+        result = scipy.stats.bootstrap(
+            (x,),
+            np.mean,
+            n_resamples=int(num_resamples),
+            batch=_chunk_rows(n),
+            vectorized=True,
+            confidence_level=confidence,
+            method="percentile",
+            random_state=np.random.default_rng(seed),
+        )
         low, high = result.confidence_interval
     return float(x.mean()), float(low), float(high)

@@ -18,9 +18,16 @@ from envs.policies import random_holonomic_action
 from envs.wrappers import VmapAutoReset
 
 
-def auto_reset_rollout(env, params, batch: int, num_steps: int, action_fn=random_holonomic_action,
-                       record=lambda terminated, truncated, reward: reward, reset_chunk_fraction: float = 1.0 / 32.0,
-                       reset_select_bytes: int = 0):
+def auto_reset_rollout(
+    env,
+    params,
+    batch: int,
+    num_steps: int,
+    action_fn=random_holonomic_action,
+    record=lambda terminated, truncated, reward: reward,
+    reset_chunk_fraction: float = 1.0 / 32.0,
+    reset_select_bytes: int = 0,
+):
     """``run(key) -> ((obs, state), records)``, not jitted: ``num_steps`` steps of ``batch`` auto-resetting envs
     under ``action_fn(key, obs, params)``, the final carry and ``record(terminated, truncated, reward)`` of every
     step (``reset_chunk_fraction``, ``reset_select_bytes``: :class:`envs.wrappers.VmapAutoReset`'s options)."""
@@ -44,12 +51,26 @@ def auto_reset_rollout(env, params, batch: int, num_steps: int, action_fn=random
     return run
 
 
-def make_rollout(env, params, batch: int, num_steps: int, action_fn=random_holonomic_action,
-                 reset_chunk_fraction: float = 1.0 / 32.0, reset_select_bytes: int = 0):
+def make_rollout(
+    env,
+    params,
+    batch: int,
+    num_steps: int,
+    action_fn=random_holonomic_action,
+    reset_chunk_fraction: float = 1.0 / 32.0,
+    reset_select_bytes: int = 0,
+):
     """:func:`auto_reset_rollout` reduced to ``(episodes finished, total reward)``, jitted."""
-    run = auto_reset_rollout(env, params, batch, num_steps, action_fn,
-                             lambda terminated, truncated, reward: (jnp.sum(terminated | truncated), jnp.sum(reward)),
-                             reset_chunk_fraction, reset_select_bytes)
+    run = auto_reset_rollout(
+        env,
+        params,
+        batch,
+        num_steps,
+        action_fn,
+        lambda terminated, truncated, reward: (jnp.sum(terminated | truncated), jnp.sum(reward)),
+        reset_chunk_fraction,
+        reset_select_bytes,
+    )
 
     def rollout(key):
         _, (episodes, rewards) = run(key)
@@ -69,8 +90,14 @@ def time_rollout(rollout, batch: int, num_steps: int, repeats: int, seed: int = 
         start = time.perf_counter()
         episodes, _ = jax.block_until_ready(rollout(jax.random.key(seed + r + 1)))
         best = min(best, time.perf_counter() - start)
-    return {"batch": int(batch), "steps": int(num_steps), "steps_per_second": batch * num_steps / best,
-            "compile_s": compile_s, "run_s": best, "episodes_finished": int(episodes)}
+    return {
+        "batch": int(batch),
+        "steps": int(num_steps),
+        "steps_per_second": batch * num_steps / best,
+        "compile_s": compile_s,
+        "run_s": best,
+        "episodes_finished": int(episodes),
+    }
 
 
 def bench_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_humans: int = 5, progress=None):
@@ -135,22 +162,37 @@ def policy_setup(variant: str, dtype: str, num_humans: int = 5, value_backend: s
     env = CrowdNavEnv(max_humans=num_humans, kinematics_model=kin)
     params = env.make_params(num_humans=num_humans)
     network = value_networks.make_value_network("sarl", dtype=jnp.dtype(dtype))
-    planner = Planner(kinematics=kin, candidates=candidates, lookahead=lookahead, network=network,
-                      value_backend=value_backend, backend_config=backend_config)
+    planner = Planner(
+        kinematics=kin,
+        candidates=candidates,
+        lookahead=lookahead,
+        network=network,
+        value_backend=value_backend,
+        backend_config=backend_config,
+    )
     net_params = value_networks.init_params(network, jax.random.key(0), num_humans)
     plan_params = PlannerParams(worker_horizon=1.0) if kin == "unicycle" else PlannerParams()
     return env, params, planner, plan_params, net_params
 
 
-def bench_policy(batch_sizes, variant: str = "holonomic81_privileged", dtype: str = "float32", inner: int = 20,
-                 repeats: int = 3, num_humans: int = 5, progress=None, value_backend: str = "xla",
-                 backend_config=None):
+def bench_policy(
+    batch_sizes,
+    variant: str = "holonomic81_privileged",
+    dtype: str = "float32",
+    inner: int = 20,
+    repeats: int = 3,
+    num_humans: int = 5,
+    progress=None,
+    value_backend: str = "xla",
+    backend_config=None,
+):
     """Full decisions/s (candidates, DWA mask, SARL lookahead, masked argmax) against batch size.
 
     ``value_backend``: how the values are computed, by name (:func:`jaxnav.value_backends.names`: ``xla``, the
     Flax network; ``wgmma``, the Hopper kernels), with its options ``backend_config``."""
-    env, params, planner, plan_params, net_params = policy_setup(variant, dtype, num_humans, value_backend,
-                                                                 backend_config)
+    env, params, planner, plan_params, net_params = policy_setup(
+        variant, dtype, num_humans, value_backend, backend_config
+    )
     rows = []
     for batch in batch_sizes:
         run = make_decision_loop(env, params, planner, plan_params, net_params, int(batch), inner)
@@ -188,8 +230,7 @@ def random_window_action(key, robot, params):
     """A uniformly random ``(v, omega)`` inside the robot's dynamic window."""
     from jaxnav import kinematics
 
-    v_lo, v_hi, w_lo, w_hi = kinematics.dynamic_window(robot.speed, robot.omega, params.robot_limits,
-                                                       params.time_step)
+    v_lo, v_hi, w_lo, w_hi = kinematics.dynamic_window(robot.speed, robot.omega, params.robot_limits, params.time_step)
     u = jax.random.uniform(key, (2,))
     return jnp.stack([v_lo + u[0] * (v_hi - v_lo), w_lo + u[1] * (w_hi - w_lo)])
 
@@ -204,10 +245,21 @@ def make_site_rollout(env, params, batch: int, num_steps: int, reset_select_byte
     return make_rollout(env, params, batch, num_steps, random_site_action, reset_select_bytes=reset_select_bytes)
 
 
-def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_workers: int = 4, pool_size: int = 8,
-                   sensing: bool = True, num_clutter_entities: int = 8, layout_config=None, progress=None,
-                   seed: int = 0, crowd_model: str = "orca", reset_select_bytes: int = 0,
-                   worker_obstacle_slots: tuple[int, int, int] | None = (4, 8, 4)):
+def bench_site_env(
+    batch_sizes,
+    num_steps: int = 100,
+    repeats: int = 3,
+    num_workers: int = 4,
+    pool_size: int = 8,
+    sensing: bool = True,
+    num_clutter_entities: int = 8,
+    layout_config=None,
+    progress=None,
+    seed: int = 0,
+    crowd_model: str = "orca",
+    reset_select_bytes: int = 0,
+    worker_obstacle_slots: tuple[int, int, int] | None = (4, 8, 4),
+):
     """Site env steps/s against batch size: ``num_workers`` ORCA workers among the default layout's 64
     clutter slots, sensing on, random ``(v, omega)`` in the dynamic window, auto-reset from a pool of
     ``pool_size`` pre-generated feasible layouts (generation time is reported apart, not timed);
@@ -219,8 +271,13 @@ def bench_site_env(batch_sizes, num_steps: int = 100, repeats: int = 3, num_work
     from jaxnav import ranking
 
     config = sl.DEFAULT_CONFIG if layout_config is None else layout_config
-    env = site.SiteEnv(max_workers=num_workers, layout_config=config, num_clutter_entities=num_clutter_entities,
-                       sensing_on=sensing, worker_obstacle_slots=worker_obstacle_slots)
+    env = site.SiteEnv(
+        max_workers=num_workers,
+        layout_config=config,
+        num_clutter_entities=num_clutter_entities,
+        sensing_on=sensing,
+        worker_obstacle_slots=worker_obstacle_slots,
+    )
     params = env.make_params(workers=dict(num_workers=num_workers, crowd_model=crowd_model))
     start = time.perf_counter()
     params = env.with_layout_pool(params, jax.random.key(seed), pool_size)

@@ -33,8 +33,16 @@ from typing import Any
 import numpy as np
 
 from export.errors import ArtifactError
-from export.loading import (DANGER_DEFAULTS, FEATURE_VERSION, LIMIT_FIELDS, MANIFEST, PLANNER_FIELDS, REWARD_FIELDS, SCHEMA,
-                            SCHEMA_VERSION)
+from export.loading import (
+    DANGER_DEFAULTS,
+    FEATURE_VERSION,
+    LIMIT_FIELDS,
+    MANIFEST,
+    PLANNER_FIELDS,
+    REWARD_FIELDS,
+    SCHEMA,
+    SCHEMA_VERSION,
+)
 
 WEIGHTS_FILE = "weights.safetensors"
 _MODULE_FIELDS_SKIPPED = ("parent", "name", "dtype", "param_dtype")
@@ -50,8 +58,11 @@ def _json_value(value):
 
 def network_config(network) -> dict:
     """The module fields that rebuild ``network`` (dtypes excluded) plus its ``input_dim``."""
-    config = {f.name: _json_value(getattr(network, f.name)) for f in dataclasses.fields(network)
-              if f.name not in _MODULE_FIELDS_SKIPPED}
+    config = {
+        f.name: _json_value(getattr(network, f.name))
+        for f in dataclasses.fields(network)
+        if f.name not in _MODULE_FIELDS_SKIPPED
+    }
     config["input_dim"] = int(network.input_dim)
     return config
 
@@ -69,14 +80,27 @@ def _scalar(x) -> float:
     return float(np.asarray(x).item())
 
 
-def build_manifest(*, network_name: str, network, planner, plan_params, env_params, max_workers: int,
-                   weights_sha256: str, tensors: dict, trained_lookahead: str | None = None,
-                   training: dict | None = None) -> dict:
+def build_manifest(
+    *,
+    network_name: str,
+    network,
+    planner,
+    plan_params,
+    env_params,
+    max_workers: int,
+    weights_sha256: str,
+    tensors: dict,
+    trained_lookahead: str | None = None,
+    training: dict | None = None,
+) -> dict:
     dtype = str(np.dtype(getattr(network, "dtype", np.float32)))
     trained_lookahead = trained_lookahead or planner.lookahead_mode
-    look_note = ("the rover predicts workers at constant velocity; this run trained with the privileged lookahead "
-                 "(true simulator next states), so on the rover its values are used under constant_velocity"
-                 if trained_lookahead == "privileged" else "same lookahead as in training")
+    look_note = (
+        "the rover predicts workers at constant velocity; this run trained with the privileged lookahead "
+        "(true simulator next states), so on the rover its values are used under constant_velocity"
+        if trained_lookahead == "privileged"
+        else "same lookahead as in training"
+    )
     limits = env_params.robot_limits
     manifest = {
         "schema": SCHEMA,
@@ -94,8 +118,21 @@ def build_manifest(*, network_name: str, network, planner, plan_params, env_para
             "version": FEATURE_VERSION,
             "name": "crowdnav_joint_state" + ("+occupancy_map" if getattr(network, "with_om", False) else ""),
             "kinematics": planner.feature_kinematics,
-            "joint_state": ["dg", "v_pref", "theta", "radius", "vx", "vy", "px1", "py1", "vx1", "vy1", "radius1",
-                            "da", "radius_sum"],
+            "joint_state": [
+                "dg",
+                "v_pref",
+                "theta",
+                "radius",
+                "vx",
+                "vy",
+                "px1",
+                "py1",
+                "vx1",
+                "vy1",
+                "radius1",
+                "da",
+                "radius_sum",
+            ],
             "frame": "robot-centred, x axis towards the goal (CrowdNav rotate)",
         },
         "candidates": {
@@ -107,8 +144,11 @@ def build_manifest(*, network_name: str, network, planner, plan_params, env_para
             "rotation_samples": planner.rotation_samples,
             "lattice_speeds": planner.lattice_speeds,
             "lattice_omegas": planner.lattice_omegas,
-            "command": {"holonomic": "(vx, vy) world frame", "rotate_then_move": "(v, rotation)",
-                        "unicycle": "(v, omega)"}[planner.kinematics],
+            "command": {
+                "holonomic": "(vx, vy) world frame",
+                "rotate_then_move": "(v, rotation)",
+                "unicycle": "(v, omega)",
+            }[planner.kinematics],
         },
         "dwa": {"step_samples": planner.step_samples, "horizon_samples": planner.horizon_samples},
         "kinematic_limits": {f: _scalar(getattr(limits, f)) for f in LIMIT_FIELDS},
@@ -116,10 +156,16 @@ def build_manifest(*, network_name: str, network, planner, plan_params, env_para
         "time_step": _scalar(env_params.time_step),
         "gamma": _scalar(plan_params.gamma),
         "planner_params": {f: _scalar(getattr(plan_params, f)) for f in PLANNER_FIELDS},
-        "lookahead": {"model": "constant_velocity", "trained_with": trained_lookahead, "note": look_note,
-                      "moving_goal_lead": _scalar(getattr(env_params, "accompany_goal_lead", 0.0))},
-        "reward": {**{f: _scalar(getattr(env_params, f)) for f in REWARD_FIELDS},
-                   **{f: _scalar(getattr(env_params, f)) for f in DANGER_DEFAULTS if hasattr(env_params, f)}},
+        "lookahead": {
+            "model": "constant_velocity",
+            "trained_with": trained_lookahead,
+            "note": look_note,
+            "moving_goal_lead": _scalar(getattr(env_params, "accompany_goal_lead", 0.0)),
+        },
+        "reward": {
+            **{f: _scalar(getattr(env_params, f)) for f in REWARD_FIELDS},
+            **{f: _scalar(getattr(env_params, f)) for f in DANGER_DEFAULTS if hasattr(env_params, f)},
+        },
         "limits": {"max_workers": int(max_workers), "max_robot_age": 0.3, "max_workers_age": 0.5},
         "weights": {
             "file": WEIGHTS_FILE,
@@ -135,8 +181,19 @@ def build_manifest(*, network_name: str, network, planner, plan_params, env_para
     return manifest
 
 
-def write_artifact(out_dir, *, network_name: str, planner, plan_params, env_params, net_params, max_workers: int,
-                   trained_lookahead: str | None = None, training: dict | None = None, onnx: bool = False) -> Path:
+def write_artifact(
+    out_dir,
+    *,
+    network_name: str,
+    planner,
+    plan_params,
+    env_params,
+    net_params,
+    max_workers: int,
+    trained_lookahead: str | None = None,
+    training: dict | None = None,
+    onnx: bool = False,
+) -> Path:
     """Write ``weights.safetensors`` + ``manifest.json`` (+ ``value_net.onnx`` with ``onnx``) into ``out_dir``.
 
     With ``onnx`` the missing-package check runs before anything is written, and a conversion or
@@ -160,15 +217,30 @@ def write_artifact(out_dir, *, network_name: str, planner, plan_params, env_para
     weights_path = out / WEIGHTS_FILE
     save_file(tensors, str(weights_path), metadata={"schema": SCHEMA, "network": name})
     digest = hashlib.sha256(weights_path.read_bytes()).hexdigest()
-    manifest = build_manifest(network_name=name, network=network, planner=planner, plan_params=plan_params,
-                              env_params=env_params, max_workers=max_workers, weights_sha256=digest,
-                              tensors=tensors, trained_lookahead=trained_lookahead, training=training)
+    manifest = build_manifest(
+        network_name=name,
+        network=network,
+        planner=planner,
+        plan_params=plan_params,
+        env_params=env_params,
+        max_workers=max_workers,
+        weights_sha256=digest,
+        tensors=tensors,
+        trained_lookahead=trained_lookahead,
+        training=training,
+    )
     if onnx:
         from export.onnx_export import onnx_section
 
-        manifest["onnx"] = onnx_section(out, name=name, network=network, net_params=net_params,
-                                        max_workers=max_workers, num_candidates=planner.num_candidates,
-                                        weights_sha256=digest)
+        manifest["onnx"] = onnx_section(
+            out,
+            name=name,
+            network=network,
+            net_params=net_params,
+            max_workers=max_workers,
+            num_candidates=planner.num_candidates,
+            weights_sha256=digest,
+        )
     (out / MANIFEST).write_text(json.dumps(manifest, indent=2))
     return out
 
@@ -176,13 +248,21 @@ def write_artifact(out_dir, *, network_name: str, planner, plan_params, env_para
 def training_provenance(run_dir: Path, trainer, step) -> dict:
     from omegaconf import OmegaConf
 
-    info: dict[str, Any] = {"run_dir": str(Path(run_dir).resolve()), "checkpoint_step": int(step),
-                            "config": OmegaConf.to_container(trainer.config, resolve=True)}
+    info: dict[str, Any] = {
+        "run_dir": str(Path(run_dir).resolve()),
+        "checkpoint_step": int(step),
+        "config": OmegaConf.to_container(trainer.config, resolve=True),
+    }
     results = Path(run_dir) / "results.json"
     if results.is_file():
         data = json.loads(results.read_text())
-        info.update({k: data[k] for k in ("config_name", "seed", "train_seconds", "rl_episodes", "test", "provenance")
-                     if k in data})
+        info.update(
+            {
+                k: data[k]
+                for k in ("config_name", "seed", "train_seconds", "rl_episodes", "test", "provenance")
+                if k in data
+            }
+        )
     else:
         info["note"] = "no results.json (unfinished run): provenance of the checkpoint only"
     return info
@@ -201,9 +281,16 @@ def export_run(run_dir, out_dir, step: int | None = None, onnx: bool = False) ->
     trainer, net_params, step = load_run(run_dir, step=step)
     planner = trainer.planner
     out = write_artifact(
-        out_dir, network_name=trainer.config.planner.network, planner=planner, plan_params=trainer.plan_params,
-        env_params=trainer.env_params, net_params=net_params, max_workers=trainer.env.max_humans,
-        trained_lookahead=planner.lookahead_mode, training=training_provenance(run_dir, trainer, step), onnx=onnx,
+        out_dir,
+        network_name=trainer.config.planner.network,
+        planner=planner,
+        plan_params=trainer.plan_params,
+        env_params=trainer.env_params,
+        net_params=net_params,
+        max_workers=trainer.env.max_humans,
+        trained_lookahead=planner.lookahead_mode,
+        training=training_provenance(run_dir, trainer, step),
+        onnx=onnx,
     )
     return json.loads((out / MANIFEST).read_text())
 
@@ -211,8 +298,14 @@ def export_run(run_dir, out_dir, step: int | None = None, onnx: bool = False) ->
 BENCH_SETS = {"holonomic81": ("holonomic", "crowdnav"), "husky_lattice": ("unicycle", "lattice")}
 
 
-def random_artifact(out_dir, candidate_set: str = "husky_lattice", network: str = "sarl", seed: int = 0,
-                    max_workers: int = 5, onnx: bool = False) -> Path:
+def random_artifact(
+    out_dir,
+    candidate_set: str = "husky_lattice",
+    network: str = "sarl",
+    seed: int = 0,
+    max_workers: int = 5,
+    onnx: bool = False,
+) -> Path:
     """An artifact of a randomly initialised network at CrowdNav's dims (for latency benchmarks and tests)."""
     import jax
 
@@ -228,7 +321,14 @@ def random_artifact(out_dir, candidate_set: str = "husky_lattice", network: str 
     planner = Planner(kinematics=kin, candidates=cset, lookahead="constant_velocity", network=net)
     plan_params = PlannerParams(clutter_margin=0.1, worker_margin=0.05, worker_horizon=1.0)
     params = value_networks.init_params(net, jax.random.key(seed), max_workers)
-    return write_artifact(out_dir, network_name=network, planner=planner, plan_params=plan_params,
-                          env_params=env.make_params(), net_params=params, max_workers=max_workers,
-                          training={"note": "randomly initialised network (benchmark artifact, not trained)"},
-                          onnx=onnx)
+    return write_artifact(
+        out_dir,
+        network_name=network,
+        planner=planner,
+        plan_params=plan_params,
+        env_params=env.make_params(),
+        net_params=params,
+        max_workers=max_workers,
+        training={"note": "randomly initialised network (benchmark artifact, not trained)"},
+        onnx=onnx,
+    )

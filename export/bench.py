@@ -44,22 +44,42 @@ def scenes(rng: np.random.Generator, count: int, workers: int, kinematics: str, 
     for _ in range(count):
         heading = rng.uniform(-np.pi, np.pi)
         speed = rng.uniform(0, 1)
-        robot = dict(position=rng.uniform(-2, 2, 2), goal=rng.uniform(-6, 6, 2), heading=heading, speed=speed,
-                     omega=rng.uniform(-0.5, 0.5) if kinematics == "unicycle" else 0.0,
-                     velocity=speed * np.array([np.cos(heading), np.sin(heading)]))
+        robot = dict(
+            position=rng.uniform(-2, 2, 2),
+            goal=rng.uniform(-6, 6, 2),
+            heading=heading,
+            speed=speed,
+            omega=rng.uniform(-0.5, 0.5) if kinematics == "unicycle" else 0.0,
+            velocity=speed * np.array([np.cos(heading), np.sin(heading)]),
+        )
         angles = rng.uniform(-np.pi, np.pi, workers)
-        people = dict(positions=robot["position"] + rng.uniform(0.8, 4, (workers, 1)) * np.stack([np.cos(angles), np.sin(angles)], 1),
-                      velocities=rng.uniform(-1, 1, (workers, 2)), radii=np.full(workers, 0.3))
-        obstacles = dict(segments=rng.uniform(-5, 5, (segments, 4)),
-                         boxes=np.concatenate([rng.uniform(-5, 5, (boxes, 2)), rng.uniform(0.2, 1, (boxes, 2)),
-                                               rng.uniform(-3, 3, (boxes, 1))], 1),
-                         circles=np.concatenate([rng.uniform(-5, 5, (circles, 2)), rng.uniform(0.1, 0.5, (circles, 1))], 1))
+        people = dict(
+            positions=robot["position"]
+            + rng.uniform(0.8, 4, (workers, 1)) * np.stack([np.cos(angles), np.sin(angles)], 1),
+            velocities=rng.uniform(-1, 1, (workers, 2)),
+            radii=np.full(workers, 0.3),
+        )
+        obstacles = dict(
+            segments=rng.uniform(-5, 5, (segments, 4)),
+            boxes=np.concatenate(
+                [rng.uniform(-5, 5, (boxes, 2)), rng.uniform(0.2, 1, (boxes, 2)), rng.uniform(-3, 3, (boxes, 1))], 1
+            ),
+            circles=np.concatenate([rng.uniform(-5, 5, (circles, 2)), rng.uniform(0.1, 0.5, (circles, 1))], 1),
+        )
         out.append((robot, people, obstacles))
     return out
 
 
-def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, seed: int = 0,
-          backend: str = "numpy", score_all: bool = False, clutter: int = 6) -> dict:
+def bench(
+    artifact,
+    decisions: int = 2000,
+    workers: int = 5,
+    warmup: int = 100,
+    seed: int = 0,
+    backend: str = "numpy",
+    score_all: bool = False,
+    clutter: int = 6,
+) -> dict:
     from export.runtime import load_artifact
     from export.types import ObstaclesInput, RobotInput, WorkersInput
 
@@ -79,8 +99,11 @@ def bench(artifact, decisions: int = 2000, workers: int = 5, warmup: int = 100, 
     every = admits_all[np.arange(decisions) % len(pool)]  # per decision
     # each scene's median over its repeats: the cost of a scene without the host's jitter (a decision's
     # cost hardly depends on the scene; the raw tail is the machine's)
-    scene_ms = [np.median(ms[i::len(pool)]) for i in range(min(len(pool), decisions))] \
-        if decisions >= 3 * len(pool) else None
+    scene_ms = (
+        [np.median(ms[i :: len(pool)]) for i in range(min(len(pool), decisions))]
+        if decisions >= 3 * len(pool)
+        else None
+    )
     return {
         "artifact": str(artifact),
         "candidate_set": rt.config.candidate_set,
@@ -123,13 +146,26 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--backend", default="numpy", choices=("numpy", "onnxruntime"))
     parser.add_argument("--score-all", action="store_true", help="value every candidate, admissible or not")
-    parser.add_argument("--clutter", type=int, default=6, help="clutter primitives per scene (segments, boxes, circles)")
+    parser.add_argument(
+        "--clutter", type=int, default=6, help="clutter primitives per scene (segments, boxes, circles)"
+    )
     parser.add_argument("--pin-core", type=int, default=None, help="run on this CPU core only")
     args = parser.parse_args(argv)
     if args.pin_core is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.pin_core})
-    print(json.dumps(bench(args.artifact, args.decisions, args.workers, seed=args.seed, backend=args.backend,
-                           score_all=args.score_all, clutter=args.clutter)))
+    print(
+        json.dumps(
+            bench(
+                args.artifact,
+                args.decisions,
+                args.workers,
+                seed=args.seed,
+                backend=args.backend,
+                score_all=args.score_all,
+                clutter=args.clutter,
+            )
+        )
+    )
     return 0
 
 

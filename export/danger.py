@@ -33,7 +33,13 @@ def observed_facing(rel, worker_velocity):
 
 def approach_cost(robot_position, robot_velocity, worker_position, worker_velocity, facing, gap, reward: dict):
     """``danger.approach_cost`` with every tracked worker present: summed excess within range, last axis."""
-    excess = approach_excess(worker_position - robot_position, robot_velocity, worker_velocity, facing,
-                             reward["worker_fov_half_angle"], reward["danger_approach_speed"],
-                             reward["surprise_approach_speed"])
+    excess = approach_excess(
+        worker_position - robot_position,
+        robot_velocity,
+        worker_velocity,
+        facing,
+        reward["worker_fov_half_angle"],
+        reward["danger_approach_speed"],
+        reward["surprise_approach_speed"],
+    )
     return np.sum(np.where(gap < reward["danger_range"], excess, F32(0.0)), axis=-1)

@@ -33,8 +33,17 @@ import numpy as np
 
 from export import value_networks
 from export.danger import approach_cost, observed_facing
-from export.dwa import (DwaChecks, admissible, candidate_speeds, crowdnav_holonomic_actions, crowdnav_rotation_actions,
-                        kinematically_feasible, robot_window, rollout, window_lattice)
+from export.dwa import (
+    DwaChecks,
+    admissible,
+    candidate_speeds,
+    crowdnav_holonomic_actions,
+    crowdnav_rotation_actions,
+    kinematically_feasible,
+    robot_window,
+    rollout,
+    window_lattice,
+)
 from export.errors import InvalidInput
 from export.features import Offsets, joint_state, occupancy_map
 from export.geometry import Clutter
@@ -113,8 +122,9 @@ class RuntimeConfig:
 class Runtime:
     """A loaded artifact: :meth:`plan` turns (robot, workers, obstacles) into one command."""
 
-    def __init__(self, manifest: dict, params: dict[str, np.ndarray], config: RuntimeConfig, path: str = "",
-                 forward=None):
+    def __init__(
+        self, manifest: dict, params: dict[str, np.ndarray], config: RuntimeConfig, path: str = "", forward=None
+    ):
         """``forward`` replaces the numpy value network (``(state, self_state) -> values``, as
         :func:`export.value_networks.value_function`), e.g. the onnxruntime backend of :mod:`export.onnx_backend`;
         everything else is unchanged."""
@@ -122,8 +132,9 @@ class Runtime:
         self.params = params
         self.config = config
         self.path = path
-        self._forward = value_networks.value_function(config.network, params, config.network_config) \
-            if forward is None else forward
+        self._forward = (
+            value_networks.value_function(config.network, params, config.network_config) if forward is None else forward
+        )
         self.backend = getattr(self._forward, "backend", "numpy")
         c = config
         self._discount = np.power(c.planner["gamma"], c.time_step * c.robot_v_pref).astype(F32)  # planner.discount
@@ -184,14 +195,30 @@ class Runtime:
         k, j = len(candidates), self.checks.rows.next_state
         position = pairs(arcs.x[j], arcs.y[j])
         if c.kinematics == "holonomic":
-            return Robot(position=position, velocity=candidates, heading=robot.heading, speed=norm(candidates),
-                         omega=np.zeros(k, F32), goal=robot.goal, radius=robot.radius, v_pref=robot.v_pref)
-        return Robot(position=position, velocity=pairs(arcs.vx[j], arcs.vy[j]),
-                     heading=wrap_angle(robot.heading + arcs.turn[j]), speed=arcs.v, omega=arcs.omega,
-                     goal=robot.goal, radius=robot.radius, v_pref=robot.v_pref)
+            return Robot(
+                position=position,
+                velocity=candidates,
+                heading=robot.heading,
+                speed=norm(candidates),
+                omega=np.zeros(k, F32),
+                goal=robot.goal,
+                radius=robot.radius,
+                v_pref=robot.v_pref,
+            )
+        return Robot(
+            position=position,
+            velocity=pairs(arcs.vx[j], arcs.vy[j]),
+            heading=wrap_angle(robot.heading + arcs.turn[j]),
+            speed=arcs.v,
+            omega=arcs.omega,
+            goal=robot.goal,
+            radius=robot.radius,
+            v_pref=robot.v_pref,
+        )
 
-    def constant_velocity_lookahead(self, robot: Robot, humans: Workers, candidates, goal_velocity=None,
-                                    window=None, arcs=None) -> Lookahead:
+    def constant_velocity_lookahead(
+        self, robot: Robot, humans: Workers, candidates, goal_velocity=None, window=None, arcs=None
+    ) -> Lookahead:
         """``Planner.constant_velocity_lookahead``: humans at ``p + v dt``; CrowdNav's ``compute_reward``; the
         next goal at ``goal + goal_velocity dt`` for a moving goal (``arcs``: as :meth:`next_states`)."""
         c, r = self.config, self.config.reward
@@ -209,8 +236,9 @@ class Runtime:
         shaping = np.where(dmin < r["discomfort_dist"], discomfort, F32(0.0))
         if r["danger_penalty"] != 0 and len(humans.position):  # (0: the same numbers as subtracting 0 * cost)
             facing = observed_facing(humans.position - robot.position, humans.velocity)
-            cost = approach_cost(robot.position, robot_next.velocity[:, None, :], humans.position, humans.velocity,
-                                 facing, gap, r)  # (K,)
+            cost = approach_cost(
+                robot.position, robot_next.velocity[:, None, :], humans.position, humans.velocity, facing, gap, r
+            )  # (K,)
             shaping = shaping - r["danger_penalty"] * dt * cost
         reward = np.where(collision, r["collision_penalty"], np.where(reaching_goal, r["success_reward"], shaping))
         return Lookahead(reward=reward.astype(F32, copy=False), robot=robot_next, humans=humans_next, offsets=offsets)
@@ -221,8 +249,12 @@ class Runtime:
         c = self.config
         state, self_state = joint_state(robot, humans, c.feature_kinematics, offsets)
         if c.network_config.get("with_om", False):
-            om = occupancy_map(humans, int(c.network_config["cell_num"]), float(c.network_config["cell_size"]),
-                               int(c.network_config["om_channels"]))
+            om = occupancy_map(
+                humans,
+                int(c.network_config["cell_num"]),
+                float(c.network_config["cell_size"]),
+                int(c.network_config["om_channels"]),
+            )
             om = np.broadcast_to(om, state.shape[:-1] + om.shape[-1:])
             state = np.concatenate([state, om], axis=-1)
         return self._forward(state, self_state)
@@ -234,14 +266,22 @@ class Runtime:
             next_values = self.values(look.robot, look.humans, look.offsets)
         else:
             next_values = np.full(len(look.reward), np.nan, F32)
-            next_values[rows] = self.values(look.robot.take(rows), look.humans,
-                                            None if look.offsets is None else look.offsets.take(rows))
+            next_values[rows] = self.values(
+                look.robot.take(rows), look.humans, None if look.offsets is None else look.offsets.take(rows)
+            )
         return look.reward + self._discount * next_values, next_values
 
     # ------------------------------------------------------------------ decisions
 
-    def decide(self, robot: Robot, humans: Workers, clutter: Clutter, brake_at_goal: bool = True,
-               goal_velocity=None, score_all: bool = False) -> PlanResult:
+    def decide(
+        self,
+        robot: Robot,
+        humans: Workers,
+        clutter: Clutter,
+        brake_at_goal: bool = True,
+        goal_velocity=None,
+        score_all: bool = False,
+    ) -> PlanResult:
         """``Planner.decide`` (greedy): masked argmax of the lookahead scores, brake at the goal unless
         ``brake_at_goal`` is ``False`` (a moving goal, such as the accompany goal of :mod:`export.tasks`).
         ``goal_velocity``: as :meth:`constant_velocity_lookahead` (``robot.goal`` already led).
@@ -261,7 +301,8 @@ class Runtime:
             if not valued.all():
                 rows = np.flatnonzero(valued)
         scores, values = self.scores(
-            self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity, window, arcs), rows)
+            self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity, window, arcs), rows
+        )
         index = masked_argmax(scores, mask)
         at_goal = bool(norm(robot.position - robot.goal) < robot.radius) and bool(brake_at_goal)
         reason = ""
@@ -274,14 +315,31 @@ class Runtime:
         elif not np.isfinite(scores[index]):  # runtime-only guard (finite inputs give finite scores)
             index, reason = 0, f"non-finite score {scores[index]} for candidate {index}: maximum brake"
         return PlanResult(
-            command=candidates[index].copy(), index=index, value=float(values[index]), score=float(scores[index]),
-            scores=scores, values=values, admissible=mask, admissible_count=count, braking=index == 0,
-            reason=reason, candidates=candidates,
+            command=candidates[index].copy(),
+            index=index,
+            value=float(values[index]),
+            score=float(scores[index]),
+            scores=scores,
+            values=values,
+            admissible=mask,
+            admissible_count=count,
+            braking=index == 0,
+            reason=reason,
+            candidates=candidates,
         )
 
-    def plan(self, robot, workers=None, obstacles=None, *, now: float | None = None,
-             on_error: str = "raise", brake_at_goal: bool = True, goal_velocity=None,
-             score_all: bool = False) -> PlanResult:
+    def plan(
+        self,
+        robot,
+        workers=None,
+        obstacles=None,
+        *,
+        now: float | None = None,
+        on_error: str = "raise",
+        brake_at_goal: bool = True,
+        goal_velocity=None,
+        score_all: bool = False,
+    ) -> PlanResult:
         """One decision from validated inputs (dataclasses from :mod:`export.types` or mappings).
 
         ``now`` (seconds, same clock as the inputs' ``stamp``) enables the staleness checks
@@ -308,10 +366,18 @@ class Runtime:
         robot_state, humans, clutter = self.to_state(robot_in, workers_in, obstacles_in)
         if goal_velocity is not None and self.config.moving_goal_lead:
             robot_state = robot_state._replace(
-                goal=(robot_state.goal + F32(self.config.moving_goal_lead) * goal_velocity).astype(F32))
+                goal=(robot_state.goal + F32(self.config.moving_goal_lead) * goal_velocity).astype(F32)
+            )
         return self.within_static_limits(
-            self.decide(robot_state, humans, clutter, brake_at_goal=brake_at_goal, goal_velocity=goal_velocity,
-                        score_all=score_all))
+            self.decide(
+                robot_state,
+                humans,
+                clutter,
+                brake_at_goal=brake_at_goal,
+                goal_velocity=goal_velocity,
+                score_all=score_all,
+            )
+        )
 
     def within_static_limits(self, result: PlanResult) -> PlanResult:
         """A unicycle command clipped to the static limits ``[min_speed, max_speed] x [-max_omega, max_omega]``.
@@ -330,8 +396,11 @@ class Runtime:
         if (clipped_v, clipped_omega) == (v, omega):
             return result
         note = f"command ({v:.3f}, {omega:.3f}) clipped to the static limits (measured velocity outside them)"
-        return dataclasses.replace(result, command=np.array([clipped_v, clipped_omega], F32),
-                                   reason=f"{result.reason}; {note}" if result.reason else note)
+        return dataclasses.replace(
+            result,
+            command=np.array([clipped_v, clipped_omega], F32),
+            reason=f"{result.reason}; {note}" if result.reason else note,
+        )
 
     def validate(self, robot, workers=None, obstacles=None, now: float | None = None):
         robot = as_input(RobotInput, robot, "robot")
@@ -344,8 +413,10 @@ class Runtime:
             now = float(now)
             if not math.isfinite(now):
                 raise InvalidInput(f"now must be finite, got {now}")
-            for what, stamp, limit in (("robot", robot.stamp, c.max_robot_age),
-                                       ("workers", workers.stamp, c.max_workers_age)):
+            for what, stamp, limit in (
+                ("robot", robot.stamp, c.max_robot_age),
+                ("workers", workers.stamp, c.max_workers_age),
+            ):
                 if stamp is None:
                     continue
                 age = now - stamp
@@ -358,8 +429,12 @@ class Runtime:
     def to_state(self, robot: RobotInput, workers: WorkersInput, obstacles: ObstaclesInput):
         c = self.config
         state = Robot(
-            position=robot.position, velocity=robot.velocity, heading=robot.heading, speed=robot.speed,
-            omega=robot.omega, goal=robot.goal,
+            position=robot.position,
+            velocity=robot.velocity,
+            heading=robot.heading,
+            speed=robot.speed,
+            omega=robot.omega,
+            goal=robot.goal,
             radius=c.robot_radius if robot.radius is None else robot.radius,
             v_pref=c.robot_v_pref if robot.v_pref is None else robot.v_pref,
         )
@@ -368,9 +443,17 @@ class Runtime:
     def safe_stop(self, reason: str) -> PlanResult:
         k = self.num_candidates
         return PlanResult(
-            command=np.zeros(2, F32), index=-1, value=float("nan"), score=float("nan"),
-            scores=np.full(k, np.nan, F32), values=np.full(k, np.nan, F32), admissible=np.zeros(k, bool),
-            admissible_count=0, braking=True, reason=reason, candidates=None,
+            command=np.zeros(2, F32),
+            index=-1,
+            value=float("nan"),
+            score=float("nan"),
+            scores=np.full(k, np.nan, F32),
+            values=np.full(k, np.nan, F32),
+            admissible=np.zeros(k, bool),
+            admissible_count=0,
+            braking=True,
+            reason=reason,
+            candidates=None,
         )
 
 

@@ -77,7 +77,8 @@ def _lattice_weights(num_speeds: int, num_omegas: int) -> tuple[np.ndarray, np.n
     if weights is None:
         speeds, omegas = _linspace_weights(num_speeds), _linspace_weights(num_omegas)
         weights = _LATTICE_WEIGHTS[(num_speeds, num_omegas)] = tuple(
-            np.stack([np.repeat(v, num_omegas), np.tile(w, num_speeds)], axis=1) for v, w in zip(speeds, omegas))
+            np.stack([np.repeat(v, num_omegas), np.tile(w, num_speeds)], axis=1) for v, w in zip(speeds, omegas)
+        )
     return weights
 
 
@@ -122,11 +123,12 @@ class SampleRows(NamedTuple):
     next_state: int  # the row at t = dt, the step's last sample: the lookahead's next state
 
     @classmethod
-    def of(cls, step_times, horizon_times, worker_times) -> "SampleRows":
+    def of(cls, step_times, horizon_times, worker_times) -> SampleRows:
         in_horizon = np.isin(step_times, horizon_times)
         shared = step_times[in_horizon]
-        times = np.concatenate([np.zeros(1, F32), step_times[~in_horizon], shared,
-                                horizon_times[~np.isin(horizon_times, shared)]])
+        times = np.concatenate(
+            [np.zeros(1, F32), step_times[~in_horizon], shared, horizon_times[~np.isin(horizon_times, shared)]]
+        )
         clutter = len(times)
         times = np.concatenate([times, np.setdiff1d(worker_times, times)]).astype(F32)
         row = {float(t): i for i, t in enumerate(times)}
@@ -153,17 +155,30 @@ class DwaChecks(NamedTuple):
     def of(cls, kinematics: str, limits: dict, dt, planner: dict, step_samples: int, horizon_samples: int) -> DwaChecks:
         step_times = dt * fraction(step_samples)
         horizon_times = planner["brake_horizon"] * fraction(horizon_samples)
-        worker_times = planner["worker_horizon"] * fraction(horizon_samples) if planner["worker_horizon"] != 0 \
-            else np.zeros(0, F32)  # a zero horizon: the worker check is skipped
-        return cls(kinematics, limits, dt, planner, SampleRows.of(step_times, horizon_times, worker_times),
-                   horizon_times, float(max(step_times[-1], horizon_times[-1])))
+        worker_times = (
+            planner["worker_horizon"] * fraction(horizon_samples)
+            if planner["worker_horizon"] != 0
+            else np.zeros(0, F32)
+        )  # a zero horizon: the worker check is skipped
+        return cls(
+            kinematics,
+            limits,
+            dt,
+            planner,
+            SampleRows.of(step_times, horizon_times, worker_times),
+            horizon_times,
+            float(max(step_times[-1], horizon_times[-1])),
+        )
 
 
 def robot_window(checks: DwaChecks, robot: Robot):
     """The robot's :func:`~export.kinematics.dynamic_window` (unicycle; ``None`` otherwise), computed once per
     decision and passed to the steps that clip to it."""
-    return dynamic_window_scalar(robot.speed, robot.omega, checks.limits, checks.dt) \
-        if checks.kinematics == "unicycle" else None
+    return (
+        dynamic_window_scalar(robot.speed, robot.omega, checks.limits, checks.dt)
+        if checks.kinematics == "unicycle"
+        else None
+    )
 
 
 def rollout(checks: DwaChecks, robot: Robot, candidates, window=None) -> Arcs:
@@ -180,8 +195,9 @@ def candidate_speeds(checks: DwaChecks, candidates, robot: Robot, window=None, a
         return np.abs(candidates[:, 0])
     if arcs is not None:
         return np.abs(arcs.v)
-    v, _ = clip_to_window(robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], checks.limits, checks.dt,
-                          window)
+    v, _ = clip_to_window(
+        robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], checks.limits, checks.dt, window
+    )
     return np.abs(v)
 
 
@@ -195,8 +211,7 @@ def kinematically_feasible(checks: DwaChecks, robot: Robot, candidates, window=N
     return candidate_speeds(checks, candidates, robot) <= robot.v_pref + tol
 
 
-def admissible(checks: DwaChecks, robot: Robot, humans: Workers, clutter: Clutter, candidates, window=None,
-               arcs=None):
+def admissible(checks: DwaChecks, robot: Robot, humans: Workers, clutter: Clutter, candidates, window=None, arcs=None):
     """``Planner.admissible``: kinematic limits, clutter contact, braking distance, constant-velocity workers.
 
     ``window`` / ``arcs``: :func:`robot_window` and :func:`rollout` of the candidates, if already computed (one rollout
@@ -211,8 +226,7 @@ def admissible(checks: DwaChecks, robot: Robot, humans: Workers, clutter: Clutte
     # no check below (Clutter.near); dropping it first keeps the cost flat in the size of the local map.
     if len(clutter) > NEAR_CULL_MIN:
         reach = float(np.max(speed)) * checks.clutter_time
-        clutter, _ = clutter.near(
-            robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + NEAR_SLACK)
+        clutter, _ = clutter.near(robot.position, reach + float(robot.radius) + float(p["clutter_margin"]) + NEAR_SLACK)
     # (a few primitives: culling costs more than it saves)
     clear = clutter.distance(arcs.x[: rows.clutter].ravel(), arcs.y[: rows.clutter].ravel()).reshape(-1, k)
     clear -= robot.radius
@@ -230,8 +244,9 @@ def admissible(checks: DwaChecks, robot: Robot, humans: Workers, clutter: Clutte
     brake_time = np.maximum(first_block - checks.horizon_times[0] - checks.dt, F32(0.0))
     free_distance = np.full(k, np.inf, F32)  # unblocked: inf (not speed * inf, nan at speed 0)
     np.multiply(speed, brake_time, out=free_distance, where=np.isfinite(first_block))
-    stoppable = speed <= np.sqrt(F32(2.0) * np.maximum(free_distance, F32(0.0)) * checks.limits["max_brake"]) \
-        + F32(1e-6)
+    stoppable = speed <= np.sqrt(F32(2.0) * np.maximum(free_distance, F32(0.0)) * checks.limits["max_brake"]) + F32(
+        1e-6
+    )
     stoppable = stoppable | (clearance_now < p["clutter_margin"])
 
     # 3. workers at constant velocity over the worker horizon: gaps (n, T, K); a zero horizon puts every sample
@@ -254,4 +269,3 @@ def admissible(checks: DwaChecks, robot: Robot, humans: Workers, clutter: Clutte
         worker_ok = np.logical_and.reduce((dx >= reach2[:, None, None]).reshape(-1, k), axis=0)
 
     return kinematically_feasible(checks, robot, candidates, window) & contact_free & stoppable & worker_ok
-

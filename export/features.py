@@ -23,12 +23,12 @@ class Offsets(NamedTuple):
     distance: np.ndarray
 
     @classmethod
-    def of(cls, robot: Robot, humans: Workers) -> "Offsets":
+    def of(cls, robot: Robot, humans: Workers) -> Offsets:
         x = humans.position[:, 0] - robot.position[:, 0, None]
         y = humans.position[:, 1] - robot.position[:, 1, None]
         return cls(x, y, np.sqrt(x * x + y * y))
 
-    def take(self, rows) -> "Offsets":
+    def take(self, rows) -> Offsets:
         return Offsets(self.x[rows], self.y[rows], self.distance[rows])
 
 
@@ -60,8 +60,9 @@ def joint_state(robot: Robot, humans: Workers, kinematics: str, offsets: Offsets
     out = np.empty((k, n, 13), F32)
     out[..., :6] = self_state[:, None, :]
     # each feature written straight into its column: px1, py1 (the offset rotated), vx1, vy1, radius1, da, radius_sum
-    for column, (a, b, rotated_y) in enumerate(((rel_x, rel_y, False), (rel_y, rel_x, True),
-                                                 (vx1_w, vy1_w, False), (vy1_w, vx1_w, True)), start=6):
+    for column, (a, b, rotated_y) in enumerate(
+        ((rel_x, rel_y, False), (rel_y, rel_x, True), (vx1_w, vy1_w, False), (vy1_w, vx1_w, True)), start=6
+    ):
         target = out[..., column]
         np.multiply(a, c, out=target)
         if rotated_y:  # a cos - b sin

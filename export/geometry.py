@@ -57,10 +57,18 @@ class Clutter(NamedTuple):
     circle_radius: np.ndarray  # (C, 1)
 
     @classmethod
-    def from_input(cls, obstacles: ObstaclesInput) -> "Clutter":
+    def from_input(cls, obstacles: ObstaclesInput) -> Clutter:
         s, b, c = obstacles.segments[:, None], obstacles.boxes[:, None], obstacles.circles[:, None]
-        return cls(s[..., 0:2], s[..., 2:4], b[..., 0:2], b[..., 2:4], np.cos(-b[..., 4]), np.sin(-b[..., 4]),
-                   c[..., 0:2], c[..., 2])
+        return cls(
+            s[..., 0:2],
+            s[..., 2:4],
+            b[..., 0:2],
+            b[..., 2:4],
+            np.cos(-b[..., 4]),
+            np.sin(-b[..., 4]),
+            c[..., 0:2],
+            c[..., 2],
+        )
 
     def primitive_distances(self, px, py):
         """Signed distances of the points ``px, py (M,)`` to every primitive, ``(S + B + C, M)``: segments,
@@ -72,8 +80,9 @@ class Clutter(NamedTuple):
             _point_segment_distance(px, py, start[..., 0], start[..., 1], end[..., 0], end[..., 1], out=out[:s])
         if b:
             c, h = self.box_center, self.box_half
-            _point_box_signed_distance(px, py, c[..., 0], c[..., 1], h[..., 0], h[..., 1], self.box_cos, self.box_sin,
-                                       out=out[s : s + b])
+            _point_box_signed_distance(
+                px, py, c[..., 0], c[..., 1], h[..., 0], h[..., 1], self.box_cos, self.box_sin, out=out[s : s + b]
+            )
         if len(self.circle_center):
             dx, dy = px - self.circle_center[..., 0], py - self.circle_center[..., 1]
             dx *= dx
@@ -82,7 +91,7 @@ class Clutter(NamedTuple):
             np.subtract(np.sqrt(dx, out=dx), self.circle_radius, out=out[s + b :])
         return out
 
-    def near(self, point, distance) -> tuple["Clutter", np.float32]:
+    def near(self, point, distance) -> tuple[Clutter, np.float32]:
         """``(the primitives whose signed distance from point (2,) is at most distance, signed_distance at
         point)``, from one pass over the primitives.
 
@@ -97,9 +106,16 @@ class Clutter(NamedTuple):
             return self, F32(nearest)
         s, b = len(self.seg_a), len(self.box_center)
         keep_s, keep_b, keep_c = keep[:s], keep[s : s + b], keep[s + b :]
-        return Clutter(self.seg_a[keep_s], self.seg_b[keep_s], self.box_center[keep_b], self.box_half[keep_b],
-                       self.box_cos[keep_b], self.box_sin[keep_b], self.circle_center[keep_c],
-                       self.circle_radius[keep_c]), F32(nearest)
+        return Clutter(
+            self.seg_a[keep_s],
+            self.seg_b[keep_s],
+            self.box_center[keep_b],
+            self.box_half[keep_b],
+            self.box_cos[keep_b],
+            self.box_sin[keep_b],
+            self.circle_center[keep_c],
+            self.circle_radius[keep_c],
+        ), F32(nearest)
 
     def distance(self, px, py):
         """``geometry.signed_distance`` of the points ``px, py (M,)`` (float32): the nearest primitive's signed

@@ -94,10 +94,12 @@ def dynamic_window_scalar(speed: F32, omega: F32, limits: dict, dt: F32):
     turn = limits["max_alpha"] * dt
     reach_w_lo, reach_w_hi = omega - turn, omega + turn
     clamp = lambda x, lo, hi: min(max(x, lo), hi)  # noqa: E731 - jnp.clip on finite scalars
-    return (F32(clamp(limits["min_speed"], reach_v_lo, reach_v_hi)),
-            F32(clamp(limits["max_speed"], reach_v_lo, reach_v_hi)),
-            F32(clamp(-limits["max_omega"], reach_w_lo, reach_w_hi)),
-            F32(clamp(limits["max_omega"], reach_w_lo, reach_w_hi)))
+    return (
+        F32(clamp(limits["min_speed"], reach_v_lo, reach_v_hi)),
+        F32(clamp(limits["max_speed"], reach_v_lo, reach_v_hi)),
+        F32(clamp(-limits["max_omega"], reach_w_lo, reach_w_hi)),
+        F32(clamp(limits["max_omega"], reach_w_lo, reach_w_hi)),
+    )
 
 
 def clip_to_window(speed, omega, command_v, command_omega, limits: dict, dt, window=None):
@@ -119,21 +121,42 @@ def apply_action(model: str, robot: Robot, actions, limits: dict, dt, window=Non
     k = actions.shape[0]
     rep = lambda a: np.broadcast_to(a, (k,) + np.shape(a))  # noqa: E731
     if model == "holonomic":
-        return Robot(position=robot.position + actions * dt, velocity=actions, heading=rep(robot.heading),
-                     speed=norm(actions), omega=np.zeros(k, F32), goal=rep(robot.goal), radius=rep(robot.radius),
-                     v_pref=rep(robot.v_pref))
+        return Robot(
+            position=robot.position + actions * dt,
+            velocity=actions,
+            heading=rep(robot.heading),
+            speed=norm(actions),
+            omega=np.zeros(k, F32),
+            goal=rep(robot.goal),
+            radius=rep(robot.radius),
+            v_pref=rep(robot.v_pref),
+        )
     if model == "rotate_then_move":
         v, rotation = actions[:, 0], actions[:, 1]
         heading = np.mod(robot.heading + rotation, TWO_PI)
         velocity = v[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-        return Robot(position=robot.position + velocity * dt, velocity=velocity, heading=heading, speed=v,
-                     omega=(rotation / dt).astype(F32), goal=rep(robot.goal), radius=rep(robot.radius),
-                     v_pref=rep(robot.v_pref))
+        return Robot(
+            position=robot.position + velocity * dt,
+            velocity=velocity,
+            heading=heading,
+            speed=v,
+            omega=(rotation / dt).astype(F32),
+            goal=rep(robot.goal),
+            radius=rep(robot.radius),
+            v_pref=rep(robot.v_pref),
+        )
     v, omega = clip_to_window(robot.speed, robot.omega, actions[:, 0], actions[:, 1], limits, dt, window)
     mean_velocity, dheading = _chord(robot.heading, v, omega, dt)
-    return Robot(position=robot.position + mean_velocity * dt, velocity=mean_velocity,
-                 heading=wrap_angle(robot.heading + dheading), speed=v, omega=omega, goal=rep(robot.goal),
-                 radius=rep(robot.radius), v_pref=rep(robot.v_pref))
+    return Robot(
+        position=robot.position + mean_velocity * dt,
+        velocity=mean_velocity,
+        heading=wrap_angle(robot.heading + dheading),
+        speed=v,
+        omega=omega,
+        goal=rep(robot.goal),
+        radius=rep(robot.radius),
+        v_pref=rep(robot.v_pref),
+    )
 
 
 class Arcs(NamedTuple):
@@ -169,4 +192,3 @@ def rollout_arcs(model: str, robot: Robot, actions, limits: dict, dt, times, win
     mid_heading = robot.heading + half_turn
     vx, vy = mean_speed * np.cos(mid_heading), mean_speed * np.sin(mid_heading)
     return Arcs(px + vx * t, py + vy * t, vx, vy, 2 * half_turn, v, omega)
-

@@ -35,11 +35,30 @@ PLANNER_FIELDS = ("gamma", "clutter_margin", "worker_margin", "worker_horizon", 
 REWARD_FIELDS = ("success_reward", "collision_penalty", "discomfort_dist", "discomfort_penalty_factor")
 # the site reward's dangerous-approach term (jaxnav/danger.py), optional in a manifest's "reward": an artifact
 # without it (CrowdNav-trained, or exported before it existed) scores with CrowdNav's reward (danger_penalty 0)
-DANGER_DEFAULTS = {"danger_penalty": 0.0, "danger_range": 1.0, "danger_approach_speed": 0.5,
-                   "surprise_approach_speed": 0.2, "worker_fov_half_angle": math.pi / 2}
+DANGER_DEFAULTS = {
+    "danger_penalty": 0.0,
+    "danger_range": 1.0,
+    "danger_approach_speed": 0.5,
+    "surprise_approach_speed": 0.2,
+    "worker_fov_half_angle": math.pi / 2,
+}
 BACKENDS = ("numpy", "onnxruntime")  # value-network backends of load_artifact
-REQUIRED_KEYS = ("schema", "schema_version", "network", "features", "candidates", "dwa", "kinematic_limits",
-                 "robot", "time_step", "planner_params", "lookahead", "reward", "limits", "weights")
+REQUIRED_KEYS = (
+    "schema",
+    "schema_version",
+    "network",
+    "features",
+    "candidates",
+    "dwa",
+    "kinematic_limits",
+    "robot",
+    "time_step",
+    "planner_params",
+    "lookahead",
+    "reward",
+    "limits",
+    "weights",
+)
 
 F32 = np.float32
 
@@ -84,8 +103,7 @@ def _refusal(data: bytes, error: Exception) -> str:
         return f"safetensors header length {length} exceeds the file"
     try:
         header = _header(data)
-        end = max((int(info["data_offsets"][1]) for key, info in header.items() if key != "__metadata__"),
-                  default=0)
+        end = max((int(info["data_offsets"][1]) for key, info in header.items() if key != "__metadata__"), default=0)
     except (UnicodeDecodeError, json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError, IndexError):
         return f"not a valid safetensors file ({error})"
     buffer = len(data) - 8 - length
@@ -134,8 +152,9 @@ def _int(section: dict, key: str, where: str) -> int:
     return value
 
 
-def read_artifact_file(directory: Path, name: str, sha256: str, verify_checksum: bool, manifest_path,
-                       what: str) -> bytes:
+def read_artifact_file(
+    directory: Path, name: str, sha256: str, verify_checksum: bool, manifest_path, what: str
+) -> bytes:
     """The bytes of the artifact's file ``name`` (``what``: "weights", "ONNX model"), refused with an
     :class:`ArtifactError` when it is missing, outside the artifact or (``verify_checksum``) its SHA-256
     differs from the manifest's."""
@@ -147,8 +166,9 @@ def read_artifact_file(directory: Path, name: str, sha256: str, verify_checksum:
     if verify_checksum:
         digest = hashlib.sha256(data).hexdigest()
         if digest != sha256.lower():
-            raise ArtifactError(f"{file}: SHA-256 {digest} does not match the manifest's {sha256} "
-                                f"(tampered or corrupted {what})")
+            raise ArtifactError(
+                f"{file}: SHA-256 {digest} does not match the manifest's {sha256} (tampered or corrupted {what})"
+            )
     return data
 
 
@@ -182,16 +202,20 @@ def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy
         raise ArtifactError(f"{path}: schema_version must be an integer, got {version!r}")
     if version != SCHEMA_VERSION:
         newer = "newer than" if version > SCHEMA_VERSION else "older than"
-        raise ArtifactError(f"{path}: schema_version {version} is {newer} this runtime's {SCHEMA_VERSION}; "
-                            "re-export the policy with a matching jaxnav or use a matching runtime")
+        raise ArtifactError(
+            f"{path}: schema_version {version} is {newer} this runtime's {SCHEMA_VERSION}; "
+            "re-export the policy with a matching jaxnav or use a matching runtime"
+        )
     missing = [k for k in REQUIRED_KEYS if k not in manifest]
     if missing:
         raise ArtifactError(f"{path}: missing required key(s) {missing}")
 
     feats = manifest["features"]
     if not isinstance(feats, dict) or feats.get("version") != FEATURE_VERSION:
-        raise ArtifactError(f"{path}: feature-transform version {feats.get('version') if isinstance(feats, dict) else feats!r}"
-                            f" is not supported (this runtime implements version {FEATURE_VERSION})")
+        raise ArtifactError(
+            f"{path}: feature-transform version {feats.get('version') if isinstance(feats, dict) else feats!r}"
+            f" is not supported (this runtime implements version {FEATURE_VERSION})"
+        )
     net = manifest["network"]
     name = net.get("name") if isinstance(net, dict) else None
     if name not in value_networks.FORWARD:
@@ -219,15 +243,20 @@ def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy
         raise ArtifactError(f"{path}: features.kinematics must be holonomic or unicycle, got {fkin!r}")
 
     weights = manifest["weights"]
-    if not isinstance(weights, dict) or not isinstance(weights.get("file"), str) or not isinstance(weights.get("sha256"), str):
+    if (
+        not isinstance(weights, dict)
+        or not isinstance(weights.get("file"), str)
+        or not isinstance(weights.get("sha256"), str)
+    ):
         raise ArtifactError(f"{path}: weights must name a file and its sha256")
     weights_path = directory / weights["file"]
     data = read_artifact_file(directory, weights["file"], weights["sha256"], verify_checksum, path, "weights")
     tensors, _ = parse_safetensors(data, str(weights_path))
     expected = value_networks.expected_shapes(name, net_config)
     if set(tensors) != set(expected):
-        raise ArtifactError(f"{weights_path}: tensors {sorted(set(tensors) ^ set(expected))} do not match the "
-                            f"{name} config")
+        raise ArtifactError(
+            f"{weights_path}: tensors {sorted(set(tensors) ^ set(expected))} do not match the {name} config"
+        )
     params = {}
     for key, shape in expected.items():
         tensor = tensors[key]
@@ -253,15 +282,26 @@ def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy
     if not (time_step > 0 and np.isfinite(time_step)):
         raise ArtifactError(f"{path}: time_step must be > 0, got {time_step}")
     config = RuntimeConfig(
-        network=name, network_config=net_config, feature_kinematics=fkin, kinematics=kin, candidate_set=cset,
+        network=name,
+        network_config=net_config,
+        feature_kinematics=fkin,
+        kinematics=kin,
+        candidate_set=cset,
         speed_samples=_int(cand, "speed_samples", "candidates"),
         rotation_samples=_int(cand, "rotation_samples", "candidates"),
         lattice_speeds=_int(cand, "lattice_speeds", "candidates"),
         lattice_omegas=_int(cand, "lattice_omegas", "candidates"),
-        step_samples=_int(dwa, "step_samples", "dwa"), horizon_samples=_int(dwa, "horizon_samples", "dwa"),
-        limits=limits, time_step=time_step, robot_radius=robot["radius"], robot_v_pref=robot["v_pref"],
-        planner=planner, reward=reward, max_workers=_int(lim, "max_workers", "limits"),
-        max_robot_age=float(lim.get("max_robot_age", 0.3)), max_workers_age=float(lim.get("max_workers_age", 0.5)),
+        step_samples=_int(dwa, "step_samples", "dwa"),
+        horizon_samples=_int(dwa, "horizon_samples", "dwa"),
+        limits=limits,
+        time_step=time_step,
+        robot_radius=robot["radius"],
+        robot_v_pref=robot["v_pref"],
+        planner=planner,
+        reward=reward,
+        max_workers=_int(lim, "max_workers", "limits"),
+        max_robot_age=float(lim.get("max_robot_age", 0.3)),
+        max_workers_age=float(lim.get("max_workers_age", 0.5)),
         moving_goal_lead=lead,
     )
     forward = None

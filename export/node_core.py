@@ -63,9 +63,10 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Hashable
 from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
-from typing import Any, Hashable
+from typing import Any
 
 import numpy as np
 
@@ -267,8 +268,9 @@ class ScanConfig:
     def __post_init__(self):
         pose = tuple(float(v) for v in self.sensor_pose)
         if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
-            raise NodeConfigError(f"ScanConfig.sensor_pose must be 3 finite numbers (x, y, yaw), "
-                                  f"got {self.sensor_pose!r}")
+            raise NodeConfigError(
+                f"ScanConfig.sensor_pose must be 3 finite numbers (x, y, yaw), got {self.sensor_pose!r}"
+            )
         object.__setattr__(self, "sensor_pose", pose)
         for name in ("max_range", "join_distance", "point_radius"):
             v = getattr(self, name)
@@ -380,13 +382,19 @@ def twist_bounds(runtime: Runtime) -> dict:
     c = runtime.config
     lim = c.limits
     if c.kinematics == "unicycle":
-        return dict(v_min=min(float(lim["min_speed"]), 0.0), v_max=max(float(lim["max_speed"]), 0.0),
-                    lateral=0.0, speed=math.inf, omega=float(lim["max_omega"]))
+        return dict(
+            v_min=min(float(lim["min_speed"]), 0.0),
+            v_max=max(float(lim["max_speed"]), 0.0),
+            lateral=0.0,
+            speed=math.inf,
+            omega=float(lim["max_omega"]),
+        )
     if c.kinematics == "holonomic":
         v = float(c.robot_v_pref)
         return dict(v_min=-v, v_max=v, lateral=v, speed=v, omega=0.0)
-    return dict(v_min=0.0, v_max=float(c.robot_v_pref), lateral=0.0, speed=math.inf,
-                omega=(math.pi / 4) / float(c.time_step))
+    return dict(
+        v_min=0.0, v_max=float(c.robot_v_pref), lateral=0.0, speed=math.inf, omega=(math.pi / 4) / float(c.time_step)
+    )
 
 
 def clamp_twist(twist: Twist, bounds: dict) -> tuple[Twist, bool]:
@@ -427,8 +435,10 @@ def parse_key_text(text: str) -> KeyPress:
         elif label == "worker" and key in (Key.SUMMON, Key.ACCOMPANY):
             worker = number
         else:
-            raise InvalidInput(f"key {text!r}: {key.value} takes no argument {arg!r} "
-                               "(SUMMON takes zone=N or worker=ID, ACCOMPANY worker=ID)")
+            raise InvalidInput(
+                f"key {text!r}: {key.value} takes no argument {arg!r} "
+                "(SUMMON takes zone=N or worker=ID, ACCOMPANY worker=ID)"
+            )
     return KeyPress(key, zone=zone, worker_id=worker)
 
 
@@ -465,11 +475,14 @@ class NodeConfig:
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise NodeConfigError(f"NodeConfig.{name} must be > 0 or None, got {v!r}")
         if self.publish_rate < MIN_PUBLISH_RATE:
-            raise NodeConfigError(f"NodeConfig.publish_rate must be >= {MIN_PUBLISH_RATE:g} Hz (the Husky's "
-                                  f"cmd_vel_timeout is 0.25-0.5 s), got {self.publish_rate}")
+            raise NodeConfigError(
+                f"NodeConfig.publish_rate must be >= {MIN_PUBLISH_RATE:g} Hz (the Husky's "
+                f"cmd_vel_timeout is 0.25-0.5 s), got {self.publish_rate}"
+            )
         if self.people_source not in ("detections", "tracks"):
-            raise NodeConfigError(f"NodeConfig.people_source must be 'detections' or 'tracks', "
-                                  f"got {self.people_source!r}")
+            raise NodeConfigError(
+                f"NodeConfig.people_source must be 'detections' or 'tracks', got {self.people_source!r}"
+            )
         if self.tracker is not None and not isinstance(self.tracker, TrackerConfig):
             raise NodeConfigError(f"NodeConfig.tracker must be a TrackerConfig, got {type(self.tracker).__name__}")
         if not isinstance(self.scan, ScanConfig):
@@ -507,8 +520,9 @@ class NodeStatus:
 
     def as_dict(self) -> dict:
         out = {k: getattr(self, k) for k in self.__dataclass_fields__}
-        out["command"] = dict(linear_x=self.command.linear_x, linear_y=self.command.linear_y,
-                              angular_z=self.command.angular_z)
+        out["command"] = dict(
+            linear_x=self.command.linear_x, linear_y=self.command.linear_y, angular_z=self.command.angular_z
+        )
         out["ignored_keys"] = [list(k) for k in self.ignored_keys]
         out["transitions"] = list(self.transitions)
         out["goal"] = None if self.goal is None else list(self.goal)
@@ -519,8 +533,13 @@ class NodeCore:
     """Runtime + task machine (+ tracker) behind a tick loop; see the module docstring. Not thread-safe:
     call every method from one thread (rclpy's default single-threaded executor does)."""
 
-    def __init__(self, runtime: Runtime, site: SiteConfig, config: NodeConfig | None = None,
-                 task_config: TaskConfig | None = None):
+    def __init__(
+        self,
+        runtime: Runtime,
+        site: SiteConfig,
+        config: NodeConfig | None = None,
+        task_config: TaskConfig | None = None,
+    ):
         if not isinstance(runtime, Runtime):
             raise NodeConfigError(f"runtime must be an export.runtime.Runtime, got {type(runtime).__name__}")
         self.runtime = runtime
@@ -542,13 +561,16 @@ class NodeCore:
         if value is None:
             return float(ceiling)
         if value > ceiling:
-            raise NodeConfigError(f"NodeConfig.{name} {value} exceeds the artifact's {artifact_name} {ceiling} "
-                                  "(the runtime would refuse the input)")
+            raise NodeConfigError(
+                f"NodeConfig.{name} {value} exceeds the artifact's {artifact_name} {ceiling} "
+                "(the runtime would refuse the input)"
+            )
         return float(value)
 
     @classmethod
-    def from_artifact(cls, directory, site: SiteConfig, config: NodeConfig | None = None,
-                      task_config: TaskConfig | None = None) -> "NodeCore":
+    def from_artifact(
+        cls, directory, site: SiteConfig, config: NodeConfig | None = None, task_config: TaskConfig | None = None
+    ) -> NodeCore:
         return cls(load_artifact(directory), site, config, task_config)
 
     def reset(self) -> None:
@@ -592,8 +614,9 @@ class NodeCore:
         if not isinstance(odom, OdometryInput):
             self._reject("odometry", TypeError(f"expected an OdometryInput, got {type(odom).__name__}"))
         if self._odom is not None and odom.stamp < self._odom.stamp:
-            self._reject("odometry", ValueError(f"stamp {odom.stamp:.3f} is older than the last "
-                                                f"{self._odom.stamp:.3f}"))
+            self._reject(
+                "odometry", ValueError(f"stamp {odom.stamp:.3f} is older than the last {self._odom.stamp:.3f}")
+            )
         self._odom = odom
         self._odom_stamps.append(odom.stamp)
         self._odom_poses.append(odom.pose)
@@ -612,8 +635,13 @@ class NodeCore:
         dt = min(stamp - o.stamp, self.max_odom_age)
         heading = o.yaw + 0.5 * o.omega * dt
         c, s = math.cos(heading), math.sin(heading)
-        return np.array([o.x + (c * o.v - s * o.v_lateral) * dt, o.y + (s * o.v + c * o.v_lateral) * dt,
-                         _wrap(o.yaw + o.omega * dt)])
+        return np.array(
+            [
+                o.x + (c * o.v - s * o.v_lateral) * dt,
+                o.y + (s * o.v + c * o.v_lateral) * dt,
+                _wrap(o.yaw + o.omega * dt),
+            ]
+        )
 
     def on_detections(self, detections: DetectionsInput) -> None:
         """Buffer one camera's detections for the next decision (the newest frame per camera is kept)."""
@@ -624,8 +652,10 @@ class NodeCore:
         d = detections
         last = self._camera_stamps.get(d.camera_id)
         if last is not None and d.stamp < last:
-            self._reject("detections", ValueError(f"camera {d.camera_id!r} stamp {d.stamp:.3f} is older than its "
-                                                  f"last {last:.3f}"))
+            self._reject(
+                "detections",
+                ValueError(f"camera {d.camera_id!r} stamp {d.stamp:.3f} is older than its last {last:.3f}"),
+            )
         try:
             pose = self.pose_at(d.stamp)
             positions = world_to_robot(d.positions, pose) if d.frame == "world" else d.positions
@@ -643,8 +673,9 @@ class NodeCore:
         if not isinstance(people, PeopleInput):
             self._reject("people", TypeError(f"expected a PeopleInput, got {type(people).__name__}"))
         if self._people is not None and people.stamp < self._people.stamp:
-            self._reject("people", ValueError(f"stamp {people.stamp:.3f} is older than the last "
-                                              f"{self._people.stamp:.3f}"))
+            self._reject(
+                "people", ValueError(f"stamp {people.stamp:.3f} is older than the last {self._people.stamp:.3f}")
+            )
         self._people, self._people_stamp = people, people.stamp
 
     def on_scan(self, scan: ScanInput) -> None:
@@ -694,9 +725,11 @@ class NodeCore:
             return f"stale odometry: {age:.3f} s old (limit {self.max_odom_age:g} s)"
         if age < -FUTURE_TOLERANCE:
             return f"odometry stamped {-age:.3f} s in the future"
-        checks = (("people input", self._people_stamp, self.max_people_age, self.config.require_people),
-                  ("laser scan", self._scan_stamp, self.config.max_obstacle_age, self.config.require_scan),
-                  ("obstacles input", self._obstacles_stamp, self.config.max_obstacle_age, False))
+        checks = (
+            ("people input", self._people_stamp, self.max_people_age, self.config.require_people),
+            ("laser scan", self._scan_stamp, self.config.max_obstacle_age, self.config.require_scan),
+            ("obstacles input", self._obstacles_stamp, self.config.max_obstacle_age, False),
+        )
         for what, stamp, limit, required in checks:
             if stamp is None:
                 if required:
@@ -722,8 +755,9 @@ class NodeCore:
             back = self._last_tick - now
             self.reset()
             self._last_tick = now
-            return self._publish(now, STOP, False, safe_stop=True,
-                                 reason=f"clock jumped back {back:.3f} s: node state reset")
+            return self._publish(
+                now, STOP, False, safe_stop=True, reason=f"clock jumped back {back:.3f} s: node state reset"
+            )
         self._last_tick = now
         stale = self._stale_reason(now)
         if stale is not None:
@@ -745,24 +779,41 @@ class NodeCore:
             out = self.tasks.step(now, o.pose, view)
             self._task_out = out
             goal = out.goal
-            robot = RobotInput(position=(o.x, o.y), goal=(o.x, o.y) if goal is None else goal.position,
-                               velocity=o.world_velocity, heading=o.yaw, omega=o.omega, stamp=o.stamp,
-                               speed=o.v if self.runtime.config.kinematics == "unicycle" else None)
+            robot = RobotInput(
+                position=(o.x, o.y),
+                goal=(o.x, o.y) if goal is None else goal.position,
+                velocity=o.world_velocity,
+                heading=o.yaw,
+                omega=o.omega,
+                stamp=o.stamp,
+                speed=o.v if self.runtime.config.kinematics == "unicycle" else None,
+            )
             obstacles = merge_obstacles(self._obstacles, self._scan)
             self._obstacle_count = obstacles.count
             accompany = goal is not None and goal.kind == "accompany"
-            plan = self.runtime.plan(robot, workers, obstacles, now=now, brake_at_goal=not accompany,
-                                     goal_velocity=goal.velocity if accompany else None)
+            plan = self.runtime.plan(
+                robot,
+                workers,
+                obstacles,
+                now=now,
+                brake_at_goal=not accompany,
+                goal_velocity=goal.velocity if accompany else None,
+            )
             c = self.runtime.config
             self._command = command_to_twist(plan.command, c.kinematics, o.yaw, c.time_step)
             reason = plan.reason if goal is not None else f"holding in {out.state.value}: no goal (brake)"
-            self._decision = dict(braking=plan.braking or goal is None, safe_stop=False, reason=reason,
-                                  admissible_count=plan.admissible_count)
+            self._decision = dict(
+                braking=plan.braking or goal is None,
+                safe_stop=False,
+                reason=reason,
+                admissible_count=plan.admissible_count,
+            )
         except Exception as error:  # noqa: BLE001 - any failure inside a decision must stop the robot, not the node
             self._command = STOP
             self._force = True
-            self._decision = dict(braking=True, safe_stop=True, reason=f"safe stop: {type(error).__name__}: {error}",
-                                  admissible_count=0)
+            self._decision = dict(
+                braking=True, safe_stop=True, reason=f"safe stop: {type(error).__name__}: {error}", admissible_count=0
+            )
 
     def _workers(self, now: float):
         """``(view for the task machine, WorkersInput for the runtime)`` at ``now``."""
@@ -780,13 +831,20 @@ class NodeCore:
         dt = max(now - p.stamp, 0.0)
         positions = p.positions + p.velocities * dt
         radii = np.full(len(positions), self.config.worker_radius) if p.radii is None else p.radii
-        order = np.argsort(np.linalg.norm(positions - np.array([self._odom.x, self._odom.y]), axis=1),
-                           kind="stable")[:max_workers]
-        view = SimpleNamespace(ids=p.ids[order], positions=positions[order], velocities=p.velocities[order],
-                               mask=np.ones(len(order), bool), time_since_update=np.full(len(order), dt))
+        order = np.argsort(np.linalg.norm(positions - np.array([self._odom.x, self._odom.y]), axis=1), kind="stable")[
+            :max_workers
+        ]
+        view = SimpleNamespace(
+            ids=p.ids[order],
+            positions=positions[order],
+            velocities=p.velocities[order],
+            mask=np.ones(len(order), bool),
+            time_since_update=np.full(len(order), dt),
+        )
         self._workers_count = len(order)
-        return view, WorkersInput(positions=positions[order], velocities=p.velocities[order], radii=radii[order],
-                                  stamp=p.stamp)
+        return view, WorkersInput(
+            positions=positions[order], velocities=p.velocities[order], radii=radii[order], stamp=p.stamp
+        )
 
     def _publish(self, now, command: Twist, decided: bool, safe_stop: bool = False, reason: str = "") -> Twist:
         out, changed = clamp_twist(command, self.bounds)
@@ -806,16 +864,28 @@ class NodeCore:
         scan_age, obstacles_age = age(self._scan_stamp), age(self._obstacles_stamp)
         ages = [a for a in (scan_age, obstacles_age) if a is not None]
         return NodeStatus(
-            stamp=now, command=command, decided=decided, safe_stop=bool(safe_stop),
-            braking=bool(safe_stop or d["braking"]), reason=reason,
+            stamp=now,
+            command=command,
+            decided=decided,
+            safe_stop=bool(safe_stop),
+            braking=bool(safe_stop or d["braking"]),
+            reason=reason,
             admissible_count=0 if safe_stop else int(d["admissible_count"]),
             num_candidates=int(self.runtime.num_candidates),
-            task_state=self.tasks.state.value, task_status=out.status if out is not None else TaskState.IDLE.value,
-            task_reason=out.reason if out is not None else None, target_id=out.target_id if out is not None else None,
-            goal=goal, num_workers=self._workers_count, num_obstacles=self._obstacle_count,
-            odom_age=age(None if self._odom is None else self._odom.stamp), people_age=age(self._people_stamp),
-            obstacle_age=max(ages) if ages else None, decisions=self._decisions, safe_stops=self._safe_stops,
-            clamped=self._clamped, last_input_error=self._input_error,
+            task_state=self.tasks.state.value,
+            task_status=out.status if out is not None else TaskState.IDLE.value,
+            task_reason=out.reason if out is not None else None,
+            target_id=out.target_id if out is not None else None,
+            goal=goal,
+            num_workers=self._workers_count,
+            num_obstacles=self._obstacle_count,
+            odom_age=age(None if self._odom is None else self._odom.stamp),
+            people_age=age(self._people_stamp),
+            obstacle_age=max(ages) if ages else None,
+            decisions=self._decisions,
+            safe_stops=self._safe_stops,
+            clamped=self._clamped,
+            last_input_error=self._input_error,
             ignored_keys=tuple(out.ignored) if out is not None and decided else (),
             transitions=tuple(out.transitions) if out is not None and decided else (),
         )

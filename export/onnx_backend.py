@@ -60,21 +60,23 @@ def _onnxruntime():
     try:
         import onnxruntime
     except ImportError:
-        raise ArtifactError("backend 'onnxruntime' needs the onnxruntime package (not installed): "
-                            "pip install onnxruntime (or pip install 'jaxnav[onnx]'); backend='numpy' needs "
-                            "nothing but numpy") from None
+        raise ArtifactError(
+            "backend 'onnxruntime' needs the onnxruntime package (not installed): "
+            "pip install onnxruntime (or pip install 'jaxnav[onnx]'); backend='numpy' needs "
+            "nothing but numpy"
+        ) from None
     return onnxruntime
 
 
 def _describe(io: list, what: str, where: str) -> list[tuple[str, list]]:
-    if not isinstance(io, list) or not all(isinstance(v, dict) and isinstance(v.get("name"), str)
-                                           and isinstance(v.get("shape"), list) for v in io):
+    if not isinstance(io, list) or not all(
+        isinstance(v, dict) and isinstance(v.get("name"), str) and isinstance(v.get("shape"), list) for v in io
+    ):
         raise ArtifactError(f"{where}: onnx.{what} must be a list of {{name, shape, dtype}}")
     return [(v["name"], v["shape"]) for v in io]
 
 
-def load_value_function(directory, manifest: dict, verify_checksum: bool = True,
-                        threads: int = 1) -> OnnxValueFunction:
+def load_value_function(directory, manifest: dict, verify_checksum: bool = True, threads: int = 1) -> OnnxValueFunction:
     """The onnxruntime value function of an artifact whose manifest was already validated by ``load_artifact``.
 
     Raises :class:`ArtifactError` for an artifact exported without ONNX, a missing or tampered
@@ -85,28 +87,40 @@ def load_value_function(directory, manifest: dict, verify_checksum: bool = True,
     where = str(directory / "manifest.json")
     section = manifest.get("onnx")
     if not isinstance(section, dict):
-        raise ArtifactError(f"{directory} has no ONNX model (exported without --onnx): re-export it with "
-                            "`jaxnav export RUN_DIR --out DIR --onnx`, or use backend='numpy'")
+        raise ArtifactError(
+            f"{directory} has no ONNX model (exported without --onnx): re-export it with "
+            "`jaxnav export RUN_DIR --out DIR --onnx`, or use backend='numpy'"
+        )
     name = section.get("file")
     if not isinstance(name, str) or not isinstance(section.get("sha256"), str):
         raise ArtifactError(f"{where}: onnx must name a file and its sha256")
     path = directory / name
     if section.get("weights_sha256") != manifest["weights"]["sha256"]:
-        raise ArtifactError(f"{path} was exported from other weights (weights_sha256 "
-                            f"{section.get('weights_sha256')!r} is not the artifact's {manifest['weights']['sha256']})")
+        raise ArtifactError(
+            f"{path} was exported from other weights (weights_sha256 "
+            f"{section.get('weights_sha256')!r} is not the artifact's {manifest['weights']['sha256']})"
+        )
     data = read_artifact_file(directory, name, section["sha256"], verify_checksum, where, "ONNX model")
     inputs = _describe(section.get("inputs"), "inputs", where)
     outputs = _describe(section.get("outputs"), "outputs", where)
     input_dim = int(manifest["network"]["config"]["input_dim"])
     max_workers = int(manifest["limits"]["max_workers"])
-    if len(inputs) != 2 or len(outputs) != 1 or len(inputs[0][1]) != 3 or len(inputs[1][1]) != 2 \
-            or inputs[0][1][2] != input_dim:
-        raise ArtifactError(f"{where}: onnx inputs {inputs} / outputs {outputs} are not (state (batch, workers, "
-                            f"{input_dim}), mask (batch, workers)) -> value (batch,)")
+    if (
+        len(inputs) != 2
+        or len(outputs) != 1
+        or len(inputs[0][1]) != 3
+        or len(inputs[1][1]) != 2
+        or inputs[0][1][2] != input_dim
+    ):
+        raise ArtifactError(
+            f"{where}: onnx inputs {inputs} / outputs {outputs} are not (state (batch, workers, "
+            f"{input_dim}), mask (batch, workers)) -> value (batch,)"
+        )
     workers = inputs[0][1][1] if isinstance(inputs[0][1][1], int) else None
     if workers is not None and workers < max_workers:
-        raise ArtifactError(f"{where}: the ONNX model takes {workers} workers, fewer than limits.max_workers "
-                            f"{max_workers}")
+        raise ArtifactError(
+            f"{where}: the ONNX model takes {workers} workers, fewer than limits.max_workers {max_workers}"
+        )
 
     ort = _onnxruntime()
     options = ort.SessionOptions()
@@ -119,6 +133,7 @@ def load_value_function(directory, manifest: dict, verify_checksum: bool = True,
         raise ArtifactError(f"{path}: onnxruntime cannot load the model: {error}") from None
     got = ([(v.name, list(v.shape)) for v in session.get_inputs()], [v.name for v in session.get_outputs()])
     if [n for n, _ in got[0]] != [n for n, _ in inputs] or got[1] != [n for n, _ in outputs]:
-        raise ArtifactError(f"{path}: the model's inputs {got[0]} / outputs {got[1]} are not the manifest's "
-                            f"{inputs} / {outputs}")
+        raise ArtifactError(
+            f"{path}: the model's inputs {got[0]} / outputs {got[1]} are not the manifest's {inputs} / {outputs}"
+        )
     return OnnxValueFunction(session, (inputs[0][0], inputs[1][0], outputs[0][0]), workers, input_dim)

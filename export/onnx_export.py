@@ -48,8 +48,11 @@ WORKER_AXIS = {
     "sarl": ("dynamic", ""),
     "lm_sarl": ("dynamic", ""),
     "cadrl": ("dynamic", ""),
-    "lstm_rl": ("static", "its sort of the workers by distance lowers to ONNX TopK, which jax2onnx converts only "
-                          "for a static axis length"),
+    "lstm_rl": (
+        "static",
+        "its sort of the workers by distance lowers to ONNX TopK, which jax2onnx converts only "
+        "for a static axis length",
+    ),
 }
 
 
@@ -102,24 +105,39 @@ def convert(name: str, network, net_params, max_workers: int, opset: int = DEFAU
     batch, workers = jax.export.symbolic_shape("batch, workers")
     if WORKER_AXIS[name][0] == "static":
         workers = int(max_workers)
-    specs = [jax.ShapeDtypeStruct((batch, workers, int(network.input_dim)), jnp.float32),
-             jax.ShapeDtypeStruct((batch, workers), jnp.bool_)]
+    specs = [
+        jax.ShapeDtypeStruct((batch, workers, int(network.input_dim)), jnp.float32),
+        jax.ShapeDtypeStruct((batch, workers), jnp.bool_),
+    ]
     with _quiet_jax2onnx():
         from jax2onnx import to_onnx
 
         try:
-            return to_onnx(value_function(network, net_params), specs, model_name=f"jaxnav_{name}", opset=opset,
-                           input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES))
+            return to_onnx(
+                value_function(network, net_params),
+                specs,
+                model_name=f"jaxnav_{name}",
+                opset=opset,
+                input_names=list(INPUT_NAMES),
+                output_names=list(OUTPUT_NAMES),
+            )
         except Exception as error:  # jax2onnx raises many types (TypeError, NotImplementedError, ...)
-            raise ArtifactError(f"jax2onnx could not convert the {name} value network: "
-                                f"{type(error).__name__}: {error}") from error
+            raise ArtifactError(
+                f"jax2onnx could not convert the {name} value network: {type(error).__name__}: {error}"
+            ) from error
 
 
 def _io(values) -> list[dict]:
     """Names, shapes (``int`` or the symbolic name) and dtypes of onnxruntime inputs or outputs."""
     dtypes = {"tensor(float)": "float32", "tensor(bool)": "bool"}
-    return [{"name": v.name, "shape": [d if isinstance(d, int) else str(d) for d in v.shape],
-             "dtype": dtypes.get(v.type, v.type)} for v in values]
+    return [
+        {
+            "name": v.name,
+            "shape": [d if isinstance(d, int) else str(d) for d in v.shape],
+            "dtype": dtypes.get(v.type, v.type),
+        }
+        for v in values
+    ]
 
 
 def check(model_bytes: bytes, fn, input_dim: int, max_workers: int, num_candidates: int, seed: int = 0) -> dict:
@@ -150,24 +168,44 @@ def check(model_bytes: bytes, fn, input_dim: int, max_workers: int, num_candidat
         try:
             got = session.run([outputs[0]["name"]], {inputs[0]["name"]: state, inputs[1]["name"]: mask})[0]
         except Exception as error:
-            raise ArtifactError(f"ONNX check failed: onnxruntime cannot run batch {batch} x {workers}: {error}") \
-                from None
+            raise ArtifactError(
+                f"ONNX check failed: onnxruntime cannot run batch {batch} x {workers}: {error}"
+            ) from None
         want = np.asarray(fn(state, mask), np.float32)
         if got.shape != want.shape or not np.all(np.isfinite(got)):
-            raise ArtifactError(f"ONNX check failed: onnxruntime gave shape {got.shape} (finite: "
-                                f"{bool(np.all(np.isfinite(got)))}), JAX {want.shape}, at batch {batch} x {workers}")
+            raise ArtifactError(
+                f"ONNX check failed: onnxruntime gave shape {got.shape} (finite: "
+                f"{bool(np.all(np.isfinite(got)))}), JAX {want.shape}, at batch {batch} x {workers}"
+            )
         err = np.abs(got - want)
         worst_abs = max(worst_abs, float(err.max()))
         worst_rel = max(worst_rel, float(np.max(err / np.maximum(np.abs(want), REL_FLOOR))))
     if not worst_rel <= TOLERANCE:
-        raise ArtifactError(f"ONNX check failed: onnxruntime differs from JAX by {worst_rel:.3g} relative "
-                            f"(max abs {worst_abs:.3g}; tolerance {TOLERANCE:g}); no ONNX file written")
-    return {"inputs": inputs, "outputs": outputs, "max_abs_error": worst_abs, "max_rel_error": worst_rel,
-            "cases": [[b, static or w] for b, w in cases]}
+        raise ArtifactError(
+            f"ONNX check failed: onnxruntime differs from JAX by {worst_rel:.3g} relative "
+            f"(max abs {worst_abs:.3g}; tolerance {TOLERANCE:g}); no ONNX file written"
+        )
+    return {
+        "inputs": inputs,
+        "outputs": outputs,
+        "max_abs_error": worst_abs,
+        "max_rel_error": worst_rel,
+        "cases": [[b, static or w] for b, w in cases],
+    }
 
 
-def onnx_section(out_dir, *, name: str, network, net_params, max_workers: int, num_candidates: int,
-                 weights_sha256: str, opset: int = DEFAULT_OPSET, seed: int = 0) -> dict:
+def onnx_section(
+    out_dir,
+    *,
+    name: str,
+    network,
+    net_params,
+    max_workers: int,
+    num_candidates: int,
+    weights_sha256: str,
+    opset: int = DEFAULT_OPSET,
+    seed: int = 0,
+) -> dict:
     """Convert, check, write ``value_net.onnx`` into ``out_dir``; return the manifest's ``"onnx"`` section."""
     from importlib.metadata import version
 
@@ -178,8 +216,9 @@ def onnx_section(out_dir, *, name: str, network, net_params, max_workers: int, n
     model = convert(name, network, net_params, max_workers, opset)
     onnx.helper.set_model_props(model, {"jaxnav.network": name, "jaxnav.weights_sha256": weights_sha256})
     data = model.SerializeToString()
-    checked = check(data, jax.jit(value_function(network, net_params)), int(network.input_dim), max_workers,
-                    num_candidates, seed)
+    checked = check(
+        data, jax.jit(value_function(network, net_params)), int(network.input_dim), max_workers, num_candidates, seed
+    )
     path = Path(out_dir) / ONNX_FILE
     path.write_bytes(data)
     axis, why = WORKER_AXIS[name]
@@ -192,8 +231,14 @@ def onnx_section(out_dir, *, name: str, network, net_params, max_workers: int, n
         "outputs": checked["outputs"],
         "workers_axis": axis,
         "workers_axis_note": why or "symbolic: the runtime feeds exactly the n workers (one masked row when n = 0)",
-        "check": {"against": "jax", "max_abs_error": checked["max_abs_error"],
-                  "max_rel_error": checked["max_rel_error"], "tolerance": TOLERANCE, "rel_floor": REL_FLOOR,
-                  "cases": checked["cases"], "seed": int(seed)},
+        "check": {
+            "against": "jax",
+            "max_abs_error": checked["max_abs_error"],
+            "max_rel_error": checked["max_rel_error"],
+            "tolerance": TOLERANCE,
+            "rel_floor": REL_FLOOR,
+            "cases": checked["cases"],
+            "seed": int(seed),
+        },
         "exported_with": {package: version(package) for package in REQUIRED},
     }

@@ -55,12 +55,23 @@ from pathlib import Path
 import numpy as np
 
 from export.errors import ArtifactError, InvalidInput, NodeConfigError
-from export.node_core import (DetectionsInput, NodeConfig, NodeCore, NodeStatus, OdometryInput, ScanConfig,
-                              ScanInput, Twist, parse_key_text)
+from export.node_core import (
+    DetectionsInput,
+    NodeConfig,
+    NodeCore,
+    NodeStatus,
+    OdometryInput,
+    ScanConfig,
+    ScanInput,
+    Twist,
+    parse_key_text,
+)
 from export.tasks import KeyPress, SiteConfig, TaskError, parse_key
 
-ROS_MISSING = ("jaxnav-ros2 needs rclpy, which comes with a ROS 2 install (not from PyPI): source it first, "
-               "e.g. `source /opt/ros/humble/setup.bash`, then run `pip install .[ros2]` in that shell and retry")
+ROS_MISSING = (
+    "jaxnav-ros2 needs rclpy, which comes with a ROS 2 install (not from PyPI): source it first, "
+    "e.g. `source /opt/ros/humble/setup.bash`, then run `pip install .[ros2]` in that shell and retry"
+)
 
 # name: (default, ROS parameter type, description); lists that may be empty default to None (dynamically typed)
 PARAMETERS: dict[str, tuple] = {
@@ -127,8 +138,9 @@ def settings_from_parameters(values: dict) -> NodeSettings:
         raise NodeConfigError("no artifact: pass its directory as the argument or set the 'artifact' parameter")
     bench = np.asarray(v["bench"] or (), np.float64)
     if bench.shape not in ((2,), (3,)):
-        raise NodeConfigError(f"parameter 'bench' must be x, y[, heading] in {v['world_frame'] or 'the world frame'}, "
-                              f"got {list(bench)}")
+        raise NodeConfigError(
+            f"parameter 'bench' must be x, y[, heading] in {v['world_frame'] or 'the world frame'}, got {list(bench)}"
+        )
     zones = np.asarray(v["zones"] or (), np.float64)
     if zones.size % 3:
         raise NodeConfigError(f"parameter 'zones' must hold x, y, heading per zone, got {zones.size} numbers")
@@ -146,16 +158,24 @@ def settings_from_parameters(values: dict) -> NodeSettings:
     people_topics = tuple(str(t) for t in (v["people_topics"] or ()) if t)
     try:
         site = SiteConfig(bench=bench, zones=zones.reshape(-1, 3))
-        scan = ScanConfig(sensor_pose=tuple(v["laser_pose"]), max_range=float(v["scan_max_range"]),
-                          max_points=int(v["scan_max_points"]), join_distance=float(v["scan_join_distance"]),
-                          point_radius=float(v["scan_point_radius"]))
+        scan = ScanConfig(
+            sensor_pose=tuple(v["laser_pose"]),
+            max_range=float(v["scan_max_range"]),
+            max_points=int(v["scan_max_points"]),
+            join_distance=float(v["scan_join_distance"]),
+            point_radius=float(v["scan_point_radius"]),
+        )
         config = NodeConfig(
-            decision_rate=float(v["decision_rate"]), publish_rate=float(v["publish_rate"]),
-            max_odom_age=float(v["max_odom_age"]) or None, max_people_age=float(v["max_people_age"]) or None,
+            decision_rate=float(v["decision_rate"]),
+            publish_rate=float(v["publish_rate"]),
+            max_odom_age=float(v["max_odom_age"]) or None,
+            max_people_age=float(v["max_people_age"]) or None,
             max_obstacle_age=float(v["max_obstacle_age"]),
             require_people=bool(v["require_people"]) and bool(people_topics),
             require_scan=bool(v["require_scan"]) and bool(v["scan_topic"]),
-            worker_radius=float(v["worker_radius"]), scan=scan)
+            worker_radius=float(v["worker_radius"]),
+            scan=scan,
+        )
     except (TaskError, TypeError, ValueError) as error:
         if isinstance(error, NodeConfigError):
             raise
@@ -164,11 +184,22 @@ def settings_from_parameters(values: dict) -> NodeSettings:
     if not (math.isfinite(rate) and rate > 0):
         raise NodeConfigError(f"parameter 'status_rate' must be > 0, got {rate}")
     return NodeSettings(
-        artifact=str(v["artifact"]), world_frame=str(v["world_frame"]), base_frame=str(v["base_frame"]),
-        odom_topic=str(v["odom_topic"]), people_topics=people_topics, scan_topic=str(v["scan_topic"]),
-        keypad_topic=str(v["keypad_topic"]), keypad_type=str(v["keypad_type"]), joy_buttons=joy,
-        cmd_vel_topic=str(v["cmd_vel_topic"]), status_topic=str(v["status_topic"]),
-        diagnostics_topic=str(v["diagnostics_topic"]), status_rate=rate, config=config, site=site)
+        artifact=str(v["artifact"]),
+        world_frame=str(v["world_frame"]),
+        base_frame=str(v["base_frame"]),
+        odom_topic=str(v["odom_topic"]),
+        people_topics=people_topics,
+        scan_topic=str(v["scan_topic"]),
+        keypad_topic=str(v["keypad_topic"]),
+        keypad_type=str(v["keypad_type"]),
+        joy_buttons=joy,
+        cmd_vel_topic=str(v["cmd_vel_topic"]),
+        status_topic=str(v["status_topic"]),
+        diagnostics_topic=str(v["diagnostics_topic"]),
+        status_rate=rate,
+        config=config,
+        site=site,
+    )
 
 
 # ============================================================================================
@@ -209,12 +240,20 @@ def odometry_from_msg(msg, world_frame: str = "") -> OdometryInput:
     if world_frame and frame and not _same_frame(frame, world_frame):
         raise InvalidInput(f"odometry is in frame {frame!r}, not the world frame {world_frame!r} (the node does no TF)")
     p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
-    return OdometryInput(stamp=stamp_seconds(msg.header.stamp), x=p.x, y=p.y, yaw=yaw_from_quaternion(q),
-                         v=t.linear.x, v_lateral=t.linear.y, omega=t.angular.z)
+    return OdometryInput(
+        stamp=stamp_seconds(msg.header.stamp),
+        x=p.x,
+        y=p.y,
+        yaw=yaw_from_quaternion(q),
+        v=t.linear.x,
+        v_lateral=t.linear.y,
+        omega=t.angular.z,
+    )
 
 
-def detections_from_pose_array(msg, camera_id=0, base_frame: str = "base_link",
-                               world_frame: str = "odom") -> DetectionsInput:
+def detections_from_pose_array(
+    msg, camera_id=0, base_frame: str = "base_link", world_frame: str = "odom"
+) -> DetectionsInput:
     """``geometry_msgs/PoseArray`` of people -> :class:`DetectionsInput` (robot frame if ``header.frame_id`` is
     ``base_frame``, world frame if it is ``world_frame``; other frames are rejected: the node does no TF)."""
     frame = msg.header.frame_id
@@ -223,18 +262,26 @@ def detections_from_pose_array(msg, camera_id=0, base_frame: str = "base_link",
     elif world_frame and _same_frame(frame, world_frame):
         kind = "world"
     else:
-        raise InvalidInput(f"people PoseArray in frame {frame!r}: publish it in {base_frame!r} or {world_frame!r} "
-                           "(the node does no TF lookups)")
+        raise InvalidInput(
+            f"people PoseArray in frame {frame!r}: publish it in {base_frame!r} or {world_frame!r} "
+            "(the node does no TF lookups)"
+        )
     positions = [(float(p.position.x), float(p.position.y)) for p in msg.poses]
-    return DetectionsInput(stamp=stamp_seconds(msg.header.stamp), positions=np.reshape(positions, (-1, 2)),
-                           camera_id=camera_id, frame=kind)
+    return DetectionsInput(
+        stamp=stamp_seconds(msg.header.stamp), positions=np.reshape(positions, (-1, 2)), camera_id=camera_id, frame=kind
+    )
 
 
 def scan_from_msg(msg) -> ScanInput:
     """``sensor_msgs/LaserScan`` -> :class:`ScanInput` (the laser's mounting pose is a node parameter)."""
-    return ScanInput(stamp=stamp_seconds(msg.header.stamp), angle_min=msg.angle_min,
-                     angle_increment=msg.angle_increment, ranges=np.asarray(msg.ranges, np.float64),
-                     range_min=msg.range_min, range_max=msg.range_max)
+    return ScanInput(
+        stamp=stamp_seconds(msg.header.stamp),
+        angle_min=msg.angle_min,
+        angle_increment=msg.angle_increment,
+        ranges=np.asarray(msg.ranges, np.float64),
+        range_min=msg.range_min,
+        range_max=msg.range_max,
+    )
 
 
 def keypress_from_string(msg) -> KeyPress:
@@ -246,8 +293,11 @@ def keys_from_joy(msg, previous: tuple, button_keys: tuple) -> tuple[list[str], 
     """``sensor_msgs/Joy`` -> the key names of buttons that went from released to pressed since ``previous``
     (``Joy`` repeats its state, a press is an edge), and the new button state to pass next time."""
     buttons = tuple(int(b) for b in msg.buttons)
-    keys = [button_keys[i] for i, b in enumerate(buttons)
-            if b and not (i < len(previous) and previous[i]) and i < len(button_keys) and button_keys[i]]
+    keys = [
+        button_keys[i]
+        for i, b in enumerate(buttons)
+        if b and not (i < len(previous) and previous[i]) and i < len(button_keys) and button_keys[i]
+    ]
     return keys, buttons
 
 
@@ -274,9 +324,23 @@ def diagnostic_summary(status: NodeStatus) -> tuple[int, str, list[tuple[str, st
         level = 0
     c = status.command
     message = status.reason or f"{status.task_state}: v {c.linear_x:.2f} m/s, omega {c.angular_z:.2f} rad/s"
-    keys = ("task_state", "task_status", "task_reason", "target_id", "admissible_count", "num_candidates",
-            "num_workers", "num_obstacles", "odom_age", "people_age", "obstacle_age", "decisions", "safe_stops",
-            "clamped", "last_input_error")
+    keys = (
+        "task_state",
+        "task_status",
+        "task_reason",
+        "target_id",
+        "admissible_count",
+        "num_candidates",
+        "num_workers",
+        "num_obstacles",
+        "odom_age",
+        "people_age",
+        "obstacle_age",
+        "decisions",
+        "safe_stops",
+        "clamped",
+        "last_input_error",
+    )
     values = [("linear_x", f"{c.linear_x:.3f}"), ("angular_z", f"{c.angular_z:.3f}")]
     for key in keys:
         value = getattr(status, key)
@@ -326,11 +390,13 @@ def _node_class():
             self._last_status = -math.inf
             self.create_subscription(Odometry, s.odom_topic, self._guard("odometry", self._on_odom), 10)
             for camera, topic in enumerate(s.people_topics):
-                self.create_subscription(PoseArray, topic, self._guard("people", self._on_people, camera),
-                                         qos_profile_sensor_data)
+                self.create_subscription(
+                    PoseArray, topic, self._guard("people", self._on_people, camera), qos_profile_sensor_data
+                )
             if s.scan_topic:
-                self.create_subscription(LaserScan, s.scan_topic, self._guard("scan", self._on_scan),
-                                         qos_profile_sensor_data)
+                self.create_subscription(
+                    LaserScan, s.scan_topic, self._guard("scan", self._on_scan), qos_profile_sensor_data
+                )
             if s.keypad_type == "joy":
                 self.create_subscription(Joy, s.keypad_topic, self._guard("keypad", self._on_joy), 10)
             else:
@@ -343,7 +409,8 @@ def _node_class():
                 f"artifact {s.artifact}: {self.core.runtime.config.kinematics} / {self.core.runtime.num_candidates} "
                 f"candidates; deciding at {s.config.decision_rate:g} Hz, {s.cmd_vel_topic} at "
                 f"{s.config.publish_rate:g} Hz; odometry {s.odom_topic} in {s.world_frame or 'any frame'}, people "
-                f"{list(s.people_topics)}, scan {s.scan_topic or 'off'}, keypad {s.keypad_topic} ({s.keypad_type})")
+                f"{list(s.people_topics)}, scan {s.scan_topic or 'off'}, keypad {s.keypad_topic} ({s.keypad_type})"
+            )
 
         def _guard(self, what, handler, *args):
             def callback(msg):
@@ -351,6 +418,7 @@ def _node_class():
                     handler(msg, *args)
                 except InvalidInput as error:  # the core already recorded it for the status topic
                     self.get_logger().warning(f"{what} rejected: {error}", throttle_duration_sec=1.0)
+
             return callback
 
         def _on_odom(self, msg):
@@ -389,8 +457,12 @@ def _node_class():
             level, message, values = diagnostic_summary(status)
             diag = DiagnosticArray()
             diag.header.stamp = self.get_clock().now().to_msg()
-            entry = DiagnosticStatus(level=levels[level], name=f"{self.get_name()}: planner", message=message,
-                                     hardware_id=Path(self.settings.artifact).name)
+            entry = DiagnosticStatus(
+                level=levels[level],
+                name=f"{self.get_name()}: planner",
+                message=message,
+                hardware_id=Path(self.settings.artifact).name,
+            )
             entry.values = [KeyValue(key=k, value=v) for k, v in values]
             diag.status = [entry]
             self.diag_pub.publish(diag)

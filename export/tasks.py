@@ -84,8 +84,9 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -250,17 +251,21 @@ class SiteConfig:
         return int(self.zones.shape[0])
 
     @classmethod
-    def from_layout(cls, layout, index: int | None = None) -> "SiteConfig":
+    def from_layout(cls, layout, index: int | None = None) -> SiteConfig:
         """From an ``envs.site_layout.SiteLayout`` (or anything with ``bench_access``, ``bench_center``,
         ``zone_access``, ``zone_centers``, ``zone_mask``); ``index`` picks one layout of a batch.
         Bench heading: facing the bench centre; zone headings: facing the zone centre."""
+
         def get(name):
             a = np.asarray(getattr(layout, name))
             return a[index] if index is not None else a
 
         bench_xy, bench_c = get("bench_access").astype(np.float64), get("bench_center").astype(np.float64)
-        access, centres, mask = get("zone_access").astype(np.float64), get("zone_centers").astype(np.float64), \
-            get("zone_mask").astype(bool)
+        access, centres, mask = (
+            get("zone_access").astype(np.float64),
+            get("zone_centers").astype(np.float64),
+            get("zone_mask").astype(bool),
+        )
         access, centres = access[mask], centres[mask]
         bh = math.atan2(*(bench_c - bench_xy)[::-1])
         zh = np.arctan2(centres[:, 1] - access[:, 1], centres[:, 0] - access[:, 0])
@@ -288,13 +293,27 @@ class TaskConfig:
     target_max_coast: float = 0.5
 
     def __post_init__(self):
-        for name in ("arrival_tolerance", "approach_distance", "home_zone_radius", "accompany_min_distance",
-                     "accompany_max_distance", "accompany_pick_radius", "hold_timeout", "reacquire_gate"):
+        for name in (
+            "arrival_tolerance",
+            "approach_distance",
+            "home_zone_radius",
+            "accompany_min_distance",
+            "accompany_max_distance",
+            "accompany_pick_radius",
+            "hold_timeout",
+            "reacquire_gate",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise TaskConfigError(f"TaskConfig.{name} must be > 0, got {v!r}")
-        for name in ("accompany_behind", "accompany_side", "moving_speed", "goal_time_constant",
-                     "side_switch_margin", "target_max_coast"):
+        for name in (
+            "accompany_behind",
+            "accompany_side",
+            "moving_speed",
+            "goal_time_constant",
+            "side_switch_margin",
+            "target_max_coast",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise TaskConfigError(f"TaskConfig.{name} must be >= 0, got {v!r}")
@@ -363,8 +382,10 @@ class _Workers:
             raise TaskInputError(f"workers need ids, positions, velocities and mask: {e}") from e
         n = mask.shape[0] if mask.ndim == 1 else -1
         if n < 0 or ids.shape != (n,) or pos.shape != (n, 2) or vel.shape != (n, 2):
-            raise TaskInputError(f"inconsistent worker shapes: ids {ids.shape}, positions {pos.shape}, "
-                                 f"velocities {vel.shape}, mask {mask.shape}")
+            raise TaskInputError(
+                f"inconsistent worker shapes: ids {ids.shape}, positions {pos.shape}, "
+                f"velocities {vel.shape}, mask {mask.shape}"
+            )
         if not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(vel[mask]))):
             raise TaskInputError("non-finite worker position or velocity")
         tsu = None
@@ -471,8 +492,15 @@ class TaskManager:
         self._automatic(t, dt, pose, ws, transitions)
         task = self._task
         goal = task.goal if task.state in (TaskState.SENDING, TaskState.SUMMONED, TaskState.ACCOMPANYING) else None
-        return TaskOutput(goal=goal, state=task.state, status=self._status(t, pose), reason=self._reason,
-                          target_id=task.worker_id, ignored=tuple(ignored), transitions=tuple(transitions))
+        return TaskOutput(
+            goal=goal,
+            state=task.state,
+            status=self._status(t, pose),
+            reason=self._reason,
+            target_id=task.worker_id,
+            ignored=tuple(ignored),
+            transitions=tuple(transitions),
+        )
 
     # -- keys -------------------------------------------------------------------------------
 
@@ -528,8 +556,13 @@ class TaskManager:
                 return "already sending to the workbench"
             self._return_zone = self._nearest_zone(pose)
             b = self.site.bench
-            goal = Goal(b[:2].copy(), float(b[2]) if b.size == 3 else None, self.config.arrival_tolerance, "bench",
-                        self.site.bench_name)
+            goal = Goal(
+                b[:2].copy(),
+                float(b[2]) if b.size == 3 else None,
+                self.config.arrival_tolerance,
+                "bench",
+                self.site.bench_name,
+            )
             self._go(_Task(TaskState.SENDING, goal=goal), f"SEND: to the {self.site.bench_name}", transitions)
             return None
         if k is Key.SUMMON:
@@ -572,8 +605,13 @@ class TaskManager:
 
     def _zone_task(self, z: int) -> _Task:
         row = self.site.zones[z]
-        goal = Goal(row[:2].copy(), float(row[2]) if row.size == 3 else None, self.config.arrival_tolerance, "zone",
-                    self.site.zone_names[z])
+        goal = Goal(
+            row[:2].copy(),
+            float(row[2]) if row.size == 3 else None,
+            self.config.arrival_tolerance,
+            "zone",
+            self.site.zone_names[z],
+        )
         return _Task(TaskState.SUMMONED, goal=goal, zone=z)
 
     def _nearest_zone(self, pose) -> int | None:
@@ -628,8 +666,14 @@ class TaskManager:
         if n < 1e-6:
             off, n = raw, rl
         off = off * (np.clip(n, cfg.accompany_min_distance, cfg.accompany_max_distance) / n)
-        return Goal(p + off, math.atan2(d[1], d[0]), cfg.arrival_tolerance, "accompany", f"worker {task.worker_id}",
-                    velocity=np.asarray(v, np.float64).copy() if moving else np.zeros(2))
+        return Goal(
+            p + off,
+            math.atan2(d[1], d[0]),
+            cfg.arrival_tolerance,
+            "accompany",
+            f"worker {task.worker_id}",
+            velocity=np.asarray(v, np.float64).copy() if moving else np.zeros(2),
+        )
 
     # -- automatic transitions ------------------------------------------------------------------
 
@@ -654,11 +698,16 @@ class TaskManager:
             if i is None:
                 lost = t - task.lost_since
                 guess = task.last_pos + task.last_vel * min(lost, 1.0)
-                cands = [j for j in (ws.nearest(task.last_pos, cfg.reacquire_gate),
-                                     ws.nearest(guess, cfg.reacquire_gate)) if j is not None]
+                cands = [
+                    j
+                    for j in (ws.nearest(task.last_pos, cfg.reacquire_gate), ws.nearest(guess, cfg.reacquire_gate))
+                    if j is not None
+                ]
                 if cands:
-                    i = min(cands, key=lambda j: min(np.linalg.norm(ws.pos[j] - task.last_pos),
-                                                     np.linalg.norm(ws.pos[j] - guess)))
+                    i = min(
+                        cands,
+                        key=lambda j: min(np.linalg.norm(ws.pos[j] - task.last_pos), np.linalg.norm(ws.pos[j] - guess)),
+                    )
                     how = f"re-acquired as worker {int(ws.ids[i])} (was {task.worker_id})"
             if i is not None:
                 old = task.worker_id

@@ -65,8 +65,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any, Hashable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -202,7 +203,8 @@ class CameraFrame:
             conf = conf.reshape(0)
         if conf.shape != (n,):
             raise InvalidDetectionError(
-                f"{cam}: confidences must have shape ({n},) to match positions, got {conf.shape}")
+                f"{cam}: confidences must have shape ({n},) to match positions, got {conf.shape}"
+            )
         bad = ~np.all(np.isfinite(pos), axis=1)
         if bad.any():
             raise InvalidDetectionError(f"{cam}: non-finite position in detection(s) {np.nonzero(bad)[0].tolist()}")
@@ -211,7 +213,8 @@ class CameraFrame:
             raise InvalidDetectionError(f"{cam}: non-finite confidence in detection(s) {bad}")
         if np.any(conf < 0) or np.any(conf > 1):
             raise InvalidDetectionError(
-                f"{cam}: confidences must lie in [0, 1], got min {conf.min():.3g} max {conf.max():.3g}")
+                f"{cam}: confidences must lie in [0, 1], got min {conf.min():.3g} max {conf.max():.3g}"
+            )
         rad = None
         if self.radii is not None:
             rad = np.asarray(self.radii, dtype=np.float64)
@@ -281,20 +284,37 @@ class TrackerConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 if strict else v >= 0)):
                 raise TrackingConfigError(f"TrackerConfig.{name} must be {'> 0' if strict else '>= 0'}, got {v!r}")
 
-        for name in ("fusion_gate", "process_noise", "measurement_std", "init_velocity_std", "gate_chi2",
-                     "max_association_distance", "max_coast_time", "max_frame_age", "default_radius",
-                     "min_radius", "max_radius"):
+        for name in (
+            "fusion_gate",
+            "process_noise",
+            "measurement_std",
+            "init_velocity_std",
+            "gate_chi2",
+            "max_association_distance",
+            "max_coast_time",
+            "max_frame_age",
+            "default_radius",
+            "min_radius",
+            "max_radius",
+        ):
             positive(name)
         for name in ("measurement_std_per_m", "future_tolerance", "min_velocity_age"):
             positive(name, strict=False)
-        for name in ("max_workers", "max_tracks", "max_detections_per_camera", "confirm_hits", "confirm_window",
-                     "max_misses"):
+        for name in (
+            "max_workers",
+            "max_tracks",
+            "max_detections_per_camera",
+            "confirm_hits",
+            "confirm_window",
+            "max_misses",
+        ):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
                 raise TrackingConfigError(f"TrackerConfig.{name} must be an integer >= 1, got {v!r}")
         if self.confirm_hits > self.confirm_window:
             raise TrackingConfigError(
-                f"confirm_hits (M={self.confirm_hits}) must be <= confirm_window (N={self.confirm_window})")
+                f"confirm_hits (M={self.confirm_hits}) must be <= confirm_window (N={self.confirm_window})"
+            )
         for name in ("min_confidence", "birth_confidence", "radius_smoothing", "confidence_smoothing"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
@@ -373,9 +393,16 @@ def fuse_detections(frames: Sequence[CameraFrame], config: TrackerConfig) -> lis
             if rad is not None:
                 swr[g] += float(w[k] * rad[k])
                 swr_w[g] += float(w[k])
-    return [Cluster(position=swp[g] / sw[g], variance=sw2v[g] / sw[g] ** 2, confidence=1.0 - miss[g],
-                    radius=swr[g] / swr_w[g] if swr_w[g] > 0 else float("nan"), members=tuple(members[g]))
-            for g in range(len(members))]
+    return [
+        Cluster(
+            position=swp[g] / sw[g],
+            variance=sw2v[g] / sw[g] ** 2,
+            confidence=1.0 - miss[g],
+            radius=swr[g] / swr_w[g] if swr_w[g] > 0 else float("nan"),
+            members=tuple(members[g]),
+        )
+        for g in range(len(members))
+    ]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -407,7 +434,7 @@ class _Track:
             return
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
-        q11, q12, q22 = q * dt ** 3 / 3.0, q * dt ** 2 / 2.0, q * dt
+        q11, q12, q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
         Q = np.array([[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]])
         self.x = F @ self.x
         self.P = F @ self.P @ F.T + Q
@@ -471,8 +498,12 @@ class TrackedWorkers:
         """The real (masked) rows, unpadded: ``positions (n, 2)``, ``velocities (n, 2)``, ``radii (n,)``,
         ``stamp``; the keyword form the runtime's worker input takes (``WorkersInput(**d)``)."""
         m = self.mask
-        return {"positions": self.positions[m].copy(), "velocities": self.velocities[m].copy(),
-                "radii": self.radii[m].copy(), "stamp": self.stamp}
+        return {
+            "positions": self.positions[m].copy(),
+            "velocities": self.velocities[m].copy(),
+            "radii": self.radii[m].copy(),
+            "stamp": self.stamp,
+        }
 
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -500,8 +531,19 @@ class WorkerTracker:
 
     def tracks(self) -> list[dict]:
         """Every live track (tentative too), for diagnostics."""
-        return [dict(id=t.id, confirmed=t.confirmed, position=t.x[:2].copy(), velocity=t.x[2:].copy(),
-                     hits=t.hits, misses=t.misses, last_update=t.last_update, radius=t.radius) for t in self._tracks]
+        return [
+            dict(
+                id=t.id,
+                confirmed=t.confirmed,
+                position=t.x[:2].copy(),
+                velocity=t.x[2:].copy(),
+                hits=t.hits,
+                misses=t.misses,
+                last_update=t.last_update,
+                radius=t.radius,
+            )
+            for t in self._tracks
+        ]
 
     # -- validation -----------------------------------------------------------------------
 
@@ -521,8 +563,10 @@ class WorkerTracker:
                 raise UnknownCameraError(f"camera {f.camera_id!r} appears twice in one update")
             seen.add(f.camera_id)
             if f.num_detections > cfg.max_detections_per_camera:
-                raise InvalidDetectionError(f"camera {f.camera_id!r}: {f.num_detections} detections exceed "
-                                            f"max_detections_per_camera={cfg.max_detections_per_camera}")
+                raise InvalidDetectionError(
+                    f"camera {f.camera_id!r}: {f.num_detections} detections exceed "
+                    f"max_detections_per_camera={cfg.max_detections_per_camera}"
+                )
         if now is None:
             if not frames:
                 raise TimestampError("update() with no frames needs an explicit `now`")
@@ -625,8 +669,11 @@ class WorkerTracker:
         nu = z[None, :, :] - x[:, None, :]  # (T, D, 2)
         S = P[:, None, :, :] + var[None, :, None, None] * np.eye(2)  # (T, D, 2, 2)
         det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-        d2 = (S[..., 1, 1] * nu[..., 0] ** 2 - (S[..., 0, 1] + S[..., 1, 0]) * nu[..., 0] * nu[..., 1]
-              + S[..., 0, 0] * nu[..., 1] ** 2) / det
+        d2 = (
+            S[..., 1, 1] * nu[..., 0] ** 2
+            - (S[..., 0, 1] + S[..., 1, 0]) * nu[..., 0] * nu[..., 1]
+            + S[..., 0, 0] * nu[..., 1] ** 2
+        ) / det
         ok = (d2 <= cfg.gate_chi2) & (np.linalg.norm(nu, axis=-1) <= cfg.max_association_distance)
         return d2, ok
 
@@ -648,11 +695,20 @@ class WorkerTracker:
 
     def _birth(self, cl: Cluster, t: float) -> _Track:
         cfg = self.config
-        P = np.diag([cl.variance, cl.variance, cfg.init_velocity_std ** 2, cfg.init_velocity_std ** 2])
+        P = np.diag([cl.variance, cl.variance, cfg.init_velocity_std**2, cfg.init_velocity_std**2])
         observed = math.isfinite(cl.radius)
         radius = float(np.clip(cl.radius, cfg.min_radius, cfg.max_radius)) if observed else cfg.default_radius
-        tr = _Track(id=self._next_id, x=np.array([cl.position[0], cl.position[1], 0.0, 0.0]), P=P, t=t, born=t,
-                    last_update=t, radius=radius, radius_observed=observed, confidence=cl.confidence)
+        tr = _Track(
+            id=self._next_id,
+            x=np.array([cl.position[0], cl.position[1], 0.0, 0.0]),
+            P=P,
+            t=t,
+            born=t,
+            last_update=t,
+            radius=radius,
+            radius_observed=observed,
+            confidence=cl.confidence,
+        )
         self._next_id += 1
         return tr
 
@@ -668,9 +724,15 @@ class WorkerTracker:
             rows.append((float(np.linalg.norm(pos - ref)), -tr.confidence, tr.id, tr, pos))
         rows.sort(key=lambda r: r[:3])
         out = {
-            "positions": np.zeros((W, 2)), "velocities": np.zeros((W, 2)), "radii": np.zeros(W),
-            "ids": np.full(W, -1, np.int64), "mask": np.zeros(W, bool), "confidences": np.zeros(W),
-            "position_std": np.zeros(W), "time_since_update": np.zeros(W), "coasting": np.zeros(W, bool),
+            "positions": np.zeros((W, 2)),
+            "velocities": np.zeros((W, 2)),
+            "radii": np.zeros(W),
+            "ids": np.full(W, -1, np.int64),
+            "mask": np.zeros(W, bool),
+            "confidences": np.zeros(W),
+            "position_std": np.zeros(W),
+            "time_since_update": np.zeros(W),
+            "coasting": np.zeros(W, bool),
             "velocity_valid": np.zeros(W, bool),
         }
         for k, (_, _, _, tr, pos) in enumerate(rows[:W]):
@@ -688,5 +750,12 @@ class WorkerTracker:
         for a in out.values():
             a.setflags(write=False)
         pose = None if self._robot_pose is None else self._robot_pose.copy()
-        return TrackedWorkers(**out, stamp=now, robot_pose=pose, num_confirmed=len(confirmed),
-                              num_dropped=max(len(confirmed) - W, 0), stale=stale, dropped_frames=dropped)
+        return TrackedWorkers(
+            **out,
+            stamp=now,
+            robot_pose=pose,
+            num_confirmed=len(confirmed),
+            num_dropped=max(len(confirmed) - W, 0),
+            stale=stale,
+            dropped_frames=dropped,
+        )

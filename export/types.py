@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -48,8 +49,12 @@ def _array(owner: str, name: str, value, shape: tuple) -> np.ndarray:
 def _scalar(owner: str, name: str, value, positive: bool = False) -> F32:
     if isinstance(value, (bool, np.bool_)):
         raise InvalidInput(f"{owner}.{name} must be a number, got {value!r}")
-    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
-            and abs(value) <= _F32_MAX:
+    if (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and abs(value) <= _F32_MAX
+    ):
         arr = F32(value)
     else:
         arr = _array(owner, name, value, ())
@@ -77,8 +82,11 @@ def _from_mapping(cls, data: Mapping[str, Any]):
     unknown = sorted(set(data) - names)
     if unknown:
         raise InvalidInput(f"unknown {cls.__name__} key(s) {unknown}; known: {sorted(names)}")
-    required = sorted(f.name for f in dataclasses.fields(cls)
-                      if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+    required = sorted(
+        f.name
+        for f in dataclasses.fields(cls)
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    )
     missing = sorted(set(required) - set(data))
     if missing:
         raise InvalidInput(f"{cls.__name__} is missing key(s) {missing}")
@@ -115,7 +123,7 @@ class RobotInput:
         set_("stamp", _optional_stamp("robot", self.stamp))
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> "RobotInput":
+    def from_mapping(cls, data: Mapping[str, Any]) -> RobotInput:
         return _from_mapping(cls, data)
 
 
@@ -133,8 +141,11 @@ class WorkersInput:
         positions = np.zeros((0, 2)) if np.size(self.positions) == 0 else self.positions
         set_("positions", _array("workers", "positions", positions, (-1, 2)))
         n = len(self.positions)
-        velocities = np.zeros((n, 2)) if self.velocities is None or (n == 0 and np.size(self.velocities) == 0) \
+        velocities = (
+            np.zeros((n, 2))
+            if self.velocities is None or (n == 0 and np.size(self.velocities) == 0)
             else self.velocities
+        )
         set_("velocities", _array("workers", "velocities", velocities, (n, 2)))
         if self.radii is None:
             raise InvalidInput("workers.radii is required (one radius per worker, metres)")
@@ -150,11 +161,11 @@ class WorkersInput:
         return int(self.positions.shape[0])
 
     @classmethod
-    def empty(cls) -> "WorkersInput":
+    def empty(cls) -> WorkersInput:
         return cls(positions=np.zeros((0, 2)), velocities=np.zeros((0, 2)), radii=np.zeros((0,)))
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> "WorkersInput":
+    def from_mapping(cls, data: Mapping[str, Any]) -> WorkersInput:
         return _from_mapping(cls, data)
 
 
@@ -190,11 +201,11 @@ class ObstaclesInput:
         return len(self.segments) + len(self.boxes) + len(self.circles)
 
     @classmethod
-    def empty(cls) -> "ObstaclesInput":
+    def empty(cls) -> ObstaclesInput:
         return cls()
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> "ObstaclesInput":
+    def from_mapping(cls, data: Mapping[str, Any]) -> ObstaclesInput:
         return _from_mapping(cls, data)
 
 
@@ -221,13 +232,20 @@ class Robot(NamedTuple):
     radius: np.ndarray
     v_pref: np.ndarray
 
-    def take(self, rows) -> "Robot":
+    def take(self, rows) -> Robot:
         """The candidates ``rows`` of robot states with a leading candidate axis (fields without one, such as
         a shared goal ``(2,)`` or the scalars, are kept as they are)."""
         pick = lambda a, ndim: a[rows] if np.ndim(a) == ndim else a  # noqa: E731 - candidate axis present
-        return Robot(position=pick(self.position, 2), velocity=pick(self.velocity, 2), heading=pick(self.heading, 1),
-                     speed=pick(self.speed, 1), omega=pick(self.omega, 1), goal=pick(self.goal, 2),
-                     radius=self.radius, v_pref=self.v_pref)
+        return Robot(
+            position=pick(self.position, 2),
+            velocity=pick(self.velocity, 2),
+            heading=pick(self.heading, 1),
+            speed=pick(self.speed, 1),
+            omega=pick(self.omega, 1),
+            goal=pick(self.goal, 2),
+            radius=self.radius,
+            v_pref=self.v_pref,
+        )
 
 
 class Workers(NamedTuple):

@@ -196,8 +196,9 @@ class SarlValue:
 
     def __init__(self, params: dict, config: dict):
         take = lambda name: np.asarray(params[name], F32)  # noqa: E731
-        layers = lambda prefix, count: [(take(f"{prefix}/dense_{i}/kernel"), take(f"{prefix}/dense_{i}/bias"))  # noqa: E731
-                                        for i in range(count)]
+        layers = lambda prefix, count: [  # noqa: E731
+            (take(f"{prefix}/dense_{i}/kernel"), take(f"{prefix}/dense_{i}/bias")) for i in range(count)
+        ]
         self.params, self.config = params, config
         mlp1 = layers("mlp1", len(config["mlp1_dims"]))
         attention = layers("attention", len(config["attention_dims"]))
@@ -219,8 +220,11 @@ class SarlValue:
         fused[:d1, self.width + 1 :], fused[d1, self.width + 1 :] = m2_kernel, m2_bias
         self.fused = fused
         self.global_state = bool(config.get("with_global_state", True))
-        self.mean_kernel = np.concatenate([first[d1:], first_bias[None]]) if self.global_state else \
-            np.concatenate([np.zeros((d1, self.width), F32), first_bias[None]])  # [mean, 1] -> attention's rest
+        self.mean_kernel = (
+            np.concatenate([first[d1:], first_bias[None]])
+            if self.global_state
+            else np.concatenate([np.zeros((d1, self.width), F32), first_bias[None]])
+        )  # [mean, 1] -> attention's rest
         self.attention = [_augmented(w, b, ones_out=i < len(attention) - 2) for i, (w, b) in enumerate(attention[1:])]
         self.mlp2_hidden = [_augmented(w, b, ones_out=True, ones_first=True) for w, b in mlp2[1:-1]]
         self.mlp2_last = _augmented(*mlp2[-1], ones_out=False, ones_first=True)  # [sum w, pooled] -> crowd
@@ -301,7 +305,9 @@ def cadrl(params: dict, config: dict, state, self_state):
     """``CADRL.__call__``: min over humans of the pair value; the null-human row when there is none."""
     n_layers = len(config["mlp_dims"])
     if state.shape[1] == 0:
-        null_row = np.concatenate([self_state, np.zeros(self_state.shape[:-1] + (JOINT_STATE_DIM - SELF_STATE_DIM,), F32)], -1)
+        null_row = np.concatenate(
+            [self_state, np.zeros(self_state.shape[:-1] + (JOINT_STATE_DIM - SELF_STATE_DIM,), F32)], -1
+        )
         return _mlp(params, "value_network", n_layers, null_row)[..., 0].astype(F32)
     values = _mlp(params, "value_network", n_layers, state)[..., 0].astype(F32)
     return np.min(values, axis=-1)
@@ -361,8 +367,14 @@ def expected_shapes(name: str, config: dict) -> dict[str, tuple[int, ...]]:
         mlp("value_network", JOINT_STATE_DIM, config["mlp_dims"])
     elif name == "lstm_rl":
         hidden = int(config["global_state_dim"])
-        shapes.update({"lstm/weight_ih": (4 * hidden, JOINT_STATE_DIM), "lstm/weight_hh": (4 * hidden, hidden),
-                       "lstm/bias_ih": (4 * hidden,), "lstm/bias_hh": (4 * hidden,)})
+        shapes.update(
+            {
+                "lstm/weight_ih": (4 * hidden, JOINT_STATE_DIM),
+                "lstm/weight_hh": (4 * hidden, hidden),
+                "lstm/bias_ih": (4 * hidden,),
+                "lstm/bias_hh": (4 * hidden,),
+            }
+        )
         mlp("mlp", SELF_STATE_DIM + hidden, config["mlp_dims"])
     else:
         raise ArtifactError(f"unknown network {name!r}; this runtime knows {sorted(FORWARD)}")

@@ -84,7 +84,10 @@ def cmd_bench_env(args) -> int:
     with Progress() as progress:
         task = progress.add_task("env steps/s", total=len(batch_sizes))
         rows = bench_env(
-            batch_sizes, num_steps=args.steps, repeats=args.repeats, num_humans=args.humans,
+            batch_sizes,
+            num_steps=args.steps,
+            repeats=args.repeats,
+            num_humans=args.humans,
             progress=lambda row: progress.advance(task),
         )
     table = Table(title=f"CrowdNav env throughput ({args.humans} ORCA humans, random actions, auto-reset)")
@@ -92,8 +95,11 @@ def cmd_bench_env(args) -> int:
         table.add_column(column, justify="right")
     for row in rows:
         table.add_row(
-            str(row["batch"]), f"{row['steps_per_second']:,.0f}", f"{row['compile_s']:.1f}",
-            f"{row['run_s']:.3f}", str(row["episodes_finished"]),
+            str(row["batch"]),
+            f"{row['steps_per_second']:,.0f}",
+            f"{row['compile_s']:.1f}",
+            f"{row['run_s']:.3f}",
+            str(row["episodes_finished"]),
         )
     Console().print(table)
     best = max(rows, key=lambda r: r["steps_per_second"])
@@ -127,26 +133,43 @@ def _bench_site_env(args) -> int:
     if not 1 <= workers <= 4 or args.pool_size <= 0:
         raise ValueError("--workers must be in [1, 4] and --pool-size positive")
     print(f"generating {args.pool_size} feasible layouts, then timing ...", flush=True)
-    rows = bench_site_env(args.batch_sizes, num_steps=args.steps, repeats=args.repeats, num_workers=workers,
-                          pool_size=args.pool_size, sensing=not args.no_sensing, crowd_model=args.crowd_model,
-                          reset_select_bytes=args.reset_select_bytes, worker_obstacle_slots=args.worker_obstacle_slots,
-                          progress=lambda row: print(f"  batch {row['batch']}: {row['steps_per_second']:,.0f} "
-                                                     "steps/s", flush=True))
+    rows = bench_site_env(
+        args.batch_sizes,
+        num_steps=args.steps,
+        repeats=args.repeats,
+        num_workers=workers,
+        pool_size=args.pool_size,
+        sensing=not args.no_sensing,
+        crowd_model=args.crowd_model,
+        reset_select_bytes=args.reset_select_bytes,
+        worker_obstacle_slots=args.worker_obstacle_slots,
+        progress=lambda row: print(f"  batch {row['batch']}: {row['steps_per_second']:,.0f} steps/s", flush=True),
+    )
     model = {"orca": "ORCA", "social_force": "social-force"}[args.crowd_model]
-    table = Table(title=f"Site env throughput ({workers} {model} workers, {rows[0]['clutter_slots']} clutter slots, "
-                  f"sensing {'on' if not args.no_sensing else 'off'}, random (v, omega), auto-reset from a pool of "
-                  f"{args.pool_size} layouts)")
+    table = Table(
+        title=f"Site env throughput ({workers} {model} workers, {rows[0]['clutter_slots']} clutter slots, "
+        f"sensing {'on' if not args.no_sensing else 'off'}, random (v, omega), auto-reset from a pool of "
+        f"{args.pool_size} layouts)"
+    )
     for column in ("batch", "steps/s", "compile s", "best run s", "episodes ended"):
         table.add_column(column, justify="right")
     for row in rows:
-        table.add_row(str(row["batch"]), f"{row['steps_per_second']:,.0f}", f"{row['compile_s']:.1f}",
-                      f"{row['run_s']:.3f}", str(row["episodes_finished"]))
+        table.add_row(
+            str(row["batch"]),
+            f"{row['steps_per_second']:,.0f}",
+            f"{row['compile_s']:.1f}",
+            f"{row['run_s']:.3f}",
+            str(row["episodes_finished"]),
+        )
     Console().print(table)
     best = max(rows, key=lambda r: r["steps_per_second"])
-    print(f"best: {best['steps_per_second']:,.0f} steps/s at batch {best['batch']} "
-          f"(layout pool generated in {rows[0]['pool_generation_s']:.1f} s, not timed)")
-    _write_json(args.out, {"benchmark": "env", "scenario": "site", "workers": workers, "rows": rows,
-                           "provenance": provenance()})
+    print(
+        f"best: {best['steps_per_second']:,.0f} steps/s at batch {best['batch']} "
+        f"(layout pool generated in {rows[0]['pool_generation_s']:.1f} s, not timed)"
+    )
+    _write_json(
+        args.out, {"benchmark": "env", "scenario": "site", "workers": workers, "rows": rows, "provenance": provenance()}
+    )
     return 0
 
 
@@ -156,8 +179,7 @@ def cmd_render_episode(args) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from envs import render
-    from envs import site
+    from envs import render, site
     from envs import site_layout as sl
     from jaxnav.planner import Planner, PlannerParams
 
@@ -193,13 +215,25 @@ def cmd_render_episode(args) -> int:
     headings.append(float(state.robot.heading))
     workers.append(np.asarray(state.workers.position))
     masks.append(np.asarray(state.workers.mask))
-    fov = float(np.asarray(jnp.max(params.sensor.camera_yaw + params.sensor.camera_half_fov)
-                           - jnp.min(params.sensor.camera_yaw - params.sensor.camera_half_fov)))
+    fov = float(
+        np.asarray(
+            jnp.max(params.sensor.camera_yaw + params.sensor.camera_half_fov)
+            - jnp.min(params.sensor.camera_yaw - params.sensor.camera_half_fov)
+        )
+    )
     title = f"{args.task}, seed {args.seed}: {site.OUTCOME_NAMES[outcome]} after {len(robots) - 1} steps"
-    render.save_episode_gif(layout, np.stack(robots), args.out, worker_positions=np.stack(workers),
-                            robot_headings=np.array(headings), worker_mask=np.stack(masks),
-                            robot_radius=float(params.robot_radius), fov=(fov, float(params.sensor.camera_max_range[0])),
-                            stride=args.stride, title=title)
+    render.save_episode_gif(
+        layout,
+        np.stack(robots),
+        args.out,
+        worker_positions=np.stack(workers),
+        robot_headings=np.array(headings),
+        worker_mask=np.stack(masks),
+        robot_radius=float(params.robot_radius),
+        fov=(fov, float(params.sensor.camera_max_range[0])),
+        stride=args.stride,
+        title=title,
+    )
     print(f"wrote {args.out} ({title})")
     return 0
 
@@ -217,8 +251,10 @@ def cmd_train(args) -> int:
         result = train(configs.load(args.config, args.overrides), out, progress=not args.quiet)
     if result.get("test"):
         Console().print(_summary_table(f"{result['config_name']}: test episodes after training", result["test"]))
-    print(f"trained in {result['train_seconds']:.0f} s; run directory {out} (config.yaml, metrics.jsonl, "
-          "checkpoints/, curves.png, results.json)")
+    print(
+        f"trained in {result['train_seconds']:.0f} s; run directory {out} (config.yaml, metrics.jsonl, "
+        "checkpoints/, curves.png, results.json)"
+    )
     return 0
 
 
@@ -242,17 +278,32 @@ def cmd_bench_policy(args) -> int:
         for dtype in args.dtypes:
             for value_backend in args.value_backends:
                 rows += bench_policy(
-                    args.batch_sizes, variant, dtype, inner=args.inner, repeats=args.repeats,
+                    args.batch_sizes,
+                    variant,
+                    dtype,
+                    inner=args.inner,
+                    repeats=args.repeats,
                     value_backend=value_backend,
-                    progress=lambda row: print(f"  {row['variant']} {row['dtype']} {row['value_backend']} batch "
-                                               f"{row['batch']}: {row['decisions_per_second']:,.0f} decisions/s",
-                                               flush=True))
+                    progress=lambda row: print(
+                        f"  {row['variant']} {row['dtype']} {row['value_backend']} batch "
+                        f"{row['batch']}: {row['decisions_per_second']:,.0f} decisions/s",
+                        flush=True,
+                    ),
+                )
     table = Table(title="SARL planner decisions/s (candidates + DWA mask + lookahead + argmax)")
     for column in ("variant", "dtype", "value net", "K", "batch", "decisions/s", "ms / batch", "compile s"):
         table.add_column(column, justify="right")
     for row in rows:
-        table.add_row(row["variant"], row["dtype"], row["value_backend"], str(row["candidates"]), str(row["batch"]),
-                      f"{row['decisions_per_second']:,.0f}", f"{row['ms_per_batch']:.3f}", f"{row['compile_s']:.1f}")
+        table.add_row(
+            row["variant"],
+            row["dtype"],
+            row["value_backend"],
+            str(row["candidates"]),
+            str(row["batch"]),
+            f"{row['decisions_per_second']:,.0f}",
+            f"{row['ms_per_batch']:.3f}",
+            f"{row['compile_s']:.1f}",
+        )
     Console().print(table)
     _write_json(args.out, {"benchmark": "policy", "rows": rows, "provenance": provenance()})
     return 0
@@ -276,11 +327,14 @@ def cmd_quickstart(args) -> int:
 
         print(f"replacing the previous quickstart run in {out / 'sarl'}")
         shutil.rmtree(out / "sarl")
-    print("1/4  train SARL on CrowdNav circle crossing (preset sarl_quickstart: IL from ORCA, then deep V-learning) ...")
+    print(
+        "1/4  train SARL on CrowdNav circle crossing (preset sarl_quickstart: IL from ORCA, then deep V-learning) ..."
+    )
     _run_subcommand(["train", "sarl_quickstart", "--out", str(out / "sarl")])
     print("2/4  ORCA robot on the same 500 test episodes, for comparison ...")
-    _run_subcommand(["eval", "--config", "crowdnav_circle_crossing", "--policy", "orca",
-                     "--out", str(out / "orca_robot.json")])
+    _run_subcommand(
+        ["eval", "--config", "crowdnav_circle_crossing", "--policy", "orca", "--out", str(out / "orca_robot.json")]
+    )
     print("3/4  export to the rover artifact and plan one decision with the numpy runtime ...")
     _run_subcommand(["export", str(out / "sarl"), "--out", str(out / "artifact")])
     from export.runtime import load_artifact
@@ -290,13 +344,34 @@ def cmd_quickstart(args) -> int:
         {"position": [0.0, -4.0], "goal": [0.0, 4.0], "velocity": [0.0, 0.0]},
         {"positions": [[0.5, -2.0], [-1.0, 0.0]], "velocities": [[0.0, 0.5], [0.5, 0.0]], "radii": [0.3, 0.3]},
     )
-    print(f"     runtime command {decision.command.round(3).tolist()} (candidate {decision.index}, value "
-          f"{decision.value:.3f}, {decision.admissible_count} admissible)")
+    print(
+        f"     runtime command {decision.command.round(3).tolist()} (candidate {decision.index}, value "
+        f"{decision.value:.3f}, {decision.admissible_count} admissible)"
+    )
     print("4/4  planner decision throughput ...")
-    _run_subcommand(["bench", "policy", "--batch-sizes", "1", "256", "--variants", "holonomic81_privileged",
-                     "--dtypes", "float32", "--inner", "5", "--repeats", "2", "--out", str(out / "bench_policy.json")])
-    print(f"done: {out}/sarl holds the run (curves.png, metrics.jsonl, checkpoints/, results.json), "
-          f"{out}/artifact the exported policy (weights.safetensors, manifest.json).")
+    _run_subcommand(
+        [
+            "bench",
+            "policy",
+            "--batch-sizes",
+            "1",
+            "256",
+            "--variants",
+            "holonomic81_privileged",
+            "--dtypes",
+            "float32",
+            "--inner",
+            "5",
+            "--repeats",
+            "2",
+            "--out",
+            str(out / "bench_policy.json"),
+        ]
+    )
+    print(
+        f"done: {out}/sarl holds the run (curves.png, metrics.jsonl, checkpoints/, results.json), "
+        f"{out}/artifact the exported policy (weights.safetensors, manifest.json)."
+    )
     return 0
 
 
@@ -305,8 +380,13 @@ def cmd_map_import(args) -> int:
     from jaxnav import maps
 
     src = Path(args.src)
-    options = {"resolution": args.resolution, "floor_z": args.floor_z, "min_height": args.min_height,
-               "max_height": args.max_height, "min_points": args.min_points}
+    options = {
+        "resolution": args.resolution,
+        "floor_z": args.floor_z,
+        "min_height": args.min_height,
+        "max_height": args.max_height,
+        "min_points": args.min_points,
+    }
     options = {k: v for k, v in options.items() if v is not None}
     is_ros = src.suffix.lower() in maps.ROS_MAP_SUFFIXES
     grid = maps.import_map(src, **({} if is_ros else options))
@@ -315,13 +395,17 @@ def cmd_map_import(args) -> int:
     name = args.name or src.stem
     yaml_path, image_path = maps.write_ros_map(grid, Path(args.out) / f"{name}.yaml")
     rows, cols = grid.shape
-    print(f"{src}: {cols} x {rows} cells at {grid.resolution:g} m, origin ({grid.origin[0]:g}, {grid.origin[1]:g}); "
-          f"occupied {grid.occupied.mean():.1%}, unknown {grid.unknown.mean():.1%}")
+    print(
+        f"{src}: {cols} x {rows} cells at {grid.resolution:g} m, origin ({grid.origin[0]:g}, {grid.origin[1]:g}); "
+        f"occupied {grid.occupied.mean():.1%}, unknown {grid.unknown.mean():.1%}"
+    )
     if "floor_z" in grid.info:
         info = grid.info
-        print(f"floor z {info['floor_z']:.3f} m ({'estimated' if info['floor_z_estimated'] else 'given'}); "
-              f"cells: {info['obstacle_cells']} obstacle, {info['missing_floor_cells']} missing floor, "
-              f"{info['below_floor_cells']} below floor")
+        print(
+            f"floor z {info['floor_z']:.3f} m ({'estimated' if info['floor_z_estimated'] else 'given'}); "
+            f"cells: {info['obstacle_cells']} obstacle, {info['missing_floor_cells']} missing floor, "
+            f"{info['below_floor_cells']} below floor"
+        )
     print(f"wrote {yaml_path} and {image_path}")
     if args.preview:
         from envs.render import render_grid_map
@@ -348,8 +432,9 @@ def cmd_render_layout(args) -> int:
     feasible = np.asarray(layouts.feasible)
     placed = np.asarray(layouts.objects.mask).sum(-1)
     if args.gallery:
-        titles = [f"#{i}: {n} objects{'' if ok else ' (INFEASIBLE)'}"
-                  for i, (n, ok) in enumerate(zip(placed, feasible))]
+        titles = [
+            f"#{i}: {n} objects{'' if ok else ' (INFEASIBLE)'}" for i, (n, ok) in enumerate(zip(placed, feasible))
+        ]
         render.render_gallery(layouts, args.out, ncols=args.ncols, titles=titles)
     else:
         title = f"seed {args.seed}: {placed[0]} objects, {'feasible' if feasible[0] else 'INFEASIBLE'}"
@@ -408,18 +493,34 @@ def cmd_eval_lab(args) -> int:
     builder = ThreadPoolExecutor(max_workers=1)
     setup = builder.submit(build)
     try:
-        methods, notes = lab.load_methods(env, args.methods, {"vanilla": args.vanilla,
-                                                              "contextual": args.contextual, "ppo": args.ppo},
-                                          lookahead=args.lookahead)
+        methods, notes = lab.load_methods(
+            env,
+            args.methods,
+            {"vanilla": args.vanilla, "contextual": args.contextual, "ppo": args.ppo},
+            lookahead=args.lookahead,
+        )
         for note in notes:
             print(f"note: {note}")
         loaded = time.perf_counter()
-        print(f"building {len(cases)} cases (one feasible layout each) and compiling {len(methods)} programs ...",
-              flush=True)
-        results = lab.run_lab(methods, cases=cases, env=env, num_steps=args.steps, seeds=args.seeds,
-                              seed=args.seed or 0, chunk=args.chunk, progress=True, notes=notes,
-                              keep_logs=args.report is not None, compile_workers=args.compile_workers, base=base,
-                              setup=setup)
+        print(
+            f"building {len(cases)} cases (one feasible layout each) and compiling {len(methods)} programs ...",
+            flush=True,
+        )
+        results = lab.run_lab(
+            methods,
+            cases=cases,
+            env=env,
+            num_steps=args.steps,
+            seeds=args.seeds,
+            seed=args.seed or 0,
+            chunk=args.chunk,
+            progress=True,
+            notes=notes,
+            keep_logs=args.report is not None,
+            compile_workers=args.compile_workers,
+            base=base,
+            setup=setup,
+        )
     finally:
         builder.shutdown(wait=True)
     finished = time.perf_counter()
@@ -433,14 +534,18 @@ def cmd_eval_lab(args) -> int:
     _finish_lab(args, results)
     files_s = time.perf_counter() - PROCESS_START - c["total_s"]
     programs = c["programs"]  # methods of one architecture share a program
-    build = (f"cases ready {c['build_cases_s']:.1f} s later while {programs} programs compiled "
-             f"({c['compile_workers']} at a time) {c['compile_wall_s']:.1f} s" if overlap else
-             f"cases ready {c['build_cases_s']:.1f} s later, {programs} programs compiled "
-             f"{c['compile_wall_s']:.1f} s")
-    print(f"lab benchmark: {c['total_s']:.1f} s in this process (imports {c['imports_s']:.1f} s, methods loaded "
-          f"{c['load_methods_s']:.1f} s while the cases were being built, {build}, rollouts {rollouts:.1f} s and metrics {metrics:.1f} s side by side "
-          f"in {c.get('rollouts_and_metrics_s', rollouts + metrics):.1f} s, tables "
-          f"{c['total_s'] - (finished - PROCESS_START):.1f} s, files {files_s:.1f} s)")
+    build = (
+        f"cases ready {c['build_cases_s']:.1f} s later while {programs} programs compiled "
+        f"({c['compile_workers']} at a time) {c['compile_wall_s']:.1f} s"
+        if overlap
+        else f"cases ready {c['build_cases_s']:.1f} s later, {programs} programs compiled {c['compile_wall_s']:.1f} s"
+    )
+    print(
+        f"lab benchmark: {c['total_s']:.1f} s in this process (imports {c['imports_s']:.1f} s, methods loaded "
+        f"{c['load_methods_s']:.1f} s while the cases were being built, {build}, rollouts {rollouts:.1f} s and metrics {metrics:.1f} s side by side "
+        f"in {c.get('rollouts_and_metrics_s', rollouts + metrics):.1f} s, tables "
+        f"{c['total_s'] - (finished - PROCESS_START):.1f} s, files {files_s:.1f} s)"
+    )
     return 0
 
 
@@ -459,8 +564,9 @@ def cmd_eval_crowdnav_table(args) -> int:
         print(f"note: {note}")
     if not methods:
         raise ValueError("no runs could be loaded: " + "; ".join(notes))
-    results = lab.run_crowdnav(env, params, methods, episodes=args.episodes or 500, seed=args.seed or 0,
-                               notes=notes, progress=True)
+    results = lab.run_crowdnav(
+        env, params, methods, episodes=args.episodes or 500, seed=args.seed or 0, notes=notes, progress=True
+    )
     _print_lab_tables(Console(), results, ("crowdnav",))
     _finish_lab(args, results)
     return 0
@@ -495,8 +601,10 @@ def _finish_lab(args, results) -> None:
         _write_json(args.out, report.results_payload(results))
     if args.report:
         written = report.write_report(results, args.report)
-        print(f"wrote the report into {args.report} ({len(written)} artifacts: report.md, tables, charts"
-              f"{', trajectories, GIFs' if results.kind == 'lab' else ''})")
+        print(
+            f"wrote the report into {args.report} ({len(written)} artifacts: report.md, tables, charts"
+            f"{', trajectories, GIFs' if results.kind == 'lab' else ''})"
+        )
 
 
 EVAL_MODES = {"lab": cmd_eval_lab, "crowdnav-table": cmd_eval_crowdnav_table}
@@ -523,12 +631,17 @@ def cmd_eval_mjx(args) -> int:
     key_pool, key_cases = jax.random.split(jax.random.PRNGKey(seed))
     print(f"generating {args.pool_size} feasible layouts ...", flush=True)
     params = env.with_layout_pool(params, key_pool, args.pool_size)
-    cases = mjx_eval.make_cases(params, key_cases, args.episodes or 64,
-                                -1 if args.task == "any" else site.TASKS.index(args.task))
+    cases = mjx_eval.make_cases(
+        params, key_cases, args.episodes or 64, -1 if args.task == "any" else site.TASKS.index(args.task)
+    )
     if args.policy_run is None:
-        policy, policy_name = mjx_eval.dwa_policy(
-            Planner(kinematics="unicycle", candidates="lattice"),
-            PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)), "dwa"
+        policy, policy_name = (
+            mjx_eval.dwa_policy(
+                Planner(kinematics="unicycle", candidates="lattice"),
+                PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1),
+            ),
+            "dwa",
+        )
     else:  # the lab's DWA + SARL method of a trained run (same mask margins as the DWA row)
         from eval import lab
 
@@ -537,16 +650,34 @@ def cmd_eval_mjx(args) -> int:
         policy, policy_name = (lambda env_, obs, state, p: inner(None, state, obs, p)[0]), f"sarl ({args.policy_run})"
     steps = args.steps or int(round((float(params.time_limit) - 1.0) / float(params.time_step))) + 1
     result = mjx_eval.compare(env, policy, params, cases, steps, payloads=args.payloads, frictions=args.frictions)
-    columns = ("success", "collision", "clutter_collision", "timeout", "v_error", "omega_error", "min_gap_mean",
-               "contact", "divergence_mean", "wall_seconds_incl_compile")
-    table = Table(title=f"{policy_name} planner, kinematic vs MJX, {result['cases']} cases x {steps} steps (seed {seed})")
+    columns = (
+        "success",
+        "collision",
+        "clutter_collision",
+        "timeout",
+        "v_error",
+        "omega_error",
+        "min_gap_mean",
+        "contact",
+        "divergence_mean",
+        "wall_seconds_incl_compile",
+    )
+    table = Table(
+        title=f"{policy_name} planner, kinematic vs MJX, {result['cases']} cases x {steps} steps (seed {seed})"
+    )
     for name in ("backend", "payload kg", "friction") + columns:
         table.add_column(name)
     for row in result["rows"]:
-        table.add_row(row["backend"], str(row["payload_mass"]), str(row["floor_friction"]),
-                      *(f"{row[c]:.3f}" if c in row else "-" for c in columns))
+        table.add_row(
+            row["backend"],
+            str(row["payload_mass"]),
+            str(row["floor_friction"]),
+            *(f"{row[c]:.3f}" if c in row else "-" for c in columns),
+        )
     Console().print(table)
-    _write_json(args.out, {**result, "task": args.task, "seed": seed, "policy": policy_name, "provenance": provenance()})
+    _write_json(
+        args.out, {**result, "task": args.task, "seed": seed, "policy": policy_name, "provenance": provenance()}
+    )
     return 0
 
 
@@ -560,31 +691,55 @@ def _add_mjx_arguments(ev) -> None:
     ev.add_argument("--task", default="any", help="mjx: send, summon, accompany or any (default)")
     ev.add_argument("--workers", type=int, default=3, help="mjx: workers per site (1-4)")
     ev.add_argument("--pool-size", type=int, default=16, help="mjx: layouts the cases cycle over")
-    ev.add_argument("--policy-run", default=None,
-                    help="mjx: drive a trained run's DWA + SARL planner (latest checkpoint) instead of DWA alone")
+    ev.add_argument(
+        "--policy-run",
+        default=None,
+        help="mjx: drive a trained run's DWA + SARL planner (latest checkpoint) instead of DWA alone",
+    )
 
 
 def _add_lab_arguments(ev) -> None:
     """Options of ``jaxnav eval lab`` and ``jaxnav eval crowdnav-table`` (eval/lab.py, eval/report.py)."""
-    ev.add_argument("--methods", nargs="+", default=["dwa", "vanilla", "contextual", "orca", "social_force", "ppo"],
-                    help="lab: methods (dwa vanilla contextual orca social_force ppo); a run method without its "
-                    "run directory is left out with a note")
+    ev.add_argument(
+        "--methods",
+        nargs="+",
+        default=["dwa", "vanilla", "contextual", "orca", "social_force", "ppo"],
+        help="lab: methods (dwa vanilla contextual orca social_force ppo); a run method without its "
+        "run directory is left out with a note",
+    )
     ev.add_argument("--vanilla", default=None, help="lab: run directory of the generically trained SARL")
     ev.add_argument("--contextual", default=None, help="lab: run directory of the contextually fine-tuned SARL")
     ev.add_argument("--ppo", default=None, help="lab: run directory of the Brax PPO baseline (python -m training.ppo)")
-    ev.add_argument("--lookahead", default=None, choices=("privileged", "constant_velocity"),
-                    help="lab: SARL lookahead (default: each run's config)")
+    ev.add_argument(
+        "--lookahead",
+        default=None,
+        choices=("privileged", "constant_velocity"),
+        help="lab: SARL lookahead (default: each run's config)",
+    )
     ev.add_argument("--seeds", type=int, default=100, help="lab: test seeds per case (default 100)")
     ev.add_argument("--cases", nargs="+", default=None, help="lab: case names (default: all 20)")
     ev.add_argument("--chunk", type=int, default=None, help="lab: episodes per batch (default: all at once)")
-    ev.add_argument("--compile-workers", type=int, default=None,
-                    help="lab: methods compiled at a time (default: 1 on the CPU, one per method on an accelerator)")
+    ev.add_argument(
+        "--compile-workers",
+        type=int,
+        default=None,
+        help="lab: methods compiled at a time (default: 1 on the CPU, one per method on an accelerator)",
+    )
     ev.add_argument("--steps", type=int, default=None, help="lab: horizon in steps (default: the time limit)")
-    ev.add_argument("--site", nargs="+", default=None, metavar="KEY=VALUE",
-                    help="lab: site parameters for every case (before the cases' own), e.g. accompany_goal_lead=0")
+    ev.add_argument(
+        "--site",
+        nargs="+",
+        default=None,
+        metavar="KEY=VALUE",
+        help="lab: site parameters for every case (before the cases' own), e.g. accompany_goal_lead=0",
+    )
     ev.add_argument("--no-orca", action="store_true", help="crowdnav-table: leave the ORCA robot out")
-    ev.add_argument("--report", default=None, help="lab / crowdnav-table: write the report (tables, charts, "
-                    "trajectories, GIFs, results.json) into this folder")
+    ev.add_argument(
+        "--report",
+        default=None,
+        help="lab / crowdnav-table: write the report (tables, charts, "
+        "trajectories, GIFs, results.json) into this folder",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -597,12 +752,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    quick = sub.add_parser("quickstart", help="the embedded default job: short SARL train -> evaluate -> export (minutes on a CPU)")
+    quick = sub.add_parser(
+        "quickstart", help="the embedded default job: short SARL train -> evaluate -> export (minutes on a CPU)"
+    )
     quick.add_argument("--out", default="runs/quickstart", help="folder for the JSON results")
     quick.set_defaults(func=cmd_quickstart)
 
     tr = sub.add_parser("train", help="train a value network (IL from ORCA, then deep V-learning)")
-    tr.add_argument("config", nargs="?", default="sarl_crowdnav", help="preset name or YAML path (default sarl_crowdnav)")
+    tr.add_argument(
+        "config", nargs="?", default="sarl_crowdnav", help="preset name or YAML path (default sarl_crowdnav)"
+    )
     tr.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. rl.episodes=2000 seed=1")
     tr.add_argument("--out", default=None, help="run directory (default runs/<config>)")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
@@ -634,35 +793,62 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="throughput benchmarks")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     env = bench_sub.add_parser("env", help="environment steps/s against batch size")
-    env.add_argument("--batch-sizes", type=int, nargs="+",
-                     default=[1, 16, 256, 1024, 4096, 16384], help="batch sizes to time")
+    env.add_argument(
+        "--batch-sizes", type=int, nargs="+", default=[1, 16, 256, 1024, 4096, 16384], help="batch sizes to time"
+    )
     env.add_argument("--steps", type=int, default=100, help="steps per timed rollout")
     env.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
     env.add_argument("--humans", type=int, default=5, help="ORCA humans per env")
     env.add_argument("--out", default=None, help="write rows and provenance as JSON here")
-    env.add_argument("--scenario", default="crowdnav", choices=("crowdnav", "site"),
-                     help="crowdnav (default) or the construction site (envs/site.py)")
+    env.add_argument(
+        "--scenario",
+        default="crowdnav",
+        choices=("crowdnav", "site"),
+        help="crowdnav (default) or the construction site (envs/site.py)",
+    )
     env.add_argument("--workers", type=int, default=4, help="site: workers per env (1-4)")
     env.add_argument("--pool-size", type=int, default=8, help="site: pre-generated layouts to reset from")
     env.add_argument("--no-sensing", action="store_true", help="site: observe the truth (no sensor model)")
-    env.add_argument("--crowd-model", default="orca", choices=("orca", "social_force"),
-                     help="site: how workers avoid clutter and each other (default orca; social_force is "
-                     "cheaper per step, see benchmarks/RESULTS.md)")
-    env.add_argument("--worker-obstacle-slots", type=_obstacle_slots, default=(4, 8, 4), metavar="S,B,C|all",
-                     help="site: the nearest segments, boxes and circles each env's workers avoid (default 4,8,4; "
-                     "all: every edge of the layout)")
-    env.add_argument("--reset-select-bytes", type=int, default=0,
-                     help="site: reset the first chunk of finished envs by gather + select on state leaves of at "
-                     "most this many bytes per env, by scatter on larger ones (0: scatter all; envs/wrappers.py)")
+    env.add_argument(
+        "--crowd-model",
+        default="orca",
+        choices=("orca", "social_force"),
+        help="site: how workers avoid clutter and each other (default orca; social_force is "
+        "cheaper per step, see benchmarks/RESULTS.md)",
+    )
+    env.add_argument(
+        "--worker-obstacle-slots",
+        type=_obstacle_slots,
+        default=(4, 8, 4),
+        metavar="S,B,C|all",
+        help="site: the nearest segments, boxes and circles each env's workers avoid (default 4,8,4; "
+        "all: every edge of the layout)",
+    )
+    env.add_argument(
+        "--reset-select-bytes",
+        type=int,
+        default=0,
+        help="site: reset the first chunk of finished envs by gather + select on state leaves of at "
+        "most this many bytes per env, by scatter on larger ones (0: scatter all; envs/wrappers.py)",
+    )
     env.set_defaults(func=cmd_bench_env)
     pol = bench_sub.add_parser("policy", help="planner decisions/s against batch size")
     pol.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes to time")
-    pol.add_argument("--variants", nargs="+", default=["holonomic81_privileged", "husky_lattice_constvel"],
-                     choices=("holonomic81_privileged", "holonomic81_constvel", "husky_lattice_constvel"))
+    pol.add_argument(
+        "--variants",
+        nargs="+",
+        default=["holonomic81_privileged", "husky_lattice_constvel"],
+        choices=("holonomic81_privileged", "holonomic81_constvel", "husky_lattice_constvel"),
+    )
     pol.add_argument("--dtypes", nargs="+", default=["float32"], choices=("float32", "bfloat16"))
-    pol.add_argument("--value-backends", nargs="+", default=["xla"], choices=_value_backend_names(),
-                     help="how the value network runs (jaxnav.value_backends): xla (the Flax module) or wgmma "
-                     "(Pallas Mosaic GPU kernels for Hopper; bf16, meant for GPUs, interpreted and slow elsewhere)")
+    pol.add_argument(
+        "--value-backends",
+        nargs="+",
+        default=["xla"],
+        choices=_value_backend_names(),
+        help="how the value network runs (jaxnav.value_backends): xla (the Flax module) or wgmma "
+        "(Pallas Mosaic GPU kernels for Hopper; bf16, meant for GPUs, interpreted and slow elsewhere)",
+    )
     pol.add_argument("--inner", type=int, default=10, help="chained decisions per timed call")
     pol.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
     pol.add_argument("--out", default=None, help="write rows and provenance as JSON here")
@@ -683,10 +869,15 @@ def _add_site_commands(sub) -> None:
     imp.add_argument("--name", default=None, help="output name (default: the source's stem)")
     imp.add_argument("--resolution", type=float, default=None, help="point clouds: cell size in m (default 0.05)")
     imp.add_argument("--floor-z", type=float, default=None, help="point clouds: floor height (default: estimated)")
-    imp.add_argument("--min-height", type=float, default=None, help="point clouds: lowest obstacle above the floor "
-                     "(default 0.08 m)")
-    imp.add_argument("--max-height", type=float, default=None, help="point clouds: robot height; higher points are "
-                     "overhead and dropped (default 1.2 m)")
+    imp.add_argument(
+        "--min-height", type=float, default=None, help="point clouds: lowest obstacle above the floor (default 0.08 m)"
+    )
+    imp.add_argument(
+        "--max-height",
+        type=float,
+        default=None,
+        help="point clouds: robot height; higher points are overhead and dropped (default 1.2 m)",
+    )
     imp.add_argument("--min-points", type=int, default=None, help="point clouds: returns needed to occupy a cell")
     imp.add_argument("--preview", action="store_true", help="also write NAME.png")
     imp.set_defaults(func=cmd_map_import)
@@ -694,8 +885,12 @@ def _add_site_commands(sub) -> None:
     render_parser = sub.add_parser("render", help="top-down pictures")
     render_sub = render_parser.add_subparsers(dest="render", required=True)
     lay = render_sub.add_parser("layout", help="render generated construction-site layouts to a PNG")
-    lay.add_argument("overrides", nargs="*", help="layout params, e.g. num_tall=30 passage_width=1.2 "
-                     "area_size=[30,20]; config.NAME=VALUE for static config, e.g. config.grid_resolution=0.25")
+    lay.add_argument(
+        "overrides",
+        nargs="*",
+        help="layout params, e.g. num_tall=30 passage_width=1.2 "
+        "area_size=[30,20]; config.NAME=VALUE for static config, e.g. config.grid_resolution=0.25",
+    )
     lay.add_argument("--seed", type=int, default=0, help="layout seed")
     lay.add_argument("--out", required=True, help="PNG file to write")
     lay.add_argument("--gallery", type=int, default=None, metavar="N", help="render N layouts into one PNG")
@@ -718,14 +913,18 @@ def cmd_export(args) -> int:
 
     manifest = export_run(args.run_dir, args.out, step=args.step, onnx=args.onnx)
     net, cand = manifest["network"], manifest["candidates"]
-    print(f"wrote {args.out}: {net['name']} ({net['param_count']:,} params), {cand['num_candidates']} "
-          f"{cand['set']} candidates ({cand['kinematics']}), lookahead constant_velocity (trained with "
-          f"{manifest['lookahead']['trained_with']}), checkpoint {manifest['training']['checkpoint_step']}, "
-          f"sha256 {manifest['weights']['sha256'][:12]}...")
+    print(
+        f"wrote {args.out}: {net['name']} ({net['param_count']:,} params), {cand['num_candidates']} "
+        f"{cand['set']} candidates ({cand['kinematics']}), lookahead constant_velocity (trained with "
+        f"{manifest['lookahead']['trained_with']}), checkpoint {manifest['training']['checkpoint_step']}, "
+        f"sha256 {manifest['weights']['sha256'][:12]}..."
+    )
     if manifest.get("onnx"):
         onnx = manifest["onnx"]
-        print(f"  + {onnx['file']} (opset {onnx['opset']}, workers axis {onnx['workers_axis']}): onnxruntime matches "
-              f"JAX to {onnx['check']['max_rel_error']:.1e} relative; sha256 {onnx['sha256'][:12]}...")
+        print(
+            f"  + {onnx['file']} (opset {onnx['opset']}, workers axis {onnx['workers_axis']}): onnxruntime matches "
+            f"JAX to {onnx['check']['max_rel_error']:.1e} relative; sha256 {onnx['sha256'][:12]}..."
+        )
     return 0
 
 
@@ -743,8 +942,11 @@ def _onnx_bench_note(args) -> str | None:
         manifest = json.loads((Path(args.artifact) / "manifest.json").read_text())
         return None if manifest.get("onnx") else "onnxruntime rows skipped: the artifact has no ONNX model (--onnx)"
     missing = missing_packages()
-    return f"onnxruntime rows skipped: {', '.join(missing)} not installed to export the ONNX models ({INSTALL_HINT})" \
-        if missing else None
+    return (
+        f"onnxruntime rows skipped: {', '.join(missing)} not installed to export the ONNX models ({INSTALL_HINT})"
+        if missing
+        else None
+    )
 
 
 def cmd_bench_runtime(args) -> int:
@@ -773,37 +975,86 @@ def cmd_bench_runtime(args) -> int:
         if not targets:
             from export.artifact import random_artifact
 
-            targets = [(name, random_artifact(Path(tmp) / name, name, max_workers=max(5, args.workers),
-                                              onnx="onnxruntime" in backends))
-                       for name in args.candidates]
+            targets = [
+                (
+                    name,
+                    random_artifact(
+                        Path(tmp) / name, name, max_workers=max(5, args.workers), onnx="onnxruntime" in backends
+                    ),
+                )
+                for name in args.candidates
+            ]
         for name, artifact in targets:
             for backend in backends:
-                cmd = [sys.executable, "-m", "export.bench", str(artifact), "--decisions", str(args.decisions),
-                       "--workers", str(args.workers), "--clutter", str(args.clutter), "--backend", backend] + \
-                    (["--pin-core", str(cores[-1])] if cores else []) + (["--score-all"] if args.score_all else [])
+                cmd = (
+                    [
+                        sys.executable,
+                        "-m",
+                        "export.bench",
+                        str(artifact),
+                        "--decisions",
+                        str(args.decisions),
+                        "--workers",
+                        str(args.workers),
+                        "--clutter",
+                        str(args.clutter),
+                        "--backend",
+                        backend,
+                    ]
+                    + (["--pin-core", str(cores[-1])] if cores else [])
+                    + (["--score-all"] if args.score_all else [])
+                )
                 proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
                 if proc.returncode != 0:
                     raise ValueError(f"runtime benchmark failed: {proc.stderr.strip()[-2000:]}")
                 rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
-                print(f"  {name or artifact} ({backend}): p50 {rows[-1]['p50_ms']:.3f} ms, "
-                      f"p99 {rows[-1]['p99_ms']:.3f} ms", flush=True)
+                print(
+                    f"  {name or artifact} ({backend}): p50 {rows[-1]['p50_ms']:.3f} ms, "
+                    f"p99 {rows[-1]['p99_ms']:.3f} ms",
+                    flush=True,
+                )
     valued = "every candidate valued" if args.score_all else "admissible candidates valued"
-    table = Table(title=f"runtime, ms per decision on one core ({args.workers} workers, {args.clutter} obstacles, "
-              f"{args.decisions} decisions, validation included, {valued})")
-    for column in ("candidates", "K", "network", "backend", "mean admissible", "p50", "mean", "p90", "p99", "max",
-                   "scene p99", "p99 <= 1 ms"):
+    table = Table(
+        title=f"runtime, ms per decision on one core ({args.workers} workers, {args.clutter} obstacles, "
+        f"{args.decisions} decisions, validation included, {valued})"
+    )
+    for column in (
+        "candidates",
+        "K",
+        "network",
+        "backend",
+        "mean admissible",
+        "p50",
+        "mean",
+        "p90",
+        "p99",
+        "max",
+        "scene p99",
+        "p99 <= 1 ms",
+    ):
         table.add_column(column, justify="right")
     for row in rows:
         scene = row.get("scene_median_p99_ms")
-        table.add_row(f"{row['candidate_set']} ({row['kinematics']})", str(row["candidates"]), row["network"],
-                      row["backend"], f"{row['admissible_mean']:.1f}", f"{row['p50_ms']:.3f}", f"{row['mean_ms']:.3f}",
-                      f"{row['p90_ms']:.3f}", f"{row['p99_ms']:.3f}",
-                      f"{row['max_ms']:.3f}", "-" if scene is None else f"{scene:.3f}",
-                      "yes" if row["p99_ms"] <= 1.0 else "no")
+        table.add_row(
+            f"{row['candidate_set']} ({row['kinematics']})",
+            str(row["candidates"]),
+            row["network"],
+            row["backend"],
+            f"{row['admissible_mean']:.1f}",
+            f"{row['p50_ms']:.3f}",
+            f"{row['mean_ms']:.3f}",
+            f"{row['p90_ms']:.3f}",
+            f"{row['p99_ms']:.3f}",
+            f"{row['max_ms']:.3f}",
+            "-" if scene is None else f"{scene:.3f}",
+            "yes" if row["p99_ms"] <= 1.0 else "no",
+        )
     console = Console()
     (console if console.is_terminal else Console(width=132)).print(table)  # a log or pipe: not cut to 80 columns
-    print("scene p99: the 99th percentile over the 256 scenes of each scene's median time (host jitter removed; "
-          "needs --decisions >= 768)")
+    print(
+        "scene p99: the 99th percentile over the 256 scenes of each scene's median time (host jitter removed; "
+        "needs --decisions >= 768)"
+    )
     if note:
         print(f"note: {note}")
     _write_json(args.out, {"benchmark": "runtime", "rows": rows, "onnx_note": note, "provenance": provenance()})
@@ -816,21 +1067,41 @@ def _add_export_commands(sub, bench_sub) -> None:
     exp.add_argument("run_dir", help="a run directory from `jaxnav train`")
     exp.add_argument("--out", required=True, help="artifact directory to write")
     exp.add_argument("--step", type=int, default=None, help="checkpoint step (default: the latest)")
-    exp.add_argument("--onnx", action="store_true",
-                     help="also write value_net.onnx, checked against JAX (pip install 'jaxnav[onnx]')")
+    exp.add_argument(
+        "--onnx",
+        action="store_true",
+        help="also write value_net.onnx, checked against JAX (pip install 'jaxnav[onnx]')",
+    )
     exp.set_defaults(func=cmd_export)
     rt = bench_sub.add_parser("runtime", help="runtime latency per decision on one CPU core (numpy, onnxruntime)")
-    rt.add_argument("--candidates", nargs="+", default=["holonomic81", "husky_lattice"],
-                    choices=("holonomic81", "husky_lattice"), help="candidate sets (random-init SARL artifacts)")
+    rt.add_argument(
+        "--candidates",
+        nargs="+",
+        default=["holonomic81", "husky_lattice"],
+        choices=("holonomic81", "husky_lattice"),
+        help="candidate sets (random-init SARL artifacts)",
+    )
     rt.add_argument("--artifact", default=None, help="time this artifact instead")
     rt.add_argument("--decisions", type=int, default=2000, help="timed decisions per candidate set")
     rt.add_argument("--workers", type=int, default=5, help="workers per scene")
-    rt.add_argument("--clutter", type=int, default=6,
-                    help="clutter primitives per scene within 5 m (a third each segments, boxes, circles)")
-    rt.add_argument("--backends", nargs="+", default=["numpy", "onnxruntime"], choices=("numpy", "onnxruntime"),
-                    help="value-network backends (onnxruntime rows are skipped, with a note, when unavailable)")
-    rt.add_argument("--score-all", action="store_true",
-                    help="value every candidate, as the JAX planner does (default: the admissible ones and the brake)")
+    rt.add_argument(
+        "--clutter",
+        type=int,
+        default=6,
+        help="clutter primitives per scene within 5 m (a third each segments, boxes, circles)",
+    )
+    rt.add_argument(
+        "--backends",
+        nargs="+",
+        default=["numpy", "onnxruntime"],
+        choices=("numpy", "onnxruntime"),
+        help="value-network backends (onnxruntime rows are skipped, with a note, when unavailable)",
+    )
+    rt.add_argument(
+        "--score-all",
+        action="store_true",
+        help="value every candidate, as the JAX planner does (default: the admissible ones and the brake)",
+    )
     rt.add_argument("--out", default=None, help="write rows and provenance as JSON here")
     rt.set_defaults(func=cmd_bench_runtime)
 
@@ -843,10 +1114,13 @@ def cmd_ros2_node(args) -> int:
 
 
 def _add_ros2_command(sub) -> None:
-    ros = sub.add_parser("ros2-node", help="run the rover's ROS 2 navigation node on an artifact (source ROS 2 first)",
-                         description="Subscribes odometry, people (PoseArray), LaserScan and the keypad; publishes "
-                         "cmd_vel at >= 10 Hz; logic in export/node_core.py. ROS arguments follow, e.g. --ros-args "
-                         "-p bench:=[8.0,0.0,0.0] -p zones:=[0.0,0.0,3.14].")
+    ros = sub.add_parser(
+        "ros2-node",
+        help="run the rover's ROS 2 navigation node on an artifact (source ROS 2 first)",
+        description="Subscribes odometry, people (PoseArray), LaserScan and the keypad; publishes "
+        "cmd_vel at >= 10 Hz; logic in export/node_core.py. ROS arguments follow, e.g. --ros-args "
+        "-p bench:=[8.0,0.0,0.0] -p zones:=[0.0,0.0,3.14].",
+    )
     ros.add_argument("artifact", help="artifact directory (from `jaxnav export`)")
     ros.add_argument("ros_args", nargs=argparse.REMAINDER, help="--ros-args ... passed to rclpy")
     ros.set_defaults(func=cmd_ros2_node)
@@ -864,18 +1138,37 @@ def cmd_curriculum(args) -> int:
     config = None if args.resume else configs.load(args.config, args.overrides)
     summary = run_curriculum(config, out, resume=args.resume, progress=not args.quiet)
     table = Table(title=f"{summary['name']}: per-stage test episodes and policy shift")
-    for column in ("stage", "scenario", "success", "collision", "clutter coll.", "timeout", "time (s)",
-                   "KL to previous", "agreement"):
+    for column in (
+        "stage",
+        "scenario",
+        "success",
+        "collision",
+        "clutter coll.",
+        "timeout",
+        "time (s)",
+        "KL to previous",
+        "agreement",
+    ):
         table.add_column(column, justify="right")
     for stage in summary["stages"]:
         test, shift = stage.get("test", {}), stage.get("shift", {})
         cell = lambda d, k, f="{:.3f}": f.format(d[k]) if k in d else "-"  # noqa: E731
-        table.add_row(f"{stage['stage']} {stage['name']}", stage["scenario"], cell(test, "success_rate"),
-                      cell(test, "collision_rate"), cell(test, "clutter_collision_rate"), cell(test, "timeout_rate"),
-                      cell(test, "nav_time", "{:.2f}"), cell(shift, "shift_kl", "{:.4f}"), cell(shift, "agreement"))
+        table.add_row(
+            f"{stage['stage']} {stage['name']}",
+            stage["scenario"],
+            cell(test, "success_rate"),
+            cell(test, "collision_rate"),
+            cell(test, "clutter_collision_rate"),
+            cell(test, "timeout_rate"),
+            cell(test, "nav_time", "{:.2f}"),
+            cell(shift, "shift_kl", "{:.4f}"),
+            cell(shift, "agreement"),
+        )
     Console().print(table)
-    print(f"curriculum done in {summary['wall_seconds']:.0f} s; stages under {out} (each a run directory), "
-          "summary in curriculum.json")
+    print(
+        f"curriculum done in {summary['wall_seconds']:.0f} s; stages under {out} (each a run directory), "
+        "summary in curriculum.json"
+    )
     return 0
 
 
@@ -890,39 +1183,57 @@ def cmd_sweep(args) -> int:
         process, processes = initialize(args.coordinator, args.num_processes, args.process_id)
         print(f"process {process} of {processes}: runs split over {processes} processes", flush=True)
     out = args.out or str(Path("runs") / Path(args.config).stem)
-    summary = run_sweep(configs.load(args.config, args.overrides), out, progress=not args.quiet,
-                        one_by_one=args.one_by_one)
+    summary = run_sweep(
+        configs.load(args.config, args.overrides), out, progress=not args.quiet, one_by_one=args.one_by_one
+    )
     if summary["process"] != 0:
         print(f"process done: {summary['runs']} runs in {summary['wall_seconds']:.0f} s; process 0 writes {out}")
         return 0
-    print(f"{summary['runs']} runs on {summary['devices']} device(s) in {summary['wall_seconds']:.0f} s "
-          f"(stages: {', '.join(f'{s:.0f} s' for s in summary['stage_seconds'])}); best run {summary['best_run']} "
-          f"by {summary['select']}, saved as {out}/best; tables results.md/.csv/.json, plot sweep.png")
+    print(
+        f"{summary['runs']} runs on {summary['devices']} device(s) in {summary['wall_seconds']:.0f} s "
+        f"(stages: {', '.join(f'{s:.0f} s' for s in summary['stage_seconds'])}); best run {summary['best_run']} "
+        f"by {summary['select']}, saved as {out}/best; tables results.md/.csv/.json, plot sweep.png"
+    )
     return 0
 
 
 def _add_curriculum_commands(sub) -> None:
-    cur = sub.add_parser("curriculum", help="train a contextual curriculum: generic pretraining, then site stages "
-                         "with the policy-shift (KL) penalty")
-    cur.add_argument("config", nargs="?", default="curriculum_quick",
-                     help="preset name or YAML path (default curriculum_quick; curriculum_site on a GPU)")
+    cur = sub.add_parser(
+        "curriculum",
+        help="train a contextual curriculum: generic pretraining, then site stages with the policy-shift (KL) penalty",
+    )
+    cur.add_argument(
+        "config",
+        nargs="?",
+        default="curriculum_quick",
+        help="preset name or YAML path (default curriculum_quick; curriculum_site on a GPU)",
+    )
     cur.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. base.kl.weight=0 seed=1")
     cur.add_argument("--out", default=None, help="output directory (default runs/<config>)")
     cur.add_argument("--resume", action="store_true", help="continue the curriculum in --out")
     cur.add_argument("--quiet", action="store_true", help="no progress bars")
     cur.set_defaults(func=cmd_curriculum)
 
-    sw = sub.add_parser("sweep", help="train a grid or random sample of curriculum hyperparameters x seeds as one "
-                        "batch (vmapped, sharded over the local devices)")
+    sw = sub.add_parser(
+        "sweep",
+        help="train a grid or random sample of curriculum hyperparameters x seeds as one "
+        "batch (vmapped, sharded over the local devices)",
+    )
     sw.add_argument("config", help="sweep preset name or YAML path (e.g. sweep_site)")
     sw.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. seeds=[0,1] pretrained=runs/x/00_generic")
     sw.add_argument("--out", default=None, help="output directory (default runs/<config>)")
     sw.add_argument("--one-by-one", action="store_true", help="train the runs sequentially (the unbatched reference)")
     sw.add_argument("--quiet", action="store_true", help="no progress bars")
-    dist = sw.add_argument_group("several hosts", "run the same command on every host; each trains a slice of the "
-                                 "runs, process 0 writes the results (README: Several devices)")
-    dist.add_argument("--distributed", action="store_true",
-                      help="jax.distributed.initialize() with the cluster detected (SLURM, Open MPI, Kubernetes)")
+    dist = sw.add_argument_group(
+        "several hosts",
+        "run the same command on every host; each trains a slice of the "
+        "runs, process 0 writes the results (README: Several devices)",
+    )
+    dist.add_argument(
+        "--distributed",
+        action="store_true",
+        help="jax.distributed.initialize() with the cluster detected (SLURM, Open MPI, Kubernetes)",
+    )
     dist.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's address (plain hosts)")
     dist.add_argument("--num-processes", type=int, default=None, help="number of processes (plain hosts)")
     dist.add_argument("--process-id", type=int, default=None, help="this process's index (plain hosts)")

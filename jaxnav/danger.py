@@ -40,9 +40,15 @@ def approach_cost(robot_position, robot_velocity, worker_position, worker_veloci
     is ``< params.danger_range``: the evaluation's dangerous movement as a graded cost. ``params``: the site's
     reward fields (``SiteParams``: ``danger_range``, ``danger_approach_speed``, ``surprise_approach_speed``,
     ``worker_fov_half_angle``); ``facing``: unit vectors; leading axes broadcast (a candidate axis, say)."""
-    excess = approach_excess(worker_position - robot_position, robot_velocity, worker_velocity, facing,
-                             params.worker_fov_half_angle, params.danger_approach_speed,
-                             params.surprise_approach_speed)
+    excess = approach_excess(
+        worker_position - robot_position,
+        robot_velocity,
+        worker_velocity,
+        facing,
+        params.worker_fov_half_angle,
+        params.danger_approach_speed,
+        params.surprise_approach_speed,
+    )
     near = mask & (gap < params.danger_range)
     return jnp.sum(jnp.where(near, excess, 0.0), axis=-1)
 

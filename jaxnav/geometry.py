@@ -173,11 +173,21 @@ def segments_intersect(a0: Array, a1: Array, b0: Array, b1: Array) -> Array:
 
     def within(p, q0, q1):  # p in the bounding box of q0-q1 (for a p on q's line: on the segment)
         lo, hi = jnp.minimum(q0, q1), jnp.maximum(q0, q1)
-        return (lo[..., 0] <= p[..., 0]) & (p[..., 0] <= hi[..., 0]) & (lo[..., 1] <= p[..., 1]) & (p[..., 1] <= hi[..., 1])
+        return (
+            (lo[..., 0] <= p[..., 0])
+            & (p[..., 0] <= hi[..., 0])
+            & (lo[..., 1] <= p[..., 1])
+            & (p[..., 1] <= hi[..., 1])
+        )
 
     proper = (((o1 > 0) & (o2 < 0)) | ((o1 < 0) & (o2 > 0))) & (((o3 > 0) & (o4 < 0)) | ((o3 < 0) & (o4 > 0)))
-    return proper | ((o1 == 0) & within(b0, a0, a1)) | ((o2 == 0) & within(b1, a0, a1)) | (
-        (o3 == 0) & within(a0, b0, b1)) | ((o4 == 0) & within(a1, b0, b1))
+    return (
+        proper
+        | ((o1 == 0) & within(b0, a0, a1))
+        | ((o2 == 0) & within(b1, a0, a1))
+        | ((o3 == 0) & within(a0, b0, b1))
+        | ((o4 == 0) & within(a1, b0, b1))
+    )
 
 
 def point_box_signed_distance(p: Array, center: Array, half_extent: Array, angle: Array) -> Array:
@@ -260,8 +270,9 @@ def segment_blocked(clutter: Clutter, start: Array, end: Array) -> Array:
     hits_box = jnp.isfinite(_rectangle_entry_time(start, motion, c.box_center, axis, c.box_half_extent))
     hits_segment = segments_intersect(start, end, c.segment_start, c.segment_end)
     hits_circle = _point_segment_distance_squared(c.circle_center, start, end) <= c.circle_radius * c.circle_radius
-    return (jnp.any(hits_segment & c.segment_mask) | jnp.any(hits_box & c.box_mask)
-            | jnp.any(hits_circle & c.circle_mask))
+    return (
+        jnp.any(hits_segment & c.segment_mask) | jnp.any(hits_box & c.box_mask) | jnp.any(hits_circle & c.circle_mask)
+    )
 
 
 @struct.dataclass
@@ -292,8 +303,9 @@ def sweep_pieces(clutter: Clutter) -> SweepPieces:
         disc_radius=jnp.concatenate([c.circle_radius, jnp.zeros(n_disc_points, jnp.float32)]),
         rect_center=jnp.concatenate([0.5 * (c.segment_start + c.segment_end), c.box_center, c.box_center]),
         rect_axis=jnp.concatenate([segment_axis, box_axis, box_axis]),
-        rect_half=jnp.concatenate([jnp.stack([0.5 * length, jnp.zeros_like(length)], axis=-1), c.box_half_extent,
-                                   c.box_half_extent]),
+        rect_half=jnp.concatenate(
+            [jnp.stack([0.5 * length, jnp.zeros_like(length)], axis=-1), c.box_half_extent, c.box_half_extent]
+        ),
     )
 
 
@@ -301,12 +313,18 @@ def _rect_growth(clutter: Clutter) -> np.ndarray:
     """Which half size of each rectangle piece grows by the radius: a capsule body's width, a box's x-slab
     along its first axis, its y-slab along its second (static)."""
     n_seg, n_box = clutter.max_segments, clutter.max_boxes
-    return np.concatenate([np.tile([0.0, 1.0], (n_seg, 1)), np.tile([1.0, 0.0], (n_box, 1)),
-                           np.tile([0.0, 1.0], (n_box, 1))]).astype(np.float32).reshape(-1, 2)
+    return (
+        np.concatenate(
+            [np.tile([0.0, 1.0], (n_seg, 1)), np.tile([1.0, 0.0], (n_box, 1)), np.tile([0.0, 1.0], (n_box, 1))]
+        )
+        .astype(np.float32)
+        .reshape(-1, 2)
+    )
 
 
-def sweep_time_of_contact(clutter: Clutter, start: Array, end: Array, radius: Array,
-                          pieces: SweepPieces | None = None) -> Array:
+def sweep_time_of_contact(
+    clutter: Clutter, start: Array, end: Array, radius: Array, pieces: SweepPieces | None = None
+) -> Array:
     """First fraction ``t`` in [0, 1] at which a disc moving linearly ``start -> end`` touches clutter.
 
     ``radius >= 0``. 0 if the disc already touches clutter at ``start`` (``disc_clearance <= 0``),
@@ -394,8 +412,10 @@ def _rectangle_entry_time(p0: Array, motion: Array, center: Array, axis: Array, 
     slab at a time (a max / min over a length-2 axis is several times slower on XLA's CPU backend).
     """
     offset = p0 - center
-    slabs = ((dot2(offset, axis), dot2(motion, axis), half[..., 0]),
-             (_cross(axis, offset), _cross(axis, motion), half[..., 1]))
+    slabs = (
+        (dot2(offset, axis), dot2(motion, axis), half[..., 0]),
+        (_cross(axis, offset), _cross(axis, motion), half[..., 1]),
+    )
     enter, leave = None, None
     for q0, dq, h in slabs:
         moving = dq != 0

@@ -105,8 +105,10 @@ def validate_limits(limits: UnicycleLimits) -> None:
     All limits must be finite, all maxima strictly positive and ``min_speed <= max_speed``.
     Works for batched limits (checks every element).
     """
-    fields = {name: np.asarray(getattr(limits, name), np.float64) for name in
-              ("max_speed", "min_speed", "max_omega", "max_accel", "max_brake", "max_alpha")}
+    fields = {
+        name: np.asarray(getattr(limits, name), np.float64)
+        for name in ("max_speed", "min_speed", "max_omega", "max_accel", "max_brake", "max_alpha")
+    }
     for name, value in fields.items():
         if not np.all(np.isfinite(value)):
             raise ValueError(f"{name} must be finite, got {value}")

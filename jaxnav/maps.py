@@ -131,7 +131,7 @@ class GridMap:
         return make_occupancy_grid(self.blocked, self.resolution, self.origin)
 
     @classmethod
-    def from_occupancy_grid(cls, grid: OccupancyGrid, source: str = "") -> "GridMap":
+    def from_occupancy_grid(cls, grid: OccupancyGrid, source: str = "") -> GridMap:
         occupied = np.asarray(jax.device_get(grid.occupied), bool)
         return cls(occupied, np.zeros_like(occupied), float(grid.resolution), tuple(np.asarray(grid.origin)), source)
 
@@ -202,10 +202,13 @@ def read_pgm(path) -> tuple[np.ndarray, int]:
                 if held < width * height * itemsize:
                     raise ValueError(
                         f"{path}: size mismatch: header says {width} x {height} ({width * height * itemsize} bytes of "
-                        f"pixels) but the file holds {held}") from None
+                        f"pixels) but the file holds {held}"
+                    ) from None
             elif "not enough image data" in str(error):
-                raise ValueError(f"{path}: size mismatch: header says {width} x {height} = {width * height} pixels, "
-                                 "the raster holds fewer") from None
+                raise ValueError(
+                    f"{path}: size mismatch: header says {width} x {height} = {width * height} pixels, "
+                    "the raster holds fewer"
+                ) from None
             raise ValueError(f"{path}: bad PGM raster: {error}") from None
         pixels = np.asarray(image)
         full = 65535 if image.mode == "I" else 255
@@ -333,8 +336,15 @@ def read_ros_map(yaml_path) -> GridMap:
     unknown = ~(occupied | free)
     # Image row 0 is the top of the map; our row 0 is the lowest y.
     occupied, unknown = np.flipud(occupied), np.flipud(unknown)
-    info = {"yaml": str(yaml_path), "image": str(image_path), "mode": mode, "negate": int(bool(negate)),
-            "occupied_thresh": occupied_thresh, "free_thresh": free_thresh, "yaw": origin[2]}
+    info = {
+        "yaml": str(yaml_path),
+        "image": str(image_path),
+        "mode": mode,
+        "negate": int(bool(negate)),
+        "occupied_thresh": occupied_thresh,
+        "free_thresh": free_thresh,
+        "yaw": origin[2],
+    }
     grid = GridMap(occupied, unknown, resolution, (origin[0], origin[1]), str(yaml_path), info)
     if abs(origin[2]) > 1e-9:
         grid = _resample_rotated(grid, origin[2])
@@ -589,7 +599,8 @@ def import_map(path, **projection) -> GridMap:
     if suffix in POINT_CLOUD_SUFFIXES:
         return project_point_cloud(read_point_cloud(path), source=str(path), **projection)
     raise ValueError(
-        f"{path}: unknown map format {suffix!r}: expected a ROS map .yaml or a point cloud {POINT_CLOUD_SUFFIXES}")
+        f"{path}: unknown map format {suffix!r}: expected a ROS map .yaml or a point cloud {POINT_CLOUD_SUFFIXES}"
+    )
 
 
 def example_map_path() -> Path:
@@ -657,8 +668,9 @@ def point_cell(point: Array, origin: Array, resolution, shape: tuple[int, int]) 
     return jnp.clip(row, 0, shape[0] - 1), jnp.clip(col, 0, shape[1] - 1), inside
 
 
-def reachable_points(occupied: Array, resolution, origin, start: Array, goals: Array,
-                     robot_radius) -> tuple[Array, Array]:
+def reachable_points(
+    occupied: Array, resolution, origin, start: Array, goals: Array, robot_radius
+) -> tuple[Array, Array]:
     """Whether a disc robot of ``robot_radius`` can drive from ``start`` (2,) to each of ``goals``.
 
     Returns ``(start_ok (), goal_reachable (G,))``: ``start_ok`` says the start cell is inside the
@@ -679,8 +691,12 @@ def grid_map_reachable(grid, start, goals, robot_radius: float = 0.6) -> tuple[b
     """Host convenience: :func:`reachable_points` on a :class:`GridMap` / OccupancyGrid (unknown blocks)."""
     grid = _as_grid_map(grid)
     start_ok, reach = _reachable_points_jit(
-        grid.blocked, np.float32(grid.resolution), np.asarray(grid.origin, np.float32),
-        np.asarray(start, np.float32), np.asarray(goals, np.float32).reshape(-1, 2), np.float32(robot_radius),
+        grid.blocked,
+        np.float32(grid.resolution),
+        np.asarray(grid.origin, np.float32),
+        np.asarray(start, np.float32),
+        np.asarray(goals, np.float32).reshape(-1, 2),
+        np.float32(robot_radius),
     )
     return bool(start_ok), np.asarray(reach)
 

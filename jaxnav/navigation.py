@@ -66,7 +66,7 @@ def _min_plus_scan(values: Array, steps: Array) -> Array:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _diagonal_lines(rows: int, cols: int) -> np.ndarray:
     """Flat cell indices ``(rows + cols - 1, rows)`` of the grid's diagonals ``(r, c) -> (r + 1, c + 1)``,
     ``rows * cols`` (a padding slot) where a line runs off the grid."""
@@ -142,7 +142,7 @@ def _shifted(field: Array, dr: int, dc: int) -> Array:
     rows, cols = field.shape[-2:]
     pad = [(0, 0)] * (field.ndim - 2) + [(2, 2), (2, 2)]
     padded = jnp.pad(field, pad, constant_values=jnp.inf)
-    return padded[..., 2 + dr:2 + dr + rows, 2 + dc:2 + dc + cols]
+    return padded[..., 2 + dr : 2 + dr + rows, 2 + dc : 2 + dc + cols]
 
 
 def descent_moves(field: Array, resolution: float) -> Array:
@@ -152,8 +152,12 @@ def descent_moves(field: Array, resolution: float) -> Array:
     lower; bit fields, as an integer division is slow on XLA's CPU backend). A field is fixed for a layout's life, so the per-step local goal follows these instead of
     comparing neighbours (about 15 lookups instead of 121); the answer is the same."""
     field = jnp.asarray(field, jnp.float32)
-    window = jnp.stack([_shifted(field, int(dr), int(dc)) + cost
-                        for dr, dc, cost in zip(_WINDOW_ROWS, _WINDOW_COLS, _window_costs(resolution))])
+    window = jnp.stack(
+        [
+            _shifted(field, int(dr), int(dc)) + cost
+            for dr, dc, cost in zip(_WINDOW_ROWS, _WINDOW_COLS, _window_costs(resolution))
+        ]
+    )
     start = jnp.where(jnp.isfinite(window[_WINDOW_CENTRE]), _WINDOW_CENTRE, jnp.argmin(window, axis=0))
     around = jnp.stack([_shifted(field, int(dr), int(dc)) for dr, dc in _NEIGHBOURS])
     step = jnp.argmin(around, axis=0)
@@ -161,8 +165,17 @@ def descent_moves(field: Array, resolution: float) -> Array:
     return (start * 16 + jnp.where(lower, step, _STAY)).astype(jnp.uint16)
 
 
-def local_goal(field: Array, origin, resolution: float, position: Array, goal: Array, lookahead,
-               max_steps: int = 12, field_index=None, moves=None) -> Array:
+def local_goal(
+    field: Array,
+    origin,
+    resolution: float,
+    position: Array,
+    goal: Array,
+    lookahead,
+    max_steps: int = 12,
+    field_index=None,
+    moves=None,
+) -> Array:
     """The point ``lookahead`` metres (at most ``max_steps`` cells) down the field from ``position``
     (world ``(x, y)``), or ``goal`` where the goal is nearer along the field or nothing near is
     reachable. ``field``: :func:`cost_to_goal` of the goal, or a stack ``(G, H, W)`` of fields with
@@ -188,8 +201,9 @@ def local_goal(field: Array, origin, resolution: float, position: Array, goal: A
         start_value = window[best]
     else:
         best = at(moves, row, col).astype(jnp.int32) >> 4
-        start_value = value(row + window_rows[best], col + window_cols[best]) + jnp.asarray(
-            _window_costs(resolution))[best]
+        start_value = (
+            value(row + window_rows[best], col + window_cols[best]) + jnp.asarray(_window_costs(resolution))[best]
+        )
     start_row, start_col = row + window_rows[best], col + window_cols[best]
 
     def descend(carry, _):  # one cell down the field, while short of the lookahead
@@ -208,8 +222,9 @@ def local_goal(field: Array, origin, resolution: float, position: Array, goal: A
         return (r, c, jnp.where(move, lower_value, here), travelled + jnp.where(move, resolution * steps[k], 0.0)), None
 
     start = (start_row, start_col, value(start_row, start_col), jnp.float32(0.0))
-    (end_row, end_col, end_value, _), _ = lax.scan(descend, start, None, length=max_steps,
-                                                   unroll=True)  # one fused kernel, not max_steps launches
+    (end_row, end_col, end_value, _), _ = lax.scan(
+        descend, start, None, length=max_steps, unroll=True
+    )  # one fused kernel, not max_steps launches
     if moves is not None:
         end_value = value(end_row, end_col)
     end = jnp.stack([origin[0] + resolution * (end_col + 0.5), origin[1] + resolution * (end_row + 0.5)])

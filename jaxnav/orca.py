@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import functools
 import os
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -284,9 +284,7 @@ def obstacle_lines(position, velocity, radius, edges: ObstacleEdges, inv_time_ho
         (t < 0.0) | (t > 1.0) | same_vertex, inf, _abs_sq(velocity - (left_cutoff + t[..., None] * cutoff_vec))
     )
     dist_sq_left = jnp.where(t_left < 0.0, inf, _abs_sq(velocity - (left_cutoff + t_left[..., None] * left_leg)))
-    dist_sq_right = jnp.where(
-        t_right < 0.0, inf, _abs_sq(velocity - (right_cutoff + t_right[..., None] * right_leg))
-    )
+    dist_sq_right = jnp.where(t_right < 0.0, inf, _abs_sq(velocity - (right_cutoff + t_right[..., None] * right_leg)))
     on_cutoff = (dist_sq_cutoff <= dist_sq_left) & (dist_sq_cutoff <= dist_sq_right)
     on_left_leg = ~on_cutoff & (dist_sq_left <= dist_sq_right)
     leg_dir = jnp.where(on_cutoff[..., None], -dir1, jnp.where(on_left_leg[..., None], left_leg, -right_leg))
@@ -414,9 +412,9 @@ def _linear_program3(points, dirs, valid, num_obstacle_slots: int, begin_slot, r
         determinant = _det(dirs[i], dirs)
         parallel = jnp.abs(determinant) <= RVO_EPSILON
         same_direction = parallel & (dot2(dirs[i], dirs) > 0.0)
-        crossing = points[i] + (_det(dirs, points[i] - points) / jnp.where(parallel, 1.0, determinant))[
-            ..., None
-        ] * dirs[i]
+        crossing = (
+            points[i] + (_det(dirs, points[i] - points) / jnp.where(parallel, 1.0, determinant))[..., None] * dirs[i]
+        )
         proj_points = _select(parallel, 0.5 * (points[i] + points), crossing)
         proj_dirs = _normalize(dirs - dirs[i])
         proj_points = _select(is_obstacle, points, proj_points)
@@ -529,7 +527,10 @@ def solve_orca_lines(points, dirs, valid, num_obstacle_slots: int, max_speed, pr
     lp3 = functools.partial(_linear_program3, num_obstacle_slots=int(num_obstacle_slots))
     return sparse.where_needed(
         lambda p, d, v, begin, speed, res: lp3(p, d, v, begin_slot=begin, radius=speed, result=res),
-        failed, (points, dirs, valid, fail_slot, max_speed, result), result)
+        failed,
+        (points, dirs, valid, fail_slot, max_speed, result),
+        result,
+    )
 
 
 def orca_velocity(
@@ -553,8 +554,17 @@ def orca_velocity(
     ``max_obstacle_lines`` only the nearest that many (see :func:`orca_lines`).
     """
     points, dirs, valid = orca_lines(
-        position, velocity, radius, max_speed, neighbor_position, neighbor_velocity, neighbor_radius,
-        neighbor_valid, edges, params, max_obstacle_lines,
+        position,
+        velocity,
+        radius,
+        max_speed,
+        neighbor_position,
+        neighbor_velocity,
+        neighbor_radius,
+        neighbor_valid,
+        edges,
+        params,
+        max_obstacle_lines,
     )
     slots = edges.size if max_obstacle_lines is None else min(int(max_obstacle_lines), edges.size)
     return solve_orca_lines(points, dirs, valid, slots, max_speed, pref_velocity)

@@ -33,9 +33,9 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 import numpy as np
 from flax import struct
+from jax import lax
 
 from jaxnav import danger, geometry, kinematics, value_backends
 from jaxnav.env_contract import DangerParams, MovingGoalEnv
@@ -118,9 +118,7 @@ def window_lattice(robot: RobotState, limits: kinematics.UnicycleLimits, dt, num
     brake = jnp.stack([jnp.clip(0.0, v_lo, v_hi), jnp.clip(0.0, w_lo, w_hi)])
     speeds = jnp.linspace(v_lo, v_hi, num_speeds)
     omegas = jnp.linspace(w_lo, w_hi, num_omegas)
-    grid = jnp.stack(
-        [jnp.repeat(speeds, num_omegas), jnp.tile(omegas, num_speeds)], axis=-1
-    )
+    grid = jnp.stack([jnp.repeat(speeds, num_omegas), jnp.tile(omegas, num_speeds)], axis=-1)
     return jnp.concatenate([brake[None], grid])
 
 
@@ -175,15 +173,22 @@ class Planner:
             raise ValueError(f"unknown lookahead {lookahead!r}; choose one of {LOOKAHEADS}")
         backend = value_backends.get(value_backend, backend_config)
         if network is not None and not backend.supports(network):
-            raise ValueError(f"the {backend.name!r} value backend does not compute this network "
-                             f"({type(network).__name__}); choose another backend or network")
+            raise ValueError(
+                f"the {backend.name!r} value backend does not compute this network "
+                f"({type(network).__name__}); choose another backend or network"
+            )
         if candidates == "lattice" and kinematics != "unicycle":
             raise ValueError("the (v, omega) lattice needs kinematics='unicycle'")
         if candidates == "crowdnav" and kinematics == "unicycle":
             raise ValueError("CrowdNav's action sets are holonomic or rotate_then_move; use candidates='lattice'")
-        for name, value in (("speed_samples", speed_samples), ("rotation_samples", rotation_samples),
-                            ("lattice_speeds", lattice_speeds), ("lattice_omegas", lattice_omegas),
-                            ("step_samples", step_samples), ("horizon_samples", horizon_samples)):
+        for name, value in (
+            ("speed_samples", speed_samples),
+            ("rotation_samples", rotation_samples),
+            ("lattice_speeds", lattice_speeds),
+            ("lattice_omegas", lattice_omegas),
+            ("step_samples", step_samples),
+            ("horizon_samples", horizon_samples),
+        ):
             if int(value) < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
         self.kinematics = kinematics
@@ -294,14 +299,16 @@ class Planner:
             reach = worker_floor - CONTACT_SLACK + robot.radius + humans.radius
             reach2 = jnp.where(humans.mask & (reach > 0), reach * reach, -jnp.inf)
             shown = humans.mask[:, None]
-            distance2 = _worker_distances2(jnp.where(shown, humans.position, 0.0),
-                                           jnp.where(shown, humans.velocity, 0.0), path, worker_times)
+            distance2 = _worker_distances2(
+                jnp.where(shown, humans.position, 0.0), jnp.where(shown, humans.velocity, 0.0), path, worker_times
+            )
             return jnp.all(distance2 >= reach2, axis=(1, 2))
 
         # a zero horizon puts every sample at the present gap, which the floor admits: the check is skipped (where
         # the horizon is one for the whole batch)
-        worker_ok = lax.cond(jnp.asarray(params.worker_horizon) != 0, workers_clear,
-                             lambda: jnp.ones(candidates.shape[:1], bool))
+        worker_ok = lax.cond(
+            jnp.asarray(params.worker_horizon) != 0, workers_clear, lambda: jnp.ones(candidates.shape[:1], bool)
+        )
 
         return self.kinematically_feasible(robot, candidates, env_params) & contact_free & stoppable & worker_ok
 
@@ -312,8 +319,15 @@ class Planner:
         reward, _, robot_next, humans_next = jax.vmap(lambda a: env.lookahead(state, a, env_params))(candidates)
         return Lookahead(reward=reward, robot=robot_next, humans=humans_next)
 
-    def constant_velocity_lookahead(self, robot, humans: ObservableAgents, candidates, env_params,
-                                    goal_velocity=None, worker_slots: int | None = None) -> Lookahead:
+    def constant_velocity_lookahead(
+        self,
+        robot,
+        humans: ObservableAgents,
+        candidates,
+        env_params,
+        goal_velocity=None,
+        worker_slots: int | None = None,
+    ) -> Lookahead:
         """Humans at ``p + v dt``; CrowdNav's ``compute_reward`` at the next positions (centre distances).
 
         ``goal_velocity`` (2,) moves the next states' goal to ``goal + v dt`` (a moving goal: the accompany
@@ -347,11 +361,20 @@ class Planner:
             # relative positions from the current states, velocities from the next (as the site reward)
             position, velocity = humans.position[:worker_slots], humans.velocity[:worker_slots]
             facing = danger.observed_facing(position - robot.position, velocity)
-            cost = danger.approach_cost(robot.position, robot_next.velocity[:, None, :], position, velocity, facing,
-                                        gap[:, :worker_slots], humans.mask[:worker_slots], env_params)  # (K,)
+            cost = danger.approach_cost(
+                robot.position,
+                robot_next.velocity[:, None, :],
+                position,
+                velocity,
+                facing,
+                gap[:, :worker_slots],
+                humans.mask[:worker_slots],
+                env_params,
+            )  # (K,)
             shaping = shaping - env_params.danger_penalty * dt * cost
         reward = jnp.where(
-            collision, env_params.collision_penalty, jnp.where(reaching_goal, env_params.success_reward, shaping))
+            collision, env_params.collision_penalty, jnp.where(reaching_goal, env_params.success_reward, shaping)
+        )
         k = candidates.shape[0]
         humans_k = jax.tree.map(lambda a: jnp.broadcast_to(a, (k,) + a.shape), humans_next)
         return Lookahead(reward=reward.astype(jnp.float32), robot=robot_next, humans=humans_k)
@@ -409,10 +432,21 @@ class Planner:
             random_index = jnp.where(jnp.any(mask), jax.random.categorical(key_pick, logits), 0)
             index = jnp.where(explored, random_index, index).astype(jnp.int32)
         return _decision(robot, candidates, index, scores, mask, explored, brake_at_goal)._replace(
-            reference_scores=reference)
+            reference_scores=reference
+        )
 
-    def act(self, net_params, params: PlannerParams, env, state, env_params, clutter=None, key=None, epsilon=0.0,
-            reference_params=None):
+    def act(
+        self,
+        net_params,
+        params: PlannerParams,
+        env,
+        state,
+        env_params,
+        clutter=None,
+        key=None,
+        epsilon=0.0,
+        reference_params=None,
+    ):
         """:meth:`decide` on an environment state with this planner's lookahead mode. A
         :class:`~jaxnav.env_contract.MovingGoalEnv` (the site: accompany) turns the at-goal brake off where its
         ``goal_is_moving(state)`` says so and moves the constant-velocity lookahead's goal at its
@@ -428,14 +462,31 @@ class Planner:
             workers = getattr(obs, "workers", None)  # the site lists its workers first, then clutter entities
             worker_slots = None if workers is None else workers.mask.shape[-1]
             look_fn = lambda c: self.constant_velocity_lookahead(  # noqa: E731
-                obs.robot, obs.humans, c, env_params, goal_velocity, worker_slots)
-        return self.decide(net_params, params, env_params, obs.robot, obs.humans, clutter, look_fn, key, epsilon,
-                           reference_params, brake_at_goal)
+                obs.robot, obs.humans, c, env_params, goal_velocity, worker_slots
+            )
+        return self.decide(
+            net_params,
+            params,
+            env_params,
+            obs.robot,
+            obs.humans,
+            clutter,
+            look_fn,
+            key,
+            epsilon,
+            reference_params,
+            brake_at_goal,
+        )
 
     # ------------------------------------------------------------------ DWA-only baseline
 
     def dwa_decide(
-        self, params: PlannerParams, env_params, robot: RobotState, humans: ObservableAgents, clutter,
+        self,
+        params: PlannerParams,
+        env_params,
+        robot: RobotState,
+        humans: ObservableAgents,
+        clutter,
         brake_at_goal=True,
     ) -> Decision:
         """Classic DWA: maximise heading + clearance + velocity critics (each scaled to [0, 1]) over admissible candidates.
@@ -469,7 +520,9 @@ class Planner:
         velocity = speed / max_speed
 
         # fixed scales (each critic in [0, 1]): per-set normalisation would amplify negligible differences
-        scores = params.heading_weight * heading + params.clearance_weight * clearance + params.velocity_weight * velocity
+        scores = (
+            params.heading_weight * heading + params.clearance_weight * clearance + params.velocity_weight * velocity
+        )
         # a goal reachable within this step wins outright
         next_position = self._positions(robot, candidates, env_params, jnp.reshape(dt, (1,)))[:, 0]
         reaches = geometry.norm2(next_position - robot.goal) < robot.radius

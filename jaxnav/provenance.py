@@ -11,7 +11,6 @@ from pathlib import Path
 
 import jax
 
-
 SOURCE_ROOT = Path(__file__).resolve().parent.parent  # the checkout (or unpacked tree) this jaxnav is imported from
 
 
@@ -19,7 +18,7 @@ def _git(args, cwd) -> subprocess.CompletedProcess:
     return subprocess.run(["git", *args], capture_output=True, text=True, timeout=5, cwd=cwd)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def git_commit(path: str | Path | None = None) -> str:
     """The checkout's short commit (``+dirty`` with uncommitted changes to tracked files), read once per
     process: the code a long run imported at its start, not what the checkout holds when it writes.
@@ -57,5 +56,5 @@ def provenance() -> dict:
         "jax": jax.__version__,
         "python": platform.python_version(),
         "host": platform.node(),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     }

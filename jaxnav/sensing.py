@@ -144,9 +144,19 @@ def validate_sensor_params(params: SensorParams, max_latency: int | None = None)
         raise ValueError("camera_yaw, camera_half_fov and camera_max_range need one entry per camera")
     if np.any(arrays["camera_half_fov"] < 0) or np.any(arrays["camera_half_fov"] > np.pi):
         raise ValueError(f"camera_half_fov must be in [0, pi], got {arrays['camera_half_fov']}")
-    for name in ("camera_max_range", "min_range", "position_noise_std", "position_noise_per_meter",
-                 "velocity_noise_std", "radius_noise_std", "pose_noise_std", "heading_noise_std", "pose_drift_std",
-                 "heading_drift_std", "latency_steps"):
+    for name in (
+        "camera_max_range",
+        "min_range",
+        "position_noise_std",
+        "position_noise_per_meter",
+        "velocity_noise_std",
+        "radius_noise_std",
+        "pose_noise_std",
+        "heading_noise_std",
+        "pose_drift_std",
+        "heading_drift_std",
+        "latency_steps",
+    ):
         if np.any(arrays[name] < 0):
             raise ValueError(f"sensor parameter {name} must be >= 0, got {arrays[name]}")
     if np.any(arrays["dropout_prob"] < 0) or np.any(arrays["dropout_prob"] > 1):
@@ -185,8 +195,9 @@ def line_of_sight(robot_position, positions, radii, occluders: geometry.Clutter)
     rel = positions - robot_position
     dist = geometry.norm2(rel, keepdims=True)
     perp = jnp.stack([-rel[:, 1], rel[:, 0]], -1) / jnp.maximum(dist, 1e-9)
-    targets = jnp.stack([positions, positions + 0.9 * radii[:, None] * perp, positions - 0.9 * radii[:, None] * perp],
-                        axis=1)  # (N, 3, 2)
+    targets = jnp.stack(
+        [positions, positions + 0.9 * radii[:, None] * perp, positions - 0.9 * radii[:, None] * perp], axis=1
+    )  # (N, 3, 2)
     clear = jax.vmap(jax.vmap(lambda t: ~geometry.segment_blocked(occluders, robot_position, t)))(targets)
     return clear[:, 0] | clear[:, 1] | clear[:, 2]  # not jnp.any over a length-3 axis: slow on XLA's CPU backend
 
@@ -274,13 +285,14 @@ def sense(
     n = true_workers.position.shape[0]
     k_normal, k_drop = jax.random.split(key)
     z = jax.random.normal(k_normal, (6 + 5 * n,))  # one draw for every Gaussian (cheap to compile)
-    z_pos, z_vel, z_rad = z[6:6 + 2 * n].reshape(n, 2), z[6 + 2 * n:6 + 4 * n].reshape(n, 2), z[6 + 4 * n:]
+    z_pos, z_vel, z_rad = z[6 : 6 + 2 * n].reshape(n, 2), z[6 + 2 * n : 6 + 4 * n].reshape(n, 2), z[6 + 4 * n :]
     drift = jnp.stack([params.pose_drift_std, params.pose_drift_std, params.heading_drift_std])
     bias = sensor_state.pose_bias + drift * z[:3]
     estimated = estimate_robot(None, true_robot, bias, params, normals=z[3:6])
 
-    detected = true_workers.mask & visible(true_robot.position, true_robot.heading, true_workers.position,
-                                           true_workers.radius, params, occluders)
+    detected = true_workers.mask & visible(
+        true_robot.position, true_robot.heading, true_workers.position, true_workers.radius, params, occluders
+    )
     detected = detected & (jax.random.uniform(k_drop, (n,)) >= params.dropout_prob)
     # measured in the true body frame, reported through the estimated pose:
     # p_obs = x_est + R(h_est) R(-h) (p - x) + noise, written so that zero error is exact
@@ -288,8 +300,12 @@ def sense(
     distance = geometry.norm2(rel)
     heading_error = estimated.heading - true_robot.heading
     noise_std = params.position_noise_std + params.position_noise_per_meter * distance
-    position = (true_workers.position + (estimated.position - true_robot.position) + (_rotate(rel, heading_error) - rel)
-                + noise_std[:, None] * z_pos)  # isotropic: same in any frame
+    position = (
+        true_workers.position
+        + (estimated.position - true_robot.position)
+        + (_rotate(rel, heading_error) - rel)
+        + noise_std[:, None] * z_pos
+    )  # isotropic: same in any frame
     velocity = _rotate(true_workers.velocity, heading_error) + params.velocity_noise_std * z_vel
     radius = jnp.maximum(true_workers.radius + params.radius_noise_std * z_rad, 0.05)
     radius = jnp.where(params.radius_noise_std > 0, radius, true_workers.radius)
@@ -313,7 +329,9 @@ def sense(
         pose_bias=bias,
     )
     observed = ObservableAgents(
-        position=buffer.position[read], velocity=buffer.velocity[read], radius=buffer.radius[read],
+        position=buffer.position[read],
+        velocity=buffer.velocity[read],
+        radius=buffer.radius[read],
         mask=buffer.mask[read],
     )
     return buffer, estimated, observed
@@ -356,13 +374,20 @@ def _box_nearest(point, center, half_extent, angle):
     depth = half - jnp.abs(local)  # distance to each face pair from inside
     face_x = depth[:, 0] <= depth[:, 1]
     sign = jnp.where(local >= 0, 1.0, -1.0)
-    inner = jnp.where(face_x[:, None], jnp.stack([sign[:, 0] * half[:, 0], local[:, 1]], -1),
-                      jnp.stack([local[:, 0], sign[:, 1] * half[:, 1]], -1))
-    face_normal = jnp.where(face_x[:, None], jnp.stack([sign[:, 0], jnp.zeros_like(sign[:, 0])], -1),
-                            jnp.stack([jnp.zeros_like(sign[:, 1]), sign[:, 1]], -1))
+    inner = jnp.where(
+        face_x[:, None],
+        jnp.stack([sign[:, 0] * half[:, 0], local[:, 1]], -1),
+        jnp.stack([local[:, 0], sign[:, 1] * half[:, 1]], -1),
+    )
+    face_normal = jnp.where(
+        face_x[:, None],
+        jnp.stack([sign[:, 0], jnp.zeros_like(sign[:, 0])], -1),
+        jnp.stack([jnp.zeros_like(sign[:, 1]), sign[:, 1]], -1),
+    )
     closest = center + _rotate(jnp.where(outside[:, None], clamped, inner), angle)
-    normal = jnp.where(outside[:, None], _unit(point - closest, _rotate(face_normal, angle)),
-                       _rotate(face_normal, angle))
+    normal = jnp.where(
+        outside[:, None], _unit(point - closest, _rotate(face_normal, angle)), _rotate(face_normal, angle)
+    )
     return closest, normal
 
 
@@ -384,9 +409,11 @@ def _primitive_groups(clutter: geometry.Clutter):
     """``(nearest-point function, signed-distance function, its primitive arrays, mask)`` per group, in the
     order segments, boxes, circles (both functions take ``(point, *arrays)``)."""
     c = clutter
-    return ((_segment_nearest, _segment_distance, (c.segment_start, c.segment_end), c.segment_mask),
-            (_box_nearest, _box_distance, (c.box_center, c.box_half_extent, c.box_angle), c.box_mask),
-            (_circle_nearest, _circle_distance, (c.circle_center, c.circle_radius), c.circle_mask))
+    return (
+        (_segment_nearest, _segment_distance, (c.segment_start, c.segment_end), c.segment_mask),
+        (_box_nearest, _box_distance, (c.box_center, c.box_half_extent, c.box_angle), c.box_mask),
+        (_circle_nearest, _circle_distance, (c.circle_center, c.circle_radius), c.circle_mask),
+    )
 
 
 def clutter_nearest_points(clutter: geometry.Clutter, point):
@@ -400,8 +427,12 @@ def clutter_nearest_points(clutter: geometry.Clutter, point):
     point = jnp.asarray(point, jnp.float32)
     groups = _primitive_groups(clutter)
     points, normals = zip(*(nearest(point, *arrays) for nearest, _, arrays, _ in groups))
-    return (jnp.concatenate(points), _clutter_distances(groups, point), jnp.concatenate(normals),
-            jnp.concatenate([mask for *_, mask in groups]))
+    return (
+        jnp.concatenate(points),
+        _clutter_distances(groups, point),
+        jnp.concatenate(normals),
+        jnp.concatenate([mask for *_, mask in groups]),
+    )
 
 
 def _clutter_distances(groups, point):

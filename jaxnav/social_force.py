@@ -21,7 +21,7 @@ velocity. Everything is vectorised over agents and vmappable over environments.
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +29,7 @@ import numpy as np
 from flax import struct
 
 from jaxnav import geometry
-from jaxnav.types import Array, AgentSet
+from jaxnav.types import AgentSet, Array
 
 # Below this centre distance (m) the direction between two points is taken as undefined.
 _COINCIDENT = 1e-6
@@ -64,8 +64,17 @@ class SocialForceParams:
 
 def validate_params(params: SocialForceParams) -> None:
     """Host-side check (not jittable): raise ``ValueError`` for non-physical parameters."""
-    for name in ("tau", "agent_strength", "agent_range", "body_stiffness", "friction", "anisotropy",
-                 "obstacle_strength", "obstacle_range", "max_speed_factor"):
+    for name in (
+        "tau",
+        "agent_strength",
+        "agent_range",
+        "body_stiffness",
+        "friction",
+        "anisotropy",
+        "obstacle_strength",
+        "obstacle_range",
+        "max_speed_factor",
+    ):
         value = np.asarray(getattr(params, name), np.float64)
         if not np.all(np.isfinite(value)):
             raise ValueError(f"{name} must be finite, got {value}")
@@ -105,8 +114,12 @@ def desired_velocities(agents: AgentSet) -> Array:
 
 def _contact_force(params, overlap, normal, relative_tangential_velocity, strength, range_):
     """Exponential repulsion plus body and sliding friction for one (agent, other) contact."""
-    return jnp.stack(_contact_components(params, overlap, normal[..., 0], normal[..., 1], relative_tangential_velocity,
-                                         strength, range_), axis=-1)
+    return jnp.stack(
+        _contact_components(
+            params, overlap, normal[..., 0], normal[..., 1], relative_tangential_velocity, strength, range_
+        ),
+        axis=-1,
+    )
 
 
 def _unit(x: Array, y: Array, fallback_x: Array, fallback_y: Array):
@@ -115,8 +128,11 @@ def _unit(x: Array, y: Array, fallback_x: Array, fallback_y: Array):
     sq = x * x + y * y
     defined = sq > _COINCIDENT**2
     length = jnp.sqrt(jnp.where(defined, sq, 1.0))
-    return (jnp.where(defined, length, 0.0), jnp.where(defined, x / length, fallback_x),
-            jnp.where(defined, y / length, fallback_y))
+    return (
+        jnp.where(defined, length, 0.0),
+        jnp.where(defined, x / length, fallback_x),
+        jnp.where(defined, y / length, fallback_y),
+    )
 
 
 def _contact_components(params, overlap, normal_x, normal_y, relative_tangential_velocity, strength, range_):
@@ -141,20 +157,23 @@ def _agent_forces(agents: AgentSet, params: SocialForceParams, heading_dir: Arra
     # golden-angle spread so that three or more coincident agents do not cancel out).
     pair_angle = _GOLDEN_ANGLE * (index[:, None] + index[None, :]).astype(jnp.float32)
     fallback_sign = jnp.where(index[:, None] < index[None, :], -1.0, 1.0)
-    distance, normal_x, normal_y = _unit(offset_x, offset_y, fallback_sign * jnp.cos(pair_angle),
-                                         fallback_sign * jnp.sin(pair_angle))
+    distance, normal_x, normal_y = _unit(
+        offset_x, offset_y, fallback_sign * jnp.cos(pair_angle), fallback_sign * jnp.sin(pair_angle)
+    )
     overlap = agents.radius[:, None] + agents.radius[None, :] - distance
     # (v_j - v_i) . t_ij with the tangent t = (-n_y, n_x)
     dv_tangential = (vx[None, :] - vx[:, None]) * -normal_y + (vy[None, :] - vy[:, None]) * normal_x
     cos_phi = heading_dir[:, 0, None] * -normal_x + heading_dir[:, 1, None] * -normal_y
     weight = params.anisotropy + (1.0 - params.anisotropy) * 0.5 * (1.0 + cos_phi)
-    force_x, force_y = _contact_components(params, overlap, normal_x, normal_y, dv_tangential,
-                                           params.agent_strength * weight, params.agent_range)
+    force_x, force_y = _contact_components(
+        params, overlap, normal_x, normal_y, dv_tangential, params.agent_strength * weight, params.agent_range
+    )
     pair = agents.mask[:, None] & agents.mask[None, :] & (index[:, None] != index[None, :])
     if feels is not None:
         pair = pair & feels
-    return jnp.stack([jnp.sum(jnp.where(pair, force_x, 0.0), axis=1),
-                      jnp.sum(jnp.where(pair, force_y, 0.0), axis=1)], axis=-1)
+    return jnp.stack(
+        [jnp.sum(jnp.where(pair, force_x, 0.0), axis=1), jnp.sum(jnp.where(pair, force_y, 0.0), axis=1)], axis=-1
+    )
 
 
 def _segment_forces(agents: AgentSet, params: SocialForceParams, segments: Segments) -> Array:
@@ -177,15 +196,22 @@ def _segment_forces(agents: AgentSet, params: SocialForceParams, segments: Segme
     # An agent centred exactly on a segment is pushed to the segment's left.
     zero = jnp.zeros_like(edge_x)
     _, edge_dir_x, edge_dir_y = _unit(edge_x, edge_y, zero, zero)
-    distance, normal_x, normal_y = _unit(offset_x, offset_y, jnp.broadcast_to(-edge_dir_y, offset_x.shape),
-                                         jnp.broadcast_to(edge_dir_x, offset_x.shape))
+    distance, normal_x, normal_y = _unit(
+        offset_x, offset_y, jnp.broadcast_to(-edge_dir_y, offset_x.shape), jnp.broadcast_to(edge_dir_x, offset_x.shape)
+    )
     overlap = agents.radius[:, None] - distance
     # -v . t with the tangent t = (-n_y, n_x)
     dv_tangential = -(agents.velocity[:, 0, None] * -normal_y + agents.velocity[:, 1, None] * normal_x)
-    force_x, force_y = _contact_components(params, overlap, normal_x, normal_y, dv_tangential,
-                                           params.obstacle_strength, params.obstacle_range)
-    return jnp.stack([jnp.sum(jnp.where(seg_mask[None, :], force_x, 0.0), axis=1),
-                      jnp.sum(jnp.where(seg_mask[None, :], force_y, 0.0), axis=1)], axis=-1)
+    force_x, force_y = _contact_components(
+        params, overlap, normal_x, normal_y, dv_tangential, params.obstacle_strength, params.obstacle_range
+    )
+    return jnp.stack(
+        [
+            jnp.sum(jnp.where(seg_mask[None, :], force_x, 0.0), axis=1),
+            jnp.sum(jnp.where(seg_mask[None, :], force_y, 0.0), axis=1),
+        ],
+        axis=-1,
+    )
 
 
 def _clearance_forces(agents: AgentSet, params: SocialForceParams, clearance_fn: ClearanceFn) -> Array:
@@ -199,9 +225,9 @@ def _clearance_forces(agents: AgentSet, params: SocialForceParams, clearance_fn:
 def social_force_accelerations(
     agents: AgentSet,
     params: SocialForceParams,
-    segments: Optional[Segments] = None,
-    clearance_fn: Optional[ClearanceFn] = None,
-    feels: Optional[Array] = None,
+    segments: Segments | None = None,
+    clearance_fn: ClearanceFn | None = None,
+    feels: Array | None = None,
 ) -> Array:
     """Total social force per unit mass on every agent, ``(N, 2)``; zero for padded slots.
 
@@ -226,9 +252,9 @@ def social_force_velocities(
     agents: AgentSet,
     params: SocialForceParams,
     dt,
-    segments: Optional[Segments] = None,
-    clearance_fn: Optional[ClearanceFn] = None,
-    feels: Optional[Array] = None,
+    segments: Segments | None = None,
+    clearance_fn: ClearanceFn | None = None,
+    feels: Array | None = None,
 ) -> Array:
     """Next velocities ``(N, 2)``: ``v + a dt`` clipped to ``max_speed_factor * v_pref``.
 
@@ -246,8 +272,8 @@ def social_force_step(
     agents: AgentSet,
     params: SocialForceParams,
     dt,
-    segments: Optional[Segments] = None,
-    clearance_fn: Optional[ClearanceFn] = None,
+    segments: Segments | None = None,
+    clearance_fn: ClearanceFn | None = None,
 ) -> AgentSet:
     """Semi-implicit Euler step of all agents: new velocities, then ``p += v' dt`` (valid only)."""
     velocity = social_force_velocities(agents, params, dt, segments, clearance_fn)

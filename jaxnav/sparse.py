@@ -13,7 +13,8 @@ a time in a ``while_loop`` and scatters the results back. Results are the same a
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +23,9 @@ from jax.custom_batching import custom_vmap
 DEFAULT_CHUNK_FRACTION = 1.0 / 32.0
 
 
-def where_needed(fn: Callable[..., Any], needed, operands: tuple, default, chunk_fraction: float = DEFAULT_CHUNK_FRACTION):
+def where_needed(
+    fn: Callable[..., Any], needed, operands: tuple, default, chunk_fraction: float = DEFAULT_CHUNK_FRACTION
+):
     """``fn(*operands)`` where ``needed`` (a scalar bool per lane), else ``default`` (same pytree as the output).
 
     ``fn`` is a static Python function of unbatched operands (it must not close over traced values).
@@ -83,7 +86,8 @@ def _many(fn, chunk_fraction, treedef, repeats):
                 new_leaves.append(fold(x if batched else jnp.broadcast_to(x, (axis_size,) + x.shape)))
                 new_repeats.append(repeat)
         out = _many(fn, chunk_fraction, treedef, tuple(new_repeats))(
-            fold(needed), new_leaves, jax.tree.map(fold, default))
+            fold(needed), new_leaves, jax.tree.map(fold, default)
+        )
         unfold = lambda x: x.reshape((axis_size, -1) + x.shape[1:])  # noqa: E731
         out = jax.tree.map(unfold, out)
         return out, jax.tree.map(lambda _: True, out)

@@ -22,8 +22,15 @@ PLAN_PARAMS = dict(clutter_margin=0.1, worker_margin=0.05, worker_horizon=1.0, b
 SETS = {"holonomic81": ("holonomic", "crowdnav"), "husky_lattice": ("unicycle", "lattice")}
 
 
-def make_artifact(out_dir, candidate_set: str = "holonomic81", network: str = "sarl", seed: int = 0,
-                  plan_params: dict | None = None, env_params=None, **network_options):
+def make_artifact(
+    out_dir,
+    candidate_set: str = "holonomic81",
+    network: str = "sarl",
+    seed: int = 0,
+    plan_params: dict | None = None,
+    env_params=None,
+    **network_options,
+):
     """``(planner, plan_params, env_params, net_params, artifact_dir)`` for a randomly initialised network
     (``env_params``: CrowdNav's by default; the site's to export its reward terms)."""
     import jax
@@ -41,8 +48,15 @@ def make_artifact(out_dir, candidate_set: str = "holonomic81", network: str = "s
     planner = Planner(kinematics=kin, candidates=cset, lookahead="constant_velocity", network=net)
     pp = make_planner_params(PLAN_PARAMS if plan_params is None else plan_params)
     net_params = value_networks.init_params(net, jax.random.key(seed), MAX_WORKERS)
-    out = write_artifact(out_dir, network_name=network, planner=planner, plan_params=pp, env_params=env_params,
-                         net_params=net_params, max_workers=MAX_WORKERS)
+    out = write_artifact(
+        out_dir,
+        network_name=network,
+        planner=planner,
+        plan_params=pp,
+        env_params=env_params,
+        net_params=net_params,
+        max_workers=MAX_WORKERS,
+    )
     return planner, pp, env_params, net_params, out
 
 
@@ -66,8 +80,16 @@ def random_states(rng: np.random.Generator, count: int, kinematics: str, max_wor
             v_pref, radius = 1.0, rng.uniform(0.3, 0.6)
             speed, omega = rng.uniform(-0.1, 1.1), rng.uniform(-1.2, 1.2)
             velocity = speed * _unit(heading)
-        robot = dict(position=pos, goal=goal, velocity=velocity, heading=heading, speed=speed, omega=omega,
-                     radius=radius, v_pref=v_pref)
+        robot = dict(
+            position=pos,
+            goal=goal,
+            velocity=velocity,
+            heading=heading,
+            speed=speed,
+            omega=omega,
+            radius=radius,
+            v_pref=v_pref,
+        )
         n = int(rng.choice(max_workers + 1, p=[0.15, 0.1, 0.15, 0.15, 0.15, 0.3][: max_workers + 1]))
         radii = rng.uniform(0.2, 0.45, n)
         near = rng.random(n) < 0.3
@@ -83,7 +105,8 @@ def random_states(rng: np.random.Generator, count: int, kinematics: str, max_wor
             obstacles["segments"] = np.concatenate([mid - half, mid + half], axis=1).reshape(ns, 4)
             centers = pos + rng.uniform(0.5, 3, nb)[:, None] * _unit(rng.uniform(-np.pi, np.pi, nb))
             obstacles["boxes"] = np.concatenate(
-                [centers, rng.uniform(0.1, 1.0, (nb, 2)), rng.uniform(-np.pi, np.pi, (nb, 1))], axis=1).reshape(nb, 5)
+                [centers, rng.uniform(0.1, 1.0, (nb, 2)), rng.uniform(-np.pi, np.pi, (nb, 1))], axis=1
+            ).reshape(nb, 5)
             centers = pos + rng.uniform(0.3, 3, nc)[:, None] * _unit(rng.uniform(-np.pi, np.pi, nc))
             obstacles["circles"] = np.concatenate([centers, rng.uniform(0.1, 0.6, (nc, 1))], axis=1).reshape(nc, 3)
         states.append((robot, workers, obstacles))
@@ -98,8 +121,16 @@ def to_jax_batch(states, max_workers: int = MAX_WORKERS):
     b = len(states)
     f = np.float32
     r = {k: np.stack([np.asarray(s[0][k], f) for s in states]) for k in states[0][0]}
-    robot = RobotState(position=r["position"], velocity=r["velocity"], heading=r["heading"], speed=r["speed"],
-                       omega=r["omega"], goal=r["goal"], radius=r["radius"], v_pref=r["v_pref"])
+    robot = RobotState(
+        position=r["position"],
+        velocity=r["velocity"],
+        heading=r["heading"],
+        speed=r["speed"],
+        omega=r["omega"],
+        goal=r["goal"],
+        radius=r["radius"],
+        v_pref=r["v_pref"],
+    )
     hp, hv = np.zeros((b, max_workers, 2), f), np.zeros((b, max_workers, 2), f)
     hr, hm = np.ones((b, max_workers), f), np.zeros((b, max_workers), bool)
     seg = np.tile(np.array([0, 0, 1, 0], f), (b, MAX_SEGMENTS, 1))
@@ -113,14 +144,32 @@ def to_jax_batch(states, max_workers: int = MAX_WORKERS):
             rows = np.asarray(o.get(key, np.zeros((0, arr.shape[-1]))), f)
             arr[i, : len(rows)], mask[i, : len(rows)] = rows, True
     humans = ObservableAgents(position=hp, velocity=hv, radius=hr, mask=hm)
-    clutter = Clutter(segment_start=seg[..., :2], segment_end=seg[..., 2:], segment_mask=sm, box_center=box[..., :2],
-                      box_half_extent=box[..., 2:4], box_angle=box[..., 4], box_mask=bm, circle_center=circ[..., :2],
-                      circle_radius=circ[..., 2], circle_mask=cm)
+    clutter = Clutter(
+        segment_start=seg[..., :2],
+        segment_end=seg[..., 2:],
+        segment_mask=sm,
+        box_center=box[..., :2],
+        box_half_extent=box[..., 2:4],
+        box_angle=box[..., 4],
+        box_mask=bm,
+        circle_center=circ[..., :2],
+        circle_radius=circ[..., 2],
+        circle_mask=cm,
+    )
     return robot, humans, clutter
 
 
-def jax_decisions(planner, plan_params, env_params, net_params, states, chunk: int = 500, goal_velocities=None,
-                  goal_lead: float = 0.0, worker_slots: int | None = None):
+def jax_decisions(
+    planner,
+    plan_params,
+    env_params,
+    net_params,
+    states,
+    chunk: int = 500,
+    goal_velocities=None,
+    goal_lead: float = 0.0,
+    worker_slots: int | None = None,
+):
     """``(index, scores, admissible)`` of the JAX planner (greedy, constant-velocity lookahead) for every state.
 
     ``goal_velocities (B, 2)``: a moving goal per state (as the site's ``goal_velocity``), the goal led by
@@ -133,18 +182,21 @@ def jax_decisions(planner, plan_params, env_params, net_params, states, chunk: i
     def one(robot, humans, clutter, goal_velocity):
         robot = robot.replace(goal=robot.goal + goal_lead * goal_velocity)
         look = lambda c: planner.constant_velocity_lookahead(  # noqa: E731
-            robot, humans, c, env_params, goal_velocity, worker_slots)
+            robot, humans, c, env_params, goal_velocity, worker_slots
+        )
         d = planner.decide(net_params, plan_params, env_params, robot, humans, clutter, look)
         return d.index, d.scores, d.admissible
 
     run = jax.jit(jax.vmap(one))
     chunk = min(chunk, len(states))
-    velocities = np.zeros((len(states), 2), np.float32) if goal_velocities is None else np.asarray(goal_velocities, np.float32)
+    velocities = (
+        np.zeros((len(states), 2), np.float32) if goal_velocities is None else np.asarray(goal_velocities, np.float32)
+    )
     out = []
     for start in range(0, len(states), chunk):
-        part = states[start:start + chunk]
+        part = states[start : start + chunk]
         padded = part + [part[-1]] * (chunk - len(part))
-        moving = velocities[start:start + chunk]
+        moving = velocities[start : start + chunk]
         moving = np.concatenate([moving, np.repeat(moving[-1:], chunk - len(part), 0)])
         index, scores, mask = jax.device_get(run(*to_jax_batch(padded), moving))
         out.append((index[: len(part)], scores[: len(part)], mask[: len(part)]))
@@ -174,5 +226,10 @@ def run_with_imports_blocked(blocked, body: str, timeout: int = 120):
         sys.meta_path.insert(0, Blocker())
         sys.path.insert(0, {str(root)!r})
     """)
-    return subprocess.run([sys.executable, "-c", preamble + textwrap.dedent(body)], capture_output=True, text=True,
-                          timeout=timeout, cwd="/")
+    return subprocess.run(
+        [sys.executable, "-c", preamble + textwrap.dedent(body)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd="/",
+    )

@@ -25,13 +25,23 @@ def random_agents(key, sets, workers=WORKERS, valid=0.8):
     ``(sets, workers, ...)``) in a 10 m square, a ``valid`` fraction of the workers real; the first set has none."""
     keys = jax.random.split(key, 7)
     u = lambda k, shape, lo, hi: jax.random.uniform(k, shape, minval=lo, maxval=hi)  # noqa: E731
-    robot = RobotState(position=u(keys[0], (sets, 2), -5, 5), velocity=u(keys[1], (sets, 2), -1, 1),
-                       heading=u(keys[2], (sets,), -3, 3), speed=jnp.zeros(sets), omega=jnp.zeros(sets),
-                       goal=u(keys[3], (sets, 2), -5, 5), radius=jnp.full(sets, 0.3), v_pref=jnp.ones(sets))
+    robot = RobotState(
+        position=u(keys[0], (sets, 2), -5, 5),
+        velocity=u(keys[1], (sets, 2), -1, 1),
+        heading=u(keys[2], (sets,), -3, 3),
+        speed=jnp.zeros(sets),
+        omega=jnp.zeros(sets),
+        goal=u(keys[3], (sets, 2), -5, 5),
+        radius=jnp.full(sets, 0.3),
+        v_pref=jnp.ones(sets),
+    )
     mask = (jax.random.uniform(keys[6], (sets, workers)) < valid).at[0].set(False)
-    humans = ObservableAgents(position=u(keys[4], (sets, workers, 2), -5, 5),
-                              velocity=u(keys[5], (sets, workers, 2), -1, 1),
-                              radius=jnp.full((sets, workers), 0.3), mask=mask)
+    humans = ObservableAgents(
+        position=u(keys[4], (sets, workers, 2), -5, 5),
+        velocity=u(keys[5], (sets, workers, 2), -1, 1),
+        radius=jnp.full((sets, workers), 0.3),
+        mask=mask,
+    )
     return robot, humans
 
 

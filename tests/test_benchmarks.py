@@ -21,8 +21,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
-MAINTAINED = ("ab_runtime.py", "ab_valuation.py", "bench_host_jitter.py", "bench_scaling.py", "bench_sweep.py",
-              "profile_runtime.py", "site_rollout_states.py", "gpu_suite.sh")
+MAINTAINED = (
+    "ab_runtime.py",
+    "ab_valuation.py",
+    "bench_host_jitter.py",
+    "bench_scaling.py",
+    "bench_sweep.py",
+    "profile_runtime.py",
+    "site_rollout_states.py",
+    "gpu_suite.sh",
+)
 
 
 def run_script(*args: str, timeout: float = 300, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -93,11 +101,17 @@ def test_gpu_suite_parses_and_every_command_is_accepted(tmp_path):
     assert {"crowdnav", "site", "policy", "ppo", "lab"} <= set(parts) and len(steps) > len(parts), (parts, steps)
     log = tmp_path / "commands.jsonl"
     recorder = tmp_path / "record.py"
-    recorder.write_text("import json, sys\nwith open(sys.argv[1], 'a') as f:\n"
-                        "    f.write(json.dumps(sys.argv[2:]) + '\\n')\n")
+    recorder.write_text(
+        "import json, sys\nwith open(sys.argv[1], 'a') as f:\n    f.write(json.dumps(sys.argv[2:]) + '\\n')\n"
+    )
     record = f"{shlex.quote(sys.executable)} {shlex.quote(str(recorder))} {shlex.quote(str(log))}"
-    result = run_script("bash", str(BENCH / "gpu_suite.sh"), str(tmp_path / "out"), *parts,
-                        env={"JAXNAV": f"{record} jaxnav", "PPO": f"{record} ppo"})
+    result = run_script(
+        "bash",
+        str(BENCH / "gpu_suite.sh"),
+        str(tmp_path / "out"),
+        *parts,
+        env={"JAXNAV": f"{record} jaxnav", "PPO": f"{record} ppo"},
+    )
     assert "unknown part" not in result.stderr
     commands = [json.loads(line) for line in log.read_text().splitlines()]
     assert [line[4:] for line in result.stdout.splitlines() if line.startswith("=== ")] == steps
@@ -114,17 +128,32 @@ def test_gpu_suite_parses_and_every_command_is_accepted(tmp_path):
             assert command[0] == "jaxnav"
             parser.parse_args(command[1:])
     backends = [c for c in commands if "--value-backends" in c]
-    assert backends and backends[0][backends[0].index("--value-backends") + 1:][:2] == ["xla", "wgmma"]
-    bad = subprocess.run(["bash", str(BENCH / "gpu_suite.sh"), str(tmp_path / "out"), "no_such_part"],
-                         capture_output=True, text=True, env={**os.environ, "JAXNAV": record})
+    assert backends and backends[0][backends[0].index("--value-backends") + 1 :][:2] == ["xla", "wgmma"]
+    bad = subprocess.run(
+        ["bash", str(BENCH / "gpu_suite.sh"), str(tmp_path / "out"), "no_such_part"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "JAXNAV": record},
+    )
     assert "unknown part no_such_part" in bad.stderr
 
 
 @pytest.mark.slow
 def test_bench_scaling_one_device(tmp_path):
     out = tmp_path / "scaling.json"
-    run_script("benchmarks/bench_scaling.py", "--devices", "1", "--envs-per-device", "2", "--updates", "1",
-               "--iterations", "1", "--out", str(out))
+    run_script(
+        "benchmarks/bench_scaling.py",
+        "--devices",
+        "1",
+        "--envs-per-device",
+        "2",
+        "--updates",
+        "1",
+        "--iterations",
+        "1",
+        "--out",
+        str(out),
+    )
     (row,) = json.loads(out.read_text())["rows"]
     assert row["devices"] == 1 and row["efficiency"] == pytest.approx(1.0)
 
@@ -132,8 +161,18 @@ def test_bench_scaling_one_device(tmp_path):
 @pytest.mark.slow
 def test_bench_sweep_one_stage(tmp_path):
     out = tmp_path / "sweep.json"
-    run_script("benchmarks/bench_sweep.py", "curriculum_quick", "--stage", "generic", "--runs", "1",
-               "--iterations", "1", "--json", str(out))
+    run_script(
+        "benchmarks/bench_sweep.py",
+        "curriculum_quick",
+        "--stage",
+        "generic",
+        "--runs",
+        "1",
+        "--iterations",
+        "1",
+        "--json",
+        str(out),
+    )
     (stage,) = json.loads(out.read_text())["stages"]
     assert stage["stage"] == "generic" and [r["runs"] for r in stage["rows"]] == [1]
 
@@ -148,6 +187,10 @@ def test_site_rollout_states_dump_and_compare(tmp_path):
     assert f"{len(leaves)} leaves, 0 differ" in same
     changed = {**leaves, "rewards": leaves["rewards"] + 1}
     np.savez(tmp_path / "b.npz", **changed)
-    differ = subprocess.run([sys.executable, "benchmarks/site_rollout_states.py", "--compare", str(dump),
-                             str(tmp_path / "b.npz")], cwd=ROOT, capture_output=True, text=True)
+    differ = subprocess.run(
+        [sys.executable, "benchmarks/site_rollout_states.py", "--compare", str(dump), str(tmp_path / "b.npz")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert differ.returncode == 1 and "rewards: max abs difference 1" in differ.stdout

@@ -16,11 +16,24 @@ from envs import brax_adapter as ba  # noqa: E402
 from envs import crowdnav, site  # noqa: E402
 from envs import site_layout as sl  # noqa: E402
 
-CONFIG = sl.SiteLayoutConfig(grid_resolution=0.25, max_area=(20.0, 15.0), random_wall_side=False, max_zones=3,
-                             tall_slots=(1, 1, 1, 1, 1), low_slots=(1, 1, 1, 1, 1))
+CONFIG = sl.SiteLayoutConfig(
+    grid_resolution=0.25,
+    max_area=(20.0, 15.0),
+    random_wall_side=False,
+    max_zones=3,
+    tall_slots=(1, 1, 1, 1, 1),
+    low_slots=(1, 1, 1, 1, 1),
+)
 ENV = site.SiteEnv(max_workers=2, layout_config=CONFIG, num_clutter_entities=4, sensing_on=False)
-LAYOUT = dict(area_size=[20.0, 15.0], num_zones=3, zone_spacing=4.0, bench_distance_min=8.0, bench_distance_max=10.0,
-              num_tall=4, num_low=4)
+LAYOUT = dict(
+    area_size=[20.0, 15.0],
+    num_zones=3,
+    zone_spacing=4.0,
+    bench_distance_min=8.0,
+    bench_distance_max=10.0,
+    num_tall=4,
+    num_low=4,
+)
 BATCH = 3
 
 
@@ -50,11 +63,16 @@ def run(wrapped):
     return first, states
 
 
+@pytest.mark.slow
 def test_api_shapes_and_properties(adapter, run):
     first, states = run
     assert adapter.action_size == 2 and adapter.backend == "jaxnav"
-    expected = (ba.ROBOT_FEATURES + ba.SITE_EXTRA_FEATURES + ENV.max_workers * ba.WORKER_FEATURES
-                + ENV.num_clutter_entities * ba.ENTITY_FEATURES)
+    expected = (
+        ba.ROBOT_FEATURES
+        + ba.SITE_EXTRA_FEATURES
+        + ENV.max_workers * ba.WORKER_FEATURES
+        + ENV.num_clutter_entities * ba.ENTITY_FEATURES
+    )
     assert adapter.observation_size == expected
     for s in (first, states[0]):
         assert s.obs.shape == (BATCH, expected) and s.obs.dtype == jnp.float32
@@ -72,16 +90,20 @@ def test_action_scaling_within_husky_limits(adapter):
     np.testing.assert_allclose(cmd, [[0.0, -1.0], [1.0, 1.0], [0.5, 0.0], [1.0, -1.0]], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_episodes_end_and_metrics_record_the_outcome(run):
     _, states = run
     done = np.stack([np.asarray(s.done) for s in states])
     assert done.any(axis=0).all(), "every env finishes an episode within 30 steps (6 s limit)"
     for s in states:
-        outcome = sum(np.asarray(s.metrics[k]) for k in ("success", "collision", "clutter_collision",
-                                                          "accompany_failed", "timeout"))
+        outcome = sum(
+            np.asarray(s.metrics[k])
+            for k in ("success", "collision", "clutter_collision", "accompany_failed", "timeout")
+        )
         np.testing.assert_array_equal(outcome, np.asarray(s.done))  # exactly one outcome on a done step
 
 
+@pytest.mark.slow
 def test_auto_reset_draws_a_fresh_scenario(run):
     first, states = run
     done = np.stack([np.asarray(s.done) for s in states])
@@ -95,8 +117,10 @@ def test_auto_reset_draws_a_fresh_scenario(run):
     keys_first = np.asarray(first.info["reset_key"][env_index])
     assert not np.array_equal(np.asarray(after.info["reset_key"][env_index]), keys_first)
     # scenarios differ from the first one (workers drawn anew)
-    assert not np.allclose(np.asarray(after.pipeline_state.workers.position[env_index]),
-                           np.asarray(first.pipeline_state.workers.position[env_index]))
+    assert not np.allclose(
+        np.asarray(after.pipeline_state.workers.position[env_index]),
+        np.asarray(first.pipeline_state.workers.position[env_index]),
+    )
 
 
 def test_crowdnav_needs_the_unicycle_robot():
@@ -118,12 +142,30 @@ def test_ppo_smoke_run_saves_a_policy(adapter, tmp_path, monkeypatch):
 
     evaluators = []
     init = acting.Evaluator.__init__
-    monkeypatch.setattr(acting.Evaluator, "__init__", lambda self, *a, **k: (evaluators.append(self), init(self, *a, **k))[1])
-    config = ppo.load_config(None, [
-        "ppo.num_timesteps=320", "ppo.num_envs=4", "ppo.batch_size=4", "ppo.unroll_length=5",
-        "ppo.num_minibatches=2", "ppo.num_updates_per_batch=1", "ppo.episode_length=20", "ppo.num_evals=4",
-        "ppo.num_eval_envs=4", "ppo.policy_hidden=[16]", "ppo.value_hidden=[16]", "env.max_workers=2",
-        "env.num_workers=2", "env.num_clutter_entities=4", "env.sensing=false", "env.time_limit=6.0"])
+    monkeypatch.setattr(
+        acting.Evaluator, "__init__", lambda self, *a, **k: (evaluators.append(self), init(self, *a, **k))[1]
+    )
+    config = ppo.load_config(
+        None,
+        [
+            "ppo.num_timesteps=320",
+            "ppo.num_envs=4",
+            "ppo.batch_size=4",
+            "ppo.unroll_length=5",
+            "ppo.num_minibatches=2",
+            "ppo.num_updates_per_batch=1",
+            "ppo.episode_length=20",
+            "ppo.num_evals=4",
+            "ppo.num_eval_envs=4",
+            "ppo.policy_hidden=[16]",
+            "ppo.value_hidden=[16]",
+            "env.max_workers=2",
+            "env.num_workers=2",
+            "env.num_clutter_entities=4",
+            "env.sensing=false",
+            "env.time_limit=6.0",
+        ],
+    )
     result = ppo.train(config, str(tmp_path), brax_env=adapter, quiet=True)
     assert (tmp_path / "ppo_params.pkl").is_file() and (tmp_path / "results.json").is_file()
     assert len(result["log"]) == 4
@@ -141,7 +183,8 @@ def test_ppo_smoke_run_saves_a_policy(adapter, tmp_path, monkeypatch):
     assert (tmp_path / "ppo_params_step.txt").is_file()  # saved at every evaluation, not only at the end
     method = lab.ppo_method_from_run(ENV, str(tmp_path))
     lab_command, lab_brake = jax.jit(lambda p, k, s, o: method.policy(p)(k, s, o, adapter.params))(
-        method.params, jax.random.PRNGKey(0), state, obs)
+        method.params, jax.random.PRNGKey(0), state, obs
+    )
     np.testing.assert_allclose(lab_command, command, rtol=1e-6)
     assert not bool(lab_brake)
     other = site.SiteEnv(max_workers=3, layout_config=CONFIG, num_clutter_entities=4, sensing_on=False)

@@ -52,8 +52,25 @@ def test_train_and_eval_reject_bad_input(tmp_path, capsys):
 
 def test_bench_policy_runs(tmp_path):
     out = tmp_path / "policy.json"
-    assert main(["bench", "policy", "--batch-sizes", "2", "--inner", "1", "--repeats", "1",
-                 "--variants", "holonomic81_privileged", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "policy",
+                "--batch-sizes",
+                "2",
+                "--inner",
+                "1",
+                "--repeats",
+                "1",
+                "--variants",
+                "holonomic81_privileged",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rows = json.loads(out.read_text())["rows"]
     assert rows[0]["candidates"] == 81 and rows[0]["decisions_per_second"] > 0
     assert rows[0]["value_backend"] == "xla" and rows[0]["backend_config"] is None
@@ -66,8 +83,29 @@ def test_site_bench_and_episode_render_run(tmp_path):
     from jaxnav import ranking
 
     out = tmp_path / "site.json"
-    assert main(["bench", "env", "--scenario", "site", "--batch-sizes", "2", "--steps", "2", "--repeats", "1",
-                 "--workers", "2", "--pool-size", "1", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "env",
+                "--scenario",
+                "site",
+                "--batch-sizes",
+                "2",
+                "--steps",
+                "2",
+                "--repeats",
+                "1",
+                "--workers",
+                "2",
+                "--pool-size",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rows = json.loads(out.read_text())["rows"]
     assert rows[0]["batch"] == 2 and rows[0]["steps_per_second"] > 0
     assert rows[0]["ranking"] == ranking.default_method()
@@ -90,6 +128,7 @@ def test_quickstart_runs_its_steps_through_the_real_parser(tmp_path, monkeypatch
             if action:
                 action(args)
             return 0
+
         return run
 
     monkeypatch.setattr(cli, "cmd_train", recorder("train"))

@@ -64,8 +64,7 @@ def test_fewer_humans_are_masked():
 
 def _scenario(robot_pos, robot_goal, human_pos, human_vel, human_goal=None):
     robot = make_robot(robot_pos, robot_goal, heading=np.pi / 2)
-    humans = make_agent_set(human_pos, human_vel, 0.3, human_goal if human_goal is not None else human_pos, 1.0,
-                            size=5)
+    humans = make_agent_set(human_pos, human_vel, 0.3, human_goal if human_goal is not None else human_pos, 1.0, size=5)
     return ENV.reset_to(robot, humans, PARAMS)[1]
 
 
@@ -115,6 +114,7 @@ def test_episode_runs_at_most_97_steps_and_humans_stop_at_goal():
     assert np.max(np.linalg.norm(np.asarray(final.humans.position - final.humans.goal), axis=-1)) < 0.05
 
 
+@pytest.mark.slow
 def test_humans_follow_rvo2_each_in_its_own_simulator():
     """The env's human step equals CrowdNav's per-human Python-RVO2 policy."""
     pyrvo = pytest.importorskip("pyrvo")

@@ -20,24 +20,58 @@ TINY = {
     "shift_episodes": 2,
     "base": {
         "env": {"kinematics": "unicycle"},
-        "planner": {"candidates": "lattice", "lattice_speeds": 2, "lattice_omegas": 3,
-                    "params": {"clutter_margin": 0.05, "worker_horizon": 1.0, "worker_margin": 0.1}},
+        "planner": {
+            "candidates": "lattice",
+            "lattice_speeds": 2,
+            "lattice_omegas": 3,
+            "params": {"clutter_margin": 0.05, "worker_horizon": 1.0, "worker_margin": 0.1},
+        },
         "imitation": {"demonstrator": "dwa", "episodes": 4, "parallel_envs": 4, "epochs": 1, "batch_size": 8},
-        "rl": {"episodes": 2, "parallel_envs": 2, "updates_per_iteration": 2, "batch_size": 4, "capacity": 600,
-               "learning_rate": 0.001},
+        "rl": {
+            "episodes": 2,
+            "parallel_envs": 2,
+            "updates_per_iteration": 2,
+            "batch_size": 4,
+            "capacity": 600,
+            "learning_rate": 0.001,
+        },
         "kl": {"weight": 1.0},
         "eval": {"val_episodes": 2, "val_interval": 2, "test_episodes": 2},
     },
     "stages": [
-        {"name": "generic", "overrides": {"env": {"scenario": "circle_crossing", "max_workers": 2,
-                                                  "params": {"num_humans": 2, "robot_radius": 0.6}}}},
-        {"name": "site", "overrides": {
-            "env": {"scenario": "site", "max_workers": 1,
+        {
+            "name": "generic",
+            "overrides": {
+                "env": {
+                    "scenario": "circle_crossing",
+                    "max_workers": 2,
+                    "params": {"num_humans": 2, "robot_radius": 0.6},
+                }
+            },
+        },
+        {
+            "name": "site",
+            "overrides": {
+                "env": {
+                    "scenario": "site",
+                    "max_workers": 1,
                     "site": {"num_clutter_entities": 2, "layout_pool": 1, "tasks": ["send", "summon"]},
-                    "params": {"time_limit": 5.0, "collision_penalty": -0.5, "workers": {"num_workers": 1},
-                               "layout": {"area_size": [16.0, 12.0], "bench_distance_min": 5.0,
-                                          "bench_distance_max": 6.0, "num_tall": 4, "num_low": 4}}},
-            "rl": {"episodes": 4}}},
+                    "params": {
+                        "time_limit": 5.0,
+                        "collision_penalty": -0.5,
+                        "workers": {"num_workers": 1},
+                        "layout": {
+                            "area_size": [16.0, 12.0],
+                            "bench_distance_min": 5.0,
+                            "bench_distance_max": 6.0,
+                            "num_tall": 4,
+                            "num_low": 4,
+                        },
+                    },
+                },
+                "rl": {"episodes": 4},
+            },
+        },
     ],
 }
 
@@ -65,8 +99,9 @@ def test_plackett_luce_shift_mode_matches_the_formula_and_ignores_a_value_offset
     p = shift.choice_distribution(scores, mask, "shift", floor=0.1)
     weights = np.array([0.2, 0.6, 0.4]) - 0.2 + 0.1
     np.testing.assert_allclose(np.asarray(p), weights / weights.sum(), rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(shift.choice_distribution(scores - 3.0, mask, "shift", floor=0.1)),
-                               np.asarray(p), rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(shift.choice_distribution(scores - 3.0, mask, "shift", floor=0.1)), np.asarray(p), rtol=1e-5
+    )
     p_old, p_new = np.array([0.5, 0.25, 0.25]), np.array([0.25, 0.5, 0.25])
     expected = 0.5 * np.log(2.0) + 0.25 * np.log(0.5)
     assert float(shift.kl_divergence(jnp.asarray(p_old), jnp.asarray(p_new))) == pytest.approx(expected, rel=1e-5)
@@ -101,13 +136,16 @@ def test_stage_schedule_applies_the_overrides_of_each_stage():
     assert [p["kl_weight"] for p in plan] == [0.0, 1.0]
 
 
-@pytest.mark.parametrize("bad, message", [
-    ({"stages": []}, "at least one stage"),
-    ({"stages": [{"name": "a"}, {"name": "a"}]}, "unique"),
-    ({"stages": [{"name": "a", "overrides": {"rl": {"episodes": -1}}}]}, "stage 0"),
-    ({"stages": [{"name": "a", "overrides": {"kl": {"mode": "ratio"}}}]}, "kl.mode"),
-    ({"pretrained": "/nonexistent/run"}, "not a training run"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ({"stages": []}, "at least one stage"),
+        ({"stages": [{"name": "a"}, {"name": "a"}]}, "unique"),
+        ({"stages": [{"name": "a", "overrides": {"rl": {"episodes": -1}}}]}, "stage 0"),
+        ({"stages": [{"name": "a", "overrides": {"kl": {"mode": "ratio"}}}]}, "kl.mode"),
+        ({"pretrained": "/nonexistent/run"}, "not a training run"),
+    ],
+)
 def test_bad_curriculum_configs_are_rejected(bad, message):
     config = OmegaConf.merge(OmegaConf.create(TINY), OmegaConf.create(bad)) if "stages" not in bad else {**TINY, **bad}
     with pytest.raises(ValueError, match=message):
@@ -146,9 +184,14 @@ def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path):
 
     out, _ = curriculum_run
     # no shift measurement here (the curriculum test covers it): two compiled programs fewer per sweep
-    sweep = {"name": "tiny_sweep", "curriculum": {**TINY, "pretrained": None, "shift_episodes": 0},
-             "pretrained": str(out / "00_generic"),
-             "seeds": [3], "axes": {"kl.weight": [0.0, 1.0], "rl.learning_rate": [0.001, 0.004]}, "test_episodes": 2}
+    sweep = {
+        "name": "tiny_sweep",
+        "curriculum": {**TINY, "pretrained": None, "shift_episodes": 0},
+        "pretrained": str(out / "00_generic"),
+        "seeds": [3],
+        "axes": {"kl.weight": [0.0, 1.0], "rl.learning_rate": [0.001, 0.004]},
+        "test_episodes": 2,
+    }
     batched = run_sweep(sweep, tmp_path / "batched", progress=False)
     single = run_sweep(sweep, tmp_path / "single", progress=False, one_by_one=True)
     assert batched["runs"] == 4 and len(batched["results"]) == 4
@@ -204,7 +247,8 @@ def test_observation_shape_matches_a_featurized_reset(index):
     from training.trainer import Trainer
 
     trainer = Trainer(stage_config(load_curriculum(OmegaConf.create(TINY)), index))
-    probe = jax.eval_shape(lambda key: trainer.featurize(trainer.env.reset(key, trainer.base_env_params)[1]),
-                           jax.random.key(0))
+    probe = jax.eval_shape(
+        lambda key: trainer.featurize(trainer.env.reset(key, trainer.base_env_params)[1]), jax.random.key(0)
+    )
     assert trainer.observation_shape() == tuple(probe[0].shape)
     assert trainer.empty_memory().state.shape[1:] == probe[0].shape

@@ -32,8 +32,17 @@ def run_dir(tmp_path_factory):
     OmegaConf.save(trainer.config, out / "config.yaml")
     state = trainer.init_train_state(trainer.init_net_params(jax.random.key(7)), trainer.empty_memory())
     checkpoint.save(out, 3, state, {"wall_seconds": 0.0})
-    (out / "results.json").write_text(json.dumps({"config_name": "tiny_export", "seed": 0, "train_seconds": 1.0,
-                                                  "test": {"success_rate": 0.5}, "provenance": {"commit": "abc"}}))
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "config_name": "tiny_export",
+                "seed": 0,
+                "train_seconds": 1.0,
+                "test": {"success_rate": 0.5},
+                "provenance": {"commit": "abc"},
+            }
+        )
+    )
     return out, trainer, state.net_params
 
 
@@ -45,13 +54,27 @@ def test_export_writes_a_verified_artifact(run_dir, tmp_path, capsys):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["schema_version"] == 1 and manifest["features"]["version"] == 1
     assert manifest["network"]["name"] == "sarl" and manifest["network"]["config"]["mlp1_dims"] == [150, 100]
-    assert manifest["candidates"] == {**manifest["candidates"], "set": "crowdnav", "kinematics": "holonomic",
-                                      "num_candidates": 81, "speed_samples": 5, "rotation_samples": 16}
+    assert manifest["candidates"] == {
+        **manifest["candidates"],
+        "set": "crowdnav",
+        "kinematics": "holonomic",
+        "num_candidates": 81,
+        "speed_samples": 5,
+        "rotation_samples": 16,
+    }
     assert manifest["lookahead"]["model"] == "constant_velocity"
-    assert manifest["lookahead"]["trained_with"] == "privileged" and "constant_velocity" in manifest["lookahead"]["note"]
+    assert (
+        manifest["lookahead"]["trained_with"] == "privileged" and "constant_velocity" in manifest["lookahead"]["note"]
+    )
     assert manifest["planner_params"]["clutter_margin"] == pytest.approx(0.1)
-    assert set(manifest["kinematic_limits"]) == {"max_speed", "max_omega", "max_accel", "max_brake", "max_alpha",
-                                                 "min_speed"}
+    assert set(manifest["kinematic_limits"]) == {
+        "max_speed",
+        "max_omega",
+        "max_accel",
+        "max_brake",
+        "max_alpha",
+        "min_speed",
+    }
     assert manifest["reward"]["collision_penalty"] == pytest.approx(-0.25)
     assert manifest["time_step"] == pytest.approx(0.25) and manifest["gamma"] == pytest.approx(0.9)
     assert manifest["limits"]["max_workers"] == 5
@@ -71,7 +94,9 @@ def test_export_writes_a_verified_artifact(run_dir, tmp_path, capsys):
     # the safetensors file is also readable by the reference implementation
     from safetensors.numpy import load_file
 
-    assert np.array_equal(load_file(str(out / "weights.safetensors"))["mlp3/dense_3/bias"], tensors["mlp3/dense_3/bias"])
+    assert np.array_equal(
+        load_file(str(out / "weights.safetensors"))["mlp3/dense_3/bias"], tensors["mlp3/dense_3/bias"]
+    )
 
 
 def test_export_errors_are_clear(run_dir, tmp_path, capsys):
@@ -92,8 +117,26 @@ def test_bench_runtime_runs(tmp_path, capsys):
     assert row["candidates"] == 81 and row["workers"] == 5 and 0 < row["p50_ms"] <= row["p99_ms"]
     assert row["threads"]["OPENBLAS_NUM_THREADS"] == "1" and len(row["cpu_affinity"]) == 1
     assert not row["score_all"] and 0 <= row["admissible_mean"] <= 81 and 0 <= row["scenes_all_admissible"] <= 256
-    assert main(["bench", "runtime", "--candidates", "holonomic81", "--decisions", "30", "--backends", "numpy",
-                 "--score-all", "--clutter", "30", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "runtime",
+                "--candidates",
+                "holonomic81",
+                "--decisions",
+                "30",
+                "--backends",
+                "numpy",
+                "--score-all",
+                "--clutter",
+                "30",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     row = json.loads(out.read_text())["rows"][0]
     assert row["score_all"] and row["clutter"] == 30 and row["obstacles"] == "10 segments, 10 boxes, 10 circles"
     assert main(["bench", "runtime", "--clutter", "-1"]) == 2

@@ -22,7 +22,7 @@ from omegaconf import OmegaConf
 from export.errors import ArtifactError
 from export.runtime import load_artifact
 from jaxnav.cli import main
-from tests.export_helpers import MAX_WORKERS, make_artifact, max_ties, run_with_imports_blocked, random_states
+from tests.export_helpers import MAX_WORKERS, make_artifact, max_ties, random_states, run_with_imports_blocked
 
 RTOL, ATOL = 1e-5, 1e-6
 SMALL_SARL = dict(mlp1_dims=(16, 12), mlp2_dims=(12, 8), attention_dims=(12, 1), mlp3_dims=(16, 1))
@@ -47,8 +47,16 @@ def _onnx_artifact(out_dir, candidate_set, network, options, seed=3):
     from export.artifact import write_artifact
 
     planner, pp, ep, params, out = make_artifact(out_dir, candidate_set, network, seed=seed, **options)
-    write_artifact(out, network_name=network, planner=planner, plan_params=pp, env_params=ep, net_params=params,
-                   max_workers=MAX_WORKERS, onnx=True)
+    write_artifact(
+        out,
+        network_name=network,
+        planner=planner,
+        plan_params=pp,
+        env_params=ep,
+        net_params=params,
+        max_workers=MAX_WORKERS,
+        onnx=True,
+    )
     return out
 
 
@@ -97,6 +105,7 @@ def small_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_cli_export_onnx_writes_a_checked_model(small_run, tmp_path, capsys):
     _needs_onnx()
     out = tmp_path / "artifact"
@@ -107,8 +116,10 @@ def test_cli_export_onnx_writes_a_checked_model(small_run, tmp_path, capsys):
     data = (out / "value_net.onnx").read_bytes()
     assert section["file"] == "value_net.onnx" and section["sha256"] == hashlib.sha256(data).hexdigest()
     assert section["opset"] == 18 and section["weights_sha256"] == manifest["weights"]["sha256"]
-    assert section["inputs"] == [{"name": "state", "shape": ["batch", "workers", 13], "dtype": "float32"},
-                                 {"name": "mask", "shape": ["batch", "workers"], "dtype": "bool"}]
+    assert section["inputs"] == [
+        {"name": "state", "shape": ["batch", "workers", 13], "dtype": "float32"},
+        {"name": "mask", "shape": ["batch", "workers"], "dtype": "bool"},
+    ]
     assert section["outputs"] == [{"name": "value", "shape": ["batch"], "dtype": "float32"}]
     check = section["check"]
     assert check["against"] == "jax" and 0 <= check["max_rel_error"] <= 1e-5 and check["tolerance"] == 1e-5
@@ -128,6 +139,7 @@ def test_cli_export_onnx_without_the_packages_names_them(small_run, tmp_path, ca
     assert not (out / "manifest.json").exists()  # checked before anything is written
 
 
+@pytest.mark.slow
 def test_every_network_converts_with_the_documented_worker_axis(onnx_artifacts):
     for key, out in onnx_artifacts.items():
         section = _manifest(out)["onnx"]
@@ -201,11 +213,17 @@ def _fake_onnx(plain_artifact, dst, data=b"not really onnx") -> Path:
     out = _copy(plain_artifact, dst)
     manifest = _manifest(out)
     (out / "value_net.onnx").write_bytes(data)
-    manifest["onnx"] = {"file": "value_net.onnx", "sha256": hashlib.sha256(data).hexdigest(), "opset": 18,
-                        "weights_sha256": manifest["weights"]["sha256"],
-                        "inputs": [{"name": "state", "shape": ["batch", "workers", 13], "dtype": "float32"},
-                                   {"name": "mask", "shape": ["batch", "workers"], "dtype": "bool"}],
-                        "outputs": [{"name": "value", "shape": ["batch"], "dtype": "float32"}]}
+    manifest["onnx"] = {
+        "file": "value_net.onnx",
+        "sha256": hashlib.sha256(data).hexdigest(),
+        "opset": 18,
+        "weights_sha256": manifest["weights"]["sha256"],
+        "inputs": [
+            {"name": "state", "shape": ["batch", "workers", 13], "dtype": "float32"},
+            {"name": "mask", "shape": ["batch", "workers"], "dtype": "bool"},
+        ],
+        "outputs": [{"name": "value", "shape": ["batch"], "dtype": "float32"}],
+    }
     (out / "manifest.json").write_text(json.dumps(manifest))
     return out
 
@@ -244,7 +262,9 @@ def test_a_tampered_onnx_file_is_refused(onnx_artifacts, tmp_path):
 
 
 def test_onnxruntime_backend_runs_without_jax(onnx_artifacts):
-    proc = run_with_imports_blocked(("jax", "jaxlib", "flax", "optax", "orbax", "chex", "jax2onnx", "onnx", "onnx_ir"), f"""
+    proc = run_with_imports_blocked(
+        ("jax", "jaxlib", "flax", "optax", "orbax", "chex", "jax2onnx", "onnx", "onnx_ir"),
+        f"""
         from export.runtime import load_artifact
         rt = load_artifact({str(onnx_artifacts["lstm_rl"])!r}, backend="onnxruntime")
         r = rt.plan(dict(position=(0, 0), goal=(3, 1), speed=0.5, omega=0.1, velocity=(0.5, 0)),
@@ -252,7 +272,8 @@ def test_onnxruntime_backend_runs_without_jax(onnx_artifacts):
         empty = rt.plan(dict(position=(0, 0), goal=(3, 1), speed=0.5, omega=0.1, velocity=(0.5, 0)))
         loaded = sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED)
         print(json.dumps(dict(backend=rt.backend, index=r.index, empty=empty.index, loaded=loaded)))
-    """)
+    """,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["loaded"] == [] and out["backend"] == "onnxruntime" and out["index"] >= 0 and out["empty"] >= 0

@@ -63,8 +63,14 @@ def compare(runtime, states, jax_out, goal_velocities):
     return ties, flips, worst
 
 
-@pytest.mark.parametrize("candidate_set,network,options,count", CASES,
-                         ids=[f"{c[0]}-{c[1]}-{'full' if not c[2] else 'small'}" for c in CASES])
+FAST_CASE = 3  # the fast tier keeps the rover's own set-up (the Husky lattice, the full SARL); CI runs them all
+
+
+@pytest.mark.parametrize(
+    "candidate_set,network,options,count",
+    [pytest.param(*c, marks=() if i == FAST_CASE else pytest.mark.slow) for i, c in enumerate(CASES)],
+    ids=[f"{c[0]}-{c[1]}-{'full' if not c[2] else 'small'}" for c in CASES],
+)
 def test_runtime_matches_jax_planner(tmp_path, candidate_set, network, options, count):
     planner, pp, ep, params, out = make_artifact(tmp_path / "artifact", candidate_set, network, seed=3, **options)
     runtime = load_artifact(out)
@@ -76,8 +82,10 @@ def test_runtime_matches_jax_planner(tmp_path, candidate_set, network, options, 
     lead = runtime.config.moving_goal_lead
     jax_out = jax_decisions(planner, pp, ep, params, states, goal_velocities=goal_velocities, goal_lead=lead)
     ties, flips, worst = compare(runtime, states, jax_out, goal_velocities)
-    print(f"\n{candidate_set} {network}: {count} states, {ties} argmax ties, {flips} DWA mask differences, "
-          f"max relative score error {worst:.2e}")
+    print(
+        f"\n{candidate_set} {network}: {count} states, {ties} argmax ties, {flips} DWA mask differences, "
+        f"max relative score error {worst:.2e}"
+    )
     # a DWA comparison sitting within float32 rounding of its threshold may flip: allow 0.1 %
     assert flips <= max(1, count // 1000)
     assert ties <= max_ties(count)
@@ -93,8 +101,9 @@ def test_runtime_matches_jax_planner_with_the_danger_term(tmp_path):
     outs = {}
     for penalty in (0.0, 3.0):
         ep = site.make_params(danger_penalty=penalty)
-        outs[penalty] = make_artifact(tmp_path / f"danger{penalty}", "husky_lattice", "sarl", seed=3, env_params=ep,
-                                      **SMALL)
+        outs[penalty] = make_artifact(
+            tmp_path / f"danger{penalty}", "husky_lattice", "sarl", seed=3, env_params=ep, **SMALL
+        )
     planner, pp, ep, params, out = outs[3.0]
     runtime, without = load_artifact(out), load_artifact(outs[0.0][-1])
     assert runtime.config.reward["danger_penalty"] == 3.0 and without.config.reward["danger_penalty"] == 0.0
@@ -104,8 +113,16 @@ def test_runtime_matches_jax_planner_with_the_danger_term(tmp_path):
         standing = rng.random(len(workers["radii"])) < 0.35
         workers["velocities"] = np.where(standing[:, None], 0.0, workers["velocities"])
     velocities = np.zeros((count, 2), np.float32)
-    jax_out = jax_decisions(planner, pp, ep, params, states, goal_velocities=velocities,
-                            goal_lead=runtime.config.moving_goal_lead, worker_slots=MAX_WORKERS)
+    jax_out = jax_decisions(
+        planner,
+        pp,
+        ep,
+        params,
+        states,
+        goal_velocities=velocities,
+        goal_lead=runtime.config.moving_goal_lead,
+        worker_slots=MAX_WORKERS,
+    )
     ties, flips, worst = compare(runtime, states, jax_out, velocities)
     assert flips <= 1 and ties <= max_ties(count)
     scores = lambda rt, s: rt.plan(*s, score_all=True).scores  # noqa: E731 - every candidate valued

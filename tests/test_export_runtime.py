@@ -36,6 +36,7 @@ OBSTACLES = dict(segments=[[1.0, 1.0, 3.0, 1.2]], boxes=[[0.0, -1.5, 0.5, 0.3, 0
 
 
 @pytest.mark.parametrize("name", ["holonomic81", "husky_lattice"])
+@pytest.mark.slow
 def test_culling_far_clutter_changes_no_mask(runtimes, name, monkeypatch):
     """The DWA check culls far clutter only above ``NEAR_CULL_MIN`` primitives: culling or not, every mask and
     score is the same (the culling is exact by the triangle inequality)."""
@@ -46,9 +47,15 @@ def test_culling_far_clutter_changes_no_mask(runtimes, name, monkeypatch):
     states = random_states(rng, 300, runtime.config.kinematics)
     for robot, workers, obstacles in states:
         extra = rng.uniform(-8, 8, (20, 2))  # far and near circles, so the culled set differs from the full one
-        obstacles = dict(obstacles, circles=np.concatenate(
-            [np.asarray(obstacles.get("circles", np.zeros((0, 3)))).reshape(-1, 3),
-             np.concatenate([extra, rng.uniform(0.1, 0.4, (20, 1))], axis=1)]))
+        obstacles = dict(
+            obstacles,
+            circles=np.concatenate(
+                [
+                    np.asarray(obstacles.get("circles", np.zeros((0, 3)))).reshape(-1, 3),
+                    np.concatenate([extra, rng.uniform(0.1, 0.4, (20, 1))], axis=1),
+                ]
+            ),
+        )
         monkeypatch.setattr(dwa, "NEAR_CULL_MIN", 10**9)
         whole = runtime.plan(robot, workers, obstacles)
         monkeypatch.setattr(dwa, "NEAR_CULL_MIN", -1)
@@ -65,16 +72,61 @@ def test_culling_far_clutter_changes_no_mask(runtimes, name, monkeypatch):
 
 
 SARL_CONFIGS = {  # (config, workers per state)
-    "crowdnav": (dict(mlp1_dims=[150, 100], mlp2_dims=[100, 50], attention_dims=[100, 100, 1],
-                      mlp3_dims=[150, 100, 100, 1], with_global_state=True, input_dim=13), 5),
-    "deeper": (dict(mlp1_dims=[12, 10, 9], mlp2_dims=[8, 7, 5], attention_dims=[6, 5, 4, 1],
-                    mlp3_dims=[9, 1], with_global_state=True, input_dim=13), 3),
-    "no_global_state": (dict(mlp1_dims=[12, 10], mlp2_dims=[8, 5], attention_dims=[6, 1], mlp3_dims=[9, 1],
-                             with_global_state=False, input_dim=13), 4),
-    "occupancy_map": (dict(mlp1_dims=[16, 12], mlp2_dims=[8, 5], attention_dims=[6, 1], mlp3_dims=[9, 1],
-                           with_global_state=True, input_dim=13 + 48), 2),
-    "one_layer_attention": (dict(mlp1_dims=[12, 10], mlp2_dims=[8, 5], attention_dims=[1], mlp3_dims=[9, 1],
-                                 with_global_state=True, input_dim=13), 3),
+    "crowdnav": (
+        dict(
+            mlp1_dims=[150, 100],
+            mlp2_dims=[100, 50],
+            attention_dims=[100, 100, 1],
+            mlp3_dims=[150, 100, 100, 1],
+            with_global_state=True,
+            input_dim=13,
+        ),
+        5,
+    ),
+    "deeper": (
+        dict(
+            mlp1_dims=[12, 10, 9],
+            mlp2_dims=[8, 7, 5],
+            attention_dims=[6, 5, 4, 1],
+            mlp3_dims=[9, 1],
+            with_global_state=True,
+            input_dim=13,
+        ),
+        3,
+    ),
+    "no_global_state": (
+        dict(
+            mlp1_dims=[12, 10],
+            mlp2_dims=[8, 5],
+            attention_dims=[6, 1],
+            mlp3_dims=[9, 1],
+            with_global_state=False,
+            input_dim=13,
+        ),
+        4,
+    ),
+    "occupancy_map": (
+        dict(
+            mlp1_dims=[16, 12],
+            mlp2_dims=[8, 5],
+            attention_dims=[6, 1],
+            mlp3_dims=[9, 1],
+            with_global_state=True,
+            input_dim=13 + 48,
+        ),
+        2,
+    ),
+    "one_layer_attention": (
+        dict(
+            mlp1_dims=[12, 10],
+            mlp2_dims=[8, 5],
+            attention_dims=[1],
+            mlp3_dims=[9, 1],
+            with_global_state=True,
+            input_dim=13,
+        ),
+        3,
+    ),
 }
 
 
@@ -86,8 +138,10 @@ def test_rearranged_sarl_equals_the_layer_by_layer_forward(name):
 
     config, workers = SARL_CONFIGS[name]
     rng = np.random.default_rng(7)
-    params = {key: (rng.standard_normal(shape) / np.sqrt(shape[0] if len(shape) > 1 else 4)).astype(np.float32)
-              for key, shape in networks.expected_shapes("sarl", config).items()}
+    params = {
+        key: (rng.standard_normal(shape) / np.sqrt(shape[0] if len(shape) > 1 else 4)).astype(np.float32)
+        for key, shape in networks.expected_shapes("sarl", config).items()
+    }
     forward = networks.value_function("sarl", params, config)
     for n in (workers, 0, 1, workers, 2 * workers):
         for k in (7, 3):
@@ -106,8 +160,10 @@ def test_rearranged_sarl_softmax_holds_when_candidates_scores_lie_far_apart(monk
 
     config, n = SARL_CONFIGS["crowdnav"]
     rng = np.random.default_rng(8)
-    params = {key: (rng.standard_normal(shape) / np.sqrt(shape[0] if len(shape) > 1 else 4)).astype(np.float32)
-              for key, shape in networks.expected_shapes("sarl", config).items()}
+    params = {
+        key: (rng.standard_normal(shape) / np.sqrt(shape[0] if len(shape) > 1 else 4)).astype(np.float32)
+        for key, shape in networks.expected_shapes("sarl", config).items()
+    }
     forward = networks.value_function("sarl", params, config)
     state = rng.standard_normal((6, n, config["input_dim"])).astype(np.float32)
     self_state = rng.standard_normal((6, networks.SELF_STATE_DIM)).astype(np.float32)
@@ -163,27 +219,35 @@ def test_only_admissible_candidates_and_the_brake_are_valued(runtimes, name, mon
         lean_calls += seen[0] < rt.num_candidates
     assert lean_calls >= 10  # the states reject candidates often enough to exercise the subset
 
-@pytest.mark.parametrize("robot,workers,obstacles,match", [
-    ({**ROBOT, "position": (np.nan, 0.0)}, WORKERS, None, "robot.position contains NaN"),
-    ({**ROBOT, "speed": np.inf}, WORKERS, None, "robot.speed contains NaN or inf"),
-    ({**ROBOT, "goal": (1.0, 2.0, 3.0)}, WORKERS, None, r"robot.goal must have shape \(2,\)"),
-    ({**ROBOT, "radius": -0.3}, WORKERS, None, "robot.radius must be > 0"),
-    ({**ROBOT, "heading": 1e39}, WORKERS, None, "overflows float32"),
-    ({**ROBOT, "wheels": 4}, WORKERS, None, r"unknown RobotInput key\(s\) \['wheels'\]"),
-    ({"goal": (1.0, 1.0)}, WORKERS, None, r"missing key\(s\) \['position'\]"),
-    (ROBOT, {**WORKERS, "radii": [0.3, -0.1]}, None, "workers.radii must be > 0"),
-    (ROBOT, {**WORKERS, "velocities": [[0.0, np.inf], [0.0, 0.0]]}, None, "workers.velocities contains NaN"),
-    (ROBOT, {**WORKERS, "positions": [[1.0, 2.0, 3.0]]}, None, r"workers.positions must have shape \(n, 2\)"),
-    (ROBOT, {**WORKERS, "radii": [0.3]}, None, r"workers.radii must have shape \(2,\)"),
-    (ROBOT, {"positions": np.zeros((MAX_WORKERS + 1, 2)), "radii": np.full(MAX_WORKERS + 1, 0.3)}, None,
-     f"{MAX_WORKERS + 1} workers given but the artifact supports at most {MAX_WORKERS}"),
-    (ROBOT, {**WORKERS, "ids": [1, 2]}, None, r"unknown WorkersInput key\(s\) \['ids'\]"),
-    (ROBOT, WORKERS, {"boxes": [[0, 0, -1.0, 1.0, 0.0]]}, "half-extents must be > 0"),
-    (ROBOT, WORKERS, {"segments": [[1, 1, 1, 1]]}, "zero length"),
-    (ROBOT, WORKERS, {"circles": [[0, 0]]}, r"obstacles.circles must have shape \(n, 3\)"),
-    (ROBOT, WORKERS, {"walls": []}, r"unknown ObstaclesInput key\(s\) \['walls'\]"),
-    ("not a robot", WORKERS, None, "robot must be a RobotInput or a mapping"),
-])
+
+@pytest.mark.parametrize(
+    "robot,workers,obstacles,match",
+    [
+        ({**ROBOT, "position": (np.nan, 0.0)}, WORKERS, None, "robot.position contains NaN"),
+        ({**ROBOT, "speed": np.inf}, WORKERS, None, "robot.speed contains NaN or inf"),
+        ({**ROBOT, "goal": (1.0, 2.0, 3.0)}, WORKERS, None, r"robot.goal must have shape \(2,\)"),
+        ({**ROBOT, "radius": -0.3}, WORKERS, None, "robot.radius must be > 0"),
+        ({**ROBOT, "heading": 1e39}, WORKERS, None, "overflows float32"),
+        ({**ROBOT, "wheels": 4}, WORKERS, None, r"unknown RobotInput key\(s\) \['wheels'\]"),
+        ({"goal": (1.0, 1.0)}, WORKERS, None, r"missing key\(s\) \['position'\]"),
+        (ROBOT, {**WORKERS, "radii": [0.3, -0.1]}, None, "workers.radii must be > 0"),
+        (ROBOT, {**WORKERS, "velocities": [[0.0, np.inf], [0.0, 0.0]]}, None, "workers.velocities contains NaN"),
+        (ROBOT, {**WORKERS, "positions": [[1.0, 2.0, 3.0]]}, None, r"workers.positions must have shape \(n, 2\)"),
+        (ROBOT, {**WORKERS, "radii": [0.3]}, None, r"workers.radii must have shape \(2,\)"),
+        (
+            ROBOT,
+            {"positions": np.zeros((MAX_WORKERS + 1, 2)), "radii": np.full(MAX_WORKERS + 1, 0.3)},
+            None,
+            f"{MAX_WORKERS + 1} workers given but the artifact supports at most {MAX_WORKERS}",
+        ),
+        (ROBOT, {**WORKERS, "ids": [1, 2]}, None, r"unknown WorkersInput key\(s\) \['ids'\]"),
+        (ROBOT, WORKERS, {"boxes": [[0, 0, -1.0, 1.0, 0.0]]}, "half-extents must be > 0"),
+        (ROBOT, WORKERS, {"segments": [[1, 1, 1, 1]]}, "zero length"),
+        (ROBOT, WORKERS, {"circles": [[0, 0]]}, r"obstacles.circles must have shape \(n, 3\)"),
+        (ROBOT, WORKERS, {"walls": []}, r"unknown ObstaclesInput key\(s\) \['walls'\]"),
+        ("not a robot", WORKERS, None, "robot must be a RobotInput or a mapping"),
+    ],
+)
 def test_malformed_inputs_raise_typed_errors_or_stop_safely(runtimes, robot, workers, obstacles, match):
     rt = runtimes["husky_lattice"]
     with pytest.raises(InvalidInput, match=match):
@@ -230,8 +294,9 @@ def test_moving_goal_is_led_and_predicted(artifacts, runtimes, tmp_path):
     led = load_artifact(led_path)
     assert led.config.moving_goal_lead == 1.0
     a = led.plan(robot, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False, score_all=True)
-    b = rt.plan({**robot, "goal": (2.1, 1.2)}, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False,
-                score_all=True)
+    b = rt.plan(
+        {**robot, "goal": (2.1, 1.2)}, WORKERS, OBSTACLES, goal_velocity=(0.6, 0.0), brake_at_goal=False, score_all=True
+    )
     assert a.index == b.index and np.allclose(a.scores, b.scores, rtol=1e-6)
     with pytest.raises(InvalidInput, match="goal_velocity must be finite"):
         rt.plan(robot, WORKERS, OBSTACLES, goal_velocity=(np.nan, 0.0))
@@ -263,20 +328,23 @@ def _edit_manifest(path: Path, **changes):
     (path / "manifest.json").write_text(json.dumps(manifest))
 
 
-@pytest.mark.parametrize("changes,match", [
-    (dict(schema="something-else"), "schema 'something-else' is not"),
-    (dict(schema_version=2), "schema_version 2 is newer than this runtime's 1"),
-    (dict(schema_version="1"), "schema_version must be an integer"),
-    (dict(features__version=7), "feature-transform version 7 is not supported"),
-    (dict(reward=None), r"missing required key\(s\) \['reward'\]"),
-    (dict(network__name="transformer"), "unknown network 'transformer'"),
-    (dict(lookahead__model="privileged"), "only the constant_velocity lookahead"),
-    (dict(candidates__set="lattice"), "does not fit kinematics 'holonomic'"),
-    (dict(weights__sha256="0" * 64), "does not match the manifest's"),
-    (dict(weights__file="../elsewhere.safetensors"), "missing or outside the artifact"),
-    (dict(kinematic_limits__max_brake="fast"), "kinematic_limits.max_brake must be a number"),
-    (dict(lookahead__moving_goal_lead=-1.0), "moving_goal_lead must be finite and >= 0"),
-])
+@pytest.mark.parametrize(
+    "changes,match",
+    [
+        (dict(schema="something-else"), "schema 'something-else' is not"),
+        (dict(schema_version=2), "schema_version 2 is newer than this runtime's 1"),
+        (dict(schema_version="1"), "schema_version must be an integer"),
+        (dict(features__version=7), "feature-transform version 7 is not supported"),
+        (dict(reward=None), r"missing required key\(s\) \['reward'\]"),
+        (dict(network__name="transformer"), "unknown network 'transformer'"),
+        (dict(lookahead__model="privileged"), "only the constant_velocity lookahead"),
+        (dict(candidates__set="lattice"), "does not fit kinematics 'holonomic'"),
+        (dict(weights__sha256="0" * 64), "does not match the manifest's"),
+        (dict(weights__file="../elsewhere.safetensors"), "missing or outside the artifact"),
+        (dict(kinematic_limits__max_brake="fast"), "kinematic_limits.max_brake must be a number"),
+        (dict(lookahead__moving_goal_lead=-1.0), "moving_goal_lead must be finite and >= 0"),
+    ],
+)
 def test_bad_artifacts_are_refused(artifacts, tmp_path, changes, match):
     path = _copy(artifacts["holonomic81"], tmp_path / "copy")
     _edit_manifest(path, **changes)
@@ -310,8 +378,12 @@ def test_truncated_safetensors_is_refused(artifacts, tmp_path):
     data = (artifacts["holonomic81"] / "weights.safetensors").read_bytes()
     tensors, meta = parse_safetensors(data)
     assert tensors["mlp1/dense_0/kernel"].shape == (13, 150) and meta["network"] == "sarl"
-    for bad, match in ((data[:4], "shorter"), (data[:-8], "offsets"), (data + b"\0" * 4, "trailing"),
-                       (b"\xff" * 8 + data[8:], "header length")):
+    for bad, match in (
+        (data[:4], "shorter"),
+        (data[:-8], "offsets"),
+        (data + b"\0" * 4, "trailing"),
+        (b"\xff" * 8 + data[8:], "header length"),
+    ):
         with pytest.raises(ArtifactError, match=match):
             parse_safetensors(bad)
 
@@ -323,21 +395,29 @@ coord = st.floats(-4.0, 4.0, allow_nan=False, width=32)
 
 @st.composite
 def scenes(draw, kinematics):
-    robot = dict(position=(draw(coord), draw(coord)), goal=(draw(coord), draw(coord)),
-                 heading=draw(st.floats(-np.pi, np.pi)))
+    robot = dict(
+        position=(draw(coord), draw(coord)), goal=(draw(coord), draw(coord)), heading=draw(st.floats(-np.pi, np.pi))
+    )
     if kinematics == "unicycle":
         speed = draw(st.floats(0.0, 1.0))  # inside the Husky limits (min_speed 0, max_speed 1)
-        robot.update(speed=speed, omega=draw(st.floats(-1.0, 1.0)),
-                     velocity=(speed * np.cos(robot["heading"]), speed * np.sin(robot["heading"])))
+        robot.update(
+            speed=speed,
+            omega=draw(st.floats(-1.0, 1.0)),
+            velocity=(speed * np.cos(robot["heading"]), speed * np.sin(robot["heading"])),
+        )
     else:
         robot.update(velocity=(draw(st.floats(-0.7, 0.7)), draw(st.floats(-0.7, 0.7))))
     n = draw(st.integers(0, MAX_WORKERS))
-    workers = dict(positions=[(draw(coord), draw(coord)) for _ in range(n)],
-                   velocities=[(draw(st.floats(-1, 1)), draw(st.floats(-1, 1))) for _ in range(n)],
-                   radii=[draw(st.floats(0.1, 0.5)) for _ in range(n)])
+    workers = dict(
+        positions=[(draw(coord), draw(coord)) for _ in range(n)],
+        velocities=[(draw(st.floats(-1, 1)), draw(st.floats(-1, 1))) for _ in range(n)],
+        radii=[draw(st.floats(0.1, 0.5)) for _ in range(n)],
+    )
     circles = [(draw(coord), draw(coord), draw(st.floats(0.1, 1.0))) for _ in range(draw(st.integers(0, 4)))]
-    boxes = [(draw(coord), draw(coord), draw(st.floats(0.1, 1.0)), draw(st.floats(0.1, 1.0)),
-              draw(st.floats(-3, 3))) for _ in range(draw(st.integers(0, 3)))]
+    boxes = [
+        (draw(coord), draw(coord), draw(st.floats(0.1, 1.0)), draw(st.floats(0.1, 1.0)), draw(st.floats(-3, 3)))
+        for _ in range(draw(st.integers(0, 3)))
+    ]
     return robot, workers, dict(circles=circles, boxes=boxes)
 
 
@@ -355,7 +435,9 @@ def _step_points(rt: Runtime, robot, command):
         if abs(w) < 1e-9:
             out.append(p + v * t * np.array([np.cos(robot["heading"]), np.sin(robot["heading"])]))
         else:
-            out.append(p + v / w * np.array([np.sin(h) - np.sin(robot["heading"]), np.cos(robot["heading"]) - np.cos(h)]))
+            out.append(
+                p + v / w * np.array([np.sin(h) - np.sin(robot["heading"]), np.cos(robot["heading"]) - np.cos(h)])
+            )
     return np.array(out)
 
 
@@ -365,7 +447,9 @@ def _clearance64(obstacles, points, radius):
         d = np.minimum(d, np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r)
     for cx, cy, hx, hy, a in obstacles["boxes"]:
         rel = points - (cx, cy)
-        local = np.stack([np.cos(a) * rel[:, 0] + np.sin(a) * rel[:, 1], -np.sin(a) * rel[:, 0] + np.cos(a) * rel[:, 1]], 1)
+        local = np.stack(
+            [np.cos(a) * rel[:, 0] + np.sin(a) * rel[:, 1], -np.sin(a) * rel[:, 0] + np.cos(a) * rel[:, 1]], 1
+        )
         q = np.abs(local) - (hx, hy)
         d = np.minimum(d, np.hypot(*np.maximum(q, 0).T) + np.minimum(q.max(1), 0))
     return d - radius
@@ -387,8 +471,10 @@ def test_commands_respect_limits_and_never_collide_while_the_brake_is_admissible
         tol = 1e-5
         if kin == "unicycle":
             lim = c.limits
-            v_lo, v_hi, w_lo, w_hi = (float(x) for x in dynamic_window(np.float32(robot["speed"]),
-                                                                       np.float32(robot["omega"]), lim, c.time_step))
+            v_lo, v_hi, w_lo, w_hi = (
+                float(x)
+                for x in dynamic_window(np.float32(robot["speed"]), np.float32(robot["omega"]), lim, c.time_step)
+            )
             assert v_lo - tol <= cmd[0] <= v_hi + tol and w_lo - tol <= cmd[1] <= w_hi + tol
             assert lim["min_speed"] - tol <= cmd[0] <= lim["max_speed"] + tol and abs(cmd[1]) <= lim["max_omega"] + tol
         else:
@@ -428,7 +514,9 @@ def test_measured_velocity_beyond_the_limits_still_gives_a_command_within_them(r
 
 
 def test_runtime_imports_and_plans_without_jax(artifacts):
-    proc = run_with_imports_blocked(("jax", "jaxlib", "flax", "optax", "orbax", "chex"), f"""
+    proc = run_with_imports_blocked(
+        ("jax", "jaxlib", "flax", "optax", "orbax", "chex"),
+        f"""
         try:
             import jax  # noqa: F401
             raise SystemExit("the blocker failed")
@@ -441,7 +529,8 @@ def test_runtime_imports_and_plans_without_jax(artifacts):
                     dict(circles=[[1.0, -1.0, 0.4]]))
         loaded = sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED)
         print(json.dumps(dict(index=r.index, command=r.command.tolist(), admissible=r.admissible_count, loaded=loaded)))
-    """)
+    """,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["loaded"] == [] and out["admissible"] > 0 and len(out["command"]) == 2

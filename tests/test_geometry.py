@@ -289,7 +289,10 @@ half_size = st.floats(0.0625, 1.0, width=32)
 def random_clutter(draw) -> geo.Clutter:
     counts = [draw(st.integers(0, 2)) for _ in range(3)]
     segments = [[(draw(coordinate), draw(coordinate)), (draw(coordinate), draw(coordinate))] for _ in range(counts[0])]
-    boxes = [(draw(coordinate), draw(coordinate), draw(half_size), draw(half_size), draw(st.floats(-4, 4))) for _ in range(counts[1])]
+    boxes = [
+        (draw(coordinate), draw(coordinate), draw(half_size), draw(half_size), draw(st.floats(-4, 4)))
+        for _ in range(counts[1])
+    ]
     circles = [(draw(coordinate), draw(coordinate), draw(half_size)) for _ in range(counts[2])]
     return padded(segments=[s for s in segments if s[0] != s[1]], boxes=boxes, circles=circles)
 
@@ -503,11 +506,18 @@ def test_sweep_with_precomputed_pieces_equals_building_them_per_query():
     """Pieces of the whole clutter, queried through a clutter that masks some of it out (the site's low
     objects), give the sweep of that masked clutter exactly."""
     rng = np.random.default_rng(11)
-    clutter = geo.make_clutter(segments=[[0.0, 2.0, 3.0, 2.0], [1.0, -1.0, 1.5, -1.0]],
-                               boxes=[[2.0, 0.0, 0.5, 0.3, 0.7], [-2.0, 1.0, 0.2, 0.6, -0.3]],
-                               circles=[[-1.0, -2.0, 0.4]], max_segments=3, max_boxes=3, max_circles=2)
+    clutter = geo.make_clutter(
+        segments=[[0.0, 2.0, 3.0, 2.0], [1.0, -1.0, 1.5, -1.0]],
+        boxes=[[2.0, 0.0, 0.5, 0.3, 0.7], [-2.0, 1.0, 0.2, 0.6, -0.3]],
+        circles=[[-1.0, -2.0, 0.4]],
+        max_segments=3,
+        max_boxes=3,
+        max_circles=2,
+    )
     pieces = geo.sweep_pieces(clutter)
-    masked = clutter.replace(box_mask=clutter.box_mask.at[1].set(False), segment_mask=clutter.segment_mask.at[0].set(False))
+    masked = clutter.replace(
+        box_mask=clutter.box_mask.at[1].set(False), segment_mask=clutter.segment_mask.at[0].set(False)
+    )
     starts = jnp.asarray(rng.uniform(-4, 4, (256, 2)), jnp.float32)
     ends = starts + jnp.asarray(rng.normal(0, 1.5, (256, 2)), jnp.float32)
     sweep = jax.jit(jax.vmap(geo.sweep_time_of_contact, (None, 0, 0, None, None)))

@@ -37,8 +37,12 @@ def rollout(robot, commands, limits, dt):
 
 def limits_of(max_speed=1.0, min_speed=0.0, max_omega=1.0, max_accel=1.0, max_brake=1.0, max_alpha=1.0):
     return kin.UnicycleLimits(
-        max_speed=f32(max_speed), min_speed=f32(min_speed), max_omega=f32(max_omega),
-        max_accel=f32(max_accel), max_brake=f32(max_brake), max_alpha=f32(max_alpha),
+        max_speed=f32(max_speed),
+        min_speed=f32(min_speed),
+        max_omega=f32(max_omega),
+        max_accel=f32(max_accel),
+        max_brake=f32(max_brake),
+        max_alpha=f32(max_alpha),
     )
 
 
@@ -174,8 +178,14 @@ def test_husky_limits_and_validation():
     assert kin.husky_limits(min_speed=-0.5).min_speed == -0.5
     with pytest.raises(TypeError):
         kin.husky_limits(top_speed=2.0)
-    for bad in (dict(max_speed=0.0), dict(max_brake=-1.0), dict(max_alpha=np.nan), dict(max_omega=np.inf),
-                dict(min_speed=1.5), dict(min_speed=-np.inf)):
+    for bad in (
+        dict(max_speed=0.0),
+        dict(max_brake=-1.0),
+        dict(max_alpha=np.nan),
+        dict(max_omega=np.inf),
+        dict(min_speed=1.5),
+        dict(min_speed=-np.inf),
+    ):
         with pytest.raises(ValueError):
             kin.husky_limits(**bad)
 
@@ -230,15 +240,27 @@ def test_window_respects_accel_and_brake_limits(limits, speed, omega, dt):
     speed, omega, dt = f32(speed), f32(omega), f32(dt)
     v_lo, v_hi, w_lo, w_hi = (float(x) for x in window(speed, omega, limits, dt))
     accel, brake, alpha = float(limits.max_accel), float(limits.max_brake), float(limits.max_alpha)
-    check_interval(v_lo, v_hi, float(speed), float(limits.min_speed), float(limits.max_speed),
-                   lambda a, b: time_needed(a, b, accel, brake), float(dt))
+    check_interval(
+        v_lo,
+        v_hi,
+        float(speed),
+        float(limits.min_speed),
+        float(limits.max_speed),
+        lambda a, b: time_needed(a, b, accel, brake),
+        float(dt),
+    )
     max_omega = float(limits.max_omega)
     check_interval(w_lo, w_hi, float(omega), -max_omega, max_omega, lambda a, b: abs(b - a) / alpha, float(dt))
 
 
 @PROPERTY
-@given(limits=limit_sets(), speed=st.floats(-3.0, 3.0), omega=st.floats(-4.0, 4.0),
-       command=st.tuples(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0)), dt=st.floats(0.01, 1.0))
+@given(
+    limits=limit_sets(),
+    speed=st.floats(-3.0, 3.0),
+    omega=st.floats(-4.0, 4.0),
+    command=st.tuples(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0)),
+    dt=st.floats(0.01, 1.0),
+)
 def test_clip_is_idempotent_and_inside_window(limits, speed, omega, command, dt):
     args = (f32(speed), f32(omega))
     command = f32(command)
@@ -264,8 +286,10 @@ def test_unicycle_rollout_never_violates_limits(limits, seed, dt):
     traj = jax.device_get(rollout(robot, commands, limits, f32(dt)))
     speed = np.concatenate([[0.0], traj.speed])
     omega = np.concatenate([[0.0], traj.omega])
-    lim = {k: float(getattr(limits, k)) for k in ("max_speed", "min_speed", "max_omega", "max_accel",
-                                                   "max_brake", "max_alpha")}
+    lim = {
+        k: float(getattr(limits, k))
+        for k in ("max_speed", "min_speed", "max_omega", "max_accel", "max_brake", "max_alpha")
+    }
     eps = 1e-5
     assert np.all(speed <= lim["max_speed"] + eps)
     assert np.all(speed >= min(lim["min_speed"], 0.0) - eps)  # starts at 0 even if min_speed > 0

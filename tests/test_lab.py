@@ -14,7 +14,6 @@ import pytest
 from omegaconf import OmegaConf
 
 import configs
-
 from envs import site
 from envs import site_layout as sl
 from envs.crowdnav import CrowdNavEnv
@@ -25,18 +24,32 @@ from jaxnav import kinematics, value_networks
 from jaxnav.seeding import episode_keys
 from jaxnav.types import make_robot
 
-CONFIG = sl.SiteLayoutConfig(grid_resolution=0.25, max_area=(20.0, 15.0), random_wall_side=False, max_zones=3,
-                             tall_slots=(2, 2, 2, 2, 2), low_slots=(2, 2, 2, 2, 2))
+CONFIG = sl.SiteLayoutConfig(
+    grid_resolution=0.25,
+    max_area=(20.0, 15.0),
+    random_wall_side=False,
+    max_zones=3,
+    tall_slots=(2, 2, 2, 2, 2),
+    low_slots=(2, 2, 2, 2, 2),
+)
 ENV = lab.make_lab_env(max_workers=2, layout_config=CONFIG, num_clutter_entities=4, sensing_on=False)  # faster compile
-TINY_LAYOUT = dict(area_size=[20.0, 15.0], num_zones=3, zone_spacing=4.0, bench_distance_min=8.0,
-                   bench_distance_max=10.0, num_tall=6, num_low=6)
+TINY_LAYOUT = dict(
+    area_size=[20.0, 15.0],
+    num_zones=3,
+    zone_spacing=4.0,
+    bench_distance_min=8.0,
+    bench_distance_max=10.0,
+    num_tall=6,
+    num_low=6,
+)
 TINY_CASES = (
     lab.LabCase("tiny_send", 1, "send", "tiny send", 1, 2, {"stop_and_go": 1}, layout=TINY_LAYOUT),
     lab.LabCase("tiny_accompany", 2, "accompany", "tiny accompany", 2, 2, {"pacing": 1}, layout=TINY_LAYOUT),
 )
 SEEDS, STEPS = 2, 24
-TERMINAL = {site.OUTCOME_NAMES.index(n) for n in ("collision", "success", "timeout", "clutter_collision",
-                                                  "accompany_failed")}
+TERMINAL = {
+    site.OUTCOME_NAMES.index(n) for n in ("collision", "success", "timeout", "clutter_collision", "accompany_failed")
+}
 
 
 @pytest.fixture(scope="module")
@@ -49,9 +62,11 @@ def results(setup):
     net = value_networks.make_value_network("sarl")
     params = value_networks.init_params(net, jax.random.key(0), 6)
     other = value_networks.init_params(net, jax.random.key(1), 6)
-    methods = [sr.dwa_method(ENV), sr.sarl_method(ENV, net, params, "constant_velocity", name="vanilla",
-                                                  label="DWA+SARL (Vanilla)"),
-               sr.sarl_method(ENV, net, other, "constant_velocity", name="contextual", label="DWA+SARL (Contextual)")]
+    methods = [
+        sr.dwa_method(ENV),
+        sr.sarl_method(ENV, net, params, "constant_velocity", name="vanilla", label="DWA+SARL (Vanilla)"),
+        sr.sarl_method(ENV, net, other, "constant_velocity", name="contextual", label="DWA+SARL (Contextual)"),
+    ]
     return lab.run_lab(methods, setup=setup, seeds=SEEDS, keep_logs=True)
 
 
@@ -71,14 +86,17 @@ def test_twenty_distinct_valid_cases():
         np.testing.assert_allclose(np.asarray(params.workers.behavior_weights), case.behavior_weights())
 
 
-@pytest.mark.parametrize("change, message", [
-    (lambda cs: cs + (dataclasses.replace(cs[0], description="again"),), "duplicate lab case name"),
-    (lambda cs: cs + (dataclasses.replace(cs[0], name="copy"),), "same spec"),
-    (lambda cs: (dataclasses.replace(cs[0], task="accompany"),), "scenario 1 runs"),
-    (lambda cs: (dataclasses.replace(cs[0], behaviors={"juggling": 1}),), "unknown behaviour"),
-    (lambda cs: (dataclasses.replace(cs[0], num_workers=5),), "num_workers"),
-    (lambda cs: (), "no lab cases"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda cs: cs + (dataclasses.replace(cs[0], description="again"),), "duplicate lab case name"),
+        (lambda cs: cs + (dataclasses.replace(cs[0], name="copy"),), "same spec"),
+        (lambda cs: (dataclasses.replace(cs[0], task="accompany"),), "scenario 1 runs"),
+        (lambda cs: (dataclasses.replace(cs[0], behaviors={"juggling": 1}),), "unknown behaviour"),
+        (lambda cs: (dataclasses.replace(cs[0], num_workers=5),), "num_workers"),
+        (lambda cs: (), "no lab cases"),
+    ],
+)
 def test_bad_cases_are_named(change, message):
     with pytest.raises(ValueError, match=message):
         lab.validate_cases(change(lab.SCENARIO_1))
@@ -89,8 +107,9 @@ def test_lab_seeds_come_from_the_test_stream():
     data = np.asarray(jax.random.key_data(keys)).reshape(len(keys), -1)
     assert len({row.tobytes() for row in data}) == 150  # distinct across cases and seeds
     np.testing.assert_array_equal(np.asarray(index), np.repeat(np.arange(3), 50))
-    np.testing.assert_array_equal(data[50:52], np.asarray(jax.random.key_data(
-        episode_keys(0, "test", 2, start=lab.CASE_STRIDE))).reshape(2, -1))
+    np.testing.assert_array_equal(
+        data[50:52], np.asarray(jax.random.key_data(episode_keys(0, "test", 2, start=lab.CASE_STRIDE))).reshape(2, -1)
+    )
     train = np.asarray(jax.random.key_data(episode_keys(0, "train", 5000))).reshape(5000, -1)
     layouts = np.asarray(jax.random.key_data(jnp.stack([lab.layout_key(c) for c in lab.LAB_CASES]))).reshape(20, -1)
     train_set = {row.tobytes() for row in train}
@@ -114,7 +133,7 @@ def _check_log(log, v_max, dt, horizon):
     assert np.all(moved[active] <= v_max * dt * (1 + 1e-3))  # ORCA's LP may exceed its speed by float error
     for e in range(len(steps)):
         n = steps[e]
-        np.testing.assert_allclose(pos[e, 1:n], nxt[e, :n - 1], atol=1e-6)  # steps chain
+        np.testing.assert_allclose(pos[e, 1:n], nxt[e, : n - 1], atol=1e-6)  # steps chain
         np.testing.assert_allclose(np.asarray(log.time)[e, :n], dt * np.arange(n), atol=1e-5)
         codes = np.asarray(log.outcome)[e, :n]
         assert not set(codes[:-1].tolist()) & TERMINAL  # no terminal outcome before the end
@@ -125,10 +144,12 @@ def _check_log(log, v_max, dt, horizon):
     vel = np.asarray(log.worker_velocity)
     moving = (np.linalg.norm(vel, axis=-1) > 1e-2) & np.asarray(log.worker_mask) & active[..., None]
     heading = np.asarray(log.worker_heading)
-    np.testing.assert_allclose(np.cos(heading[moving]), vel[moving][:, 0] / np.linalg.norm(vel[moving], axis=-1),
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        np.cos(heading[moving]), vel[moving][:, 0] / np.linalg.norm(vel[moving], axis=-1), atol=1e-4
+    )
 
 
+@pytest.mark.slow
 def test_site_steplogs_are_consistent(results):
     for name, log in results.logs.items():
         assert log.active.shape == (len(TINY_CASES) * SEEDS, STEPS), name
@@ -140,6 +161,7 @@ def test_site_steplogs_are_consistent(results):
         np.testing.assert_allclose(np.asarray(log.robot_radius), site.HUSKY_RADIUS, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_methods_play_the_same_episodes(results):
     dwa, sarl = results.logs["dwa"], results.logs["vanilla"]
     # same keys and layouts: identical starts, goals and workers at step 0
@@ -147,6 +169,7 @@ def test_methods_play_the_same_episodes(results):
     np.testing.assert_allclose(np.asarray(dwa.worker_position[:, 0]), np.asarray(sarl.worker_position[:, 0]))
 
 
+@pytest.mark.slow
 def test_sarl_runs_of_one_architecture_share_one_program(results):
     assert results.phases["programs"] == 2  # DWA, and one SARL program for both runs
     assert results.timing["contextual"]["program_of"] == "vanilla"
@@ -157,16 +180,25 @@ def test_sarl_runs_of_one_architecture_share_one_program(results):
 
 
 def test_shared_programs_need_equal_keys_and_shapes():
-    small = value_networks.make_value_network("sarl", mlp1_dims=(16, 8), mlp2_dims=(8, 4), attention_dims=(8, 1),
-                                              mlp3_dims=(8, 1))
+    small = value_networks.make_value_network(
+        "sarl", mlp1_dims=(16, 8), mlp2_dims=(8, 4), attention_dims=(8, 1), mlp3_dims=(8, 1)
+    )
     big = value_networks.make_value_network("sarl")
     make = lambda net, key, look="constant_velocity": sr.sarl_method(  # noqa: E731
-        ENV, net, value_networks.init_params(net, jax.random.key(key), 2), look)
-    methods = [sr.dwa_method(ENV), make(big, 0), make(small, 0), make(big, 1), make(big, 2, "privileged"),
-               sr.dwa_method(ENV)]
+        ENV, net, value_networks.init_params(net, jax.random.key(key), 2), look
+    )
+    methods = [
+        sr.dwa_method(ENV),
+        make(big, 0),
+        make(small, 0),
+        make(big, 1),
+        make(big, 2, "privileged"),
+        sr.dwa_method(ENV),
+    ]
     assert lab.shared_programs(methods) == [0, 1, 2, 1, 4, 5]
 
 
+@pytest.mark.slow
 def test_lab_summaries_and_tables(results):
     assert results.method_names() == ["dwa", "vanilla", "contextual"]
     for name in ("dwa", "vanilla"):
@@ -192,15 +224,27 @@ def test_orca_and_social_force_robots_roll(setup):
     keys, index = lab.lab_keys(3, len(TINY_CASES), 1)
     for kind in ("orca", "social_force"):
         method = sr.crowd_robot_method(kind)
-        run = jax.jit(lambda p, m=method: sr.site_rollout(ENV, m.policy(p), setup.params, setup.layouts, setup.tasks,
-                                                          keys, 16, index))
+        run = jax.jit(
+            lambda p, m=method: sr.site_rollout(
+                ENV, m.policy(p), setup.params, setup.layouts, setup.tasks, keys, 16, index
+            )
+        )
         log = jax.device_get(run(method.params))
         _check_log(log, 1.0, 0.25, 16)
         assert not np.asarray(log.brake_only).any()
 
 
-FOLLOW_CASE = lab.LabCase("tiny_follow", 2, "accompany", "tiny: the target alone walks to the next zone", 3, 1,
-                          {"zone_walk": 1}, layout=TINY_LAYOUT, workers=dict(walk_speed=0.6))
+FOLLOW_CASE = lab.LabCase(
+    "tiny_follow",
+    2,
+    "accompany",
+    "tiny: the target alone walks to the next zone",
+    3,
+    1,
+    {"zone_walk": 1},
+    layout=TINY_LAYOUT,
+    workers=dict(walk_speed=0.6),
+)
 
 
 def _follow_results(methods, seeds=4):
@@ -208,6 +252,7 @@ def _follow_results(methods, seeds=4):
     return lab.run_lab(methods, setup=setup, seeds=seeds)
 
 
+@pytest.mark.slow
 def test_dwa_keeps_pace_with_a_walking_target():
     """Regression (accompany, 0.6 m/s target): the DWA used to brake "at the goal" on the follow point it
     starts on and to aim its heading critic at the follow point as it is now (every arc that keeps pace
@@ -224,7 +269,10 @@ def test_crowd_robots_keep_pace_with_a_walking_target():
     summary = _follow_results(methods).summary
     # before the fix both scored 0 here; the social-force robot still loses the band in some seeds (0.5 on 8)
     for kind, least in (("orca", 0.75), ("social_force", 0.25)):
-        assert summary[kind]["tiny_follow"]["success"]["value"] >= least, (kind, summary[kind]["tiny_follow"]["success"])
+        assert summary[kind]["tiny_follow"]["success"]["value"] >= least, (
+            kind,
+            summary[kind]["tiny_follow"]["success"],
+        )
 
 
 def test_heading_controller():
@@ -239,6 +287,7 @@ def test_heading_controller():
     assert v == pytest.approx(1.0 - limits.max_brake * dt) and w == pytest.approx(0.0)
 
 
+@pytest.mark.slow
 def test_crowdnav_rollout_and_table():
     env = CrowdNavEnv(max_humans=2)
     params = env.make_params(num_humans=2, time_limit=6.0)
@@ -288,8 +337,7 @@ def test_missing_checkpoints_are_left_out_with_a_note(tmp_path):
     untrained = tmp_path / "untrained"
     untrained.mkdir()
     OmegaConf.save(configs.load("sarl_quickstart", ["rl.capacity=10"]), untrained / "config.yaml")
-    methods, notes = lab.load_methods(ENV, ["dwa", "vanilla", "contextual", "orca"],
-                                      {"contextual": str(empty)})
+    methods, notes = lab.load_methods(ENV, ["dwa", "vanilla", "contextual", "orca"], {"contextual": str(empty)})
     assert [m.name for m in methods] == ["dwa", "orca"]
     assert any("vanilla: left out (no run directory given" in n for n in notes)
     assert any("contextual: left out" in n and "config.yaml is missing" in n for n in notes)

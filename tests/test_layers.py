@@ -62,7 +62,7 @@ def imports(path: Path) -> list[tuple[int, str]]:
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
             if node.level:
-                base = ".".join(package[:len(package) - node.level + 1] + ([base] if base else []))
+                base = ".".join(package[: len(package) - node.level + 1] + ([base] if base else []))
             found.append((node.lineno, base))
             # ``from export import artifact`` imports the module export.artifact
             found += [(node.lineno, f"{base}.{alias.name}") for alias in node.names if alias.name != "*"]

@@ -287,8 +287,23 @@ def test_example_map_ships_and_is_navigable():
 
 def test_cli_map_import(tmp_path, capsys, cloud):
     np.save(tmp_path / "scan.npy", cloud)
-    assert main(["map", "import", str(tmp_path / "scan.npy"), "--out", str(tmp_path / "out"),
-                 "--resolution", str(RES), "--floor-z", str(FLOOR_Z), "--preview"]) == 0
+    assert (
+        main(
+            [
+                "map",
+                "import",
+                str(tmp_path / "scan.npy"),
+                "--out",
+                str(tmp_path / "out"),
+                "--resolution",
+                str(RES),
+                "--floor-z",
+                str(FLOOR_Z),
+                "--preview",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "floor z 0.300 m (given)" in out and "wrote" in out
     check_projection(maps.read_ros_map(tmp_path / "out" / "scan.yaml"), info=False)

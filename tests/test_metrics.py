@@ -16,11 +16,17 @@ import scipy.stats
 from omegaconf import OmegaConf
 
 from envs.crowdnav import COLLISION, DANGER, NOTHING, REACH_GOAL, TIMEOUT
+from envs.episodes import EpisodeLog, crowdnav_summary
 from envs.site import ACCOMPANY, ACCOMPANY_FAILED, CLUTTER_COLLISION, SEND, SUMMON
 from eval import stats
-from envs.episodes import EpisodeLog, crowdnav_summary
-from eval.metrics import (crowdnav_table, episode_metrics, make_thresholds, summarize, summarize_by_task,
-                          thresholds_from_config)
+from eval.metrics import (
+    crowdnav_table,
+    episode_metrics,
+    make_thresholds,
+    summarize,
+    summarize_by_task,
+    thresholds_from_config,
+)
 from eval.steplog import StepLog
 
 E, T, N = 3, 20, 2
@@ -31,9 +37,26 @@ THRESHOLDS = make_thresholds()
 METRICS = jax.jit(episode_metrics)
 
 
-def episode(robot, *, dt=DT, last=NOTHING, codes=None, task=SEND, goal=FAR_GOAL, robot_velocity=None, speed=None,
-            omega=None, workers=None, worker_velocity=None, worker_heading=None, worker_goal=None,
-            worker_v_pref=None, worker_mask=None, brake_only=None, pad=np.nan):
+def episode(
+    robot,
+    *,
+    dt=DT,
+    last=NOTHING,
+    codes=None,
+    task=SEND,
+    goal=FAR_GOAL,
+    robot_velocity=None,
+    speed=None,
+    omega=None,
+    workers=None,
+    worker_velocity=None,
+    worker_heading=None,
+    worker_goal=None,
+    worker_v_pref=None,
+    worker_mask=None,
+    brake_only=None,
+    pad=np.nan,
+):
     """One episode of ``k = len(robot) - 1`` steps, padded to ``T`` with garbage.
 
     ``robot``: ``(k + 1, 2)`` positions; velocity defaults to the chord / dt, speed to its norm,
@@ -112,7 +135,7 @@ def batch(*episodes):
 def run(*episodes, thresholds=THRESHOLDS):
     """Metrics of up to E episodes, as numpy, without the padding episodes."""
     out = METRICS(batch(*episodes), thresholds)
-    return {key: np.asarray(value)[:len(episodes)] for key, value in out.items()}
+    return {key: np.asarray(value)[: len(episodes)] for key, value in out.items()}
 
 
 def line(start, velocity, k, dt=DT):
@@ -140,9 +163,22 @@ def test_straight_success_without_workers():
     close(m["path_length"], [2.0])
     close(m["brake_only_rate"], [0.25])
     assert m["min_gap"][0] == np.inf and m["min_ttc"][0] == np.inf  # no worker: +inf
-    for key in ("discomfort_frequency", "intrusion_intimate", "intrusion_personal", "freeze_count", "freeze_time",
-                "encounters", "comfortable_encounters", "dangerous_movements", "obstructions", "obstruction_steps",
-                "abrupt_steps", "jerk", "angular_jerk", "delay"):
+    for key in (
+        "discomfort_frequency",
+        "intrusion_intimate",
+        "intrusion_personal",
+        "freeze_count",
+        "freeze_time",
+        "encounters",
+        "comfortable_encounters",
+        "dangerous_movements",
+        "obstructions",
+        "obstruction_steps",
+        "abrupt_steps",
+        "jerk",
+        "angular_jerk",
+        "delay",
+    ):
         close(m[key], [0.0])
     assert np.isnan(m["comfortable_encounter_rate"][0])  # no encounter: undefined, not 0 or 1
     assert m["comfortable_delivery"][0]
@@ -150,8 +186,9 @@ def test_straight_success_without_workers():
 
 def test_outcome_codes_are_exclusive():
     path = line((0, 0), (1, 0), 4)
-    m = run(episode(path, last=TIMEOUT), episode(path, last=NOTHING), episode(path, last=ACCOMPANY_FAILED,
-                                                                             task=ACCOMPANY))
+    m = run(
+        episode(path, last=TIMEOUT), episode(path, last=NOTHING), episode(path, last=ACCOMPANY_FAILED, task=ACCOMPANY)
+    )
     np.testing.assert_array_equal(m["timeout"], [True, True, False])  # the horizon cutting an episode = timeout
     np.testing.assert_array_equal(m["accompany_failed"], [False, False, True])
     assert not m["success"].any() and not m["collision"].any()
@@ -274,9 +311,16 @@ def test_masked_workers_and_padding_steps_are_ignored():
     k = len(distances)
     workers = np.zeros((k, 2, 2), np.float32)
     workers[:, 0, 1] = distances  # worker 1 sits on the robot, moving fast, but is masked
-    masked = episode(still(k), workers=workers, worker_velocity=[[0.0, 0.0], [1.0, 1.0]],
-                     worker_heading=-np.pi / 2, worker_mask=[True, False], worker_v_pref=[0.0, 1.0],
-                     worker_goal=[[0.0, 5.0], [3.0, 0.0]], last=TIMEOUT)
+    masked = episode(
+        still(k),
+        workers=workers,
+        worker_velocity=[[0.0, 0.0], [1.0, 1.0]],
+        worker_heading=-np.pi / 2,
+        worker_mask=[True, False],
+        worker_v_pref=[0.0, 1.0],
+        worker_goal=[[0.0, 5.0], [3.0, 0.0]],
+        last=TIMEOUT,
+    )
     m = run(base, garbage, masked)
     for key, values in m.items():
         np.testing.assert_array_equal(values[1], values[0], err_msg=key)
@@ -307,10 +351,12 @@ def test_following_a_walking_worker_at_a_steady_gap_is_not_an_approach():
     robot is not the robot's movement."""
     k = 8
     walk = np.stack([np.linspace(0, 0.6 * 0.25 * (k - 1), k), np.zeros(k)], -1)
-    follow = episode(line((0, 0), (0.6, 0), k), workers=walk[:, None] + [1.65, 0.0],
-                     worker_velocity=[[0.6, 0.0]], worker_heading=0.0)
-    gaining = episode(line((0, 0), (0.9, 0), k), workers=walk[:, None] + [2.35, 0.0],
-                      worker_velocity=[[0.6, 0.0]], worker_heading=0.0)
+    follow = episode(
+        line((0, 0), (0.6, 0), k), workers=walk[:, None] + [1.65, 0.0], worker_velocity=[[0.6, 0.0]], worker_heading=0.0
+    )
+    gaining = episode(
+        line((0, 0), (0.9, 0), k), workers=walk[:, None] + [2.35, 0.0], worker_velocity=[[0.6, 0.0]], worker_heading=0.0
+    )
     back = np.stack([2.35 - np.linspace(0, 0.5 * 0.25 * (k - 1), k), np.zeros(k)], -1)
     backing = episode(still(k), workers=back[:, None], worker_velocity=[[-0.5, 0.0]], worker_heading=0.0)
     m = run(follow, gaining, backing)
@@ -332,7 +378,7 @@ def test_time_to_collision_of_constant_velocity_discs():
         return episode(still(1), workers=[worker], worker_velocity=[-1.0, 0.0])
 
     m = run(one([3.0, 0.0]), one([3.0, 0.5]), one([3.0, 1.0]))
-    close(m["min_ttc"][:2], [3.0 - 0.8, 3.0 - math.sqrt(0.8 ** 2 - 0.5 ** 2)])
+    close(m["min_ttc"][:2], [3.0 - 0.8, 3.0 - math.sqrt(0.8**2 - 0.5**2)])
     assert m["min_ttc"][2] == np.inf  # passes 1.0 m from the centre, radii sum 0.8
 
 
@@ -354,8 +400,10 @@ def test_abrupt_velocity_change_spoils_the_encounter():
     path = np.concatenate([[[0.0, 0.0]], np.cumsum(velocity, 0) * DT])
     gentle = np.array([[0.0, 0.0], [0.25, 0.0], [0.5, 0.0]])
     gentle_path = np.concatenate([[[0.0, 0.0]], np.cumsum(gentle, 0) * DT])
-    m = run(episode(path, robot_velocity=velocity, workers=[[0.0, 2.8]], worker_heading=-np.pi / 2),
-            episode(gentle_path, robot_velocity=gentle, workers=[[0.0, 2.8]], worker_heading=-np.pi / 2))
+    m = run(
+        episode(path, robot_velocity=velocity, workers=[[0.0, 2.8]], worker_heading=-np.pi / 2),
+        episode(gentle_path, robot_velocity=gentle, workers=[[0.0, 2.8]], worker_heading=-np.pi / 2),
+    )
     np.testing.assert_array_equal(m["abrupt_steps"], [1, 0])  # 4 m/s^2 once
     np.testing.assert_array_equal(m["comfortable_encounters"], [0, 1])
 
@@ -395,11 +443,14 @@ def test_delay_bound_applies_to_deliveries_not_to_accompany():
 
 
 def _mixed():
-    return (episode(line((0, 0), (0.8, 0), 8), workers=[[3.05, 0.0]], worker_heading=np.pi, last=COLLISION),
-            _stop_then_go(4, last=REACH_GOAL)[0],
-            _teleporting_worker([4.0, 1.9, 1.2, 0.9, 1.2, 1.9], task=-1, last=TIMEOUT))
+    return (
+        episode(line((0, 0), (0.8, 0), 8), workers=[[3.05, 0.0]], worker_heading=np.pi, last=COLLISION),
+        _stop_then_go(4, last=REACH_GOAL)[0],
+        _teleporting_worker([4.0, 1.9, 1.2, 0.9, 1.2, 1.9], task=-1, last=TIMEOUT),
+    )
 
 
+@pytest.mark.slow
 def test_jit_matches_eager_and_single_episodes():
     episodes = _mixed()
     jitted = run(*episodes)
@@ -422,8 +473,16 @@ def test_thresholds_are_arguments_not_constants():
 
 def test_make_thresholds_validates_and_reads_configs():
     defaults = make_thresholds()
-    expected = dict(freeze_speed=0.05, freeze_omega=0.1, freeze_min_duration=1.0, freeze_worker_range=3.0,
-                    discomfort_gap=0.2, intimate_gap=0.45, personal_gap=1.2, encounter_range=3.0)
+    expected = dict(
+        freeze_speed=0.05,
+        freeze_omega=0.1,
+        freeze_min_duration=1.0,
+        freeze_worker_range=3.0,
+        discomfort_gap=0.2,
+        intimate_gap=0.45,
+        personal_gap=1.2,
+        encounter_range=3.0,
+    )
     for key, value in expected.items():
         close(getattr(defaults, key), value, atol=1e-7)
     with pytest.raises(ValueError, match="freez_speed"):
@@ -450,8 +509,9 @@ def test_make_thresholds_validates_and_reads_configs():
 # ----------------------------------------------------------------------------------------- statistics
 
 
-@pytest.mark.parametrize("k, n, low, high", [(0, 10, 0.0, 0.277533), (10, 10, 0.722467, 1.0),
-                                             (5, 10, 0.236593, 0.763407)])
+@pytest.mark.parametrize(
+    "k, n, low, high", [(0, 10, 0.0, 0.277533), (10, 10, 0.722467, 1.0), (5, 10, 0.236593, 0.763407)]
+)
 def test_wilson_interval_known_values(k, n, low, high):
     value, lo, hi = stats.wilson_interval(k, n)
     ref = scipy.stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
@@ -541,9 +601,15 @@ def test_crowdnav_table_matches_crowdnav_summary():
         episodes.append(_teleporting_worker(np.asarray(gap) + 0.8, codes=codes, task=-1))
     m = run(*episodes)
     pad = lambda rows, fill: np.array([list(r) + [fill] * (T - len(r)) for r in rows])  # noqa: E731
-    elog = EpisodeLog(outcome=np.array(finals), time=m["end_time"], discounted_return=np.zeros(3),
-                      step_outcome=pad(codes_all, NOTHING), step_dmin=pad(gaps, np.inf),
-                      active=pad([[True] * len(g) for g in gaps], False), robot_position=np.zeros((3, T, 2)))
+    elog = EpisodeLog(
+        outcome=np.array(finals),
+        time=m["end_time"],
+        discounted_return=np.zeros(3),
+        step_outcome=pad(codes_all, NOTHING),
+        step_dmin=pad(gaps, np.inf),
+        active=pad([[True] * len(g) for g in gaps], False),
+        robot_position=np.zeros((3, T, 2)),
+    )
     params = types.SimpleNamespace(time_limit=25.0, time_step=DT)
     expected = crowdnav_summary(elog, params)
     table = crowdnav_table(m, time_limit=25.0)

@@ -36,8 +36,9 @@ def rollout(rover):
         state = rover.reset(model, jnp.zeros(2), 0.0, worker_path[0], mask)
 
         def body(s, i):
-            s, tel = rover.control_step(model, s, commands[i], params, worker_path[i], worker_path[i + 1], mask,
-                                        jnp.array([0.3]))
+            s, tel = rover.control_step(
+                model, s, commands[i], params, worker_path[i], worker_path[i + 1], mask, jnp.array([0.3])
+            )
             position, heading, _, _ = rover.pose(s)
             return s, (tel, s.data.mocap_pos[rover.worker_mocap[0], :2], position, heading)
 
@@ -69,8 +70,9 @@ def test_mjcf_compiles_with_expected_bodies_and_actuators(rover):
     types = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i): int(m.geom_type[i]) for i in range(m.ngeom)}
     assert mujoco.mjtGeom.mjGEOM_CYLINDER not in types.values()  # MJX: no cylinder-box collisions
     assert types["chassis"] == mujoco.mjtGeom.mjGEOM_BOX
-    assert np.isclose(m.body_subtreemass[rover.chassis_body],
-                      mr.CHASSIS_MASS + 4 * mr.WHEEL_MASS + mr.REFERENCE_PAYLOAD)
+    assert np.isclose(
+        m.body_subtreemass[rover.chassis_body], mr.CHASSIS_MASS + 4 * mr.WHEEL_MASS + mr.REFERENCE_PAYLOAD
+    )
 
 
 def test_payload_and_friction_params(rover):
@@ -78,16 +80,22 @@ def test_payload_and_friction_params(rover):
     heavy = rover.model(mr.make_rover_params(payload_mass=35.0, floor_friction=1.1))
     assert float(jnp.sum(heavy.body_mass) - jnp.sum(light.body_mass)) == pytest.approx(35.0)
     assert float(heavy.body_subtreemass[rover.chassis_body]) == pytest.approx(
-        mr.CHASSIS_MASS + 4 * mr.WHEEL_MASS + 35.0)
+        mr.CHASSIS_MASS + 4 * mr.WHEEL_MASS + 35.0
+    )
     assert float(heavy.geom_friction[rover.floor_geom, 0]) == pytest.approx(1.1)
     assert np.allclose(np.asarray(heavy.geom_friction[rover.wheel_geoms, 0]), 1.1)
 
 
-@pytest.mark.parametrize("bad, match", [(dict(payload_mass=36.0), "payload_mass"),
-                                        (dict(payload_mass=-1.0), "payload_mass"),
-                                        (dict(floor_friction=0.0), "floor_friction"),
-                                        (dict(track_factor=0.0), "track_factor"),
-                                        (dict(payload=3.0), "unknown rover parameter")])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (dict(payload_mass=36.0), "payload_mass"),
+        (dict(payload_mass=-1.0), "payload_mass"),
+        (dict(floor_friction=0.0), "floor_friction"),
+        (dict(track_factor=0.0), "track_factor"),
+        (dict(payload=3.0), "unknown rover parameter"),
+    ],
+)
 def test_bad_params_raise_naming_the_problem(bad, match):
     with pytest.raises(ValueError, match=match):
         mr.make_rover_params(**bad)
@@ -98,6 +106,7 @@ def test_bad_config_raises():
         mr.RoverConfig(timestep=0.004, control_dt=0.25 + 0.001)
 
 
+@pytest.mark.slow
 def test_one_mjx_step_on_cpu(rover):
     from mujoco import mjx
 
@@ -112,6 +121,7 @@ def test_one_mjx_step_on_cpu(rover):
 
 @pytest.mark.parametrize("payload, friction", [(0.0, 0.8), (35.0, 0.5)])
 @pytest.mark.parametrize("v, omega", [(0.5, 0.0), (0.5, 0.4), (0.0, 0.5)])
+@pytest.mark.slow
 def test_wheel_controller_tracks_the_command_on_flat_floor(rover, rollout, payload, friction, v, omega):
     params = mr.make_rover_params(payload_mass=payload, floor_friction=friction)
     commands = _commands(v, omega)
@@ -122,6 +132,7 @@ def test_wheel_controller_tracks_the_command_on_flat_floor(rover, rollout, paylo
     assert np.all(np.isinf(np.asarray(tel.worker_gap)) | (np.asarray(tel.worker_gap) > 0))
 
 
+@pytest.mark.slow
 def test_feed_forward_alone_under_turns_skid_steer(rover, rollout):
     """Without the PI loop a skid-steer rover yaws less than commanded (lateral slip): what the loop fixes."""
     params = mr.make_rover_params(kp_v=0.0, ki_v=0.0, kp_omega=0.0, ki_omega=0.0, track_factor=1.0)
@@ -130,6 +141,7 @@ def test_feed_forward_alone_under_turns_skid_steer(rover, rollout):
     assert np.asarray(tel.achieved)[-SETTLED:, 1].mean() < 0.5 * 0.8
 
 
+@pytest.mark.slow
 def test_workers_follow_the_replay(rover, rollout):
     params = mr.make_rover_params()
     commands = jnp.zeros((6, 2))
@@ -140,8 +152,14 @@ def test_workers_follow_the_replay(rover, rollout):
 
 def test_chassis_stops_at_a_box_ahead(rover, rollout):
     """A box placed as layout clutter is a solid static geom: the chassis touches it and does not pass."""
-    clutter = geometry.make_clutter(segments=[(-5.0, -5.0, -5.0, -4.0)], boxes=[(2.0, 0.0, 0.3, 1.0, 0.0)],
-                                    circles=[(-6.0, 6.0, 0.3)], max_segments=1, max_boxes=1, max_circles=1)
+    clutter = geometry.make_clutter(
+        segments=[(-5.0, -5.0, -5.0, -4.0)],
+        boxes=[(2.0, 0.0, 0.3, 1.0, 0.0)],
+        circles=[(-6.0, 6.0, 0.3)],
+        max_segments=1,
+        max_boxes=1,
+        max_circles=1,
+    )
     geoms = mr.clutter_geoms(clutter, jnp.array([3.0]), jnp.array([1.0]), jnp.array([3.0]))
     params = mr.make_rover_params()
     commands = _commands(0.5, 0.0)
@@ -152,8 +170,9 @@ def test_chassis_stops_at_a_box_ahead(rover, rollout):
 
 
 def test_clutter_geoms_place_and_bury_slots():
-    clutter = geometry.make_clutter(boxes=[(1.0, 2.0, 0.5, 0.25, 0.3)], circles=[(3.0, 4.0, 0.2)],
-                                    max_segments=1, max_boxes=2, max_circles=1)
+    clutter = geometry.make_clutter(
+        boxes=[(1.0, 2.0, 0.5, 0.25, 0.3)], circles=[(3.0, 4.0, 0.2)], max_segments=1, max_boxes=2, max_circles=1
+    )
     g = mr.clutter_geoms(clutter, jnp.array([3.0]), jnp.array([1.2, 1.0]), jnp.array([0.1]))
     pos, size = np.asarray(g.pos), np.asarray(g.size)
     assert pos[0, 2] == mr.BURIED_Z and pos[2, 2] == mr.BURIED_Z  # empty segment slot, second box slot
@@ -165,20 +184,38 @@ def test_clutter_geoms_place_and_bury_slots():
 # ---------------------------------------------------------------------------------------------
 # eval.mjx_eval on a tiny site: the posed step is SiteEnv.step, and the closed loop runs end to end.
 
+
 @pytest.fixture(scope="module")
 def tiny_site():
     from envs import site
     from envs import site_layout as sl
 
-    config = sl.SiteLayoutConfig(grid_resolution=0.25, max_area=(20.0, 15.0), random_wall_side=False, max_zones=3,
-                                 tall_slots=(1, 1, 1, 1, 1), low_slots=(1, 1, 1, 1, 1))
+    config = sl.SiteLayoutConfig(
+        grid_resolution=0.25,
+        max_area=(20.0, 15.0),
+        random_wall_side=False,
+        max_zones=3,
+        tall_slots=(1, 1, 1, 1, 1),
+        low_slots=(1, 1, 1, 1, 1),
+    )
     env = site.SiteEnv(max_workers=2, layout_config=config, num_clutter_entities=4, sensing_on=False)
-    params = env.make_params(layout=dict(area_size=[20.0, 15.0], num_zones=3, zone_spacing=4.0, bench_distance_min=8.0,
-                                         bench_distance_max=10.0, num_tall=4, num_low=4),
-                             workers=dict(num_workers=2), time_limit=20.0)
+    params = env.make_params(
+        layout=dict(
+            area_size=[20.0, 15.0],
+            num_zones=3,
+            zone_spacing=4.0,
+            bench_distance_min=8.0,
+            bench_distance_max=10.0,
+            num_tall=4,
+            num_low=4,
+        ),
+        workers=dict(num_workers=2),
+        time_limit=20.0,
+    )
     return env, env.with_layout_pool(params, jax.random.PRNGKey(0), 2)
 
 
+@pytest.mark.slow
 def test_posed_step_equals_site_step(tiny_site):
     from envs import site
     from eval import mjx_eval
@@ -191,8 +228,9 @@ def test_posed_step_equals_site_step(tiny_site):
     @jax.jit
     def both(state):
         ref = env.step(jax.random.PRNGKey(0), state, action, params)
-        posed = mjx_eval.posed_step(env, state, env.robot_next(state.robot, action, params),
-                                    env.worker_step(state, params), params)
+        posed = mjx_eval.posed_step(
+            env, state, env.robot_next(state.robot, action, params), env.worker_step(state, params), params
+        )
         return ref, posed
 
     for _ in range(3):
@@ -211,8 +249,10 @@ def test_mjx_closed_loop_matches_the_kinematic_case(tiny_site):
 
     env, params = tiny_site
     cases = mjx_eval.make_cases(params, jax.random.PRNGKey(3), 1, task=site.SEND)
-    policy = mjx_eval.dwa_policy(Planner(kinematics="unicycle", candidates="lattice"),
-                                 PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1))
+    policy = mjx_eval.dwa_policy(
+        Planner(kinematics="unicycle", candidates="lattice"),
+        PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1),
+    )
     result = mjx_eval.compare(env, policy, params, cases, num_steps=12, payloads=(35.0,), frictions=(0.8,))
     kin, mjx_row = result["rows"]
     assert kin["backend"] == "kinematic" and mjx_row["backend"] == "mjx" and mjx_row["payload_mass"] == 35.0

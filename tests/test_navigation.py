@@ -122,6 +122,7 @@ def test_vmaps_over_goals(field_fn):
 
 
 @pytest.mark.parametrize("seed", range(3))
+@pytest.mark.slow
 def test_local_goal_from_descent_moves_equals_comparing_neighbours(field_fn, seed):
     """The precomputed moves (what a layout stores) give exactly the on-the-fly descent's local goal, from
     blocked cells, cells next to the grid's edge and points off the grid too."""

@@ -205,9 +205,7 @@ def test_grid_distance_single_row_and_column_grids():
 
 
 def test_grid_queries_vmap_over_grid_batches():
-    members = [
-        occ.make_occupancy_grid(random_grid(s, HYPOTHESIS_SHAPE, 0.2), 0.1 * (s + 1), (s, -s)) for s in range(3)
-    ]
+    members = [occ.make_occupancy_grid(random_grid(s, HYPOTHESIS_SHAPE, 0.2), 0.1 * (s + 1), (s, -s)) for s in range(3)]
     batch = jax.tree.map(lambda *leaves: jnp.stack(leaves), *members)
     points = jnp.asarray(np.random.default_rng(1).uniform(-1, 3, (16, 2)), jnp.float32)
     batched = jax.jit(jax.vmap(jax.vmap(occ.grid_distance, (None, 0)), (0, None)))(batch, points)
@@ -289,8 +287,12 @@ def random_clutter(draw):
 @settings(max_examples=15, deadline=None)
 @given(random_clutter(), st.integers(0, 2**31 - 1))
 # a 1 cm segment at a cell corner, farther than half a cell from every centre (found by hypothesis in CI-like runs)
-@example(geo.make_clutter(segments=[[(0.0, 0.0), (0.01, 0.0)]], boxes=[(0.0, 1.0, 0.5, 0.5, 0.0)],
-                          circles=[(0.0, 1.0, 0.5)]), 0)
+@example(
+    geo.make_clutter(
+        segments=[[(0.0, 0.0), (0.01, 0.0)]], boxes=[(0.0, 1.0, 0.5, 0.5, 0.0)], circles=[(0.0, 1.0, 0.5)]
+    ),
+    0,
+)
 def test_rasterized_grid_never_overestimates_clearance_by_more_than_interpolation_error(clutter, seed):
     """Rasterisation only merges nearby features (grid distance can be far too small), never the reverse."""
     grid = rasterized_grid(clutter)

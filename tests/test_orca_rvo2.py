@@ -48,8 +48,18 @@ def _our_lines(positions, velocities, radii, max_speeds, edges, params, max_neig
     def one(i):
         order, valid = orca.select_neighbors(positions, jnp.ones(N_AGENTS, bool), i, params.neighbor_dist, k)
         valid = valid & max_neighbors_mask
-        return orca.orca_lines(positions[i], velocities[i], radii[i], max_speeds[i], positions[order],
-                               velocities[order], radii[order], valid, edges, params)
+        return orca.orca_lines(
+            positions[i],
+            velocities[i],
+            radii[i],
+            max_speeds[i],
+            positions[order],
+            velocities[order],
+            radii[order],
+            valid,
+            edges,
+            params,
+        )
 
     return jax.vmap(one)(jnp.arange(N_AGENTS))
 
@@ -58,7 +68,9 @@ def _edges_in_rvo2_order(sim, agent, convex_of):
     """The agent's obstacle neighbours as edges, in RVO2's own (KD-tree traversal) order."""
     ids = [sim.get_agent_obstacle_neighbor(agent, k) for k in range(sim.get_agent_num_obstacle_neighbors(agent))]
     size = MAX_EDGES
-    arrays = {name: np.zeros((size, 2), np.float32) for name in ("point", "next_point", "unit_dir", "prev_dir", "next_dir")}
+    arrays = {
+        name: np.zeros((size, 2), np.float32) for name in ("point", "next_point", "unit_dir", "prev_dir", "next_dir")
+    }
     for name in ("unit_dir", "prev_dir", "next_dir", "next_point"):
         arrays[name][:] = 1.0
     flags = {name: np.zeros(size, bool) for name in ("convex", "next_convex", "mask")}
@@ -233,8 +245,12 @@ def comparison():
             )
         )
         nb_mask = jnp.arange(N_AGENTS - 1) < config["max_neighbors"]
-        our_points, our_dirs, our_valid = map(np.asarray, _our_lines(
-            config["position"], config["velocity"], config["radius"], config["max_speed"], edges, params, nb_mask))
+        our_points, our_dirs, our_valid = map(
+            np.asarray,
+            _our_lines(
+                config["position"], config["velocity"], config["radius"], config["max_speed"], edges, params, nb_mask
+            ),
+        )
         for agent in range(N_AGENTS):
             ref = _vec(sim.get_agent_velocity(agent))
             lines = _rvo2_lines(sim, agent)
@@ -256,16 +272,28 @@ def comparison():
                     our_lines=[(our_points[agent, k], our_dirs[agent, k]) for k in np.where(our_valid[agent])[0]],
                     our_num_obst_lines=int(our_valid[agent, :MAX_EDGES].sum()),
                     rvo2_order_velocity=(
-                        None if not config["polygons"] else np.asarray(_crowd(
-                            config["position"], config["velocity"], config["radius"], config["max_speed"],
-                            config["pref"], jnp.ones(N_AGENTS, bool), _edges_in_rvo2_order(sim, agent, convex_of),
-                            params, max_neighbors=config["max_neighbors"]))[agent]
+                        None
+                        if not config["polygons"]
+                        else np.asarray(
+                            _crowd(
+                                config["position"],
+                                config["velocity"],
+                                config["radius"],
+                                config["max_speed"],
+                                config["pref"],
+                                jnp.ones(N_AGENTS, bool),
+                                _edges_in_rvo2_order(sim, agent, convex_of),
+                                params,
+                                max_neighbors=config["max_neighbors"],
+                            )
+                        )[agent]
                     ),
                 )
             )
     return records
 
 
+@pytest.mark.slow
 def test_enough_configurations(comparison):
     configs = {id(r["config"]) for r in comparison}
     assert len(configs) >= 1000
@@ -284,16 +312,23 @@ def test_enough_configurations(comparison):
 
 def test_agent_lines_match_rvo2(comparison):
     worst = 0.0
-    for r in comparison[:: 7]:
+    for r in comparison[::7]:
         c, a = r["config"], r["agent"]
         nb = np.array(r["neighbors"], int)
         if len(nb) == 0:
             continue
         points, dirs = _lines_of(
-            c["position"][a], c["velocity"][a], c["radius"][a], c["max_speed"][a],
-            c["position"][nb], c["velocity"][nb], c["radius"][nb], None, None,
+            c["position"][a],
+            c["velocity"][a],
+            c["radius"][a],
+            c["max_speed"][a],
+            c["position"][nb],
+            c["velocity"][nb],
+            c["radius"][nb],
+            None,
+            None,
         )
-        ref_lines = r["lines"][r["num_obst_lines"]:]
+        ref_lines = r["lines"][r["num_obst_lines"] :]
         ref_points = np.array([p for p, _ in ref_lines])
         ref_dirs = np.array([d for _, d in ref_lines])
         worst = max(worst, np.abs(np.asarray(points) - ref_points).max(), np.abs(np.asarray(dirs) - ref_dirs).max())

@@ -84,8 +84,19 @@ def test_nearest_obstacle_lines_cap_is_exact_when_enough_and_close_otherwise():
     near = [[[0.8, -1.0], [1.6, -1.0], [1.6, 1.0], [0.8, 1.0]]]  # box just ahead (4 edges)
     far = [[[x, 4.0], [x + 0.5, 4.0], [x + 0.5, 4.5], [x, 4.5]] for x in (-3.0, -1.0, 1.0, 3.0)]
     edges = orca.make_obstacle_edges(near + far, max_edges=24)
-    args = (jnp.zeros(2), jnp.array([1.0, 0.0]), 0.3, 1.0, jnp.array([1.0, 0.0]),
-            jnp.zeros((1, 2)), jnp.zeros((1, 2)), jnp.ones(1), jnp.zeros(1, bool), edges, PARAMS)
+    args = (
+        jnp.zeros(2),
+        jnp.array([1.0, 0.0]),
+        0.3,
+        1.0,
+        jnp.array([1.0, 0.0]),
+        jnp.zeros((1, 2)),
+        jnp.zeros((1, 2)),
+        jnp.ones(1),
+        jnp.zeros(1, bool),
+        edges,
+        PARAMS,
+    )
     full = orca.orca_velocity(*args)
     np.testing.assert_array_equal(np.asarray(orca.orca_velocity(*args, max_obstacle_lines=20)), np.asarray(full))
     capped = np.asarray(orca.orca_velocity(*args, max_obstacle_lines=4))

@@ -114,8 +114,9 @@ def test_constant_velocity_workers_reject_candidates_that_run_into_them(holonomi
     candidates = planner.candidates(robot, params)
     free = planner.admissible(PlannerParams(), params, robot, worker, geometry.empty_clutter(), candidates)
     assert bool(jnp.all(free))  # worker check off by default (CrowdNav)
-    guarded = planner.admissible(PlannerParams(worker_horizon=1.0), params, robot, worker, geometry.empty_clutter(),
-                                 candidates)
+    guarded = planner.admissible(
+        PlannerParams(worker_horizon=1.0), params, robot, worker, geometry.empty_clutter(), candidates
+    )
     guarded = np.asarray(guarded)
     up = np.asarray(candidates[:, 1]) > 0.9  # fast, nearly straight at the oncoming worker
     assert not guarded[up].any()
@@ -137,14 +138,24 @@ def test_worker_check_admits_what_the_gap_form_admits(which, request):
     sets, workers = 48, 5
     keys = jax.random.split(jax.random.key(11), 8)
     u = lambda k, shape, lo, hi: jax.random.uniform(k, shape, minval=lo, maxval=hi)  # noqa: E731
-    robot = RobotState(position=u(keys[0], (sets, 2), -0.5, 0.5), velocity=u(keys[1], (sets, 2), -0.5, 0.5),
-                       heading=u(keys[2], (sets,), -3, 3), speed=u(keys[3], (sets,), 0.0, 0.8),
-                       omega=u(keys[4], (sets,), -0.4, 0.4), goal=jnp.tile(jnp.array([0.0, 4.0]), (sets, 1)),
-                       radius=jnp.full(sets, 0.3), v_pref=jnp.ones(sets))
+    robot = RobotState(
+        position=u(keys[0], (sets, 2), -0.5, 0.5),
+        velocity=u(keys[1], (sets, 2), -0.5, 0.5),
+        heading=u(keys[2], (sets,), -3, 3),
+        speed=u(keys[3], (sets,), 0.0, 0.8),
+        omega=u(keys[4], (sets,), -0.4, 0.4),
+        goal=jnp.tile(jnp.array([0.0, 4.0]), (sets, 1)),
+        radius=jnp.full(sets, 0.3),
+        v_pref=jnp.ones(sets),
+    )
     mask = jax.random.uniform(keys[5], (sets, workers)) < 0.7
     position = jnp.where(mask[..., None], u(keys[6], (sets, workers, 2), -2.0, 2.0), jnp.nan)
-    humans = ObservableAgents(position=position, velocity=u(keys[7], (sets, workers, 2), -1.5, 1.5),
-                              radius=jnp.full((sets, workers), 0.3), mask=mask)
+    humans = ObservableAgents(
+        position=position,
+        velocity=u(keys[7], (sets, workers, 2), -1.5, 1.5),
+        radius=jnp.full((sets, workers), 0.3),
+        mask=mask,
+    )
     clutter = geometry.empty_clutter()
 
     def by_gaps(plan, robot, humans):
@@ -166,12 +177,14 @@ def test_worker_check_admits_what_the_gap_form_admits(which, request):
     assert 0.05 < float(jnp.mean(admitted)) < 0.95  # the states exercise both answers
 
     horizons = jnp.array([0.0, 1.0, 0.5])
-    sweep = jax.vmap(lambda h: jax.vmap(lambda r, w: check(PlannerParams(worker_horizon=h, worker_margin=0.1), r, w))(
-        robot, humans))
+    sweep = jax.vmap(
+        lambda h: jax.vmap(lambda r, w: check(PlannerParams(worker_horizon=h, worker_margin=0.1), r, w))(robot, humans)
+    )
     swept = jax.jit(sweep)(horizons)
     for i, h in enumerate(np.asarray(horizons)):
         alone = jax.jit(jax.vmap(functools.partial(check, PlannerParams(worker_horizon=float(h), worker_margin=0.1))))(
-            robot, humans)
+            robot, humans
+        )
         np.testing.assert_array_equal(swept[i], alone)
     off = jax.vmap(lambda r: planner.kinematically_feasible(r, planner.candidates(r, params), params))(robot)
     np.testing.assert_array_equal(swept[0], off)
@@ -217,8 +230,9 @@ def test_constant_velocity_lookahead_charges_dangerous_approaches_to_workers(hol
     actions = jnp.array([[1.0, 0.0], [0.0, -1.0], [0.0, 0.0]])
     for velocity, excess in (((0.0, 0.0), 1.0 - 0.2), ((-0.5, 0.0), 1.0 - 0.5)):
         humans = make_agent_set([(1.5, 0.0), (0.0, -1.5)], velocity=[velocity, (0.0, 0.0)], size=4).observable()
-        charged = np.asarray(planner.constant_velocity_lookahead(robot, humans, actions, site_params,
-                                                                 worker_slots=1).reward)
+        charged = np.asarray(
+            planner.constant_velocity_lookahead(robot, humans, actions, site_params, worker_slots=1).reward
+        )
         plain = np.asarray(planner.constant_velocity_lookahead(robot, humans, actions, site_params).reward)
         np.testing.assert_allclose(charged[0], plain[0] - 3.0 * 0.25 * excess, atol=1e-6)
         np.testing.assert_allclose(charged[1:], plain[1:], atol=0)  # away from the worker; into the entity
@@ -282,10 +296,12 @@ def test_at_goal_brake_holds_for_a_fixed_goal_and_not_for_a_moving_one(husky):
 
     @jax.jit
     def decisions(brake):
-        return (planner.dwa_decide(PlannerParams(), params, robot, humans, clutter),
-                planner.dwa_decide(PlannerParams(), params, robot, humans, clutter, brake_at_goal=brake),
-                planner.decide(net_params, PlannerParams(), params, robot, humans, clutter, look),
-                planner.decide(net_params, PlannerParams(), params, robot, humans, clutter, look, brake_at_goal=brake))
+        return (
+            planner.dwa_decide(PlannerParams(), params, robot, humans, clutter),
+            planner.dwa_decide(PlannerParams(), params, robot, humans, clutter, brake_at_goal=brake),
+            planner.decide(net_params, PlannerParams(), params, robot, humans, clutter, look),
+            planner.decide(net_params, PlannerParams(), params, robot, humans, clutter, look, brake_at_goal=brake),
+        )
 
     dwa_default, dwa_held, sarl_default, sarl_held = decisions(jnp.bool_(True))
     _, dwa_free, _, sarl_free = decisions(jnp.bool_(False))

@@ -19,8 +19,9 @@ def _repo(path):
     (path / "tracked.txt").write_text("one\n")
     run("add", "tracked.txt")
     run("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "first")
-    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=path, check=True, capture_output=True,
-                          text=True).stdout.strip()
+    return subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=path, check=True, capture_output=True, text=True
+    ).stdout.strip()
 
 
 @pytest.fixture(autouse=True)

@@ -31,9 +31,17 @@ def test_layout_png_with_agents(tmp_path, layouts):
     robot = np.asarray(layout.bench_access)
     workers = np.asarray(layout.zone_centers[:2])
     path = tmp_path / "layout.png"
-    fig = render.render_layout(layout, path, title="test", robot=robot, robot_heading=0.5,
-                               workers=workers, worker_radius=[0.3, 0.5], fov=(np.deg2rad(120), 5.0),
-                               trajectories=[np.stack([robot, workers[0]]), workers])
+    fig = render.render_layout(
+        layout,
+        path,
+        title="test",
+        robot=robot,
+        robot_heading=0.5,
+        workers=workers,
+        worker_radius=[0.3, 0.5],
+        fov=(np.deg2rad(120), 5.0),
+        trajectories=[np.stack([robot, workers[0]]), workers],
+    )
     assert is_png(path)
     with Image.open(path) as image:
         assert image.size[0] >= 500
@@ -59,8 +67,15 @@ def test_episode_gif(tmp_path, layouts):
     start, goal = np.asarray(layout.bench_access), np.asarray(layout.zone_access[0])
     robot = start + np.linspace(0, 1, steps)[:, None] * (goal - start)
     workers = np.asarray(layout.zone_centers[:2])[None] + np.linspace(0, 1, steps)[:, None, None] * [0.5, 0.0]
-    path = render.save_episode_gif(layout, robot, tmp_path / "episode.gif", worker_positions=workers,
-                                   worker_mask=[True, False], fov=(np.deg2rad(100), 4.0), fps=5)
+    path = render.save_episode_gif(
+        layout,
+        robot,
+        tmp_path / "episode.gif",
+        worker_positions=workers,
+        worker_mask=[True, False],
+        fov=(np.deg2rad(100), 4.0),
+        fps=5,
+    )
     assert path.read_bytes()[:6] == b"GIF89a"
     with Image.open(path) as gif:
         assert gif.n_frames == steps
@@ -73,8 +88,24 @@ def test_episode_gif(tmp_path, layouts):
 def test_cli_render_gallery_and_errors(tmp_path, capsys):
     path = tmp_path / "gallery.png"
     # Same config, count and params shapes as the fixture above: no new compilation.
-    assert main(["render", "layout", "--seed", "3", "--gallery", str(BATCH), "--out", str(path),
-                 "config.grid_resolution=0.25", "num_tall=30", "num_low=34"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "layout",
+                "--seed",
+                "3",
+                "--gallery",
+                str(BATCH),
+                "--out",
+                str(path),
+                "config.grid_resolution=0.25",
+                "num_tall=30",
+                "num_low=34",
+            ]
+        )
+        == 0
+    )
     assert is_png(path) and "6 feasible" in capsys.readouterr().out
     assert main(["render", "layout", "--out", str(path), "num_trees=3"]) == 2
     assert "num_trees" in capsys.readouterr().err

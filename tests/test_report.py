@@ -12,10 +12,18 @@ from envs import site_layout as sl
 from eval import lab, metrics, report
 from eval.steplog import StepLog
 
-CONFIG = sl.SiteLayoutConfig(grid_resolution=0.25, max_area=(20.0, 15.0), random_wall_side=False, max_zones=3,
-                             tall_slots=(1, 1, 1, 1, 1), low_slots=(1, 1, 1, 1, 1))
-CASES = (lab.LabCase("r_send", 1, "send", "synthetic send", 1, 2, {"stop_and_go": 1}),
-         lab.LabCase("r_accompany", 2, "accompany", "synthetic accompany", 2, 2, {"pacing": 1}))
+CONFIG = sl.SiteLayoutConfig(
+    grid_resolution=0.25,
+    max_area=(20.0, 15.0),
+    random_wall_side=False,
+    max_zones=3,
+    tall_slots=(1, 1, 1, 1, 1),
+    low_slots=(1, 1, 1, 1, 1),
+)
+CASES = (
+    lab.LabCase("r_send", 1, "send", "synthetic send", 1, 2, {"stop_and_go": 1}),
+    lab.LabCase("r_accompany", 2, "accompany", "synthetic accompany", 2, 2, {"pacing": 1}),
+)
 SEEDS, T, N = 2, 10, 2
 
 
@@ -32,21 +40,42 @@ def synthetic_log(speed: float, final: int) -> StepLog:
     outcome[np.arange(e), steps - 1] = final
     ones = np.ones((e, T), np.float32)
     return StepLog(
-        active=active, time=np.broadcast_to(t[:T], (e, T)).astype(np.float32), dt=np.full(e, 0.25, np.float32),
-        outcome=outcome, task=np.repeat([site.SEND, site.ACCOMPANY], SEEDS).astype(np.int32),
-        robot_position=pos[:, :T], next_robot_position=pos[:, 1:], robot_heading=0 * ones,
-        robot_velocity=np.stack([speed * ones, 0 * ones], -1), robot_speed=speed * ones, robot_omega=0 * ones,
-        robot_radius=np.full(e, 0.6, np.float32), goal=np.broadcast_to([8.0, 5.0], (e, T, 2)).astype(np.float32),
-        worker_position=workers, worker_velocity=np.zeros((e, T, N, 2), np.float32),
-        worker_radius=np.full((e, T, N), 0.3, np.float32), worker_heading=np.zeros((e, T, N), np.float32),
-        worker_goal=workers, worker_v_pref=np.zeros((e, T, N), np.float32), worker_mask=np.ones((e, T, N), bool),
-        brake_only=np.zeros((e, T), bool), clutter_clearance=np.full((e, T), 2.0, np.float32))
+        active=active,
+        time=np.broadcast_to(t[:T], (e, T)).astype(np.float32),
+        dt=np.full(e, 0.25, np.float32),
+        outcome=outcome,
+        task=np.repeat([site.SEND, site.ACCOMPANY], SEEDS).astype(np.int32),
+        robot_position=pos[:, :T],
+        next_robot_position=pos[:, 1:],
+        robot_heading=0 * ones,
+        robot_velocity=np.stack([speed * ones, 0 * ones], -1),
+        robot_speed=speed * ones,
+        robot_omega=0 * ones,
+        robot_radius=np.full(e, 0.6, np.float32),
+        goal=np.broadcast_to([8.0, 5.0], (e, T, 2)).astype(np.float32),
+        worker_position=workers,
+        worker_velocity=np.zeros((e, T, N, 2), np.float32),
+        worker_radius=np.full((e, T, N), 0.3, np.float32),
+        worker_heading=np.zeros((e, T, N), np.float32),
+        worker_goal=workers,
+        worker_v_pref=np.zeros((e, T, N), np.float32),
+        worker_mask=np.ones((e, T, N), bool),
+        brake_only=np.zeros((e, T), bool),
+        clutter_clearance=np.full((e, T), 2.0, np.float32),
+    )
 
 
 @pytest.fixture(scope="module")
 def layouts():
-    params = sl.make_params(area_size=[20.0, 15.0], num_zones=3, zone_spacing=4.0, bench_distance_min=8.0,
-                            bench_distance_max=10.0, num_tall=3, num_low=3)
+    params = sl.make_params(
+        area_size=[20.0, 15.0],
+        num_zones=3,
+        zone_spacing=4.0,
+        bench_distance_min=8.0,
+        bench_distance_max=10.0,
+        num_tall=3,
+        num_low=3,
+    )
     return jax.device_get(sl.generate_layouts(jax.random.key(0), len(CASES), params, CONFIG))
 
 
@@ -55,26 +84,40 @@ def make_results(layouts, kind="lab", keep_logs=True):
     thresholds = metrics.make_thresholds()
     per_method, summary = {}, {}
     for name, log in logs.items():
-        per_method[name], summary[name] = lab.score_log(log, CASES, SEEDS, thresholds, metrics.episode_metrics,
-                                                        metrics.summarize)
+        per_method[name], summary[name] = lab.score_log(
+            log, CASES, SEEDS, thresholds, metrics.episode_metrics, metrics.summarize
+        )
     if kind == "crowdnav":
         for name in summary:
             flat = lab._pool(list(per_method[name].values()))
             summary[name] = {"all": {**summary[name]["all"], **lab._crowdnav_columns(flat, 25.0)}}
-    methods = [{"name": "dwa", "label": "DWA", "info": {"planner": "dwa"}},
-               {"name": "contextual", "label": "DWA+SARL (Contextual)", "info": {"run": "synthetic"}}]
-    timing = {n: {"episodes": 4, "num_steps": T, "compile_s": 1.0, "run_s": 0.1, "episodes_per_s": 40.0}
-              for n in logs}
-    return lab.LabResults(cases=CASES if kind == "lab" else (), methods=methods, seeds=SEEDS, seed=0, num_steps=T,
-                          metrics=per_method, summary=summary, timing=timing, notes=["vanilla: left out (test)"],
-                          thresholds=thresholds, logs=logs if keep_logs else None, layouts=layouts, kind=kind)
+    methods = [
+        {"name": "dwa", "label": "DWA", "info": {"planner": "dwa"}},
+        {"name": "contextual", "label": "DWA+SARL (Contextual)", "info": {"run": "synthetic"}},
+    ]
+    timing = {n: {"episodes": 4, "num_steps": T, "compile_s": 1.0, "run_s": 0.1, "episodes_per_s": 40.0} for n in logs}
+    return lab.LabResults(
+        cases=CASES if kind == "lab" else (),
+        methods=methods,
+        seeds=SEEDS,
+        seed=0,
+        num_steps=T,
+        metrics=per_method,
+        summary=summary,
+        timing=timing,
+        notes=["vanilla: left out (test)"],
+        thresholds=thresholds,
+        logs=logs if keep_logs else None,
+        layouts=layouts,
+        kind=kind,
+    )
 
 
+@pytest.mark.slow
 def test_lab_report_is_written_and_parses_back(layouts, tmp_path):
     results = make_results(layouts)
     written = report.write_report(results, tmp_path, gif_methods=["dwa"])
-    for name in ("report.md", "results.json", "table_I.csv", "table_II.csv", "cases.csv", "bars_I.png",
-                 "bars_II.png"):
+    for name in ("report.md", "results.json", "table_I.csv", "table_II.csv", "cases.csv", "bars_I.png", "bars_II.png"):
         assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
     assert [p.name for p in written["trajectories"]] == ["r_send__seed0.png", "r_accompany__seed0.png"]
     assert [p.name for p in written["gifs"]] == ["dwa__r_send__seed0.gif", "dwa__r_accompany__seed0.gif"]

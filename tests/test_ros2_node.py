@@ -14,9 +14,25 @@ import pytest
 
 from export import ros2_node as rn
 from export.errors import InvalidInput, NodeConfigError
-from export.node_core import (STOP, DetectionsInput, NodeConfig, NodeCore, OdometryInput, PeopleInput, ScanConfig,
-                              ScanInput, Twist, clamp_twist, command_to_twist, interpolate_pose, parse_key_text,
-                              points_to_obstacles, robot_to_world, scan_points, world_to_robot)
+from export.node_core import (
+    STOP,
+    DetectionsInput,
+    NodeConfig,
+    NodeCore,
+    OdometryInput,
+    PeopleInput,
+    ScanConfig,
+    ScanInput,
+    Twist,
+    clamp_twist,
+    command_to_twist,
+    interpolate_pose,
+    parse_key_text,
+    points_to_obstacles,
+    robot_to_world,
+    scan_points,
+    world_to_robot,
+)
 from export.runtime import load_artifact
 from export.tasks import Key, SiteConfig, TaskState
 from tests.export_helpers import MAX_WORKERS, make_artifact, run_with_imports_blocked
@@ -49,8 +65,15 @@ def artifact(tmp_path_factory):
 
     base = tmp_path_factory.mktemp("node")
     planner, plan_params, env_params, net_params, _ = make_artifact(base / "random", "husky_lattice", "sarl", seed=0)
-    return write_artifact(base / "goal", network_name="sarl", planner=planner, plan_params=plan_params,
-                          env_params=env_params, net_params=goal_seeking(net_params), max_workers=MAX_WORKERS)
+    return write_artifact(
+        base / "goal",
+        network_name="sarl",
+        planner=planner,
+        plan_params=plan_params,
+        env_params=env_params,
+        net_params=goal_seeking(net_params),
+        max_workers=MAX_WORKERS,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -174,8 +197,16 @@ def test_commands_stay_within_the_kinematic_limits(runtime):
     for k in range(120):  # random robot states and crowds; from tick 60 on, measured states beyond the limits
         t = k * TICK
         over = 1.0 if k < 60 else 1.6
-        node.on_odometry(OdometryInput(stamp=t, x=rng.uniform(-2, 6), y=rng.uniform(-1, 1), yaw=rng.uniform(-3, 3),
-                                       v=rng.uniform(0.0, over), omega=rng.uniform(-over, over)))
+        node.on_odometry(
+            OdometryInput(
+                stamp=t,
+                x=rng.uniform(-2, 6),
+                y=rng.uniform(-1, 1),
+                yaw=rng.uniform(-3, 3),
+                v=rng.uniform(0.0, over),
+                omega=rng.uniform(-over, over),
+            )
+        )
         people = rng.uniform([-2, -2], [8, 2], (int(rng.integers(0, 6)), 2))
         node.on_detections(DetectionsInput(stamp=t, positions=people, frame="world"))
         twist = node.tick(t)
@@ -272,9 +303,11 @@ def test_message_conversions_on_duck_typed_messages():
     qx, qy, qz, qw = rn.quaternion_from_yaw(2.5)
     odom = SimpleNamespace(
         header=_header(12.25, "odom"),
-        pose=SimpleNamespace(pose=SimpleNamespace(position=_vec(1.0, 2.0),
-                                                  orientation=SimpleNamespace(x=qx, y=qy, z=qz, w=qw))),
-        twist=SimpleNamespace(twist=SimpleNamespace(linear=_vec(0.4), angular=_vec(z=-0.2))))
+        pose=SimpleNamespace(
+            pose=SimpleNamespace(position=_vec(1.0, 2.0), orientation=SimpleNamespace(x=qx, y=qy, z=qz, w=qw))
+        ),
+        twist=SimpleNamespace(twist=SimpleNamespace(linear=_vec(0.4), angular=_vec(z=-0.2))),
+    )
     o = rn.odometry_from_msg(odom, "odom")
     assert (o.stamp, o.x, o.y, o.v, o.omega) == (pytest.approx(12.25), 1.0, 2.0, 0.4, -0.2)
     assert o.yaw == pytest.approx(2.5)
@@ -301,8 +334,15 @@ def test_settings_from_parameters(artifact):
         rn.settings_from_parameters({"artifact": str(artifact)})
     with pytest.raises(NodeConfigError, match="unknown parameter"):
         rn.settings_from_parameters({"artifact": str(artifact), "benchh": [1.0, 2.0]})
-    s = rn.settings_from_parameters({"artifact": str(artifact), "bench": [8.0, 0.0, 0.0], "zones": [0.0, 0.0, 3.14],
-                                     "scan_topic": "", "max_odom_age": 0.2})
+    s = rn.settings_from_parameters(
+        {
+            "artifact": str(artifact),
+            "bench": [8.0, 0.0, 0.0],
+            "zones": [0.0, 0.0, 3.14],
+            "scan_topic": "",
+            "max_odom_age": 0.2,
+        }
+    )
     assert s.site.num_zones == 1 and s.config.max_odom_age == 0.2 and not s.config.require_scan
 
 
@@ -318,7 +358,9 @@ def test_main_without_rclpy_says_to_source_ros(monkeypatch, capsys):
 
 def test_node_modules_import_without_jax_or_ros(artifact):
     """The core and the adapter's pure helpers run where neither JAX nor ROS is installed."""
-    proc = run_with_imports_blocked(("jax", "jaxlib", "flax", "optax", "orbax", "chex", "rclpy", "geometry_msgs", "nav_msgs"), f"""
+    proc = run_with_imports_blocked(
+        ("jax", "jaxlib", "flax", "optax", "orbax", "chex", "rclpy", "geometry_msgs", "nav_msgs"),
+        f"""
         from export.node_core import NodeConfig, NodeCore, OdometryInput
         from export.ros2_node import main
         from export.tasks import SiteConfig
@@ -329,7 +371,8 @@ def test_node_modules_import_without_jax_or_ros(artifact):
         assert node.tick(0.0).linear_x >= 0 and node.status.task_state == "SENDING", node.status
         assert main(["x"]) == 2
         print("ok")
-    """)
+    """,
+    )
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
 
 
@@ -385,24 +428,37 @@ def test_node_wiring_with_a_fake_rclpy(artifact, monkeypatch):
     module("rclpy.qos", qos_profile_sensor_data="sensor")
     module("rcl_interfaces")
     module("rcl_interfaces.msg", ParameterDescriptor=lambda **kw: kw)
-    for pkg, names in (("diagnostic_msgs", ("DiagnosticArray", "DiagnosticStatus", "KeyValue")),
-                       ("geometry_msgs", ("PoseArray", "Twist")), ("nav_msgs", ("Odometry",)),
-                       ("sensor_msgs", ("Joy", "LaserScan")), ("std_msgs", ("String",))):
+    for pkg, names in (
+        ("diagnostic_msgs", ("DiagnosticArray", "DiagnosticStatus", "KeyValue")),
+        ("geometry_msgs", ("PoseArray", "Twist")),
+        ("nav_msgs", ("Odometry",)),
+        ("sensor_msgs", ("Joy", "LaserScan")),
+        ("std_msgs", ("String",)),
+    ):
         module(pkg)
         module(f"{pkg}.msg", **{n: Msg for n in names})
     node = rn.build_node(str(artifact))
     fake = created["node"]
     assert set(fake.subs) == {"odom", "people", "scan", "keypad"} and fake.timers[0][0] == pytest.approx(0.05)
-    odom = SimpleNamespace(header=_header(0.0, "odom"),
-                           pose=SimpleNamespace(pose=SimpleNamespace(position=_vec(),
-                                                                     orientation=SimpleNamespace(x=0, y=0, z=0, w=1))),
-                           twist=SimpleNamespace(twist=SimpleNamespace(linear=_vec(), angular=_vec())))
+    odom = SimpleNamespace(
+        header=_header(0.0, "odom"),
+        pose=SimpleNamespace(pose=SimpleNamespace(position=_vec(), orientation=SimpleNamespace(x=0, y=0, z=0, w=1))),
+        twist=SimpleNamespace(twist=SimpleNamespace(linear=_vec(), angular=_vec())),
+    )
     fake.subs["odom"](odom)
     fake.subs["people"](SimpleNamespace(header=_header(0.0, "camera"), poses=[]))  # wrong frame: warned, not raised
     assert "people rejected" in created["warn"][0]
     fake.subs["people"](SimpleNamespace(header=_header(0.0, "base_link"), poses=[]))
-    fake.subs["scan"](SimpleNamespace(header=_header(0.0, "laser"), angle_min=0.0, angle_increment=0.1,
-                                      ranges=[2.0, 2.0], range_min=0.1, range_max=10.0))
+    fake.subs["scan"](
+        SimpleNamespace(
+            header=_header(0.0, "laser"),
+            angle_min=0.0,
+            angle_increment=0.1,
+            ranges=[2.0, 2.0],
+            range_min=0.1,
+            range_max=10.0,
+        )
+    )
     fake.subs["keypad"](SimpleNamespace(data="SEND"))
     fake.timers[0][1]()
     assert len(fake.pubs["cmd_vel"]) == 1 and node.core.status.task_state == "SENDING"
@@ -445,14 +501,17 @@ class Messages:
 
     def header(self, t, frame):
         sec, nanosec = rn.seconds_to_stamp(t)
-        return self.T["std_msgs/msg/Header"](stamp=self.T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
-                                             frame_id=frame)
+        return self.T["std_msgs/msg/Header"](
+            stamp=self.T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame
+        )
 
     def pose(self, x, y, yaw=0.0):
         T = self.T
         q = rn.quaternion_from_yaw(yaw)
         orientation = T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])
-        return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=orientation)
+        return T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=orientation
+        )
 
     def twist(self, v, omega):
         V = self.T["geometry_msgs/msg/Vector3"]
@@ -461,9 +520,11 @@ class Messages:
     def odometry(self, t, pose, v, omega):
         T = self.T
         return T["nav_msgs/msg/Odometry"](
-            header=self.header(t, "odom"), child_frame_id="base_link",
+            header=self.header(t, "odom"),
+            child_frame_id="base_link",
             pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=self.pose(*pose), covariance=np.zeros(36)),
-            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=self.twist(v, omega), covariance=np.zeros(36)))
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=self.twist(v, omega), covariance=np.zeros(36)),
+        )
 
     def people(self, t, robot_frame_positions):
         poses = [self.pose(float(x), float(y)) for x, y in robot_frame_positions]
@@ -471,16 +532,29 @@ class Messages:
 
     def scan(self, t, angles, ranges):
         return self.T["sensor_msgs/msg/LaserScan"](
-            header=self.header(t, "laser"), angle_min=float(angles[0]), angle_max=float(angles[-1]),
-            angle_increment=float(angles[1] - angles[0]), time_increment=0.0, scan_time=0.1, range_min=0.05,
-            range_max=10.0, ranges=ranges.astype(np.float32), intensities=np.zeros(0, np.float32))
+            header=self.header(t, "laser"),
+            angle_min=float(angles[0]),
+            angle_max=float(angles[-1]),
+            angle_increment=float(angles[1] - angles[0]),
+            time_increment=0.0,
+            scan_time=0.1,
+            range_min=0.05,
+            range_max=10.0,
+            ranges=ranges.astype(np.float32),
+            intensities=np.zeros(0, np.float32),
+        )
 
     def key(self, text):
         return self.T["std_msgs/msg/String"](data=text)
 
 
-TOPICS = {"/odom": "nav_msgs/msg/Odometry", "/people": "geometry_msgs/msg/PoseArray",
-          "/scan": "sensor_msgs/msg/LaserScan", "/keypad": "std_msgs/msg/String", "/cmd_vel": "geometry_msgs/msg/Twist"}
+TOPICS = {
+    "/odom": "nav_msgs/msg/Odometry",
+    "/people": "geometry_msgs/msg/PoseArray",
+    "/scan": "sensor_msgs/msg/LaserScan",
+    "/keypad": "std_msgs/msg/String",
+    "/cmd_vel": "geometry_msgs/msg/Twist",
+}
 
 
 def deliver(node, topic, msg):
@@ -546,8 +620,9 @@ def replay(runtime, path):
     stamps, replayed, recorded, statuses = [], [], [], []
     with Reader(path) as reader:
         assert {c.topic for c in reader.connections} == set(TOPICS)
-        messages = sorted(((t, c.topic == "/cmd_vel", c.topic, raw) for c, t, raw in reader.messages()),
-                          key=lambda m: m[:2])  # inputs before the tick of the same instant
+        messages = sorted(
+            ((t, c.topic == "/cmd_vel", c.topic, raw) for c, t, raw in reader.messages()), key=lambda m: m[:2]
+        )  # inputs before the tick of the same instant
         for t, is_cmd, topic, raw in messages:
             msg = ts.deserialize_cdr(raw, TOPICS[topic])
             if is_cmd:
@@ -560,6 +635,7 @@ def replay(runtime, path):
     return np.array(stamps), replayed, np.array(recorded), statuses
 
 
+@pytest.mark.slow
 def test_rosbag_replay_of_a_send_with_a_crossing_worker(runtime, tmp_path):
     pytest.importorskip("rosbags")
     trajectory = record_scene(runtime, tmp_path / "scene")

@@ -10,11 +10,27 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPORT = ROOT / "export"
-EXPORTER = {"artifact.py", "onnx_export.py"}  # the JAX-side exporter: it imports JAX (inside functions) only when called
+EXPORTER = {
+    "artifact.py",
+    "onnx_export.py",
+}  # the JAX-side exporter: it imports JAX (inside functions) only when called
 JAX_SIDE = {"jax", "jaxlib", "flax", "optax", "orbax", "chex", "brax", "mujoco"}
-ROS = {"rclpy", "rcl_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs", "nav_msgs", "diagnostic_msgs"}  # from the ROS 2 install, not PyPI
-IMPORT_NAMES = {"onnxruntime": "onnxruntime", "safetensors": "safetensors", "scipy": "scipy", "numpy": "numpy",
-                "rosbags": "rosbags"}
+ROS = {
+    "rclpy",
+    "rcl_interfaces",
+    "std_msgs",
+    "sensor_msgs",
+    "geometry_msgs",
+    "nav_msgs",
+    "diagnostic_msgs",
+}  # from the ROS 2 install, not PyPI
+IMPORT_NAMES = {
+    "onnxruntime": "onnxruntime",
+    "safetensors": "safetensors",
+    "scipy": "scipy",
+    "numpy": "numpy",
+    "rosbags": "rosbags",
+}
 
 
 def rover_project() -> dict:
@@ -58,7 +74,8 @@ def test_every_onboard_import_is_declared():
     rover; the JAX-side exporter modules are excused (they are installed but only run on a training machine)."""
     project = rover_project()
     declared = requirement_names(project["dependencies"]) | set().union(
-        *(requirement_names(group) for group in project["optional-dependencies"].values()))
+        *(requirement_names(group) for group in project["optional-dependencies"].values())
+    )
     allowed = {IMPORT_NAMES[name] for name in declared if name in IMPORT_NAMES} | ROS
     modules = sorted(p for p in EXPORT.glob("*.py") if p.name not in EXPORTER)
     assert len(modules) >= 10

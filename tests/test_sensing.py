@@ -36,8 +36,12 @@ def workers(positions, radius=0.3, velocity=None, size=N):
 def quiet(**overrides):
     """Perfect sensing with ``overrides`` (float32 / int32 leaves: one compile for every call)."""
     p = sensing.perfect_sensor_params()
-    return jax.tree.map(lambda v: jnp.asarray(v, v.dtype), p.replace(**{
-        k: jnp.asarray(v, jnp.int32 if k == "latency_steps" else jnp.float32) for k, v in overrides.items()}))
+    return jax.tree.map(
+        lambda v: jnp.asarray(v, v.dtype),
+        p.replace(
+            **{k: jnp.asarray(v, jnp.int32 if k == "latency_steps" else jnp.float32) for k, v in overrides.items()}
+        ),
+    )
 
 
 DEFAULT = sensing.make_sensor_params()
@@ -59,9 +63,12 @@ def test_fov_hides_workers_behind_the_robot():
     d, r = 3.0, 0.3
     bearings = np.deg2rad([0.0, 180.0, 90.0, 60.0, -60.0, 150.0, -120.0, 5.0])
     pts = d * np.stack([np.cos(bearings), np.sin(bearings)], -1)
-    seen = np.concatenate([
-        np.asarray(visible(jnp.zeros(2), 0.0, jnp.asarray(pts[i:i + 4], jnp.float32), jnp.full(4, r), DEFAULT))
-        for i in (0, 4)])
+    seen = np.concatenate(
+        [
+            np.asarray(visible(jnp.zeros(2), 0.0, jnp.asarray(pts[i : i + 4], jnp.float32), jnp.full(4, r), DEFAULT))
+            for i in (0, 4)
+        ]
+    )
     np.testing.assert_array_equal(seen, [True, False, False, True, True, False, False, True])
     # turning around: the worker behind is now ahead
     turned = visible(jnp.zeros(2), np.float32(np.pi), jnp.asarray(pts[:4], jnp.float32), jnp.full(4, r), DEFAULT)
@@ -83,19 +90,28 @@ def test_partially_visible_workers_count_and_range_uses_the_near_edge():
 
 def test_brief_example_mounting_would_leave_a_blind_wedge_ahead():
     # two 87-deg cameras at +-60 deg: nothing straight ahead (why the default is +-30 deg)
-    p = DEFAULT.replace(camera_yaw=jnp.deg2rad(jnp.array([60.0, -60.0])),
-                        camera_half_fov=jnp.full(2, np.deg2rad(43.5), jnp.float32))
+    p = DEFAULT.replace(
+        camera_yaw=jnp.deg2rad(jnp.array([60.0, -60.0])), camera_half_fov=jnp.full(2, np.deg2rad(43.5), jnp.float32)
+    )
     ahead = jnp.array([[4.0, 0.0], [4.0, 0.4], [4.0, -0.4], [-4.0, 0.0]])
-    np.testing.assert_array_equal(np.asarray(visible(jnp.zeros(2), 0.0, ahead, jnp.full(4, 0.05), p)),
-                                  [False, False, False, False])
+    np.testing.assert_array_equal(
+        np.asarray(visible(jnp.zeros(2), 0.0, ahead, jnp.full(4, 0.05), p)), [False, False, False, False]
+    )
 
 
 def test_tall_clutter_occludes_but_a_partly_hidden_worker_is_seen():
     wall = geometry.make_clutter(segments=[[2.0, -1.0, 2.0, 1.0]], circles=[[2.0, -3.0, 0.2]])
     # the column (3.61 m away) hides +-3.2 deg; a 0.3 m worker 7.2 m away has its side rays at +-2.1 deg
     column = np.arctan2(-3.0, 2.0)
-    behind = lambda offset: 7.2 * np.array([np.cos(column + np.deg2rad(offset)),  # noqa: E731
-                                            np.sin(column + np.deg2rad(offset))])
+    behind = lambda offset: (
+        7.2
+        * np.array(
+            [
+                np.cos(column + np.deg2rad(offset)),  # noqa: E731
+                np.sin(column + np.deg2rad(offset)),
+            ]
+        )
+    )
     pts = jnp.asarray(np.stack([[4.0, 0.0], [1.0, 0.0], behind(2.5), behind(0.0)]), jnp.float32)
     full = sensing.perfect_sensor_params()
     seen = visible(jnp.zeros(2), 0.0, pts, jnp.full(4, 0.3), full, wall)
@@ -105,8 +121,9 @@ def test_tall_clutter_occludes_but_a_partly_hidden_worker_is_seen():
     # same scene without occluders (low clutter is not passed): all visible
     assert bool(jnp.all(visible(jnp.zeros(2), 0.0, pts, jnp.full(4, 0.3), full)))
     # and through sense(): the occluded row is masked and zero
-    _, _, obs = jax.jit(sensing.sense)(jax.random.PRNGKey(0), sensing.init_sensor(N, MAX_LATENCY), robot_at(),
-                                       workers(pts), quiet(), wall)
+    _, _, obs = jax.jit(sensing.sense)(
+        jax.random.PRNGKey(0), sensing.init_sensor(N, MAX_LATENCY), robot_at(), workers(pts), quiet(), wall
+    )
     np.testing.assert_array_equal(np.asarray(obs.mask), [False, True, True, False])
     assert np.all(np.asarray(obs.position)[0] == 0)
 
@@ -147,8 +164,7 @@ def _track(params, steps=10, seed=3):
     def body(state, t):
         pos = jnp.array([[3.0, 0.0], [4.0, 1.0], [5.0, -1.0], [2.0, 0.5]]) + jnp.array([0.1, 0.0]) * t
         truth = ObservableAgents(pos, jnp.tile(jnp.array([0.4, 0.0]), (N, 1)), jnp.full(N, 0.3), jnp.ones(N, bool))
-        state, _, obs = sensing.sense(jax.random.fold_in(jax.random.PRNGKey(seed), t), state, robot_at(), truth,
-                                      params)
+        state, _, obs = sensing.sense(jax.random.fold_in(jax.random.PRNGKey(seed), t), state, robot_at(), truth, params)
         return state, (truth, obs)
 
     return jax.lax.scan(body, sensing.init_sensor(N, MAX_LATENCY), jnp.arange(steps, dtype=jnp.float32))[1]
@@ -209,8 +225,13 @@ def test_pose_drift_grows_while_the_world_is_untouched():
     est_pos, est_heading = np.asarray(est.position), np.asarray(est.heading)
     rel = np.asarray(obs.position)[..., :2, :] - est_pos[..., None, :]
     c, s = np.cos(-est_heading), np.sin(-est_heading)
-    measured = np.stack([c[..., None] * rel[..., 0] - s[..., None] * rel[..., 1],
-                         s[..., None] * rel[..., 0] + c[..., None] * rel[..., 1]], -1)
+    measured = np.stack(
+        [
+            c[..., None] * rel[..., 0] - s[..., None] * rel[..., 1],
+            s[..., None] * rel[..., 0] + c[..., None] * rel[..., 1],
+        ],
+        -1,
+    )
     c0, s0 = np.cos(-0.3), np.sin(-0.3)
     true_rel = np.asarray(truth.position)[:2] - np.array([1.0, -1.0])
     true_body = np.stack([c0 * true_rel[:, 0] - s0 * true_rel[:, 1], s0 * true_rel[:, 0] + c0 * true_rel[:, 1]], -1)
@@ -219,10 +240,18 @@ def test_pose_drift_grows_while_the_world_is_untouched():
 
 def test_masked_rows_are_zeroed_even_with_garbage_in_padding():
     truth = workers([[3.0, 0.0], [-3.0, 0.0]])  # second one is behind the robot
-    garbage = truth.replace(position=truth.position.at[2:].set(jnp.nan), velocity=truth.velocity.at[2:].set(jnp.inf),
-                            radius=truth.radius.at[2:].set(jnp.nan))
-    state, est, obs = sense(jax.random.PRNGKey(6), sensing.init_sensor(N, MAX_LATENCY), robot_at(), garbage,
-                            DEFAULT.replace(latency_steps=jnp.int32(0), dropout_prob=jnp.float32(0.0)))
+    garbage = truth.replace(
+        position=truth.position.at[2:].set(jnp.nan),
+        velocity=truth.velocity.at[2:].set(jnp.inf),
+        radius=truth.radius.at[2:].set(jnp.nan),
+    )
+    state, est, obs = sense(
+        jax.random.PRNGKey(6),
+        sensing.init_sensor(N, MAX_LATENCY),
+        robot_at(),
+        garbage,
+        DEFAULT.replace(latency_steps=jnp.int32(0), dropout_prob=jnp.float32(0.0)),
+    )
     mask = np.asarray(obs.mask)
     np.testing.assert_array_equal(mask, [True, False, False, False])
     for leaf in (obs.position, obs.velocity, obs.radius):
@@ -271,8 +300,10 @@ def test_nearest_clutter_entities_are_the_k_nearest_surface_points():
     assert e.mask.sum() == 2 and e.mask[:2].all() and np.all(e.position[2:] == 0)
 
 
-@pytest.mark.parametrize("clutter", [CLUTTER, geometry.make_clutter(boxes=[[0.0, -3.0, 1.0, 0.5, 0.0]])],
-                         ids=["all_groups", "boxes_only"])
+@pytest.mark.parametrize(
+    "clutter", [CLUTTER, geometry.make_clutter(boxes=[[0.0, -3.0, 1.0, 0.5, 0.0]])], ids=["all_groups", "boxes_only"]
+)
+@pytest.mark.slow
 def test_entities_are_the_nearest_points_of_the_k_nearest_primitives(clutter):
     """The entities computed for the k chosen primitives only equal picking from every primitive's nearest point."""
     points = jax.random.uniform(jax.random.PRNGKey(3), (64, 2), minval=-6.0, maxval=6.0)
@@ -281,7 +312,9 @@ def test_entities_are_the_nearest_points_of_the_k_nearest_primitives(clutter):
     q, d, n, valid = (np.asarray(x) for x in jax.vmap(lambda p: sensing.clutter_nearest_points(clutter, p))(points))
     candidate = valid & (d <= max_range)
     for row in range(len(points)):
-        order = [i for i in np.argsort(np.where(candidate[row], d[row], np.inf), kind="stable") if candidate[row, i]][:k]
+        order = [i for i in np.argsort(np.where(candidate[row], d[row], np.inf), kind="stable") if candidate[row, i]][
+            :k
+        ]
         expected = q[row, order] - radius * n[row, order]
         m = len(order)
         assert np.asarray(got.mask[row]).sum() == m

@@ -18,8 +18,8 @@ import sys
 import textwrap
 from pathlib import Path
 
-import pytest
 import numpy as np
+import pytest
 
 SCRIPT = textwrap.dedent(
     """
@@ -61,11 +61,12 @@ SCRIPT = textwrap.dedent(
 def test_training_sharded_over_8_host_devices_matches_one_device():
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    done = subprocess.run([sys.executable, "-c", SCRIPT], cwd=root, env=env, capture_output=True, text=True,
-                          timeout=1200)
+    done = subprocess.run(
+        [sys.executable, "-c", SCRIPT], cwd=root, env=env, capture_output=True, text=True, timeout=1200
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     line = next(l for l in done.stdout.splitlines() if l.startswith("RESULT "))
-    result = json.loads(line[len("RESULT "):])
+    result = json.loads(line[len("RESULT ") :])
     assert result["stored"][0] == result["stored"][1]
     assert result["demo_success"][0] == result["demo_success"][1]
     for one, eight in zip(*result["outcomes"]):
@@ -109,11 +110,12 @@ SWEEP_SCRIPT = textwrap.dedent(
 def test_sweep_sharded_over_8_host_devices_matches_one_device():
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    done = subprocess.run([sys.executable, "-c", SWEEP_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
-                          timeout=1200)
+    done = subprocess.run(
+        [sys.executable, "-c", SWEEP_SCRIPT], cwd=root, env=env, capture_output=True, text=True, timeout=1200
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     line = next(l for l in done.stdout.splitlines() if l.startswith("RESULT "))
-    result = json.loads(line[len("RESULT "):])
+    result = json.loads(line[len("RESULT ") :])
     assert result["devices"] == [1, 8] and result["runs"] == [8, 8], result
     assert result["param_diff"] < 1e-3, result  # runs are independent: one per device, last-bit differences only
     differing = sum(a != b for a, b in zip(*result["success"]))
@@ -158,33 +160,54 @@ def test_sweep_split_over_two_processes_matches_one_process(tmp_path):
 
     from training.sweep import run_sweep
 
-    base = {"imitation": {"episodes": 16, "epochs": 1, "parallel_envs": 16, "batch_size": 50},
-            "rl": {"episodes": 4, "parallel_envs": 4, "updates_per_iteration": 2, "batch_size": 16, "capacity": 2000},
-            "eval": {"val_episodes": 0, "test_episodes": 0}}
-    curriculum = {"name": "crowd", "seed": 0, "shift_episodes": 4, "base": base, "stages": [
-        {"name": "generic", "overrides": {"env": {"max_workers": 3, "params": {"num_humans": 3}}}},
-        {"name": "denser", "overrides": {"env": {"max_workers": 3, "params": {"num_humans": 3}}, "rl": {"episodes": 8}}}]}
+    base = {
+        "imitation": {"episodes": 16, "epochs": 1, "parallel_envs": 16, "batch_size": 50},
+        "rl": {"episodes": 4, "parallel_envs": 4, "updates_per_iteration": 2, "batch_size": 16, "capacity": 2000},
+        "eval": {"val_episodes": 0, "test_episodes": 0},
+    }
+    curriculum = {
+        "name": "crowd",
+        "seed": 0,
+        "shift_episodes": 4,
+        "base": base,
+        "stages": [
+            {"name": "generic", "overrides": {"env": {"max_workers": 3, "params": {"num_humans": 3}}}},
+            {
+                "name": "denser",
+                "overrides": {"env": {"max_workers": 3, "params": {"num_humans": 3}}, "rl": {"episodes": 8}},
+            },
+        ],
+    }
     # 5 runs: an odd count, so the second process carries a padding copy that must be dropped
     sweep = {"curriculum": curriculum, "seeds": [0, 1, 2, 3, 4], "axes": {"kl.weight": [1.0]}, "test_episodes": 4}
     reference = tmp_path / "one"
     one = run_sweep({**sweep, "devices": 1}, reference, progress=False)
     (reference / "sweep_input.json").write_text(json.dumps(sweep))
-    np.savez(reference / "net_params.npz",
-             flat=np.concatenate([np.ravel(a) for a in jax.tree.leaves(one["net_params"])]))
+    np.savez(
+        reference / "net_params.npz", flat=np.concatenate([np.ravel(a) for a in jax.tree.leaves(one["net_params"])])
+    )
 
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     env.pop("XLA_FLAGS", None)
     address = f"localhost:{_free_port()}"
     out = tmp_path / "two"
-    procs = [subprocess.Popen([sys.executable, "-c", DISTRIBUTED_SCRIPT, address, str(i), str(out), str(reference)],
-                              cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", DISTRIBUTED_SCRIPT, address, str(i), str(out), str(reference)],
+            cwd=root,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
     outputs = [proc.communicate(timeout=1200) for proc in procs]
     for proc, (_, err) in zip(procs, outputs):
         assert proc.returncode == 0, err[-3000:]
     line = next(l for l in outputs[0][0].splitlines() if l.startswith("RESULT "))
-    result = json.loads(line[len("RESULT "):])
+    result = json.loads(line[len("RESULT ") :])
     assert result["processes"] == 2 and result["runs"] == 5 and result["indices"] == [0, 1, 2, 3, 4], result
     assert result["param_diff"] < 1e-3, result  # the same runs, batched 3 + 3 instead of 5: last-bit differences
     differing = sum(a != b for a, b in zip(result["success"], [r["test"]["success_rate"] for r in one["results"]]))

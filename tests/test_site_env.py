@@ -16,20 +16,46 @@ from envs import site_workers as sw
 from jaxnav import geometry
 from jaxnav.planner import Planner, PlannerParams
 
-CONFIG = sl.SiteLayoutConfig(grid_resolution=0.25, max_area=(20.0, 15.0), random_wall_side=False, max_zones=3,
-                             tall_slots=(2, 2, 2, 2, 2), low_slots=(2, 2, 2, 2, 2))
+CONFIG = sl.SiteLayoutConfig(
+    grid_resolution=0.25,
+    max_area=(20.0, 15.0),
+    random_wall_side=False,
+    max_zones=3,
+    tall_slots=(2, 2, 2, 2, 2),
+    low_slots=(2, 2, 2, 2, 2),
+)
 ENV = site.SiteEnv(max_workers=3, layout_config=CONFIG, num_clutter_entities=6)
-LAYOUT_PARAMS = dict(area_size=[20.0, 15.0], num_zones=3, zone_spacing=4.0, bench_distance_min=8.0,
-                     bench_distance_max=10.0, num_tall=8, num_low=8)
+LAYOUT_PARAMS = dict(
+    area_size=[20.0, 15.0],
+    num_zones=3,
+    zone_spacing=4.0,
+    bench_distance_min=8.0,
+    bench_distance_max=10.0,
+    num_tall=8,
+    num_low=8,
+)
 # FoV, occlusion and range as the default sensor, but no noise, dropout, latency or drift
-EXACT_SENSOR = dict(position_noise_std=0.0, position_noise_per_meter=0.0, velocity_noise_std=0.0, dropout_prob=0.0,
-                    latency_steps=0, pose_noise_std=0.0, heading_noise_std=0.0, pose_drift_std=0.0,
-                    heading_drift_std=0.0)
+EXACT_SENSOR = dict(
+    position_noise_std=0.0,
+    position_noise_per_meter=0.0,
+    velocity_noise_std=0.0,
+    dropout_prob=0.0,
+    latency_steps=0,
+    pose_noise_std=0.0,
+    heading_noise_std=0.0,
+    pose_drift_std=0.0,
+    heading_drift_std=0.0,
+)
 
 
 def make_params(**overrides):
-    base = dict(layout=LAYOUT_PARAMS, workers=dict(num_workers=3, attention_prob=0.0), sensor=EXACT_SENSOR,
-                collision_penalty=-0.25, clutter_collision_penalty=-0.4)
+    base = dict(
+        layout=LAYOUT_PARAMS,
+        workers=dict(num_workers=3, attention_prob=0.0),
+        sensor=EXACT_SENSOR,
+        collision_penalty=-0.25,
+        clutter_collision_penalty=-0.4,
+    )
     base.update(overrides)
     return ENV.make_params(**base)
 
@@ -58,6 +84,7 @@ def _unit(v):
     return v / np.linalg.norm(v)
 
 
+@pytest.mark.slow
 def test_reset_step_shapes_under_vmap_over_keys_and_params(pool):
     params = make_params().replace(layout_pool=ENV.make_layout_pool(pool))
     batch = 3
@@ -70,7 +97,8 @@ def test_reset_step_shapes_under_vmap_over_keys_and_params(pool):
         return obs, obs2, state2, reward, terminated, truncated, info
 
     obs, obs2, state, reward, terminated, truncated, info = jax.jit(jax.vmap(reset_step, (0, axes)))(
-        jax.random.split(jax.random.key(3), batch), batched)
+        jax.random.split(jax.random.key(3), batch), batched
+    )
     rows = ENV.max_workers + ENV.num_clutter_entities
     for o in (obs, obs2):
         assert o.humans.position.shape == (batch, rows, 2) and o.humans.mask.shape == (batch, rows)
@@ -84,6 +112,7 @@ def test_reset_step_shapes_under_vmap_over_keys_and_params(pool):
     assert np.all(np.isfinite(np.asarray(obs2.humans.position)))
 
 
+@pytest.mark.slow
 def test_a_pooled_episode_equals_the_same_layout_held_in_the_state(fns, pool):
     """A state reset from the pool keeps only the layout's index; stepping it gives the episode that holding
     the layout in the state gives (the pool's geometry is derived apart: equal to float32 rounding)."""
@@ -125,8 +154,11 @@ def test_each_task_sets_the_right_goal(fns, layout):
     _, s = start(fns, layout, site.ACCOMPANY)
     assert int(s.task) == site.ACCOMPANY and int(s.target) == 0
     assert int(s.workers.behavior[0]) == sw.ZONE_WALK and bool(s.workers.mask[0])
-    gap = (np.linalg.norm(np.asarray(s.robot.position - s.workers.position[0])) - float(s.robot.radius)
-           - float(s.workers.radius[0]))
+    gap = (
+        np.linalg.norm(np.asarray(s.robot.position - s.workers.position[0]))
+        - float(s.robot.radius)
+        - float(s.workers.radius[0])
+    )
     assert 0.7 - 1e-3 <= gap <= 1.5 + 1e-3
     assert float(geometry.disc_clearance(layout.clutter, s.robot.position, s.robot.radius)) > 0.0
     # the follow point: mid-band behind the (standing) target, on the robot's side
@@ -140,8 +172,12 @@ def _near_bench(state, layout, toward_bench: bool, offset=0.0):
     away = _unit(lay.bench_access - lay.bench_center)
     direction = -away if toward_bench else away
     position = lay.bench_access + offset * direction
-    robot = state.robot.replace(position=jnp.asarray(position), heading=jnp.float32(np.arctan2(direction[1], direction[0])),
-                                speed=jnp.float32(1.0), velocity=jnp.asarray(direction))
+    robot = state.robot.replace(
+        position=jnp.asarray(position),
+        heading=jnp.float32(np.arctan2(direction[1], direction[0])),
+        speed=jnp.float32(1.0),
+        velocity=jnp.asarray(direction),
+    )
     return state.replace(robot=robot), direction
 
 
@@ -149,9 +185,14 @@ def _park_workers(state, positions):
     """Workers at ``positions`` (N, 2), dwelling for a long time (they stand still)."""
     n = state.workers.size
     w = state.workers.replace(
-        position=jnp.asarray(positions, jnp.float32), goal=jnp.asarray(positions, jnp.float32),
-        velocity=jnp.zeros((n, 2)), phase=jnp.full((n,), sw.DWELL, jnp.int32), phase_time=jnp.zeros(n),
-        phase_duration=jnp.full((n,), 100.0), mask=jnp.ones(n, bool), v_pref=jnp.zeros(n),
+        position=jnp.asarray(positions, jnp.float32),
+        goal=jnp.asarray(positions, jnp.float32),
+        velocity=jnp.zeros((n, 2)),
+        phase=jnp.full((n,), sw.DWELL, jnp.int32),
+        phase_time=jnp.zeros(n),
+        phase_duration=jnp.full((n,), 100.0),
+        mask=jnp.ones(n, bool),
+        v_pref=jnp.zeros(n),
     )
     return state.replace(workers=w)
 
@@ -161,6 +202,7 @@ def _far_positions(layout, n):
     return np.array(lay.zone_centers[:n], np.float32)
 
 
+@pytest.mark.slow
 def test_worker_collision_detected_with_its_penalty(fns, layout):
     params = make_params()
     _, s = start(fns, layout, site.SUMMON, params)
@@ -180,7 +222,9 @@ def test_clutter_collision_detected_with_its_penalty(fns, layout):
     _, s = start(fns, layout, site.SUMMON, params)
     s, _ = _near_bench(s, layout, toward_bench=True, offset=0.3)  # 0.1 m from the bench, driving at it
     s = _park_workers(s, _far_positions(layout, 3))
-    assert float(geometry.disc_clearance(layout.clutter, s.robot.position, s.robot.radius)) == pytest.approx(0.1, abs=1e-3)
+    assert float(geometry.disc_clearance(layout.clutter, s.robot.position, s.robot.radius)) == pytest.approx(
+        0.1, abs=1e-3
+    )
     _, _, reward, terminated, truncated, info = fns["step"](jax.random.key(0), s, jnp.array([1.0, 0.0]), params)
     assert int(info["outcome"]) == site.CLUTTER_COLLISION
     assert float(reward) == pytest.approx(-0.4)
@@ -211,8 +255,12 @@ def test_fov_hides_workers_behind_the_robot_but_not_the_world(fns, layout):
     away = _unit(lay.bench_access - lay.bench_center)
     side = np.array([-away[1], away[0]], np.float32)  # heading parallel to the bench's face
     p = lay.bench_access + 0.5 * away
-    robot = s.robot.replace(position=jnp.asarray(p), heading=jnp.float32(np.arctan2(side[1], side[0])),
-                            speed=jnp.float32(0.0), velocity=jnp.zeros(2))
+    robot = s.robot.replace(
+        position=jnp.asarray(p),
+        heading=jnp.float32(np.arctan2(side[1], side[0])),
+        speed=jnp.float32(0.0),
+        velocity=jnp.zeros(2),
+    )
     workers = _far_positions(layout, 3)
     workers[0] = p - 2.0 * side  # straight behind
     workers[1] = p + 2.0 * side  # straight ahead
@@ -232,8 +280,8 @@ def test_clutter_entities_in_observation_and_masked_when_absent(fns, layout):
     k = ENV.num_clutter_entities
     entities = jax.tree.map(np.asarray, obs.entities)
     assert entities.mask.any()
-    np.testing.assert_array_equal(np.asarray(obs.humans.mask[ENV.max_workers:]), entities.mask)
-    np.testing.assert_allclose(np.asarray(obs.humans.position[ENV.max_workers:]), entities.position)
+    np.testing.assert_array_equal(np.asarray(obs.humans.mask[ENV.max_workers :]), entities.mask)
+    np.testing.assert_allclose(np.asarray(obs.humans.position[ENV.max_workers :]), entities.position)
     # nearest entity: its gap to the robot centre is the robot centre's clearance to clutter
     gap = np.linalg.norm(entities.position[0] - np.asarray(obs.robot.position)) - entities.radius[0]
     assert gap == pytest.approx(float(geometry.signed_distance(layout.clutter, obs.robot.position)), abs=1e-4)
@@ -301,6 +349,7 @@ def test_accompany_standing_robot_fails(fns, layout):
     assert site.REACH_GOAL not in codes
 
 
+@pytest.mark.slow
 def test_accompany_goal_moves_with_the_walking_target(fns, layout):
     """``goal_is_moving`` / ``goal_velocity``: off (zero) while the target stands and for a fixed goal; on
     (the target's velocity) once it walks, and the follow point then advances by that velocity."""
@@ -321,10 +370,10 @@ def test_accompany_goal_moves_with_the_walking_target(fns, layout):
     np.testing.assert_allclose(np.asarray(ENV.goal_velocity(s)), np.asarray(target))
     assert float(jnp.linalg.norm(target)) > 0.1
     # the follow point is radii + mid-band gap behind the target, against its walking direction
-    d = float(s.robot.radius + s.workers.radius[s.target]
-              + 0.5 * (params.accompany_min_gap + params.accompany_max_gap))
-    np.testing.assert_allclose(np.asarray(s.robot.goal),
-                               np.asarray(s.workers.position[s.target]) - d * _unit(target), atol=1e-4)
+    d = float(s.robot.radius + s.workers.radius[s.target] + 0.5 * (params.accompany_min_gap + params.accompany_max_gap))
+    np.testing.assert_allclose(
+        np.asarray(s.robot.goal), np.asarray(s.workers.position[s.target]) - d * _unit(target), atol=1e-4
+    )
     # accompany_follow_angle turns the follow point from directly behind towards the robot's side
     turned = ENV._follow_point(s.robot, s.workers, s.target, make_params(accompany_follow_angle=np.pi / 3))
     offset = np.asarray(turned - s.workers.position[s.target])
@@ -341,8 +390,9 @@ def test_accompany_goal_moves_with_the_walking_target(fns, layout):
     np.testing.assert_allclose(np.asarray(ENV.observe(s).robot.goal), np.asarray(ENV.planner_goal(s)))
     # the privileged lookahead's next state carries the (led) follow point one step on, where it will be
     _, _, robot_next, _ = jax.jit(ENV.lookahead)(s, jnp.array([0.0, 0.0]), params)
-    np.testing.assert_allclose(np.asarray(robot_next.goal),
-                               np.asarray(ENV.planner_goal(s) + params.time_step * target), atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(robot_next.goal), np.asarray(ENV.planner_goal(s) + params.time_step * target), atol=1e-5
+    )
     assert float(jnp.linalg.norm(robot_next.goal - ENV.planner_goal(s))) > 0.02
     # without a lead the planners see the follow point itself; a fixed goal never has one
     _, s0 = start(fns, layout, site.ACCOMPANY, make_params(accompany_goal_lead=0.0))
@@ -381,10 +431,11 @@ def test_navigation_field_is_zero_at_the_goal_and_reaches_the_start(fns, layout)
     assert float(field[goal_cell]) == 0.0
     # the robot starts at a zone access point: the field there is finite and at least the straight-line distance
     row, col = int(state.robot.position[1] / res), int(state.robot.position[0] / res)
-    around = np.asarray(field[row - 1:row + 2, col - 1:col + 2])
+    around = np.asarray(field[row - 1 : row + 2, col - 1 : col + 2])
     assert np.isfinite(around).any()
     assert np.nanmin(np.where(np.isfinite(around), around, np.nan)) >= (
-        np.linalg.norm(np.asarray(state.robot.position - state.robot.goal)) - 2 * res)
+        np.linalg.norm(np.asarray(state.robot.position - state.robot.goal)) - 2 * res
+    )
 
 
 def test_observation_shows_the_local_goal_success_is_judged_at_the_task_goal(fns, layout):
@@ -418,14 +469,17 @@ def test_summon_follows_the_field_of_the_callers_zone(fns, layout):
     assert field[int(state.robot.goal[1] / res), int(state.robot.goal[0] / res)] == 0.0
 
 
-@pytest.mark.parametrize("override,match", [
-    (dict(accompany_goal_lead=-0.5), "accompany_goal_lead must be >= 0"),
-    (dict(accompany_follow_angle=2.0), r"accompany_follow_angle must be in \[0, pi/2\]"),
-    (dict(accompany_min_gap=2.0), "accompany_min_gap <= accompany_max_gap"),
-    (dict(danger_penalty=-1.0), "danger_penalty must be >= 0"),
-    (dict(worker_fov_half_angle=4.0), r"worker_fov_half_angle must be in \[0, pi\]"),
-    (dict(accompany_gap=1.0), r"unknown site parameter\(s\) \['accompany_gap'\]"),
-])
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        (dict(accompany_goal_lead=-0.5), "accompany_goal_lead must be >= 0"),
+        (dict(accompany_follow_angle=2.0), r"accompany_follow_angle must be in \[0, pi/2\]"),
+        (dict(accompany_min_gap=2.0), "accompany_min_gap <= accompany_max_gap"),
+        (dict(danger_penalty=-1.0), "danger_penalty must be >= 0"),
+        (dict(worker_fov_half_angle=4.0), r"worker_fov_half_angle must be in \[0, pi\]"),
+        (dict(accompany_gap=1.0), r"unknown site parameter\(s\) \['accompany_gap'\]"),
+    ],
+)
 def test_bad_site_parameters_are_named(override, match):
     with pytest.raises(ValueError, match=match):
         ENV.make_params(**override)
@@ -439,8 +493,18 @@ def test_approach_cost_hand_built():
     gap, mask = jnp.array([0.6]), jnp.array([True])
 
     def cost(worker_velocity=(0.0, 0.0), facing=(-1.0, 0.0), gap=gap, mask=mask, robot_velocity=velocity):
-        return float(site.approach_cost(robot, jnp.asarray(robot_velocity), worker, jnp.asarray([worker_velocity]),
-                                        jnp.asarray([facing]), gap, mask, params))
+        return float(
+            site.approach_cost(
+                robot,
+                jnp.asarray(robot_velocity),
+                worker,
+                jnp.asarray([worker_velocity]),
+                jnp.asarray([facing]),
+                gap,
+                mask,
+                params,
+            )
+        )
 
     assert cost() == pytest.approx(0.5)  # 1 m/s at a worker facing the robot: 0.5 over danger_approach_speed
     assert cost(facing=(1.0, 0.0)) == pytest.approx(0.8)  # from behind: 0.8 over surprise_approach_speed
@@ -450,8 +514,9 @@ def test_approach_cost_hand_built():
     assert cost(gap=jnp.array([1.0])) == 0.0 and cost(mask=jnp.array([False])) == 0.0
     assert cost(robot_velocity=(-1.0, 0.0)) == 0.0 and cost(robot_velocity=(0.4, 0.0)) == 0.0
     slow = make_params(danger_approach_speed=0.3, surprise_approach_speed=0.1)
-    assert float(site.approach_cost(robot, velocity, worker, jnp.zeros((1, 2)), jnp.array([[1.0, 0.0]]), gap, mask,
-                                    slow)) == pytest.approx(0.9)
+    assert float(
+        site.approach_cost(robot, velocity, worker, jnp.zeros((1, 2)), jnp.array([[1.0, 0.0]]), gap, mask, slow)
+    ) == pytest.approx(0.9)
 
 
 def test_danger_penalty_charges_a_fast_approach_in_the_step_reward(fns, layout):
@@ -462,8 +527,9 @@ def test_danger_penalty_charges_a_fast_approach_in_the_step_reward(fns, layout):
     s = _park_workers(s, workers)
     rewards = {}
     for weight in (0.0, 2.0):
-        _, s2, reward, terminated, _, info = fns["step"](jax.random.key(0), s, jnp.array([1.0, 0.0]),
-                                                         make_params(danger_penalty=weight))
+        _, s2, reward, terminated, _, info = fns["step"](
+            jax.random.key(0), s, jnp.array([1.0, 0.0]), make_params(danger_penalty=weight)
+        )
         assert not bool(terminated) and int(info["outcome"]) == site.NOTHING
         rewards[weight] = float(reward)
     assert rewards[0.0] == 0.0  # CrowdNav's reward: no discomfort beyond 0.2 m
@@ -482,8 +548,9 @@ def test_standing_workers_face_their_goal_else_the_wall(fns, layout):
     here = np.stack([mid + 2.0 * normal, mid + 2.0 * normal, mid - 2.0 * normal]).astype(np.float32)
     goals = here.copy()
     goals[1] = here[1] + np.array([3.0, 0.0], np.float32)
-    workers = s.workers.replace(position=jnp.asarray(here), goal=jnp.asarray(goals), velocity=jnp.zeros((3, 2)),
-                                mask=jnp.ones(3, bool))
+    workers = s.workers.replace(
+        position=jnp.asarray(here), goal=jnp.asarray(goals), velocity=jnp.zeros((3, 2)), mask=jnp.ones(3, bool)
+    )
     facing = np.asarray(site.worker_facing(workers, layout))
     np.testing.assert_allclose(facing[0], -normal, atol=1e-5)  # standing at its goal: faces the wall
     np.testing.assert_allclose(facing[1], [1.0, 0.0], atol=1e-5)  # its goal 3 m east

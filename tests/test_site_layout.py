@@ -51,14 +51,24 @@ def varied():
 @pytest.fixture(scope="module")
 def hard():
     """Dense clutter allowed to touch the access points in a small area: raw draws often blocked."""
-    base = dict(area_size=[20, 15], passage_width=0.0, num_tall=30, num_low=34, bench_distance_min=8,
-                bench_distance_max=10, num_zones=3, access_clearance=0.0, work_strip_clearance=0.0)
+    base = dict(
+        area_size=[20, 15],
+        passage_width=0.0,
+        num_tall=30,
+        num_low=34,
+        bench_distance_min=8,
+        bench_distance_max=10,
+        num_zones=3,
+        access_clearance=0.0,
+        work_strip_clearance=0.0,
+    )
     params = [sl.make_params(**base, robot_radius=r) for r in (0.6, 0.8, 1.0, 1.2, 1.4)]
     params.append(sl.make_params(**base, robot_radius=6.0))  # cannot fit anywhere: must be flagged
     layouts = sl.generate_layouts(jax.random.PRNGKey(0), BATCH, sl.stack_params(params), CONFIG, True, True)
     return host(layouts), [host(p) for p in params]
 
 
+@pytest.mark.slow
 def test_config_supports_64_primitives_and_shapes(varied):
     layouts, _ = varied
     n = CONFIG.num_objects
@@ -133,8 +143,9 @@ def pairwise_gaps(objects):
 
     def one(obj):
         half, rho = sl._core(obj.size, groups)
-        return sl._rounded_gap(obj.center[:, None], half[:, None], obj.angle[:, None], rho[:, None],
-                               obj.center, half, obj.angle, rho)
+        return sl._rounded_gap(
+            obj.center[:, None], half[:, None], obj.angle[:, None], rho[:, None], obj.center, half, obj.angle, rho
+        )
 
     return jax.vmap(one)(objects)
 
@@ -193,8 +204,10 @@ def test_blocked_layout_is_flagged_infeasible(varied):
     middle = 0.5 * (layout.bench_access + layout.zone_access[0])
     towards = layout.zone_access[0] - layout.bench_access
     barrier = obj.replace(
-        center=obj.center.at[slot].set(middle), size=obj.size.at[slot].set(jnp.array([0.1, 80.0])),
-        angle=obj.angle.at[slot].set(jnp.arctan2(towards[1], towards[0])), mask=obj.mask.at[slot].set(True),
+        center=obj.center.at[slot].set(middle),
+        size=obj.size.at[slot].set(jnp.array([0.1, 80.0])),
+        angle=obj.angle.at[slot].set(jnp.arctan2(towards[1], towards[0])),
+        mask=obj.mask.at[slot].set(True),
     )
     feasible, reached = check(layout)
     assert bool(feasible)
@@ -241,8 +254,9 @@ def test_occupancy_and_orca_edges(varied):
     mask = np.concatenate([np.repeat(c.segment_mask, 2), np.repeat(c.box_mask, 4), np.repeat(c.circle_mask, 8)])
     assert np.array_equal(np.asarray(edges.mask), mask)
     for name in ("point", "next_point", "unit_dir", "prev_dir", "next_dir", "convex", "next_convex"):
-        np.testing.assert_allclose(np.asarray(getattr(edges, name))[mask], np.asarray(getattr(reference, name))[mask],
-                                   atol=1e-4, err_msg=name)
+        np.testing.assert_allclose(
+            np.asarray(getattr(edges, name))[mask], np.asarray(getattr(reference, name))[mask], atol=1e-4, err_msg=name
+        )
 
 
 def test_placement_clutter_is_a_conservative_edge_test(varied):
@@ -270,8 +284,13 @@ def test_placement_tests_the_later_candidates_only_where_needed_with_the_same_re
     params = sw.make_worker_params(4, num_workers=4, zone_spread=2.5)
 
     def draw(keys):
-        return jax.jit(jax.vmap(lambda k: sw.init_workers(k, layout.zone_centers, layout.zone_mask, None, params, 4,
-                                                          sl.placement_clutter(layout))))(keys)
+        return jax.jit(
+            jax.vmap(
+                lambda k: sw.init_workers(
+                    k, layout.zone_centers, layout.zone_mask, None, params, 4, sl.placement_clutter(layout)
+                )
+            )
+        )(keys)
 
     keys = jax.random.split(jax.random.PRNGKey(11), 256)
     needed = []
@@ -326,7 +345,9 @@ def test_navigation_fields_lead_from_the_bench_to_every_reachable_zone(varied):
             row, col = int(access[1] / res), int(access[0] / res)
             assert fields[1 + z][row, col] == 0.0
             # the bench is reachable along the zone's field, at no less than the straight-line distance
-            near = fields[1 + z][max(int(bench[1] / res) - 2, 0):int(bench[1] / res) + 3,
-                                 max(int(bench[0] / res) - 2, 0):int(bench[0] / res) + 3]
+            near = fields[1 + z][
+                max(int(bench[1] / res) - 2, 0) : int(bench[1] / res) + 3,
+                max(int(bench[0] / res) - 2, 0) : int(bench[0] / res) + 3,
+            ]
             assert np.isfinite(near).any()
             assert near[np.isfinite(near)].min() >= np.linalg.norm(access - bench) - 3 * res

@@ -22,16 +22,20 @@ PENETRATION_TOL = {"orca": 0.01, "social_force": 0.05}  # m: body (base radius) 
 # clutter: a wall along the zones plus boxes among them (boxes and segments only: circles have no
 # exact ORCA polygon); the same primitives as Clutter (for distances) and ORCA edges (for workers)
 WALL = np.array([[-2.0, 1.2, 11.0, 1.2]], np.float32)
-BOXES = np.array([
-    [1.5, -0.9, 0.5, 0.4, 0.0],
-    [4.5, -0.7, 0.4, 0.6, 0.5],
-    [7.5, -1.1, 0.7, 0.3, -0.3],
-    [3.0, -2.6, 0.5, 0.5, 0.0],
-    [6.0, 0.0, 0.2, 0.2, 0.8],
-], np.float32)
+BOXES = np.array(
+    [
+        [1.5, -0.9, 0.5, 0.4, 0.0],
+        [4.5, -0.7, 0.4, 0.6, 0.5],
+        [7.5, -1.1, 0.7, 0.3, -0.3],
+        [3.0, -2.6, 0.5, 0.5, 0.0],
+        [6.0, 0.0, 0.2, 0.2, 0.8],
+    ],
+    np.float32,
+)
 CLUTTER = geometry.make_clutter(segments=WALL, boxes=BOXES)
 EDGES = orca.make_obstacle_edges(
-    [WALL[0].reshape(2, 2)] + list(np.asarray(geometry.box_polygons(CLUTTER))), max_edges=24)
+    [WALL[0].reshape(2, 2)] + list(np.asarray(geometry.box_polygons(CLUTTER))), max_edges=24
+)
 SITE_ZONES = np.array([[0.0, 0.0], [3.0, 0.0], [6.0, -0.8], [9.0, 0.0]], np.float32)
 OPEN_ZONES = np.array([[40.0, 40.0], [44.0, 40.0], [48.0, 40.0], [52.0, 40.0]], np.float32)  # far from clutter
 ALL_ZONES = np.ones(4, bool)
@@ -50,8 +54,17 @@ def params_for(behavior=None, **overrides):
 @jax.jit
 def rollout(key, zones, zone_mask, params, robot_position):
     k_init, k_run = jax.random.split(key)
-    w0 = sw.init_workers(k_init, zones, zone_mask, None, params, MAXW, EDGES, keep_out_position=robot_position,
-                         keep_out_radius=ROBOT_RADIUS)
+    w0 = sw.init_workers(
+        k_init,
+        zones,
+        zone_mask,
+        None,
+        params,
+        MAXW,
+        EDGES,
+        keep_out_position=robot_position,
+        keep_out_radius=ROBOT_RADIUS,
+    )
 
     def body(w, k):
         w = sw.step_workers(k, w, robot_position, ROBOT_RADIUS, EDGES, params, DT)
@@ -83,8 +96,16 @@ def site_rollouts():
     """Four active workers, mixed behaviours, among clutter: three seeds per crowd model."""
     out = {}
     for model in ("orca", "social_force"):
-        p = sw.make_worker_params(MAXW, num_workers=4, attention_prob=0.5, stop_duration_min=1.0,
-                                  stop_duration_max=3.0, zone_dwell_min=1.0, zone_dwell_max=3.0, crowd_model=model)
+        p = sw.make_worker_params(
+            MAXW,
+            num_workers=4,
+            attention_prob=0.5,
+            stop_duration_min=1.0,
+            stop_duration_max=3.0,
+            zone_dwell_min=1.0,
+            zone_dwell_max=3.0,
+            crowd_model=model,
+        )
         out[model] = [run(p, seed, zones=SITE_ZONES) for seed in range(3)]
     return out
 
@@ -153,8 +174,9 @@ def test_tool_retrieval_goes_back_and_forth_at_close_range():
 
 
 def test_lifting_radius_swells_then_recovers():
-    p = params_for("lifting", lift_radius=0.8, lift_duration=3.0, lift_ramp=0.5, stop_duration_min=1.0,
-                   stop_duration_max=2.0)
+    p = params_for(
+        "lifting", lift_radius=0.8, lift_duration=3.0, lift_ramp=0.5, stop_duration_min=1.0, stop_duration_max=2.0
+    )
     _, traj = run(p, seed=5)
     radius, phase = traj.radius[:, 0], traj.phase[:, 0]
     lifting = phase == sw.LIFT
@@ -164,9 +186,9 @@ def test_lifting_radius_swells_then_recovers():
     assert np.isclose(radius.max(), 0.8)
     assert np.all(radius[~lifting] == np.float32(0.3))  # recovered outside the lift
     start, n = lifts[0]
-    profile = radius[start:start + n]
+    profile = radius[start : start + n]
     assert profile[0] > 0.3 and profile[-1] > 0.3 and np.isclose(profile[n // 2], 0.8)
-    assert np.all(np.diff(profile[: n // 2]) >= 0) and np.all(np.diff(profile[n // 2:]) <= 0)
+    assert np.all(np.diff(profile[: n // 2]) >= 0) and np.all(np.diff(profile[n // 2 :]) <= 0)
     assert radius[start + n] == np.float32(0.3)
 
 
@@ -201,8 +223,9 @@ def test_only_attending_workers_avoid_the_robot():
 
 def test_behaviour_mixing_and_attention_follow_the_weights():
     tools = OPEN_ZONES + np.array([1.5, 0.0], np.float32)  # given per-zone tool points (rollouts draw them)
-    init = jax.jit(jax.vmap(lambda k, p: sw.init_workers(k, OPEN_ZONES, ALL_ZONES, tools, p, MAXW, EDGES),
-                            in_axes=(0, None)))
+    init = jax.jit(
+        jax.vmap(lambda k, p: sw.init_workers(k, OPEN_ZONES, ALL_ZONES, tools, p, MAXW, EDGES), in_axes=(0, None))
+    )
     p = sw.make_worker_params(MAXW, num_workers=3, behavior_weights=[3.0, 0.0, 0.0, 0.0, 1.0], attention_prob=0.2)
     w = jax.tree.map(np.asarray, init(jax.random.split(jax.random.PRNGKey(8), 500), p))
     active = w.mask

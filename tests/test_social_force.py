@@ -77,8 +77,9 @@ def test_lone_agent_walks_to_goal_at_v_pref_and_stops():
 
 
 def test_speed_is_clipped_to_max_speed_factor():
-    agents = make_agent_set([(0.0, 0.0), (5.0, 5.0)], velocity=[(5.0, 0.0), (0.0, 0.0)], goal=[(9.0, 0.0), (5.0, 6.0)],
-                            v_pref=[1.0, 0.5])
+    agents = make_agent_set(
+        [(0.0, 0.0), (5.0, 5.0)], velocity=[(5.0, 0.0), (0.0, 0.0)], goal=[(9.0, 0.0), (5.0, 6.0)], v_pref=[1.0, 0.5]
+    )
     v = velocities(agents, PARAMS, DT)
     np.testing.assert_allclose(np.linalg.norm(v[0]), 1.3, rtol=1e-6)
     params = PARAMS.replace(max_speed_factor=f32(1.0))
@@ -113,8 +114,12 @@ def test_padded_agents_have_no_effect():
 
 def test_an_agent_that_does_not_feel_another_moves_as_if_it_were_absent():
     rng = np.random.default_rng(1)
-    agents = make_agent_set(rng.uniform(-0.6, 0.6, (4, 2)), velocity=rng.uniform(-1, 1, (4, 2)),
-                            goal=rng.uniform(-3, 3, (4, 2)), radius=[0.3, 0.4, 0.25, 0.3])
+    agents = make_agent_set(
+        rng.uniform(-0.6, 0.6, (4, 2)),
+        velocity=rng.uniform(-1, 1, (4, 2)),
+        goal=rng.uniform(-3, 3, (4, 2)),
+        radius=[0.3, 0.4, 0.25, 0.3],
+    )
     walls = floor_wall()
     feels = np.ones((4, 4), bool)
     feels[[0, 2], 3] = False  # agents 0 and 2 ignore agent 3; agent 1 feels it
@@ -132,7 +137,8 @@ def test_coincident_agents_are_finite_and_separate():
     assert np.all(np.isfinite(v))
     assert np.all(np.linalg.norm(v[:3], axis=-1) > 0.1)  # pushed apart
     grad = jax.jit(jax.grad(lambda p: jnp.sum(velocities(agents.replace(position=p), PARAMS, DT) ** 2)))(
-        agents.position)
+        agents.position
+    )
     assert np.all(np.isfinite(grad))
     traj = rollout(agents, PARAMS, DT)
     final = np.asarray(traj.position[-1, :3])
@@ -162,12 +168,20 @@ def test_wall_pushes_agents_away():
 def test_vmap_over_environments_equals_loop():
     rng = np.random.default_rng(1)
     envs = [
-        make_agent_set(rng.uniform(-2, 2, (n, 2)), velocity=rng.uniform(-1, 1, (n, 2)), goal=rng.uniform(-3, 3, (n, 2)),
-                       v_pref=rng.uniform(0.5, 1.5, n), size=4)
+        make_agent_set(
+            rng.uniform(-2, 2, (n, 2)),
+            velocity=rng.uniform(-1, 1, (n, 2)),
+            goal=rng.uniform(-3, 3, (n, 2)),
+            v_pref=rng.uniform(0.5, 1.5, n),
+            size=4,
+        )
         for n in (4, 2, 3)
     ]
-    walls = [floor_wall(), no_walls(), (rng.uniform(-2, 2, (2, 2)).astype(f32), rng.uniform(-2, 2, (2, 2)).astype(f32),
-                                        np.array([True, True]))]
+    walls = [
+        floor_wall(),
+        no_walls(),
+        (rng.uniform(-2, 2, (2, 2)).astype(f32), rng.uniform(-2, 2, (2, 2)).astype(f32), np.array([True, True])),
+    ]
     params = [PARAMS.replace(tau=f32(t), agent_strength=f32(a)) for t, a in ((0.5, 2.1), (0.3, 1.0), (1.0, 4.0))]
     stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     batched = batched_velocities(stack(envs), stack(params), DT, stack(walls))
@@ -197,8 +211,14 @@ def test_permutation_equivariant_and_finite(data, permutation):
 
 def test_validate_params():
     sf.validate_params(PARAMS)
-    for bad in (dict(tau=0.0), dict(agent_range=-1.0), dict(agent_strength=np.nan), dict(friction=-1.0),
-                dict(anisotropy=1.5), dict(max_speed_factor=0.0)):
+    for bad in (
+        dict(tau=0.0),
+        dict(agent_range=-1.0),
+        dict(agent_strength=np.nan),
+        dict(friction=-1.0),
+        dict(anisotropy=1.5),
+        dict(max_speed_factor=0.0),
+    ):
         with pytest.raises(ValueError):
             sf.validate_params(PARAMS.replace(**bad))
 
@@ -208,8 +228,9 @@ def _vector_form_forces(agents, params, heading_dir, segments, feels):
     in ``jaxnav.social_force`` replaces (eager numpy, float64)."""
     p, v, r = (np.asarray(a, np.float64) for a in (agents.position, agents.velocity, agents.radius))
     m, n = np.asarray(agents.mask), len(agents.radius)
-    A, B, k, kappa, lam = (float(getattr(params, x)) for x in
-                           ("agent_strength", "agent_range", "body_stiffness", "friction", "anisotropy"))
+    A, B, k, kappa, lam = (
+        float(getattr(params, x)) for x in ("agent_strength", "agent_range", "body_stiffness", "friction", "anisotropy")
+    )
     left = lambda u: np.stack([-u[..., 1], u[..., 0]], -1)  # noqa: E731
     pair_force = np.zeros((n, 2))
     for i in range(n):
@@ -245,8 +266,13 @@ def _vector_form_forces(agents, params, heading_dir, segments, feels):
 def test_per_component_forces_equal_the_vector_form(seed):
     rng = np.random.default_rng(seed)
     n, s = 5, 12
-    agents = make_agent_set(position=rng.uniform(-3, 3, (n, 2)), velocity=rng.normal(size=(n, 2)),
-                            radius=rng.uniform(0.2, 0.5, n), goal=rng.uniform(-3, 3, (n, 2)), v_pref=np.ones(n))
+    agents = make_agent_set(
+        position=rng.uniform(-3, 3, (n, 2)),
+        velocity=rng.normal(size=(n, 2)),
+        radius=rng.uniform(0.2, 0.5, n),
+        goal=rng.uniform(-3, 3, (n, 2)),
+        v_pref=np.ones(n),
+    )
     agents = agents.replace(mask=jnp.asarray(rng.random(n) > 0.2))
     start = rng.uniform(-3, 3, (s, 2)).astype(f32)
     segments = (start, start + rng.normal(size=(s, 2)).astype(f32), rng.random(s) > 0.3)

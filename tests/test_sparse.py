@@ -85,6 +85,7 @@ def test_inside_scan_under_vmap():
         def body(carry, inputs):
             n, v, d = inputs
             return carry, sparse_call(n, v, jnp.float32(0.5), d)
+
         return jax.lax.scan(body, 0, (needed_row, x_row, default_row))[1]
 
     got = jax.jit(jax.vmap(per_lane))(needed, x, default)

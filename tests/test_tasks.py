@@ -7,8 +7,19 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from export.tasks import (Key, KeyPress, SiteConfig, TaskConfig, TaskConfigError, TaskInputError, TaskManager,
-                          TaskState, TaskTimeError, UnknownKeyError, parse_key)
+from export.tasks import (
+    Key,
+    KeyPress,
+    SiteConfig,
+    TaskConfig,
+    TaskConfigError,
+    TaskInputError,
+    TaskManager,
+    TaskState,
+    TaskTimeError,
+    UnknownKeyError,
+    parse_key,
+)
 from export.tracking import CameraFrame, WorkerTracker
 
 S = TaskState
@@ -97,8 +108,9 @@ def test_summon_targets_zone_keys_and_arguments():
     m = manager()
     pose = np.array([5.0, 18.0, 0.0])  # at the bench, no return zone
     out = m.step(0.0, pose, keys=["SUMMON"])
-    assert out.state is S.IDLE and out.ignored == (("SUMMON", "no summon target: press a zone key first "
-                                                               "(or SEND from a zone)"),)
+    assert out.state is S.IDLE and out.ignored == (
+        ("SUMMON", "no summon target: press a zone key first (or SEND from a zone)"),
+    )
     out = m.step(0.1, pose, keys=["ZONE_3", "SUMMON"])
     assert out.state is S.SUMMONED and out.goal.label == "zone 3" and np.allclose(out.goal.position, ZONES[2][:2])
     out = m.step(0.2, pose, keys=["1"])  # retarget while summoned
@@ -131,18 +143,24 @@ def test_summon_to_the_calling_worker_follows_and_arrives():
 # the transition table
 
 
-@pytest.mark.parametrize("keys, states, ignored", [
-    (["SEND", "STOP", "RESUME"], [S.SENDING, S.STOPPED, S.SENDING], []),
-    (["SEND", "STOP", "SEND", "SUMMON", "ACCOMPANY", "CANCEL"], [S.SENDING, S.STOPPED, S.STOPPED, S.STOPPED,
-                                                                 S.STOPPED, S.IDLE], [2, 3, 4]),
-    (["SEND", "SEND"], [S.SENDING, S.SENDING], [1]),
-    (["SEND", "CANCEL", "CANCEL"], [S.SENDING, S.IDLE, S.IDLE], [2]),
-    (["RESUME", "STOP", "STOP", "RESUME"], [S.IDLE, S.STOPPED, S.STOPPED, S.IDLE], [0, 2]),
-    (["ZONE_1", "SUMMON", "SEND", "ZONE_2", "SUMMON"], [S.IDLE, S.SUMMONED, S.SENDING, S.SENDING, S.SUMMONED], []),
-    (["ACCOMPANY", "STOP", "RESUME", "SEND"], [S.ACCOMPANYING, S.STOPPED, S.ACCOMPANYING, S.SENDING], []),
-    (["ACCOMPANY", "ACCOMPANY", "CANCEL"], [S.ACCOMPANYING, S.ACCOMPANYING, S.IDLE], [1]),
-    (["ACCOMPANY", "ZONE_3", "SUMMON"], [S.ACCOMPANYING, S.ACCOMPANYING, S.SUMMONED], []),
-])
+@pytest.mark.parametrize(
+    "keys, states, ignored",
+    [
+        (["SEND", "STOP", "RESUME"], [S.SENDING, S.STOPPED, S.SENDING], []),
+        (
+            ["SEND", "STOP", "SEND", "SUMMON", "ACCOMPANY", "CANCEL"],
+            [S.SENDING, S.STOPPED, S.STOPPED, S.STOPPED, S.STOPPED, S.IDLE],
+            [2, 3, 4],
+        ),
+        (["SEND", "SEND"], [S.SENDING, S.SENDING], [1]),
+        (["SEND", "CANCEL", "CANCEL"], [S.SENDING, S.IDLE, S.IDLE], [2]),
+        (["RESUME", "STOP", "STOP", "RESUME"], [S.IDLE, S.STOPPED, S.STOPPED, S.IDLE], [0, 2]),
+        (["ZONE_1", "SUMMON", "SEND", "ZONE_2", "SUMMON"], [S.IDLE, S.SUMMONED, S.SENDING, S.SENDING, S.SUMMONED], []),
+        (["ACCOMPANY", "STOP", "RESUME", "SEND"], [S.ACCOMPANYING, S.STOPPED, S.ACCOMPANYING, S.SENDING], []),
+        (["ACCOMPANY", "ACCOMPANY", "CANCEL"], [S.ACCOMPANYING, S.ACCOMPANYING, S.IDLE], [1]),
+        (["ACCOMPANY", "ZONE_3", "SUMMON"], [S.ACCOMPANYING, S.ACCOMPANYING, S.SUMMONED], []),
+    ],
+)
 def test_key_sequences_follow_the_documented_table(keys, states, ignored):
     m = manager()
     pose = np.array([5.0, 3.0, 0.0])
@@ -345,8 +363,13 @@ def test_bad_inputs_raise_typed_errors():
     with pytest.raises(TaskInputError):
         m.step(2.0, np.zeros(2))
     with pytest.raises(TaskInputError):
-        m.step(2.0, np.zeros(3), SimpleNamespace(ids=np.zeros(2), positions=np.zeros((3, 2)),
-                                                 velocities=np.zeros((2, 2)), mask=np.ones(2, bool)))
+        m.step(
+            2.0,
+            np.zeros(3),
+            SimpleNamespace(
+                ids=np.zeros(2), positions=np.zeros((3, 2)), velocities=np.zeros((2, 2)), mask=np.ones(2, bool)
+            ),
+        )
     with pytest.raises(TaskInputError):
         SiteConfig(bench=(0.0, np.nan), zones=[])
     with pytest.raises(TaskInputError):
@@ -358,10 +381,13 @@ def test_bad_inputs_raise_typed_errors():
 
 
 def test_site_config_from_a_layout():
-    layout = SimpleNamespace(bench_access=np.array([5.0, 15.0]), bench_center=np.array([5.0, 16.0]),
-                             zone_access=np.array([[0.0, 2.5], [5.0, 2.5], [0.0, 0.0]]),
-                             zone_centers=np.array([[0.0, 1.0], [5.0, 1.0], [0.0, 0.0]]),
-                             zone_mask=np.array([True, True, False]))
+    layout = SimpleNamespace(
+        bench_access=np.array([5.0, 15.0]),
+        bench_center=np.array([5.0, 16.0]),
+        zone_access=np.array([[0.0, 2.5], [5.0, 2.5], [0.0, 0.0]]),
+        zone_centers=np.array([[0.0, 1.0], [5.0, 1.0], [0.0, 0.0]]),
+        zone_mask=np.array([True, True, False]),
+    )
     site = SiteConfig.from_layout(layout)
     assert site.num_zones == 2 and np.allclose(site.bench, [5.0, 15.0, math.pi / 2])
     assert np.allclose(site.zones, [[0.0, 2.5, -math.pi / 2], [5.0, 2.5, -math.pi / 2]])

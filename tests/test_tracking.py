@@ -11,9 +11,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from export.tracking import (CameraFrame, InvalidDetectionError, TimestampError, TrackerConfig, TrackingConfigError,
-                             TrackingError, UnknownCameraError, WorkerTracker, fuse_detections, gated_assignment,
-                             linear_assignment)
+from export.tracking import (
+    CameraFrame,
+    InvalidDetectionError,
+    TimestampError,
+    TrackerConfig,
+    TrackingConfigError,
+    TrackingError,
+    UnknownCameraError,
+    WorkerTracker,
+    fuse_detections,
+    gated_assignment,
+    linear_assignment,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 DT = 0.1
@@ -289,10 +299,12 @@ def test_false_positives_that_appear_once_never_confirm():
     confirmed_ids = set()
     for k in range(60):
         t = k * DT
-        fp = spots[2 * k:2 * k + 2]
+        fp = spots[2 * k : 2 * k + 2]
         real = np.array([[2.0, 0.0]])
-        frames = [frame(0, t, np.zeros(3), np.vstack([real, fp[:1]]), conf=[0.9, 0.95], noise=0.03, rng=rng),
-                  frame(1, t, np.zeros(3), np.vstack([real, fp[1:]]), conf=[0.9, 0.95], noise=0.03, rng=rng)]
+        frames = [
+            frame(0, t, np.zeros(3), np.vstack([real, fp[:1]]), conf=[0.9, 0.95], noise=0.03, rng=rng),
+            frame(1, t, np.zeros(3), np.vstack([real, fp[1:]]), conf=[0.9, 0.95], noise=0.03, rng=rng),
+        ]
         out = tr.update(frames)
         confirmed_ids |= set(out.ids[out.mask].tolist())
     assert confirmed_ids == {1}
@@ -327,8 +339,12 @@ def test_padding_order_and_truncation():
 def test_radius_estimates_are_fused_and_smoothed():
     tr = WorkerTracker()
     for k in range(3):
-        out = tr.update([frame(0, k * DT, np.zeros(3), [[3.0, 0.0]], radii=[0.4]),
-                         frame(1, k * DT, np.zeros(3), [[3.0, 0.0]], radii=[0.6])])
+        out = tr.update(
+            [
+                frame(0, k * DT, np.zeros(3), [[3.0, 0.0]], radii=[0.4]),
+                frame(1, k * DT, np.zeros(3), [[3.0, 0.0]], radii=[0.6]),
+            ]
+        )
     assert out.radii[0] == pytest.approx(0.5)
     out = tr.update([frame(0, 0.3, np.zeros(3), [[3.0, 0.0]], radii=[1.0])])
     assert out.radii[0] == pytest.approx(0.7 * 0.5 + 0.3 * 1.0)
@@ -338,20 +354,23 @@ def test_radius_estimates_are_fused_and_smoothed():
 # validation
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(positions=[[np.nan, 1.0]]), "non-finite position"),
-    (dict(positions=[[np.inf, 1.0]]), "non-finite position"),
-    (dict(positions=[[1.0, 2.0, 3.0]]), "shape"),
-    (dict(positions=[1.0, 2.0]), "shape"),
-    (dict(confidences=[-0.1]), r"\[0, 1\]"),
-    (dict(confidences=[1.5]), r"\[0, 1\]"),
-    (dict(confidences=[np.nan]), "non-finite confidence"),
-    (dict(confidences=[0.5, 0.5]), "shape"),
-    (dict(radii=[-0.3]), "radii must be > 0"),
-    (dict(radii=[np.nan]), "non-finite radius"),
-    (dict(robot_pose=[0.0, 0.0]), "robot_pose"),
-    (dict(robot_pose=[0.0, np.nan, 0.0]), "robot_pose"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(positions=[[np.nan, 1.0]]), "non-finite position"),
+        (dict(positions=[[np.inf, 1.0]]), "non-finite position"),
+        (dict(positions=[[1.0, 2.0, 3.0]]), "shape"),
+        (dict(positions=[1.0, 2.0]), "shape"),
+        (dict(confidences=[-0.1]), r"\[0, 1\]"),
+        (dict(confidences=[1.5]), r"\[0, 1\]"),
+        (dict(confidences=[np.nan]), "non-finite confidence"),
+        (dict(confidences=[0.5, 0.5]), "shape"),
+        (dict(radii=[-0.3]), "radii must be > 0"),
+        (dict(radii=[np.nan]), "non-finite radius"),
+        (dict(robot_pose=[0.0, 0.0]), "robot_pose"),
+        (dict(robot_pose=[0.0, np.nan, 0.0]), "robot_pose"),
+    ],
+)
 def test_malformed_detections_raise_typed_errors(kw, match):
     args = dict(camera_id=0, stamp=0.0, robot_pose=[0.0, 0.0, 0.0], positions=[[1.0, 2.0]], confidences=[0.9])
     args.update(kw)

@@ -16,8 +16,13 @@ from training.trainer import Trainer
 TINY = {
     "name": "tiny",
     "imitation": {"episodes": 100, "epochs": 4, "parallel_envs": 100, "batch_size": 100},
-    "rl": {"episodes": 20, "parallel_envs": 10, "updates_per_iteration": 5, "capacity": 8000,
-           "target_update_interval": 10},
+    "rl": {
+        "episodes": 20,
+        "parallel_envs": 10,
+        "updates_per_iteration": 5,
+        "capacity": 8000,
+        "target_update_interval": 10,
+    },
     "eval": {"val_episodes": 0, "test_episodes": 0},
     "checkpoint_interval": 1,
 }
@@ -43,6 +48,7 @@ def test_config_rejects_unknown_keys_and_bad_values():
         structured({"rl": {"epsilon_start": 1.5}})
 
 
+@pytest.mark.slow
 def test_imitation_beats_the_untrained_network(trainer):
     untrained = trainer.init_net_params(jax.random.key(1))
     before = trainer.evaluate(untrained, "val", 40)
@@ -52,6 +58,7 @@ def test_imitation_beats_the_untrained_network(trainer):
     assert after["success_rate"] >= before["success_rate"] + 0.15, (before, after)
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_resumes_to_the_same_parameters(trainer, tmp_path):
     full = train(None, tmp_path / "full", progress=False, trainer=trainer)
     assert full["rl_episodes"] == 20
@@ -71,7 +78,9 @@ def test_an_interrupted_run_resumes_to_the_same_parameters(trainer, tmp_path):
     assert all(leaf.sharding == here for leaf in jax.tree.leaves(abstract))
     c, _ = checkpoint.restore(tmp_path / "full", abstract)
     assert _leaves_equal(a.net_params, c.net_params) and _leaves_equal(a.memory, c.memory)
-    iterations = [json.loads(line).get("iteration") for line in (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()]
+    iterations = [
+        json.loads(line).get("iteration") for line in (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()
+    ]
     assert [i for i in iterations if i is not None] == [1, 2]
     assert (tmp_path / "full" / "curves.png").stat().st_size > 0
 

@@ -308,6 +308,7 @@ def test_parameter_counts():
     assert vn.make_value_network("lm_sarl").input_dim == 61
 
 
+@pytest.mark.slow
 def test_pytorch_default_init_bounds(nets):
     for name, (_, params, _) in nets.items():
         flat = jax.tree_util.tree_flatten_with_path(params)[0]
@@ -334,6 +335,7 @@ def test_values_match_numpy_references(nets):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6, err_msg=name)
 
 
+@pytest.mark.slow
 def test_output_shapes_batch_and_vmap(nets):
     robots = jax.vmap(lambda d: ROBOT.replace(position=ROBOT.position + d))(jnp.linspace(0, 1, 8)[:, None] * 0.1)
     for name, (net, params, apply) in nets.items():

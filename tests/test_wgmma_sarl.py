@@ -23,8 +23,9 @@ from tests.sarl_helpers import WORKERS, random_agents, random_sets, relative_err
 PLAIN = dict(registers=False, width=128, warpgroups=1)  # one warpgroup, shared-memory operands, 128-wide
 INTERPRET = wgmma.WgmmaConfig(programs=2, interpret=True, **PLAIN)
 # the interpreter lives in a private module (jax 0.10); where a jax release moves it, the interpreted tests say so
-needs_interpreter = pytest.mark.skipif(not wgmma.has_gpu_interpreter(),
-                                       reason="this jax has no Pallas GPU interpreter at jax._src.pallas.mosaic_gpu")
+needs_interpreter = pytest.mark.skipif(
+    not wgmma.has_gpu_interpreter(), reason="this jax has no Pallas GPU interpreter at jax._src.pallas.mosaic_gpu"
+)
 
 
 @pytest.fixture(scope="module")
@@ -42,6 +43,7 @@ def values_200(sarl):
 
 
 @needs_interpreter
+@pytest.mark.slow
 def test_kernel_is_within_bf16_rounding_of_the_float32_network(sarl, values_200):
     network, params = sarl
     state, mask, values = values_200
@@ -73,12 +75,14 @@ def test_narrower_padding_and_kept_embeddings_change_nothing(sarl, values_200, w
     as pass 2 would round its recomputed ones) instead of recomputing them."""
     _, params = sarl
     state, mask, values = values_200
-    config = wgmma.WgmmaConfig(programs=2, registers=False, width=width, keep_embeddings=keep, warpgroups=1,
-                                    interpret=True)
+    config = wgmma.WgmmaConfig(
+        programs=2, registers=False, width=width, keep_embeddings=keep, warpgroups=1, interpret=True
+    )
     np.testing.assert_allclose(wgmma.sarl_values(params, state, mask, config), values, rtol=1e-5, atol=1e-6)
 
 
 @needs_interpreter
+@pytest.mark.slow
 def test_two_warpgroups_a_program_change_nothing(sarl, values_200):
     """``warpgroups=2``: two warpgroups of a program walk alternate tiles over the one copy of the weights (4 tiles
     over 2 programs: one each; over 1: two each, so each warpgroup's second tile reuses its buffers)."""
@@ -87,8 +91,9 @@ def test_two_warpgroups_a_program_change_nothing(sarl, values_200):
     for programs in (1, 2):
         config = wgmma.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=2, interpret=True)
         reference = wgmma.WgmmaConfig(programs=programs, registers=True, width=112, warpgroups=1, interpret=True)
-        np.testing.assert_array_equal(wgmma.sarl_values(params, state, mask, config),
-                                      wgmma.sarl_values(params, state, mask, reference))
+        np.testing.assert_array_equal(
+            wgmma.sarl_values(params, state, mask, config), wgmma.sarl_values(params, state, mask, reference)
+        )
 
 
 @needs_interpreter
@@ -105,6 +110,7 @@ def test_the_tail_kernel_agrees_with_the_xla_tail(sarl, values_200):
 
 
 @needs_interpreter
+@pytest.mark.slow
 def test_the_planner_path_from_the_agents_equals_the_joint_state_path(sarl):
     """:func:`wgmma.agent_values` builds the kernel's input from robot and workers (worker-major, one pass);
     the values are those of :func:`wgmma.sarl_values` on ``features.joint_state`` to the bit."""
@@ -117,8 +123,9 @@ def test_the_planner_path_from_the_agents_equals_the_joint_state_path(sarl):
     with pytest.raises(ValueError, match="one state"):
         wgmma.agent_values(params, robot, humans)
     with pytest.raises(ValueError, match="kinematics"):
-        wgmma.agent_values(params, jax.tree.map(lambda a: a[0], robot), jax.tree.map(lambda a: a[0], humans),
-                                "diff_drive")
+        wgmma.agent_values(
+            params, jax.tree.map(lambda a: a[0], robot), jax.tree.map(lambda a: a[0], humans), "diff_drive"
+        )
 
 
 @needs_interpreter
@@ -168,6 +175,7 @@ def test_vmapped_sweep_parameters_fall_back_to_the_flax_network(sarl):
 
 
 @needs_interpreter
+@pytest.mark.slow
 def test_planner_with_the_wgmma_kernel_scores_within_bf16_rounding(sarl):
     network, params = sarl
     env = CrowdNavEnv(max_humans=WORKERS)
@@ -206,13 +214,11 @@ def test_wgmma_kernel_refuses_what_it_does_not_compute(sarl):
     with pytest.raises(ValueError, match="shared memory"):  # two warpgroups' tiles at width 128: 257 KB
         state, mask = random_sets(jax.random.key(7), 64)
         config = wgmma.WgmmaConfig(programs=1, width=128, interpret=False)
-        jax.jit(lambda p: wgmma.sarl_values(p, state, mask, config)).trace(params).lower(
-            lowering_platforms=("cuda",))
+        jax.jit(lambda p: wgmma.sarl_values(p, state, mask, config)).trace(params).lower(lowering_platforms=("cuda",))
     with pytest.raises(ValueError, match="shared memory"):  # what would not fit an H100, refused before lowering
         state, mask = random_sets(jax.random.key(7), 64)
         config = wgmma.WgmmaConfig(programs=1, keep_embeddings=True, interpret=False, **PLAIN)
-        jax.jit(lambda p: wgmma.sarl_values(p, state, mask, config)).trace(params).lower(
-            lowering_platforms=("cuda",))
+        jax.jit(lambda p: wgmma.sarl_values(p, state, mask, config)).trace(params).lower(lowering_platforms=("cuda",))
     with pytest.raises(ValueError, match="state of shape"):
         wgmma.sarl_values(params, jnp.zeros((4, 5, 12)), jnp.ones((4, 5), bool))
     wide = value_networks.make_value_network("sarl", mlp1_dims=(200, 100))

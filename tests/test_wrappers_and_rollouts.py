@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from envs import AutoReset, CrowdNavEnv, EpisodeStats
+from envs.episodes import crowdnav_summary, run_episodes
 from envs.policies import orca_robot_action
 from envs.wrappers import VmapAutoReset, reset_finished
-from envs.episodes import crowdnav_summary, run_episodes
 from jaxnav.seeding import episode_keys
 
 ENV = CrowdNavEnv()
@@ -32,18 +32,21 @@ def two_rollouts():
 
         def body(carry, key):
             obs, state = carry
-            obs, state, reward, terminated, truncated, info = step_fn(jax.random.split(key, B), state,
-                                                                      _drive_up(obs), PARAMS)
+            obs, state, reward, terminated, truncated, info = step_fn(
+                jax.random.split(key, B), state, _drive_up(obs), PARAMS
+            )
             return (obs, state), (terminated | truncated, state.robot.position, state.humans.position)
 
         return jax.lax.scan(body, (obs, state), jax.random.split(jax.random.key(1), 40))[1]
 
-    vmapped = jax.jit(lambda: run(jax.vmap(single.step, in_axes=(0, 0, 0, None)),
-                                  jax.vmap(single.reset, in_axes=(0, None))))()
+    vmapped = jax.jit(
+        lambda: run(jax.vmap(single.step, in_axes=(0, 0, 0, None)), jax.vmap(single.reset, in_axes=(0, None)))
+    )()
     chunked = jax.jit(lambda: run(batched.step, batched.reset))()
     return vmapped, chunked
 
 
+@pytest.mark.slow
 def test_auto_reset_draws_a_fresh_scenario(two_rollouts):
     done, robot, humans = (np.asarray(a) for a in two_rollouts[0])
     assert done.sum() > 10  # driving straight through a crossing crowd ends episodes
@@ -62,19 +65,31 @@ def test_reset_finished_selects_and_scatters_the_same_rows():
     """Every leaf by scatter (the default), every leaf by select, and a mix give the same rows, also when more envs
     finish than one chunk holds (the loop's later trips)."""
     batch, chunk = 12, 3
-    current = {"small": jnp.arange(batch * 2, dtype=jnp.float32).reshape(batch, 2),
-               "big": jnp.arange(batch * 200, dtype=jnp.int32).reshape(batch, 200), "flag": jnp.zeros(batch, bool)}
+    current = {
+        "small": jnp.arange(batch * 2, dtype=jnp.float32).reshape(batch, 2),
+        "big": jnp.arange(batch * 200, dtype=jnp.int32).reshape(batch, 200),
+        "flag": jnp.zeros(batch, bool),
+    }
 
     def reset_batch(keys):
         n = keys.shape[0]
-        return {"small": -jnp.stack([keys, keys], 1).astype(jnp.float32),
-                "big": jnp.broadcast_to(-keys[:, None], (n, 200)), "flag": jnp.ones(n, bool)}
+        return {
+            "small": -jnp.stack([keys, keys], 1).astype(jnp.float32),
+            "big": jnp.broadcast_to(-keys[:, None], (n, 200)),
+            "flag": jnp.ones(n, bool),
+        }
 
     keys = jnp.arange(100, 100 + batch, dtype=jnp.int32)
     for pattern in ([0] * batch, [1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 1], [1] * 7 + [0] * 5, [1] * batch):
         done = jnp.array(pattern, bool)
-        expected = {k: np.where(np.asarray(done).reshape((batch,) + (1,) * (v.ndim - 1)), np.asarray(reset_batch(keys)[k]),
-                                np.asarray(v)) for k, v in current.items()}
+        expected = {
+            k: np.where(
+                np.asarray(done).reshape((batch,) + (1,) * (v.ndim - 1)),
+                np.asarray(reset_batch(keys)[k]),
+                np.asarray(v),
+            )
+            for k, v in current.items()
+        }
         for row_bytes in (0, 1, 16, 10**6):
             out = jax.jit(lambda d, _b=row_bytes: reset_finished(reset_batch, keys, d, current, chunk, _b))(done)
             for k in current:
@@ -86,8 +101,9 @@ def test_episode_stats_report_finished_episodes():
     obs, state = env.reset(jax.random.key(0), PARAMS)
     total, steps = 0.0, 0
     for _ in range(97):
-        obs, state, reward, terminated, truncated, info = env.step(jax.random.key(0), state, jnp.array([0.0, 1.0]),
-                                                                   PARAMS)
+        obs, state, reward, terminated, truncated, info = env.step(
+            jax.random.key(0), state, jnp.array([0.0, 1.0]), PARAMS
+        )
         total += float(reward)
         steps += 1
         if terminated or truncated:

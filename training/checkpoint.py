@@ -23,12 +23,14 @@ def _manager(run_dir: Path, create: bool = True) -> ocp.CheckpointManager:
     process = {}
     if jax.process_count() > 1:
         process["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
-            primary_host=jax.process_index(), active_processes={jax.process_index()})
+            primary_host=jax.process_index(), active_processes={jax.process_index()}
+        )
         if create:  # orbax creates the directory only when every process takes part
             directory.mkdir(parents=True, exist_ok=True)
             create = False
-    options = ocp.CheckpointManagerOptions(max_to_keep=MAX_TO_KEEP, create=create, enable_async_checkpointing=False,
-                                           **process)
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=MAX_TO_KEEP, create=create, enable_async_checkpointing=False, **process
+    )
     return ocp.CheckpointManager(directory, options=options)
 
 

@@ -155,12 +155,28 @@ def validate(config: DictConfig) -> None:
         if value < 0 or (value == 0 and not allow_zero):
             raise ValueError(f"{path} must be {'>= 0' if allow_zero else '> 0'}, got {value}")
 
-    for path in ("imitation.batch_size", "imitation.parallel_envs", "imitation.learning_rate",
-                 "rl.parallel_envs", "rl.batch_size", "rl.learning_rate", "rl.capacity",
-                 "rl.target_update_interval", "rl.epsilon_decay", "eval.val_interval", "checkpoint_interval"):
+    for path in (
+        "imitation.batch_size",
+        "imitation.parallel_envs",
+        "imitation.learning_rate",
+        "rl.parallel_envs",
+        "rl.batch_size",
+        "rl.learning_rate",
+        "rl.capacity",
+        "rl.target_update_interval",
+        "rl.epsilon_decay",
+        "eval.val_interval",
+        "checkpoint_interval",
+    ):
         positive(path)
-    for path in ("imitation.episodes", "imitation.epochs", "rl.episodes", "rl.updates_per_iteration",
-                 "eval.val_episodes", "eval.test_episodes"):
+    for path in (
+        "imitation.episodes",
+        "imitation.epochs",
+        "rl.episodes",
+        "rl.updates_per_iteration",
+        "eval.val_episodes",
+        "eval.test_episodes",
+    ):
         positive(path, allow_zero=True)
     for path in ("imitation.optimizer", "rl.optimizer"):
         if OmegaConf.select(config, path) not in OPTIMIZERS:
@@ -169,20 +185,28 @@ def validate(config: DictConfig) -> None:
         value = OmegaConf.select(config, path)
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{path} must be in [0, 1], got {value}")
-    choices = (("env.scenario", SCENARIOS), ("imitation.demonstrator", DEMONSTRATORS), ("kl.mode", KL_MODES),
-               ("planner.value_backend", value_backends.names()))
+    choices = (
+        ("env.scenario", SCENARIOS),
+        ("imitation.demonstrator", DEMONSTRATORS),
+        ("kl.mode", KL_MODES),
+        ("planner.value_backend", value_backends.names()),
+    )
     for path, allowed in choices:
         if OmegaConf.select(config, path) not in allowed:
             raise ValueError(f"{path} must be one of {allowed}, got {OmegaConf.select(config, path)!r}")
     if config.env.scenario == "site" and config.env.kinematics != "unicycle":
-        raise ValueError(f"the site robot is a unicycle (Husky); set env.kinematics=unicycle, got {config.env.kinematics!r}")
+        raise ValueError(
+            f"the site robot is a unicycle (Husky); set env.kinematics=unicycle, got {config.env.kinematics!r}"
+        )
     if config.env.scenario == "site" and config.env.site.layout_pool < 1:
         raise ValueError(f"env.site.layout_pool must be >= 1, got {config.env.site.layout_pool}")
     if config.kl.weight < 0 or config.kl.floor <= 0 or config.kl.temperature <= 0:
         raise ValueError(f"kl.weight must be >= 0 and kl.floor, kl.temperature > 0, got {dict(config.kl)}")
     if config.imitation.demonstrator == "orca" and config.env.kinematics != "holonomic" and config.imitation.episodes:
-        raise ValueError("the ORCA demonstrator drives a holonomic robot; use imitation.demonstrator=dwa for "
-                         f"env.kinematics={config.env.kinematics!r}")
+        raise ValueError(
+            "the ORCA demonstrator drives a holonomic robot; use imitation.demonstrator=dwa for "
+            f"env.kinematics={config.env.kinematics!r}"
+        )
     if config.devices < 0:
         raise ValueError(f"devices must be >= 0 (0 = all local devices), got {config.devices}")
     if config.imitation.episodes == 0 and config.rl.episodes == 0:

@@ -25,7 +25,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -45,7 +45,7 @@ class CurriculumConfig:
     name: str = "curriculum"
     seed: int = 0
     base: dict[str, Any] = field(default_factory=dict)  # TrainConfig keys shared by every stage
-    pretrained: Optional[str] = None  # a run directory that replaces stage 0
+    pretrained: str | None = None  # a run directory that replaces stage 0
     stages: list[StageSpec] = field(default_factory=list)
     shift_episodes: int = 100  # validation episodes of the per-stage policy-shift measurement
 
@@ -76,8 +76,10 @@ def load_curriculum(config: DictConfig | dict) -> DictConfig:
 def stage_config(curriculum: DictConfig, index: int) -> DictConfig:
     """The full training config of stage ``index`` (base, then the stage's overrides)."""
     stage = curriculum.stages[index]
-    config = OmegaConf.merge(OmegaConf.create(OmegaConf.to_container(curriculum.base, resolve=True)),
-                             OmegaConf.create(OmegaConf.to_container(stage.overrides, resolve=True)))
+    config = OmegaConf.merge(
+        OmegaConf.create(OmegaConf.to_container(curriculum.base, resolve=True)),
+        OmegaConf.create(OmegaConf.to_container(stage.overrides, resolve=True)),
+    )
     config.name = f"{curriculum.name}/{stage.name}"
     config.seed = curriculum.seed
     if index > 0 and OmegaConf.select(stage.overrides, "imitation.episodes") is None:
@@ -100,12 +102,18 @@ def schedule(curriculum: DictConfig) -> list[dict]:
         config = stage_config(curriculum, index)
         skipped = index == 0 and curriculum.pretrained is not None
         episodes = 0 if skipped else int(config.rl.episodes)
-        plan.append({
-            "stage": index, "name": curriculum.stages[index].name, "scenario": config.env.scenario,
-            "first_episode": start, "last_episode": start + episodes, "imitation_episodes":
-            0 if skipped else int(config.imitation.episodes), "kl_weight": float(config.kl.weight) if index else 0.0,
-            "pretrained": curriculum.pretrained if skipped else None,
-        })
+        plan.append(
+            {
+                "stage": index,
+                "name": curriculum.stages[index].name,
+                "scenario": config.env.scenario,
+                "first_episode": start,
+                "last_episode": start + episodes,
+                "imitation_episodes": 0 if skipped else int(config.imitation.episodes),
+                "kl_weight": float(config.kl.weight) if index else 0.0,
+                "pretrained": curriculum.pretrained if skipped else None,
+            }
+        )
         start += episodes
     return plan
 
@@ -167,8 +175,15 @@ def run_curriculum(config: DictConfig | dict, out_dir, resume: bool = False, pro
             result = json.loads((directory / "results.json").read_text())
         else:
             stage_resume = resume and checkpoint.latest_step(directory) is not None
-            result = train(config, directory, resume=stage_resume, progress=progress, trainer=trainer,
-                           init_net_params=previous, reference_params=previous)
+            result = train(
+                config,
+                directory,
+                resume=stage_resume,
+                progress=progress,
+                trainer=trainer,
+                init_net_params=previous,
+                reference_params=previous,
+            )
         params = final_params(directory, trainer)
         entry.update(train_seconds=result["train_seconds"], rl_episodes=result["rl_episodes"], test=result["test"])
         if previous is not None and curriculum.shift_episodes:
@@ -203,8 +218,9 @@ def slim_run(run_dir, destination) -> Path:
     destination.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(config, destination / "config.yaml")
     slim = Trainer(config)
-    checkpoint.save(destination, int(step), slim.init_train_state(net_params, slim.empty_memory()),
-                    {"slim_copy_of": str(source)})
+    checkpoint.save(
+        destination, int(step), slim.init_train_state(net_params, slim.empty_memory()), {"slim_copy_of": str(source)}
+    )
     for name in ("results.json", "metrics.jsonl", "curves.png"):
         if (source / name).is_file():
             shutil.copy2(source / name, destination / name)

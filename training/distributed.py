@@ -15,8 +15,9 @@ import jax
 import numpy as np
 
 
-def initialize(coordinator_address: str | None = None, num_processes: int | None = None,
-               process_id: int | None = None) -> tuple[int, int]:
+def initialize(
+    coordinator_address: str | None = None, num_processes: int | None = None, process_id: int | None = None
+) -> tuple[int, int]:
     """Connect this process to the others; returns ``(process_index, process_count)``.
 
     With no arguments JAX detects the cluster (SLURM, Open MPI, Kubernetes, TPU pods); on plain hosts
@@ -32,8 +33,9 @@ def initialize(coordinator_address: str | None = None, num_processes: int | None
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
     except (AttributeError, ValueError):  # pragma: no cover - a jax without the option
         pass
-    jax.distributed.initialize(coordinator_address=coordinator_address, num_processes=num_processes,
-                               process_id=process_id)
+    jax.distributed.initialize(
+        coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id
+    )
     return jax.process_index(), jax.process_count()
 
 

@@ -13,7 +13,9 @@ import numpy as np  # noqa: E402
 
 def _series(entries, key):
     points = [(e["episodes"], e[key]) for e in entries if key in e and e[key] is not None]
-    return (np.array([p[0] for p in points]), np.array([p[1] for p in points])) if points else (np.array([]), np.array([]))
+    return (
+        (np.array([p[0] for p in points]), np.array([p[1] for p in points])) if points else (np.array([]), np.array([]))
+    )
 
 
 def plot_curves(entries: list[dict], path, title: str = "training") -> Path:
@@ -21,13 +23,17 @@ def plot_curves(entries: list[dict], path, title: str = "training") -> Path:
     rl = [e for e in entries if e.get("phase") == "rl"]
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
     ax = axes[0, 0]
-    for key, label, colour in (("train_success", "train success", "tab:green"),
-                               ("train_collision", "train collision", "tab:red"),
-                               ("train_timeout", "train timeout", "tab:gray")):
+    for key, label, colour in (
+        ("train_success", "train success", "tab:green"),
+        ("train_collision", "train collision", "tab:red"),
+        ("train_timeout", "train timeout", "tab:gray"),
+    ):
         x, y = _series(rl, key)
         ax.plot(x, y, color=colour, alpha=0.35, lw=1, label=label)
-    for key, label, colour in (("val_success_rate", "val success", "tab:green"),
-                               ("val_collision_rate", "val collision", "tab:red")):
+    for key, label, colour in (
+        ("val_success_rate", "val success", "tab:green"),
+        ("val_collision_rate", "val collision", "tab:red"),
+    ):
         x, y = _series(rl, key)
         ax.plot(x, y, "o-", color=colour, lw=2, label=label)
     ax.set(xlabel="RL episodes", ylabel="rate", ylim=(-0.02, 1.02), title="outcomes")
@@ -59,8 +65,7 @@ def plot_sweep(results: list[dict], axes: list[str], path, select: str = "succes
     against the axis value; dots are runs, the line joins the means over seeds and other axes."""
     metric = select.lstrip("-")
     columns = axes or ["seed"]
-    fig, grid = plt.subplots(2, len(columns), figsize=(4.2 * len(columns), 6.5), constrained_layout=True,
-                             squeeze=False)
+    fig, grid = plt.subplots(2, len(columns), figsize=(4.2 * len(columns), 6.5), constrained_layout=True, squeeze=False)
     stage_names = [r["name"] for r in results[0]["stages"] if "shift_kl" in r]
     for column, axis in enumerate(columns):
         x = np.array([run["seed"] if axis == "seed" else run["values"][axis] for run in results], float)
@@ -72,7 +77,7 @@ def plot_sweep(results: list[dict], axes: list[str], path, select: str = "succes
         top.set(xlabel=axis, ylabel=f"test {metric}", title=f"{metric} vs {axis}")
         for name in stage_names:
             kl = np.array([next(r["shift_kl"] for r in run["stages"] if r["name"] == name) for run in results])
-            line, = bottom.plot(values, [np.mean(kl[x == v]) for v in values], "-o", label=name)
+            (line,) = bottom.plot(values, [np.mean(kl[x == v]) for v in values], "-o", label=name)
             bottom.plot(x, kl, ".", color=line.get_color(), alpha=0.4)
         bottom.set(xlabel=axis, ylabel="KL(P_start || P_end)", title="policy shift per stage")
         if stage_names:

@@ -31,14 +31,39 @@ from envs import brax_adapter as ba
 from envs import crowdnav, site
 
 DEFAULTS = {
-    "env": {"scenario": "site", "max_workers": 4, "num_workers": 3, "num_clutter_entities": 8, "sensing": True,
-            "pool_size": 64, "time_limit": 60.0, "progress_reward": 0.1, "tasks": list(site.TASKS),
-            "local_goal_lookahead": 3.0},
-    "ppo": {"num_timesteps": 50_000_000, "num_envs": 2048, "episode_length": 237, "unroll_length": 20,
-            "batch_size": 1024, "num_minibatches": 16, "num_updates_per_batch": 4, "learning_rate": 3e-4,
-            "entropy_cost": 1e-3, "discounting": 0.99, "gae_lambda": 0.95, "clipping_epsilon": 0.2,
-            "max_grad_norm": 1.0, "normalize_observations": True, "reward_scaling": 1.0, "num_evals": 10,
-            "num_eval_envs": 256, "policy_hidden": [256, 256], "value_hidden": [256, 256]},
+    "env": {
+        "scenario": "site",
+        "max_workers": 4,
+        "num_workers": 3,
+        "num_clutter_entities": 8,
+        "sensing": True,
+        "pool_size": 64,
+        "time_limit": 60.0,
+        "progress_reward": 0.1,
+        "tasks": list(site.TASKS),
+        "local_goal_lookahead": 3.0,
+    },
+    "ppo": {
+        "num_timesteps": 50_000_000,
+        "num_envs": 2048,
+        "episode_length": 237,
+        "unroll_length": 20,
+        "batch_size": 1024,
+        "num_minibatches": 16,
+        "num_updates_per_batch": 4,
+        "learning_rate": 3e-4,
+        "entropy_cost": 1e-3,
+        "discounting": 0.99,
+        "gae_lambda": 0.95,
+        "clipping_epsilon": 0.2,
+        "max_grad_norm": 1.0,
+        "normalize_observations": True,
+        "reward_scaling": 1.0,
+        "num_evals": 10,
+        "num_eval_envs": 256,
+        "policy_hidden": [256, 256],
+        "value_hidden": [256, 256],
+    },
     "seed": 0,
 }
 
@@ -66,10 +91,17 @@ def make_env(config, key=None):
         env = crowdnav.CrowdNavEnv(max_humans=int(e.max_workers), kinematics_model="unicycle")
         params = env.make_params(num_humans=int(e.num_workers), time_limit=float(e.time_limit))
     else:
-        env = site.SiteEnv(max_workers=int(e.max_workers), num_clutter_entities=int(e.num_clutter_entities),
-                           sensing_on=bool(e.sensing), tasks=tuple(e.tasks))
-        params = env.make_params(workers=dict(num_workers=int(e.num_workers)), time_limit=float(e.time_limit),
-                                 local_goal_lookahead=float(e.local_goal_lookahead))
+        env = site.SiteEnv(
+            max_workers=int(e.max_workers),
+            num_clutter_entities=int(e.num_clutter_entities),
+            sensing_on=bool(e.sensing),
+            tasks=tuple(e.tasks),
+        )
+        params = env.make_params(
+            workers=dict(num_workers=int(e.num_workers)),
+            time_limit=float(e.time_limit),
+            local_goal_lookahead=float(e.local_goal_lookahead),
+        )
         key = jax.random.PRNGKey(int(config.seed) + 10_000) if key is None else key
         params = env.with_layout_pool(params, key, int(e.pool_size))
     return ba.BraxNavEnv(env, params, progress_reward=float(e.progress_reward)), env, params
@@ -112,9 +144,11 @@ def _device_put_replicated_shim():
 def _network_factory(config):
     from brax.training.agents.ppo import networks as ppo_networks
 
-    return functools.partial(ppo_networks.make_ppo_networks,
-                             policy_hidden_layer_sizes=tuple(int(n) for n in config.ppo.policy_hidden),
-                             value_hidden_layer_sizes=tuple(int(n) for n in config.ppo.value_hidden))
+    return functools.partial(
+        ppo_networks.make_ppo_networks,
+        policy_hidden_layer_sizes=tuple(int(n) for n in config.ppo.policy_hidden),
+        value_hidden_layer_sizes=tuple(int(n) for n in config.ppo.value_hidden),
+    )
 
 
 def train(config, out_dir: str | None = None, brax_env=None, quiet: bool = False) -> dict:
@@ -135,8 +169,11 @@ def train(config, out_dir: str | None = None, brax_env=None, quiet: bool = False
     start = time.perf_counter()
 
     def progress(step, metrics):
-        row = {"step": int(step), "seconds": time.perf_counter() - start,
-               **{k: float(v) for k, v in metrics.items() if jnp.ndim(v) == 0}}
+        row = {
+            "step": int(step),
+            "seconds": time.perf_counter() - start,
+            **{k: float(v) for k, v in metrics.items() if jnp.ndim(v) == 0},
+        }
         log.append(row)
         if out:
             with open(out / "metrics.jsonl", "a") as f:
@@ -158,23 +195,47 @@ def train(config, out_dir: str | None = None, brax_env=None, quiet: bool = False
         from jaxnav.provenance import provenance
 
         final = {k: float(v) for k, v in metrics.items() if jnp.ndim(v) == 0}
-        (out / "results.json").write_text(json.dumps(
-            {"wall_seconds_incl_compile": seconds, "final_metrics": final, "evaluations": log,
-             "observation_size": brax_env.observation_size, "provenance": provenance()}, indent=2))
+        (out / "results.json").write_text(
+            json.dumps(
+                {
+                    "wall_seconds_incl_compile": seconds,
+                    "final_metrics": final,
+                    "evaluations": log,
+                    "observation_size": brax_env.observation_size,
+                    "provenance": provenance(),
+                },
+                indent=2,
+            )
+        )
     return {"params": params, "make_policy": make_policy, "metrics": metrics, "log": log, "seconds": seconds}
 
 
 def _train_call(ppo_train, brax_env, p, config, progress, policy_params_fn=lambda *args: None):
     return ppo_train.train(
-        environment=brax_env, num_timesteps=int(p.num_timesteps), num_envs=int(p.num_envs),
-        episode_length=int(p.episode_length), wrap_env_fn=ba.wrap_for_training, unroll_length=int(p.unroll_length),
-        batch_size=int(p.batch_size), num_minibatches=int(p.num_minibatches),
-        num_updates_per_batch=int(p.num_updates_per_batch), learning_rate=float(p.learning_rate),
-        entropy_cost=float(p.entropy_cost), discounting=float(p.discounting), gae_lambda=float(p.gae_lambda),
-        clipping_epsilon=float(p.clipping_epsilon), max_grad_norm=float(p.max_grad_norm),
-        normalize_observations=bool(p.normalize_observations), reward_scaling=float(p.reward_scaling),
-        num_evals=int(p.num_evals), num_eval_envs=int(p.num_eval_envs), seed=int(config.seed),
-        network_factory=_network_factory(config), progress_fn=progress, policy_params_fn=policy_params_fn)
+        environment=brax_env,
+        num_timesteps=int(p.num_timesteps),
+        num_envs=int(p.num_envs),
+        episode_length=int(p.episode_length),
+        wrap_env_fn=ba.wrap_for_training,
+        unroll_length=int(p.unroll_length),
+        batch_size=int(p.batch_size),
+        num_minibatches=int(p.num_minibatches),
+        num_updates_per_batch=int(p.num_updates_per_batch),
+        learning_rate=float(p.learning_rate),
+        entropy_cost=float(p.entropy_cost),
+        discounting=float(p.discounting),
+        gae_lambda=float(p.gae_lambda),
+        clipping_epsilon=float(p.clipping_epsilon),
+        max_grad_norm=float(p.max_grad_norm),
+        normalize_observations=bool(p.normalize_observations),
+        reward_scaling=float(p.reward_scaling),
+        num_evals=int(p.num_evals),
+        num_eval_envs=int(p.num_eval_envs),
+        seed=int(config.seed),
+        network_factory=_network_factory(config),
+        progress_fn=progress,
+        policy_params_fn=policy_params_fn,
+    )
 
 
 def make_policy_fn(brax_env: ba.BraxNavEnv, config, params, deterministic: bool = True):
@@ -187,10 +248,10 @@ def make_policy_fn(brax_env: ba.BraxNavEnv, config, params, deterministic: bool 
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import networks as ppo_networks
 
-    preprocess = running_statistics.normalize if bool(config.ppo.normalize_observations) else (
-        lambda x, y: x)
-    networks = _network_factory(config)(brax_env.observation_size, brax_env.action_size,
-                                        preprocess_observations_fn=preprocess)
+    preprocess = running_statistics.normalize if bool(config.ppo.normalize_observations) else (lambda x, y: x)
+    networks = _network_factory(config)(
+        brax_env.observation_size, brax_env.action_size, preprocess_observations_fn=preprocess
+    )
     inference = ppo_networks.make_inference_fn(networks)((params[0], params[1]), deterministic=deterministic)
     # a policy trained on the task's goal (local_goal_lookahead 0) keeps seeing it, whatever the env shows
     task_goal = config.env.scenario == "site" and float(config.env.local_goal_lookahead) == 0.0
@@ -236,8 +297,10 @@ def load_run(run_dir, env=None):
     except Exception as error:  # a truncated or foreign pickle
         raise ValueError(f"{run / 'ppo_params.pkl'} is not a Brax PPO parameter file ({error})") from None
     if trained_size != brax_env.observation_size:
-        raise ValueError(f"{run}: the policy was trained on {trained_size} observation features, this env gives "
-                         f"{brax_env.observation_size} (max_workers / num_clutter_entities / scenario differ)")
+        raise ValueError(
+            f"{run}: the policy was trained on {trained_size} observation features, this env gives "
+            f"{brax_env.observation_size} (max_workers / num_clutter_entities / scenario differ)"
+        )
     return brax_env, config, params
 
 

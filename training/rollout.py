@@ -9,7 +9,8 @@
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +35,9 @@ class Trajectory(NamedTuple):
     agreement: jnp.ndarray  # (T, E) the reference model's greedy pick equals the policy's
 
 
-def collect(env, env_params, policy: Callable, featurize: Callable, keys, num_steps: int, policy_args=None) -> Trajectory:
+def collect(
+    env, env_params, policy: Callable, featurize: Callable, keys, num_steps: int, policy_args=None
+) -> Trajectory:
     """Play one episode per key.
 
     ``policy(key, state, args) -> (action, explored, (shift_kl, agreement))`` for one environment;

@@ -52,7 +52,14 @@ class MetricsLog:
 
 
 def _progress(enabled: bool):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     return Progress(
         TextColumn("{task.description}"),
@@ -64,9 +71,16 @@ def _progress(enabled: bool):
     )
 
 
-def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = False, progress: bool = True,
-          stop_after_iterations: int | None = None, trainer: Trainer | None = None, init_net_params=None,
-          reference_params=None) -> dict:
+def train(
+    config: DictConfig | dict | None,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    stop_after_iterations: int | None = None,
+    trainer: Trainer | None = None,
+    init_net_params=None,
+    reference_params=None,
+) -> dict:
     """Train (or resume) into ``out_dir``; returns the results dict (also written to ``results.json``).
 
     ``stop_after_iterations`` stops early after that many RL iterations of this call, having
@@ -111,7 +125,9 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
             net_params, memory, il_stats = trainer.imitation(progress=bar, init_net_params=init_net_params)
             il_entry = {"phase": "il", **il_stats, "wall_seconds": time.perf_counter() - started}
             if cfg.imitation.episodes and cfg.eval.val_episodes:
-                il_entry.update({f"val_{k}": v for k, v in trainer.evaluate(net_params, "val", cfg.eval.val_episodes).items()})
+                il_entry.update(
+                    {f"val_{k}": v for k, v in trainer.evaluate(net_params, "val", cfg.eval.val_episodes).items()}
+                )
             log.write(il_entry)
             ts = trainer._init_state(net_params, memory)
             checkpoint.save(out, 0, ts, {"wall_seconds": time.perf_counter() - started})
@@ -124,7 +140,13 @@ def train(config: DictConfig | dict | None, out_dir: str | Path, resume: bool = 
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
             iteration = int(ts.iteration)
             wall = elapsed_before + time.perf_counter() - started
-            entry = {"phase": "rl", "iteration": iteration, "episodes": int(ts.episodes), **metrics, "wall_seconds": wall}
+            entry = {
+                "phase": "rl",
+                "iteration": iteration,
+                "episodes": int(ts.episodes),
+                **metrics,
+                "wall_seconds": wall,
+            }
             if iteration % val_every == 0 or iteration == rl_iterations:
                 val = trainer.evaluate(ts.net_params, "val", cfg.eval.val_episodes) if cfg.eval.val_episodes else {}
                 entry.update({f"val_{k}": v for k, v in val.items()})

@@ -36,7 +36,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -46,19 +46,26 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from jaxnav.provenance import provenance
 from jaxnav.seeding import episode_keys
 from training import checkpoint
-from training.curriculum import load_curriculum, stage_config, stage_dir, final_params, check_compatible
+from training.curriculum import check_compatible, final_params, load_curriculum, stage_config, stage_dir
 
 METHODS = ("grid", "random")
 STAGE_KEYS = ("kl.weight", "rl.learning_rate", "rl.episodes")
-STATIC_ENV = ("layout", "layout_pool", "time_step", "time_limit", "num_humans", "workers.num_workers",
-              "workers.crowd_model")
+STATIC_ENV = (
+    "layout",
+    "layout_pool",
+    "time_step",
+    "time_limit",
+    "num_humans",
+    "workers.num_workers",
+    "workers.crowd_model",
+)
 
 
 @dataclass
 class SweepConfig:
     name: str = "sweep"
     curriculum: Any = None  # a preset name / YAML path, or the curriculum mapping itself
-    pretrained: Optional[str] = None  # stage-0 run; else stage 0 is trained once into out/00_<name>
+    pretrained: str | None = None  # stage-0 run; else stage 0 is trained once into out/00_<name>
     seeds: list[int] = field(default_factory=lambda: [0])
     method: str = "grid"
     samples: int = 8  # random: combinations drawn
@@ -118,18 +125,22 @@ def axis_targets(curriculum: DictConfig, path: str) -> list[tuple[int, str]]:
     if key in STAGE_KEYS:
         return [(index, key) for index in stages]
     if key.startswith("env.params."):
-        env_path = key[len("env.params."):]
+        env_path = key[len("env.params.") :]
         if any(env_path == s or env_path.startswith(s + ".") for s in STATIC_ENV):
-            raise ValueError(f"sweep axis {path!r} is structural (it changes shapes, the layout pool or the "
-                             "episode horizon); sweep it as separate sweeps")
+            raise ValueError(
+                f"sweep axis {path!r} is structural (it changes shapes, the layout pool or the "
+                "episode horizon); sweep it as separate sweeps"
+            )
         for index in stages:
-            from training.trainer import build_env, apply_env_overrides
+            from training.trainer import apply_env_overrides, build_env
 
             _, params = build_env(stage_config(curriculum, index), pool_phase=None)
             apply_env_overrides(params, {env_path: 0.0})  # raises for an unknown path
         return [(index, key) for index in stages]
-    raise ValueError(f"cannot sweep {path!r}: sweepable are {STAGE_KEYS} and env.params.<path>, optionally "
-                     "prefixed by stages.<name>.")
+    raise ValueError(
+        f"cannot sweep {path!r}: sweepable are {STAGE_KEYS} and env.params.<path>, optionally "
+        "prefixed by stages.<name>."
+    )
 
 
 def _axis_values(path: str, values, method: str):
@@ -142,7 +153,9 @@ def _axis_values(path: str, values, method: str):
         if not low < high or (values.get("log") and low <= 0):
             raise ValueError(f"sweep axis {path!r}: need low < high (and low > 0 for log), got {dict(values)}")
         return values
-    raise ValueError(f"sweep axis {path!r}: give a list of values{' or {low, high, log}' if method == 'random' else ''}")
+    raise ValueError(
+        f"sweep axis {path!r}: give a list of values{' or {low, high, log}' if method == 'random' else ''}"
+    )
 
 
 def combinations(sweep: DictConfig) -> list[dict[str, float]]:
@@ -169,8 +182,10 @@ def combinations(sweep: DictConfig) -> list[dict[str, float]]:
 
 def runs(sweep: DictConfig) -> list[dict]:
     """Every run: ``{"index", "seed", "values"}`` (combinations x seeds)."""
-    return [{"index": i, "seed": int(seed), "values": combo}
-            for i, (combo, seed) in enumerate(itertools.product(combinations(sweep), sweep.seeds))]
+    return [
+        {"index": i, "seed": int(seed), "values": combo}
+        for i, (combo, seed) in enumerate(itertools.product(combinations(sweep), sweep.seeds))
+    ]
 
 
 def run_curriculum_config(curriculum: DictConfig, run: dict) -> DictConfig:
@@ -191,8 +206,12 @@ def run_curriculum_config(curriculum: DictConfig, run: dict) -> DictConfig:
 def _stage_hyper(config: DictConfig, run: dict, targets: dict[str, list[tuple[int, str]]], index: int):
     from training.trainer import RunHyper
 
-    hyper = RunHyper(seed=jnp.int32(run["seed"]), learning_rate=jnp.float32(config.rl.learning_rate),
-                     kl_weight=jnp.float32(config.kl.weight), env_overrides={})
+    hyper = RunHyper(
+        seed=jnp.int32(run["seed"]),
+        learning_rate=jnp.float32(config.rl.learning_rate),
+        kl_weight=jnp.float32(config.kl.weight),
+        env_overrides={},
+    )
     episodes = int(config.rl.episodes)
     overrides = {}
     for path, value in run["values"].items():
@@ -206,7 +225,7 @@ def _stage_hyper(config: DictConfig, run: dict, targets: dict[str, list[tuple[in
             elif key == "rl.episodes":
                 episodes = int(round(value))
             else:
-                overrides[key[len("env.params."):]] = jnp.float32(value)
+                overrides[key[len("env.params.") :]] = jnp.float32(value)
     if episodes < 1:
         raise ValueError(f"run {run['index']}: stage {index} needs rl.episodes >= 1, got {episodes}")
     iterations = math.ceil(episodes / config.rl.parallel_envs)
@@ -238,6 +257,7 @@ def _batched_iteration(trainer):
 def _batched_greedy(trainer, with_reference: bool):
     """Greedy episodes of every run on shared keys; ``with_reference`` also scores the policy shift."""
     if with_reference:
+
         def greedy(net_params, hyper, keys, base_params, reference):
             return trainer._greedy_trajectories(net_params, keys, _overridden(base_params, hyper), reference)
 
@@ -263,10 +283,9 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
     """
     from rich.console import Console
 
+    from training import distributed
     from training.run import _progress, train
     from training.trainer import Trainer
-
-    from training import distributed
 
     sweep, curriculum = load_sweep(config)
     out = Path(out_dir)
@@ -295,8 +314,13 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
         stage0 = Trainer(config0)
         if lead:
             if not (directory / "results.json").is_file():
-                train(config0, directory, resume=checkpoint.latest_step(directory) is not None, progress=progress,
-                      trainer=stage0)
+                train(
+                    config0,
+                    directory,
+                    resume=checkpoint.latest_step(directory) is not None,
+                    progress=progress,
+                    trainer=stage0,
+                )
             pretrained = final_params(directory, stage0)
         else:
             pretrained = stage0.init_net_params(jax.random.key(0))  # shapes only: replaced by the broadcast
@@ -372,12 +396,19 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
         result["reproduce"] = OmegaConf.to_container(run_curriculum_config(curriculum, result))["stages"]
     best = _best(results, sweep.select)
     summary = {
-        "name": sweep.name, "runs": count, "devices": num_devices * processes, "processes": processes,
+        "name": sweep.name,
+        "runs": count,
+        "devices": num_devices * processes,
+        "processes": processes,
         "process": process,
-        "batched": not one_by_one, "stage_seconds": [max(s[i] for s in seconds) for i in range(len(stage_seconds))],
+        "batched": not one_by_one,
+        "stage_seconds": [max(s[i] for s in seconds) for i in range(len(stage_seconds))],
         "wall_seconds": time.perf_counter() - started,
-        "select": sweep.select, "best_run": best["index"], "results": results,
-        "sweep": OmegaConf.to_container(sweep, resolve=True), "provenance": provenance(),
+        "select": sweep.select,
+        "best_run": best["index"],
+        "results": results,
+        "sweep": OmegaConf.to_container(sweep, resolve=True),
+        "provenance": provenance(),
     }
     if not lead:
         summary["net_params"] = net_params
@@ -407,19 +438,29 @@ def _chunked_greedy(program, trainer, params, hypers, phase, episodes, shard, re
 
 
 def _batched_shift(trainer, params, reference, hypers, episodes, shard):
-    trajectory = _chunked_greedy(_batched_greedy(trainer, with_reference=True), trainer, params, hypers, "val", episodes, shard, reference)
+    trajectory = _chunked_greedy(
+        _batched_greedy(trainer, with_reference=True), trainer, params, hypers, "val", episodes, shard, reference
+    )
     active = np.asarray(trajectory.active)  # (R, T, E)
     kl, agree = np.asarray(trajectory.shift_kl), np.asarray(trajectory.agreement)
     steps = np.maximum(active.sum(axis=(1, 2)), 1)
-    return [{"shift_kl": float(kl[r].sum() / steps[r]), "agreement": float(agree[r].sum() / steps[r]),
-             "shift_states": int(active[r].sum())} for r in range(active.shape[0])]
+    return [
+        {
+            "shift_kl": float(kl[r].sum() / steps[r]),
+            "agreement": float(agree[r].sum() / steps[r]),
+            "shift_states": int(active[r].sum()),
+        }
+        for r in range(active.shape[0])
+    ]
 
 
 def _batched_test(trainer, params, hypers, episodes, shard):
     from envs.episodes import crowdnav_summary, site_summary
     from training import rollout
 
-    trajectory = _chunked_greedy(_batched_greedy(trainer, with_reference=False), trainer, params, hypers, "test", episodes, shard)
+    trajectory = _chunked_greedy(
+        _batched_greedy(trainer, with_reference=False), trainer, params, hypers, "test", episodes, shard
+    )
     summaries = []
     for r in range(len(hypers)):
         one = jax.tree.map(lambda a, r=r: a[r], trajectory)
@@ -445,8 +486,11 @@ def _save_best(directory: Path, trainer, config: DictConfig, net_params, best: d
     params = jax.tree.map(lambda a: np.asarray(a[best["index"]]), net_params)
     state = trainer.init_train_state(params, memory)
     checkpoint.save(directory, 0, state, {"sweep_run": best["index"], "values": best["values"], "seed": best["seed"]})
-    (directory / "results.json").write_text(json.dumps({"config_name": final.name, "seed": best["seed"],
-                                                        "values": best["values"], "test": best["test"]}, indent=2))
+    (directory / "results.json").write_text(
+        json.dumps(
+            {"config_name": final.name, "seed": best["seed"], "values": best["values"], "test": best["test"]}, indent=2
+        )
+    )
 
 
 COLUMNS = ("success_rate", "collision_rate", "clutter_collision_rate", "timeout_rate", "nav_time", "danger_frequency")

@@ -107,8 +107,13 @@ def build_env(config: DictConfig, pool_phase: str | None = "train"):
     from envs.site import SiteEnv
 
     site = cfg.site
-    env = SiteEnv(max_workers=cfg.max_workers, num_clutter_entities=site.num_clutter_entities, sensing_on=site.sensing,
-                  tasks=tuple(site.tasks), occlusion=site.occlusion)
+    env = SiteEnv(
+        max_workers=cfg.max_workers,
+        num_clutter_entities=site.num_clutter_entities,
+        sensing_on=site.sensing,
+        tasks=tuple(site.tasks),
+        occlusion=site.occlusion,
+    )
     env_params = env.make_params(**params)
     if pool_phase is not None:
         env_params = env.with_layout_pool(env_params, layout_pool_key(config.seed, pool_phase), site.layout_pool)
@@ -174,8 +179,12 @@ class Trainer:
     # ------------------------------------------------------------------ pieces
 
     def default_hyper(self) -> RunHyper:
-        return RunHyper(seed=jnp.int32(self.config.seed), learning_rate=jnp.float32(self.config.rl.learning_rate),
-                        kl_weight=jnp.float32(self.config.kl.weight), env_overrides={})
+        return RunHyper(
+            seed=jnp.int32(self.config.seed),
+            learning_rate=jnp.float32(self.config.rl.learning_rate),
+            kl_weight=jnp.float32(self.config.kl.weight),
+            env_overrides={},
+        )
 
     @property
     def base_env_params(self):
@@ -214,15 +223,24 @@ class Trainer:
 
     def decide(self, net_params, state, key=None, epsilon=0.0, env_params=None, reference_params=None):
         env_params = self.env_params if env_params is None else env_params
-        return self.planner.act(net_params, self.plan_params, self.env, state, env_params,
-                                self.state_clutter(state, env_params), key=key, epsilon=epsilon,
-                                reference_params=reference_params)
+        return self.planner.act(
+            net_params,
+            self.plan_params,
+            self.env,
+            state,
+            env_params,
+            self.state_clutter(state, env_params),
+            key=key,
+            epsilon=epsilon,
+            reference_params=reference_params,
+        )
 
     def shift_of(self, decision, kl_config=None):
         """``(KL(P_reference || P_policy), agreement)`` of a decision made with ``reference_params``."""
         kl = self.config.kl if kl_config is None else kl_config
-        return shift.policy_shift(decision.reference_scores, decision.scores, decision.admissible, kl.mode, kl.floor,
-                                  kl.temperature)
+        return shift.policy_shift(
+            decision.reference_scores, decision.scores, decision.admissible, kl.mode, kl.floor, kl.temperature
+        )
 
     def loss(self, net_params, state, mask, value):
         predicted = self.network.apply(net_params, state, mask)
@@ -245,7 +263,11 @@ class Trainer:
 
         def policy(key, state, _):
             decision = self.decide(net_params, state, env_params=env_params, reference_params=reference_params)
-            return decision.action, jnp.bool_(False), _no_shift() if reference_params is None else self.shift_of(decision)
+            return (
+                decision.action,
+                jnp.bool_(False),
+                _no_shift() if reference_params is None else self.shift_of(decision),
+            )
 
         return rollout.collect(self.env, env_params, policy, self.featurize, keys, self.num_steps)
 
@@ -258,8 +280,15 @@ class Trainer:
             if cfg.demonstrator == "orca":
                 action = orca_robot_action(obs, self.env_params, safety_space=cfg.safety_space)
             else:
-                action = moving_goal_dwa(self.planner, self.plan_params, self.env, state, obs, self.env_params,
-                                         self.state_clutter(state, self.env_params)).action
+                action = moving_goal_dwa(
+                    self.planner,
+                    self.plan_params,
+                    self.env,
+                    state,
+                    obs,
+                    self.env_params,
+                    self.state_clutter(state, self.env_params),
+                ).action
             return action, jnp.bool_(False), _no_shift()
 
         return rollout.collect(self.env, self.env_params, policy, self.featurize, keys, self.num_steps)
@@ -285,8 +314,9 @@ class Trainer:
         ~5 s per run on the CPU, most of it compiling, and every evaluation of a run paid it). The device is
         explicit: without one orbax restores onto the devices the checkpoint was saved from and refuses a
         checkpoint written on the CPU when it is read on a GPU ("topology mismatch")."""
-        shapes = jax.eval_shape(lambda key: self.init_train_state(self.init_net_params(key), self.empty_memory()),
-                                jax.random.key(0))
+        shapes = jax.eval_shape(
+            lambda key: self.init_train_state(self.init_net_params(key), self.empty_memory()), jax.random.key(0)
+        )
         device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
         return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=device), shapes)
 
@@ -301,10 +331,15 @@ class Trainer:
         env = self.env
         count = env.max_workers + env.num_clutter_entities if self.site else env.max_humans
         robot = make_robot((0.0, 0.0), (1.0, 0.0))
-        agents = ObservableAgents(position=jnp.zeros((count, 2)), velocity=jnp.zeros((count, 2)),
-                                  radius=jnp.ones((count,)), mask=jnp.zeros((count,), bool))
-        probe = jax.eval_shape(lambda: value_networks.network_input(self.network, robot, agents,
-                                                                    self.planner.feature_kinematics))
+        agents = ObservableAgents(
+            position=jnp.zeros((count, 2)),
+            velocity=jnp.zeros((count, 2)),
+            radius=jnp.ones((count,)),
+            mask=jnp.zeros((count,), bool),
+        )
+        probe = jax.eval_shape(
+            lambda: value_networks.network_input(self.network, robot, agents, self.planner.feature_kinematics)
+        )
         return tuple(probe[0].shape)
 
     # ------------------------------------------------------------------ imitation learning
@@ -326,8 +361,11 @@ class Trainer:
             memory = self._insert(memory, trajectory, valid)
             outcomes.append(np.asarray(rollout.episode_end(trajectory)[1])[:count])
         outcomes = np.concatenate(outcomes) if outcomes else np.zeros(0, int)
-        net_params = (self.init_net_params(jax.random.fold_in(jax.random.key(seed), 7)) if init_net_params is None
-                      else init_net_params)
+        net_params = (
+            self.init_net_params(jax.random.fold_in(jax.random.key(seed), 7))
+            if init_net_params is None
+            else init_net_params
+        )
         size = int(memory.size)
         stats = {
             "demonstrations": int(cfg.episodes),
@@ -358,7 +396,9 @@ class Trainer:
 
         def update(carry, index):
             params, opt = carry
-            loss, grads = jax.value_and_grad(self.loss)(params, memory.state[index], memory.mask[index], memory.value[index])
+            loss, grads = jax.value_and_grad(self.loss)(
+                params, memory.state[index], memory.mask[index], memory.value[index]
+            )
             updates, opt = self.il_optimizer.update(grads, opt, params)
             return (optax.apply_updates(params, updates), opt), loss
 
@@ -397,9 +437,19 @@ class Trainer:
         epsilon = self.epsilon(episode_index)
 
         def policy(step_key, state, eps):
-            decision = self.decide(ts.net_params, state, key=step_key, epsilon=eps, env_params=env_params,
-                                   reference_params=reference_params)
-            return decision.action, decision.explored, _no_shift() if reference_params is None else self.shift_of(decision)
+            decision = self.decide(
+                ts.net_params,
+                state,
+                key=step_key,
+                epsilon=eps,
+                env_params=env_params,
+                reference_params=reference_params,
+            )
+            return (
+                decision.action,
+                decision.explored,
+                _no_shift() if reference_params is None else self.shift_of(decision),
+            )
 
         trajectory = rollout.collect(self.env, env_params, policy, self.featurize, keys, self.num_steps, epsilon)
         reward = trajectory.reward - hyper.kl_weight * trajectory.shift_kl
@@ -462,15 +512,23 @@ class Trainer:
         logs, shifts = [], []
         for start in range(0, episodes, chunk):
             count = min(chunk, episodes - start)
-            trajectory = self._collect_greedy(net_params, episode_keys(seed, phase, count, start=start), env_params,
-                                              reference_params)
+            trajectory = self._collect_greedy(
+                net_params, episode_keys(seed, phase, count, start=start), env_params, reference_params
+            )
             logs.append(rollout.episode_log(trajectory, self.gamma_bar))
             shifts.append((trajectory.shift_kl, trajectory.agreement, trajectory.active))
         log = jax.tree.map(lambda *parts: np.concatenate([np.asarray(p) for p in parts]), *logs)
         return log, env_params, shifts
 
-    def evaluate(self, net_params, phase: str = "test", episodes: int | None = None, seed: int | None = None,
-                 chunk: int = 500, hyper: RunHyper | None = None) -> dict:
+    def evaluate(
+        self,
+        net_params,
+        phase: str = "test",
+        episodes: int | None = None,
+        seed: int | None = None,
+        chunk: int = 500,
+        hyper: RunHyper | None = None,
+    ) -> dict:
         """Greedy episodes on ``phase`` seeds (never the train stream); CrowdNav explorer statistics
         (plus the site's outcomes on the site)."""
         episodes = self.config.eval.test_episodes if episodes is None else int(episodes)
@@ -478,8 +536,16 @@ class Trainer:
         log, env_params, _ = self._greedy_logs(net_params, phase, episodes, seed, chunk, hyper)
         return site_summary(log, env_params) if self.site else crowdnav_summary(log, env_params)
 
-    def policy_shift(self, net_params, reference_params, phase: str = "val", episodes: int | None = None,
-                     seed: int | None = None, chunk: int = 500, hyper: RunHyper | None = None) -> dict:
+    def policy_shift(
+        self,
+        net_params,
+        reference_params,
+        phase: str = "val",
+        episodes: int | None = None,
+        seed: int | None = None,
+        chunk: int = 500,
+        hyper: RunHyper | None = None,
+    ) -> dict:
         """How far ``net_params`` moved from ``reference_params``: the mean ``KL(P_reference || P)`` and
         argmax agreement over the states visited by greedy ``net_params`` episodes on ``phase`` seeds."""
         episodes = self.config.eval.val_episodes if episodes is None else int(episodes)

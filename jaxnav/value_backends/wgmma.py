@@ -101,8 +101,10 @@ class WgmmaConfig:
         if self.warpgroups not in (1, 2):
             raise ValueError(f"warpgroups must be 1 or 2, got {self.warpgroups}")
         if self.warpgroups > 1 and (self.keep_embeddings or not self.registers):
-            raise ValueError("warpgroups=2 needs registers=True and keep_embeddings=False (shared memory holds the "
-                             "weights and two warpgroups' tiles only without the staging and embedding buffers)")
+            raise ValueError(
+                "warpgroups=2 needs registers=True and keep_embeddings=False (shared memory holds the "
+                "weights and two warpgroups' tiles only without the staging and embedding buffers)"
+            )
 
 
 def _dense(tree, name):
@@ -142,11 +144,20 @@ def pack_params(params, width: int = WIDTH):
     m1, m_b1 = _dense(tree["mlp2"], "dense_1")
     d_in, d_h = w0.shape
     d_e = w1.shape[1]
-    if not (d_in == JOINT_STATE_DIM and d_h < HIDDEN and d_e < width and att1.shape[1] < width
-            and m0.shape[1] < width and att0.shape[0] == 2 * d_e and att2.shape[1] == 1):
-        raise ValueError(f"the wgmma SARL kernel needs mlp1 widths < ({HIDDEN}, {width}), attention / mlp2 hidden "
-                         f"widths < {width} and the global state; got mlp1 {d_h, d_e}, attention {att1.shape}, "
-                         f"mlp2 {m0.shape}")
+    if not (
+        d_in == JOINT_STATE_DIM
+        and d_h < HIDDEN
+        and d_e < width
+        and att1.shape[1] < width
+        and m0.shape[1] < width
+        and att0.shape[0] == 2 * d_e
+        and att2.shape[1] == 1
+    ):
+        raise ValueError(
+            f"the wgmma SARL kernel needs mlp1 widths < ({HIDDEN}, {width}), attention / mlp2 hidden "
+            f"widths < {width} and the global state; got mlp1 {d_h, d_e}, attention {att1.shape}, "
+            f"mlp2 {m0.shape}"
+        )
     d_a, d_m = att1.shape[0], m0.shape[1]
     block = _block
 
@@ -156,13 +167,21 @@ def pack_params(params, width: int = WIDTH):
         "wg": block(width, width, att0[d_e:], att_b0, d_e),
         "wae": block(width, width, att0[:d_e], None, d_e, d_a),
         "wa1": block(width, width, att1, att_b1, d_a, d_a),
-        "wa2": block(width, SCORE_COLUMNS, jnp.concatenate([jnp.tile(att2, (1, VALID_SCORE)), 0.0 * att2], axis=1),
-                     jnp.concatenate([jnp.tile(att_b2, VALID_SCORE), jnp.ones(1)]), d_a),
+        "wa2": block(
+            width,
+            SCORE_COLUMNS,
+            jnp.concatenate([jnp.tile(att2, (1, VALID_SCORE)), 0.0 * att2], axis=1),
+            jnp.concatenate([jnp.tile(att_b2, VALID_SCORE), jnp.ones(1)]),
+            d_a,
+        ),
         "wm0": block(width, width, m0, m_b0, d_e, d_m),
     }
     packed = {k: v.astype(jnp.bfloat16) for k, v in packed.items()}
-    tail = {"mlp2_last": (m1, m_b1), "ones_column": d_m,
-            "mlp3": [_dense(tree["mlp3"], f"dense_{i}") for i in range(len(tree["mlp3"]))]}
+    tail = {
+        "mlp2_last": (m1, m_b1),
+        "ones_column": d_m,
+        "mlp3": [_dense(tree["mlp3"], f"dense_{i}") for i in range(len(tree["mlp3"]))],
+    }
     return packed, tail
 
 
@@ -238,8 +257,11 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
 
     def column(x, index):
         """Column ``index`` of a WGMMA-layout ``(64, C)`` array, as a row vector ``(64,)``."""
-        ids = plgpu.broadcasted_iota(jnp.int32, x.shape, 1, layout=plgpu.Layout.WGMMA) if on_gpu else \
-            lax.broadcasted_iota(jnp.int32, x.shape, 1)
+        ids = (
+            plgpu.broadcasted_iota(jnp.int32, x.shape, 1, layout=plgpu.Layout.WGMMA)
+            if on_gpu
+            else lax.broadcasted_iota(jnp.int32, x.shape, 1)
+        )
         return jnp.where(ids == index, x, 0.0).sum(axis=1)
 
     def rows(v, shape):
@@ -259,12 +281,14 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
         stored = functools.partial(_staged, registers=False)  # a left operand stored to shared memory, always
 
         def fetch(tile, slot):
-            plgpu.copy_gmem_to_smem(x_gmem.at[:, pl.ds(tile * TILE, TILE)], x_smem.at[slot],
-                                    x_bar.at[group * slots + slot])
+            plgpu.copy_gmem_to_smem(
+                x_gmem.at[:, pl.ds(tile * TILE, TILE)], x_smem.at[slot], x_bar.at[group * slots + slot]
+            )
 
         first = lax.axis_index("program") * groups + group
         stride = programs * groups
         if slots > 1:
+
             @pl.when(first < tiles)
             def _():
                 fetch(first, 0)
@@ -297,8 +321,11 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
                     operands.append(stored(e, e_smem.at[w]))
             count = column(total, ones)
             mean = total * rows(1.0 / jnp.maximum(count, 1.0), total.shape)
-            per_set = mm(staged(mean, None if keep else e_smem), wg_s, width) if registers or not keep else \
-                mm(stored(mean, h0_smem.at[:, pl.ds(0, width)]), wg_s, width)
+            per_set = (
+                mm(staged(mean, None if keep else e_smem), wg_s, width)
+                if registers or not keep
+                else mm(stored(mean, h0_smem.at[:, pl.ds(0, width)]), wg_s, width)
+            )
 
             top = cast(jnp.full((TILE,), NEG, jnp.float32), row_layout)
             norm = cast(jnp.zeros((TILE,), jnp.float32), row_layout)
@@ -327,12 +354,17 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
 
     embedding_swizzle = swizzles["wae"]
     scratch = (
-        [plgpu.SMEM(packed[k].shape, jnp.bfloat16, transforms=_transforms(packed[k].shape[1], swizzles[k]))
-         for k in WEIGHTS],
+        [
+            plgpu.SMEM(packed[k].shape, jnp.bfloat16, transforms=_transforms(packed[k].shape[1], swizzles[k]))
+            for k in WEIGHTS
+        ],
         plgpu.SMEM((groups, slots, num_workers, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES)),
         None if registers else plgpu.SMEM((groups, TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
-        plgpu.SMEM((groups,) + ((num_workers,) if keep else ()) + (TILE, width), jnp.bfloat16,
-                   transforms=_transforms(width, embedding_swizzle)),
+        plgpu.SMEM(
+            (groups,) + ((num_workers,) if keep else ()) + (TILE, width),
+            jnp.bfloat16,
+            transforms=_transforms(width, embedding_swizzle),
+        ),
         plgpu.Barrier(num_barriers=len(weights)),
         plgpu.Barrier(num_barriers=groups * slots),
     )
@@ -344,9 +376,14 @@ def _kernel_call(features, packed, num_workers: int, ones: int, programs: int, c
         *weights_gmem, out_gmem = refs
         pl.run_scoped(lambda *s: body(x_gmem, out_gmem, weights_gmem, *s), *scratch, **shared)
 
-    return plgpu.kernel(entry, out_type=jax.ShapeDtypeStruct((sets, width), jnp.bfloat16), grid=(programs,),
-                        grid_names=("program",), interpret=interpret, **threads)(features, *weights)
-
+    return plgpu.kernel(
+        entry,
+        out_type=jax.ShapeDtypeStruct((sets, width), jnp.bfloat16),
+        grid=(programs,),
+        grid_names=("program",),
+        interpret=interpret,
+        **threads,
+    )(features, *weights)
 
 
 def pack_tail(params, width: int = WIDTH):
@@ -368,8 +405,10 @@ def pack_tail(params, width: int = WIDTH):
     d_m, d_c = m1.shape
     hidden = [k.shape[1] for k, _ in layers]
     if not (_tail_fits(hidden, width) and k0.shape[0] == SELF_STATE_DIM + d_c and d_m < width):
-        raise ValueError(f"the wgmma SARL tail needs mlp3 widths (< {HIDDEN}, < {width}..., 1) on [self state, "
-                         f"mlp2 output] and mlp2's hidden width < {width}; got mlp3 {tuple(hidden)}, mlp2 {m1.shape}")
+        raise ValueError(
+            f"the wgmma SARL tail needs mlp3 widths (< {HIDDEN}, < {width}..., 1) on [self state, "
+            f"mlp2 output] and mlp2's hidden width < {width}; got mlp3 {tuple(hidden)}, mlp2 {m1.shape}"
+        )
     crowd = -(-d_c // 16) * 16
     blocks = {
         "mlp2": _block(width, crowd, m1, m_b1, d_m),
@@ -407,8 +446,9 @@ def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret)
 
         return pl.run_scoped(scope, plgpu.ACC((TILE, columns), jnp.float32))
 
-    def body(p_gmem, o_gmem, out_gmem, weights_gmem, w_smem, p_smem, o_smem, c_smem, h_smem, a_smem, out_smem, w_bar,
-             x_bar):
+    def body(
+        p_gmem, o_gmem, out_gmem, weights_gmem, w_smem, p_smem, o_smem, c_smem, h_smem, a_smem, out_smem, w_bar, x_bar
+    ):
         group = lax.axis_index("warpgroup") if groups > 1 else 0
         _load_weights(weights_gmem, w_smem, w_bar, group)
         mlp2_w, self_w, crowd_w, *chain = w_smem
@@ -460,8 +500,9 @@ def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret)
         [plgpu.SMEM(w.shape, jnp.bfloat16, transforms=_transforms(w.shape[1], 32)) for w in weights],
         plgpu.SMEM((groups, slots, TILE, width), jnp.bfloat16, transforms=_transforms(width, 32)),
         plgpu.SMEM((groups, slots, TILE, FEATURES), jnp.bfloat16, transforms=_transforms(FEATURES, 32)),
-        None if registers else plgpu.SMEM((groups, TILE, crowd_columns), jnp.bfloat16,
-                                          transforms=_transforms(crowd_columns, 32)),
+        None
+        if registers
+        else plgpu.SMEM((groups, TILE, crowd_columns), jnp.bfloat16, transforms=_transforms(crowd_columns, 32)),
         None if registers else plgpu.SMEM((groups, TILE, HIDDEN), jnp.bfloat16, transforms=_transforms(HIDDEN, 32)),
         None if registers else plgpu.SMEM((groups, TILE, width), jnp.bfloat16, transforms=_transforms(width, 32)),
         plgpu.SMEM((groups, TILE, SCORE_COLUMNS), jnp.float32),
@@ -475,8 +516,14 @@ def _tail_call(pooled, own, tail, programs: int, config: WgmmaConfig, interpret)
         *weights_gmem, out_gmem = refs
         pl.run_scoped(lambda *s: body(p_gmem, o_gmem, out_gmem, weights_gmem, *s), *scratch, **shared)
 
-    return plgpu.kernel(entry, out_type=jax.ShapeDtypeStruct((sets, SCORE_COLUMNS), jnp.float32), grid=(programs,),
-                        grid_names=("program",), interpret=interpret, **threads)(pooled, own, *weights)
+    return plgpu.kernel(
+        entry,
+        out_type=jax.ShapeDtypeStruct((sets, SCORE_COLUMNS), jnp.float32),
+        grid=(programs,),
+        grid_names=("program",),
+        interpret=interpret,
+        **threads,
+    )(pooled, own, *weights)
 
 
 def _programs(config: WgmmaConfig, tiles: int) -> int:
@@ -512,8 +559,10 @@ def _interpret(config: WgmmaConfig):
         return None
     params = _interpreter_params()
     if params is None:
-        raise RuntimeError(f"the wgmma SARL kernel needs a GPU or Pallas' GPU interpreter, which jax "
-                           f"{jax.__version__} does not provide where expected")
+        raise RuntimeError(
+            f"the wgmma SARL kernel needs a GPU or Pallas' GPU interpreter, which jax "
+            f"{jax.__version__} does not provide where expected"
+        )
     return params()
 
 
@@ -669,7 +718,8 @@ def _agent_values_vmap(axis_size, in_batched, params, robot, humans, static):
         axes = lambda b: jax.tree.map(lambda x: 0 if x else None, b)  # noqa: E731
         return jax.vmap(one, (axes(params_b), axes(robot_b), axes(humans_b)))(params, robot, humans), True
     grow = lambda tree, batched: jax.tree.map(  # noqa: E731
-        lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a)), tree, batched)
+        lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a)), tree, batched
+    )
     return _agent_values(params, grow(robot, robot_b), grow(humans, humans_b), static), True
 
 
@@ -701,8 +751,10 @@ def agent_values(params, robot, humans, kinematics: str = "holonomic", config: W
     robot = jax.tree.map(jnp.asarray, robot)
     humans = jax.tree.map(jnp.asarray, humans)
     if jnp.shape(robot.position) != (2,) or jnp.ndim(humans.position) != 2:
-        raise ValueError(f"wgmma agent_values takes one state (vmap it for batches): robot position (2,), humans "
-                         f"(N, 2); got {jnp.shape(robot.position)}, {jnp.shape(humans.position)}")
+        raise ValueError(
+            f"wgmma agent_values takes one state (vmap it for batches): robot position (2,), humans "
+            f"(N, 2); got {jnp.shape(robot.position)}, {jnp.shape(humans.position)}"
+        )
     return _agent_values(params, robot, humans, _AgentStatic(kinematics, config))
 
 
@@ -710,11 +762,20 @@ def supported(network, config: WgmmaConfig | None = None) -> bool:
     """Whether ``network`` is a SARL these kernels compute (global state, no occupancy map, widths that fit the
     padding of ``config``, the default's without one; mlp3's widths too where the tail is a kernel)."""
     width = (WgmmaConfig() if config is None else config).width
-    return (isinstance(network, value_networks.SARL) and network.with_global_state and not network.with_om
-            and network.mlp1_dims[0] < HIDDEN and network.mlp1_dims[-1] < width and len(network.mlp1_dims) == 2
-            and len(network.attention_dims) == 3 and network.attention_dims[0] < width
-            and network.attention_dims[1] < width and len(network.mlp2_dims) == 2 and network.mlp2_dims[0] < width
-            and (config is not None and config.tail == "xla" or _tail_fits(network.mlp3_dims, width)))
+    return (
+        isinstance(network, value_networks.SARL)
+        and network.with_global_state
+        and not network.with_om
+        and network.mlp1_dims[0] < HIDDEN
+        and network.mlp1_dims[-1] < width
+        and len(network.mlp1_dims) == 2
+        and len(network.attention_dims) == 3
+        and network.attention_dims[0] < width
+        and network.attention_dims[1] < width
+        and len(network.mlp2_dims) == 2
+        and network.mlp2_dims[0] < width
+        and (config is not None and config.tail == "xla" or _tail_fits(network.mlp3_dims, width))
+    )
 
 
 def _tail_fits(mlp3_dims, width: int) -> bool:
