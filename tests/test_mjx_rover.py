@@ -150,6 +150,7 @@ def test_workers_follow_the_replay(rover, rollout):
     np.testing.assert_allclose(np.asarray(mocap), np.asarray(path[1:, 0]), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_chassis_stops_at_a_box_ahead(rover, rollout):
     """A box placed as layout clutter is a solid static geom: the chassis touches it and does not pass."""
     clutter = geometry.make_clutter(

@@ -58,6 +58,7 @@ def test_kernel_is_within_bf16_rounding_of_the_float32_network(sarl, values_200)
 
 
 @needs_interpreter
+@pytest.mark.slow
 def test_prefetching_the_next_tile_changes_nothing(sarl, values_200):
     """``registers=True`` fetches each program's next tile into a second slot during the current one (in the
     interpreter the operands stay in shared memory, so the arithmetic is the same to the bit)."""
@@ -129,6 +130,7 @@ def test_the_planner_path_from_the_agents_equals_the_joint_state_path(sarl):
 
 
 @needs_interpreter
+@pytest.mark.slow
 def test_padded_workers_never_change_the_value(sarl, values_200):
     _, params = sarl
     state, mask, clean = values_200
@@ -164,6 +166,7 @@ def test_a_small_batch_launches_no_idle_programs():
     assert wgmma._programs(wgmma.WgmmaConfig(programs=4), tiles=1000) == 4
 
 
+@pytest.mark.slow
 def test_vmapped_sweep_parameters_fall_back_to_the_flax_network(sarl):
     network, params = sarl
     other = value_networks.init_params(network, jax.random.key(5), WORKERS)
