@@ -1179,3 +1179,78 @@ def save_layout_preview(results: LabResults, path: str | Path) -> Path:
 
     render.render_gallery(results.layouts, path, titles=[c.name for c in results.cases])
     return Path(path)
+
+
+def run_job(
+    methods,
+    runs: dict[str, str | None],
+    *,
+    case_names=None,
+    base: dict | None = None,
+    lookahead: str | None = None,
+    num_steps: int | None = None,
+    seeds: int = 100,
+    seed: int = 0,
+    chunk: int | None = None,
+    keep_logs: bool = False,
+    compile_workers: int | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+):
+    """The whole lab job behind ``jaxnav eval lab``: check the inputs, build the cases' layouts on a thread
+    while the methods load and compile (neither needs the other), then :func:`run_lab`.
+
+    ``methods``: method names (:func:`check_method_names`); ``runs``: the run directory of each learned method
+    (``vanilla``, ``contextual``, ``ppo``; ``None``: left out with a note); ``case_names``: a subset of
+    :data:`LAB_CASES` by name (default all); ``base``: site-parameter overrides for every case. Returns the
+    :func:`run_lab` results, with ``load_methods_s`` and ``run_lab_s`` added to ``results.phases``.
+    """
+    if seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {seeds}")
+    cases = LAB_CASES
+    if case_names:
+        known = {c.name: c for c in LAB_CASES}
+        unknown = [n for n in case_names if n not in known]
+        if unknown:
+            raise ValueError(f"unknown lab case(s) {unknown}; known: {sorted(known)}")
+        cases = tuple(known[n] for n in case_names)
+    base = base or {}
+    check_method_names(methods)
+    started = time.perf_counter()
+    env = make_lab_env()
+    if base:
+        case_params(env, cases[0], base)  # unknown or invalid site parameters fail here, before any work
+    overlapped = (compile_workers or default_compile_workers(len(methods))) > 1
+
+    def build():  # overlapped: the layouts' shapes first (run_lab compiles against them), then the layouts
+        if overlapped:
+            sl.layout_shapes(env.layout_config)
+        return build_cases(env, cases, base, num_steps)
+
+    builder = ThreadPoolExecutor(max_workers=1)
+    setup = builder.submit(build)
+    try:
+        loaded_methods, notes = load_methods(env, methods, runs, lookahead=lookahead)
+        for note in notes:
+            log(f"note: {note}")
+        loaded = time.perf_counter()
+        log(f"building {len(cases)} cases (one feasible layout each) and compiling {len(loaded_methods)} programs ...")
+        results = run_lab(
+            loaded_methods,
+            cases=cases,
+            env=env,
+            num_steps=num_steps,
+            seeds=seeds,
+            seed=seed,
+            chunk=chunk,
+            progress=progress,
+            notes=notes,
+            keep_logs=keep_logs,
+            compile_workers=compile_workers,
+            base=base,
+            setup=setup,
+        )
+    finally:
+        builder.shutdown(wait=True)
+    results.phases.update(load_methods_s=loaded - started, run_lab_s=time.perf_counter() - loaded)
+    return results

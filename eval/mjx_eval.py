@@ -316,3 +316,43 @@ def compare(
 def _done_mask(metrics, num_steps):
     steps = np.asarray(metrics["steps"]).astype(int)
     return np.arange(num_steps)[None, :] >= steps[:, None]
+
+
+def run_job(
+    *,
+    workers: int,
+    pool_size: int,
+    episodes: int = 64,
+    task: str = "any",
+    seed: int = 0,
+    policy_run: str | None = None,
+    num_steps: int | None = None,
+    payloads=None,
+    frictions=None,
+    log: Callable[[str], None] = print,
+) -> tuple[dict, str, int]:
+    """The job behind ``jaxnav eval mjx``: ``episodes`` cases on a pool of ``pool_size`` generated layouts (``task``
+    one of the site's tasks or ``"any"``), driven by the lab's DWA, or by the DWA + SARL method of the trained run
+    ``policy_run``, in the kinematic sim and in MJX (:func:`compare`). Returns ``(result, policy name, steps)``;
+    ``num_steps`` defaults to the episode time limit."""
+    from envs.dwa import DWA_DEFAULTS
+    from eval import lab  # the learned method, as the lab builds it (same mask margins as the DWA row)
+
+    if task not in site.TASKS + ("any",):
+        raise ValueError(f"--task must be one of {site.TASKS + ('any',)}, got {task!r}")
+    env = site.SiteEnv(max_workers=workers)
+    params = env.make_params(workers=dict(num_workers=workers))
+    key_pool, key_cases = jax.random.split(jax.random.PRNGKey(seed))
+    log(f"generating {pool_size} feasible layouts ...")
+    params = env.with_layout_pool(params, key_pool, pool_size)
+    cases = make_cases(params, key_cases, episodes, -1 if task == "any" else site.TASKS.index(task))
+    if policy_run is None:
+        policy = dwa_policy(Planner(kinematics="unicycle", candidates="lattice"), PlannerParams(**DWA_DEFAULTS))
+        policy_name = "dwa"
+    else:
+        method = lab.method_from_run(env, policy_run, "sarl")
+        inner = method.make_policy(method.params)
+        policy, policy_name = (lambda env_, obs, state, p: inner(None, state, obs, p)[0]), f"sarl ({policy_run})"
+    steps = num_steps or int(round((float(params.time_limit) - 1.0) / float(params.time_step))) + 1
+    result = compare(env, policy, params, cases, steps, payloads=payloads, frictions=frictions)
+    return result, policy_name, steps

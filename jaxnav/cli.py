@@ -90,7 +90,7 @@ def cmd_bench_env(args) -> int:
             num_humans=args.humans,
             progress=lambda row: progress.advance(task),
         )
-    table = Table(title=f"CrowdNav env throughput ({args.humans} ORCA humans, random actions, auto-reset)")
+    table = Table(title=f"CrowdNav env throughput ({args.humans} ORCA crowd workers, random actions, auto-reset)")
     for column in ("batch", "steps/s", "compile s", "best run s", "episodes ended"):
         table.add_column(column, justify="right")
     for row in rows:
@@ -174,63 +174,23 @@ def _bench_site_env(args) -> int:
 
 
 def cmd_render_episode(args) -> int:
-    """Roll a short site episode with the DWA-only planner and save it as a GIF."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from envs import render, site
-    from envs import site_layout as sl
-    from jaxnav.planner import Planner, PlannerParams
+    """Roll a short site episode with the DWA-only planner (:func:`envs.dwa.roll_site_episode`) and save a GIF."""
+    from envs import render
+    from envs.dwa import roll_site_episode
 
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
-    env = site.SiteEnv(max_workers=args.workers)
-    params = env.make_params(workers=dict(num_workers=args.workers))
-    key_layout, key_reset = jax.random.split(jax.random.PRNGKey(args.seed))
-    layout = sl.unbatch(sl.generate_layouts(key_layout, 1, params.layout, env.layout_config), 0)
-    task = site.TASKS.index(args.task)
-    reset, step = jax.jit(env.reset_with_layout), jax.jit(env.step)
-    planner = Planner(kinematics="unicycle", candidates="lattice")
-    plan = PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
-    from eval.site_rollout import moving_goal_dwa
-
-    def dwa(obs, state):  # as the lab's DWA: on the moving accompany goal, aim ahead and do not brake
-        return moving_goal_dwa(planner, plan, env, state, obs, params, env.clutter(state, params))
-
-    decide = jax.jit(dwa)
-    obs, state = reset(key_reset, layout, params, task)
-    robots, headings, workers, masks, outcome = [], [], [], [], 0
-    for t in range(args.steps):
-        robots.append(np.asarray(state.robot.position))
-        headings.append(float(state.robot.heading))
-        workers.append(np.asarray(state.workers.position))
-        masks.append(np.asarray(state.workers.mask))
-        action = decide(obs, state).action
-        obs, state, _, terminated, truncated, info = step(jax.random.PRNGKey(t), state, action, params)
-        outcome = int(info["outcome"])
-        if bool(terminated | truncated):
-            break
-    robots.append(np.asarray(state.robot.position))
-    headings.append(float(state.robot.heading))
-    workers.append(np.asarray(state.workers.position))
-    masks.append(np.asarray(state.workers.mask))
-    fov = float(
-        np.asarray(
-            jnp.max(params.sensor.camera_yaw + params.sensor.camera_half_fov)
-            - jnp.min(params.sensor.camera_yaw - params.sensor.camera_half_fov)
-        )
-    )
-    title = f"{args.task}, seed {args.seed}: {site.OUTCOME_NAMES[outcome]} after {len(robots) - 1} steps"
+    episode = roll_site_episode(task=args.task, seed=args.seed, steps=args.steps, workers=args.workers)
+    title = f"{args.task}, seed {args.seed}: {episode['outcome']} after {episode['steps']} steps"
     render.save_episode_gif(
-        layout,
-        np.stack(robots),
+        episode["layout"],
+        episode["robot_positions"],
         args.out,
-        worker_positions=np.stack(workers),
-        robot_headings=np.array(headings),
-        worker_mask=np.stack(masks),
-        robot_radius=float(params.robot_radius),
-        fov=(fov, float(params.sensor.camera_max_range[0])),
+        worker_positions=episode["worker_positions"],
+        robot_headings=episode["robot_headings"],
+        worker_mask=episode["worker_mask"],
+        robot_radius=episode["robot_radius"],
+        fov=episode["fov"],
         stride=args.stride,
         title=title,
     )
@@ -463,72 +423,27 @@ def cmd_eval_lab(args) -> int:
 
     if args.overrides:
         raise ValueError(f"jaxnav eval lab takes no positional arguments, got {args.overrides}")
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
-    cases = lab.LAB_CASES
-    if args.cases:
-        known = {c.name: c for c in lab.LAB_CASES}
-        unknown = [n for n in args.cases if n not in known]
-        if unknown:
-            raise ValueError(f"unknown lab case(s) {unknown}; known: {sorted(known)}")
-        cases = tuple(known[n] for n in args.cases)
-    base = _site_overrides(args.site)
-    lab.check_method_names(args.methods)
     started = time.perf_counter()
-    env = lab.make_lab_env()
-    if base:
-        lab.case_params(env, cases[0], base)  # unknown or invalid site parameters fail here, before any work
-    # the cases' layouts are generated on a thread while the runs load (neither needs the other)
-    from concurrent.futures import ThreadPoolExecutor
-
-    from envs import site_layout as sl
-
-    overlapped = (args.compile_workers or lab.default_compile_workers(len(args.methods))) > 1
-
-    def build():  # overlapped: the layouts' shapes first (run_lab compiles against them), then the layouts
-        if overlapped:
-            sl.layout_shapes(env.layout_config)
-        return lab.build_cases(env, cases, base, args.steps)
-
-    builder = ThreadPoolExecutor(max_workers=1)
-    setup = builder.submit(build)
-    try:
-        methods, notes = lab.load_methods(
-            env,
-            args.methods,
-            {"vanilla": args.vanilla, "contextual": args.contextual, "ppo": args.ppo},
-            lookahead=args.lookahead,
-        )
-        for note in notes:
-            print(f"note: {note}")
-        loaded = time.perf_counter()
-        print(
-            f"building {len(cases)} cases (one feasible layout each) and compiling {len(methods)} programs ...",
-            flush=True,
-        )
-        results = lab.run_lab(
-            methods,
-            cases=cases,
-            env=env,
-            num_steps=args.steps,
-            seeds=args.seeds,
-            seed=args.seed or 0,
-            chunk=args.chunk,
-            progress=True,
-            notes=notes,
-            keep_logs=args.report is not None,
-            compile_workers=args.compile_workers,
-            base=base,
-            setup=setup,
-        )
-    finally:
-        builder.shutdown(wait=True)
+    results = lab.run_job(
+        args.methods,
+        {"vanilla": args.vanilla, "contextual": args.contextual, "ppo": args.ppo},
+        case_names=args.cases,
+        base=_site_overrides(args.site),
+        lookahead=args.lookahead,
+        num_steps=args.steps,
+        seeds=args.seeds,
+        seed=args.seed or 0,
+        chunk=args.chunk,
+        keep_logs=args.report is not None,
+        compile_workers=args.compile_workers,
+        log=lambda line: print(line, flush=True),
+    )
     finished = time.perf_counter()
     c = results.phases
     overlap = c["compile_workers"] > 1
     rollouts = sum(t["run_s"] for t in results.timing.values())
     metrics = sum(t.get("metrics_s", 0.0) for t in results.timing.values())
-    c.update(imports_s=started - PROCESS_START, load_methods_s=loaded - started, run_lab_s=finished - loaded)
+    c.update(imports_s=started - PROCESS_START)
     _print_lab_tables(Console(), results, ("I", "II"))
     c["total_s"] = time.perf_counter() - PROCESS_START  # to the tables (what the JSON records); then the files
     _finish_lab(args, results)
@@ -612,44 +527,27 @@ EVAL_MODES = {"lab": cmd_eval_lab, "crowdnav-table": cmd_eval_crowdnav_table}
 
 def cmd_eval_mjx(args) -> int:
     """``jaxnav eval mjx``: the DWA planner on the same site cases in the kinematic sim and in MJX (eval/mjx_eval.py)."""
-    import jax
     from rich.console import Console
     from rich.table import Table
 
-    from envs import site
     from eval import mjx_eval
-    from jaxnav.planner import Planner, PlannerParams
     from jaxnav.provenance import provenance
 
     if args.overrides:
         raise ValueError(f"jaxnav eval mjx takes no positional arguments, got {args.overrides}")
-    if args.task not in site.TASKS + ("any",):
-        raise ValueError(f"--task must be one of {site.TASKS + ('any',)}, got {args.task!r}")
-    env = site.SiteEnv(max_workers=args.workers)
-    params = env.make_params(workers=dict(num_workers=args.workers))
     seed = args.seed or 0
-    key_pool, key_cases = jax.random.split(jax.random.PRNGKey(seed))
-    print(f"generating {args.pool_size} feasible layouts ...", flush=True)
-    params = env.with_layout_pool(params, key_pool, args.pool_size)
-    cases = mjx_eval.make_cases(
-        params, key_cases, args.episodes or 64, -1 if args.task == "any" else site.TASKS.index(args.task)
+    result, policy_name, steps = mjx_eval.run_job(
+        workers=args.workers,
+        pool_size=args.pool_size,
+        episodes=args.episodes or 64,
+        task=args.task,
+        seed=seed,
+        policy_run=args.policy_run,
+        num_steps=args.steps,
+        payloads=args.payloads,
+        frictions=args.frictions,
+        log=lambda line: print(line, flush=True),
     )
-    if args.policy_run is None:
-        policy, policy_name = (
-            mjx_eval.dwa_policy(
-                Planner(kinematics="unicycle", candidates="lattice"),
-                PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1),
-            ),
-            "dwa",
-        )
-    else:  # the lab's DWA + SARL method of a trained run (same mask margins as the DWA row)
-        from eval import lab
-
-        method = lab.method_from_run(env, args.policy_run, "sarl")
-        inner = method.make_policy(method.params)
-        policy, policy_name = (lambda env_, obs, state, p: inner(None, state, obs, p)[0]), f"sarl ({args.policy_run})"
-    steps = args.steps or int(round((float(params.time_limit) - 1.0) / float(params.time_step))) + 1
-    result = mjx_eval.compare(env, policy, params, cases, steps, payloads=args.payloads, frictions=args.frictions)
     columns = (
         "success",
         "collision",
@@ -798,7 +696,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     env.add_argument("--steps", type=int, default=100, help="steps per timed rollout")
     env.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
-    env.add_argument("--humans", type=int, default=5, help="ORCA humans per env")
+    env.add_argument("--humans", type=int, default=5, help="CrowdNav: ORCA crowd members per env (CrowdNav's humans)")
     env.add_argument("--out", default=None, help="write rows and provenance as JSON here")
     env.add_argument(
         "--scenario",

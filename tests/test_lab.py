@@ -386,3 +386,21 @@ def test_privileged_lookahead_scores_with_the_methods_reward(setup, monkeypatch)
     jax.eval_shape(decide, jax.random.key(0))
     assert seen and set(seen) == {(3.0, -2.0)}
     assert float(case_params.danger_penalty) == 0.0
+
+
+@pytest.mark.slow
+def test_cli_lab_job_on_chosen_cases_writes_its_results(tmp_path):
+    """``jaxnav eval lab`` end to end through :func:`eval.lab.run_job`: the chosen cases only, the seeds asked for,
+    every phase timed, a learned method without a run directory left out with a note."""
+    import json
+
+    from jaxnav.cli import main
+
+    out = tmp_path / "lab.json"
+    args = ["eval", "lab", "--methods", "dwa", "vanilla", "--cases", "s1_wall_installers_send", "--seeds", "2"]
+    assert main(args + ["--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert [c["name"] if isinstance(c, dict) else c for c in result["cases"]] == ["s1_wall_installers_send"]
+    assert result["seeds_per_case"] == 2 and [m["name"] for m in result["methods"]] == ["dwa"]
+    assert any("vanilla" in note for note in result["notes"])
+    assert {"load_methods_s", "run_lab_s", "imports_s", "total_s"} <= set(result["phases"])

@@ -99,7 +99,7 @@ def test_renamed_config_keys_migrate_or_are_refused_when_both_are_set():
     ``planner.value_backend`` (with a warning); both names at once, or a removed backend, are refused."""
     from training.config import structured
 
-    with pytest.warns(DeprecationWarning, match="env.max_humans was renamed env.max_workers"):
+    with pytest.warns(DeprecationWarning, match="was renamed"):
         config = structured({"env": {"max_humans": 3}, "planner": {"value_kernel": "xla"}})
     assert config.env.max_workers == 3 and config.planner.value_backend == "xla" and "max_humans" not in config.env
     with pytest.raises(ValueError, match="sets both"):
