@@ -106,3 +106,22 @@ def test_renamed_config_keys_migrate_or_are_refused_when_both_are_set():
         structured({"env": {"max_humans": 3, "max_workers": 2}})
     with pytest.raises(ValueError, match="planner.value_backend"):
         structured({"planner": {"value_backend": "fused"}})
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ({"rl": {"learning_rate": float("nan")}}, "rl.learning_rate must be a finite number"),
+        ({"imitation": {"learning_rate": float("inf")}}, "imitation.learning_rate must be a finite number"),
+        ({"rl": {"momentum": -5.0}}, r"rl.momentum must be in \[0, 1\)"),
+        ({"imitation": {"momentum": 1.0}}, r"imitation.momentum must be in \[0, 1\)"),
+        ({"kl": {"weight": -1.0}}, "kl.weight must be >= 0"),
+        ({"kl": {"temperature": 0.0}}, "kl.temperature must be > 0"),
+    ],
+)
+def test_non_finite_or_out_of_range_optimiser_settings_are_refused(override, message):
+    """NaN compares false with every bound, so it needs its own check; a momentum outside [0, 1) diverges."""
+    from training.config import structured
+
+    with pytest.raises(ValueError, match=message):
+        structured(override)

@@ -6,6 +6,7 @@ ranges are checked in :func:`validate`.
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -150,6 +151,11 @@ def structured(config: DictConfig | dict) -> DictConfig:
 
 
 def validate(config: DictConfig) -> None:
+    for section in ("imitation", "rl", "eval", "kl"):  # NaN passes every comparison below; inf is no setting
+        for key, value in config[section].items():
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{section}.{key} must be a finite number, got {value}")
+
     def positive(path: str, allow_zero: bool = False):
         value = OmegaConf.select(config, path)
         if value < 0 or (value == 0 and not allow_zero):
@@ -181,6 +187,13 @@ def validate(config: DictConfig) -> None:
     for path in ("imitation.optimizer", "rl.optimizer"):
         if OmegaConf.select(config, path) not in OPTIMIZERS:
             raise ValueError(f"{path} must be one of {OPTIMIZERS}, got {OmegaConf.select(config, path)!r}")
+    for path in ("imitation.momentum", "rl.momentum"):
+        value = OmegaConf.select(config, path)
+        if not 0.0 <= value < 1.0:
+            raise ValueError(f"{path} must be in [0, 1), got {value}")
+    for path in ("kl.weight", "kl.floor"):
+        positive(path, allow_zero=True)
+    positive("kl.temperature")
     for path in ("rl.epsilon_start", "rl.epsilon_end"):
         value = OmegaConf.select(config, path)
         if not 0.0 <= value <= 1.0:
