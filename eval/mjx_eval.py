@@ -42,6 +42,7 @@ import numpy as np
 from envs import mjx_rover as mr
 from envs import site
 from envs import site_layout as sl
+from envs.dwa import DWA_DEFAULTS
 from jaxnav.planner import Planner, PlannerParams
 
 OUTCOME_KEYS = ("success", "collision", "clutter_collision", "timeout", "accompany_failed")
@@ -335,7 +336,6 @@ def run_job(
     one of the site's tasks or ``"any"``), driven by the lab's DWA, or by the DWA + SARL method of the trained run
     ``policy_run``, in the kinematic sim and in MJX (:func:`compare`). Returns ``(result, policy name, steps)``;
     ``num_steps`` defaults to the episode time limit."""
-    from envs.dwa import DWA_DEFAULTS
     from eval import lab  # the learned method, as the lab builds it (same mask margins as the DWA row)
 
     if task not in site.TASKS + ("any",):
