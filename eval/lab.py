@@ -432,9 +432,64 @@ def case_params(env: site.SiteEnv, case: LabCase, base: dict | None = None) -> s
         raise ValueError(f"case {case.name}: {error}") from None
 
 
-def layout_key(case: LabCase):
-    """The case's layout key, from the test stream of its ``layout_seed``."""
-    return jax.random.fold_in(phase_stream(case.layout_seed, "test"), jnp.uint32(_LAYOUT_SLOT))
+@dataclasses.dataclass(frozen=True)
+class CaseSet:
+    """Which layouts and episodes the lab's case generators are drawn on.
+
+    The 20 cases are generators (layout parameters, worker behaviours, task); a case set fixes the layout
+    each generator is drawn on (the ``layout_phase`` stream of the case's ``layout_seed``, slot
+    ``layout_slot``) and the episode keys its seeds play (the ``episode_phase`` stream, case ``c`` seed
+    ``i`` = episode ``c * CASE_STRIDE + episode_offset + i``).
+    """
+
+    name: str
+    description: str
+    layout_phase: str
+    layout_slot: int
+    episode_phase: str
+    episode_offset: int = 0
+
+    @property
+    def max_seeds(self) -> int:
+        return CASE_STRIDE - self.episode_offset
+
+
+CASE_SETS = {
+    "lab": CaseSet("lab", "the lab's test set: report on it, never tune on it", "test", _LAYOUT_SLOT, "test"),
+    "validation": CaseSet(
+        "validation",
+        "the same generators on validation layouts and episodes: tune here",
+        "val",
+        _LAYOUT_SLOT,
+        "val",
+    ),
+    "holdout": CaseSet(
+        "holdout",
+        "the same generators on other test layouts and episodes: the fixed second set for reporting",
+        "test",
+        _LAYOUT_SLOT - 1,
+        "test",
+        CASE_STRIDE // 2,
+    ),
+}
+"""The case sets (:class:`CaseSet`). ``lab`` is the test set. ``validation`` draws every layout and episode
+from the validation streams, which training and the test never use. ``holdout`` draws other layouts from the
+test streams and plays the second half of each case's episode range, so its episodes never meet the lab's."""
+
+
+def get_case_set(name: str | CaseSet) -> CaseSet:
+    """The :class:`CaseSet` called ``name`` (:data:`CASE_SETS`); a ``CaseSet`` is returned as it is."""
+    if isinstance(name, CaseSet):
+        return name
+    if name not in CASE_SETS:
+        raise ValueError(f"unknown case set {name!r}; choose one of {sorted(CASE_SETS)}")
+    return CASE_SETS[name]
+
+
+def layout_key(case: LabCase, cases: str | CaseSet = "lab"):
+    """The case's layout key in case set ``cases``: from the set's layout stream of its ``layout_seed``."""
+    chosen = get_case_set(cases)
+    return jax.random.fold_in(phase_stream(case.layout_seed, chosen.layout_phase), jnp.uint32(chosen.layout_slot))
 
 
 @dataclasses.dataclass
@@ -447,46 +502,69 @@ class LabSetup:
     layouts: Any
     tasks: jnp.ndarray
     num_steps: int
+    case_set: CaseSet = CASE_SETS["lab"]
 
 
-def _case_inputs(env: site.SiteEnv, cases, base: dict | None, num_steps: int | None):
+def _case_inputs(env: site.SiteEnv, cases, base: dict | None, num_steps: int | None, case_set_name="lab"):
     """``(setup without layouts, layout keys)``: the validated cases, their stacked params, tasks, horizon."""
+    chosen = get_case_set(case_set_name)
     cases = tuple(cases)
     validate_cases(cases)
     params = [case_params(env, c, base) for c in cases]
     stack = lambda trees: jax.tree.map(lambda *x: jnp.stack(x), *trees)  # noqa: E731
     # the key generate_layouts(layout_key(case), 1, ...) would use
-    keys = jnp.stack([jax.random.split(layout_key(case), 1)[0] for case in cases])
+    keys = jnp.stack([jax.random.split(layout_key(case, chosen), 1)[0] for case in cases])
     tasks = jnp.array([site.TASKS.index(c.task) for c in cases], jnp.int32)
     horizon = sr.max_steps([float(p.time_limit) for p in params], [float(p.time_step) for p in params])
-    return LabSetup(env, cases, stack(params), None, tasks, int(num_steps or horizon)), keys
+    return LabSetup(env, cases, stack(params), None, tasks, int(num_steps or horizon), chosen), keys
 
 
-def build_cases(env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, num_steps: int | None = None) -> LabSetup:
-    """Validate the cases, make their params and generate each case's (feasible) layout once."""
-    setup, keys = _case_inputs(env, cases, base, num_steps)
+def build_cases(
+    env: site.SiteEnv,
+    cases=LAB_CASES,
+    base: dict | None = None,
+    num_steps: int | None = None,
+    case_set: str | CaseSet = "lab",
+) -> LabSetup:
+    """Validate the cases, make their params and generate each case's (feasible) layout once, on the layouts
+    of ``case_set`` (:data:`CASE_SETS`)."""
+    setup, keys = _case_inputs(env, cases, base, num_steps, case_set)
     # every case's layout in one vmapped call
     layouts = sl.generate_layouts_from_keys(keys, setup.params.layout, env.layout_config)
     for case, feasible in zip(setup.cases, np.asarray(layouts.feasible)):
         if not feasible:
-            raise ValueError(f"case {case.name}: its layout (seed {case.layout_seed}) is infeasible even after repair")
+            raise ValueError(
+                f"case {case.name}: its {setup.case_set.name} layout (seed {case.layout_seed}) is infeasible "
+                "even after repair"
+            )
     return dataclasses.replace(setup, layouts=layouts)
 
 
 def abstract_cases(
-    env: site.SiteEnv, cases=LAB_CASES, base: dict | None = None, num_steps: int | None = None
+    env: site.SiteEnv,
+    cases=LAB_CASES,
+    base: dict | None = None,
+    num_steps: int | None = None,
+    case_set: str | CaseSet = "lab",
 ) -> LabSetup:
     """:func:`build_cases` with the layouts as shapes only (``jax.ShapeDtypeStruct``), without generating
     them: enough to compile the methods' programs while the layouts are being generated."""
-    setup, keys = _case_inputs(env, cases, base, num_steps)
+    setup, keys = _case_inputs(env, cases, base, num_steps, case_set)
     return dataclasses.replace(setup, layouts=sl.batched_layout_shapes(keys.shape[0], env.layout_config))
 
 
-def lab_keys(seed: int, num_cases: int, seeds: int):
-    """``(keys (C*S,), case index (C*S,))``: case-major, seed ``i`` of case ``c`` = test episode ``c*STRIDE + i``."""
-    if seeds < 1 or seeds > CASE_STRIDE:
-        raise ValueError(f"seeds per case must be in [1, {CASE_STRIDE}], got {seeds}")
-    keys = jnp.concatenate([episode_keys(seed, "test", seeds, start=c * CASE_STRIDE) for c in range(num_cases)])
+def lab_keys(seed: int, num_cases: int, seeds: int, case_set: str | CaseSet = "lab"):
+    """``(keys (C*S,), case index (C*S,))``: case-major, seed ``i`` of case ``c`` = episode
+    ``c*STRIDE + offset + i`` of the case set's episode stream (the lab's: the test stream, offset 0)."""
+    chosen = get_case_set(case_set)
+    if seeds < 1 or seeds > chosen.max_seeds:
+        raise ValueError(f"seeds per case must be in [1, {chosen.max_seeds}] in case set {chosen.name}, got {seeds}")
+    keys = jnp.concatenate(
+        [
+            episode_keys(seed, chosen.episode_phase, seeds, start=c * CASE_STRIDE + chosen.episode_offset)
+            for c in range(num_cases)
+        ]
+    )
     return keys, jnp.repeat(jnp.arange(num_cases, dtype=jnp.int32), seeds)
 
 
@@ -829,6 +907,7 @@ def run_lab(
     num_steps: int | None = None,
     base: dict | None = None,
     compile_workers: int | None = None,
+    case_set: str | CaseSet = "lab",
 ) -> LabResults:
     """Every method on every case x ``seeds`` test seeds; per-case, per-scenario and overall metrics.
 
@@ -855,7 +934,8 @@ def run_lab(
     phases = {"methods": len(methods), "compile_workers": workers}
     pending_setup, setup = (setup, None) if isinstance(setup, Future) else (None, setup)
     cases = setup.cases if setup is not None else tuple(cases)
-    keys, index = lab_keys(seed, len(cases), int(seeds))
+    chosen = setup.case_set if setup is not None else get_case_set(case_set)
+    keys, index = lab_keys(seed, len(cases), int(seeds), chosen)
     owners = shared_programs(methods)
     phases["programs"] = len(set(owners))
     t0 = time.perf_counter()
@@ -864,14 +944,18 @@ def run_lab(
         env = make_lab_env() if env is None else env
 
         def built() -> LabSetup:
-            ready = pending_setup.result() if pending_setup is not None else build_cases(env, cases, base, num_steps)
-            if tuple(ready.cases) != tuple(cases):
-                raise ValueError("the pending setup was built for other cases")
+            ready = (
+                pending_setup.result()
+                if pending_setup is not None
+                else build_cases(env, cases, base, num_steps, chosen)
+            )
+            if tuple(ready.cases) != tuple(cases) or ready.case_set != chosen:
+                raise ValueError("the pending setup was built for other cases or another case set")
             phases["build_cases_s"] = time.perf_counter() - t0
             return ready
 
         if workers > 1:  # compile against the layouts' shapes while the layouts are generated
-            abstract = abstract_cases(env, cases, base, num_steps)
+            abstract = abstract_cases(env, cases, base, num_steps, chosen)
             with ThreadPoolExecutor(max_workers=workers) as pool:
                 pending = {
                     i: pool.submit(compile_method, abstract, methods[i], keys, index, chunk)
@@ -945,8 +1029,12 @@ def run_lab(
             "num_clutter_entities": setup.env.num_clutter_entities,
             "case_stride": CASE_STRIDE,
             "site_overrides": dict(base or {}),
-            "phase": "test",
-            "phase_id": PHASES["test"],
+            "case_set": chosen.name,
+            "layout_phase": chosen.layout_phase,
+            "layout_slot": chosen.layout_slot,
+            "phase": chosen.episode_phase,
+            "phase_id": PHASES[chosen.episode_phase],
+            "episode_offset": chosen.episode_offset,
             "dwa_defaults": dict(DWA_DEFAULTS),
             "layout_config": dataclasses.asdict(setup.env.layout_config),
         },
@@ -1196,17 +1284,21 @@ def run_job(
     compile_workers: int | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    case_set: str = "lab",
 ):
     """The whole lab job behind ``jaxnav eval lab``: check the inputs, build the cases' layouts on a thread
     while the methods load and compile (neither needs the other), then :func:`run_lab`.
 
     ``methods``: method names (:func:`check_method_names`); ``runs``: the run directory of each learned method
     (``vanilla``, ``contextual``, ``ppo``; ``None``: left out with a note); ``case_names``: a subset of
-    :data:`LAB_CASES` by name (default all); ``base``: site-parameter overrides for every case. Returns the
+    :data:`LAB_CASES` by name (default all); ``base``: site-parameter overrides for every case; ``case_set``: the
+    layouts and episodes the cases are drawn on (:data:`CASE_SETS`: ``lab``, the test set; ``validation``, for
+    tuning; ``holdout``, the second reporting set). Returns the
     :func:`run_lab` results, with ``load_methods_s`` and ``run_lab_s`` added to ``results.phases``.
     """
     if seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {seeds}")
+    chosen = get_case_set(case_set)
     cases = LAB_CASES
     if case_names:
         known = {c.name: c for c in LAB_CASES}
@@ -1225,7 +1317,7 @@ def run_job(
     def build():  # overlapped: the layouts' shapes first (run_lab compiles against them), then the layouts
         if overlapped:
             sl.layout_shapes(env.layout_config)
-        return build_cases(env, cases, base, num_steps)
+        return build_cases(env, cases, base, num_steps, chosen)
 
     builder = ThreadPoolExecutor(max_workers=1)
     setup = builder.submit(build)
@@ -1234,7 +1326,9 @@ def run_job(
         for note in notes:
             log(f"note: {note}")
         loaded = time.perf_counter()
-        log(f"building {len(cases)} cases (one feasible layout each) and compiling {len(loaded_methods)} programs ...")
+        log(
+            f"building {len(cases)} {chosen.name} cases (one feasible layout each) and compiling {len(loaded_methods)} programs ..."
+        )
         results = run_lab(
             loaded_methods,
             cases=cases,
@@ -1249,6 +1343,7 @@ def run_job(
             compile_workers=compile_workers,
             base=base,
             setup=setup,
+            case_set=chosen,
         )
     finally:
         builder.shutdown(wait=True)

@@ -48,6 +48,9 @@ class MetricThresholds:
     freeze_omega: Any = 0.1  # rad/s: |omega| below it is "not turning"
     freeze_min_duration: Any = 1.0  # s: a freeze lasts at least this (>=)
     freeze_worker_range: Any = 3.0  # m gap: a worker this close makes the stop human-induced
+    # deadlock: standing still for long with nothing in reach that could block the next step
+    deadlock_reach: Any = 0.25  # m: one step at the Husky's 1 m/s top speed and the 0.25 s step
+    deadlock_min_duration: Any = 5.0  # s: a deadlock lasts at least this (>=); 20 steps of 0.25 s
     # proximity (CrowdNav; Hall zones as HuNav, on the surface gap)
     discomfort_gap: Any = 0.2  # m: CrowdNav's discomfort distance
     intimate_gap: Any = 0.45  # m: Hall's intimate zone
@@ -75,6 +78,8 @@ _POSITIVE = (
     "freeze_omega",
     "freeze_min_duration",
     "freeze_worker_range",
+    "deadlock_reach",
+    "deadlock_min_duration",
     "danger_range",
     "abrupt_accel",
     "obstruction_horizon",
@@ -230,6 +235,18 @@ def _episode(log: StepLog, th: MetricThresholds) -> dict:
     freeze_count = jnp.sum(freeze_run)
     freeze_time = jnp.sum(jnp.where(freeze_run, lengths, 0)) * dt
 
+    # deadlock: not translating (turning in place counts), away from the goal, not a commanded wait, and no
+    # worker nor clutter within one step's reach: nothing blocks the next step, yet the robot stands
+    clear = (step_gap >= th.deadlock_reach) & (log.clutter_clearance.astype(f32) >= th.deadlock_reach)
+    deadlock_step = active & (jnp.abs(speed) < th.freeze_speed) & away_from_goal & ~target_standing & clear
+    lengths, _, _ = _runs(deadlock_step)
+    deadlock_run = (lengths > 0) & (lengths * dt >= th.deadlock_min_duration * (1.0 - _DURATION_RTOL))
+    deadlock_count = jnp.sum(deadlock_run)
+    deadlock_time = jnp.sum(jnp.where(deadlock_run, lengths, 0)) * dt
+
+    # worker collisions split by whether the robot was moving at contact (the final step)
+    moving_at_contact = jnp.abs(speed[last]) >= th.freeze_speed
+
     # time and path
     end_time = jnp.where(valid, log.time[last] + dt, jnp.nan)
     duration = end_time - log.time[0]
@@ -300,6 +317,8 @@ def _episode(log: StepLog, th: MetricThresholds) -> dict:
         "success": success,
         "collision": collision,
         "worker_collision": worker_collision,
+        "worker_collision_moving": worker_collision & moving_at_contact,
+        "worker_collision_stationary": worker_collision & ~moving_at_contact,
         "clutter_collision": clutter_collision,
         "major_collision": major,
         "minor_collision": collision & ~major,
@@ -309,6 +328,9 @@ def _episode(log: StepLog, th: MetricThresholds) -> dict:
         "freeze_count": freeze_count,
         "frozen": freeze_count > 0,
         "freeze_time": freeze_time,
+        "deadlock_count": deadlock_count,
+        "deadlocked": deadlock_count > 0,
+        "deadlock_time": deadlock_time,
         "brake_only_rate": fraction(log.brake_only.astype(bool)),
         "nav_time": jnp.where(success, end_time, jnp.nan),
         "path_length": path_length,
@@ -349,12 +371,15 @@ RATE_METRICS = (
     "success",
     "collision",
     "worker_collision",
+    "worker_collision_moving",
+    "worker_collision_stationary",
     "clutter_collision",
     "major_collision",
     "minor_collision",
     "timeout",
     "accompany_failed",
     "frozen",
+    "deadlocked",
     "dangerous",
     "obstructed",
     "comfortable_delivery",

@@ -423,6 +423,7 @@ def cmd_eval_lab(args) -> int:
 
     if args.overrides:
         raise ValueError(f"jaxnav eval lab takes no positional arguments, got {args.overrides}")
+    failures_dir = getattr(args, "failures", None)
     started = time.perf_counter()
     results = lab.run_job(
         args.methods,
@@ -434,7 +435,7 @@ def cmd_eval_lab(args) -> int:
         seeds=args.seeds,
         seed=args.seed or 0,
         chunk=args.chunk,
-        keep_logs=args.report is not None,
+        keep_logs=args.report is not None or failures_dir is not None,  # trajectories, GIFs, failure causes
         compile_workers=args.compile_workers,
         log=lambda line: print(line, flush=True),
     )
@@ -447,6 +448,17 @@ def cmd_eval_lab(args) -> int:
     _print_lab_tables(Console(), results, ("I", "II"))
     c["total_s"] = time.perf_counter() - PROCESS_START  # to the tables (what the JSON records); then the files
     _finish_lab(args, results)
+    if failures_dir:
+        from eval import failures
+
+        written = failures.write_failure_report(results, failures_dir)
+        labels = {m["name"]: m["label"] for m in results.methods}
+        for name in results.method_names():
+            print("failures " + failures.summary_line(written["table"], name, labels[name]))
+        print(
+            f"wrote the failure report into {failures_dir} (failures.md, failures.json, "
+            f"{len(written['pngs'])} example trajectories, {len(written['gifs'])} GIFs)"
+        )
     files_s = time.perf_counter() - PROCESS_START - c["total_s"]
     programs = c["programs"]  # methods of one architecture share a program
     build = (
@@ -637,6 +649,14 @@ def _add_lab_arguments(ev) -> None:
         default=None,
         help="lab / crowdnav-table: write the report (tables, charts, "
         "trajectories, GIFs, results.json) into this folder",
+    )
+    ev.add_argument(
+        "--failures",
+        default=None,
+        metavar="DIR",
+        help="lab: keep the episode logs and write the failure breakdown into DIR: every failed episode's cause "
+        "(clutter or worker contact, moving or standing; target lost; out of the follow band; deadlock; other "
+        "timeout) per method, case and scenario in failures.md / failures.json, with example trajectories and GIFs",
     )
 
 

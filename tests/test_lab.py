@@ -404,3 +404,25 @@ def test_cli_lab_job_on_chosen_cases_writes_its_results(tmp_path):
     assert result["seeds_per_case"] == 2 and [m["name"] for m in result["methods"]] == ["dwa"]
     assert any("vanilla" in note for note in result["notes"])
     assert {"load_methods_s", "run_lab_s", "imports_s", "total_s"} <= set(result["phases"])
+
+
+def test_case_sets_draw_other_layouts_and_never_share_episode_keys():
+    """The validation and holdout sets draw every case on its own layout key and play episode keys that the lab
+    (the test set) never plays; an unknown set is refused by name."""
+    layouts = {
+        name: np.asarray(jax.random.key_data(jnp.stack([lab.layout_key(c, name) for c in lab.LAB_CASES]))).reshape(
+            20, -1
+        )
+        for name in lab.CASE_SETS
+    }
+    rows = np.concatenate(list(layouts.values()))
+    assert len({tuple(r) for r in rows}) == 20 * len(lab.CASE_SETS)
+    episodes = {
+        name: np.asarray(jax.random.key_data(lab.lab_keys(0, 3, 4, name)[0])).reshape(12, -1) for name in lab.CASE_SETS
+    }
+    rows = np.concatenate(list(episodes.values()))
+    assert len({tuple(r) for r in rows}) == 12 * len(lab.CASE_SETS)
+    with pytest.raises(ValueError, match="unknown case set"):
+        lab.get_case_set("dev")
+    with pytest.raises(ValueError, match="holdout"):
+        lab.lab_keys(0, 1, lab.CASE_STRIDE, "holdout")

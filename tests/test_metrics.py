@@ -268,6 +268,77 @@ def test_no_freeze_at_the_goal_while_turning_at_the_speed_threshold_or_waiting_f
     close(m["freeze_time"], [0.0, 1.5])
 
 
+# ----------------------------------------------------------------------------------------- deadlock
+
+
+def _standing(k, worker_gap=None, clearance=None, **kw):
+    """The robot stands ``k`` steps at the origin (a timeout), a still worker at surface gap ``worker_gap`` (none
+    if ``None``) and clutter ``clearance`` from the robot disc (1 m if ``None``)."""
+    workers = None if worker_gap is None else [[0.0, worker_gap + R_ROBOT + R_WORKER]]
+    ep = episode(still(k), workers=workers, worker_heading=-np.pi / 2, last=TIMEOUT, **kw)
+    if clearance is not None:
+        ep["clutter_clearance"][:k] = clearance
+    return ep
+
+
+def test_deadlock_is_a_long_stop_with_nothing_in_reach():
+    alone = _standing(20)  # 20 x 0.25 s = 5.0 s with nothing near: a deadlock, not a freeze
+    blocked = _standing(20, worker_gap=0.2)  # a worker within one step's reach: a freeze, not a deadlock
+    short = _standing(19)  # 4.75 s
+    m = run(alone, blocked, short)
+    np.testing.assert_array_equal(m["deadlock_count"], [1, 0, 0])
+    np.testing.assert_array_equal(m["deadlocked"], [True, False, False])
+    close(m["deadlock_time"], [5.0, 0.0, 0.0])
+    np.testing.assert_array_equal(m["frozen"], [False, True, False])
+    close(m["freeze_time"], [0.0, 5.0, 0.0])
+
+
+def test_deadlock_reach_clutter_turning_goal_and_commanded_wait():
+    at_reach = _standing(20, worker_gap=1.0)  # beyond reach, within freeze range: a deadlock and a freeze
+    cluttered = _standing(20, clearance=0.2)  # clutter within reach: not a deadlock
+    turning = _standing(20, omega=0.5)  # turning in place does not translate: still a deadlock (not a freeze)
+    m = run(at_reach, cluttered, turning)
+    np.testing.assert_array_equal(m["deadlock_count"], [1, 0, 1])
+    np.testing.assert_array_equal(m["frozen"], [True, False, False])
+    at_goal = _standing(20, goal=(0.3, 0.0))
+    waiting = _standing(20, worker_gap=1.0, task=ACCOMPANY)  # the accompany target stands: a commanded wait
+    gap_at_threshold = _standing(20, worker_gap=0.25 + 1e-3)  # >= deadlock_reach counts as clear
+    m = run(at_goal, waiting, gap_at_threshold)
+    np.testing.assert_array_equal(m["deadlock_count"], [0, 0, 1])
+
+
+def test_deadlock_thresholds_are_traced():
+    ep = _standing(12, worker_gap=0.5)
+    np.testing.assert_array_equal(run(ep)["deadlock_count"], [0])  # 3 s < 5 s
+    m = run(ep, thresholds=make_thresholds(deadlock_min_duration=3.0))
+    np.testing.assert_array_equal(m["deadlock_count"], [1])
+    close(m["deadlock_time"], [3.0])
+    m = run(ep, thresholds=make_thresholds(deadlock_min_duration=3.0, deadlock_reach=0.6))
+    np.testing.assert_array_equal(m["deadlock_count"], [0])
+    with pytest.raises(ValueError, match="deadlock_reach.*> 0"):
+        make_thresholds(deadlock_reach=0.0)
+    with pytest.raises(ValueError, match="deadlock_min_duration.*> 0"):
+        make_thresholds(deadlock_min_duration=-1.0)
+    close(make_thresholds().deadlock_reach, 0.25)
+    close(make_thresholds().deadlock_min_duration, 5.0)
+
+
+def test_worker_collisions_split_by_the_robots_speed_at_contact():
+    moving = episode(line((0, 0), (1.0, 0), 1), workers=[[1.0, 0.0]], last=COLLISION)
+    # the robot stands; the worker walks into it (end gap 0.9 - 0.125 - 0.8 = -0.025)
+    stationary = episode(still(1), workers=[[0.9, 0.0]], worker_velocity=[-0.5, 0.0], last=COLLISION)
+    clutter = episode(line((0, 0), (0, 0.6), 1), last=CLUTTER_COLLISION)
+    m = run(moving, stationary, clutter)
+    np.testing.assert_array_equal(m["worker_collision"], [True, True, False])
+    np.testing.assert_array_equal(m["worker_collision_moving"], [True, False, False])
+    np.testing.assert_array_equal(m["worker_collision_stationary"], [False, True, False])
+    np.testing.assert_array_equal(m["collision"], [True, True, True])  # the headline counts both
+    s = summarize(m)
+    for key in ("worker_collision_moving", "worker_collision_stationary", "deadlocked"):
+        assert s[key]["kind"] == "rate"
+    close(s["worker_collision_moving"]["value"], 1 / 3)
+
+
 # ----------------------------------------------------------------------------------------- proximity and encounters
 
 
