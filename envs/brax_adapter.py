@@ -6,7 +6,8 @@ with fixed params: ``reset(rng) -> State``, ``step(state, action) -> State``, ``
 Brax's wrappers only ``tree.map`` over it).
 
 **Action.** ``a in [-1, 1]^2`` (clipped) scaled to the robot's limits:
-``v = min_speed + (a0 + 1) / 2 * (max_speed - min_speed)``, ``omega = a1 * max_omega`` (Husky: v in
+``v = v0 + (a0 + 1) / 2 * (max_speed - v0)`` with ``v0 = max(min_speed, 0)`` (forward only, as the baseline was
+built: the Husky's reverse is left to the lattice planners), ``omega = a1 * max_omega`` (Husky: v in
 [0, 1] m/s, omega in [-1, 1] rad/s); the env then clips the command to its dynamic window (acceleration
 limits) as for every other policy (:func:`action_to_command`).
 
@@ -64,7 +65,8 @@ METRIC_KEYS = ("success", "collision", "clutter_collision", "accompany_failed", 
 def action_to_command(action, limits) -> jnp.ndarray:
     """``[-1, 1]^2`` (clipped) to ``(v, omega)`` within the static limits (see the module docstring)."""
     a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
-    v = limits.min_speed + 0.5 * (a[..., 0] + 1.0) * (limits.max_speed - limits.min_speed)
+    forward = jnp.maximum(limits.min_speed, 0.0)  # forward only, as trained: the lattice planners reverse, PPO does not
+    v = forward + 0.5 * (a[..., 0] + 1.0) * (limits.max_speed - forward)
     return jnp.stack([v, a[..., 1] * limits.max_omega], -1)
 
 

@@ -22,6 +22,11 @@ DWA_DEFAULTS = dict(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
 constant velocity for 1 s."""
 
 
+DWA_REVERSE_SPEEDS = 2
+"""Reverse rows of the lattice the DWA-only planner drives (:func:`jaxnav.planner.window_lattice`): the Husky backs
+away from a worker walking at it, where braking in place would let the worker walk into it."""
+
+
 def goal_is_moving(env, state) -> jnp.ndarray:
     """The env's ``goal_is_moving(state)`` (the site: accompany); ``False`` for an env without one."""
     return jnp.asarray(env.goal_is_moving(state) if isinstance(env, MovingGoalEnv) else False)
@@ -69,7 +74,7 @@ def roll_site_episode(task: str = "send", seed: int = 0, steps: int = 80, worker
     key_layout, key_reset = jax.random.split(jax.random.PRNGKey(seed))
     layout = sl.unbatch(sl.generate_layouts(key_layout, 1, params.layout, env.layout_config), 0)
     reset, step = jax.jit(env.reset_with_layout), jax.jit(env.step)
-    planner = Planner(kinematics="unicycle", candidates="lattice")
+    planner = Planner(kinematics="unicycle", candidates="lattice", reverse_speeds=DWA_REVERSE_SPEEDS)
     plan = PlannerParams(**DWA_DEFAULTS)
     decide = jax.jit(
         lambda obs, state: moving_goal_dwa(planner, plan, env, state, obs, params, env.clutter(state, params))

@@ -12,7 +12,7 @@ terminated, truncated, info)``; ``terminated`` (collision, success, task failure
 **Robot.** A Husky-class differential drive: footprint 1.0 x 0.66 m, modelled as its circumscribed
 disc (``robot_radius`` 0.6 m = sqrt(0.5^2 + 0.33^2)), commands ``(v, omega)`` clipped to the dynamic
 window of ``robot_limits`` (:func:`jaxnav.kinematics.husky_limits`: 1 m/s, 1 rad/s, 1 m/s^2,
-1 rad/s^2, no reverse) and integrated on the exact arc (``kinematics.apply_action("unicycle")``).
+1 rad/s^2, 0.3 m/s reverse) and integrated on the exact arc (``kinematics.apply_action("unicycle")``).
 
 **Tasks** (``TASKS``; the static ``tasks`` of the env restricts which are drawn, ``task_weights`` in
 the params mixes them). Every episode also ends on a worker collision, a clutter collision or the
@@ -128,7 +128,7 @@ from flax import struct
 from envs import site_layout as sl
 from envs import site_workers as sw
 from envs.crowdnav import COLLISION, DANGER, NOTHING, REACH_GOAL, TIMEOUT
-from jaxnav import geometry, kinematics, navigation, orca, ranking, sensing
+from jaxnav import following, geometry, kinematics, navigation, orca, ranking, sensing
 from jaxnav.danger import MOVING_SPEED, approach_cost, approach_excess  # noqa: F401 (re-exported for eval)
 from jaxnav.types import ObservableAgents, RobotState
 
@@ -143,6 +143,10 @@ HUSKY_FOOTPRINT = (1.0, 0.66)
 HUSKY_RADIUS = float(np.hypot(HUSKY_FOOTPRINT[0] / 2, HUSKY_FOOTPRINT[1] / 2))  # 0.599 m
 
 _START_CANDIDATES = 16
+TRAIL_LENGTH = 12
+"""Tracked positions of the accompany target kept as its trail (3 s at the 0.25 s step)."""
+FOLLOW_MOVING_SPEED = 0.25
+"""m/s: a tracked accompany target faster than this walks (the tracks' velocity noise is 0.1 m/s per axis)."""
 
 
 def _f32(*values):
@@ -212,6 +216,8 @@ class SiteParams:
     start_clearance: jnp.ndarray = 0.1  # free gap required around the accompany start
     # global plan (jaxnav.navigation): the planners steer for a local goal this far along the best path
     local_goal_lookahead: jnp.ndarray = 3.0  # m; 0 = the planners see the task's goal itself
+    # the local goal stays in straight-line reach: the robot disc keeps this gap (m) on the way to it
+    local_goal_clearance: jnp.ndarray = 0.1
     # accompany: the planners steer for the follow point this many seconds ahead of a walking target
     accompany_goal_lead: jnp.ndarray = 1.0  # s; 0 = the follow point as it is now
     accompany_follow_angle: jnp.ndarray = 0.0  # rad from directly behind a walking target, to the robot's side
@@ -240,6 +246,8 @@ class SiteState:
     rng: jnp.ndarray
     local_goal_lookahead: jnp.ndarray  # () m: params.local_goal_lookahead, 0 in accompany (a moving goal)
     goal_lead: jnp.ndarray  # () s: params.accompany_goal_lead in accompany, else 0
+    trail: jnp.ndarray = None  # (TRAIL_LENGTH, 2) accompany: the target's last tracked positions, oldest first
+    trail_mask: jnp.ndarray = None  # (TRAIL_LENGTH,) bool: recorded
 
 
 class Observation(NamedTuple):
@@ -370,6 +378,7 @@ class SiteEnv:
             "accompany_path_length",
             "clutter_range",
             "start_clearance",
+            "local_goal_clearance",
             "accompany_goal_lead",
             "danger_penalty",
             "danger_range",
@@ -512,7 +521,16 @@ class SiteEnv:
             radius=jnp.asarray(params.robot_radius, jnp.float32),
             v_pref=jnp.asarray(params.robot_v_pref, jnp.float32),
         )
-        robot = robot.replace(goal=jnp.where(accompany, self._follow_point(robot, workers, target, params), goal))
+        # the worker asks for company standing by the robot: the first goal is its follow goal before any detection
+        start_goal = following.follow_goal(
+            robot.position,
+            robot.radius,
+            workers.position[target],
+            workers.velocity[target],
+            workers.radius[target],
+            self.follow_params(params),
+        )
+        robot = robot.replace(goal=jnp.where(accompany, start_goal, goal))
         sensor = sensing.init_sensor(n, self.max_latency)
         with jax.named_scope("sense"):
             sensor, est, seen = self._sense(k_sense, sensor, robot, workers, layout, params)
@@ -541,6 +559,8 @@ class SiteEnv:
             rng=k_rng,
             local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
             goal_lead=jnp.where(accompany, params.accompany_goal_lead, 0.0).astype(jnp.float32),
+            trail=jnp.zeros((TRAIL_LENGTH, 2), jnp.float32),
+            trail_mask=jnp.zeros(TRAIL_LENGTH, bool),
         )
         state = self.with_path_goal(state, params)
         with jax.named_scope("observe"):
@@ -549,8 +569,10 @@ class SiteEnv:
     def with_path_goal(self, state: SiteState, params: SiteParams) -> SiteState:
         """``state`` with ``path_goal``: the point ``local_goal_lookahead`` metres along the episode's navigation
         field from the *estimated* pose (:func:`jaxnav.navigation.local_goal`), or the task's goal itself
-        (lookahead 0, the goal near along the field, or nothing reachable near). Reset and step call it once
-        the estimate is known; code that builds a state by hand (``eval.mjx_eval.posed_step``) calls it too."""
+        (lookahead 0, the goal near along the field, or nothing reachable near). In accompany: the follow goal
+        ``goal_lead`` seconds ahead of the walking target, or, where the robot cannot drive straight to it, the
+        newest point of the target's trail it can (:func:`jaxnav.following.trail_goal`). Reset and step call it
+        once the estimate is known; code that builds a state by hand calls it too."""
         if state.site_map is not None:  # the state's own layout keeps only its goal's field
             fields, moves, index = state.site_map.layout.nav_fields, state.site_map.layout.nav_moves, 0
         else:  # the pool's fields, looked up in place: (pool size x fields) stacked
@@ -568,15 +590,29 @@ class SiteEnv:
             state.local_goal_lookahead,
             field_index=index,
             moves=moves,
+            clutter=self.clutter(state, params),
+            radius=state.est_robot.radius,
+            clearance=params.local_goal_clearance,
         )
+        led = state.est_robot.goal + state.goal_lead * self.goal_velocity(state)
+        follow = following.trail_goal(
+            state.est_robot.position,
+            state.est_robot.radius,
+            led,
+            state.trail,
+            state.trail_mask,
+            self.clutter(state, params),
+            params.local_goal_clearance,
+        )
+        path_goal = jnp.where(state.task == ACCOMPANY, follow, path_goal)
         return state.replace(path_goal=path_goal.astype(jnp.float32))
 
     def planner_goal(self, state: SiteState) -> jnp.ndarray:
         """Where the planners steer (2,): ``state.path_goal`` (:meth:`with_path_goal`: the global plan's local
-        goal, or the task's goal); in accompany the follow point ``state.goal_lead`` seconds ahead of the
-        walking target."""
+        goal, the task's goal, or in accompany the led follow goal or a trail point); with a zero lookahead
+        outside accompany, the task's goal."""
         led = state.est_robot.goal + state.goal_lead * self.goal_velocity(state)
-        return jnp.where(state.local_goal_lookahead > 0, state.path_goal, led)
+        return jnp.where((state.local_goal_lookahead > 0) | (state.task == ACCOMPANY), state.path_goal, led)
 
     def goal_ahead(self, state: SiteState, seconds) -> jnp.ndarray:
         """The planner goal as it will be ``seconds`` from now at :meth:`goal_velocity` (2,), whatever the
@@ -609,18 +645,19 @@ class SiteEnv:
     # ------------------------------------------------------------------ helpers
 
     def goal_is_moving(self, state: SiteState) -> jnp.ndarray:
-        """``True`` while ``robot.goal`` moves: the accompany follow point of a walking target (speed above
-        the 1 mm/s that :meth:`_follow_point` takes as walking). A planner must not brake "at the goal"
-        there (CrowdNav's at-goal brake would let the goal run away; :meth:`jaxnav.planner.Planner.act`
-        reads this); while the target stands the follow point is a fixed goal and the brake holds."""
-        speed = geometry.norm2(state.workers.velocity[state.target])
-        return (state.task == ACCOMPANY) & (speed > 1e-3)
+        """``True`` while ``robot.goal`` moves: in accompany, while the tracked target walks (faster than
+        :data:`FOLLOW_MOVING_SPEED`). A planner must not brake "at the goal" there (CrowdNav's at-goal brake would
+        let the goal run away; :meth:`jaxnav.planner.Planner.act` reads this); while the target stands the
+        follow goal is a fixed goal and the brake holds."""
+        t = state.target
+        speed = geometry.norm2(state.seen_workers.velocity[t])
+        return (state.task == ACCOMPANY) & state.seen_workers.mask[t] & (speed > FOLLOW_MOVING_SPEED)
 
     def goal_velocity(self, state: SiteState) -> jnp.ndarray:
-        """The velocity ``robot.goal`` moves with (2,): the walking accompany target's true velocity (the
-        follow point is computed from the true target, as every goal is the env's, and moves with it
-        while it walks straight), zero for a fixed goal. Planners can aim where the goal will be."""
-        return jnp.where(self.goal_is_moving(state), state.workers.velocity[state.target], 0.0)
+        """The velocity ``robot.goal`` moves with (2,): the walking accompany target's tracked velocity (the
+        follow goal moves with it while it walks straight), zero for a fixed goal. Planners can aim where the goal
+        will be."""
+        return jnp.where(self.goal_is_moving(state), state.seen_workers.velocity[state.target], 0.0)
 
     def clutter(self, state: SiteState, params: SiteParams) -> geometry.Clutter:
         """The layout's clutter (walls, workbench, tall and low objects), for the planner's DWA mask."""
@@ -642,31 +679,12 @@ class SiteEnv:
         if not self.sensing:
             return sensor, robot, truth
         occluders = sl.static_clutter(layout, include_low=False) if self.occlusion else None
-        return sensing.sense(key, sensor, robot, truth, params.sensor, occluders)
+        return sensing.sense(key, sensor, robot, truth, params.sensor, occluders, dt=params.time_step)
 
     def _entities(self, layout, position, params) -> ObservableAgents:
         return sensing.nearest_clutter_entities(
             layout.clutter, position, self.num_clutter_entities, params.clutter_range, params.clutter_entity_radius
         )
-
-    def _follow_point(self, robot: RobotState, workers: sw.WorkerState, target, params):
-        pos, vel = workers.position[target], workers.velocity[target]
-        speed = geometry.norm2(vel)
-        away = robot.position - pos
-        away_norm = geometry.norm2(away)
-        behind = -vel / jnp.maximum(speed, 1e-9)
-        # turned accompany_follow_angle towards the side of the walking direction the robot is on
-        side = jnp.where(behind[1] * away[0] - behind[0] * away[1] > 0, 1.0, -1.0)  # the robot's side
-        turn = side * params.accompany_follow_angle  # rotate ``behind`` by -turn (towards that side)
-        cos, sin = jnp.cos(turn), jnp.sin(turn)
-        beside = jnp.array([cos * behind[0] + sin * behind[1], -sin * behind[0] + cos * behind[1]])
-        back = jnp.where(
-            speed > 1e-3,
-            beside,
-            jnp.where(away_norm > 1e-6, away / jnp.maximum(away_norm, 1e-9), jnp.array([1.0, 0.0])),
-        )
-        distance = robot.radius + workers.radius[target] + 0.5 * (params.accompany_min_gap + params.accompany_max_gap)
-        return pos + distance * back
 
     def observe(self, state: SiteState) -> Observation:
         """Estimated robot, observed workers and the K nearest clutter entities (from the estimated pose,
@@ -858,39 +876,69 @@ class SiteEnv:
         robot_next = robot_next.replace(goal=self.planner_goal(state) + params.time_step * self.goal_velocity(state))
         return reward, code, robot_next, _concat(agents, entities)
 
+    def advance(self, state: SiteState, robot_next, workers_next, extras: dict, params: SiteParams) -> SiteState:
+        """The state after a step that moved the robot to ``robot_next`` and the workers to ``workers_next``
+        (``extras`` from :meth:`outcome`): the sensing, the accompany goal from the tracked target
+        (:meth:`follow_update`), the clutter entities and the path goal. :meth:`step` and the MJX closed loop
+        (``eval.mjx_eval.posed_step``) share it."""
+        _, k_sense, rng = jax.random.split(state.rng, 3)
+        layout = self.site_map(state, params).layout
+        with jax.named_scope("sense"):
+            sensor, est, seen = self._sense(k_sense, state.sensor, robot_next, workers_next, layout, params)
+        with jax.named_scope("follow"):
+            goal, trail, trail_mask = self.follow_update(state, est, seen, params)
+        with jax.named_scope("entities"):
+            entities = self._entities(layout, est.position, params)
+        next_state = state.replace(
+            robot=robot_next.replace(goal=goal),
+            workers=workers_next,
+            sensor=sensor,
+            est_robot=est.replace(goal=goal),
+            seen_workers=seen,
+            entities=entities,
+            walk_time=extras["walk_time"],
+            band_time=extras["band_time"],
+            time=state.time + params.time_step,
+            steps=state.steps + 1,
+            rng=rng,
+            trail=trail,
+            trail_mask=trail_mask,
+        )
+        return self.with_path_goal(next_state, params)
+
+    def follow_params(self, params: SiteParams) -> following.FollowParams:
+        """The following controller's parameters (:mod:`jaxnav.following`): the middle of the accompany band,
+        ``accompany_follow_angle``, and :data:`FOLLOW_MOVING_SPEED`."""
+        return following.FollowParams(
+            follow_gap=0.5 * (params.accompany_min_gap + params.accompany_max_gap),
+            follow_angle=params.accompany_follow_angle,
+            moving_speed=jnp.float32(FOLLOW_MOVING_SPEED),
+        )
+
+    def follow_update(self, state: SiteState, est: RobotState, seen: ObservableAgents, params: SiteParams):
+        """``(goal, trail, trail_mask)`` after a step: in accompany, the follow goal of the *tracked* target
+        (:func:`jaxnav.following.follow_goal`, from the estimated pose; kept while the target is not tracked,
+        as the rover holds its last goal) and the target's trail, its last :data:`TRAIL_LENGTH` tracked
+        positions; the task's goal otherwise."""
+        t = state.target
+        tracked = seen.mask[t] & (state.task == ACCOMPANY)
+        follow = following.follow_goal(
+            est.position, est.radius, seen.position[t], seen.velocity[t], seen.radius[t], self.follow_params(params)
+        )
+        goal = jnp.where(tracked, follow, state.robot.goal)
+        trail = jnp.where(tracked, jnp.roll(state.trail, -1, axis=0).at[-1].set(seen.position[t]), state.trail)
+        trail_mask = jnp.where(tracked, jnp.roll(state.trail_mask, -1).at[-1].set(True), state.trail_mask)
+        return goal, trail, trail_mask
+
     def step(self, key, state: SiteState, action, params: SiteParams):
         """One step. Returns ``(obs, state, reward, terminated, truncated, info)``; ``key`` is unused."""
         del key
-        _, k_sense, rng = jax.random.split(state.rng, 3)
         with jax.named_scope("worker_step"):  # named scopes: profiler traces group device time by part
             workers_next = self.worker_step(state, params)
         robot_next = self.robot_next(state.robot, action, params)
         with jax.named_scope("outcome"):
             reward, code, extras = self.outcome(state, workers_next, robot_next, params)
-        accompany = state.task == ACCOMPANY
-        with jax.named_scope("follow_point"):
-            follow = self._follow_point(robot_next, workers_next, state.target, params)
-        robot_next = robot_next.replace(goal=jnp.where(accompany, follow, robot_next.goal))
-        layout = self.site_map(state, params).layout
-        with jax.named_scope("sense"):
-            sensor, est, seen = self._sense(k_sense, state.sensor, robot_next, workers_next, layout, params)
-        time = state.time + params.time_step
-        with jax.named_scope("entities"):
-            entities = self._entities(layout, est.position, params)
-        next_state = state.replace(
-            robot=robot_next,
-            workers=workers_next,
-            sensor=sensor,
-            est_robot=est,
-            seen_workers=seen,
-            entities=entities,
-            walk_time=extras["walk_time"],
-            band_time=extras["band_time"],
-            time=time,
-            steps=state.steps + 1,
-            rng=rng,
-        )
-        next_state = self.with_path_goal(next_state, params)
+        next_state = self.advance(state, robot_next, workers_next, extras, params)
         terminated = (
             (code == COLLISION) | (code == CLUTTER_COLLISION) | (code == REACH_GOAL) | (code == ACCOMPANY_FAILED)
         )
@@ -900,7 +948,7 @@ class SiteEnv:
             "dmin": extras["dmin"],
             "clutter_clearance": extras["clearance"],
             "task": state.task,
-            "time": time,
+            "time": next_state.time,
             "target_gap": extras["target_gap"],
             "in_band": extras["in_band"],
         }

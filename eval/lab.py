@@ -610,6 +610,7 @@ def method_from_run(
         label=METHOD_LABELS.get(name, name),
         info=info,
         reward=sr.reward_model(trainer.base_env_params),
+        reverse_speeds=trainer.planner.reverse_speeds,
     )
 
 

@@ -100,28 +100,8 @@ def posed_step(env: site.SiteEnv, state: site.SiteState, robot_next, workers_nex
     With ``robot_next = env.robot_next(state.robot, action, params)`` and ``workers_next =
     env.worker_step(state, params)`` it equals ``env.step`` (tested).
     """
-    _, k_sense, rng = jax.random.split(state.rng, 3)
     reward, code, extras = env.outcome(state, workers_next, robot_next, params)
-    accompany = state.task == site.ACCOMPANY
-    follow = env._follow_point(robot_next, workers_next, state.target, params)
-    robot_next = robot_next.replace(goal=jnp.where(accompany, follow, robot_next.goal))
-    layout = env.site_map(state, params).layout
-    sensor, est, seen = env._sense(k_sense, state.sensor, robot_next, workers_next, layout, params)
-    time_ = state.time + params.time_step
-    nxt = state.replace(
-        robot=robot_next,
-        workers=workers_next,
-        sensor=sensor,
-        est_robot=est,
-        seen_workers=seen,
-        entities=env._entities(layout, est.position, params),
-        walk_time=extras["walk_time"],
-        band_time=extras["band_time"],
-        time=time_,
-        steps=state.steps + 1,
-        rng=rng,
-    )
-    nxt = env.with_path_goal(nxt, params)
+    nxt = env.advance(state, robot_next, workers_next, extras, params)
     terminated = (
         (code == site.COLLISION)
         | (code == site.CLUTTER_COLLISION)

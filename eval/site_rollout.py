@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.dwa import DWA_DEFAULTS, goal_is_moving, moving_goal_dwa, predicted_goal
+from envs.dwa import DWA_DEFAULTS, DWA_REVERSE_SPEEDS, goal_is_moving, moving_goal_dwa, predicted_goal
 from envs.site import MOVING_SPEED, SiteEnv, SiteParams, heading_of, standing_heading, state_site_map
 from eval.steplog import StepLog
 from jaxnav import kinematics, orca, social_force
@@ -160,8 +160,10 @@ def lattice_planner(
     features: str | None = None,
     lattice_speeds: int = 8,
     lattice_omegas: int = 10,
+    reverse_speeds: int = 0,
 ) -> Planner:
-    """The Husky ``(v, omega)`` lattice planner (DWA only without ``network``)."""
+    """The Husky ``(v, omega)`` lattice planner (DWA only without ``network``); ``reverse_speeds`` reverse rows
+    (:func:`jaxnav.planner.window_lattice`)."""
     return FeaturePlanner(
         kinematics="unicycle",
         candidates="lattice",
@@ -169,6 +171,7 @@ def lattice_planner(
         network=network,
         lattice_speeds=lattice_speeds,
         lattice_omegas=lattice_omegas,
+        reverse_speeds=reverse_speeds,
         features=features,
     )
 
@@ -179,7 +182,7 @@ def dwa_method(
     """The DWA-only baseline on the site (the paper's non-RL row): :func:`envs.dwa.moving_goal_dwa`, which
     on a moving goal (accompany's follow point) aims at the goal predicted to the end of the held arcs and
     does not brake at the goal."""
-    planner = lattice_planner() if planner is None else planner
+    planner = lattice_planner(reverse_speeds=DWA_REVERSE_SPEEDS) if planner is None else planner
 
     def make_policy(plan):
         def policy(key, state, obs, params):
@@ -236,6 +239,7 @@ def sarl_method(
     lattice_speeds: int = 8,
     lattice_omegas: int = 10,
     reward: dict | None = None,
+    reverse_speeds: int = 0,
 ) -> Method:
     """DWA mask + value-network lookahead on the site (``env`` = SiteEnv) or on CrowdNav (``env`` =
     CrowdNavEnv: CrowdNav's own candidates, no clutter). ``params`` = ``(plan_params, net_params, reward)``.
@@ -247,7 +251,7 @@ def sarl_method(
         raise ValueError(f"method {name!r} needs a value network")
     on_site = isinstance(env, SiteEnv)
     if on_site:
-        planner = lattice_planner(network, lookahead, features, lattice_speeds, lattice_omegas)
+        planner = lattice_planner(network, lookahead, features, lattice_speeds, lattice_omegas, reverse_speeds)
     else:
         planner = FeaturePlanner(
             kinematics=env.kinematics_model,
@@ -283,7 +287,16 @@ def sarl_method(
         "candidates": planner.num_candidates,
         **(info or {}),
     }
-    key = ("sarl", id(env), repr(network), lookahead, planner.feature_kinematics, lattice_speeds, lattice_omegas)
+    key = (
+        "sarl",
+        id(env),
+        repr(network),
+        lookahead,
+        planner.feature_kinematics,
+        lattice_speeds,
+        lattice_omegas,
+        reverse_speeds,
+    )
     if reward:
         meta["reward"] = {k: float(v) for k, v in reward.items()}
     return Method(name, label, make_policy, (plan_params, net_params, reward), meta, program_key=key)

@@ -144,6 +144,7 @@ def build_manifest(
             "rotation_samples": planner.rotation_samples,
             "lattice_speeds": planner.lattice_speeds,
             "lattice_omegas": planner.lattice_omegas,
+            "reverse_speeds": planner.reverse_speeds,
             "command": {
                 "holonomic": "(vx, vy) world frame",
                 "rotate_then_move": "(v, rotation)",

@@ -116,6 +116,7 @@ class RuntimeConfig:
     max_workers: int
     max_robot_age: float
     max_workers_age: float
+    reverse_speeds: int = 0  # reverse lattice rows (jaxnav.planner.window_lattice)
     moving_goal_lead: float = 0.0  # s: a moving goal is steered for this far ahead (the env's accompany_goal_lead)
 
 
@@ -141,7 +142,7 @@ class Runtime:
         if c.candidate_set == "crowdnav":
             self.num_candidates = 1 + c.speed_samples * c.rotation_samples
         else:
-            self.num_candidates = 1 + c.lattice_speeds * c.lattice_omegas
+            self.num_candidates = 1 + (c.lattice_speeds + c.reverse_speeds) * c.lattice_omegas
         self.checks = DwaChecks.of(c.kinematics, c.limits, c.time_step, c.planner, c.step_samples, c.horizon_samples)
         self._crowdnav_actions: dict[float, np.ndarray] = {}
 
@@ -156,7 +157,9 @@ class Runtime:
         """``Planner.candidates``: ``(K, 2)``, row 0 the maximum brake."""
         c = self.config
         if c.candidate_set == "lattice":
-            return window_lattice(robot, c.limits, c.time_step, c.lattice_speeds, c.lattice_omegas, window)
+            return window_lattice(
+                robot, c.limits, c.time_step, c.lattice_speeds, c.lattice_omegas, window, c.reverse_speeds
+            )
         actions = self._crowdnav_actions.get(float(robot.v_pref))  # a function of v_pref alone: built once
         if actions is None:
             make = crowdnav_holonomic_actions if c.kinematics == "holonomic" else crowdnav_rotation_actions

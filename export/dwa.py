@@ -21,6 +21,7 @@ from export.types import Robot, Workers
 F32 = np.float32
 CANDIDATE_SETS = ("crowdnav", "lattice")
 CONTACT_SLACK = F32(1e-5)  # jaxnav.planner.CONTACT_SLACK
+WORKER_ESCAPE_TOLERANCE = F32(0.02)  # jaxnav.planner.WORKER_ESCAPE_TOLERANCE
 NEAR_SLACK = 0.05  # m beyond the reach at which Clutter.near keeps primitives (far above float error)
 NEAR_CULL_MIN = 12  # primitives above which the DWA check culls far clutter first (Clutter.near); exact either way
 
@@ -82,17 +83,28 @@ def _lattice_weights(num_speeds: int, num_omegas: int) -> tuple[np.ndarray, np.n
     return weights
 
 
-def window_lattice(robot: Robot, limits: dict, dt, num_speeds: int, num_omegas: int, window=None):
+def window_lattice(robot: Robot, limits: dict, dt, num_speeds: int, num_omegas: int, window=None, num_reverse: int = 0):
     """``Planner.candidates`` for the lattice: row 0 the brake (zero clipped to the window), then the
-    ``num_speeds x num_omegas`` grid of :func:`_linspace` over the window, speed-major."""
+    ``num_speeds x num_omegas`` grid of :func:`_linspace` over the window's forward part, speed-major, then
+    ``num_reverse x num_omegas`` reverse rows over ``[v_lo, 0)`` (``jaxnav.planner.window_lattice``)."""
     v_lo, v_hi, w_lo, w_hi = dynamic_window(robot.speed, robot.omega, limits, dt) if window is None else window
-    lattice = np.empty((1 + num_speeds * num_omegas, 2), F32)
-    lattice[0, 0] = min(max(F32(0.0), v_lo), v_hi)
+    forward_lo = min(max(F32(0.0), v_lo), v_hi)
+    lattice = np.empty((1 + (num_speeds + num_reverse) * num_omegas, 2), F32)
+    lattice[0, 0] = forward_lo
     lattice[0, 1] = min(max(F32(0.0), w_lo), w_hi)
     low, high = _lattice_weights(num_speeds, num_omegas)
-    grid = lattice[1:]
-    np.multiply(np.array([v_lo, w_lo], F32), low, out=grid)
+    grid = lattice[1 : 1 + num_speeds * num_omegas]
+    np.multiply(np.array([forward_lo, w_lo], F32), low, out=grid)
     grid += np.array([v_hi, w_hi], F32) * high
+    if num_reverse:
+        reverse_hi = min(v_hi, F32(0.0))
+        reverse_lo = min(v_lo, reverse_hi)
+        steps = np.arange(num_reverse, dtype=F32) / F32(num_reverse)
+        speeds = F32(reverse_lo) + (F32(reverse_hi) - F32(reverse_lo)) * steps
+        omegas = _linspace(w_lo, w_hi, num_omegas)
+        reverse = lattice[1 + num_speeds * num_omegas :]
+        reverse[:, 0] = np.repeat(speeds, num_omegas)
+        reverse[:, 1] = np.tile(omegas, num_reverse)
     return lattice
 
 
@@ -249,23 +261,27 @@ def admissible(checks: DwaChecks, robot: Robot, humans: Workers, clutter: Clutte
     )
     stoppable = stoppable | (clearance_now < p["clutter_margin"])
 
-    # 3. workers at constant velocity over the worker horizon: gaps (n, T, K); a zero horizon puts every sample
-    # at the present gap, which the floor admits (the planner skips the check too)
-    worker_ok = True
-    if p["worker_horizon"] != 0:
+    # 3. workers at constant velocity over the worker horizon: every candidate's least predicted gap; a zero horizon
+    # disables the check (the planner skips it too)
+    base = kinematically_feasible(checks, robot, candidates, window) & contact_free & stoppable
+    if p["worker_horizon"] != 0 and len(humans.radius):
         worker_times = rows.times[rows.worker, None]
         worker_x = (humans.position[:, 0] + worker_times * humans.velocity[:, 0]).T[:, :, None]  # (n, T, 1)
         worker_y = (humans.position[:, 1] + worker_times * humans.velocity[:, 1]).T[:, :, None]
         dx = arcs.x[rows.worker] - worker_x
         dy = arcs.y[rows.worker] - worker_y
-        gap_now = norm(robot.position - humans.position) - robot.radius - humans.radius
-        worker_floor = np.minimum(p["worker_margin"], gap_now)
-        # gap >= floor - slack as centre distances compared squared; a reach <= 0 admits any distance
-        reach = worker_floor - CONTACT_SLACK + robot.radius + humans.radius
-        reach2 = np.where(reach > 0, reach * reach, -np.inf).astype(F32, copy=False)
         dx *= dx
         dy *= dy
         dx += dy  # squared centre distances (n, T, K)
-        worker_ok = np.logical_and.reduce((dx >= reach2[:, None, None]).reshape(-1, k), axis=0)
+        gap = np.sqrt(np.min(dx, axis=1)) - robot.radius - humans.radius[:, None]  # (n, K)
+        base = base & worker_admissible(np.min(gap, axis=0), base, p["worker_margin"])
+    return base
 
-    return kinematically_feasible(checks, robot, candidates, window) & contact_free & stoppable & worker_ok
+
+def worker_admissible(least_gap, base, margin):
+    """``jaxnav.planner.worker_admissible``: keep ``margin`` to every worker, or, where no candidate of ``base``
+    can, the candidates within ``WORKER_ESCAPE_TOLERANCE`` of the best least gap (escape, do not brake in the
+    worker's way)."""
+    best = np.max(np.where(base, least_gap, -np.inf)) if np.any(base) else -np.inf
+    need = min(F32(margin), F32(best) - WORKER_ESCAPE_TOLERANCE) - CONTACT_SLACK
+    return least_gap >= need

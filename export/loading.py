@@ -142,6 +142,18 @@ def _section(manifest: dict, key: str, fields) -> dict:
     return out
 
 
+def _reverse_speeds(cand: dict, candidate_set: str) -> int:
+    """``candidates.reverse_speeds``: reverse lattice rows (0, and absent in older manifests, = none)."""
+    if "reverse_speeds" not in cand:
+        return 0
+    value = cand["reverse_speeds"]
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ArtifactError(f"manifest candidates.reverse_speeds must be an integer >= 0, got {value!r}")
+    if value and candidate_set != "lattice":
+        raise ArtifactError("manifest candidates.reverse_speeds applies to the lattice candidate set only")
+    return value
+
+
 def _int(section: dict, key: str, where: str) -> int:
     try:
         value = int(section[key])
@@ -291,6 +303,7 @@ def load_artifact(directory, verify_checksum: bool = True, backend: str = "numpy
         rotation_samples=_int(cand, "rotation_samples", "candidates"),
         lattice_speeds=_int(cand, "lattice_speeds", "candidates"),
         lattice_omegas=_int(cand, "lattice_omegas", "candidates"),
+        reverse_speeds=_reverse_speeds(cand, cset),
         step_samples=_int(dwa, "step_samples", "dwa"),
         horizon_samples=_int(dwa, "horizon_samples", "dwa"),
         limits=limits,

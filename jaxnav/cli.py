@@ -429,6 +429,7 @@ def cmd_eval_lab(args) -> int:
         args.methods,
         {"vanilla": args.vanilla, "contextual": args.contextual, "ppo": args.ppo},
         case_names=args.cases,
+        case_set=args.case_set,
         base=_site_overrides(args.site),
         lookahead=args.lookahead,
         num_steps=args.steps,
@@ -628,6 +629,13 @@ def _add_lab_arguments(ev) -> None:
     )
     ev.add_argument("--seeds", type=int, default=100, help="lab: test seeds per case (default 100)")
     ev.add_argument("--cases", nargs="+", default=None, help="lab: case names (default: all 20)")
+    ev.add_argument(
+        "--case-set",
+        default="lab",
+        choices=("lab", "validation", "holdout"),
+        help="lab: the layouts and episodes the cases are drawn on: lab (the test set: report, never tune), "
+        "validation (tune here), holdout (the fixed second reporting set); default lab",
+    )
     ev.add_argument("--chunk", type=int, default=None, help="lab: episodes per batch (default: all at once)")
     ev.add_argument(
         "--compile-workers",

@@ -87,9 +87,20 @@ class UnicycleLimits:
     min_speed: Array = 0.0  # m/s
 
 
+HUSKY_REVERSE_SPEED = 0.3
+"""m/s: the Husky's reverse limit here (:func:`husky_limits`)."""
+
+
 def husky_limits(**overrides) -> UnicycleLimits:
-    """Conservative Clearpath Husky limits (1 m/s, no reverse, 1 rad/s, 1 m/s^2, 1 rad/s^2)."""
-    values = dict(max_speed=1.0, min_speed=0.0, max_omega=1.0, max_accel=1.0, max_brake=1.0, max_alpha=1.0)
+    """Conservative Clearpath Husky limits: 1 m/s forward, 0.3 m/s reverse, 1 rad/s, 1 m/s^2, 1 rad/s^2.
+
+    The Husky's controller drives either way at up to 1 m/s (``husky_control`` ``linear.x`` +-1.0); reverse is
+    capped at 0.3 m/s because the cameras look forward: backing up is blind to workers, and at 0.3 m/s the robot
+    stops within 4.5 cm. Planners only reverse where their candidate set has reverse rows
+    (:func:`jaxnav.planner.window_lattice`); without them, these limits drive as forward-only ones."""
+    values = dict(
+        max_speed=1.0, min_speed=-HUSKY_REVERSE_SPEED, max_omega=1.0, max_accel=1.0, max_brake=1.0, max_alpha=1.0
+    )
     unknown = set(overrides) - set(values)
     if unknown:
         raise TypeError(f"unknown limit(s): {sorted(unknown)}")

@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from jaxnav import geometry
 from jaxnav.maps import point_cell
 
 Array = jax.Array
@@ -175,13 +176,22 @@ def local_goal(
     max_steps: int = 12,
     field_index=None,
     moves=None,
+    clutter=None,
+    radius=0.0,
+    clearance=0.0,
 ) -> Array:
     """The point ``lookahead`` metres (at most ``max_steps`` cells) down the field from ``position``
     (world ``(x, y)``), or ``goal`` where the goal is nearer along the field or nothing near is
     reachable. ``field``: :func:`cost_to_goal` of the goal, or a stack ``(G, H, W)`` of fields with
     ``field_index`` choosing one (looked up in place: nothing is copied). ``moves``: the field's
     :func:`descent_moves` (same shape), if precomputed: the same answer from far fewer lookups.
-    Jittable, vmappable."""
+
+    With ``clutter`` (a :class:`jaxnav.geometry.Clutter`) the local goal is the farthest cell of that descent
+    the robot can drive to in a straight line: the segment from ``position`` to it keeps a disc of ``radius``
+    at least ``clearance`` from the clutter (or no closer than the robot is now, when it already stands
+    nearer); the first cell of the descent if none is. The field bends around clutter, so a point
+    ``lookahead`` metres along it can lie behind an object; a planner heading straight for it drives into the
+    object and stalls there. Jittable, vmappable."""
     rows, cols = field.shape[-2:]
 
     def at(table, r, c):
@@ -219,15 +229,27 @@ def local_goal(
         move = lower & (travelled < lookahead)
         r = jnp.where(move, r + offsets[k, 0], r)
         c = jnp.where(move, c + offsets[k, 1], c)
-        return (r, c, jnp.where(move, lower_value, here), travelled + jnp.where(move, resolution * steps[k], 0.0)), None
+        carry = (r, c, jnp.where(move, lower_value, here), travelled + jnp.where(move, resolution * steps[k], 0.0))
+        return carry, (r, c)
 
     start = (start_row, start_col, value(start_row, start_col), jnp.float32(0.0))
-    (end_row, end_col, end_value, _), _ = lax.scan(
+    (end_row, end_col, end_value, _), (path_rows, path_cols) = lax.scan(
         descend, start, None, length=max_steps, unroll=True
     )  # one fused kernel, not max_steps launches
     if moves is not None:
         end_value = value(end_row, end_col)
-    end = jnp.stack([origin[0] + resolution * (end_col + 0.5), origin[1] + resolution * (end_row + 0.5)])
+    centre = lambda r, c: jnp.stack(  # noqa: E731
+        [origin[0] + resolution * (c + 0.5), origin[1] + resolution * (r + 0.5)], axis=-1
+    )
+    end = centre(end_row, end_col)
+    if clutter is not None:  # the farthest descent cell in straight-line reach
+        position = jnp.asarray(position, jnp.float32)
+        points = centre(path_rows, path_cols).astype(jnp.float32)  # (max_steps, 2), repeats once the descent stops
+        floor = jnp.minimum(clearance, geometry.disc_clearance(clutter, position, radius)) - 1e-4
+        gaps = jax.vmap(lambda p: geometry.segment_distance(clutter, position, p))(points) - radius
+        visible = gaps >= floor
+        farthest = jnp.where(jnp.any(visible), max_steps - 1 - jnp.argmax(visible[::-1]), 0)
+        end = points[farthest]
     near_goal = start_value <= lookahead  # costs are >= 1 per metre: the goal is within lookahead metres
     use_goal = near_goal | ~jnp.isfinite(start_value) | (end_value <= 0.0)
     return jnp.where(use_goal, jnp.asarray(goal, jnp.float32), end.astype(jnp.float32))

@@ -13,9 +13,11 @@ One implementation serves training, evaluation and (through ``export/``) the rov
    before the arc is blocked: Fox et al.'s condition assumes braking starts at once, but a candidate is
    held for a whole step before the next decision can brake, and without that term a robot at full speed
    ran into walls it "could" have stopped for);
-   no contact with workers propagated at constant velocity over ``worker_horizon`` seconds. A check that
-   is already violated at the current pose only rejects candidates that make it worse, so a robot that
-   starts too close can still back out.
+   ``worker_margin`` kept from workers propagated at constant velocity over ``worker_horizon`` seconds, or,
+   where no candidate can keep it (a worker walking at the robot, or the robot already too close), the
+   candidates whose least predicted gap is (nearly) the best: the robot escapes instead of braking in the
+   worker's way (:func:`worker_admissible`). A clutter check that is already violated at the current pose only
+   rejects candidates that make it worse, so a robot that starts too close can still back out.
 3. **Lookahead**: ``score(a) = R(s, a) + gamma^(dt * v_pref) * V(s'_a)``, where ``s'_a`` comes from the
    ``privileged`` lookahead (the environment's true next human states and exact reward; CrowdNav's
    ``query_env=true``) or the ``constant_velocity`` one (humans at ``p + v dt``, CrowdNav's
@@ -108,17 +110,34 @@ def crowdnav_rotation_actions(v_pref, speed_samples: int = 5, rotation_samples: 
     return jnp.concatenate([jnp.zeros((1, 2)), jnp.stack([v, r], axis=-1)])
 
 
-def window_lattice(robot: RobotState, limits: kinematics.UnicycleLimits, dt, num_speeds: int, num_omegas: int):
+def window_lattice(
+    robot: RobotState,
+    limits: kinematics.UnicycleLimits,
+    dt,
+    num_speeds: int,
+    num_omegas: int,
+    num_reverse: int = 0,
+):
     """A ``(v, omega)`` lattice over the dynamic window, preceded by the maximum-brake command.
 
-    Returns ``(1 + num_speeds * num_omegas, 2)``; row 0 is the window's point closest to standstill
-    (full deceleration and turn-rate reduction), rows ``1 + j * num_omegas + k`` the grid.
+    Returns ``(1 + (num_speeds + num_reverse) * num_omegas, 2)``; row 0 is the window's point closest to
+    standstill (full deceleration and turn-rate reduction), rows ``1 + j * num_omegas + k`` the grid: first
+    ``num_speeds`` speeds over the window's forward part (its speeds ``>= 0``, the whole window when the limits
+    allow no reverse), then ``num_reverse`` reverse speeds over ``[v_lo, 0)``, the window's reverse part (the
+    limits' ``min_speed`` bounds it; where the window reaches no reverse speed they repeat its slowest
+    speed). The forward rows keep turning in place (``v = 0``) in the lattice.
     """
     v_lo, v_hi, w_lo, w_hi = kinematics.dynamic_window(robot.speed, robot.omega, limits, dt)
     brake = jnp.stack([jnp.clip(0.0, v_lo, v_hi), jnp.clip(0.0, w_lo, w_hi)])
-    speeds = jnp.linspace(v_lo, v_hi, num_speeds)
+    forward_lo = jnp.clip(0.0, v_lo, v_hi)
+    speeds = jnp.linspace(forward_lo, v_hi, num_speeds)
+    if num_reverse:
+        reverse_hi = jnp.minimum(v_hi, 0.0)
+        reverse_lo = jnp.minimum(v_lo, reverse_hi)
+        steps = jnp.arange(num_reverse, dtype=jnp.float32) / num_reverse
+        speeds = jnp.concatenate([speeds, reverse_lo + (reverse_hi - reverse_lo) * steps])
     omegas = jnp.linspace(w_lo, w_hi, num_omegas)
-    grid = jnp.stack([jnp.repeat(speeds, num_omegas), jnp.tile(omegas, num_speeds)], axis=-1)
+    grid = jnp.stack([jnp.repeat(speeds, num_omegas), jnp.tile(omegas, speeds.shape[0])], axis=-1)
     return jnp.concatenate([brake[None], grid])
 
 
@@ -162,6 +181,7 @@ class Planner:
         lattice_omegas: int = 10,
         step_samples: int = 4,
         horizon_samples: int = 16,
+        reverse_speeds: int = 0,
         value_backend: str | value_backends.ValueBackend = "xla",
         backend_config: Any = None,
     ):
@@ -191,6 +211,8 @@ class Planner:
         ):
             if int(value) < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
+        if int(reverse_speeds) < 0 or (int(reverse_speeds) and candidates != "lattice"):
+            raise ValueError(f"reverse_speeds must be >= 0, and 0 unless candidates='lattice', got {reverse_speeds}")
         self.kinematics = kinematics
         self.candidate_set = candidates
         self.lookahead_mode = lookahead
@@ -199,6 +221,7 @@ class Planner:
         self.rotation_samples = int(rotation_samples)
         self.lattice_speeds = int(lattice_speeds)
         self.lattice_omegas = int(lattice_omegas)
+        self.reverse_speeds = int(reverse_speeds)
         self.step_samples = int(step_samples)
         self.horizon_samples = int(horizon_samples)
         self.value_backend = backend
@@ -207,7 +230,7 @@ class Planner:
     def num_candidates(self) -> int:
         if self.candidate_set == "crowdnav":
             return 1 + self.speed_samples * self.rotation_samples
-        return 1 + self.lattice_speeds * self.lattice_omegas
+        return 1 + (self.lattice_speeds + self.reverse_speeds) * self.lattice_omegas
 
     @property
     def feature_kinematics(self) -> str:
@@ -219,7 +242,12 @@ class Planner:
         """The ``(K, 2)`` candidate commands for this state; row 0 is the maximum brake."""
         if self.candidate_set == "lattice":
             return window_lattice(
-                robot, env_params.robot_limits, env_params.time_step, self.lattice_speeds, self.lattice_omegas
+                robot,
+                env_params.robot_limits,
+                env_params.time_step,
+                self.lattice_speeds,
+                self.lattice_omegas,
+                self.reverse_speeds,
             )
         if self.kinematics == "holonomic":
             return crowdnav_holonomic_actions(robot.v_pref, self.speed_samples, self.rotation_samples)
@@ -288,29 +316,26 @@ class Planner:
         # a candidate that already starts blocked is judged by the contact test alone
         stoppable = stoppable | (clearance_now < params.clutter_margin)
 
-        # 3. workers at constant velocity over the worker horizon
+        # 3. workers at constant velocity over the worker horizon: every candidate's least predicted gap
+        base = self.kinematically_feasible(robot, candidates, env_params) & contact_free & stoppable
+
         def workers_clear():
             worker_times = params.worker_horizon * fraction(self.horizon_samples)
             path = self._positions(robot, candidates, env_params, worker_times)
-            gap_now = geometry.norm2(robot.position - humans.position) - robot.radius - humans.radius
-            worker_floor = jnp.minimum(params.worker_margin, gap_now)
-            # gap >= floor - slack at every sample, as centre distances compared squared (no square root a sample):
-            # a reach <= 0 admits any distance, and so does a masked worker (whose entries are made finite)
-            reach = worker_floor - CONTACT_SLACK + robot.radius + humans.radius
-            reach2 = jnp.where(humans.mask & (reach > 0), reach * reach, -jnp.inf)
             shown = humans.mask[:, None]
             distance2 = _worker_distances2(
                 jnp.where(shown, humans.position, 0.0), jnp.where(shown, humans.velocity, 0.0), path, worker_times
             )
-            return jnp.all(distance2 >= reach2, axis=(1, 2))
+            gap = jnp.sqrt(jnp.min(distance2, axis=1)) - robot.radius - humans.radius[None]  # (K, N)
+            least = jnp.min(jnp.where(humans.mask[None], gap, jnp.inf), axis=-1)  # (K,)
+            return worker_admissible(least, base, params.worker_margin)
 
-        # a zero horizon puts every sample at the present gap, which the floor admits: the check is skipped (where
-        # the horizon is one for the whole batch)
+        # a zero horizon disables the check (where the horizon is one for the whole batch)
         worker_ok = lax.cond(
             jnp.asarray(params.worker_horizon) != 0, workers_clear, lambda: jnp.ones(candidates.shape[:1], bool)
         )
 
-        return self.kinematically_feasible(robot, candidates, env_params) & contact_free & stoppable & worker_ok
+        return base & worker_ok
 
     # ------------------------------------------------------------------ lookahead
 
@@ -491,7 +516,9 @@ class Planner:
     ) -> Decision:
         """Classic DWA: maximise heading + clearance + velocity critics (each scaled to [0, 1]) over admissible candidates.
 
-        heading: alignment of the predicted heading with the goal direction at the end of the held arc;
+        heading: alignment of the direction of travel along the held arc with the goal direction from its end
+        (a unicycle turning in place or reversing: the heading it turns to, so a turn towards the goal beats the
+        brake and the robot turns to face a goal behind it instead of backing there blind);
         clearance: free arc length before clutter or a constant-velocity worker, capped at ``clearance_cap``;
         velocity: speed over the maximum speed. ``brake_at_goal``: as :meth:`decide`.
         """
@@ -504,6 +531,13 @@ class Planner:
         motion = end - robot.position
         moving = geometry.norm2(motion) > 1e-6
         end_heading = jnp.where(moving, jnp.arctan2(motion[:, 1], motion[:, 0]), robot.heading)
+        if self.kinematics == "unicycle":
+            # turning in place or reversing: the heading it turns to (else every turn ties the brake, and backing
+            # towards a goal behind would beat turning to face it)
+            drive, turn_rate = kinematics.clip_to_window(
+                robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], env_params.robot_limits, dt
+            )
+            end_heading = jnp.where(moving & (drive > 0), end_heading, robot.heading + turn_rate * times[-1])
         to_goal = robot.goal - end
         goal_angle = jnp.arctan2(to_goal[:, 1], to_goal[:, 0])
         heading = 1.0 - jnp.abs(kinematics.wrap_angle(goal_angle - end_heading)) / jnp.pi
@@ -517,6 +551,10 @@ class Planner:
         free_distance = jnp.where(jnp.isfinite(first_block), speed * first_block, params.clearance_cap)
         clearance = jnp.clip(free_distance, 0.0, params.clearance_cap) / params.clearance_cap
         max_speed = env_params.robot_limits.max_speed if self.kinematics == "unicycle" else robot.v_pref
+        if self.kinematics == "unicycle":  # signed: reversing is slower than standing, never progress
+            speed = kinematics.clip_to_window(
+                robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], env_params.robot_limits, dt
+            )[0]
         velocity = speed / max_speed
 
         # fixed scales (each critic in [0, 1]): per-set normalisation would amplify negligible differences
@@ -529,6 +567,23 @@ class Planner:
         scores = scores + jnp.where(reaches, 10.0, 0.0)
         index = masked_argmax(scores, mask)
         return _decision(robot, candidates, index, scores, mask, jnp.bool_(False), brake_at_goal)
+
+
+WORKER_ESCAPE_TOLERANCE = 0.02
+"""m: when no candidate keeps the worker margin, the candidates within this of the best least gap stay admissible."""
+
+
+def worker_admissible(least_gap, base, margin) -> jnp.ndarray:
+    """The worker part of the DWA mask from each candidate's least predicted gap ``(K,)`` to the workers.
+
+    A candidate keeps ``margin`` to every worker over the horizon. Where no candidate of ``base`` (the
+    candidates the other checks admit) can, the robot is already too close or a worker is walking at it:
+    braking would let the worker walk into it, so the candidates that keep the largest least gap (within
+    :data:`WORKER_ESCAPE_TOLERANCE`) stay admissible instead, the escape that moves away or aside fastest.
+    """
+    best = jnp.max(jnp.where(base, least_gap, -jnp.inf))
+    need = jnp.minimum(margin, best - WORKER_ESCAPE_TOLERANCE) - CONTACT_SLACK
+    return least_gap >= need
 
 
 def _worker_distances2(position, velocity, robot_positions, times):

@@ -102,6 +102,7 @@ class SensorParams:
     heading_noise_std: Array = 0.01
     pose_drift_std: Array = 0.005  # random-walk increment of the position bias per step
     heading_drift_std: Array = 0.001
+    track_coast_time: Array = 1.5  # s a worker stays tracked after its last detection (the runtime tracker's)
 
 
 def perfect_sensor_params(num_cameras: int = 2) -> SensorParams:
@@ -121,6 +122,7 @@ def perfect_sensor_params(num_cameras: int = 2) -> SensorParams:
         heading_noise_std=jnp.float32(0.0),
         pose_drift_std=jnp.float32(0.0),
         heading_drift_std=jnp.float32(0.0),
+        track_coast_time=jnp.float32(0.0),
     )
 
 
@@ -156,6 +158,7 @@ def validate_sensor_params(params: SensorParams, max_latency: int | None = None)
         "pose_drift_std",
         "heading_drift_std",
         "latency_steps",
+        "track_coast_time",
     ):
         if np.any(arrays[name] < 0):
             raise ValueError(f"sensor parameter {name} must be >= 0, got {arrays[name]}")
@@ -226,6 +229,11 @@ class SensorState:
     mask: Array  # (L, N) bool
     step: Array  # () int32 number of sense calls so far
     pose_bias: Array  # (3,) x, y, heading drift of the pose estimate
+    # the tracks the planner sees (:func:`sense` with ``dt``): the last detection of each worker, coasted
+    track_position: Array = None  # (N, 2)
+    track_velocity: Array = None  # (N, 2)
+    track_radius: Array = None  # (N,)
+    track_age: Array = None  # (N,) s since the last detection; inf = no track
 
     @property
     def max_latency(self) -> int:
@@ -244,6 +252,10 @@ def init_sensor(max_workers: int, max_latency: int = 4) -> SensorState:
         mask=jnp.zeros((slots, n), bool),
         step=jnp.int32(0),
         pose_bias=jnp.zeros(3, jnp.float32),
+        track_position=jnp.zeros((n, 2), jnp.float32),
+        track_velocity=jnp.zeros((n, 2), jnp.float32),
+        track_radius=jnp.zeros(n, jnp.float32),
+        track_age=jnp.full(n, jnp.inf, jnp.float32),
     )
 
 
@@ -275,12 +287,19 @@ def sense(
     true_workers: ObservableAgents,
     params: SensorParams,
     occluders: geometry.Clutter | None = None,
+    dt=None,
 ):
     """One perception step. Returns ``(sensor_state, estimated_robot, observed_workers)``.
 
     ``observed_workers`` has the same padded size as ``true_workers``; undetected rows (padding,
     out of view, occluded, dropped, or still inside the latency window) have ``mask == False``
     and zero values. The inputs are not modified (the world keeps the truth).
+
+    With ``dt`` (s between calls) the workers are *tracked* as the rover's tracker does
+    (:mod:`export.tracking`): a detection is reported at the present (moved on at its velocity for its
+    latency), and a worker not detected in this call keeps its last track, moved on at its velocity, until
+    ``track_coast_time`` s after that detection was made. A worker who leaves the cameras' view at the robot's
+    side is then still there for the planner when the robot turns towards it.
     """
     n = true_workers.position.shape[0]
     k_normal, k_drop = jax.random.split(key)
@@ -334,7 +353,24 @@ def sense(
         radius=buffer.radius[read],
         mask=buffer.mask[read],
     )
-    return buffer, estimated, observed
+    if dt is None:
+        return buffer, estimated, observed
+    seen = observed.mask
+    # a tracker reports its tracks at the present: a detection ``latency`` steps old is moved on at its velocity
+    present = observed.position + (latency * dt) * observed.velocity
+    age = jnp.where(seen, latency * dt, sensor_state.track_age + dt)
+    position = jnp.where(seen[:, None], present, sensor_state.track_position + dt * sensor_state.track_velocity)
+    velocity = jnp.where(seen[:, None], observed.velocity, sensor_state.track_velocity)
+    radius = jnp.where(seen, observed.radius, sensor_state.track_radius)
+    alive = true_workers.mask & (age <= params.track_coast_time + 1e-6)
+    buffer = buffer.replace(track_position=position, track_velocity=velocity, track_radius=radius, track_age=age)
+    tracked = ObservableAgents(
+        position=jnp.where(alive[:, None], position, 0.0),
+        velocity=jnp.where(alive[:, None], velocity, 0.0),
+        radius=jnp.where(alive, radius, 0.0),
+        mask=alive,
+    )
+    return buffer, estimated, tracked
 
 
 # ------------------------------------------------------------------------------------------------

@@ -174,8 +174,8 @@ def test_husky_limits_and_validation():
     limits = kin.husky_limits()
     for name in ("max_speed", "max_omega", "max_accel", "max_brake", "max_alpha"):
         assert getattr(limits, name) == 1.0 and getattr(limits, name).dtype == jnp.float32
-    assert limits.min_speed == 0.0
-    assert kin.husky_limits(min_speed=-0.5).min_speed == -0.5
+    assert limits.min_speed == np.float32(-kin.HUSKY_REVERSE_SPEED)  # 0.3 m/s reverse
+    assert kin.husky_limits(min_speed=0.0).min_speed == 0.0
     with pytest.raises(TypeError):
         kin.husky_limits(top_speed=2.0)
     for bad in (
@@ -201,13 +201,18 @@ def test_window_hand_computed():
     v_lo, v_hi, _, _ = window(f32(-0.05), f32(0.0), limits, dt)
     np.testing.assert_allclose([v_lo, v_hi], [-0.1, 0.025], atol=1e-6)
     # No reverse allowed: the window stops at zero.
-    v_lo, _, _, _ = window(f32(0.05), f32(0.0), kin.husky_limits(), dt)
+    v_lo, _, _, _ = window(f32(0.05), f32(0.0), kin.husky_limits(min_speed=0.0), dt)
     np.testing.assert_allclose(v_lo, 0.0, atol=1e-7)
+    # The Husky's 0.3 m/s reverse: from standstill one step of braking acceleration, then the limit.
+    v_lo, _, _, _ = window(f32(0.0), f32(0.0), kin.husky_limits(), dt)
+    np.testing.assert_allclose(v_lo, -0.1, atol=1e-6)
+    v_lo, _, _, _ = window(f32(-0.25), f32(0.0), kin.husky_limits(), dt)
+    np.testing.assert_allclose(v_lo, -0.3, atol=1e-6)
 
 
 def test_window_outside_static_limits_is_closest_reachable_point():
     dt = f32(0.1)
-    limits = kin.husky_limits()  # e.g. max speed was just lowered from 2 m/s
+    limits = kin.husky_limits(min_speed=0.0)  # e.g. max speed was just lowered from 2 m/s
     v_lo, v_hi, w_lo, w_hi = window(f32(2.0), f32(3.0), limits, dt)
     np.testing.assert_allclose([v_lo, v_hi, w_lo, w_hi], [1.9, 1.9, 2.9, 2.9], atol=1e-6)
     v_lo, v_hi, w_lo, w_hi = window(f32(1.05), f32(-1.05), limits, dt)

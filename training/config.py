@@ -49,6 +49,7 @@ class PlannerSection:
     lookahead: str = "privileged"
     lattice_speeds: int = 8
     lattice_omegas: int = 10
+    reverse_speeds: int = 0  # reverse rows of the (v, omega) lattice (jaxnav.planner.window_lattice)
     value_backend: str = "xla"  # how the planner computes values when acting (jaxnav.value_backends: xla, wgmma)
     params: dict[str, Any] = field(default_factory=dict)
 

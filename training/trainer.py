@@ -133,6 +133,7 @@ def build_planner(config: DictConfig, env):
         network=network,
         lattice_speeds=config.planner.lattice_speeds,
         lattice_omegas=config.planner.lattice_omegas,
+        reverse_speeds=config.planner.reverse_speeds,
         value_backend=config.planner.value_backend,
     )
     params = make_planner_params(OmegaConf.to_container(config.planner.params, resolve=True))
