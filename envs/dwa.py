@@ -17,7 +17,7 @@ import numpy as np
 from jaxnav.env_contract import MovingGoalEnv
 from jaxnav.planner import Planner, PlannerParams
 
-DWA_DEFAULTS = dict(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.1)
+DWA_DEFAULTS = dict(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.2)
 """DWA margins of the evaluated and rendered DWA: 5 cm from clutter, 10 cm from workers propagated at
 constant velocity for 1 s."""
 
@@ -41,10 +41,28 @@ def predicted_goal(env, state, obs, horizon) -> jnp.ndarray:
     return env.goal_ahead(state, horizon)
 
 
+FOLLOW_GAIN = 1.0
+"""1/s: a DWA following a moving goal drives at the goal's speed plus this times its distance behind the goal."""
+
+
+def following_speed(env, state, obs, max_speed) -> jnp.ndarray:
+    """The speed that keeps a moving goal's distance (m/s): the goal's speed plus :data:`FOLLOW_GAIN` times how far
+    the robot is behind the goal along its motion (negative when ahead), in ``[0, max_speed]``; ``max_speed``
+    where the goal does not move. Without it the DWA's velocity critic drives a follower at full speed or leaves
+    it wherever the target's start left it: nothing in heading, clearance and speed measures the distance."""
+    velocity = env.goal_velocity(state) if isinstance(env, MovingGoalEnv) else jnp.zeros(2)
+    speed = jnp.linalg.norm(velocity)
+    goal = state.est_robot.goal if hasattr(state, "est_robot") else obs.robot.goal  # the site's follow goal, unled
+    behind = jnp.dot(goal - obs.robot.position, velocity / jnp.maximum(speed, 1e-9))
+    follow = jnp.clip(speed + FOLLOW_GAIN * behind, 0.0, max_speed)
+    return jnp.where(goal_is_moving(env, state), follow, max_speed)
+
+
 def moving_goal_dwa(planner: Planner, plan: PlannerParams, env, state, obs, params, clutter, humans=None):
     """``planner.dwa_decide`` on an env state as every DWA-only planner runs it: on a moving goal the
-    at-goal brake is off and the heading critic aims at the goal predicted to the end of the held arcs
-    (:func:`predicted_goal`). ``humans``: default ``obs.humans``."""
+    at-goal brake is off, the heading critic aims at the goal predicted to the end of the held arcs
+    (:func:`predicted_goal`) and the velocity critic asks for :func:`following_speed`. ``humans``: default
+    ``obs.humans``."""
     horizon = jnp.maximum(plan.brake_horizon, params.time_step)  # the critics' held-arc time
     robot = obs.robot.replace(goal=predicted_goal(env, state, obs, horizon))
     return planner.dwa_decide(
@@ -54,6 +72,7 @@ def moving_goal_dwa(planner: Planner, plan: PlannerParams, env, state, obs, para
         obs.humans if humans is None else humans,
         clutter,
         brake_at_goal=~goal_is_moving(env, state),
+        desired_speed=following_speed(env, state, obs, params.robot_limits.max_speed),
     )
 
 

@@ -221,6 +221,9 @@ class SiteParams:
     # accompany: the planners steer for the follow point this many seconds ahead of a walking target
     accompany_goal_lead: jnp.ndarray = 1.0  # s; 0 = the follow point as it is now
     accompany_follow_angle: jnp.ndarray = 0.0  # rad from directly behind a walking target, to the robot's side
+    # surface gap the following controller aims for (jaxnav.following): below the band's middle (1.1 m), because a
+    # follower settles behind its goal while the target walks
+    accompany_follow_gap: jnp.ndarray = 0.8
 
 
 @struct.dataclass
@@ -373,6 +376,7 @@ class SiteEnv:
             "discomfort_dist",
             "discomfort_penalty_factor",
             "accompany_min_gap",
+            "accompany_follow_gap",
             "accompany_reward",
             "accompany_start_delay",
             "accompany_path_length",
@@ -559,8 +563,9 @@ class SiteEnv:
             rng=k_rng,
             local_goal_lookahead=jnp.where(accompany, 0.0, params.local_goal_lookahead).astype(jnp.float32),
             goal_lead=jnp.where(accompany, params.accompany_goal_lead, 0.0).astype(jnp.float32),
-            trail=jnp.zeros((TRAIL_LENGTH, 2), jnp.float32),
-            trail_mask=jnp.zeros(TRAIL_LENGTH, bool),
+            # the target asks for company standing by the robot: its position then starts the trail
+            trail=jnp.zeros((TRAIL_LENGTH, 2), jnp.float32).at[-1].set(workers.position[target]),
+            trail_mask=jnp.zeros(TRAIL_LENGTH, bool).at[-1].set(accompany),
         )
         state = self.with_path_goal(state, params)
         with jax.named_scope("observe"):
@@ -910,24 +915,36 @@ class SiteEnv:
         """The following controller's parameters (:mod:`jaxnav.following`): the middle of the accompany band,
         ``accompany_follow_angle``, and :data:`FOLLOW_MOVING_SPEED`."""
         return following.FollowParams(
-            follow_gap=0.5 * (params.accompany_min_gap + params.accompany_max_gap),
+            follow_gap=params.accompany_follow_gap,
             follow_angle=params.accompany_follow_angle,
             moving_speed=jnp.float32(FOLLOW_MOVING_SPEED),
         )
 
     def follow_update(self, state: SiteState, est: RobotState, seen: ObservableAgents, params: SiteParams):
         """``(goal, trail, trail_mask)`` after a step: in accompany, the follow goal of the *tracked* target
-        (:func:`jaxnav.following.follow_goal`, from the estimated pose; kept while the target is not tracked,
-        as the rover holds its last goal) and the target's trail, its last :data:`TRAIL_LENGTH` tracked
-        positions; the task's goal otherwise."""
+        (:func:`jaxnav.following.follow_goal`, from the estimated pose) and the target's trail, its last
+        :data:`TRAIL_LENGTH` tracked positions (the first: where it stood when it asked for company). While the
+        target is not tracked (occluded, out of view) the goal is where it was last seen (the robot disc beside
+        that spot), so the robot goes to re-acquire it instead of standing blind. The task's goal outside accompany."""
         t = state.target
-        tracked = seen.mask[t] & (state.task == ACCOMPANY)
+        accompany = state.task == ACCOMPANY
+        tracked = seen.mask[t] & accompany
+        follow_params = self.follow_params(params)
         follow = following.follow_goal(
-            est.position, est.radius, seen.position[t], seen.velocity[t], seen.radius[t], self.follow_params(params)
+            est.position, est.radius, seen.position[t], seen.velocity[t], seen.radius[t], follow_params
         )
-        goal = jnp.where(tracked, follow, state.robot.goal)
         trail = jnp.where(tracked, jnp.roll(state.trail, -1, axis=0).at[-1].set(seen.position[t]), state.trail)
         trail_mask = jnp.where(tracked, jnp.roll(state.trail_mask, -1).at[-1].set(True), state.trail_mask)
+        # not tracked (occluded, out of view): the follow goal of where the target was last seen, to re-acquire it
+        last_seen = following.follow_goal(
+            est.position,
+            est.radius,
+            trail[-1],
+            jnp.zeros(2),
+            state.workers.radius[t],
+            follow_params.replace(follow_gap=0.0),
+        )
+        goal = jnp.where(tracked, follow, jnp.where(accompany & trail_mask[-1], last_seen, state.robot.goal))
         return goal, trail, trail_mask
 
     def step(self, key, state: SiteState, action, params: SiteParams):

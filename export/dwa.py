@@ -97,8 +97,7 @@ def window_lattice(robot: Robot, limits: dict, dt, num_speeds: int, num_omegas: 
     np.multiply(np.array([forward_lo, w_lo], F32), low, out=grid)
     grid += np.array([v_hi, w_hi], F32) * high
     if num_reverse:
-        reverse_hi = min(v_hi, F32(0.0))
-        reverse_lo = min(v_lo, reverse_hi)
+        reverse_hi, reverse_lo = forward_lo, v_lo  # [v_lo, 0) where the window reaches reverse, else v_lo alone
         steps = np.arange(num_reverse, dtype=F32) / F32(num_reverse)
         speeds = F32(reverse_lo) + (F32(reverse_hi) - F32(reverse_lo)) * steps
         omegas = _linspace(w_lo, w_hi, num_omegas)
@@ -279,9 +278,11 @@ def admissible(checks: DwaChecks, robot: Robot, humans: Workers, clutter: Clutte
 
 
 def worker_admissible(least_gap, base, margin):
-    """``jaxnav.planner.worker_admissible``: keep ``margin`` to every worker, or, where no candidate of ``base``
-    can, the candidates within ``WORKER_ESCAPE_TOLERANCE`` of the best least gap (escape, do not brake in the
-    worker's way)."""
+    """``jaxnav.planner.worker_admissible``: keep ``margin`` to every worker, or, where no
+    candidate of ``base`` can, the candidates within ``WORKER_ESCAPE_TOLERANCE`` of the best least gap (escape, do
+    not brake in the worker's way)."""
+    keeps = least_gap >= F32(margin) - CONTACT_SLACK
+    if np.any(base & keeps):
+        return keeps
     best = np.max(np.where(base, least_gap, -np.inf)) if np.any(base) else -np.inf
-    need = min(F32(margin), F32(best) - WORKER_ESCAPE_TOLERANCE) - CONTACT_SLACK
-    return least_gap >= need
+    return least_gap >= F32(best) - WORKER_ESCAPE_TOLERANCE - CONTACT_SLACK

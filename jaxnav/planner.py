@@ -132,8 +132,7 @@ def window_lattice(
     forward_lo = jnp.clip(0.0, v_lo, v_hi)
     speeds = jnp.linspace(forward_lo, v_hi, num_speeds)
     if num_reverse:
-        reverse_hi = jnp.minimum(v_hi, 0.0)
-        reverse_lo = jnp.minimum(v_lo, reverse_hi)
+        reverse_hi, reverse_lo = forward_lo, v_lo  # [v_lo, 0) where the window reaches reverse, else v_lo alone
         steps = jnp.arange(num_reverse, dtype=jnp.float32) / num_reverse
         speeds = jnp.concatenate([speeds, reverse_lo + (reverse_hi - reverse_lo) * steps])
     omegas = jnp.linspace(w_lo, w_hi, num_omegas)
@@ -513,6 +512,7 @@ class Planner:
         humans: ObservableAgents,
         clutter,
         brake_at_goal=True,
+        desired_speed=None,
     ) -> Decision:
         """Classic DWA: maximise heading + clearance + velocity critics (each scaled to [0, 1]) over admissible candidates.
 
@@ -520,7 +520,10 @@ class Planner:
         (a unicycle turning in place or reversing: the heading it turns to, so a turn towards the goal beats the
         brake and the robot turns to face a goal behind it instead of backing there blind);
         clearance: free arc length before clutter or a constant-velocity worker, capped at ``clearance_cap``;
-        velocity: speed over the maximum speed. ``brake_at_goal``: as :meth:`decide`.
+        velocity: ``1 - |v - desired_speed| / max_speed``, with ``desired_speed`` (traced, default the maximum speed)
+        the speed over the maximum speed, so reversing scores below standing; a following controller passes the
+        speed that closes its distance error (:func:`envs.dwa.moving_goal_dwa`). ``brake_at_goal``: as
+        :meth:`decide`.
         """
         candidates = self.candidates(robot, env_params)
         mask = self.admissible(params, env_params, robot, humans, clutter, candidates)
@@ -555,7 +558,8 @@ class Planner:
             speed = kinematics.clip_to_window(
                 robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], env_params.robot_limits, dt
             )[0]
-        velocity = speed / max_speed
+        desired = max_speed if desired_speed is None else desired_speed
+        velocity = 1.0 - jnp.abs(speed - desired) / max_speed
 
         # fixed scales (each critic in [0, 1]): per-set normalisation would amplify negligible differences
         scores = (
@@ -581,9 +585,10 @@ def worker_admissible(least_gap, base, margin) -> jnp.ndarray:
     braking would let the worker walk into it, so the candidates that keep the largest least gap (within
     :data:`WORKER_ESCAPE_TOLERANCE`) stay admissible instead, the escape that moves away or aside fastest.
     """
+    keeps = least_gap >= margin - CONTACT_SLACK
     best = jnp.max(jnp.where(base, least_gap, -jnp.inf))
-    need = jnp.minimum(margin, best - WORKER_ESCAPE_TOLERANCE) - CONTACT_SLACK
-    return least_gap >= need
+    escape = least_gap >= best - WORKER_ESCAPE_TOLERANCE - CONTACT_SLACK
+    return jnp.where(jnp.any(base & keeps), keeps, escape)
 
 
 def _worker_distances2(position, velocity, robot_positions, times):

@@ -19,7 +19,12 @@ def max_ties(count: int) -> int:
 MAX_WORKERS = 5
 MAX_SEGMENTS = MAX_BOXES = MAX_CIRCLES = 3
 PLAN_PARAMS = dict(clutter_margin=0.1, worker_margin=0.05, worker_horizon=1.0, brake_horizon=2.0)
-SETS = {"holonomic81": ("holonomic", "crowdnav"), "husky_lattice": ("unicycle", "lattice")}
+SETS = {
+    "holonomic81": ("holonomic", "crowdnav"),
+    "husky_lattice": ("unicycle", "lattice"),
+    "husky_reverse": ("unicycle", "lattice"),  # with the lattice's reverse rows (the DWA's lattice)
+}
+REVERSE_SPEEDS = {"husky_reverse": 2}
 
 
 def make_artifact(
@@ -45,7 +50,13 @@ def make_artifact(
     env = CrowdNavEnv(max_humans=MAX_WORKERS, kinematics_model=kin)
     env_params = env.make_params() if env_params is None else env_params
     net = value_networks.make_value_network(network, **network_options)
-    planner = Planner(kinematics=kin, candidates=cset, lookahead="constant_velocity", network=net)
+    planner = Planner(
+        kinematics=kin,
+        candidates=cset,
+        lookahead="constant_velocity",
+        network=net,
+        reverse_speeds=REVERSE_SPEEDS.get(candidate_set, 0),
+    )
     pp = make_planner_params(PLAN_PARAMS if plan_params is None else plan_params)
     net_params = value_networks.init_params(net, jax.random.key(seed), MAX_WORKERS)
     out = write_artifact(

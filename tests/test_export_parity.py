@@ -29,6 +29,7 @@ CASES = [  # (candidate set, network, options, states)
     ("holonomic81", "lm_sarl", SMALL, 300),
     ("husky_lattice", "cadrl", dict(mlp_dims=(32, 24, 1)), 300),
     ("husky_lattice", "lstm_rl", dict(global_state_dim=16, mlp_dims=(32, 24, 1)), 300),
+    ("husky_reverse", "sarl", SMALL, 1500),  # reverse rows in the lattice
 ]
 
 
@@ -63,12 +64,12 @@ def compare(runtime, states, jax_out, goal_velocities):
     return ties, flips, worst
 
 
-FAST_CASE = 3  # the fast tier keeps the rover's own set-up (the Husky lattice, the full SARL); CI runs them all
+FAST_CASES = (3, 7)  # the fast tier keeps the rover's own set-ups (the Husky lattice, full SARL; reverse rows)
 
 
 @pytest.mark.parametrize(
     "candidate_set,network,options,count",
-    [pytest.param(*c, marks=() if i == FAST_CASE else pytest.mark.slow) for i, c in enumerate(CASES)],
+    [pytest.param(*c, marks=() if i in FAST_CASES else pytest.mark.slow) for i, c in enumerate(CASES)],
     ids=[f"{c[0]}-{c[1]}-{'full' if not c[2] else 'small'}" for c in CASES],
 )
 def test_runtime_matches_jax_planner(tmp_path, candidate_set, network, options, count):
