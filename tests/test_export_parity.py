@@ -56,7 +56,11 @@ def compare(runtime, states, jax_out, goal_velocities):
         assert lean.index == result.index or abs(a - b) <= RTOL * max(abs(a), abs(b)) + ATOL, (i, lean.index)
         same_mask = np.array_equal(result.admissible, mask_j[i])
         flips += not same_mask
-        if result.index != index_j[i]:
+        # the decision is the command: two indices of one command (the reverse rows repeat a forward row where no
+        # reverse is reachable) are the same decision
+        if result.index != index_j[i] and not np.array_equal(
+            result.candidates[result.index], result.candidates[index_j[i]]
+        ):
             a, b = result.scores[result.index], result.scores[index_j[i]]
             tied = same_mask and abs(a - b) <= RTOL * max(abs(a), abs(b)) + ATOL
             assert tied or not same_mask, (i, state, result.index, int(index_j[i]), a, b)
