@@ -222,8 +222,8 @@ class SiteParams:
     accompany_goal_lead: jnp.ndarray = 1.0  # s; 0 = the follow point as it is now
     accompany_follow_angle: jnp.ndarray = 0.0  # rad from directly behind a walking target, to the robot's side
     # surface gap the following controller aims for (jaxnav.following): below the band's middle (1.1 m), because a
-    # follower settles behind its goal while the target walks
-    accompany_follow_gap: jnp.ndarray = 0.8
+    # follower settles behind its goal while the target walks; not below the 1 m danger range (eval/METRICS.md)
+    accompany_follow_gap: jnp.ndarray = 1.0
 
 
 @struct.dataclass

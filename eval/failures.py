@@ -27,7 +27,11 @@ WORKER_CONTACT_STATIONARY = "worker collision with the robot standing (abs(v) < 
 LOST_TARGET = "accompany failed with the target's gap above accompany_lost_gap at the end: the target was lost"
 ACCOMPANY_OUT_OF_BAND = "accompany failed otherwise: the walk ended with too little time in the follow band"
 DEADLOCK = "timeout in an episode with a deadlock (standing still >= deadlock_min_duration, nothing in reach)"
-TIMEOUT_MOVING = "timeout without a deadlock: the robot kept moving (or stopped only briefly) but never arrived"
+STALLED = (
+    "timeout without a deadlock, but standing still >= deadlock_min_duration with clutter or a worker within reach: "
+    "stuck against an obstacle"
+)
+TIMEOUT_MOVING = "timeout otherwise: the robot kept moving (or stopped only briefly) but never arrived"
 
 FAILURE_CAUSES = (
     "clutter_contact",
@@ -36,6 +40,7 @@ FAILURE_CAUSES = (
     "lost_target",
     "accompany_out_of_band",
     "deadlock",
+    "stalled",
     "timeout_moving",
 )
 CAUSE_DESCRIPTIONS = dict(
@@ -48,6 +53,7 @@ CAUSE_DESCRIPTIONS = dict(
             LOST_TARGET,
             ACCOMPANY_OUT_OF_BAND,
             DEADLOCK,
+            STALLED,
             TIMEOUT_MOVING,
         ),
     )
@@ -89,13 +95,29 @@ def final_target_gap(log: StepLog) -> np.ndarray:
     return np.where(present, gap, np.inf)
 
 
-def classify(metrics: Mapping, log: StepLog, lost_gap=DEFAULT_LOST_GAP) -> np.ndarray:
+def longest_stop(log: StepLog, freeze_speed: float = 0.05) -> np.ndarray:
+    """Seconds ``(E,)`` of each episode's longest run of active steps with ``abs(robot_speed) < freeze_speed``."""
+    still = np.asarray(log.active) & (np.abs(np.asarray(log.robot_speed)) < freeze_speed)
+    run = np.zeros(still.shape[0])
+    best = np.zeros(still.shape[0])
+    for t in range(still.shape[1]):
+        run = np.where(still[:, t], run + 1, 0)
+        best = np.maximum(best, run)
+    return best * np.asarray(log.dt, np.float64)
+
+
+def classify(
+    metrics: Mapping, log: StepLog, lost_gap=DEFAULT_LOST_GAP, stall_duration: float = 5.0, freeze_speed: float = 0.05
+) -> np.ndarray:
     """Cause index into :data:`FAILURE_CAUSES` of every episode ``(E,)``; :data:`NO_FAILURE` (-1) for a
     success or an invalid episode (host numpy).
 
     ``metrics``: :func:`eval.metrics.episode_metrics` of ``log``; ``lost_gap``: the accompany target counts
     as lost when its final gap (:func:`final_target_gap`) is above it (a scalar or one value per episode).
-    The outcomes are exclusive (METRICS.md), so every valid failure gets exactly one cause.
+    A timeout without a deadlock is ``stalled`` where the robot stood still (``abs(v) < freeze_speed``) for
+    ``stall_duration`` s or more (the thresholds' ``deadlock_min_duration`` and ``freeze_speed``): standing
+    against clutter or by a worker, which the deadlock's "nothing in reach" excludes. The outcomes are exclusive
+    (METRICS.md), so every valid failure gets exactly one cause.
     """
     missing = [k for k in _NEEDED if k not in metrics]
     if missing:
@@ -112,9 +134,10 @@ def classify(metrics: Mapping, log: StepLog, lost_gap=DEFAULT_LOST_GAP) -> np.nd
             m["accompany_failed"] & lost,
             m["accompany_failed"],
             m["timeout"] & m["deadlocked"],
+            m["timeout"] & (longest_stop(log, freeze_speed) >= stall_duration - 1e-6),
             m["timeout"],
         ],
-        [NO_FAILURE, 0, 1, 2, 3, 4, 5, 6],
+        [NO_FAILURE, 0, 1, 2, 3, 4, 5, 6, 7],
         NO_FAILURE,
     )
     return cause.astype(np.int64)

@@ -33,6 +33,8 @@ EPISODES = {
     "lost_target": _target_at(4.5, ACCOMPANY_FAILED),
     "accompany_out_of_band": _target_at(2.0, ACCOMPANY_FAILED),
     "deadlock": episode(still(20), last=TIMEOUT),  # 5 s standing, nothing in reach
+    # 5 s standing 0.2 m from a worker: not a deadlock (something is in reach), but stuck
+    "stalled": episode(still(20), workers=[[0.0, 0.2 + R_ROBOT + R_WORKER]], worker_heading=-np.pi / 2, last=TIMEOUT),
     "timeout_moving": episode(line((0, 0), (0.5, 0), 10), last=TIMEOUT),
     "invalid": EMPTY,
 }
@@ -75,11 +77,12 @@ def test_target_gap_and_lost_gap_argument():
 
 
 def test_a_stop_near_a_worker_is_not_a_deadlock_timeout():
+    """5 s standing by a worker is a stall, not a deadlock; 4.75 s standing in free space is neither."""
     near = episode(still(20), workers=[[0.0, 0.2 + R_ROBOT + R_WORKER]], worker_heading=-np.pi / 2, last=TIMEOUT)
     short = episode(still(19), last=TIMEOUT)
     m, log = _scored([near, short, "deadlock"])
     np.testing.assert_array_equal(
-        failures.classify(m, log), [CAUSE["timeout_moving"], CAUSE["timeout_moving"], CAUSE["deadlock"]]
+        failures.classify(m, log), [CAUSE["stalled"], CAUSE["timeout_moving"], CAUSE["deadlock"]]
     )
 
 
