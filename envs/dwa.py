@@ -18,8 +18,9 @@ from jaxnav.env_contract import MovingGoalEnv
 from jaxnav.planner import Planner, PlannerParams
 
 DWA_DEFAULTS = dict(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.2)
-"""DWA margins of the evaluated and rendered DWA: 5 cm from clutter, 10 cm from workers propagated at
-constant velocity for 1 s."""
+"""DWA margins of the evaluated and rendered DWA: 5 cm from clutter, 20 cm from workers propagated at
+constant velocity for 1 s (10 cm let the robot brush standing workers at speed within the trackers' noise; chosen
+on the lab's validation cases)."""
 
 
 DWA_REVERSE_SPEEDS = 2

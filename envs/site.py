@@ -38,9 +38,10 @@ timeout (CrowdNav's convention: ``time >= time_limit - 1`` at the start of a ste
     with ``in-band time >= accompany_success_fraction * walking time``. *Failure*
     (``ACCOMPANY_FAILED``): the gap exceeds ``accompany_lost_gap`` (target lost) at any time, or
     the walk ended with too small an in-band fraction; plus collision or timeout. During
-    accompany, ``robot.goal`` is the *follow point* ``target - d * u`` (``u`` the target's walking
-    direction, or the target-to-robot direction while it stands; ``d`` = radii + mid-band gap), so
-    goal-conditioned value networks and the DWA heading critic get a meaningful target.
+    accompany, ``robot.goal`` is the *follow goal* of the following controller
+    (:func:`jaxnav.following.follow_goal`, ``accompany_follow_gap`` from the target), computed from the target's
+    *tracked* position and velocity (what the rover senses; :meth:`SiteEnv.follow_update`), so goal-conditioned
+    value networks and the DWA heading critic get a meaningful target.
 
 **Rewards** (CrowdNav's, generalised): ``collision_penalty`` for a worker collision,
 ``clutter_collision_penalty`` for a clutter collision (apart, so a curriculum can raise either),
@@ -100,8 +101,9 @@ the layout, :func:`envs.site_layout.navigation_fields`, so reset only picks one)
 step compute it once the estimate is known, :meth:`SiteEnv.with_path_goal`, and keep it as ``path_goal``).
 Without it DWA's heading critic and SARL's goal features point straight at a goal 15-20 m away behind clutter
 and the robot stalls in front of it. Accompany keeps
-the follow point (a moving goal, always near), led by ``accompany_goal_lead`` seconds while the
-target walks: the planners see where the follow point will be (``follow + lead * v_target``). Without
+the follow goal (a moving goal, always near), led by ``accompany_goal_lead`` seconds while the
+target walks: the planners see where the follow goal will be (``follow + lead * v_target``), or, where that is
+behind clutter, the newest point of the target's trail the robot can drive to in a straight line. Without
 the lead the robot tracking the follow point sits within its own radius of the goal, where a
 CrowdNav-trained value network has only seen terminal states and the goal frame (the direction to the
 goal) swings with every centimetre: SARL's choices oscillated and the in-band fraction failed (lab

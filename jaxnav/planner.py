@@ -13,8 +13,8 @@ One implementation serves training, evaluation and (through ``export/``) the rov
    before the arc is blocked: Fox et al.'s condition assumes braking starts at once, but a candidate is
    held for a whole step before the next decision can brake, and without that term a robot at full speed
    ran into walls it "could" have stopped for);
-   ``worker_margin`` kept from workers propagated at constant velocity over ``worker_horizon`` seconds, or,
-   where no candidate can keep it (a worker walking at the robot, or the robot already too close), the
+   ``worker_margin`` kept from workers propagated at constant velocity over ``worker_horizon`` seconds (no closer
+   than now to a worker already nearer), or, where no candidate can (a worker walking at the robot), the
    candidates whose least predicted gap is (nearly) the best: the robot escapes instead of braking in the
    worker's way (:func:`worker_admissible`). A clutter check that is already violated at the current pose only
    rejects candidates that make it worse, so a robot that starts too close can still back out.
@@ -326,8 +326,9 @@ class Planner:
                 jnp.where(shown, humans.position, 0.0), jnp.where(shown, humans.velocity, 0.0), path, worker_times
             )
             gap = jnp.sqrt(jnp.min(distance2, axis=1)) - robot.radius - humans.radius[None]  # (K, N)
-            least = jnp.min(jnp.where(humans.mask[None], gap, jnp.inf), axis=-1)  # (K,)
-            return worker_admissible(least, base, params.worker_margin)
+            gap_now = geometry.norm2(robot.position - humans.position) - robot.radius - humans.radius  # (N,)
+            speed = self._speeds(candidates, robot, env_params)
+            return worker_admissible(gap, base, params.worker_margin, gap_now, humans.mask, speed)
 
         # a zero horizon disables the check (where the horizon is one for the whole batch)
         worker_ok = lax.cond(
@@ -575,19 +576,29 @@ class Planner:
 
 WORKER_ESCAPE_TOLERANCE = 0.02
 """m: when no candidate keeps the worker margin, the candidates within this of the best least gap stay admissible."""
+WORKER_ESCAPE_SPEED = 0.3
+"""m/s: the fastest an escape from a worker may drive where the dynamic window allows slower (the Husky's reverse
+limit)."""
 
 
-def worker_admissible(least_gap, base, margin) -> jnp.ndarray:
-    """The worker part of the DWA mask from each candidate's least predicted gap ``(K,)`` to the workers.
+def worker_admissible(gap, base, margin, gap_now, mask, speed) -> jnp.ndarray:
+    """The worker part of the DWA mask from each candidate's least predicted gap to each worker ``(K, N)`` over the
+    horizon (``gap_now`` ``(N,)``: the gaps now; ``mask``: the workers present).
 
-    A candidate keeps ``margin`` to every worker over the horizon. Where no candidate of ``base`` (the
-    candidates the other checks admit) can, the robot is already too close or a worker is walking at it:
-    braking would let the worker walk into it, so the candidates that keep the largest least gap (within
-    :data:`WORKER_ESCAPE_TOLERANCE`) stay admissible instead, the escape that moves away or aside fastest.
+    A candidate keeps ``margin`` to every worker, or, to a worker already nearer than that, no less than the gap
+    now (it may back out, never close in). Where no candidate of ``base`` (the candidates the other checks admit)
+    can, a worker is walking at the robot: braking would let the worker walk into it, so the candidates that keep
+    the largest least gap (within :data:`WORKER_ESCAPE_TOLERANCE`) stay admissible instead, the escape that moves
+    away or aside fastest, among the candidates no faster than :data:`WORKER_ESCAPE_SPEED` (``speed``: ``(K,)``)
+    where the window has any: a robot slipping past a worker a few centimetres away does it slowly.
     """
-    keeps = least_gap >= margin - CONTACT_SLACK
-    best = jnp.max(jnp.where(base, least_gap, -jnp.inf))
-    escape = least_gap >= best - WORKER_ESCAPE_TOLERANCE - CONTACT_SLACK
+    floor = jnp.minimum(margin, gap_now)
+    keeps = jnp.all((gap >= floor[None] - CONTACT_SLACK) | ~mask[None], axis=-1)
+    least = jnp.min(jnp.where(mask[None], gap, jnp.inf), axis=-1)
+    slow = speed <= WORKER_ESCAPE_SPEED + 1e-6
+    pool = jnp.where(jnp.any(base & slow), base & slow, base)
+    best = jnp.max(jnp.where(pool, least, -jnp.inf))
+    escape = pool & (least >= best - WORKER_ESCAPE_TOLERANCE - CONTACT_SLACK)
     return jnp.where(jnp.any(base & keeps), keeps, escape)
 
 
