@@ -24,8 +24,8 @@ on the lab's validation cases)."""
 
 
 DWA_REVERSE_SPEEDS = 2
-"""Reverse rows of the lattice the DWA-only planner drives (:func:`jaxnav.planner.window_lattice`): the Husky backs
-away from a worker walking at it, where braking in place would let the worker walk into it."""
+"""Reverse rows of the lattice the DWA-only planner drives (:func:`jaxnav.planner.window_lattice`): the Husky can back
+out of a corner or away from a worker where that keeps the DWA's margins."""
 
 
 def goal_is_moving(env, state) -> jnp.ndarray:

@@ -21,8 +21,6 @@ from export.types import Robot, Workers
 F32 = np.float32
 CANDIDATE_SETS = ("crowdnav", "lattice")
 CONTACT_SLACK = F32(1e-5)  # jaxnav.planner.CONTACT_SLACK
-WORKER_ESCAPE_TOLERANCE = F32(0.02)  # jaxnav.planner.WORKER_ESCAPE_TOLERANCE
-WORKER_ESCAPE_SPEED = F32(0.3)  # jaxnav.planner.WORKER_ESCAPE_SPEED
 NEAR_SLACK = 0.05  # m beyond the reach at which Clutter.near keeps primitives (far above float error)
 NEAR_CULL_MIN = 12  # primitives above which the DWA check culls far clutter first (Clutter.near); exact either way
 
@@ -275,21 +273,12 @@ def admissible(checks: DwaChecks, robot: Robot, humans: Workers, clutter: Clutte
         dx += dy  # squared centre distances (n, T, K)
         gap = np.sqrt(np.min(dx, axis=1)) - robot.radius - humans.radius[:, None]  # (n, K)
         gap_now = norm(robot.position - humans.position) - robot.radius - humans.radius
-        base = base & worker_admissible(gap, base, p["worker_margin"], gap_now, speed)
+        base = base & worker_admissible(gap, p["worker_margin"], gap_now)
     return base
 
 
-def worker_admissible(gap, base, margin, gap_now, speed):
+def worker_admissible(gap, margin, gap_now):
     """``jaxnav.planner.worker_admissible`` (``gap``: ``(n, K)``): keep ``margin`` to every worker, or no less than
-    the gap now to one already nearer; where no candidate of ``base`` can, the candidates within
-    ``WORKER_ESCAPE_TOLERANCE`` of the best least gap among those no faster than ``WORKER_ESCAPE_SPEED`` where any
-    is (escape, do not brake in the worker's way)."""
+    the gap now to one already nearer."""
     floor = np.minimum(F32(margin), gap_now)
-    keeps = np.logical_and.reduce(gap >= (floor - CONTACT_SLACK)[:, None], axis=0)
-    if np.any(base & keeps):
-        return keeps
-    least = np.min(gap, axis=0)
-    slow = base & (speed <= WORKER_ESCAPE_SPEED + F32(1e-6))
-    pool = slow if np.any(slow) else base
-    best = np.max(np.where(pool, least, -np.inf)) if np.any(pool) else -np.inf
-    return pool & (least >= F32(best) - WORKER_ESCAPE_TOLERANCE - CONTACT_SLACK)
+    return np.logical_and.reduce(gap >= (floor - CONTACT_SLACK)[:, None], axis=0)

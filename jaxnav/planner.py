@@ -14,9 +14,7 @@ One implementation serves training, evaluation and (through ``export/``) the rov
    held for a whole step before the next decision can brake, and without that term a robot at full speed
    ran into walls it "could" have stopped for);
    ``worker_margin`` kept from workers propagated at constant velocity over ``worker_horizon`` seconds (no closer
-   than now to a worker already nearer), or, where no candidate can (a worker walking at the robot), the
-   candidates whose least predicted gap is (nearly) the best: the robot escapes instead of braking in the
-   worker's way (:func:`worker_admissible`). A clutter check that is already violated at the current pose only
+   than now to a worker already nearer; :func:`worker_admissible`). A clutter check that is already violated at the current pose only
    rejects candidates that make it worse, so a robot that starts too close can still back out.
 3. **Lookahead**: ``score(a) = R(s, a) + gamma^(dt * v_pref) * V(s'_a)``, where ``s'_a`` comes from the
    ``privileged`` lookahead (the environment's true next human states and exact reward; CrowdNav's
@@ -327,8 +325,7 @@ class Planner:
             )
             gap = jnp.sqrt(jnp.min(distance2, axis=1)) - robot.radius - humans.radius[None]  # (K, N)
             gap_now = geometry.norm2(robot.position - humans.position) - robot.radius - humans.radius  # (N,)
-            speed = self._speeds(candidates, robot, env_params)
-            return worker_admissible(gap, base, params.worker_margin, gap_now, humans.mask, speed)
+            return worker_admissible(gap, params.worker_margin, gap_now, humans.mask)
 
         # a zero horizon disables the check (where the horizon is one for the whole batch)
         worker_ok = lax.cond(
@@ -574,32 +571,13 @@ class Planner:
         return _decision(robot, candidates, index, scores, mask, jnp.bool_(False), brake_at_goal)
 
 
-WORKER_ESCAPE_TOLERANCE = 0.02
-"""m: when no candidate keeps the worker margin, the candidates within this of the best least gap stay admissible."""
-WORKER_ESCAPE_SPEED = 0.3
-"""m/s: the fastest an escape from a worker may drive where the dynamic window allows slower (the Husky's reverse
-limit)."""
-
-
-def worker_admissible(gap, base, margin, gap_now, mask, speed) -> jnp.ndarray:
+def worker_admissible(gap, margin, gap_now, mask) -> jnp.ndarray:
     """The worker part of the DWA mask from each candidate's least predicted gap to each worker ``(K, N)`` over the
-    horizon (``gap_now`` ``(N,)``: the gaps now; ``mask``: the workers present).
-
-    A candidate keeps ``margin`` to every worker, or, to a worker already nearer than that, no less than the gap
-    now (it may back out, never close in). Where no candidate of ``base`` (the candidates the other checks admit)
-    can, a worker is walking at the robot: braking would let the worker walk into it, so the candidates that keep
-    the largest least gap (within :data:`WORKER_ESCAPE_TOLERANCE`) stay admissible instead, the escape that moves
-    away or aside fastest, among the candidates no faster than :data:`WORKER_ESCAPE_SPEED` (``speed``: ``(K,)``)
-    where the window has any: a robot slipping past a worker a few centimetres away does it slowly.
-    """
+    horizon (``gap_now`` ``(N,)``: the gaps now; ``mask``: the workers present): a candidate keeps ``margin`` to
+    every worker, or, to a worker already nearer than that, no less than the gap now (it may back out, never close
+    in). Where no candidate passes, the planner falls back to the brake (:meth:`Planner.decide`)."""
     floor = jnp.minimum(margin, gap_now)
-    keeps = jnp.all((gap >= floor[None] - CONTACT_SLACK) | ~mask[None], axis=-1)
-    least = jnp.min(jnp.where(mask[None], gap, jnp.inf), axis=-1)
-    slow = speed <= WORKER_ESCAPE_SPEED + 1e-6
-    pool = jnp.where(jnp.any(base & slow), base & slow, base)
-    best = jnp.max(jnp.where(pool, least, -jnp.inf))
-    escape = pool & (least >= best - WORKER_ESCAPE_TOLERANCE - CONTACT_SLACK)
-    return jnp.where(jnp.any(base & keeps), keeps, escape)
+    return jnp.all((gap >= floor[None] - CONTACT_SLACK) | ~mask[None], axis=-1)
 
 
 def _worker_distances2(position, velocity, robot_positions, times):

@@ -421,18 +421,16 @@ def scenes(draw, kinematics):
     return robot, workers, dict(circles=circles, boxes=boxes)
 
 
-def _step_points(rt: Runtime, robot, command, times=None):
-    """Independent float64 rollout of the executed step (``step_samples`` points), or of holding ``command`` for
-    each of ``times``."""
+def _step_points(rt: Runtime, robot, command):
+    """Independent float64 rollout of the executed step (``step_samples`` points) and the worker horizon."""
     c = rt.config
     p = np.asarray(robot["position"], float)
-    if times is None:
-        times = np.arange(1, c.step_samples + 1) / c.step_samples * float(c.time_step)
+    fractions = np.arange(1, c.step_samples + 1) / c.step_samples
     if c.kinematics == "holonomic":
-        return p + np.outer(times, command)
+        return p + np.outer(fractions * float(c.time_step), command)
     v, w = float(command[0]), float(command[1])
     out = []
-    for t in times:
+    for t in fractions * float(c.time_step):
         h = robot["heading"] + w * t
         if abs(w) < 1e-9:
             out.append(p + v * t * np.array([np.cos(robot["heading"]), np.sin(robot["heading"])]))
@@ -488,21 +486,14 @@ def test_commands_respect_limits_and_never_collide_while_the_brake_is_admissible
             now = _clearance64(obstacles, np.asarray([robot["position"]], float), radius)[0]
             floor = min(float(c.planner["clutter_margin"]), now)
             assert np.all(_clearance64(obstacles, points, radius) >= floor - 1e-4)
-            horizon = float(c.planner["worker_horizon"])
-            if len(workers["radii"]) and horizon >= float(c.time_step):
-                # the worker check keeps the margin over the horizon where braking would (else the best escape):
-                # the choice then keeps it at the step's end, which the horizon's samples cover
+            if len(workers["radii"]):
                 wp, wv, wr = (np.asarray(workers[k], float) for k in ("positions", "velocities", "radii"))
-                times = horizon * np.arange(1, c.horizon_samples + 1) / c.horizon_samples
-
-                def least_gap(command, at):
-                    path = _step_points(rt, robot, command, at)
-                    return min(np.min(np.hypot(*(wp + wv * t - q).T) - radius - wr) for t, q in zip(at, path))
-
-                margin = float(c.planner["worker_margin"])
-                if least_gap(result.candidates[0], times) >= margin + 1e-3:
-                    t = float(c.time_step)
-                    assert least_gap(cmd, np.array([t])) >= margin - 0.05
+                gap_now = np.hypot(*(wp - robot["position"]).T) - radius - wr
+                t = float(c.time_step)
+                gap_next = np.hypot(*(wp + wv * t - points[-1]).T) - radius - wr
+                horizon = float(c.planner["worker_horizon"])
+                if horizon >= t:  # the constant-velocity worker check covers the step's end
+                    assert np.all(gap_next >= np.minimum(float(c.planner["worker_margin"]), gap_now) - 0.05)
 
     check()
 

@@ -128,8 +128,7 @@ def test_constant_velocity_workers_reject_candidates_that_run_into_them(holonomi
 @pytest.mark.parametrize("which", ["holonomic", "husky"])
 def test_worker_check_admits_what_the_gap_form_admits(which, request):
     """On random near-worker states the worker check admits exactly what ``gap >= min(margin, gap now) - slack`` over
-    every sample admits, or, where no feasible candidate passes, the candidates within the escape tolerance of the
-    best least gap (masked workers, here at NaN positions, admit everything). A horizon batched over runs (a sweep: the zero-horizon skip becomes a select)
+    every sample admits (masked workers, here at NaN positions, admit everything). A horizon batched over runs (a sweep: the zero-horizon skip becomes a select)
     gives each run what it gives alone, a zero horizon (the check off) included."""
     from jaxnav import planner as planner_module
     from jaxnav.types import ObservableAgents, RobotState
@@ -165,13 +164,7 @@ def test_worker_check_admits_what_the_gap_form_admits(which, request):
         gap_now = geometry.norm2(robot.position - humans.position) - robot.radius - humans.radius
         floor = jnp.minimum(plan.worker_margin, gap_now)
         keeps = jnp.all((gaps >= floor - planner_module.CONTACT_SLACK) | ~humans.mask, axis=(1, 2))
-        least = jnp.min(jnp.where(humans.mask[None, None], gaps, jnp.inf), axis=(1, 2))
-        feasible = planner.kinematically_feasible(robot, candidates, params)
-        slow = feasible & (planner._speeds(candidates, robot, params) <= planner_module.WORKER_ESCAPE_SPEED + 1e-6)
-        pool = jnp.where(jnp.any(slow), slow, feasible)
-        best = jnp.max(jnp.where(pool, least, -jnp.inf))
-        escape = pool & (least >= best - planner_module.WORKER_ESCAPE_TOLERANCE - planner_module.CONTACT_SLACK)
-        return feasible & jnp.where(jnp.any(feasible & keeps), keeps, escape)
+        return planner.kinematically_feasible(robot, candidates, params) & keeps
 
     def check(plan, robot, humans):
         return planner.admissible(plan, params, robot, humans, clutter, planner.candidates(robot, params))

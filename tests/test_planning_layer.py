@@ -1,4 +1,4 @@
-"""The site's planning layer: the following controller, the reachable local goal, the worker escape, reverse rows,
+"""The site's planning layer: the following controller, the reachable local goal, reverse rows,
 turning in place and the tracked workers."""
 
 from __future__ import annotations
@@ -110,24 +110,6 @@ def test_reverse_rows_follow_the_forward_lattice(husky):
     np.testing.assert_allclose(sorted(set(reverse.round(4))), [-0.25, -0.125])  # one step of braking acceleration
     fast = planner.candidates(_robot((0.0, 0.0), 0.0, speed=0.8), params)
     assert float(fast[:, 0].min()) >= 0.55 - 1e-6  # no reverse reachable: the rows repeat the slowest speed
-
-
-def test_worker_walking_at_a_standing_robot_is_escaped_not_braked_for(husky):
-    """A worker walks straight at the standing robot: no candidate keeps the margin, so braking is not admitted; the
-    admitted candidates keep the best least gap (backing or turning away), and they keep more than braking would."""
-    params, planner = husky
-    robot = _robot((0.0, 0.0), np.pi / 2)
-    humans = ObservableAgents(
-        position=jnp.array([[0.0, 1.6], [0.0, 50.0]]),
-        velocity=jnp.array([[0.0, -0.6], [0.0, 0.0]]),
-        radius=jnp.array([0.3, 0.3]),
-        mask=jnp.array([True, False]),
-    )
-    plan = PlannerParams(worker_horizon=1.0, worker_margin=0.2, clutter_margin=0.05)
-    decision = jax.jit(lambda r: planner.dwa_decide(plan, params, r, humans, geometry.empty_clutter()))(robot)
-    admissible = np.asarray(decision.admissible)
-    assert not admissible[0] and admissible.any()
-    assert float(decision.action[0]) < 0.0  # it backs away
 
 
 def test_dwa_turns_in_place_towards_a_goal_behind_a_wall(husky):

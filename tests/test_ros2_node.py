@@ -659,11 +659,11 @@ def test_rosbag_replay_of_a_send_with_a_crossing_worker(runtime, tmp_path):
     y = np.array([p[2] for p in trajectory])
     speed = np.array([p[4] for p in trajectory])
     assert x[np.searchsorted(t, 2.5)] > 0.8 and commands[(t > 1.0) & (t < 2.5), 0].max() > 0.5
-    # the worker blocks the corridor (t in [3, 7]): where the worker's walk leaves no candidate clear the robot
-    # escapes (jaxnav.planner.worker_admissible) instead of braking in the worker's way; no contact, and it does not
-    # pass the worker
+    # the worker blocks the corridor (t in [3, 7]): the robot brakes to a stop in front of them, no contact
     blocked = (t > 4.5) & (t < 7.0)
-    assert speed[blocked].max() < 0.6
+    assert commands[blocked, 0].mean() < 0.05 and commands[blocked, 0].max() <= 0.15 and speed[blocked].max() <= 0.15
+    assert x[blocked].max() - x[blocked].min() < 0.1  # creeps at most a few cm (the DWA worker margin)
+    assert any(s.braking and s.task_state == "SENDING" for s, b in zip(statuses, blocked) if b)
     gap = np.hypot(x - np.array([worker_at(s)[0] for s in t]), y - np.array([worker_at(s)[1] for s in t])) - 0.6
     assert gap.min() > 0.0
     assert np.max(x[blocked]) < 3.5 - 0.6
