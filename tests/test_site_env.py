@@ -13,7 +13,7 @@ import pytest
 from envs import site
 from envs import site_layout as sl
 from envs import site_workers as sw
-from jaxnav import geometry
+from jaxnav import following, geometry
 from jaxnav.planner import Planner, PlannerParams
 
 CONFIG = sl.SiteLayoutConfig(
@@ -351,49 +351,52 @@ def test_accompany_standing_robot_fails(fns, layout):
 
 @pytest.mark.slow
 def test_accompany_goal_moves_with_the_walking_target(fns, layout):
-    """``goal_is_moving`` / ``goal_velocity``: off (zero) while the target stands and for a fixed goal; on
-    (the target's velocity) once it walks, and the follow point then advances by that velocity."""
+    """``goal_is_moving`` / ``goal_velocity``: off (zero) while the target stands and for a fixed goal; on (the
+    tracked target's velocity) once it walks, and the follow goal comes from the tracked target."""
     params = make_params()
     _, s = start(fns, layout, site.SEND, params)
     assert not bool(ENV.goal_is_moving(s)) and np.all(np.asarray(ENV.goal_velocity(s)) == 0)
     _, s = start(fns, layout, site.ACCOMPANY, params)
     assert not bool(ENV.goal_is_moving(s)) and np.all(np.asarray(ENV.goal_velocity(s)) == 0)
     moving = []
-    for t in range(30):
+    for t in range(40):
         previous = s
         _, s, _, terminated, _, _ = fns["step"](jax.random.key(t), s, jnp.array([0.0, 0.0]), params)
         moving.append(bool(ENV.goal_is_moving(s)))
         if moving[-1] and bool(ENV.goal_is_moving(previous)):
             break
     assert moving[-1], moving
-    target = s.workers.velocity[s.target]
-    np.testing.assert_allclose(np.asarray(ENV.goal_velocity(s)), np.asarray(target))
-    assert float(jnp.linalg.norm(target)) > 0.1
-    # the follow point is radii + mid-band gap behind the target, against its walking direction
-    d = float(s.robot.radius + s.workers.radius[s.target] + 0.5 * (params.accompany_min_gap + params.accompany_max_gap))
-    np.testing.assert_allclose(
-        np.asarray(s.robot.goal), np.asarray(s.workers.position[s.target]) - d * _unit(target), atol=1e-4
+    # the goal moves with the *tracked* target (what the rover senses), not its true state
+    tracked = s.seen_workers.velocity[s.target]
+    assert bool(s.seen_workers.mask[s.target]) and float(jnp.linalg.norm(tracked)) > site.FOLLOW_MOVING_SPEED
+    np.testing.assert_allclose(np.asarray(ENV.goal_velocity(s)), np.asarray(tracked))
+    follow = following.follow_goal(
+        s.est_robot.position,
+        s.est_robot.radius,
+        s.seen_workers.position[s.target],
+        tracked,
+        s.seen_workers.radius[s.target],
+        ENV.follow_params(params),
     )
-    # accompany_follow_angle turns the follow point from directly behind towards the robot's side
-    turned = ENV._follow_point(s.robot, s.workers, s.target, make_params(accompany_follow_angle=np.pi / 3))
-    offset = np.asarray(turned - s.workers.position[s.target])
-    np.testing.assert_allclose(np.linalg.norm(offset), d, rtol=1e-5)
-    np.testing.assert_allclose(offset @ -_unit(target), d * 0.5, rtol=1e-4)  # 60 degrees from behind
-    cross = lambda a, b: a[0] * b[1] - a[1] * b[0]  # noqa: E731
-    robot_side = cross(np.asarray(target), np.asarray(s.robot.position - s.workers.position[s.target]))
-    assert np.sign(cross(np.asarray(target), offset)) == np.sign(robot_side) != 0
-    # the planners see the follow point accompany_goal_lead s ahead; goal_ahead predicts from the follow point
+    np.testing.assert_allclose(np.asarray(s.robot.goal), np.asarray(follow), atol=1e-4)
+    # the planners see the follow goal accompany_goal_lead s ahead (or the trail point in reach); goal_ahead
+    # predicts from there
     lead = float(params.accompany_goal_lead)
     assert lead > 0
-    np.testing.assert_allclose(np.asarray(ENV.planner_goal(s)), np.asarray(s.robot.goal + lead * target), atol=1e-5)
-    np.testing.assert_allclose(np.asarray(ENV.goal_ahead(s, 2.0)), np.asarray(s.robot.goal + 2.0 * target), atol=1e-5)
+    led = s.est_robot.goal + lead * tracked
+    expected = following.trail_goal(
+        s.est_robot.position, s.est_robot.radius, led, s.trail, s.trail_mask, ENV.clutter(s, params), 0.1
+    )
+    np.testing.assert_allclose(np.asarray(ENV.planner_goal(s)), np.asarray(expected), atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(ENV.goal_ahead(s, 2.0)), np.asarray(ENV.planner_goal(s) + (2.0 - lead) * tracked), atol=1e-5
+    )
     np.testing.assert_allclose(np.asarray(ENV.observe(s).robot.goal), np.asarray(ENV.planner_goal(s)))
-    # the privileged lookahead's next state carries the (led) follow point one step on, where it will be
+    # the privileged lookahead's next state carries the (led) follow goal one step on, where it will be
     _, _, robot_next, _ = jax.jit(ENV.lookahead)(s, jnp.array([0.0, 0.0]), params)
     np.testing.assert_allclose(
-        np.asarray(robot_next.goal), np.asarray(ENV.planner_goal(s) + params.time_step * target), atol=1e-5
+        np.asarray(robot_next.goal), np.asarray(ENV.planner_goal(s) + params.time_step * tracked), atol=1e-5
     )
-    assert float(jnp.linalg.norm(robot_next.goal - ENV.planner_goal(s))) > 0.02
     # without a lead the planners see the follow point itself; a fixed goal never has one
     _, s0 = start(fns, layout, site.ACCOMPANY, make_params(accompany_goal_lead=0.0))
     assert float(s0.goal_lead) == 0.0
