@@ -553,9 +553,7 @@ class Planner:
         clearance = jnp.clip(free_distance, 0.0, params.clearance_cap) / params.clearance_cap
         max_speed = env_params.robot_limits.max_speed if self.kinematics == "unicycle" else robot.v_pref
         if self.kinematics == "unicycle":  # signed: reversing is slower than standing, never progress
-            speed = kinematics.clip_to_window(
-                robot.speed, robot.omega, candidates[:, 0], candidates[:, 1], env_params.robot_limits, dt
-            )[0]
+            speed = drive
         desired = max_speed if desired_speed is None else desired_speed
         velocity = 1.0 - jnp.abs(speed - desired) / max_speed
 
