@@ -43,36 +43,78 @@ def predicted_goal(env, state, obs, horizon) -> jnp.ndarray:
 
 
 FOLLOW_GAIN = 1.0
-"""1/s: a DWA following a moving goal drives at the goal's speed plus this times its distance behind the goal."""
+"""1/s: a DWA following a worker drives at the goal's speed plus this times its distance behind the goal."""
+
+FOLLOW_CLOSING_SPEED = 0.15
+"""m/s: the most a follower closes on its goal by within :data:`FOLLOW_SLOW_DISTANCE` of it. A follower is behind
+the worker, outside their view, where approaching faster than 0.2 m/s startles them (METRICS.md
+``surprise_approach_speed``); it also stops the follower short when the worker stops."""
+
+FOLLOW_SLOW_DISTANCE = 0.5
+"""m from the follow goal within which the closing speed is held to :data:`FOLLOW_CLOSING_SPEED`: the follow goal's
+distance to the far edge of the accompany band (1.5 m gap), so a follower catches up at speed only outside the
+band."""
+
+AIM_BEYOND = 1.0
+"""m: a DWA following a walking worker aims its heading critic at least this far beyond the held arcs' reach, along
+the direction to the predicted follow goal. The heading critic scores the direction from each arc's end to the goal;
+with the goal nearer than the arc's reach, every faster arc overshoots it and scores as if pointing away, so the
+heading critic (weight 1) held a follower at the walking speed and the velocity critic could not close the lag."""
+
+
+def follows_worker(env, state) -> jnp.ndarray:
+    """The env's ``follows_worker(state)`` (the site: in accompany, walking or standing); ``False`` otherwise."""
+    return jnp.asarray(env.follows_worker(state) if hasattr(env, "follows_worker") else goal_is_moving(env, state))
 
 
 def following_speed(env, state, obs, max_speed) -> jnp.ndarray:
-    """The speed that keeps a moving goal's distance (m/s): the goal's speed plus :data:`FOLLOW_GAIN` times how far
-    the robot is behind the goal along its motion (negative when ahead), in ``[0, max_speed]``; ``max_speed``
-    where the goal does not move. Without it the DWA's velocity critic drives a follower at full speed or leaves
-    it wherever the target's start left it: nothing in heading, clearance and speed measures the distance."""
+    """The speed that keeps the follow goal's distance (m/s) where the goal follows a worker (:func:`follows_worker`),
+    ``max_speed`` elsewhere.
+
+    The goal's speed plus :data:`FOLLOW_GAIN` times how far the robot is behind the goal (along the goal's motion,
+    negative when ahead; towards a standing goal: the distance to it), the closing part held to
+    :data:`FOLLOW_CLOSING_SPEED` within :data:`FOLLOW_SLOW_DISTANCE` of the goal; in ``[0, max_speed]``. Without it
+    the DWA's velocity critic drives a follower at full speed or leaves it wherever the target's start left it:
+    nothing in heading, clearance and speed measures the distance."""
     velocity = env.goal_velocity(state) if isinstance(env, MovingGoalEnv) else jnp.zeros(2)
     speed = jnp.linalg.norm(velocity)
     goal = state.est_robot.goal if hasattr(state, "est_robot") else obs.robot.goal  # the site's follow goal, unled
-    behind = jnp.dot(goal - obs.robot.position, velocity / jnp.maximum(speed, 1e-9))
-    follow = jnp.clip(speed + FOLLOW_GAIN * behind, 0.0, max_speed)
-    return jnp.where(goal_is_moving(env, state), follow, max_speed)
+    to_goal = goal - obs.robot.position
+    distance = jnp.linalg.norm(to_goal)
+    behind = jnp.where(speed > 1e-6, jnp.dot(to_goal, velocity / jnp.maximum(speed, 1e-9)), distance)
+    cap = FOLLOW_CLOSING_SPEED + FOLLOW_GAIN * jnp.maximum(behind - FOLLOW_SLOW_DISTANCE, 0.0)
+    follow = jnp.clip(speed + jnp.minimum(FOLLOW_GAIN * behind, cap), 0.0, max_speed)
+    return jnp.where(follows_worker(env, state), follow, max_speed)
+
+
+def aim_point(position, goal, reach) -> jnp.ndarray:
+    """``goal`` moved away from ``position`` along their line to at least ``reach`` m from it (:data:`AIM_BEYOND`)."""
+    offset = goal - position
+    distance = jnp.linalg.norm(offset)
+    far = position + offset / jnp.maximum(distance, 1e-6) * jnp.maximum(distance, reach)
+    return jnp.where(distance > 1e-3, far, goal)
 
 
 def moving_goal_dwa(planner: Planner, plan: PlannerParams, env, state, obs, params, clutter, humans=None):
     """``planner.dwa_decide`` on an env state as every DWA-only planner runs it: on a moving goal the
-    at-goal brake is off, the heading critic aims at the goal predicted to the end of the held arcs
-    (:func:`predicted_goal`) and the velocity critic asks for :func:`following_speed`. ``humans``: default
-    ``obs.humans``."""
+    at-goal brake is off and the heading critic aims along the line to the goal predicted to the end of the held
+    arcs (:func:`predicted_goal`), beyond their reach (:data:`AIM_BEYOND`); where the goal follows a worker the
+    velocity critic asks for :func:`following_speed`. ``humans``: the agents of the worker check and the clearance
+    critic; default the observed workers (``obs.workers``, without the site's clutter entities, which the clutter
+    check covers with its own margin), else ``obs.humans``."""
     horizon = jnp.maximum(plan.brake_horizon, params.time_step)  # the critics' held-arc time
-    robot = obs.robot.replace(goal=predicted_goal(env, state, obs, horizon))
+    moving = goal_is_moving(env, state)
+    goal = predicted_goal(env, state, obs, horizon)
+    reach = params.robot_limits.max_speed * horizon + AIM_BEYOND
+    goal = jnp.where(moving, aim_point(obs.robot.position, goal, reach), goal)
+    robot = obs.robot.replace(goal=goal)
     return planner.dwa_decide(
         plan,
         params,
         robot,
-        obs.humans if humans is None else humans,
+        getattr(obs, "workers", obs.humans) if humans is None else humans,
         clutter,
-        brake_at_goal=~goal_is_moving(env, state),
+        brake_at_goal=~moving,
         desired_speed=following_speed(env, state, obs, params.robot_limits.max_speed),
     )
 

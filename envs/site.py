@@ -223,9 +223,9 @@ class SiteParams:
     # accompany: the planners steer for the follow point this many seconds ahead of a walking target
     accompany_goal_lead: jnp.ndarray = 1.0  # s; 0 = the follow point as it is now
     accompany_follow_angle: jnp.ndarray = 0.0  # rad from directly behind a walking target, to the robot's side
-    # surface gap the following controller aims for (jaxnav.following): below the band's middle (1.1 m), because a
-    # follower settles behind its goal while the target walks; not below the 1 m danger range (eval/METRICS.md)
-    accompany_follow_gap: jnp.ndarray = 1.0
+    # surface gap the following controller aims for (jaxnav.following): above the 1 m danger range, so that a target
+    # who stops is not approached fast; chosen on the validation cases (eval/METRICS.md)
+    accompany_follow_gap: jnp.ndarray = 1.2
 
 
 @struct.dataclass
@@ -659,6 +659,11 @@ class SiteEnv:
         t = state.target
         speed = geometry.norm2(state.seen_workers.velocity[t])
         return (state.task == ACCOMPANY) & state.seen_workers.mask[t] & (speed > FOLLOW_MOVING_SPEED)
+
+    def follows_worker(self, state: SiteState) -> jnp.ndarray:
+        """``True`` in accompany: the goal is the follow goal of the target, walking or standing
+        (:func:`envs.dwa.following_speed` regulates the distance to it)."""
+        return state.task == ACCOMPANY
 
     def goal_velocity(self, state: SiteState) -> jnp.ndarray:
         """The velocity ``robot.goal`` moves with (2,): the walking accompany target's tracked velocity (the

@@ -48,6 +48,11 @@ CONTACT_SLACK = 1e-5
 and the unbatched current-pose query of the same point may round differently (a few ulp), which without
 slack could reject standing still while already inside a margin."""
 LOOKAHEADS = ("privileged", "constant_velocity")
+AT_GOAL_FRACTION = 0.5
+"""The planners brake at the goal within this fraction of the robot radius of it, by their *estimated* position. The
+task is done within the full radius by the *true* one (CrowdNav's reach test); braking at the full radius left a
+robot whose pose estimate had drifted a few cm standing just outside it for the rest of the episode (the lab's
+deadlocks at the goal). Without pose error the episode ends before the brake matters, as in CrowdNav."""
 
 
 @struct.dataclass
@@ -425,6 +430,7 @@ class Planner:
         epsilon=0.0,
         reference_params=None,
         brake_at_goal=True,
+        workers: ObservableAgents | None = None,
     ) -> Decision:
         """Choose a command: masked argmax of the lookahead scores, epsilon-greedy if ``key`` is given.
 
@@ -438,7 +444,9 @@ class Planner:
         with jax.named_scope("candidates"):
             candidates = self.candidates(robot, env_params)
         with jax.named_scope("admissible"):
-            mask = self.admissible(params, env_params, robot, humans, clutter, candidates)
+            mask = self.admissible(
+                params, env_params, robot, humans if workers is None else workers, clutter, candidates
+            )
         with jax.named_scope("lookahead"):
             look = look_fn(candidates)
         with jax.named_scope("value"):
@@ -478,10 +486,10 @@ class Planner:
         brake_at_goal = ~env.goal_is_moving(state) if moving_goal else True
         goal_velocity = env.goal_velocity(state) if moving_goal else None
         clutter = geometry.empty_clutter() if clutter is None else clutter
+        workers = getattr(obs, "workers", None)  # the site lists its workers first, then clutter entities
         if self.lookahead_mode == "privileged":
             look_fn = lambda c: self.privileged_lookahead(env, state, c, env_params)  # noqa: E731
         else:
-            workers = getattr(obs, "workers", None)  # the site lists its workers first, then clutter entities
             worker_slots = None if workers is None else workers.mask.shape[-1]
             look_fn = lambda c: self.constant_velocity_lookahead(  # noqa: E731
                 obs.robot, obs.humans, c, env_params, goal_velocity, worker_slots
@@ -498,6 +506,7 @@ class Planner:
             epsilon,
             reference_params,
             brake_at_goal,
+            workers,
         )
 
     # ------------------------------------------------------------------ DWA-only baseline
@@ -594,9 +603,10 @@ def _worker_gaps(robot: RobotState, humans: ObservableAgents, robot_positions, t
 
 
 def _decision(robot: RobotState, candidates, index, scores, mask, explored, brake_at_goal=True) -> Decision:
-    """Package a pick; within its radius of the goal the robot brakes (CrowdNav returns a zero action),
-    unless ``brake_at_goal`` is ``False`` (a moving goal: braking on it would let the goal run away)."""
-    at_goal = (jnp.linalg.norm(robot.position - robot.goal) < robot.radius) & brake_at_goal
+    """Package a pick; within :data:`AT_GOAL_FRACTION` of its radius of the goal the robot brakes (CrowdNav returns a
+    zero action at the goal), unless ``brake_at_goal`` is ``False`` (a moving goal: braking on it would let the goal
+    run away)."""
+    at_goal = (jnp.linalg.norm(robot.position - robot.goal) < AT_GOAL_FRACTION * robot.radius) & brake_at_goal
     index = jnp.where(at_goal, 0, index)
     return Decision(
         action=candidates[index],

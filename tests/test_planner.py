@@ -285,12 +285,15 @@ def test_dwa_only_policy_swerves_a_husky_past_a_box(husky):
 
 
 def test_at_goal_brake_holds_for_a_fixed_goal_and_not_for_a_moving_one(husky):
-    """CrowdNav brakes within the robot radius of the goal (the default); a moving goal (the accompany
-    follow point: ``brake_at_goal=False``, traced) keeps the argmax, so the robot can keep pace."""
+    """The planners brake within half the robot radius of the goal (the default; CrowdNav: the radius, which the
+    reach test ends the episode at first); a moving goal (the accompany follow point: ``brake_at_goal=False``, traced)
+    keeps the argmax, so the robot can keep pace."""
     env, params, planner, net_params = husky
     humans = make_agent_set(np.zeros((0, 2)), size=5).observable()
     clutter = geometry.empty_clutter()
-    robot = make_robot((0.0, 0.0), (0.2, 0.0), heading=0.0, radius=0.3).replace(speed=jnp.float32(0.6))
+    robot = make_robot((0.0, 0.0), (0.1, 0.0), heading=0.0, radius=0.3).replace(speed=jnp.float32(0.6))
+    short = robot.replace(goal=jnp.array([0.2, 0.0], jnp.float32))  # within the radius, outside half of it
+    assert int(jax.jit(lambda r: planner.dwa_decide(PlannerParams(), params, r, humans, clutter).index)(short)) != 0
     look = lambda c: planner.constant_velocity_lookahead(robot, humans, c, params)  # noqa: E731
 
     @jax.jit

@@ -160,3 +160,96 @@ def test_tracked_workers_coast_out_of_view_and_are_reported_at_the_present():
     # seen once more from the latency buffer (a detection made 0.25 s before), coasted until 0.5 s after it was made,
     # then dropped
     assert ages == [True, True, False, False]
+
+
+def test_dwa_keeps_the_worker_margin_from_workers_not_from_clutter_entities(husky):
+    """The site's ``obs.humans`` lists clutter entities after the workers (for the value network); the DWA's worker
+    margin applies to the workers only (``obs.workers``), as on the rover, where clutter has its own margin. With the
+    entity taken for a worker, driving on towards a box 0.4 m ahead would break the 0.2 m worker margin."""
+    from types import SimpleNamespace
+
+    from envs.dwa import moving_goal_dwa
+
+    params, planner = husky
+    box = geometry.make_clutter(boxes=[(0.0, 1.2, 2.0, 0.2, 0.0)])  # its face 0.4 m ahead of the robot disc
+    robot = _robot((0.0, 0.0), np.pi / 2, speed=0.5, goal=(0.0, 5.0))
+    entity = ObservableAgents(
+        position=jnp.array([[0.0, 1.05]]), velocity=jnp.zeros((1, 2)), radius=jnp.full(1, 0.05), mask=jnp.ones(1, bool)
+    )
+    nobody = ObservableAgents(
+        position=jnp.zeros((1, 2)), velocity=jnp.zeros((1, 2)), radius=jnp.full(1, 0.3), mask=jnp.zeros(1, bool)
+    )
+    humans = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), nobody, entity)
+    obs = SimpleNamespace(robot=robot, humans=humans, workers=nobody)
+    plan = PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.2)
+    default = moving_goal_dwa(planner, plan, None, None, obs, params, box)
+    as_workers = moving_goal_dwa(planner, plan, None, None, obs, params, box, humans=humans)
+    forward = np.asarray(planner.candidates(robot, params)[:, 0]) > 0.3
+    assert np.any(np.asarray(default.admissible) & forward)
+    assert not np.any(np.asarray(as_workers.admissible) & forward)
+
+
+class _Follow:
+    """A stand-in env whose goal follows a worker walking at ``velocity`` (the site's accompany hooks)."""
+
+    def __init__(self, velocity, follows=True):
+        self.velocity, self.follows = jnp.asarray(velocity, jnp.float32), follows
+
+    def goal_is_moving(self, state):
+        return jnp.linalg.norm(self.velocity) > 0.25
+
+    def goal_velocity(self, state):
+        return self.velocity
+
+    def follows_worker(self, state):
+        return jnp.bool_(self.follows)
+
+    def goal_ahead(self, state, seconds):
+        return state.goal + seconds * self.velocity
+
+
+@pytest.mark.parametrize(
+    "velocity,ahead,follows,expected",
+    [
+        ((0.6, 0.0), 0.3, True, 0.75),  # near the goal: the target's speed plus at most FOLLOW_CLOSING_SPEED
+        ((0.6, 0.0), 1.5, True, 1.0),  # far behind: catching up at speed (clipped to the maximum)
+        ((0.6, 0.0), -0.4, True, 0.2),  # ahead of the goal: slower than the target
+        ((0.0, 0.0), 0.3, True, 0.15),  # a standing target: approach its follow goal slowly
+        ((0.0, 0.0), 0.3, False, 1.0),  # not following anyone: the maximum speed
+    ],
+)
+def test_following_speed(velocity, ahead, follows, expected):
+    from types import SimpleNamespace
+
+    from envs.dwa import following_speed
+
+    robot = _robot((0.0, 0.0), 0.0, goal=(ahead, 0.0))
+    obs = SimpleNamespace(robot=robot)
+    got = following_speed(_Follow(velocity, follows), SimpleNamespace(goal=robot.goal), obs, 1.0)
+    np.testing.assert_allclose(float(got), expected, atol=1e-5)
+
+
+def test_dwa_follower_closes_a_lag_behind_a_walking_target(husky):
+    """A follower 0.8 m behind its goal, the target walking at 0.6 m/s: the DWA speeds up as fast as its window
+    allows. Scored from the held arcs' ends, the goal predicted 2 s ahead lies within the faster arcs' reach, and
+    without aiming beyond it the faster arcs score as overshooting it."""
+    from types import SimpleNamespace
+
+    from envs import dwa
+
+    params, planner = husky
+    robot = _robot((0.0, 0.0), 0.0, speed=0.6, goal=(0.8, 0.0))
+    nobody = ObservableAgents(
+        position=jnp.zeros((1, 2)), velocity=jnp.zeros((1, 2)), radius=jnp.full(1, 0.3), mask=jnp.zeros(1, bool)
+    )
+    obs = SimpleNamespace(robot=robot, humans=nobody, workers=nobody)
+    env, state = _Follow((0.6, 0.0)), SimpleNamespace(goal=robot.goal)
+    plan = PlannerParams(clutter_margin=0.05, worker_horizon=1.0, worker_margin=0.2)
+    empty = geometry.empty_clutter()
+    decision = dwa.moving_goal_dwa(planner, plan, env, state, obs, params, empty)
+    assert float(decision.action[0]) >= 0.85 - 1e-4  # the fastest the dynamic window allows (0.6 + 0.25)
+    # the predicted goal itself (no aim beyond it) holds the follower at about the target's speed
+    near = robot.replace(goal=env.goal_ahead(state, plan.brake_horizon))
+    speed = dwa.following_speed(env, state, obs, 1.0)
+    held = planner.dwa_decide(plan, params, near, nobody, empty, brake_at_goal=False, desired_speed=speed)
+    assert float(held.action[0]) < float(decision.action[0]) - 0.05

@@ -161,9 +161,9 @@ def test_each_task_sets_the_right_goal(fns, layout):
     )
     assert 0.7 - 1e-3 <= gap <= 1.5 + 1e-3
     assert float(geometry.disc_clearance(layout.clutter, s.robot.position, s.robot.radius)) > 0.0
-    # the follow goal: accompany_follow_gap (1.0 m) from the (standing) target, towards the robot
+    # the follow goal: accompany_follow_gap (1.2 m) from the (standing) target, towards the robot
     follow_gap = np.linalg.norm(np.asarray(s.robot.goal - s.workers.position[0])) - float(s.robot.radius) - 0.3
-    assert abs(follow_gap - 1.0) < 1e-4
+    assert abs(follow_gap - 1.2) < 1e-4
 
 
 def _near_bench(state, layout, toward_bench: bool, offset=0.0):
