@@ -12,13 +12,17 @@ An artifact is a directory with
   a moving goal such as the accompany follow point is led by, from the site's ``accompany_goal_lead``,
   0 for CrowdNav-trained runs and older artifacts), the reward terms the
   constant-velocity lookahead uses (with the site's dangerous-approach term, ``danger_penalty`` and its
-  limits, for site-trained runs), input limits (max workers, staleness), training provenance and
-  the SHA-256 of the weights file;
+  limits, for site-trained runs), input limits (max workers, staleness), whether the DWA
+  worker check is on (``worker_check``: on unless the caller opts out, with :data:`envs.dwa.DWA_DEFAULTS` where
+  the run had none), training provenance (strict JSON: non-finite values as ``null``), the SHA-256 of the
+  weights file and, in ``integrity``, the manifest's own digest (:mod:`export.manifest`: one signed unit);
 * optionally (``onnx=True``, ``jaxnav export --onnx``) ``value_net.onnx``: the value network converted
   by jax2onnx and checked against JAX (:mod:`export.onnx_export`), described in the manifest's
   ``"onnx"`` section (``null`` without it) for the onnxruntime backend (:mod:`export.onnx_backend`).
 
-This module uses JAX / Flax (it reads checkpoints); the runtime does not.
+The manifest is checked against the schema of :mod:`export.manifest` before anything is written, and a run
+whose parameters hold NaN or inf is refused. This module uses JAX / Flax (it reads checkpoints); the runtime
+does not.
 """
 
 from __future__ import annotations
@@ -26,14 +30,17 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+import os
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from export import manifest as schema
 from export.errors import ArtifactError
-from export.loading import (
+from export.manifest import (
     DANGER_DEFAULTS,
     FEATURE_VERSION,
     LIMIT_FIELDS,
@@ -80,6 +87,55 @@ def _scalar(x) -> float:
     return float(np.asarray(x).item())
 
 
+def refuse_non_finite(tensors: dict[str, np.ndarray], what: str = "the parameters") -> None:
+    """Raise :class:`ArtifactError` when a parameter tensor holds NaN or inf (a diverged run is not exported)."""
+    bad = sorted(k for k, v in tensors.items() if not np.all(np.isfinite(v)))
+    if bad:
+        shown = ", ".join(bad[:4]) + (f" and {len(bad) - 4} more" if len(bad) > 4 else "")
+        raise ArtifactError(
+            f"refusing to export {what}: {len(bad)} parameter tensor(s) hold NaN or inf ({shown}); the run diverged, "
+            "export an earlier checkpoint (--step) or retrain"
+        )
+
+
+def strict_json(value):
+    """``value`` with every non-finite float replaced by ``None`` (the manifest is strict JSON)."""
+    if isinstance(value, dict):
+        return {str(k): strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, (float, np.floating)) and not math.isfinite(float(value)):
+        return None
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def with_worker_check(plan_params, enabled: bool = True):
+    """``(plan_params, manifest section)``: an exported policy's DWA worker check, on unless ``enabled`` is ``False``.
+
+    A run whose ``worker_horizon`` is 0 (its check off, as the quickstart's) gets :data:`envs.dwa.DWA_DEFAULTS`'
+    horizon and margin, so the rover keeps its margin to workers propagated at constant velocity; a run with a
+    check keeps its own; ``enabled=False`` exports the check off (``worker_horizon`` 0)."""
+    from envs.dwa import DWA_DEFAULTS
+
+    if not enabled:
+        return plan_params.replace(worker_horizon=np.float32(0.0)), {
+            "enabled": False,
+            "source": "turned off by the exporter's caller (worker_check=False)",
+        }
+    if _scalar(plan_params.worker_horizon) > 0:
+        return plan_params, {"enabled": True, "source": "the run's planner parameters"}
+    horizon, margin = DWA_DEFAULTS["worker_horizon"], DWA_DEFAULTS["worker_margin"]
+    return plan_params.replace(worker_horizon=np.float32(horizon), worker_margin=np.float32(margin)), {
+        "enabled": True,
+        "source": (
+            f"envs.dwa.DWA_DEFAULTS (worker_horizon {horizon:g} s, worker_margin {margin:g} m): "
+            "the run's planner parameters had the check off"
+        ),
+    }
+
+
 def build_manifest(
     *,
     network_name: str,
@@ -92,7 +148,9 @@ def build_manifest(
     tensors: dict,
     trained_lookahead: str | None = None,
     training: dict | None = None,
+    worker_check: dict | None = None,
 ) -> dict:
+    """The manifest of an export (unsealed: :func:`export.manifest.seal` records its digest)."""
     dtype = str(np.dtype(getattr(network, "dtype", np.float32)))
     trained_lookahead = trained_lookahead or planner.lookahead_mode
     look_note = (
@@ -174,7 +232,9 @@ def build_manifest(
             "sha256": weights_sha256,
             "tensors": {k: {"shape": list(v.shape), "dtype": "float32"} for k, v in sorted(tensors.items())},
         },
-        "training": training or {},
+        "worker_check": worker_check
+        or {"enabled": _scalar(plan_params.worker_horizon) > 0, "source": "the planner parameters given"},
+        "training": strict_json(training or {}),
         "onnx": None,
     }
     if dtype != "float32":
@@ -194,13 +254,19 @@ def write_artifact(
     trained_lookahead: str | None = None,
     training: dict | None = None,
     onnx: bool = False,
+    worker_check: bool = True,
+    source: str = "the parameters",
 ) -> Path:
     """Write ``weights.safetensors`` + ``manifest.json`` (+ ``value_net.onnx`` with ``onnx``) into ``out_dir``.
 
-    With ``onnx`` the missing-package check runs before anything is written, and a conversion or
-    check failure raises :class:`ArtifactError` before the manifest is written. Returns the directory.
+    The export carries a working DWA worker check unless ``worker_check=False`` (:func:`with_worker_check`), and
+    its manifest says which. Parameters holding NaN or inf (``source`` names them in the refusal) and a manifest
+    outside the schema of :mod:`export.manifest` raise :class:`ArtifactError` before anything is written; the
+    manifest is sealed with its own digest and written last. With ``onnx`` the missing-package check runs
+    before anything is written, and a conversion or check failure raises :class:`ArtifactError` before the
+    manifest is written. Returns the directory.
     """
-    from safetensors.numpy import save_file
+    from safetensors.numpy import save
 
     from jaxnav import value_networks
 
@@ -208,16 +274,15 @@ def write_artifact(
         from export.onnx_export import require_onnx_export
 
         require_onnx_export()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     network = planner.network
     if network is None:
         raise ArtifactError("the planner has no value network to export")
     name = value_networks._canonical(network_name)
     tensors = flatten_params(net_params)
-    weights_path = out / WEIGHTS_FILE
-    save_file(tensors, str(weights_path), metadata={"schema": SCHEMA, "network": name})
-    digest = hashlib.sha256(weights_path.read_bytes()).hexdigest()
+    refuse_non_finite(tensors, source)
+    plan_params, check_section = with_worker_check(plan_params, worker_check)
+    weights = save(tensors, metadata={"schema": SCHEMA, "network": name})
+    digest = hashlib.sha256(weights).hexdigest()
     manifest = build_manifest(
         network_name=name,
         network=network,
@@ -229,7 +294,11 @@ def write_artifact(
         tensors=tensors,
         trained_lookahead=trained_lookahead,
         training=training,
+        worker_check=check_section,
     )
+    schema.check(schema.seal(manifest), "the exported manifest")  # before anything is written
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     if onnx:
         from export.onnx_export import onnx_section
 
@@ -242,8 +311,17 @@ def write_artifact(
             num_candidates=planner.num_candidates,
             weights_sha256=digest,
         )
-    (out / MANIFEST).write_text(json.dumps(manifest, indent=2))
+        schema.check(schema.seal(manifest), "the exported manifest")
+    _write(out / WEIGHTS_FILE, weights)
+    _write(out / MANIFEST, json.dumps(manifest, indent=2, allow_nan=False).encode())
     return out
+
+
+def _write(path: Path, data: bytes) -> None:
+    """Write ``data`` through a temporary file and a rename (a reader never sees half a file)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
 
 
 def training_provenance(run_dir: Path, trainer, step) -> dict:
@@ -269,8 +347,11 @@ def training_provenance(run_dir: Path, trainer, step) -> dict:
     return info
 
 
-def export_run(run_dir, out_dir, step: int | None = None, onnx: bool = False) -> dict:
-    """Export a run directory's checkpoint (default: the latest) to ``out_dir``; returns the manifest."""
+def export_run(run_dir, out_dir, step: int | None = None, onnx: bool = False, worker_check: bool = True) -> dict:
+    """Export a run directory's checkpoint (default: the latest) to ``out_dir``; returns the manifest.
+
+    ``worker_check``: as :func:`write_artifact` (on by default, with the DWA defaults where the run had none). A
+    checkpoint whose parameters hold NaN or inf is refused (:class:`ArtifactError` naming the run and step)."""
     from training.run import load_run
 
     if onnx:
@@ -292,6 +373,8 @@ def export_run(run_dir, out_dir, step: int | None = None, onnx: bool = False) ->
         trained_lookahead=planner.lookahead_mode,
         training=training_provenance(run_dir, trainer, step),
         onnx=onnx,
+        worker_check=worker_check,
+        source=f"{run_dir} (checkpoint step {step})",
     )
     return json.loads((out / MANIFEST).read_text())
 

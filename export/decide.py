@@ -15,8 +15,13 @@ only sequences them. Differences from the JAX planner concern the inputs' repres
   sample);
 * a decision values only the admissible candidates and the brake, the only scores the masked argmax reads
   (``score_all`` values every one, as the JAX planner; the others are NaN in :class:`PlanResult`);
-* guards the JAX planner does not need: typed input validation, staleness checks, a brake whenever a score
-  is not finite, and a unicycle command clipped to the static limits;
+* guards the JAX planner does not need: typed input validation, staleness checks, measured states and a
+  ``v_pref`` beyond ``PLAUSIBLE_FACTOR`` (1.5) x the artifact's limits refused, a brake whenever a score is not
+  finite, and every command clipped to the artifact's static limits (a brake that would need the clip becomes
+  the stop ``(0, 0)``: :meth:`Runtime.within_static_limits`);
+* it plans in a frame centred on the robot: coordinates come in float64 and enter the float32 math as offsets
+  from the robot (:meth:`Runtime.to_state`), so map-frame coordinates of millions of metres plan as near the
+  origin (the JAX planner takes world coordinates in float32);
 * the lookahead is always ``constant_velocity`` (the rover cannot query a simulator).
 
 Numpy only (the onboard runtime); :func:`export.loading.load_artifact` builds a :class:`Runtime`.
@@ -34,6 +39,7 @@ import numpy as np
 from export import value_networks
 from export.danger import approach_cost, observed_facing
 from export.dwa import (
+    AT_GOAL_FRACTION,
     DwaChecks,
     admissible,
     candidate_speeds,
@@ -48,15 +54,25 @@ from export.errors import InvalidInput
 from export.features import Offsets, joint_state, occupancy_map
 from export.geometry import Clutter
 from export.kinematics import Arcs, apply_action, norm, pairs, wrap_angle
-from export.types import ObstaclesInput, Robot, RobotInput, Workers, WorkersInput, as_input
+from export.types import ObstaclesInput, Robot, RobotInput, Workers, WorkersInput, as_input, as_numeric, seconds
 
 F32 = np.float32
+PLAUSIBLE_FACTOR = 1.5  # measured speeds / omegas and a caller's v_pref beyond this x the artifact's limits are refused
+FUTURE_STAMP_TOLERANCE = 0.05  # s: an input stamped later than now + this is refused (clock skew)
 
 
 def masked_argmax(scores, mask) -> int:
     """Index of the first maximum of ``scores`` among ``mask`` (0, the brake, if the mask is empty)."""
     index = int(np.argmax(np.where(mask, scores, -np.inf)))
     return index if mask[index] else 0
+
+
+class _LocalObstacles(NamedTuple):
+    """Robot-centred float32 obstacle arrays, as :class:`ObstaclesInput` holds them (for ``Clutter.from_input``)."""
+
+    segments: np.ndarray
+    boxes: np.ndarray
+    circles: np.ndarray
 
 
 class Lookahead(NamedTuple):
@@ -307,7 +323,7 @@ class Runtime:
             self.constant_velocity_lookahead(robot, humans, candidates, goal_velocity, window, arcs), rows
         )
         index = masked_argmax(scores, mask)
-        at_goal = bool(norm(robot.position - robot.goal) < robot.radius) and bool(brake_at_goal)
+        at_goal = bool(norm(robot.position - robot.goal) < AT_GOAL_FRACTION * robot.radius) and bool(brake_at_goal)
         reason = ""
         if at_goal:
             index, reason = 0, "at goal"
@@ -346,10 +362,10 @@ class Runtime:
         """One decision from validated inputs (dataclasses from :mod:`export.types` or mappings).
 
         ``now`` (seconds, same clock as the inputs' ``stamp``) enables the staleness checks
-        (``limits.max_robot_age`` / ``max_workers_age`` of the manifest). Malformed, stale or
-        too-many inputs raise :class:`InvalidInput`; with ``on_error="stop"`` they return a safe
-        stop instead (command ``(0, 0)``, ``index -1``, ``braking`` and the error as ``reason``):
-        the base controller then decelerates at its own limits. ``brake_at_goal=False`` for a moving goal
+        (``limits.max_robot_age`` / ``max_workers_age`` of the manifest). Malformed, stale,
+        implausible (:meth:`check_plausible`) or too-many inputs raise :class:`InvalidInput` naming the field;
+        with ``on_error="stop"`` they return a safe stop instead (command ``(0, 0)``, ``index -1``, ``braking``
+        and the error as ``reason``): the base controller then decelerates at its own limits. ``brake_at_goal=False`` for a moving goal
         (accompany: the goal moves with the worker, so braking within the robot radius of it would let
         it run away; :meth:`decide`). ``goal_velocity`` (world frame, m/s, shape ``(2,)``): the velocity of a
         moving goal (the accompanied worker's track); the runtime then steers for the goal
@@ -358,15 +374,15 @@ class Runtime:
         with the site's ``goal_velocity``. ``score_all``: value the inadmissible candidates too (:meth:`decide`).
         """
         if on_error not in ("raise", "stop"):
-            raise ValueError(f"on_error must be 'raise' or 'stop', got {on_error!r}")
+            raise InvalidInput(f"on_error must be 'raise' or 'stop', got {on_error!r}")
         try:
             robot_in, workers_in, obstacles_in = self.validate(robot, workers, obstacles, now)
             goal_velocity = _goal_velocity(goal_velocity)
+            robot_state, humans, clutter = self.to_state(robot_in, workers_in, obstacles_in)
         except InvalidInput as error:
             if on_error == "raise":
                 raise
             return self.safe_stop(f"invalid input: {error}")
-        robot_state, humans, clutter = self.to_state(robot_in, workers_in, obstacles_in)
         if goal_velocity is not None and self.config.moving_goal_lead:
             robot_state = robot_state._replace(
                 goal=(robot_state.goal + F32(self.config.moving_goal_lead) * goal_velocity).astype(F32)
@@ -382,40 +398,103 @@ class Runtime:
             )
         )
 
-    def within_static_limits(self, result: PlanResult) -> PlanResult:
-        """A unicycle command clipped to the static limits ``[min_speed, max_speed] x [-max_omega, max_omega]``.
+    def speed_limit(self) -> float:
+        """The artifact's bound on the command's linear speed: ``max_speed`` (unicycle) or the robot's ``v_pref``
+        (holonomic, rotate-then-move: their candidates scale with it)."""
+        c = self.config
+        return float(c.limits["max_speed"]) if c.kinematics == "unicycle" else float(c.robot_v_pref)
 
-        The dynamic window keeps a measured velocity outside the static limits reachable (from 1.5 m/s
-        with a 1 m/s limit the window is the speeds reachable within one step, down to 1.25 m/s), which
-        is right for the planner's model; the rover is never commanded beyond its limits, and the base
-        controller decelerates at its own rate. The clip is reported in ``reason``.
+    def within_static_limits(self, result: PlanResult) -> PlanResult:
+        """The command inside the artifact's static limits: unicycle ``[min_speed, max_speed] x [-max_omega,
+        max_omega]``; holonomic ``|(vx, vy)| <= v_pref``; rotate-then-move ``v`` in ``[0, v_pref]``, rotation
+        within ``pi / 4``; non-finite -> stop.
+
+        The dynamic window keeps a measured velocity outside the static limits reachable (from 1.25 m/s with a
+        1 m/s limit the window is the speeds reachable within one step, down to 1.0 m/s), which is right for the
+        planner's model; the rover is never commanded beyond its limits, and the base controller decelerates at
+        its own rate. A brake (``index`` 0) that would need the clip becomes the stop ``(0, 0)``: clipped, the
+        window's slowest point would be the limit itself, full speed ahead instead of the maximum brake. A
+        caller's ``v_pref`` above the artifact's (holonomic) is clipped likewise. The clip is reported in
+        ``reason``.
         """
-        if self.config.kinematics != "unicycle":
+        c = self.config
+        command = result.command.astype(np.float64)
+        if not np.all(np.isfinite(command)):
+            clipped = np.zeros(2)
+        elif c.kinematics == "unicycle":
+            lim = c.limits
+            clipped = np.array(
+                [
+                    min(max(command[0], float(lim["min_speed"])), float(lim["max_speed"])),
+                    min(max(command[1], -float(lim["max_omega"])), float(lim["max_omega"])),
+                ]
+            )
+        elif c.kinematics == "holonomic":
+            speed, cap = math.hypot(*command), self.speed_limit()
+            clipped = command * (cap / speed) if speed > cap * (1 + 1e-6) else command
+        else:
+            quarter = math.pi / 4
+            clipped = np.array([min(max(command[0], 0.0), self.speed_limit()), min(max(command[1], -quarter), quarter)])
+        if np.array_equal(clipped, command):
             return result
-        limits = self.config.limits
-        v, omega = (float(x) for x in result.command)
-        clipped_v = min(max(v, float(limits["min_speed"])), float(limits["max_speed"]))
-        clipped_omega = min(max(omega, -float(limits["max_omega"])), float(limits["max_omega"]))
-        if (clipped_v, clipped_omega) == (v, omega):
-            return result
-        note = f"command ({v:.3f}, {omega:.3f}) clipped to the static limits (measured velocity outside them)"
+        v, w = command
+        if result.index == 0 and np.all(np.isfinite(command)):
+            clipped = np.zeros(2)
+            note = f"the brake ({v:.3f}, {w:.3f}) clipped to the static limits would drive at them: stop (0, 0)"
+        else:
+            note = f"command ({v:.3f}, {w:.3f}) clipped to the static limits"
         return dataclasses.replace(
             result,
-            command=np.array([clipped_v, clipped_omega], F32),
+            command=clipped.astype(F32),
             reason=f"{result.reason}; {note}" if result.reason else note,
         )
+
+    def check_plausible(self, robot: RobotInput) -> None:
+        """Refuse a measured state or a ``v_pref`` beyond :data:`PLAUSIBLE_FACTOR` x the artifact's limits
+        (:class:`InvalidInput` naming the field): the dynamic window starts at the measured velocity, so an
+        implausible one (1e6 m/s) would put every candidate out of the limits or past the obstacles."""
+        c, k = self.config, PLAUSIBLE_FACTOR
+        slack = 1e-6  # float32 rounding of a value exactly at the bound
+        cap = self.speed_limit()
+        if robot.v_pref is not None and float(robot.v_pref) > k * cap * (1 + slack):
+            raise InvalidInput(
+                f"robot.v_pref {float(robot.v_pref):g} exceeds {k:g} x the artifact's speed limit {cap:g} m/s"
+            )
+        speed = float(np.hypot(*robot.velocity.astype(np.float64)))
+        if c.kinematics == "unicycle":
+            lim = c.limits
+            extra = (k - 1) * float(lim["max_speed"])
+            lo, hi = float(lim["min_speed"]) - extra, float(lim["max_speed"]) + extra
+            if not lo - slack * abs(lo) <= float(robot.speed) <= hi * (1 + slack):
+                raise InvalidInput(
+                    f"robot.speed {float(robot.speed):g} m/s is implausible: outside [{lo:g}, {hi:g}] (the "
+                    f"artifact's limits [{float(lim['min_speed']):g}, {float(lim['max_speed']):g}] widened by "
+                    f"{k - 1:g} x max_speed)"
+                )
+            top = max(hi, -lo)
+            omega_cap = k * float(lim["max_omega"])
+            if abs(float(robot.omega)) > omega_cap * (1 + slack):
+                raise InvalidInput(
+                    f"robot.omega {float(robot.omega):g} rad/s is implausible: beyond +-{omega_cap:g} "
+                    f"({k:g} x the artifact's max_omega {float(lim['max_omega']):g})"
+                )
+        else:
+            top = k * cap
+        if speed > top * (1 + slack):
+            raise InvalidInput(f"robot.velocity |{speed:g}| m/s is implausible: above {top:g} m/s")
+        if abs(float(robot.speed)) > top * (1 + slack):
+            raise InvalidInput(f"robot.speed {float(robot.speed):g} m/s is implausible: above {top:g} m/s")
 
     def validate(self, robot, workers=None, obstacles=None, now: float | None = None):
         robot = as_input(RobotInput, robot, "robot")
         workers = as_input(WorkersInput, workers, "workers")
         obstacles = as_input(ObstaclesInput, obstacles, "obstacles")
         c = self.config
+        self.check_plausible(robot)
         if workers.count > c.max_workers:
             raise InvalidInput(f"{workers.count} workers given but the artifact supports at most {c.max_workers}")
         if now is not None:
-            now = float(now)
-            if not math.isfinite(now):
-                raise InvalidInput(f"now must be finite, got {now}")
+            now = seconds("now", now)
             for what, stamp, limit in (
                 ("robot", robot.stamp, c.max_robot_age),
                 ("workers", workers.stamp, c.max_workers_age),
@@ -425,23 +504,52 @@ class Runtime:
                 age = now - stamp
                 if age > limit:
                     raise InvalidInput(f"stale {what} input: {age:.3f} s old (limit {limit:g} s)")
-                if age < -0.05:
+                if age < -FUTURE_STAMP_TOLERANCE:
                     raise InvalidInput(f"{what} stamp is {-age:.3f} s in the future")
         return robot, workers, obstacles
 
     def to_state(self, robot: RobotInput, workers: WorkersInput, obstacles: ObstaclesInput):
+        """The planner's float32 states in a frame centred on the robot: every coordinate minus the robot's
+        position, subtracted in float64 and only then rounded to float32. Planning is translation invariant
+        (positions enter as offsets; velocities and commands are unchanged), and float32 world coordinates of
+        5e6 m (a map frame) would be rounded to 0.5 m. Raises :class:`InvalidInput` for a segment whose ends
+        coincide once rounded."""
         c = self.config
+        origin = robot.position
+
+        def local(points, label):  # (..., 2) float64 world -> float32 robot-centred
+            with np.errstate(over="ignore"):
+                out = (points - origin).astype(F32)
+            if not np.all(np.isfinite(out)):
+                raise InvalidInput(f"{label} lies beyond float32's range of the robot")
+            return out
+
         state = Robot(
-            position=robot.position,
+            position=np.zeros(2, F32),
             velocity=robot.velocity,
             heading=robot.heading,
             speed=robot.speed,
             omega=robot.omega,
-            goal=robot.goal,
+            goal=local(robot.goal, "robot.goal"),
             radius=c.robot_radius if robot.radius is None else robot.radius,
             v_pref=c.robot_v_pref if robot.v_pref is None else robot.v_pref,
         )
-        return state, Workers(workers.positions, workers.velocities, workers.radii), Clutter.from_input(obstacles)
+        seg, box, circ = obstacles.segments, obstacles.boxes, obstacles.circles
+        segments = np.concatenate(
+            [local(seg[:, 0:2], "obstacles.segments"), local(seg[:, 2:4], "obstacles.segments")], 1
+        )
+        degenerate = np.flatnonzero(np.all(segments[:, 0:2] == segments[:, 2:4], axis=1))
+        if len(degenerate):
+            raise InvalidInput(f"obstacles.segments {degenerate.tolist()} have zero length (in float32)")
+        clutter = Clutter.from_input(
+            _LocalObstacles(
+                segments=segments,
+                boxes=np.concatenate([local(box[:, 0:2], "obstacles.boxes"), box[:, 2:].astype(F32)], axis=1),
+                circles=np.concatenate([local(circ[:, 0:2], "obstacles.circles"), circ[:, 2:].astype(F32)], axis=1),
+            )
+        )
+        humans = Workers(local(workers.positions, "workers.positions"), workers.velocities, workers.radii)
+        return state, humans, clutter
 
     def safe_stop(self, reason: str) -> PlanResult:
         k = self.num_candidates
@@ -464,12 +572,9 @@ def _goal_velocity(value):
     """``plan``'s ``goal_velocity``: ``None`` or a finite ``(2,)`` float32 array (else :class:`InvalidInput`)."""
     if value is None:
         return None
-    try:
-        velocity = np.asarray(value, dtype=F32)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"goal_velocity must be two numbers, got {value!r}") from None
+    velocity = as_numeric("goal_velocity", value)
     if velocity.shape != (2,):
         raise InvalidInput(f"goal_velocity must have shape (2,), got {velocity.shape}")
-    if not np.all(np.isfinite(velocity)):
-        raise InvalidInput(f"goal_velocity must be finite, got {velocity.tolist()}")
-    return velocity
+    if not np.all(np.abs(velocity) <= np.finfo(F32).max):
+        raise InvalidInput(f"goal_velocity must be finite (within float32), got {velocity.tolist()}")
+    return velocity.astype(F32)

@@ -21,6 +21,7 @@ from export.types import Robot, Workers
 F32 = np.float32
 CANDIDATE_SETS = ("crowdnav", "lattice")
 CONTACT_SLACK = F32(1e-5)  # jaxnav.planner.CONTACT_SLACK
+AT_GOAL_FRACTION = 0.5  # jaxnav.planner.AT_GOAL_FRACTION: brake within this fraction of the radius of the goal
 NEAR_SLACK = 0.05  # m beyond the reach at which Clutter.near keeps primitives (far above float error)
 NEAR_CULL_MIN = 12  # primitives above which the DWA check culls far clutter first (Clutter.near); exact either way
 

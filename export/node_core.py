@@ -43,15 +43,24 @@ pressed, or right after a safe stop (so the robot recovers at the next tick); ev
 republishes the last decision's command.
 
 **Safety.** Every tick first checks the inputs: no odometry yet, odometry older than
-``max_odom_age`` (default: the artifact's ``max_robot_age``) or from the future, people input
-older than ``max_people_age`` (default: the artifact's ``max_workers_age``), a scan or stamped
-obstacles older than ``max_obstacle_age``: a stamped input that has been seen must stay fresh;
-``require_people`` / ``require_scan`` also demand one before the first decision. Any of these, or
-any exception inside a decision (invalid input, tracker or task error, a runtime bug), gives a safe
-stop: command ``(0, 0)`` with the reason, so the base decelerates at its own limits. Every command is
-finally clamped to the artifact's kinematic bounds (:func:`twist_bounds`; non-finite -> stop), so
-nothing outside them ever leaves. Time going backwards (a restarted bag or simulator) resets the
-core (task IDLE, tracks and inputs dropped) and stops.
+``max_odom_age`` (default: the artifact's ``max_robot_age``), people input older than ``max_people_age``
+(default: the artifact's ``max_workers_age``) *per source*: every camera on its own (the cameras of
+``TrackerConfig.camera_ids``, which the ROS node sets to one per topic, or else each camera seen), so one
+gone silent while another publishes is stale; a scan or stamped obstacles older than ``max_obstacle_age``:
+a stamped input that has been seen must stay fresh; ``require_people`` / ``require_scan`` also demand one
+before the first decision. Any of these, or any exception inside a decision (invalid or implausible input,
+tracker or task error, a runtime bug), gives a safe stop: command ``(0, 0)`` with the reason, so the base
+decelerates at its own limits. Every command is finally clamped to the artifact's kinematic bounds
+(:func:`twist_bounds`; non-finite -> stop), so nothing outside them ever leaves.
+
+**Clocks.** Each source's stamps must not go backwards (an older message is rejected). An input stamped
+more than ``future_tolerance`` (0.05 s) after the tick's ``now`` is *dropped* at that tick (a safe stop
+saying so; :meth:`NodeCore._resynchronise`), so one wrongly stamped message cannot block its source: its
+next sane message is accepted again. The clock going back by at most ``clock_jitter`` (0.1 s) is held at
+its last value; by more (a restarted bag or simulator) the core resets (task IDLE, tracks and inputs
+dropped) and stops. Inputs are validated on arrival (:class:`export.errors.InvalidInput` naming the field):
+non-numeric, non-finite or ragged values, detections beyond ``MAX_DETECTION_RANGE`` of the robot, upstream
+tracks faster than ``MAX_PERSON_SPEED`` or sharing an id.
 
 **Diagnostics** (:class:`NodeStatus`, :attr:`NodeCore.status`): the command, whether this tick
 decided, safe stop / braking and the reason, the admissible candidate count, task state / status /
@@ -74,7 +83,7 @@ from export.errors import InvalidInput, NodeConfigError
 from export.runtime import Runtime, load_artifact
 from export.tasks import Key, KeyPress, SiteConfig, TaskConfig, TaskError, TaskManager, TaskState, parse_key
 from export.tracking import CameraFrame, TrackedWorkers, TrackerConfig, TrackingError, WorkerTracker
-from export.types import ObstaclesInput, RobotInput, WorkersInput, as_input
+from export.types import ObstaclesInput, RobotInput, WorkersInput, as_input, as_numeric, seconds
 
 __all__ = [
     "MIN_PUBLISH_RATE",
@@ -101,7 +110,10 @@ __all__ = [
 ]
 
 MIN_PUBLISH_RATE = 10.0  # Hz: below this the Husky's cmd_vel_timeout (0.25-0.5 s) can fire between commands
-FUTURE_TOLERANCE = 0.05  # s: inputs stamped later than now + this are rejected (clock skew)
+FUTURE_TOLERANCE = 0.05  # s: inputs stamped later than now + this are dropped at the next tick (clock skew)
+MAX_DETECTION_RANGE = 100.0  # m: a person detected farther from the robot is a sensor glitch (the frame is rejected)
+MAX_PERSON_SPEED = 10.0  # m/s: an upstream track faster than this is a tracker glitch (the message is rejected)
+CLOCK_JITTER = 0.1  # s: the clock going back by at most this is jitter (held), by more a restart (reset)
 
 
 def _wrap(angle: float) -> float:
@@ -109,17 +121,29 @@ def _wrap(angle: float) -> float:
 
 
 def _finite(owner: str, name: str, value) -> float:
+    return seconds(f"{owner}.{name}", value) if name == "stamp" else _number(f"{owner}.{name}", value)
+
+
+def _number(label: str, value) -> float:
+    """A finite float (no booleans, strings or ints beyond float range), else :class:`InvalidInput`."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise InvalidInput(f"{label} must be a number, got {value!r}")
     try:
         out = float(value)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"{owner}.{name} must be a number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInput(f"{label} must be a number, got {_short(value)}") from None
     if not math.isfinite(out):
-        raise InvalidInput(f"{owner}.{name} must be finite, got {value!r}")
+        raise InvalidInput(f"{label} must be finite, got {value!r}")
     return out
 
 
+def _short(value, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _points(owner: str, name: str, value, n: int | None = None) -> np.ndarray:
-    a = np.asarray(value, dtype=np.float64)
+    a = as_numeric(f"{owner}.{name}", value)
     if a.size == 0:
         a = a.reshape(0, 2)
     if a.ndim != 2 or a.shape[1] != 2 or (n is not None and a.shape[0] != n):
@@ -194,10 +218,26 @@ class DetectionsInput:
         object.__setattr__(self, "stamp", _finite("detections", "stamp", self.stamp))
         pos = _points("detections", "positions", self.positions)
         object.__setattr__(self, "positions", pos)
-        if self.frame not in ("robot", "world"):
-            raise InvalidInput(f"detections.frame must be 'robot' or 'world', got {self.frame!r}")
-        conf = np.ones(len(pos)) if self.confidences is None else np.asarray(self.confidences, np.float64)
+        if not isinstance(self.frame, str) or self.frame not in ("robot", "world"):
+            raise InvalidInput(f"detections.frame must be 'robot' or 'world', got {_short(self.frame)}")
+        try:
+            hash(self.camera_id)
+        except TypeError:
+            raise InvalidInput(f"detections.camera_id must be hashable, got {_short(self.camera_id)}") from None
+        n = len(pos)
+        conf = np.ones(n) if self.confidences is None else as_numeric("detections.confidences", self.confidences)
+        if conf.size == 0:
+            conf = conf.reshape(0)
+        if conf.shape != (n,):
+            raise InvalidInput(f"detections.confidences must have shape ({n},), got {conf.shape}")
         object.__setattr__(self, "confidences", conf)
+        if self.radii is not None:
+            radii = as_numeric("detections.radii", self.radii)
+            if radii.size == 0:
+                radii = radii.reshape(0)
+            if radii.shape != (n,):
+                raise InvalidInput(f"detections.radii must have shape ({n},), got {radii.shape}")
+            object.__setattr__(self, "radii", radii)
 
 
 @dataclass(frozen=True)
@@ -215,14 +255,27 @@ class PeopleInput:
         object.__setattr__(self, "stamp", _finite("people", "stamp", self.stamp))
         pos = _points("people", "positions", self.positions)
         n = len(pos)
-        ids = np.asarray(self.ids).reshape(-1) if np.size(self.ids) else np.zeros(0, np.int64)
-        if ids.shape != (n,) or not np.issubdtype(ids.dtype, np.integer):
-            raise InvalidInput(f"people.ids must be {n} integers, got {np.asarray(self.ids)!r}")
+        try:
+            ids = np.asarray(self.ids).reshape(-1)
+        except Exception:  # noqa: BLE001 - ragged or otherwise malformed
+            ids = None
+        if ids is not None and ids.size == 0:
+            ids = np.zeros(0, np.int64)
+        if ids is None or ids.shape != (n,) or not np.issubdtype(ids.dtype, np.integer):
+            raise InvalidInput(f"people.ids must be {n} integers, got {_short(self.ids)}")
+        unique, counts = np.unique(ids, return_counts=True)
+        if np.any(counts > 1):
+            raise InvalidInput(f"people.ids must be distinct: {unique[counts > 1].tolist()} repeated")
         vel = np.zeros((n, 2)) if self.velocities is None else _points("people", "velocities", self.velocities, n)
+        fast = np.flatnonzero(np.linalg.norm(vel, axis=-1) > MAX_PERSON_SPEED)
+        if len(fast):
+            raise InvalidInput(f"people.velocities {fast.tolist()} exceed {MAX_PERSON_SPEED:g} m/s (implausible)")
+        if not np.all(np.abs(pos) <= np.finfo(np.float32).max):
+            raise InvalidInput("people.positions overflow float32")
         for name, value in (("positions", pos), ("ids", ids.astype(np.int64)), ("velocities", vel)):
             object.__setattr__(self, name, value)
         if self.radii is not None:
-            radii = np.asarray(self.radii, np.float64).reshape(-1)
+            radii = as_numeric("people.radii", self.radii).reshape(-1)
             if radii.shape != (n,) or not np.all(np.isfinite(radii)) or np.any(radii <= 0):
                 raise InvalidInput(f"people.radii must be {n} finite values > 0, got {radii.tolist()}")
             object.__setattr__(self, "radii", radii)
@@ -243,14 +296,11 @@ class ScanInput:
     def __post_init__(self):
         for name in ("stamp", "angle_min", "angle_increment", "range_min"):
             object.__setattr__(self, name, _finite("scan", name, getattr(self, name)))
-        try:
-            range_max = float(self.range_max)
-        except (TypeError, ValueError):
-            raise InvalidInput(f"scan.range_max must be a number, got {self.range_max!r}") from None
-        if math.isnan(range_max):
-            raise InvalidInput("scan.range_max must not be NaN")
-        object.__setattr__(self, "range_max", range_max)
-        ranges = np.asarray(self.ranges, np.float64).reshape(-1)
+        range_max = as_numeric("scan.range_max", self.range_max)
+        if range_max.shape != () or math.isnan(range_max):
+            raise InvalidInput(f"scan.range_max must be a number (inf: no limit), got {_short(self.range_max)}")
+        object.__setattr__(self, "range_max", float(range_max))
+        ranges = as_numeric("scan.ranges", self.ranges).reshape(-1)
         object.__setattr__(self, "ranges", ranges)  # NaN / inf allowed: they mean "no return"
 
 
@@ -462,6 +512,8 @@ class NodeConfig:
     people_source: str = "detections"  # "detections" (tracker) | "tracks"
     worker_radius: float = 0.3  # tracked people without a radius
     odom_history: float = 2.0  # s of odometry kept to place stamped sensor data
+    future_tolerance: float = FUTURE_TOLERANCE  # s: an input stamped later than now + this is dropped
+    clock_jitter: float = CLOCK_JITTER  # s: a clock going back by at most this is held, by more resets the node
     tracker: TrackerConfig | None = None  # default: any camera id, the artifact's max_workers
     scan: ScanConfig = field(default_factory=ScanConfig)
 
@@ -470,6 +522,10 @@ class NodeConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise NodeConfigError(f"NodeConfig.{name} must be > 0, got {v!r}")
+        for name in ("future_tolerance", "clock_jitter"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0 <= v <= 1):
+                raise NodeConfigError(f"NodeConfig.{name} must lie in [0, 1] s, got {v!r}")
         for name in ("max_odom_age", "max_people_age"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -553,7 +609,8 @@ class NodeCore:
         self.tracker = None
         if config.people_source == "detections":
             tracker = config.tracker or TrackerConfig(camera_ids=None)
-            self.tracker = WorkerTracker(replace(tracker, max_workers=rc.max_workers))
+            future = max(tracker.future_tolerance, config.future_tolerance)  # the node drops what lies beyond
+            self.tracker = WorkerTracker(replace(tracker, max_workers=rc.max_workers, future_tolerance=future))
         self.reset()
 
     @staticmethod
@@ -606,8 +663,15 @@ class NodeCore:
     # ------------------------------------------------------------------ inputs
 
     def _reject(self, what: str, error: Exception):
-        self._input_error = f"{what}: {error}"
+        self.record_rejected(what, error)
         raise InvalidInput(f"{what}: {error}") from None
+
+    def record_rejected(self, what: str, error: Exception | str) -> None:
+        """Show a rejected input on the status topic (``last_input_error``); the ROS adapter records here what
+        fails before the core sees it (a malformed message)."""
+        text = f"{what}: {error}"
+        if self._input_error is None or not self._input_error.endswith(str(error)):
+            self._input_error = text
 
     def on_odometry(self, odom: OdometryInput) -> None:
         """Store an odometry sample (stamps must not go backwards)."""
@@ -650,6 +714,11 @@ class NodeCore:
         if not isinstance(detections, DetectionsInput):
             self._reject("detections", TypeError(f"expected a DetectionsInput, got {type(detections).__name__}"))
         d = detections
+        cap = self.tracker.config.max_detections_per_camera
+        if len(d.positions) > cap:
+            self._reject(
+                "detections", ValueError(f"{len(d.positions)} detections exceed max_detections_per_camera {cap}")
+            )
         last = self._camera_stamps.get(d.camera_id)
         if last is not None and d.stamp < last:
             self._reject(
@@ -659,12 +728,16 @@ class NodeCore:
         try:
             pose = self.pose_at(d.stamp)
             positions = world_to_robot(d.positions, pose) if d.frame == "world" else d.positions
+            far = np.flatnonzero(~(np.linalg.norm(positions, axis=-1) <= MAX_DETECTION_RANGE))
+            if len(far):
+                raise InvalidInput(
+                    f"detections.positions {far.tolist()} lie beyond {MAX_DETECTION_RANGE:g} m of the robot"
+                )
             frame = CameraFrame(d.camera_id, d.stamp, pose, positions, d.confidences, d.radii)
         except (InvalidInput, TrackingError) as error:
             self._reject("detections", error)
         self._frames[d.camera_id] = frame
         self._camera_stamps[d.camera_id] = d.stamp
-        self._people_stamp = d.stamp if self._people_stamp is None else max(self._people_stamp, d.stamp)
 
     def on_people(self, people: PeopleInput) -> None:
         """Store the upstream tracker's people (``people_source="tracks"``)."""
@@ -702,6 +775,9 @@ class NodeCore:
     def on_key(self, key, zone: int | None = None, worker_id: int | None = None) -> None:
         """Queue a key press (a :class:`KeyPress`, :class:`Key`, name, digit or text for :func:`parse_key_text`)
         for the next decision, which then runs at the next tick."""
+        for name, value in (("zone", zone), ("worker_id", worker_id)):
+            if value is not None and (not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_))):
+                self._reject("key", InvalidInput(f"{name} must be an integer, got {_short(value)}"))
         try:
             if isinstance(key, KeyPress):
                 press = key
@@ -711,10 +787,57 @@ class NodeCore:
                 press = KeyPress(key, zone=zone, worker_id=worker_id)
         except (InvalidInput, TaskError) as error:
             self._reject("key", error)
-        self.tasks.press(press.key, zone=press.zone, worker_id=press.worker_id)
+        try:
+            self.tasks.press(press.key, zone=press.zone, worker_id=press.worker_id)
+        except (InvalidInput, TaskError) as error:
+            self._reject("key", error)
         self._force = True
 
     # ------------------------------------------------------------------ the tick
+
+    def people_stamps(self) -> dict:
+        """The newest stamp of every people source: ``{"camera <id>": stamp}`` (detections, one per camera
+        expected: ``TrackerConfig.camera_ids`` or, without them, each camera seen) or ``{"tracks": stamp}``;
+        ``None`` for an expected camera not heard yet. Each source must stay fresh on its own: a camera gone
+        silent while another publishes is stale."""
+        if self.tracker is None:
+            return {} if self._people_stamp is None else {"tracks": self._people_stamp}
+        expected = self.tracker.config.camera_ids or ()
+        cameras = list(expected) + [c for c in self._camera_stamps if c not in expected]
+        return {f"camera {c!r}": self._camera_stamps.get(c) for c in cameras}
+
+    def _resynchronise(self, now: float) -> str | None:
+        """Drop every input stamped later than ``now + future_tolerance`` (a wrong clock at its source), so that
+        the source's next sane message is accepted again (stamps must not go backwards per source); the reason,
+        or ``None`` when nothing was dropped."""
+        limit = now + self.config.future_tolerance
+        dropped = []
+        if self._odom is not None and self._odom.stamp > limit:
+            dropped.append(("odometry", self._odom.stamp))
+            self._odom, self._odom_stamps, self._odom_poses = None, [], []
+        for camera, stamp in list(self._camera_stamps.items()):
+            if stamp > limit:
+                dropped.append((f"people input from camera {camera!r}", stamp))
+                del self._camera_stamps[camera]
+                self._frames.pop(camera, None)
+        if self._people_stamp is not None and self._people_stamp > limit:
+            dropped.append(("people input", self._people_stamp))
+            self._people = self._people_stamp = None
+        if self._scan_stamp is not None and self._scan_stamp > limit:
+            dropped.append(("laser scan", self._scan_stamp))
+            self._scan = self._scan_stamp = None
+        if self._obstacles_stamp is not None and self._obstacles_stamp > limit:
+            dropped.append(("obstacles input", self._obstacles_stamp))
+            self._obstacles = self._obstacles_stamp = None
+        if not dropped:
+            return None
+        reason = "; ".join(
+            f"{what} stamped {stamp - now:.3f} s in the future (tolerance {self.config.future_tolerance:g} s): "
+            "dropped, resynchronising"
+            for what, stamp in dropped
+        )
+        self._input_error = reason
+        return reason
 
     def _stale_reason(self, now: float) -> str | None:
         o = self._odom
@@ -723,13 +846,17 @@ class NodeCore:
         age = now - o.stamp
         if age > self.max_odom_age:
             return f"stale odometry: {age:.3f} s old (limit {self.max_odom_age:g} s)"
-        if age < -FUTURE_TOLERANCE:
-            return f"odometry stamped {-age:.3f} s in the future"
-        checks = (
-            ("people input", self._people_stamp, self.max_people_age, self.config.require_people),
+        people = self.people_stamps()
+        if self.config.require_people and all(stamp is None for stamp in people.values()):
+            return "no people input received yet"
+        checks = [
+            (f"people input from {source}", stamp, self.max_people_age, self.config.require_people)
+            for source, stamp in people.items()
+        ]
+        checks += [
             ("laser scan", self._scan_stamp, self.config.max_obstacle_age, self.config.require_scan),
             ("obstacles input", self._obstacles_stamp, self.config.max_obstacle_age, False),
-        )
+        ]
         for what, stamp, limit, required in checks:
             if stamp is None:
                 if required:
@@ -738,28 +865,28 @@ class NodeCore:
             age = now - stamp
             if age > limit:
                 return f"stale {what}: {age:.3f} s old (limit {limit:g} s)"
-            if age < -FUTURE_TOLERANCE:
-                return f"{what} stamped {-age:.3f} s in the future"
         return None
 
     def tick(self, now: float) -> Twist:
         """The command to publish at ``now``: a new decision when one is due, else the last one again;
-        a safe stop when an input is stale or anything fails. Never raises for input problems."""
+        a safe stop when an input is stale, stamped in the future (dropped: :meth:`_resynchronise`) or anything
+        fails. The clock going back by at most ``clock_jitter`` is held at its last value; by more, the node
+        resets. Never raises for input problems."""
         try:
-            now = float(now)
-        except (TypeError, ValueError):
-            now = math.nan
-        if not math.isfinite(now):
-            return self._publish(self._last_tick, STOP, False, safe_stop=True, reason=f"non-finite clock {now}")
+            now = seconds("now", now)
+        except InvalidInput:
+            return self._publish(self._last_tick, STOP, False, safe_stop=True, reason=f"non-finite clock {_short(now)}")
         if self._last_tick is not None and now < self._last_tick:
             back = self._last_tick - now
-            self.reset()
-            self._last_tick = now
-            return self._publish(
-                now, STOP, False, safe_stop=True, reason=f"clock jumped back {back:.3f} s: node state reset"
-            )
+            if back > self.config.clock_jitter:
+                self.reset()
+                self._last_tick = now
+                return self._publish(
+                    now, STOP, False, safe_stop=True, reason=f"clock jumped back {back:.3f} s: node state reset"
+                )
+            now = self._last_tick  # jitter: time stands still
         self._last_tick = now
-        stale = self._stale_reason(now)
+        stale = self._resynchronise(now) or self._stale_reason(now)
         if stale is not None:
             self._force = True  # decide at once when the inputs are back
             self._command = STOP
@@ -862,6 +989,7 @@ class NodeCore:
         goal = None if out is None or out.goal is None else (float(out.goal.position[0]), float(out.goal.position[1]))
         age = lambda stamp: None if now is None or stamp is None else now - stamp  # noqa: E731
         scan_age, obstacles_age = age(self._scan_stamp), age(self._obstacles_stamp)
+        people = [stamp for stamp in self.people_stamps().values() if stamp is not None]  # the oldest source counts
         ages = [a for a in (scan_age, obstacles_age) if a is not None]
         return NodeStatus(
             stamp=now,
@@ -880,7 +1008,7 @@ class NodeCore:
             num_workers=self._workers_count,
             num_obstacles=self._obstacle_count,
             odom_age=age(None if self._odom is None else self._odom.stamp),
-            people_age=age(self._people_stamp),
+            people_age=age(min(people)) if people else None,
             obstacle_age=max(ages) if ages else None,
             decisions=self._decisions,
             safe_stops=self._safe_stops,

@@ -16,7 +16,8 @@ subscribed         ``geometry_msgs/PoseArray``    ``people_topics``, one per cam
                                                   the list index): person positions in ``base_frame``
                                                   (robot-frame detections) or ``world_frame``; fused
                                                   and tracked by :mod:`export.tracking` (ids,
-                                                  velocities); confidence 1 (no score field)
+                                                  velocities); confidence 1 (no score field); every
+                                                  camera must stay fresh (one gone silent stops)
 subscribed         ``sensor_msgs/LaserScan``      ``scan_topic`` ('' disables): local obstacles; the
                                                   laser's mounting pose is ``laser_pose``
 subscribed         ``std_msgs/String`` or         ``keypad_topic``: key names / text (``"SEND"``,
@@ -40,6 +41,7 @@ is the node's (``use_sim_time`` for bag replays).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -67,6 +69,7 @@ from export.node_core import (
     parse_key_text,
 )
 from export.tasks import KeyPress, SiteConfig, TaskError, parse_key
+from export.tracking import TrackerConfig
 
 ROS_MISSING = (
     "jaxnav-ros2 needs rclpy, which comes with a ROS 2 install (not from PyPI): source it first, "
@@ -93,6 +96,8 @@ PARAMETERS: dict[str, tuple] = {
     "max_odom_age": (0.0, "double", "odometry age limit in s (0: the artifact's max_robot_age)"),
     "max_people_age": (0.0, "double", "people age limit in s (0: the artifact's max_workers_age)"),
     "max_obstacle_age": (0.5, "double", "scan age limit in s"),
+    "future_tolerance": (0.05, "double", "s: inputs stamped later than now + this are dropped (resynchronising)"),
+    "clock_jitter": (0.1, "double", "s: the clock going back by at most this is held; by more, the node resets"),
     "require_people": (True, "bool", "stop until people input has arrived"),
     "require_scan": (True, "bool", "stop until a scan has arrived (ignored without scan_topic)"),
     "bench": (None, "double_array", "workbench access pose x, y[, heading] in world_frame (required)"),
@@ -171,10 +176,14 @@ def settings_from_parameters(values: dict) -> NodeSettings:
             max_odom_age=float(v["max_odom_age"]) or None,
             max_people_age=float(v["max_people_age"]) or None,
             max_obstacle_age=float(v["max_obstacle_age"]),
+            future_tolerance=float(v["future_tolerance"]),
+            clock_jitter=float(v["clock_jitter"]),
             require_people=bool(v["require_people"]) and bool(people_topics),
             require_scan=bool(v["require_scan"]) and bool(v["scan_topic"]),
             worker_radius=float(v["worker_radius"]),
             scan=scan,
+            # one camera per topic, each expected to stay fresh (a camera gone silent stops the robot)
+            tracker=TrackerConfig(camera_ids=tuple(range(len(people_topics)))) if people_topics else None,
         )
     except (TaskError, TypeError, ValueError) as error:
         if isinstance(error, NodeConfigError):
@@ -207,6 +216,26 @@ def settings_from_parameters(values: dict) -> NodeSettings:
 # ============================================================================================
 
 
+def _message(what: str):
+    """Decorate a conversion so a malformed message (missing or mistyped fields) raises :class:`InvalidInput`
+    naming ``what`` instead of a raw ``AttributeError`` / ``TypeError`` / ``ValueError``."""
+
+    def wrap(convert):
+        @functools.wraps(convert)
+        def converted(*args, **kwargs):
+            try:
+                return convert(*args, **kwargs)
+            except InvalidInput:
+                raise
+            except (AttributeError, TypeError, ValueError, OverflowError, IndexError) as error:
+                raise InvalidInput(f"malformed {what} message: {type(error).__name__}: {error}") from None
+
+        return converted
+
+    return wrap
+
+
+@_message("time stamp")
 def stamp_seconds(stamp) -> float:
     """``builtin_interfaces/Time`` -> seconds."""
     return float(stamp.sec) + float(stamp.nanosec) * 1e-9
@@ -233,6 +262,7 @@ def _same_frame(a: str, b: str) -> bool:
     return str(a).lstrip("/") == str(b).lstrip("/")
 
 
+@_message("odometry")
 def odometry_from_msg(msg, world_frame: str = "") -> OdometryInput:
     """``nav_msgs/Odometry`` -> :class:`OdometryInput` (pose in ``header.frame_id``, twist in the child
     frame); a pose in another frame than ``world_frame`` (unless '') is rejected."""
@@ -251,6 +281,7 @@ def odometry_from_msg(msg, world_frame: str = "") -> OdometryInput:
     )
 
 
+@_message("people PoseArray")
 def detections_from_pose_array(
     msg, camera_id=0, base_frame: str = "base_link", world_frame: str = "odom"
 ) -> DetectionsInput:
@@ -272,23 +303,26 @@ def detections_from_pose_array(
     )
 
 
+@_message("laser scan")
 def scan_from_msg(msg) -> ScanInput:
     """``sensor_msgs/LaserScan`` -> :class:`ScanInput` (the laser's mounting pose is a node parameter)."""
     return ScanInput(
         stamp=stamp_seconds(msg.header.stamp),
         angle_min=msg.angle_min,
         angle_increment=msg.angle_increment,
-        ranges=np.asarray(msg.ranges, np.float64),
+        ranges=msg.ranges,
         range_min=msg.range_min,
         range_max=msg.range_max,
     )
 
 
+@_message("keypad String")
 def keypress_from_string(msg) -> KeyPress:
     """``std_msgs/String`` -> :class:`KeyPress` (:func:`export.node_core.parse_key_text`)."""
     return parse_key_text(msg.data)
 
 
+@_message("keypad Joy")
 def keys_from_joy(msg, previous: tuple, button_keys: tuple) -> tuple[list[str], tuple]:
     """``sensor_msgs/Joy`` -> the key names of buttons that went from released to pressed since ``previous``
     (``Joy`` repeats its state, a press is an edge), and the new button state to pass next time."""
@@ -416,7 +450,8 @@ def _node_class():
             def callback(msg):
                 try:
                     handler(msg, *args)
-                except InvalidInput as error:  # the core already recorded it for the status topic
+                except Exception as error:  # noqa: BLE001 - no message may stop the node (the timer keeps publishing)
+                    self.core.record_rejected(what, error)
                     self.get_logger().warning(f"{what} rejected: {error}", throttle_duration_sec=1.0)
 
             return callback

@@ -24,7 +24,7 @@ for step, in float32; :mod:`export.decide` lists where it differs (input represe
 
 from __future__ import annotations
 
-from export.decide import Lookahead, PlanResult, Runtime, RuntimeConfig, masked_argmax
+from export.decide import PLAUSIBLE_FACTOR, Lookahead, PlanResult, Runtime, RuntimeConfig, masked_argmax
 from export.errors import ArtifactError, InvalidInput
 from export.geometry import Clutter
 from export.kinematics import apply_action, dynamic_window
@@ -59,6 +59,7 @@ __all__ = [
     "MANIFEST",
     "ObstaclesInput",
     "PLANNER_FIELDS",
+    "PLAUSIBLE_FACTOR",
     "PlanResult",
     "REQUIRED_KEYS",
     "REWARD_FIELDS",

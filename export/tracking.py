@@ -160,11 +160,25 @@ def gated_assignment(cost, admissible):
 def _finite_float(value, what: str, error=TimestampError) -> float:
     try:
         f = float(value)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:
         raise error(f"{what} must be a number, got {value!r}") from e
     if not math.isfinite(f):
         raise error(f"{what} must be finite, got {f}")
     return f
+
+
+def _float_array(value, what: str) -> np.ndarray:
+    """``value`` as a float64 array; numbers only (no strings, ragged nesting), else :class:`InvalidDetectionError`."""
+    try:
+        arr = np.asarray(value)
+        if arr.dtype.kind == "O":
+            arr = arr.astype(np.float64)
+    except Exception as e:  # noqa: BLE001 - any conversion failure is malformed input
+        raise InvalidDetectionError(f"{what} must be numeric ({type(e).__name__}: {e})") from None
+    if arr.dtype.kind not in "iuf":
+        raise InvalidDetectionError(f"{what} must be numeric, got dtype {arr.dtype}")
+    with np.errstate(over="ignore"):
+        return arr.astype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -187,18 +201,22 @@ class CameraFrame:
     def __post_init__(self):
         cam = f"camera {self.camera_id!r}"
         stamp = _finite_float(self.stamp, f"{cam} stamp")
-        pose = np.asarray(self.robot_pose, dtype=np.float64)
+        try:
+            hash(self.camera_id)
+        except TypeError:
+            raise UnknownCameraError(f"camera id must be hashable, got {self.camera_id!r}") from None
+        pose = _float_array(self.robot_pose, f"{cam}: robot_pose")
         if pose.shape != (3,):
             raise InvalidDetectionError(f"{cam}: robot_pose must have shape (3,) (x, y, heading), got {pose.shape}")
         if not np.all(np.isfinite(pose)):
             raise InvalidDetectionError(f"{cam}: robot_pose must be finite, got {pose.tolist()}")
-        pos = np.asarray(self.positions, dtype=np.float64)
+        pos = _float_array(self.positions, f"{cam}: positions")
         if pos.size == 0:
             pos = pos.reshape(0, 2)
         if pos.ndim != 2 or pos.shape[1] != 2:
             raise InvalidDetectionError(f"{cam}: positions must have shape (n, 2), got {pos.shape}")
         n = pos.shape[0]
-        conf = np.asarray(self.confidences, dtype=np.float64)
+        conf = _float_array(self.confidences, f"{cam}: confidences")
         if conf.size == 0:
             conf = conf.reshape(0)
         if conf.shape != (n,):
@@ -217,7 +235,7 @@ class CameraFrame:
             )
         rad = None
         if self.radii is not None:
-            rad = np.asarray(self.radii, dtype=np.float64)
+            rad = _float_array(self.radii, f"{cam}: radii")
             if rad.size == 0:
                 rad = rad.reshape(0)
             if rad.shape != (n,):

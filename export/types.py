@@ -4,6 +4,9 @@
 Every constructor checks shapes, finiteness and ranges and raises :class:`export.errors.InvalidInput`
 naming the offending field; ``from_mapping`` builds one from a dict and rejects unknown keys. Units
 are SI, positions and velocities in the planner's world frame (the frame of the goal and obstacles).
+Coordinates (robot position and goal, worker positions, obstacles) are kept in float64: the runtime
+plans in a frame centred on the robot (:meth:`export.decide.Runtime.to_state`), so map-frame coordinates
+of millions of metres keep their centimetres; everything else is float32, as the planner computes.
 
 * :class:`RobotInput`: pose, velocity, the unicycle twist, goal, optionally radius / ``v_pref``
   (default: the artifact's) and a timestamp.
@@ -28,33 +31,61 @@ import numpy as np
 from export.errors import InvalidInput
 
 F32 = np.float32
+F64 = np.float64
 _F32_MAX = float(np.finfo(np.float32).max)
 
 
-def _array(owner: str, name: str, value, shape: tuple) -> np.ndarray:
-    """``value`` as a new float32 array of ``shape`` (``-1`` = any length), finite; else :class:`InvalidInput`."""
+def as_numeric(label: str, value) -> np.ndarray:
+    """``value`` as a float64 array: numbers only (no strings, booleans, ragged nesting, objects), else
+    :class:`InvalidInput` naming ``label``."""
     try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError, OverflowError) as error:
-        raise InvalidInput(f"{owner}.{name} must be numeric, got {value!r} ({error})") from None
+        arr = np.asarray(value)
+        if arr.dtype.kind == "O":  # e.g. Python ints beyond int64, mixed containers
+            arr = arr.astype(np.float64)
+    except Exception as error:  # noqa: BLE001 - any conversion failure is the caller's malformed input
+        raise InvalidInput(f"{label} must be numeric, got {_short(value)} ({type(error).__name__}: {error})") from None
+    if arr.dtype.kind not in "iuf":
+        raise InvalidInput(f"{label} must be numeric, got {_short(value)} (dtype {arr.dtype})")
+    with np.errstate(over="ignore"):
+        return arr.astype(np.float64, copy=False)
+
+
+def _short(value, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def as_array(label: str, value, shape: tuple, dtype=F32) -> np.ndarray:
+    """``value`` as a new array of ``shape`` (``-1`` = any length) and ``dtype``, finite and within float32's
+    range; else :class:`InvalidInput` naming ``label``."""
+    arr = as_numeric(label, value)
     if arr.shape != shape and (arr.ndim != len(shape) or any(s != -1 and s != a for s, a in zip(shape, arr.shape))):
         want = "(" + ", ".join("n" if s == -1 else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
-        raise InvalidInput(f"{owner}.{name} must have shape {want}, got {arr.shape}")
+        raise InvalidInput(f"{label} must have shape {want}, got {arr.shape}")
     if not (np.abs(arr) <= _F32_MAX).all():  # NaN / inf (never <=), or beyond float32's range
         what = "contains NaN or inf" if not np.isfinite(arr).all() else "overflows float32"
-        raise InvalidInput(f"{owner}.{name} {what}: {arr.tolist()}")
-    return arr.astype(F32)
+        raise InvalidInput(f"{label} {what}: {_short(arr.tolist())}")
+    return arr.astype(dtype)
+
+
+def _array(owner: str, name: str, value, shape: tuple, dtype=F32) -> np.ndarray:
+    return as_array(f"{owner}.{name}", value, shape, dtype)
+
+
+def _empty(value) -> bool:
+    """``value`` is ``None`` or holds no element (malformed values are not empty: :func:`as_array` reports them)."""
+    if value is None:
+        return True
+    try:
+        return np.size(value) == 0
+    except Exception:  # noqa: BLE001 - ragged or otherwise malformed: validated (and reported) later
+        return False
 
 
 def _scalar(owner: str, name: str, value, positive: bool = False) -> F32:
     if isinstance(value, (bool, np.bool_)):
         raise InvalidInput(f"{owner}.{name} must be a number, got {value!r}")
-    if (
-        isinstance(value, (int, float))
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and abs(value) <= _F32_MAX
-    ):
+    if isinstance(value, (int, float)) and abs(value) <= _F32_MAX:  # (an int beyond float range compares exactly)
         arr = F32(value)
     else:
         arr = _array(owner, name, value, ())
@@ -63,23 +94,28 @@ def _scalar(owner: str, name: str, value, positive: bool = False) -> F32:
     return F32(arr)
 
 
-def _optional_stamp(owner: str, value) -> float | None:
-    if value is None:
-        return None
+def seconds(label: str, value) -> float:
+    """A time stamp or clock reading as a finite float (no booleans or strings), else :class:`InvalidInput`."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise InvalidInput(f"{label} must be a number of seconds, got {_short(value)}")
     try:
-        stamp = float(value)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"{owner}.stamp must be a number of seconds, got {value!r}") from None
-    if not math.isfinite(stamp):
-        raise InvalidInput(f"{owner}.stamp must be finite, got {value!r}")
-    return stamp
+        out = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInput(f"{label} must be a number of seconds, got {_short(value)}") from None
+    if not math.isfinite(out):
+        raise InvalidInput(f"{label} must be finite, got {_short(value)}")
+    return out
+
+
+def _optional_stamp(owner: str, value) -> float | None:
+    return None if value is None else seconds(f"{owner}.stamp", value)
 
 
 def _from_mapping(cls, data: Mapping[str, Any]):
     if not isinstance(data, Mapping):
         raise InvalidInput(f"{cls.__name__} must be built from a mapping, got {type(data).__name__}")
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    unknown = sorted((k for k in data if k not in names), key=repr)
     if unknown:
         raise InvalidInput(f"unknown {cls.__name__} key(s) {unknown}; known: {sorted(names)}")
     required = sorted(
@@ -87,7 +123,7 @@ def _from_mapping(cls, data: Mapping[str, Any]):
         for f in dataclasses.fields(cls)
         if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
     )
-    missing = sorted(set(required) - set(data))
+    missing = [name for name in required if name not in data]
     if missing:
         raise InvalidInput(f"{cls.__name__} is missing key(s) {missing}")
     return cls(**data)
@@ -109,8 +145,8 @@ class RobotInput:
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        set_("position", _array("robot", "position", self.position, (2,)))
-        set_("goal", _array("robot", "goal", self.goal, (2,)))
+        set_("position", _array("robot", "position", self.position, (2,), F64))
+        set_("goal", _array("robot", "goal", self.goal, (2,), F64))
         set_("velocity", _array("robot", "velocity", self.velocity, (2,)))
         set_("heading", _scalar("robot", "heading", self.heading))
         speed = float(np.linalg.norm(self.velocity.astype(np.float64))) if self.speed is None else self.speed
@@ -138,18 +174,16 @@ class WorkersInput:
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        positions = np.zeros((0, 2)) if np.size(self.positions) == 0 else self.positions
-        set_("positions", _array("workers", "positions", positions, (-1, 2)))
+        positions = np.zeros((0, 2)) if _empty(self.positions) else self.positions
+        set_("positions", _array("workers", "positions", positions, (-1, 2), F64))
         n = len(self.positions)
         velocities = (
-            np.zeros((n, 2))
-            if self.velocities is None or (n == 0 and np.size(self.velocities) == 0)
-            else self.velocities
+            np.zeros((n, 2)) if self.velocities is None or (n == 0 and _empty(self.velocities)) else self.velocities
         )
         set_("velocities", _array("workers", "velocities", velocities, (n, 2)))
         if self.radii is None:
             raise InvalidInput("workers.radii is required (one radius per worker, metres)")
-        radii = np.zeros((0,)) if n == 0 and np.size(self.radii) == 0 else self.radii
+        radii = np.zeros((0,)) if n == 0 and _empty(self.radii) else self.radii
         radii = _array("workers", "radii", radii, (n,))
         if (radii <= 0).any():
             raise InvalidInput(f"workers.radii must be > 0, got {radii.tolist()}")
@@ -181,19 +215,21 @@ class ObstaclesInput:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         for name, width in (("segments", 4), ("boxes", 5), ("circles", 3)):
             value = getattr(self, name)
-            if value is None or np.size(value) == 0:
+            if _empty(value):
                 value = np.zeros((0, width))
-            elif name == "segments" and np.ndim(value) == 3:
-                value = np.reshape(value, (-1, 4)) if np.shape(value)[1:] == (2, 2) else value
-            set_(name, _array("obstacles", name, value, (-1, width)))
+            else:
+                value = as_numeric(f"obstacles.{name}", value)
+                if name == "segments" and value.ndim == 3 and value.shape[1:] == (2, 2):
+                    value = value.reshape(-1, 4)
+            set_(name, _array("obstacles", name, value, (-1, width), F64))
         seg = self.segments
         if len(seg):
             degenerate = (seg[:, 0] == seg[:, 2]) & (seg[:, 1] == seg[:, 3])
             if degenerate.any():
                 raise InvalidInput(f"obstacles.segments {np.flatnonzero(degenerate).tolist()} have zero length")
-        if len(self.boxes) and (self.boxes[:, 2:4] <= 0).any():
+        if len(self.boxes) and (self.boxes[:, 2:4].astype(F32) <= 0).any():
             raise InvalidInput(f"obstacles.boxes half-extents must be > 0, got {self.boxes[:, 2:4].tolist()}")
-        if len(self.circles) and (self.circles[:, 2] <= 0).any():
+        if len(self.circles) and (self.circles[:, 2].astype(F32) <= 0).any():
             raise InvalidInput(f"obstacles.circles radii must be > 0, got {self.circles[:, 2].tolist()}")
 
     @property

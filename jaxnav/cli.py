@@ -7,19 +7,94 @@ place in ``jaxnav/`` allowed to reach into ``envs``/``eval`` (it is glue, not co
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
 PROCESS_START = time.perf_counter()  # the lab's wall-clock report counts from here
+TRAIN_PRESET, CURRICULUM_PRESET = "sarl_crowdnav", "curriculum_quick"  # the positional CONFIG's defaults
 
 
 def _write_json(path: str | None, payload: dict) -> None:
     if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(payload, indent=2))
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(json.dumps(payload, indent=2))
+        except OSError as error:
+            raise ValueError(f"cannot write {path}: {error.strerror or error}") from None
         print(f"wrote {path}")
+
+
+def _yaml_problem(error) -> str:
+    """What a PyYAML error says, in one line (its problem and context, no marks)."""
+    problem = getattr(error, "problem", None) or str(error).strip().splitlines()[0]
+    context, mark = getattr(error, "context", None), getattr(error, "context_mark", None)
+    if context and mark is not None:
+        context += f" from line {mark.line + 1}, column {mark.column + 1}"
+    return f"not valid YAML: {problem}" + (f" ({context})" if context else "")
+
+
+def _yaml_error_line(error) -> str | None:
+    """A PyYAML error as one line naming the file, line and column; ``None`` for any other error.
+
+    ``yaml`` is looked up, not imported: if no YAML was ever parsed, ``error`` cannot be a YAML error."""
+    yaml = sys.modules.get("yaml")
+    if yaml is None or not isinstance(error, yaml.YAMLError):
+        return None
+    mark = getattr(error, "problem_mark", None)
+    if mark is None:
+        return _yaml_problem(error)
+    name = mark.name if mark.name and not str(mark.name).startswith("<") else "YAML text"
+    return f"{name}: line {mark.line + 1}, column {mark.column + 1}: {_yaml_problem(error)}"
+
+
+def _check_overrides(overrides) -> None:
+    """Refuse an override whose value is not valid YAML, naming it (OmegaConf parses values as YAML)."""
+    if not overrides:
+        return
+    import yaml
+    from omegaconf import OmegaConf
+
+    for item in overrides:
+        _, sep, text = item.partition("=")
+        if sep:  # a missing '=' is configs.load's error
+            try:
+                OmegaConf.from_dotlist([f"value={text}"])
+            except yaml.YAMLError as error:
+                raise ValueError(f"override {item!r}: the value is {_yaml_problem(error)}") from None
+
+
+def _preset_and_overrides(args, default: str) -> tuple[str, list[str]]:
+    """The positional ``CONFIG`` and ``OVERRIDES``. A first positional with ``=`` is an override of the default
+    preset (``jaxnav train seed=1``), not a preset name (nor ignored under ``--resume``)."""
+    if "=" in args.config:
+        return default, [args.config, *args.overrides]
+    return args.config, list(args.overrides)
+
+
+@contextlib.contextmanager
+def _no_empty_directory_left(path):
+    """If the command fails, remove ``path`` and the parents it created for it, where they are left empty: a
+    rejected config must not leave an empty output directory behind. Directories that existed are kept."""
+    created = []
+    directory = Path(path).absolute()
+    while not directory.exists() and directory != directory.parent:
+        created.append(directory)
+        directory = directory.parent
+    try:
+        yield
+    except BaseException:
+        for directory in created:  # deepest first; stops at the first one that holds something
+            try:
+                directory.rmdir()
+            except FileNotFoundError:
+                continue
+            except OSError:
+                break
+        raise
 
 
 def _summary_table(title: str, summary: dict):
@@ -38,9 +113,17 @@ def cmd_eval(args) -> int:
 
     if args.target in EVAL_MODES:
         return EVAL_MODES[args.target](args)
+    if args.target and "=" not in args.target and not Path(args.target).is_dir():
+        if Path(args.target).exists():
+            raise ValueError(f"{args.target} is a file, not a run directory from `jaxnav train`")
+        raise ValueError(
+            f"run directory {args.target} does not exist (nor is it an eval mode: {', '.join(EVAL_MODES)}, "
+            "or an override key.path=value)"
+        )
     if args.target and Path(args.target).is_dir():
         from eval.policy_eval import evaluate_run
 
+        _check_overrides(args.overrides)
         result = evaluate_run(args.target, args.overrides, episodes=args.episodes, seed=args.seed)
         Console().print(
             _summary_table(
@@ -56,6 +139,7 @@ def cmd_eval(args) -> int:
     from eval.crowdnav_eval import evaluate_policy
 
     overrides = ([args.target] if args.target else []) + list(args.overrides)
+    _check_overrides(overrides)
     config = configs.load(args.config, overrides)
     result = evaluate_policy(config, args.policy, episodes=args.episodes, seed=args.seed)
     Console().print(
@@ -204,11 +288,14 @@ def cmd_train(args) -> int:
     import configs
     from training.run import train
 
-    out = args.out or str(Path("runs") / Path(args.config).stem)
-    if args.resume:
-        result = train(None, out, resume=True, progress=not args.quiet)
-    else:
-        result = train(configs.load(args.config, args.overrides), out, progress=not args.quiet)
+    preset, overrides = _preset_and_overrides(args, TRAIN_PRESET)
+    out = args.out or str(Path("runs") / Path(preset).stem)
+    if args.resume and overrides:
+        raise ValueError(f"--resume continues the run in {out} with its saved config; got overrides {overrides}")
+    _check_overrides(overrides)
+    config = None if args.resume else configs.load(preset, overrides)
+    with _no_empty_directory_left(out):
+        result = train(config, out, resume=args.resume, progress=not args.quiet)
     if result.get("test"):
         Console().print(_summary_table(f"{result['config_name']}: test episodes after training", result["test"]))
     print(
@@ -335,11 +422,44 @@ def cmd_quickstart(args) -> int:
     return 0
 
 
+def _map_outputs(args, src: Path, suffixes: tuple[str, ...]) -> Path:
+    """The YAML path ``map import`` writes (the PGM and the preview PNG lie next to it), checked before the
+    import: ``--out`` a folder or a ``.yaml`` path, nothing there overwritten without ``--force``, and a
+    writable place (nothing is created yet, so a refused import leaves nothing behind)."""
+    out = Path(args.out)
+    if out.suffix.lower() in suffixes and not out.is_dir():
+        if args.name:
+            raise ValueError(f"--name names the files in an --out folder; --out {out} names the YAML itself")
+        yaml_path = out
+    elif out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is an existing file: give a folder, or a path ending in .yaml")
+    else:
+        yaml_path = out / f"{args.name or src.stem}.yaml"
+    outputs = [yaml_path, yaml_path.with_suffix(".pgm")] + ([yaml_path.with_suffix(".png")] if args.preview else [])
+    if src.exists() and any(path.exists() and path.samefile(src) for path in outputs):
+        raise ValueError(f"--out {out} would overwrite the source {src}; choose another folder or --name")
+    folders = [path for path in outputs if path.is_dir()]
+    if folders:
+        raise ValueError(f"cannot write {folders[0]}: it is a folder")
+    existing = [str(path) for path in outputs if path.exists()]
+    if existing and not args.force:
+        raise ValueError(f"{', '.join(existing)} already exist{'s' * (len(existing) == 1)}; pass --force to overwrite")
+    parent = yaml_path.parent.absolute()
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"cannot write {yaml_path}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot write {yaml_path}: {parent} is not writable")
+    return yaml_path
+
+
 def cmd_map_import(args) -> int:
     """Import a ROS map or a point cloud, write it as a ROS map_server YAML + PGM pair."""
     from jaxnav import maps
 
     src = Path(args.src)
+    yaml_path = _map_outputs(args, src, maps.ROS_MAP_SUFFIXES)
     options = {
         "resolution": args.resolution,
         "floor_z": args.floor_z,
@@ -352,8 +472,7 @@ def cmd_map_import(args) -> int:
     grid = maps.import_map(src, **({} if is_ros else options))
     if is_ros and options:
         print(f"note: {sorted(options)} apply to point clouds only; ignored for a ROS map")
-    name = args.name or src.stem
-    yaml_path, image_path = maps.write_ros_map(grid, Path(args.out) / f"{name}.yaml")
+    yaml_path, image_path = maps.write_ros_map(grid, yaml_path)
     rows, cols = grid.shape
     print(
         f"{src}: {cols} x {rows} cells at {grid.resolution:g} m, origin ({grid.origin[0]:g}, {grid.origin[1]:g}); "
@@ -370,8 +489,12 @@ def cmd_map_import(args) -> int:
     if args.preview:
         from envs.render import render_grid_map
 
-        render_grid_map(grid, Path(args.out) / f"{name}.png", title=str(src.name))
-        print(f"wrote {Path(args.out) / f'{name}.png'}")
+        preview = yaml_path.with_suffix(".png")
+        try:
+            render_grid_map(grid, preview, title=str(src.name))
+        except OSError as error:
+            raise ValueError(f"cannot write {preview}: {error.strerror or error}") from None
+        print(f"wrote {preview}")
     return 0
 
 
@@ -674,7 +797,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train, evaluate and export the navigation policy of a construction-site companion rover "
         "(JAX-vectorised CrowdNav-exact simulator, ORCA checked against RVO2).",
         epilog="Compiled programs are kept in ~/.cache/jaxnav/xla, so a repeated command starts faster; "
-        "JAXNAV_COMPILE_CACHE=DIR moves the cache, JAXNAV_COMPILE_CACHE=off disables it.",
+        "JAXNAV_COMPILE_CACHE=DIR moves the cache, JAXNAV_COMPILE_CACHE=off disables it. Bad input (a config, "
+        "an override, a file that is not valid YAML, a missing run) is reported without a traceback, exit status 2.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -686,11 +810,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="train a value network (IL from ORCA, then deep V-learning)")
     tr.add_argument(
-        "config", nargs="?", default="sarl_crowdnav", help="preset name or YAML path (default sarl_crowdnav)"
+        "config", nargs="?", default=TRAIN_PRESET, help=f"preset name or YAML path (default {TRAIN_PRESET})"
     )
     tr.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. rl.episodes=2000 seed=1")
     tr.add_argument("--out", default=None, help="run directory (default runs/<config>)")
-    tr.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
+    tr.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its latest checkpoint, with its saved config (no overrides)",
+    )
     tr.add_argument("--quiet", action="store_true", help="no progress bars")
     tr.set_defaults(func=cmd_train)
 
@@ -705,7 +833,12 @@ def build_parser() -> argparse.ArgumentParser:
         "config, e.g. planner.lookahead=constant_velocity); jaxnav eval [overrides] --policy orca evaluates a "
         "scripted robot.",
     )
-    ev.add_argument("target", nargs="?", default=None, help="a run directory from `jaxnav train`, or an override")
+    ev.add_argument(
+        "target",
+        nargs="?",
+        default=None,
+        help="a run directory from `jaxnav train`, a mode (lab, crowdnav-table, mjx), or the first override",
+    )
     ev.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. env.params.num_humans=3")
     ev.add_argument("--config", default="crowdnav_circle_crossing", help="preset name or YAML path")
     ev.add_argument("--policy", default="orca", choices=("orca", "linear", "random"))
@@ -789,10 +922,22 @@ def _add_site_commands(sub) -> None:
     """``jaxnav map import`` and ``jaxnav render layout``."""
     map_parser = sub.add_parser("map", help="real site maps")
     map_sub = map_parser.add_subparsers(dest="map", required=True)
-    imp = map_sub.add_parser("import", help="ROS map (YAML + PGM/PNG) or point cloud (PCD/PLY) -> ROS YAML + PGM")
+    imp = map_sub.add_parser(
+        "import",
+        help="ROS map (YAML + PGM/PNG) or point cloud (PCD/PLY) -> ROS YAML + PGM",
+        description="Import a ROS map_server map or a point cloud and write it as a map_server YAML + trinary "
+        "PGM pair (unknown space stays unknown; the planner treats it as an obstacle). Existing files are not "
+        "overwritten without --force.",
+    )
     imp.add_argument("src", help="a ROS map .yaml, or a point cloud .pcd / .ply / .npy / .xyz")
-    imp.add_argument("--out", required=True, help="folder for NAME.yaml + NAME.pgm")
-    imp.add_argument("--name", default=None, help="output name (default: the source's stem)")
+    imp.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR|FILE.yaml",
+        help="folder for NAME.yaml + NAME.pgm, or the .yaml path itself (the PGM goes next to it)",
+    )
+    imp.add_argument("--name", default=None, help="output name in the --out folder (default: the source's stem)")
+    imp.add_argument("--force", action="store_true", help="overwrite existing output files")
     imp.add_argument("--resolution", type=float, default=None, help="point clouds: cell size in m (default 0.05)")
     imp.add_argument("--floor-z", type=float, default=None, help="point clouds: floor height (default: estimated)")
     imp.add_argument(
@@ -805,7 +950,7 @@ def _add_site_commands(sub) -> None:
         help="point clouds: robot height; higher points are overhead and dropped (default 1.2 m)",
     )
     imp.add_argument("--min-points", type=int, default=None, help="point clouds: returns needed to occupy a cell")
-    imp.add_argument("--preview", action="store_true", help="also write NAME.png")
+    imp.add_argument("--preview", action="store_true", help="also write a picture, NAME.png")
     imp.set_defaults(func=cmd_map_import)
 
     render_parser = sub.add_parser("render", help="top-down pictures")
@@ -837,12 +982,15 @@ def cmd_export(args) -> int:
     """Export a run's checkpoint to a versioned artifact (weights.safetensors + manifest.json)."""
     from export.artifact import export_run
 
-    manifest = export_run(args.run_dir, args.out, step=args.step, onnx=args.onnx)
+    with _no_empty_directory_left(args.out):
+        manifest = export_run(args.run_dir, args.out, step=args.step, onnx=args.onnx, worker_check=args.worker_check)
     net, cand = manifest["network"], manifest["candidates"]
+    check = manifest["worker_check"]
     print(
         f"wrote {args.out}: {net['name']} ({net['param_count']:,} params), {cand['num_candidates']} "
         f"{cand['set']} candidates ({cand['kinematics']}), lookahead constant_velocity (trained with "
         f"{manifest['lookahead']['trained_with']}), checkpoint {manifest['training']['checkpoint_step']}, "
+        f"worker check {'on' if check['enabled'] else 'OFF'}, "
         f"sha256 {manifest['weights']['sha256'][:12]}..."
     )
     if manifest.get("onnx"):
@@ -998,6 +1146,13 @@ def _add_export_commands(sub, bench_sub) -> None:
         action="store_true",
         help="also write value_net.onnx, checked against JAX (pip install 'jaxnav[onnx]')",
     )
+    exp.add_argument(
+        "--no-worker-check",
+        dest="worker_check",
+        action="store_false",
+        help="export with the DWA worker check off where the run had none (default: on, 1 s / 0.2 m; the manifest "
+        "says which)",
+    )
     exp.set_defaults(func=cmd_export)
     rt = bench_sub.add_parser("runtime", help="runtime latency per decision on one CPU core (numpy, onnxruntime)")
     rt.add_argument(
@@ -1060,9 +1215,14 @@ def cmd_curriculum(args) -> int:
     import configs
     from training.curriculum import run_curriculum
 
-    out = args.out or str(Path("runs") / Path(args.config).stem)
-    config = None if args.resume else configs.load(args.config, args.overrides)
-    summary = run_curriculum(config, out, resume=args.resume, progress=not args.quiet)
+    preset, overrides = _preset_and_overrides(args, CURRICULUM_PRESET)
+    out = args.out or str(Path("runs") / Path(preset).stem)
+    if args.resume and overrides:
+        raise ValueError(f"--resume continues the curriculum in {out} with its saved config; got overrides {overrides}")
+    _check_overrides(overrides)
+    config = None if args.resume else configs.load(preset, overrides)
+    with _no_empty_directory_left(out):
+        summary = run_curriculum(config, out, resume=args.resume, progress=not args.quiet)
     table = Table(title=f"{summary['name']}: per-stage test episodes and policy shift")
     for column in (
         "stage",
@@ -1109,9 +1269,10 @@ def cmd_sweep(args) -> int:
         process, processes = initialize(args.coordinator, args.num_processes, args.process_id)
         print(f"process {process} of {processes}: runs split over {processes} processes", flush=True)
     out = args.out or str(Path("runs") / Path(args.config).stem)
-    summary = run_sweep(
-        configs.load(args.config, args.overrides), out, progress=not args.quiet, one_by_one=args.one_by_one
-    )
+    _check_overrides(args.overrides)
+    config = configs.load(args.config, args.overrides)
+    with _no_empty_directory_left(out):
+        summary = run_sweep(config, out, progress=not args.quiet, one_by_one=args.one_by_one)
     if summary["process"] != 0:
         print(f"process done: {summary['runs']} runs in {summary['wall_seconds']:.0f} s; process 0 writes {out}")
         return 0
@@ -1131,12 +1292,14 @@ def _add_curriculum_commands(sub) -> None:
     cur.add_argument(
         "config",
         nargs="?",
-        default="curriculum_quick",
+        default=CURRICULUM_PRESET,
         help="preset name or YAML path (default curriculum_quick; curriculum_site on a GPU)",
     )
     cur.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. base.kl.weight=0 seed=1")
     cur.add_argument("--out", default=None, help="output directory (default runs/<config>)")
-    cur.add_argument("--resume", action="store_true", help="continue the curriculum in --out")
+    cur.add_argument(
+        "--resume", action="store_true", help="continue the curriculum in --out, with its saved config (no overrides)"
+    )
     cur.add_argument("--quiet", action="store_true", help="no progress bars")
     cur.set_defaults(func=cmd_curriculum)
 
@@ -1198,6 +1361,12 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except ValueError as error:
         print(f"jaxnav: error: {error}", file=sys.stderr)
+        return 2
+    except Exception as error:
+        line = _yaml_error_line(error)  # a config or run file that is not valid YAML: a usage error too
+        if line is None:
+            raise
+        print(f"jaxnav: error: {line}", file=sys.stderr)
         return 2
 
 

@@ -41,13 +41,17 @@ radius with the exact distance transform, :func:`flood_fill` grows a 4-connected
 boolean grid inside a ``lax.while_loop``, :func:`reachable_points` combines them for a start and a
 set of goals. :mod:`envs.site_layout` uses them for its feasibility check.
 
-Every malformed or inconsistent input raises ``ValueError`` naming the file and the problem.
+Every malformed or inconsistent input raises ``ValueError`` naming the file and the problem. The sizes a
+header declares (PCD ``POINTS`` / ``WIDTH`` / ``HEIGHT``, PLY element counts, a ``.npy`` shape) are checked
+against the data the file holds and bounded by :data:`MAX_CLOUD_POINTS` before anything is allocated. Numbers
+in a map YAML may be decimal strings (YAML 1.1 reads ``5e-2`` as one).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from importlib import resources
 from pathlib import Path
 
@@ -63,6 +67,9 @@ ROS_OCCUPIED, ROS_FREE, ROS_UNKNOWN = 0, 254, 205  # map_saver's trinary pixel v
 DEFAULT_OCCUPIED_THRESH, DEFAULT_FREE_THRESH = 0.65, 0.196
 POINT_CLOUD_SUFFIXES = (".pcd", ".ply", ".npy", ".xyz")
 ROS_MAP_SUFFIXES = (".yaml", ".yml")
+MAX_MAP_CELLS = 2**26  # 67 M cells: 3.4 km x 1 km at 0.05 m
+MAX_CLOUD_POINTS = 100_000_000  # 2.4 GB as float64 x, y, z; a site scan holds a few million
+MAX_PCD_ROW_BYTES = 65536  # SIZE x COUNT of one PCD point (x, y, z, intensity, ...: tens)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -158,6 +165,25 @@ def _pillow():
     return Image
 
 
+def _open_image(path: Path, formats=None):
+    """``Image.open`` (the header only) refusing more than :data:`MAX_MAP_CELLS` pixels before they are read."""
+    import warnings
+
+    Image = _pillow()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # refused below, with the file named
+        try:
+            image = Image.open(path, formats=formats)
+        except Image.DecompressionBombError:
+            image = None
+    if image is None or image.size[0] * image.size[1] > MAX_MAP_CELLS:
+        size = "" if image is None else f" ({image.size[0]} x {image.size[1]})"
+        if image is not None:
+            image.close()
+        raise ValueError(f"{path}: the image header declares more than {MAX_MAP_CELLS:,} pixels{size}")
+    return image
+
+
 def _pgm_maxval(image) -> int:
     """The header's maxval of a PGM opened by Pillow (before ``load``): its decoder's last argument, or 255 /
     65535 for the raw 8- / 16-bit decoder Pillow picks when maxval is one of those."""
@@ -180,10 +206,11 @@ def read_pgm(path) -> tuple[np.ndarray, int]:
         raise ValueError(f"{path}: cannot read the image: {error.strerror or error}") from None
     if magic not in (b"P5", b"P2"):
         raise ValueError(f"{path}: not a PGM image (magic {magic!r}, expected P5 or P2)")
-    Image = _pillow()
     try:
-        image = Image.open(path, formats=["PPM"])
+        image = _open_image(path, formats=["PPM"])
     except ValueError as error:  # Pillow's header parser
+        if str(error).startswith(str(path)):
+            raise
         if "EOF" in str(error):
             raise ValueError(f"{path}: truncated PGM header (need width, height and maxval)") from None
         raise ValueError(f"{path}: bad PGM header: {error}") from None
@@ -223,8 +250,12 @@ def write_pgm(path, pixels) -> Path:
     if pixels.ndim != 2 or pixels.dtype != np.uint8:
         raise ValueError(f"{path}: write_pgm needs a 2-D uint8 array, got {pixels.dtype} {pixels.shape}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _pillow().fromarray(np.ascontiguousarray(pixels)).save(path, format="PPM")
+    image = _pillow().fromarray(np.ascontiguousarray(pixels))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        image.save(path, format="PPM")
+    except OSError as error:
+        raise ValueError(f"{path}: cannot write the image: {error.strerror or error}") from None
     return path
 
 
@@ -237,9 +268,8 @@ def _read_image(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     if path.suffix.lower() in (".pgm", ".pnm") or magic in (b"P5", b"P2"):
         pixels, maxval = read_pgm(path)
         return pixels.astype(np.float64) * (255.0 / maxval), None
-    Image = _pillow()
     try:
-        with Image.open(path) as image:
+        with _open_image(path) as image:
             image.load()
             bands = image.getbands()
             if image.mode.startswith("I"):  # 16- / 32-bit greyscale: rescale 16-bit ranges to 0..255
@@ -262,7 +292,14 @@ def _read_image(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 # ROS map_server.
 
 
+_DECIMAL = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
 def _yaml_number(yaml_path: Path, key: str, value, lo=None, hi=None, positive=False) -> float:
+    """A number from a map YAML, range-checked. A decimal string counts too: PyYAML (YAML 1.1) reads an
+    exponent without a dot, ``5e-2``, as a string."""
+    if isinstance(value, str) and _DECIMAL.fullmatch(value.strip()):
+        value = float(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{yaml_path}: {key!r} must be a number, got {value!r}")
     value = float(value)
@@ -273,6 +310,17 @@ def _yaml_number(yaml_path: Path, key: str, value, lo=None, hi=None, positive=Fa
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise ValueError(f"{yaml_path}: bad {key!r}: must be in [{lo}, {hi}], got {value}")
     return value
+
+
+def _yaml_error_text(error) -> str:
+    """A PyYAML error in one line: ``line L, column C: not valid YAML: PROBLEM (CONTEXT)`` (1-based)."""
+    mark = getattr(error, "problem_mark", None)
+    problem = getattr(error, "problem", None) or str(error).strip().splitlines()[0]
+    context, start = getattr(error, "context", None), getattr(error, "context_mark", None)
+    if context and start is not None:
+        context += f" from line {start.line + 1}, column {start.column + 1}"
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return f"{where}not valid YAML: {problem}" + (f" ({context})" if context else "")
 
 
 def read_ros_map(yaml_path) -> GridMap:
@@ -287,7 +335,7 @@ def read_ros_map(yaml_path) -> GridMap:
     try:
         meta = yaml.safe_load(text)
     except yaml.YAMLError as error:
-        raise ValueError(f"{yaml_path}: not valid YAML: {error}") from None
+        raise ValueError(f"{yaml_path}: {_yaml_error_text(error)}") from None
     if not isinstance(meta, dict):
         raise ValueError(f"{yaml_path}: a map YAML must be a mapping with keys image, resolution, origin")
     missing = [key for key in ("image", "resolution", "origin") if key not in meta]
@@ -398,7 +446,10 @@ def write_ros_map(grid, yaml_path, image: str | None = None) -> tuple[Path, Path
         f"occupied_thresh: {DEFAULT_OCCUPIED_THRESH}",
         f"free_thresh: {DEFAULT_FREE_THRESH}",
     ]
-    yaml_path.write_text("\n".join(lines) + "\n")
+    try:
+        yaml_path.write_text("\n".join(lines) + "\n")
+    except OSError as error:
+        raise ValueError(f"{yaml_path}: cannot write the map YAML: {error.strerror or error}") from None
     return yaml_path, image_path
 
 
@@ -424,7 +475,7 @@ def read_point_cloud(path) -> np.ndarray:
         elif suffix == ".ply":
             points = _read_ply(path)
         elif suffix == ".npy":
-            points = np.load(path, allow_pickle=False)
+            points = _read_npy(path)
         else:
             points = np.loadtxt(path, ndmin=2)[:, :3]
     except ValueError as error:
@@ -436,19 +487,149 @@ def read_point_cloud(path) -> np.ndarray:
     return check_points(points, str(path))
 
 
+def _too_many_points(path: Path, points: int) -> None:
+    if points > MAX_CLOUD_POINTS:
+        raise ValueError(
+            f"{path}: the header declares {points:,} points, more than the {MAX_CLOUD_POINTS:,} a map import "
+            "reads; downsample the cloud first"
+        )
+
+
+def _pcd_header(path: Path) -> dict:
+    """Parse and check a PCD header against the data the file holds, before anything is allocated.
+
+    Returns ``points``, ``data`` (the encoding) and ``row_bytes``. ``POINTS`` must equal ``WIDTH x HEIGHT``,
+    be at most :data:`MAX_CLOUD_POINTS`, and match the data: exactly for ``binary`` and
+    ``binary_compressed``, at least two bytes a value for ``ascii`` (the rows are counted after reading).
+    """
+    header = {}
+    with path.open("rb") as file:
+        for _ in range(64):  # a PCD header is 10 lines and comments
+            line = file.readline(4096).decode("latin-1").strip()
+            if line and not line.startswith("#"):
+                key, *values = line.split()
+                header[key.upper()] = values
+                if key.upper() == "DATA":
+                    break
+        offset = file.tell()
+        block = file.read(8)
+    if "DATA" not in header:
+        raise ValueError(f"{path}: malformed PCD: no DATA line in the header")
+    missing = [k for k in ("FIELDS", "SIZE", "TYPE", "WIDTH", "POINTS") if k not in header]
+    if missing:
+        raise ValueError(f"{path}: malformed PCD: the header lacks {missing}")
+
+    def integers(key, default=None):
+        values = header.get(key, default)
+        if not values or not all(v.isascii() and v.isdigit() for v in values):
+            raise ValueError(f"{path}: malformed PCD: {key} must be non-negative integers, got {values}")
+        return [int(v) for v in values]
+
+    width, height, points = integers("WIDTH")[0], integers("HEIGHT", ["1"])[0], integers("POINTS")[0]
+    sizes = integers("SIZE")
+    counts = integers("COUNT", ["1"] * len(header["FIELDS"]))
+    if not len(header["FIELDS"]) == len(sizes) == len(header["TYPE"]) == len(counts):
+        raise ValueError(f"{path}: malformed PCD: FIELDS, SIZE, TYPE and COUNT differ in length")
+    if points != width * height:
+        raise ValueError(f"{path}: malformed PCD: POINTS {points} != WIDTH {width} x HEIGHT {height}")
+    _too_many_points(path, points)
+    row_bytes = sum(size * count for size, count in zip(sizes, counts))
+    if not 0 < row_bytes <= MAX_PCD_ROW_BYTES:
+        raise ValueError(f"{path}: malformed PCD: {row_bytes} bytes a point (SIZE x COUNT); expected 1 to 65536")
+    data = header["DATA"][0].lower() if header["DATA"] else ""
+    held = path.stat().st_size - offset
+    declared = points * row_bytes
+    if data == "binary":
+        if held < declared or held - declared >= row_bytes:
+            raise ValueError(
+                f"{path}: malformed PCD: the header declares POINTS {points} ({declared} bytes of binary data) "
+                f"but the file holds {held} bytes ({held / row_bytes:g} points)"
+            )
+    elif data in ("binary_compressed", "binaryscompressed"):
+        if points and len(block) < 8:
+            raise ValueError(f"{path}: malformed PCD: the compressed data block is missing")
+        if points:
+            compressed, uncompressed = np.frombuffer(block, "<u4").tolist()
+            if uncompressed != declared or compressed > held - 8:
+                raise ValueError(
+                    f"{path}: malformed PCD: the header declares POINTS {points} ({declared} bytes) but the "
+                    f"compressed block says {uncompressed} bytes, {compressed} compressed of {held - 8} held"
+                )
+    elif data == "ascii":
+        if held < points * 2 * sum(counts) - 1:
+            raise ValueError(
+                f"{path}: malformed PCD: the header declares POINTS {points} but the {held} bytes of ASCII data "
+                "cannot hold that many"
+            )
+    else:
+        raise ValueError(f"{path}: malformed PCD: DATA must be ascii, binary or binary_compressed, got {data!r}")
+    return {"points": points, "data": data, "row_bytes": row_bytes}
+
+
 def _read_pcd(path: Path) -> np.ndarray:
     try:
         from pypcd4 import PointCloud
     except ImportError:
         raise ValueError(f"{path}: reading PCD needs pypcd4 (pip install 'jaxnav[maps]')") from None
+    header = _pcd_header(path)
     try:
         cloud = PointCloud.from_path(path)
     except Exception as error:  # pypcd4 raises assorted types on malformed headers / data
         raise ValueError(f"{path}: malformed PCD: {error!r}") from None
+    rows = int(np.size(cloud.pc_data))
+    if rows != header["points"]:
+        raise ValueError(
+            f"{path}: malformed PCD: the header declares POINTS {header['points']} but the data holds {rows}"
+        )
     missing = [f for f in ("x", "y", "z") if f not in cloud.fields]
     if missing:
         raise ValueError(f"{path}: PCD lacks fields {missing} (has {list(cloud.fields)})")
-    return np.asarray(cloud.numpy(("x", "y", "z")), np.float64)
+    return np.asarray(cloud.numpy(("x", "y", "z")), np.float64).reshape(-1, 3)
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    """``np.load`` once the header's shape is known to fit the file (``np.load`` allocates it first)."""
+    with path.open("rb") as file:
+        version = np.lib.format.read_magic(file)
+        reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = reader(file)
+        held = path.stat().st_size - file.tell()
+    if dtype.hasobject:
+        raise ValueError(f"{path}: .npy holds Python objects ({dtype}); expected numbers")
+    values = math.prod(shape)
+    _too_many_points(path, values // 3)
+    if values * dtype.itemsize > held:
+        raise ValueError(
+            f"{path}: the .npy header declares shape {shape} ({values * dtype.itemsize} bytes) but the file "
+            f"holds {held} bytes"
+        )
+    return np.load(path, allow_pickle=False)
+
+
+def _check_ply_header(path: Path, PlyData) -> None:
+    """Element counts of a PLY header bounded by the data the file holds (plyfile allocates them first)."""
+    try:
+        with path.open("rb") as file:
+            header = PlyData._parse_header(file)
+            held = path.stat().st_size - file.tell()
+    except AttributeError:  # another plyfile: it checks for itself
+        return
+    binary = not header.text
+    need = 0
+    for element in header.elements:
+        if element.name == "vertex":
+            _too_many_points(path, element.count)
+        row = 0
+        for prop in element.properties:
+            dtype = getattr(prop, "len_dtype", None) or prop.val_dtype  # a list: its length at least
+            row += np.dtype(dtype).itemsize if binary else 2
+        need += element.count * row
+    if need - (0 if binary else 1) > held:
+        counts = ", ".join(f"{e.count} {e.name}" for e in header.elements)
+        raise ValueError(
+            f"{path}: malformed PLY: the header declares {counts} ({need} bytes at least) but the file holds "
+            f"{held} bytes of data"
+        )
 
 
 def _read_ply(path: Path) -> np.ndarray:
@@ -457,7 +638,12 @@ def _read_ply(path: Path) -> np.ndarray:
     except ImportError:
         raise ValueError(f"{path}: reading PLY needs plyfile (pip install 'jaxnav[maps]')") from None
     try:
+        _check_ply_header(path, PlyData)
         ply = PlyData.read(str(path))
+    except ValueError as error:
+        if str(error).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: malformed PLY: {error!r}") from None
     except Exception as error:  # plyfile raises PlyParseError and others on malformed files
         raise ValueError(f"{path}: malformed PLY: {error!r}") from None
     if "vertex" not in [element.name for element in ply.elements]:
@@ -553,7 +739,7 @@ def project_point_cloud(
     origin = (math.floor(x_min / resolution) * resolution, math.floor(y_min / resolution) * resolution)
     cols = int(math.floor((x_max - origin[0]) / resolution)) + 1
     rows = int(math.floor((y_max - origin[1]) / resolution)) + 1
-    if rows * cols > 2**26:
+    if rows * cols > MAX_MAP_CELLS:
         raise ValueError(f"{source}: a {rows} x {cols} grid at {resolution} m is too large; use a coarser resolution")
     col = np.floor((points[:, 0] - origin[0]) / resolution).astype(np.int64)
     row = np.floor((points[:, 1] - origin[1]) / resolution).astype(np.int64)

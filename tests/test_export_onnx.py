@@ -20,6 +20,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from export.errors import ArtifactError
+from export.manifest import seal
 from export.runtime import load_artifact
 from jaxnav.cli import main
 from tests.export_helpers import MAX_WORKERS, make_artifact, max_ties, random_states, run_with_imports_blocked
@@ -224,7 +225,7 @@ def _fake_onnx(plain_artifact, dst, data=b"not really onnx") -> Path:
         ],
         "outputs": [{"name": "value", "shape": ["batch"], "dtype": "float32"}],
     }
-    (out / "manifest.json").write_text(json.dumps(manifest))
+    (out / "manifest.json").write_text(json.dumps(seal(manifest)))
     return out
 
 
@@ -237,7 +238,7 @@ def test_missing_or_foreign_onnx_files_are_refused(plain_artifact, tmp_path, mon
     out = _fake_onnx(plain_artifact, tmp_path / "foreign")
     manifest = _manifest(out)
     manifest["onnx"]["weights_sha256"] = "0" * 64
-    (out / "manifest.json").write_text(json.dumps(manifest))
+    (out / "manifest.json").write_text(json.dumps(seal(manifest)))
     with pytest.raises(ArtifactError, match="exported from other weights"):
         load_artifact(out, backend="onnxruntime")
 

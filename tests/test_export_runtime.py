@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from export.errors import ArtifactError, InvalidInput
+from export.manifest import seal
 from export.runtime import Runtime, dynamic_window, load_artifact
 from export.types import ObstaclesInput, RobotInput, WorkersInput
 from tests.export_helpers import MAX_WORKERS, make_artifact, random_states, run_with_imports_blocked
@@ -325,7 +326,7 @@ def _edit_manifest(path: Path, **changes):
             del manifest[section]
         else:
             manifest[section] = value
-    (path / "manifest.json").write_text(json.dumps(manifest))
+    (path / "manifest.json").write_text(json.dumps(seal(manifest)))  # re-signed: the schema itself must refuse it
 
 
 @pytest.mark.parametrize(

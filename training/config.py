@@ -151,11 +151,39 @@ def structured(config: DictConfig | dict) -> DictConfig:
     return merged
 
 
+FREE_FORM = ("env.params.", "planner.params.", "planner.network_options.")  # untyped: values keep their YAML type
+
+
+def _non_finite(node, path: str = ""):
+    """``(path, value)`` of the first non-finite float anywhere under ``node`` (free-form dicts and lists too);
+    in a free-form dict (:data:`FREE_FORM`) an override ``nan`` / ``inf`` stays a string, so it counts there too."""
+    if isinstance(node, str) and path.startswith(FREE_FORM):
+        try:
+            node = float(node)
+        except ValueError:
+            return None
+    if isinstance(node, float):
+        return None if math.isfinite(node) else (path, node)
+    if isinstance(node, dict):
+        items = node.items()
+    elif isinstance(node, list):
+        items = enumerate(node)
+    else:
+        return None
+    for key, value in items:
+        found = _non_finite(value, f"{path}.{key}" if path else str(key))
+        if found:
+            return found
+    return None
+
+
 def validate(config: DictConfig) -> None:
-    for section in ("imitation", "rl", "eval", "kl"):  # NaN passes every comparison below; inf is no setting
-        for key, value in config[section].items():
-            if isinstance(value, float) and not math.isfinite(value):
-                raise ValueError(f"{section}.{key} must be a finite number, got {value}")
+    """Refuse out-of-range settings with the key named. Every number of the config (``env.params``,
+    ``planner.params`` and ``planner.network_options`` included) must be finite: NaN passes every comparison
+    below, and neither NaN nor infinity is a setting."""
+    found = _non_finite(OmegaConf.to_container(config, resolve=True))
+    if found:
+        raise ValueError(f"{found[0]} must be a finite number, got {found[1]}")
 
     def positive(path: str, allow_zero: bool = False):
         value = OmegaConf.select(config, path)
@@ -192,8 +220,12 @@ def validate(config: DictConfig) -> None:
         value = OmegaConf.select(config, path)
         if not 0.0 <= value < 1.0:
             raise ValueError(f"{path} must be in [0, 1), got {value}")
-    for path in ("kl.weight", "kl.floor"):
+    for path in ("kl.weight", "kl.floor", "imitation.safety_space", "planner.reverse_speeds"):
         positive(path, allow_zero=True)
+    for path in ("env.max_workers", "planner.lattice_speeds", "planner.lattice_omegas"):
+        positive(path)
+    if config.env.site.num_clutter_entities < 0:
+        raise ValueError(f"env.site.num_clutter_entities must be >= 0, got {config.env.site.num_clutter_entities}")
     positive("kl.temperature")
     for path in ("rl.epsilon_start", "rl.epsilon_end"):
         value = OmegaConf.select(config, path)

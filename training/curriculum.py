@@ -30,7 +30,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from jaxnav.provenance import provenance
-from training import checkpoint
+from training import checkpoint, strict_json
 from training.config import structured
 
 
@@ -119,10 +119,11 @@ def schedule(curriculum: DictConfig) -> list[dict]:
 
 
 def final_params(run_dir: Path, trainer):
-    """The network parameters of ``run_dir``'s latest checkpoint, restored with ``trainer``'s layout."""
+    """The network parameters of ``run_dir``'s latest checkpoint, restored with ``trainer``'s layout (verified,
+    and refused if not finite: a later stage must not start from a diverged model)."""
     template = trainer.checkpoint_template()
     state, _ = checkpoint.restore(run_dir, template)
-    return state.net_params
+    return checkpoint.require_finite(state.net_params, f"the final model of {run_dir}")
 
 
 def check_compatible(reference: DictConfig, config: DictConfig, what: str) -> None:
@@ -198,7 +199,7 @@ def run_curriculum(config: DictConfig | dict, out_dir, resume: bool = False, pro
         "config": OmegaConf.to_container(curriculum, resolve=True),
         "provenance": run_provenance,
     }
-    (out / "curriculum.json").write_text(json.dumps(summary, indent=2))
+    (out / "curriculum.json").write_text(strict_json.dumps(summary, indent=2))
     return summary
 
 

@@ -29,6 +29,7 @@ from omegaconf import OmegaConf
 
 from envs import brax_adapter as ba
 from envs import crowdnav, site
+from training import strict_json
 
 DEFAULTS = {
     "env": {
@@ -177,7 +178,7 @@ def train(config, out_dir: str | None = None, brax_env=None, quiet: bool = False
         log.append(row)
         if out:
             with open(out / "metrics.jsonl", "a") as f:
-                f.write(json.dumps(row) + "\n")
+                f.write(json.dumps(strict_json.entry(row), allow_nan=False) + "\n")
         if not quiet:
             keys = [k for k in ("eval/episode_reward", "eval/episode_success", "eval/episode_collision") if k in row]
             print(f"step {row['step']:>12,}  {row['seconds']:8.1f}s  " + "  ".join(f"{k}={row[k]:.3f}" for k in keys))
@@ -196,7 +197,7 @@ def train(config, out_dir: str | None = None, brax_env=None, quiet: bool = False
 
         final = {k: float(v) for k, v in metrics.items() if jnp.ndim(v) == 0}
         (out / "results.json").write_text(
-            json.dumps(
+            strict_json.dumps(
                 {
                     "wall_seconds_incl_compile": seconds,
                     "final_metrics": final,

@@ -4,6 +4,12 @@ A run directory holds ``config.yaml`` (the merged config), ``metrics.jsonl`` (on
 summary, RL iteration and validation), ``checkpoints/`` (orbax; the whole :class:`TrainState`,
 replay memory included, so a resumed run continues bit-for-bit), ``curves.png`` and ``results.json``
 (test metrics with config, seed, commit and device). :func:`load_run` restores a run from its directory.
+
+Every JSON file is strict (:mod:`training.strict_json`: non-finite numbers written as ``null``). A run that
+diverges stops: a non-finite imitation or RL loss, or non-finite parameters at a checkpoint, at the end or in
+a restored checkpoint, is a :class:`training.checkpoint.NonFiniteError` naming the stage and iteration (the
+diverged RL iteration's entry is still logged, its nulled keys listed under ``non_finite``). The checks run
+where the host already reads the values (logging, checkpoints), never inside the jitted programs.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import configs
 from jaxnav.provenance import provenance
-from training import checkpoint
+from training import checkpoint, strict_json
 from training.trainer import Trainer
 
 
@@ -35,15 +41,16 @@ class MetricsLog:
         for line in self.path.read_text().splitlines():
             if not line.strip():
                 continue
-            entry = json.loads(line)
+            entry = json.loads(line)  # a log written before strict JSON may hold NaN tokens: rewritten below
             phase = entry.get("phase")
             if phase == "il" or (phase != "test" and entry.get("episodes", 0) <= episodes):
-                kept.append(line)
+                kept.append(json.dumps(strict_json.entry(entry), allow_nan=False))
         self.path.write_text("".join(line + "\n" for line in kept))
 
     def write(self, entry: dict) -> None:
+        """Append ``entry`` as strict JSON (non-finite numbers as ``null``, listed under ``non_finite``)."""
         with self.path.open("a") as handle:
-            handle.write(json.dumps(entry) + "\n")
+            handle.write(json.dumps(strict_json.entry(entry), allow_nan=False) + "\n")
 
     def read(self) -> list[dict]:
         if not self.path.exists():
@@ -117,6 +124,7 @@ def train(
         if resume and checkpoint.latest_step(out) is not None:
             template = trainer.checkpoint_template()
             ts, meta = checkpoint.restore(out, template)
+            require_finite_state(ts, f"cannot resume: checkpoint step {int(ts.iteration)} under {out}")
             log.truncate_after(int(ts.episodes))
             elapsed_before = float(meta.get("wall_seconds", 0.0))
         else:
@@ -147,6 +155,13 @@ def train(
                 **metrics,
                 "wall_seconds": wall,
             }
+            if cfg.rl.updates_per_iteration and not math.isfinite(metrics["loss"]):
+                log.write(entry)
+                raise checkpoint.NonFiniteError(
+                    f"RL diverged at iteration {iteration} of {rl_iterations} (episodes {int(ts.episodes)}): the "
+                    f"loss is {metrics['loss']}; the last checkpoint before it is kept, but resuming repeats the "
+                    f"divergence: lower rl.learning_rate (now {cfg.rl.learning_rate})"
+                )
             if iteration % val_every == 0 or iteration == rl_iterations:
                 val = trainer.evaluate(ts.net_params, "val", cfg.eval.val_episodes) if cfg.eval.val_episodes else {}
                 entry.update({f"val_{k}": v for k, v in val.items()})
@@ -159,11 +174,13 @@ def train(
             this_call += 1
             stopping = stop_after_iterations is not None and this_call >= stop_after_iterations
             if iteration % cfg.checkpoint_interval == 0 or iteration == rl_iterations or stopping:
+                require_finite_state(ts, f"RL diverged by iteration {iteration} of {rl_iterations}")
                 checkpoint.save(out, iteration, ts, {"wall_seconds": wall})
             if stopping:
                 return {"stopped_at_iteration": iteration}
 
         train_seconds = elapsed_before + time.perf_counter() - started
+        require_finite_state(ts, "the trained state at the end of the run")
         test = trainer.evaluate(ts.net_params, "test", cfg.eval.test_episodes) if cfg.eval.test_episodes else {}
 
     results = {
@@ -175,7 +192,7 @@ def train(
         "config": OmegaConf.to_container(cfg, resolve=True),
         "provenance": run_provenance,
     }
-    (out / "results.json").write_text(json.dumps(results, indent=2))
+    (out / "results.json").write_text(strict_json.dumps(results, indent=2))
     log.write({"phase": "test", "episodes": int(ts.episodes), **test})
     try:
         from training.plots import plot_curves
@@ -201,4 +218,17 @@ def load_run(run_dir, overrides: list[str] | None = None, step: int | None = Non
     template = trainer.checkpoint_template()
     step = checkpoint.latest_step(run_dir) if step is None else step
     state, _ = checkpoint.restore(run_dir, template, step)
+    checkpoint.require_finite(state.net_params, f"checkpoint step {step} under {run_dir}: network parameters")
     return trainer, state.net_params, step
+
+
+def require_finite_state(ts, what: str) -> None:
+    """:func:`training.checkpoint.require_finite` over what a run learns from: the network, the target network,
+    the optimiser state and the replay memory's value targets (the memory's inputs are not checked)."""
+    for name, tree in (
+        ("network parameters", ts.net_params),
+        ("target network parameters", ts.target_params),
+        ("optimiser state", ts.opt_state),
+        ("replay memory value targets", ts.memory.value),
+    ):
+        checkpoint.require_finite(tree, f"{what}: {name}")

@@ -24,14 +24,16 @@ slice of the runs on its own devices and process 0 gathers the results and write
 ``method: grid`` takes the product of the value lists; ``method: random`` draws ``samples``
 combinations, each axis from its list or from ``{low, high, log}``. Every combination runs for each
 of ``seeds``. Results: ``results.json`` / ``.csv`` / ``.md`` (one row per run), a plot per axis
-and the best run (by ``select``) saved as an ordinary run directory ``best/``.
+and the best run (by ``select``) saved as an ordinary run directory ``best/``. A run whose parameters
+are not finite after a stage (a diverging learning rate) is marked ``non_finite_params`` in that
+stage's record and is never the best; if every run diverged, the results are written and the sweep
+raises :class:`training.checkpoint.NonFiniteError`.
 """
 
 from __future__ import annotations
 
 import csv
 import itertools
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -45,7 +47,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from jaxnav.provenance import provenance
 from jaxnav.seeding import episode_keys
-from training import checkpoint
+from training import checkpoint, strict_json
 from training.curriculum import check_compatible, final_params, load_curriculum, stage_config, stage_dir
 
 METHODS = ("grid", "random")
@@ -372,6 +374,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                 net_params = ts.net_params
             jax.block_until_ready(net_params)
             stage_seconds.append(time.perf_counter() - t0)
+            finite = finite_runs(net_params)  # a host check once per stage, after the stage's programs
             if curriculum.shift_episodes:
                 shifts = _batched_shift(trainer, net_params, reference, hypers, curriculum.shift_episodes, shard)
             else:
@@ -382,6 +385,8 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                     record.update(shifts[r])
                 if last_metrics is not None:
                     record["last_train_success"] = float(np.asarray(last_metrics["train_success"])[r])
+                if not finite[r]:
+                    record["non_finite_params"] = True
                 stage_records[r].append(record)
             previous_config = config
         tests = _batched_test(trainer, net_params, hypers, sweep.test_episodes, shard)
@@ -394,7 +399,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
     seconds = distributed.allgather_json(stage_seconds)
     for result in results:
         result["reproduce"] = OmegaConf.to_container(run_curriculum_config(curriculum, result))["stages"]
-    best = _best(results, sweep.select)
+    best = _best(results, sweep.select)  # None if every run diverged
     summary = {
         "name": sweep.name,
         "runs": count,
@@ -405,7 +410,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
         "stage_seconds": [max(s[i] for s in seconds) for i in range(len(stage_seconds))],
         "wall_seconds": time.perf_counter() - started,
         "select": sweep.select,
-        "best_run": best["index"],
+        "best_run": None if best is None else best["index"],
         "results": results,
         "sweep": OmegaConf.to_container(sweep, resolve=True),
         "provenance": provenance(),
@@ -413,8 +418,13 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
     if not lead:
         summary["net_params"] = net_params
         return summary
+    (out / "results.json").write_text(strict_json.dumps(summary, indent=2, default=float))
+    if best is None:
+        raise checkpoint.NonFiniteError(
+            f"every run of the sweep ended with non-finite parameters (see {out / 'results.json'}): lower the "
+            "learning rates swept"
+        )
     _save_best(out / "best", trainer, config, net_params, best, plan, curriculum, memory)
-    (out / "results.json").write_text(json.dumps(summary, indent=2, default=float))
     _write_tables(out, results, list(sweep.axes))
     try:
         from training.plots import plot_sweep
@@ -470,11 +480,27 @@ def _batched_test(trainer, params, hypers, episodes, shard):
     return summaries
 
 
-def _best(results: list[dict], select: str) -> dict:
+def finite_runs(net_params) -> np.ndarray:
+    """``(runs,)`` bool: whether every parameter of each run (leading axis of every leaf) is finite."""
+    leaves = [np.asarray(leaf) for leaf in jax.tree.leaves(net_params)]
+    per_leaf = [np.isfinite(leaf.reshape(leaf.shape[0], -1)).all(axis=1) for leaf in leaves]
+    return np.logical_and.reduce(per_leaf)
+
+
+def _best(results: list[dict], select: str) -> dict | None:
+    """The run with the best test ``select`` among those that never diverged (``None`` if none)."""
     sign, metric = (-1.0, select[1:]) if select.startswith("-") else (1.0, select)
     if metric not in results[0]["test"]:
         raise ValueError(f"select={select!r}: test metrics are {sorted(results[0]['test'])}")
-    return max(results, key=lambda run: sign * float(run["test"][metric]))
+    finite = [run for run in results if not any(stage.get("non_finite_params") for stage in run["stages"])]
+    if not finite:
+        return None
+
+    def score(run):  # a metric that is null or NaN (no episode to average) ranks last
+        value = run["test"][metric]
+        return sign * float(value) if value is not None and math.isfinite(value) else -math.inf
+
+    return max(finite, key=score)
 
 
 def _save_best(directory: Path, trainer, config: DictConfig, net_params, best: dict, plan, curriculum, memory):
@@ -483,11 +509,13 @@ def _save_best(directory: Path, trainer, config: DictConfig, net_params, best: d
     run_config = run_curriculum_config(curriculum, best)
     final = stage_config(run_config, len(run_config.stages) - 1)
     OmegaConf.save(final, directory / "config.yaml")
-    params = jax.tree.map(lambda a: np.asarray(a[best["index"]]), net_params)
+    params = checkpoint.require_finite(
+        jax.tree.map(lambda a: np.asarray(a[best["index"]]), net_params), f"the sweep's best run {best['index']}"
+    )
     state = trainer.init_train_state(params, memory)
     checkpoint.save(directory, 0, state, {"sweep_run": best["index"], "values": best["values"], "seed": best["seed"]})
     (directory / "results.json").write_text(
-        json.dumps(
+        strict_json.dumps(
             {"config_name": final.name, "seed": best["seed"], "values": best["values"], "test": best["test"]}, indent=2
         )
     )

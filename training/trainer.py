@@ -35,7 +35,7 @@ from jaxnav import geometry, value_networks
 from jaxnav.planner import Planner, PlannerParams, discount
 from jaxnav.seeding import PHASES, episode_keys, layout_pool_key
 from jaxnav.types import ObservableAgents, make_robot
-from training import replay, rollout, shift
+from training import checkpoint, replay, rollout, shift
 from training.config import structured
 
 
@@ -385,12 +385,26 @@ class Trainer:
         opt_state = self.il_optimizer.init(net_params)
         key = jax.random.fold_in(jax.random.key(seed), 11)
         task = progress.add_task("imitation epochs", total=cfg.epochs) if progress else None
+        previous = None
         for index in range(cfg.epochs):
             net_params, opt_state, loss = epoch(net_params, opt_state, memory, jax.random.fold_in(key, index))
+            if previous is not None:  # one epoch behind: the next epoch is already queued when the host waits
+                self._require_finite_il_loss(*previous)
+            previous = (index, loss)
             if progress:
                 progress.update(task, advance=1, description=f"imitation epochs (loss {float(loss):.4f})")
+        self._require_finite_il_loss(*previous)
+        checkpoint.require_finite(net_params, "imitation learning: the network parameters after the last epoch")
         stats["il_loss"] = float(loss)
         return net_params, memory, stats
+
+    def _require_finite_il_loss(self, index: int, loss) -> None:
+        cfg = self.config.imitation
+        if not np.isfinite(float(loss)):
+            raise checkpoint.NonFiniteError(
+                f"imitation learning diverged at epoch {index + 1} of {cfg.epochs}: the mean loss is {float(loss)}; "
+                f"lower imitation.learning_rate (now {cfg.learning_rate})"
+            )
 
     def _fit_epoch(self, net_params, opt_state, memory, key, num_batches: int):
         batches = replay.epoch_batches(memory, key, self.config.imitation.batch_size, num_batches)
