@@ -350,3 +350,46 @@ def test_loader_fuzz(bases, tmp_path):
 def test_loader_fuzz_thousands(bases, tmp_path):
     outcome = _fuzz(bases, tmp_path, 4000, seed=4141)
     assert outcome["loaded"] >= 200 and outcome["refused"] >= 2500, outcome
+
+
+def _least_gap(command, heading, positions, velocities, radii, robot_radius, horizon=1.0, samples=10):
+    """Least surface gap over ``horizon`` s of a unicycle holding ``command`` from rest at the origin to workers
+    walking at constant velocity (an independent prediction, not the runtime's)."""
+    v, w = (float(c) for c in command)
+    t = np.arange(1, samples + 1) * horizon / samples
+    if abs(w) < 1e-6:
+        path = np.stack([v * t * np.cos(heading), v * t * np.sin(heading)], -1)
+    else:
+        path = np.stack(
+            [v / w * (np.sin(heading + w * t) - np.sin(heading)), -v / w * (np.cos(heading + w * t) - np.cos(heading))],
+            -1,
+        )
+    walkers = positions[None] + t[:, None, None] * velocities[None]
+    return float((np.linalg.norm(path[:, None] - walkers, axis=-1) - robot_radius - radii[None]).min())
+
+
+def test_no_command_drives_into_a_collision_that_standing_avoids(exported, tmp_path):
+    """The issue's close-crowd scenes, the robot at rest: with the worker check off (the quickstart's export before)
+    some commands drive into a worker that standing still would not meet within 1 s; the default export's never do."""
+    from export.artifact import write_artifact
+
+    planner, pp, ep, params, default = exported
+    args = dict(network_name="sarl", planner=planner, env_params=ep, net_params=params, max_workers=MAX_WORKERS)
+    off = write_artifact(tmp_path / "off", plan_params=pp, worker_check=False, **args)
+    runtimes = {"default": load_artifact(default), "off": load_artifact(off)}
+    radius = float(runtimes["default"].config.robot_radius)
+    rng = np.random.default_rng(41)
+    into = {name: 0 for name in runtimes}
+    for _ in range(600):
+        n = int(rng.integers(1, MAX_WORKERS + 1))
+        heading = float(rng.uniform(-np.pi, np.pi))
+        angle, distance = rng.uniform(-np.pi, np.pi, n), radius + 0.3 + rng.uniform(0.3, 2.5, n)
+        positions = np.stack([distance * np.cos(angle), distance * np.sin(angle)], -1)
+        velocities, radii = rng.uniform(-1.0, 1.0, (n, 2)), np.full(n, 0.3)
+        robot = dict(position=(0.0, 0.0), goal=tuple(rng.uniform(-6, 6, 2)), heading=heading, speed=0.0, omega=0.0)
+        workers = dict(positions=positions.tolist(), velocities=velocities.tolist(), radii=radii.tolist())
+        standing = _least_gap((0.0, 0.0), heading, positions, velocities, radii, radius)
+        for name, rt in runtimes.items():
+            moved = _least_gap(rt.plan(robot, workers).command, heading, positions, velocities, radii, radius)
+            into[name] += int(moved < 0.0 <= standing)
+    assert into["default"] == 0 and into["off"] > 0, into

@@ -137,3 +137,37 @@ def test_runtime_matches_jax_planner_with_the_danger_term(tmp_path):
 
 def test_parity_covers_ten_thousand_states():
     assert sum(case[-1] for case in CASES) >= 10_000
+
+
+def _shifted(states, offset):
+    """The states moved by ``offset`` (map-frame coordinates far from the origin), as float64 mappings."""
+    dx, dy = offset
+    out = []
+    for robot, workers, obstacles in states:
+        robot = {**robot, "position": np.asarray(robot["position"], np.float64) + offset}
+        robot["goal"] = np.asarray(robot["goal"], np.float64) + offset
+        workers = {**workers, "positions": np.asarray(workers["positions"], np.float64).reshape(-1, 2) + offset}
+        moved = {}
+        for kind, rows in obstacles.items():
+            rows = np.asarray(rows, np.float64).copy()
+            columns = {"segments": (0, 2), "boxes": (0,), "circles": (0,)}[kind]
+            for c in columns:
+                rows[:, c] += dx
+                rows[:, c + 1] += dy
+            moved[kind] = rows
+        out.append((robot, workers, moved))
+    return out
+
+
+def test_runtime_matches_jax_planner_in_map_frame_coordinates(tmp_path):
+    """Map-frame coordinates millions of metres from the origin: the runtime plans in a frame at the robot, so the
+    same scenes shifted by (5e6, -3e6) m give the JAX planner's decisions on the unshifted ones."""
+    planner, pp, ep, params, out = make_artifact(tmp_path / "artifact", "husky_lattice", "sarl", seed=3, **SMALL)
+    runtime = load_artifact(out)
+    rng = np.random.default_rng(5)
+    count = 200
+    states = random_states(rng, count, planner.kinematics)
+    velocities = np.zeros((count, 2), np.float32)
+    jax_out = jax_decisions(planner, pp, ep, params, states, goal_velocities=velocities, goal_lead=0.0)
+    ties, flips, _ = compare(runtime, _shifted(states, np.array([5e6, -3e6])), jax_out, velocities)
+    assert flips <= 1 and ties <= max_ties(count)

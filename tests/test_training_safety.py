@@ -96,14 +96,16 @@ def test_a_tampered_checkpoint_is_refused_naming_the_step_and_file(saved, tmp_pa
         checkpoint.restore(copy, tree)
 
 
-def test_a_checkpoint_saved_before_digests_restores_with_a_warning(saved, tmp_path):
+def test_a_checkpoint_without_its_digest_is_refused(saved, tmp_path):
+    """Deleting the digest must not turn the check off: an unverifiable step is not restored."""
     run, tree = saved
     copy = tmp_path / "run"
     shutil.copytree(run, copy)
     (copy / "checkpoints" / "4" / checkpoint.DIGEST_FILE).unlink()
-    with pytest.warns(UserWarning, match="restoring it unverified"):
-        restored, _ = checkpoint.restore(copy, tree)
-    assert np.array_equal(restored["w"], tree["w"])
+    with pytest.raises(
+        checkpoint.CorruptCheckpointError, match=r"checkpoint step 4 is corrupted: jaxnav_digest.json is missing"
+    ):
+        checkpoint.restore(copy, tree)
 
 
 def test_require_finite_names_the_first_non_finite_leaf():
@@ -222,3 +224,14 @@ def test_a_sweep_marks_diverged_runs_and_never_picks_one_as_best():
     ]
     assert _best(runs, "success_rate")["index"] == 0
     assert _best(runs[1:2], "success_rate") is None
+
+
+def test_ppo_stops_on_a_non_finite_training_loss():
+    from omegaconf import OmegaConf
+
+    from training.ppo import require_finite_losses
+
+    config = OmegaConf.create({"ppo": {"learning_rate": 1e6}})
+    require_finite_losses({"step": 2048, "training/total_loss": 0.3, "eval/episode_reward": float("nan")}, config)
+    with pytest.raises(checkpoint.NonFiniteError, match=r"PPO diverged at env step 4,096: training/total_loss"):
+        require_finite_losses({"step": 4096, "training/total_loss": float("nan")}, config)

@@ -7,8 +7,8 @@ checkpoint of another architecture, memory size or optimiser is refused with a c
 Every saved step also records the SHA-256 and size of each of its files in ``<step>/DIGEST_FILE``;
 :func:`restore` checks them before orbax reads anything, so a flipped byte, a truncated, deleted or
 added file is a :class:`CorruptCheckpointError` naming the step and the file (orbax itself restores
-flipped data bytes without complaint). A step saved before digests were recorded restores with a
-warning. :func:`require_finite` refuses parameters holding NaN or infinity.
+flipped data bytes without complaint); so is a step without its digest (deleted, or saved before digests were
+recorded): nothing unverified is restored. :func:`require_finite` refuses parameters holding NaN or infinity.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import warnings
 from pathlib import Path
 
 import jax
@@ -122,8 +121,8 @@ def _file_digests(step_dir: Path) -> dict:
 
 
 def verify(run_dir, step: int) -> bool:
-    """Check saved step ``step`` against its digest: ``True`` if it matches, ``False`` (with a warning) for a
-    step saved before digests were recorded; :class:`CorruptCheckpointError` naming the first bad file."""
+    """Check saved step ``step`` against its digest: ``True`` if it matches; :class:`CorruptCheckpointError` naming
+    the first bad file, or the missing digest (an unverifiable step is never restored)."""
     step_dir = _step_dir(run_dir, step)
     if not step_dir.is_dir():
         raise ValueError(f"no checkpoint step {step} under {step_dir.parent}")
@@ -139,12 +138,11 @@ def verify(run_dir, step: int) -> bool:
 
     digest_path = step_dir / DIGEST_FILE
     if not digest_path.is_file():
-        warnings.warn(
-            f"checkpoint step {step} under {step_dir.parent} has no {DIGEST_FILE} (saved before checkpoints were "
-            "digested): restoring it unverified",
-            stacklevel=3,
+        raise corrupted(
+            DIGEST_FILE,
+            "is missing, so the step cannot be verified (deleted, or saved before checkpoints were digested: "
+            "re-train from scratch)",
         )
-        return False
     try:
         expected = json.loads(digest_path.read_text())["files"]
         expected = {str(name): (int(entry["size"]), str(entry["sha256"])) for name, entry in expected.items()}

@@ -29,7 +29,7 @@ from omegaconf import OmegaConf
 
 from envs import brax_adapter as ba
 from envs import crowdnav, site
-from training import strict_json
+from training import checkpoint, strict_json
 
 DEFAULTS = {
     "env": {
@@ -182,8 +182,10 @@ def train(config, out_dir: str | None = None, brax_env=None, quiet: bool = False
         if not quiet:
             keys = [k for k in ("eval/episode_reward", "eval/episode_success", "eval/episode_collision") if k in row]
             print(f"step {row['step']:>12,}  {row['seconds']:8.1f}s  " + "  ".join(f"{k}={row[k]:.3f}" for k in keys))
+        require_finite_losses(row, config)
 
     def save_latest(step, make_policy, params):  # every evaluation: a run cut short still leaves its policy
+        checkpoint.require_finite(params, f"PPO at env step {int(step):,}: the policy parameters")
         if out:
             brax_model.save_params(str(out / "ppo_params.pkl"), params)
             (out / "ppo_params_step.txt").write_text(f"{int(step)}\n")
@@ -209,6 +211,17 @@ def train(config, out_dir: str | None = None, brax_env=None, quiet: bool = False
             )
         )
     return {"params": params, "make_policy": make_policy, "metrics": metrics, "log": log, "seconds": seconds}
+
+
+def require_finite_losses(row: dict, config) -> None:
+    """Stop a PPO run whose logged training losses are NaN or inf (:class:`training.checkpoint.NonFiniteError`,
+    naming the env step and the learning rate), instead of training on to a policy of NaNs."""
+    bad = sorted(k for k, v in row.items() if k.startswith("training/") and not np.isfinite(v))
+    if bad:
+        raise checkpoint.NonFiniteError(
+            f"PPO diverged at env step {row['step']:,}: {', '.join(bad)} not finite; lower ppo.learning_rate "
+            f"(now {config.ppo.learning_rate})"
+        )
 
 
 def _train_call(ppo_train, brax_env, p, config, progress, policy_params_fn=lambda *args: None):
