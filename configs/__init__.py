@@ -5,7 +5,17 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+import yaml
 from omegaconf import DictConfig, OmegaConf
+
+
+def yaml_problem(error) -> str:
+    """What a PyYAML error says, in one line (its problem and context, no marks)."""
+    problem = getattr(error, "problem", None) or str(error).strip().splitlines()[0]
+    context, mark = getattr(error, "context", None), getattr(error, "context_mark", None)
+    if context and mark is not None:
+        context += f" from line {mark.line + 1}, column {mark.column + 1}"
+    return f"not valid YAML: {problem}" + (f" ({context})" if context else "")
 
 
 def available() -> list[str]:
@@ -18,13 +28,16 @@ def load(name_or_path: str, overrides: list[str] | None = None) -> DictConfig:
     ``stages.1.rl.episodes=100``), one by one; an override that does not fit the config is a
     ``ValueError`` naming it."""
     path = Path(name_or_path)
-    if path.suffix in (".yaml", ".yml") and path.exists():
-        config = OmegaConf.load(path)
-    else:
-        candidate = resources.files(__name__) / f"{name_or_path}.yaml"
-        if not candidate.is_file():
+    if not (path.suffix in (".yaml", ".yml") and path.exists()):
+        path = resources.files(__name__) / f"{name_or_path}.yaml"
+        if not path.is_file():
             raise ValueError(f"unknown config {name_or_path!r}: not a YAML file, and presets are {available()}")
-        config = OmegaConf.load(str(candidate))
+    try:
+        config = OmegaConf.load(str(path))
+    except yaml.YAMLError as error:  # a syntax error: one line naming the file and where
+        mark = getattr(error, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        raise ValueError(f"{path}: {where}{yaml_problem(error)}") from None
     return apply_overrides(config, overrides)
 
 
@@ -38,7 +51,10 @@ def apply_overrides(config: DictConfig, overrides: list[str] | None) -> DictConf
         raise ValueError(f"overrides must look like key.path=value, got {bad}")
     for override in overrides:
         key, _, text = override.partition("=")
-        value = OmegaConf.to_container(OmegaConf.from_dotlist([f"value={text}"]))["value"]
+        try:
+            value = OmegaConf.to_container(OmegaConf.from_dotlist([f"value={text}"]))["value"]
+        except Exception as error:  # noqa: BLE001 - a value that is not YAML
+            raise ValueError(f"override {override!r}: the value is {yaml_problem(error)}") from None
         try:
             OmegaConf.update(config, key, value, merge=True)
         except Exception as error:  # noqa: BLE001 - OmegaConf raises several types; name the override

@@ -29,12 +29,10 @@ def _write_json(path: str | None, payload: dict) -> None:
 
 
 def _yaml_problem(error) -> str:
-    """What a PyYAML error says, in one line (its problem and context, no marks)."""
-    problem = getattr(error, "problem", None) or str(error).strip().splitlines()[0]
-    context, mark = getattr(error, "context", None), getattr(error, "context_mark", None)
-    if context and mark is not None:
-        context += f" from line {mark.line + 1}, column {mark.column + 1}"
-    return f"not valid YAML: {problem}" + (f" ({context})" if context else "")
+    """What a PyYAML error says, in one line (:func:`configs.yaml_problem`)."""
+    from configs import yaml_problem
+
+    return yaml_problem(error)
 
 
 def _yaml_error_line(error) -> str | None:

@@ -209,3 +209,14 @@ def test_export_keeps_the_worker_check_unless_asked():
     parser = build_parser()
     assert parser.parse_args(["export", "RUN", "--out", "ART"]).worker_check is True
     assert parser.parse_args(["export", "RUN", "--out", "ART", "--no-worker-check"]).worker_check is False
+
+
+def test_configs_load_names_a_yaml_syntax_error(tmp_path):
+    """Library callers get the same one-line ``ValueError`` as the CLI, not a raw PyYAML exception."""
+    import configs
+
+    (tmp_path / "bad.yaml").write_text(BAD_YAML)
+    with pytest.raises(ValueError, match=r"bad.yaml: line 4, column 1: not valid YAML"):
+        configs.load(str(tmp_path / "bad.yaml"))
+    with pytest.raises(ValueError, match=r"override 'seed=\[1,': the value is not valid YAML"):
+        configs.load("sarl_quickstart", ["seed=[1,"])

@@ -235,3 +235,13 @@ def test_ppo_stops_on_a_non_finite_training_loss():
     require_finite_losses({"step": 2048, "training/total_loss": 0.3, "eval/episode_reward": float("nan")}, config)
     with pytest.raises(checkpoint.NonFiniteError, match=r"PPO diverged at env step 4,096: training/total_loss"):
         require_finite_losses({"step": 4096, "training/total_loss": float("nan")}, config)
+
+
+def test_a_rejected_config_creates_no_run_directory(tmp_path):
+    import configs
+    from training.run import train
+
+    config = configs.load("sarl_quickstart", ["rl.momentum=-5"])
+    with pytest.raises(ValueError, match="momentum"):
+        train(config, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()

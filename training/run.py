@@ -97,7 +97,6 @@ def train(
     the frozen model of the policy-shift penalty (``kl`` section), also logged as ``shift_kl``.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     config_path = out / "config.yaml"
     if resume:
         if not config_path.exists():
@@ -108,9 +107,10 @@ def train(
         elif OmegaConf.to_container(trainer.config) != OmegaConf.to_container(saved):
             raise ValueError(f"the given trainer's config differs from {config_path}")
     else:
-        trainer = trainer if trainer is not None else Trainer(config)
+        trainer = trainer if trainer is not None else Trainer(config)  # validates the config before out_dir exists
         if checkpoint.latest_step(out) is not None:
             raise ValueError(f"{out} already holds checkpoints; pass resume=True (--resume) or choose a new directory")
+        out.mkdir(parents=True, exist_ok=True)
         OmegaConf.save(trainer.config, config_path)
     cfg = trainer.config
     log = MetricsLog(out / "metrics.jsonl")
