@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import time
 from pathlib import Path
@@ -98,19 +97,6 @@ def refuse_non_finite(tensors: dict[str, np.ndarray], what: str = "the parameter
         )
 
 
-def strict_json(value):
-    """``value`` with every non-finite float replaced by ``None`` (the manifest is strict JSON)."""
-    if isinstance(value, dict):
-        return {str(k): strict_json(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict_json(v) for v in value]
-    if isinstance(value, (float, np.floating)) and not math.isfinite(float(value)):
-        return None
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def with_worker_check(plan_params, enabled: bool = True):
     """``(plan_params, manifest section)``: an exported policy's DWA worker check, on unless ``enabled`` is ``False``.
 
@@ -151,6 +137,8 @@ def build_manifest(
     worker_check: dict | None = None,
 ) -> dict:
     """The manifest of an export (unsealed: :func:`export.manifest.seal` records its digest)."""
+    from training.strict_json import sanitize  # the exporter's training side (the rover install has no training/)
+
     dtype = str(np.dtype(getattr(network, "dtype", np.float32)))
     trained_lookahead = trained_lookahead or planner.lookahead_mode
     look_note = (
@@ -234,7 +222,7 @@ def build_manifest(
         },
         "worker_check": worker_check
         or {"enabled": _scalar(plan_params.worker_horizon) > 0, "source": "the planner parameters given"},
-        "training": strict_json(training or {}),
+        "training": sanitize(training or {})[0],  # the manifest is strict JSON
         "onnx": None,
     }
     if dtype != "float32":

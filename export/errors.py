@@ -17,3 +17,9 @@ class ArtifactError(ExportError, ValueError):
 
 class NodeConfigError(ExportError, ValueError):
     """A setting of the rover node (``export/node_core.py``, ``export/ros2_node.py``) is missing or out of range."""
+
+
+def short_repr(value, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for error messages about arbitrary input."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

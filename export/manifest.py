@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 from export import value_networks
 from export.dwa import CANDIDATE_SETS
-from export.errors import ArtifactError
+from export.errors import ArtifactError, short_repr
 from export.features import FEATURE_VERSION
 from export.kinematics import MODELS as KINEMATICS
 
@@ -248,8 +248,7 @@ def seal(manifest: dict) -> dict:
 
 
 def _short(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+    return short_repr(value, 60)
 
 
 def _object(manifest: dict, key: str) -> dict:

@@ -79,11 +79,11 @@ from typing import Any
 
 import numpy as np
 
-from export.errors import InvalidInput, NodeConfigError
+from export.errors import InvalidInput, NodeConfigError, short_repr
 from export.runtime import Runtime, load_artifact
 from export.tasks import Key, KeyPress, SiteConfig, TaskConfig, TaskError, TaskManager, TaskState, parse_key
 from export.tracking import CameraFrame, TrackedWorkers, TrackerConfig, TrackingError, WorkerTracker
-from export.types import ObstaclesInput, RobotInput, WorkersInput, as_input, as_numeric, seconds
+from export.types import ObstaclesInput, RobotInput, WorkersInput, as_input, as_numeric, finite_number, seconds
 
 __all__ = [
     "MIN_PUBLISH_RATE",
@@ -121,25 +121,7 @@ def _wrap(angle: float) -> float:
 
 
 def _finite(owner: str, name: str, value) -> float:
-    return seconds(f"{owner}.{name}", value) if name == "stamp" else _number(f"{owner}.{name}", value)
-
-
-def _number(label: str, value) -> float:
-    """A finite float (no booleans, strings or ints beyond float range), else :class:`InvalidInput`."""
-    if isinstance(value, (bool, np.bool_, str, bytes)):
-        raise InvalidInput(f"{label} must be a number, got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError, OverflowError):
-        raise InvalidInput(f"{label} must be a number, got {_short(value)}") from None
-    if not math.isfinite(out):
-        raise InvalidInput(f"{label} must be finite, got {value!r}")
-    return out
-
-
-def _short(value, limit: int = 80) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    return seconds(f"{owner}.{name}", value) if name == "stamp" else finite_number(f"{owner}.{name}", value)
 
 
 def _points(owner: str, name: str, value, n: int | None = None) -> np.ndarray:
@@ -219,11 +201,11 @@ class DetectionsInput:
         pos = _points("detections", "positions", self.positions)
         object.__setattr__(self, "positions", pos)
         if not isinstance(self.frame, str) or self.frame not in ("robot", "world"):
-            raise InvalidInput(f"detections.frame must be 'robot' or 'world', got {_short(self.frame)}")
+            raise InvalidInput(f"detections.frame must be 'robot' or 'world', got {short_repr(self.frame)}")
         try:
             hash(self.camera_id)
         except TypeError:
-            raise InvalidInput(f"detections.camera_id must be hashable, got {_short(self.camera_id)}") from None
+            raise InvalidInput(f"detections.camera_id must be hashable, got {short_repr(self.camera_id)}") from None
         n = len(pos)
         conf = np.ones(n) if self.confidences is None else as_numeric("detections.confidences", self.confidences)
         if conf.size == 0:
@@ -262,7 +244,7 @@ class PeopleInput:
         if ids is not None and ids.size == 0:
             ids = np.zeros(0, np.int64)
         if ids is None or ids.shape != (n,) or not np.issubdtype(ids.dtype, np.integer):
-            raise InvalidInput(f"people.ids must be {n} integers, got {_short(self.ids)}")
+            raise InvalidInput(f"people.ids must be {n} integers, got {short_repr(self.ids)}")
         unique, counts = np.unique(ids, return_counts=True)
         if np.any(counts > 1):
             raise InvalidInput(f"people.ids must be distinct: {unique[counts > 1].tolist()} repeated")
@@ -298,7 +280,7 @@ class ScanInput:
             object.__setattr__(self, name, _finite("scan", name, getattr(self, name)))
         range_max = as_numeric("scan.range_max", self.range_max)
         if range_max.shape != () or math.isnan(range_max):
-            raise InvalidInput(f"scan.range_max must be a number (inf: no limit), got {_short(self.range_max)}")
+            raise InvalidInput(f"scan.range_max must be a number (inf: no limit), got {short_repr(self.range_max)}")
         object.__setattr__(self, "range_max", float(range_max))
         ranges = as_numeric("scan.ranges", self.ranges).reshape(-1)
         object.__setattr__(self, "ranges", ranges)  # NaN / inf allowed: they mean "no return"
@@ -777,7 +759,7 @@ class NodeCore:
         for the next decision, which then runs at the next tick."""
         for name, value in (("zone", zone), ("worker_id", worker_id)):
             if value is not None and (not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_))):
-                self._reject("key", InvalidInput(f"{name} must be an integer, got {_short(value)}"))
+                self._reject("key", InvalidInput(f"{name} must be an integer, got {short_repr(value)}"))
         try:
             if isinstance(key, KeyPress):
                 press = key
@@ -875,7 +857,9 @@ class NodeCore:
         try:
             now = seconds("now", now)
         except InvalidInput:
-            return self._publish(self._last_tick, STOP, False, safe_stop=True, reason=f"non-finite clock {_short(now)}")
+            return self._publish(
+                self._last_tick, STOP, False, safe_stop=True, reason=f"non-finite clock {short_repr(now)}"
+            )
         if self._last_tick is not None and now < self._last_tick:
             back = self._last_tick - now
             if back > self.config.clock_jitter:

@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from export.errors import InvalidInput
+from export.errors import InvalidInput, short_repr
 
 F32 = np.float32
 F64 = np.float64
@@ -43,16 +43,13 @@ def as_numeric(label: str, value) -> np.ndarray:
         if arr.dtype.kind == "O":  # e.g. Python ints beyond int64, mixed containers
             arr = arr.astype(np.float64)
     except Exception as error:  # noqa: BLE001 - any conversion failure is the caller's malformed input
-        raise InvalidInput(f"{label} must be numeric, got {_short(value)} ({type(error).__name__}: {error})") from None
+        raise InvalidInput(
+            f"{label} must be numeric, got {short_repr(value)} ({type(error).__name__}: {error})"
+        ) from None
     if arr.dtype.kind not in "iuf":
-        raise InvalidInput(f"{label} must be numeric, got {_short(value)} (dtype {arr.dtype})")
+        raise InvalidInput(f"{label} must be numeric, got {short_repr(value)} (dtype {arr.dtype})")
     with np.errstate(over="ignore"):
         return arr.astype(np.float64, copy=False)
-
-
-def _short(value, limit: int = 80) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def as_array(label: str, value, shape: tuple, dtype=F32) -> np.ndarray:
@@ -64,7 +61,7 @@ def as_array(label: str, value, shape: tuple, dtype=F32) -> np.ndarray:
         raise InvalidInput(f"{label} must have shape {want}, got {arr.shape}")
     if not (np.abs(arr) <= _F32_MAX).all():  # NaN / inf (never <=), or beyond float32's range
         what = "contains NaN or inf" if not np.isfinite(arr).all() else "overflows float32"
-        raise InvalidInput(f"{label} {what}: {_short(arr.tolist())}")
+        raise InvalidInput(f"{label} {what}: {short_repr(arr.tolist())}")
     return arr.astype(dtype)
 
 
@@ -94,17 +91,23 @@ def _scalar(owner: str, name: str, value, positive: bool = False) -> F32:
     return F32(arr)
 
 
-def seconds(label: str, value) -> float:
-    """A time stamp or clock reading as a finite float (no booleans or strings), else :class:`InvalidInput`."""
+def finite_number(label: str, value, kind: str = "a number") -> float:
+    """``value`` as a finite float (no booleans, strings or ints beyond float range), else :class:`InvalidInput`
+    saying ``label`` must be ``kind``."""
     if isinstance(value, (bool, np.bool_, str, bytes)):
-        raise InvalidInput(f"{label} must be a number of seconds, got {_short(value)}")
+        raise InvalidInput(f"{label} must be {kind}, got {short_repr(value)}")
     try:
         out = float(value)
     except (TypeError, ValueError, OverflowError):
-        raise InvalidInput(f"{label} must be a number of seconds, got {_short(value)}") from None
+        raise InvalidInput(f"{label} must be {kind}, got {short_repr(value)}") from None
     if not math.isfinite(out):
-        raise InvalidInput(f"{label} must be finite, got {_short(value)}")
+        raise InvalidInput(f"{label} must be finite, got {short_repr(value)}")
     return out
+
+
+def seconds(label: str, value) -> float:
+    """A time stamp or clock reading as a finite float (no booleans or strings), else :class:`InvalidInput`."""
+    return finite_number(label, value, "a number of seconds")
 
 
 def _optional_stamp(owner: str, value) -> float | None:

@@ -65,6 +65,19 @@ def _check_overrides(overrides) -> None:
                 raise ValueError(f"override {item!r}: the value is {_yaml_problem(error)}") from None
 
 
+def _config_or_resume(args, default: str, what: str):
+    """``(out, config)`` of a train / curriculum command: its output directory (default ``runs/<preset>``) and the
+    loaded config with its overrides, or ``None`` under ``--resume`` (which takes the saved config, so no overrides)."""
+    import configs
+
+    preset, overrides = _preset_and_overrides(args, default)
+    out = args.out or str(Path("runs") / Path(preset).stem)
+    if args.resume and overrides:
+        raise ValueError(f"--resume continues the {what} in {out} with its saved config; got overrides {overrides}")
+    _check_overrides(overrides)
+    return out, None if args.resume else configs.load(preset, overrides)
+
+
 def _preset_and_overrides(args, default: str) -> tuple[str, list[str]]:
     """The positional ``CONFIG`` and ``OVERRIDES``. A first positional with ``=`` is an override of the default
     preset (``jaxnav train seed=1``), not a preset name (nor ignored under ``--resume``)."""
@@ -283,15 +296,9 @@ def cmd_render_episode(args) -> int:
 def cmd_train(args) -> int:
     from rich.console import Console
 
-    import configs
     from training.run import train
 
-    preset, overrides = _preset_and_overrides(args, TRAIN_PRESET)
-    out = args.out or str(Path("runs") / Path(preset).stem)
-    if args.resume and overrides:
-        raise ValueError(f"--resume continues the run in {out} with its saved config; got overrides {overrides}")
-    _check_overrides(overrides)
-    config = None if args.resume else configs.load(preset, overrides)
+    out, config = _config_or_resume(args, TRAIN_PRESET, "run")
     with _no_empty_directory_left(out):
         result = train(config, out, resume=args.resume, progress=not args.quiet)
     if result.get("test"):
@@ -1210,15 +1217,9 @@ def cmd_curriculum(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    import configs
     from training.curriculum import run_curriculum
 
-    preset, overrides = _preset_and_overrides(args, CURRICULUM_PRESET)
-    out = args.out or str(Path("runs") / Path(preset).stem)
-    if args.resume and overrides:
-        raise ValueError(f"--resume continues the curriculum in {out} with its saved config; got overrides {overrides}")
-    _check_overrides(overrides)
-    config = None if args.resume else configs.load(preset, overrides)
+    out, config = _config_or_resume(args, CURRICULUM_PRESET, "curriculum")
     with _no_empty_directory_left(out):
         summary = run_curriculum(config, out, resume=args.resume, progress=not args.quiet)
     table = Table(title=f"{summary['name']}: per-stage test episodes and policy shift")
