@@ -122,11 +122,21 @@ def test_require_finite_names_the_first_non_finite_leaf():
 def test_metrics_and_results_are_strict_json_with_non_finite_values_as_null(tmp_path):
     """A NaN loss was written as a bare ``NaN`` token; now ``null``, with the nulled keys listed."""
     log = MetricsLog(tmp_path / "metrics.jsonl")
-    log.write({"phase": "rl", "episodes": 5, "loss": float("nan"), "kl": np.float32(np.inf), "ok": np.float32(1.5)})
-    (tmp_path / "metrics.jsonl").open("a").write('{"phase": "rl", "episodes": 9, "loss": NaN}\n')  # an old log
-    log.truncate_after(5)
+    entry = {"phase": "rl", "iteration": 1, "episodes": 5, "loss": float("nan"), "kl": np.float32(np.inf)}
+    log.write({**entry, "ok": np.float32(1.5)})
+    old = '{"phase": "rl", "iteration": 2, "episodes": 9, "loss": NaN}\n'  # a log written before strict JSON
+    (tmp_path / "metrics.jsonl").open("a").write(old)
+    log.truncate_after(1)
     (entry,) = [_strict_loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    assert entry == {"phase": "rl", "episodes": 5, "loss": None, "kl": None, "ok": 1.5, "non_finite": ["loss", "kl"]}
+    assert entry == {
+        "phase": "rl",
+        "iteration": 1,
+        "episodes": 5,
+        "loss": None,
+        "kl": None,
+        "ok": 1.5,
+        "non_finite": ["loss", "kl"],
+    }
     text = strict_json.dumps({"test": {"nav_time": float("-inf"), "rates": (0.5, float("nan"))}})
     assert _strict_loads(text) == {"test": {"nav_time": None, "rates": [0.5, None]}}
 

@@ -19,6 +19,7 @@ OPTIMIZERS = ("sgd", "adam")
 SCENARIOS = ("circle_crossing", "square_crossing", "site")
 DEMONSTRATORS = ("orca", "dwa")
 KL_MODES = ("shift", "softmax")
+ALGORITHMS = ("episodic", "parallel")
 
 
 @dataclass
@@ -69,8 +70,18 @@ class ImitationSection:
 
 @dataclass
 class ReinforcementSection:
-    episodes: int = 10000
-    parallel_envs: int = 50  # episodes collected per iteration
+    """Deep V-learning. ``episodic`` is CrowdNav's recipe: each iteration plays ``parallel_envs`` whole episodes
+    (budget ``episodes``) and stores one-step TD targets of the successes and collisions. ``parallel`` keeps
+    ``parallel_envs`` environments running across iterations (an env that finishes starts its next episode at
+    once), plays ``rollout_steps`` steps of all of them per iteration and stores TD(``td_lambda``) targets of
+    every step (budget ``env_steps``); see training/trainer.py."""
+
+    algorithm: str = "episodic"
+    episodes: int = 10000  # episodic: RL episodes
+    env_steps: int = 0  # parallel: env steps (parallel_envs x rollout_steps per iteration)
+    rollout_steps: int = 32  # parallel: steps of every env per iteration
+    td_lambda: float = 0.9  # parallel: the TD(lambda) target's lambda (0: CrowdNav's one-step target)
+    parallel_envs: int = 50  # episodic: episodes per iteration; parallel: environments
     updates_per_iteration: int = 100
     batch_size: int = 100
     learning_rate: float = 0.001
@@ -79,14 +90,14 @@ class ReinforcementSection:
     epsilon_start: float = 0.5
     epsilon_end: float = 0.1
     epsilon_decay: int = 4000  # episodes
-    target_update_interval: int = 50  # episodes
+    target_update_interval: int = 50  # episodic: episodes (parallel: the targets use the acting model)
     capacity: int = 100000
 
 
 @dataclass
 class EvalSection:
     val_episodes: int = 100
-    val_interval: int = 1000  # episodes
+    val_interval: int = 1000  # RL episodes (episodic) or env steps (parallel) between validations
     test_episodes: int = 500
 
 
@@ -199,6 +210,7 @@ def validate(config: DictConfig) -> None:
         "rl.learning_rate",
         "rl.capacity",
         "rl.target_update_interval",
+        "rl.rollout_steps",
         "rl.epsilon_decay",
         "eval.val_interval",
         "checkpoint_interval",
@@ -208,6 +220,7 @@ def validate(config: DictConfig) -> None:
         "imitation.episodes",
         "imitation.epochs",
         "rl.episodes",
+        "rl.env_steps",
         "rl.updates_per_iteration",
         "eval.val_episodes",
         "eval.test_episodes",
@@ -235,6 +248,7 @@ def validate(config: DictConfig) -> None:
         ("env.scenario", SCENARIOS),
         ("imitation.demonstrator", DEMONSTRATORS),
         ("kl.mode", KL_MODES),
+        ("rl.algorithm", ALGORITHMS),
         ("planner.value_backend", value_backends.names()),
     )
     for path, allowed in choices:
@@ -255,5 +269,8 @@ def validate(config: DictConfig) -> None:
         )
     if config.devices < 0:
         raise ValueError(f"devices must be >= 0 (0 = all local devices), got {config.devices}")
-    if config.imitation.episodes == 0 and config.rl.episodes == 0:
-        raise ValueError("nothing to train: imitation.episodes and rl.episodes are both 0")
+    if not 0.0 <= config.rl.td_lambda <= 1.0:
+        raise ValueError(f"rl.td_lambda must be in [0, 1], got {config.rl.td_lambda}")
+    budget = "rl.env_steps" if config.rl.algorithm == "parallel" else "rl.episodes"
+    if config.imitation.episodes == 0 and OmegaConf.select(config, budget) == 0:
+        raise ValueError(f"nothing to train: imitation.episodes and {budget} are both 0")

@@ -10,13 +10,15 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from envs.crowdnav import COLLISION, REACH_GOAL, TIMEOUT
 from envs.episodes import EpisodeLog
+from envs.wrappers import reset_finished
 
 
 class Trajectory(NamedTuple):
@@ -143,3 +145,111 @@ def episode_log(trajectory: Trajectory, gamma_bar) -> EpisodeLog:
         active=swap(trajectory.active),
         robot_position=swap(trajectory.robot_position),
     )
+
+
+# ---------------------------------------------------------------------- continuing environments (parallel learner)
+
+
+@struct.dataclass
+class EnvCarry:
+    """The parallel learner's environments between iterations: each plays its own episode, across iterations."""
+
+    state: Any  # (E, ...) env states, mid-episode
+    episode: jnp.ndarray  # (E,) int32: the train-episode index each env plays (its reset key and epsilon)
+    next_episode: jnp.ndarray  # () int32: the next unused train-episode index
+
+
+class Segment(NamedTuple):
+    """``K`` steps of ``E`` continuing envs, time-major ``(K, E, ...)``; an env that finishes resets at once."""
+
+    state: jnp.ndarray  # (K, E, N, F) network input before the step
+    mask: jnp.ndarray  # (K, E, N)
+    reward: jnp.ndarray  # (K, E)
+    terminated: jnp.ndarray  # (K, E) the step ended its episode in a terminal state (no bootstrap)
+    done: jnp.ndarray  # (K, E) the step ended its episode (terminal or timeout); the next step is a new episode
+    next_value: jnp.ndarray  # (K, E) the bootstrap model's value of the state the step reached (before any reset)
+    outcome: jnp.ndarray  # (K, E) outcome code of the step
+    time: jnp.ndarray  # (K, E) episode time after the step
+    explored: jnp.ndarray  # (K, E)
+    shift_kl: jnp.ndarray  # (K, E)
+    agreement: jnp.ndarray  # (K, E)
+
+
+def start_envs(env, env_params, reset_keys, episodes) -> EnvCarry:
+    """``E`` envs, env ``i`` at the start of train episode ``episodes[i]`` (``reset_keys(episodes)`` draws it)."""
+    state = jax.vmap(env.reset, (0, None))(reset_keys(episodes), env_params)[1]
+    return EnvCarry(state=state, episode=episodes, next_episode=jnp.max(episodes) + 1)
+
+
+def collect_segment(
+    env,
+    env_params,
+    policy: Callable,
+    featurize: Callable,
+    bootstrap: Callable,
+    carry: EnvCarry,
+    key,
+    num_steps: int,
+    reset_keys: Callable,
+    reset_chunk_fraction: float = 1.0 / 16.0,
+) -> tuple[EnvCarry, Segment]:
+    """Play ``num_steps`` steps of every env of ``carry``; an env whose episode ends starts the next unused train
+    episode at once (:func:`envs.wrappers.reset_finished`: only the finished envs are reset).
+
+    ``policy(key, state, episode) -> (action, explored, (shift_kl, agreement))`` for one env (``episode``: the
+    index of the episode it plays, e.g. for its epsilon); ``featurize(state) -> (input, mask)``;
+    ``bootstrap(inputs (E, N, F), masks (E, N)) -> (E,)`` values the states the step reached, before a reset
+    replaces them (a timeout's last state is bootstrapped, not valued as the fresh episode);
+    ``reset_keys(episodes (E,)) -> (E,)`` keys of train episodes. Step ``t`` draws its keys from
+    ``fold_in(key, t)``.
+    """
+    count = carry.episode.shape[0]
+    chunk = max(1, int(reset_chunk_fraction * count + 0.999))
+
+    def step(carry: EnvCarry, t):
+        keys = jax.random.split(jax.random.fold_in(key, t), count)
+        action, explored, (shift_kl, agreement) = jax.vmap(policy)(keys, carry.state, carry.episode)
+        inputs, mask = jax.vmap(featurize)(carry.state)
+        _, reached, reward, terminated, truncated, info = jax.vmap(env.step, (0, 0, 0, None))(
+            keys, carry.state, action, env_params
+        )
+        done = terminated | truncated
+        next_value = bootstrap(*jax.vmap(featurize)(reached))
+        episode = jnp.where(done, carry.next_episode + jnp.cumsum(done, dtype=jnp.int32) - 1, carry.episode)
+        reset = lambda k: jax.vmap(env.reset, (0, None))(k, env_params)[1]  # noqa: E731
+        state = reset_finished(reset, reset_keys(episode), done, reached, chunk)
+        record = Segment(
+            state=inputs,
+            mask=mask,
+            reward=reward,
+            terminated=terminated,
+            done=done,
+            next_value=next_value,
+            outcome=info["outcome"],
+            time=info["time"],
+            explored=explored,
+            shift_kl=shift_kl,
+            agreement=agreement,
+        )
+        next_carry = EnvCarry(
+            state=state, episode=episode, next_episode=carry.next_episode + jnp.sum(done, dtype=jnp.int32)
+        )
+        return next_carry, record
+
+    return jax.lax.scan(step, carry, jnp.arange(num_steps, dtype=jnp.int32))
+
+
+def lambda_returns(reward, terminated, done, next_value, gamma_bar, td_lambda):
+    """TD(lambda) targets of a segment, ``(K, E)``, computed backwards:
+    ``G_t = r_t + gamma_bar * B_t`` with ``B_t = 0`` after a terminal step, ``V(s'_t)`` after a timeout or on the
+    segment's last step, else ``(1 - lambda) V(s'_t) + lambda G_{t+1}``. ``lambda = 0`` is CrowdNav's one-step
+    target ``r + gamma_bar V(s')``; ``lambda = 1`` the Monte-Carlo return, bootstrapped where the episode is cut."""
+
+    def back(future, step):
+        r, term, finished, value = step
+        blend = jnp.where(finished, value, (1.0 - td_lambda) * value + td_lambda * future)
+        target = r + gamma_bar * jnp.where(term, 0.0, blend)
+        return target, target
+
+    _, targets = jax.lax.scan(back, next_value[-1], (reward, terminated, done, next_value), reverse=True)
+    return targets

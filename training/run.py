@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 import configs
 from jaxnav.provenance import provenance
 from training import checkpoint, strict_json
+from training import trainer as trainer_module
 from training.trainer import Trainer
 
 
@@ -34,7 +35,8 @@ class MetricsLog:
     def __init__(self, path: Path):
         self.path = path
 
-    def truncate_after(self, episodes: int) -> None:
+    def truncate_after(self, iteration: int) -> None:
+        """Keep the imitation entry and the RL entries up to ``iteration`` (a restored checkpoint's)."""
         if not self.path.exists():
             return
         kept = []
@@ -43,7 +45,7 @@ class MetricsLog:
                 continue
             entry = json.loads(line)  # a log written before strict JSON may hold NaN tokens: rewritten below
             phase = entry.get("phase")
-            if phase == "il" or (phase != "test" and entry.get("episodes", 0) <= episodes):
+            if phase == "il" or (phase == "rl" and entry.get("iteration", 0) <= iteration):
                 kept.append(json.dumps(strict_json.entry(entry), allow_nan=False))
         self.path.write_text("".join(line + "\n" for line in kept))
 
@@ -116,8 +118,8 @@ def train(
     log = MetricsLog(out / "metrics.jsonl")
     started = time.perf_counter()
     run_provenance = provenance()  # taken at the start: the code that trained, not whatever is checked out later
-    rl_iterations = math.ceil(cfg.rl.episodes / cfg.rl.parallel_envs) if cfg.rl.episodes else 0
-    val_every = max(1, cfg.eval.val_interval // cfg.rl.parallel_envs)
+    rl_iterations = trainer_module.rl_iterations(cfg.rl)
+    val_every = max(1, cfg.eval.val_interval // trainer_module.iteration_size(cfg.rl))
 
     with _progress(progress) as bar:
         ts = None
@@ -125,7 +127,7 @@ def train(
             template = trainer.checkpoint_template()
             ts, meta = checkpoint.restore(out, template)
             require_finite_state(ts, f"cannot resume: checkpoint step {int(ts.iteration)} under {out}")
-            log.truncate_after(int(ts.episodes))
+            log.truncate_after(int(ts.iteration))
             elapsed_before = float(meta.get("wall_seconds", 0.0))
         else:
             log.path.unlink(missing_ok=True)
@@ -143,6 +145,7 @@ def train(
         done_iterations = int(ts.iteration)
         task = bar.add_task("deep V-learning", total=rl_iterations, completed=done_iterations)
         this_call = 0
+        meter = Throughput(int(ts.env_steps))
         while int(ts.iteration) < rl_iterations:
             ts, metrics = trainer._rl_iteration(ts, reference_params)
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
@@ -152,7 +155,9 @@ def train(
                 "phase": "rl",
                 "iteration": iteration,
                 "episodes": int(ts.episodes),
+                "env_steps": int(ts.env_steps),
                 **metrics,
+                **meter.update(int(ts.env_steps)),
                 "wall_seconds": wall,
             }
             if cfg.rl.updates_per_iteration and not math.isfinite(metrics["loss"]):
@@ -166,11 +171,7 @@ def train(
                 val = trainer.evaluate(ts.net_params, "val", cfg.eval.val_episodes) if cfg.eval.val_episodes else {}
                 entry.update({f"val_{k}": v for k, v in val.items()})
             log.write(entry)
-            bar.update(
-                task,
-                completed=iteration,
-                description=f"deep V-learning (success {metrics['train_success']:.2f}, eps {metrics['epsilon']:.2f})",
-            )
+            bar.update(task, completed=iteration, description=rl_description(entry))
             this_call += 1
             stopping = stop_after_iterations is not None and this_call >= stop_after_iterations
             if iteration % cfg.checkpoint_interval == 0 or iteration == rl_iterations or stopping:
@@ -188,6 +189,8 @@ def train(
         "seed": cfg.seed,
         "train_seconds": train_seconds,
         "rl_episodes": int(ts.episodes),
+        "rl_env_steps": int(ts.env_steps),
+        "rl_env_steps_per_second": meter.summary(),
         "test": test,
         "config": OmegaConf.to_container(cfg, resolve=True),
         "provenance": run_provenance,
@@ -201,6 +204,45 @@ def train(
     except Exception as error:  # a plotting failure must not lose a finished run
         results["plot_error"] = repr(error)
     return results
+
+
+class Throughput:
+    """Env steps per second inside training, measured on the host between RL iterations (each iteration's
+    metrics are read back, so the time between two reads is the iteration's device time plus the loop's).
+    The first iteration of a call includes its compilation: it is reported apart (``first_iteration_seconds``)
+    and left out of the steady rate."""
+
+    def __init__(self, env_steps: int):
+        self.last_steps, self.last_time = env_steps, time.perf_counter()
+        self.first_seconds = None
+        self.steady_steps, self.steady_seconds = 0, 0.0
+
+    def update(self, env_steps: int) -> dict:
+        now = time.perf_counter()
+        steps, seconds = env_steps - self.last_steps, now - self.last_time
+        self.last_steps, self.last_time = env_steps, now
+        if self.first_seconds is None:
+            self.first_seconds = seconds
+            return {"first_iteration_seconds": seconds}
+        self.steady_steps += steps
+        self.steady_seconds += seconds
+        return {"env_steps_per_second": steps / seconds if seconds > 0 else None}
+
+    def summary(self) -> float | None:
+        """Steady env steps/s of this call (``None`` with fewer than two iterations)."""
+        return self.steady_steps / self.steady_seconds if self.steady_seconds > 0 else None
+
+
+def rl_description(entry: dict) -> str:
+    """The progress bar's line for an RL iteration: training outcomes, KL (curriculum), steps/s, validation."""
+    parts = [f"success {entry['train_success']:.2f}", f"collision {entry['train_collision']:.2f}"]
+    if "shift_kl" in entry:
+        parts.append(f"KL {entry['shift_kl']:.3g}")
+    if entry.get("env_steps_per_second"):
+        parts.append(f"{entry['env_steps_per_second'] / 1e3:,.0f}k steps/s")
+    if "val_success_rate" in entry:
+        parts.append(f"val success {entry['val_success_rate']:.2f}")
+    return "deep V-learning (" + ", ".join(parts) + ")"
 
 
 def load_run(run_dir, overrides: list[str] | None = None, step: int | None = None):

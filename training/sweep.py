@@ -13,7 +13,8 @@ slice of the runs on its own devices and process 0 gathers the results and write
 
 **Axes** (``axes: {path: values}``), all traced, so they never recompile:
 
-* ``kl.weight``, ``rl.learning_rate``, ``rl.episodes`` (stage length) and ``env.params.<path>``
+* ``kl.weight``, ``rl.learning_rate``, ``rl.episodes`` / ``rl.env_steps`` (stage length, episodic / parallel
+  learner) and ``env.params.<path>``
   (e.g. ``env.params.collision_penalty``, ``env.params.sensor.position_noise_std``) apply to every
   fine-tuning stage; prefix ``stages.<name>.`` to target one stage.
 * Stage lengths are traced through masking: a run whose stage is over keeps its state while the
@@ -51,7 +52,8 @@ from training import checkpoint, strict_json
 from training.curriculum import check_compatible, final_params, load_curriculum, stage_config, stage_dir
 
 METHODS = ("grid", "random")
-STAGE_KEYS = ("kl.weight", "rl.learning_rate", "rl.episodes")
+STAGE_KEYS = ("kl.weight", "rl.learning_rate", "rl.episodes", "rl.env_steps")
+BUDGET_KEYS = ("rl.episodes", "rl.env_steps")  # a stage's length: integers
 STATIC_ENV = (
     "layout",
     "layout_pool",
@@ -197,7 +199,7 @@ def run_curriculum_config(curriculum: DictConfig, run: dict) -> DictConfig:
     for path, value in run["values"].items():
         for index, key in axis_targets(curriculum, path):
             overrides = config.stages[index].overrides
-            value_cast = int(round(value)) if key == "rl.episodes" else value
+            value_cast = int(round(value)) if key in BUDGET_KEYS else value
             OmegaConf.update(overrides, key, value_cast, force_add=True)
     return config
 
@@ -214,7 +216,10 @@ def _stage_hyper(config: DictConfig, run: dict, targets: dict[str, list[tuple[in
         kl_weight=jnp.float32(config.kl.weight),
         env_overrides={},
     )
-    episodes = int(config.rl.episodes)
+    from training.trainer import rl_iterations
+
+    budget_key = "rl.env_steps" if config.rl.algorithm == "parallel" else "rl.episodes"
+    budget = int(OmegaConf.select(config, budget_key))
     overrides = {}
     for path, value in run["values"].items():
         for stage, key in targets[path]:
@@ -224,14 +229,18 @@ def _stage_hyper(config: DictConfig, run: dict, targets: dict[str, list[tuple[in
                 hyper = hyper.replace(kl_weight=jnp.float32(value))
             elif key == "rl.learning_rate":
                 hyper = hyper.replace(learning_rate=jnp.float32(value))
-            elif key == "rl.episodes":
-                episodes = int(round(value))
+            elif key in BUDGET_KEYS:
+                if key != budget_key:
+                    raise ValueError(
+                        f"sweep axis {path!r}: stage {index} is trained by the {config.rl.algorithm} learner, "
+                        f"whose length is {budget_key}"
+                    )
+                budget = int(round(value))
             else:
                 overrides[key[len("env.params.") :]] = jnp.float32(value)
-    if episodes < 1:
-        raise ValueError(f"run {run['index']}: stage {index} needs rl.episodes >= 1, got {episodes}")
-    iterations = math.ceil(episodes / config.rl.parallel_envs)
-    return hyper.replace(env_overrides=overrides), iterations
+    if budget < 1:
+        raise ValueError(f"run {run['index']}: stage {index} needs {budget_key} >= 1, got {budget}")
+    return hyper.replace(env_overrides=overrides), rl_iterations(config.rl, budget)
 
 
 def _stack(trees):
@@ -352,7 +361,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                 final = []
                 for r in range(len(padded)):
                     params_r = jax.tree.map(lambda a, r=r: a[r], reference)
-                    ts = trainer._init_state(params_r, memory)
+                    ts = trainer._init_state(params_r, memory, hypers[r])
                     for _ in range(lengths[r]):
                         ts, _ = trainer._rl_iteration(ts, params_r, hypers[r])
                     final.append(ts.net_params)
@@ -361,8 +370,8 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                 last_metrics = None
             else:
                 iteration = _batched_iteration(trainer)
-                ts = shard(jax.jit(jax.vmap(trainer.init_train_state, in_axes=(0, None)))(reference, memory))
                 hyper = shard(_stack(list(hypers)))
+                ts = shard(jax.jit(jax.vmap(trainer.init_train_state, in_axes=(0, None, 0)))(reference, memory, hyper))
                 lengths_arr = np.array(lengths)
                 reference = shard(reference)
                 last_metrics = None

@@ -14,10 +14,19 @@ played ``parallel_envs`` at a time instead of one by one:
 A whole RL iteration (collection, targets, insertion, updates) is one jitted function of the
 :class:`TrainState`, and its randomness is ``fold_in(seed, iteration)``: a run is a function of its
 config and seed, and resuming from a checkpoint gives the same parameters as never stopping.
+
+``rl.algorithm: parallel`` is the same value learning at GPU scale (docs/differences.md says what departs from
+CrowdNav and why): ``parallel_envs`` (thousands of) environments keep running across iterations, an env that
+finishes starts its next train episode at once, so no step waits for the longest episode of a batch. Each
+iteration plays ``rollout_steps`` steps of every env with the epsilon-greedy lookahead policy, stores every step
+with its TD(``td_lambda``) target (bootstrapped from the acting model's values; a timeout is bootstrapped from its
+last state instead of being discarded) and takes ``updates_per_iteration`` minibatch steps from the memory. The
+environments are part of the :class:`TrainState`, so a checkpoint resumes mid-episode exactly.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
@@ -59,8 +68,10 @@ class TrainState:
     target_params: Any
     opt_state: Any
     memory: replay.ReplayMemory
-    episodes: jnp.ndarray  # () int32, RL episodes played
+    episodes: jnp.ndarray  # () int32, RL episodes played (parallel: finished)
     iteration: jnp.ndarray  # () int32, RL iterations done
+    env_steps: jnp.ndarray  # () int32, RL env steps played
+    envs: Any = None  # parallel: the running environments (rollout.EnvCarry); episodic: None
 
 
 def apply_env_overrides(env_params, overrides: dict):
@@ -86,6 +97,20 @@ def make_optimizer(name: str, learning_rate: float, momentum: float):
     if name == "adam":
         return optax.adam(learning_rate)
     raise ValueError(f"unknown optimizer {name!r}")
+
+
+def rl_iterations(rl, budget: int | None = None) -> int:
+    """RL iterations of a run: ``budget`` (default the config's) is RL episodes (episodic) or env steps (parallel)."""
+    if rl.algorithm == "parallel":
+        budget = rl.env_steps if budget is None else budget
+        return math.ceil(budget / (rl.parallel_envs * rl.rollout_steps))
+    budget = rl.episodes if budget is None else budget
+    return math.ceil(budget / rl.parallel_envs)
+
+
+def iteration_size(rl) -> int:
+    """What one RL iteration adds to the budget's unit: episodes (episodic) or env steps (parallel)."""
+    return rl.parallel_envs * (rl.rollout_steps if rl.algorithm == "parallel" else 1)
 
 
 def make_planner_params(values: dict) -> PlannerParams:
@@ -422,7 +447,14 @@ class Trainer:
 
     # ------------------------------------------------------------------ deep V-learning
 
-    def init_train_state(self, net_params, memory) -> TrainState:
+    def init_train_state(self, net_params, memory, hyper: RunHyper | None = None) -> TrainState:
+        """The state before the first RL iteration; the parallel learner's environments start the run's first
+        ``parallel_envs`` train episodes (``hyper``: the run's seed and env overrides, default the config's)."""
+        envs = None
+        if self.config.rl.algorithm == "parallel":
+            hyper = self.default_hyper() if hyper is None else hyper
+            first = jnp.arange(self.config.rl.parallel_envs, dtype=jnp.int32)
+            envs = rollout.start_envs(self.env, self.run_params(hyper), self._reset_keys(hyper), first)
         return TrainState(
             net_params=net_params,
             target_params=net_params,
@@ -430,15 +462,25 @@ class Trainer:
             memory=memory,
             episodes=jnp.int32(0),
             iteration=jnp.int32(0),
+            env_steps=jnp.int32(0),
+            envs=envs,
         )
 
+    def _reset_keys(self, hyper: RunHyper):
+        """``episodes (E,) -> (E,)`` reset keys of train episodes: RL continues the train stream after imitation."""
+        offset = self.config.imitation.episodes
+        return lambda episodes: jax.vmap(lambda k: jax.random.split(k)[0])(_train_keys(hyper.seed, episodes + offset))
+
     def rl_iteration(self, ts: TrainState, reference_params=None, hyper: RunHyper | None = None):
-        """One jitted iteration: play ``parallel_envs`` episodes, store TD targets, take the updates.
+        """One jitted iteration: play (``episodic``: ``parallel_envs`` episodes; ``parallel``: ``rollout_steps``
+        steps of the running envs), store TD targets, take the updates.
 
         With ``reference_params`` (a curriculum stage's frozen starting model) every visited state also
         yields ``KL(P_reference || P)`` over the admissible candidates (:mod:`training.shift`), and the
         learning reward is ``r - hyper.kl_weight * KL``.
         """
+        if self.config.rl.algorithm == "parallel":
+            return self.parallel_iteration(ts, reference_params, hyper)
         cfg = self.config.rl
         hyper = self.default_hyper() if hyper is None else hyper
         env_params = self.run_params(hyper)
@@ -474,18 +516,7 @@ class Trainer:
         targets = rollout.td_targets(reward, trajectory.active, next_value, gamma_bar)
         valid = trajectory.active & rollout.stored_episodes(trajectory)[None]
         memory = self._insert_flat(ts.memory, trajectory, targets, valid)
-
-        def update(carry, update_key):
-            params, opt = carry
-            state, mask, value = replay.sample(memory, update_key, cfg.batch_size)
-            loss, grads = jax.value_and_grad(self.loss)(params, state, mask, value)
-            updates, opt = self.rl_optimizer.update(grads, opt, params)
-            updates = jax.tree.map(lambda u: hyper.learning_rate * u, updates)
-            return (optax.apply_updates(params, updates), opt), loss
-
-        (net_params, opt_state), losses = jax.lax.scan(
-            update, (ts.net_params, ts.opt_state), jax.random.split(key_update, cfg.updates_per_iteration)
-        )
+        net_params, opt_state, losses = self._updates(ts, memory, key_update, hyper)
         refresh = (ts.iteration % self.target_every) == 0
         target_params = jax.tree.map(lambda new, old: jnp.where(refresh, new, old), net_params, ts.target_params)
         last, outcome = rollout.episode_end(trajectory)
@@ -515,6 +546,104 @@ class Trainer:
             memory=memory,
             episodes=ts.episodes + count,
             iteration=ts.iteration + 1,
+            env_steps=ts.env_steps + jnp.sum(trajectory.active, dtype=jnp.int32),
+            envs=None,
+        )
+        return new_state, metrics
+
+    def _updates(self, ts: TrainState, memory, key, hyper: RunHyper):
+        """``updates_per_iteration`` minibatch steps on uniform samples of ``memory``: (params, opt state, losses)."""
+        cfg = self.config.rl
+
+        def update(carry, update_key):
+            params, opt = carry
+            state, mask, value = replay.sample(memory, update_key, cfg.batch_size)
+            loss, grads = jax.value_and_grad(self.loss)(params, state, mask, value)
+            updates, opt = self.rl_optimizer.update(grads, opt, params)
+            updates = jax.tree.map(lambda u: hyper.learning_rate * u, updates)
+            return (optax.apply_updates(params, updates), opt), loss
+
+        (net_params, opt_state), losses = jax.lax.scan(
+            update, (ts.net_params, ts.opt_state), jax.random.split(key, cfg.updates_per_iteration)
+        )
+        return net_params, opt_state, losses
+
+    def parallel_iteration(self, ts: TrainState, reference_params=None, hyper: RunHyper | None = None):
+        """The parallel learner's iteration (``rl.algorithm: parallel``, module docstring): ``rollout_steps``
+        steps of the running envs, their TD(lambda) targets into the memory, then the updates."""
+        cfg = self.config.rl
+        hyper = self.default_hyper() if hyper is None else hyper
+        env_params = self.run_params(hyper)
+        gamma_bar = discount(self.plan_params, env_params)
+        key = jax.random.fold_in(jax.random.fold_in(jax.random.key(hyper.seed), 17), ts.iteration)
+        key_collect, key_update = jax.random.split(key)
+
+        def policy(step_key, state, episode):
+            decision = self.decide(
+                ts.net_params,
+                state,
+                key=step_key,
+                epsilon=self.epsilon(episode),
+                env_params=env_params,
+                reference_params=reference_params,
+            )
+            return (
+                decision.action,
+                decision.explored,
+                _no_shift() if reference_params is None else self.shift_of(decision),
+            )
+
+        def bootstrap(inputs, masks):
+            return self.network.apply(ts.net_params, inputs, masks)
+
+        envs, segment = rollout.collect_segment(
+            self.env,
+            env_params,
+            policy,
+            self.featurize,
+            bootstrap,
+            ts.envs,
+            key_collect,
+            cfg.rollout_steps,
+            self._reset_keys(hyper),
+        )
+        reward = segment.reward - hyper.kl_weight * segment.shift_kl
+        targets = rollout.lambda_returns(
+            reward, segment.terminated, segment.done, segment.next_value, gamma_bar, cfg.td_lambda
+        )
+        memory = self._insert_flat(ts.memory, segment, targets, jnp.ones_like(segment.done))
+        net_params, opt_state, losses = self._updates(ts, memory, key_update, hyper)
+        finished = segment.done
+        ended = jnp.maximum(jnp.sum(finished), 1)
+        rate = lambda code: jnp.sum(finished & (segment.outcome == code)) / ended  # noqa: E731
+        success = finished & (segment.outcome == 3)
+        steps = segment.done.size
+        metrics = {
+            "loss": jnp.mean(losses) if cfg.updates_per_iteration else jnp.float32(jnp.nan),
+            "epsilon": jnp.mean(self.epsilon(envs.episode)),
+            "episodes_ended": jnp.sum(finished),
+            "train_success": rate(3),
+            "train_collision": rate(2),
+            "train_timeout": rate(4),
+            "train_nav_time": jnp.sum(jnp.where(success, segment.time, 0.0)) / jnp.maximum(jnp.sum(success), 1),
+            "memory_size": memory.size,
+            "explored_fraction": jnp.mean(segment.explored),
+        }
+        if self.site:
+            metrics["train_clutter_collision"] = rate(5)
+            metrics["train_task_failure"] = rate(6)
+        if reference_params is not None:
+            metrics["shift_kl"] = jnp.mean(segment.shift_kl)
+            metrics["agreement"] = jnp.mean(segment.agreement)
+        new_state = TrainState(
+            net_params=net_params,
+            target_params=net_params,
+            opt_state=opt_state,
+            memory=memory,
+            episodes=ts.episodes + jnp.sum(finished, dtype=jnp.int32),
+            iteration=ts.iteration + 1,
+            env_steps=ts.env_steps + jnp.int32(steps),
+            envs=envs,
         )
         return new_state, metrics
 
