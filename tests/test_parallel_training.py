@@ -159,3 +159,30 @@ def test_an_interrupted_parallel_run_resumes_exactly(trainer, tmp_path):
     assert _leaves_equal(a.envs, b.envs)
     entries = [json.loads(line) for line in (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()]
     assert [e["iteration"] for e in entries if e["phase"] == "rl"] == [1, 2, 3]
+
+
+@pytest.mark.slow
+def test_a_per_seed_sweep_trains_each_seeds_generic_model_as_its_own_run_would(tmp_path):
+    """``stage0: per_seed``: every seed's stage 0 (imitation, then the parallel learner vmapped over the seeds) is
+    the model ``jaxnav train`` makes for that seed alone, saved as a run directory; the later stages start from it."""
+    from omegaconf import OmegaConf
+
+    from tests.test_curriculum import TINY as CURRICULUM
+    from training.curriculum import load_curriculum, stage_config
+    from training.run import load_run
+    from training.sweep import run_sweep
+
+    parallel = {"algorithm": "parallel", "env_steps": 2 * 4 * 4, "parallel_envs": 4, "rollout_steps": 4}
+    curriculum = OmegaConf.to_container(OmegaConf.merge(CURRICULUM, {"shift_episodes": 0, "base": {"rl": parallel}}))
+    curriculum["stages"][1]["overrides"]["rl"] = {"env_steps": 4 * 4}
+    sweep = {"name": "seeds", "curriculum": curriculum, "seeds": [3, 5], "stage0": "per_seed", "test_episodes": 2}
+    result = run_sweep(sweep, tmp_path / "sweep", progress=False)
+    assert [r["seed"] for r in result["results"]] == [3, 5]
+    config = stage_config(load_curriculum(OmegaConf.merge(curriculum, {"seed": 5})), 0)
+    alone = train(config, tmp_path / "alone", progress=False)
+    _, params_alone, _ = load_run(tmp_path / "alone")
+    _, params_swept, _ = load_run(tmp_path / "sweep" / "00_generic" / "seed_5")
+    flat = lambda tree: np.concatenate([np.ravel(a) for a in jax.tree.leaves(tree)])  # noqa: E731
+    np.testing.assert_allclose(flat(params_swept), flat(params_alone), rtol=1e-4, atol=1e-6)
+    assert result["results"][1]["stages"][0]["test"]["episodes"] == 2
+    assert alone["test"]["episodes"] == 2

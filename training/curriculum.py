@@ -95,18 +95,22 @@ def stage_dir(out: Path, curriculum: DictConfig, index: int) -> Path:
 
 
 def schedule(curriculum: DictConfig) -> list[dict]:
-    """The stage plan: for each stage its name, RL episode range in the curriculum's episode count,
-    and the env it trains on (what a user checks before launching a long run)."""
+    """The stage plan: for each stage its name, learner, RL budget (episodes for the episodic learner, env steps for
+    the parallel one) and the episode range of an episodic stage in the curriculum's episode count, and the env it
+    trains on (what a user checks before launching a long run)."""
     plan, start = [], 0
     for index in range(len(curriculum.stages)):
         config = stage_config(curriculum, index)
         skipped = index == 0 and curriculum.pretrained is not None
-        episodes = 0 if skipped else int(config.rl.episodes)
+        parallel = config.rl.algorithm == "parallel"
+        episodes = 0 if skipped or parallel else int(config.rl.episodes)
         plan.append(
             {
                 "stage": index,
                 "name": curriculum.stages[index].name,
                 "scenario": config.env.scenario,
+                "algorithm": config.rl.algorithm,
+                "rl_env_steps": (0 if skipped else int(config.rl.env_steps)) if parallel else None,
                 "first_episode": start,
                 "last_episode": start + episodes,
                 "imitation_episodes": 0 if skipped else int(config.imitation.episodes),

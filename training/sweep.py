@@ -52,6 +52,7 @@ from training import checkpoint, strict_json
 from training.curriculum import check_compatible, final_params, load_curriculum, stage_config, stage_dir
 
 METHODS = ("grid", "random")
+STAGE0_MODES = ("shared", "per_seed")
 STAGE_KEYS = ("kl.weight", "rl.learning_rate", "rl.episodes", "rl.env_steps")
 BUDGET_KEYS = ("rl.episodes", "rl.env_steps")  # a stage's length: integers
 STATIC_ENV = (
@@ -75,6 +76,7 @@ class SweepConfig:
     samples: int = 8  # random: combinations drawn
     sample_seed: int = 0  # random: the draw's seed
     axes: dict[str, Any] = field(default_factory=dict)
+    stage0: str = "shared"  # shared: one stage-0 model for every run; per_seed: each seed trains its own
     select: str = "success_rate"  # test metric that picks the best run (prefix "-" to minimise)
     test_episodes: int = 100  # per run, on the final stage's test seeds
     devices: int = 0  # local devices the runs are sharded over (0 = all)
@@ -89,6 +91,10 @@ def load_sweep(config: DictConfig | dict) -> tuple[DictConfig, DictConfig]:
         sweep = OmegaConf.merge(OmegaConf.structured(SweepConfig), config)
     except Exception as error:
         raise ValueError(f"invalid sweep config: {error}") from None
+    if sweep.stage0 not in STAGE0_MODES:
+        raise ValueError(f"stage0 must be one of {STAGE0_MODES}, got {sweep.stage0!r}")
+    if sweep.stage0 == "per_seed" and sweep.pretrained:
+        raise ValueError("stage0=per_seed trains stage 0 for every seed; it cannot also start from pretrained")
     if sweep.method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {sweep.method!r}")
     if not sweep.seeds:
@@ -313,8 +319,28 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
     start, stop, per_process = distributed.process_slice(count, process, processes)
     mine = (plan + [plan[-1]] * (per_process * processes - count))[start:stop]
 
-    # stage 0: shared by every run (trained by process 0 alone and broadcast)
-    if curriculum.pretrained is not None:
+    mesh, num_devices = _run_mesh(sweep.devices)
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+    shard = (lambda tree: jax.device_put(tree, sharding)) if not one_by_one else (lambda tree: tree)
+    padded = mine + [mine[-1]] * (-len(mine) % num_devices)  # copies fill the last devices; dropped below
+    stage_records = [[] for _ in padded]
+
+    # stage 0: shared by every run (trained by process 0 alone and broadcast), or one per seed in one batch
+    if sweep.stage0 == "per_seed":
+        if processes > 1:
+            raise ValueError("stage0=per_seed runs in one process (its stage-0 models are written by that process)")
+        config0 = stage_config(curriculum, 0)
+        with _progress(progress) as bar:
+            by_seed, tests0 = _stage0_per_seed(config0, [run["seed"] for run in padded], num_devices, shard, bar)
+        for r, run in enumerate(padded):
+            stage_records[r].append({"stage": 0, "name": curriculum.stages[0].name, "test": tests0[run["seed"]]})
+        if lead:
+            for seed, params in by_seed.items():
+                directory = stage_dir(out, curriculum, 0) / f"seed_{seed}"
+                _save_model(directory, OmegaConf.merge(config0, {"seed": seed}), params, {"seed": seed}, tests0[seed])
+        net_params = _stack([by_seed[run["seed"]] for run in padded])
+        previous_config = config0
+    elif curriculum.pretrained is not None:
         from training.run import load_run
 
         stage0, pretrained, _ = load_run(curriculum.pretrained)
@@ -336,13 +362,8 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
         else:
             pretrained = stage0.init_net_params(jax.random.key(0))  # shapes only: replaced by the broadcast
         pretrained, previous_config = distributed.broadcast_from_first(pretrained), config0
-
-    mesh, num_devices = _run_mesh(sweep.devices)
-    padded = mine + [mine[-1]] * (-len(mine) % num_devices)  # copies fill the last devices; dropped below
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
-    shard = (lambda tree: jax.device_put(tree, sharding)) if not one_by_one else (lambda tree: tree)
-    net_params = _stack([pretrained] * len(padded))
-    stage_records = [[] for _ in padded]
+    if sweep.stage0 == "shared" or curriculum.pretrained is not None:
+        net_params = _stack([pretrained] * len(padded))
     stage_seconds = []
 
     with _progress(progress) as bar:
@@ -447,6 +468,68 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
     return summary
 
 
+def _stage0_per_seed(config0: DictConfig, seeds: list[int], num_devices: int, shard, bar):
+    """Stage 0 for every distinct seed of ``seeds`` as one batch: imitation learning seed by seed (one trainer, the
+    same compiled programs), then the RL iterations vmapped over the seeds. Returns ``({seed: params}, {seed:
+    test summary})``."""
+    from training.trainer import RunHyper, Trainer, rl_iterations
+
+    config0 = OmegaConf.merge(config0, {"devices": 1})
+    trainer = Trainer(config0)
+    distinct = sorted(set(seeds))
+    batch = distinct + [distinct[-1]] * (-len(distinct) % num_devices)
+    task = bar.add_task(f"stage 0 imitation, {len(distinct)} seeds", total=len(distinct))
+    params, memories = [], []
+    for index, seed in enumerate(batch):
+        if index < len(distinct):
+            p, m, _ = trainer.imitation(seed=seed)
+            bar.update(task, advance=1)
+        params.append(p)
+        memories.append(m)
+    hypers = [
+        RunHyper(
+            seed=jnp.int32(seed),
+            learning_rate=jnp.float32(config0.rl.learning_rate),
+            kl_weight=jnp.float32(0.0),
+            env_overrides={},
+        )
+        for seed in batch
+    ]
+    hyper = shard(_stack(hypers))
+    init = jax.jit(jax.vmap(trainer.init_train_state))
+    ts = shard(init(_stack(params), _stack(memories), hyper))
+    iteration = _batched_iteration(trainer)
+    length = rl_iterations(config0.rl)
+    task = bar.add_task(f"stage 0 deep V-learning, {len(distinct)} seeds", total=length)
+    active = shard(jnp.ones(len(batch), bool))
+    for step in range(length):
+        ts, metrics = iteration(ts, None, hyper, active)
+        bar.update(task, completed=step + 1)
+    finite = finite_runs(ts.net_params)
+    if not finite[: len(distinct)].all():
+        bad = [seed for seed, ok in zip(distinct, finite) if not ok]
+        raise checkpoint.NonFiniteError(f"stage 0 diverged for seed(s) {bad}: lower the stage's rl.learning_rate")
+    tests = _batched_test(trainer, ts.net_params, hypers, config0.eval.test_episodes or 100, shard)
+    by_seed = {seed: jax.tree.map(lambda a, i=i: np.asarray(a[i]), ts.net_params) for i, seed in enumerate(distinct)}
+    return by_seed, {seed: tests[i] for i, seed in enumerate(distinct)}
+
+
+def _save_model(directory: Path, config: DictConfig, params, meta: dict, test: dict) -> None:
+    """A trained model as a run directory ``jaxnav eval`` / ``export`` load: its config, a checkpoint holding the
+    parameters (a replay memory of one slot and, for the parallel learner, one env), and ``results.json``."""
+    from training.trainer import Trainer
+
+    config = OmegaConf.merge(config, {"rl": {"capacity": 1, "parallel_envs": 1}})
+    directory.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(config, directory / "config.yaml")
+    trainer = Trainer(config)
+    params = checkpoint.require_finite(params, f"the model saved to {directory}")
+    checkpoint.save(directory, 0, trainer._init_state(params, trainer.empty_memory()), meta)
+    (directory / "results.json").write_text(
+        strict_json.dumps({"config_name": config.name, "seed": int(config.seed), **meta, "test": test}, indent=2)
+    )
+
+
 def _chunked_greedy(program, trainer, params, hypers, phase, episodes, shard, reference=None):
     keys = episode_keys(trainer.config.seed, phase, episodes)
     base = trainer.phase_params(phase)
@@ -537,6 +620,9 @@ def _row(run: dict, axes: list[str]) -> dict:
     row = {"run": run["index"], "seed": run["seed"], **{axis: run["values"].get(axis) for axis in axes}}
     row.update({k: run["test"].get(k) for k in COLUMNS if k in run["test"]})
     for record in run["stages"]:
+        if record["stage"] == 0 and "test" in record:  # stage0=per_seed: the run's own generic model
+            row[f"success_rate[{record['name']}]"] = record["test"].get("success_rate")
+            row[f"collision_rate[{record['name']}]"] = record["test"].get("collision_rate")
         if "shift_kl" in record:
             row[f"shift_kl[{record['name']}]"] = record["shift_kl"]
             row[f"agreement[{record['name']}]"] = record["agreement"]

@@ -273,12 +273,13 @@ class Trainer:
         return jnp.mean((predicted - value) ** 2)
 
     def shard_envs(self, keys):
-        """Spread a batch of per-episode keys over the mesh (a no-op on one device).
+        """Spread a batch of per-episode keys (or any array whose leading axis is the envs) over the mesh (a no-op
+        on one device).
 
         Episodes are independent, so XLA partitions the whole rollout along that axis; the replay
         memory and the updates stay replicated, so results match a single device.
         """
-        if self.mesh is None or keys.shape[0] % self.mesh.size:
+        if self.mesh is None or keys.ndim == 0 or keys.shape[0] % self.mesh.size:
             return keys
         sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("envs"))
         return jax.lax.with_sharding_constraint(keys, sharding)
@@ -370,12 +371,14 @@ class Trainer:
 
     # ------------------------------------------------------------------ imitation learning
 
-    def imitation(self, progress=None, init_net_params=None):
+    def imitation(self, progress=None, init_net_params=None, seed: int | None = None):
         """Collect demonstrations and fit the value network to their returns. Returns (params, memory, stats).
 
-        ``init_net_params`` starts the fit (or, without demonstrations, the run) from a given model."""
+        ``init_net_params`` starts the fit (or, without demonstrations, the run) from a given model; ``seed``
+        (default the config's) draws the demonstrations, the initial network and the minibatches, so one
+        trainer serves the runs of several seeds with the same compiled programs."""
         cfg = self.config.imitation
-        seed = self.config.seed
+        seed = self.config.seed if seed is None else int(seed)
         memory = self.empty_memory()
         outcomes = []
         chunk = cfg.parallel_envs
@@ -602,7 +605,7 @@ class Trainer:
             policy,
             self.featurize,
             bootstrap,
-            ts.envs,
+            jax.tree.map(self.shard_envs, ts.envs),
             key_collect,
             cfg.rollout_steps,
             self._reset_keys(hyper),
