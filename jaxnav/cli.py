@@ -1269,9 +1269,14 @@ def cmd_sweep(args) -> int:
         print(f"process {process} of {processes}: runs split over {processes} processes", flush=True)
     out = args.out or str(Path("runs") / Path(args.config).stem)
     _check_overrides(args.overrides)
-    config = configs.load(args.config, args.overrides)
+    if args.resume:
+        if args.overrides:
+            raise ValueError("--resume continues the sweep in --out with its saved sweep.yaml; it takes no overrides")
+        config = None
+    else:
+        config = configs.load(args.config, args.overrides)
     with _no_empty_directory_left(out):
-        summary = run_sweep(config, out, progress=not args.quiet, one_by_one=args.one_by_one)
+        summary = run_sweep(config, out, progress=not args.quiet, one_by_one=args.one_by_one, resume=args.resume)
     if summary["process"] != 0:
         print(f"process done: {summary['runs']} runs in {summary['wall_seconds']:.0f} s; process 0 writes {out}")
         return 0
@@ -1311,6 +1316,11 @@ def _add_curriculum_commands(sub) -> None:
     sw.add_argument("overrides", nargs="*", help="OmegaConf overrides, e.g. seeds=[0,1] pretrained=runs/x/00_generic")
     sw.add_argument("--out", default=None, help="output directory (default runs/<config>)")
     sw.add_argument("--one-by-one", action="store_true", help="train the runs sequentially (the unbatched reference)")
+    sw.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the sweep in --out from its last finished stage, with its saved sweep.yaml (no overrides)",
+    )
     sw.add_argument("--quiet", action="store_true", help="no progress bars")
     dist = sw.add_argument_group(
         "several hosts",

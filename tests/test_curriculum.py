@@ -170,6 +170,7 @@ def test_tiny_two_stage_curriculum_runs(curriculum_run):
     assert 0.0 <= site["shift"]["agreement"] <= 1.0 and site["shift"]["shift_kl"] >= 0.0
     assert site["test"]["episodes"] == 2 and "clutter_collision_rate" in site["test"]
     assert json.loads((out / "curriculum.json").read_text())["stages"][1]["rl_episodes"] == 4
+    assert (out / "curves.png").stat().st_size > 10_000  # the whole curriculum's curves
     log = [json.loads(line) for line in (out / "01_site" / "metrics.jsonl").read_text().splitlines()]
     assert any("shift_kl" in entry for entry in log if entry.get("phase") == "rl")
     with pytest.raises(ValueError, match="already holds a curriculum"):

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from training import checkpoint, rollout
+from training import checkpoint, rollout, strict_json
 from training.config import structured
 from training.run import MetricsLog, Throughput, train
 from training.trainer import Trainer, iteration_size, rl_iterations
@@ -186,3 +186,19 @@ def test_a_per_seed_sweep_trains_each_seeds_generic_model_as_its_own_run_would(t
     np.testing.assert_allclose(flat(params_swept), flat(params_alone), rtol=1e-4, atol=1e-6)
     assert result["results"][1]["stages"][0]["test"]["episodes"] == 2
     assert alone["test"]["episodes"] == 2
+    # a sweep killed after stage 0 resumes from its saved progress to the same models and results
+    import shutil
+
+    cut = tmp_path / "cut"
+    shutil.copytree(tmp_path / "sweep", cut)
+    shutil.rmtree(cut / "progress" / "checkpoints" / "1")
+    with pytest.raises(ValueError, match="already holds a sweep"):
+        run_sweep(sweep, cut, progress=False)
+    resumed = run_sweep(None, cut, progress=False, resume=True)
+    np.testing.assert_allclose(flat(resumed["net_params"]), flat(result["net_params"]), rtol=1e-6, atol=1e-7)
+
+    def records(summary):  # as the results file holds them (NaN as null), without the timing
+        stages = [[{k: v for k, v in s.items() if "per_second" not in k} for s in r["stages"]] for r in summary]
+        return strict_json.dumps({"stages": stages, "test": [r["test"] for r in summary]})
+
+    assert records(resumed["results"]) == records(result["results"])

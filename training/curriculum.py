@@ -15,6 +15,8 @@ is an ordinary run that ``jaxnav eval`` and ``jaxnav export`` accept).
 * After each later stage the shift it caused is measured on validation episodes of that stage: mean
   KL from the reference to the new model and the agreement of their greedy picks.
 
+After every stage ``curves.png`` is redrawn: the finished stages' training curves end to end.
+
 Resuming (``resume=True``) skips finished stages (``results.json`` present), resumes an interrupted
 one from its checkpoint and goes on; the result is the same as an uninterrupted run.
 """
@@ -195,6 +197,7 @@ def run_curriculum(config: DictConfig | dict, out_dir, resume: bool = False, pro
             entry["shift"] = trainer.policy_shift(params, previous, "val", curriculum.shift_episodes)
         stages.append(entry)
         previous, previous_config = params, config
+        _plot_so_far(out, curriculum, stages)
     summary = {
         "name": curriculum.name,
         "seed": curriculum.seed,
@@ -205,6 +208,24 @@ def run_curriculum(config: DictConfig | dict, out_dir, resume: bool = False, pro
     }
     (out / "curriculum.json").write_text(strict_json.dumps(summary, indent=2))
     return summary
+
+
+def _plot_so_far(out: Path, curriculum: DictConfig, stages: list[dict]) -> None:
+    """``curves.png``: every finished stage's training curves on one axis (redrawn after each stage)."""
+    from training.plots import plot_curriculum
+    from training.run import MetricsLog
+
+    logs = [
+        {"name": entry["name"], "entries": MetricsLog(Path(entry["run_dir"]) / "metrics.jsonl").read()}
+        for entry in stages
+        if not entry.get("pretrained")
+    ]
+    try:
+        plot_curriculum(logs, Path(out) / "curves.png", title=f"{curriculum.name} (seed {curriculum.seed})")
+    except Exception as error:  # a plotting failure must not stop a curriculum
+        import warnings
+
+        warnings.warn(f"could not draw {Path(out) / 'curves.png'}: {error!r}", stacklevel=2)
 
 
 def slim_run(run_dir, destination) -> Path:

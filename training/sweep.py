@@ -292,26 +292,42 @@ def _overridden(base_params, hyper):
     return apply_env_overrides(base_params, hyper.env_overrides)
 
 
-def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_one: bool = False) -> dict:
+def run_sweep(
+    config: DictConfig | dict | None, out_dir, progress: bool = True, one_by_one: bool = False, resume: bool = False
+) -> dict:
     """Train every run of the sweep into ``out_dir``; returns (and writes) the results.
 
     ``one_by_one=True`` trains the runs sequentially with the unbatched program instead (same
-    math; the reference the batched sweep is tested against).
+    math; the reference the batched sweep is tested against). After every stage the runs' models and records
+    are saved under ``out_dir/progress/`` (orbax, with digests); ``resume=True`` continues a sweep killed
+    mid-way with its saved ``sweep.yaml`` (``config`` is ignored) from the last finished stage, to the same
+    results as a sweep that never stopped.
     """
     from rich.console import Console
 
     from training import distributed
-    from training.run import _progress, train
+    from training.run import MetricsLog, Throughput, _progress, rl_description, train
     from training.trainer import Trainer
 
-    sweep, curriculum = load_sweep(config)
     out = Path(out_dir)
     process, processes = jax.process_index(), jax.process_count()
     lead = process == 0  # several processes (jax.distributed): process 0 writes every file
-    if lead:
+    if resume:
+        if processes > 1:
+            raise ValueError("a sweep resumes in one process")
+        if not (out / "sweep.yaml").is_file():
+            raise ValueError(f"cannot resume: {out / 'sweep.yaml'} does not exist")
+        config = OmegaConf.load(out / "sweep.yaml")
+    sweep, curriculum = load_sweep(config)
+    if lead and not resume:
+        if (out / PROGRESS).is_dir():
+            raise ValueError(f"{out} already holds a sweep; pass resume=True (--resume) or choose a new directory")
         out.mkdir(parents=True, exist_ok=True)
         OmegaConf.save(sweep, out / "sweep.yaml")
     started = time.perf_counter()
+    log = MetricsLog(out / "metrics.jsonl")
+    if lead and not resume:
+        log.path.unlink(missing_ok=True)
     plan = runs(sweep)
     count = len(plan)
     targets = {path: axis_targets(curriculum, path) for path in sweep.axes}
@@ -325,13 +341,22 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
     padded = mine + [mine[-1]] * (-len(mine) % num_devices)  # copies fill the last devices; dropped below
     stage_records = [[] for _ in padded]
 
+    saved = _restore_progress(out, curriculum, padded) if resume else None
+    done_stage = -1 if saved is None else saved["stage"]
+    if saved is not None:
+        stage_records = saved["records"]
+        _keep_log_until(log, done_stage)
     # stage 0: shared by every run (trained by process 0 alone and broadcast), or one per seed in one batch
-    if sweep.stage0 == "per_seed":
+    if sweep.stage0 == "per_seed" and done_stage >= 0:
+        previous_config = stage_config(curriculum, 0)
+    elif sweep.stage0 == "per_seed":
         if processes > 1:
             raise ValueError("stage0=per_seed runs in one process (its stage-0 models are written by that process)")
         config0 = stage_config(curriculum, 0)
         with _progress(progress) as bar:
-            by_seed, tests0 = _stage0_per_seed(config0, [run["seed"] for run in padded], num_devices, shard, bar)
+            by_seed, tests0 = _stage0_per_seed(
+                config0, [run["seed"] for run in padded], num_devices, shard, bar, log, curriculum.stages[0].name
+            )
         for r, run in enumerate(padded):
             stage_records[r].append({"stage": 0, "name": curriculum.stages[0].name, "test": tests0[run["seed"]]})
         if lead:
@@ -340,6 +365,8 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                 _save_model(directory, OmegaConf.merge(config0, {"seed": seed}), params, {"seed": seed}, tests0[seed])
         net_params = _stack([by_seed[run["seed"]] for run in padded])
         previous_config = config0
+        if lead:
+            _save_progress(out, 0, net_params, stage_records, [])
     elif curriculum.pretrained is not None:
         from training.run import load_run
 
@@ -362,15 +389,20 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
         else:
             pretrained = stage0.init_net_params(jax.random.key(0))  # shapes only: replaced by the broadcast
         pretrained, previous_config = distributed.broadcast_from_first(pretrained), config0
-    if sweep.stage0 == "shared" or curriculum.pretrained is not None:
+    if (sweep.stage0 == "shared" or curriculum.pretrained is not None) and saved is None:
         net_params = _stack([pretrained] * len(padded))
     stage_seconds = []
+    if saved is not None:
+        net_params, stage_seconds = saved["net_params"], saved["stage_seconds"]
 
     with _progress(progress) as bar:
         for index in range(1, len(curriculum.stages)):
             config = stage_config(curriculum, index)
             config.devices = 1  # the runs axis is what gets sharded
             check_compatible(previous_config, config, f"curriculum stage {index}")
+            if index <= done_stage:
+                previous_config = config
+                continue
             trainer = Trainer(config)
             hypers, lengths = zip(*[_stage_hyper(config, run, targets, index) for run in padded])
             reference = net_params
@@ -388,7 +420,7 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                     final.append(ts.net_params)
                     bar.update(task, completed=max(lengths) * (r + 1) / len(padded))
                 net_params = _stack(final)
-                last_metrics = None
+                last_metrics, rate = None, None
             else:
                 iteration = _batched_iteration(trainer)
                 hyper = shard(_stack(list(hypers)))
@@ -396,14 +428,27 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                 lengths_arr = np.array(lengths)
                 reference = shard(reference)
                 last_metrics = None
+                meter = Throughput(0)
                 for step in range(max(lengths)):
-                    active = shard(jnp.asarray(step < lengths_arr))
+                    active_runs = step < lengths_arr
+                    active = shard(jnp.asarray(active_runs))
                     ts, metrics = iteration(ts, reference, hyper, active)
                     last_metrics = metrics
-                    bar.update(task, completed=step + 1)
+                    entry = _iteration_entry(index, name, step, metrics, active_runs, ts, meter)
+                    if lead:
+                        log.write(entry)
+                    bar.update(
+                        task,
+                        completed=step + 1,
+                        description=f"stage {index} ({name}), {count} runs: "
+                        + rl_description(entry)[len("deep V-learning (") : -1],
+                    )
                 net_params = ts.net_params
+                rate = meter.summary()
             jax.block_until_ready(net_params)
             stage_seconds.append(time.perf_counter() - t0)
+            if lead:
+                _plot_sweep_curves(out, curriculum, log)
             finite = finite_runs(net_params)  # a host check once per stage, after the stage's programs
             if curriculum.shift_episodes:
                 shifts = _batched_shift(trainer, net_params, reference, hypers, curriculum.shift_episodes, shard)
@@ -411,6 +456,8 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                 shifts = [None] * len(padded)
             for r in range(len(padded)):
                 record = {"stage": index, "name": name, "iterations": int(lengths[r])}
+                if rate is not None:
+                    record["batch_env_steps_per_second"] = rate  # every run's env steps together
                 if shifts[r] is not None:
                     record.update(shifts[r])
                 if last_metrics is not None:
@@ -419,6 +466,12 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
                     record["non_finite_params"] = True
                 stage_records[r].append(record)
             previous_config = config
+            if lead:
+                _save_progress(out, index, net_params, stage_records, stage_seconds)
+        if done_stage >= len(curriculum.stages) - 1:  # every stage was done before: the last stage's trainer
+            trainer = Trainer(OmegaConf.merge(config, {"devices": 1}))
+            hypers = [_stage_hyper(config, run, targets, len(curriculum.stages) - 1)[0] for run in padded]
+            memory = trainer.empty_memory()
         tests = _batched_test(trainer, net_params, hypers, sweep.test_episodes, shard)
 
     local = [{**run, "stages": stage_records[r], "test": tests[r]} for r, run in enumerate(mine)]
@@ -468,10 +521,86 @@ def run_sweep(config: DictConfig | dict, out_dir, progress: bool = True, one_by_
     return summary
 
 
-def _stage0_per_seed(config0: DictConfig, seeds: list[int], num_devices: int, shard, bar):
+PROGRESS = "progress"
+
+
+def _save_progress(out: Path, stage: int, net_params, records: list, seconds: list) -> None:
+    """The runs' models after ``stage`` and every record so far, as checkpoint step ``stage`` of ``out/progress``."""
+    meta = {"stage": stage, "records": records, "stage_seconds": seconds}
+    checkpoint.save(out / PROGRESS, stage, {"net_params": jax.tree.map(np.asarray, net_params)}, meta)
+
+
+def _restore_progress(out: Path, curriculum: DictConfig, padded: list) -> dict | None:
+    """The last saved stage of a sweep (``None`` if no stage finished): its stage index, the runs' stacked models,
+    the records and the stage times."""
+    from training.trainer import Trainer
+
+    step = checkpoint.latest_step(out / PROGRESS)
+    if step is None:
+        return None
+    trainer = Trainer(OmegaConf.merge(stage_config(curriculum, 0), {"devices": 1}))
+    one = jax.eval_shape(trainer.init_net_params, jax.random.key(0))
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    template = {
+        "net_params": jax.tree.map(
+            lambda s: jax.ShapeDtypeStruct((len(padded),) + s.shape, s.dtype, sharding=device), one
+        )
+    }
+    state, meta = checkpoint.restore(out / PROGRESS, template, step)
+    return {
+        "stage": int(meta["stage"]),
+        "net_params": checkpoint.require_finite(state["net_params"], f"the sweep's models after stage {step}"),
+        "records": meta["records"],
+        "stage_seconds": list(meta["stage_seconds"]),
+    }
+
+
+def _keep_log_until(log, stage: int) -> None:
+    """Drop the metrics entries of stages after ``stage`` (a resumed sweep writes them again)."""
+    kept = [entry for entry in log.read() if entry.get("stage", 0) <= stage]
+    log.path.unlink(missing_ok=True)
+    for entry in kept:
+        log.write(entry)
+
+
+def _iteration_entry(index: int, name: str, step: int, metrics, active_runs, ts, meter) -> dict:
+    """One batched iteration as a ``metrics.jsonl`` entry: the mean over the runs still training of every
+    metric, the env steps of the longest run, and the batch's env steps/s (every run's steps)."""
+    metrics = jax.device_get(metrics)
+    steps = np.asarray(jax.device_get(ts.env_steps))
+    active = np.asarray(active_runs)
+    entry = {"phase": "rl", "stage": index, "name": name, "iteration": step + 1, "runs_training": int(active.sum())}
+    for key, value in metrics.items():
+        value = np.asarray(value, float)[active] if active.any() else np.asarray(value, float)
+        entry[key] = float(np.mean(value))
+    entry["env_steps"] = int(steps.max())
+    entry["episodes"] = int(np.asarray(jax.device_get(ts.episodes)).max())
+    entry.update(meter.update(int(steps.sum())))
+    return entry
+
+
+def _plot_sweep_curves(out: Path, curriculum: DictConfig, log) -> None:
+    """``curves.png``: the runs' mean training curves, every fine-tuning stage so far end to end."""
+    from training.plots import plot_curriculum
+
+    entries = log.read()
+    names = [stage.name for stage in curriculum.stages]
+    stages = [{"name": n, "entries": [e for e in entries if e.get("name") == n]} for n in names]
+    try:
+        plot_curriculum(
+            [s for s in stages if s["entries"]], out / "curves.png", title=f"{curriculum.name}: mean over the runs"
+        )
+    except Exception as error:  # a plotting failure must not stop a sweep
+        import warnings
+
+        warnings.warn(f"could not draw {out / 'curves.png'}: {error!r}", stacklevel=2)
+
+
+def _stage0_per_seed(config0: DictConfig, seeds: list[int], num_devices: int, shard, bar, log, name: str):
     """Stage 0 for every distinct seed of ``seeds`` as one batch: imitation learning seed by seed (one trainer, the
     same compiled programs), then the RL iterations vmapped over the seeds. Returns ``({seed: params}, {seed:
     test summary})``."""
+    from training.run import Throughput, rl_description
     from training.trainer import RunHyper, Trainer, rl_iterations
 
     config0 = OmegaConf.merge(config0, {"devices": 1})
@@ -501,10 +630,15 @@ def _stage0_per_seed(config0: DictConfig, seeds: list[int], num_devices: int, sh
     iteration = _batched_iteration(trainer)
     length = rl_iterations(config0.rl)
     task = bar.add_task(f"stage 0 deep V-learning, {len(distinct)} seeds", total=length)
+    active_runs = np.arange(len(batch)) < len(distinct)
     active = shard(jnp.ones(len(batch), bool))
+    meter = Throughput(0)
     for step in range(length):
         ts, metrics = iteration(ts, None, hyper, active)
-        bar.update(task, completed=step + 1)
+        entry = _iteration_entry(0, name, step, metrics, active_runs, ts, meter)
+        log.write(entry)
+        description = rl_description(entry)[len("deep V-learning (") : -1]
+        bar.update(task, completed=step + 1, description=f"stage 0 ({name}), {len(distinct)} seeds: {description}")
     finite = finite_runs(ts.net_params)
     if not finite[: len(distinct)].all():
         bad = [seed for seed, ok in zip(distinct, finite) if not ok]
@@ -520,7 +654,7 @@ def _save_model(directory: Path, config: DictConfig, params, meta: dict, test: d
     from training.trainer import Trainer
 
     config = OmegaConf.merge(config, {"rl": {"capacity": 1, "parallel_envs": 1}})
-    directory.mkdir(parents=True, exist_ok=True)
+    _clear(directory)
     OmegaConf.save(config, directory / "config.yaml")
     trainer = Trainer(config)
     params = checkpoint.require_finite(params, f"the model saved to {directory}")
@@ -528,6 +662,15 @@ def _save_model(directory: Path, config: DictConfig, params, meta: dict, test: d
     (directory / "results.json").write_text(
         strict_json.dumps({"config_name": config.name, "seed": int(config.seed), **meta, "test": test}, indent=2)
     )
+
+
+def _clear(directory: Path) -> None:
+    """An empty ``directory`` for a derived model (a sweep writes it whole or again on resume)."""
+    import shutil
+
+    if directory.exists():
+        shutil.rmtree(directory)
+    directory.mkdir(parents=True)
 
 
 def _chunked_greedy(program, trainer, params, hypers, phase, episodes, shard, reference=None):
@@ -596,8 +739,9 @@ def _best(results: list[dict], select: str) -> dict | None:
 
 
 def _save_best(directory: Path, trainer, config: DictConfig, net_params, best: dict, plan, curriculum, memory):
-    """The best run's final model as a run directory (config.yaml + checkpoint) that ``jaxnav eval`` loads."""
-    directory.mkdir(parents=True, exist_ok=True)
+    """The best run's final model as a run directory (config.yaml + checkpoint) that ``jaxnav eval`` loads
+    (replacing what a killed or finished earlier pass of a resumed sweep left there)."""
+    _clear(directory)
     run_config = run_curriculum_config(curriculum, best)
     final = stage_config(run_config, len(run_config.stages) - 1)
     OmegaConf.save(final, directory / "config.yaml")
