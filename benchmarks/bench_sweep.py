@@ -5,7 +5,7 @@
 
 Each row: the jitted, ``vmap``-ed iteration of ``R`` runs (each with its own seed and KL weight), compile
 time (with the first iteration), then the best of ``--iterations`` timed iterations; ``runs/s`` = R / iteration time, and the
-projected wall time of that stage (its ``rl.episodes``) for the batch. This is what a sweep spends per
+projected wall time of that stage (its ``rl.episodes`` or, for the parallel learner, ``rl.env_steps``) for the batch. This is what a sweep spends per
 stage (:mod:`training.sweep`); evaluation and stage 0 come on top.
 """
 
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -28,7 +27,7 @@ from jaxnav.cli import enable_compilation_cache  # noqa: E402
 from jaxnav.provenance import provenance  # noqa: E402
 from training.curriculum import load_curriculum, stage_config  # noqa: E402
 from training.sweep import _stack  # noqa: E402
-from training.trainer import Trainer  # noqa: E402
+from training.trainer import Trainer, rl_iterations  # noqa: E402
 
 
 def main(argv=None) -> None:
@@ -75,7 +74,11 @@ def time_stage(curriculum, index: int, runs, iterations: int) -> dict:
     setup = time.perf_counter() - start
     params = trainer.init_net_params(jax.random.key(0))
     memory = trainer.empty_memory()
-    iterations_per_stage = math.ceil(config.rl.episodes / config.rl.parallel_envs)
+    iterations_per_stage = rl_iterations(config.rl)
+    # env steps of one iteration: the parallel learner's segment, or the episodic horizon (an upper bound)
+    steps_per_iteration = config.rl.parallel_envs * (
+        config.rl.rollout_steps if config.rl.algorithm == "parallel" else trainer.num_steps
+    )
 
     def iteration(ts, reference, hyper):
         return trainer.rl_iteration(ts, reference, hyper)
@@ -87,7 +90,7 @@ def time_stage(curriculum, index: int, runs, iterations: int) -> dict:
         base = trainer.default_hyper()
         hyper = _stack([base.replace(seed=jnp.int32(r), kl_weight=jnp.float32(r % 4)) for r in range(count)])
         reference = _stack([params] * count)
-        ts = jax.jit(jax.vmap(trainer.init_train_state, in_axes=(0, None)))(reference, memory)
+        ts = jax.jit(jax.vmap(trainer.init_train_state, in_axes=(0, None, 0)))(reference, memory, hyper)
         t0 = time.perf_counter()
         ts, metrics = program(ts, reference, hyper)
         jax.block_until_ready(ts.net_params)
@@ -105,7 +108,7 @@ def time_stage(curriculum, index: int, runs, iterations: int) -> dict:
                 "compile_s": compile_seconds,
                 "iteration_s": best,
                 "runs_per_s": count / best,
-                "env_steps_per_s": count * config.rl.parallel_envs * trainer.num_steps / best,
+                "env_steps_per_s": count * steps_per_iteration / best,
                 "stage_projection_s": best * iterations_per_stage,
                 "train_success": float(jnp.mean(metrics["train_success"])),
             }

@@ -27,6 +27,7 @@ MAINTAINED = (
     "bench_host_jitter.py",
     "bench_scaling.py",
     "bench_sweep.py",
+    "bench_train_throughput.py",
     "profile_runtime.py",
     "site_rollout_states.py",
     "gpu_suite.sh",
@@ -175,6 +176,31 @@ def test_bench_sweep_one_stage(tmp_path):
     )
     (stage,) = json.loads(out.read_text())["stages"]
     assert stage["stage"] == "generic" and [r["runs"] for r in stage["rows"]] == [1]
+
+
+@pytest.mark.slow
+def test_bench_train_throughput_against_bench_env(tmp_path):
+    out = tmp_path / "throughput.json"
+    result = run_script(
+        "benchmarks/bench_train_throughput.py",
+        "curriculum_quick",
+        "--stage",
+        "generic",
+        "--batch-sizes",
+        "8",
+        "--iterations",
+        "1",
+        "--json",
+        str(out),
+        "rl.rollout_steps=4",
+        "rl.updates_per_iteration=2",
+        "rl.batch_size=8",
+    )
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["batch"] == 8 and row["rollout_steps"] == 4
+    assert row["train_steps_per_second"] > 0 and row["bench_env_steps_per_second"] > 0
+    assert row["ratio_to_bench_env"] == pytest.approx(row["train_steps_per_second"] / row["bench_env_steps_per_second"])
+    assert "| 8 |" in result.stdout
 
 
 @pytest.mark.slow
