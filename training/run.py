@@ -170,6 +170,7 @@ def train(
             if iteration % val_every == 0 or iteration == rl_iterations:
                 val = trainer.evaluate(ts.net_params, "val", cfg.eval.val_episodes) if cfg.eval.val_episodes else {}
                 entry.update({f"val_{k}": v for k, v in val.items()})
+                meter.skip()
             log.write(entry)
             bar.update(task, completed=iteration, description=rl_description(entry))
             this_call += 1
@@ -177,6 +178,7 @@ def train(
             if iteration % cfg.checkpoint_interval == 0 or iteration == rl_iterations or stopping:
                 require_finite_state(ts, f"RL diverged by iteration {iteration} of {rl_iterations}")
                 checkpoint.save(out, iteration, ts, {"wall_seconds": wall})
+                meter.skip()
             if stopping:
                 return {"stopped_at_iteration": iteration}
 
@@ -210,7 +212,7 @@ class Throughput:
     """Env steps per second inside training, measured on the host between RL iterations (each iteration's
     metrics are read back, so the time between two reads is the iteration's device time plus the loop's).
     The first iteration of a call includes its compilation: it is reported apart (``first_iteration_seconds``)
-    and left out of the steady rate."""
+    and left out of the steady rate, as are validations and checkpoint saves (:meth:`skip`)."""
 
     def __init__(self, env_steps: int):
         self.last_steps, self.last_time = env_steps, time.perf_counter()
@@ -227,6 +229,10 @@ class Throughput:
         self.steady_steps += steps
         self.steady_seconds += seconds
         return {"env_steps_per_second": steps / seconds if seconds > 0 else None}
+
+    def skip(self) -> None:
+        """Leave the time since the last update out (a checkpoint save, a validation): the rate is the iterations'."""
+        self.last_time = time.perf_counter()
 
     def summary(self) -> float | None:
         """Steady env steps/s of this call (``None`` with fewer than two iterations)."""
