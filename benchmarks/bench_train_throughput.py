@@ -63,7 +63,7 @@ def time_training(trainer: Trainer, iterations: int) -> dict:
     return {"steps_per_second": steps / best, "compile_s": compile_s, "run_s": best, "steps": steps}
 
 
-def main(argv=None) -> None:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config", help="training or curriculum preset / YAML")
     parser.add_argument("overrides", nargs="*", help="OmegaConf overrides of the stage's training config")
@@ -71,7 +71,11 @@ def main(argv=None) -> None:
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1024, 4096])
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--json", default=None)
-    args = parser.parse_intermixed_args(argv)
+    return parser
+
+
+def main(argv=None) -> None:
+    args = parser().parse_intermixed_args(argv)
     enable_compilation_cache()
     base = stage(args.config, args.stage, args.overrides)
     rows = []

@@ -9,6 +9,10 @@
 #   ppo          Brax PPO on the site (configs/ppo_site.yaml), its run directory in OUTDIR/ppo_site
 #   lab          the full lab benchmark, cold then on the warm compile cache (LAB_ARGS: extra `jaxnav eval lab`
 #                arguments, e.g. --vanilla RUN)
+#   train        env steps/s inside site training against `bench env` at the same batch
+#                (benchmarks/bench_train_throughput.py), then `jaxnav sweep sweep_seeds` (five seeds of curriculum_site)
+#                into OUTDIR/sweep_seeds for SWEEP_SECONDS; a sweep cut there resumes in the next call with
+#                SWEEP_ARGS=--resume and OUTDIR/sweep_seeds carried back
 # Timeouts per part can be scaled with SCALE (e.g. SCALE=2). JAXNAV and PPO name the commands (default: the
 # modules through python3); tests/test_benchmarks.py points them at a recorder to check every command's arguments.
 # Set JAXNAV_COMMIT=<hash> where the checkout's git metadata is not the tree's (results record it as the commit).
@@ -18,6 +22,7 @@ shift
 mkdir -p "$out"
 JAXNAV=${JAXNAV:-python3 -m jaxnav.cli}  # the console script, or the module where it is not installed
 PPO=${PPO:-python3 -m training.ppo}
+TRAIN_THROUGHPUT=${TRAIN_THROUGHPUT:-python3 benchmarks/bench_train_throughput.py}
 SCALE=${SCALE:-1}
 part() {  # part NAME SECONDS COMMAND...
   local name=$1 limit=$(( $2 * SCALE )); shift 2
@@ -45,6 +50,9 @@ run_part() {
       export JAXNAV_COMPILE_CACHE=${JAXNAV_COMPILE_CACHE:-/tmp/jaxnav_xla_suite}
       part lab_cold ${LAB_SECONDS:-300} $JAXNAV eval lab --seeds 100 --out "$out/lab_cold.json" ${LAB_ARGS:-}
       part lab_warm ${LAB_SECONDS:-300} $JAXNAV eval lab --seeds 100 --out "$out/lab_warm.json" ${LAB_ARGS:-} ;;
+    train)
+      part train_throughput ${THROUGHPUT_SECONDS:-300} $TRAIN_THROUGHPUT curriculum_site --stage sensing --batch-sizes 1024 4096 --iterations 3 --json "$out/train_throughput.json"
+      part sweep_seeds ${SWEEP_SECONDS:-540} $JAXNAV sweep sweep_seeds --out "$out/sweep_seeds" --quiet ${SWEEP_ARGS:-} ;;
     *) echo "unknown part $1" >&2; return 2 ;;
   esac
 }

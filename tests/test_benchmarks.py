@@ -99,7 +99,10 @@ def test_gpu_suite_parses_and_every_command_is_accepted(tmp_path):
     script = (BENCH / "gpu_suite.sh").read_text()
     parts = re.findall(r"^    (\w+)\)", script, re.M)  # run_part's cases
     steps = re.findall(r"^\s*(?:\w+=\S+\s+)*part (\w+) ", script, re.M)  # `[VAR=value ...] part NAME SECONDS ...`
-    assert {"crowdnav", "site", "policy", "ppo", "lab"} <= set(parts) and len(steps) > len(parts), (parts, steps)
+    assert {"crowdnav", "site", "policy", "ppo", "lab", "train"} <= set(parts) and len(steps) > len(parts), (
+        parts,
+        steps,
+    )
     log = tmp_path / "commands.jsonl"
     recorder = tmp_path / "record.py"
     recorder.write_text(
@@ -111,7 +114,7 @@ def test_gpu_suite_parses_and_every_command_is_accepted(tmp_path):
         str(BENCH / "gpu_suite.sh"),
         str(tmp_path / "out"),
         *parts,
-        env={"JAXNAV": f"{record} jaxnav", "PPO": f"{record} ppo"},
+        env={"JAXNAV": f"{record} jaxnav", "PPO": f"{record} ppo", "TRAIN_THROUGHPUT": f"{record} train_throughput"},
     )
     assert "unknown part" not in result.stderr
     commands = [json.loads(line) for line in log.read_text().splitlines()]
@@ -125,6 +128,11 @@ def test_gpu_suite_parses_and_every_command_is_accepted(tmp_path):
         if command[0] == "ppo":
             config = command[command.index("--config") + 1]
             assert (ROOT / config).is_file() and "--out" in command
+        elif command[0] == "train_throughput":
+            sys.path.insert(0, str(BENCH))
+            import bench_train_throughput
+
+            bench_train_throughput.parser().parse_intermixed_args(command[1:])
         else:
             assert command[0] == "jaxnav"
             parser.parse_args(command[1:])
