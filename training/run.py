@@ -239,8 +239,9 @@ class Throughput:
         return self.steady_steps / self.steady_seconds if self.steady_seconds > 0 else None
 
 
-def rl_description(entry: dict) -> str:
-    """The progress bar's line for an RL iteration: training outcomes, KL (curriculum), steps/s, validation."""
+def rl_description(entry: dict, label: str = "deep V-learning") -> str:
+    """The progress bar's line for an RL iteration: ``label``, then training outcomes, KL (curriculum), steps/s,
+    validation."""
     parts = [f"success {entry['train_success']:.2f}", f"collision {entry['train_collision']:.2f}"]
     if "shift_kl" in entry:
         parts.append(f"KL {entry['shift_kl']:.3g}")
@@ -248,7 +249,7 @@ def rl_description(entry: dict) -> str:
         parts.append(f"{entry['env_steps_per_second'] / 1e3:,.0f}k steps/s")
     if "val_success_rate" in entry:
         parts.append(f"val success {entry['val_success_rate']:.2f}")
-    return "deep V-learning (" + ", ".join(parts) + ")"
+    return f"{label} (" + ", ".join(parts) + ")"
 
 
 def load_run(run_dir, overrides: list[str] | None = None, step: int | None = None):

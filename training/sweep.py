@@ -437,12 +437,8 @@ def run_sweep(
                     entry = _iteration_entry(index, name, step, metrics, active_runs, ts, meter)
                     if lead:
                         log.write(entry)
-                    bar.update(
-                        task,
-                        completed=step + 1,
-                        description=f"stage {index} ({name}), {count} runs: "
-                        + rl_description(entry)[len("deep V-learning (") : -1],
-                    )
+                    description = rl_description(entry, f"stage {index} ({name}), {count} runs")
+                    bar.update(task, completed=step + 1, description=description)
                 net_params = ts.net_params
                 rate = meter.summary()
             jax.block_until_ready(net_params)
@@ -601,7 +597,7 @@ def _stage0_per_seed(config0: DictConfig, seeds: list[int], num_devices: int, sh
     same compiled programs), then the RL iterations vmapped over the seeds. Returns ``({seed: params}, {seed:
     test summary})``."""
     from training.run import Throughput, rl_description
-    from training.trainer import RunHyper, Trainer, rl_iterations
+    from training.trainer import Trainer, rl_iterations
 
     config0 = OmegaConf.merge(config0, {"devices": 1})
     trainer = Trainer(config0)
@@ -615,15 +611,7 @@ def _stage0_per_seed(config0: DictConfig, seeds: list[int], num_devices: int, sh
             bar.update(task, advance=1)
         params.append(p)
         memories.append(m)
-    hypers = [
-        RunHyper(
-            seed=jnp.int32(seed),
-            learning_rate=jnp.float32(config0.rl.learning_rate),
-            kl_weight=jnp.float32(0.0),
-            env_overrides={},
-        )
-        for seed in batch
-    ]
+    hypers = [trainer.default_hyper().replace(seed=jnp.int32(seed), kl_weight=jnp.float32(0.0)) for seed in batch]
     hyper = shard(_stack(hypers))
     init = jax.jit(jax.vmap(trainer.init_train_state))
     ts = shard(init(_stack(params), _stack(memories), hyper))
@@ -637,8 +625,8 @@ def _stage0_per_seed(config0: DictConfig, seeds: list[int], num_devices: int, sh
         ts, metrics = iteration(ts, None, hyper, active)
         entry = _iteration_entry(0, name, step, metrics, active_runs, ts, meter)
         log.write(entry)
-        description = rl_description(entry)[len("deep V-learning (") : -1]
-        bar.update(task, completed=step + 1, description=f"stage 0 ({name}), {len(distinct)} seeds: {description}")
+        description = rl_description(entry, f"stage 0 ({name}), {len(distinct)} seeds")
+        bar.update(task, completed=step + 1, description=description)
     finite = finite_runs(ts.net_params)
     if not finite[: len(distinct)].all():
         bad = [seed for seed, ok in zip(distinct, finite) if not ok]

@@ -101,11 +101,9 @@ def make_optimizer(name: str, learning_rate: float, momentum: float):
 
 def rl_iterations(rl, budget: int | None = None) -> int:
     """RL iterations of a run: ``budget`` (default the config's) is RL episodes (episodic) or env steps (parallel)."""
-    if rl.algorithm == "parallel":
-        budget = rl.env_steps if budget is None else budget
-        return math.ceil(budget / (rl.parallel_envs * rl.rollout_steps))
-    budget = rl.episodes if budget is None else budget
-    return math.ceil(budget / rl.parallel_envs)
+    if budget is None:
+        budget = rl.env_steps if rl.algorithm == "parallel" else rl.episodes
+    return math.ceil(budget / iteration_size(rl))
 
 
 def iteration_size(rl) -> int:
@@ -496,21 +494,7 @@ class Trainer:
         keys = self.shard_envs(_train_keys(hyper.seed, episode_index + self.config.imitation.episodes))
         epsilon = self.epsilon(episode_index)
 
-        def policy(step_key, state, eps):
-            decision = self.decide(
-                ts.net_params,
-                state,
-                key=step_key,
-                epsilon=eps,
-                env_params=env_params,
-                reference_params=reference_params,
-            )
-            return (
-                decision.action,
-                decision.explored,
-                _no_shift() if reference_params is None else self.shift_of(decision),
-            )
-
+        policy = self._exploring_policy(ts.net_params, env_params, reference_params, lambda eps: eps)
         trajectory = rollout.collect(self.env, env_params, policy, self.featurize, keys, self.num_steps, epsilon)
         reward = trajectory.reward - hyper.kl_weight * trajectory.shift_kl
         next_states = jnp.concatenate([trajectory.state[1:], trajectory.state[-1:]])
@@ -554,6 +538,24 @@ class Trainer:
         )
         return new_state, metrics
 
+    def _exploring_policy(self, net_params, env_params, reference_params, epsilon_of):
+        """The rollouts' per-env policy ``(key, state, arg) -> (action, explored, (shift_kl, agreement))``: the
+        epsilon-greedy lookahead with epsilon ``epsilon_of(arg)``, and the policy shift from ``reference_params``."""
+
+        def policy(step_key, state, arg):
+            decision = self.decide(
+                net_params,
+                state,
+                key=step_key,
+                epsilon=epsilon_of(arg),
+                env_params=env_params,
+                reference_params=reference_params,
+            )
+            shift_record = _no_shift() if reference_params is None else self.shift_of(decision)
+            return decision.action, decision.explored, shift_record
+
+        return policy
+
     def _updates(self, ts: TrainState, memory, key, hyper: RunHyper):
         """``updates_per_iteration`` minibatch steps on uniform samples of ``memory``: (params, opt state, losses)."""
         cfg = self.config.rl
@@ -581,20 +583,7 @@ class Trainer:
         key = jax.random.fold_in(jax.random.fold_in(jax.random.key(hyper.seed), 17), ts.iteration)
         key_collect, key_update = jax.random.split(key)
 
-        def policy(step_key, state, episode):
-            decision = self.decide(
-                ts.net_params,
-                state,
-                key=step_key,
-                epsilon=self.epsilon(episode),
-                env_params=env_params,
-                reference_params=reference_params,
-            )
-            return (
-                decision.action,
-                decision.explored,
-                _no_shift() if reference_params is None else self.shift_of(decision),
-            )
+        policy = self._exploring_policy(ts.net_params, env_params, reference_params, self.epsilon)
 
         def bootstrap(inputs, masks):
             return self.network.apply(ts.net_params, inputs, masks)
