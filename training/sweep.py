@@ -467,7 +467,6 @@ def run_sweep(
         if done_stage >= len(curriculum.stages) - 1:  # every stage was done before: the last stage's trainer
             trainer = Trainer(OmegaConf.merge(config, {"devices": 1}))
             hypers = [_stage_hyper(config, run, targets, len(curriculum.stages) - 1)[0] for run in padded]
-            memory = trainer.empty_memory()
         tests = _batched_test(trainer, net_params, hypers, sweep.test_episodes, shard)
 
     local = [{**run, "stages": stage_records[r], "test": tests[r]} for r, run in enumerate(mine)]
@@ -497,13 +496,14 @@ def run_sweep(
     if not lead:
         summary["net_params"] = net_params
         return summary
+    _save_runs(out, net_params, results, curriculum)
     (out / "results.json").write_text(strict_json.dumps(summary, indent=2, default=float))
     if best is None:
         raise checkpoint.NonFiniteError(
             f"every run of the sweep ended with non-finite parameters (see {out / 'results.json'}): lower the "
             "learning rates swept"
         )
-    _save_best(out / "best", trainer, config, net_params, best, plan, curriculum, memory)
+    _save_best(out / "best", net_params, best, curriculum)
     _write_tables(out, results, list(sweep.axes))
     try:
         from training.plots import plot_sweep
@@ -518,6 +518,7 @@ def run_sweep(
 
 
 PROGRESS = "progress"
+RUNS = "runs"
 
 
 def _save_progress(out: Path, stage: int, net_params, records: list, seconds: list) -> None:
@@ -726,23 +727,32 @@ def _best(results: list[dict], select: str) -> dict | None:
     return max(finite, key=score)
 
 
-def _save_best(directory: Path, trainer, config: DictConfig, net_params, best: dict, plan, curriculum, memory):
+def _final_config(curriculum, run: dict) -> DictConfig:
+    """The last stage's config of one run (its swept values and seed applied)."""
+    run_config = run_curriculum_config(curriculum, run)
+    return stage_config(run_config, len(run_config.stages) - 1)
+
+
+def _save_runs(out: Path, net_params, results: list[dict], curriculum) -> None:
+    """Every run's final model as a run directory ``runs/run_<index>`` (``jaxnav eval`` / ``eval lab`` load it),
+    recorded in each result as ``model``; a run with non-finite parameters is recorded, not saved."""
+    for run in results:
+        params = jax.tree.map(lambda a, i=run["index"]: np.asarray(a[i]), net_params)
+        if not finite_runs(jax.tree.map(lambda a: a[None], params))[0]:
+            run["model"] = None
+            continue
+        directory = out / RUNS / f"run_{run['index']}"
+        meta = {"sweep_run": run["index"], "values": run["values"], "seed": run["seed"]}
+        _save_model(directory, _final_config(curriculum, run), params, meta, run["test"])
+        run["model"] = str(directory.relative_to(out))
+
+
+def _save_best(directory: Path, net_params, best: dict, curriculum):
     """The best run's final model as a run directory (config.yaml + checkpoint) that ``jaxnav eval`` loads
     (replacing what a killed or finished earlier pass of a resumed sweep left there)."""
-    _clear(directory)
-    run_config = run_curriculum_config(curriculum, best)
-    final = stage_config(run_config, len(run_config.stages) - 1)
-    OmegaConf.save(final, directory / "config.yaml")
-    params = checkpoint.require_finite(
-        jax.tree.map(lambda a: np.asarray(a[best["index"]]), net_params), f"the sweep's best run {best['index']}"
-    )
-    state = trainer.init_train_state(params, memory)
-    checkpoint.save(directory, 0, state, {"sweep_run": best["index"], "values": best["values"], "seed": best["seed"]})
-    (directory / "results.json").write_text(
-        strict_json.dumps(
-            {"config_name": final.name, "seed": best["seed"], "values": best["values"], "test": best["test"]}, indent=2
-        )
-    )
+    params = jax.tree.map(lambda a: np.asarray(a[best["index"]]), net_params)
+    meta = {"sweep_run": best["index"], "values": best["values"], "seed": best["seed"]}
+    _save_model(directory, _final_config(curriculum, best), params, meta, best["test"])
 
 
 COLUMNS = ("success_rate", "collision_rate", "clutter_collision_rate", "timeout_rate", "nav_time", "danger_frequency")
