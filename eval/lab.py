@@ -22,11 +22,13 @@ the simulated lab is not the authors' physical sandbox.
 
 Methods: ``dwa`` (DWA only), ``vanilla`` and ``contextual`` (DWA + SARL from a training run
 directory each; a method without a run directory or checkpoint is left out with a note, never
-faked), ``orca`` and ``social_force`` robots. A SARL method's lookahead scores candidates with the
-reward its run was trained with (:func:`eval.site_rollout.reward_model`: a contextual stage's raised
-penalties or danger term belong to its policy), not the lab's; the env's reward is used for nothing
-else here (the metrics come from the logs). :func:`run_crowdnav` scores runs on CrowdNav circle
-crossing with the same metrics code.
+faked; several directories of one method are independently trained seeds, one method each,
+summarised over seeds by :mod:`eval.seeds`), ``orca`` and ``social_force`` robots. A SARL
+method's lookahead scores candidates with the reward its run was trained with
+(:func:`eval.site_rollout.reward_model`: a contextual stage's raised penalties or danger term belong
+to its policy), not the lab's; the env's reward is used for nothing else here (the metrics come
+from the logs). :func:`run_crowdnav` scores runs on CrowdNav circle crossing with the same metrics
+code.
 """
 
 from __future__ import annotations
@@ -597,6 +599,7 @@ def method_from_run(
         "checkpoint_step": int(step),
         "network": str(trainer.config.planner.network),
         "trained_on": f"{trainer.config.env.scenario} ({trainer.config.env.kinematics})",
+        "seed": int(trainer.config.seed),
     }
     # the lookahead scores with the reward the run was trained with (a contextual stage may raise penalties)
     return sr.sarl_method(
@@ -632,8 +635,41 @@ def ppo_method_from_run(env, run_dir, name: str = "ppo") -> sr.Method:
         "planner": "ppo",
         "trained_on": str(config.env.scenario),
         "env_steps": int(steps.read_text()) if steps.is_file() else None,
+        "seed": int(config.seed),
     }
     return sr.Method(name, METHOD_LABELS.get(name, name), make_policy, params, info)
+
+
+def run_seed(run_dir) -> int:
+    """The training ``seed`` in a run directory's ``config.yaml`` (what tells independently trained runs apart)."""
+    from omegaconf import OmegaConf
+
+    path = Path(run_dir) / "config.yaml"
+    if not path.is_file():
+        raise ValueError(f"{run_dir} is not a training run: {path} is missing")
+    return int(OmegaConf.load(path).get("seed", 0))
+
+
+def run_members(name: str, run_dirs) -> list[tuple[str, str, int | None]]:
+    """``[(run directory, method name, seed)]`` of learned method ``name``; ``run_dirs``: ``None``, one directory
+    or a list of them.
+
+    One directory keeps the method name ``name`` (seed ``None`` here; the loaded method records its run's). Several
+    are independently trained seeds, each its own method ``<name>_seed<k>`` by its config's ``seed`` ``k``;
+    ``ValueError`` naming both directories when two share a seed.
+    """
+    dirs = [] if run_dirs is None else [run_dirs] if isinstance(run_dirs, (str, os.PathLike)) else list(run_dirs)
+    if len(dirs) <= 1:
+        return [(str(d), name, None) for d in dirs]
+    seen: dict[int, str] = {}
+    for run_dir in dirs:
+        seed = run_seed(run_dir)
+        if seed in seen:
+            raise ValueError(
+                f"{name}: {seen[seed]} and {run_dir} were both trained with seed {seed}; give each seed once"
+            )
+        seen[seed] = str(run_dir)
+    return [(run_dir, f"{name}_seed{seed}", seed) for seed, run_dir in seen.items()]
 
 
 def check_method_names(names) -> list[str]:
@@ -655,30 +691,40 @@ def load_methods(
 ) -> tuple[list, list[str]]:
     """The named lab methods and the notes on those left out.
 
-    ``runs`` maps ``vanilla`` / ``contextual`` (SARL training runs) and ``ppo`` (a :mod:`training.ppo` run) to run
-    directories. A run method without a directory,
-    or whose directory has no config or checkpoint, is left out with a note naming why.
+    ``runs`` maps ``vanilla`` / ``contextual`` (SARL training runs) and ``ppo`` (a :mod:`training.ppo` run) to a
+    run directory or a list of them: several are independently trained seeds, one method each
+    (:func:`run_members`: ``vanilla_seed<k>``, labelled ``... (seed k)``). Every method's ``info["group"]`` is
+    the lab method it belongs to (``info["seed"]``: a learned method's training seed), for
+    :mod:`eval.seeds`. A run without a directory, or whose directory has no config or checkpoint, is left out
+    with a note naming why.
     """
     names = check_method_names(names)
     runs = dict(runs or {})
     methods, notes = [], []
     for name in names:
         if name == "dwa":
-            methods.append(sr.dwa_method(env, plan_params, label=METHOD_LABELS["dwa"]))
+            loaded = [sr.dwa_method(env, plan_params, label=METHOD_LABELS["dwa"])]
         elif name in ("orca", "social_force"):
-            methods.append(sr.crowd_robot_method(name, env=env))
+            loaded = [sr.crowd_robot_method(name, env=env)]
         else:
-            run_dir = runs.get(name)
-            if run_dir is None:
+            members = run_members(name, runs.get(name))
+            if not members:
                 notes.append(f"{name}: left out (no run directory given; pass --{name} RUN_DIR)")
-                continue
-            try:
-                if name == "ppo":
-                    methods.append(ppo_method_from_run(env, run_dir))
-                else:
-                    methods.append(method_from_run(env, run_dir, name, overrides, lookahead, plan_params=plan_params))
-            except ValueError as error:
-                notes.append(f"{name}: left out ({error})")
+            loaded = []
+            for run_dir, method_name, seed in members:
+                try:
+                    if name == "ppo":
+                        method = ppo_method_from_run(env, run_dir, method_name)
+                    else:
+                        method = method_from_run(
+                            env, run_dir, method_name, overrides, lookahead, plan_params=plan_params
+                        )
+                except ValueError as error:
+                    notes.append(f"{method_name}: left out ({error})")
+                    continue
+                label = method.label if seed is None else f"{METHOD_LABELS[name]} (seed {seed})"
+                loaded.append(dataclasses.replace(method, label=label))
+        methods += [dataclasses.replace(m, info={**m.info, "group": name}) for m in loaded]
     return methods, notes
 
 
@@ -1220,6 +1266,12 @@ def format_value(entry, digits: int = 2) -> str:
 _DIGITS = {"discomfort_frequency": 3, "min_gap_in_danger": 3}
 
 
+def _markdown_grid(head: list[str], body: list[list[str]]) -> str:
+    """A Markdown table: the first column left-aligned, the others right-aligned."""
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join([" --- "] + [" ---: "] * (len(head) - 1)) + "|"]
+    return "\n".join(lines + ["| " + " | ".join(cells) + " |" for cells in body])
+
+
 def markdown_table(results: LabResults, table: str = "I", scope: str = "all", paper: bool = True) -> str:
     """The table in Markdown: each number with its 95% CI; the paper's value alongside where it has one."""
     columns = TABLES[table]
@@ -1230,13 +1282,67 @@ def markdown_table(results: LabResults, table: str = "I", scope: str = "all", pa
         + [label for _, label in columns]
         + (["Paper (" + " / ".join(l for _, l in columns) + ")"] if show_paper else [])
     )
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join([" --- "] + [" ---: "] * (len(head) - 1)) + "|"]
+    body = []
     for r in rows:
         cells = [r["label"]] + [format_value(r[key], _DIGITS.get(key, 2)) for key, _ in columns]
         if show_paper:
             cells.append(" / ".join(f"{r['paper'][k]:.2f}" for k, _ in columns if k in r["paper"]) or "-")
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        body.append(cells)
+    return _markdown_grid(head, body)
+
+
+def seed_table_rows(results: LabResults, table: str = "I", scope: str = "all") -> list[dict]:
+    """Rows of the table over training seeds (:func:`eval.seeds.over_seeds`), one per method group:
+    ``{"group", "label", "seeds", metric: entry | None}``; ``seeds``: how many of the group's methods carry a
+    training seed (``None`` for a scripted method)."""
+    from eval import seeds
+
+    columns = TABLES[table]
+    summary = seeds.over_seeds(results, scope, [key for key, _ in columns])
+    by_name = {m["name"]: m for m in results.methods}
+    rows = []
+    for group, members in seeds.groups(results).items():
+        trained = [name for name in members if "seed" in by_name[name]["info"]]
+        label = by_name[members[0]]["label"] if len(members) == 1 else METHOD_LABELS.get(group, group)
+        row = {"group": group, "label": label, "seeds": len(trained) or None}
+        rows.append(row | {key: summary[group].get(key) for key, _ in columns})
+    return rows
+
+
+def format_seed_value(entry, seeds: int | None, digits: int = 2) -> str:
+    """:func:`format_value`, with ``(n=k)`` appended when only ``k`` of the group's ``seeds`` had a finite value."""
+    text = format_value(entry, digits)
+    if entry and entry.get("kind") == "seeds" and seeds and entry["n"] < seeds:
+        text += f" (n={entry['n']})"
+    return text
+
+
+def markdown_paired_table(paired: dict, tables=("I", "II")) -> str:
+    """Paired differences over seeds in Markdown (``{"a-b": {metric: entry}}``, as
+    :func:`eval.seeds.paired_differences` gives them per pair): each mean difference with its 95% t interval and
+    the number of seeds paired."""
+    columns = [column for table in tables for column in TABLES[table]]
+    body = [
+        [pair.replace("-", " - ")]
+        + [
+            f"{format_value(diff.get(key), _DIGITS.get(key, 2))} (n={(diff.get(key) or {}).get('n', 0)})"
+            for key, _ in columns
+        ]
+        for pair, diff in paired.items()
+    ]
+    return _markdown_grid(["Difference"] + [label for _, label in columns], body)
+
+
+def markdown_seed_table(results: LabResults, table: str = "I", scope: str = "all") -> str:
+    """The table over training seeds in Markdown: per method group the mean over its seeds with a 95% Student-t
+    interval over them (a group of one method: its interval over episodes) and the number of seeds."""
+    columns = TABLES[table]
+    body = [
+        [r["label"], str(r["seeds"] or "-")]
+        + [format_seed_value(r[key], r["seeds"], _DIGITS.get(key, 2)) for key, _ in columns]
+        for r in seed_table_rows(results, table, scope)
+    ]
+    return _markdown_grid(["Method", "Seeds"] + [label for _, label in columns], body)
 
 
 def csv_rows(results: LabResults, table: str = "I", scope: str = "all") -> list[list]:
@@ -1272,7 +1378,7 @@ def save_layout_preview(results: LabResults, path: str | Path) -> Path:
 
 def run_job(
     methods,
-    runs: dict[str, str | None],
+    runs: dict[str, str | list[str] | None],
     *,
     case_names=None,
     base: dict | None = None,
@@ -1291,7 +1397,8 @@ def run_job(
     while the methods load and compile (neither needs the other), then :func:`run_lab`.
 
     ``methods``: method names (:func:`check_method_names`); ``runs``: the run directory of each learned method
-    (``vanilla``, ``contextual``, ``ppo``; ``None``: left out with a note); ``case_names``: a subset of
+    (``vanilla``, ``contextual``, ``ppo``), or a list of independently trained seeds' directories
+    (:func:`run_members`; ``None``: left out with a note); ``case_names``: a subset of
     :data:`LAB_CASES` by name (default all); ``base``: site-parameter overrides for every case; ``case_set``: the
     layouts and episodes the cases are drawn on (:data:`CASE_SETS`: ``lab``, the test set; ``validation``, for
     tuning; ``holdout``, the second reporting set). Returns the
@@ -1308,7 +1415,9 @@ def run_job(
             raise ValueError(f"unknown lab case(s) {unknown}; known: {sorted(known)}")
         cases = tuple(known[n] for n in case_names)
     base = base or {}
-    check_method_names(methods)
+    for name in check_method_names(methods):
+        if name in RUN_METHODS:
+            run_members(name, runs.get(name))  # two runs of one seed fail here, before any work
     started = time.perf_counter()
     env = make_lab_env()
     if base:
@@ -1328,7 +1437,8 @@ def run_job(
             log(f"note: {note}")
         loaded = time.perf_counter()
         log(
-            f"building {len(cases)} {chosen.name} cases (one feasible layout each) and compiling {len(loaded_methods)} programs ..."
+            f"building {len(cases)} {chosen.name} cases (one feasible layout each) and compiling "
+            f"{len(set(shared_programs(loaded_methods)))} programs for {len(loaded_methods)} methods ..."
         )
         results = run_lab(
             loaded_methods,

@@ -4,10 +4,12 @@
 
 * ``report.md`` - Tables I and II (or the CrowdNav table) overall and per scenario, every number with
   its 95% interval, the paper's published values alongside, the notes (methods left out) and what
-  produced it (config, seeds, commit, device);
+  produced it (config, seeds, commit, device); with several training seeds of a method, Tables I and II
+  over seeds as well (:mod:`eval.seeds`);
 * ``table_I.csv`` / ``table_II.csv`` / ``table_crowdnav.csv`` (overall), ``cases.csv`` (every case x
   method x metric), ``results.json`` (config, cases, seeds, summaries of every scope, timing, notes,
-  thresholds, provenance from :mod:`jaxnav.provenance`);
+  thresholds, provenance from :mod:`jaxnav.provenance`; with several training seeds, ``over_seeds`` and
+  ``paired``: see :func:`results_payload`);
 * ``bars_<table>.png`` - one panel per metric, a bar per method with its CI as error bars and the
   paper's value as a marker;
 * ``trajectories/<case>.png`` - the same case and seed without and with the value network (DWA vs
@@ -27,9 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from eval import lab
+from eval import lab, seeds
 
 _SARL_PREFERENCE = ("contextual", "vanilla", "sarl")
+_SEED_SCOPES = ("all", "scenario1", "scenario2")
+_PAIRS = (("contextual", "vanilla"), ("contextual", "dwa"), ("vanilla", "dwa"))
 
 
 def json_safe(value):
@@ -51,10 +55,30 @@ def json_safe(value):
     return value
 
 
+def seed_statistics(results: lab.LabResults) -> dict:
+    """``{"over_seeds": {scope: ...}, "paired": {scope: {"a-b": ...}}}`` for scopes all, scenario1 and
+    scenario2 (:func:`eval.seeds.over_seeds`; :func:`eval.seeds.paired_differences` of contextual - vanilla,
+    contextual - dwa and vanilla - dwa, the groups present, over the metrics of Tables I and II)."""
+    present = set(seeds.groups(results))
+    keys = [key for table in ("I", "II") for key, _ in lab.TABLES[table]]
+    scopes = [s for s in _SEED_SCOPES if s in lab.scopes(results)]
+    return {
+        "over_seeds": {scope: seeds.over_seeds(results, scope) for scope in scopes},
+        "paired": {
+            scope: {
+                f"{a}-{b}": seeds.paired_differences(results, a, b, scope, keys) for a, b in _PAIRS if {a, b} <= present
+            }
+            for scope in scopes
+        },
+    }
+
+
 def results_payload(results: lab.LabResults, provenance: dict | None = None) -> dict:
-    """The JSON content of a report (everything but the logs and layouts)."""
+    """The JSON content of a report (everything but the logs and layouts); with several training seeds of a
+    lab method, :func:`seed_statistics` too."""
     from jaxnav.provenance import provenance as current
 
+    several = results.kind == "lab" and seeds.has_several_seeds(results)
     return json_safe(
         {
             "kind": results.kind,
@@ -72,6 +96,7 @@ def results_payload(results: lab.LabResults, provenance: dict | None = None) -> 
             "thresholds": results.thresholds,
             "config": results.config,
             "paper": lab.PAPER if results.kind == "lab" else {},
+            **(seed_statistics(results) if several else {}),
             "provenance": provenance or current(),
         }
     )
@@ -102,6 +127,10 @@ def _case_rows(results: lab.LabResults) -> list[list]:
     return rows
 
 
+def _where(scope: str) -> str:
+    return {"all": "all cases", "scenario1": lab.SCENARIOS[1], "scenario2": lab.SCENARIOS[2]}[scope]
+
+
 def _markdown(results: lab.LabResults, payload: dict, extra_notes: list[str]) -> str:
     prov = payload["provenance"]
     title = "Lab benchmark (simulation)" if results.kind == "lab" else "CrowdNav circle crossing"
@@ -130,8 +159,34 @@ def _markdown(results: lab.LabResults, payload: dict, extra_notes: list[str]) ->
                 "II": "Table II: success, collision, freeze, time",
                 "crowdnav": "CrowdNav test metrics",
             }[table]
-            where = {"all": "all cases", "scenario1": lab.SCENARIOS[1], "scenario2": lab.SCENARIOS[2]}[scope]
-            lines += [f"## {name} ({where})", "", lab.markdown_table(results, table, scope), ""]
+            lines += [f"## {name} ({_where(scope)})", "", lab.markdown_table(results, table, scope), ""]
+    if "over_seeds" in payload:
+        lines += [
+            "## Over training seeds",
+            "",
+            "Each learned method's independently trained seeds, each summarised over the same episodes: the mean "
+            "over seeds with a 95% Student-t interval over them (a method of one run or a scripted method: its "
+            "interval over episodes, as above); `(n=k)`: only k seeds had a value.",
+            "",
+        ]
+        for table in _tables(results):
+            for scope in scopes:
+                lines += [
+                    f"### Table {table} over seeds ({_where(scope)})",
+                    "",
+                    lab.markdown_seed_table(results, table, scope),
+                    "",
+                ]
+        if payload["paired"].get("all"):
+            lines += [
+                "### Paired differences over seeds (all cases)",
+                "",
+                "Group a minus group b on the same episodes, seed k against seed k (or against a method of one run's "
+                "or DWA's single value): the mean difference over seeds, its 95% t interval and the seeds paired.",
+                "",
+                lab.markdown_paired_table(payload["paired"]["all"]),
+                "",
+            ]
     if results.kind == "lab":
         lines += [
             "## Cases",

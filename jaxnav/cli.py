@@ -629,9 +629,10 @@ def cmd_eval_crowdnav_table(args) -> int:
 
 
 def _print_lab_tables(console, results, tables) -> None:
+    """The tables over episodes; Tables I and II over training seeds too when a method has several seeds."""
     from rich.table import Table
 
-    from eval import lab
+    from eval import lab, seeds
 
     for name in tables:
         columns = lab.TABLES[name]
@@ -647,6 +648,19 @@ def _print_lab_tables(console, results, tables) -> None:
             if any(x["paper"] for x in rows):
                 cells.append(" / ".join(f"{r['paper'][k]:.2f}" for k, _ in columns if k in r["paper"]) or "-")
             table.add_row(r["label"], *cells)
+        console.print(table)
+    if not seeds.has_several_seeds(results):
+        return
+    for name in [t for t in tables if t in ("I", "II")]:
+        columns = lab.TABLES[name]
+        table = Table(title=f"Table {name} over training seeds (mean, 95% t interval over seeds)")
+        table.add_column("method")
+        table.add_column("seeds", justify="right")
+        for _, label in columns:
+            table.add_column(label, justify="right")
+        for r in lab.seed_table_rows(results, name):
+            cells = [lab.format_seed_value(r[key], r["seeds"]) for key, _ in columns]
+            table.add_row(r["label"], str(r["seeds"] or "-"), *cells)
         console.print(table)
 
 
@@ -746,9 +760,19 @@ def _add_lab_arguments(ev) -> None:
         help="lab: methods (dwa vanilla contextual orca social_force ppo); a run method without its "
         "run directory is left out with a note",
     )
-    ev.add_argument("--vanilla", default=None, help="lab: run directory of the generically trained SARL")
-    ev.add_argument("--contextual", default=None, help="lab: run directory of the contextually fine-tuned SARL")
-    ev.add_argument("--ppo", default=None, help="lab: run directory of the Brax PPO baseline (python -m training.ppo)")
+    for name, trained in (
+        ("vanilla", "the generically trained SARL"),
+        ("contextual", "the contextually fine-tuned SARL"),
+        ("ppo", "the Brax PPO baseline (python -m training.ppo)"),
+    ):
+        ev.add_argument(
+            f"--{name}",
+            nargs="+",
+            default=None,
+            metavar="RUN_DIR",
+            help=f"lab: run directory of {trained}; several: independently trained seeds, each its own method "
+            f"{name}_seed<k> (k: the run's config seed), with Tables I and II over seeds too",
+        )
     ev.add_argument(
         "--lookahead",
         default=None,

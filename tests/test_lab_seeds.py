@@ -1,0 +1,295 @@
+"""Tests for the lab over several training seeds (eval/seeds.py, the seed members of eval/lab.py, the report and
+CLI parts): a hand-built LabResults, no rollout, no compile."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+from omegaconf import OmegaConf
+
+from eval import lab, report, seeds
+from eval import site_rollout as sr
+
+SCOPES = ("all", "scenario1", "scenario2")
+METRICS = [key for table in ("I", "II") for key, _ in lab.TABLES[table]]
+VANILLA = {0: 0.80, 1: 0.85, 2: 0.78, 3: 0.90, 4: 0.83}
+CONTEXTUAL = {1: 0.88, 2: 0.86, 3: 0.95, 4: 0.87, 7: 0.99}  # seed 0 missing, seed 7 has no vanilla partner
+DWA = 0.70
+PROVENANCE = {"commit": "test", "device": "cpu", "jax": "-", "date": "-"}
+
+
+def _entry(value, kind="rate", n=200):
+    return {"value": value, "low": value - 0.05, "high": value + 0.05, "n": n, "kind": kind}
+
+
+def _summary(base: float) -> dict:
+    """Every Table I / II metric of every scope: ``base`` shifted per metric and scope, so all values differ."""
+    return {
+        scope: {
+            key: _entry(base + 0.01 * i - 0.02 * j, "mean" if key == "nav_time" else "rate")
+            for i, key in enumerate(METRICS)
+        }
+        for j, scope in enumerate(SCOPES)
+    }
+
+
+def make_results(vanilla=VANILLA, contextual=CONTEXTUAL) -> lab.LabResults:
+    methods = [{"name": "dwa", "label": "DWA", "info": {"planner": "dwa", "group": "dwa"}}]
+    summary = {"dwa": _summary(DWA)}
+    for group, values in (("vanilla", vanilla), ("contextual", contextual)):
+        for seed, value in values.items():
+            name = f"{group}_seed{seed}" if len(values) > 1 else group
+            label = f"{lab.METHOD_LABELS[group]} (seed {seed})" if len(values) > 1 else lab.METHOD_LABELS[group]
+            methods.append({"name": name, "label": label, "info": {"group": group, "seed": seed}})
+            summary[name] = _summary(value)
+    return lab.LabResults(
+        cases=(),
+        methods=methods,
+        seeds=10,
+        seed=0,
+        num_steps=100,
+        metrics={},
+        summary=summary,
+        timing={
+            m["name"]: {"episodes": 10, "num_steps": 100, "compile_s": 0.0, "run_s": 0.0, "episodes_per_s": 1.0}
+            for m in methods
+        },
+        notes=[],
+    )
+
+
+def _scipy_interval(values):
+    values = np.asarray(values, np.float64)
+    low, high = scipy.stats.t.interval(0.95, len(values) - 1, loc=values.mean(), scale=scipy.stats.sem(values))
+    return values.mean(), low, high
+
+
+# ------------------------------------------------------------------------------------------------ statistics
+
+
+def test_groups_follow_the_method_order():
+    assert seeds.groups(make_results()) == {
+        "dwa": ["dwa"],
+        "vanilla": [f"vanilla_seed{k}" for k in VANILLA],
+        "contextual": [f"contextual_seed{k}" for k in CONTEXTUAL],
+    }
+    assert seeds.has_several_seeds(make_results())
+    assert not seeds.has_several_seeds(make_results({0: 0.8}, {0: 0.9}))
+
+
+def test_over_seeds_is_the_student_t_interval_of_the_seed_values():
+    results = make_results()
+    stats = seeds.over_seeds(results, "all")
+    for group, members in (("vanilla", VANILLA), ("contextual", CONTEXTUAL)):
+        values = [results.summary[f"{group}_seed{k}"]["all"]["success"]["value"] for k in members]
+        mean, low, high = _scipy_interval(values)
+        entry = stats[group]["success"]
+        assert entry["kind"] == "seeds" and entry["n"] == len(members)
+        assert entry["value"] == pytest.approx(mean) and entry["low"] == pytest.approx(low)
+        assert entry["high"] == pytest.approx(high)
+        assert entry["per_seed"] == pytest.approx(dict(zip(members, values)))
+    scenario2 = seeds.over_seeds(results, "scenario2")["vanilla"]["collision"]
+    values = [results.summary[f"vanilla_seed{k}"]["scenario2"]["collision"]["value"] for k in VANILLA]
+    assert scenario2["value"] == pytest.approx(np.mean(values)) and scenario2["value"] != stats["vanilla"]["collision"]
+
+
+def test_a_group_of_one_keeps_its_interval_over_episodes():
+    results = make_results(vanilla={3: 0.8})
+    stats = seeds.over_seeds(results, "all")
+    assert stats["dwa"]["success"] == {**results.summary["dwa"]["all"]["success"], "per_seed": {}}
+    own = results.summary["vanilla"]["all"]["success"]
+    assert stats["vanilla"]["success"] == {**own, "per_seed": {3: own["value"]}}
+    assert stats["vanilla"]["success"]["kind"] == "rate" and stats["vanilla"]["success"]["n"] == 200
+
+
+def test_undefined_seed_values_are_left_out_and_not_counted():
+    results = make_results()
+    results.summary["vanilla_seed1"]["all"]["nav_time"]["value"] = None
+    results.summary["vanilla_seed2"]["all"]["nav_time"]["value"] = math.nan
+    entry = seeds.over_seeds(results, "all")["vanilla"]["nav_time"]
+    values = [results.summary[f"vanilla_seed{k}"]["all"]["nav_time"]["value"] for k in (0, 3, 4)]
+    mean, low, high = _scipy_interval(values)
+    assert entry["n"] == 3 and sorted(entry["per_seed"]) == [0, 3, 4]
+    assert (entry["value"], entry["low"], entry["high"]) == pytest.approx((mean, low, high))
+    for k in (0, 3, 4):  # one finite seed left: its value, no interval
+        results.summary[f"vanilla_seed{k}"]["all"]["nav_time"]["value"] = None if k else 25.0
+    entry = seeds.over_seeds(results, "all")["vanilla"]["nav_time"]
+    assert entry["n"] == 1 and entry["value"] == 25.0 and math.isnan(entry["low"]) and math.isnan(entry["high"])
+    line = lab.format_seed_value(entry, 5)
+    assert line == "25.00 (n=1)"
+
+
+def test_paired_differences_pair_by_seed_where_both_have_it():
+    results = make_results()
+    diff = seeds.paired_differences(results, "contextual", "vanilla", "all", ["success"])["success"]
+    common = [1, 2, 3, 4]  # contextual seed 7 has no vanilla partner, vanilla seed 0 no contextual one
+    expected = [
+        results.summary[f"contextual_seed{k}"]["all"]["success"]["value"]
+        - results.summary[f"vanilla_seed{k}"]["all"]["success"]["value"]
+        for k in common
+    ]
+    mean, low, high = _scipy_interval(expected)
+    assert diff["paired_on"] == "seed" and diff["n"] == 4 and sorted(diff["per_seed"]) == common
+    assert diff["per_seed"] == pytest.approx(dict(zip(common, expected)))
+    assert (diff["value"], diff["low"], diff["high"]) == pytest.approx((mean, low, high))
+    # unpaired, the means differ: the seed-7 outlier is left out
+    assert diff["value"] != pytest.approx(np.mean(list(CONTEXTUAL.values())) - np.mean(list(VANILLA.values())))
+
+
+def test_paired_differences_against_a_single_member_baseline():
+    results = make_results()
+    diff = seeds.paired_differences(results, "contextual", "dwa", "scenario1", ["frozen", "nav_time"])
+    base = results.summary["dwa"]["scenario1"]["frozen"]["value"]
+    values = [results.summary[f"contextual_seed{k}"]["scenario1"]["frozen"]["value"] - base for k in CONTEXTUAL]
+    mean, low, high = _scipy_interval(values)
+    entry = diff["frozen"]
+    assert entry["paired_on"] == "single" and entry["n"] == len(CONTEXTUAL)
+    assert (entry["value"], entry["low"], entry["high"]) == pytest.approx((mean, low, high))
+    assert set(diff) == {"frozen", "nav_time"}
+    results.summary["dwa"]["scenario1"]["frozen"]["value"] = math.nan  # no baseline value: nothing to pair
+    assert seeds.paired_differences(results, "contextual", "dwa", "scenario1", ["frozen"])["frozen"]["n"] == 0
+    with pytest.raises(ValueError, match="no method group 'ppo'"):
+        seeds.paired_differences(results, "ppo", "dwa", "all", ["success"])
+
+
+# ------------------------------------------------------------------------------------------------ loading
+
+
+def _run_dir(path, seed):
+    path.mkdir()
+    OmegaConf.save(OmegaConf.create({"name": "sarl", "seed": seed}), path / "config.yaml")
+    return str(path)
+
+
+def test_run_members_name_each_seed_and_refuse_a_repeated_one(tmp_path):
+    a, b, c = (_run_dir(tmp_path / n, s) for n, s in (("a", 3), ("b", 5), ("c", 3)))
+    assert lab.run_members("vanilla", None) == []
+    assert lab.run_members("vanilla", a) == [(a, "vanilla", None)]
+    assert lab.run_members("vanilla", [a]) == [(a, "vanilla", None)]
+    assert lab.run_members("vanilla", [a, b]) == [(a, "vanilla_seed3", 3), (b, "vanilla_seed5", 5)]
+    with pytest.raises(ValueError, match=rf"vanilla: {a} and {c} were both trained with seed 3"):
+        lab.run_members("vanilla", [a, b, c])
+    with pytest.raises(ValueError, match=r"contextual: .* both trained with seed 3"):
+        lab.load_methods(None, ["contextual"], {"contextual": [a, c]})
+    with pytest.raises(ValueError, match="both trained with seed 3"):  # before any case is built or compiled
+        lab.run_job(["dwa", "vanilla"], {"vanilla": [a, c]})
+    with pytest.raises(ValueError, match="config.yaml is missing"):
+        lab.run_members("vanilla", [a, str(tmp_path)])
+
+
+def test_load_methods_groups_every_method_and_labels_the_seeds(tmp_path, monkeypatch):
+    """Several directories: one method per seed (``vanilla_seed<k>``, ``... (seed k)``); one: the usual name; every
+    method's ``info["group"]``; a seed without a checkpoint left out with a note."""
+    dirs = [_run_dir(tmp_path / f"v{k}", k) for k in (4, 1, 9)]
+    single = _run_dir(tmp_path / "c", 2)
+
+    def fake_method_from_run(env, run_dir, name, overrides=None, lookahead=None, plan_params=None):
+        seed = lab.run_seed(run_dir)
+        if seed == 9:
+            raise ValueError(f"{run_dir} has no checkpoint")
+        return sr.Method(name, lab.METHOD_LABELS.get(name, name), lambda p: None, (), {"run": run_dir, "seed": seed})
+
+    monkeypatch.setattr(lab, "method_from_run", fake_method_from_run)
+    monkeypatch.setattr(sr, "dwa_method", lambda env, plan, label: sr.Method("dwa", label, lambda p: None, ()))
+    methods, notes = lab.load_methods(None, ["dwa", "vanilla", "contextual"], {"vanilla": dirs, "contextual": single})
+    assert [(m.name, m.label) for m in methods] == [
+        ("dwa", "DWA"),
+        ("vanilla_seed4", "DWA+SARL (Vanilla) (seed 4)"),
+        ("vanilla_seed1", "DWA+SARL (Vanilla) (seed 1)"),
+        ("contextual", "DWA+SARL (Contextual)"),
+    ]
+    assert [m.info.get("group") for m in methods] == ["dwa", "vanilla", "vanilla", "contextual"]
+    assert [m.info.get("seed") for m in methods] == [None, 4, 1, 2]
+    assert notes == [f"vanilla_seed9: left out ({dirs[2]} has no checkpoint)"]
+
+
+@pytest.mark.slow
+def test_seeds_of_one_architecture_load_into_one_program(tmp_path):
+    """Two real run directories (initialised, untrained checkpoints): two methods, one compiled program."""
+    import jax
+
+    from tests.test_export_artifact import TINY
+    from training import checkpoint
+    from training.trainer import Trainer
+
+    dirs = []
+    for seed in (0, 1):
+        trainer = Trainer({**TINY, "seed": seed})
+        out = tmp_path / f"seed{seed}"
+        out.mkdir()
+        OmegaConf.save(trainer.config, out / "config.yaml")
+        state = trainer.init_train_state(trainer.init_net_params(jax.random.key(seed)), trainer.empty_memory())
+        checkpoint.save(out, 3, state, {"wall_seconds": 0.0})
+        dirs.append(str(out))
+    methods, notes = lab.load_methods(lab.make_lab_env(), ["dwa", "vanilla"], {"vanilla": dirs})
+    assert notes == [] and [m.name for m in methods] == ["dwa", "vanilla_seed0", "vanilla_seed1"]
+    assert [(m.info["group"], m.info.get("seed")) for m in methods] == [("dwa", None), ("vanilla", 0), ("vanilla", 1)]
+    assert lab.shared_programs(methods) == [0, 1, 1]
+
+
+# ------------------------------------------------------------------------------------------------ output
+
+
+def test_results_payload_adds_statistics_over_seeds():
+    payload = report.results_payload(make_results(), PROVENANCE)
+    assert set(payload["over_seeds"]) == set(SCOPES) and set(payload["paired"]) == set(SCOPES)
+    assert set(payload["over_seeds"]["all"]) == {"dwa", "vanilla", "contextual"}
+    assert set(payload["paired"]["all"]) == {"contextual-vanilla", "contextual-dwa", "vanilla-dwa"}
+    assert set(payload["paired"]["scenario2"]["vanilla-dwa"]) == set(METRICS)
+    entry = payload["over_seeds"]["all"]["vanilla"]["success"]
+    assert entry["n"] == 5 and entry["per_seed"] == {str(k): pytest.approx(v + 0.01 * 2) for k, v in VANILLA.items()}
+    json.dumps(payload, allow_nan=False)
+    single = report.results_payload(make_results({0: 0.8}, {0: 0.9}), PROVENANCE)
+    assert "over_seeds" not in single and "paired" not in single  # one run per method: the payload as before
+
+
+def test_seed_tables_in_markdown():
+    results = make_results()
+    text = lab.markdown_seed_table(results, "II", "all")
+    lines = text.splitlines()
+    assert lines[0] == "| Method | Seeds | Success | Collision | Freeze | Time (s) |" and len(lines) == 5
+    stats = seeds.over_seeds(results, "all")["vanilla"]["success"]
+    assert lines[3].startswith(f"| DWA+SARL (Vanilla) | 5 | {stats['value']:.2f} [{stats['low']:.2f}, ")
+    assert lines[2].startswith("| DWA | - | 0.72 [0.67, 0.77] |")
+    paired = lab.markdown_paired_table(report.results_payload(results, PROVENANCE)["paired"]["all"])
+    assert "| contextual - vanilla |" in paired and "(n=4)" in paired and "(n=5)" in paired
+
+
+def test_cli_takes_several_run_directories_and_prints_the_tables_over_seeds(tmp_path, monkeypatch, capsys):
+    from jaxnav.cli import build_parser, main
+
+    args = build_parser().parse_args(["eval", "lab", "--vanilla", "a", "b", "--contextual", "c", "--ppo", "p"])
+    assert (args.vanilla, args.contextual, args.ppo) == (["a", "b"], ["c"], ["p"])
+    assert build_parser().parse_args(["eval", "lab"]).vanilla is None
+
+    seen = {}
+    results = make_results()
+    results.phases = dict(programs=1, compile_workers=1, build_cases_s=0.0, compile_wall_s=0.0, load_methods_s=0.0)
+
+    def run_job(methods, runs, **kwargs):
+        seen["runs"] = runs
+        return results
+
+    monkeypatch.setattr(lab, "run_job", run_job)
+    out = tmp_path / "lab.json"
+    assert main(["eval", "lab", "--vanilla", "a", "b", "--contextual", "c", "d", "--out", str(out)]) == 0
+    assert seen["runs"] == {"vanilla": ["a", "b"], "contextual": ["c", "d"], "ppo": None}
+    printed = capsys.readouterr().out
+    assert "Table I over training seeds" in printed and "Table II over training seeds" in printed
+    assert "over_seeds" in json.loads(out.read_text())
+    results.methods, results.summary = results.methods[:2], {n: results.summary[n] for n in ("dwa", "vanilla_seed0")}
+    results.methods[1]["info"]["group"] = "vanilla"
+    assert main(["eval", "lab", "--vanilla", "a"]) == 0
+    assert "over training seeds" not in capsys.readouterr().out  # one run per method: the tables as before
+
+
+@pytest.mark.slow
+def test_report_writes_the_tables_over_seeds(tmp_path):
+    report.write_report(make_results(), tmp_path, provenance=PROVENANCE)
+    text = (tmp_path / "report.md").read_text()
+    assert "## Over training seeds" in text and "### Table I over seeds (all cases)" in text
+    assert "### Table II over seeds (scenario 2: accompany between zones)" in text
+    assert "### Paired differences over seeds (all cases)" in text
+    assert "over_seeds" in json.loads((tmp_path / "results.json").read_text())
