@@ -7,5 +7,5 @@ seeds: [0, 1, 2, 3, 4]
 stage0: per_seed
 method: grid
 axes: {}
-select: success_rate
-test_episodes: 500
+select: success_rate  # picks best/ on the final stage's validation episodes (val_episodes)
+test_episodes: 500  # reported for every run, never selected on; val_episodes defaults to it

@@ -8,5 +8,5 @@ axes:
   kl.weight: [0.0, 0.5, 2.0, 8.0]
   stages.safety.env.params.collision_penalty: [-0.25, -0.5]
   rl.learning_rate: [0.001, 0.002]
-select: success_rate
-test_episodes: 100
+select: success_rate  # picks best/ on the final stage's validation episodes (val_episodes)
+test_episodes: 100  # reported for every run, never selected on; val_episodes defaults to it

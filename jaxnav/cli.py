@@ -1307,7 +1307,8 @@ def cmd_sweep(args) -> int:
     print(
         f"{summary['runs']} runs on {summary['devices']} device(s) in {summary['wall_seconds']:.0f} s "
         f"(stages: {', '.join(f'{s:.0f} s' for s in summary['stage_seconds'])}); best run {summary['best_run']} "
-        f"by {summary['select']}, saved as {out}/best; tables results.md/.csv/.json, plot sweep.png"
+        f"by {summary['selected_on']} {summary['select']}, saved as {out}/best (every run's model under {out}/runs); "
+        "tables results.md/.csv/.json, plot sweep.png"
     )
     return 0
 

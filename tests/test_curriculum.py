@@ -4,6 +4,7 @@ curriculum, and a 2 x 2 sweep that matches the same runs trained one by one."""
 from __future__ import annotations
 
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -178,12 +179,21 @@ def test_tiny_two_stage_curriculum_runs(curriculum_run):
 
 
 @pytest.mark.slow
-def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path):
+def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path, monkeypatch):
+    from training import sweep as sweep_module
     from training.curriculum import final_params
-    from training.sweep import run_sweep
+    from training.sweep import _best, run_sweep
     from training.trainer import Trainer
 
     out, _ = curriculum_run
+    programs = []  # every batched greedy program the sweeps build: validation and test share one compile
+    build = sweep_module._batched_greedy
+
+    def recorded(*args, **kwargs):
+        programs.append(build(*args, **kwargs))
+        return programs[-1]
+
+    monkeypatch.setattr(sweep_module, "_batched_greedy", recorded)
     # no shift measurement here (the curriculum test covers it): two compiled programs fewer per sweep
     sweep = {
         "name": "tiny_sweep",
@@ -194,14 +204,27 @@ def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path):
         "test_episodes": 2,
     }
     batched = run_sweep(sweep, tmp_path / "batched", progress=False)
+    assert len(programs) == 1 and programs[0]._cache_size() == 1  # val_episodes == test_episodes: one program
     single = run_sweep(sweep, tmp_path / "single", progress=False, one_by_one=True)
     assert batched["runs"] == 4 and len(batched["results"]) == 4
+    # every run is scored on the final stage's validation episodes too, and the best is picked on those
+    assert all(r["validation"]["episodes"] == r["test"]["episodes"] == 2 for r in batched["results"])
+    assert batched["selected_on"] == "validation" and batched["sweep"]["val_episodes"] == 2
+    assert batched["best_run"] == _best(batched["results"], "success_rate")["index"]
+    saved = json.loads((tmp_path / "batched" / "results.json").read_text())
+    assert saved["selected_on"] == "validation" and saved["best_run"] == batched["best_run"]
+    best = json.loads((tmp_path / "batched" / "best" / "results.json").read_text())
+    assert best["sweep_run"] == batched["best_run"] and best["selected_on"] == "validation"
+    assert best["validation"] == saved["results"][best["sweep_run"]]["validation"] and "success_rate" in best["test"]
+    header = (tmp_path / "batched" / "results.csv").read_text().splitlines()[0].split(",")
+    assert header.index("val_success_rate") < header.index("success_rate")
     combos = [(r["values"]["kl.weight"], r["values"]["rl.learning_rate"]) for r in batched["results"]]
     assert sorted(combos) == sorted([(k, lr) for k in (0.0, 1.0) for lr in (0.001, 0.004)])
     flat = lambda tree: np.concatenate([np.ravel(a) for a in jax.tree.leaves(tree)])  # noqa: E731
     np.testing.assert_allclose(flat(batched["net_params"]), flat(single["net_params"]), rtol=1e-4, atol=1e-6)
     for a, b in zip(batched["results"], single["results"]):
         assert a["test"]["success_rate"] == b["test"]["success_rate"]
+        assert a["validation"]["success_rate"] == b["validation"]["success_rate"]
         assert a["stages"][0]["iterations"] == b["stages"][0]["iterations"] == 2
     # the run with the curriculum's own values is the curriculum's stage 1
     same = [i for i, c in enumerate(combos) if c == (1.0, 0.001)][0]
@@ -212,6 +235,79 @@ def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path):
     # the best run is an ordinary run directory
     for name in ("results.json", "results.csv", "results.md", "sweep.png", "best/config.yaml"):
         assert (tmp_path / "batched" / name).exists(), name
+
+
+def _result(index, validation, test, diverged=False):
+    """A hand-made sweep result: only what selection and the tables read."""
+    stages = [{"stage": 1, "name": "site", **({"non_finite_params": True} if diverged else {})}]
+    values = {"kl.weight": float(index)}
+    return {"index": index, "seed": 0, "values": values, "stages": stages, "validation": validation, "test": test}
+
+
+def test_a_sweep_selects_its_best_run_on_validation_never_on_test():
+    """Validation and test disagree: the best run is the validation's best (picking on test would tune on it)."""
+    from training.sweep import _best
+
+    results = [
+        _result(0, {"success_rate": 0.9, "collision_rate": 0.3}, {"success_rate": 0.1, "collision_rate": 0.0}),
+        _result(1, {"success_rate": 0.2, "collision_rate": 0.0}, {"success_rate": 1.0, "collision_rate": 0.5}),
+        _result(2, {"success_rate": 0.5, "collision_rate": 0.1}, {"success_rate": 0.6, "collision_rate": 0.2}),
+    ]
+    assert _best(results, "success_rate")["index"] == 0  # on test it would be run 1
+    assert _best(results, "-collision_rate")["index"] == 1  # on test it would be run 0
+    diverged = [_result(0, {"success_rate": 1.0}, {"success_rate": 0.0}, diverged=True), *results[1:]]
+    assert _best(diverged, "success_rate")["index"] == 2
+    nan = [_result(0, {"success_rate": float("nan")}, {"success_rate": 1.0}), results[1]]
+    assert _best(nan, "success_rate")["index"] == 1  # no validation value ranks last, whatever the test says
+    with pytest.raises(ValueError, match=r"select='nav_tme': validation metrics are \['collision_rate', 'succ"):
+        _best(results, "nav_tme")
+    with pytest.raises(ValueError, match="no validation metrics"):
+        _best([{k: v for k, v in results[0].items() if k != "validation"}], "success_rate")
+
+
+def test_sweep_tables_show_the_selected_metric_on_validation_beside_the_test_metrics(tmp_path):
+    from rich.console import Console
+
+    from training.sweep import _write_tables, sweep_table
+
+    results = [
+        _result(0, {"collision_rate": 0.25}, {"success_rate": 0.5, "collision_rate": 0.125}),
+        _result(1, {"collision_rate": 0.5}, {"success_rate": 0.75, "collision_rate": 0.0}),
+    ]
+    _write_tables(tmp_path, results, ["kl.weight"], "-collision_rate")
+    lines = (tmp_path / "results.csv").read_text().splitlines()
+    assert lines[0] == "run,seed,kl.weight,val_collision_rate,success_rate,collision_rate"
+    assert lines[1] == "0,0,0.0,0.25,0.5,0.125"
+    assert "val_collision_rate" in (tmp_path / "results.md").read_text()
+    console = Console(width=200, record=True)
+    console.print(sweep_table(results, ["kl.weight"], "-collision_rate", best=0))
+    text = console.export_text()
+    assert "best run 0* by validation -collision_rate" in text and "val_collision_rate" in text and "0*" in text
+
+
+@pytest.mark.parametrize(
+    "extra, expected",
+    [
+        ({}, (2, 2)),  # val_episodes defaults to test_episodes
+        ({"val_episodes": 5}, (5, 2)),
+        ({"val_episodes": None}, (2, 2)),
+        ({"val_episodes": 0}, "sweep field val_episodes must be a positive integer, got 0"),
+        ({"val_episodes": -3}, "sweep field val_episodes must be a positive integer, got -3"),
+        ({"val_episodes": "many"}, "invalid sweep config field val_episodes: Value 'many'"),
+        ({"val_episodes": 2.5}, "invalid sweep config field val_episodes: Value '2.5'"),
+        ({"test_episodes": 0}, "sweep field test_episodes must be a positive integer, got 0"),
+    ],
+)
+def test_sweep_val_episodes_default_to_test_episodes_and_are_checked(extra, expected):
+    from training.sweep import load_sweep
+
+    config = {"curriculum": {**TINY, "shift_episodes": 0}, "test_episodes": 2, **extra}
+    if isinstance(expected, str):
+        with pytest.raises(ValueError, match=re.escape(expected)):
+            load_sweep(config)
+        return
+    sweep, _ = load_sweep(config)
+    assert (sweep.val_episodes, sweep.test_episodes) == expected
 
 
 @pytest.mark.parametrize("name", ["curriculum_quick", "curriculum_cpu", "curriculum_site"])

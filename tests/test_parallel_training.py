@@ -176,6 +176,7 @@ def test_a_per_seed_sweep_trains_each_seeds_generic_model_as_its_own_run_would(t
     curriculum = OmegaConf.to_container(OmegaConf.merge(CURRICULUM, {"shift_episodes": 0, "base": {"rl": parallel}}))
     curriculum["stages"][1]["overrides"]["rl"] = {"env_steps": 4 * 4}
     sweep = {"name": "seeds", "curriculum": curriculum, "seeds": [3, 5], "stage0": "per_seed", "test_episodes": 2}
+    sweep["val_episodes"] = 3  # not the test's count: the shared greedy program compiles once more
     result = run_sweep(sweep, tmp_path / "sweep", progress=False)
     assert [r["seed"] for r in result["results"]] == [3, 5]
     config = stage_config(load_curriculum(OmegaConf.merge(curriculum, {"seed": 5})), 0)
@@ -185,6 +186,8 @@ def test_a_per_seed_sweep_trains_each_seeds_generic_model_as_its_own_run_would(t
     flat = lambda tree: np.concatenate([np.ravel(a) for a in jax.tree.leaves(tree)])  # noqa: E731
     np.testing.assert_allclose(flat(params_swept), flat(params_alone), rtol=1e-4, atol=1e-6)
     assert result["results"][1]["stages"][0]["test"]["episodes"] == 2
+    assert "validation" not in result["results"][1]["stages"][0]  # stage 0 per seed selects nothing
+    assert [r["validation"]["episodes"] for r in result["results"]] == [3, 3]  # the final stage, for selection
     assert alone["test"]["episodes"] == 2
     # a sweep killed after stage 0 resumes from its saved progress to the same models and results
     import shutil
@@ -199,6 +202,7 @@ def test_a_per_seed_sweep_trains_each_seeds_generic_model_as_its_own_run_would(t
 
     def records(summary):  # as the results file holds them (NaN as null), without the timing
         stages = [[{k: v for k, v in s.items() if "per_second" not in k} for s in r["stages"]] for r in summary]
-        return strict_json.dumps({"stages": stages, "test": [r["test"] for r in summary]})
+        validation = [r["validation"] for r in summary]
+        return strict_json.dumps({"stages": stages, "validation": validation, "test": [r["test"] for r in summary]})
 
     assert records(resumed["results"]) == records(result["results"])

@@ -139,6 +139,7 @@ DISTRIBUTED_SCRIPT = textwrap.dedent(
             "processes": two["processes"], "runs": two["runs"], "indices": [r["index"] for r in two["results"]],
             "param_diff": float(np.max(np.abs(flat(two["net_params"]) - saved["flat"]))),
             "success": [r["test"]["success_rate"] for r in two["results"]],
+            "val_episodes": [r["validation"]["episodes"] for r in two["results"]], "best": two["best_run"],
             "files": sorted(p.name for p in __import__("pathlib").Path(out).iterdir())}))
     """
 )
@@ -213,4 +214,5 @@ def test_sweep_split_over_two_processes_matches_one_process(tmp_path):
     differing = sum(a != b for a, b in zip(result["success"], [r["test"]["success_rate"] for r in one["results"]]))
     assert differing <= 2, result
     assert {"results.json", "results.csv", "best", "sweep.yaml"} <= set(result["files"]), result
+    assert result["val_episodes"] == [4] * 5 and result["best"] is not None, result  # every process's runs validated
     assert not any("RESULT" in line for line in outputs[1][0].splitlines())  # only process 0 reports

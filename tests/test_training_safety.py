@@ -227,10 +227,10 @@ def test_a_sweep_marks_diverged_runs_and_never_picks_one_as_best():
     params["w"][1, 0, 1] = np.nan
     params["b"][2, 3] = np.inf
     assert finite_runs(params).tolist() == [True, False, False]
-    runs = [
-        {"index": 0, "stages": [{}], "test": {"success_rate": 0.2}},
-        {"index": 1, "stages": [{"non_finite_params": True}], "test": {"success_rate": 0.9}},
-        {"index": 2, "stages": [{}], "test": {"success_rate": float("nan")}},
+    runs = [  # the best is picked on validation: on test, the NaN-validation run 2 would win
+        {"index": 0, "stages": [{}], "validation": {"success_rate": 0.2}, "test": {"success_rate": 0.2}},
+        {"index": 1, "stages": [{"non_finite_params": True}], "validation": {"success_rate": 0.9}, "test": {}},
+        {"index": 2, "stages": [{}], "validation": {"success_rate": float("nan")}, "test": {"success_rate": 0.9}},
     ]
     assert _best(runs, "success_rate")["index"] == 0
     assert _best(runs[1:2], "success_rate") is None

@@ -24,8 +24,12 @@ slice of the runs on its own devices and process 0 gathers the results and write
 
 ``method: grid`` takes the product of the value lists; ``method: random`` draws ``samples``
 combinations, each axis from its list or from ``{low, high, log}``. Every combination runs for each
-of ``seeds``. Results: ``results.json`` / ``.csv`` / ``.md`` (one row per run), a plot per axis
-and the best run (by ``select``) saved as an ordinary run directory ``best/``. A run whose parameters
+of ``seeds``. After the last stage every run is evaluated on the final stage's validation episodes
+(``val_episodes``, phase ``val``) and on its test episodes (``test_episodes``, phase ``test``); the best
+run is the one with the best ``select`` on *validation* (the test set never picks a run: its metrics are
+reported, not tuned on). Results: ``results.json`` / ``.csv`` / ``.md`` (one row per run: the selected
+metric on validation, then the test metrics), a plot per axis and the best run saved as an ordinary run
+directory ``best/`` (its ``results.json`` holds both). A run whose parameters
 are not finite after a stage (a diverging learning rate) is marked ``non_finite_params`` in that
 stage's record and is never the best; if every run diverged, the results are written and the sweep
 raises :class:`training.checkpoint.NonFiniteError`.
@@ -77,8 +81,9 @@ class SweepConfig:
     sample_seed: int = 0  # random: the draw's seed
     axes: dict[str, Any] = field(default_factory=dict)
     stage0: str = "shared"  # shared: one stage-0 model for every run; per_seed: each seed trains its own
-    select: str = "success_rate"  # test metric that picks the best run (prefix "-" to minimise)
-    test_episodes: int = 100  # per run, on the final stage's test seeds
+    select: str = "success_rate"  # validation metric that picks the best run (prefix "-" to minimise)
+    val_episodes: int | None = None  # per run, on the final stage's validation seeds (None: test_episodes)
+    test_episodes: int = 100  # per run, on the final stage's test seeds (reported, never selected on)
     devices: int = 0  # local devices the runs are sharded over (0 = all)
 
 
@@ -90,7 +95,10 @@ def load_sweep(config: DictConfig | dict) -> tuple[DictConfig, DictConfig]:
     try:
         sweep = OmegaConf.merge(OmegaConf.structured(SweepConfig), config)
     except Exception as error:
-        raise ValueError(f"invalid sweep config: {error}") from None
+        key = getattr(error, "full_key", None)  # OmegaConf's message, first line, and the field it is about
+        raise ValueError(
+            f"invalid sweep config{f' field {key}' if key else ''}: {str(error).splitlines()[0]}"
+        ) from None
     if sweep.stage0 not in STAGE0_MODES:
         raise ValueError(f"stage0 must be one of {STAGE0_MODES}, got {sweep.stage0!r}")
     if sweep.stage0 == "per_seed" and sweep.pretrained:
@@ -101,8 +109,13 @@ def load_sweep(config: DictConfig | dict) -> tuple[DictConfig, DictConfig]:
         raise ValueError("seeds must list at least one seed")
     if len(set(sweep.seeds)) != len(sweep.seeds):
         raise ValueError(f"seeds must be distinct, got {list(sweep.seeds)}")
-    if sweep.samples < 1 or sweep.test_episodes < 1 or sweep.devices < 0:
-        raise ValueError("samples and test_episodes must be >= 1 and devices >= 0")
+    for name in ("samples", "test_episodes", "val_episodes"):
+        if name == "val_episodes" and sweep.val_episodes is None:
+            sweep.val_episodes = sweep.test_episodes  # the default: as many validation as test episodes
+        if sweep[name] < 1:
+            raise ValueError(f"sweep field {name} must be a positive integer, got {sweep[name]}")
+    if sweep.devices < 0:
+        raise ValueError(f"sweep field devices must be >= 0 (0: all local devices), got {sweep.devices}")
     if sweep.curriculum is None:
         raise ValueError("a sweep needs a curriculum (a preset name, a YAML path or an inline mapping)")
     if isinstance(sweep.curriculum, str):
@@ -467,9 +480,15 @@ def run_sweep(
         if done_stage >= len(curriculum.stages) - 1:  # every stage was done before: the last stage's trainer
             trainer = Trainer(OmegaConf.merge(config, {"devices": 1}))
             hypers = [_stage_hyper(config, run, targets, len(curriculum.stages) - 1)[0] for run in padded]
-        tests = _batched_test(trainer, net_params, hypers, sweep.test_episodes, shard)
+        # the best run is picked on validation episodes; the test episodes are only reported. One compiled
+        # greedy program serves both (a second compile only if the episode counts differ)
+        greedy = _batched_greedy(trainer, with_reference=False)
+        validation = _batched_test(trainer, net_params, hypers, sweep.val_episodes, shard, "val", greedy)
+        tests = _batched_test(trainer, net_params, hypers, sweep.test_episodes, shard, "test", greedy)
 
-    local = [{**run, "stages": stage_records[r], "test": tests[r]} for r, run in enumerate(mine)]
+    local = [
+        {**run, "stages": stage_records[r], "validation": validation[r], "test": tests[r]} for r, run in enumerate(mine)
+    ]
     # every process's runs and parameters, in run order; the padding copies dropped
     results = [row for part in distributed.allgather_json(local) for row in part][:count]
     net_params = distributed.allgather_runs(jax.tree.map(lambda a: np.asarray(a[: len(mine)]), net_params))
@@ -488,6 +507,7 @@ def run_sweep(
         "stage_seconds": [max(s[i] for s in seconds) for i in range(len(stage_seconds))],
         "wall_seconds": time.perf_counter() - started,
         "select": sweep.select,
+        "selected_on": SELECTED_ON,
         "best_run": None if best is None else best["index"],
         "results": results,
         "sweep": OmegaConf.to_container(sweep, resolve=True),
@@ -503,8 +523,8 @@ def run_sweep(
             f"every run of the sweep ended with non-finite parameters (see {out / 'results.json'}): lower the "
             "learning rates swept"
         )
-    _save_best(out / "best", net_params, best, curriculum)
-    _write_tables(out, results, list(sweep.axes))
+    _save_best(out / "best", net_params, best, curriculum, sweep.select)
+    _write_tables(out, results, list(sweep.axes), sweep.select)
     try:
         from training.plots import plot_sweep
 
@@ -512,13 +532,14 @@ def run_sweep(
     except Exception as error:  # a plotting failure must not lose a finished sweep
         summary["plot_error"] = repr(error)
     if progress:
-        Console().print(sweep_table(results, list(sweep.axes), sweep.select))
+        Console().print(sweep_table(results, list(sweep.axes), sweep.select, best["index"]))
     summary["net_params"] = net_params  # in memory only
     return summary
 
 
 PROGRESS = "progress"
 RUNS = "runs"
+SELECTED_ON = "validation"  # the result key ``select`` is read from: never "test"
 
 
 def _save_progress(out: Path, stage: int, net_params, records: list, seconds: list) -> None:
@@ -637,9 +658,12 @@ def _stage0_per_seed(config0: DictConfig, seeds: list[int], num_devices: int, sh
     return by_seed, {seed: tests[i] for i, seed in enumerate(distinct)}
 
 
-def _save_model(directory: Path, config: DictConfig, params, meta: dict, test: dict) -> None:
+def _save_model(
+    directory: Path, config: DictConfig, params, meta: dict, test: dict, validation: dict | None = None
+) -> None:
     """A trained model as a run directory ``jaxnav eval`` / ``export`` load: its config, a checkpoint holding the
-    parameters (a replay memory of one slot and, for the parallel learner, one env), and ``results.json``."""
+    parameters (a replay memory of one slot and, for the parallel learner, one env), and ``results.json`` (with
+    the ``validation`` summary beside ``test`` when given)."""
     from training.trainer import Trainer
 
     config = OmegaConf.merge(config, {"rl": {"capacity": 1, "parallel_envs": 1}})
@@ -648,9 +672,9 @@ def _save_model(directory: Path, config: DictConfig, params, meta: dict, test: d
     trainer = Trainer(config)
     params = checkpoint.require_finite(params, f"the model saved to {directory}")
     checkpoint.save(directory, 0, trainer._init_state(params, trainer.empty_memory()), meta)
-    (directory / "results.json").write_text(
-        strict_json.dumps({"config_name": config.name, "seed": int(config.seed), **meta, "test": test}, indent=2)
-    )
+    summaries = {"validation": validation} if validation is not None else {}
+    record = {"config_name": config.name, "seed": int(config.seed), **meta, **summaries, "test": test}
+    (directory / "results.json").write_text(strict_json.dumps(record, indent=2))
 
 
 def _clear(directory: Path) -> None:
@@ -688,18 +712,19 @@ def _batched_shift(trainer, params, reference, hypers, episodes, shard):
     ]
 
 
-def _batched_test(trainer, params, hypers, episodes, shard):
+def _batched_test(trainer, params, hypers, episodes, shard, phase: str = "test", program=None):
+    """Every run's episode summary on ``episodes`` greedy episodes of ``phase`` ("test", or "val" for selection).
+    ``program``: a :func:`_batched_greedy` program (without reference) to reuse across phases."""
     from envs.episodes import crowdnav_summary, site_summary
     from training import rollout
 
-    trajectory = _chunked_greedy(
-        _batched_greedy(trainer, with_reference=False), trainer, params, hypers, "test", episodes, shard
-    )
+    program = _batched_greedy(trainer, with_reference=False) if program is None else program
+    trajectory = _chunked_greedy(program, trainer, params, hypers, phase, episodes, shard)
     summaries = []
     for r in range(len(hypers)):
         one = jax.tree.map(lambda a, r=r: a[r], trajectory)
         log = jax.tree.map(np.asarray, rollout.episode_log(one, trainer.gamma_bar))
-        env_params = _overridden(trainer.phase_params("test"), hypers[r])
+        env_params = _overridden(trainer.phase_params(phase), hypers[r])
         summaries.append(site_summary(log, env_params) if trainer.site else crowdnav_summary(log, env_params))
     return summaries
 
@@ -712,16 +737,20 @@ def finite_runs(net_params) -> np.ndarray:
 
 
 def _best(results: list[dict], select: str) -> dict | None:
-    """The run with the best test ``select`` among those that never diverged (``None`` if none)."""
+    """The run with the best *validation* ``select`` among those that never diverged (``None`` if none). The test
+    metrics play no part: picking on them would tune the sweep on its test set."""
     sign, metric = (-1.0, select[1:]) if select.startswith("-") else (1.0, select)
-    if metric not in results[0]["test"]:
-        raise ValueError(f"select={select!r}: test metrics are {sorted(results[0]['test'])}")
+    metrics = results[0].get(SELECTED_ON)
+    if metrics is None:
+        raise ValueError(f"select={select!r}: the results carry no {SELECTED_ON} metrics to select on")
+    if metric not in metrics:
+        raise ValueError(f"select={select!r}: {SELECTED_ON} metrics are {sorted(metrics)}")
     finite = [run for run in results if not any(stage.get("non_finite_params") for stage in run["stages"])]
     if not finite:
         return None
 
     def score(run):  # a metric that is null or NaN (no episode to average) ranks last
-        value = run["test"][metric]
+        value = run[SELECTED_ON].get(metric)
         return sign * float(value) if value is not None and math.isfinite(value) else -math.inf
 
     return max(finite, key=score)
@@ -743,23 +772,34 @@ def _save_runs(out: Path, net_params, results: list[dict], curriculum) -> None:
             continue
         directory = out / RUNS / f"run_{run['index']}"
         meta = {"sweep_run": run["index"], "values": run["values"], "seed": run["seed"]}
-        _save_model(directory, _final_config(curriculum, run), params, meta, run["test"])
+        _save_model(directory, _final_config(curriculum, run), params, meta, run["test"], run.get(SELECTED_ON))
         run["model"] = str(directory.relative_to(out))
 
 
-def _save_best(directory: Path, net_params, best: dict, curriculum):
+def _save_best(directory: Path, net_params, best: dict, curriculum, select: str):
     """The best run's final model as a run directory (config.yaml + checkpoint) that ``jaxnav eval`` loads
-    (replacing what a killed or finished earlier pass of a resumed sweep left there)."""
+    (replacing what a killed or finished earlier pass of a resumed sweep left there); its ``results.json`` holds
+    the validation summary it was selected on and the test summary."""
     params = jax.tree.map(lambda a: np.asarray(a[best["index"]]), net_params)
-    meta = {"sweep_run": best["index"], "values": best["values"], "seed": best["seed"]}
-    _save_model(directory, _final_config(curriculum, best), params, meta, best["test"])
+    meta = {
+        "sweep_run": best["index"],
+        "values": best["values"],
+        "seed": best["seed"],
+        "select": select,
+        "selected_on": SELECTED_ON,
+    }
+    _save_model(directory, _final_config(curriculum, best), params, meta, best["test"], best[SELECTED_ON])
 
 
 COLUMNS = ("success_rate", "collision_rate", "clutter_collision_rate", "timeout_rate", "nav_time", "danger_frequency")
 
 
-def _row(run: dict, axes: list[str]) -> dict:
+def _row(run: dict, axes: list[str], select: str = "success_rate") -> dict:
+    """One run as a table row: its values, the selected metric on validation (``val_<metric>``), the test metrics
+    (unprefixed), then per-stage records."""
+    metric = select.lstrip("-")
     row = {"run": run["index"], "seed": run["seed"], **{axis: run["values"].get(axis) for axis in axes}}
+    row[f"val_{metric}"] = run.get(SELECTED_ON, {}).get(metric)
     row.update({k: run["test"].get(k) for k in COLUMNS if k in run["test"]})
     for record in run["stages"]:
         if record["stage"] == 0 and "test" in record:  # stage0=per_seed: the run's own generic model
@@ -771,8 +811,8 @@ def _row(run: dict, axes: list[str]) -> dict:
     return row
 
 
-def _write_tables(out: Path, results: list[dict], axes: list[str]) -> None:
-    rows = [_row(run, axes) for run in results]
+def _write_tables(out: Path, results: list[dict], axes: list[str], select: str = "success_rate") -> None:
+    rows = [_row(run, axes, select) for run in results]
     fields = list(rows[0])
     with (out / "results.csv").open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=fields)
@@ -784,13 +824,21 @@ def _write_tables(out: Path, results: list[dict], axes: list[str]) -> None:
     (out / "results.md").write_text("\n".join(lines) + "\n")
 
 
-def sweep_table(results: list[dict], axes: list[str], select: str):
+def sweep_table(results: list[dict], axes: list[str], select: str, best: int | None = None):
+    """The runs as a rich table: ``val_<metric>`` is what picked the best run (marked ``*``), the unprefixed
+    metrics are the test episodes'."""
     from rich.table import Table
 
-    rows = [_row(run, axes) for run in results]
-    table = Table(title=f"sweep: {len(rows)} runs (best by {select})")
+    rows = [_row(run, axes, select) for run in results]
+    chosen = "" if best is None else f"best run {best}* "
+    table = Table(
+        title=f"sweep: {len(rows)} runs ({chosen}by validation {select}; unprefixed metrics are on test episodes)"
+    )
     for name in rows[0]:
         table.add_column(name, justify="right")
     for row in rows:
-        table.add_row(*[f"{v:.3g}" if isinstance(v, float) else str(v) for v in row.values()])
+        cells = [f"{v:.3g}" if isinstance(v, float) else str(v) for v in row.values()]
+        if row["run"] == best:
+            cells[0] += "*"
+        table.add_row(*cells)
     return table
