@@ -235,6 +235,33 @@ def test_sweep_matches_the_runs_one_by_one(curriculum_run, tmp_path, monkeypatch
     # the best run is an ordinary run directory
     for name in ("results.json", "results.csv", "results.md", "sweep.png", "best/config.yaml"):
         assert (tmp_path / "batched" / name).exists(), name
+    # named variants, one path each (the others keep the curriculum's values), batched in one program: the
+    # variant without changes is the curriculum's stage 1, the kl=0 variant the grid's (kl 0, lr 0.001) run
+    del sweep["axes"]
+    variants = {"as_is": {}, "no_kl": {"kl.weight": 0.0}, "calm": {"env.params.collision_penalty": -0.1}}
+    ablation = run_sweep({**sweep, "method": "variants", "variants": variants}, tmp_path / "variants", progress=False)
+    assert [r["variant"] for r in ablation["results"]] == ["as_is", "no_kl", "calm"]
+    by_name = {r["variant"]: r["index"] for r in ablation["results"]}
+    np.testing.assert_allclose(
+        flat(jax.tree.map(lambda a: a[by_name["as_is"]], ablation["net_params"])), flat(stage1), rtol=1e-4, atol=1e-6
+    )
+    grid_kl0 = [i for i, c in enumerate(combos) if c == (0.0, 0.001)][0]
+    np.testing.assert_allclose(
+        flat(jax.tree.map(lambda a: a[by_name["no_kl"]], ablation["net_params"])),
+        flat(jax.tree.map(lambda a: a[grid_kl0], batched["net_params"])),
+        rtol=1e-4,
+        atol=1e-6,
+    )
+    calm = flat(jax.tree.map(lambda a: a[by_name["calm"]], ablation["net_params"]))
+    assert not np.allclose(calm, flat(stage1), rtol=1e-4, atol=1e-6)  # its reward differs, so does its model
+    saved = json.loads((tmp_path / "variants" / "results.json").read_text())
+    assert [r["variant"] for r in saved["results"]] == ["as_is", "no_kl", "calm"]
+    assert (tmp_path / "variants" / "results.csv").read_text().splitlines()[0].split(",")[:3] == [
+        "run",
+        "seed",
+        "variant",
+    ]
+    assert all((tmp_path / "variants" / r["model"] / "config.yaml").is_file() for r in saved["results"])
 
 
 def _result(index, validation, test, diverged=False):
@@ -349,3 +376,79 @@ def test_observation_shape_matches_a_featurized_reset(index):
     )
     assert trainer.observation_shape() == tuple(probe[0].shape)
     assert trainer.empty_memory().state.shape[1:] == probe[0].shape
+
+
+# ---------------------------------------------------------------------- named variants (ablations)
+
+
+def test_variants_are_named_runs_that_change_only_their_paths():
+    from training.sweep import load_sweep, runs, swept_paths
+
+    config = {
+        "name": "ablate",
+        "curriculum": TINY,
+        "seeds": [0, 1],
+        "method": "variants",
+        "variants": {"full": {}, "no_kl": {"kl.weight": 0.0}, "calm": {"env.params.collision_penalty": -0.1}},
+    }
+    sweep, _ = load_sweep(config)
+    plan = runs(sweep)
+    assert [(r["variant"], r["seed"]) for r in plan] == [
+        ("full", 0),
+        ("full", 1),
+        ("no_kl", 0),
+        ("no_kl", 1),
+        ("calm", 0),
+        ("calm", 1),
+    ]
+    assert plan[0]["values"] == {} and plan[4]["values"] == {"env.params.collision_penalty": -0.1}
+    assert swept_paths(sweep) == ["kl.weight", "env.params.collision_penalty"]
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"variants": {}}, "needs variants"),
+        ({"variants": {"a": {"kl.weight": [0.0, 1.0]}}}, "must be one number"),
+        ({"variants": {"a": {"kl.weight": "high"}}}, "must be one number"),
+        ({"variants": {"a b": {}}}, "letters, digits"),
+        ({"variants": {"a": {"env.params.nope": 1.0}}}, "variant 'a': unknown env parameter 'nope'"),
+        ({"variants": {"a": {}}, "axes": {"kl.weight": [0.0]}}, "leave axes empty"),
+        ({"method": "grid", "variants": {"a": {}}}, "set method: variants"),
+    ],
+)
+def test_bad_variants_are_refused_naming_the_problem(change, message):
+    from training.sweep import load_sweep
+
+    config = {"name": "ablate", "curriculum": TINY, "method": "variants", **change}
+    with pytest.raises(ValueError, match=re.escape(message)):
+        load_sweep(config)
+
+
+def test_a_variant_that_leaves_an_env_path_gets_the_stage_value():
+    from training.sweep import _stage_hypers, load_sweep, runs, swept_paths
+    from training.trainer import Trainer
+
+    config = {
+        "name": "ablate",
+        "curriculum": TINY,
+        "method": "variants",
+        "variants": {"full": {}, "calm": {"env.params.collision_penalty": -0.1}},
+    }
+    sweep, curriculum = load_sweep(config)
+    from training.sweep import axis_targets
+
+    targets = {path: axis_targets(curriculum, path) for path in swept_paths(sweep)}
+    stage = stage_config(curriculum, 1)
+    hypers, lengths = _stage_hypers(stage, runs(sweep), targets, 1, Trainer(stage))
+    assert [float(h.env_overrides["collision_penalty"]) for h in hypers] == pytest.approx([-0.5, -0.1])
+    assert lengths[0] == lengths[1]
+
+
+@pytest.mark.parametrize("name", ["sweep_seeds", "sweep_site", "sweep_evidence"])
+def test_shipped_sweep_presets_load(name):
+    import configs
+    from training.sweep import load_sweep, runs
+
+    sweep, curriculum = load_sweep(configs.load(name))
+    assert len(runs(sweep)) >= len(sweep.seeds) and len(curriculum.stages) == 5

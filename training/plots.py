@@ -119,14 +119,19 @@ def plot_curriculum(stages: list[dict], path, title: str = "curriculum") -> Path
 
 
 def plot_sweep(results: list[dict], axes: list[str], path, select: str = "success_rate") -> Path:
-    """One column per swept axis: the selection metric (top) and each stage's policy shift (bottom)
-    against the axis value; dots are runs, the line joins the means over seeds and other axes."""
+    """One column per swept axis (or one over the named variants): the selection metric (top) and each stage's
+    policy shift (bottom) against the axis value; dots are runs, the line joins the means over seeds and other
+    axes."""
     metric = select.lstrip("-")
-    columns = axes or ["seed"]
+    columns = axes or (["variant"] if "variant" in results[0] else ["seed"])
+    variants = list(dict.fromkeys(run.get("variant") for run in results))
     fig, grid = plt.subplots(2, len(columns), figsize=(4.2 * len(columns), 6.5), constrained_layout=True, squeeze=False)
     stage_names = [r["name"] for r in results[0]["stages"] if "shift_kl" in r]
     for column, axis in enumerate(columns):
-        x = np.array([run["seed"] if axis == "seed" else run["values"][axis] for run in results], float)
+        if axis == "variant":  # named ablations: one categorical position each
+            x = np.array([variants.index(run["variant"]) for run in results], float)
+        else:
+            x = np.array([run["seed"] if axis == "seed" else run["values"][axis] for run in results], float)
         values = np.unique(x)
         top, bottom = grid[0, column], grid[1, column]
         y = np.array([float(run["test"].get(metric, np.nan)) for run in results])
@@ -140,7 +145,10 @@ def plot_sweep(results: list[dict], axes: list[str], path, select: str = "succes
         bottom.set(xlabel=axis, ylabel="KL(P_start || P_end)", title="policy shift per stage")
         if stage_names:
             bottom.legend(fontsize=8)
-        if len(values) > 2 and values.min() > 0 and values.max() / values.min() > 50:
+        if axis == "variant":
+            for ax in (top, bottom):
+                ax.set_xticks(range(len(variants)), variants, rotation=20)
+        elif len(values) > 2 and values.min() > 0 and values.max() / values.min() > 50:
             top.set_xscale("log")
             bottom.set_xscale("log")
     path = Path(path)

@@ -23,8 +23,10 @@ slice of the runs on its own devices and process 0 gathers the results and write
   generation, time step and limit) are static: sweep them as separate sweeps.
 
 ``method: grid`` takes the product of the value lists; ``method: random`` draws ``samples``
-combinations, each axis from its list or from ``{low, high, log}``. Every combination runs for each
-of ``seeds``. After the last stage every run is evaluated on the final stage's validation episodes
+combinations, each axis from its list or from ``{low, high, log}``; ``method: variants`` runs named
+combinations one at a time (``variants: {name: {path: value, ...}}``, ablations: every variant changes only
+the paths it names, the others keep the curriculum's values; ``axes`` stays empty). Every combination runs for
+each of ``seeds``. After the last stage every run is evaluated on the final stage's validation episodes
 (``val_episodes``, phase ``val``) and on its test episodes (``test_episodes``, phase ``test``); the best
 run is the one with the best ``select`` on *validation* (the test set never picks a run: its metrics are
 reported, not tuned on). Results: ``results.json`` / ``.csv`` / ``.md`` (one row per run: the selected
@@ -55,7 +57,7 @@ from jaxnav.seeding import episode_keys
 from training import checkpoint, strict_json
 from training.curriculum import check_compatible, final_params, load_curriculum, stage_config, stage_dir
 
-METHODS = ("grid", "random")
+METHODS = ("grid", "random", "variants")
 STAGE0_MODES = ("shared", "per_seed")
 STAGE_KEYS = ("kl.weight", "rl.learning_rate", "rl.episodes", "rl.env_steps")
 BUDGET_KEYS = ("rl.episodes", "rl.env_steps")  # a stage's length: integers
@@ -80,6 +82,7 @@ class SweepConfig:
     samples: int = 8  # random: combinations drawn
     sample_seed: int = 0  # random: the draw's seed
     axes: dict[str, Any] = field(default_factory=dict)
+    variants: dict[str, Any] = field(default_factory=dict)  # variants: {name: {path: value}}, one run each per seed
     stage0: str = "shared"  # shared: one stage-0 model for every run; per_seed: each seed trains its own
     select: str = "success_rate"  # validation metric that picks the best run (prefix "-" to minimise)
     val_episodes: int | None = None  # per run, on the final stage's validation seeds (None: test_episodes)
@@ -131,7 +134,46 @@ def load_sweep(config: DictConfig | dict) -> tuple[DictConfig, DictConfig]:
     for path, values in sweep.axes.items():
         axis_targets(curriculum, path)
         _axis_values(path, values, sweep.method)
+    _check_variants(sweep, curriculum)
     return sweep, curriculum
+
+
+def _check_variants(sweep: DictConfig, curriculum: DictConfig) -> None:
+    if sweep.method != "variants":
+        if sweep.variants:
+            raise ValueError(f"variants are given but method is {sweep.method!r}; set method: variants")
+        return
+    if sweep.axes:
+        raise ValueError("method: variants takes its values from variants; leave axes empty")
+    if not sweep.variants:
+        raise ValueError("method: variants needs variants: {name: {path: value, ...}} (at least one)")
+    for name, values in sweep.variants.items():
+        if not str(name).replace("_", "").replace("-", "").isalnum():
+            raise ValueError(f"variant names must be letters, digits, '_' or '-', got {name!r}")
+        if not isinstance(values, (dict, DictConfig)):
+            raise ValueError(f"variant {name!r}: give a mapping {{path: value}}, got {values!r}")
+        for path, value in values.items():
+            try:
+                axis_targets(curriculum, path)
+            except ValueError as error:
+                raise ValueError(f"variant {name!r}: {error}") from None
+            if isinstance(value, (list, dict, ListConfig, DictConfig)) or not _is_number(value):
+                raise ValueError(f"variant {name!r}: {path} must be one number, got {value!r}")
+
+
+def _is_number(value) -> bool:
+    try:
+        float(value)
+    except (TypeError, ValueError):
+        return False
+    return not isinstance(value, bool)
+
+
+def swept_paths(sweep: DictConfig) -> list[str]:
+    """Every path a sweep sets: its axes, or the union of its variants' paths (in first-seen order)."""
+    if sweep.method == "variants":
+        return list(dict.fromkeys(path for values in sweep.variants.values() for path in values))
+    return list(sweep.axes)
 
 
 def axis_targets(curriculum: DictConfig, path: str) -> list[tuple[int, str]]:
@@ -183,6 +225,8 @@ def _axis_values(path: str, values, method: str):
 
 def combinations(sweep: DictConfig) -> list[dict[str, float]]:
     """The hyperparameter combinations (without seeds), in a fixed order."""
+    if sweep.method == "variants":
+        return [{path: float(v) for path, v in values.items()} for values in sweep.variants.values()]
     axes = {path: _axis_values(path, values, sweep.method) for path, values in sweep.axes.items()}
     if not axes:
         return [{}]
@@ -204,11 +248,13 @@ def combinations(sweep: DictConfig) -> list[dict[str, float]]:
 
 
 def runs(sweep: DictConfig) -> list[dict]:
-    """Every run: ``{"index", "seed", "values"}`` (combinations x seeds)."""
-    return [
-        {"index": i, "seed": int(seed), "values": combo}
-        for i, (combo, seed) in enumerate(itertools.product(combinations(sweep), sweep.seeds))
-    ]
+    """Every run: ``{"index", "seed", "values"}`` (combinations x seeds), and ``"variant"`` for the variants
+    method."""
+    names = list(sweep.variants) if sweep.method == "variants" else None
+    plan = []
+    for i, ((c, combo), seed) in enumerate(itertools.product(enumerate(combinations(sweep)), sweep.seeds)):
+        plan.append({"index": i, "seed": int(seed), "values": combo, **({"variant": names[c]} if names else {})})
+    return plan
 
 
 def run_curriculum_config(curriculum: DictConfig, run: dict) -> DictConfig:
@@ -260,6 +306,35 @@ def _stage_hyper(config: DictConfig, run: dict, targets: dict[str, list[tuple[in
     if budget < 1:
         raise ValueError(f"run {run['index']}: stage {index} needs {budget_key} >= 1, got {budget}")
     return hyper.replace(env_overrides=overrides), rl_iterations(config.rl, budget)
+
+
+def _stage_hypers(config: DictConfig, padded: list, targets: dict, index: int, trainer) -> tuple[list, list]:
+    """``(hypers, lengths)`` of every run for stage ``index``: :func:`_stage_hyper`, with the env overrides
+    aligned so that the runs stack. A run that leaves a path others override (a variant) gets the stage's
+    own value of it."""
+    hypers, lengths = zip(*[_stage_hyper(config, run, targets, index) for run in padded])
+    paths = list(dict.fromkeys(path for hyper in hypers for path in hyper.env_overrides))
+    if all(list(hyper.env_overrides) == paths for hyper in hypers):
+        return list(hypers), list(lengths)
+    defaults = {path: _env_value(trainer, path) for path in paths}
+    aligned = [h.replace(env_overrides={p: h.env_overrides.get(p, defaults[p]) for p in paths}) for h in hypers]
+    return aligned, list(lengths)
+
+
+def _env_value(trainer, path: str):
+    """The stage's value of env parameter ``path``, the same in every phase (else a variant cannot leave it)."""
+    values = []
+    for phase in ("train", "val", "test"):
+        node = trainer.phase_params(phase)
+        for part in path.split("."):
+            node = getattr(node, part)
+        values.append(np.asarray(node))
+    if values[0].shape != () or any(not np.array_equal(values[0], v) for v in values[1:]):
+        raise ValueError(
+            f"env.params.{path} is not one number shared by the stage's train, val and test episodes; "
+            "give it in every variant"
+        )
+    return jnp.float32(values[0])
 
 
 def _stack(trees):
@@ -343,7 +418,7 @@ def run_sweep(
         log.path.unlink(missing_ok=True)
     plan = runs(sweep)
     count = len(plan)
-    targets = {path: axis_targets(curriculum, path) for path in sweep.axes}
+    targets = {path: axis_targets(curriculum, path) for path in swept_paths(sweep)}
     # several processes: each trains a contiguous slice of the runs (padded with copies of the last run)
     start, stop, per_process = distributed.process_slice(count, process, processes)
     mine = (plan + [plan[-1]] * (per_process * processes - count))[start:stop]
@@ -417,7 +492,7 @@ def run_sweep(
                 previous_config = config
                 continue
             trainer = Trainer(config)
-            hypers, lengths = zip(*[_stage_hyper(config, run, targets, index) for run in padded])
+            hypers, lengths = _stage_hypers(config, padded, targets, index, trainer)
             reference = net_params
             memory = trainer.empty_memory()
             t0 = time.perf_counter()
@@ -479,7 +554,7 @@ def run_sweep(
                 _save_progress(out, index, net_params, stage_records, stage_seconds)
         if done_stage >= len(curriculum.stages) - 1:  # every stage was done before: the last stage's trainer
             trainer = Trainer(OmegaConf.merge(config, {"devices": 1}))
-            hypers = [_stage_hyper(config, run, targets, len(curriculum.stages) - 1)[0] for run in padded]
+            hypers = _stage_hypers(config, padded, targets, len(curriculum.stages) - 1, trainer)[0]
         # the best run is picked on validation episodes; the test episodes are only reported. One compiled
         # greedy program serves both (a second compile only if the episode counts differ)
         greedy = _batched_greedy(trainer, with_reference=False)
@@ -798,7 +873,10 @@ def _row(run: dict, axes: list[str], select: str = "success_rate") -> dict:
     """One run as a table row: its values, the selected metric on validation (``val_<metric>``), the test metrics
     (unprefixed), then per-stage records."""
     metric = select.lstrip("-")
-    row = {"run": run["index"], "seed": run["seed"], **{axis: run["values"].get(axis) for axis in axes}}
+    row = {"run": run["index"], "seed": run["seed"]}
+    if "variant" in run:
+        row["variant"] = run["variant"]
+    row.update({axis: run["values"].get(axis) for axis in axes})
     row[f"val_{metric}"] = run.get(SELECTED_ON, {}).get(metric)
     row.update({k: run["test"].get(k) for k in COLUMNS if k in run["test"]})
     for record in run["stages"]:
