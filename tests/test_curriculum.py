@@ -445,10 +445,33 @@ def test_a_variant_that_leaves_an_env_path_gets_the_stage_value():
     assert lengths[0] == lengths[1]
 
 
-@pytest.mark.parametrize("name", ["sweep_seeds", "sweep_site", "sweep_evidence"])
-def test_shipped_sweep_presets_load(name):
+@pytest.mark.parametrize(
+    "name, stages", [("sweep_seeds", 5), ("sweep_site", 5), ("sweep_evidence", 5), ("sweep_vanilla_budget", 1)]
+)
+def test_shipped_sweep_presets_load(name, stages):
     import configs
     from training.sweep import load_sweep, runs
 
     sweep, curriculum = load_sweep(configs.load(name))
-    assert len(runs(sweep)) >= len(sweep.seeds) and len(curriculum.stages) == 5
+    assert len(runs(sweep)) >= len(sweep.seeds) and len(curriculum.stages) == stages
+    if name == "sweep_vanilla_budget":  # the generic stage for the contextual curriculum's whole RL budget
+        full = load_sweep(configs.load("sweep_seeds"))[1]
+        budget = sum(stage_config(full, i).rl.env_steps for i in range(len(full.stages)))
+        assert stage_config(curriculum, 0).rl.env_steps == budget
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"num_stages": 1}, "needs at least two stages"),
+        ({"num_stages": 3}, "at most the curriculum's 2 stages"),
+        ({"num_stages": 1, "stage0": "per_seed", "axes": {"kl.weight": [0.0]}}, "a one-stage sweep takes neither"),
+        ({"curriculum_overrides": ["nope"]}, "curriculum_overrides: overrides must look like"),
+        ({"curriculum_overrides": ["stages.9.overrides.rl.env_steps=1"]}, "curriculum_overrides: override"),
+    ],
+)
+def test_bad_stage_selections_are_refused(change, message):
+    from training.sweep import load_sweep
+
+    with pytest.raises(ValueError, match=re.escape(message)):
+        load_sweep({"name": "x", "curriculum": TINY, **change})

@@ -206,3 +206,16 @@ def test_a_per_seed_sweep_trains_each_seeds_generic_model_as_its_own_run_would(t
         return strict_json.dumps({"stages": stages, "validation": validation, "test": [r["test"] for r in summary]})
 
     assert records(resumed["results"]) == records(result["results"])
+
+    # a one-stage sweep (num_stages: 1) is the seeds' generic models alone; curriculum_overrides reach the stages
+    # (here the stage-0 budget, set to the value it has, so the model is still the one trained alone)
+    generic_only = {
+        **sweep,
+        "seeds": [5],
+        "num_stages": 1,
+        "curriculum_overrides": [f"stages.0.overrides.rl.env_steps={parallel['env_steps']}"],
+    }
+    only = run_sweep(generic_only, tmp_path / "generic_only", progress=False)
+    assert len(only["results"][0]["stages"]) == 1 and only["results"][0]["validation"]["episodes"] == 3
+    _, params_only, _ = load_run(tmp_path / "generic_only" / only["results"][0]["model"])
+    np.testing.assert_allclose(flat(params_only), flat(params_alone), rtol=1e-4, atol=1e-6)

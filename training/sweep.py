@@ -26,7 +26,8 @@ slice of the runs on its own devices and process 0 gathers the results and write
 combinations, each axis from its list or from ``{low, high, log}``; ``method: variants`` runs named
 combinations one at a time (``variants: {name: {path: value, ...}}``, ablations: every variant changes only
 the paths it names, the others keep the curriculum's values; ``axes`` stays empty). Every combination runs for
-each of ``seeds``. After the last stage every run is evaluated on the final stage's validation episodes
+each of ``seeds``. ``num_stages`` trains only the curriculum's first stages and ``curriculum_overrides``
+(dot-list) edits it; with ``stage0: per_seed`` a one-stage sweep is the seeds' generic models alone. After the last stage every run is evaluated on the final stage's validation episodes
 (``val_episodes``, phase ``val``) and on its test episodes (``test_episodes``, phase ``test``); the best
 run is the one with the best ``select`` on *validation* (the test set never picks a run: its metrics are
 reported, not tuned on). Results: ``results.json`` / ``.csv`` / ``.md`` (one row per run: the selected
@@ -84,6 +85,8 @@ class SweepConfig:
     axes: dict[str, Any] = field(default_factory=dict)
     variants: dict[str, Any] = field(default_factory=dict)  # variants: {name: {path: value}}, one run each per seed
     stage0: str = "shared"  # shared: one stage-0 model for every run; per_seed: each seed trains its own
+    curriculum_overrides: list[str] = field(default_factory=list)  # dot-list overrides of the curriculum
+    num_stages: int = 0  # train the curriculum's first num_stages stages (0: all)
     select: str = "success_rate"  # validation metric that picks the best run (prefix "-" to minimise)
     val_episodes: int | None = None  # per run, on the final stage's validation seeds (None: test_episodes)
     test_episodes: int = 100  # per run, on the final stage's test seeds (reported, never selected on)
@@ -128,9 +131,28 @@ def load_sweep(config: DictConfig | dict) -> tuple[DictConfig, DictConfig]:
     else:
         curriculum = sweep.curriculum
     curriculum = OmegaConf.merge(curriculum, {"pretrained": sweep.pretrained} if sweep.pretrained else {})
+    if sweep.curriculum_overrides:
+        import configs
+
+        try:
+            configs.apply_overrides(curriculum, list(sweep.curriculum_overrides))
+        except ValueError as error:
+            raise ValueError(f"curriculum_overrides: {error}") from None
+    if not 0 <= sweep.num_stages <= len(curriculum.get("stages") or []):
+        raise ValueError(
+            f"num_stages must be 0 (all) or at most the curriculum's {len(curriculum.get('stages') or [])} stages, "
+            f"got {sweep.num_stages}"
+        )
+    if sweep.num_stages:
+        curriculum.stages = curriculum.stages[: sweep.num_stages]
     curriculum = load_curriculum(curriculum)
-    if len(curriculum.stages) < 2:
-        raise ValueError("a sweep fine-tunes stages 1..: the curriculum needs at least two stages")
+    if len(curriculum.stages) < 2 and sweep.stage0 != "per_seed":
+        raise ValueError(
+            "a sweep fine-tunes stages 1..: the curriculum needs at least two stages (or stage0: per_seed, which "
+            "trains stage 0 for every seed)"
+        )
+    if len(curriculum.stages) < 2 and (sweep.axes or sweep.variants):
+        raise ValueError("axes and variants apply to fine-tuning stages: a one-stage sweep takes neither")
     for path, values in sweep.axes.items():
         axis_targets(curriculum, path)
         _axis_values(path, values, sweep.method)
@@ -552,9 +574,11 @@ def run_sweep(
             previous_config = config
             if lead:
                 _save_progress(out, index, net_params, stage_records, stage_seconds)
-        if done_stage >= len(curriculum.stages) - 1:  # every stage was done before: the last stage's trainer
-            trainer = Trainer(OmegaConf.merge(config, {"devices": 1}))
-            hypers = _stage_hypers(config, padded, targets, len(curriculum.stages) - 1, trainer)[0]
+        last = len(curriculum.stages) - 1
+        if last == 0 or done_stage >= last:  # no stage trained in this loop: the last stage's trainer
+            config = OmegaConf.merge(stage_config(curriculum, last), {"devices": 1})
+            trainer = Trainer(config)
+            hypers = _stage_hypers(config, padded, targets, last, trainer)[0]
         # the best run is picked on validation episodes; the test episodes are only reported. One compiled
         # greedy program serves both (a second compile only if the episode counts differ)
         greedy = _batched_greedy(trainer, with_reference=False)
