@@ -11,8 +11,8 @@
 #                arguments, e.g. --vanilla RUN)
 #   train        env steps/s inside site training against `bench env` at the same batch
 #                (benchmarks/bench_train_throughput.py), then `jaxnav sweep sweep_seeds` (five seeds of curriculum_site)
-#                into OUTDIR/sweep_seeds for SWEEP_SECONDS; a sweep cut there resumes in the next call with
-#                SWEEP_ARGS=--resume and OUTDIR/sweep_seeds carried back
+#                into OUTDIR/sweep_seeds for SWEEP_SECONDS, archived as OUTDIR/sweep_seeds.tgz; a sweep cut there
+#                resumes in the next call with SWEEP_ARGS=--resume and the archive unpacked into OUTDIR
 # Timeouts per part can be scaled with SCALE (e.g. SCALE=2). JAXNAV and PPO name the commands (default: the
 # modules through python3); tests/test_benchmarks.py points them at a recorder to check every command's arguments.
 # Set JAXNAV_COMMIT=<hash> where the checkout's git metadata is not the tree's (results record it as the commit).
@@ -52,7 +52,9 @@ run_part() {
       part lab_warm ${LAB_SECONDS:-300} $JAXNAV eval lab --seeds 100 --out "$out/lab_warm.json" ${LAB_ARGS:-} ;;
     train)
       part train_throughput ${THROUGHPUT_SECONDS:-300} $TRAIN_THROUGHPUT curriculum_site --stage sensing --batch-sizes 1024 4096 --iterations 3 --json "$out/train_throughput.json"
-      part sweep_seeds ${SWEEP_SECONDS:-540} $JAXNAV sweep sweep_seeds --out "$out/sweep_seeds" --quiet ${SWEEP_ARGS:-} ;;
+      part sweep_seeds ${SWEEP_SECONDS:-540} $JAXNAV sweep sweep_seeds --out "$out/sweep_seeds" --quiet ${SWEEP_ARGS:-}
+      # the sweep's folders are deeper than a device call brings back: one archive of them
+      if [ -d "$out/sweep_seeds" ]; then tar czf "$out/sweep_seeds.tgz" -C "$out" sweep_seeds; fi ;;
     *) echo "unknown part $1" >&2; return 2 ;;
   esac
 }
