@@ -34,6 +34,7 @@ code.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 from collections.abc import Callable
@@ -672,6 +673,38 @@ def run_members(name: str, run_dirs) -> list[tuple[str, str, int | None]]:
     return [(run_dir, f"{name}_seed{seed}", seed) for seed, run_dir in seen.items()]
 
 
+def sweep_runs(sweep_dir) -> tuple[dict, dict]:
+    """``(runs, variants)`` of a finished ``jaxnav sweep`` directory for :func:`load_methods`: ``runs["vanilla"]``
+    its generic models (``00_<stage>/seed_*`` of ``stage0: per_seed``, else the shared ``00_<stage>``),
+    ``runs["contextual"]`` its runs' final models (``runs/run_<index>``; for ``method: variants``, those of the
+    variant named ``contextual``), ``variants`` every other variant's models by name. A grid or random sweep with
+    axes has several runs per seed: ``ValueError`` (pass its run directories with ``--contextual``)."""
+    root = Path(sweep_dir)
+    path = root / "results.json"
+    if not path.is_file():
+        raise ValueError(f"--sweep {sweep_dir}: no results.json there (not a finished jaxnav sweep directory)")
+    summary = json.loads(path.read_text())
+    results = summary.get("results") or []
+    if (summary.get("sweep") or {}).get("axes"):
+        raise ValueError(
+            f"--sweep {sweep_dir}: a sweep with axes has several runs per seed; pass the runs you compare with "
+            "--contextual RUN_DIR ..."
+        )
+    missing = [r.get("index") for r in results if not r.get("model") or not (root / r["model"]).is_dir()]
+    if missing:
+        raise ValueError(f"--sweep {sweep_dir}: runs {missing} have no saved model (runs/run_<index>)")
+    groups: dict[str, list[str]] = {}
+    for r in results:
+        groups.setdefault(r.get("variant") or "contextual", []).append(str(root / r["model"]))
+    generic = sorted(
+        root.glob("00_*/seed_*"), key=lambda d: int(d.name.split("_")[-1]) if d.name.split("_")[-1].isdigit() else -1
+    )
+    if not generic:
+        generic = [d for d in sorted(root.glob("00_*")) if (d / "config.yaml").is_file()]
+    runs = {"vanilla": [str(d) for d in generic] or None, "contextual": groups.pop("contextual", None)}
+    return runs, groups
+
+
 def check_method_names(names) -> list[str]:
     """The method names without repeats, in order; ``ValueError`` naming any unknown one."""
     names = list(dict.fromkeys(names))
@@ -688,8 +721,12 @@ def load_methods(
     plan_params=None,
     lookahead: str | None = None,
     overrides: list[str] | None = None,
+    variants: dict | None = None,
 ) -> tuple[list, list[str]]:
     """The named lab methods and the notes on those left out.
+
+    ``variants`` (``{name: [run directories]}``, e.g. a sweep's ablations, :func:`sweep_runs`): more DWA + SARL
+    groups after the named methods, each run ``<name>_seed<k>`` in group ``name``.
 
     ``runs`` maps ``vanilla`` / ``contextual`` (SARL training runs) and ``ppo`` (a :mod:`training.ppo` run) to a
     run directory or a list of them: several are independently trained seeds, one method each
@@ -725,6 +762,18 @@ def load_methods(
                 label = method.label if seed is None else f"{METHOD_LABELS[name]} (seed {seed})"
                 loaded.append(dataclasses.replace(method, label=label))
         methods += [dataclasses.replace(m, info={**m.info, "group": name}) for m in loaded]
+    for group, run_dirs in (variants or {}).items():
+        if group in LAB_METHODS:
+            raise ValueError(f"variant {group!r} has the name of a lab method; rename it")
+        for run_dir, method_name, seed in run_members(group, list(run_dirs)):
+            method_name = method_name if seed is not None else f"{group}_seed{run_seed(run_dir)}"
+            try:
+                method = method_from_run(env, run_dir, method_name, overrides, lookahead, plan_params=plan_params)
+            except ValueError as error:
+                notes.append(f"{method_name}: left out ({error})")
+                continue
+            label = f"DWA+SARL ({group}) (seed {method.info['seed']})"
+            methods.append(dataclasses.replace(method, label=label, info={**method.info, "group": group}))
     return methods, notes
 
 
@@ -1303,7 +1352,7 @@ def seed_table_rows(results: LabResults, table: str = "I", scope: str = "all") -
     rows = []
     for group, members in seeds.groups(results).items():
         trained = [name for name in members if "seed" in by_name[name]["info"]]
-        label = by_name[members[0]]["label"] if len(members) == 1 else METHOD_LABELS.get(group, group)
+        label = by_name[members[0]]["label"] if len(members) == 1 else METHOD_LABELS.get(group, f"DWA+SARL ({group})")
         row = {"group": group, "label": label, "seeds": len(trained) or None}
         rows.append(row | {key: summary[group].get(key) for key, _ in columns})
     return rows
@@ -1392,6 +1441,7 @@ def run_job(
     progress: bool = True,
     log: Callable[[str], None] = print,
     case_set: str = "lab",
+    variants: dict | None = None,
 ):
     """The whole lab job behind ``jaxnav eval lab``: check the inputs, build the cases' layouts on a thread
     while the methods load and compile (neither needs the other), then :func:`run_lab`.
@@ -1401,7 +1451,8 @@ def run_job(
     (:func:`run_members`; ``None``: left out with a note); ``case_names``: a subset of
     :data:`LAB_CASES` by name (default all); ``base``: site-parameter overrides for every case; ``case_set``: the
     layouts and episodes the cases are drawn on (:data:`CASE_SETS`: ``lab``, the test set; ``validation``, for
-    tuning; ``holdout``, the second reporting set). Returns the
+    tuning; ``holdout``, the second reporting set); ``variants``: more DWA + SARL groups by name (a sweep's
+    ablations, :func:`sweep_runs`). Returns the
     :func:`run_lab` results, with ``load_methods_s`` and ``run_lab_s`` added to ``results.phases``.
     """
     if seeds < 1:
@@ -1418,6 +1469,8 @@ def run_job(
     for name in check_method_names(methods):
         if name in RUN_METHODS:
             run_members(name, runs.get(name))  # two runs of one seed fail here, before any work
+    for name, run_dirs in (variants or {}).items():
+        run_members(name, list(run_dirs))
     started = time.perf_counter()
     env = make_lab_env()
     if base:
@@ -1432,7 +1485,7 @@ def run_job(
     builder = ThreadPoolExecutor(max_workers=1)
     setup = builder.submit(build)
     try:
-        loaded_methods, notes = load_methods(env, methods, runs, lookahead=lookahead)
+        loaded_methods, notes = load_methods(env, methods, runs, lookahead=lookahead, variants=variants)
         for note in notes:
             log(f"note: {note}")
         loaded = time.perf_counter()

@@ -36,6 +36,11 @@ _SEED_SCOPES = ("all", "scenario1", "scenario2")
 _PAIRS = (("contextual", "vanilla"), ("contextual", "dwa"), ("vanilla", "dwa"))
 
 
+def _ablation_pairs(present) -> tuple:
+    """Every group that is not a lab method (a sweep's variant) against the full contextual model."""
+    return tuple((group, "contextual") for group in sorted(present) if group not in lab.LAB_METHODS)
+
+
 def json_safe(value):
     """JSON-safe: numpy scalars to Python, NaN / inf to None, tuples to lists."""
     if isinstance(value, dict):
@@ -58,7 +63,8 @@ def json_safe(value):
 def seed_statistics(results: lab.LabResults) -> dict:
     """``{"over_seeds": {scope: ...}, "paired": {scope: {"a-b": ...}}}`` for scopes all, scenario1 and
     scenario2 (:func:`eval.seeds.over_seeds`; :func:`eval.seeds.paired_differences` of contextual - vanilla,
-    contextual - dwa and vanilla - dwa, the groups present, over the metrics of Tables I and II)."""
+    contextual - dwa, vanilla - dwa and every variant - contextual, the groups present, over the metrics of Tables
+    I and II)."""
     present = set(seeds.groups(results))
     keys = [key for table in ("I", "II") for key, _ in lab.TABLES[table]]
     scopes = [s for s in _SEED_SCOPES if s in lab.scopes(results)]
@@ -66,7 +72,9 @@ def seed_statistics(results: lab.LabResults) -> dict:
         "over_seeds": {scope: seeds.over_seeds(results, scope) for scope in scopes},
         "paired": {
             scope: {
-                f"{a}-{b}": seeds.paired_differences(results, a, b, scope, keys) for a, b in _PAIRS if {a, b} <= present
+                f"{a}-{b}": seeds.paired_differences(results, a, b, scope, keys)
+                for a, b in _PAIRS + _ablation_pairs(present)
+                if {a, b} <= present
             }
             for scope in scopes
         },

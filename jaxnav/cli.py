@@ -553,9 +553,16 @@ def cmd_eval_lab(args) -> int:
         raise ValueError(f"jaxnav eval lab takes no positional arguments, got {args.overrides}")
     failures_dir = getattr(args, "failures", None)
     started = time.perf_counter()
+    runs, variants = {"vanilla": args.vanilla, "contextual": args.contextual, "ppo": args.ppo}, None
+    if args.sweep:
+        if args.vanilla or args.contextual:
+            raise ValueError("--sweep gives the vanilla and contextual models; leave out --vanilla / --contextual")
+        swept, variants = lab.sweep_runs(args.sweep)
+        runs.update(swept)
     results = lab.run_job(
         args.methods,
-        {"vanilla": args.vanilla, "contextual": args.contextual, "ppo": args.ppo},
+        runs,
+        variants=variants,
         case_names=args.cases,
         case_set=args.case_set,
         base=_site_overrides(args.site),
@@ -773,6 +780,14 @@ def _add_lab_arguments(ev) -> None:
             help=f"lab: run directory of {trained}; several: independently trained seeds, each its own method "
             f"{name}_seed<k> (k: the run's config seed), with Tables I and II over seeds too",
         )
+    ev.add_argument(
+        "--sweep",
+        default=None,
+        metavar="SWEEP_DIR",
+        help="lab: a finished `jaxnav sweep` of seeds (or of variants): its generic models as vanilla, its runs' "
+        "final models as contextual (the variant named contextual) and every other variant as its own method, "
+        "each over its seeds",
+    )
     ev.add_argument(
         "--lookahead",
         default=None,

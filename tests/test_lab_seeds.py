@@ -293,3 +293,79 @@ def test_report_writes_the_tables_over_seeds(tmp_path):
     assert "### Table II over seeds (scenario 2: accompany between zones)" in text
     assert "### Paired differences over seeds (all cases)" in text
     assert "over_seeds" in json.loads((tmp_path / "results.json").read_text())
+
+
+def _sweep_dir(root, variants=None, axes=None, seeds=(0, 1)):
+    """A finished sweep's files as `eval lab --sweep` reads them: results.json, runs/run_<i>, 00_generic/seed_N."""
+    root.mkdir()
+    results, index = [], 0
+    for variant in variants or [None]:
+        for seed in seeds:
+            model = f"runs/run_{index}"
+            (root / "runs").mkdir(exist_ok=True)
+            _run_dir(root / model, seed)
+            results.append({"index": index, "seed": seed, "model": model, **({"variant": variant} if variant else {})})
+            index += 1
+    (root / "00_generic").mkdir()
+    for seed in seeds:
+        _run_dir(root / "00_generic" / f"seed_{seed}", seed)
+    (root / "results.json").write_text(json.dumps({"results": results, "sweep": {"axes": axes or {}}}))
+    return root
+
+
+def test_a_sweep_gives_the_vanilla_the_contextual_and_the_variant_groups(tmp_path, monkeypatch):
+    seeds_only = _sweep_dir(tmp_path / "seeds")
+    runs, variants = lab.sweep_runs(seeds_only)
+    assert runs["vanilla"] == [str(seeds_only / "00_generic" / f"seed_{k}") for k in (0, 1)]
+    assert runs["contextual"] == [str(seeds_only / "runs" / f"run_{i}") for i in (0, 1)] and variants == {}
+    ablation = _sweep_dir(tmp_path / "ablation", variants=["contextual", "no_kl"])
+    runs, variants = lab.sweep_runs(ablation)
+    assert runs["contextual"] == [str(ablation / "runs" / f"run_{i}") for i in (0, 1)]
+    assert variants == {"no_kl": [str(ablation / "runs" / f"run_{i}") for i in (2, 3)]}
+
+    def fake_method_from_run(env, run_dir, name, overrides=None, lookahead=None, plan_params=None):
+        return sr.Method(name, name, lambda p: None, (), {"run": run_dir, "seed": lab.run_seed(run_dir)})
+
+    monkeypatch.setattr(lab, "method_from_run", fake_method_from_run)
+    methods, _ = lab.load_methods(None, ["contextual"], runs, variants=variants)
+    assert [(m.name, m.info["group"], m.info["seed"]) for m in methods] == [
+        ("contextual_seed0", "contextual", 0),
+        ("contextual_seed1", "contextual", 1),
+        ("no_kl_seed0", "no_kl", 0),
+        ("no_kl_seed1", "no_kl", 1),
+    ]
+    assert methods[2].label == "DWA+SARL (no_kl) (seed 0)"
+    with pytest.raises(ValueError, match="has the name of a lab method"):
+        lab.load_methods(None, [], {}, variants={"dwa": runs["contextual"]})
+
+
+def test_a_sweep_that_cannot_be_read_as_seeds_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="no results.json"):
+        lab.sweep_runs(tmp_path)
+    with pytest.raises(ValueError, match="several runs per seed"):
+        lab.sweep_runs(_sweep_dir(tmp_path / "grid", axes={"kl.weight": [0.0, 1.0]}))
+    broken = _sweep_dir(tmp_path / "broken")
+    import shutil
+
+    shutil.rmtree(broken / "runs" / "run_1")
+    with pytest.raises(ValueError, match=r"runs \[1\] have no saved model"):
+        lab.sweep_runs(broken)
+
+
+def test_eval_lab_sweep_passes_its_groups_and_refuses_explicit_runs_beside_it(tmp_path, monkeypatch):
+    from jaxnav.cli import main
+
+    ablation = _sweep_dir(tmp_path / "ablation", variants=["contextual", "no_kl"])
+    seen = {}
+    results = make_results()
+    results.phases = dict(programs=1, compile_workers=1, build_cases_s=0.0, compile_wall_s=0.0, load_methods_s=0.0)
+
+    def run_job(methods, runs, **kwargs):
+        seen.update(runs=runs, variants=kwargs.get("variants"))
+        return results
+
+    monkeypatch.setattr(lab, "run_job", run_job)
+    assert main(["eval", "lab", "--methods", "dwa", "vanilla", "contextual", "--sweep", str(ablation)]) == 0
+    assert len(seen["runs"]["vanilla"]) == 2 and len(seen["runs"]["contextual"]) == 2
+    assert list(seen["variants"]) == ["no_kl"]
+    assert main(["eval", "lab", "--sweep", str(ablation), "--vanilla", "x"]) == 2
