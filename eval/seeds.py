@@ -117,3 +117,89 @@ def paired_differences(results, a: str, b: str, scope: str = "all", metrics=(), 
             paired_on = "seed"
         out[metric] = {**t_interval(diffs.values(), confidence), "paired_on": paired_on, "per_seed": diffs}
     return out
+
+
+SWEEP_METRICS = ("success_rate", "collision_rate", "timeout_rate", "danger_frequency")
+
+
+def sweep_groups(results: list[dict]) -> dict[str, list[dict]]:
+    """A sweep's runs (``results.json``'s ``results``) by group, in run order: the variant's name, the swept values
+    (``kl.weight=0, ...``) of a grid or random sweep, or ``"runs"`` for a sweep of seeds alone."""
+    out: dict[str, list[dict]] = {}
+    for run in results:
+        values = ", ".join(f"{k}={v:g}" for k, v in (run.get("values") or {}).items())
+        out.setdefault(run.get("variant") or values or "runs", []).append(run)
+    return out
+
+
+def _sweep_values(run: dict) -> dict[str, float]:
+    """A run's test metrics (:data:`SWEEP_METRICS`), its generic model's test success, and every fine-tuning stage's
+    policy shift (``shift_kl[stage]``, ``agreement[stage]``: KL from the stage's start model to its end model and
+    their greedy agreement on the stage's validation states)."""
+    values = {m: run["test"].get(m) for m in SWEEP_METRICS if m in run["test"]}
+    for record in run["stages"]:
+        if record["stage"] == 0 and "test" in record:
+            values[f"success_rate[{record['name']}]"] = record["test"].get("success_rate")
+        for key in ("shift_kl", "agreement"):
+            if key in record:
+                values[f"{key}[{record['name']}]"] = record[key]
+    return {k: float(v) for k, v in values.items() if v is not None}
+
+
+def sweep_over_seeds(results: list[dict], reference: str = "contextual", confidence: float = 0.95) -> dict:
+    """Every group of a sweep over its seeds: ``{"groups": {group: {value: t interval + per_seed}}, "paired":
+    {"<group>-<reference>": {value: ...}}}``. Values: :func:`_sweep_values`. ``paired``: each other group minus
+    ``reference`` seed by seed (same seed, so the same generic model and episodes), where ``reference`` is a group."""
+    by_group = {g: {int(r["seed"]): _sweep_values(r) for r in runs} for g, runs in sweep_groups(results).items()}
+    keys = list(dict.fromkeys(k for seeds in by_group.values() for values in seeds.values() for k in values))
+
+    def column(group, key):
+        return {s: v[key] for s, v in by_group[group].items() if key in v and math.isfinite(v[key])}
+
+    groups = {
+        g: {k: {**t_interval(column(g, k).values(), confidence), "per_seed": column(g, k)} for k in keys}
+        for g in by_group
+    }
+    paired = {}
+    if reference in by_group:
+        for g in by_group:
+            if g == reference:
+                continue
+            paired[f"{g}-{reference}"] = {}
+            for k in keys:
+                mine, theirs = column(g, k), column(reference, k)
+                diffs = {s: mine[s] - theirs[s] for s in mine if s in theirs}
+                paired[f"{g}-{reference}"][k] = {**t_interval(diffs.values(), confidence), "per_seed": diffs}
+    return {"groups": groups, "paired": paired, "reference": reference}
+
+
+def sweep_markdown(summary: dict, digits: int = 3) -> str:
+    """:func:`sweep_over_seeds` as Markdown: one row per group (mean [95 % t interval], n seeds), then the paired
+    differences against the reference group."""
+
+    def cell(entry):
+        if entry["n"] == 0:
+            return "-"
+        text = f"{entry['value']:.{digits}f}"
+        if entry["n"] >= 2:
+            text += f" [{entry['low']:.{digits}f}, {entry['high']:.{digits}f}]"
+        return text
+
+    def table(rows: dict, head: str) -> list[str]:
+        keys = list(dict.fromkeys(k for row in rows.values() for k in row))
+        lines = [f"| {head} | seeds | " + " | ".join(keys) + " |", "|---|---:|" + "---:|" * len(keys)]
+        for name, row in rows.items():
+            n = max((e["n"] for e in row.values()), default=0)
+            lines.append(f"| {name} | {n} | " + " | ".join(cell(row[k]) if k in row else "-" for k in keys) + " |")
+        return lines
+
+    lines = [
+        "Over training seeds: mean [95 % Student-t interval]; test metrics, the generic model's test success,",
+        "and each fine-tuning stage's policy shift (KL from its start model, greedy agreement).",
+        "",
+    ]
+    lines += table(summary["groups"], "group")
+    if summary["paired"]:
+        lines += ["", f"Paired by seed, minus {summary['reference']}:", ""]
+        lines += table(summary["paired"], "difference")
+    return "\n".join(lines) + "\n"

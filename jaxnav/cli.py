@@ -1299,6 +1299,7 @@ def cmd_curriculum(args) -> int:
 def cmd_sweep(args) -> int:
     """``jaxnav sweep CONFIG``: a batch of curriculum runs in one vmapped, sharded program per stage."""
     import configs
+    from eval import seeds
     from training.sweep import run_sweep
 
     if args.distributed or args.coordinator is not None or args.num_processes is not None:
@@ -1319,11 +1320,18 @@ def cmd_sweep(args) -> int:
     if summary["process"] != 0:
         print(f"process done: {summary['runs']} runs in {summary['wall_seconds']:.0f} s; process 0 writes {out}")
         return 0
+    groups = seeds.sweep_groups(summary["results"])
+    if any(len({r["seed"] for r in runs}) > 1 for runs in groups.values()):  # several seeds: intervals over them
+        over = seeds.sweep_markdown(seeds.sweep_over_seeds(summary["results"]))
+        (Path(out) / "seeds.md").write_text(over)
+        print(over)
     print(
         f"{summary['runs']} runs on {summary['devices']} device(s) in {summary['wall_seconds']:.0f} s "
         f"(stages: {', '.join(f'{s:.0f} s' for s in summary['stage_seconds'])}); best run {summary['best_run']} "
         f"by {summary['selected_on']} {summary['select']}, saved as {out}/best (every run's model under {out}/runs); "
-        "tables results.md/.csv/.json, plot sweep.png"
+        "tables results.md/.csv/.json"
+        + (", seeds.md" if (Path(out) / "seeds.md").is_file() else "")
+        + ", plot sweep.png"
     )
     return 0
 

@@ -369,3 +369,37 @@ def test_eval_lab_sweep_passes_its_groups_and_refuses_explicit_runs_beside_it(tm
     assert len(seen["runs"]["vanilla"]) == 2 and len(seen["runs"]["contextual"]) == 2
     assert list(seen["variants"]) == ["no_kl"]
     assert main(["eval", "lab", "--sweep", str(ablation), "--vanilla", "x"]) == 2
+
+
+def _sweep_result(index, seed, variant, success, kl):
+    stages = [
+        {"stage": 0, "name": "generic", "test": {"success_rate": 0.9 + 0.01 * seed}},
+        {"stage": 1, "name": "site", "shift_kl": kl, "agreement": 1.0 - kl},
+    ]
+    return {
+        "index": index,
+        "seed": seed,
+        "variant": variant,
+        "values": {},
+        "stages": stages,
+        "test": {"success_rate": success, "collision_rate": 0.0},
+    }
+
+
+def test_a_variants_sweep_over_seeds_pairs_each_variant_with_the_reference():
+    full = [_sweep_result(i, s, "contextual", 0.8 + 0.02 * s, 0.1) for i, s in enumerate(range(5))]
+    no_kl = [_sweep_result(5 + i, s, "no_kl", 0.7 + 0.03 * s, 0.3 + 0.01 * s) for i, s in enumerate([0, 1, 2, 3, 7])]
+    summary = seeds.sweep_over_seeds(full + no_kl)
+    success = summary["groups"]["contextual"]["success_rate"]
+    values = [0.8 + 0.02 * s for s in range(5)]
+    low, high = scipy.stats.t.interval(0.95, 4, loc=np.mean(values), scale=scipy.stats.sem(values))
+    assert success["n"] == 5 and success["value"] == pytest.approx(np.mean(values))
+    assert (success["low"], success["high"]) == pytest.approx((low, high))
+    shift = summary["paired"]["no_kl-contextual"]["shift_kl[site]"]
+    assert shift["n"] == 4 and shift["per_seed"] == pytest.approx({s: 0.2 + 0.01 * s for s in range(4)})
+    assert "success_rate[generic]" in summary["groups"]["no_kl"]
+    text = seeds.sweep_markdown(summary)
+    assert "| contextual | 5 |" in text and "| no_kl-contextual | 4 |" in text
+    # a grid sweep's runs are grouped by their values, not merged per seed
+    grid = [{**_sweep_result(i, 0, None, 0.5, 0.1), "values": {"kl.weight": w}} for i, w in enumerate([0.0, 1.0])]
+    assert list(seeds.sweep_groups(grid)) == ["kl.weight=0", "kl.weight=1"]
