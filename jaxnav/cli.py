@@ -543,6 +543,19 @@ def _site_overrides(items) -> dict:
     return OmegaConf.to_container(OmegaConf.from_dotlist(list(items)))
 
 
+SHIPPED_POLICIES = {"vanilla": "vanilla_seed0"}
+"""The lab method each shipped policy (export/policies/<name>/run) stands in for when no run is given."""
+
+
+def shipped_policy(method: str) -> Path | None:
+    """The run directory of the policy shipped for lab method ``method`` (``None`` if none is shipped)."""
+    import export
+
+    name = SHIPPED_POLICIES.get(method)
+    run = Path(export.__file__).resolve().parent / "policies" / str(name) / "run"
+    return run if name and (run / "config.yaml").is_file() else None
+
+
 def cmd_eval_lab(args) -> int:
     """``jaxnav eval lab``: the paper's lab benchmark in simulation (eval/lab.py), tables and an optional report."""
     from rich.console import Console
@@ -554,6 +567,9 @@ def cmd_eval_lab(args) -> int:
     failures_dir = getattr(args, "failures", None)
     started = time.perf_counter()
     runs, variants = {"vanilla": args.vanilla, "contextual": args.contextual, "ppo": args.ppo}, None
+    if args.vanilla is None and not args.sweep and "vanilla" in args.methods and shipped_policy("vanilla"):
+        runs["vanilla"] = str(shipped_policy("vanilla"))
+        print(f"vanilla: the shipped policy {runs['vanilla']} (give --vanilla RUN_DIR for another)", flush=True)
     if args.sweep:
         if args.vanilla or args.contextual:
             raise ValueError("--sweep gives the vanilla and contextual models; leave out --vanilla / --contextual")
@@ -778,7 +794,8 @@ def _add_lab_arguments(ev) -> None:
             default=None,
             metavar="RUN_DIR",
             help=f"lab: run directory of {trained}; several: independently trained seeds, each its own method "
-            f"{name}_seed<k> (k: the run's config seed), with Tables I and II over seeds too",
+            f"{name}_seed<k> (k: the run's config seed), with Tables I and II over seeds too"
+            + ("; default: the shipped policy export/policies/vanilla_seed0" if name == "vanilla" else ""),
         )
     ev.add_argument(
         "--sweep",

@@ -397,12 +397,12 @@ def test_cli_lab_job_on_chosen_cases_writes_its_results(tmp_path):
     from jaxnav.cli import main
 
     out = tmp_path / "lab.json"
-    args = ["eval", "lab", "--methods", "dwa", "vanilla", "--cases", "s1_wall_installers_send", "--seeds", "2"]
+    args = ["eval", "lab", "--methods", "dwa", "contextual", "--cases", "s1_wall_installers_send", "--seeds", "2"]
     assert main(args + ["--out", str(out)]) == 0
     result = json.loads(out.read_text())
     assert [c["name"] if isinstance(c, dict) else c for c in result["cases"]] == ["s1_wall_installers_send"]
     assert result["seeds_per_case"] == 2 and [m["name"] for m in result["methods"]] == ["dwa"]
-    assert any("vanilla" in note for note in result["notes"])
+    assert any("contextual" in note for note in result["notes"])
     assert {"load_methods_s", "run_lab_s", "imports_s", "total_s"} <= set(result["phases"])
 
 

@@ -773,6 +773,7 @@ def _save_model(
     checkpoint.save(directory, 0, trainer._init_state(params, trainer.empty_memory()), meta)
     summaries = {"validation": validation} if validation is not None else {}
     record = {"config_name": config.name, "seed": int(config.seed), **meta, **summaries, "test": test}
+    record["provenance"] = provenance()  # which commit and device made the model
     (directory / "results.json").write_text(strict_json.dumps(record, indent=2))
 
 
