@@ -445,7 +445,14 @@ def test_a_variant_that_leaves_an_env_path_gets_the_stage_value():
 
 
 @pytest.mark.parametrize(
-    "name, stages", [("sweep_seeds", 5), ("sweep_site", 5), ("sweep_evidence", 5), ("sweep_vanilla_budget", 1)]
+    "name, stages",
+    [
+        ("sweep_seeds", 5),
+        ("sweep_site", 5),
+        ("sweep_evidence", 5),
+        ("sweep_vanilla_budget", 1),
+        ("sweep_local_goal", 2),
+    ],
 )
 def test_shipped_sweep_presets_load(name, stages):
     import configs
