@@ -179,7 +179,7 @@ def _check_variants(sweep: DictConfig, curriculum: DictConfig) -> None:
                 axis_targets(curriculum, path)
             except ValueError as error:
                 raise ValueError(f"variant {name!r}: {error}") from None
-            if isinstance(value, (list, dict, ListConfig, DictConfig)) or not _is_number(value):
+            if not _is_number(value):
                 raise ValueError(f"variant {name!r}: {path} must be one number, got {value!r}")
 
 
@@ -865,11 +865,12 @@ def _final_config(curriculum, run: dict) -> DictConfig:
 def _save_runs(out: Path, net_params, results: list[dict], curriculum) -> None:
     """Every run's final model as a run directory ``runs/run_<index>`` (``jaxnav eval`` / ``eval lab`` load it),
     recorded in each result as ``model``; a run with non-finite parameters is recorded, not saved."""
+    finite = finite_runs(net_params)
     for run in results:
-        params = jax.tree.map(lambda a, i=run["index"]: np.asarray(a[i]), net_params)
-        if not finite_runs(jax.tree.map(lambda a: a[None], params))[0]:
+        if not finite[run["index"]]:
             run["model"] = None
             continue
+        params = jax.tree.map(lambda a, i=run["index"]: np.asarray(a[i]), net_params)
         directory = out / RUNS / f"run_{run['index']}"
         meta = {"sweep_run": run["index"], "values": run["values"], "seed": run["seed"]}
         _save_model(directory, _final_config(curriculum, run), params, meta, run["test"], run.get(SELECTED_ON))
